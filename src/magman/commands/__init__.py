@@ -1,0 +1,1 @@
+"""Subcommands of the ``magman`` CLI, one module per concept (see :mod:`magman.cli`)."""

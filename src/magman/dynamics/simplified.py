@@ -1,0 +1,175 @@
+"""The simplified ball model (Sec 3.9), extended to the slopes.
+
+State per ball: ``[x, y, vx, vy]`` (m, m/s), the horizontal position and
+velocity of the ball's centre, which moves on z = h(x, y), the centre surface.
+
+The ball's rotation enters only through the generalised inertance I = 7/5 m
+applied to the whole centre velocity (v_x, v_y, v_z = grad h . v): kinetic
+energy T = 1/2 I (|q'|^2 + (grad h . q')^2), q = (x, y).  Lagrange's equation
+with the generalised force Q = J^T F, J = [I_2; grad h^T], gives
+
+    I (I_2 + g g^T) q'' = Q - I g (q'^T H q'),      g = grad h, H = Hess h,
+
+solved with Sherman-Morrison: (I_2 + g g^T)^-1 = I_2 - g g^T / (1 + |g|^2).
+On the flat part this is I q'' = F_xy, i.e. a = 5/7 F/m, the thesis's Eq. 3.44.
+The spin about the normal, which the exact model carries, is taken as zero.
+
+F is the sum of gravity (tilted with the platform), the 3D coil force of
+:mod:`magman.coilfield`, viscous friction -b v and rolling resistance
+-mu_r N v/|v| with N the normal force.  N comes from Newton's law along the
+surface normal: N = m (q'^T H q') / sqrt(1 + |g|^2) - F . n.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from magman.coilfield import force_kernel
+from magman.dynamics.base import EVENTS, PlantModel, substeps
+from magman.surface import surface_local
+
+
+@nb.njit(cache=True)
+def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: np.ndarray,
+              strength: float, depth: float, m: float, inertance: float, gvec: np.ndarray,
+              b: float, mu_r: float, out: np.ndarray) -> None:
+    x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
+    h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
+    vz = hx * vx + hy * vy
+    fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, strength, depth)
+    fx += m * gvec[0] - b * vx
+    fy += m * gvec[1] - b * vy
+    fz += m * gvec[2] - b * vz
+    c = vx * vx * hxx + 2.0 * vx * vy * hxy + vy * vy * hyy
+    if mu_r > 0.0:
+        q = math.sqrt(1.0 + hx * hx + hy * hy)
+        normal = m * c / q - (-fx * hx - fy * hy + fz) / q
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if normal > 0.0 and speed > 1e-9:
+            s = mu_r * normal / speed
+            fx -= s * vx
+            fy -= s * vy
+            fz -= s * vz
+    qx = (fx + fz * hx) / inertance - hx * c
+    qy = (fy + fz * hy) / inertance - hy * c
+    gg = 1.0 / (1.0 + hx * hx + hy * hy)
+    dot = hx * qx + hy * qy
+    out[0] = vx
+    out[1] = vy
+    out[2] = qx - hx * dot * gg
+    out[3] = qy - hy * dot * gg
+
+
+@nb.njit(cache=True)
+def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
+                          coil_xy: np.ndarray, strength: float, depth: float, m: float,
+                          inertance: float, gvec: np.ndarray, b: float, mu_r: float
+                          ) -> np.ndarray:
+    """Right-hand side for all balls, shape (B, 4)."""
+    out = np.empty_like(xs)
+    for i in range(xs.shape[0]):
+        _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
+                  out[i])
+    return out
+
+
+@nb.njit(cache=True)
+def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
+                              kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
+                              strength: float, depth: float, m: float, inertance: float,
+                              gvec: np.ndarray, b: float, mu_r: float) -> int:
+    """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code."""
+    n = substeps(dt, max_dt)
+    step = dt / n
+    x0 = xs.copy()
+    for _ in range(n):
+        k1 = simplified_rhs_kernel(xs, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r)
+        k2 = simplified_rhs_kernel(xs + 0.5 * step * k1, w, kind, p, coil_xy, strength, depth,
+                                   m, inertance, gvec, b, mu_r)
+        k3 = simplified_rhs_kernel(xs + 0.5 * step * k2, w, kind, p, coil_xy, strength, depth,
+                                   m, inertance, gvec, b, mu_r)
+        k4 = simplified_rhs_kernel(xs + step * k3, w, kind, p, coil_xy, strength, depth, m,
+                                   inertance, gvec, b, mu_r)
+        xn = xs + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        for i in range(xs.shape[0]):
+            for j in range(4):
+                if not math.isfinite(xn[i, j]):
+                    xs[:, :] = x0
+                    return 2
+        for i in range(xs.shape[0]):
+            if xn[i, 0] * xn[i, 0] + xn[i, 1] * xn[i, 1] >= rho_max * rho_max:
+                return 1
+        xs[:, :] = xn
+        x0[:, :] = xn
+    return 0
+
+
+class SimplifiedModel(PlantModel):
+    """The simplified model (generalised inertance, zero spin); state ``[x, y, vx, vy]``."""
+
+    name = "simplified"
+
+    @property
+    def state_dim(self) -> int:
+        """Four columns: x, y [m], vx, vy [m/s]."""
+        return 4
+
+    def _args(self) -> tuple:
+        s = self.spec
+        return (s.surface.kind, s.surface.params, s.field.coil_xy, s.field.strength,
+                s.field.depth_m, s.ball.mass_kg, s.ball.inertance_kg, s.gravity,
+                s.plant.friction_b, s.plant.rolling_resistance)
+
+    def initial_state(self, positions: np.ndarray, velocities: np.ndarray,
+                      spin: np.ndarray | None = None,
+                      orientation: np.ndarray | None = None) -> np.ndarray:
+        """State from horizontal positions (B, 2) [m] and velocities (B, 2) [m/s]."""
+        p = np.atleast_2d(np.asarray(positions, dtype=float))
+        v = np.atleast_2d(np.asarray(velocities, dtype=float))
+        return self.check_state(np.concatenate([p[:, :2], v[:, :2]], axis=1))
+
+    def rhs(self, t: float, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """dx/dt (B, 4) at coil weights ``w`` (K,); time-invariant."""
+        x = self.check_state(x)
+        kind, p, cxy, st, d, m, inert, g, b, mu = self._args()
+        return simplified_rhs_kernel(x, np.ascontiguousarray(w, dtype=float), kind, p, cxy, st,
+                                     d, m, inert, g, b, mu)
+
+    def advance(self, x: np.ndarray, w: np.ndarray, t: float, dt: float
+                ) -> tuple[np.ndarray, str | None]:
+        """RK4 from t to t + dt in steps <= physics_dt_s with weights held."""
+        xs = np.array(x, dtype=float, order="C")
+        kind, p, cxy, st, d, m, inert, g, b, mu = self._args()
+        code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float), dt,
+                                         self.spec.physics_dt_s, kind, p,
+                                         self.spec.surface.rho_max, cxy, st, d, m, inert, g, b,
+                                         mu)
+        return xs, EVENTS[code]
+
+    def positions(self, x: np.ndarray) -> np.ndarray:
+        """Centres (x, y, h) [m]."""
+        x = np.atleast_2d(x)
+        h = self.spec.surface.height(x[:, 0], x[:, 1])
+        return np.column_stack([x[:, 0], x[:, 1], h])
+
+    def velocities(self, x: np.ndarray) -> np.ndarray:
+        """Centre velocities (vx, vy, vz) [m/s] with vz = grad h . (vx, vy)."""
+        x = np.atleast_2d(x)
+        g = self.spec.surface.gradient(x[:, 0], x[:, 1])
+        vz = g[:, 0] * x[:, 2] + g[:, 1] * x[:, 3]
+        return np.column_stack([x[:, 2], x[:, 3], vz])
+
+    def energy(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """1/2 I |v|^2 - m g.r + U_coils per ball [J]."""
+        from magman.coilfield import potential
+
+        pos = self.positions(x)
+        v = self.velocities(x)
+        s = self.spec
+        kin = 0.5 * s.ball.inertance_kg * np.sum(v**2, axis=1)
+        grav = -s.ball.mass_kg * pos @ s.gravity
+        return kin + grav + potential(s.field, pos, w)
