@@ -271,9 +271,11 @@ def weights_to_activations_kernel(w: np.ndarray, q: float, c3: float, out: np.nd
 
 def activation_to_weight(u: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:
     """Coil weight w = f^2(u i_max)/f^2(i_max) in [0, 1] of activations u (clipped to [0, 1])."""
-    uu = np.clip(np.nan_to_num(np.asarray(u, dtype=float), nan=0.0), 0.0, 1.0)
-    i = uu * coils.i_max_a
-    return f_squared(i, coils) / float(f_squared(coils.i_max_a, coils))
+    uu = np.asarray(u, dtype=float)
+    uu = np.where(uu > 0.0, np.minimum(uu, 1.0), 0.0)  # NaN -> 0, clip to [0, 1]
+    q = coils.f_quad * coils.i_max_a**2
+    c3 = coils.f_cubic * coils.i_max_a**3
+    return (q - c3 * uu) * uu * uu / (q - c3)
 
 
 def weight_to_activation(w: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:

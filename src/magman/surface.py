@@ -173,6 +173,13 @@ class SurfaceOfRevolution:
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", np.ascontiguousarray(self.params, dtype=float))
 
+    @property
+    def flat_radius(self) -> float:
+        """Radius of the flat (h = 0) centre [m]: R, inf for a plane, 0 for cone and sphere."""
+        if self.kind in (FLAT_ARC, FLAT_PARABOLA, FLAT_PARABOLA_OFFSET):
+            return float(self.params[0])
+        return math.inf if self.kind == PLANE else 0.0
+
     # -- profile ----------------------------------------------------------------
     def profile(self, rho: np.ndarray | float) -> np.ndarray:
         """h, dh/drho, d2h/drho2 at radii ``rho`` [m]; shape ``rho.shape + (3,)``."""
@@ -340,7 +347,10 @@ def h_max_from_v(v: float, g: float = G_EARTH) -> float:
 
 def side_radius_from_alpha(alpha_max_deg: float, flat_radius: float,
                            build_radius: float) -> float:
-    """Arc radius r_s [m] whose slope at r_build is ``alpha_max_deg``: (r_build-R) csc(alpha) (Eq. 2.7)."""
+    """Arc radius r_s [m] whose slope at r_build is ``alpha_max_deg`` (Eq. 2.7).
+
+    r_s = (r_build - R) csc(alpha_max).
+    """
     a = check_finite_open_angle(alpha_max_deg)
     _check_radii(flat_radius, build_radius)
     return (build_radius - flat_radius) / math.sin(math.radians(a))

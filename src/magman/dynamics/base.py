@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from magman.coilfield import FieldModel, field_model
-from magman.params import BallParams, ParameterError, Platform, PlantParams
+from magman.params import BallParams, ParameterError, PlantParams, Platform
 from magman.surface import Bowl, SurfaceOfRevolution
 
 EVENTS = {0: None, 1: "left_surface", 2: "non_finite_state"}

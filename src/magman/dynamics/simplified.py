@@ -108,6 +108,17 @@ def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: 
     return 0
 
 
+@nb.njit(cache=True)
+def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pos = np.empty((xs.shape[0], 3))
+    vel = np.empty((xs.shape[0], 3))
+    for i in range(xs.shape[0]):
+        h, hx, hy, _, _, _ = surface_local(kind, p, xs[i, 0], xs[i, 1])
+        pos[i, 0], pos[i, 1], pos[i, 2] = xs[i, 0], xs[i, 1], h
+        vel[i, 0], vel[i, 1], vel[i, 2] = xs[i, 2], xs[i, 3], hx * xs[i, 2] + hy * xs[i, 3]
+    return pos, vel
+
+
 class SimplifiedModel(PlantModel):
     """The simplified model (generalised inertance, zero spin); state ``[x, y, vx, vy]``."""
 
@@ -152,16 +163,15 @@ class SimplifiedModel(PlantModel):
 
     def positions(self, x: np.ndarray) -> np.ndarray:
         """Centres (x, y, h) [m]."""
-        x = np.atleast_2d(x)
-        h = self.spec.surface.height(x[:, 0], x[:, 1])
-        return np.column_stack([x[:, 0], x[:, 1], h])
+        s = self.spec.surface
+        return _observe_kernel(np.ascontiguousarray(np.atleast_2d(x), dtype=float), s.kind,
+                               s.params)[0]
 
     def velocities(self, x: np.ndarray) -> np.ndarray:
         """Centre velocities (vx, vy, vz) [m/s] with vz = grad h . (vx, vy)."""
-        x = np.atleast_2d(x)
-        g = self.spec.surface.gradient(x[:, 0], x[:, 1])
-        vz = g[:, 0] * x[:, 2] + g[:, 1] * x[:, 3]
-        return np.column_stack([x[:, 2], x[:, 3], vz])
+        s = self.spec.surface
+        return _observe_kernel(np.ascontiguousarray(np.atleast_2d(x), dtype=float), s.kind,
+                               s.params)[1]
 
     def energy(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """1/2 I |v|^2 - m g.r + U_coils per ball [J]."""

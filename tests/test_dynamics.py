@@ -1,0 +1,175 @@
+"""The simplified ball model on the bowl (Sec 3.9 extended to the slopes)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from magman.coilfield import coil_positions, field_model, force
+from magman.control import ideal_oscillation
+from magman.dynamics import PlantSpec, make_model
+from magman.params import (
+    BallParams,
+    CoilArrayParams,
+    ParameterError,
+    PlantParams,
+    SurfaceParams,
+)
+from magman.surface import Bowl, plane, spherical_bowl
+
+BALL = BallParams()
+FIELD = field_model()
+
+
+FRICTIONLESS = PlantParams(friction_b=0.0)
+
+
+def _model(surface, plant=FRICTIONLESS, dt=1e-3, field=FIELD):
+    return make_model("simplified", PlantSpec(BALL, surface, field, plant, dt))
+
+
+def _run(model, x, w, t_end, dt=1 / 270):
+    n = int(round(t_end / dt))
+    xs = [x]
+    for _ in range(n):
+        x, ev = model.advance(x, w, 0.0, dt)
+        assert ev is None
+        xs.append(x)
+    return np.array(xs)
+
+
+def test_flat_acceleration_is_five_sevenths_force_over_mass():
+    m = _model(plane())
+    w = np.zeros(16)
+    w[[3, 6, 9]] = [1.0, 0.4, 0.7]
+    x = m.initial_state([[0.011, -0.007]], [[0.1, 0.02]])
+    f = force(FIELD, x[:, :2], w)[0, :2]
+    np.testing.assert_allclose(m.rhs(0, x, w)[0, 2:], 5 / 7 * f / BALL.mass_kg, rtol=1e-12)
+
+
+def test_free_motion_on_plane_is_straight_and_uniform():
+    m = _model(plane())
+    x0 = m.initial_state([[0.0, 0.0]], [[0.2, -0.1]])
+    xs = _run(m, x0, np.zeros(16), 1.0)
+    np.testing.assert_allclose(xs[-1, 0], [0.2, -0.1, 0.2, -0.1], atol=1e-14)
+
+
+def test_tilted_plane_terminal_speed():
+    # (7/5) m v' = m g sin(b) - b v  =>  v(t) = v_inf (1 - exp(-b t / I)).
+    b, tilt = 0.1, 0.5
+    m = _model(plane(), PlantParams(friction_b=b, tilt_deg=tilt))
+    v_inf = BALL.mass_kg * 9.81 * math.sin(math.radians(tilt)) / b
+    xs = _run(m, m.initial_state([[0.0, 0.0]], [[0.0, 0.0]]), np.zeros(16), 2.0)
+    t = 2.0
+    expected = v_inf * (1 - math.exp(-b * t / BALL.inertance_kg))
+    # RK4 on a linear ODE with step 0.93 ms: relative error ~ (b dt / I)^4 / 120, negligible.
+    assert abs(xs[-1, 0, 2] - expected) < 1e-12
+
+
+def test_energy_conservation_converges_at_fourth_order_on_smooth_bowl():
+    # On a C-infinity surface RK4's global error is O(dt^4): halving dt divides the
+    # energy error by ~16.  The order estimate log2(e1/e2) must be at least 3.5.
+    w = np.zeros(16)
+    w[5] = 1.0
+    errs = []
+    for dt in (4e-3, 2e-3):
+        m = _model(spherical_bowl(0.09), dt=dt)
+        x0 = m.initial_state([[0.06, 0.0]], [[0.0, 0.15]])
+        e0 = m.energy(x0, w)[0]
+        xs = _run(m, x0, w, 2.0, dt=0.02)
+        errs.append(np.max(np.abs([m.energy(x, w)[0] - e0 for x in xs[::5]])))
+    order = math.log2(errs[0] / errs[1])
+    assert order > 3.5, order  # pre-asymptotic values run slightly above 4
+
+
+def test_radial_oscillation_period_matches_quadrature():
+    # Release from 7 r_c at rest on the dish (Sec 3.6): the period from the
+    # simulation's zero crossings equals the energy-integral prediction.
+    centre = Bowl(SurfaceParams()).centre(BALL.radius_m)
+    m = _model(centre, dt=2e-4)
+    rho0 = 7 * 0.0125
+    xs = _run(m, m.initial_state([[rho0, 0.0]], [[0.0, 0.0]]), np.zeros(16), 3.2, dt=1e-3)
+    t = np.arange(len(xs)) * 1e-3
+    x = xs[:, 0, 0]
+    i = np.nonzero(np.sign(x[:-1]) * np.sign(x[1:]) < 0)[0]
+    tc = t[i] - x[i] * (t[i + 1] - t[i]) / (x[i + 1] - x[i])  # exact on the flat part
+    period_sim = 2 * np.mean(np.diff(tc))
+    h0 = float(centre.height_rho(rho0))
+    v0 = math.sqrt(2 * BALL.mass_kg * 9.81 * h0 / BALL.inertance_kg)
+    _, period_quad = ideal_oscillation(v0, centre, BALL.mass_kg, BALL.inertance_kg)
+    # The curvature jump at rho = R limits RK4 to O(dt) per crossing of R (~1e-4 s * dt/...);
+    # with dt = 0.2 ms the period error is < 1e-5 s (checked by halving dt).
+    assert abs(period_sim - period_quad) < 2e-5, (period_sim, period_quad)
+
+
+def test_leaving_the_surface_is_an_event_not_nan():
+    centre = Bowl(SurfaceParams()).centre(BALL.radius_m)
+    m = _model(centre)
+    x = m.initial_state([[0.0, 0.0]], [[0.8, 0.0]])  # far above v_max = 0.42 m/s
+    for _ in range(1000):
+        x, ev = m.advance(x, np.zeros(16), 0.0, 1 / 270)
+        assert np.all(np.isfinite(x))
+        if ev:
+            break
+    assert ev == "left_surface"
+    assert math.hypot(x[0, 0], x[0, 1]) < centre.rho_max
+
+
+def test_nan_state_is_rejected_by_name():
+    m = _model(plane())
+    with pytest.raises(ParameterError, match="non-finite"):
+        m.rhs(0.0, np.array([[np.nan, 0, 0, 0]]), np.zeros(16))
+    with pytest.raises(ParameterError, match="non-finite"):
+        m.initial_state([[0.0, np.inf]], [[0.0, 0.0]])
+
+
+def test_negative_mass_rejected():
+    with pytest.raises(ParameterError, match="ball.mass_kg"):
+        BallParams(mass_kg=-0.1)
+
+
+def one_transition_speed() -> tuple[float, float]:
+    """(simulated, work-energy) speed after one pass over an optimally activated row.
+
+    Only coils that pull the ball forward are on at every moment.  Work-energy
+    gives this model's answer independently: each coil ahead of the ball does
+    work U_k(start) - U_k(above it), so 1/2 I v^2 is their sum, I = 7/5 m.
+    """
+    coils = coil_positions(CoilArrayParams())
+    row_y = coils[0, 1]  # the first row, y = -37.5 mm
+    x_start = coils[0, 0]  # at rest above its first coil
+    m = _model(plane(), dt=2e-5)
+    x = m.initial_state([[x_start + 1e-4, row_y]], [[0.0, 0.0]])
+    dt = 1e-4
+    for _ in range(20000):
+        gx = FIELD.strength * (coils[:, 0] - x[0, 0])  # sign of each coil's x pull
+        w = (gx > 0).astype(float)
+        x, _ = m.advance(x, w, 0.0, dt)
+        if x[0, 0] > coils[-1, 0] + 0.06:
+            break
+    v_sim = math.hypot(x[0, 2], x[0, 3])
+    # Work-energy: coils ahead pull from the start until the ball passes above them.
+    work = 0.0
+    d = FIELD.depth_m
+    for cx, cy in coils:
+        if cx > x_start + 1e-4:
+            r0 = math.hypot(x_start + 1e-4 - cx, row_y - cy)
+            r1 = abs(row_y - cy)
+            work += FIELD.strength / 4 * (1 / (r1**2 + d**2) ** 2 - 1 / (r0**2 + d**2) ** 2)
+    v_energy = math.sqrt(2 * work / BALL.inertance_kg)
+    return v_sim, v_energy
+
+
+def test_one_transition_over_optimally_activated_row():
+    """Speed from rest after one pass over a row with only helpful coils on (Sec 2.3).
+
+    The thesis quotes 0.75 m/s for the 110 g ball.  Ours is lower because the
+    ball rolls: its inertance is 7/5 m.  With the translational mass m alone the
+    same work gives sqrt(7/5) times more, close to the thesis's figure, which
+    suggests the earlier estimate ignored the rotation.
+    """
+    v_sim, v_energy = one_transition_speed()
+    # y drifts slightly (off-row coils pull sideways), so the path is not exactly the
+    # straight line of the energy estimate: agreement within 1%.
+    assert abs(v_sim - v_energy) / v_energy < 0.01, (v_sim, v_energy)
+    assert abs(v_sim - 0.75) / 0.75 < 0.20, v_sim
