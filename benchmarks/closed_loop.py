@@ -1,0 +1,76 @@
+"""Real-time factor of the default closed loop, against a solve_ivp-per-tick peer.
+
+The peer is the obvious implementation of the same loop: identical estimator,
+controller and allocation, but the plant integrated between control ticks by
+``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8) on the model's pure right-hand
+side instead of the compiled fixed-step RK4.  Both run in this process on the
+default scenario (``magman demo``) after a warm-up that compiles the kernels.
+
+    python benchmarks/closed_loop.py [--json] [--duration S] [--peer-duration S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import scipy.integrate
+
+from magman.dynamics import PlantSpec
+from magman.dynamics.simplified import SimplifiedModel
+from magman.scenario import builtin_scenario
+from magman.simulation import simulate
+
+
+class SolveIvpModel(SimplifiedModel):
+    """The simplified model integrated by scipy's adaptive RK45 (the peer)."""
+
+    def advance(self, x, w, t, dt):
+        shape = x.shape
+        sol = scipy.integrate.solve_ivp(
+            lambda tt, y: self.rhs(tt, y.reshape(shape), w).ravel(), (t, t + dt), x.ravel(),
+            rtol=1e-8, atol=1e-12)
+        xn = sol.y[:, -1].reshape(shape)
+        if np.any(np.hypot(xn[:, 0], xn[:, 1]) >= self.spec.surface.rho_max):
+            return x, "left_surface"
+        return xn, None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated s for ours")
+    ap.add_argument("--peer-duration", type=float, default=2.0, help="simulated s for the peer")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of ours (best is reported)")
+    args = ap.parse_args()
+
+    scen = builtin_scenario("natural_oscillation")
+    simulate(scen.replace(duration_s=0.5))  # compile
+    best = None
+    for _ in range(args.repeats):
+        r = simulate(scen.replace(duration_s=args.duration))
+        best = r if best is None or r.wall_time_s < best.wall_time_s else best
+    ours = best.realtime_factor
+    peer_scen = scen.replace(duration_s=args.peer_duration)
+    t0 = time.perf_counter()
+    rp = simulate(peer_scen, plant_model=SolveIvpModel(PlantSpec.from_platform(peer_scen.platform)))
+    peer = rp.duration_s / (time.perf_counter() - t0)
+    # The two plants agree on the trajectory (same loop, same seed): a sanity check.
+    short = simulate(peer_scen)
+    dev = float(np.max(np.abs(short.positions - rp.positions)))
+    out = {"scenario": scen.name, "simulated_s": best.duration_s,
+           "wall_s": best.wall_time_s, "realtime_factor": ours,
+           "peer": "solve_ivp RK45 per control tick", "peer_realtime_factor": peer,
+           "speedup": ours / peer, "peer_max_position_deviation_m": dev,
+           "control_rate_hz": scen.platform.rates.control_rate_hz}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:32s} {v:.4g}" if isinstance(v, float) else f"{k:32s} {v}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,197 @@
+"""Figures of merit of a closed-loop run (SI units).
+
+Oscillation metrics are taken along each ball's oscillation axis (the
+controller's ``axis_deg``; x by default) and across it ("y"):
+
+* a *crossing* is a passage of the along-axis coordinate through zero, i.e. a
+  traversal of the flat region through its centre line; its speed is the
+  ball's speed interpolated at the crossing;
+* the run is *steady* from the first crossing after which every crossing has a
+  speed within +-10% of the mean crossing speed of the last 5 s and the
+  across-axis coordinate stays below 5 mm; ``time_to_steady_s`` is that
+  crossing's time (None if never);
+* ``flat_speed_m_s`` is that mean, ``period_s`` twice the mean interval of the
+  steady crossings, ``y_rms_m`` the RMS of the across-axis coordinate after
+  steady (over the last 5 s if never steady).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+SPEED_BAND = 0.10
+"""Relative speed band of a steady crossing."""
+Y_BAND_M = 0.005
+"""Largest across-axis excursion of a steady oscillation [m]."""
+WINDOW_S = 5.0
+"""Window at the end of the run that defines the steady speed [s]."""
+
+
+@dataclass(frozen=True)
+class BallMetrics:
+    """Oscillation metrics of one ball (see the module docstring)."""
+
+    time_to_steady_s: float | None
+    flat_speed_m_s: float | None
+    period_s: float | None
+    y_rms_m: float | None
+    crossings: int
+    estimate_rms_m: float
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Metrics of a run; for several balls the oscillation figures are the worst ball's.
+
+    Attributes
+    ----------
+    time_to_steady_s, flat_speed_m_s, period_s, y_rms_m
+        See the module docstring (None where undefined).
+    mean_activation, max_activation, min_activation : float
+        Over all coils and ticks (dimensionless, in [0, 1]).
+    left_surface : bool
+        Whether a ball left the surface.
+    estimate_rms_m : float
+        RMS distance between the controller's position estimate and the truth [m].
+    max_allocation_residual_n : float
+        Largest |F_desired - F_model| [N].
+    balls : list of BallMetrics
+        Per-ball figures.
+    extra : dict
+        Task-specific figures added by other tasks (collisions, tracking error, ...).
+    """
+
+    time_to_steady_s: float | None
+    flat_speed_m_s: float | None
+    period_s: float | None
+    y_rms_m: float | None
+    mean_activation: float
+    max_activation: float
+    min_activation: float
+    left_surface: bool
+    estimate_rms_m: float
+    max_allocation_residual_n: float
+    balls: list[BallMetrics] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN becomes None)."""
+        d = asdict(self)
+        extra = d.pop("extra")
+        d.update(extra)
+        return _clean(d)
+
+    def table(self) -> str:
+        """A human-readable table."""
+        d = self.to_dict()
+        d.pop("balls")
+        rows = []
+        for k, v in d.items():
+            if isinstance(v, float):
+                v = f"{v:.4g}"
+            rows.append((k, "-" if v is None else str(v)))
+        w = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def crossings(t: np.ndarray, along: np.ndarray, speed: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Times and interpolated speeds where ``along`` changes sign (linear interpolation)."""
+    s = np.sign(along)
+    idx = np.nonzero(s[:-1] * s[1:] < 0)[0]
+    frac = along[idx] / (along[idx] - along[idx + 1])
+    tc = t[idx] + frac * (t[idx + 1] - t[idx])
+    vc = speed[idx] + frac * (speed[idx + 1] - speed[idx])
+    return tc, vc
+
+
+def oscillation_metrics(t: np.ndarray, along: np.ndarray, across: np.ndarray,
+                        speed: np.ndarray, window_s: float = WINDOW_S
+                        ) -> tuple[float | None, float | None, float | None, float | None, int]:
+    """(time_to_steady, flat_speed, period, y_rms, n_crossings) of one ball's oscillation."""
+    tc, vc = crossings(t, along, speed)
+    t_end = t[-1]
+    last = tc >= t_end - window_s
+    if tc.size < 3 or np.count_nonzero(last) < 2:
+        tail = t >= t_end - window_s
+        return None, None, None, float(np.sqrt(np.mean(across[tail] ** 2))), int(tc.size)
+    v_mean = float(np.mean(vc[last]))
+    good = np.abs(vc - v_mean) <= SPEED_BAND * v_mean
+    # The steady start is the first crossing after the last bad crossing...
+    bad = np.nonzero(~good)[0]
+    first = bad[-1] + 1 if bad.size else 0
+    # ...and after the last sample with |across| >= band.
+    big = np.nonzero(np.abs(across) >= Y_BAND_M)[0]
+    if big.size:
+        t_big = t[big[-1]]
+        first = max(first, int(np.searchsorted(tc, t_big, side="right")))
+    if first >= tc.size - 1:
+        tail = t >= t_end - window_s
+        return None, v_mean, None, float(np.sqrt(np.mean(across[tail] ** 2))), int(tc.size)
+    t_steady = float(tc[first])
+    period = 2.0 * float(np.mean(np.diff(tc[first:])))
+    after = t >= t_steady
+    y_rms = float(np.sqrt(np.mean(across[after] ** 2)))
+    return t_steady, v_mean, period, y_rms, int(tc.size)
+
+
+def _axes(result: Any) -> np.ndarray:
+    cfg = result.scenario.controller
+    n = result.positions.shape[1]
+    angles = np.resize(np.asarray(getattr(cfg, "axis_deg", (0.0,)), dtype=float), n)
+    return np.radians(angles)
+
+
+def compute_metrics(result: Any) -> Metrics:
+    """Metrics of a :class:`magman.simulation.SimulationResult`."""
+    t = result.t
+    pos = result.positions
+    vel = result.velocities
+    angles = _axes(result)
+    balls = []
+    for b in range(pos.shape[1]):
+        e = np.array([math.cos(angles[b]), math.sin(angles[b])])
+        along = pos[:, b, :2] @ e
+        across = pos[:, b, :2] @ np.array([-e[1], e[0]])
+        speed = np.linalg.norm(vel[:, b, :], axis=1)
+        ts, vs, per, yr, nc = oscillation_metrics(t, along, across, speed)
+        est_err = np.linalg.norm(result.estimates[:, b, :2] - pos[:, b, :2], axis=1)
+        balls.append(BallMetrics(ts, vs, per, yr, nc, float(np.sqrt(np.mean(est_err**2)))))
+
+    def worst(values: list[float | None], fn=max) -> float | None:
+        if any(v is None for v in values):
+            return None
+        return fn(values) if values else None
+
+    u = result.activations
+    return Metrics(
+        time_to_steady_s=worst([b.time_to_steady_s for b in balls]),
+        flat_speed_m_s=worst([b.flat_speed_m_s for b in balls], min),
+        period_s=worst([b.period_s for b in balls]),
+        y_rms_m=worst([b.y_rms_m for b in balls]),
+        mean_activation=float(u.mean()) if u.size else 0.0,
+        max_activation=float(u.max()) if u.size else 0.0,
+        min_activation=float(u.min()) if u.size else 0.0,
+        left_surface=result.event == "left_surface",
+        estimate_rms_m=max(b.estimate_rms_m for b in balls),
+        max_allocation_residual_n=float(result.allocation_residual.max())
+        if result.allocation_residual.size else 0.0,
+        balls=balls)
