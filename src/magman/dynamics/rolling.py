@@ -1,0 +1,791 @@
+"""The exact rolling-without-slip model of a ball on the bowl, without orientation singularities.
+
+State per ball (9 columns, SI units)::
+
+    [x, y, vx, vy, omega_n, qw, qx, qy, qz]
+
+``x, y`` [m] and ``vx, vy`` [m/s] are the horizontal position and velocity of
+the ball's centre, which moves on the centre surface z = h(x, y) (so z and
+vz = grad h . (vx, vy) follow and the surface constraint holds exactly);
+``omega_n`` [rad/s] is the spin about the unit surface normal n (pointing from
+the contact point to the centre); ``q`` is the unit quaternion (w, x, y, z) of
+the body-to-world rotation.  The angular velocity is never stored: the rolling
+constraint v = r_b omega x n fixes its tangential part, so
+
+    omega = omega_n n + (n x v) / r_b.
+
+Newton-Euler with the contact reaction eliminated (derivation, step by step, in
+``docs/rolling_model.md``) gives, with F the applied force at the centre and
+n' = dn/dt = (shape operator) v,
+
+    (7/5) m P v' = P F + (2/5) m r_b omega_n (n x n'),     P = I - n n^T,
+    n . v'       = -v . n'                                 (v stays tangent),
+    omega_n'     = ((n x v) . n') / r_b,
+    q'           = 1/2 (0, omega) (x) q.
+
+The quaternion is integrated alongside but never read by the centre's
+equations: it serves pictures and the painted-ball renderer.  Unlike the
+thesis's ZXZ Euler angles (singular at theta = 0, pi, Sec 3.8) and its
+three-parameter quaternion (division by eta = 0, Sec 3.8.1), nothing here is
+singular in the orientation.
+
+Forces: the 3D coil field (:func:`magman.coilfield.force_kernel`, minus the
+gradient of its potential), gravity m g (tilted with the platform), viscous
+friction -b v and rolling resistance -mu_r N v/|v| with N the normal reaction
+from the constraint, all applied at the centre as in the simplified model.
+
+Integration: fixed-step explicit Runge-Kutta of order 8 (the 12-stage
+8th-order solution of Dormand-Prince 8(5,3), Hairer-Norsett-Wanner's DOP853
+tableau).  The dish's centre surface is only C1 at the flat radius R (the
+curvature jumps from 0 to 1/r_e), where a step straddling the jump would drop
+to first order; each step that crosses rho = R is therefore split at the
+crossing, located by safeguarded Newton iteration on the step length, and every
+stage of a step evaluates the smooth (analytically continued) geometry of the
+side the step starts on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from magman.coilfield import force_kernel
+from magman.dynamics.base import EVENTS, PlantModel, PlantSpec, substeps
+from magman.params import ParameterError
+from magman.surface import FLAT_ARC, FLAT_PARABOLA, FLAT_PARABOLA_OFFSET, surface_local
+
+STATE_DIM = 9
+"""Columns per ball: x, y, vx, vy, omega_n, qw, qx, qy, qz."""
+
+ORDER = 8
+"""Order of the fixed-step integrator."""
+
+STAGES = 12
+"""Right-hand-side evaluations per step."""
+
+STEP_PER_TIME_SCALE = 0.05
+"""Default step as a fraction of the fastest dynamic time scale (see :func:`error_step`)."""
+
+MAX_STEP_S = 4e-3
+"""Largest default step [s], also when no force acts (plane, coils off)."""
+
+# Butcher tableau of the 8th-order solution of DOP853 (Hairer, Norsett & Wanner,
+# "Solving ODEs I", 2nd ed.; the same values as scipy.integrate's DOP853).
+_RK_C = np.array([
+    0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.2816496580927726,
+    0.3333333333333333, 0.25, 0.3076923076923077, 0.6512820512820513, 0.6, 0.8571428571428571,
+    1.0])
+_RK_B = np.array([
+    0.054293734116568765, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003,
+    -5.801203960010585, 0.3111643669578199, -0.1521609496625161, 0.20136540080403034,
+    0.04471061572777259])
+_RK_A = np.zeros((12, 12))
+_RK_A[1, :1] = [0.05260015195876773]
+_RK_A[2, :2] = [0.0197250569845379, 0.0591751709536137]
+_RK_A[3, :3] = [0.02958758547680685, 0.0, 0.08876275643042054]
+_RK_A[4, :4] = [0.2413651341592667, 0.0, -0.8845494793282861, 0.924834003261792]
+_RK_A[5, :5] = [0.037037037037037035, 0.0, 0.0, 0.17082860872947386, 0.12546768756682242]
+_RK_A[6, :6] = [0.037109375, 0.0, 0.0, 0.17025221101954405, 0.06021653898045596, -0.017578125]
+_RK_A[7, :7] = [0.03709200011850479, 0.0, 0.0, 0.17038392571223998, 0.10726203044637328,
+                -0.015319437748624402, 0.008273789163814023]
+_RK_A[8, :8] = [0.6241109587160757, 0.0, 0.0, -3.3608926294469414, -0.868219346841726,
+                27.59209969944671, 20.154067550477894, -43.48988418106996]
+_RK_A[9, :9] = [0.47766253643826434, 0.0, 0.0, -2.4881146199716677, -0.590290826836843,
+                21.230051448181193, 15.279233632882423, -33.28821096898486,
+                -0.020331201708508627]
+_RK_A[10, :10] = [-0.9371424300859873, 0.0, 0.0, 5.186372428844064, 1.0914373489967295,
+                  -8.149787010746927, -18.52006565999696, 22.739487099350505, 2.4936055526796523,
+                  -3.0467644718982196]
+_RK_A[11, :11] = [2.273310147516538, 0.0, 0.0, -10.53449546673725, -2.0008720582248625,
+                  -17.9589318631188, 27.94888452941996, -2.8589982771350235, -8.87285693353063,
+                  12.360567175794303, 0.6433927460157636]
+
+# Indices into the packed parameter vector of the compiled kernels (see _pack).
+_P_M, _P_RB, _P_B, _P_MU, _P_GX, _P_GY, _P_GZ, _P_STR, _P_DEP, _P_BRK, _P_RMAX = range(11)
+_N_PAR = 11
+
+# A located crossing of rho = R is accepted when |rho - R| is below this [m]:
+# a few ulps of R ~ 0.05 m, far below any physical length, and reachable by
+# Newton's iteration in double precision.
+_CROSS_TOL_M = 1e-15
+_MAX_CROSSINGS = 8  # per step; a ball cannot cross a circle more often in <= 1 ms
+
+
+# -- geometry ---------------------------------------------------------------------------
+
+def breakpoint_radius(kind: int, params: np.ndarray) -> float:
+    """Radius [m] where a profile kind's curvature jumps (flat region's edge), or -1."""
+    if kind in (FLAT_ARC, FLAT_PARABOLA, FLAT_PARABOLA_OFFSET):
+        return float(params[0])
+    return -1.0
+
+
+@nb.njit(cache=True)
+def _outer_profile(kind: int, p: np.ndarray, rho: float) -> tuple[float, float, float]:
+    # The side's profile (h, h', h'') analytically continued inside rho <= R, where
+    # profile_eval returns the flat part.  Same formulas as magman.surface.profile_eval.
+    u = rho - p[0]
+    if kind == FLAT_ARC:
+        r = p[1]
+        s2 = max(r * r - u * u, 1e-18 * r * r)
+        s = math.sqrt(s2)
+        return r - s, u / s, r * r / (s2 * s)
+    if kind == FLAT_PARABOLA:
+        a = p[1]
+        return a * u * u, 2.0 * a * u, 2.0 * a
+    # FLAT_PARABOLA_OFFSET: foot point s on the parabola z = a (s - R)^2 whose
+    # normal offset by rb lands at rho (Newton, as in profile_eval).
+    big_r, a, rb = p[0], p[1], p[2]
+    s = rho
+    for _ in range(50):
+        zp = 2.0 * a * (s - big_r)
+        q = math.sqrt(1.0 + zp * zp)
+        g = s - rb * zp / q - rho
+        dg = 1.0 - rb * 2.0 * a / (q * q * q)
+        step = g / dg
+        s -= step
+        if abs(step) < 1e-15:
+            break
+    uu = s - big_r
+    zp = 2.0 * a * uu
+    q = math.sqrt(1.0 + zp * zp)
+    return a * uu * uu + rb / q - rb, zp, 2.0 * a / (1.0 - rb * 2.0 * a / (q * q * q))
+
+
+@nb.njit(cache=True)
+def _piece_local(kind: int, p: np.ndarray, x: float, y: float, piece: int, r_break: float
+                 ) -> tuple[float, float, float, float, float, float]:
+    # Height, gradient, Hessian of the centre surface *piece* (0 = flat, 1 = side)
+    # at (x, y).  On the piece's own side this is surface_local itself; across
+    # the breakpoint it is the piece's smooth continuation, so that every stage
+    # of a step sees one smooth surface.
+    if r_break < 0.0:
+        return surface_local(kind, p, x, y)
+    rho = math.sqrt(x * x + y * y)
+    if (rho > r_break) == (piece == 1):
+        return surface_local(kind, p, x, y)
+    if piece == 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if rho < 1e-12:  # far from any breakpoint (R > 0): never reached by a step
+        return surface_local(kind, p, x, y)
+    h, d1, d2 = _outer_profile(kind, p, rho)
+    ex = x / rho
+    ey = y / rho
+    t = d1 / rho
+    return (h, d1 * ex, d1 * ey, d2 * ex * ex + t * ey * ey, (d2 - t) * ex * ey,
+            d2 * ey * ey + t * ex * ex)
+
+
+# -- right-hand side ----------------------------------------------------------------------
+
+@nb.njit(cache=True)
+def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray,
+              coil_xy: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
+    # d/dt of one ball's 9-column state (derivation: docs/rolling_model.md, Sec. 4-5).
+    x, y, vx, vy, wn = s[0], s[1], s[2], s[3], s[4]
+    m = par[_P_M]
+    rb = par[_P_RB]
+    h, hx, hy, hxx, hxy, hyy = _piece_local(kind, p, x, y, piece, par[_P_BRK])
+    iq2 = 1.0 / (1.0 + hx * hx + hy * hy)
+    iq = math.sqrt(iq2)
+    nx = -hx * iq
+    ny = -hy * iq
+    nz = iq
+    vz = hx * vx + hy * vy
+    # d(grad h)/dt = H v_xy; c = v_xy^T H v_xy; n' = (-H v_xy, 0)/q - n (g.H v_xy)/q^2.
+    gdx = hxx * vx + hxy * vy
+    gdy = hxy * vx + hyy * vy
+    c = vx * gdx + vy * gdy
+    gg = (hx * gdx + hy * gdy) * iq2
+    ndx = -gdx * iq - nx * gg
+    ndy = -gdy * iq - ny * gg
+    ndz = -nz * gg
+    fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, par[_P_STR], par[_P_DEP])
+    b = par[_P_B]
+    fx += m * par[_P_GX] - b * vx
+    fy += m * par[_P_GY] - b * vy
+    fz += m * par[_P_GZ] - b * vz
+    fn = fx * nx + fy * ny + fz * nz
+    ftx = fx - fn * nx
+    fty = fy - fn * ny
+    ftz = fz - fn * nz
+    mu = par[_P_MU]
+    if mu > 0.0:
+        # Normal reaction N = m (v . n' along -n) - F.n = m c/q - F.n (>0: pressed).
+        normal = m * c * iq - fn
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if normal > 0.0 and speed > 1e-9:
+            k = mu * normal / speed
+            ftx -= k * vx
+            fty -= k * vy
+            ftz -= k * vz
+    # n x n' (its z part is not needed: only vx', vy' are integrated) and n x v
+    cx = ny * ndz - nz * ndy
+    cy = nz * ndx - nx * ndz
+    ux = ny * vz - nz * vy
+    uy = nz * vx - nx * vz
+    uz = nx * vy - ny * vx
+    k1 = 5.0 / (7.0 * m)
+    k2 = (2.0 / 7.0) * rb * wn
+    an = c * iq  # normal acceleration n . v' = -v . n' = v_xy^T H v_xy / q
+    out[0] = vx
+    out[1] = vy
+    out[2] = k1 * ftx + k2 * cx + an * nx
+    out[3] = k1 * fty + k2 * cy + an * ny
+    out[4] = (ux * ndx + uy * ndy + uz * ndz) / rb
+    # omega = omega_n n + (n x v)/r_b;  q' = 1/2 (0, omega) (x) q
+    inv = 1.0 / rb
+    ox = wn * nx + ux * inv
+    oy = wn * ny + uy * inv
+    oz = wn * nz + uz * inv
+    qw, qx, qy, qz = s[5], s[6], s[7], s[8]
+    out[5] = -0.5 * (ox * qx + oy * qy + oz * qz)
+    out[6] = 0.5 * (qw * ox + oy * qz - oz * qy)
+    out[7] = 0.5 * (qw * oy + oz * qx - ox * qz)
+    out[8] = 0.5 * (qw * oz + ox * qy - oy * qx)
+
+
+@nb.njit(cache=True)
+def _ball_energy(s: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: np.ndarray,
+                 par: np.ndarray) -> float:
+    # (7/10) m |v|^2 + (1/5) m r_b^2 omega_n^2 - m g.r + U_coils  [J]
+    x, y, vx, vy, wn = s[0], s[1], s[2], s[3], s[4]
+    m = par[_P_M]
+    rb = par[_P_RB]
+    h, hx, hy, _, _, _ = surface_local(kind, p, x, y)
+    vz = hx * vx + hy * vy
+    u = force_kernel(x, y, h, w, coil_xy, par[_P_STR], par[_P_DEP])[3]
+    kin = 0.7 * m * (vx * vx + vy * vy + vz * vz) + 0.2 * m * rb * rb * wn * wn
+    grav = -m * (par[_P_GX] * x + par[_P_GY] * y + par[_P_GZ] * h)
+    return kin + grav + u
+
+
+@nb.njit(cache=True)
+def rolling_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
+                       coil_xy: np.ndarray, par: np.ndarray) -> np.ndarray:
+    """Right-hand side for all balls, shape (B, 9), on the true (piecewise) surface."""
+    out = np.empty_like(xs)
+    brk = par[_P_BRK]
+    for i in range(xs.shape[0]):
+        piece = 1 if math.sqrt(xs[i, 0] ** 2 + xs[i, 1] ** 2) > brk else 0
+        _ball_rhs(xs[i], w, piece, kind, p, coil_xy, par, out[i])
+    return out
+
+
+# -- integrator ---------------------------------------------------------------------------
+
+@nb.njit(cache=True)
+def _rk_step(y0: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
+             coil_xy: np.ndarray, par: np.ndarray, k: np.ndarray, yt: np.ndarray,
+             y1: np.ndarray) -> None:
+    # One explicit RK8 step of length h from y0 into y1; k (12, 9), yt (9,) scratch.
+    _ball_rhs(y0, w, piece, kind, p, coil_xy, par, k[0])
+    for st in range(1, STAGES):
+        for j in range(STATE_DIM):
+            acc = 0.0
+            for r in range(st):
+                acc += _RK_A[st, r] * k[r, j]
+            yt[j] = y0[j] + h * acc
+        _ball_rhs(yt, w, piece, kind, p, coil_xy, par, k[st])
+    for j in range(STATE_DIM):
+        acc = 0.0
+        for st in range(STAGES):
+            acc += _RK_B[st] * k[st, j]
+        y1[j] = y0[j] + h * acc
+
+
+@nb.njit(cache=True)
+def _side(y: np.ndarray, r_break: float) -> int:
+    return 1 if math.sqrt(y[0] * y[0] + y[1] * y[1]) > r_break else 0
+
+
+@nb.njit(cache=True)
+def _start_piece(y: np.ndarray, r_break: float) -> int:
+    # Side of the breakpoint a ball starts on; right at it (e.g. just after a
+    # located crossing), the side it is moving into.
+    if r_break < 0.0:
+        return 0
+    rho = math.sqrt(y[0] * y[0] + y[1] * y[1])
+    if abs(rho - r_break) <= 1e3 * _CROSS_TOL_M:
+        return 1 if y[0] * y[2] + y[1] * y[3] > 0.0 else 0
+    return 1 if rho > r_break else 0
+
+
+@nb.njit(cache=True)
+def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
+               coil_xy: np.ndarray, par: np.ndarray, k: np.ndarray, yt: np.ndarray,
+               y1: np.ndarray, y2: np.ndarray) -> int:
+    # Advance one ball by h in place, splitting the step where it crosses rho = R;
+    # returns the piece the ball ends on.
+    r_break = par[_P_BRK]
+    remaining = h
+    for _ in range(_MAX_CROSSINGS):
+        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, k, yt, y1)
+        if r_break < 0.0 or _side(y1, r_break) == piece or not math.isfinite(y1[0] + y1[1]):
+            y[:] = y1
+            return piece
+        # The step crosses rho = R: find tau in [0, remaining] with rho(y(tau)) = R by
+        # Newton's method on the step length (d rho/d tau = radial speed), kept in a
+        # bracket and falling back to bisection.
+        g0 = math.sqrt(y[0] * y[0] + y[1] * y[1]) - r_break
+        g1 = math.sqrt(y1[0] * y1[0] + y1[1] * y1[1]) - r_break
+        lo = 0.0
+        hi = remaining
+        tau = remaining * g0 / (g0 - g1) if g0 != g1 else 0.5 * remaining
+        t_done = tau
+        for _it in range(60):
+            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, k, yt, y2)
+            t_done = tau
+            rho = math.sqrt(y2[0] * y2[0] + y2[1] * y2[1])
+            g = rho - r_break
+            if abs(g) <= _CROSS_TOL_M:
+                break
+            if (g > 0.0) == (g0 > 0.0):
+                lo = tau
+            else:
+                hi = tau
+            rdot = (y2[0] * y2[2] + y2[1] * y2[3]) / rho
+            tn = tau - g / rdot if rdot != 0.0 else -1.0
+            if not (lo < tn < hi):
+                tn = 0.5 * (lo + hi)
+            if abs(tn - tau) <= 1e-16 * h:
+                break
+            tau = tn
+        y[:] = y2
+        remaining -= t_done
+        piece = 1 - piece
+        if remaining <= 0.0:
+            return piece
+    # Pathological grazing (more crossings than physically possible in one step):
+    # accept the last trial step.
+    y[:] = y1
+    return _side(y1, r_break)
+
+
+@nb.njit(cache=True)
+def _normalise_quaternion(y: np.ndarray) -> None:
+    s = math.sqrt(y[5] * y[5] + y[6] * y[6] + y[7] * y[7] + y[8] * y[8])
+    if s > 0.0:
+        for j in range(5, 9):
+            y[j] /= s
+
+
+@nb.njit(cache=True)
+def _finite(y: np.ndarray) -> bool:
+    for j in range(STATE_DIM):
+        if not math.isfinite(y[j]):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
+                           kind: int, p: np.ndarray, coil_xy: np.ndarray, par: np.ndarray
+                           ) -> int:
+    """Integrate all balls over ``dt`` [s] in equal steps <= ``max_dt``, in place.
+
+    All balls move in lockstep; if one leaves the surface (rho >= rho_max) or a
+    value turns non-finite, every ball is left at the last step before that and
+    the event code (1 or 2, see :data:`magman.dynamics.base.EVENTS`) is returned.
+    """
+    nb_ = xs.shape[0]
+    n = substeps(dt, max_dt)
+    step = dt / n
+    r_break = par[_P_BRK]
+    rmax2 = par[_P_RMAX] * par[_P_RMAX]
+    pieces = np.empty(nb_, dtype=np.int64)
+    for i in range(nb_):
+        pieces[i] = _start_piece(xs[i], r_break)
+    x0 = xs.copy()
+    k = np.empty((STAGES, STATE_DIM))
+    yt = np.empty(STATE_DIM)
+    y1 = np.empty(STATE_DIM)
+    y2 = np.empty(STATE_DIM)
+    for _ in range(n):
+        for i in range(nb_):
+            pieces[i] = _ball_step(xs[i], step, pieces[i], w, kind, p, coil_xy, par, k, yt,
+                                   y1, y2)
+            _normalise_quaternion(xs[i])
+        for i in range(nb_):
+            if not _finite(xs[i]):
+                xs[:, :] = x0
+                return 2
+        for i in range(nb_):
+            if xs[i, 0] * xs[i, 0] + xs[i, 1] * xs[i, 1] >= rmax2:
+                xs[:, :] = x0
+                return 1
+        x0[:, :] = xs
+    return 0
+
+
+@nb.njit(cache=True, parallel=True)
+def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: float,
+                            sample_every: int, kind: int, p: np.ndarray, coil_xy: np.ndarray,
+                            par: np.ndarray, samples: np.ndarray, codes: np.ndarray,
+                            t_event: np.ndarray, e0: np.ndarray, max_de: np.ndarray) -> None:
+    """Integrate N independent balls for ``n_steps`` steps of ``step`` [s], in parallel.
+
+    Writes the state every ``sample_every`` steps into ``samples`` (S, N, 9),
+    the event code per ball and the time of its last good state (a ball that
+    leaves the surface or turns non-finite stays frozen there), the initial
+    energy and the largest |E(t) - E(0)| over all steps [J].
+    """
+    n = x0.shape[0]
+    r_break = par[_P_BRK]
+    rmax2 = par[_P_RMAX] * par[_P_RMAX]
+    for i in nb.prange(n):
+        y = x0[i].copy()
+        yp = y.copy()
+        k = np.empty((STAGES, STATE_DIM))
+        yt = np.empty(STATE_DIM)
+        y1 = np.empty(STATE_DIM)
+        y2 = np.empty(STATE_DIM)
+        piece = _start_piece(y, r_break)
+        en0 = _ball_energy(y, w, kind, p, coil_xy, par)
+        e0[i] = en0
+        worst = 0.0
+        code = 0
+        samples[0, i, :] = y
+        t_event[i] = math.nan
+        last = 0
+        for s in range(n_steps):
+            yp[:] = y
+            piece = _ball_step(y, step, piece, w, kind, p, coil_xy, par, k, yt, y1, y2)
+            _normalise_quaternion(y)
+            if not _finite(y):
+                code = 2
+            elif y[0] * y[0] + y[1] * y[1] >= rmax2:
+                code = 1
+            if code != 0:
+                y[:] = yp
+                t_event[i] = s * step
+                break
+            de = abs(_ball_energy(y, w, kind, p, coil_xy, par) - en0)
+            if de > worst:
+                worst = de
+            if (s + 1) % sample_every == 0:
+                last = (s + 1) // sample_every
+                samples[last, i, :] = y
+        for j in range(last + 1, samples.shape[0]):
+            samples[j, i, :] = y
+        codes[i] = code
+        max_de[i] = worst
+
+
+# -- Python API ---------------------------------------------------------------------------
+
+def _pack(spec: PlantSpec) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """(kind, profile params, coil positions, packed scalars) for the compiled kernels."""
+    s = spec
+    g = s.gravity
+    brk = breakpoint_radius(s.surface.kind, s.surface.params)
+    par = np.array([s.ball.mass_kg, s.ball.radius_m, s.plant.friction_b,
+                    s.plant.rolling_resistance, g[0], g[1], g[2], s.field.strength,
+                    s.field.depth_m, brk, s.surface.rho_max], dtype=float)
+    assert par.size == _N_PAR
+    return s.surface.kind, s.surface.params, s.field.coil_xy, par
+
+
+def dynamic_time_scale(spec: PlantSpec, w: np.ndarray | None = None) -> float:
+    """Fastest time scale of the ball's motion [s]: min(sqrt(r_min/g), sqrt(d/a_coil)).
+
+    ``r_min`` is the smallest principal radius of curvature of the centre surface
+    (sampled on 256 radii up to rho_max; the cone's apex is excluded by the
+    sampling), ``d`` the coils' depth below the centre and
+    ``a_coil = 5/7 sum_k w_k F_peak / m`` an upper bound of the acceleration the
+    coils can give the rolling ball.  Infinite for a plane without coils.
+    """
+    return min(_surface_time_scale(spec), _coil_time_scale(spec, _weights(spec, w)))
+
+
+def _surface_time_scale(spec: PlantSpec) -> float:
+    g = float(np.linalg.norm(spec.gravity))
+    rmax = min(spec.surface.rho_max, 1.0)
+    rho = np.linspace(rmax / 256.0, rmax, 256)
+    k_mer, k_par = spec.surface.curvatures(rho)
+    kappa = float(np.max(np.abs(np.concatenate([k_mer, k_par]))))
+    return math.sqrt(1.0 / (kappa * g)) if kappa > 0.0 else math.inf
+
+
+def _coil_time_scale(spec: PlantSpec, w: np.ndarray) -> float:
+    a_coil = 5.0 / 7.0 * float(np.sum(np.abs(w))) * spec.field.peak_force_n() \
+        / spec.ball.mass_kg
+    return math.sqrt(spec.field.depth_m / a_coil) if a_coil > 0.0 else math.inf
+
+
+def error_step(spec: PlantSpec, w: np.ndarray | None = None) -> float:
+    """Step [s] whose energy error stays ~1e-12 of the energy over 60 s.
+
+    h = STEP_PER_TIME_SCALE * :func:`dynamic_time_scale`, at most MAX_STEP_S.
+    The factor 0.05 comes from the measured 8th-order error of this integrator
+    on the dish (docs/rolling_model.md, Sec. 9): the worst case measured, four
+    centre coils at w = 0.5 (tau = 40 ms), has a relative energy error of 2e-11
+    over 5 s at h = 0.1 tau; halving h divides it by ~256.  Coils off
+    (tau = 95 ms) the error is < 1e-13 even at 16 ms.
+    """
+    return min(MAX_STEP_S, STEP_PER_TIME_SCALE * dynamic_time_scale(spec, w))
+
+
+def default_step(spec: PlantSpec, w: np.ndarray | None = None) -> float:
+    """Step [s] of :meth:`RollingModel.advance`: min(physics_dt_s, :func:`error_step`)."""
+    return min(spec.physics_dt_s, error_step(spec, w))
+
+
+def _weights(spec: PlantSpec, w: np.ndarray | None) -> np.ndarray:
+    k = spec.field.n_coils
+    if w is None:
+        return np.zeros(k)
+    a = np.ascontiguousarray(w, dtype=float).reshape(-1)
+    if a.size != k:
+        raise ParameterError(f"coil weights must have {k} entries, got shape {np.shape(w)}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"coil weights must be finite, got {a!r}")
+    return a
+
+
+class RollingModel(PlantModel):
+    """Exact rolling without slip; state ``[x, y, vx, vy, omega_n, qw, qx, qy, qz]``.
+
+    ``x, y`` [m], ``vx, vy`` [m/s]: horizontal centre position and velocity on the
+    centre surface; ``omega_n`` [rad/s]: spin about the surface normal;
+    ``q``: unit quaternion (w, x, y, z), body to world, carried for pictures only.
+    Several balls move independently: no ball-ball attraction or contacts here.
+    """
+
+    name = "rolling"
+
+    def __init__(self, spec: PlantSpec) -> None:
+        super().__init__(spec)
+        self._packed = _pack(spec)
+        self._tau_surface = _surface_time_scale(spec)
+
+    @property
+    def state_dim(self) -> int:
+        """Nine columns: x, y [m], vx, vy [m/s], omega_n [rad/s], quaternion (w, x, y, z)."""
+        return STATE_DIM
+
+    def initial_state(self, positions: np.ndarray, velocities: np.ndarray,
+                      spin: np.ndarray | None = None,
+                      orientation: np.ndarray | None = None) -> np.ndarray:
+        """State (B, 9) from horizontal positions (B, 2) [m] and velocities (B, 2) [m/s].
+
+        ``spin`` (B,) is omega_n [rad/s] (default 0); ``orientation`` (B, 4) a
+        quaternion (w, x, y, z), normalised here (default identity).
+        """
+        p = np.atleast_2d(np.asarray(positions, dtype=float))
+        v = np.atleast_2d(np.asarray(velocities, dtype=float))
+        if p.ndim != 2 or v.ndim != 2 or p.shape[1] < 2 or v.shape[1] < 2 \
+                or p.shape[0] != v.shape[0]:
+            raise ParameterError(
+                f"positions and velocities must have shape (B, 2), got {p.shape} and {v.shape}")
+        nb_ = p.shape[0]
+        try:
+            wn = np.zeros(nb_) if spin is None else np.broadcast_to(
+                np.asarray(spin, dtype=float), (nb_,))
+            q = np.tile([1.0, 0.0, 0.0, 0.0], (nb_, 1)) if orientation is None else np.array(
+                np.broadcast_to(np.asarray(orientation, dtype=float), (nb_, 4)))
+        except ValueError:
+            raise ParameterError(
+                f"spin must have shape ({nb_},) and orientation ({nb_}, 4), got "
+                f"{np.shape(spin)} and {np.shape(orientation)}") from None
+        if orientation is not None:
+            norm = np.linalg.norm(q, axis=1)
+            if not np.all(np.isfinite(norm)) or np.any(norm < 1e-12):
+                raise ParameterError(
+                    f"orientation quaternions must be finite and non-zero, got norms {norm}")
+            q = q / norm[:, None]
+        x = np.column_stack([p[:, :2], v[:, :2], wn, q])
+        return self.check_state(x)
+
+    def rhs(self, t: float, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """dx/dt (B, 9) at coil weights ``w`` (K,); time-invariant, pure."""
+        x = np.ascontiguousarray(self.check_state(x))
+        kind, p, cxy, par = self._packed
+        return rolling_rhs_kernel(x, _weights(self.spec, w), kind, p, cxy, par)
+
+    def advance(self, x: np.ndarray, w: np.ndarray, t: float, dt: float
+                ) -> tuple[np.ndarray, str | None]:
+        """RK8 from t to t + dt [s] in equal steps <= :meth:`step`, weights held.
+
+        Returns (state, event) with event None, ``"left_surface"`` or
+        ``"non_finite_state"``; the state is always finite (the last good one).
+        """
+        xs = np.array(self.check_state(x), dtype=float, order="C")
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ParameterError(f"dt must be finite and >= 0, got {dt!r}")
+        if dt == 0.0:
+            return xs, None
+        kind, p, cxy, par = self._packed
+        ww = _weights(self.spec, w)
+        code = rolling_advance_kernel(xs, ww, float(dt), self.step(ww), kind, p, cxy, par)
+        return xs, EVENTS[code]
+
+    def step(self, w: np.ndarray | None = None) -> float:
+        """Largest step [s] :meth:`advance` takes at weights ``w``: min(physics_dt_s,
+        :func:`error_step`)."""
+        tau = min(self._tau_surface, _coil_time_scale(self.spec, _weights(self.spec, w)))
+        return min(self.spec.physics_dt_s, MAX_STEP_S, STEP_PER_TIME_SCALE * tau)
+
+    def positions(self, x: np.ndarray) -> np.ndarray:
+        """Centres (x, y, h) [m], shape (B, 3)."""
+        x = np.atleast_2d(x)
+        h = self.spec.surface.height(x[:, 0], x[:, 1])
+        return np.column_stack([x[:, 0], x[:, 1], h])
+
+    def velocities(self, x: np.ndarray) -> np.ndarray:
+        """Centre velocities (vx, vy, vz) [m/s] with vz = grad h . (vx, vy), shape (B, 3)."""
+        x = np.atleast_2d(x)
+        g = self.spec.surface.gradient(x[:, 0], x[:, 1])
+        vz = g[:, 0] * x[:, 2] + g[:, 1] * x[:, 3]
+        return np.column_stack([x[:, 2], x[:, 3], vz])
+
+    def spin(self, x: np.ndarray) -> np.ndarray:
+        """Spin omega_n about the surface normal [rad/s], shape (B,)."""
+        return np.atleast_2d(x)[:, 4].copy()
+
+    def orientation(self, x: np.ndarray) -> np.ndarray:
+        """Unit quaternions (w, x, y, z), body to world, shape (B, 4)."""
+        return np.atleast_2d(x)[:, 5:9].copy()
+
+    def angular_velocity(self, x: np.ndarray) -> np.ndarray:
+        """World-frame angular velocity omega = omega_n n + (n x v)/r_b [rad/s], shape (B, 3)."""
+        x = np.atleast_2d(x)
+        n = self.spec.surface.normal(x[:, 0], x[:, 1])
+        v = self.velocities(x)
+        return x[:, 4:5] * n + np.cross(n, v) / self.spec.ball.radius_m
+
+    def axial_momentum(self, x: np.ndarray) -> np.ndarray:
+        """L = rho v_phi = x vy - y vx [m^2/s], the z angular momentum per unit mass, (B,)."""
+        x = np.atleast_2d(x)
+        return x[:, 0] * x[:, 3] - x[:, 1] * x[:, 2]
+
+    def energy(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(7/10) m |v|^2 + (1/5) m r_b^2 omega_n^2 - m g.r + U_coils(w) per ball [J], (B,)."""
+        x = np.ascontiguousarray(self.check_state(x))
+        kind, p, cxy, par = self._packed
+        ww = _weights(self.spec, w)
+        return np.array([_ball_energy(x[i], ww, kind, p, cxy, par) for i in range(x.shape[0])])
+
+
+@dataclass(frozen=True, eq=False)
+class EnsembleResult:
+    """Many independent balls integrated at once by :func:`simulate_ensemble`.
+
+    Attributes
+    ----------
+    t : ndarray, shape (S,)
+        Sample times [s].
+    states : ndarray, shape (S, N, 9)
+        Rolling-model states at the sample times; a ball that left the surface
+        stays at its last state on it.
+    events : tuple of (str or None)
+        Per ball: None, ``"left_surface"`` or ``"non_finite_state"``.
+    t_event : ndarray, shape (N,)
+        Time of the last state before the event [s] (NaN if none).
+    energy0 : ndarray, shape (N,)
+        Initial total energy [J].
+    max_energy_error : ndarray, shape (N,)
+        max over all steps of |E(t) - E(0)| [J] (meaningful without friction).
+    step_s : float
+        Integration step [s].
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    events: tuple
+    t_event: np.ndarray
+    energy0: np.ndarray
+    max_energy_error: np.ndarray
+    step_s: float
+
+    @property
+    def rel_energy_drift(self) -> np.ndarray:
+        """max |E(t) - E(0)| / |E(0)| per ball [-] (inf where E(0) = 0)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(self.energy0 != 0.0, self.max_energy_error / np.abs(self.energy0),
+                            np.inf)
+
+    def to_dict(self) -> dict:
+        """Summary in SI units (not the sampled states)."""
+        drift = self.rel_energy_drift
+        return {"n_balls": int(self.states.shape[1]), "t_end_s": float(self.t[-1]),
+                "step_s": self.step_s, "n_samples": int(self.t.size),
+                "n_left_surface": sum(e == "left_surface" for e in self.events),
+                "n_non_finite": sum(e == "non_finite_state" for e in self.events),
+                "max_rel_energy_drift": float(np.max(drift)) if drift.size else 0.0,
+                "max_energy_error_j": float(np.max(self.max_energy_error))
+                if drift.size else 0.0}
+
+    def plot(self, ax=None, max_balls: int = 20):
+        """Top view of the sampled centre paths [mm] of up to ``max_balls`` balls."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(5, 5))
+        for i in range(min(max_balls, self.states.shape[1])):
+            ax.plot(self.states[:, i, 0] * 1e3, self.states[:, i, 1] * 1e3, lw=0.7)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("y [mm]")
+        return ax
+
+
+def simulate_ensemble(spec: PlantSpec, x0: np.ndarray, t_end: float, dt: float | None = None,
+                      w: np.ndarray | None = None, sample_dt: float | None = None
+                      ) -> EnsembleResult:
+    """Integrate N independent balls of the rolling model from ``x0`` (N, 9) to ``t_end`` [s].
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        The plant (the balls do not interact).
+    x0 : ndarray, shape (N, 9)
+        Initial states (see :meth:`RollingModel.initial_state`).
+    t_end : float
+        Duration [s], > 0.
+    dt : float, optional
+        Step [s]; default :func:`error_step` (the ensemble is not a control
+        loop, so ``spec.physics_dt_s`` does not bound it).  ``t_end`` is covered
+        by equal steps no longer than it.
+    w : ndarray, shape (K,), optional
+        Constant coil weights (default all off).
+    sample_dt : float, optional
+        Sampling interval of the returned states [s] (rounded to whole steps);
+        default: only the initial and the final state.
+    """
+    model = RollingModel(spec)
+    x = np.ascontiguousarray(model.check_state(x0))
+    t_end = float(t_end)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ParameterError(f"t_end must be finite and > 0, got {t_end!r}")
+    ww = _weights(spec, w)
+    h = error_step(spec, ww) if dt is None else float(dt)
+    if not (math.isfinite(h) and h > 0):
+        raise ParameterError(f"dt must be finite and > 0, got {dt!r}")
+    n_steps = int(substeps(t_end, h))
+    step = t_end / n_steps
+    if sample_dt is None:
+        every = n_steps
+    else:
+        if not (math.isfinite(sample_dt) and sample_dt > 0):
+            raise ParameterError(f"sample_dt must be finite and > 0, got {sample_dt!r}")
+        every = max(1, int(round(sample_dt / step)))
+    n_samples = n_steps // every + 1
+    n = x.shape[0]
+    samples = np.empty((n_samples, n, STATE_DIM))
+    codes = np.zeros(n, dtype=np.int64)
+    t_event = np.empty(n)
+    e0 = np.empty(n)
+    max_de = np.empty(n)
+    kind, p, cxy, par = model._packed
+    rolling_ensemble_kernel(x, ww, n_steps, step, every, kind, p, cxy, par,
+                            samples, codes, t_event, e0, max_de)
+    return EnsembleResult(t=np.arange(n_samples) * every * step, states=samples,
+                          events=tuple(EVENTS[int(c)] for c in codes), t_event=t_event,
+                          energy0=e0, max_energy_error=max_de, step_s=step)
