@@ -173,3 +173,36 @@ def test_one_transition_over_optimally_activated_row():
     # straight line of the energy estimate: agreement within 1%.
     assert abs(v_sim - v_energy) / v_energy < 0.01, (v_sim, v_energy)
     assert abs(v_sim - 0.75) / 0.75 < 0.20, v_sim
+
+
+SMALL = BallParams.small()
+
+
+def _two_ball_model(plant):
+    return make_model("simplified", PlantSpec(SMALL, plane(), FIELD, plant, 1e-4))
+
+
+def test_head_on_impact_restitution_and_momentum():
+    e = 0.8
+    m = _two_ball_model(PlantParams(friction_b=0.0, attraction_n=0.0, restitution=e))
+    x = m.initial_state([[-0.03, 0.0], [0.03, 0.0]], [[0.2, 0.0], [-0.1, 0.0]])
+    dmin = np.inf
+    for _ in range(540):
+        x, ev = m.advance(x, np.zeros(16), 0.0, 1 / 270)
+        dmin = min(dmin, np.hypot(*(x[1, :2] - x[0, :2])))
+    # Equal inertances: momentum conserved, relative normal speed reversed times e.
+    assert abs((x[0, 2] + x[1, 2]) - 0.1) < 1e-12
+    assert abs((x[1, 2] - x[0, 2]) - e * 0.3) < 1e-12
+    assert dmin >= 2 * SMALL.radius_m - 1e-12  # no interpenetration after any step
+    assert m.impacts[0] == 1
+
+
+def test_mutual_attraction_default_and_power_law():
+    plant = PlantParams(friction_b=0.0)
+    m = _two_ball_model(plant)
+    for d in (0.025, 0.05):
+        x = m.initial_state([[0.0, 0.0], [d, 0.0]], [[0.0, 0.0], [0.0, 0.0]])
+        a = m.rhs(0.0, x, np.zeros(16))[0, 2]  # ball 0 pulled toward +x
+        f = a * SMALL.inertance_kg
+        expected = 0.025 * 0.039 / 0.110 * (0.025 / d) ** 4
+        assert math.isclose(f, expected, rel_tol=1e-12)

@@ -341,9 +341,15 @@ def test_no_singular_orientation_centre_trajectory_is_bitwise_identical():
     x = model.initial_state(np.tile([0.07, 0.02], (b, 1)), np.tile([-0.1, 0.15], (b, 1)),
                             spin=np.full(b, 6.0), orientation=quats)
     w = 0.3 * FOUR_CENTRE
-    for k in range(270 * 3):
-        x, ev = model.advance(x, w, k / 270.0, 1.0 / 270.0)
-        assert ev is None
+    # One ball at a time: several balls in one state interact (attraction, contacts).
+    finals = []
+    for i in range(b):
+        xi = x[i:i + 1]
+        for k in range(270 * 3):
+            xi, ev = model.advance(xi, w, k / 270.0, 1.0 / 270.0)
+            assert ev is None
+        finals.append(xi[0])
+    x = np.array(finals)
     assert all(np.array_equal(x[0, :5], x[i, :5]) for i in range(1, b))
     assert np.allclose(np.linalg.norm(x[:, 5:], axis=1), 1.0, atol=1e-12)
     assert len({tuple(np.round(q, 6)) for q in x[:, 5:]}) == b  # orientations do differ

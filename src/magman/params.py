@@ -277,6 +277,16 @@ class PlantParams:
         (model mismatch) [dimensionless]; 1 means a perfect model.
     gravity_m_s2 : float
         Gravitational acceleration [m/s^2].
+    attraction_n : float
+        Mutual magnetic attraction of two *small* balls (r_b = 10 mm) whose
+        centres are 25 mm apart [N]; 8.9 mN by default, the small ball's F_m
+        (0.025 N x 39/110), as the thesis observed attraction "comparable" to the
+        control force (Sec 5.7).  Induced-dipole model: F = attraction_n
+        (r_b / 10 mm)^6 (25 mm / d)^4 along the line of centres (moments grow
+        with the ball's volume, dipole-dipole force falls as d^-4).  Ball-ball
+        forces act only with several balls.
+    restitution : float
+        Coefficient of restitution of ball-ball impacts (steel on steel) [-].
     """
 
     friction_b: float = 0.1
@@ -285,12 +295,19 @@ class PlantParams:
     tilt_azimuth_deg: float = 0.0
     coil_coefficient_factor: float = 1.0
     gravity_m_s2: float = G_EARTH
+    attraction_n: float = 0.025 * 0.039 / 0.110
+    restitution: float = 0.8
 
     def __post_init__(self) -> None:
         _validate_numbers(self, "plant", positive=("gravity_m_s2",),
                           nonnegative=("friction_b", "rolling_resistance",
-                                       "coil_coefficient_factor"))
+                                       "coil_coefficient_factor", "attraction_n"))
         check_range("plant.tilt_deg", self.tilt_deg, -10.0, 10.0)
+        check_range("plant.restitution", self.restitution, 0.0, 1.0)
+
+    def attraction_coefficient(self, ball_radius_m: float) -> float:
+        """c in F = c / d^4 of the induced-dipole attraction for this ball size [N m^4]."""
+        return self.attraction_n * (ball_radius_m / 0.010) ** 6 * 0.025**4
 
     def gravity_vector(self) -> tuple[float, float, float]:
         """Gravity in the platform frame [m/s^2]: mostly -z, tilted by ``tilt_deg``."""

@@ -79,6 +79,9 @@ class PlantModel(ABC):
 
     def __init__(self, spec: PlantSpec) -> None:
         self.spec = spec
+        # Ball-ball collisions so far (impacts faster than 1 mm/s), for the metrics;
+        # a one-element array so that compiled integrators can increment it.
+        self.impacts = np.zeros(1, dtype=np.int64)
 
     @property
     @abstractmethod

@@ -54,6 +54,7 @@ import numpy as np
 
 from magman.coilfield import force_kernel
 from magman.dynamics.base import EVENTS, PlantModel, PlantSpec, substeps
+from magman.dynamics.simplified import pair_forces_kernel, resolve_contacts_kernel
 from magman.params import ParameterError
 from magman.surface import FLAT_ARC, FLAT_PARABOLA, FLAT_PARABOLA_OFFSET, surface_local
 
@@ -104,8 +105,9 @@ _RK_A[11, :11] = [2.273310147516538, 0.0, 0.0, -10.53449546673725, -2.0008720582
                   12.360567175794303, 0.6433927460157636]
 
 # Indices into the packed parameter vector of the compiled kernels (see _pack).
-_P_M, _P_RB, _P_B, _P_MU, _P_GX, _P_GY, _P_GZ, _P_STR, _P_DEP, _P_BRK, _P_RMAX = range(11)
-_N_PAR = 11
+(_P_M, _P_RB, _P_B, _P_MU, _P_GX, _P_GY, _P_GZ, _P_STR, _P_DEP, _P_BRK, _P_RMAX, _P_ATT,
+ _P_REST) = range(13)
+_N_PAR = 13
 
 # A located crossing of rho = R is accepted when |rho - R| is below this [m]:
 # a few ulps of R ~ 0.05 m, far below any physical length, and reachable by
@@ -183,7 +185,7 @@ def _piece_local(kind: int, p: np.ndarray, x: float, y: float, piece: int, r_bre
 
 @nb.njit(cache=True)
 def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray,
-              coil_xy: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
+              coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, out: np.ndarray) -> None:
     # d/dt of one ball's 9-column state (derivation: docs/rolling_model.md, Sec. 4-5).
     x, y, vx, vy, wn = s[0], s[1], s[2], s[3], s[4]
     m = par[_P_M]
@@ -205,9 +207,10 @@ def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray
     ndz = -nz * gg
     fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, par[_P_STR], par[_P_DEP])
     b = par[_P_B]
-    fx += m * par[_P_GX] - b * vx
-    fy += m * par[_P_GY] - b * vy
-    fz += m * par[_P_GZ] - b * vz
+    # extra: forces from the other balls (attraction), held over the step
+    fx += m * par[_P_GX] - b * vx + extra[0]
+    fy += m * par[_P_GY] - b * vy + extra[1]
+    fz += m * par[_P_GZ] - b * vz + extra[2]
     fn = fx * nx + fy * ny + fz * nz
     ftx = fx - fn * nx
     fty = fy - fn * ny
@@ -269,9 +272,10 @@ def rolling_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
     """Right-hand side for all balls, shape (B, 9), on the true (piecewise) surface."""
     out = np.empty_like(xs)
     brk = par[_P_BRK]
+    extra = pair_forces_kernel(xs, kind, p, par[_P_ATT])
     for i in range(xs.shape[0]):
         piece = 1 if math.sqrt(xs[i, 0] ** 2 + xs[i, 1] ** 2) > brk else 0
-        _ball_rhs(xs[i], w, piece, kind, p, coil_xy, par, out[i])
+        _ball_rhs(xs[i], w, piece, kind, p, coil_xy, par, extra[i], out[i])
     return out
 
 
@@ -279,17 +283,17 @@ def rolling_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
 
 @nb.njit(cache=True)
 def _rk_step(y0: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
-             coil_xy: np.ndarray, par: np.ndarray, k: np.ndarray, yt: np.ndarray,
-             y1: np.ndarray) -> None:
+             coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, k: np.ndarray,
+             yt: np.ndarray, y1: np.ndarray) -> None:
     # One explicit RK8 step of length h from y0 into y1; k (12, 9), yt (9,) scratch.
-    _ball_rhs(y0, w, piece, kind, p, coil_xy, par, k[0])
+    _ball_rhs(y0, w, piece, kind, p, coil_xy, par, extra, k[0])
     for st in range(1, STAGES):
         for j in range(STATE_DIM):
             acc = 0.0
             for r in range(st):
                 acc += _RK_A[st, r] * k[r, j]
             yt[j] = y0[j] + h * acc
-        _ball_rhs(yt, w, piece, kind, p, coil_xy, par, k[st])
+        _ball_rhs(yt, w, piece, kind, p, coil_xy, par, extra, k[st])
     for j in range(STATE_DIM):
         acc = 0.0
         for st in range(STAGES):
@@ -316,14 +320,14 @@ def _start_piece(y: np.ndarray, r_break: float) -> int:
 
 @nb.njit(cache=True)
 def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
-               coil_xy: np.ndarray, par: np.ndarray, k: np.ndarray, yt: np.ndarray,
-               y1: np.ndarray, y2: np.ndarray) -> int:
+               coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, k: np.ndarray,
+               yt: np.ndarray, y1: np.ndarray, y2: np.ndarray) -> int:
     # Advance one ball by h in place, splitting the step where it crosses rho = R;
     # returns the piece the ball ends on.
     r_break = par[_P_BRK]
     remaining = h
     for _ in range(_MAX_CROSSINGS):
-        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, k, yt, y1)
+        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, extra, k, yt, y1)
         if r_break < 0.0 or _side(y1, r_break) == piece or not math.isfinite(y1[0] + y1[1]):
             y[:] = y1
             return piece
@@ -337,7 +341,7 @@ def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p:
         tau = remaining * g0 / (g0 - g1) if g0 != g1 else 0.5 * remaining
         t_done = tau
         for _it in range(60):
-            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, k, yt, y2)
+            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, extra, k, yt, y2)
             t_done = tau
             rho = math.sqrt(y2[0] * y2[0] + y2[1] * y2[1])
             g = rho - r_break
@@ -383,13 +387,20 @@ def _finite(y: np.ndarray) -> bool:
 
 @nb.njit(cache=True)
 def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
-                           kind: int, p: np.ndarray, coil_xy: np.ndarray, par: np.ndarray
-                           ) -> int:
+                           kind: int, p: np.ndarray, coil_xy: np.ndarray, par: np.ndarray,
+                           impacts: np.ndarray) -> int:
     """Integrate all balls over ``dt`` [s] in equal steps <= ``max_dt``, in place.
 
     All balls move in lockstep; if one leaves the surface (rho >= rho_max) or a
     value turns non-finite, every ball is left at the last step before that and
     the event code (1 or 2, see :data:`magman.dynamics.base.EVENTS`) is returned.
+    With several balls, their mutual attraction is evaluated at the start of
+    each step and held over it (first-order splitting of a weak, slowly varying
+    coupling), and contacts are resolved after each step with the simplified
+    model's impulse rule (:func:`magman.dynamics.simplified.resolve_contacts_kernel`:
+    it changes the centre velocity; the rolling constraint then fixes the
+    rolling part of omega, and the spin omega_n is unchanged); ``impacts[0]``
+    counts the collisions.
     """
     nb_ = xs.shape[0]
     n = substeps(dt, max_dt)
@@ -404,11 +415,18 @@ def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: flo
     yt = np.empty(STATE_DIM)
     y1 = np.empty(STATE_DIM)
     y2 = np.empty(STATE_DIM)
+    extra = np.zeros((nb_, 3))
     for _ in range(n):
+        if nb_ > 1:
+            extra = pair_forces_kernel(xs, kind, p, par[_P_ATT])
         for i in range(nb_):
-            pieces[i] = _ball_step(xs[i], step, pieces[i], w, kind, p, coil_xy, par, k, yt,
-                                   y1, y2)
+            pieces[i] = _ball_step(xs[i], step, pieces[i], w, kind, p, coil_xy, par, extra[i],
+                                   k, yt, y1, y2)
             _normalise_quaternion(xs[i])
+        if nb_ > 1:
+            impacts[0] += resolve_contacts_kernel(xs, kind, p, par[_P_RB], par[_P_REST])
+            for i in range(nb_):
+                pieces[i] = _start_piece(xs[i], r_break)
         for i in range(nb_):
             if not _finite(xs[i]):
                 xs[:, :] = x0
@@ -444,6 +462,7 @@ def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: f
         y1 = np.empty(STATE_DIM)
         y2 = np.empty(STATE_DIM)
         piece = _start_piece(y, r_break)
+        no_extra = np.zeros(3)  # ensemble members are independent balls
         en0 = _ball_energy(y, w, kind, p, coil_xy, par)
         e0[i] = en0
         worst = 0.0
@@ -453,7 +472,8 @@ def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: f
         last = 0
         for s in range(n_steps):
             yp[:] = y
-            piece = _ball_step(y, step, piece, w, kind, p, coil_xy, par, k, yt, y1, y2)
+            piece = _ball_step(y, step, piece, w, kind, p, coil_xy, par, no_extra, k, yt, y1,
+                               y2)
             _normalise_quaternion(y)
             if not _finite(y):
                 code = 2
@@ -484,7 +504,9 @@ def _pack(spec: PlantSpec) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     brk = breakpoint_radius(s.surface.kind, s.surface.params)
     par = np.array([s.ball.mass_kg, s.ball.radius_m, s.plant.friction_b,
                     s.plant.rolling_resistance, g[0], g[1], g[2], s.field.strength,
-                    s.field.depth_m, brk, s.surface.rho_max], dtype=float)
+                    s.field.depth_m, brk, s.surface.rho_max,
+                    s.plant.attraction_coefficient(s.ball.radius_m), s.plant.restitution],
+                   dtype=float)
     assert par.size == _N_PAR
     return s.surface.kind, s.surface.params, s.field.coil_xy, par
 
@@ -620,7 +642,8 @@ class RollingModel(PlantModel):
             return xs, None
         kind, p, cxy, par = self._packed
         ww = _weights(self.spec, w)
-        code = rolling_advance_kernel(xs, ww, float(dt), self.step(ww), kind, p, cxy, par)
+        code = rolling_advance_kernel(xs, ww, float(dt), self.step(ww), kind, p, cxy, par,
+                                      self.impacts)
         return xs, EVENTS[code]
 
     def step(self, w: np.ndarray | None = None) -> float:

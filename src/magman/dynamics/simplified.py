@@ -35,14 +35,14 @@ from magman.surface import surface_local
 @nb.njit(cache=True)
 def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: np.ndarray,
               strength: float, depth: float, m: float, inertance: float, gvec: np.ndarray,
-              b: float, mu_r: float, out: np.ndarray) -> None:
+              b: float, mu_r: float, extra: np.ndarray, out: np.ndarray) -> None:
     x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
     h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
     vz = hx * vx + hy * vy
     fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, strength, depth)
-    fx += m * gvec[0] - b * vx
-    fy += m * gvec[1] - b * vy
-    fz += m * gvec[2] - b * vz
+    fx += m * gvec[0] - b * vx + extra[0]
+    fy += m * gvec[1] - b * vy + extra[1]
+    fz += m * gvec[2] - b * vz + extra[2]
     c = vx * vx * hxx + 2.0 * vx * vy * hxy + vy * vy * hyy
     if mu_r > 0.0:
         q = math.sqrt(1.0 + hx * hx + hy * hy)
@@ -64,51 +64,6 @@ def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: 
 
 
 @nb.njit(cache=True)
-def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
-                          coil_xy: np.ndarray, strength: float, depth: float, m: float,
-                          inertance: float, gvec: np.ndarray, b: float, mu_r: float
-                          ) -> np.ndarray:
-    """Right-hand side for all balls, shape (B, 4)."""
-    out = np.empty_like(xs)
-    for i in range(xs.shape[0]):
-        _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
-                  out[i])
-    return out
-
-
-@nb.njit(cache=True)
-def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
-                              kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
-                              strength: float, depth: float, m: float, inertance: float,
-                              gvec: np.ndarray, b: float, mu_r: float) -> int:
-    """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code."""
-    n = substeps(dt, max_dt)
-    step = dt / n
-    x0 = xs.copy()
-    for _ in range(n):
-        k1 = simplified_rhs_kernel(xs, w, kind, p, coil_xy, strength, depth, m, inertance,
-                                   gvec, b, mu_r)
-        k2 = simplified_rhs_kernel(xs + 0.5 * step * k1, w, kind, p, coil_xy, strength, depth,
-                                   m, inertance, gvec, b, mu_r)
-        k3 = simplified_rhs_kernel(xs + 0.5 * step * k2, w, kind, p, coil_xy, strength, depth,
-                                   m, inertance, gvec, b, mu_r)
-        k4 = simplified_rhs_kernel(xs + step * k3, w, kind, p, coil_xy, strength, depth, m,
-                                   inertance, gvec, b, mu_r)
-        xn = xs + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        for i in range(xs.shape[0]):
-            for j in range(4):
-                if not math.isfinite(xn[i, j]):
-                    xs[:, :] = x0
-                    return 2
-        for i in range(xs.shape[0]):
-            if xn[i, 0] * xn[i, 0] + xn[i, 1] * xn[i, 1] >= rho_max * rho_max:
-                return 1
-        xs[:, :] = xn
-        x0[:, :] = xn
-    return 0
-
-
-@nb.njit(cache=True)
 def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     pos = np.empty((xs.shape[0], 3))
     vel = np.empty((xs.shape[0], 3))
@@ -117,6 +72,141 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
         pos[i, 0], pos[i, 1], pos[i, 2] = xs[i, 0], xs[i, 1], h
         vel[i, 0], vel[i, 1], vel[i, 2] = xs[i, 2], xs[i, 3], hx * xs[i, 2] + hy * xs[i, 3]
     return pos, vel
+
+
+@nb.njit(cache=True)
+def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
+    """Induced-dipole attraction c / d^4 between every pair of balls, (B, 3) [N].
+
+    Centres are (x, y, h(x, y)); the force acts along the 3D line of centres.
+    The distance is floored at 1 mm so that no input produces an infinite force.
+    """
+    n = xs.shape[0]
+    out = np.zeros((n, 3))
+    if c_att == 0.0 or n < 2:
+        return out
+    hs = np.empty(n)
+    for i in range(n):
+        hs[i] = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = xs[j, 0] - xs[i, 0]
+            dy = xs[j, 1] - xs[i, 1]
+            dz = hs[j] - hs[i]
+            d = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-3)
+            f = c_att / (d * d * d * d * d)  # |F| / d, to scale the unit vector
+            out[i, 0] += f * dx
+            out[i, 1] += f * dy
+            out[i, 2] += f * dz
+            out[j, 0] -= f * dx
+            out[j, 1] -= f * dy
+            out[j, 2] -= f * dz
+    return out
+
+
+@nb.njit(cache=True)
+def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
+                          coil_xy: np.ndarray, strength: float, depth: float, m: float,
+                          inertance: float, gvec: np.ndarray, b: float, mu_r: float,
+                          c_att: float) -> np.ndarray:
+    """Right-hand side for all balls, shape (B, 4)."""
+    out = np.empty_like(xs)
+    extra = pair_forces_kernel(xs, kind, p, c_att)
+    for i in range(xs.shape[0]):
+        _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
+                  extra[i], out[i])
+    return out
+
+
+@nb.njit(cache=True)
+def resolve_contacts_kernel(xs: np.ndarray, kind: int, p: np.ndarray, rb: float,
+                            restitution: float) -> int:
+    """Separate overlapping balls and apply the impact impulse, in place; returns impacts.
+
+    Contact model: two equal balls touch when their centres are 2 r_b apart.  An
+    overlap left by a time step is removed by moving both centres apart along
+    the horizontal line of centres (no interpenetration survives a step); if
+    they approach, the normal relative velocity is reversed and scaled by the
+    restitution e, momentum conserved: dv_i = -(1 + e)/2 (v_rel . n) n.  Each
+    ball keeps rolling (the impulse acts on the inertance 7/5 m of both balls
+    alike, so the equal-mass formula holds), and the ball-ball friction is
+    neglected.
+    """
+    n = xs.shape[0]
+    impacts = 0
+    dmin = 2.0 * rb
+    for i in range(n):
+        for j in range(i + 1, n):
+            hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
+            hj = surface_local(kind, p, xs[j, 0], xs[j, 1])[0]
+            dx = xs[j, 0] - xs[i, 0]
+            dy = xs[j, 1] - xs[i, 1]
+            dz = hj - hi
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if d >= dmin:
+                continue
+            dh = math.sqrt(dx * dx + dy * dy)
+            if dh < 1e-12:
+                nx, ny = 1.0, 0.0
+            else:
+                nx, ny = dx / dh, dy / dh
+            # horizontal separation that restores a 3D distance of 2 r_b
+            need = math.sqrt(max(dmin * dmin - dz * dz, 0.0))
+            push = 0.5 * (need - dh) + 1e-12
+            xs[i, 0] -= push * nx
+            xs[i, 1] -= push * ny
+            xs[j, 0] += push * nx
+            xs[j, 1] += push * ny
+            vn = (xs[j, 2] - xs[i, 2]) * nx + (xs[j, 3] - xs[i, 3]) * ny
+            if vn < 0.0:
+                k = 0.5 * (1.0 + restitution) * vn
+                xs[i, 2] += k * nx
+                xs[i, 3] += k * ny
+                xs[j, 2] -= k * nx
+                xs[j, 3] -= k * ny
+                # A collision is an impact faster than 1 mm/s; slower ones are the
+                # jitter of balls resting against each other (held by attraction).
+                if vn < -1e-3:
+                    impacts += 1
+    return impacts
+
+
+@nb.njit(cache=True)
+def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
+                              kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
+                              strength: float, depth: float, m: float, inertance: float,
+                              gvec: np.ndarray, b: float, mu_r: float, c_att: float,
+                              rb: float, restitution: float, impacts: np.ndarray) -> int:
+    """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code.
+
+    Ball-ball contacts are resolved after every step; ``impacts[0]`` counts them.
+    """
+    n = substeps(dt, max_dt)
+    step = dt / n
+    x0 = xs.copy()
+    for _ in range(n):
+        k1 = simplified_rhs_kernel(xs, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
+        k2 = simplified_rhs_kernel(xs + 0.5 * step * k1, w, kind, p, coil_xy, strength, depth,
+                                   m, inertance, gvec, b, mu_r, c_att)
+        k3 = simplified_rhs_kernel(xs + 0.5 * step * k2, w, kind, p, coil_xy, strength, depth,
+                                   m, inertance, gvec, b, mu_r, c_att)
+        k4 = simplified_rhs_kernel(xs + step * k3, w, kind, p, coil_xy, strength, depth, m,
+                                   inertance, gvec, b, mu_r, c_att)
+        xn = xs + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        for i in range(xs.shape[0]):
+            for j in range(4):
+                if not math.isfinite(xn[i, j]):
+                    xs[:, :] = x0
+                    return 2
+        if xs.shape[0] > 1:
+            impacts[0] += resolve_contacts_kernel(xn, kind, p, rb, restitution)
+        for i in range(xs.shape[0]):
+            if xn[i, 0] * xn[i, 0] + xn[i, 1] * xn[i, 1] >= rho_max * rho_max:
+                return 1
+        xs[:, :] = xn
+        x0[:, :] = xn
+    return 0
 
 
 class SimplifiedModel(PlantModel):
@@ -133,7 +223,8 @@ class SimplifiedModel(PlantModel):
         s = self.spec
         return (s.surface.kind, s.surface.params, s.field.coil_xy, s.field.strength,
                 s.field.depth_m, s.ball.mass_kg, s.ball.inertance_kg, s.gravity,
-                s.plant.friction_b, s.plant.rolling_resistance)
+                s.plant.friction_b, s.plant.rolling_resistance,
+                s.plant.attraction_coefficient(s.ball.radius_m))
 
     def initial_state(self, positions: np.ndarray, velocities: np.ndarray,
                       spin: np.ndarray | None = None,
@@ -146,19 +237,23 @@ class SimplifiedModel(PlantModel):
     def rhs(self, t: float, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """dx/dt (B, 4) at coil weights ``w`` (K,); time-invariant."""
         x = self.check_state(x)
-        kind, p, cxy, st, d, m, inert, g, b, mu = self._args()
+        kind, p, cxy, st, d, m, inert, g, b, mu, ca = self._args()
         return simplified_rhs_kernel(x, np.ascontiguousarray(w, dtype=float), kind, p, cxy, st,
-                                     d, m, inert, g, b, mu)
+                                     d, m, inert, g, b, mu, ca)
 
     def advance(self, x: np.ndarray, w: np.ndarray, t: float, dt: float
                 ) -> tuple[np.ndarray, str | None]:
-        """RK4 from t to t + dt in steps <= physics_dt_s with weights held."""
+        """RK4 from t to t + dt in steps <= physics_dt_s with weights held.
+
+        Ball-ball impacts during the interval are added to ``self.impacts[0]``.
+        """
         xs = np.array(x, dtype=float, order="C")
-        kind, p, cxy, st, d, m, inert, g, b, mu = self._args()
+        kind, p, cxy, st, d, m, inert, g, b, mu, ca = self._args()
         code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float), dt,
                                          self.spec.physics_dt_s, kind, p,
                                          self.spec.surface.rho_max, cxy, st, d, m, inert, g, b,
-                                         mu)
+                                         mu, ca, self.spec.ball.radius_m,
+                                         self.spec.plant.restitution, self.impacts)
         return xs, EVENTS[code]
 
     def positions(self, x: np.ndarray) -> np.ndarray:
