@@ -11,7 +11,9 @@ so that the same gains give the same accelerations.
 
 One base class (:class:`Controller`), one class per strategy, each with a
 frozen ``Config`` dataclass that the scenario files fill; :data:`CONTROLLERS`
-maps the scenario's ``kind`` to the class.
+maps the scenario's ``kind`` to the class (:mod:`magman.tasks` holds the
+controllers of the tasks beyond one oscillating ball; :mod:`magman.scenario`
+knows both).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.integrate
 
+from magman.coilfield import FieldModel
 from magman.params import BallParams, ParameterError, PIDGains, check_positive
 from magman.surface import SurfaceOfRevolution
 
@@ -107,6 +110,12 @@ class ControlContext:
         Number of balls.
     gravity_m_s2 : float
         g [m/s^2].
+    field : FieldModel or None
+        The coil model the controller side believes in (for planning).
+    friction_b : float
+        Viscous friction the controller assumes [kg/s].
+    exclusion_radius_m : float
+        The allocation's exclusion radius [m] (for planning).
     """
 
     dt: float
@@ -116,6 +125,9 @@ class ControlContext:
     flat_radius_m: float
     n_balls: int = 1
     gravity_m_s2: float = 9.81
+    field: FieldModel | None = None
+    friction_b: float = 0.1
+    exclusion_radius_m: float = 0.0125
 
     @property
     def mass_scale(self) -> float:
@@ -143,6 +155,10 @@ class Controller(ABC):
     @abstractmethod
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """Desired forces (B, 2) [N] at time t [s] from the estimate (B, 4)."""
+
+    def reference_positions(self, t: float) -> np.ndarray | None:
+        """The positions (B, 2) [m] the controller wants at time t, if it has a reference."""
+        return None
 
 
 def _axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -394,4 +410,5 @@ class PositionHold(Controller):
 
 CONTROLLERS: dict[str, type[Controller]] = {
     c.name: c for c in (NaturalOscillation, ReferenceTracking, PositionHold)}
+"""The thesis's controllers by scenario ``kind``; :mod:`magman.tasks` adds the others."""
 """Controller classes by scenario ``kind``."""

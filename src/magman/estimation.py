@@ -298,20 +298,26 @@ class DelayCompensatingPredictor(Estimator):
         Camera noise per axis [m] (R of the filter); floored at 0.05 mm.
     force_std_n : float
         Standard deviation of the unmodelled force per control tick [N] (Q):
-        model mismatch of the coils, the tilt, linearisation errors.
+        the tilt, friction and linearisation errors.
+    force_rel_std : float
+        Relative standard deviation of the coil force model [-] (the coil
+        coefficient is uncertain by some 10-20 %): the process noise of a tick
+        grows with the force applied in it, so that the filter trusts the
+        measurements more while the coils push hard.
     """
 
     name = "predictor"
 
     def __init__(self, model: EstimatorModel, measurement_std_m: float = 3e-4,
-                 force_std_n: float = 0.02) -> None:
+                 force_std_n: float = 0.02, force_rel_std: float = 0.2) -> None:
         super().__init__(model)
         self.r = max(check_positive("measurement_std_m", measurement_std_m, True), 5e-5) ** 2
-        s_a = check_positive("force_std_n", force_std_n) / model.inertance_kg
+        self.force_var = check_positive("force_std_n", force_std_n) ** 2
+        self.rel_var = check_positive("force_rel_std", force_rel_std, True) ** 2
         dt = model.dt
-        # White acceleration noise of variance s_a^2 held over each control tick.
-        g = np.array([0.5 * dt * dt, dt])
-        self.q_tick = s_a * s_a * np.outer(g, g)
+        # White acceleration noise held over each control tick: Q = g g^T s_a^2.
+        g = np.array([0.5 * dt * dt, dt]) / model.inertance_kg
+        self.q_unit = np.outer(g, g)
         self.phi_tick = np.array([[1.0, dt], [0.0, 1.0]])
 
     def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
@@ -349,8 +355,11 @@ class DelayCompensatingPredictor(Estimator):
             self.z_tick = c
         else:
             self.z_pos, self.z_vel = self._propagate(self.z_pos, self.z_vel, self.z_tick, c)
-            for _ in range(c - self.z_tick):
-                self.p = self.phi_tick @ self.p @ self.phi_tick.T + self.q_tick
+            zero = np.zeros(1)
+            for k in range(self.z_tick, c):
+                f2 = float(np.max(np.sum(self.forces.get(k, zero) ** 2, axis=-1)))
+                q = self.q_unit * (self.force_var + self.rel_var * f2)
+                self.p = self.phi_tick @ self.p @ self.phi_tick.T + q
             self.z_tick = c
             k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
             innov = y - self.z_pos

@@ -89,6 +89,7 @@ class Metrics:
         """A human-readable table."""
         d = self.to_dict()
         d.pop("balls")
+        d = {k: v for k, v in d.items() if not isinstance(v, list)}
         rows = []
         for k, v in d.items():
             if isinstance(v, float):
@@ -153,6 +154,107 @@ def oscillation_metrics(t: np.ndarray, along: np.ndarray, across: np.ndarray,
     return t_steady, v_mean, period, y_rms, int(tc.size)
 
 
+PHASE_TOLERANCE = 0.05
+"""Largest phase error of a synchronised oscillation, in periods."""
+
+
+def sync_metrics(result: Any) -> dict[str, Any]:
+    """Phase of two balls oscillating on their axes a quarter period apart.
+
+    At every centre crossing of ball 2, its delay after ball 1's latest
+    crossing should be a quarter of ball 1's current period (measured over its
+    last two half periods, which a tilted bowl makes unequal); the phase error
+    is the difference, in fractions of that period.  The balls are
+    *in sync* from the first crossing after which every phase error is below
+    5 % and both stay within 5 mm of their axes; ``time_to_sync_s`` is that time
+    and ``phase_error_frac`` the largest error from then on.
+    """
+    t = result.t
+    angles = _axes(result)
+    tc, ax = [], []
+    for b in range(2):
+        e = np.array([math.cos(angles[b]), math.sin(angles[b])])
+        along = result.positions[:, b, :2] @ e
+        across = result.positions[:, b, :2] @ np.array([-e[1], e[0]])
+        speed = np.linalg.norm(result.velocities[:, b, :], axis=1)
+        tc.append(crossings(t, along, speed)[0])
+        ax.append(across)
+    t1, t2 = tc
+    errs, times = [], []
+    for c in t2:
+        prev = t1[t1 < c]
+        if prev.size < 3:
+            continue
+        period = prev[-1] - prev[-3]  # a whole period: robust to unequal half periods
+        err = ((c - prev[-1]) - 0.25 * period) / period
+        errs.append((err + 0.25) % 0.5 - 0.25)  # crossings come every half period
+        times.append(c)
+    errs_a, times_a = np.abs(np.array(errs)), np.array(times)
+    out: dict[str, Any] = {"time_to_sync_s": None, "phase_error_frac": None,
+                           "sync_crossings": int(times_a.size)}
+    if times_a.size < 3:
+        return out
+    off_axis = np.maximum(np.abs(ax[0]), np.abs(ax[1])) >= Y_BAND_M
+    t_off = t[np.nonzero(off_axis)[0][-1]] if np.any(off_axis) else -np.inf
+    bad = np.nonzero((errs_a >= PHASE_TOLERANCE) | (times_a <= t_off))[0]
+    first = bad[-1] + 1 if bad.size else 0
+    if first >= times_a.size - 1:
+        out["phase_error_frac"] = float(errs_a[-3:].max())
+        return out
+    out["time_to_sync_s"] = float(times_a[first])
+    out["phase_error_frac"] = float(errs_a[first:].max())
+    out["sync_held_s"] = float(t[-1] - times_a[first])
+    return out
+
+
+def tracking_metrics(result: Any, settle_s: float = 1.0) -> dict[str, Any]:
+    """RMS distance from the reference on the flat region, ``settle_s`` after it starts moving."""
+    ref = result.reference
+    moving = np.any(np.linalg.norm(np.diff(ref, axis=0), axis=2) > 0, axis=1)
+    if not np.any(moving):
+        return {"tracking_rms_m": None}
+    t0 = result.t[np.argmax(moving)] + settle_s
+    flat = np.linalg.norm(result.positions[:, :, :2], axis=2) < \
+        result.scenario.platform.surface.flat_radius_m
+    sel = (result.t >= t0)[:, None] & flat
+    err = np.linalg.norm(result.positions[:, :, :2] - ref, axis=2)[sel]
+    return {"tracking_rms_m": float(np.sqrt(np.mean(err**2))) if err.size else None,
+            "tracking_max_m": float(err.max()) if err.size else None}
+
+
+def height_metrics(result: Any) -> dict[str, Any]:
+    """Peak height of each excursion in the launch direction against the requested heights."""
+    cfg = result.scenario.controller
+    a = math.radians(cfg.direction_deg)
+    e = np.array([math.cos(a), math.sin(a)])
+    pos = result.positions[:, 0]
+    R = result.scenario.platform.surface.flat_radius_m
+    out_dir = (np.linalg.norm(pos[:, :2], axis=1) > R) & (pos[:, :2] @ e > 0)
+    edges = np.diff(out_dir.astype(int))
+    starts = list(np.nonzero(edges == 1)[0] + 1)
+    ends = list(np.nonzero(edges == -1)[0] + 1)
+    if out_dir[-1]:
+        ends.append(out_dir.size)
+    peaks = [float(pos[s:e_, 2].max()) for s, e_ in zip(starts, ends, strict=False)]
+    req = list(cfg.heights_m)
+    errs = [p - h for p, h in zip(peaks, req, strict=False)]
+    return {"heights_requested_m": req, "heights_reached_m": peaks[:len(req)],
+            "height_error_m": float(max(np.abs(errs))) if len(errs) == len(req) else None}
+
+
+def task_metrics(result: Any) -> dict[str, Any]:
+    """The figures of the scenario's task (collisions, phase, tracking, height)."""
+    out: dict[str, Any] = {"collisions": int(getattr(result, "collisions", 0))}
+    kind = result.scenario.controller_kind
+    if kind == "sync_oscillation":
+        out.update(sync_metrics(result))
+    if result.reference is not None:
+        out.update(tracking_metrics(result))
+    if kind == "exit_velocity":
+        out.update(height_metrics(result))
+    return out
+
+
 def _axes(result: Any) -> np.ndarray:
     cfg = result.scenario.controller
     n = result.positions.shape[1]
@@ -182,6 +284,7 @@ def compute_metrics(result: Any) -> Metrics:
         return fn(values) if values else None
 
     u = result.activations
+    res = result.allocation_residual
     return Metrics(
         time_to_steady_s=worst([b.time_to_steady_s for b in balls]),
         flat_speed_m_s=worst([b.flat_speed_m_s for b in balls], min),
@@ -192,6 +295,5 @@ def compute_metrics(result: Any) -> Metrics:
         min_activation=float(u.min()) if u.size else 0.0,
         left_surface=result.event == "left_surface",
         estimate_rms_m=max(b.estimate_rms_m for b in balls),
-        max_allocation_residual_n=float(result.allocation_residual.max())
-        if result.allocation_residual.size else 0.0,
-        balls=balls)
+        max_allocation_residual_n=float(np.max(res[np.isfinite(res)], initial=0.0)),
+        balls=balls, extra=task_metrics(result))

@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from magman.allocation import AllocationParams
-from magman.control import CONTROLLERS, Controller
+from magman.control import CONTROLLERS as _SINGLE
+from magman.control import Controller
 from magman.params import (
     BallParams,
     CameraParams,
@@ -37,6 +38,16 @@ from magman.params import (
     RateParams,
     SurfaceParams,
 )
+
+
+def _all_controllers() -> dict[str, type[Controller]]:
+    from magman.tasks import TASK_CONTROLLERS
+
+    return {**_SINGLE, **TASK_CONTROLLERS}
+
+
+CONTROLLERS = _all_controllers()
+"""Every controller class by scenario ``kind``."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,8 @@ class EstimatorConfig:
         the slopes' gravity.
     force_std_n : float
         Predictor: unmodelled force per control tick [N].
+    force_rel_std : float
+        Predictor: relative uncertainty of the coil force model [-].
     measurement_std_m : float
         Predictor: assumed camera noise [m]; 0 uses the camera's noise_std_m.
     """
@@ -68,6 +81,7 @@ class EstimatorConfig:
     model_friction: str = "auto"
     model_slopes: str = "auto"
     force_std_n: float = 0.02
+    force_rel_std: float = 0.2
     measurement_std_m: float = 0.0
 
     def __post_init__(self) -> None:

@@ -67,6 +67,10 @@ class SimulationResult:
         |F_desired - F_model| [N].
     spin : ndarray (N, B) or None
         Spin about the normal [rad/s] (rolling model).
+    reference : ndarray (N, B, 2) or None
+        The controller's reference positions [m], if it has one.
+    collisions : int
+        Ball-ball impacts in the plant.
     event : str or None
         ``"left_surface"`` etc. when the run ended early.
     event_time_s : float or None
@@ -87,6 +91,8 @@ class SimulationResult:
     activations: np.ndarray
     allocation_residual: np.ndarray
     spin: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    collisions: int = 0
     event: str | None = None
     event_time_s: float | None = None
     wall_time_s: float = 0.0
@@ -150,7 +156,8 @@ def build_estimator(scenario: Scenario, surface_centre):
     cls = ESTIMATORS[cfg.kind]
     if cfg.kind == "predictor":
         std = cfg.measurement_std_m or p.camera.noise_std_m
-        est = cls(model, measurement_std_m=std, force_std_n=cfg.force_std_n)
+        est = cls(model, measurement_std_m=std, force_std_n=cfg.force_std_n,
+                  force_rel_std=cfg.force_rel_std)
     elif cfg.kind in ("observer", "reset"):
         gain = np.asarray(cfg.gain) if cfg.gain else observer_gain(
             (complex(cfg.poles[0], cfg.poles[1]), complex(cfg.poles[0], -cfg.poles[1])), dt,
@@ -204,7 +211,9 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     surface_c = Bowl(p.surface).centre(p.ball.radius_m)
     ctx = ControlContext(dt=dt, pitch_m=p.coils.pitch_m, ball=p.ball, surface=surface_c,
                          flat_radius_m=p.surface.flat_radius_m, n_balls=n_balls,
-                         gravity_m_s2=p.plant.gravity_m_s2)
+                         gravity_m_s2=p.plant.gravity_m_s2, field=controller_field(scenario),
+                         friction_b=p.plant.friction_b,
+                         exclusion_radius_m=scenario.allocation.exclusion_radius_m)
     controller: Controller = scenario.controller_class(scenario.controller, ctx)
     estimator = build_estimator(scenario, surface_c)
     allocator = Allocator(controller_field(scenario), p.coils, scenario.allocation)
@@ -222,6 +231,8 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     hist_res = np.zeros((n_ticks, n_balls))
     has_spin = hasattr(plant, "spin")
     hist_spin = np.zeros((n_ticks, n_balls)) if has_spin else None
+    has_ref = controller.reference_positions(0.0) is not None
+    hist_ref = np.full((n_ticks, n_balls, 2), np.nan) if has_ref else None
 
     from magman.coilfield import force as coil_force
 
@@ -255,6 +266,8 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         hist_fpl[k] = coil_force(spec.field, centres, w)
         if hist_spin is not None:
             hist_spin[k] = plant.spin(x)
+        if hist_ref is not None:
+            hist_ref[k] = controller.reference_positions(t)
         n_done = k + 1
 
         x, ev = plant.advance(x, w, t, dt)
@@ -272,5 +285,7 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         velocities=hist_vel[sl], estimates=hist_est[sl], measured=hist_meas[sl],
         force_desired=hist_fdes[sl], force_model=hist_fmod[sl], force_plant=hist_fpl[sl],
         activations=hist_u[sl], allocation_residual=hist_res[sl],
-        spin=None if hist_spin is None else hist_spin[sl], event=event,
+        spin=None if hist_spin is None else hist_spin[sl],
+        reference=None if hist_ref is None else hist_ref[sl],
+        collisions=int(plant.impacts[0]), event=event,
         event_time_s=event_time, wall_time_s=wall)

@@ -1,0 +1,127 @@
+"""Synchronised two-ball oscillations over many seeds, against the thesis's approach.
+
+Each seed draws arbitrary rest positions of two small balls in the flat region,
+a tilt azimuth, and a +-20 % error of the controller's coil model against the
+plant's (alternating 0.8 and 1.2); camera noise 0.3 mm, the one-frame delay and
+friction are on.  A seed succeeds when the balls are in sync (phase error below
+5 % of the period, both within 5 mm of their axes) within 10 s and stay so for
+60 s with zero collisions.
+
+The peer, run on the same seeds: the thesis's last attempt (Sec 5.7) -- two
+independent natural-oscillation controllers, ball 1 along x and ball 2 along y,
+no phase coupling (the thesis released ball 2 by hand; here both start from
+the same rest positions).
+
+    python benchmarks/two_balls.py [--seeds N] [--json] [--duration S] [--jobs J]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from multiprocessing import Pool
+
+import numpy as np
+
+from magman.control import NaturalOscillation
+from magman.scenario import InitialState, builtin_scenario
+from magman.simulation import simulate
+
+SYNC_WITHIN_S = 10.0
+HOLD_S = 60.0
+
+
+def seed_scenario(seed: int, duration: float, peer: bool = False):
+    """The benchmark's scenario for one seed."""
+    rng = np.random.default_rng(1000 + seed)
+    base = builtin_scenario("two_ball_sync")
+    r_max = base.platform.surface.flat_radius_m - 0.008
+    while True:
+        rho = r_max * np.sqrt(rng.uniform(0, 1, 2))
+        phi = rng.uniform(0, 2 * np.pi, 2)
+        p = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
+        if np.hypot(*(p[0] - p[1])) > 2 * base.platform.ball.radius_m + 0.005:
+            break
+    factor = 0.8 if seed % 2 == 0 else 1.2
+    plant = dataclasses.replace(base.platform.plant, coil_coefficient_factor=factor,
+                                tilt_azimuth_deg=float(rng.uniform(0, 360)))
+    s = base.replace(platform=base.platform.with_(plant=plant), seed=seed,
+                     duration_s=duration,
+                     initial=InitialState(positions_m=tuple(map(tuple, p.tolist()))))
+    if peer:
+        s = s.replace(controller_kind="natural_oscillation",
+                      controller=NaturalOscillation.Config(axis_deg=(0.0, 90.0),
+                                                           force_n=0.025))
+    return s
+
+
+def run_seed(args: tuple[int, float, bool]) -> dict:
+    """Run one seed and judge it."""
+    seed, duration, peer = args
+    r = simulate(seed_scenario(seed, duration, peer))
+    m = r.metrics().to_dict()
+    if peer:
+        from magman.metrics import sync_metrics
+
+        m.update(sync_metrics(r))
+    t_sync = m.get("time_to_sync_s")
+    held = (r.duration_s - t_sync) if t_sync is not None else 0.0
+    ok = (t_sync is not None and t_sync <= SYNC_WITHIN_S and held >= HOLD_S - 1e-9
+          and m["collisions"] == 0 and m["phase_error_frac"] is not None
+          and m["phase_error_frac"] < 0.05 and not m["left_surface"])
+    return {"seed": seed, "success": bool(ok), "time_to_sync_s": t_sync,
+            "phase_error_frac": m.get("phase_error_frac"), "collisions": m["collisions"],
+            "left_surface": m["left_surface"], "mean_activation": m["mean_activation"],
+            "coil_factor": r.scenario.platform.plant.coil_coefficient_factor,
+            "realtime_factor": r.realtime_factor}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--duration", type=float, default=SYNC_WITHIN_S + HOLD_S)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--no-peer", action="store_true", help="skip the thesis-style peer")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    work = [(s, args.duration, False) for s in range(args.seeds)]
+    peer_work = [] if args.no_peer else [(s, args.duration, True) for s in range(args.seeds)]
+    with Pool(args.jobs) as pool:
+        runs = pool.map(run_seed, work)
+        peer_runs = pool.map(run_seed, peer_work)
+
+    def worst(key, rs):
+        vals = [r[key] for r in rs]
+        return None if any(v is None for v in vals) else max(vals)
+
+    out = {"seeds": args.seeds, "duration_s": args.duration,
+           "successes": sum(r["success"] for r in runs),
+           "total_collisions": sum(r["collisions"] for r in runs),
+           "max_phase_error_frac": worst("phase_error_frac", runs),
+           "max_time_to_sync_s": worst("time_to_sync_s", runs),
+           "mean_activation": float(np.mean([r["mean_activation"] for r in runs]))}
+    if peer_runs:
+        out.update({"peer": "two independent natural-oscillation controllers (Sec 5.7)",
+                    "peer_successes": sum(r["success"] for r in peer_runs),
+                    "peer_total_collisions": sum(r["collisions"] for r in peer_runs),
+                    "peer_seeds_with_collision": sum(r["collisions"] > 0 for r in peer_runs)})
+    out["runs"] = runs
+    if args.json:
+        print(json.dumps(out))
+        return
+    for r in runs:
+        ts = "-" if r["time_to_sync_s"] is None else f"{r['time_to_sync_s']:.1f}"
+        pe = "-" if r["phase_error_frac"] is None else f"{r['phase_error_frac']:.3f}"
+        print(f"seed {r['seed']:3d}  coil x{r['coil_factor']:.1f}  sync {ts:>5} s  "
+              f"phase err {pe}  collisions {r['collisions']}  "
+              f"{'ok' if r['success'] else 'FAIL'}")
+    for k, v in out.items():
+        if k != "runs":
+            print(f"{k:28s} {v:.4g}" if isinstance(v, float) and math.isfinite(v)
+                  else f"{k:28s} {v}")
+
+
+if __name__ == "__main__":
+    main()
