@@ -1,0 +1,431 @@
+"""Camera calibration: the thesis's homography and a full camera model, as JSON.
+
+* :func:`fit_homography` -- the projective map from the image to one plane
+  (``cv2.findHomography``, least squares over all point pairs).  The thesis's
+  vision system maps to the plane of ball centres on the flat region
+  (z = r_b): exact there, several millimetres off on the slopes (Eq. 4.3-4.4).
+* :func:`calibrate_camera` -- intrinsics and pose from markers
+  (``cv2.solvePnP`` with a known camera matrix, or ``cv2.calibrateCamera``
+  refining the focal length, and optionally distortion, from a
+  non-coplanar marker set), for exact ray casting with
+  :func:`magman.vision.correction.pixel_to_world`.
+* :func:`calibrate_from_markers` -- both at once, as a :class:`Calibration`
+  (camera + the homography it implies for the ball-centre plane), the object
+  :func:`save_calibration` / :func:`load_calibration` store as JSON.
+
+Markers: :func:`marker_points` puts one over each coil centre on the flat top
+face (z = 0; for the 4x4 array they span rho <= 53 mm = R, the flat region),
+:func:`ring_marker_points` a ring on the slope's top face, whose height
+(~6.8 mm at rho = 90 mm) separates focal length from distance.  A single view
+of coplanar markers cannot do that: for a camera looking straight down at a
+plane only f/Z is observable.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from magman.params import CoilArrayParams, ParameterError, SurfaceParams, check_positive
+from magman.vision.pinhole import PinholeCamera
+
+_FORMAT = "magman-vision-calibration"
+_VERSION = 1
+
+
+def _points(a: np.ndarray, dim: int, name: str, min_n: int = 1) -> np.ndarray:
+    p = np.asarray(a, dtype=float)
+    if p.ndim != 2 or p.shape[1] != dim:
+        raise ParameterError(f"{name} must have shape (N, {dim}), got {p.shape}")
+    if p.shape[0] < min_n:
+        raise ParameterError(f"{name} needs at least {min_n} points, got {p.shape[0]}")
+    if not np.all(np.isfinite(p)):
+        raise ParameterError(f"{name} must be finite")
+    return np.ascontiguousarray(p)
+
+
+# -- homography ---------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Homography:
+    """A projective map from image pixels to platform coordinates on one plane.
+
+    Attributes
+    ----------
+    matrix : ndarray, shape (3, 3)
+        H with (x, y, 1) ~ H (u, v, 1): pixels -> platform xy [m].
+    plane_z_m : float
+        Height of the plane in the world frame [m] (r_b for the ball-centre
+        plane); NaN if unknown.
+    rms_m : float
+        RMS residual of the fit in the plane [m]; NaN if not fitted.
+    """
+
+    matrix: np.ndarray
+    plane_z_m: float = math.nan
+    rms_m: float = math.nan
+
+    def __post_init__(self) -> None:
+        h = np.array(self.matrix, dtype=float)
+        if h.shape != (3, 3) or not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-300:
+            raise ParameterError(f"homography matrix must be a finite invertible 3x3, got {h}")
+        h = h / h[2, 2] if h[2, 2] != 0 else h
+        h.setflags(write=False)
+        object.__setattr__(self, "matrix", h)
+
+    def apply(self, pixels: np.ndarray) -> np.ndarray:
+        """Platform (x, y) [m] of pixels (..., 2)."""
+        return _apply(self.matrix, pixels)
+
+    def inverse_apply(self, xy: np.ndarray) -> np.ndarray:
+        """Pixels of platform points (..., 2) [m] on the plane."""
+        return _apply(np.linalg.inv(self.matrix), xy)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"matrix": self.matrix.tolist(),
+                "plane_z_m": None if math.isnan(self.plane_z_m) else self.plane_z_m,
+                "rms_m": None if math.isnan(self.rms_m) else self.rms_m}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Homography:
+        """Inverse of :meth:`to_dict`."""
+        if not isinstance(d, dict) or "matrix" not in d:
+            raise ParameterError("homography description lacks 'matrix'")
+        pz, rms = d.get("plane_z_m"), d.get("rms_m")
+        return cls(np.asarray(d["matrix"], dtype=float),
+                   math.nan if pz is None else float(pz), math.nan if rms is None else float(rms))
+
+
+def _apply(h: np.ndarray, p: np.ndarray) -> np.ndarray:
+    p = np.asarray(p, dtype=float)
+    if p.shape[-1:] != (2,):
+        raise ParameterError(f"points must have shape (..., 2), got {p.shape}")
+    w = p[..., 0, None] * h[2, 0] + p[..., 1, None] * h[2, 1] + h[2, 2]
+    x = p[..., 0, None] * h[:2, 0] + p[..., 1, None] * h[:2, 1] + h[:2, 2]
+    return x / w
+
+
+def fit_homography(image_points: np.ndarray, platform_points: np.ndarray,
+                   plane_z_m: float = math.nan) -> Homography:
+    """Least-squares homography from >= 4 pixel / platform-point pairs (``cv2.findHomography``).
+
+    Parameters
+    ----------
+    image_points : ndarray, shape (N, 2)
+        Pixels (u, v).
+    platform_points : ndarray, shape (N, 2)
+        The same points' platform (x, y) [m], all on one plane.
+    plane_z_m : float
+        That plane's height [m], stored for reference.
+    """
+    import cv2
+    img = _points(image_points, 2, "image_points", 4)
+    plat = _points(platform_points, 2, "platform_points", 4)
+    if img.shape[0] != plat.shape[0]:
+        raise ParameterError(f"got {img.shape[0]} image points but {plat.shape[0]} "
+                             "platform points")
+    h, _ = cv2.findHomography(img, plat, 0)
+    if h is None:
+        raise ParameterError("homography fit failed: the points are degenerate "
+                             "(collinear or repeated)")
+    res = _apply(h, img) - plat
+    return Homography(h, float(plane_z_m), float(np.sqrt(np.mean(np.sum(res**2, axis=1)))))
+
+
+def homography_from_camera(camera: PinholeCamera, plane_z_m: float) -> Homography:
+    """The exact homography of an (undistorted) camera for the plane z = ``plane_z_m``.
+
+    For X = (x, y, z_p): (u, v, 1) ~ K [r1, r2, z_p r3 + t] (x, y, 1); the
+    returned map is its inverse.  Lens distortion is ignored (it is not projective).
+    """
+    r = camera.rotation
+    m = camera.camera_matrix @ np.column_stack([r[:, 0], r[:, 1],
+                                                plane_z_m * r[:, 2] + camera.translation])
+    return Homography(np.linalg.inv(m), float(plane_z_m))
+
+
+# -- markers ------------------------------------------------------------------------------
+
+def marker_points(coils: CoilArrayParams | None = None, z_m: float = 0.0) -> np.ndarray:
+    """Markers over the coil centres, (K, 3) [m], row-major as ``coilfield.coil_positions``.
+
+    ``z_m = 0`` puts them on the flat top face; ``z_m = r_b`` gives the centres
+    of a ball placed on each coil (the points the thesis's homography maps to).
+    The corner coils of the 4x4 array lie 0.03 mm beyond R, where the face is
+    5 nm higher: flat to any purpose.
+    """
+    from magman.coilfield import coil_positions
+    xy = coil_positions(CoilArrayParams() if coils is None else coils)
+    return np.column_stack([xy, np.full(xy.shape[0], float(z_m))])
+
+
+def ring_marker_points(surface: SurfaceParams | None = None, rho_m: float = 0.09,
+                       n: int = 8, phase_rad: float = math.pi / 8) -> np.ndarray:
+    """``n`` markers on the printed top face at radius ``rho_m``, (n, 3) [m]."""
+    from magman.surface import Bowl
+    phys = Bowl(SurfaceParams() if surface is None else surface).physical
+    rho = check_positive("rho_m", rho_m)
+    if rho > phys.rho_max:
+        raise ParameterError(f"rho_m = {rho} m lies outside the surface (r_build = "
+                             f"{phys.rho_max} m)")
+    a = phase_rad + 2.0 * np.pi * np.arange(int(n)) / int(n)
+    x, y = rho * np.cos(a), rho * np.sin(a)
+    return np.column_stack([x, y, phys.height(x, y)])
+
+
+def default_markers(coils: CoilArrayParams | None = None,
+                    surface: SurfaceParams | None = None) -> np.ndarray:
+    """The default marker set: the coil markers (flat top face) then 8 on the slope ring."""
+    return np.concatenate([marker_points(coils), ring_marker_points(surface)])
+
+
+def observe_markers(camera: PinholeCamera, world_points: np.ndarray, noise_px: float = 0.0,
+                    seed: int = 0) -> np.ndarray:
+    """Simulated marker detections: projections plus Gaussian noise, ``noise_px`` [px] per axis."""
+    w = _points(world_points, 3, "world_points")
+    check_positive("noise_px", noise_px, allow_zero=True)
+    p = camera.project(w)
+    if noise_px > 0:
+        p = p + np.random.default_rng(seed).normal(0.0, noise_px, p.shape)
+    return p
+
+
+# -- full camera --------------------------------------------------------------------------
+
+def _coplanar(w: np.ndarray, tol: float = 1e-6) -> bool:
+    c = w - w.mean(axis=0)
+    return bool(np.linalg.svd(c, compute_uv=False)[-1] < tol * max(1.0, np.abs(c).max()))
+
+
+def calibrate_camera(image_points: np.ndarray, world_points: np.ndarray,
+                     image_size: tuple[int, int],
+                     camera_matrix_guess: np.ndarray | None = None,
+                     dist_coeffs: np.ndarray | None = None,
+                     estimate_intrinsics: bool = False,
+                     estimate_distortion: bool = False) -> PinholeCamera:
+    """Camera pose (and optionally focal length / distortion) from marker correspondences.
+
+    Parameters
+    ----------
+    image_points : ndarray, shape (N, 2)
+        Detected markers [px].
+    world_points : ndarray, shape (N, 3)
+        Their world positions [m].
+    image_size : (int, int)
+        (width, height) [px].
+    camera_matrix_guess : ndarray, shape (3, 3), optional
+        Known or initial K.  Without it the principal point is the image centre
+        and f is estimated from non-coplanar markers (``estimate_intrinsics``
+        is then implied).
+    dist_coeffs : ndarray, optional
+        Known distortion (k1, k2, p1, p2, k3); zeros by default.
+    estimate_intrinsics : bool
+        Refine a common focal length fx = fy (principal point fixed) with
+        ``cv2.calibrateCamera``; needs markers off one plane.
+    estimate_distortion : bool
+        Also estimate k1, k2 (with intrinsics).
+
+    Returns
+    -------
+    PinholeCamera
+    """
+    import cv2
+    img = _points(image_points, 2, "image_points", 6)
+    w = _points(world_points, 3, "world_points", 6)
+    if img.shape[0] != w.shape[0]:
+        raise ParameterError(f"got {img.shape[0]} image points but {w.shape[0]} world points")
+    width, height = (int(image_size[0]), int(image_size[1]))
+    dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).reshape(-1)
+    dist = np.concatenate([dist, np.zeros(5 - dist.size)])
+    if camera_matrix_guess is None:
+        estimate_intrinsics = True
+        k = None
+    else:
+        k = np.asarray(camera_matrix_guess, dtype=float)
+        if k.shape != (3, 3):
+            raise ParameterError(f"camera_matrix_guess must be 3x3, got {k.shape}")
+    if estimate_distortion:
+        estimate_intrinsics = True
+    if estimate_intrinsics and _coplanar(w):
+        raise ParameterError(
+            "one view of coplanar markers cannot separate focal length from distance; "
+            "give camera_matrix_guess or add markers off the plane (ring_marker_points)")
+    if estimate_intrinsics:
+        if k is None:
+            k = _initial_camera_matrix(img, w, width, height)
+        flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT
+                 | cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3)
+        if not estimate_distortion:
+            flags |= cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15)
+        _, k, dist_out, rvecs, tvecs = cv2.calibrateCamera(
+            [w.astype(np.float32)], [img.astype(np.float32)], (width, height), k.copy(),
+            dist.copy(), flags=flags, criteria=crit)
+        # calibrateCamera works in float32 points; polish the pose in double precision.
+        dist = np.asarray(dist_out, dtype=float).reshape(-1)[:5]
+        ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, rvecs[0], tvecs[0],
+                                      useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    else:
+        ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        if ok:
+            ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, rvec, tvec, useExtrinsicGuess=True,
+                                          flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise ParameterError("camera pose estimation failed (degenerate marker layout?)")
+    rot, _ = cv2.Rodrigues(rvec)
+    return PinholeCamera(width=width, height=height, fx=float(k[0, 0]), fy=float(k[1, 1]),
+                         cx=float(k[0, 2]), cy=float(k[1, 2]), rotation=rot,
+                         translation=np.asarray(tvec, float).reshape(3), dist_coeffs=dist)
+
+
+def _initial_camera_matrix(img: np.ndarray, w: np.ndarray, width: int, height: int
+                           ) -> np.ndarray:
+    # Focal guess from the DLT of the non-coplanar points (principal point at the
+    # image centre); a fixed guess of the image width is the fallback.
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    rows = []
+    for (x, y, z), (u, v) in zip(w, img, strict=True):
+        rows.append([x, y, z, 1, 0, 0, 0, 0, -u * x, -u * y, -u * z, -u])
+        rows.append([0, 0, 0, 0, x, y, z, 1, -v * x, -v * y, -v * z, -v])
+    p = np.linalg.svd(np.asarray(rows))[2][-1].reshape(3, 4)
+    m = p[:, :3]
+    m = m / np.linalg.norm(m[2])
+    q = m @ m.T  # = K K^T for the normalised DLT
+    fx2 = q[0, 0] - q[0, 2] ** 2
+    fy2 = q[1, 1] - q[1, 2] ** 2
+    f = math.sqrt(0.5 * (fx2 + fy2)) if fx2 > 0 and fy2 > 0 else float(width)
+    return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+
+def reprojection_rms(camera: PinholeCamera, image_points: np.ndarray,
+                     world_points: np.ndarray) -> float:
+    """RMS distance between detected and projected markers [px]."""
+    img = _points(image_points, 2, "image_points")
+    d = camera.project(_points(world_points, 3, "world_points")) - img
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+
+
+# -- calibration record -------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """What :func:`save_calibration` stores: a camera and/or a homography.
+
+    Attributes
+    ----------
+    camera : PinholeCamera or None
+        Full camera model, for :func:`magman.vision.correction.pixel_to_world`.
+    homography : Homography or None
+        Image -> plane map (the thesis's pipeline).
+    ball_radius_m : float or None
+        r_b the homography's plane refers to [m].
+    rms_px : float
+        Marker reprojection RMS [px]; NaN if unknown.
+    info : dict
+        Free-form metadata (JSON-serialisable).
+    """
+
+    camera: PinholeCamera | None = None
+    homography: Homography | None = None
+    ball_radius_m: float | None = None
+    rms_px: float = math.nan
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form, tagged with format and version."""
+        return {"format": _FORMAT, "version": _VERSION,
+                "camera": None if self.camera is None else self.camera.to_dict(),
+                "homography": None if self.homography is None else self.homography.to_dict(),
+                "ball_radius_m": self.ball_radius_m,
+                "rms_px": None if math.isnan(self.rms_px) else self.rms_px, "info": self.info}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Calibration:
+        """Inverse of :meth:`to_dict`; also accepts a bare camera or homography dict."""
+        if not isinstance(d, dict):
+            raise ParameterError(f"calibration must be a JSON object, got {type(d).__name__}")
+        if d.get("format") != _FORMAT:
+            if "matrix" in d:
+                return cls(homography=Homography.from_dict(d))
+            if "fx" in d:
+                return cls(camera=PinholeCamera.from_dict(d))
+            raise ParameterError(f"not a {_FORMAT} file (format = {d.get('format')!r})")
+        if int(d.get("version", 0)) > _VERSION:
+            raise ParameterError(f"calibration version {d.get('version')} is newer than "
+                                 f"this reader ({_VERSION})")
+        cam = d.get("camera")
+        hom = d.get("homography")
+        rms = d.get("rms_px")
+        return cls(camera=None if cam is None else PinholeCamera.from_dict(cam),
+                   homography=None if hom is None else Homography.from_dict(hom),
+                   ball_radius_m=d.get("ball_radius_m"),
+                   rms_px=math.nan if rms is None else float(rms), info=dict(d.get("info", {})))
+
+
+def save_calibration(path: str | Path, obj: Calibration | PinholeCamera | Homography) -> Path:
+    """Write a calibration (or a bare camera / homography) as JSON; returns the path."""
+    if isinstance(obj, PinholeCamera):
+        obj = Calibration(camera=obj)
+    elif isinstance(obj, Homography):
+        obj = Calibration(homography=obj)
+    elif not isinstance(obj, Calibration):
+        raise ParameterError(f"cannot save a {type(obj).__name__} as a calibration")
+    p = Path(path)
+    p.write_text(json.dumps(obj.to_dict(), indent=1))
+    return p
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read a file written by :func:`save_calibration`."""
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ParameterError(f"{p}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    return Calibration.from_dict(d)
+
+
+def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | None = None,
+                           image_size: tuple[int, int] = (640, 480),
+                           camera_matrix_guess: np.ndarray | None = None,
+                           ball_radius: float = 0.015, estimate_intrinsics: bool = False,
+                           estimate_distortion: bool = False,
+                           coils: CoilArrayParams | None = None,
+                           surface: SurfaceParams | None = None) -> Calibration:
+    """Calibrate the camera from markers and derive the ball-centre-plane homography.
+
+    Parameters
+    ----------
+    image_points : ndarray, shape (N, 2)
+        Detected markers [px], in the order of ``world_points``.
+    world_points : ndarray, shape (N, 3), optional
+        Marker positions [m]; :func:`default_markers` by default (16 coil
+        markers row-major, then 8 on the slope ring at rho = 90 mm).
+    image_size : (int, int)
+        (width, height) [px].
+    camera_matrix_guess, estimate_intrinsics, estimate_distortion :
+        As in :func:`calibrate_camera`.
+    ball_radius : float
+        r_b [m]: the homography maps to the plane z = r_b of ball centres on the
+        flat region, as the thesis's vision pipeline does.
+    coils, surface :
+        Platform geometry for the default markers.
+
+    Returns
+    -------
+    Calibration
+    """
+    rb = check_positive("ball_radius", ball_radius)
+    w = default_markers(coils, surface) if world_points is None else world_points
+    cam = calibrate_camera(image_points, w, image_size, camera_matrix_guess,
+                           estimate_intrinsics=estimate_intrinsics,
+                           estimate_distortion=estimate_distortion)
+    return Calibration(camera=cam, homography=homography_from_camera(cam, rb),
+                       ball_radius_m=rb, rms_px=reprojection_rms(cam, image_points, w),
+                       info={"markers": int(np.asarray(w).shape[0])})
