@@ -82,11 +82,11 @@ class PID:
         self.prev_error = e.copy()
         limit = g.force_limit_n
         raw = g.kp * e + self.integral + g.kd * self.deriv
-        out = np.clip(raw, -limit, limit)
+        out = np.minimum(np.maximum(raw, -limit), limit)
         # Clamping: integrate only where the output is not saturated or the error
         # would pull it back out of saturation.
-        grow = ~((raw != out) & (np.sign(e) == np.sign(raw)))
-        self.integral = self.integral + np.where(grow, g.ki * e * self.dt, 0.0)
+        frozen = (raw != out) & (e * raw > 0)
+        self.integral = self.integral + (g.ki * self.dt) * np.where(frozen, 0.0, e)
         return self.scale * out
 
 
@@ -159,6 +159,11 @@ class Controller(ABC):
     def reference_positions(self, t: float) -> np.ndarray | None:
         """The positions (B, 2) [m] the controller wants at time t, if it has a reference."""
         return None
+
+
+def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of two (B, 2) arrays (cheaper than sum(a * b, axis=1))."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
 def _axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -296,8 +301,8 @@ class ReferenceTracking(Controller):
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """PID forces toward the reference along the axis and toward zero across it."""
         pos = estimate[:, :2]
-        along = np.sum(pos * self.axis, axis=1)
-        across = np.sum(pos * self.perp, axis=1)
+        along = rowdot(pos, self.axis)
+        across = rowdot(pos, self.perp)
         ref = np.array([self.reference(t - p)[0] for p in self.phase])
         fa = self.pid_x.update(ref - along)
         fp = self.perp_reg.force(across)
@@ -354,19 +359,19 @@ class NaturalOscillation(Controller):
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """+-F_m along the axis in the direction of motion, PID across it."""
         pos, vel = estimate[:, :2], estimate[:, 2:4]
-        along = np.sum(pos * self.axis, axis=1)
-        v_along = np.sum(vel * self.axis, axis=1)
-        speed = np.linalg.norm(vel, axis=1)
+        along = rowdot(pos, self.axis)
+        v_along = rowdot(vel, self.axis)
+        speed = np.hypot(vel[:, 0], vel[:, 1])
         # Below 5 mm/s the direction of motion is noise: keep the last one (at the
         # start, toward the centre), so that a ball at rest is pushed one way only.
         start = np.where(along > 0, -1.0, 1.0)
         held = np.where(self.direction != 0, self.direction, start)
         direction = np.where(np.abs(v_along) > 5e-3, np.sign(v_along), held)
         self.direction = direction
-        inside = np.linalg.norm(pos, axis=1) < self.radius
+        inside = np.hypot(pos[:, 0], pos[:, 1]) < self.radius
         push = np.where((speed < self.config.v_max_m_s) & inside,
                         direction * self.config.force_n * self.ctx.mass_scale, 0.0)
-        fp = self.perp_reg.force(np.sum(pos * self.perp, axis=1))
+        fp = self.perp_reg.force(rowdot(pos, self.perp))
         return push[:, None] * self.axis + fp[:, None] * self.perp
 
 
