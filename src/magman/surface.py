@@ -51,12 +51,45 @@ _KIND_NAMES = {PLANE: "plane", FLAT_ARC: "flat+arc", FLAT_PARABOLA: "flat+parabo
 
 
 @nb.njit(cache=True, inline="always")
-def _arc(u: float, r: float) -> tuple[float, float, float]:
-    # u = rho - R >= 0; keep the root's argument positive so that a point past the
+def arc_profile(u: float, r: float) -> tuple[float, float, float]:
+    """Circular arc h = r - sqrt(r^2 - u^2) and its two derivatives at u = rho - R [m]."""
+    # Keep the root's argument positive so that a point past the
     # arc's vertical tangent gives a finite (if meaningless) value, never NaN.
     s2 = max(r * r - u * u, 1e-18 * r * r)
     s = math.sqrt(s2)
     return r - s, u / s, r * r / (s2 * s)
+
+
+@nb.njit(cache=True, inline="always")
+def parabola_profile(u: float, a: float) -> tuple[float, float, float]:
+    """Parabola h = a u^2 and its two derivatives at u = rho - R [m]."""
+    return a * u * u, 2.0 * a * u, 2.0 * a
+
+
+@nb.njit(cache=True)
+def offset_parabola(rho: float, big_r: float, a: float, rb: float
+                    ) -> tuple[float, float, float]:
+    """Centre surface of z = a (rho - R)^2 offset by rb: (h, h', h'') at ``rho`` [m].
+
+    Solves for the foot point s on the parabola whose normal offset by rb lands
+    at rho, rho_c(s) = s - rb z'(s)/sqrt(1 + z'^2) (monotone while rb kappa < 1),
+    by Newton's method.  Heights are relative to the flat part (minus rb); the
+    formula is the analytic continuation, also for rho <= R.
+    """
+    s = rho
+    for _ in range(50):
+        zp = 2.0 * a * (s - big_r)
+        q = math.sqrt(1.0 + zp * zp)
+        g = s - rb * zp / q - rho
+        dg = 1.0 - rb * 2.0 * a / (q * q * q)
+        step = g / dg
+        s -= step
+        if abs(step) < 1e-15:
+            break
+    u = s - big_r
+    zp = 2.0 * a * u
+    q = math.sqrt(1.0 + zp * zp)
+    return a * u * u + rb / q - rb, zp, 2.0 * a / (1.0 - rb * 2.0 * a / (q * q * q))
 
 
 @nb.njit(cache=True)
@@ -83,38 +116,20 @@ def profile_eval(kind: int, p: np.ndarray, rho: float) -> tuple[float, float, fl
         u = rho - p[0]
         if u <= 0.0:
             return 0.0, 0.0, 0.0
-        return _arc(u, p[1])
+        return arc_profile(u, p[1])
     if kind == FLAT_PARABOLA:
         u = rho - p[0]
         if u <= 0.0:
             return 0.0, 0.0, 0.0
-        return p[1] * u * u, 2.0 * p[1] * u, 2.0 * p[1]
+        return parabola_profile(u, p[1])
     if kind == FLAT_PARABOLA_OFFSET:
-        big_r, a, rb = p[0], p[1], p[2]
-        if rho <= big_r:
+        if rho <= p[0]:
             return 0.0, 0.0, 0.0
-        # Foot point s on the parabola whose normal offset by rb lands at rho:
-        # rho_c(s) = s - rb z'(s)/sqrt(1+z'^2), monotone while rb * kappa < 1.
-        s = rho
-        for _ in range(50):
-            zp = 2.0 * a * (s - big_r)
-            q = math.sqrt(1.0 + zp * zp)
-            g = s - rb * zp / q - rho
-            dg = 1.0 - rb * 2.0 * a / (q * q * q)
-            step = g / dg
-            s -= step
-            if abs(step) < 1e-15:
-                break
-        u = s - big_r
-        zp = 2.0 * a * u
-        q = math.sqrt(1.0 + zp * zp)
-        h = a * u * u + rb / q - rb
-        d2 = 2.0 * a / (1.0 - rb * 2.0 * a / (q * q * q))
-        return h, zp, d2
+        return offset_parabola(rho, p[0], p[1], p[2])
     if kind == CONE:
         return rho * p[0], p[0], 0.0
     if kind == SPHERE:
-        return _arc(rho, p[0])
+        return arc_profile(rho, p[0])
     return math.nan, math.nan, math.nan
 
 

@@ -56,7 +56,15 @@ from magman.coilfield import force_kernel
 from magman.dynamics.base import EVENTS, PlantModel, PlantSpec, substeps
 from magman.dynamics.simplified import pair_forces_kernel, resolve_contacts_kernel
 from magman.params import ParameterError
-from magman.surface import FLAT_ARC, FLAT_PARABOLA, FLAT_PARABOLA_OFFSET, surface_local
+from magman.surface import (
+    FLAT_ARC,
+    FLAT_PARABOLA,
+    FLAT_PARABOLA_OFFSET,
+    arc_profile,
+    parabola_profile,
+    offset_parabola,
+    surface_local,
+)
 
 STATE_DIM = 9
 """Columns per ball: x, y, vx, vy, omega_n, qw, qx, qy, qz."""
@@ -128,33 +136,13 @@ def breakpoint_radius(kind: int, params: np.ndarray) -> float:
 @nb.njit(cache=True)
 def _outer_profile(kind: int, p: np.ndarray, rho: float) -> tuple[float, float, float]:
     # The side's profile (h, h', h'') analytically continued inside rho <= R, where
-    # profile_eval returns the flat part.  Same formulas as magman.surface.profile_eval.
+    # profile_eval returns the flat part; the same kernels as magman.surface.profile_eval.
     u = rho - p[0]
     if kind == FLAT_ARC:
-        r = p[1]
-        s2 = max(r * r - u * u, 1e-18 * r * r)
-        s = math.sqrt(s2)
-        return r - s, u / s, r * r / (s2 * s)
+        return arc_profile(u, p[1])
     if kind == FLAT_PARABOLA:
-        a = p[1]
-        return a * u * u, 2.0 * a * u, 2.0 * a
-    # FLAT_PARABOLA_OFFSET: foot point s on the parabola z = a (s - R)^2 whose
-    # normal offset by rb lands at rho (Newton, as in profile_eval).
-    big_r, a, rb = p[0], p[1], p[2]
-    s = rho
-    for _ in range(50):
-        zp = 2.0 * a * (s - big_r)
-        q = math.sqrt(1.0 + zp * zp)
-        g = s - rb * zp / q - rho
-        dg = 1.0 - rb * 2.0 * a / (q * q * q)
-        step = g / dg
-        s -= step
-        if abs(step) < 1e-15:
-            break
-    uu = s - big_r
-    zp = 2.0 * a * uu
-    q = math.sqrt(1.0 + zp * zp)
-    return a * uu * uu + rb / q - rb, zp, 2.0 * a / (1.0 - rb * 2.0 * a / (q * q * q))
+        return parabola_profile(u, p[1])
+    return offset_parabola(rho, p[0], p[1], p[2])
 
 
 @nb.njit(cache=True)
