@@ -61,8 +61,8 @@ from magman.surface import (
     FLAT_PARABOLA,
     FLAT_PARABOLA_OFFSET,
     arc_profile,
-    parabola_profile,
     offset_parabola,
+    parabola_profile,
     surface_local,
 )
 
