@@ -1,0 +1,334 @@
+"""Benchmark of the ball detectors: speed against OpenCV peers, accuracy on rendered frames.
+
+Speed (one thread: ``cv2.setNumThreads(1)``; the numba kernels are serial), all
+on the same 20 rendered 640x480 frames of 4 balls of 4 colours circling on the
+flat region at 0.2 m/s, 45 frames/s (all effects on: shading, highlight, paint
+spots, contact shadow, motion blur, Bayer mosaic, noise), medians of per-call
+times cycling through the frames many times, kernels compiled before timing:
+
+* ``copy_ms``: ``np.copyto`` of a frame (the floor of any per-frame work);
+* ``inrange_ms``: one ``cv2.inRange`` over the frame;
+* ``hough_ms``: ``cv2.HoughCircles`` on the blurred S channel (blur and colour
+  conversion done beforehand, so the peer is timed at its fastest; radius
+  range 0.8-1.25 x the ball's);
+  ``hough_pipeline_ms`` includes ``cvtColor`` and the 7x7 blur;
+* ``thesis_one_ball_ms``: :class:`ProjectionDetector` for one of the colours
+  (coarse pass over every 8th pixel, full-resolution projections in a window);
+  ``thesis_full_frame_ms``: the same method on every pixel (``coarse_step=1``);
+* ``search_four_ms``: :class:`TrackingDetector` finding 4 balls of 4 colours
+  from scratch (full-frame coarse search every 4th pixel, then windows);
+* ``track_four_ms``: the same tracker following the 4 balls through the
+  sequence (windows around constant-velocity predictions; the first frame of
+  each pass, a search, is not timed); ``track_four_same_ms``: the same with 4
+  balls of one colour (other frames of the same motion).
+
+Requirements: thesis >= 20x faster than Hough and <= 2x inRange; search of 4
+<= 2x inRange; tracking 4 <= 3x copy.
+
+Also the tracker's accuracy over 100 frames of 4 balls circling at 0.3 m/s
+(4 colours; 4 balls of one colour) and how many full-frame searches it needed.
+
+Accuracy (``--frames`` rendered frames per case, fixed seeds, all effects on,
+independent random scenes with speeds up to 0.4 m/s): error of the platform
+position (x, y) of :class:`ProjectionDetector` detections against the true
+ball centres after :func:`pixel_to_world` (the correction) and after the
+thesis's uncorrected homography to z = r_b, for r_b = 15 and 10 mm, on the
+flat region (requirement: mean error < 0.1 mm, p95 < 0.3 mm) and on the slopes
+(corrected p95 < 0.5 mm; homography several mm).  Rules: from the paint
+colour (``HueRule.from_rgb`` defaults) and tuned (:func:`tune_thresholds` on
+40 *other* frames against their ground truth).  Also: the cost of the 6-bit
+lookup table (fraction of all colours and of frame pixels it labels
+differently from the exact rule, and the detection error with the exact
+8-bit table), and the annotation error (Hough alone and refined) in pixels
+against the exact silhouette centres.
+
+    python benchmarks/vision.py [--json] [--frames N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+
+from magman.params import SurfaceParams
+from magman.vision.annotate import AnnotateOptions, annotate_image
+from magman.vision.calibration import homography_from_camera
+from magman.vision.colour import ColourClassifier, HueRule
+from magman.vision.detectors import ProjectionDetector, TrackingDetector
+from magman.vision.evaluate import error_stats, evaluate_frames, match_nearest
+from magman.vision.pinhole import PinholeCamera
+from magman.vision.render import BallLook, Renderer, default_looks, sample_scenes
+from magman.vision.tune import tune_thresholds
+
+
+def median_ms(fn: Callable[[], object], reps: int) -> float:
+    """Median wall time of ``fn()`` over ``reps`` calls [ms]."""
+    ts = np.empty(reps)
+    for i in range(reps):
+        t0 = time.perf_counter_ns()
+        fn()
+        ts[i] = time.perf_counter_ns() - t0
+    return float(np.median(ts) * 1e-6)
+
+
+def cycle_ms(fns: list[Callable[[], object]], rounds: int) -> float:
+    """Median time [ms] of calls cycling through ``fns`` (one per frame) ``rounds`` times."""
+    ts = []
+    for _ in range(rounds):
+        for f in fns:
+            t0 = time.perf_counter_ns()
+            f()
+            ts.append(time.perf_counter_ns() - t0)
+    return float(np.median(ts) * 1e-6)
+
+
+def rules_for(looks: list[BallLook]) -> list[HueRule]:
+    """Default rules from the balls' paint."""
+    return [HueRule.from_rgb(f"ball{k}", lk.rgb) for k, lk in enumerate(looks)]
+
+
+def circling_sequence(ren: Renderer, looks: list[BallLook], n: int, speed: float = 0.2,
+                      fps: float = 45.0, frames: bool = False) -> list:
+    """Images (or RenderedFrames) of balls circling on the flat region at ``speed`` [m/s]."""
+    nb_ = len(looks)
+    rb = looks[0].radius_m
+    rho = 0.035
+    om = speed / rho
+    out = []
+    for k in range(n):
+        a = om * k / fps + 2 * np.pi * np.arange(nb_) / nb_
+        c = np.column_stack([rho * np.cos(a), rho * np.sin(a), np.full(nb_, rb)])
+        v = np.column_stack([-speed * np.sin(a), speed * np.cos(a), np.zeros(nb_)])
+        fr = ren.render(c, looks, velocities=v, seed=1000 + k)
+        out.append(fr if frames else fr.image)
+    return out
+
+
+def timing(ren: Renderer, reps: int) -> dict[str, float]:
+    """The speed figures (module docstring)."""
+    cv2.setNumThreads(1)
+    four = default_looks(4)
+    # one set of frames for every method: 4 balls of 4 colours circling (20 frames,
+    # 18 MB: all methods see them equally cached); the thesis detector looks for
+    # one of the colours, Hough finds all four circles
+    seq = circling_sequence(ren, four, 20)
+    f1 = seq
+    same = [BallLook(rgb=four[0].rgb, spot_seed=k) for k in range(4)]
+    seq_same = circling_sequence(ren, same, 20)
+    one = four[:1]
+    r_px = float(ren.camera.silhouette(np.array([[0.0, 0.0, 0.015]]), 0.015).mean_radius_px[0])
+    dst = np.empty_like(f1[0])
+    lo = np.array([120, 0, 0], np.uint8)
+    hi = np.array([255, 90, 90], np.uint8)
+    s_blur = [cv2.GaussianBlur(cv2.cvtColor(f, cv2.COLOR_RGB2HSV)[:, :, 1], (7, 7), 0)
+              for f in f1]
+
+    def hough(s: np.ndarray) -> object:
+        return cv2.HoughCircles(s, cv2.HOUGH_GRADIENT, dp=1, minDist=1.8 * r_px, param1=60,
+                                param2=20, minRadius=int(0.8 * r_px),
+                                maxRadius=int(1.25 * r_px) + 1)
+
+    def hough_pipeline(f: np.ndarray) -> object:
+        s = cv2.GaussianBlur(cv2.cvtColor(f, cv2.COLOR_RGB2HSV)[:, :, 1], (7, 7), 0)
+        return hough(s)
+
+    thesis = ProjectionDetector(ColourClassifier(rules_for(one)), r_px)
+    thesis_full = ProjectionDetector(ColourClassifier(rules_for(one)), r_px, coarse_step=1)
+    f4 = seq
+    cl4 = ColourClassifier(rules_for(four))
+    search = TrackingDetector.for_colours(cl4, [0, 1, 2, 3], r_px)
+    track = TrackingDetector.for_colours(cl4, [0, 1, 2, 3], r_px)
+    track_same = TrackingDetector.for_colours(ColourClassifier(rules_for(same[:1])),
+                                              [0, 0, 0, 0], r_px)
+    for det, fr in ((thesis, f1), (thesis_full, f1), (search, f4), (track, seq),
+                    (track_same, seq_same)):
+        det.detect(fr[0])  # compile / load the kernels
+
+    def search_one(f: np.ndarray) -> None:
+        search.reset()
+        search.detect(f)
+
+    def tracked(det: TrackingDetector, frames: list[np.ndarray], rounds: int) -> float:
+        ts = []
+        lost = 0
+        for _ in range(rounds):
+            det.reset()
+            det.detect(frames[0])
+            for f in frames[1:]:
+                t0 = time.perf_counter_ns()
+                d = det.detect(f)
+                ts.append(time.perf_counter_ns() - t0)
+                lost += sum(not x.found for x in d)
+        if lost:
+            print(f"warning: {lost} balls lost while tracking")
+        return float(np.median(ts) * 1e-6)
+
+    rounds = max(1, reps // 20)
+    out = {
+        "copy_ms": cycle_ms([lambda f=f: np.copyto(dst, f) for f in f1], rounds),
+        "inrange_ms": cycle_ms([lambda f=f: cv2.inRange(f, lo, hi) for f in f1], rounds),
+        "hough_ms": cycle_ms([lambda s=s: hough(s) for s in s_blur], max(1, rounds // 4)),
+        "hough_pipeline_ms": cycle_ms([lambda f=f: hough_pipeline(f) for f in f1],
+                                      max(1, rounds // 4)),
+        "thesis_one_ball_ms": cycle_ms([lambda f=f: thesis.detect(f) for f in f1], rounds),
+        "thesis_full_frame_ms": cycle_ms([lambda f=f: thesis_full.detect(f) for f in f1],
+                                         max(1, rounds // 4)),
+        "search_four_ms": cycle_ms([lambda f=f: search_one(f) for f in f4], rounds),
+        "track_four_ms": tracked(track, seq, rounds),
+        "track_four_same_ms": tracked(track_same, seq_same, rounds),
+    }
+    out["hough_over_thesis"] = out["hough_ms"] / out["thesis_one_ball_ms"]
+    out["thesis_over_inrange"] = out["thesis_one_ball_ms"] / out["inrange_ms"]
+    out["search_four_over_inrange"] = out["search_four_ms"] / out["inrange_ms"]
+    out["track_four_over_copy"] = out["track_four_ms"] / out["copy_ms"]
+    out["track_four_same_over_copy"] = out["track_four_same_ms"] / out["copy_ms"]
+    return out
+
+
+def accuracy(ren: Renderer, n: int) -> dict[str, object]:
+    """The accuracy figures (module docstring)."""
+    cam = ren.camera
+    out: dict[str, object] = {}
+    for rb in (0.015, 0.010):
+        looks = [BallLook(radius_m=rb, rgb=default_looks(1)[0].rgb)]
+        hom = homography_from_camera(cam, rb)
+        train = [ren.render(c, looks, q, v, seed=50_000 + k)
+                 for k, (c, q, v) in enumerate(sample_scenes(40, looks, "any", seed=99))]
+        r_px = float(np.mean([f.radii_px[0] for f in train]))
+        truth = np.stack([np.where(f.visible[:, None], f.silhouette_px, np.nan) for f in train])
+        base = rules_for(looks)
+        tuned = tune_thresholds([f.image for f in train], truth, base,
+                                lambda c, r=r_px: ProjectionDetector(c, r), match="index",
+                                max_evaluations=120)
+        case: dict[str, object] = {"radius_px": r_px,
+                                   "tuned_rule": tuned.rules[0].to_dict(),
+                                   "default_rule": base[0].to_dict()}
+        for region in ("flat", "slope"):
+            frames = [ren.render(c, looks, q, v, seed=10_000 * (1 + int(rb * 1e3)) + k)
+                      for k, (c, q, v) in enumerate(sample_scenes(n, looks, region,
+                                                                   seed=7 + int(rb * 1e3)))]
+            for name, rules in (("default", base), ("tuned", list(tuned.rules))):
+                det = ProjectionDetector(ColourClassifier(rules), r_px)
+                ev = evaluate_frames(det, frames, cam, rb, homography=hom)
+                case[f"{region}_{name}"] = ev.to_dict()
+            if region == "flat":
+                cl6 = ColourClassifier(list(tuned.rules), 6)
+                cl8 = ColourClassifier(list(tuned.rules), 8)
+                ev8 = evaluate_frames(ProjectionDetector(cl8, r_px), frames, cam, rb)
+                case["lut"] = {
+                    "bits": 6, "table_bytes": int(cl6.lut.nbytes),
+                    "fraction_all_colours_differing": cl6.table_error().fraction_all_colours,
+                    "fraction_frame_pixels_differing": cl6.pixel_error(
+                        [f.image for f in frames[:40]]),
+                    "flat_mean_norm_mm_bits8": ev8.corrected.mean_norm,
+                    "flat_p95_norm_mm_bits8": ev8.corrected.p95_norm}
+        out[f"r{int(round(rb * 1e3))}mm"] = case
+    # the tracker following 4 balls of 4 colours and 4 of one colour (100 frames)
+    four = default_looks(4)
+    same = [BallLook(rgb=four[0].rgb, spot_seed=k) for k in range(4)]
+    for name, looks, colours in (("tracker_four_colours", four, [0, 1, 2, 3]),
+                                 ("tracker_one_colour", same, [0, 0, 0, 0])):
+        seq = circling_sequence(ren, looks, 100, speed=0.3, frames=True)
+        det = TrackingDetector.for_colours(ColourClassifier(rules_for(looks[:max(colours) + 1])),
+                                           colours, float(seq[0].radii_px.mean()))
+        ev = evaluate_frames(det, seq, cam, 0.015, match="nearest", reset=False)
+        out[name] = {**ev.to_dict(), "full_frame_searches": det.n_searched}
+    # annotation accuracy, 4 balls anywhere
+    looks4 = default_looks(4)
+    frames = [ren.render(c, looks4, q, v, seed=k)
+              for k, (c, q, v) in enumerate(sample_scenes(min(n, 50), looks4, "any", seed=3))]
+    truth = np.stack([np.where(f.visible[:, None], f.silhouette_px, np.nan) for f in frames])
+    opt = AnnotateOptions.for_radius(float(np.mean([f.radii_px for f in frames])))
+    ref = np.full((len(frames), 8, 2), np.nan)
+    hou = np.full((len(frames), 8, 2), np.nan)
+    for i, f in enumerate(frames):
+        for j, a in enumerate(annotate_image(f.image, opt)[:8]):
+            ref[i, j] = a.centre_px
+            hou[i, j] = a.hough_centre_px
+    out["annotation_px"] = {
+        "refined": error_stats(match_nearest(ref, truth, 5.0), truth).to_dict(),
+        "hough": error_stats(match_nearest(hou, truth, 5.0), truth).to_dict()}
+    return out
+
+
+def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
+    """The requirements, evaluated."""
+    c = {"thesis >= 20x faster than Hough": t["hough_over_thesis"] >= 20.0,
+         "thesis <= 2x inRange": t["thesis_over_inrange"] <= 2.0,
+         "search 4 <= 2x inRange": t["search_four_over_inrange"] <= 2.0,
+         "track 4 <= 3x copy": t["track_four_over_copy"] <= 3.0}
+    for key in ("r15mm", "r10mm"):
+        case = a[key]
+        for rules in ("default", "tuned"):
+            flat = case[f"flat_{rules}"]["corrected_mm"]
+            slope = case[f"slope_{rules}"]
+            c[f"{key} {rules}: flat mean < 0.1 mm"] = flat["mean_norm"] < 0.1
+            c[f"{key} {rules}: flat p95 < 0.3 mm"] = flat["p95_norm"] < 0.3
+            c[f"{key} {rules}: slope corrected p95 < 0.5 mm"] = \
+                slope["corrected_mm"]["p95_norm"] < 0.5
+            c[f"{key} {rules}: slope homography p95 > 1 mm"] = \
+                slope["homography_mm"]["p95_norm"] > 1.0
+    return c
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--frames", type=int, default=200, help="accuracy frames per case")
+    ap.add_argument("--reps", type=int, default=400, help="timing repetitions per method")
+    ap.add_argument("--timing-only", action="store_true", help="skip the accuracy figures")
+    args = ap.parse_args()
+    ren = Renderer(PinholeCamera.overhead(), SurfaceParams())
+    t = timing(ren, args.reps)
+    if args.timing_only:
+        print(json.dumps(t) if args.json else "\n".join(f"{k:28s} {v:9.4f}"
+                                                          for k, v in t.items()))
+        return
+    a = accuracy(ren, args.frames)
+    c = checks(t, a)
+    if args.json:
+        print(json.dumps({"timing": t, "accuracy": a, "requirements": c}))
+        return
+    print("speed (640x480, one thread, medians):")
+    for k, v in t.items():
+        print(f"  {k:28s} {v:9.4f}")
+    print("accuracy (platform x, y error [mm]; mean = mean |e|):")
+    for key in ("r15mm", "r10mm"):
+        case = a[key]
+        print(f"  {key}: radius {case['radius_px']:.2f} px, tuned rule {case['tuned_rule']}")
+        for region in ("flat", "slope"):
+            for rules in ("default", "tuned"):
+                ev = case[f"{region}_{rules}"]
+                cm, hm, px = ev["corrected_mm"], ev["homography_mm"], ev["pixels"]
+                print(f"    {region:5s} {rules:7s}: corrected mean {cm['mean_norm']:.3f} p95 "
+                      f"{cm['p95_norm']:.3f} bias ({cm['mean_x']:+.3f}, {cm['mean_y']:+.3f}) | "
+                      f"homography mean {hm['mean_norm']:.3f} p95 {hm['p95_norm']:.3f} | "
+                      f"px mean {px['mean_norm']:.3f} p95 {px['p95_norm']:.3f} | found "
+                      f"{px['n_found']}/{px['n_truth']}")
+        lut = case["lut"]
+        print(f"    LUT 6 bit ({lut['table_bytes']} B): {lut['fraction_all_colours_differing']:.4%}"
+              f" of all colours, {lut['fraction_frame_pixels_differing']:.5%} of frame pixels "
+              f"differ from the exact rule; flat with 8 bits: mean "
+              f"{lut['flat_mean_norm_mm_bits8']:.3f} p95 {lut['flat_p95_norm_mm_bits8']:.3f} mm")
+    for name in ("tracker_four_colours", "tracker_one_colour"):
+        ev = a[name]
+        cm = ev["corrected_mm"]
+        print(f"  {name} (100 frames, 0.3 m/s): corrected mean {cm['mean_norm']:.3f}"
+              f" p95 {cm['p95_norm']:.3f} mm, found {ev['pixels']['n_found']}/"
+              f"{ev['pixels']['n_truth']}, full-frame searches {ev['full_frame_searches']}")
+    an = a["annotation_px"]
+    print(f"  annotation [px]: refined mean {an['refined']['mean_norm']:.3f} p95 "
+          f"{an['refined']['p95_norm']:.3f}; Hough alone mean {an['hough']['mean_norm']:.3f} "
+          f"p95 {an['hough']['p95_norm']:.3f}")
+    print("requirements:")
+    for k, v in c.items():
+        print(f"  {'PASS' if v else 'FAIL'}  {k}")
+
+
+if __name__ == "__main__":
+    main()

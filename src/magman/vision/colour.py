@@ -1,0 +1,454 @@
+"""Pixel colour classes from HSV rules, precomputed into an RGB lookup table.
+
+The lab's tracker (and the thesis's, Sec 4.1) classifies every pixel by its
+colour: a ball colour is a hue +- tolerance with a minimum saturation and a
+minimum value (brightness).  Converting every frame to HSV costs more than the
+whole detection, so the rule is evaluated *once* for every RGB colour and stored
+in a table ``rgb -> label``; a frame is then classified by one table look-up per
+pixel.
+
+A full 256^3 table is 16 MiB.  With ``bits`` < 8 the table keeps only the top
+``bits`` of each channel (6 bits: 2^18 entries = 256 KiB, which stays in the
+L2 cache); every bin of 2^(8-bits) x 2^(8-bits) x 2^(8-bits) colours then gets
+one label, either the label of the bin's centre colour (``fill="centre"``, fast
+to build) or the label most of its colours have (``fill="majority"``, the
+smallest possible error for uniformly distributed colours).
+:meth:`ColourClassifier.table_error` measures what the quantisation costs
+against the exact rule, over all 2^24 colours and over the pixels of frames.
+
+HSV convention (as OpenCV's ``COLOR_RGB2HSV_FULL`` on float input): V = max(R,
+G, B) / 255, S = (max - min) / max, hue in degrees [0, 360) with red at 0,
+green at 120 and blue at 240.  Label 0 is the background; rule k gives label
+k + 1.  When several rules accept a colour, the one with the nearest hue wins.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numba as nb
+import numpy as np
+
+from magman.params import ParameterError, check_range
+
+MAX_CLASSES = 254
+"""Labels are uint8 and 255 is kept free, so at most 254 colour classes."""
+
+
+@dataclass(frozen=True)
+class HueRule:
+    """One colour class: hue within a tolerance, enough saturation and brightness.
+
+    Attributes
+    ----------
+    name : str
+        Name of the class (e.g. the ball's colour).
+    hue_deg : float
+        Centre hue [deg], in [0, 360).
+    hue_tol_deg : float
+        Half-width of the accepted hue interval [deg], in (0, 180].
+    s_min : float
+        Minimum saturation (max - min) / max [-], in [0, 1].  Rejects the white
+        background and the white specular highlights.
+    v_min : float
+        Minimum value max(R, G, B) / 255 [-], in [0, 1].  Rejects shadows and
+        dark noise, whose hue is meaningless.
+    """
+
+    name: str
+    hue_deg: float
+    hue_tol_deg: float = 20.0
+    s_min: float = 0.35
+    v_min: float = 0.15
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError(f"colour rule name must be a non-empty string, got {self.name!r}")
+        check_range(f"colour {self.name}.hue_deg", self.hue_deg, 0.0, 360.0)
+        check_range(f"colour {self.name}.hue_tol_deg", self.hue_tol_deg, 1e-9, 180.0)
+        check_range(f"colour {self.name}.s_min", self.s_min, 0.0, 1.0)
+        check_range(f"colour {self.name}.v_min", self.v_min, 0.0, 1.0)
+
+    @classmethod
+    def from_rgb(cls, name: str, rgb: Sequence[int], hue_tol_deg: float = 25.0,
+                 s_min: float | None = None, v_min: float | None = None) -> HueRule:
+        """A rule centred on the hue of a colour.
+
+        Parameters
+        ----------
+        name : str
+            Class name.
+        rgb : sequence of 3 ints
+            The colour (0-255 per channel), e.g. a ball's paint.
+        hue_tol_deg : float
+            Hue half-width [deg].
+        s_min, v_min : float, optional
+            Thresholds [-]; by default 3/4 of the colour's own saturation and a
+            third of its value.  Shading scales a colour and keeps its
+            saturation, while the outline's mixed pixels and the highlight lose
+            it, so a high s_min keeps the shaded limb and cuts the outline where
+            the pixel is mostly paint, all round the ball: on rendered frames
+            this halves the error of s_min = S / 2 for some colours.
+        """
+        r, g, b = (check_range(f"colour {name} rgb", c, 0, 255) for c in rgb)
+        h, s, v = _hsv_scalar(r, g, b)
+        if s <= 0.0:
+            raise ParameterError(f"colour {name} rgb={tuple(rgb)} is grey: it has no hue")
+        return cls(name, h % 360.0, hue_tol_deg,
+                   0.75 * s if s_min is None else s_min,
+                   v / 3.0 if v_min is None else v_min)
+
+    def to_dict(self) -> dict[str, float | str]:
+        """The rule as a JSON-ready dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> HueRule:
+        """Inverse of :meth:`to_dict`."""
+        return cls(str(d["name"]), float(d["hue_deg"]), float(d["hue_tol_deg"]),
+                   float(d["s_min"]), float(d["v_min"]))
+
+    def replace(self, **changes: float) -> HueRule:
+        """A copy with some thresholds changed."""
+        d = self.to_dict()
+        d.update(changes)
+        return HueRule.from_dict(d)
+
+
+PRESETS: dict[str, HueRule] = {
+    "red": HueRule("red", 0.0, s_min=0.5),
+    "orange": HueRule("orange", 28.0, 12.0, 0.5),
+    "yellow": HueRule("yellow", 55.0, 15.0, 0.5),
+    "green": HueRule("green", 125.0, s_min=0.5),
+    "cyan": HueRule("cyan", 185.0, 15.0, 0.5),
+    "blue": HueRule("blue", 228.0, s_min=0.5),
+    "magenta": HueRule("magenta", 305.0, s_min=0.5),
+}
+"""Named rules for painted balls on a white background (hue +- 20 deg, S >= 0.5, V >= 0.15)."""
+
+
+def parse_rule(spec: str) -> HueRule:
+    """A rule from a command-line word.
+
+    ``"blue"`` (a preset) or ``"name:hue[:tol[:s_min[:v_min]]]"`` with hue and
+    tolerance in degrees, e.g. ``"ball:225:18:0.4:0.2"``.
+    """
+    parts = spec.split(":")
+    if len(parts) == 1:
+        if spec not in PRESETS:
+            raise ParameterError(f"unknown colour {spec!r}; presets are {sorted(PRESETS)} or "
+                                 "use name:hue[:tol[:s_min[:v_min]]]")
+        return PRESETS[spec]
+    try:
+        nums = [float(p) for p in parts[1:]]
+    except ValueError:
+        raise ParameterError(f"colour {spec!r}: expected name:hue[:tol[:s_min[:v_min]]] with "
+                             "numbers") from None
+    if len(nums) > 4:
+        raise ParameterError(f"colour {spec!r}: too many fields")
+    keys = ("hue_deg", "hue_tol_deg", "s_min", "v_min")
+    base = PRESETS.get(parts[0], HueRule(parts[0], nums[0]))
+    return base.replace(name=parts[0], **dict(zip(keys, nums, strict=False)))
+
+
+# --- compiled kernels --------------------------------------------------------------------------
+
+@nb.njit(cache=True, inline="always")
+def _hsv_scalar(r: float, g: float, b: float) -> tuple[float, float, float]:
+    mx = max(r, g, b)
+    mn = min(r, g, b)
+    v = mx / 255.0
+    if mx <= 0.0:
+        return 0.0, 0.0, 0.0
+    d = mx - mn
+    s = d / mx
+    if d <= 0.0:
+        return 0.0, s, v
+    if mx == r:
+        h = 60.0 * (g - b) / d
+    elif mx == g:
+        h = 120.0 + 60.0 * (b - r) / d
+    else:
+        h = 240.0 + 60.0 * (r - g) / d
+    if h < 0.0:
+        h += 360.0
+    return h, s, v
+
+
+@nb.njit(cache=True, inline="always")
+def _label_exact(r: float, g: float, b: float, rules: np.ndarray) -> int:
+    # rules: (K, 4) rows (hue, tol, s_min, v_min).  Nearest accepting hue wins.
+    h, s, v = _hsv_scalar(r, g, b)
+    best = 0
+    best_d = 1e9
+    for k in range(rules.shape[0]):
+        if s < rules[k, 2] or v < rules[k, 3] or s <= 0.0:
+            continue
+        d = abs(h - rules[k, 0]) % 360.0
+        if d > 180.0:
+            d = 360.0 - d
+        if d <= rules[k, 1] and d < best_d:
+            best_d = d
+            best = k + 1
+    return best
+
+
+@nb.njit(cache=True)
+def _rgb_to_hsv_many(rgb: np.ndarray, out: np.ndarray) -> None:
+    for i in range(rgb.shape[0]):
+        h, s, v = _hsv_scalar(float(rgb[i, 0]), float(rgb[i, 1]), float(rgb[i, 2]))
+        out[i, 0] = h
+        out[i, 1] = s
+        out[i, 2] = v
+
+
+@nb.njit(cache=True)
+def _build_centre(rules: np.ndarray, bits: int, lut: np.ndarray) -> None:
+    n = 1 << bits
+    w = float(1 << (8 - bits))
+    half = 0.5 * (w - 1.0)
+    for i in range(n):
+        r = i * w + half
+        for j in range(n):
+            g = j * w + half
+            base = (i * n + j) * n
+            for k in range(n):
+                lut[base + k] = _label_exact(r, g, k * w + half, rules)
+
+
+@nb.njit(cache=True)
+def _build_majority(rules: np.ndarray, bits: int, n_labels: int, lut: np.ndarray) -> None:
+    n = 1 << bits
+    w = 1 << (8 - bits)
+    votes = np.zeros(n_labels + 1, np.int64)
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                votes[:] = 0
+                for a in range(w):
+                    for b in range(w):
+                        for c in range(w):
+                            votes[_label_exact(float(i * w + a), float(j * w + b),
+                                               float(k * w + c), rules)] += 1
+                lut[(i * n + j) * n + k] = np.argmax(votes)
+
+
+@nb.njit(cache=True)
+def _table_mismatch(rules: np.ndarray, bits: int, lut: np.ndarray, n_labels: int,
+                    confusion: np.ndarray) -> None:
+    # confusion[exact, table] over all 2^24 colours
+    sh = 8 - bits
+    for r in range(256):
+        for g in range(256):
+            base = ((r >> sh) << (2 * bits)) | ((g >> sh) << bits)
+            for b in range(256):
+                e = _label_exact(float(r), float(g), float(b), rules)
+                t = lut[base | (b >> sh)]
+                confusion[e, t] += 1
+
+
+@nb.njit(cache=True)
+def classify_kernel(img: np.ndarray, lut: np.ndarray, bits: int, out: np.ndarray) -> None:
+    """Label every pixel of ``img`` (H, W, 3 uint8 RGB) by the table into ``out`` (H, W)."""
+    sh = 8 - bits
+    b2 = 2 * bits
+    for i in range(img.shape[0]):
+        for j in range(img.shape[1]):
+            out[i, j] = lut[((img[i, j, 0] >> sh) << b2) | ((img[i, j, 1] >> sh) << bits)
+                            | (img[i, j, 2] >> sh)]
+
+
+@nb.njit(cache=True)
+def _classify_exact_kernel(img: np.ndarray, rules: np.ndarray, out: np.ndarray) -> None:
+    for i in range(img.shape[0]):
+        for j in range(img.shape[1]):
+            out[i, j] = _label_exact(float(img[i, j, 0]), float(img[i, j, 1]),
+                                     float(img[i, j, 2]), rules)
+
+
+# --- public API ---------------------------------------------------------------------------------
+
+def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """HSV of RGB colours, with this module's convention.
+
+    Parameters
+    ----------
+    rgb : array_like, shape (..., 3)
+        Colours, 0-255 per channel.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        Hue [deg, 0-360), saturation [0-1], value [0-1].
+    """
+    a = np.asarray(rgb, dtype=np.float64)
+    if a.shape[-1:] != (3,):
+        raise ParameterError(f"rgb must have a last axis of length 3, got shape {a.shape}")
+    flat = np.ascontiguousarray(a.reshape(-1, 3))
+    out = np.empty_like(flat)
+    _rgb_to_hsv_many(flat, out)
+    return out.reshape(a.shape)
+
+
+def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """Return ``image`` as a C-contiguous (H, W, 3) uint8 array or raise naming the problem."""
+    if not isinstance(image, np.ndarray):
+        raise ParameterError(f"{name} must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ParameterError(f"{name} must be uint8 RGB, got dtype {image.dtype}")
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
+        raise ParameterError(f"{name} must have shape (H, W, 3), got {image.shape}")
+    if not image.flags.c_contiguous:
+        image = np.ascontiguousarray(image)
+    return image
+
+
+@dataclass(frozen=True)
+class TableError:
+    """How much a reduced table disagrees with the exact HSV rule.
+
+    Attributes
+    ----------
+    bits : int
+        Bits per channel of the table.
+    fraction_all_colours : float
+        Fraction of all 2^24 RGB colours whose table label differs from the
+        exact rule's [-].
+    confusion : ndarray, shape (K+1, K+1)
+        Counts of colours by (exact label, table label) over all 2^24 colours.
+    """
+
+    bits: int
+    fraction_all_colours: float
+    confusion: np.ndarray
+
+    def per_class(self) -> list[dict[str, float]]:
+        """False-negative and false-positive rates per class, relative to the class size."""
+        out = []
+        for k in range(1, self.confusion.shape[0]):
+            n = self.confusion[k].sum()
+            fn = n - self.confusion[k, k]
+            fp = self.confusion[:, k].sum() - self.confusion[k, k]
+            out.append({"label": k, "n_colours": int(n),
+                        "false_negative": float(fn / n) if n else 0.0,
+                        "false_positive": float(fp / n) if n else 0.0})
+        return out
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary."""
+        return {"bits": self.bits, "fraction_all_colours": self.fraction_all_colours,
+                "per_class": self.per_class()}
+
+
+class ColourClassifier:
+    """HSV colour rules compiled into an RGB -> label lookup table.
+
+    Parameters
+    ----------
+    rules : sequence of HueRule
+        The colour classes; rule k gets label k + 1, background is 0.
+    bits : int
+        Bits kept per channel, 1..8 (table of 2^(3 bits) uint8 entries).
+    fill : {"centre", "majority"}
+        How a table bin gets its label (see the module docstring).
+    """
+
+    def __init__(self, rules: Sequence[HueRule], bits: int = 6, fill: str = "centre") -> None:
+        rules = tuple(rules)
+        if not rules or not all(isinstance(r, HueRule) for r in rules):
+            raise ParameterError("ColourClassifier needs at least one HueRule")
+        if len(rules) > MAX_CLASSES:
+            raise ParameterError(f"at most {MAX_CLASSES} colour classes, got {len(rules)}")
+        if isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= 8:
+            raise ParameterError(f"bits must be an integer in 1..8, got {bits!r}")
+        if fill not in ("centre", "majority"):
+            raise ParameterError(f"fill must be 'centre' or 'majority', got {fill!r}")
+        self.rules = rules
+        self.bits = bits
+        self.fill = fill if bits < 8 else "centre"
+        self._rule_array = np.array([[r.hue_deg, r.hue_tol_deg, r.s_min, r.v_min]
+                                     for r in rules], dtype=np.float64)
+        self.lut = np.empty(1 << (3 * bits), dtype=np.uint8)
+        if self.fill == "centre":
+            _build_centre(self._rule_array, bits, self.lut)
+        else:
+            _build_majority(self._rule_array, bits, len(rules), self.lut)
+
+    @property
+    def n_classes(self) -> int:
+        """Number of colour classes (labels 1..n_classes)."""
+        return len(self.rules)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Class names in label order (label k + 1 is ``names[k]``)."""
+        return tuple(r.name for r in self.rules)
+
+    def index(self, name: str) -> int:
+        """Zero-based class index of a class name."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ParameterError(f"no colour class {name!r}; classes are {self.names}") from None
+
+    def classify(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Labels of every pixel by table look-up.
+
+        Parameters
+        ----------
+        image : ndarray, (H, W, 3) uint8 RGB
+        out : ndarray, (H, W) uint8, optional
+            Where to write (no allocation).
+
+        Returns
+        -------
+        ndarray, (H, W) uint8
+            0 background, k + 1 for rule k.
+        """
+        image = check_image(image)
+        if out is None:
+            out = np.empty(image.shape[:2], np.uint8)
+        elif out.shape != image.shape[:2] or out.dtype != np.uint8:
+            raise ParameterError(f"out must be uint8 of shape {image.shape[:2]}, got "
+                                 f"{out.dtype} {out.shape}")
+        classify_kernel(image, self.lut, self.bits, out)
+        return out
+
+    def classify_exact(self, image: np.ndarray) -> np.ndarray:
+        """Labels by the exact HSV rule (the reference the table approximates)."""
+        image = check_image(image)
+        out = np.empty(image.shape[:2], np.uint8)
+        _classify_exact_kernel(image, self._rule_array, out)
+        return out
+
+    def table_error(self) -> TableError:
+        """Disagreement of the table with the exact rule over all 2^24 RGB colours."""
+        k = self.n_classes + 1
+        conf = np.zeros((k, k), np.int64)
+        _table_mismatch(self._rule_array, self.bits, self.lut, self.n_classes, conf)
+        return TableError(self.bits, float(1.0 - np.trace(conf) / conf.sum()), conf)
+
+    def pixel_error(self, images: Sequence[np.ndarray]) -> float:
+        """Fraction of the pixels of ``images`` the table labels differently from the rule."""
+        bad = 0
+        total = 0
+        for im in images:
+            bad += int(np.count_nonzero(self.classify(im) != self.classify_exact(im)))
+            total += im.shape[0] * im.shape[1]
+        return bad / total if total else math.nan
+
+    def with_rules(self, rules: Sequence[HueRule]) -> ColourClassifier:
+        """A classifier with other rules and the same table layout."""
+        return ColourClassifier(rules, self.bits, self.fill)
+
+    def to_dict(self) -> dict:
+        """The rules and table layout (the table itself is rebuilt on load)."""
+        return {"bits": self.bits, "fill": self.fill, "rules": [r.to_dict() for r in self.rules]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ColourClassifier:
+        """Inverse of :meth:`to_dict`."""
+        return cls([HueRule.from_dict(r) for r in d["rules"]], int(d.get("bits", 6)),
+                   str(d.get("fill", "centre")))

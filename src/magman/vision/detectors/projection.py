@@ -1,0 +1,782 @@
+"""The thesis's detector: row and column projections filtered by the ball's secant mask.
+
+Sec 4.1 (after [11]): classify every pixel by colour, sum the binary image along
+rows and along columns, correlate each of the two profiles with the *secant
+mask* -- the number of pixels of a disc of the ball's radius in each row -- and
+take the maxima as the centre.  The correlation is a matched filter for a disc
+of the right size: false positives spread along the image (noise, another
+object) barely move its peak, and holes in the ball (highlights, scraped paint)
+lower it without moving it much.
+
+This implementation is coarse to fine, as the lab's tracker: the same method on
+every ``coarse_step``-th pixel in both directions (1/64 of the work for the
+default 8) gives the ball to within a few pixels, then the full-resolution
+projections are computed only in a window around it.  The integer peak is
+refined to sub-pixel (``subpixel``):
+
+* ``"edge"`` (default): a least-squares (Coope) circle through the blob's
+  *outer boundary* -- the first and last classified pixel of every row and
+  column near the peak -- refitted without the points farther than 1.5 px
+  from the circle.  Holes inside the ball (the specular highlight, scraped
+  paint; the thesis names both as the main sources of false negatives, Sec
+  4.5) never reach the boundary, and paint spots that indent the limb are
+  dropped as outliers.  Mean error on rendered frames (15 mm ball, flat
+  region, all effects): 0.08 mm, against 0.12 mm ("filled"), 0.19 mm
+  ("parabola") and 0.31 mm ("centroid");
+* ``"filled"``: centroid of the blob with every row and column filled between
+  its ends (holes do not matter, limb indentations do);
+* ``"centroid"``: centroid of the raw profiles over the mask's support around
+  the peak -- exact for a complete disc, whose profile is symmetric;
+* ``"parabola"``: vertex of a parabola through the correlation at the peak and
+  its two neighbours (the classic choice).
+
+Confidence (0..1) = (fraction of the expected disc classified, out-of-frame
+parts counting as missing) x (1 - fraction of a thin ring just outside the disc
+classified).  The first factor drops for a partly hidden or cut ball, the second
+for a blob bigger than one ball, e.g. two touching balls of one colour whose
+profiles put the peak between them.  A ball is *found* when the confidence
+reaches ``min_confidence`` and at most ``max_outside`` of its disc lies outside
+the frame (the outline of a cut disc is incomplete).
+
+All per-pixel work is in compiled kernels; one call per frame, no allocation
+in the loop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
+
+from magman.params import ParameterError, check_range
+from magman.vision.colour import ColourClassifier, check_image
+from magman.vision.detectors.base import Detection, Detector
+
+SUBPIXEL_MODES = {"parabola": 0, "centroid": 1, "filled": 2, "edge": 3}
+
+# Result row layout of the fine stage.
+F_OK, F_U, F_V, F_R, F_AREA, F_RING, F_OUT, F_CONF = range(8)
+N_FIELDS = 8
+
+
+def _band_area(y: float, r: float) -> float:
+    # integral_{-r}^{y} 2 sqrt(r^2 - t^2) dt, y clipped to [-r, r]
+    y = min(max(y, -r), r)
+    return y * math.sqrt(max(r * r - y * y, 0.0)) + r * r * math.asin(y / r) + 0.5 * math.pi * r * r
+
+
+def secant_mask(radius_px: float) -> np.ndarray:
+    """The secant-length mask of a disc: its area in each pixel row.
+
+    Parameters
+    ----------
+    radius_px : float
+        Disc radius [px].
+
+    Returns
+    -------
+    ndarray, shape (2K+1,)
+        Entry k (offset k - K from the centre row) is the area of the disc within
+        the row band [k - K - 1/2, k - K + 1/2] [px^2], i.e. the number of its
+        pixels in that row when sampled finely; the entries sum to pi r^2.
+    """
+    r = check_range("radius_px", radius_px, 0.5, 1e4)
+    k = int(math.ceil(r + 0.5))
+    return np.array([_band_area(i + 0.5, r) - _band_area(i - 0.5, r)
+                     for i in range(-k, k + 1)])
+
+
+# --- compiled kernels ----------------------------------------------------------------------------
+
+@nb.njit(cache=True, inline="always")
+def _lut_label(img: np.ndarray, i: int, j: int, lut: np.ndarray, sh: int, bits: int) -> int:
+    return lut[((img[i, j, 0] >> sh) << (2 * bits)) | ((img[i, j, 1] >> sh) << bits)
+               | (img[i, j, 2] >> sh)]
+
+
+@nb.njit(cache=True)
+def classify_window(img: np.ndarray, lut: np.ndarray, bits: int, label: int, x0: int, y0: int,
+                    size: int, buf: np.ndarray, pu: np.ndarray, pv: np.ndarray,
+                    profiles: bool) -> int:
+    """Binary window of one label and, if ``profiles``, its two projections.
+
+    Pixels of the window [x0, x0+size) x [y0, y0+size) that fall outside the
+    frame are 0.  ``buf[i, j]`` = 1 where pixel (y0+i, x0+j) has ``label``;
+    ``pu[j]`` sums column j, ``pv[i]`` row i.  Returns the pixel count.
+    """
+    # Unsigned indices: numba then skips the negative-index wrap-around test on
+    # every access, which costs a third of the loop.
+    sh = np.uint64(8 - bits)
+    b2 = np.uint64(2 * bits)
+    bb = np.uint64(bits)
+    c0 = np.uint64(0)
+    c1 = np.uint64(1)
+    c2 = np.uint64(2)
+    lab = np.uint8(label)
+    ja = max(0, -x0)
+    jb = min(size, img.shape[1] - x0)
+    ia = max(0, -y0)
+    ib = min(size, img.shape[0] - y0)
+    if ja > 0 or jb < size or ia > 0 or ib < size:
+        buf[:size, :size] = 0
+    pu[:size] = 0.0
+    pv[:size] = 0.0
+    if jb <= ja or ib <= ia:
+        return 0
+    n = 0
+    for i in range(ia, ib):
+        ui = np.uint64(i)
+        y = np.uint64(y0 + i)
+        x = np.uint64(x0 + ja)
+        row = 0
+        for j in range(np.uint64(ja), np.uint64(jb)):
+            idx = (((np.uint64(img[y, x, c0]) >> sh) << b2)
+                   | ((np.uint64(img[y, x, c1]) >> sh) << bb) | (np.uint64(img[y, x, c2]) >> sh))
+            m = np.uint8(1) if lut[idx] == lab else np.uint8(0)
+            buf[ui, j] = m
+            row += m
+            if profiles:
+                pu[j] += m
+            x += c1
+        pv[ui] = row
+        n += row
+    return n
+
+
+@nb.njit(cache=True, inline="always")
+def _classify_run(img: np.ndarray, lut: np.ndarray, sh: np.uint64, b2: np.uint64,
+                  bb: np.uint64, lab: np.uint8, y: np.uint64, x0: int, ui: np.uint64, ja: int,
+                  jb: int, buf: np.ndarray) -> int:
+    # label pixels ja..jb-1 of window row ui (image row y, window column j at x0 + j)
+    row = 0
+    c1 = np.uint64(1)
+    x = np.uint64(x0 + ja)
+    for j in range(np.uint64(ja), np.uint64(jb)):
+        idx = (((np.uint64(img[y, x, np.uint64(0)]) >> sh) << b2)
+               | ((np.uint64(img[y, x, c1]) >> sh) << bb)
+               | (np.uint64(img[y, x, np.uint64(2)]) >> sh))
+        m = np.uint8(1) if lut[idx] == lab else np.uint8(0)
+        buf[ui, j] = m
+        row += m
+        x += c1
+    return row
+
+
+@nb.njit(cache=True)
+def classify_annulus(img: np.ndarray, lut: np.ndarray, bits: int, label: int, x0: int, y0: int,
+                     size: int, r_in: float, r_out: float, buf: np.ndarray, rows: np.ndarray
+                     ) -> int:
+    """Like :func:`classify_window`, but only the ring r_in < d <= r_out around the window
+    centre is looked at: inside it buf = 1 (assumed ball), outside buf = 0.
+
+    For tracking: if the prediction is within ``e`` px of the ball's centre,
+    the ball's outline lies between r - e and r + e of the window centre, so
+    neither its interior nor the window's corners need classifying.  ``rows``
+    gets each row's count (assumed pixels included).  Returns the count of
+    *looked-at* pixels that have the label.
+    """
+    sh = np.uint64(8 - bits)
+    b2 = np.uint64(2 * bits)
+    bb = np.uint64(bits)
+    lab = np.uint8(label)
+    half = (size - 1) // 2
+    ja = max(0, -x0)
+    jb = min(size, img.shape[1] - x0)
+    ia = max(0, -y0)
+    ib = min(size, img.shape[0] - y0)
+    buf[:size, :size] = 0
+    rows[:size] = 0.0
+    if jb <= ja or ib <= ia:
+        return 0
+    ri2 = r_in * r_in
+    ro2 = r_out * r_out
+    n = 0
+    for i in range(ia, ib):
+        dy2 = float((i - half) * (i - half))
+        if dy2 > ro2:
+            continue
+        ui = np.uint64(i)
+        y = np.uint64(y0 + i)
+        hw = math.sqrt(ro2 - dy2)
+        oa = max(int(math.ceil(half - hw)), ja)
+        ob = min(int(math.floor(half + hw)), jb - 1)
+        if dy2 < ri2:
+            hw = math.sqrt(ri2 - dy2)
+            sa = max(int(math.ceil(half - hw)), oa)
+            sb = min(int(math.floor(half + hw)), ob)
+        else:
+            sa = ob + 1
+            sb = ob
+        row = _classify_run(img, lut, sh, b2, bb, lab, y, x0, ui, oa, sa, buf)
+        row += _classify_run(img, lut, sh, b2, bb, lab, y, x0, ui, max(sb + 1, oa), ob + 1, buf)
+        for j in range(np.uint64(sa), np.uint64(sb + 1)):
+            buf[ui, j] = 1
+        n += row
+        rows[ui] = row + max(sb - sa + 1, 0)
+    return n
+
+
+@nb.njit(cache=True)
+def profile_peak(p: np.ndarray, lo: int, hi: int, n: int, mask: np.ndarray, mode: int) -> float:
+    """Sub-pixel position of the correlation peak of profile ``p[:n]`` with ``mask``.
+
+    Candidate centres are the indices lo..hi-1 (clipped to the profile).
+    Returns the centre as a float index into ``p``, NaN if the correlation is
+    zero everywhere.  ``mode`` 1: centroid of ``p`` over the mask's support
+    around the integer peak; 0: vertex of the parabola through the peak's
+    correlation and its neighbours.
+    """
+    k = (mask.shape[0] - 1) // 2
+    lo = max(lo, 0)
+    hi = min(hi, n)
+    best = -1.0
+    ib = -1
+    for c in range(lo, hi):
+        s = 0.0
+        for j in range(max(0, c - k), min(n, c + k + 1)):
+            s += p[j] * mask[j - c + k]
+        if s > best:
+            best = s
+            ib = c
+    if best <= 0.0:
+        return math.nan
+    if mode == 0:
+        cm = 0.0
+        cp = 0.0
+        for j in range(max(0, ib - 1 - k), min(n, ib + k)):
+            cm += p[j] * mask[j - ib + 1 + k]
+        for j in range(max(0, ib + 1 - k), min(n, ib + k + 2)):
+            cp += p[j] * mask[j - ib - 1 + k]
+        den = cm - 2.0 * best + cp
+        d = 0.0
+        if den < 0.0:
+            d = min(max(0.5 * (cm - cp) / den, -0.5), 0.5)
+        return ib + d
+    sw = 0.0
+    sx = 0.0
+    for j in range(max(0, ib - k), min(n, ib + k + 1)):
+        sw += p[j]
+        sx += p[j] * j
+    return sx / sw
+
+
+@nb.njit(cache=True, inline="always")
+def _chord(u: float, r2: float, dy2: float) -> tuple[int, int]:
+    # integer x with (x - u)^2 + dy2 <= r2; empty when b < a
+    if dy2 > r2:
+        return 1, 0
+    hw = math.sqrt(r2 - dy2)
+    return int(math.ceil(u - hw)), int(math.floor(u + hw))
+
+
+@nb.njit(cache=True, inline="always")
+def _seg_sum(buf: np.ndarray, i: int, a: int, b: int, lo: int, hi: int) -> tuple[int, int]:
+    # sum of buf[i, a..b] clipped to columns lo..hi-1, and the clipped length
+    a = max(a, lo)
+    b = min(b, hi - 1)
+    if b < a:
+        return 0, 0
+    s = 0
+    ui = np.uint64(i)
+    for j in range(np.uint64(a), np.uint64(b + 1)):
+        s += buf[ui, j]
+    return s, b - a + 1
+
+
+@nb.njit(cache=True, inline="always")
+def _ring_sum(buf: np.ndarray, i: int, u: float, rin2: float, rout2: float, dy2: float,
+              x0: int, lo: int, hi: int) -> tuple[int, int]:
+    # classified pixels and pixels of row i with rin^2 < d^2 <= rout^2
+    oa, ob = _chord(u, rout2, dy2)
+    if ob < oa:
+        return 0, 0
+    ia, ib = _chord(u, rin2, dy2)
+    if ib < ia:  # the row misses the inner circle: one segment
+        return _seg_sum(buf, i, oa - x0, ob - x0, lo, hi)
+    s1, m1 = _seg_sum(buf, i, oa - x0, ia - 1 - x0, lo, hi)
+    s2, m2 = _seg_sum(buf, i, ib + 1 - x0, ob - x0, lo, hi)
+    return s1 + s2, m1 + m2
+
+
+@nb.njit(cache=True)
+def disc_support(buf: np.ndarray, x0: int, y0: int, size: int, u: float, v: float, r: float,
+                 r_inner: float, width: int, height: int, ring: float, out: np.ndarray,
+                 row_step: int = 1) -> None:
+    """Evidence for a disc of radius ``r`` at (u, v) in a classified window.
+
+    All counts are over every ``row_step``-th row (2 halves the work and
+    leaves the fractions' expectation unchanged).
+
+    Writes into ``out``: [F_AREA] fraction of the pixel centres with
+    ``r_inner`` < distance <= r that are classified (the whole disc when
+    r_inner < 0; pixels outside the frame count as missing), [F_RING] fraction
+    of the in-frame, in-window pixels with r + 2 < distance <= r + 2 + ring
+    that are classified, [F_OUT] fraction of the disc's pixels outside the
+    frame, [F_R] the equivalent radius sqrt(n / pi) of the n classified pixels
+    counted for F_AREA (meaningful for the whole disc).
+    """
+    r2 = r * r
+    ri2 = r_inner * r_inner if r_inner > 0.0 else -1.0
+    ra2 = (r + 2.0) * (r + 2.0)
+    rb2 = (r + 2.0 + ring) * (r + 2.0 + ring)
+    expected = 0
+    full = 0
+    in_frame = 0
+    hit = 0
+    ring_n = 0
+    ring_hit = 0
+    # columns of the window that are inside the frame, in window coordinates
+    clo = max(0, -x0)
+    chi = min(size, width - x0)
+    ylo = int(math.floor(v - r - 2.0 - ring))
+    yhi = int(math.ceil(v + r + 2.0 + ring))
+    for y in range(ylo, yhi + 1, row_step):
+        dy = y - v
+        dy2 = dy * dy
+        a, b = _chord(u, r2, dy2)
+        if b >= a:
+            full += b - a + 1
+            expected += b - a + 1
+            if 0 <= y < height:
+                in_frame += max(min(b, width - 1) - max(a, 0) + 1, 0)
+            ia, ib = _chord(u, ri2, dy2)
+            if ib >= ia:
+                expected -= ib - ia + 1
+        i = y - y0
+        if i < 0 or i >= size or y < 0 or y >= height:
+            continue
+        if b >= a:
+            s, _ = _ring_sum(buf, i, u, ri2, r2, dy2, x0, clo, chi)
+            hit += s
+        s, m = _ring_sum(buf, i, u, ra2, rb2, dy2, x0, clo, chi)
+        ring_hit += s
+        ring_n += m
+    out[F_AREA] = hit / expected if expected > 0 else 0.0
+    out[F_RING] = ring_hit / ring_n if ring_n > 0 else 0.0
+    out[F_OUT] = 1.0 - in_frame / full if full > 0 else 1.0
+    out[F_R] = math.sqrt(hit / math.pi)
+
+
+@nb.njit(cache=True)
+def coope_fit(pts: np.ndarray, w: np.ndarray, n: int, u0: float, v0: float
+              ) -> tuple[float, float, float]:
+    """Least-squares circle through weighted points (Coope's linear fit).
+
+    Minimises sum w_i (x_i^2 + y_i^2 + D x_i + E y_i + F)^2, linear in (D, E,
+    F), in coordinates relative to (u0, v0) for conditioning.  Returns the
+    centre (u, v) and radius [px]; NaN if fewer than 3 points have weight or
+    they are collinear.
+    """
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    sx = 0.0
+    sy = 0.0
+    sw = 0.0
+    tx = 0.0
+    ty = 0.0
+    tq = 0.0
+    for i in range(n):
+        wi = w[i]
+        if wi <= 0.0:
+            continue
+        x = pts[i, 0] - u0
+        y = pts[i, 1] - v0
+        q = -(x * x + y * y) * wi
+        sxx += wi * x * x
+        sxy += wi * x * y
+        syy += wi * y * y
+        sx += wi * x
+        sy += wi * y
+        sw += wi
+        tx += x * q
+        ty += y * q
+        tq += q
+    if sw < 3.0:
+        return math.nan, math.nan, math.nan
+    # Cramer's rule on the symmetric normal equations [[sxx sxy sx] [sxy syy sy] [sx sy sw]]
+    c00 = syy * sw - sy * sy
+    c01 = sxy * sw - sy * sx
+    c02 = sxy * sy - syy * sx
+    det = sxx * c00 - sxy * c01 + sx * c02
+    if abs(det) <= 1e-12 * (sxx + syy) * (sxx + syy) * sw:
+        return math.nan, math.nan, math.nan
+    d_ = (tx * c00 - sxy * (ty * sw - sy * tq) + sx * (ty * sy - syy * tq)) / det
+    e_ = (sxx * (ty * sw - sy * tq) - tx * c01 + sx * (sxy * tq - ty * sx)) / det
+    f_ = (sxx * (syy * tq - ty * sy) - sxy * (sxy * tq - ty * sx) + tx * c02) / det
+    cu = -0.5 * d_
+    cv = -0.5 * e_
+    r2 = cu * cu + cv * cv - f_
+    if r2 <= 0.0:
+        return math.nan, math.nan, math.nan
+    return u0 + cu, v0 + cv, math.sqrt(r2)
+
+
+@nb.njit(cache=True)
+def chord_ends(buf: np.ndarray, rows: np.ndarray, size: int, iu: int, iv: int, k: int,
+               pts: np.ndarray) -> tuple[int, float, float, float, float]:
+    """Outer boundary of the blob around (iu, iv): first and last pixel of every row and column.
+
+    Rows and columns within ``k`` of the integer centre (window coordinates)
+    are scanned inwards from ``k`` away, so holes inside the blob
+    (highlights, paint spots) never matter; ``rows`` holds the classified
+    count of every window row (to skip empty ones).  Writes the two end pixels
+    of every row and column into ``pts`` (window coordinates) and returns
+    (n_points, u_rows, v_rows, u_cols, v_cols): the centroid of the blob with
+    every row filled between its ends (chord mid-points weighted by length;
+    row profile of the chord lengths) and the same with columns filled.
+    """
+    n = 0
+    jlo = max(iu - k, 0)
+    jhi = min(iu + k, size - 1)
+    ilo = max(iv - k, 0)
+    ihi = min(iv + k, size - 1)
+    sl = 0.0
+    su = 0.0
+    sv = 0.0
+    umin = size
+    umax = -1
+    vmin = size
+    vmax = -1
+    for i in range(ilo, ihi + 1):
+        if rows[i] <= 0.0:
+            continue
+        ui = np.uint64(i)
+        a = jlo
+        while a <= jhi and buf[ui, np.uint64(a)] == 0:
+            a += 1
+        if a > jhi:
+            continue
+        b = jhi
+        while buf[ui, np.uint64(b)] == 0:
+            b -= 1
+        ln = b - a + 1.0
+        sl += ln
+        su += ln * 0.5 * (a + b)
+        sv += ln * i
+        pts[n, 0] = a
+        pts[n, 1] = i
+        pts[n + 1, 0] = b
+        pts[n + 1, 1] = i
+        n += 2
+        umin = min(umin, a)
+        umax = max(umax, b)
+        vmin = min(vmin, i)
+        vmax = i
+    if sl <= 0.0:
+        return 0, math.nan, math.nan, math.nan, math.nan
+    u_r = su / sl
+    v_r = sv / sl
+    sl = 0.0
+    su = 0.0
+    sv = 0.0
+    for j in range(umin, umax + 1):
+        uj = np.uint64(j)
+        a = vmin
+        while a <= vmax and buf[np.uint64(a), uj] == 0:
+            a += 1
+        if a > vmax:
+            continue
+        b = vmax
+        while buf[np.uint64(b), uj] == 0:
+            b -= 1
+        ln = b - a + 1.0
+        sl += ln
+        sv += ln * 0.5 * (a + b)
+        su += ln * j
+        pts[n, 0] = j
+        pts[n, 1] = a
+        pts[n + 1, 0] = j
+        pts[n + 1, 1] = b
+        n += 2
+    return n, u_r, v_r, su / sl, sv / sl
+
+
+@nb.njit(cache=True)
+def edge_circle(pts: np.ndarray, w: np.ndarray, n: int, u0: float, v0: float, r: float,
+                tol: float, first_tol: float) -> tuple[float, float, float, float, int]:
+    """Coope circle through boundary points, fitted twice without the outliers.
+
+    Starts from the circle of radius ``r`` at (u0, v0): points farther than
+    ``first_tol`` px from it get weight 0 (indentations by paint spots at the
+    limb, stray pixels), the circle is fitted, and the selection and fit are
+    repeated with ``tol``.  Returns (u, v, radius, rms, n_inliers), with the
+    inliers (weight 1) and their RMS distance [px] those of the second
+    selection.
+    """
+    cu = u0
+    cv = v0
+    rad = r
+    e2 = 0.0
+    m = 0
+    for lim in (first_tol, tol):
+        e2 = 0.0
+        m = 0
+        for i in range(n):
+            dx = pts[i, 0] - cu
+            dy = pts[i, 1] - cv
+            d = math.sqrt(dx * dx + dy * dy) - rad
+            if -lim <= d <= lim:
+                w[i] = 1.0
+                e2 += d * d
+                m += 1
+            else:
+                w[i] = 0.0
+        cu, cv, rad = coope_fit(pts, w, n, cu, cv)
+        if not math.isfinite(cu):
+            return math.nan, math.nan, math.nan, math.nan, 0
+    return cu, cv, rad, math.sqrt(e2 / m) if m > 0 else math.nan, m
+
+
+@nb.njit(cache=True)
+def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: float,
+                      vc: float, half: int, r: float, mask: np.ndarray, mode: int,
+                      min_fill: float, buf: np.ndarray, pu: np.ndarray, pv: np.ndarray,
+                      pts: np.ndarray, wts: np.ndarray, out: np.ndarray) -> None:
+    """Full-resolution projection detection in a window centred near (uc, vc).
+
+    The window is (2 half + 1)^2 pixels and the correlation peak is searched
+    within ``half - K`` of its centre (K the mask's half-length).  If the peak
+    lands more than half that margin from the window centre, the window is
+    re-centred once so that the disc and its ring are inside it.  The integer
+    peak is refined according to ``mode`` (see SUBPIXEL_MODES).  Fills ``out``
+    (N_FIELDS): OK = 1 if a disc was located at all (confidence decides "found").
+    """
+    size = 2 * half + 1
+    k = (mask.shape[0] - 1) // 2
+    margin = half - k
+    h = img.shape[0]
+    w = img.shape[1]
+    out[:] = 0.0
+    out[F_U] = math.nan
+    out[F_V] = math.nan
+    expect = math.pi * r * r
+    pmode = mode if mode <= 1 else 0
+    for _ in range(2):
+        x0 = int(round(uc)) - half
+        y0 = int(round(vc)) - half
+        n = classify_window(img, lut, bits, label, x0, y0, size, buf, pu, pv, True)
+        if n < min_fill * expect:
+            return
+        u = profile_peak(pu, half - margin, half + margin + 1, size, mask, pmode)
+        v = profile_peak(pv, half - margin, half + margin + 1, size, mask, pmode)
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return
+        moved = max(abs(u - half), abs(v - half))
+        uc = x0 + u
+        vc = y0 + v
+        if moved <= 0.5 * margin:
+            break
+    if mode >= 2:
+        # chords over the disc's extent plus room for motion blur (<= margin)
+        reach = k + min(4, margin)
+        npt, ur, vr, ucl, vcl = chord_ends(buf, pv, size, int(round(u)), int(round(v)), reach,
+                                           pts)
+        if npt == 0:
+            return
+        if mode == 2:
+            u = 0.5 * (ur + ucl)
+            v = 0.5 * (vr + vcl)
+        else:
+            eu, ev, _, _, m = edge_circle(pts, wts, npt, u, v, r - 0.5, 1.5, 4.5)
+            if math.isfinite(eu) and m >= 8:
+                u = eu
+                v = ev
+        uc = x0 + u
+        vc = y0 + v
+    out[F_OK] = 1.0
+    out[F_U] = uc
+    out[F_V] = vc
+    disc_support(buf, x0, y0, size, uc, vc, r, -1.0, w, h, 3.0, out)
+    out[F_CONF] = min(out[F_AREA], 1.0) * (1.0 - out[F_RING])
+
+
+@nb.njit(cache=True)
+def coarse_grid_size(height: int, width: int, step: int) -> tuple[int, int]:
+    """Rows and columns of the coarse grid: pixels (off + i step, off + j step), off = step // 2."""
+    off = step // 2
+    return (height - off + step - 1) // step, (width - off + step - 1) // step
+
+
+@nb.njit(cache=True)
+def _coarse_profiles(img: np.ndarray, lut: np.ndarray, bits: int, step: int, cpu: np.ndarray,
+                     cpv: np.ndarray) -> None:
+    # cpu[l, jj], cpv[l, ii]: counts of label l+1 on the coarse grid
+    ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
+    cpu[:, :] = 0.0
+    cpv[:, :] = 0.0
+    nl = cpu.shape[0]
+    sh = np.uint64(8 - bits)
+    b2 = np.uint64(2 * bits)
+    bb = np.uint64(bits)
+    c0 = np.uint64(0)
+    c1 = np.uint64(1)
+    c2 = np.uint64(2)
+    st = np.uint64(step)
+    off = np.uint64(step // 2)
+    for ii in range(np.uint64(ny)):
+        i = off + ii * st
+        j = off
+        for jj in range(np.uint64(nx)):
+            lab = lut[((np.uint64(img[i, j, c0]) >> sh) << b2)
+                      | ((np.uint64(img[i, j, c1]) >> sh) << bb) | (np.uint64(img[i, j, c2]) >> sh)]
+            if 0 < lab <= nl:
+                q = np.uint64(lab - 1)
+                cpu[q, jj] += 1.0
+                cpv[q, ii] += 1.0
+            j += st
+
+
+@nb.njit(cache=True)
+def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, labels: np.ndarray,
+                       radii: np.ndarray, halves: np.ndarray, masks: np.ndarray,
+                       cmasks: np.ndarray, step: int, mode: int, min_fill: float,
+                       cpu: np.ndarray, cpv: np.ndarray, buf: np.ndarray, pu: np.ndarray,
+                       pv: np.ndarray, pts: np.ndarray, wts: np.ndarray, res: np.ndarray
+                       ) -> None:
+    # One call per frame: coarse projections of every label, then a fine window each.
+    off = step // 2
+    _coarse_profiles(img, lut, bits, step, cpu, cpv)
+    ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
+    for b in range(labels.shape[0]):
+        res[b, :] = 0.0
+        res[b, F_U] = math.nan
+        res[b, F_V] = math.nan
+        lab = labels[b]
+        r = radii[b]
+        cm = cmasks[b]
+        cnt = 0.0
+        for jj in range(nx):
+            cnt += cpu[lab - 1, jj]
+        # the grid samples a disc at about pi (r/step)^2 points
+        if cnt < min_fill * math.pi * (r / step) ** 2:
+            continue
+        uc = off + step * profile_peak(cpu[lab - 1], 0, nx, nx, cm, 0)
+        vc = off + step * profile_peak(cpv[lab - 1], 0, ny, ny, cm, 0)
+        window_projection(img, lut, bits, lab, uc, vc, halves[b], r, masks[b], mode,
+                          min_fill, buf, pu, pv, pts, wts, res[b])
+
+
+def _padded_masks(radii: Sequence[float]) -> tuple[np.ndarray, int]:
+    ms = [secant_mask(r) for r in radii]
+    k = max((len(m) - 1) // 2 for m in ms)
+    out = np.zeros((len(ms), 2 * k + 1))
+    for i, m in enumerate(ms):
+        kk = (len(m) - 1) // 2
+        out[i, k - kk:k + kk + 1] = m
+    return out, k
+
+
+class ProjectionDetector(Detector):
+    """One ball per colour class, by the thesis's projection method (Sec 4.1).
+
+    Parameters
+    ----------
+    classifier : ColourClassifier
+        Colour rules and their lookup table.
+    radius_px : float or sequence of float
+        Expected apparent ball radius [px], one for all classes or one per class
+        in ``colours``.
+    colours : sequence of int, optional
+        Class indices to look for (default: every class of the classifier); the
+        i-th Detection is for ``colours[i]`` and carries ``label = colours[i]``.
+    coarse_step : int
+        Pixel stride of the coarse pass (1 = the thesis's full-frame projections).
+    margin_px : int
+        Window margin around the coarse estimate [px]; must exceed the coarse
+        pass's error (about coarse_step / 2).
+    subpixel : {"edge", "filled", "centroid", "parabola"}
+        Sub-pixel refinement (module docstring).
+    min_confidence : float
+        Smallest confidence reported as found.
+    max_outside : float
+        Largest fraction of the disc allowed outside the frame.
+    min_fill : float
+        A class with fewer classified pixels than ``min_fill`` x the disc area is
+        absent (fast exit before any window work).
+    """
+
+    def __init__(self, classifier: ColourClassifier, radius_px: float | Sequence[float],
+                 colours: Sequence[int] | None = None, coarse_step: int = 8,
+                 margin_px: int = 8, subpixel: str = "edge", min_confidence: float = 0.6,
+                 max_outside: float = 0.02, min_fill: float = 0.3) -> None:
+        if not isinstance(classifier, ColourClassifier):
+            raise ParameterError("classifier must be a ColourClassifier")
+        colours = list(range(classifier.n_classes)) if colours is None else list(colours)
+        for c in colours:
+            if not 0 <= int(c) < classifier.n_classes:
+                raise ParameterError(f"colour class {c} not in the classifier's "
+                                     f"0..{classifier.n_classes - 1}")
+        if len(set(colours)) != len(colours):
+            raise ParameterError("ProjectionDetector finds one ball per colour; colours repeat "
+                                 f"in {colours} (use TrackingDetector for same-coloured balls)")
+        radii = np.broadcast_to(np.asarray(radius_px, dtype=float), (len(colours),)).copy()
+        for r in radii:
+            check_range("radius_px", r, 2.0, 200.0)
+        if isinstance(coarse_step, bool) or not isinstance(coarse_step, int) \
+                or not 1 <= coarse_step <= 16:
+            raise ParameterError(f"coarse_step must be an integer in 1..16, got {coarse_step!r}")
+        if coarse_step > 0.5 * radii.min():
+            raise ParameterError(f"coarse_step = {coarse_step} px is too coarse for a ball of "
+                                 f"radius {radii.min():g} px (needs <= radius / 2)")
+        if isinstance(margin_px, bool) or not isinstance(margin_px, int) \
+                or margin_px < coarse_step:
+            raise ParameterError(f"margin_px must be an integer >= coarse_step, got {margin_px!r}")
+        if subpixel not in SUBPIXEL_MODES:
+            raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
+                                 f"got {subpixel!r}")
+        self.min_confidence = check_range("min_confidence", min_confidence, 0.0, 1.0)
+        self.max_outside = check_range("max_outside", max_outside, 0.0, 1.0)
+        self.min_fill = check_range("min_fill", min_fill, 0.0, 1.0)
+        self.classifier = classifier
+        self.colours = tuple(int(c) for c in colours)
+        self.radii = radii
+        self.coarse_step = coarse_step
+        self.margin_px = margin_px
+        self.subpixel = subpixel
+        self._labels = np.array([c + 1 for c in self.colours], dtype=np.int64)
+        self._masks, k = _padded_masks(radii)
+        self._cmasks, _ = _padded_masks(np.maximum(radii / coarse_step, 0.5))
+        self._halves = np.array([int(math.ceil(r + 0.5)) + margin_px for r in radii], np.int64)
+        size = 2 * int(self._halves.max()) + 1
+        self._buf = np.zeros((size, size), np.uint8)
+        self._pu = np.zeros(size)
+        self._pv = np.zeros(size)
+        self._pts = np.zeros((4 * size, 2))
+        self._wts = np.zeros(4 * size)
+        self._res = np.zeros((len(colours), N_FIELDS))
+        self._shape: tuple[int, int] | None = None
+
+    @property
+    def n_balls(self) -> int:
+        """One ball per colour class searched."""
+        return len(self.colours)
+
+    def _grid(self, shape: tuple[int, int]) -> None:
+        if self._shape != shape:
+            ny, nx = coarse_grid_size(shape[0], shape[1], self.coarse_step)
+            nl = self.classifier.n_classes
+            self._cpu = np.zeros((nl, nx))
+            self._cpv = np.zeros((nl, ny))
+            self._shape = shape
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """One Detection per colour in ``colours`` (see the class docstring)."""
+        image = check_image(image)
+        self._grid(image.shape[:2])
+        _detect_projection(image, self.classifier.lut, self.classifier.bits, self._labels,
+                           self.radii, self._halves, self._masks, self._cmasks,
+                           self.coarse_step, SUBPIXEL_MODES[self.subpixel], self.min_fill,
+                           self._cpu, self._cpv, self._buf, self._pu, self._pv, self._pts,
+                           self._wts, self._res)
+        return [_to_detection(row, c, self.min_confidence, self.max_outside)
+                for row, c in zip(self._res, self.colours, strict=True)]
+
+
+def _to_detection(row: np.ndarray, label: int, min_conf: float, max_out: float) -> Detection:
+    conf = float(row[F_CONF])
+    if row[F_OK] > 0 and conf >= min_conf and row[F_OUT] <= max_out:
+        return Detection.at(row[F_U], row[F_V], row[F_R], conf, label)
+    return Detection.missing(label)

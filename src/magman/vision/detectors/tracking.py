@@ -1,0 +1,703 @@
+"""Several balls, of different colours or of one colour, tracked from frame to frame.
+
+The tracker keeps, per ball, the last centre and the velocity in pixels per
+frame and looks for the ball only in a window around the constant-velocity
+prediction, at full resolution (a few thousand pixels per ball instead of the
+frame's 307 200).  Balls it has lost (or never seen) are searched in the whole
+frame on a coarse grid of every ``coarse_step``-th pixel, as the lab's tracker
+does, and then located in a window around the coarse hit.
+
+Inside a window:
+
+* a ball whose colour no other ball near it shares is located by the
+  projection method of :mod:`.projection` (correlation with the secant mask,
+  then a circle fitted to the blob's outer boundary);
+* balls of one colour that are close enough to share a window (touching, or
+  about to) are separated on the *border pixels* of the classified window:
+  RANSAC over circles of the known radius through pairs of border pixels,
+  restricted to centres near the prediction, then a least-squares (Coope)
+  circle fit to the inliers.  Balls already located in the frame are erased
+  from later windows, so each physical ball is claimed once.
+
+Confidence: for the projection path as in :mod:`.projection`; for the RANSAC
+path min(fraction of the disc classified, fraction of 32 angular sectors of
+the circle that hold inlier border pixels), so that a half-visible or
+half-hidden ball stays below the default threshold.
+
+Identity: a ball keeps its index while it is tracked.  Balls of one colour that
+are lost at the same time may swap indices when they are found again (nothing
+in the image tells them apart).
+
+Everything per frame is one compiled call that works in preallocated buffers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
+
+from magman.params import ParameterError, check_range
+from magman.vision.colour import ColourClassifier, check_image
+from magman.vision.detectors.base import BallSpec, Detection, Detector
+from magman.vision.detectors.projection import (
+    F_AREA,
+    F_CONF,
+    F_OK,
+    F_OUT,
+    F_R,
+    F_RING,
+    F_U,
+    F_V,
+    N_FIELDS,
+    SUBPIXEL_MODES,
+    _padded_masks,
+    chord_ends,
+    classify_annulus,
+    classify_window,
+    coarse_grid_size,
+    disc_support,
+    edge_circle,
+    window_projection,
+)
+
+_SECTORS = 32
+
+
+# --- compiled kernels ----------------------------------------------------------------------------
+
+@nb.njit(cache=True)
+def _xorshift(state: np.ndarray) -> int:
+    # xorshift64*: deterministic, seeded per frame so a frame's result does not
+    # depend on the history
+    x = state[0]
+    x ^= x >> np.uint64(12)
+    x ^= x << np.uint64(25)
+    x ^= x >> np.uint64(27)
+    state[0] = x
+    return (x * np.uint64(2685821657736338717)) >> np.uint64(11)
+
+
+@nb.njit(cache=True)
+def touch_window(img: np.ndarray, uc: float, vc: float, half: int) -> int:
+    """Read one byte per cache line of the window around (uc, vc); returns their sum.
+
+    The window's rows are 1920 bytes apart in a 640 px frame, which defeats
+    the hardware prefetcher: classifying them pixel by pixel waits for each
+    line in turn.  These few independent loads bring all the lines of all the
+    balls' windows into the cache at once (the sum only keeps them from being
+    optimised away).
+    """
+    h = img.shape[0]
+    w = img.shape[1]
+    x0 = max(int(round(uc)) - half, 0)
+    x1 = min(int(round(uc)) + half + 1, w)
+    y0 = max(int(round(vc)) - half, 0)
+    y1 = min(int(round(vc)) + half + 1, h)
+    s = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1, 16):
+            s += img[y, x, 0]
+        s += img[y, x1 - 1, 2]
+    return s
+
+
+@nb.njit(cache=True)
+def erase_disc(buf: np.ndarray, x0: int, y0: int, size: int, u: float, v: float,
+               radius: float) -> None:
+    """Zero the window pixels within ``radius`` of (u, v) (a ball already claimed)."""
+    r2 = radius * radius
+    ilo = max(int(math.floor(v - radius)) - y0, 0)
+    ihi = min(int(math.ceil(v + radius)) - y0, size - 1)
+    for i in range(ilo, ihi + 1):
+        dy = y0 + i - v
+        if dy * dy > r2:
+            continue
+        hw = math.sqrt(r2 - dy * dy)
+        a = max(int(math.ceil(u - hw)) - x0, 0)
+        b = min(int(math.floor(u + hw)) - x0, size - 1)
+        for j in range(a, b + 1):
+            buf[i, j] = 0
+
+
+@nb.njit(cache=True)
+def border_points(buf: np.ndarray, size: int, pts: np.ndarray) -> int:
+    """Classified pixels with an unclassified 4-neighbour, in window coordinates.
+
+    Neighbours outside the window are unknown and do not make a border.
+    Returns the number of points written into ``pts`` (capped at its length).
+    """
+    cap = pts.shape[0]
+    n = 0
+    for i in range(size):
+        for j in range(size):
+            if buf[i, j] == 0:
+                continue
+            if ((i > 0 and buf[i - 1, j] == 0) or (i < size - 1 and buf[i + 1, j] == 0)
+                    or (j > 0 and buf[i, j - 1] == 0) or (j < size - 1 and buf[i, j + 1] == 0)):
+                if n < cap:
+                    pts[n, 0] = j
+                    pts[n, 1] = i
+                    n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def ransac_circle(pts: np.ndarray, n: int, r: float, u0: float, v0: float, reach: float,
+                  iters: int, tol: float, seed: int) -> tuple[float, float, int]:
+    """Best circle of known radius ``r`` through pairs of points, centred near (u0, v0).
+
+    Only centres within ``reach`` of (u0, v0) count.  Each draw of two points
+    at distance d (0.4 r <= d <= 2 r) gives the two centres on their bisector
+    at sqrt(r^2 - d^2/4) from the mid-point; a centre's score is the number
+    of points within ``tol`` of its circle.
+    Returns (u, v, score); score 0 if no admissible hypothesis was drawn.
+    """
+    state = np.empty(1, np.uint64)
+    state[0] = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(1)
+    best = 0
+    bu = math.nan
+    bv = math.nan
+    reach2 = reach * reach
+    lo2 = max(r - tol, 0.0) ** 2
+    hi2 = (r + tol) ** 2
+    if n < 3:
+        return bu, bv, 0
+    for _ in range(iters):
+        i = _xorshift(state) % np.uint64(n)
+        j = _xorshift(state) % np.uint64(n)
+        dx = pts[j, 0] - pts[i, 0]
+        dy = pts[j, 1] - pts[i, 1]
+        d2 = dx * dx + dy * dy
+        if d2 < 0.16 * r * r or d2 > 4.0 * r * r:
+            continue
+        d = math.sqrt(d2)
+        hgt = math.sqrt(max(r * r - 0.25 * d2, 0.0))
+        mu = 0.5 * (pts[i, 0] + pts[j, 0])
+        mv = 0.5 * (pts[i, 1] + pts[j, 1])
+        for sgn in (-1.0, 1.0):
+            cu = mu - sgn * hgt * dy / d
+            cv = mv + sgn * hgt * dx / d
+            if (cu - u0) ** 2 + (cv - v0) ** 2 > reach2:
+                continue
+            score = 0
+            for k in range(n):
+                dx = pts[k, 0] - cu
+                dy = pts[k, 1] - cv
+                d2 = dx * dx + dy * dy
+                if lo2 <= d2 <= hi2:
+                    score += 1
+            if score > best:
+                best = score
+                bu = cu
+                bv = cv
+    return bu, bv, best
+
+
+@nb.njit(cache=True)
+def sector_coverage(pts: np.ndarray, w: np.ndarray, n: int, u: float, v: float) -> float:
+    """Fraction of 32 angular sectors around (u, v) that hold a point of positive weight."""
+    occ = np.zeros(_SECTORS, np.uint8)
+    for i in range(n):
+        if w[i] > 0.0:
+            a = math.atan2(pts[i, 1] - v, pts[i, 0] - u)
+            s = int((a + math.pi) * (_SECTORS / (2.0 * math.pi))) % _SECTORS
+            occ[s] = 1
+    return occ.sum() / _SECTORS
+
+
+@nb.njit(cache=True)
+def window_ransac(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: float, vc: float,
+                  half: int, r: float, reach: float, iters: int, tol: float,
+                  erase_uv: np.ndarray, erase_r: np.ndarray, n_erase: int, buf: np.ndarray,
+                  pu: np.ndarray, pv: np.ndarray, pts: np.ndarray, wts: np.ndarray,
+                  out: np.ndarray) -> None:
+    """Locate one ball among same-coloured ones in the window around (uc, vc).
+
+    Balls listed in ``erase_uv`` (already claimed, radii ``erase_r`` + 1.5 px)
+    are removed from the window first.  Fills ``out`` like
+    :func:`~.projection.window_projection`.
+    """
+    size = 2 * half + 1
+    out[:] = 0.0
+    out[F_U] = math.nan
+    out[F_V] = math.nan
+    x0 = int(round(uc)) - half
+    y0 = int(round(vc)) - half
+    n = classify_window(img, lut, bits, label, x0, y0, size, buf, pu, pv, False)
+    if n < 0.3 * math.pi * r * r:
+        return
+    for q in range(n_erase):
+        erase_disc(buf, x0, y0, size, erase_uv[q, 0], erase_uv[q, 1], erase_r[q] + 1.5)
+    npt = border_points(buf, size, pts)
+    # border pixels are the outermost classified pixel centres: about half a
+    # pixel inside the true edge
+    rb = r - 0.5
+    hu, hv, score = ransac_circle(pts, npt, rb, uc - x0, vc - y0, reach, iters, tol,
+                                  x0 * 7919 + y0)
+    if score < 8:
+        return
+    u, v, rf, _, m = edge_circle(pts, wts, npt, hu, hv, rb, tol, tol)
+    if not math.isfinite(u) or m < 8 or abs(rf - rb) > 0.25 * r:
+        return
+    cov = sector_coverage(pts, wts, npt, u, v)
+    uc = x0 + u
+    vc = y0 + v
+    out[F_OK] = 1.0
+    out[F_U] = uc
+    out[F_V] = vc
+    disc_support(buf, x0, y0, size, uc, vc, r, -1.0, img.shape[1], img.shape[0], 3.0, out)
+    out[F_R] = rf + 0.5
+    out[F_CONF] = min(min(out[F_AREA], 1.0), cov)
+
+
+@nb.njit(cache=True)
+def window_track(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: float, vc: float,
+                 half: int, r: float, min_fill: float, e: float, buf: np.ndarray,
+                 pu: np.ndarray, pv: np.ndarray, pts: np.ndarray, wts: np.ndarray,
+                 out: np.ndarray) -> None:
+    """Locate a ball near a good guess (uc, vc): outer boundary of the blob, circle fit.
+
+    The tracker's fast path: no correlation, since the prediction already
+    places the disc inside the window.  The outer boundary (first and last
+    classified pixel of every row and column, so interior holes never matter)
+    gives the filled blob's centroid as the start of :func:`edge_circle`.
+
+    With ``e`` > 0 the guess is trusted to be within e px of the centre: only
+    the ring r - e - 1.5 < d <= r + e + 3 around it is classified
+    (:func:`classify_annulus`, enough for the outline and the confidence ring
+    r + 2 .. r + 5), and confidence rests on the band between r - e - 1.5 and
+    r.  If the fit lands farther than e - 0.5 px from the guess (or, with
+    e <= 0, than a third of the margin from the window centre), the window is
+    re-centred on it and classified in full.  Fills ``out`` like
+    :func:`~.projection.window_projection`.
+    """
+    size = 2 * half + 1
+    k = int(math.ceil(r + 0.5))
+    margin = half - k
+    out[:] = 0.0
+    out[F_U] = math.nan
+    out[F_V] = math.nan
+    u = math.nan
+    v = math.nan
+    rf = math.nan
+    x0 = 0
+    y0 = 0
+    r_in = -1.0
+    for it in range(2):
+        x0 = int(round(uc)) - half
+        y0 = int(round(vc)) - half
+        band = it == 0 and e > 0.0 and r - e - 1.5 > 0.25 * r and e + 3.0 <= margin + k - r
+        if band:
+            r_in = r - e - 1.5
+            n = classify_annulus(img, lut, bits, label, x0, y0, size, r_in, r + e + 3.0, buf,
+                                 pv)
+            expect = math.pi * (r * r - r_in * r_in)
+        else:
+            r_in = -1.0
+            n = classify_window(img, lut, bits, label, x0, y0, size, buf, pu, pv, False)
+            expect = math.pi * r * r
+        if n < min_fill * expect:
+            return
+        npt, ur, vr, ucl, vcl = chord_ends(buf, pv, size, half, half, half, pts)
+        if npt == 0:
+            return
+        u0 = 0.5 * (ur + ucl)
+        v0 = 0.5 * (vr + vcl)
+        u, v, rf, _, m = edge_circle(pts, wts, npt, u0, v0, r - 0.5, 1.5, 4.5)
+        if not math.isfinite(u) or m < 8:
+            u = u0
+            v = v0
+            rf = r - 0.5
+        moved = math.hypot(u - half, v - half)
+        uc = x0 + u
+        vc = y0 + v
+        if moved <= (e - 0.5 if band else margin / 3.0):
+            break
+    out[F_OK] = 1.0
+    out[F_U] = uc
+    out[F_V] = vc
+    disc_support(buf, x0, y0, size, uc, vc, r, r_in, img.shape[1], img.shape[0], 3.0, out, 2)
+    # boundary pixels lie about half a pixel inside the edge
+    out[F_R] = rf + 0.5
+    out[F_CONF] = min(out[F_AREA], 1.0) * (1.0 - out[F_RING])
+
+
+@nb.njit(cache=True)
+def _grid_labels(img: np.ndarray, lut: np.ndarray, bits: int, step: int, grid: np.ndarray
+                 ) -> None:
+    ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
+    sh = np.uint64(8 - bits)
+    b2 = np.uint64(2 * bits)
+    bb = np.uint64(bits)
+    c0 = np.uint64(0)
+    c1 = np.uint64(1)
+    c2 = np.uint64(2)
+    st = np.uint64(step)
+    off = np.uint64(step // 2)
+    for ii in range(np.uint64(ny)):
+        i = off + ii * st
+        j = off
+        for jj in range(np.uint64(nx)):
+            grid[ii, jj] = lut[((np.uint64(img[i, j, c0]) >> sh) << b2)
+                               | ((np.uint64(img[i, j, c1]) >> sh) << bb)
+                               | (np.uint64(img[i, j, c2]) >> sh)]
+            j += st
+
+
+@nb.njit(cache=True)
+def _grid_erase(grid: np.ndarray, step: int, u: float, v: float, radius: float) -> None:
+    # clear grid cells whose pixel lies within radius of (u, v)
+    off = step // 2
+    ny, nx = grid.shape
+    ilo = max(int(math.ceil((v - radius - off) / step)), 0)
+    ihi = min(int(math.floor((v + radius - off) / step)), ny - 1)
+    jlo = max(int(math.ceil((u - radius - off) / step)), 0)
+    jhi = min(int(math.floor((u + radius - off) / step)), nx - 1)
+    r2 = radius * radius
+    for ii in range(ilo, ihi + 1):
+        dy = off + ii * step - v
+        for jj in range(jlo, jhi + 1):
+            dx = off + jj * step - u
+            if dx * dx + dy * dy <= r2:
+                grid[ii, jj] = 0
+
+
+@nb.njit(cache=True)
+def _grid_best(grid: np.ndarray, label: int, rc: float, pref: np.ndarray
+               ) -> tuple[int, int, float]:
+    # cell of ``label`` whose disc of radius rc cells holds most cells of ``label``
+    ny, nx = grid.shape
+    for ii in range(ny):
+        pref[ii, 0] = 0
+        for jj in range(nx):
+            pref[ii, jj + 1] = pref[ii, jj] + (1 if grid[ii, jj] == label else 0)
+    kr = int(math.floor(rc))
+    best = 0.0
+    bi = -1
+    bj = -1
+    for ii in range(ny):
+        if pref[ii, nx] == 0:
+            continue
+        for jj in range(nx):
+            if grid[ii, jj] != label:
+                continue
+            s = 0
+            for dd in range(-kr, kr + 1):
+                y = ii + dd
+                if y < 0 or y >= ny:
+                    continue
+                hw = int(math.floor(math.sqrt(max(rc * rc - dd * dd, 0.0))))
+                a = max(jj - hw, 0)
+                b = min(jj + hw + 1, nx)
+                s += pref[y, b] - pref[y, a]
+            if s > best:
+                best = s
+                bi = ii
+                bj = jj
+    return bi, bj, best
+
+
+@nb.njit(cache=True)
+def _disc_cells(rc: float) -> float:
+    kr = int(math.floor(rc))
+    s = 0
+    for dd in range(-kr, kr + 1):
+        s += 2 * int(math.floor(math.sqrt(max(rc * rc - dd * dd, 0.0)))) + 1
+    return float(s)
+
+
+@nb.njit(cache=True)
+def _accept(row: np.ndarray, min_conf: float, max_out: float) -> bool:
+    return row[F_OK] > 0.0 and row[F_CONF] >= min_conf and row[F_OUT] <= max_out
+
+
+@nb.njit(cache=True)
+def _fine(img, lut, bits, b, uc, vc, labels, radii, halves, masks, group, mode, min_fill, reach,
+          iters, tol, known, found, pos_now, buf, pu, pv, pts, wts, erase_uv, erase_r, res,
+          force_ransac, e):
+    # Fine stage for ball b near (uc, vc).  Same-coloured balls already found in this
+    # frame are erased; if another same-coloured ball is expected nearby and not yet
+    # found, use RANSAC on the border pixels, otherwise projections.
+    lab = labels[b]
+    r = radii[b]
+    half = halves[b]
+    ne = 0
+    conflict = force_ransac
+    if group[b] > 1:
+        for b2 in range(labels.shape[0]):
+            if b2 == b or labels[b2] != lab or known[b2] == 0:
+                continue
+            d = math.hypot(pos_now[b2, 0] - uc, pos_now[b2, 1] - vc)
+            if d > 1.5 * half + radii[b2] + 2.0:
+                continue
+            if found[b2]:
+                erase_uv[ne, 0] = pos_now[b2, 0]
+                erase_uv[ne, 1] = pos_now[b2, 1]
+                erase_r[ne] = radii[b2]
+                ne += 1
+            else:
+                conflict = True
+    if conflict or ne > 0:
+        window_ransac(img, lut, bits, lab, uc, vc, half, r, reach, iters, tol, erase_uv,
+                      erase_r, ne, buf, pu, pv, pts, wts, res[b])
+    elif mode == 3:
+        window_track(img, lut, bits, lab, uc, vc, half, r, min_fill, e, buf, pu,
+                     pv, pts, wts, res[b])
+    else:
+        window_projection(img, lut, bits, lab, uc, vc, half, r, masks[b], mode, min_fill, buf,
+                          pu, pv, pts, wts, res[b])
+
+
+@nb.njit(cache=True)
+def _track_frame(img, lut, bits, labels, radii, halves, masks, group, step, mode, min_fill,
+                 min_conf, max_out, reach, iters, tol, pos, vel, tracked, innov, pos_now, known,
+                 found, buf, pu, pv, pts, wts, erase_uv, erase_r, grid, pref, res, search_tries):
+    nball = labels.shape[0]
+    # predictions of tracked balls; `known` marks balls with a position this frame
+    for b in range(nball):
+        found[b] = False
+        res[b, :] = 0.0
+        res[b, F_U] = math.nan
+        res[b, F_V] = math.nan
+        if tracked[b]:
+            pos_now[b, 0] = pos[b, 0] + vel[b, 0]
+            pos_now[b, 1] = pos[b, 1] + vel[b, 1]
+            known[b] = 1
+        else:
+            known[b] = 0
+    touched = 0
+    for b in range(nball):
+        if tracked[b]:
+            touched += touch_window(img, pos_now[b, 0], pos_now[b, 1], halves[b])
+    # 1. windows around the predictions; a prediction is trusted to within 1.5 x
+    # the last innovation + 1.5 px (at least 2.5 px, at most the margin)
+    for b in range(nball):
+        if not tracked[b]:
+            continue
+        e = min(max(1.5 * innov[b] + 1.5, 2.5), reach) if innov[b] >= 0.0 else 0.0
+        _fine(img, lut, bits, b, pos_now[b, 0], pos_now[b, 1], labels, radii, halves, masks,
+              group, mode, min_fill, reach, iters, tol, known, found, pos_now, buf, pu, pv,
+              pts, wts, erase_uv, erase_r, res, False, e)
+        if _accept(res[b], min_conf, max_out):
+            found[b] = True
+            innov[b] = math.hypot(res[b, F_U] - pos_now[b, 0], res[b, F_V] - pos_now[b, 1])
+            pos_now[b, 0] = res[b, F_U]
+            pos_now[b, 1] = res[b, F_V]
+        else:
+            known[b] = 0
+    # 2. coarse full-frame search for the rest
+    lost = 0
+    for b in range(nball):
+        if not found[b]:
+            lost += 1
+    if lost > 0:
+        _grid_labels(img, lut, bits, step, grid)
+        for b in range(nball):
+            if found[b]:
+                _grid_erase(grid, step, pos_now[b, 0], pos_now[b, 1], radii[b] + 2.0)
+        for b in range(nball):
+            if found[b]:
+                continue
+            lab = labels[b]
+            rc = radii[b] / step
+            need = min_fill * _disc_cells(rc)
+            for _ in range(search_tries):
+                bi, bj, s = _grid_best(grid, lab, rc, pref)
+                if bi < 0 or s < need:
+                    break
+                uc = step // 2 + bj * step
+                vc = step // 2 + bi * step
+                _fine(img, lut, bits, b, uc, vc, labels, radii, halves, masks, group, mode,
+                      min_fill, reach + step, iters, tol, known, found, pos_now, buf, pu, pv,
+                      pts, wts, erase_uv, erase_r, res, group[b] > 1, 0.0)
+                if _accept(res[b], min_conf, max_out):
+                    found[b] = True
+                    known[b] = 1
+                    innov[b] = -1.0
+                    pos_now[b, 0] = res[b, F_U]
+                    pos_now[b, 1] = res[b, F_V]
+                    _grid_erase(grid, step, pos_now[b, 0], pos_now[b, 1], radii[b] + 2.0)
+                    break
+                # not a ball of this size here: clear the candidate's core and retry
+                _grid_erase(grid, step, uc, vc, 0.5 * radii[b])
+    if touched < 0:  # never: keeps the touching loads alive
+        lost += 1
+    # 3. state update (constant-velocity model, pixels per frame)
+    for b in range(nball):
+        if found[b]:
+            if tracked[b]:
+                vel[b, 0] = pos_now[b, 0] - pos[b, 0]
+                vel[b, 1] = pos_now[b, 1] - pos[b, 1]
+            else:
+                vel[b, 0] = 0.0
+                vel[b, 1] = 0.0
+            pos[b, 0] = pos_now[b, 0]
+            pos[b, 1] = pos_now[b, 1]
+            tracked[b] = 1
+        else:
+            tracked[b] = 0
+            innov[b] = -1.0
+            vel[b, 0] = 0.0
+            vel[b, 1] = 0.0
+    return lost
+
+
+# --- public class --------------------------------------------------------------------------------
+
+class TrackingDetector(Detector):
+    """Track several balls: windows around predictions, coarse full-frame search when lost.
+
+    Parameters
+    ----------
+    classifier : ColourClassifier
+        Colour rules and their lookup table.
+    balls : sequence of BallSpec
+        The balls; several may share a colour class.  Detection ``label`` is the
+        ball's index in this sequence.
+    coarse_step : int
+        Stride of the full-frame coarse search [px].
+    margin_px : int
+        Window margin around the predicted disc [px]: the largest error of
+        the constant-velocity prediction the tracker tolerates (a ball
+        accelerating at a [px/frame^2] deviates by a px per frame).
+    subpixel : str
+        Refinement of the projection path (see :mod:`.projection`).
+    min_confidence, max_outside, min_fill : float
+        As for :class:`~.projection.ProjectionDetector`.
+    ransac_iterations : int
+        Pairs drawn per RANSAC run.
+    ransac_tol_px : float
+        Inlier band around a circle hypothesis [px].
+    search_tries : int
+        Coarse candidates tried per lost ball before giving up for this frame.
+
+    The parameters are fixed at construction (they are handed to the compiled
+    kernel once).
+    """
+
+    def __init__(self, classifier: ColourClassifier, balls: Sequence[BallSpec],
+                 coarse_step: int = 4, margin_px: int = 6, subpixel: str = "edge",
+                 min_confidence: float = 0.6, max_outside: float = 0.02,
+                 min_fill: float = 0.3, ransac_iterations: int = 48,
+                 ransac_tol_px: float = 1.5, search_tries: int = 3) -> None:
+        if not isinstance(classifier, ColourClassifier):
+            raise ParameterError("classifier must be a ColourClassifier")
+        balls = list(balls)
+        if not balls or not all(isinstance(b, BallSpec) for b in balls):
+            raise ParameterError("TrackingDetector needs a non-empty sequence of BallSpec")
+        for b in balls:
+            if b.colour >= classifier.n_classes:
+                raise ParameterError(f"ball colour class {b.colour} not in the classifier's "
+                                     f"0..{classifier.n_classes - 1}")
+        radii = np.array([b.radius_px for b in balls], dtype=float)
+        if isinstance(coarse_step, bool) or not isinstance(coarse_step, int) \
+                or not 1 <= coarse_step <= 16:
+            raise ParameterError(f"coarse_step must be an integer in 1..16, got {coarse_step!r}")
+        if coarse_step > 0.5 * radii.min():
+            raise ParameterError(f"coarse_step = {coarse_step} px is too coarse for a ball of "
+                                 f"radius {radii.min():g} px (needs <= radius / 2)")
+        if isinstance(margin_px, bool) or not isinstance(margin_px, int) or margin_px < 2:
+            raise ParameterError(f"margin_px must be an integer >= 2, got {margin_px!r}")
+        if subpixel not in SUBPIXEL_MODES:
+            raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
+                                 f"got {subpixel!r}")
+        if isinstance(ransac_iterations, bool) or not isinstance(ransac_iterations, int) \
+                or ransac_iterations < 1:
+            raise ParameterError(f"ransac_iterations must be a positive integer, "
+                                 f"got {ransac_iterations!r}")
+        if isinstance(search_tries, bool) or not isinstance(search_tries, int) \
+                or search_tries < 1:
+            raise ParameterError(f"search_tries must be a positive integer, got {search_tries!r}")
+        self.min_confidence = check_range("min_confidence", min_confidence, 0.0, 1.0)
+        self.max_outside = check_range("max_outside", max_outside, 0.0, 1.0)
+        self.min_fill = check_range("min_fill", min_fill, 0.0, 1.0)
+        self.ransac_tol_px = check_range("ransac_tol_px", ransac_tol_px, 0.25, 10.0)
+        self.classifier = classifier
+        self.balls = tuple(balls)
+        self.coarse_step = coarse_step
+        self.margin_px = margin_px
+        self.subpixel = subpixel
+        self.ransac_iterations = ransac_iterations
+        self.search_tries = search_tries
+        self._labels = np.array([b.colour + 1 for b in balls], dtype=np.int64)
+        self._group = np.array([int(np.sum(self._labels == lab)) for lab in self._labels],
+                               dtype=np.int64)
+        self._radii = radii
+        self._masks, _ = _padded_masks(radii)
+        self._halves = np.array([int(math.ceil(r + 0.5)) + margin_px for r in radii], np.int64)
+        size = 2 * int(self._halves.max()) + 1
+        nb_ = len(balls)
+        self._buf = np.zeros((size, size), np.uint8)
+        self._pu = np.zeros(size)
+        self._pv = np.zeros(size)
+        self._pts = np.zeros((max(4 * size, size * size // 2), 2))
+        self._wts = np.zeros(self._pts.shape[0])
+        self._erase_uv = np.zeros((nb_, 2))
+        self._erase_r = np.zeros(nb_)
+        self._pos = np.zeros((nb_, 2))
+        self._vel = np.zeros((nb_, 2))
+        self._tracked = np.zeros(nb_, np.int64)
+        self._innov = np.full(nb_, -1.0)
+        self.n_searched = 0
+        """Balls searched for in the full frame so far (not found in their windows)."""
+        self._pos_now = np.zeros((nb_, 2))
+        self._known = np.zeros(nb_, np.int64)
+        self._found = np.zeros(nb_, np.bool_)
+        self._res = np.zeros((nb_, N_FIELDS))
+        self._shape: tuple[int, int] | None = None
+
+    @classmethod
+    def for_colours(cls, classifier: ColourClassifier, colours: Sequence[int],
+                    radius_px: float | Sequence[float], **kwargs: object) -> TrackingDetector:
+        """One ball per entry of ``colours`` (class indices, repeats allowed)."""
+        radii = np.broadcast_to(np.asarray(radius_px, dtype=float), (len(colours),))
+        return cls(classifier, [BallSpec(int(c), float(r)) for c, r in zip(colours, radii,
+                                                                             strict=True)],
+                   **kwargs)
+
+    @property
+    def n_balls(self) -> int:
+        """Number of balls tracked."""
+        return len(self.balls)
+
+    @property
+    def velocities_px(self) -> np.ndarray:
+        """Current velocity estimates [px/frame], (B, 2); 0 for balls not tracked."""
+        return self._vel.copy()
+
+    def reset(self) -> None:
+        """Drop all tracks: the next frame is searched in full."""
+        self._tracked[:] = 0
+        self._innov[:] = -1.0
+        self._vel[:] = 0.0
+
+    def _grid(self, shape: tuple[int, int]) -> None:
+        if self._shape != shape:
+            ny, nx = coarse_grid_size(shape[0], shape[1], self.coarse_step)
+            self._gridbuf = np.zeros((ny, nx), np.uint8)
+            self._pref = np.zeros((ny, nx + 1), np.int32)
+            if self._shape is not None:
+                self.reset()
+            self._shape = shape
+            # every array is updated in place, so the argument list is built once
+            self._args = (
+                self.classifier.lut, self.classifier.bits, self._labels, self._radii,
+                self._halves, self._masks, self._group, self.coarse_step,
+                SUBPIXEL_MODES[self.subpixel], self.min_fill, self.min_confidence,
+                self.max_outside, float(self.margin_px), self.ransac_iterations,
+                self.ransac_tol_px, self._pos, self._vel, self._tracked, self._innov,
+                self._pos_now, self._known, self._found, self._buf, self._pu, self._pv,
+                self._pts, self._wts, self._erase_uv, self._erase_r, self._gridbuf, self._pref,
+                self._res, self.search_tries)
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """One Detection per ball, in the order of ``balls``."""
+        image = check_image(image)
+        self._grid(image.shape[:2])
+        self.n_searched += _track_frame(image, *self._args)
+        res = self._res
+        return [Detection.at(res[b, F_U], res[b, F_V], res[b, F_R], res[b, F_CONF], b)
+                if f else Detection.missing(b) for b, f in enumerate(self._found)]

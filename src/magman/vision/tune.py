@@ -1,0 +1,221 @@
+"""Choose the HSV thresholds that minimise the detection error over a set of frames (Sec 4.5).
+
+The thesis: setting hue and saturation thresholds trades false positives
+against false negatives, and the effect of a change is hard to judge from the
+binary image, so compare the detector with ground truth (automatic
+annotations) instead.  This module does exactly that: for every colour rule
+it searches the hue tolerance, the minimum saturation and the minimum value
+that minimise
+
+    objective = mean error length [px] + miss_penalty_px x (fraction of balls missed)
+
+over the frames: first a coarse sweep of every parameter over its range (so
+that a start where every ball is missed -- a flat objective -- is left), then
+a pattern (coordinate) search with shrinking steps.  The objective is
+piecewise constant in the thresholds (pixels switch class at discrete values),
+which defeats gradient methods and makes Nelder-Mead stall on plateaus; a
+pattern search with steps larger than the plateaus does not.
+Each evaluation rebuilds the lookup table (2^18 entries, a few ms) and runs the
+detector on every frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from magman.params import ParameterError, check_positive
+from magman.vision.colour import ColourClassifier, HueRule
+from magman.vision.detectors.base import Detector
+from magman.vision.evaluate import error_stats, match_nearest, run_detector
+
+# Searched parameters per rule: (name, lower bound, upper bound, initial step).
+_PARAMS = (("hue_tol_deg", 4.0, 60.0, 8.0), ("s_min", 0.05, 0.95, 0.1),
+           ("v_min", 0.02, 0.9, 0.08))
+
+
+@dataclass(frozen=True, eq=False)
+class TuneResult:
+    """Outcome of :func:`tune_thresholds`.
+
+    Attributes
+    ----------
+    rules : tuple of HueRule
+        The tuned rules.
+    initial_objective, objective : float
+        Objective of the starting and of the tuned rules [px].
+    initial_rules : tuple of HueRule
+        The starting point.
+    evaluations : int
+        Objective evaluations spent.
+    history : list of (dict, float)
+        Every improvement: the rules' thresholds and the objective.
+    """
+
+    rules: tuple[HueRule, ...]
+    objective: float
+    initial_rules: tuple[HueRule, ...]
+    initial_objective: float
+    evaluations: int
+    history: list[tuple[list[dict[str, Any]], float]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"rules": [r.to_dict() for r in self.rules], "objective_px": self.objective,
+                "initial_rules": [r.to_dict() for r in self.initial_rules],
+                "initial_objective_px": self.initial_objective,
+                "evaluations": self.evaluations,
+                "history": [{"rules": h, "objective_px": o} for h, o in self.history]}
+
+
+def detection_objective(detector: Detector, images: Sequence[np.ndarray], truth_px: np.ndarray,
+                        miss_penalty_px: float = 5.0, match: str = "nearest",
+                        reset: bool = True) -> float:
+    """Mean error length [px] plus ``miss_penalty_px`` x miss fraction plus the same per spurious.
+
+    Parameters
+    ----------
+    detector : Detector
+    images : sequence of (H, W, 3) uint8 arrays
+    truth_px : ndarray, shape (F, T, 2)
+        True (or annotated) centres, NaN for absent balls.
+    miss_penalty_px : float
+        Cost of a missed ball relative to a pixel of error.
+    match : {"nearest", "index"}
+        How detections are paired with the truth's balls.
+    reset : bool
+        Judge every frame on its own.
+    """
+    det = run_detector(detector, images, reset=reset)[..., :2]
+    tru = np.asarray(truth_px, dtype=float)
+    if match == "nearest":
+        est = match_nearest(det, tru)
+    else:
+        est = np.full(tru.shape, np.nan)
+        nb_ = min(det.shape[1], tru.shape[1])
+        est[:, :nb_] = det[:, :nb_]
+    st = error_stats(est, tru, "px")
+    if st.n_truth == 0:
+        raise ParameterError("the truth has no balls to tune on")
+    n_det = int(np.all(np.isfinite(det), axis=-1).sum())
+    spurious = max(n_det - st.n_found, 0)
+    mean = st.mean_norm if st.n_found else 0.0
+    return mean + miss_penalty_px * ((st.n_truth - st.n_found) + spurious) / st.n_truth
+
+
+def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
+                    rules: Sequence[HueRule],
+                    make_detector: Callable[[ColourClassifier], Detector],
+                    bits: int = 6, miss_penalty_px: float = 5.0, match: str = "nearest",
+                    max_evaluations: int = 200, min_step_fraction: float = 1 / 16,
+                    tune_hue: bool = False, sweep: int = 6) -> TuneResult:
+    """Pattern search over every rule's hue tolerance, s_min and v_min.
+
+    Parameters
+    ----------
+    images : sequence of (H, W, 3) uint8 arrays
+        The frames.
+    truth_px : ndarray, shape (F, T, 2)
+        Their true or annotated ball centres [px], NaN for absent balls.
+    rules : sequence of HueRule
+        Starting rules (one per colour class).
+    make_detector : callable
+        Builds the detector for a classifier, e.g.
+        ``lambda c: ProjectionDetector(c, radius_px)``.
+    bits : int
+        Table bits (as the detector will use them).
+    miss_penalty_px : float
+        See :func:`detection_objective`.
+    match : {"nearest", "index"}
+        Pairing of detections and truth.
+    max_evaluations : int
+        Budget of objective evaluations.
+    min_step_fraction : float
+        The search stops when every step has shrunk to this fraction of its
+        initial value.
+    tune_hue : bool
+        Also move each rule's centre hue (initial step 4 deg).
+    sweep : int
+        Values per parameter in the initial coarse sweep (0: none).
+
+    Returns
+    -------
+    TuneResult
+    """
+    rules = tuple(rules)
+    if not rules:
+        raise ParameterError("tune_thresholds needs at least one rule")
+    check_positive("miss_penalty_px", miss_penalty_px, allow_zero=True)
+    if not images:
+        raise ParameterError("tune_thresholds needs at least one frame")
+    params = list(_PARAMS) + ([("hue_deg", 0.0, 360.0, 4.0)] if tune_hue else [])
+    # x[k, p]: parameter p of rule k
+    x = np.array([[getattr(r, p[0]) for p in params] for r in rules], dtype=float)
+    steps = np.array([[p[3] for p in params] for _ in rules], dtype=float)
+    lo = np.array([p[1] for p in params])
+    hi = np.array([p[2] for p in params])
+    cache: dict[tuple, float] = {}
+    evals = 0
+
+    def make_rules(xv: np.ndarray) -> tuple[HueRule, ...]:
+        out = []
+        for r, row in zip(rules, xv, strict=True):
+            ch = {p[0]: float(v) for p, v in zip(params, row, strict=True)}
+            if "hue_deg" in ch:
+                ch["hue_deg"] = ch["hue_deg"] % 360.0
+            out.append(r.replace(**ch))
+        return tuple(out)
+
+    def objective(xv: np.ndarray) -> float:
+        nonlocal evals
+        key = tuple(np.round(xv, 6).ravel())
+        if key not in cache:
+            evals += 1
+            cl = ColourClassifier(make_rules(xv), bits)
+            cache[key] = detection_objective(make_detector(cl), images, truth_px,
+                                             miss_penalty_px, match)
+        return cache[key]
+
+    best = objective(x)
+    initial = best
+    history = [([r.to_dict() for r in make_rules(x)], best)]
+    # coarse sweep: `sweep` values of each parameter across its range, others fixed
+    for k in range(len(rules)):
+        for p in range(len(params)):
+            if params[p][0] == "hue_deg":
+                continue
+            for val in np.linspace(lo[p], hi[p], sweep):
+                if evals >= max_evaluations:
+                    break
+                trial = x.copy()
+                trial[k, p] = val
+                f = objective(trial)
+                if f < best - 1e-12:
+                    best, x = f, trial
+                    history.append(([r.to_dict() for r in make_rules(x)], best))
+    while evals < max_evaluations and np.any(steps > min_step_fraction *
+                                             np.array([p[3] for p in params])):
+        improved = False
+        for k in range(len(rules)):
+            for p in range(len(params)):
+                if steps[k, p] <= min_step_fraction * params[p][3]:
+                    continue
+                for sgn in (1.0, -1.0):
+                    if evals >= max_evaluations:
+                        break
+                    trial = x.copy()
+                    trial[k, p] = np.clip(x[k, p] + sgn * steps[k, p], lo[p], hi[p])
+                    if trial[k, p] == x[k, p]:
+                        continue
+                    f = objective(trial)
+                    if f < best - 1e-12:
+                        best, x, improved = f, trial, True
+                        history.append(([r.to_dict() for r in make_rules(x)], best))
+                        break
+        if not improved:
+            steps *= 0.5
+    return TuneResult(make_rules(x), float(best), rules, float(initial), evals, history)
+

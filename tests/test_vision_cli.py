@@ -1,0 +1,146 @@
+"""``magman vision ...``: render -> calibrate -> detect round trip, annotate, tune, bad input."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from magman.cli import main
+from magman.vision.calibration import default_markers, load_calibration, observe_markers
+from magman.vision.pinhole import PinholeCamera
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    """20 rendered frames of a red and a blue ball on the flat region, and a calibration."""
+    d = tmp_path_factory.mktemp("vision")
+    assert main(["vision", "render", "--out", str(d / "frames"), "--n", "20", "--balls", "2",
+                 "--seed", "3", "--region", "flat"]) == 0
+    assert main(["vision", "calibrate", "--synthetic", "--out", str(d / "cal.json")]) == 0
+    return d
+
+
+def test_render_writes_frames_and_truth(scene: Path) -> None:
+    frames = sorted((scene / "frames").glob("frame_*.png"))
+    truth = json.loads((scene / "frames" / "truth.json").read_text())
+    assert len(frames) == 20 and len(truth["frames"]) == 20
+    assert cv2.imread(str(frames[0])).shape == (480, 640, 3)
+    assert len(truth["frames"][0]["balls"]) == 2
+
+
+def test_synthetic_calibration_recovers_the_camera(scene: Path) -> None:
+    cal = load_calibration(scene / "cal.json")
+    true = PinholeCamera.overhead()
+    # 32 balls detected to ~0.2 px (the stored RMS); with known intrinsics the
+    # pose of a camera 0.4 m away is then good to a few millimetres.
+    assert cal.rms_px < 0.5
+    assert np.linalg.norm(cal.camera.centre_world - true.centre_world) < 5e-3
+    assert cal.homography is not None and cal.ball_radius_m == 0.015
+
+
+def test_detect_gives_platform_millimetres(scene: Path, capsys) -> None:
+    rc, out, _ = run(capsys, "vision", "detect", str(scene / "frames"), "--calibration",
+                     str(scene / "cal.json"), "--colours", "red,blue")
+    assert rc == 0
+    rows = list(csv.DictReader(io.StringIO(out)))
+    assert len(rows) == 40
+    truth = json.loads((scene / "frames" / "truth.json").read_text())
+    err = []
+    for r in rows:
+        assert r["found"] == "True"
+        c = np.array(truth["frames"][int(r["frame"])]["balls"][int(r["ball"])]["centre_m"])
+        err.append(np.hypot(float(r["x_mm"]) - c[0] * 1e3, float(r["y_mm"]) - c[1] * 1e3))
+    # detection p95 < 0.3 mm plus the synthetic calibration's pose error (a few mm
+    # at 0.4 m move flat-region points by ~ r / 0.4 m x that along the view: < 0.3 mm)
+    assert np.max(err) < 0.6 and np.mean(err) < 0.2
+    rc, out, _ = run(capsys, "vision", "detect", str(scene / "frames"), "--calibration",
+                     str(scene / "cal.json"), "--colours", "red", "blue", "--json",
+                     "--detector", "projection", "--max-frames", "3")
+    d = json.loads(out)
+    assert rc == 0 and d["corrected"] and len(d["detections"]) == 6
+    assert all(x["found"] for x in d["detections"])
+
+
+def test_detect_reads_videos(scene: Path, tmp_path: Path, capsys) -> None:
+    files = sorted((scene / "frames").glob("frame_*.png"))[:5]
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 45, (640, 480))
+    assert w.isOpened()
+    for f in files:
+        w.write(cv2.imread(str(f)))
+    w.release()
+    rc, out, _ = run(capsys, "vision", "detect", str(video), "--calibration",
+                     str(scene / "cal.json"), "--colours", "red", "blue", "--json")
+    assert rc == 0
+    rows = json.loads(out)["detections"]
+    truth = json.loads((scene / "frames" / "truth.json").read_text())
+    assert len(rows) == 10 and all(r["found"] for r in rows)
+    for r in rows:
+        c = np.array(truth["frames"][r["frame"]]["balls"][r["ball"]]["centre_m"]) * 1e3
+        # JPEG changes edge pixels by a few DN, symmetrically: a few tenths of a
+        # pixel (0.46 mm/px) on top of the PNG case's 0.6 mm bound
+        assert np.hypot(r["x_mm"] - c[0], r["y_mm"] - c[1]) < 1.0
+
+
+def test_annotate_and_tune(scene: Path, capsys) -> None:
+    rc, out, _ = run(capsys, "vision", "annotate", str(scene / "frames"), "--json")
+    s = json.loads(out)
+    assert rc == 0 and s["frames"] == 20 and s["circles"] == 40
+    # ball radius on the flat region: f r_b / (0.4 m - r_b) = 32.5 px
+    assert abs(s["mean_radius_px"] - 32.5) < 1.0
+    rules = scene / "rules.json"
+    rc, out, _ = run(capsys, "vision", "tune", str(scene / "frames"), "--colours", "red", "blue",
+                     "--max-evaluations", "25", "--json", "--out", str(rules))
+    t = json.loads(out)
+    assert rc == 0 and t["objective_px"] <= t["initial_objective_px"]
+    assert [r["name"] for r in t["rules"]] == ["red", "blue"]
+    rc, out, _ = run(capsys, "vision", "detect", str(scene / "frames"), "--calibration",
+                     str(scene / "cal.json"), "--colours", "red", "blue", "--rules",
+                     str(rules), "--json", "--max-frames", "2")
+    assert rc == 0 and all(x["found"] for x in json.loads(out)["detections"])
+
+
+def test_calibrate_from_marker_points(tmp_path: Path, capsys) -> None:
+    cam = PinholeCamera.overhead()
+    world = default_markers()
+    img = observe_markers(cam, world, noise_px=0.05, seed=1)
+    pts = tmp_path / "markers.csv"
+    pts.write_text("u,v\n" + "\n".join(f"{u},{v}" for u, v in img))
+    rc, out, _ = run(capsys, "vision", "calibrate", "--points", str(pts), "--out",
+                     str(tmp_path / "c.json"), "--json")
+    assert rc == 0
+    cal = load_calibration(tmp_path / "c.json")
+    assert json.loads(out)["rms_px"] < 0.2
+    assert np.linalg.norm(cal.camera.centre_world - cam.centre_world) < 0.01
+
+
+def test_bad_input_is_one_line_exit_2(scene: Path, tmp_path: Path, capsys) -> None:
+    cal = str(scene / "cal.json")
+    rc, _, err = run(capsys, "vision", "detect", str(tmp_path / "nothing"), "--calibration", cal)
+    assert rc == 2 and "no such file" in err and err.count("\n") == 1
+    small = tmp_path / "small"
+    small.mkdir()
+    cv2.imwrite(str(small / "a.png"), np.full((240, 320, 3), 200, np.uint8))
+    rc, _, err = run(capsys, "vision", "detect", str(small), "--calibration", cal)
+    assert rc == 2 and "calibration is for 640x480" in err and err.count("\n") == 1
+    rc, _, err = run(capsys, "vision", "detect", str(small), "--calibration", cal,
+                     "--colours", "mauve")
+    assert rc == 2 and "unknown colour" in err
+    rc, _, err = run(capsys, "vision", "detect", str(small), "--calibration",
+                     str(tmp_path / "missing.json"))
+    assert rc == 2 and err.count("\n") == 1
+    (tmp_path / "bad.png").write_bytes(b"not an image")
+    rc, _, err = run(capsys, "vision", "detect", str(tmp_path / "bad.png"), "--calibration", cal)
+    assert rc == 2 and "not a readable image" in err
