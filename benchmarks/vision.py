@@ -4,7 +4,11 @@ Speed (one thread: ``cv2.setNumThreads(1)``; the numba kernels are serial), all
 on the same 20 rendered 640x480 frames of 4 balls of 4 colours circling on the
 flat region at 0.2 m/s, 45 frames/s (all effects on: shading, highlight, paint
 spots, contact shadow, motion blur, Bayer mosaic, noise), medians of per-call
-times cycling through the frames many times, kernels compiled before timing:
+times, kernels compiled before timing.  The methods run in alternating rounds
+(each round: every method over the 20 frames), so each starts its block with
+what the others left in the caches, as a detector in a real loop does; the
+frames come from memory much as a camera's would.  ``hough_over_thesis_steady``
+is the same ratio with each of the two methods run back to back on its own.
 
 * ``copy_ms``: ``np.copyto`` of a frame (the floor of any per-frame work);
 * ``inrange_ms``: one ``cv2.inRange`` over the frame;
@@ -13,7 +17,8 @@ times cycling through the frames many times, kernels compiled before timing:
   range 0.8-1.25 x the ball's);
   ``hough_pipeline_ms`` includes ``cvtColor`` and the 7x7 blur;
 * ``thesis_one_ball_ms``: :class:`ProjectionDetector` for one of the colours
-  (coarse pass over every 8th pixel, full-resolution projections in a window);
+  (coarse pass over every 16th pixel with a 4-bit table, full-resolution
+  projections with the 6-bit table in a window);
   ``thesis_full_frame_ms``: the same method on every pixel (``coarse_step=1``);
 * ``search_four_ms``: :class:`TrackingDetector` finding 4 balls of 4 colours
   from scratch (full-frame coarse search every 4th pixel, then windows);
@@ -153,35 +158,47 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
         search.reset()
         search.detect(f)
 
-    def tracked(det: TrackingDetector, frames: list[np.ndarray], rounds: int) -> float:
-        ts = []
-        lost = 0
-        for _ in range(rounds):
-            det.reset()
-            det.detect(frames[0])
-            for f in frames[1:]:
-                t0 = time.perf_counter_ns()
-                d = det.detect(f)
-                ts.append(time.perf_counter_ns() - t0)
-                lost += sum(not x.found for x in d)
-        if lost:
-            print(f"warning: {lost} balls lost while tracking")
-        return float(np.median(ts) * 1e-6)
-
-    rounds = max(1, reps // 20)
-    out = {
-        "copy_ms": cycle_ms([lambda f=f: np.copyto(dst, f) for f in f1], rounds),
-        "inrange_ms": cycle_ms([lambda f=f: cv2.inRange(f, lo, hi) for f in f1], rounds),
-        "hough_ms": cycle_ms([lambda s=s: hough(s) for s in s_blur], max(1, rounds // 4)),
-        "hough_pipeline_ms": cycle_ms([lambda f=f: hough_pipeline(f) for f in f1],
-                                      max(1, rounds // 4)),
-        "thesis_one_ball_ms": cycle_ms([lambda f=f: thesis.detect(f) for f in f1], rounds),
-        "thesis_full_frame_ms": cycle_ms([lambda f=f: thesis_full.detect(f) for f in f1],
-                                         max(1, rounds // 4)),
-        "search_four_ms": cycle_ms([lambda f=f: search_one(f) for f in f4], rounds),
-        "track_four_ms": tracked(track, seq, rounds),
-        "track_four_same_ms": tracked(track_same, seq_same, rounds),
+    # Rounds of blocks: in each round every method runs once over the 20 frames (its own
+    # code and tables warm within its block, the frames cycling as a camera's would), and
+    # the rounds alternate the methods, so that a passing change of the machine's speed
+    # (other processes, clock) hits all methods alike instead of the one running then.
+    # The trackers see the frames in order; each round restarts them, and their first
+    # frame of a round (a full-frame search) is not counted.
+    methods: dict[str, Callable[[int], object]] = {
+        "copy_ms": lambda i: np.copyto(dst, f1[i]),
+        "inrange_ms": lambda i: cv2.inRange(f1[i], lo, hi),
+        "hough_ms": lambda i: hough(s_blur[i]),
+        "hough_pipeline_ms": lambda i: hough_pipeline(f1[i]),
+        "thesis_one_ball_ms": lambda i: thesis.detect(f1[i]),
+        "thesis_full_frame_ms": lambda i: thesis_full.detect(f1[i]),
+        "search_four_ms": lambda i: search_one(f4[i]),
+        "track_four_ms": lambda i: track.detect(seq[i]),
+        "track_four_same_ms": lambda i: track_same.detect(seq_same[i]),
     }
+    times: dict[str, list[int]] = {k: [] for k in methods}
+    lost = 0
+    for _ in range(max(1, reps // 20)):
+        track.reset()
+        track_same.reset()
+        for name, fn in methods.items():
+            for i in range(len(f1)):
+                t0 = time.perf_counter_ns()
+                res = fn(i)
+                dt = time.perf_counter_ns() - t0
+                if name.startswith("track"):
+                    lost += sum(not d.found for d in res)
+                    if i == 0:
+                        continue
+                times[name].append(dt)
+    if lost:
+        print(f"warning: {lost} balls lost while tracking")
+    out = {k: float(np.median(v) * 1e-6) for k, v in times.items()}
+    # The same two methods in their own steady state (each back to back over the 20
+    # frames, rounds times): what a loop that does nothing else between frames sees.
+    steady = {name: cycle_ms([lambda i=i, fn=methods[name]: fn(i) for i in range(len(f1))],
+                             max(1, reps // 20))
+              for name in ("hough_ms", "thesis_one_ball_ms")}
+    out["hough_over_thesis_steady"] = steady["hough_ms"] / steady["thesis_one_ball_ms"]
     out["hough_over_thesis"] = out["hough_ms"] / out["thesis_one_ball_ms"]
     out["thesis_over_inrange"] = out["thesis_one_ball_ms"] / out["inrange_ms"]
     out["search_four_over_inrange"] = out["search_four_ms"] / out["inrange_ms"]
@@ -292,7 +309,17 @@ def main() -> None:
     a = accuracy(ren, args.frames)
     c = checks(t, a)
     if args.json:
-        print(json.dumps({"timing": t, "accuracy": a, "requirements": c}))
+        # The timing figures also at the top level, with the headline accuracy figures,
+        # so that a machine needs no knowledge of the nested structure.
+        head: dict[str, float] = {}
+        for key in [k for k in a if "flat_default" in a[k]]:  # r15mm, r10mm
+            flat, slope = a[key]["flat_default"], a[key]["slope_default"]
+            head[f"{key}_flat_mean_mm"] = flat["corrected_mm"]["mean_norm"]
+            head[f"{key}_flat_p95_mm"] = flat["corrected_mm"]["p95_norm"]
+            head[f"{key}_slope_corrected_p95_mm"] = slope["corrected_mm"]["p95_norm"]
+            head[f"{key}_slope_homography_p95_mm"] = slope["homography_mm"]["p95_norm"]
+        print(json.dumps({**t, **head, "all_requirements_met": all(c.values()), "timing": t,
+                          "accuracy": a, "requirements": c}))
         return
     print("speed (640x480, one thread, medians):")
     for k, v in t.items():

@@ -54,3 +54,17 @@ def test_deterministic_with_seed():
     np.testing.assert_array_equal(a.positions, b.positions)
     c = simulate(s.replace(seed=99))
     assert not np.array_equal(a.positions, c.positions)
+
+
+def test_natural_oscillation_holds_with_vision_in_the_loop():
+    # Every frame rendered and measured by the thesis detector + correction.
+    s = builtin_scenario("natural_oscillation_rendered").replace(duration_s=12.0)
+    r = simulate(s)
+    m = r.metrics()
+    assert r.event is None and m.time_to_steady_s is not None and m.time_to_steady_s < 6.0
+    assert m.y_rms_m < 0.002
+    # the detector found the ball in every frame: NaN only before the first delivery,
+    # one frame (6 ticks) plus the processing time rounded up to whole ticks
+    missing = np.isnan(r.measured[:, 0, 0])
+    first = int(np.argmin(missing))
+    assert 6 <= first <= 8 and not np.any(missing[first:])

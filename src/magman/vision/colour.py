@@ -353,9 +353,14 @@ class ColourClassifier:
         Bits kept per channel, 1..8 (table of 2^(3 bits) uint8 entries).
     fill : {"centre", "majority"}
         How a table bin gets its label (see the module docstring).
+    coarse_bits : int
+        Bits per channel of a second, small table for coarse searches (4 bits:
+        4 KiB, which stays in the L1 cache when the frame streams through it);
+        its bins take the majority label, so a coarse pass still sees the balls.
     """
 
-    def __init__(self, rules: Sequence[HueRule], bits: int = 6, fill: str = "centre") -> None:
+    def __init__(self, rules: Sequence[HueRule], bits: int = 6, fill: str = "centre",
+                 coarse_bits: int = 4) -> None:
         rules = tuple(rules)
         if not rules or not all(isinstance(r, HueRule) for r in rules):
             raise ParameterError("ColourClassifier needs at least one HueRule")
@@ -375,6 +380,13 @@ class ColourClassifier:
             _build_centre(self._rule_array, bits, self.lut)
         else:
             _build_majority(self._rule_array, bits, len(rules), self.lut)
+        if isinstance(coarse_bits, bool) or not isinstance(coarse_bits, int) \
+                or not 1 <= coarse_bits <= bits:
+            raise ParameterError(f"coarse_bits must be an integer in 1..bits, got "
+                                 f"{coarse_bits!r}")
+        self.coarse_bits = coarse_bits
+        self.coarse_lut = np.empty(1 << (3 * coarse_bits), dtype=np.uint8)
+        _build_majority(self._rule_array, coarse_bits, len(rules), self.coarse_lut)
 
     @property
     def n_classes(self) -> int:

@@ -630,7 +630,8 @@ def _coarse_profiles(img: np.ndarray, lut: np.ndarray, bits: int, step: int, cpu
 
 
 @nb.njit(cache=True)
-def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, labels: np.ndarray,
+def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, clut: np.ndarray,
+                       cbits: int, labels: np.ndarray,
                        radii: np.ndarray, halves: np.ndarray, masks: np.ndarray,
                        cmasks: np.ndarray, step: int, mode: int, min_fill: float,
                        cpu: np.ndarray, cpv: np.ndarray, buf: np.ndarray, pu: np.ndarray,
@@ -638,7 +639,8 @@ def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, labels: np.n
                        ) -> None:
     # One call per frame: coarse projections of every label, then a fine window each.
     off = step // 2
-    _coarse_profiles(img, lut, bits, step, cpu, cpv)
+    # the coarse pass reads the small table (cache-resident), the window the fine one
+    _coarse_profiles(img, clut, cbits, step, cpu, cpv)
     ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
     for b in range(labels.shape[0]):
         res[b, :] = 0.0
@@ -682,11 +684,13 @@ class ProjectionDetector(Detector):
     colours : sequence of int, optional
         Class indices to look for (default: every class of the classifier); the
         i-th Detection is for ``colours[i]`` and carries ``label = colours[i]``.
-    coarse_step : int
-        Pixel stride of the coarse pass (1 = the thesis's full-frame projections).
-    margin_px : int
-        Window margin around the coarse estimate [px]; must exceed the coarse
-        pass's error (about coarse_step / 2).
+    coarse_step : int, optional
+        Pixel stride of the coarse pass (1 = the thesis's full-frame projections);
+        default: half the smallest radius, at most 16.  The coarse pass reads the
+        classifier's small table (``coarse_lut``), the window the fine one.
+    margin_px : int, optional
+        Window margin around the coarse estimate [px], at least coarse_step / 2
+        (the coarse pass's worst error); default max(6, 5/8 coarse_step).
     subpixel : {"edge", "filled", "centroid", "parabola"}
         Sub-pixel refinement (module docstring).
     min_confidence : float
@@ -699,8 +703,8 @@ class ProjectionDetector(Detector):
     """
 
     def __init__(self, classifier: ColourClassifier, radius_px: float | Sequence[float],
-                 colours: Sequence[int] | None = None, coarse_step: int = 8,
-                 margin_px: int = 8, subpixel: str = "edge", min_confidence: float = 0.6,
+                 colours: Sequence[int] | None = None, coarse_step: int | None = None,
+                 margin_px: int | None = None, subpixel: str = "edge", min_confidence: float = 0.6,
                  max_outside: float = 0.02, min_fill: float = 0.3) -> None:
         if not isinstance(classifier, ColourClassifier):
             raise ParameterError("classifier must be a ColourClassifier")
@@ -715,6 +719,12 @@ class ProjectionDetector(Detector):
         radii = np.broadcast_to(np.asarray(radius_px, dtype=float), (len(colours),)).copy()
         for r in radii:
             check_range("radius_px", r, 2.0, 200.0)
+        if coarse_step is None:  # as coarse as the ball allows, at most 16 px
+            coarse_step = int(min(16, max(1, math.floor(0.5 * radii.min()))))
+        if margin_px is None:
+            # the coarse peak is good to about a quarter of the step; a miss re-centres
+            # the window once (window_projection), so 5/8 of the step is ample
+            margin_px = max(6, math.ceil(0.625 * coarse_step))
         if isinstance(coarse_step, bool) or not isinstance(coarse_step, int) \
                 or not 1 <= coarse_step <= 16:
             raise ParameterError(f"coarse_step must be an integer in 1..16, got {coarse_step!r}")
@@ -722,8 +732,9 @@ class ProjectionDetector(Detector):
             raise ParameterError(f"coarse_step = {coarse_step} px is too coarse for a ball of "
                                  f"radius {radii.min():g} px (needs <= radius / 2)")
         if isinstance(margin_px, bool) or not isinstance(margin_px, int) \
-                or margin_px < coarse_step:
-            raise ParameterError(f"margin_px must be an integer >= coarse_step, got {margin_px!r}")
+                or 2 * margin_px < coarse_step:
+            raise ParameterError(f"margin_px must be an integer >= coarse_step / 2, got "
+                                 f"{margin_px!r}")
         if subpixel not in SUBPIXEL_MODES:
             raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
                                  f"got {subpixel!r}")
@@ -766,7 +777,8 @@ class ProjectionDetector(Detector):
         """One Detection per colour in ``colours`` (see the class docstring)."""
         image = check_image(image)
         self._grid(image.shape[:2])
-        _detect_projection(image, self.classifier.lut, self.classifier.bits, self._labels,
+        _detect_projection(image, self.classifier.lut, self.classifier.bits,
+                           self.classifier.coarse_lut, self.classifier.coarse_bits, self._labels,
                            self.radii, self._halves, self._masks, self._cmasks,
                            self.coarse_step, SUBPIXEL_MODES[self.subpixel], self.min_fill,
                            self._cpu, self._cpv, self._buf, self._pu, self._pv, self._pts,
