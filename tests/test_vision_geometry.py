@@ -412,3 +412,20 @@ def test_flat_arc_used_by_the_profile_is_the_centre_surface():
     s = flat_arc(BIG_R, R_E, CENTRE.rho_max)
     rho = np.linspace(0, CENTRE.rho_max, 50)
     np.testing.assert_allclose(s.height_rho(rho), CENTRE.height_rho(rho), atol=1e-15)
+
+
+def test_ball_at_the_rim_back_projects():
+    # A ball whose centre is just inside rho_max images slightly farther out (the
+    # silhouette bias); its centre must still be recovered, not reported missing.
+    from magman.params import SurfaceParams
+    from magman.surface import Bowl
+    from magman.vision.correction import pixel_to_world
+    from magman.vision.pinhole import PinholeCamera
+
+    cam = PinholeCamera.overhead()
+    rb = 0.015
+    cs = Bowl(SurfaceParams()).centre(rb)
+    rho = cs.rho_max - 1e-5
+    c = np.array([[rho * np.cos(0.3), rho * np.sin(0.3), rb + float(cs.height_rho(rho))]])
+    got = pixel_to_world(cam, cam.silhouette(c, rb).centres_px, cs, rb)
+    np.testing.assert_allclose(got, c, atol=1e-9)

@@ -162,6 +162,10 @@ def correct_centred_xy(xy_m: np.ndarray, z0: float, flat_radius: float, r_e: flo
 
 # -- general ray / surface intersection ---------------------------------------------------
 
+
+RIM_MARGIN_M = 0.002
+"""How far past the centre surface's rho_max rays are still intersected [m]."""
+
 @nb.njit(cache=True, inline="always")
 def _gap(kind: int, p: np.ndarray, z_off: float, ox: float, oy: float, oz: float,
          dx: float, dy: float, dz: float, s: float) -> float:
@@ -336,6 +340,11 @@ def back_project(camera: PinholeCamera, pixels: np.ndarray, centre_surface: Surf
     if px.shape[-1:] != (2,):
         raise ParameterError(f"pixels must have shape (N, 2), got {px.shape}")
     px = px.reshape(-1, 2)
+    # A ball at the very rim images a little beyond it (the silhouette bias and
+    # the detector's error), so rays are intersected out to rho_max + 2 mm.
+    centre_surface = SurfaceOfRevolution(centre_surface.kind, centre_surface.params,
+                                         centre_surface.rho_max + RIM_MARGIN_M,
+                                         centre_surface.name)
     if camera.has_distortion:
         return _back_project_distorted(camera, px, centre_surface, rb, silhouette, max_iter,
                                        tol_px, step_m)
@@ -427,7 +436,7 @@ def pixel_to_world(camera: PinholeCamera, pixels: np.ndarray, centre_surface: Su
     -------
     ndarray, shape (N, 3)
         World coordinates of the ball centres [m]; NaN rows where the ray does
-        not meet the ball-centre surface within its radius rho_max.
+        not meet the ball-centre surface within rho_max + 2 mm.
     """
     return back_project(camera, pixels, centre_surface, ball_radius, silhouette, max_iter,
                         tol_px).centres_m
