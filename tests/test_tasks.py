@@ -139,3 +139,18 @@ def test_exit_velocity_rejects_unreachable_height():
     bad = s.replace(controller=dataclasses.replace(s.controller, heights_m=(0.05,)))
     with pytest.raises(ParameterError, match="height_m"):
         simulate(bad)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(6))
+def test_sync_holds_for_a_minute_under_model_error(seed):
+    # The benchmark's criterion on a few seeds: sync within 10 s, held 60 s, no collision,
+    # with a +-20 % coil-model error (0.8 and 1.2 alternating) and random rest positions.
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import two_balls
+
+    out = two_balls.run_seed((seed, 70.0, False))
+    assert out["success"], out
