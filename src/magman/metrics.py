@@ -1,7 +1,8 @@
 """Figures of merit of a closed-loop run (SI units).
 
-Oscillation metrics are taken along each ball's oscillation axis (the
-controller's ``axis_deg``; x by default) and across it ("y"):
+Oscillation metrics (for the oscillation tasks; None for trajectories and
+launches) are taken along each ball's oscillation axis (the controller's
+``axis_deg``; x by default) and across it ("y"):
 
 * a *crossing* is a passage of the along-axis coordinate through zero, i.e. a
   traversal of the flat region through its centre line; its speed is the
@@ -262,19 +263,27 @@ def _axes(result: Any) -> np.ndarray:
     return np.radians(angles)
 
 
+OSCILLATION_TASKS = ("natural_oscillation", "reference_tracking", "sync_oscillation")
+"""Controller kinds whose runs the oscillation metrics describe (None for the others)."""
+
+
 def compute_metrics(result: Any) -> Metrics:
     """Metrics of a :class:`magman.simulation.SimulationResult`."""
     t = result.t
     pos = result.positions
     vel = result.velocities
     angles = _axes(result)
+    oscillating = result.scenario.controller_kind in OSCILLATION_TASKS
     balls = []
     for b in range(pos.shape[1]):
         e = np.array([math.cos(angles[b]), math.sin(angles[b])])
         along = pos[:, b, :2] @ e
         across = pos[:, b, :2] @ np.array([-e[1], e[0]])
         speed = np.linalg.norm(vel[:, b, :], axis=1)
-        ts, vs, per, yr, nc = oscillation_metrics(t, along, across, speed)
+        if oscillating:
+            ts, vs, per, yr, nc = oscillation_metrics(t, along, across, speed)
+        else:
+            ts, vs, per, yr, nc = None, None, None, None, len(crossings(t, along, speed)[0])
         est_err = np.linalg.norm(result.estimates[:, b, :2] - pos[:, b, :2], axis=1)
         balls.append(BallMetrics(ts, vs, per, yr, nc, float(np.sqrt(np.mean(est_err**2)))))
 
