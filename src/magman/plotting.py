@@ -88,6 +88,10 @@ def plot_top_view(result: Any, path: str | os.PathLike) -> str:
     for b in range(pos.shape[1]):
         ax.plot(pos[:, b, 0], pos[:, b, 1], lw=0.7, label=f"ball {b + 1}")
         ax.plot(pos[0, b, 0], pos[0, b, 1], "o", ms=5, color=f"C{b}")
+    if result.reference is not None:
+        ref = result.reference * MM
+        ax.plot(ref[:, 0, 0], ref[:, 0, 1], "k--", lw=0.8, label="planned reference")
+        ax.legend(fontsize=8)
     r = result.scenario.platform.surface.build_radius_m * MM * 1.05
     ax.set_xlim(-r, r)
     ax.set_ylim(-r, r)
@@ -199,11 +203,38 @@ def plot_estimate(result: Any, path: str | os.PathLike) -> str:
     return _save(fig, path)
 
 
+def plot_pair_distance(result: Any, path: str | os.PathLike) -> str:
+    """Distances between the balls' centres over time, against contact (2 r_b)."""
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    pos = result.positions
+    n = pos.shape[1]
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1) * MM
+            ax.plot(result.t, d, lw=0.8, label=f"balls {i + 1}-{j + 1}")
+    ax.axhline(2 * result.scenario.platform.ball.radius_m * MM, color="r", lw=0.8)
+    ax.text(result.t[0], 2 * result.scenario.platform.ball.radius_m * MM + 1, "contact",
+            color="r")
+    m = result.metrics().to_dict()
+    if m.get("time_to_sync_s") is not None:
+        ax.axvline(m["time_to_sync_s"], color="g", ls="--", lw=0.8)
+        ax.text(m["time_to_sync_s"], ax.get_ylim()[1] * 0.92, " in sync", color="g")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("centre distance [mm]")
+    ax.set_title(f"ball-ball distance ({m.get('collisions', 0)} collisions)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def plot_simulation(result: Any, out_dir: str | os.PathLike, prefix: str = "") -> list[str]:
     """All standard figures of a run into ``out_dir``; returns the file paths."""
     out = Path(out_dir)
-    return [plot_top_view(result, out / f"{prefix}top_view.png"),
-            plot_time_series(result, out / f"{prefix}time_series.png"),
-            plot_phase_portrait(result, out / f"{prefix}phase_portrait.png"),
-            plot_activations(result, out / f"{prefix}activations.png"),
-            plot_estimate(result, out / f"{prefix}estimate.png")]
+    files = [plot_top_view(result, out / f"{prefix}top_view.png"),
+             plot_time_series(result, out / f"{prefix}time_series.png"),
+             plot_phase_portrait(result, out / f"{prefix}phase_portrait.png"),
+             plot_activations(result, out / f"{prefix}activations.png"),
+             plot_estimate(result, out / f"{prefix}estimate.png")]
+    if result.positions.shape[1] > 1:
+        files.append(plot_pair_distance(result, out / f"{prefix}ball_distance.png"))
+    return files
