@@ -30,6 +30,7 @@ import numpy as np
 from magman.allocation import Allocator
 from magman.camera import Camera, ModelSensor, Sensor
 from magman.coilfield import activation_to_weight, field_model
+from magman.coilfield import force as coil_force
 from magman.control import ControlContext, Controller
 from magman.dynamics import PlantModel, PlantSpec, make_model
 from magman.estimation import ESTIMATORS, EstimatorModel, observer_gain
@@ -233,8 +234,6 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     hist_spin = np.zeros((n_ticks, n_balls)) if has_spin else None
     has_ref = controller.reference_positions(0.0) is not None
     hist_ref = np.full((n_ticks, n_balls, 2), np.nan) if has_ref else None
-
-    from magman.coilfield import force as coil_force
 
     applied = np.zeros((n_balls, 2))
     held = np.full((n_balls, 2), np.nan)

@@ -36,7 +36,7 @@ from magman.control import (
     _axes,
     ideal_oscillation,
 )
-from magman.params import ParameterError, PIDGains, check_positive
+from magman.params import ParameterError, PIDGains, PlantParams, check_positive
 from magman.planning import (
     circle_path,
     exit_speed_for_height,
@@ -404,8 +404,6 @@ class ExitVelocity(Controller):
         a = math.radians(config.direction_deg)
         self.axis = np.array([math.cos(a), math.sin(a)])
         self.perp = np.array([-self.axis[1], self.axis[0]])
-        from magman.params import PlantParams
-
         plant = PlantParams(friction_b=ctx.friction_b)
         # Speed needed on entering the slope (at the flat radius R), by shooting; on the
         # flat part with the coils off, viscous friction lowers the speed linearly with
