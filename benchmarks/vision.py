@@ -4,11 +4,12 @@ Speed (one thread: ``cv2.setNumThreads(1)``; the numba kernels are serial), all
 on the same 20 rendered 640x480 frames of 4 balls of 4 colours circling on the
 flat region at 0.2 m/s, 45 frames/s (all effects on: shading, highlight, paint
 spots, contact shadow, motion blur, Bayer mosaic, noise), medians of per-call
-times, kernels compiled before timing.  The methods run in alternating rounds
-(each round: every method over the 20 frames), so each starts its block with
-what the others left in the caches, as a detector in a real loop does; the
-frames come from memory much as a camera's would.  ``hough_over_thesis_steady``
-is the same ratio with each of the two methods run back to back on its own.
+times, kernels compiled before timing.  The headline figures are steady-state:
+each method runs back to back over the 20 frames, many passes (as the reference
+figures are taken).  ``cold_caches`` repeats every figure with the methods
+taking turns, one pass each, so that each starts with what the others (Hough's
+large buffers) left in the caches -- closer to a detector meeting each camera
+frame fresh from memory, and a stricter test of the ratios.
 
 * ``copy_ms``: ``np.copyto`` of a frame (the floor of any per-frame work);
 * ``inrange_ms``: one ``cv2.inRange`` over the frame;
@@ -158,12 +159,6 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
         search.reset()
         search.detect(f)
 
-    # Rounds of blocks: in each round every method runs once over the 20 frames (its own
-    # code and tables warm within its block, the frames cycling as a camera's would), and
-    # the rounds alternate the methods, so that a passing change of the machine's speed
-    # (other processes, clock) hits all methods alike instead of the one running then.
-    # The trackers see the frames in order; each round restarts them, and their first
-    # frame of a round (a full-frame search) is not counted.
     methods: dict[str, Callable[[int], object]] = {
         "copy_ms": lambda i: np.copyto(dst, f1[i]),
         "inrange_ms": lambda i: cv2.inRange(f1[i], lo, hi),
@@ -175,36 +170,51 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
         "track_four_ms": lambda i: track.detect(seq[i]),
         "track_four_same_ms": lambda i: track_same.detect(seq_same[i]),
     }
-    times: dict[str, list[int]] = {k: [] for k in methods}
-    lost = 0
-    for _ in range(max(1, reps // 20)):
-        track.reset()
-        track_same.reset()
-        for name, fn in methods.items():
-            for i in range(len(f1)):
-                t0 = time.perf_counter_ns()
-                res = fn(i)
-                dt = time.perf_counter_ns() - t0
-                if name.startswith("track"):
-                    lost += sum(not d.found for d in res)
-                    if i == 0:
-                        continue
-                times[name].append(dt)
-    if lost:
-        print(f"warning: {lost} balls lost while tracking")
-    out = {k: float(np.median(v) * 1e-6) for k, v in times.items()}
-    # The same two methods in their own steady state (each back to back over the 20
-    # frames, rounds times): what a loop that does nothing else between frames sees.
-    steady = {name: cycle_ms([lambda i=i, fn=methods[name]: fn(i) for i in range(len(f1))],
-                             max(1, reps // 20))
-              for name in ("hough_ms", "thesis_one_ball_ms")}
-    out["hough_over_thesis_steady"] = steady["hough_ms"] / steady["thesis_one_ball_ms"]
-    out["hough_over_thesis"] = out["hough_ms"] / out["thesis_one_ball_ms"]
-    out["thesis_over_inrange"] = out["thesis_one_ball_ms"] / out["inrange_ms"]
-    out["search_four_over_inrange"] = out["search_four_ms"] / out["inrange_ms"]
-    out["track_four_over_copy"] = out["track_four_ms"] / out["copy_ms"]
-    out["track_four_same_over_copy"] = out["track_four_same_ms"] / out["copy_ms"]
-    return out
+    trackers = {"track_four_ms": track, "track_four_same_ms": track_same}
+    rounds = max(1, reps // 20)
+    lost = [0]
+
+    def block(name: str, times: list[int]) -> None:
+        # one pass over the 20 frames; a tracker restarts and its first frame (a
+        # full-frame search) is not counted
+        if name in trackers:
+            trackers[name].reset()
+        for i in range(len(f1)):
+            t0 = time.perf_counter_ns()
+            res = methods[name](i)
+            dt = time.perf_counter_ns() - t0
+            if name in trackers:
+                lost[0] += sum(not d.found for d in res)
+                if i == 0:
+                    continue
+            times.append(dt)
+
+    # Steady state: each method back to back, `rounds` passes over the frames (its code,
+    # tables and the frames as warm as they get) -- how the reference figures are taken.
+    steady: dict[str, list[int]] = {k: [] for k in methods}
+    for name in methods:
+        for _ in range(rounds):
+            block(name, steady[name])
+    # Cold caches: rounds in which every method makes one pass in turn, so each starts
+    # with what the others (Hough's large buffers) left in the caches -- closer to a
+    # detector that meets each camera frame fresh from memory.
+    cold: dict[str, list[int]] = {k: [] for k in methods}
+    for _ in range(rounds):
+        for name in methods:
+            block(name, cold[name])
+    if lost[0]:
+        print(f"warning: {lost[0]} balls lost while tracking")
+
+    def summary(times: dict[str, list[int]]) -> dict[str, float]:
+        out = {k: float(np.median(v) * 1e-6) for k, v in times.items()}
+        out["hough_over_thesis"] = out["hough_ms"] / out["thesis_one_ball_ms"]
+        out["thesis_over_inrange"] = out["thesis_one_ball_ms"] / out["inrange_ms"]
+        out["search_four_over_inrange"] = out["search_four_ms"] / out["inrange_ms"]
+        out["track_four_over_copy"] = out["track_four_ms"] / out["copy_ms"]
+        out["track_four_same_over_copy"] = out["track_four_same_ms"] / out["copy_ms"]
+        return out
+
+    return {**summary(steady), "cold_caches": summary(cold)}
 
 
 def accuracy(ren: Renderer, n: int) -> dict[str, object]:
@@ -275,10 +285,12 @@ def accuracy(ren: Renderer, n: int) -> dict[str, object]:
 
 def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
     """The requirements, evaluated."""
-    c = {"thesis >= 20x faster than Hough": t["hough_over_thesis"] >= 20.0,
-         "thesis <= 2x inRange": t["thesis_over_inrange"] <= 2.0,
-         "search 4 <= 2x inRange": t["search_four_over_inrange"] <= 2.0,
-         "track 4 <= 3x copy": t["track_four_over_copy"] <= 3.0}
+    c = {}
+    for label, tt in (("", t), ("cold caches: ", t["cold_caches"])):
+        c[f"{label}thesis >= 20x faster than Hough"] = tt["hough_over_thesis"] >= 20.0
+        c[f"{label}thesis <= 2x inRange"] = tt["thesis_over_inrange"] <= 2.0
+        c[f"{label}search 4 <= 2x inRange"] = tt["search_four_over_inrange"] <= 2.0
+        c[f"{label}track 4 <= 3x copy"] = tt["track_four_over_copy"] <= 3.0
     for key in ("r15mm", "r10mm"):
         case = a[key]
         for rules in ("default", "tuned"):
@@ -293,6 +305,13 @@ def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
     return c
 
 
+def _timing_text(t: dict) -> str:
+    cold = t["cold_caches"]
+    rows = [f"  {'':28s} {'steady':>9s} {'cold':>9s}"]
+    rows += [f"  {k:28s} {v:9.4f} {cold[k]:9.4f}" for k, v in t.items() if k != "cold_caches"]
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -303,8 +322,7 @@ def main() -> None:
     ren = Renderer(PinholeCamera.overhead(), SurfaceParams())
     t = timing(ren, args.reps)
     if args.timing_only:
-        print(json.dumps(t) if args.json else "\n".join(f"{k:28s} {v:9.4f}"
-                                                          for k, v in t.items()))
+        print(json.dumps(t) if args.json else _timing_text(t))
         return
     a = accuracy(ren, args.frames)
     c = checks(t, a)
@@ -322,8 +340,7 @@ def main() -> None:
                           "accuracy": a, "requirements": c}))
         return
     print("speed (640x480, one thread, medians):")
-    for k, v in t.items():
-        print(f"  {k:28s} {v:9.4f}")
+    print(_timing_text(t))
     print("accuracy (platform x, y error [mm]; mean = mean |e|):")
     for key in ("r15mm", "r10mm"):
         case = a[key]
