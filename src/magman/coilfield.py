@@ -269,13 +269,23 @@ def weights_to_activations_kernel(w: np.ndarray, q: float, c3: float, out: np.nd
         out[k] = min(max(u, 0.0), 1.0)
 
 
+@nb.njit(cache=True)
+def activations_to_weights_kernel(u: np.ndarray, q: float, c3: float, out: np.ndarray) -> None:
+    """w = f^2(u i_max)/f^2(i_max) element-wise into ``out``; u clipped to [0, 1], NaN -> 0."""
+    for k in range(u.size):
+        uk = u[k]
+        uk = min(uk, 1.0) if uk > 0.0 else 0.0
+        out[k] = _weight_of_activation(uk, q, c3)
+
+
 def activation_to_weight(u: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:
     """Coil weight w = f^2(u i_max)/f^2(i_max) in [0, 1] of activations u (clipped to [0, 1])."""
-    uu = np.asarray(u, dtype=float)
-    uu = np.where(uu > 0.0, np.minimum(uu, 1.0), 0.0)  # NaN -> 0, clip to [0, 1]
-    q = coils.f_quad * coils.i_max_a**2
-    c3 = coils.f_cubic * coils.i_max_a**3
-    return (q - c3 * uu) * uu * uu / (q - c3)
+    arr = np.asarray(u, dtype=float)
+    flat = np.ascontiguousarray(arr.ravel())
+    out = np.empty_like(flat)
+    activations_to_weights_kernel(flat, coils.f_quad * coils.i_max_a**2,
+                                  coils.f_cubic * coils.i_max_a**3, out)
+    return out.reshape(arr.shape)
 
 
 def weight_to_activation(w: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:

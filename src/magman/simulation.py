@@ -262,7 +262,6 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         hist_pos[k], hist_vel[k], hist_est[k], hist_meas[k] = centres, vels, est, held
         hist_fdes[k], hist_fmod[k], hist_u[k] = f_des, alloc.force_n, u
         hist_res[k] = alloc.residual_n
-        hist_fpl[k] = coil_force(spec.field, centres, w)
         if hist_spin is not None:
             hist_spin[k] = plant.spin(x)
         if hist_ref is not None:
@@ -275,10 +274,15 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
             break
         if progress is not None and k % report_every == 0:
             progress(k / n_ticks)
+    sl = slice(0, n_done)
+    # The true coil force at every tick, from the recorded positions and activations
+    # (kept out of the loop: it is a record, not part of the control).
+    weights = activation_to_weight(hist_u[sl], p.coils)
+    for k in range(n_done):
+        hist_fpl[k] = coil_force(spec.field, hist_pos[k], weights[k])
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(1.0)
-    sl = slice(0, n_done)
     return SimulationResult(
         scenario=scenario, t=np.arange(n_done) * dt, positions=hist_pos[sl],
         velocities=hist_vel[sl], estimates=hist_est[sl], measured=hist_meas[sl],
