@@ -601,13 +601,11 @@ def coarse_grid_size(height: int, width: int, step: int) -> tuple[int, int]:
 
 
 @nb.njit(cache=True)
-def _coarse_profiles(img: np.ndarray, lut: np.ndarray, bits: int, step: int, cpu: np.ndarray,
-                     cpv: np.ndarray) -> None:
-    # cpu[l, jj], cpv[l, ii]: counts of label l+1 on the coarse grid
+def coarse_labels(img: np.ndarray, lut: np.ndarray, bits: int, step: int, grid: np.ndarray
+                  ) -> None:
+    """Labels of the coarse grid's pixels (off + i step, off + j step) into ``grid`` (ny, nx)."""
     ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
-    cpu[:, :] = 0.0
-    cpv[:, :] = 0.0
-    nl = cpu.shape[0]
+    # unsigned indices: no negative-index wrap test per access (see classify_window)
     sh = np.uint64(8 - bits)
     b2 = np.uint64(2 * bits)
     bb = np.uint64(bits)
@@ -620,13 +618,24 @@ def _coarse_profiles(img: np.ndarray, lut: np.ndarray, bits: int, step: int, cpu
         i = off + ii * st
         j = off
         for jj in range(np.uint64(nx)):
-            lab = lut[((np.uint64(img[i, j, c0]) >> sh) << b2)
-                      | ((np.uint64(img[i, j, c1]) >> sh) << bb) | (np.uint64(img[i, j, c2]) >> sh)]
-            if 0 < lab <= nl:
-                q = np.uint64(lab - 1)
-                cpu[q, jj] += 1.0
-                cpv[q, ii] += 1.0
+            grid[ii, jj] = lut[((np.uint64(img[i, j, c0]) >> sh) << b2)
+                               | ((np.uint64(img[i, j, c1]) >> sh) << bb)
+                               | (np.uint64(img[i, j, c2]) >> sh)]
             j += st
+
+
+@nb.njit(cache=True)
+def _coarse_profiles(grid: np.ndarray, cpu: np.ndarray, cpv: np.ndarray) -> None:
+    # cpu[l, jj], cpv[l, ii]: counts of label l+1 on the coarse grid
+    cpu[:, :] = 0.0
+    cpv[:, :] = 0.0
+    nl = cpu.shape[0]
+    for ii in range(grid.shape[0]):
+        for jj in range(grid.shape[1]):
+            lab = grid[ii, jj]
+            if 0 < lab <= nl:
+                cpu[lab - 1, jj] += 1.0
+                cpv[lab - 1, ii] += 1.0
 
 
 @nb.njit(cache=True)
@@ -634,13 +643,14 @@ def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, clut: np.nda
                        cbits: int, labels: np.ndarray,
                        radii: np.ndarray, halves: np.ndarray, masks: np.ndarray,
                        cmasks: np.ndarray, step: int, mode: int, min_fill: float,
-                       cpu: np.ndarray, cpv: np.ndarray, buf: np.ndarray, pu: np.ndarray,
-                       pv: np.ndarray, pts: np.ndarray, wts: np.ndarray, res: np.ndarray
-                       ) -> None:
+                       cpu: np.ndarray, cpv: np.ndarray, grid: np.ndarray, buf: np.ndarray,
+                       pu: np.ndarray, pv: np.ndarray, pts: np.ndarray, wts: np.ndarray,
+                       res: np.ndarray) -> None:
     # One call per frame: coarse projections of every label, then a fine window each.
     off = step // 2
     # the coarse pass reads the small table (cache-resident), the window the fine one
-    _coarse_profiles(img, clut, cbits, step, cpu, cpv)
+    coarse_labels(img, clut, cbits, step, grid)
+    _coarse_profiles(grid, cpu, cpv)
     ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
     for b in range(labels.shape[0]):
         res[b, :] = 0.0
@@ -771,6 +781,7 @@ class ProjectionDetector(Detector):
             nl = self.classifier.n_classes
             self._cpu = np.zeros((nl, nx))
             self._cpv = np.zeros((nl, ny))
+            self._cgrid = np.zeros((ny, nx), np.uint8)
             self._shape = shape
 
     def detect(self, image: np.ndarray) -> list[Detection]:
@@ -781,8 +792,8 @@ class ProjectionDetector(Detector):
                            self.classifier.coarse_lut, self.classifier.coarse_bits, self._labels,
                            self.radii, self._halves, self._masks, self._cmasks,
                            self.coarse_step, SUBPIXEL_MODES[self.subpixel], self.min_fill,
-                           self._cpu, self._cpv, self._buf, self._pu, self._pv, self._pts,
-                           self._wts, self._res)
+                           self._cpu, self._cpv, self._cgrid, self._buf, self._pu, self._pv,
+                           self._pts, self._wts, self._res)
         return [_to_detection(row, c, self.min_confidence, self.max_outside)
                 for row, c in zip(self._res, self.colours, strict=True)]
 

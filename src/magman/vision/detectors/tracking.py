@@ -58,6 +58,7 @@ from magman.vision.detectors.projection import (
     classify_annulus,
     classify_window,
     coarse_grid_size,
+    coarse_labels,
     disc_support,
     edge_circle,
     window_projection,
@@ -326,28 +327,6 @@ def window_track(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: fl
 
 
 @nb.njit(cache=True)
-def _grid_labels(img: np.ndarray, lut: np.ndarray, bits: int, step: int, grid: np.ndarray
-                 ) -> None:
-    ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
-    sh = np.uint64(8 - bits)
-    b2 = np.uint64(2 * bits)
-    bb = np.uint64(bits)
-    c0 = np.uint64(0)
-    c1 = np.uint64(1)
-    c2 = np.uint64(2)
-    st = np.uint64(step)
-    off = np.uint64(step // 2)
-    for ii in range(np.uint64(ny)):
-        i = off + ii * st
-        j = off
-        for jj in range(np.uint64(nx)):
-            grid[ii, jj] = lut[((np.uint64(img[i, j, c0]) >> sh) << b2)
-                               | ((np.uint64(img[i, j, c1]) >> sh) << bb)
-                               | (np.uint64(img[i, j, c2]) >> sh)]
-            j += st
-
-
-@nb.njit(cache=True)
 def _grid_erase(grid: np.ndarray, step: int, u: float, v: float, radius: float) -> None:
     # clear grid cells whose pixel lies within radius of (u, v)
     off = step // 2
@@ -494,7 +473,7 @@ def _track_frame(img, lut, bits, labels, radii, halves, masks, group, step, mode
         if not found[b]:
             lost += 1
     if lost > 0:
-        _grid_labels(img, lut, bits, step, grid)
+        coarse_labels(img, lut, bits, step, grid)
         for b in range(nball):
             if found[b]:
                 _grid_erase(grid, step, pos_now[b, 0], pos_now[b, 1], radii[b] + 2.0)
