@@ -68,3 +68,15 @@ def test_natural_oscillation_holds_with_vision_in_the_loop():
     missing = np.isnan(r.measured[:, 0, 0])
     first = int(np.argmin(missing))
     assert 6 <= first <= 8 and not np.any(missing[first:])
+
+
+def test_position_hold_parks_the_ball_at_the_set_point():
+    from magman.control import PositionHold
+
+    s = builtin_scenario("natural_oscillation").replace(
+        controller_kind="position_hold", duration_s=6.0,
+        controller=PositionHold.Config(target_m=((-0.02, 0.01),)))
+    r = simulate(s)
+    last = r.positions[-270:, 0, :2]  # the last second
+    # camera noise 0.3 mm and the tilt's force, held by the PID's integral action
+    assert np.max(np.linalg.norm(last - [-0.02, 0.01], axis=1)) < 0.001

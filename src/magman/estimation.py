@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-import scipy.linalg
 import scipy.signal
 
 from magman.camera import Measurement
@@ -371,27 +370,6 @@ class DelayCompensatingPredictor(Estimator):
         for k in [k for k in self.forces if k < c]:
             del self.forces[k]
         return np.hstack([self.pos, self.vel])
-
-
-def steady_state_kalman_gain(dt: float, measurement_std_m: float, accel_std: float
-                             ) -> np.ndarray:
-    """Steady-state Kalman gain (2,) of a sampled double integrator (for analysis).
-
-    Parameters
-    ----------
-    dt : float
-        Sampling period [s].
-    measurement_std_m : float
-        Position noise [m].
-    accel_std : float
-        Standard deviation of a piecewise-constant acceleration disturbance [m/s^2].
-    """
-    phi = np.array([[1.0, dt], [0.0, 1.0]])
-    g = np.array([[0.5 * dt * dt], [dt]])
-    q = accel_std**2 * (g @ g.T)
-    h = np.array([[1.0, 0.0]])
-    p = scipy.linalg.solve_discrete_are(phi.T, h.T, q, np.array([[measurement_std_m**2]]))
-    return (p @ h.T / (h @ p @ h.T + measurement_std_m**2)).ravel()
 
 
 ESTIMATORS = {"none": HeldMeasurement, "observer": LinearObserver, "reset": ResetEstimator,
