@@ -96,6 +96,20 @@ def _lut_label(img: np.ndarray, i: int, j: int, lut: np.ndarray, sh: int, bits: 
                | (img[i, j, 2] >> sh)]
 
 
+@nb.njit(cache=True, inline="always")
+def _touch_rows(img: np.ndarray, ia: int, ib: int, y0: int, x0: int, ja: int, jb: int) -> int:
+    # One load per 64-byte line of the window's pixels, all independent: a frame fresh
+    # from memory then misses all lines in parallel instead of one row start at a time
+    # (the classification pass below is latency-bound otherwise: 30 -> 20 us cold).
+    acc = np.uint64(0)
+    c0 = np.uint64(0)
+    for i in range(np.uint64(ia), np.uint64(ib)):
+        y = np.uint64(y0) + i
+        for j in range(np.uint64(x0 + ja), np.uint64(x0 + jb), np.uint64(21)):
+            acc += np.uint64(img[y, j, c0])
+    return acc
+
+
 @nb.njit(cache=True)
 def classify_window(img: np.ndarray, lut: np.ndarray, bits: int, label: int, x0: int, y0: int,
                     size: int, buf: np.ndarray, pu: np.ndarray, pv: np.ndarray,
@@ -125,6 +139,8 @@ def classify_window(img: np.ndarray, lut: np.ndarray, bits: int, label: int, x0:
     pv[:size] = 0.0
     if jb <= ja or ib <= ia:
         return 0
+    if _touch_rows(img, ia, ib, y0, x0, ja, jb) == np.uint64(0xFFFFFFFFFFFFFFFF):
+        buf[0, 0] = 0  # never true; keeps the touching loads from being optimised away
     n = 0
     for i in range(ia, ib):
         ui = np.uint64(i)
