@@ -35,6 +35,7 @@ from magman.control import (
     Controller,
     _axes,
     ideal_oscillation,
+    rowdot,
 )
 from magman.params import ParameterError, PIDGains, PlantParams, check_positive
 from magman.planning import (
@@ -211,7 +212,13 @@ class SyncOscillation(Controller):
         if not other:
             return
         own = self.crossings[b]
-        half = (own[-1] - own[-2]) if len(own) >= 2 else 0.5 * self.nominal_period
+        # the mean of the last two half periods: a tilted bowl makes them unequal
+        if len(own) >= 3:
+            half = 0.5 * (own[-1] - own[-3])
+        elif len(own) == 2:
+            half = own[-1] - own[-2]
+        else:
+            half = 0.5 * self.nominal_period
         half = min(max(half, 0.25 * self.nominal_period), self.nominal_period)
         # Ball 2 should cross half a half-period after ball 1; e > 0: ball 2 is late.
         lag = (tc - other[-1]) / half - 0.5
@@ -229,9 +236,9 @@ class SyncOscillation(Controller):
         """Formation, launch, then the phase-locked speed loops; safety-filtered."""
         c, ctx = self.config, self.ctx
         pos, vel = estimate[:, :2], estimate[:, 2:4]
-        along = np.sum(pos * self.axis, axis=1)
-        across = np.sum(pos * self.perp, axis=1)
-        v_along = np.sum(vel * self.axis, axis=1)
+        along = rowdot(pos, self.axis)
+        across = rowdot(pos, self.perp)
+        v_along = rowdot(vel, self.axis)
         if self.start is None:
             side = np.where(along >= 0, 1.0, -1.0)
             self.start = side[:, None] * c.start_radius_m * self.axis
