@@ -21,6 +21,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit 2)."""
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
+        """Print the usage error on one line and exit with code 2."""
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 

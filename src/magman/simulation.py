@@ -29,13 +29,13 @@ import numpy as np
 
 from magman.allocation import Allocator
 from magman.camera import Camera, ModelSensor, Sensor
-from magman.coilfield import activation_to_weight, field_model
+from magman.coilfield import FieldModel, activation_to_weight, field_model
 from magman.coilfield import force as coil_force
 from magman.control import ControlContext, Controller
 from magman.dynamics import PlantModel, PlantSpec, make_model
-from magman.estimation import ESTIMATORS, EstimatorModel, observer_gain
+from magman.estimation import ESTIMATORS, Estimator, EstimatorModel, observer_gain
 from magman.scenario import Scenario
-from magman.surface import Bowl
+from magman.surface import Bowl, SurfaceOfRevolution
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,13 +138,13 @@ class SimulationResult:
         return plot_simulation(self, out_dir, prefix)
 
 
-def controller_field(scenario: Scenario):
+def controller_field(scenario: Scenario) -> FieldModel:
     """The coil model the controller side believes in (nominal coefficient)."""
     p = scenario.platform
     return field_model(p.coils, p.ball)
 
 
-def build_estimator(scenario: Scenario, surface_centre):
+def build_estimator(scenario: Scenario, surface_centre: SurfaceOfRevolution) -> Estimator:
     """The scenario's estimator, reset to the initial positions."""
     p = scenario.platform
     dt = 1.0 / p.rates.control_rate_hz

@@ -6,6 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from magman.scenario import Scenario
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -51,7 +55,7 @@ class _Progress:
         self.last = pct
 
 
-def run_and_report(scenario, args: argparse.Namespace) -> int:
+def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     """Run a scenario, write figures and metrics.json, print the table or JSON."""
     from magman.simulation import simulate
 

@@ -6,6 +6,11 @@ import argparse
 import functools
 import json
 import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from magman.fabrication import FabricationParams
+    from magman.surface import SurfaceDesign
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -81,7 +86,7 @@ def add_fabrication_options(p: argparse.ArgumentParser) -> None:
                    help=f"filament density (default {d.density_kg_m3:g}, PLA)")
 
 
-def fabrication_from_args(args: argparse.Namespace):
+def fabrication_from_args(args: argparse.Namespace) -> FabricationParams:
     """The :class:`~magman.fabrication.FabricationParams` the options describe."""
     from magman.fabrication import FabricationParams
 
@@ -93,7 +98,7 @@ def fabrication_from_args(args: argparse.Namespace):
         density_kg_m3=args.density)
 
 
-def design_from_args(args: argparse.Namespace):
+def design_from_args(args: argparse.Namespace) -> SurfaceDesign:
     """The :class:`~magman.surface.SurfaceDesign` the options describe."""
     from magman.surface import design_surface
 

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -730,7 +731,7 @@ class EnsembleResult:
                 "max_energy_error_j": float(np.max(self.max_energy_error))
                 if drift.size else 0.0}
 
-    def plot(self, ax=None, max_balls: int = 20):
+    def plot(self, ax: Any = None, max_balls: int = 20) -> Any:
         """Top view of the sampled centre paths [mm] of up to ``max_balls`` balls."""
         import matplotlib
 
