@@ -154,3 +154,10 @@ def test_sync_holds_for_a_minute_under_model_error(seed):
 
     out = two_balls.run_seed((seed, 70.0, False))
     assert out["success"], out
+
+
+def test_sync_end_to_end_with_rendered_vision_and_the_rolling_model():
+    r = simulate(builtin_scenario("two_ball_sync_rendered").replace(duration_s=12.0))
+    m = r.metrics().to_dict()
+    assert m["collisions"] == 0 and m["time_to_sync_s"] is not None
+    assert m["time_to_sync_s"] < 10 and m["phase_error_frac"] < 0.05
