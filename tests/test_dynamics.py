@@ -206,3 +206,14 @@ def test_mutual_attraction_default_and_power_law():
         f = a * SMALL.inertance_kg
         expected = 0.025 * 0.039 / 0.110 * (0.025 / d) ** 4
         assert math.isclose(f, expected, rel_tol=1e-12)
+
+
+def test_rolling_resistance_decelerates_uniformly_on_a_plane():
+    # N = m g on a level plane, so (7/5) m v' = -mu_r m g: v falls linearly at 5/7 mu_r g.
+    mu = 0.002
+    m = _model(plane(), PlantParams(friction_b=0.0, rolling_resistance=mu))
+    x = m.initial_state([[0.0, 0.0]], [[0.1, 0.0]])
+    for _ in range(270):
+        x, _ = m.advance(x, np.zeros(16), 0.0, 1 / 270)
+    # constant deceleration: RK4 is exact up to rounding
+    assert abs(x[0, 2] - (0.1 - 5 / 7 * mu * 9.81 * 1.0)) < 1e-12
