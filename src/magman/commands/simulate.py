@@ -97,7 +97,11 @@ def _demo(args: argparse.Namespace) -> int:
     from magman.scenario import SCENARIO_DIR, builtin_scenario
 
     if args.list:
-        for p in sorted(SCENARIO_DIR.glob("*.toml")):
-            print(p.stem)
+        from magman.scenario import load_scenario
+
+        paths = sorted(SCENARIO_DIR.glob("*.toml"))
+        width = max(len(p.stem) for p in paths)
+        for p in paths:
+            print(f"{p.stem:<{width}}  {load_scenario(p).description}")
         return 0
     return run_and_report(builtin_scenario(args.name), args)
