@@ -278,21 +278,20 @@ def activations_to_weights_kernel(u: np.ndarray, q: float, c3: float, out: np.nd
         out[k] = _weight_of_activation(uk, q, c3)
 
 
-def activation_to_weight(u: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:
-    """Coil weight w = f^2(u i_max)/f^2(i_max) in [0, 1] of activations u (clipped to [0, 1])."""
-    arr = np.asarray(u, dtype=float)
+def _map_elementwise(kernel, x: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:
+    # apply a compiled (values, q, c3, out) kernel of the f^2 cubic to any array shape
+    arr = np.asarray(x, dtype=float)
     flat = np.ascontiguousarray(arr.ravel())
     out = np.empty_like(flat)
-    activations_to_weights_kernel(flat, coils.f_quad * coils.i_max_a**2,
-                                  coils.f_cubic * coils.i_max_a**3, out)
+    kernel(flat, coils.f_quad * coils.i_max_a**2, coils.f_cubic * coils.i_max_a**3, out)
     return out.reshape(arr.shape)
+
+
+def activation_to_weight(u: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:
+    """Coil weight w = f^2(u i_max)/f^2(i_max) in [0, 1] of activations u (clipped to [0, 1])."""
+    return _map_elementwise(activations_to_weights_kernel, u, coils)
 
 
 def weight_to_activation(w: np.ndarray | float, coils: CoilArrayParams) -> np.ndarray:
     """Activation u in [0, 1] whose weight is ``w`` (inverse of :func:`activation_to_weight`)."""
-    arr = np.asarray(w, dtype=float)
-    flat = np.ascontiguousarray(arr.ravel())
-    out = np.empty_like(flat)
-    weights_to_activations_kernel(flat, coils.f_quad * coils.i_max_a**2,
-                                  coils.f_cubic * coils.i_max_a**3, out)
-    return out.reshape(arr.shape)
+    return _map_elementwise(weights_to_activations_kernel, w, coils)
