@@ -243,8 +243,7 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     n_done = 0
     for k in range(n_ticks):
         t = k * dt
-        centres = plant.positions(x)
-        vels = plant.velocities(x)
+        centres, vels = plant.kinematics(x)
         if camera.is_frame_tick(k):
             camera.capture(k, centres, vels, plant.orientation(x) if hasattr(
                 plant, "orientation") else None)

@@ -119,6 +119,10 @@ class PlantModel(ABC):
     def velocities(self, x: np.ndarray) -> np.ndarray:
         """Ball centre velocities [m/s], shape (B, 3)."""
 
+    def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, velocities) together; models override it to compute them in one pass."""
+        return self.positions(x), self.velocities(x)
+
     @abstractmethod
     def energy(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Total energy per ball [J], shape (B,): kinetic (translation + rotation),

@@ -262,6 +262,12 @@ class SimplifiedModel(PlantModel):
         return _observe_kernel(np.ascontiguousarray(np.atleast_2d(x), dtype=float), s.kind,
                                s.params)[0]
 
+    def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (x, y, h) [m] and velocities [m/s] in one compiled pass."""
+        s = self.spec.surface
+        return _observe_kernel(np.ascontiguousarray(np.atleast_2d(x), dtype=float), s.kind,
+                               s.params)
+
     def velocities(self, x: np.ndarray) -> np.ndarray:
         """Centre velocities (vx, vy, vz) [m/s] with vz = grad h . (vx, vy)."""
         s = self.spec.surface
