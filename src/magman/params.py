@@ -15,15 +15,17 @@ gains (Table 5.1) on the other hand act on positions measured in coil diameters
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
+
+from magman.schema import ParameterError, key, validate
+
+__all__ = ["G_EARTH", "ParameterError", "check_finite", "check_positive", "check_range",
+           "BallParams", "CoilArrayParams", "SurfaceParams", "CameraParams", "PlantParams",
+           "PIDGains", "RateParams", "Platform"]
 
 G_EARTH = 9.81
 """Gravitational acceleration used throughout [m/s^2]."""
-
-
-class ParameterError(ValueError):
-    """A parameter has a value outside its physical or numerical domain."""
 
 
 def check_finite(name: str, value: float) -> float:
@@ -54,21 +56,6 @@ def check_range(name: str, value: float, lo: float, hi: float) -> float:
     return v
 
 
-def _validate_numbers(obj: Any, prefix: str, positive: tuple[str, ...] = (),
-                      nonnegative: tuple[str, ...] = ()) -> None:
-    for f in fields(obj):
-        val = getattr(obj, f.name)
-        if isinstance(val, bool) or not isinstance(val, (int, float)):
-            continue
-        name = f"{prefix}.{f.name}"
-        if f.name in positive:
-            check_positive(name, val)
-        elif f.name in nonnegative:
-            check_positive(name, val, allow_zero=True)
-        else:
-            check_finite(name, val)
-
-
 @dataclass(frozen=True)
 class BallParams:
     """A homogeneous steel ball.
@@ -88,14 +75,14 @@ class BallParams:
         keeps this value: the thesis folds its lower centre into ``force_scale``.
     """
 
-    mass_kg: float = 0.110
-    radius_m: float = 0.015
-    force_scale: float = 1.0
-    field_height_m: float = 0.0145
+    mass_kg: float = key(0.110, unit="kg", gt=0, plausible=(1e-3, 2.0),
+                         hint="values are SI (kilograms, not grams)")
+    radius_m: float = key(0.015, unit="m", gt=0, plausible=(1e-3, 0.05))
+    force_scale: float = key(1.0, unit="-", ge=0, plausible=(0, 10))
+    field_height_m: float = key(0.0145, unit="m", gt=0, plausible=(1e-3, 0.1))
 
     def __post_init__(self) -> None:
-        _validate_numbers(self, "ball", positive=("mass_kg", "radius_m", "field_height_m"),
-                          nonnegative=("force_scale",))
+        validate(self, "ball")
 
     @property
     def inertia_kg_m2(self) -> float:
@@ -144,21 +131,18 @@ class CoilArrayParams:
         (Eq. 1.3) [1/A^2, 1/A^3 in units of f^2]; 11.1 and 13.6.
     """
 
-    rows: int = 4
-    cols: int = 4
-    pitch_m: float = 0.025
-    i_max_a: float = 0.42
-    coefficient: float = 1.85e-9
-    f_quad: float = 11.1
-    f_cubic: float = 13.6
+    rows: int = key(4, ge=1, plausible=(1, 64))
+    cols: int = key(4, ge=1, plausible=(1, 64))
+    pitch_m: float = key(0.025, unit="m", gt=0, plausible=(5e-3, 0.2))
+    i_max_a: float = key(0.42, unit="A", gt=0, plausible=(1e-3, 10.0),
+                         hint="values are SI (amperes, not milliamperes)")
+    coefficient: float = key(1.85e-9, unit="N m^5", gt=0, plausible=(1e-12, 1e-6),
+                             hint="Eq. 1.5's c is 1.85e-9 with lengths in metres")
+    f_quad: float = key(11.1, unit="1/A^2", gt=0, plausible=(0, 1e3))
+    f_cubic: float = key(13.6, unit="1/A^3", ge=0, plausible=(0, 1e4))
 
     def __post_init__(self) -> None:
-        for name in ("rows", "cols"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ParameterError(f"coils.{name} must be a positive integer, got {v!r}")
-        _validate_numbers(self, "coils", positive=("pitch_m", "i_max_a", "coefficient",
-                                                   "f_quad"), nonnegative=("f_cubic",))
+        validate(self, "coils")
         i_peak = 2.0 * self.f_quad / (3.0 * self.f_cubic) if self.f_cubic > 0 else math.inf
         if self.i_max_a > i_peak:
             raise ParameterError(
@@ -194,18 +178,14 @@ class SurfaceParams:
         Steepness a of z = a (rho - R)^2 [1/m], used when profile is parabola.
     """
 
-    flat_radius_m: float = 0.053
-    side_radius_m: float = 0.1045
-    build_radius_m: float = 0.103
-    profile: str = "arc"
-    parabola_a: float = 5.0
+    flat_radius_m: float = key(0.053, unit="m", gt=0, plausible=(5e-3, 0.5))
+    side_radius_m: float = key(0.1045, unit="m", gt=0, plausible=(5e-3, 5.0))
+    build_radius_m: float = key(0.103, unit="m", gt=0, plausible=(1e-2, 0.5))
+    profile: str = key("arc", choices=("arc", "parabola"))
+    parabola_a: float = key(5.0, unit="1/m", gt=0, plausible=(1e-2, 1e3))
 
     def __post_init__(self) -> None:
-        _validate_numbers(self, "surface", positive=("flat_radius_m", "side_radius_m",
-                                                     "build_radius_m", "parabola_a"))
-        if self.profile not in ("arc", "parabola"):
-            raise ParameterError(
-                f"surface.profile must be 'arc' or 'parabola', got {self.profile!r}")
+        validate(self, "surface")
         if self.flat_radius_m >= self.build_radius_m:
             raise ParameterError(
                 f"surface.flat_radius_m = {self.flat_radius_m} m must be smaller than "
@@ -237,19 +217,16 @@ class CameraParams:
         Standard deviation of Gaussian position noise per axis [m].
     """
 
-    rate_hz: float = 45.0
-    exposure_s: float = 0.0075
-    latency_s: float = 0.0261
-    delay_samples: int = 1
-    noise_std_m: float = 0.0
+    rate_hz: float = key(45.0, unit="Hz", gt=0, plausible=(1.0, 1e4))
+    exposure_s: float = key(0.0075, unit="s", ge=0, plausible=(0, 1.0),
+                            hint="values are SI (seconds, not milliseconds)")
+    latency_s: float = key(0.0261, unit="s", ge=0, plausible=(0, 1.0),
+                           hint="values are SI (seconds, not milliseconds)")
+    delay_samples: int = key(1, ge=0, plausible=(0, 100))
+    noise_std_m: float = key(0.0, unit="m", ge=0, plausible=(0, 0.01))
 
     def __post_init__(self) -> None:
-        _validate_numbers(self, "camera", positive=("rate_hz",),
-                          nonnegative=("exposure_s", "latency_s", "noise_std_m"))
-        if isinstance(self.delay_samples, bool) or not isinstance(self.delay_samples, int) \
-                or self.delay_samples < 0:
-            raise ParameterError(
-                f"camera.delay_samples must be an integer >= 0, got {self.delay_samples!r}")
+        validate(self, "camera")
 
     @property
     def period_s(self) -> float:
@@ -289,21 +266,17 @@ class PlantParams:
         Coefficient of restitution of ball-ball impacts (steel on steel) [-].
     """
 
-    friction_b: float = 0.1
-    rolling_resistance: float = 0.0
-    tilt_deg: float = 0.0
-    tilt_azimuth_deg: float = 0.0
-    coil_coefficient_factor: float = 1.0
-    gravity_m_s2: float = G_EARTH
-    attraction_n: float = 0.025 * 0.039 / 0.110
-    restitution: float = 0.8
+    friction_b: float = key(0.1, unit="kg/s", ge=0, plausible=(0, 10.0))
+    rolling_resistance: float = key(0.0, unit="-", ge=0, plausible=(0, 0.5))
+    tilt_deg: float = key(0.0, unit="deg", ge=-10.0, le=10.0)
+    tilt_azimuth_deg: float = key(0.0, unit="deg", plausible=(-360.0, 360.0))
+    coil_coefficient_factor: float = key(1.0, unit="-", ge=0, plausible=(0, 10.0))
+    gravity_m_s2: float = key(G_EARTH, unit="m/s^2", gt=0, plausible=(0.1, 100.0))
+    attraction_n: float = key(0.025 * 0.039 / 0.110, unit="N", ge=0, plausible=(0, 1.0))
+    restitution: float = key(0.8, unit="-", ge=0.0, le=1.0)
 
     def __post_init__(self) -> None:
-        _validate_numbers(self, "plant", positive=("gravity_m_s2",),
-                          nonnegative=("friction_b", "rolling_resistance",
-                                       "coil_coefficient_factor", "attraction_n"))
-        check_range("plant.tilt_deg", self.tilt_deg, -10.0, 10.0)
-        check_range("plant.restitution", self.restitution, 0.0, 1.0)
+        validate(self, "plant")
 
     def attraction_coefficient(self, ball_radius_m: float) -> float:
         """c in F = c / d^4 of the induced-dipole attraction for this ball size [N m^4]."""
@@ -335,15 +308,14 @@ class PIDGains:
         Output saturation |F| <= force_limit_n [N]; 0.2 (Sec 5.5.1).
     """
 
-    kp: float = 0.065
-    ki: float = 0.025
-    kd: float = 0.015
-    n: float = 30.0
-    force_limit_n: float = 0.2
+    kp: float = key(0.065, unit="N/d_c", ge=0, plausible=(0, 100.0))
+    ki: float = key(0.025, unit="N/(d_c s)", ge=0, plausible=(0, 100.0))
+    kd: float = key(0.015, unit="N s/d_c", ge=0, plausible=(0, 100.0))
+    n: float = key(30.0, unit="1/s", gt=0, plausible=(0, 1e4))
+    force_limit_n: float = key(0.2, unit="N", gt=0, plausible=(0, 10.0))
 
     def __post_init__(self) -> None:
-        _validate_numbers(self, "pid", positive=("n", "force_limit_n"),
-                          nonnegative=("kp", "ki", "kd"))
+        validate(self, "pid")
 
 
 @dataclass(frozen=True)
@@ -359,11 +331,11 @@ class RateParams:
         Largest integration step of the plant between control ticks [s].
     """
 
-    control_rate_hz: float = 270.0
-    physics_dt_s: float = 1.0 / 1080.0
+    control_rate_hz: float = key(270.0, unit="Hz", gt=0, plausible=(1.0, 1e5))
+    physics_dt_s: float = key(1.0 / 1080.0, unit="s", gt=0, plausible=(1e-6, 0.1))
 
     def __post_init__(self) -> None:
-        _validate_numbers(self, "rates", positive=("control_rate_hz", "physics_dt_s"))
+        validate(self, "rates")
 
 
 @dataclass(frozen=True)

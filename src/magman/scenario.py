@@ -6,8 +6,22 @@ A scenario file has top-level keys ``name``, ``description``, ``model``
 field), ``[coils]``, ``[surface]``, ``[camera]``, ``[plant]``, ``[rates]``,
 ``[estimator]``, ``[controller]`` (``kind`` plus that controller's Config
 fields, sub-tables for its PID gains), ``[allocation]``, ``[sensor]`` and
-``[initial]``.  Every key is checked: an unknown key or a bad value is an error
-that names it.  All values are SI.
+``[initial]``.  All values are SI.
+
+Every key is checked against its declaration in :mod:`magman.schema` (type,
+unit, range, plausibility): an unknown key, a wrong type, a value out of range
+or one that cannot be meant (millimetres where metres belong) is a
+:class:`~magman.params.ParameterError` that names the dotted key and the value.
+The layout of the file follows the dataclasses: every dataclass-typed field of
+:class:`Scenario` and of :class:`~magman.params.Platform` is a table of that
+name, the other fields of :class:`Scenario` are top-level keys, and a field
+``controller_<key>`` of :class:`Scenario` is the key ``<key>`` of the
+``[controller]`` table (``controller_kind`` is ``kind``).  A new table or key is
+therefore checked as soon as its field is declared (see :mod:`magman.schema`).
+
+Besides the keys one by one, a scenario is refused when its balls start off
+the surface or overlapping, or when its recorded history would not fit the
+memory bound :data:`HISTORY_LIMIT_BYTES`.
 
 The default scenario is honest about the real platform: camera noise 0.3 mm,
 the one-frame delay, friction, a 0.5 deg tilt, and a plant whose coils are 10%
@@ -17,8 +31,8 @@ weaker than the controller believes.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
-import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -27,17 +41,13 @@ import numpy as np
 
 from magman.allocation import AllocationParams
 from magman.control import CONTROLLERS as _SINGLE
-from magman.control import Controller
+from magman.control import Controller, NaturalOscillation, PositionHold, ReferenceTracking
 from magman.params import (
     BallParams,
-    CameraParams,
-    CoilArrayParams,
     ParameterError,
-    PlantParams,
     Platform,
-    RateParams,
-    SurfaceParams,
 )
+from magman.schema import Spec, build, check_value, declare, key, spec_of, validate
 
 
 def _all_controllers() -> dict[str, type[Controller]]:
@@ -48,6 +58,12 @@ def _all_controllers() -> dict[str, type[Controller]]:
 
 CONTROLLERS = _all_controllers()
 """Every controller class by scenario ``kind``."""
+
+
+def _estimator_kinds() -> list[str]:
+    from magman.estimation import ESTIMATORS
+
+    return list(ESTIMATORS)
 
 
 @dataclass(frozen=True)
@@ -75,27 +91,22 @@ class EstimatorConfig:
         Predictor: assumed camera noise [m]; 0 uses the camera's noise_std_m.
     """
 
-    kind: str = "predictor"
-    poles: tuple[float, ...] = (0.9, 0.05)
-    gain: tuple[float, ...] = ()
-    model_friction: str = "auto"
-    model_slopes: str = "auto"
-    force_std_n: float = 0.02
-    force_rel_std: float = 0.2
-    measurement_std_m: float = 0.0
+    kind: str = key("predictor", choices=_estimator_kinds)
+    poles: tuple[float, float] = key((0.9, 0.05), unit="-", gt=-1.0, lt=1.0)
+    gain: tuple[float, ...] = key((), unit="-", max_items=2, plausible=(-1e3, 1e3))
+    model_friction: str = key("auto", choices=("auto", "on", "off"))
+    model_slopes: str = key("auto", choices=("auto", "on", "off"))
+    force_std_n: float = key(0.02, unit="N", ge=0, plausible=(0, 10.0))
+    force_rel_std: float = key(0.2, unit="-", ge=0, plausible=(0, 10.0))
+    measurement_std_m: float = key(0.0, unit="m", ge=0, plausible=(0, 0.01))
 
     def __post_init__(self) -> None:
-        from magman.estimation import ESTIMATORS
-
-        if self.kind not in ESTIMATORS:
-            raise ParameterError(f"estimator.kind must be one of {sorted(ESTIMATORS)}, "
-                                 f"got {self.kind!r}")
-        for name in ("model_friction", "model_slopes"):
-            if getattr(self, name) not in ("auto", "on", "off"):
-                raise ParameterError(f"estimator.{name} must be 'auto', 'on' or 'off', "
-                                     f"got {getattr(self, name)!r}")
-        if len(self.poles) != 2 or len(self.gain) not in (0, 2):
-            raise ParameterError("estimator.poles needs (real, imag); estimator.gain (l1, l2)")
+        validate(self, "estimator")
+        if len(self.gain) not in (0, 2):
+            raise ParameterError(f"estimator.gain needs (l1, l2) or nothing, got {self.gain!r}")
+        if math.hypot(*self.poles) >= 1.0:
+            raise ParameterError(f"estimator.poles = {list(self.poles)!r}: the pole "
+                                 "(real, imag) must lie inside the unit circle (stable observer)")
 
     def uses(self, name: str) -> bool:
         """Whether the model includes friction/slopes (resolving "auto")."""
@@ -118,13 +129,12 @@ class SensorConfig:
         Add the measured processing time to the delay (rendered mode).
     """
 
-    mode: str = "model"
-    detector: str = "projection"
-    add_processing_delay: bool = False
+    mode: str = key("model", choices=("model", "rendered"))
+    detector: str = key("projection", choices=("projection", "tracking"))
+    add_processing_delay: bool = key(False)
 
     def __post_init__(self) -> None:
-        if self.mode not in ("model", "rendered"):
-            raise ParameterError(f"sensor.mode must be 'model' or 'rendered', got {self.mode!r}")
+        validate(self, "sensor")
 
 
 @dataclass(frozen=True)
@@ -141,25 +151,20 @@ class InitialState:
         Spin about the surface normal [rad/s] (rolling model only).
     """
 
-    positions_m: tuple[tuple[float, float], ...] = ((0.02, 0.015),)
-    velocities_m_s: tuple[tuple[float, float], ...] = ()
-    spin_rad_s: tuple[float, ...] = ()
+    positions_m: tuple[tuple[float, float], ...] = key(
+        ((0.02, 0.015),), unit="m", min_items=1, max_items=64, plausible=(-1.0, 1.0))
+    velocities_m_s: tuple[tuple[float, float], ...] = key((), unit="m/s",
+                                                          plausible=(-5.0, 5.0))
+    spin_rad_s: tuple[float, ...] = key((), unit="rad/s", plausible=(-1e4, 1e4))
 
     def __post_init__(self) -> None:
-        p = np.asarray(self.positions_m, dtype=float)
-        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
-            raise ParameterError(f"initial.positions_m must be a list of [x, y] pairs, "
-                                 f"got {self.positions_m!r}")
-        if not np.all(np.isfinite(p)):
-            raise ParameterError(f"initial.positions_m has a non-finite value: "
-                                 f"{self.positions_m!r}")
-        v = np.asarray(self.velocities_m_s, dtype=float)
-        if v.size and (v.shape != p.shape or not np.all(np.isfinite(v))):
-            raise ParameterError(f"initial.velocities_m_s must match positions_m, "
+        validate(self, "initial")
+        n = len(self.positions_m)
+        if self.velocities_m_s and len(self.velocities_m_s) != n:
+            raise ParameterError(f"initial.velocities_m_s needs one [vx, vy] per ball ({n}), "
                                  f"got {self.velocities_m_s!r}")
-        s = np.asarray(self.spin_rad_s, dtype=float)
-        if s.size and (s.shape != (p.shape[0],) or not np.all(np.isfinite(s))):
-            raise ParameterError(f"initial.spin_rad_s needs one finite value per ball, "
+        if self.spin_rad_s and len(self.spin_rad_s) != n:
+            raise ParameterError(f"initial.spin_rad_s needs one value per ball ({n}), "
                                  f"got {self.spin_rad_s!r}")
 
     @property
@@ -176,6 +181,24 @@ class InitialState:
         return p, v, s
 
 
+HISTORY_LIMIT_BYTES = 2**30
+"""Largest history a run may record in memory [bytes] (1 GiB).
+
+:func:`magman.simulation.simulate` keeps every control tick's state, estimate,
+forces and activations in memory (8-byte floats), and the metrics and figures
+work on copies of parts of it.  1 GiB keeps a run, copies included, well inside
+the memory of a laptop, and is 200 times what the largest shipped scenario
+records (40 s, two balls: 5.4 MB); with one ball at 270 Hz it allows about
+3.5 hours of simulated time.  Longer runs are refused before they start instead
+of ending in a MemoryError.
+"""
+
+_FLOATS_PER_BALL_TICK = 23
+"""Floats recorded per ball and control tick by :func:`magman.simulation.simulate`:
+position 3, velocity 3, estimate 4, measurement 2, desired / model / plant
+force 2 + 2 + 3, allocation residual 1, spin 1, reference 2."""
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One closed-loop experiment.
@@ -188,46 +211,77 @@ class Scenario:
         The physical platform (ball, coils, surface, camera, plant, rates).
     model : str
         Plant model: ``"simplified"`` or ``"rolling"``.
+    controller_kind : str
+        Key of :data:`CONTROLLERS` (``kind`` in the ``[controller]`` table).
     controller : Controller.Config
         The controller's configuration; its class is ``CONTROLLERS[controller_kind]``.
-    controller_kind : str
-        Key of :data:`magman.control.CONTROLLERS`.
     estimator, allocation, sensor, initial
         See the respective dataclasses.
     duration_s : float
         Simulated time [s].
     seed : int
-        Seed of all noise.
+        Seed of all noise (>= 0).
     """
 
-    name: str = "natural_oscillation"
-    description: str = ""
+    name: str = key("natural_oscillation")
+    description: str = key("")
     platform: Platform = field(default_factory=Platform)
-    model: str = "simplified"
-    controller_kind: str = "natural_oscillation"
+    model: str = key("simplified", choices=("simplified", "rolling"))
+    controller_kind: str = key("natural_oscillation", choices=lambda: CONTROLLERS)
     controller: Any = None
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     initial: InitialState = field(default_factory=InitialState)
-    duration_s: float = 20.0
-    seed: int = 0
+    duration_s: float = key(20.0, unit="s", gt=0)
+    seed: int = key(0, ge=0, le=2**63 - 1)
 
     def __post_init__(self) -> None:
-        if self.model not in ("simplified", "rolling"):
-            raise ParameterError(f"model must be 'simplified' or 'rolling', got {self.model!r}")
-        if self.controller_kind not in CONTROLLERS:
-            raise ParameterError(f"controller.kind must be one of {sorted(CONTROLLERS)}, "
-                                 f"got {self.controller_kind!r}")
+        validate(self, "")
         cfg_cls = CONTROLLERS[self.controller_kind].Config
         if self.controller is None:
             object.__setattr__(self, "controller", cfg_cls())
         elif not isinstance(self.controller, cfg_cls):
             raise ParameterError(f"controller config must be a {cfg_cls.__qualname__}")
-        if not (isinstance(self.duration_s, (int, float)) and 0 < self.duration_s < 1e5):
-            raise ParameterError(f"duration_s must be in (0, 1e5) s, got {self.duration_s!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ParameterError(f"seed must be an integer, got {self.seed!r}")
+        self._check_initial()
+        need = self.history_bytes()
+        if need > HISTORY_LIMIT_BYTES:
+            per_s = need / self.duration_s
+            raise ParameterError(
+                f"duration_s = {self.duration_s:g} s would record {need / 1e9:.2f} GB of "
+                f"history, above the bound of {HISTORY_LIMIT_BYTES / 2**30:g} GiB that keeps "
+                f"a run in memory; at most {HISTORY_LIMIT_BYTES / per_s:.0f} s here")
+
+    def _check_initial(self) -> None:
+        """Balls on the surface (inside the centre's domain) and not overlapping."""
+        from magman.surface import Bowl
+
+        p, _, _ = self.initial.arrays()
+        r_b = self.platform.ball.radius_m
+        centre = Bowl(self.platform.surface).centre(r_b)
+        rho = np.hypot(p[:, 0], p[:, 1])
+        for i in np.flatnonzero(rho >= centre.rho_max):
+            raise ParameterError(
+                f"initial.positions_m[{i}] = {list(self.initial.positions_m[i])!r} m lies "
+                f"{rho[i]:.4g} m from the centre, off the surface (the ball's centre must stay "
+                f"within {centre.rho_max:.4g} m); values are SI metres")
+        if len(p) > 1:
+            c = np.column_stack([p, centre.height(p[:, 0], p[:, 1])])
+            d = np.linalg.norm(c[:, None, :] - c[None, :, :], axis=2)
+            i, j = np.triu_indices(len(p), 1)
+            bad = np.flatnonzero(d[i, j] < 2.0 * r_b)
+            if bad.size:
+                a, b = int(i[bad[0]]), int(j[bad[0]])
+                pa, pb = list(self.initial.positions_m[a]), list(self.initial.positions_m[b])
+                raise ParameterError(
+                    f"initial.positions_m: balls {a} and {b} at {pa!r} and {pb!r} m overlap "
+                    f"(centres {d[a, b]:.4g} m apart, less than 2 r_b = {2 * r_b:g} m)")
+
+    def history_bytes(self) -> int:
+        """Memory the run's recorded history takes [bytes] (see :data:`HISTORY_LIMIT_BYTES`)."""
+        n_ticks = round(self.duration_s * self.platform.rates.control_rate_hz)
+        per_tick = _FLOATS_PER_BALL_TICK * self.initial.n_balls + self.platform.coils.n_coils + 1
+        return 8 * n_ticks * per_tick
 
     @property
     def controller_class(self) -> type[Controller]:
@@ -241,8 +295,9 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """Nested plain-data form (what a TOML file would hold)."""
         d = _asdict(self)
-        d["controller"] = {"kind": self.controller_kind, **d["controller"]}
-        d.pop("controller_kind")
+        ctrl = {k.removeprefix("controller_"): d.pop(k) for k in list(d)
+                if k.startswith("controller_")}
+        d["controller"] = {**ctrl, **d["controller"]}
         return d
 
 
@@ -254,97 +309,159 @@ def _asdict(obj: Any) -> Any:
     return obj
 
 
+# -- ranges of parameter dataclasses defined where magman.schema is not imported -------------
+
+declare(AllocationParams,
+        regularization=Spec("N^2", gt=0, plausible=(1e-15, 1.0)),
+        exclusion_radius_m=Spec("m", ge=0, plausible=(0, 0.1)),
+        max_iterations=Spec(ge=1, plausible=(1, 100_000)))
+_ANGLES = Spec("deg", min_items=1, plausible=(-360.0, 360.0))
+declare(NaturalOscillation.Config,
+        force_n=Spec("N", ge=0, plausible=(0, 1.0)),
+        v_max_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
+        active_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+        axis_deg=_ANGLES)
+declare(ReferenceTracking.Config,
+        speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)),
+        axis_deg=_ANGLES, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
+declare(PositionHold.Config,
+        target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))
+
+
+def _declare_tasks() -> None:
+    from magman.tasks import ExitVelocity, SyncOscillation, TrajectoryTracking
+
+    declare(SyncOscillation.Config,
+            speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)), axis_deg=_ANGLES,
+            start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+            phase_gain=Spec("-", plausible=(-100.0, 100.0)),
+            phase_integral_gain=Spec("-", plausible=(-100.0, 100.0)),
+            max_speed_change=Spec("-", ge=0, plausible=(0, 1.0)),
+            speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
+            launch_tolerance_m=Spec("m", ge=0, plausible=(0, 0.1)),
+            safety_margin_m=Spec("m", ge=0, plausible=(0, 0.1)),
+            safety_horizon_s=Spec("s", ge=0, plausible=(0, 10.0)))
+    declare(TrajectoryTracking.Config,
+            path=Spec(choices=("circle", "figure_eight")),
+            size_m=Spec("m", gt=0, plausible=(0, 0.5)),
+            margin=Spec("-", gt=0, le=1.0),
+            v_cap_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
+            lead_in_s=Spec("s", ge=0, plausible=(0, 1e3)))
+    declare(ExitVelocity.Config,
+            heights_m=Spec("m", gt=0, min_items=1, plausible=(0, 0.1)),
+            direction_deg=Spec("deg", plausible=(-360.0, 360.0)),
+            start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+            release_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+            hold_s=Spec("s", ge=0, plausible=(0, 100.0)),
+            speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
+            ramp_fraction=Spec("-", gt=0, le=1.0),
+            force_limit_n=Spec("N", gt=0, plausible=(0, 10.0)))
+
+
+_declare_tasks()
+
+
 # -- TOML ----------------------------------------------------------------------------
 
-_TOP_KEYS = {"name", "description", "model", "duration_s", "seed"}
-_PLATFORM_TABLES = {"ball": BallParams, "coils": CoilArrayParams, "surface": SurfaceParams,
-                    "camera": CameraParams, "plant": PlantParams, "rates": RateParams}
-_OTHER_TABLES = {"estimator": EstimatorConfig, "allocation": AllocationParams,
-                 "sensor": SensorConfig, "initial": InitialState, "controller": None}
+def _is_table(tp: Any) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
-def _convert(value: Any, annotation: Any, default: Any, where: str) -> Any:
-    """Coerce a TOML value toward the field's type (lists -> tuples, int -> float)."""
-    if dataclasses.is_dataclass(default) and not isinstance(default, type):
-        if not isinstance(value, dict):
-            raise ParameterError(f"{where} must be a table, got {value!r}")
-        return build_dataclass(type(default), value, where)
-    if isinstance(value, list):
-        return tuple(_convert(v, None, None, where) for v in value)
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if isinstance(value, dict):
-        raise ParameterError(f"{where} must be a value, not a table")
-    return value
+def _layout() -> tuple[dict[str, type], dict[str, type], list[str], list[str]]:
+    """(platform tables, scenario tables, top-level keys, [controller] keys) of a file."""
+    from magman.schema import _hints
 
-
-def build_dataclass(cls: type, table: dict[str, Any], where: str) -> Any:
-    """Build a frozen dataclass from a TOML table, rejecting unknown keys by name."""
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(table) - set(known))
-    if unknown:
-        raise ParameterError(f"unknown key '{where}.{unknown[0]}' (expected one of: "
-                             f"{', '.join(sorted(known))})")
-    defaults = cls()
-    hints = typing.get_type_hints(cls)
-    kwargs = {k: _convert(v, hints.get(k), getattr(defaults, k), f"{where}.{k}")
-              for k, v in table.items()}
-    try:
-        return cls(**kwargs)
-    except TypeError as exc:  # e.g. a string where a number belongs
-        raise ParameterError(f"bad value in [{where}]: {exc}") from None
+    ph, sh = _hints(Platform), _hints(Scenario)
+    platform = {f.name: ph[f.name] for f in fields(Platform)}
+    tables = {f.name: sh[f.name] for f in fields(Scenario)
+              if f.name != "platform" and _is_table(sh[f.name])}
+    ctrl = [f.name for f in fields(Scenario) if f.name.startswith("controller_")]
+    top = [f.name for f in fields(Scenario) if f.name not in tables and f.name != "platform"
+           and f.name != "controller" and f.name not in ctrl]
+    return platform, tables, top, ctrl
 
 
 def scenario_from_dict(data: dict[str, Any]) -> Scenario:
-    """Build a :class:`Scenario` from the parsed TOML structure (see the module docstring)."""
-    allowed = _TOP_KEYS | set(_PLATFORM_TABLES) | set(_OTHER_TABLES)
+    """Build a :class:`Scenario` from the parsed TOML structure (see the module docstring).
+
+    Raises
+    ------
+    ParameterError
+        Naming the dotted key and the value of the first bad entry.
+    """
+    from magman.schema import _hints
+
+    if not isinstance(data, dict):
+        raise ParameterError(f"a scenario must be a table of keys, got {data!r}")
+    platform_t, tables_t, top_keys, ctrl_keys = _layout()
+    allowed = set(platform_t) | set(tables_t) | set(top_keys) | {"controller"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ParameterError(f"unknown key '{unknown[0]}' in scenario (expected one of: "
                              f"{', '.join(sorted(allowed))})")
+    for name in [*platform_t, *tables_t, "controller"]:
+        if name in data and not isinstance(data[name], dict):
+            raise ParameterError(f"{name} must be a table ([{name}]), got {data[name]!r}")
     parts: dict[str, Any] = {}
-    for key, cls in _PLATFORM_TABLES.items():
-        table = dict(data.get(key, {}))
-        if not isinstance(table, dict):
-            raise ParameterError(f"[{key}] must be a table")
-        if key == "ball":
-            preset = table.pop("preset", "large")
-            if preset not in ("large", "small"):
-                raise ParameterError(f"ball.preset must be 'large' or 'small', got {preset!r}")
+    for name, cls in platform_t.items():
+        table = dict(data.get(name, {}))
+        base = None
+        if name == "ball":
+            preset = check_value(table.pop("preset", "large"), str,
+                                 Spec(choices=("large", "small")), "ball.preset")
             base = BallParams.small() if preset == "small" else BallParams.large()
-            merged = {**dataclasses.asdict(base), **table}
-            unknown_b = sorted(set(table) - set(dataclasses.asdict(base)))
-            if unknown_b:
-                raise ParameterError(f"unknown key 'ball.{unknown_b[0]}' (expected preset or "
-                                     f"one of: {', '.join(dataclasses.asdict(base))})")
-            parts[key] = build_dataclass(cls, merged, key)
-        else:
-            parts[key] = build_dataclass(cls, table, key)
-    platform = Platform(**parts)
+        parts[name] = build(cls, table, name, base=base)
+    try:
+        platform = Platform(**parts)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(str(exc)) from None
+    sh = _hints(Scenario)
     ctrl = dict(data.get("controller", {}))
-    kind = ctrl.pop("kind", "natural_oscillation")
-    if kind not in CONTROLLERS:
-        raise ParameterError(f"controller.kind must be one of {sorted(CONTROLLERS)}, "
-                             f"got {kind!r}")
-    controller = build_dataclass(CONTROLLERS[kind].Config, ctrl, "controller")
-    kwargs = {k: build_dataclass(cls, dict(data.get(k, {})), k)
-              for k, cls in _OTHER_TABLES.items() if cls is not None}
-    top = {k: data[k] for k in _TOP_KEYS if k in data}
-    if "duration_s" in top and isinstance(top["duration_s"], int):
-        top["duration_s"] = float(top["duration_s"])
-    return Scenario(platform=platform, controller_kind=kind, controller=controller,
-                    **kwargs, **top)
+    ctrl_kwargs = {}
+    for k in ctrl_keys:
+        sub = k.removeprefix("controller_")
+        if sub in ctrl:
+            ctrl_kwargs[k] = check_value(ctrl.pop(sub), sh[k], spec_of(Scenario, k),
+                                         f"controller.{sub}")
+    kind = ctrl_kwargs.get("controller_kind", "natural_oscillation")
+    controller = build(CONTROLLERS[kind].Config, ctrl, "controller")
+    kwargs = {k: build(cls, data.get(k, {}), k) for k, cls in tables_t.items()}
+    top = {k: check_value(data[k], sh[k], spec_of(Scenario, k), k) for k in top_keys if k in data}
+    return Scenario(platform=platform, controller=controller, **ctrl_kwargs, **kwargs, **top)
+
+
+build_dataclass = build
+"""Build a dataclass from a TOML table (alias of :func:`magman.schema.build`)."""
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file; errors name the file and the offending key."""
+    """Read a scenario TOML file; errors name the file and the offending key.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    ParameterError
+        Not a UTF-8 TOML text, empty, or a bad key (named, with its value).
+    """
     p = Path(path)
+    if p.is_dir():
+        raise ParameterError(f"{p} is a folder, not a scenario file")
     if not p.is_file():
         raise FileNotFoundError(f"scenario file not found: {p}")
+    raw = p.read_bytes()
     try:
-        data = tomllib.loads(p.read_text())
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{p}: not a TOML text file (byte {exc.start} is not UTF-8)") \
+            from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{p}: invalid TOML: {exc}") from None
+    if not data:
+        raise ParameterError(f"{p}: empty scenario (no keys); start from a shipped one in "
+                             f"{SCENARIO_DIR}")
     try:
         return scenario_from_dict(data)
     except ParameterError as exc:
@@ -355,11 +472,15 @@ SCENARIO_DIR = Path(__file__).parent / "scenarios"
 """Scenario files shipped with the package."""
 
 
-def builtin_scenario(name: str) -> Scenario:
-    """A shipped scenario by name (file ``magman/scenarios/NAME.toml``)."""
-    path = SCENARIO_DIR / f"{name}.toml"
-    if not path.is_file():
-        names = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
-        raise ParameterError(f"unknown scenario {name!r} (shipped: {', '.join(names)})")
-    return load_scenario(path)
+def builtin_names() -> list[str]:
+    """Names of the shipped scenarios (files ``magman/scenarios/NAME.toml``)."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
+
+def builtin_scenario(name: str) -> Scenario:
+    """A shipped scenario by name (file ``magman/scenarios/NAME.toml``); nothing else."""
+    names = builtin_names()
+    if name not in names:
+        raise ParameterError(f"unknown scenario {name!r} (shipped: {', '.join(names)}; "
+                             f"a file of your own: magman simulate FILE.toml)")
+    return load_scenario(SCENARIO_DIR / f"{name}.toml")
