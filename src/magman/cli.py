@@ -1,20 +1,52 @@
 """The ``magman`` command line: one dispatcher, one module of subcommands per concept.
 
 Each module in :mod:`magman.commands` exposes ``register(subparsers)``, which
-adds its subcommands and sets ``func`` on them.  Errors of the user's input
-(:class:`ValueError` and friends, including :class:`magman.params.ParameterError`)
-end the program with exit code 2 and one line on stderr, never a traceback.
+adds its subcommands and sets ``func`` on them.  Only the module of the command
+being run is imported (the others are listed from :data:`COMMANDS`), so that
+``magman --help`` and ``magman --version`` start without numpy, numba or OpenCV.
+
+Exit codes: 0 success; 1 the work ran but ended in an event (a simulated ball
+left the surface, or the state turned non-finite: ``--json`` says which and
+when); 2 bad input (one line on stderr that names the option or key and the
+value, never a traceback, nothing written); 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
+import math
+import os
+import re
 import sys
-from collections.abc import Sequence
+import types
+import typing
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
-COMMAND_MODULES = ("surface", "simulate", "figures", "connector", "vision")
+from magman._version import __version__
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+"""The shipped scenario files (same folder as :data:`magman.scenario.SCENARIO_DIR`)."""
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "surface": ("surface", "design and export the curved surface"),
+    "simulate": ("simulate", "run a scenario file through the closed loop"),
+    "demo": ("simulate", "run a shipped scenario (default: natural_oscillation)"),
+    "figures": ("figures", "reproduce the thesis's figures"),
+    "connector": ("connector", "export the interconnecting part (Fig. 2.3)"),
+    "vision": ("vision", "ball detection, annotation, threshold tuning, rendering and "
+               "calibration"),
+}
+"""Command name -> (module of :mod:`magman.commands`, one-line help)."""
+
+COMMAND_MODULES = tuple(dict.fromkeys(m for m, _ in COMMANDS.values()))
 """Modules of :mod:`magman.commands` whose subcommands make up the CLI."""
+
+EXIT_EVENT = 1
+"""Exit code of a run that ended in an event (left the surface, non-finite state)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -22,41 +54,210 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
         """Print the usage error on one line and exit with code 2."""
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
 
 
 class UsageError(ValueError):
     """Bad command-line input that argparse cannot detect by itself."""
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every registered subcommand."""
+def epilog(example: str) -> str:
+    """The end of every ``--help``: a one-line example and where the shipped scenarios are."""
+    return f"example: {example}\nshipped scenarios: {SCENARIO_DIR}"
+
+
+def help_kwargs(example: str) -> dict[str, Any]:
+    """Keyword arguments of ``add_parser``: its ``--help`` ends with :func:`epilog`."""
+    return {"epilog": epilog(example), "formatter_class": argparse.RawDescriptionHelpFormatter}
+
+
+# -- option types: the message names the value; argparse adds the option ----------------------
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0 (seeds)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def finite_float(text: str) -> float:
+    """A finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+# -- option blocks generated from parameter dataclasses -----------------------------------------
+
+_UNIT_SUFFIXES = (("_kg_m3", "KG/M3"), ("_deg", "DEG"), ("_m", "M"), ("_s", "S"), ("_n", "N"))
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """First sentence of each attribute in the class's numpy-style ``Attributes`` section."""
+    doc = cls.__doc__ or ""
+    out: dict[str, str] = {}
+    m = re.search(r"Attributes\n\s*-+\n(.*?)(\n\s*\n\s*[A-Z][a-z]+\n\s*-+|\Z)", doc, re.S)
+    if not m:
+        return out
+    names: list[str] = []
+    for line in m.group(1).splitlines():
+        if re.match(r"^\s{4}\S", line) and " : " in line:
+            names = [n.strip() for n in line.split(" : ")[0].split(",")]
+            for n in names:
+                out[n] = ""
+        elif names and line.strip():
+            for n in names:
+                out[n] = (out[n] + " " + line.strip()).strip()
+    return {k: re.split(r"(?<=[.;])\s", v)[0].rstrip(".;") for k, v in out.items()}
+
+
+def _option_name(field_name: str) -> tuple[str, str]:
+    """(``--option-name``, metavar) of a field: the unit suffix goes into the metavar."""
+    for suffix, metavar in _UNIT_SUFFIXES:
+        if field_name.endswith(suffix):
+            return "--" + field_name.removesuffix(suffix).replace("_", "-"), metavar
+    return "--" + field_name.replace("_", "-"), "X"
+
+
+def add_dataclass_options(p: Any, cls: type, skip: Sequence[str] = (),
+                          names: dict[str, str] | None = None) -> dict[str, str]:
+    """Add one option per scalar field of the dataclass ``cls`` to ``p`` (parser or group).
+
+    The option is the field's name without its unit suffix (``link_length_m`` ->
+    ``--link-length M``), its type the annotation (``float``, ``int``, ``bool`` ->
+    ``--x/--no-x``; ``X | None`` defaults to None), its help the first sentence
+    of the field's entry in the class docstring plus the default.  Tuples are
+    left out.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser or argument group
+        Where to add the options.
+    cls : type
+        A dataclass with defaults for every field.
+    skip : sequence of str
+        Fields to leave out.
+    names : dict, optional
+        Field name -> option name, overriding the derived one.
+
+    Returns
+    -------
+    dict
+        Field name -> ``argparse`` dest of every option added (for :func:`dataclass_from_args`).
+    """
+    names = names or {}
+    docs = _field_docs(cls)
+    hints = typing.get_type_hints(cls)
+    defaults = cls()
+    dests: dict[str, str] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        tp = hints[f.name]
+        if typing.get_origin(tp) in (typing.Union, types.UnionType):
+            tp = next(a for a in typing.get_args(tp) if a is not type(None))
+        if tp not in (float, int, bool):
+            continue
+        opt, metavar = _option_name(f.name)
+        opt = names.get(f.name, opt)
+        default = getattr(defaults, f.name)
+        text = docs.get(f.name, f.name)
+        dest = f"{cls.__name__}_{f.name}"
+        if tp is bool:
+            p.add_argument(opt, dest=dest, action=argparse.BooleanOptionalAction, default=default,
+                           help=f"{text} (default {'yes' if default else 'no'})")
+        else:
+            kind = int if tp is int else finite_float
+            p.add_argument(opt, dest=dest, type=kind, default=default,
+                           metavar="N" if tp is int else metavar,
+                           help=f"{text} (default {'none' if default is None else default})")
+        dests[f.name] = dest
+    return dests
+
+
+def dataclass_from_args(cls: type, args: argparse.Namespace, dests: dict[str, str],
+                        **extra: Any) -> Any:
+    """Build ``cls`` from the options :func:`add_dataclass_options` added (plus ``extra``)."""
+    return cls(**{name: getattr(args, dest) for name, dest in dests.items()}, **extra)
+
+
+# -- the parser --------------------------------------------------------------------------------
+
+def _selected(argv: Sequence[str]) -> str | None:
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in COMMANDS else None
+    return None
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser; full options only for the command named in ``argv``.
+
+    With ``argv`` None every command module is registered (for documentation);
+    otherwise only the module of the command ``argv`` names, and the others are
+    listed by name and help, so that start-up imports nothing heavy.
+    """
     parser = _Parser(prog="magman", description="Magnetic manipulation of steel balls on a "
-                     "curved surface: design, model, vision, control, simulation.")
+                     "curved surface: design, model, vision, control, simulation.",
+                     **help_kwargs("magman demo --out out  (then: magman COMMAND --help)"))
+    parser.add_argument("--version", action="version", version=f"magman {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
-        importlib.import_module(f"magman.commands.{name}").register(sub)
+    chosen = None if argv is None else _selected(argv)
+    modules = COMMAND_MODULES if argv is None else (
+        () if chosen is None else (COMMANDS[chosen][0],))
+    registered: set[str] = set()
+    for name, (module, text) in COMMANDS.items():
+        if module in modules:
+            if module not in registered:
+                importlib.import_module(f"magman.commands.{module}").register(sub)
+                registered.add(module)
+        else:
+            sub.add_parser(name, help=text, add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``magman`` console command; returns the exit code."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        parser = build_parser(argv)
         args = parser.parse_args(argv)
-    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, one line)
+    except SystemExit as exc:  # argparse: --help/--version (0) or a usage error (2, one line)
         return int(exc.code or 0)
+    func: Callable[[argparse.Namespace], int | None] = args.func
     try:
-        rc = args.func(args)
-    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError,
-            KeyError) as exc:
+        rc = func(args)
+    except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
+            PermissionError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"magman: error: {msg}", file=sys.stderr)
+        print(f"magman: error: {' '.join(str(msg).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("magman: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader (e.g. head) closed stdout: not an error of ours
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
+        return 141
     return int(rc or 0)
 
 

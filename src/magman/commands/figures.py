@@ -4,30 +4,32 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``figures`` and its subcommands."""
-    p = sub.add_parser("figures", help="reproduce the thesis's figures")
+    from magman.cli import help_kwargs
+
+    p = sub.add_parser("figures", help="reproduce the thesis's figures",
+                       **help_kwargs("magman figures model --out out --json"))
     fsub = p.add_subparsers(dest="figures_command", metavar="SUBCOMMAND")
     fsub.required = True
     m = fsub.add_parser("model", help="the model simulations of Ch. 3 (Fig. 3.2, 3.3, 3.5) "
-                        "with the exact rolling model")
-    m.add_argument("--out", required=True, metavar="DIR",
-                   help="directory for the PNG figures and model_figures.json")
+                        "with the exact rolling model",
+                        **help_kwargs("magman figures model --out out/model --json"))
+    m.add_argument("--out", default="out", metavar="DIR",
+                   help="directory for the PNG figures and model_figures.json (default out)")
     m.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     m.set_defaults(func=_model)
 
 
 def _model(args: argparse.Namespace) -> int:
     from magman.model_figures import compute_model_figures
+    from magman.outputs import check_output_dir, make_output_dir
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
+    out = check_output_dir(args.out, "--out")
     figs = compute_model_figures()
-    paths = figs.plot(out)
+    paths = figs.plot(make_output_dir(out))
     summary = figs.to_dict()
     summary["figures"] = [str(p) for p in paths]
     (out / "model_figures.json").write_text(json.dumps(summary, indent=2))

@@ -6,6 +6,7 @@ import argparse
 import functools
 import json
 import math
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -15,10 +16,15 @@ if TYPE_CHECKING:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``surface`` and its subcommands."""
-    p = sub.add_parser("surface", help="design and export the curved surface")
+    from magman.cli import help_kwargs
+
+    p = sub.add_parser("surface", help="design and export the curved surface",
+                       **help_kwargs("magman surface design --alpha-max 28.5 --json"))
     ssub = p.add_subparsers(dest="surface_command", metavar="SUBCOMMAND")
     ssub.required = True
-    d = ssub.add_parser("design", help="dimension the toroidal side (Table 2.1)")
+    d = ssub.add_parser("design", help="dimension the toroidal side (Table 2.1)",
+                        **help_kwargs("magman surface design --flat-radius 0.053 "
+                                      "--plot out/fig_2_1.png"))
     add_design_options(d)
     d.add_argument("--json", action="store_true", help="print one JSON object")
     d.add_argument("--plot", metavar="FILE", help="draw Fig. 2.1 into FILE (PNG/PDF/SVG)")
@@ -27,10 +33,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "export", help="write the printable bowl (STL/3MF) and check it",
         description="Thicken the designed top face along its outer normal, add the base, "
         "rim and mounting holes, write a watertight STL or 3MF (millimetres, print bed at "
-        "z = 0) and report the print checks. Lengths in metres.")
+        "z = 0) and report the print checks. Lengths in metres.",
+        **help_kwargs("magman surface export --out out/bowl.3mf --pictures out --json"))
     add_design_options(e)
-    add_fabrication_options(e)
-    e.add_argument("--out", required=True, metavar="FILE", help="output file (.stl or .3mf)")
+    e.set_defaults(fabrication_dests=add_fabrication_options(e))
+    e.add_argument("--out", default="out/bowl.stl", metavar="FILE",
+                   help="output file (.stl or .3mf; default out/bowl.stl)")
     e.add_argument("--samples", type=int, default=10_000, metavar="N",
                    help="random top-face points for the deviation check (default 10000)")
     e.add_argument("--pictures", metavar="DIR",
@@ -41,61 +49,38 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def add_design_options(p: argparse.ArgumentParser) -> None:
     """The options that define a design, shared by ``design`` and ``export``."""
-    p.add_argument("--alpha-max", type=float, default=28.5, metavar="DEG",
+    from magman.cli import finite_float
+
+    p.add_argument("--alpha-max", type=finite_float, default=28.5, metavar="DEG",
                    help="slope at the build radius [deg] (default 28.5 = 28 deg 30')")
-    p.add_argument("--flat-radius", type=float, default=0.053, metavar="M",
+    p.add_argument("--flat-radius", type=finite_float, default=0.053, metavar="M",
                    help="radius R of the flat region [m] (default 0.053)")
-    p.add_argument("--build-radius", type=float, default=0.103, metavar="M",
+    p.add_argument("--build-radius", type=finite_float, default=0.103, metavar="M",
                    help="outer radius r_build [m] (default 0.103)")
-    p.add_argument("--ball-radius", type=float, default=0.015, metavar="M",
+    p.add_argument("--ball-radius", type=finite_float, default=0.015, metavar="M",
                    help="ball radius r_b [m] (default 0.015)")
     p.add_argument("--profile", choices=("arc", "parabola"), default="arc",
                    help="side profile: circular arc (Eq. 2.3, default) or parabola (Eq. 2.2)")
-    p.add_argument("--parabola-a", type=float, default=None, metavar="1/M",
+    p.add_argument("--parabola-a", type=finite_float, default=None, metavar="1/M",
                    help="steepness a of the parabola [1/m] (default: the a whose slope at "
                    "r_build is --alpha-max)")
 
 
-def add_fabrication_options(p: argparse.ArgumentParser) -> None:
-    """Options of :class:`magman.fabrication.FabricationParams` (metres)."""
+def add_fabrication_options(p: argparse.ArgumentParser) -> dict[str, str]:
+    """Options of :class:`magman.fabrication.FabricationParams` (metres), one per field."""
+    from magman.cli import add_dataclass_options
     from magman.fabrication import FabricationParams
 
-    d = FabricationParams()
-    g = p.add_argument_group("fabrication (metres)")
-    g.add_argument("--thickness", type=float, default=d.thickness_m, metavar="M",
-                   help=f"wall thickness along the outer normal (default {d.thickness_m})")
-    g.add_argument("--chord-tol", type=float, default=d.chord_tol_m, metavar="M",
-                   help=f"largest deviation of the faceted top face (default {d.chord_tol_m})")
-    g.add_argument("--base-radius", type=float, default=d.base_radius_m, metavar="M",
-                   help=f"radius of the base cylinder; 0 = none (default {d.base_radius_m})")
-    g.add_argument("--base-height", type=float, default=None, metavar="M",
-                   help="height of the base above the bed (default: up to the top face)")
-    g.add_argument("--rim-height", type=float, default=d.rim_height_m, metavar="M",
-                   help="height of a vertical rim above the edge; 0 = none (default 0)")
-    g.add_argument("--rim-width", type=float, default=None, metavar="M",
-                   help="width of the rim (default: the thickness)")
-    g.add_argument("--hole-diameter", type=float, default=d.hole_diameter_m, metavar="M",
-                   help=f"mounting hole diameter (default {d.hole_diameter_m})")
-    g.add_argument("--hole-depth", type=float, default=d.hole_depth_m, metavar="M",
-                   help=f"mounting hole depth (default {d.hole_depth_m})")
-    g.add_argument("--hole-square", type=float, default=d.hole_square_m, metavar="M",
-                   help=f"side of the square of hole centres (default {d.hole_square_m})")
-    g.add_argument("--min-wall", type=float, default=d.min_wall_m, metavar="M",
-                   help=f"smallest wall accepted around the holes (default {d.min_wall_m})")
-    g.add_argument("--density", type=float, default=d.density_kg_m3, metavar="KG/M3",
-                   help=f"filament density (default {d.density_kg_m3:g}, PLA)")
+    return add_dataclass_options(p.add_argument_group("fabrication (metres)"),
+                                 FabricationParams)
 
 
 def fabrication_from_args(args: argparse.Namespace) -> FabricationParams:
     """The :class:`~magman.fabrication.FabricationParams` the options describe."""
+    from magman.cli import dataclass_from_args
     from magman.fabrication import FabricationParams
 
-    return FabricationParams(
-        thickness_m=args.thickness, chord_tol_m=args.chord_tol, base_radius_m=args.base_radius,
-        base_height_m=args.base_height, rim_height_m=args.rim_height,
-        rim_width_m=args.rim_width, hole_diameter_m=args.hole_diameter,
-        hole_depth_m=args.hole_depth, hole_square_m=args.hole_square, min_wall_m=args.min_wall,
-        density_kg_m3=args.density)
+    return dataclass_from_args(FabricationParams, args, args.fabrication_dests)
 
 
 def design_from_args(args: argparse.Namespace) -> SurfaceDesign:
@@ -170,11 +155,25 @@ def _parabola_design_cls() -> type:
     return ParabolaDesign
 
 
+MAX_TRIANGLES = 500_000
+"""Largest estimated triangle count ``surface export`` accepts.
+
+The default tolerance (0.02 mm) gives about 8 000 triangles (estimated 12 000);
+the bound is reached near ``--chord-tol 5e-7`` (0.5 um, far below what a printer
+resolves), where building and checking take about half a minute on a 2-core
+machine and the STL is some 20 MB; 1e-7 would take minutes."""
+
+
 def _design(args: argparse.Namespace) -> int:
+    from magman.outputs import check_output_file, make_output_dir
+
+    if args.plot is not None:
+        check_output_file(args.plot, "--plot", suffixes=(".png", ".pdf", ".svg"))
     design = design_from_args(args)
     if args.plot:
         from magman.plotting import plot_surface_design
 
+        make_output_dir(Path(args.plot).parent)
         plot_surface_design(design, args.plot)
     if args.json:
         print(json.dumps(design.to_dict()))
@@ -185,28 +184,55 @@ def _design(args: argparse.Namespace) -> int:
     return 0
 
 
+def _estimated_triangles(design: SurfaceDesign, fab: FabricationParams) -> int:
+    """Upper estimate of the bowl's triangles from its facet plan (before building it).
+
+    Revolving a section of V vertices over n_theta steps gives 2 V n_theta
+    triangles; the section has the top face's n_rho samples and as many under
+    it, so about 4 n_theta n_rho (measured: 7 712 of the estimated 11 856 at the
+    default tolerance, 28 096 of 46 176 at 5 um).
+    """
+    from magman.fabrication.solid import WallProfile, plan_facets
+    from magman.surface import Bowl
+
+    plan = plan_facets(WallProfile(Bowl(design.params).physical, fab.thickness_m),
+                       fab.chord_tol_m)
+    return 4 * plan.n_theta * len(plan.rho)
+
+
 def _export(args: argparse.Namespace) -> int:
     from magman.fabrication import build_bowl, check_bowl, write_mesh
-    from magman.fabrication.meshio import mesh_format
+    from magman.outputs import check_output_dir, check_output_file, make_output_dir
     from magman.params import ParameterError
 
-    mesh_format(args.out)  # fail before the work if the suffix is wrong
+    out = check_output_file(args.out, "--out", suffixes=(".stl", ".3mf"))
+    if args.pictures is not None:
+        check_output_dir(args.pictures, "--pictures")
     if args.samples < 100:
         raise ParameterError(f"--samples must be >= 100, got {args.samples}")
+    if args.samples > 10_000_000:
+        raise ParameterError(f"--samples must be <= 10000000, got {args.samples}")
     design = design_from_args(args)
     fab = fabrication_from_args(args)
+    n_tri = _estimated_triangles(design, fab)
+    if n_tri > MAX_TRIANGLES:
+        raise ParameterError(
+            f"--chord-tol {args.FabricationParams_chord_tol_m:g} would need about {n_tri} "
+            f"triangles, above the bound of {MAX_TRIANGLES} (minutes of work for a deviation "
+            f"no printer resolves); use a coarser tolerance")
     solid = build_bowl(design.params, fab)
     report = check_bowl(solid, n_samples=args.samples)
-    path = write_mesh(solid.print_mesh(), args.out, title=f"magman bowl ({design.params.profile})")
+    make_output_dir(out.parent)
+    path = write_mesh(solid.print_mesh(), out, title=f"magman bowl ({design.params.profile})")
     pictures = []
     if args.pictures:
         from magman.fabrication.pictures import write_bowl_pictures
 
         pictures = [str(p) for p in write_bowl_pictures(solid, args.pictures)]
     if args.json:
-        out = {"file": str(path), "design": design.to_dict(), "fabrication": fab.to_dict(),
+        doc = {"file": str(path), "design": design.to_dict(), "fabrication": fab.to_dict(),
                **report.to_dict(), "pictures": pictures}
-        print(json.dumps(out))
+        print(json.dumps(doc))
     else:
         print(f"wrote {path} (millimetres, print bed at z = 0)")
         print(report.text())
