@@ -405,7 +405,10 @@ def test_connector_cli(monkeypatch, capsys, tmp_path):
     assert vol / MM**3 == pytest.approx(d["volume_m3"], rel=1e-6)
 
 
-def test_missing_output_folder_fails_before_the_work(monkeypatch, capsys, tmp_path):
-    rc, _, err = run_cli(["surface", "export", "--out", str(tmp_path / "no" / "x.stl")],
+def test_output_under_a_file_fails_before_the_work(monkeypatch, capsys, tmp_path):
+    # A missing folder is created when the file is written (magman.outputs); a path
+    # under a file cannot be, and is refused before the bowl is built.
+    (tmp_path / "afile").write_text("x")
+    rc, _, err = run_cli(["surface", "export", "--out", str(tmp_path / "afile" / "x.stl")],
                          monkeypatch, capsys)
-    assert rc == 2 and "does not exist" in err
+    assert rc == 2 and "--out" in err and "is a file" in err
