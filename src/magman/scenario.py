@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,7 @@ from magman.params import (
     ParameterError,
     Platform,
 )
-from magman.schema import Spec, build, check_value, declare, key, spec_of, validate
+from magman.schema import Key, Spec, build, check_value, declare, key, spec_of, validate, walk
 
 
 def _all_controllers() -> dict[str, type[Controller]]:
@@ -428,6 +429,33 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     kwargs = {k: build(cls, data.get(k, {}), k) for k, cls in tables_t.items()}
     top = {k: check_value(data[k], sh[k], spec_of(Scenario, k), k) for k in top_keys if k in data}
     return Scenario(platform=platform, controller=controller, **ctrl_kwargs, **kwargs, **top)
+
+
+def file_keys() -> Iterator[Key]:
+    """Every table and key a scenario file can hold, with its type and :class:`Spec`.
+
+    A table is a :class:`~magman.schema.Key` too (its type is the dataclass);
+    a controller's keys come once per ``kind``, with that kind in ``context``.
+    """
+    from magman.schema import _hints
+
+    platform_t, tables_t, top, ctrl = _layout()
+    sh = _hints(Scenario)
+    defaults = Scenario()
+    for k in top:
+        yield Key((k,), sh[k], spec_of(Scenario, k), getattr(defaults, k))
+    for name, cls in {**platform_t, **tables_t}.items():
+        yield Key((name,), cls, Spec(), cls())
+        if name == "ball":
+            yield Key(("ball", "preset"), str, Spec(choices=("large", "small")), "large")
+        yield from walk(cls, (name,))
+    for k in ctrl:
+        yield Key(("controller", k.removeprefix("controller_")), sh[k], spec_of(Scenario, k),
+                  getattr(defaults, k))
+    for kind, ccls in CONTROLLERS.items():
+        ctx = {"controller": {"kind": kind}}
+        yield Key(("controller",), ccls.Config, Spec(), ccls.Config(), ctx)
+        yield from walk(ccls.Config, ("controller",), context=ctx)
 
 
 build_dataclass = build

@@ -174,6 +174,7 @@ def declare(cls: type, **specs: Spec) -> None:
     if bad:
         raise TypeError(f"{cls.__qualname__} has no field {bad[0]!r}")
     _DECLARED.setdefault(cls, {}).update(specs)
+    _leaf_fields.cache_clear()
 
 
 def spec_of(cls: type, name: str) -> Spec:
@@ -375,15 +376,21 @@ def validate(obj: Any, where: str) -> None:
     ParameterError
         Naming ``where.field`` and the value.
     """
-    cls = type(obj)
+    for name, tp, spec in _leaf_fields(type(obj)):
+        check_value(getattr(obj, name), tp, spec, _join(where, name), plausibility=False)
+
+
+@functools.cache
+def _leaf_fields(cls: type) -> tuple[tuple[str, Any, Spec], ...]:
+    """(name, annotation, spec) of the fields that are not sub-tables (these validate
+    themselves).  Cached: a declaration made later with :func:`declare` clears it."""
     hints = _hints(cls)
+    out = []
     for f in fields(cls):
-        tp = hints[f.name]
-        base, _ = _optional(tp)
-        if isinstance(base, type) and dataclasses.is_dataclass(base):
-            continue  # sub-tables validate themselves
-        check_value(getattr(obj, f.name), tp, spec_of(cls, f.name), _join(where, f.name),
-                    plausibility=False)
+        base, _ = _optional(hints[f.name])
+        if not (isinstance(base, type) and dataclasses.is_dataclass(base)):
+            out.append((f.name, hints[f.name], spec_of(cls, f.name)))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -400,12 +407,16 @@ class Key:
         The declaration.
     default : Any
         The default value.
+    context : dict
+        Other entries a file needs for this key to apply (``{"controller":
+        {"kind": "position_hold"}}`` for that controller's keys).
     """
 
     path: tuple[str, ...]
     type: Any
     spec: Spec
     default: Any
+    context: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def dotted(self) -> str:
@@ -413,7 +424,8 @@ class Key:
         return ".".join(self.path)
 
 
-def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = ()) -> Iterator[Key]:
+def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = (),
+         context: dict[str, Any] | None = None) -> Iterator[Key]:
     """Every key of ``cls`` and of its sub-tables (a sub-table itself is a Key too).
 
     Parameters
@@ -424,16 +436,19 @@ def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = ()) -> Ite
         Prefix of the yielded paths.
     skip : iterable of str
         Field names of ``cls`` to leave out.
+    context : dict, optional
+        Passed on to every :class:`Key`.
     """
     skip = set(skip)
+    context = context or {}
     defaults = cls()
     hints = _hints(cls)
     for f in fields(cls):
         if f.name in skip or not f.init:
             continue
         tp = hints[f.name]
-        k = Key((*path, f.name), tp, spec_of(cls, f.name), getattr(defaults, f.name))
+        k = Key((*path, f.name), tp, spec_of(cls, f.name), getattr(defaults, f.name), context)
         yield k
         base, _ = _optional(tp)
         if isinstance(base, type) and dataclasses.is_dataclass(base):
-            yield from walk(base, k.path)
+            yield from walk(base, k.path, context=context)

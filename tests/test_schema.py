@@ -1,0 +1,293 @@
+"""The bad-input contract, generated from the schema: every table and key, wrong values.
+
+The keys are not listed here: :func:`magman.scenario.file_keys` walks the
+dataclasses' declarations (:mod:`magman.schema`), so a table or key added later
+is covered as soon as it is declared.  For each key hypothesis draws values that
+the declaration forbids (wrong types, NaN and infinities, out of the hard range,
+implausible, tables for values and values for tables, wrong list lengths,
+unknown choices) and checks the contract: a ParameterError whose message names
+the dotted key; and through ``magman simulate FILE`` exit code 2, one line on
+stderr, no traceback, nothing written into ``--out``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+import tempfile
+import types
+import typing
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from magman.cli import main
+from magman.params import ParameterError
+from magman.scenario import file_keys, scenario_from_dict
+from magman.schema import Key, Spec, build, check_value, key, validate
+
+KEYS = list(file_keys())
+
+
+def _kind(k: Key) -> str:
+    return k.context.get("controller", {}).get("kind", "")
+
+
+def _id(k: Key) -> str:
+    return f"{k.dotted}[{_kind(k)}]" if _kind(k) else k.dotted
+
+
+# -- strategies of wrong values --------------------------------------------------------------
+
+_scalars = st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=False, width=32),
+                     st.text(max_size=6), st.booleans())
+_tables = st.dictionaries(st.sampled_from(["a", "x", "kp"]), _scalars, min_size=1, max_size=2)
+_nonfinite = st.sampled_from([math.nan, math.inf, -math.inf])
+
+
+def _plain(tp: typing.Any) -> tuple[typing.Any, bool]:
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0], True
+    return tp, False
+
+
+def _out_of_range(spec: Spec, integer: bool) -> list[st.SearchStrategy]:
+    """Numbers the hard range or the plausible interval forbid (finite)."""
+    out: list[st.SearchStrategy] = []
+    if integer:
+        lo = spec.gt if spec.gt is not None else (spec.ge - 1 if spec.ge is not None else None)
+        hi = spec.lt if spec.lt is not None else (spec.le + 1 if spec.le is not None else None)
+        if lo is not None:
+            out.append(st.integers(-2**62, int(lo)))
+        if hi is not None and hi < 2**62:
+            out.append(st.integers(int(hi), 2**62))
+    else:
+        if spec.gt is not None:
+            out.append(st.floats(max_value=spec.gt, allow_nan=False, allow_infinity=False))
+        if spec.ge is not None:
+            out.append(st.floats(max_value=spec.ge, exclude_max=True, allow_nan=False,
+                                 allow_infinity=False))
+        if spec.lt is not None:
+            out.append(st.floats(min_value=spec.lt, allow_nan=False, allow_infinity=False))
+        if spec.le is not None:
+            out.append(st.floats(min_value=spec.le, exclude_min=True, allow_nan=False,
+                                 allow_infinity=False))
+    if spec.plausible is not None:
+        # Inside the hard range but outside the plausible interval (where there is room).
+        lo, hi = spec.plausible
+        h_lo = spec.gt if spec.gt is not None else spec.ge
+        h_hi = spec.lt if spec.lt is not None else spec.le
+        if lo is not None and (h_lo is None or h_lo < lo):
+            out.append((st.integers(min_value=None if h_lo is None else int(h_lo),
+                                    max_value=int(lo) - 1) if integer else
+                        st.floats(min_value=h_lo, max_value=lo, exclude_max=True,
+                                  exclude_min=h_lo is not None, allow_nan=False,
+                                  allow_infinity=False)).filter(spec.in_range))
+        if hi is not None and (h_hi is None or h_hi > hi):
+            out.append((st.integers(min_value=int(hi) + 1,
+                                    max_value=None if h_hi is None else int(h_hi))
+                        if integer else
+                        st.floats(min_value=hi, max_value=h_hi, exclude_min=True,
+                                  exclude_max=h_hi is not None, allow_nan=False,
+                                  allow_infinity=False)).filter(spec.in_range))
+    return out
+
+
+def wrong_kinds(tp: typing.Any, spec: Spec) -> list[st.SearchStrategy]:
+    """One strategy per kind of value that a key of type ``tp`` declared by ``spec``
+    must refuse (wrong type, non-finite, out of range, implausible, table, list...)."""
+    tp, _ = _plain(tp)
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):  # a value for a table
+        return [_scalars, st.lists(_scalars, max_size=3)]
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        inner = dataclasses.replace(spec, min_items=None, max_items=None)
+        good = _good(args[0], inner)
+        n_lo = spec.min_items or (len(args) if args[-1] is not Ellipsis else 0)
+        pad = st.lists(good, min_size=max(n_lo - 1, 0), max_size=max(n_lo - 1, 0))
+        kinds = [_scalars, _tables]
+        # a list with one wrong element (of every kind) among good ones
+        kinds += [st.tuples(pad, bad).map(lambda t: [*t[0], t[1]])
+                  for bad in wrong_kinds(args[0], inner)]
+        if args[-1] is not Ellipsis:  # fixed length: one too many or one too few
+            n = len(args)
+            kinds.append(st.lists(_good(args[0], inner), min_size=n + 1, max_size=n + 2))
+            if n > 1:
+                kinds.append(st.lists(_good(args[0], inner), min_size=n - 1, max_size=n - 1))
+        if spec.min_items:
+            kinds.append(st.lists(good, max_size=spec.min_items - 1))
+        if spec.max_items is not None:
+            kinds.append(st.lists(good, min_size=spec.max_items + 1,
+                                  max_size=spec.max_items + 2))
+        return kinds
+    common = [_tables, st.lists(_scalars, max_size=2)]
+    if tp is bool:
+        return [*common, st.integers(), st.floats(allow_nan=True), st.text(max_size=5)]
+    if tp is str:
+        allowed = spec.allowed()
+        kinds = [*common, st.integers(), st.floats(allow_nan=False), st.booleans()]
+        if allowed is not None:
+            kinds.append(st.text(max_size=12).filter(lambda s: s not in allowed))
+        return kinds
+    if tp is int:
+        return [*common, st.text(max_size=5), st.booleans(), _nonfinite,
+                st.floats(allow_nan=False), *_out_of_range(spec, integer=True)]
+    if tp is float:
+        return [*common, st.text(max_size=5), st.booleans(), _nonfinite,
+                *_out_of_range(spec, integer=False)]
+    raise AssertionError(f"no strategy for {tp}")
+
+
+def wrong_values(tp: typing.Any, spec: Spec) -> st.SearchStrategy:
+    """Any value that a key of type ``tp`` declared by ``spec`` must refuse."""
+    return st.one_of(*wrong_kinds(tp, spec))
+
+
+def _good(tp: typing.Any, spec: Spec) -> st.SearchStrategy:
+    """A valid value (to surround a wrong element of a list)."""
+    tp, _ = _plain(tp)
+    if typing.get_origin(tp) is tuple:
+        return st.tuples(*(_good(a, spec) for a in typing.get_args(tp))).map(list)
+    lo = next((v for v in (spec.gt, spec.ge) if v is not None), None)
+    hi = next((v for v in (spec.lt, spec.le) if v is not None), None)
+    if spec.plausible is not None:
+        lo = spec.plausible[0] if spec.plausible[0] is not None else lo
+        hi = spec.plausible[1] if spec.plausible[1] is not None else hi
+    mid = 0.5 * (lo + hi) if lo is not None and hi is not None else (
+        lo + 1.0 if lo is not None else (hi - 1.0 if hi is not None else 0.0))
+    return st.just(float(mid)) if tp is float else st.just(0)
+
+
+def _nest(k: Key, value: typing.Any) -> dict:
+    data = json.loads(json.dumps(k.context))
+    d = data
+    for part in k.path[:-1]:
+        d = d.setdefault(part, {})
+    d[k.path[-1]] = value
+    return data
+
+
+# -- the contract on the parsed structure, for every key -------------------------------------
+
+
+@pytest.mark.parametrize("k", KEYS, ids=_id)
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_every_key_refuses_wrong_values_by_name(k, data):
+    # Every kind of wrong value in every example, so that each kind is tried on each key.
+    for i, kind in enumerate(wrong_kinds(k.type, k.spec)):
+        value = data.draw(kind, label=f"{k.dotted} (kind {i})")
+        with pytest.raises(ParameterError) as info:
+            scenario_from_dict(_nest(k, value))
+        msg = str(info.value)
+        assert k.dotted in msg, msg
+        assert "\n" not in msg
+
+
+def test_the_walk_covers_every_table_and_key():
+    dotted = {k.dotted for k in KEYS}
+    for table in ("ball", "coils", "surface", "camera", "plant", "rates", "estimator",
+                  "allocation", "sensor", "initial", "controller", "controller.pid_y"):
+        assert table in dotted
+    assert {"duration_s", "seed", "name", "model", "ball.preset", "controller.kind",
+            "sensor.detector", "camera.noise_std_m", "initial.positions_m"} <= dotted
+    kinds = {_kind(k) for k in KEYS if k.path[0] == "controller"}
+    from magman.scenario import CONTROLLERS
+
+    assert set(CONTROLLERS) <= kinds
+
+
+# -- the same through the command line --------------------------------------------------------
+
+def toml_value(v: typing.Any) -> str:
+    """A value in TOML syntax (inline tables for dicts)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) \
+            else repr(v)
+    if isinstance(v, str):  # JSON's escapes are TOML's, but for astral characters and DEL
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(v)
+
+
+def toml_document(data: dict) -> str:
+    """A scenario dict as a TOML document (one ``key = value`` line per top-level entry)."""
+    return "".join(f"{k} = {toml_value(v)}\n" for k, v in data.items())
+
+
+def run_cli(args: list[str]) -> tuple[int, str, str]:
+    """``magman.cli.main`` in-process with captured streams."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(args)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def check_cli_contract(data: dict, needle: str) -> None:
+    """``magman simulate`` on the file of ``data``: exit 2, one line naming ``needle``, no out."""
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "s.toml"
+        f.write_text(toml_document(data))
+        out = Path(tmp) / "out"
+        rc, stdout, err = run_cli(["simulate", str(f), "--out", str(out), "--no-plots"])
+        assert rc == 2, (data, rc, stdout, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
+        assert not out.exists()
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_cli_refuses_wrong_values_with_one_line_and_writes_nothing(data):
+    k = data.draw(st.sampled_from(KEYS), label="key")
+    value = data.draw(wrong_values(k.type, k.spec), label=k.dotted)
+    check_cli_contract(_nest(k, value), k.dotted)
+
+
+# -- the schema module itself -------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class _Faults:
+    """A table as another engineer would add it: declared fields only."""
+
+    drop_probability: float = key(0.0, unit="-", ge=0.0, le=1.0)
+    stuck_coil: int = key(-1, ge=-1, plausible=(-1, 256))
+    mode: str = key("none", choices=("none", "drop"))
+    delays_s: tuple[float, ...] = key((), unit="s", ge=0, plausible=(0, 1.0))
+
+    def __post_init__(self) -> None:
+        validate(self, "faults")
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_a_new_table_is_checked_by_its_declarations_alone(data):
+    from magman.schema import walk
+
+    k = data.draw(st.sampled_from(list(walk(_Faults, ("faults",)))))
+    value = data.draw(wrong_values(k.type, k.spec))
+    with pytest.raises(ParameterError, match=k.dotted.replace(".", r"\.")):
+        build(_Faults, {k.path[-1]: value}, "faults")
+
+
+def test_python_api_checks_ranges_but_not_plausibility():
+    assert check_value(0.3, float, Spec("m", ge=0, plausible=(0, 0.01)), "x",
+                       plausibility=False) == 0.3
+    with pytest.raises(ParameterError, match="not plausible"):
+        check_value(0.3, float, Spec("m", ge=0, plausible=(0, 0.01)), "x")
+    with pytest.raises(ParameterError, match="faults.drop_probability"):
+        _Faults(drop_probability=2.0)
+    assert build(_Faults, {"delays_s": [0, 0.5]}, "faults").delays_s == (0.0, 0.5)
