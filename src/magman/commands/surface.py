@@ -49,19 +49,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def add_design_options(p: argparse.ArgumentParser) -> None:
     """The options that define a design, shared by ``design`` and ``export``."""
-    from magman.cli import finite_float
+    from magman.cli import finite_float, positive_float
 
     p.add_argument("--alpha-max", type=finite_float, default=28.5, metavar="DEG",
                    help="slope at the build radius [deg] (default 28.5 = 28 deg 30')")
-    p.add_argument("--flat-radius", type=finite_float, default=0.053, metavar="M",
+    p.add_argument("--flat-radius", type=positive_float, default=0.053, metavar="M",
                    help="radius R of the flat region [m] (default 0.053)")
-    p.add_argument("--build-radius", type=finite_float, default=0.103, metavar="M",
+    p.add_argument("--build-radius", type=positive_float, default=0.103, metavar="M",
                    help="outer radius r_build [m] (default 0.103)")
-    p.add_argument("--ball-radius", type=finite_float, default=0.015, metavar="M",
+    p.add_argument("--ball-radius", type=positive_float, default=0.015, metavar="M",
                    help="ball radius r_b [m] (default 0.015)")
     p.add_argument("--profile", choices=("arc", "parabola"), default="arc",
                    help="side profile: circular arc (Eq. 2.3, default) or parabola (Eq. 2.2)")
-    p.add_argument("--parabola-a", type=finite_float, default=None, metavar="1/M",
+    p.add_argument("--parabola-a", type=positive_float, default=None, metavar="1/M",
                    help="steepness a of the parabola [1/m] (default: the a whose slope at "
                    "r_build is --alpha-max)")
 
@@ -155,13 +155,14 @@ def _parabola_design_cls() -> type:
     return ParabolaDesign
 
 
-MAX_TRIANGLES = 500_000
+MAX_TRIANGLES = 250_000
 """Largest estimated triangle count ``surface export`` accepts.
 
-The default tolerance (0.02 mm) gives about 8 000 triangles (estimated 12 000);
-the bound is reached near ``--chord-tol 5e-7`` (0.5 um, far below what a printer
-resolves), where building and checking take about half a minute on a 2-core
-machine and the STL is some 20 MB; 1e-7 would take minutes."""
+The default tolerance (0.02 mm) gives about 8 000 triangles (estimated 12 000).
+``--chord-tol 1e-6`` (1 um, far below what a printer resolves) is estimated at
+230 000 and took 14 s to build and check on this 2-core machine, idle; 5e-7 took
+two minutes under load and 1e-7 (2.3 million) would take far longer.
+"""
 
 
 def _design(args: argparse.Namespace) -> int:
@@ -195,9 +196,11 @@ def _estimated_triangles(design: SurfaceDesign, fab: FabricationParams) -> int:
     from magman.fabrication.solid import WallProfile, plan_facets
     from magman.surface import Bowl
 
-    plan = plan_facets(WallProfile(Bowl(design.params).physical, fab.thickness_m),
-                       fab.chord_tol_m)
-    return 4 * plan.n_theta * len(plan.rho)
+    # Both counts grow as tol^-1/2 (sagitta ~ step^2): below 1 um plan at 1 um and scale,
+    # since planning itself takes seconds at 1e-9.
+    tol = max(fab.chord_tol_m, 1e-6)
+    plan = plan_facets(WallProfile(Bowl(design.params).physical, fab.thickness_m), tol)
+    return math.ceil(4 * plan.n_theta * len(plan.rho) * tol / fab.chord_tol_m)
 
 
 def _export(args: argparse.Namespace) -> int:
