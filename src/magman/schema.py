@@ -106,7 +106,7 @@ class Spec:
         return tuple(sorted(c))
 
     def range_text(self) -> str:
-        """The hard range in words, e.g. ``> 0`` or ``in [0, 1]``."""
+        """The hard range in words, e.g. ``> 0`` or ``>= 0 and <= 1``."""
         lo = (f"> {_num(self.gt)}" if self.gt is not None else
               f">= {_num(self.ge)}" if self.ge is not None else "")
         hi = (f"< {_num(self.lt)}" if self.lt is not None else
