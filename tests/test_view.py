@@ -1,0 +1,144 @@
+"""The live view's server: streaming, slow and vanishing clients, controls, a busy port."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from magman.coilfield import coil_positions
+from magman.params import CoilArrayParams
+from magman.view import ViewPublisher, ViewServer
+from magman.view.layout import coil_centres
+from magman.view.publisher import snapshot
+
+LAYOUT = {"type": "layout", "mode": "simulate", "scenario": "test", "model": "simplified",
+          "seed": 0, "coils": coil_centres(4, 4, 0.025).tolist(), "coil_radius_m": 0.0125,
+          "i_max_a": 0.42, "flat_radius_m": 0.053, "rim_radius_m": 0.103,
+          "ball_radius_m": 0.015, "n_balls": 1, "controls": ["stop", "all_off"]}
+
+
+def _snap(k: int) -> dict:
+    x = 0.001 * k
+    return snapshot(k, k / 270, np.full(16, 0.5), np.array([[x, 0.0, 0.1, 0.0]]),
+                    np.array([[0.02, 0.0]]))
+
+
+def _events(port: int, n: int, timeout: float = 5.0) -> list[tuple[str, dict]]:
+    """Read n SSE events (name, data) from /events."""
+    s = socket.create_connection(("127.0.0.1", port), timeout=timeout)
+    s.sendall(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+    buf, out = b"", []
+    deadline = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < deadline:
+        buf += s.recv(65536)
+        while b"\n\n" in buf and len(out) < n:
+            block, buf = buf.split(b"\n\n", 1)
+            name, data = "message", None
+            for line in block.split(b"\n"):
+                if line.startswith(b"event: "):
+                    name = line[7:].decode()
+                elif line.startswith(b"data: "):
+                    data = json.loads(line[6:])
+            if data is not None:
+                out.append((name, data))
+    s.close()
+    return out
+
+
+def test_layout_coils_match_the_field_model():
+    c = CoilArrayParams()
+    np.testing.assert_allclose(coil_centres(c.rows, c.cols, c.pitch_m),
+                               coil_positions(c)[:, :2], atol=1e-15)
+
+
+@pytest.fixture()
+def served():
+    srv = ViewServer(0)
+    pub = ViewPublisher(srv, LAYOUT, rate_hz=1000.0)
+    yield srv, pub
+    srv.close()
+
+
+def test_stream_sends_layout_then_newest_snapshots_and_controls_come_back(served):
+    srv, pub = served
+    got = []
+
+    def feed(k0: int) -> None:
+        for k in range(k0, k0 + 50):
+            pub.offer(k / 270, lambda k=k: _snap(k))
+            time.sleep(0.002)
+
+    import threading
+
+    th = threading.Thread(target=feed, args=(0,))
+    th.start()
+    got = _events(srv.port, 6)
+    th.join()
+    assert got[0][0] == "layout" and got[0][1]["scenario"] == "test"
+    ticks = [d["tick"] for name, d in got if name == "message"]
+    assert len(ticks) >= 3 and ticks == sorted(ticks)
+    # A control posted by a client reaches the loop's Controls.
+    conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=5)
+    conn.request("POST", "/control", body=json.dumps({"action": "all_off"}),
+                 headers={"Content-Type": "application/json"})
+    assert conn.getresponse().status == 200
+    deadline = time.monotonic() + 3
+    while not pub.poll_controls().all_off and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pub.controls.all_off
+
+
+def test_a_client_that_disconnects_and_a_second_client(served):
+    srv, pub = served
+    s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+    s.sendall(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+    s.recv(100)
+    s.close()  # gone mid-stream
+    for k in range(200):
+        pub.offer(k / 270, lambda k=k: _snap(k))
+        time.sleep(0.001)
+    second = _events(srv.port, 2)
+    assert [n for n, _ in second] == ["layout", "message"]
+    # The server survived and counts no stale client after the next writes.
+    for k in range(200, 400):
+        pub.offer(k / 270, lambda k=k: _snap(k))
+        time.sleep(0.002)
+    conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=5)
+    conn.request("GET", "/status")
+    status = json.loads(conn.getresponse().read())
+    assert status["clients"] == 0
+
+
+def test_a_slow_client_gets_the_newest_snapshot_not_a_queue(served):
+    srv, pub = served
+    s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+    s.sendall(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+    for k in range(300):  # the client reads nothing meanwhile
+        pub.offer(k / 270, lambda k=k: _snap(k))
+    time.sleep(0.3)
+    s.close()
+    got = _events(srv.port, 2)
+    assert got[1][1]["tick"] >= 290  # the newest, not the first ones queued
+
+
+def test_a_port_in_use_is_a_one_line_error():
+    blocker = socket.socket()
+    blocker.bind(("127.0.0.1", 0))
+    blocker.listen()
+    port = blocker.getsockname()[1]
+    with pytest.raises(ValueError, match=f"--view {port}: cannot listen") as exc:
+        ViewServer(port)
+    assert "\n" not in str(exc.value)
+    blocker.close()
+
+
+def test_publisher_rate_is_bounded(served):
+    srv, _ = served
+    pub = ViewPublisher(srv, LAYOUT, rate_hz=30.0)
+    sent = sum(pub.offer(k / 270, lambda k=k: _snap(k)) for k in range(270 * 2))
+    assert sent == 60  # 2 s of loop time at 30 Hz, whatever the tick rate
