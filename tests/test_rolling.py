@@ -472,6 +472,16 @@ def test_rhs_is_pure_and_advance_respects_the_physics_step():
     assert model.energy(x, np.zeros(16))[0] == pytest.approx(e, rel=1e-14)
 
 
+def _path_min_radius(xy: np.ndarray, k: int, dt: float) -> float:
+    """Smallest radius of curvature [m] of a sampled top-view path, central differences
+    over k samples of dt [s]."""
+    h = k * dt
+    v = (xy[2 * k:] - xy[:-2 * k]) / (2 * h)
+    a = (xy[2 * k:] - 2 * xy[k:-k] + xy[:-2 * k]) / h**2
+    kappa = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.hypot(v[:, 0], v[:, 1]) ** 3
+    return float(1.0 / np.max(kappa))
+
+
 def test_cli_figures_model_reproduces_the_thesis_runs(tmp_path, capsys):
     import json
 
@@ -497,6 +507,20 @@ def test_cli_figures_model_reproduces_the_thesis_runs(tmp_path, capsys):
     # smoothly curved (thesis, Fig. 3.5 d, f).
     tip = [c["tip_radius_of_curvature_m"] for c in spins]
     assert tip[1] < tip[0] < tip[2]
+    # The values an independent Newton-Euler model gave (issue 13), to 2 %.
+    for r, doc in zip(tip, (1.246e-3, 0.156e-3, 3.323e-3), strict=True):
+        assert r == pytest.approx(doc, rel=0.02)
+    # And computed another way: the curvature of the sampled path itself, from
+    # central differences of the positions (the figure's 1 ms samples), instead
+    # of the model's accelerations.  The differences' truncation error is O(h^2),
+    # so Richardson's estimate (r(h) - r(2h)) / 3 is the error at h; allow twice
+    # it (round-off, eps |x| / h^2 ~ 4e-12 m/s^2 against v^2 / r ~ 60 m/s^2, is
+    # negligible).  Both take the smallest radius over the same samples.
+    for c, r in zip(spins, tip, strict=True):
+        _, res = run(spec_on(DISH), (3 * RC, 0.0), (0.20, 0.10), spin=c["omega_n0_rad_s"],
+                     t_end=5.0, dt=1e-3)
+        fd = [_path_min_radius(res.states[:, 0, :2], k, 1e-3) for k in (1, 2)]
+        assert abs(r - fd[0]) <= 2.0 * abs(fd[0] - fd[1]) / 3.0 + 1e-12
     # The flat chords keep |L|/|v| whatever the spin (Routh constants).
     for c in spins:
         assert c["inner_radius_m"] == pytest.approx(3 * RC * 0.1 / math.hypot(0.2, 0.1),

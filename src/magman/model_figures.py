@@ -165,10 +165,12 @@ def _tip_radius(spec: PlantSpec, run: Run) -> float:
     """Smallest radius of curvature of the top-view path [m]: how pointed the star's tips are.
 
     kappa = |vx ay - vy ax| / |v_xy|^3 with the accelerations from the model's
-    right-hand side at the samples.
+    right-hand side at the samples.  Each sample is evaluated as a ball of its
+    own: passed together, the samples would be B balls attracting each other.
     """
     model = RollingModel(spec)
-    d = model.rhs(0.0, np.ascontiguousarray(run.states), np.zeros(spec.field.n_coils))
+    w = np.zeros(spec.field.n_coils)
+    d = np.array([model.rhs(0.0, s[None, :], w)[0] for s in run.states])
     vx, vy, ax, ay = run.states[:, 2], run.states[:, 3], d[:, 2], d[:, 3]
     speed = np.hypot(vx, vy)
     ok = speed > 1e-6
