@@ -9,8 +9,10 @@ the scenario, separate from the control period.
 
 from __future__ import annotations
 
+import importlib
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba as nb
@@ -142,15 +144,42 @@ class PlantModel(ABC):
         return a
 
 
+ModelFactory = Callable[[PlantSpec], PlantModel]
+"""Builds a plant model from a :class:`PlantSpec` (a :class:`PlantModel` subclass is one)."""
+
+_MODELS: dict[str, ModelFactory | str] = {}
+
+
+def register_model(name: str, factory: ModelFactory | str) -> None:
+    """Make a plant model available to :func:`make_model` (and scenarios) under ``name``.
+
+    ``factory`` is a callable ``factory(spec) -> PlantModel`` or, to import it
+    only when first used, the string ``"package.module:attribute"``.
+    """
+    if not isinstance(name, str) or not name:
+        raise ParameterError(f"model name must be a non-empty string, got {name!r}")
+    if not (callable(factory) or (isinstance(factory, str) and ":" in factory)):
+        raise ParameterError(f"model {name!r}: factory must be callable or 'module:attribute', "
+                             f"got {factory!r}")
+    _MODELS[name] = factory
+
+
+def model_names() -> tuple[str, ...]:
+    """Names :func:`make_model` accepts."""
+    return tuple(_MODELS)
+
+
 def make_model(name: str, spec: PlantSpec) -> PlantModel:
-    """Instantiate a plant model by name: ``"simplified"`` or ``"rolling"``."""
-    if name == "simplified":
-        from magman.dynamics.simplified import SimplifiedModel
-        return SimplifiedModel(spec)
-    if name == "rolling":
-        from magman.dynamics.rolling import RollingModel
-        return RollingModel(spec)
-    raise ParameterError(f"model must be 'simplified' or 'rolling', got {name!r}")
+    """Instantiate the plant model registered as ``name`` (``"simplified"``, ``"rolling"``, ...)."""
+    factory = _MODELS.get(name) if isinstance(name, str) else None
+    if factory is None:
+        names = " or ".join(repr(n) for n in _MODELS)
+        raise ParameterError(f"model must be {names}, got {name!r}")
+    if isinstance(factory, str):  # imported on first use, then kept
+        module, attr = factory.split(":", 1)
+        factory = getattr(importlib.import_module(module), attr)
+        _MODELS[name] = factory
+    return factory(spec)
 
 
 @nb.njit(cache=True)

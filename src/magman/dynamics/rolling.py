@@ -29,10 +29,12 @@ thesis's ZXZ Euler angles (singular at theta = 0, pi, Sec 3.8) and its
 three-parameter quaternion (division by eta = 0, Sec 3.8.1), nothing here is
 singular in the orientation.
 
-Forces: the 3D coil field (:func:`magman.coilfield.force_kernel`, minus the
-gradient of its potential), gravity m g (tilted with the platform), viscous
-friction -b v and rolling resistance -mu_r N v/|v| with N the normal reaction
-from the constraint, all applied at the centre as in the simplified model.
+Forces (:mod:`magman.dynamics.forces`, shared with the simplified model): the
+3D coil field (:func:`magman.coilfield.force_kernel`, minus the gradient of its
+potential), gravity m g (tilted with the platform), viscous friction -b v,
+rolling resistance -mu_r N v/|v| with N the normal reaction from the
+constraint and static contact at rest, and the other balls' attraction, all
+applied at the centre.
 
 Integration: fixed-step explicit Runge-Kutta of order 8 (the 12-stage
 8th-order solution of Dormand-Prince 8(5,3), Hairer-Norsett-Wanner's DOP853
@@ -55,7 +57,8 @@ import numpy as np
 
 from magman.coilfield import force_kernel
 from magman.dynamics.base import EVENTS, PlantModel, PlantSpec, substeps
-from magman.dynamics.simplified import pair_forces_kernel, resolve_contacts_kernel
+from magman.dynamics.contacts import resolve_contacts_kernel
+from magman.dynamics.forces import applied_force, pair_forces_kernel, rolling_resistance
 from magman.params import ParameterError
 from magman.surface import (
     FLAT_ARC,
@@ -194,26 +197,20 @@ def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray
     ndx = -gdx * iq - nx * gg
     ndy = -gdy * iq - ny * gg
     ndz = -nz * gg
-    fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, par[_P_STR], par[_P_DEP])
-    b = par[_P_B]
     # extra: forces from the other balls (attraction), held over the step
-    fx += m * par[_P_GX] - b * vx + extra[0]
-    fy += m * par[_P_GY] - b * vy + extra[1]
-    fz += m * par[_P_GZ] - b * vz + extra[2]
+    fx, fy, fz = applied_force(x, y, h, vx, vy, vz, w, coil_xy, par[_P_STR], par[_P_DEP], m,
+                               par[_P_GX], par[_P_GY], par[_P_GZ], par[_P_B], extra)
     fn = fx * nx + fy * ny + fz * nz
     ftx = fx - fn * nx
     fty = fy - fn * ny
     ftz = fz - fn * nz
     mu = par[_P_MU]
+    held = False
     if mu > 0.0:
-        # Normal reaction N = m (v . n' along -n) - F.n = m c/q - F.n (>0: pressed).
-        normal = m * c * iq - fn
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if normal > 0.0 and speed > 1e-9:
-            k = mu * normal / speed
-            ftx -= k * vx
-            fty -= k * vy
-            ftz -= k * vz
+        rx, ry, rz, held = rolling_resistance(fx, fy, fz, vx, vy, vz, nx, ny, nz, c * iq, m, mu)
+        ftx += rx
+        fty += ry
+        ftz += rz
     # n x n' (its z part is not needed: only vx', vy' are integrated) and n x v
     cx = ny * ndz - nz * ndy
     cy = nz * ndx - nx * ndz
@@ -225,8 +222,12 @@ def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray
     an = c * iq  # normal acceleration n . v' = -v . n' = v_xy^T H v_xy / q
     out[0] = vx
     out[1] = vy
-    out[2] = k1 * ftx + k2 * cx + an * nx
-    out[3] = k1 * fty + k2 * cy + an * ny
+    if held:  # static contact: the centre stays at rest (the ball may spin about n)
+        out[2] = 0.0
+        out[3] = 0.0
+    else:
+        out[2] = k1 * ftx + k2 * cx + an * nx
+        out[3] = k1 * fty + k2 * cy + an * ny
     out[4] = (ux * ndx + uy * ndy + uz * ndz) / rb
     # omega = omega_n n + (n x v)/r_b;  q' = 1/2 (0, omega) (x) q
     inv = 1.0 / rb
@@ -386,7 +387,7 @@ def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: flo
     With several balls, their mutual attraction is evaluated at the start of
     each step and held over it (first-order splitting of a weak, slowly varying
     coupling), and contacts are resolved after each step with the simplified
-    model's impulse rule (:func:`magman.dynamics.simplified.resolve_contacts_kernel`:
+    models' impulse rule (:func:`magman.dynamics.contacts.resolve_contacts_kernel`:
     it changes the centre velocity; the rolling constraint then fixes the
     rolling part of omega, and the spin omega_n is unchanged); ``impacts[0]``
     counts the collisions.
@@ -563,7 +564,9 @@ class RollingModel(PlantModel):
     ``x, y`` [m], ``vx, vy`` [m/s]: horizontal centre position and velocity on the
     centre surface; ``omega_n`` [rad/s]: spin about the surface normal;
     ``q``: unit quaternion (w, x, y, z), body to world, carried for pictures only.
-    Several balls move independently: no ball-ball attraction or contacts here.
+    Several balls attract each other (induced dipoles, :mod:`magman.dynamics.forces`)
+    and collide (:mod:`magman.dynamics.contacts`), as in the simplified model;
+    :func:`simulate_ensemble` integrates independent balls instead.
     """
 
     name = "rolling"
@@ -732,14 +735,15 @@ class EnsembleResult:
                 if drift.size else 0.0}
 
     def plot(self, ax: Any = None, max_balls: int = 20) -> Any:
-        """Top view of the sampled centre paths [mm] of up to ``max_balls`` balls."""
-        import matplotlib
+        """Top view of the sampled centre paths [mm] of up to ``max_balls`` balls.
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
+        Draws into ``ax`` or, by default, into a new :class:`matplotlib.figure.Figure`
+        (no pyplot, the backend untouched); returns the axes (``ax.figure`` to save).
+        """
         if ax is None:
-            _, ax = plt.subplots(figsize=(5, 5))
+            from matplotlib.figure import Figure
+
+            ax = Figure(figsize=(5, 5)).subplots()
         for i in range(min(max_balls, self.states.shape[1])):
             ax.plot(self.states[:, i, 0] * 1e3, self.states[:, i, 1] * 1e3, lw=0.7)
         ax.set_aspect("equal")

@@ -27,8 +27,9 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.coilfield import force_kernel
 from magman.dynamics.base import EVENTS, PlantModel, substeps
+from magman.dynamics.contacts import resolve_contacts_kernel
+from magman.dynamics.forces import applied_force, pair_forces_kernel, rolling_resistance
 from magman.surface import surface_local
 
 
@@ -39,20 +40,22 @@ def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: 
     x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
     h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
     vz = hx * vx + hy * vy
-    fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, strength, depth)
-    fx += m * gvec[0] - b * vx + extra[0]
-    fy += m * gvec[1] - b * vy + extra[1]
-    fz += m * gvec[2] - b * vz + extra[2]
+    fx, fy, fz = applied_force(x, y, h, vx, vy, vz, w, coil_xy, strength, depth, m, gvec[0],
+                               gvec[1], gvec[2], b, extra)
     c = vx * vx * hxx + 2.0 * vx * vy * hxy + vy * vy * hyy
     if mu_r > 0.0:
-        q = math.sqrt(1.0 + hx * hx + hy * hy)
-        normal = m * c / q - (-fx * hx - fy * hy + fz) / q
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if normal > 0.0 and speed > 1e-9:
-            s = mu_r * normal / speed
-            fx -= s * vx
-            fy -= s * vy
-            fz -= s * vz
+        iq = 1.0 / math.sqrt(1.0 + hx * hx + hy * hy)
+        rx, ry, rz, held = rolling_resistance(fx, fy, fz, vx, vy, vz, -hx * iq, -hy * iq, iq,
+                                              c * iq, m, mu_r)
+        if held:  # static contact: the ball stays at rest
+            out[0] = 0.0
+            out[1] = 0.0
+            out[2] = 0.0
+            out[3] = 0.0
+            return
+        fx += rx
+        fy += ry
+        fz += rz
     qx = (fx + fz * hx) / inertance - hx * c
     qy = (fy + fz * hy) / inertance - hy * c
     gg = 1.0 / (1.0 + hx * hx + hy * hy)
@@ -75,36 +78,6 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
 
 
 @nb.njit(cache=True)
-def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
-    """Induced-dipole attraction c / d^4 between every pair of balls, (B, 3) [N].
-
-    Centres are (x, y, h(x, y)); the force acts along the 3D line of centres.
-    The distance is floored at 1 mm so that no input produces an infinite force.
-    """
-    n = xs.shape[0]
-    out = np.zeros((n, 3))
-    if c_att == 0.0 or n < 2:
-        return out
-    hs = np.empty(n)
-    for i in range(n):
-        hs[i] = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
-    for i in range(n):
-        for j in range(i + 1, n):
-            dx = xs[j, 0] - xs[i, 0]
-            dy = xs[j, 1] - xs[i, 1]
-            dz = hs[j] - hs[i]
-            d = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-3)
-            f = c_att / (d * d * d * d * d)  # |F| / d, to scale the unit vector
-            out[i, 0] += f * dx
-            out[i, 1] += f * dy
-            out[i, 2] += f * dz
-            out[j, 0] -= f * dx
-            out[j, 1] -= f * dy
-            out[j, 2] -= f * dz
-    return out
-
-
-@nb.njit(cache=True)
 def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
                           coil_xy: np.ndarray, strength: float, depth: float, m: float,
                           inertance: float, gvec: np.ndarray, b: float, mu_r: float,
@@ -116,59 +89,6 @@ def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarra
         _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
                   extra[i], out[i])
     return out
-
-
-@nb.njit(cache=True)
-def resolve_contacts_kernel(xs: np.ndarray, kind: int, p: np.ndarray, rb: float,
-                            restitution: float) -> int:
-    """Separate overlapping balls and apply the impact impulse, in place; returns impacts.
-
-    Contact model: two equal balls touch when their centres are 2 r_b apart.  An
-    overlap left by a time step is removed by moving both centres apart along
-    the horizontal line of centres (no interpenetration survives a step); if
-    they approach, the normal relative velocity is reversed and scaled by the
-    restitution e, momentum conserved: dv_i = -(1 + e)/2 (v_rel . n) n.  Each
-    ball keeps rolling (the impulse acts on the inertance 7/5 m of both balls
-    alike, so the equal-mass formula holds), and the ball-ball friction is
-    neglected.
-    """
-    n = xs.shape[0]
-    impacts = 0
-    dmin = 2.0 * rb
-    for i in range(n):
-        for j in range(i + 1, n):
-            hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
-            hj = surface_local(kind, p, xs[j, 0], xs[j, 1])[0]
-            dx = xs[j, 0] - xs[i, 0]
-            dy = xs[j, 1] - xs[i, 1]
-            dz = hj - hi
-            d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if d >= dmin:
-                continue
-            dh = math.sqrt(dx * dx + dy * dy)
-            if dh < 1e-12:
-                nx, ny = 1.0, 0.0
-            else:
-                nx, ny = dx / dh, dy / dh
-            # horizontal separation that restores a 3D distance of 2 r_b
-            need = math.sqrt(max(dmin * dmin - dz * dz, 0.0))
-            push = 0.5 * (need - dh) + 1e-12
-            xs[i, 0] -= push * nx
-            xs[i, 1] -= push * ny
-            xs[j, 0] += push * nx
-            xs[j, 1] += push * ny
-            vn = (xs[j, 2] - xs[i, 2]) * nx + (xs[j, 3] - xs[i, 3]) * ny
-            if vn < 0.0:
-                k = 0.5 * (1.0 + restitution) * vn
-                xs[i, 2] += k * nx
-                xs[i, 3] += k * ny
-                xs[j, 2] -= k * nx
-                xs[j, 3] -= k * ny
-                # A collision is an impact faster than 1 mm/s; slower ones are the
-                # jitter of balls resting against each other (held by attraction).
-                if vn < -1e-3:
-                    impacts += 1
-    return impacts
 
 
 @nb.njit(cache=True)
