@@ -217,3 +217,81 @@ def test_rolling_resistance_decelerates_uniformly_on_a_plane():
         x, _ = m.advance(x, np.zeros(16), 0.0, 1 / 270)
     # constant deceleration: RK4 is exact up to rounding
     assert abs(x[0, 2] - (0.1 - 5 / 7 * mu * 9.81 * 1.0)) < 1e-12
+
+
+# -- rolling resistance: static contact -----------------------------------------------------
+#
+# Tolerance.  With rolling resistance the true energy can only fall
+# (dE/dt = -b |v|^2 - mu_r N |v| <= 0), so any rise over a step is the
+# integrator's error.  That error is measured, not guessed: the same release
+# without any friction, where the exact energy is constant, gives the largest
+# change per control tick, |dE|_0 (RK4 at 1/1080 s, the simplified model: about
+# 1.5e-9 J, dominated by the steps over the curvature jump at rho = R; RK8 with
+# the split at R, the rolling model: about 2e-17 J).  The damped run is slower
+# everywhere (it starts from the same height and only loses energy) and the
+# error grows with the speed, so a rise above |dE|_0 is not integration error.
+
+LARGE = BallParams.large()
+DISH_L = Bowl(SurfaceParams()).centre(LARGE.radius_m)
+TICK = 1.0 / 270.0
+
+
+def _release(name, mu, b, rho0=0.06, t_end=30.0):
+    spec = PlantSpec(LARGE, DISH_L, FIELD, PlantParams(friction_b=b, rolling_resistance=mu),
+                     1.0 / 1080.0)
+    m = make_model(name, spec)
+    x = m.initial_state([[rho0, 0.0]], [[0.0, 0.0]])
+    w = np.zeros(16)
+    xs, es = [x[0]], [m.energy(x, w)[0]]
+    for k in range(int(round(t_end / TICK))):
+        x, ev = m.advance(x, w, k * TICK, TICK)
+        assert ev is None
+        xs.append(x[0])
+        es.append(m.energy(x, w)[0])
+    return np.array(xs), np.array(es)
+
+
+def _tan_slope(rho):
+    big_r, r_e = DISH_L.params
+    s = (rho - big_r) / r_e  # sin(alpha) on the arc, 0 on the flat part
+    return 0.0 if s <= 0 else s / math.sqrt(1 - s * s)
+
+
+@pytest.mark.parametrize("name", ["simplified", "rolling"])
+@pytest.mark.parametrize("mu,b", [(0.05, 0.0), (0.01, 0.1)])
+def test_rolling_resistance_release_comes_to_rest_and_energy_never_rises(name, mu, b):
+    _, e0 = _release(name, 0.0, 0.0)
+    tol = float(np.max(np.abs(np.diff(e0))))
+    xs, es = _release(name, mu, b)
+    assert np.max(np.diff(es)) <= tol
+    # It comes to rest and stays: v exactly 0 and not a bit of motion over the
+    # last 5 s (no jitter), and energy lost, not just not gained.
+    last = xs[-int(5 / TICK):]
+    assert np.all(last[:, 2:4] == 0.0)
+    assert np.all(last[:, :2] == last[0, :2])
+    assert es[-1] < 0.5 * es[0]
+    # Where it rests, static contact can hold it: |F_t| / N = tan(alpha) <= mu_r
+    # (coils off, gravity only); mu_r = 0.05 holds on the slope's foot (tan <= 0.05
+    # for rho < R + 4.5 mm), so that run must rest there, not only on the flat part.
+    rho = math.hypot(*last[-1, :2])
+    assert _tan_slope(rho) <= mu
+    if mu == 0.05:
+        assert rho > DISH_L.params[0]
+
+
+@pytest.mark.parametrize("name", ["simplified", "rolling"])
+def test_ball_at_rest_stays_where_static_contact_holds_and_rolls_where_not(name):
+    big_r, r_e = DISH_L.params
+    mu = 0.05
+    spec = PlantSpec(LARGE, DISH_L, FIELD, PlantParams(friction_b=0.0, rolling_resistance=mu),
+                     1.0 / 1080.0)
+    m = make_model(name, spec)
+    w = np.zeros(16)
+    # tan(alpha) = 0.04 (held) and 0.06 (not held) on the arc
+    held, free = (big_r + r_e * math.sin(math.atan(t)) for t in (0.04, 0.06))
+    x = m.initial_state([[held, 0.0], [0.0, free]], np.zeros((2, 2)))
+    x1, ev = m.advance(x, w, 0.0, 1.0)
+    assert ev is None
+    assert np.array_equal(x1[0], x[0])
+    # not held: rolls down (towards the centre)
+    assert x1[1, 1] < free - 1e-3

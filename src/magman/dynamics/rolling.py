@@ -274,8 +274,11 @@ def rolling_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
 @nb.njit(cache=True)
 def _rk_step(y0: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
              coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, k: np.ndarray,
-             yt: np.ndarray, y1: np.ndarray) -> None:
+             yt: np.ndarray, y1: np.ndarray, rev: np.ndarray) -> None:
     # One explicit RK8 step of length h from y0 into y1; k (12, 9), yt (9,) scratch.
+    # With rolling resistance, rev[0] is set when a stage or the result reverses
+    # the start velocity (the resistance has jumped inside the step).
+    watch = par[_P_MU] > 0.0 and (y0[2] != 0.0 or y0[3] != 0.0)
     _ball_rhs(y0, w, piece, kind, p, coil_xy, par, extra, k[0])
     for st in range(1, STAGES):
         for j in range(STATE_DIM):
@@ -283,12 +286,16 @@ def _rk_step(y0: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: 
             for r in range(st):
                 acc += _RK_A[st, r] * k[r, j]
             yt[j] = y0[j] + h * acc
+        if watch and yt[2] * y0[2] + yt[3] * y0[3] <= 0.0:
+            rev[0] = True
         _ball_rhs(yt, w, piece, kind, p, coil_xy, par, extra, k[st])
     for j in range(STATE_DIM):
         acc = 0.0
         for st in range(STAGES):
             acc += _RK_B[st] * k[st, j]
         y1[j] = y0[j] + h * acc
+    if watch and y1[2] * y0[2] + y1[3] * y0[3] <= 0.0:
+        rev[0] = True
 
 
 @nb.njit(cache=True)
@@ -311,13 +318,13 @@ def _start_piece(y: np.ndarray, r_break: float) -> int:
 @nb.njit(cache=True)
 def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
                coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, k: np.ndarray,
-               yt: np.ndarray, y1: np.ndarray, y2: np.ndarray) -> int:
+               yt: np.ndarray, y1: np.ndarray, y2: np.ndarray, rev: np.ndarray) -> int:
     # Advance one ball by h in place, splitting the step where it crosses rho = R;
-    # returns the piece the ball ends on.
+    # returns the piece the ball ends on (rev: see _rk_step).
     r_break = par[_P_BRK]
     remaining = h
     for _ in range(_MAX_CROSSINGS):
-        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, extra, k, yt, y1)
+        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, rev)
         if r_break < 0.0 or _side(y1, r_break) == piece or not math.isfinite(y1[0] + y1[1]):
             y[:] = y1
             return piece
@@ -331,7 +338,7 @@ def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p:
         tau = remaining * g0 / (g0 - g1) if g0 != g1 else 0.5 * remaining
         t_done = tau
         for _it in range(60):
-            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, extra, k, yt, y2)
+            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, extra, k, yt, y2, rev)
             t_done = tau
             rho = math.sqrt(y2[0] * y2[0] + y2[1] * y2[1])
             g = rho - r_break
@@ -357,6 +364,60 @@ def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p:
     # accept the last trial step.
     y[:] = y1
     return _side(y1, r_break)
+
+
+@nb.njit(cache=True)
+def _ball_advance(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int,
+                  p: np.ndarray, coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray,
+                  k: np.ndarray, yt: np.ndarray, y1: np.ndarray, y2: np.ndarray,
+                  rev: np.ndarray) -> int:
+    """One ball's step of h [s] in place (:func:`_ball_step`), with stops located.
+
+    The rolling resistance -mu_r N v/|v| jumps where v passes zero; an RK step
+    whose stages straddle the jump is wrong to first order (a stopping ball
+    jitters and gains energy).  Such a step is redone: the stop is located by
+    bisection on the step length (the longest step none of whose stages
+    reverses v), v is set to exactly 0 there, which only removes kinetic
+    energy, and the rest of the step starts from rest, where
+    :func:`magman.dynamics.forces.rolling_resistance` holds the ball (static
+    contact) or lets it roll off along the tangential force.  A reversal that
+    leaves more speed than mu_r |g| h at the located point (about what rolling
+    resistance removes in one step) is a sharp turn, not a stop: the plain step
+    is kept.  Returns the piece the ball ends on.
+    """
+    if par[_P_MU] <= 0.0 or (y[2] == 0.0 and y[3] == 0.0):
+        return _ball_step(y, h, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
+    y0 = y.copy()
+    rev[0] = False
+    end_piece = _ball_step(y, h, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
+    if not rev[0]:
+        return end_piece
+    lo = 0.0
+    hi = h
+    ylo = y0.copy()
+    lo_piece = piece
+    trial = np.empty(STATE_DIM)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        trial[:] = y0
+        rev[0] = False
+        tp = _ball_step(trial, mid, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
+        if rev[0]:
+            hi = mid
+        else:
+            lo = mid
+            ylo[:] = trial
+            lo_piece = tp
+        if hi - lo <= 1e-12 * h:
+            break
+    g = math.sqrt(par[_P_GX] ** 2 + par[_P_GY] ** 2 + par[_P_GZ] ** 2)
+    if math.sqrt(ylo[2] * ylo[2] + ylo[3] * ylo[3]) > par[_P_MU] * g * h:
+        return end_piece
+    y[:] = ylo
+    y[2] = 0.0
+    y[3] = 0.0
+    rev[0] = False
+    return _ball_step(y, h - lo, lo_piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
 
 
 @nb.njit(cache=True)
@@ -406,12 +467,13 @@ def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: flo
     y1 = np.empty(STATE_DIM)
     y2 = np.empty(STATE_DIM)
     extra = np.zeros((nb_, 3))
+    rev = np.zeros(1, dtype=np.bool_)
     for _ in range(n):
         if nb_ > 1:
             extra = pair_forces_kernel(xs, kind, p, par[_P_ATT])
         for i in range(nb_):
-            pieces[i] = _ball_step(xs[i], step, pieces[i], w, kind, p, coil_xy, par, extra[i],
-                                   k, yt, y1, y2)
+            pieces[i] = _ball_advance(xs[i], step, pieces[i], w, kind, p, coil_xy, par,
+                                      extra[i], k, yt, y1, y2, rev)
             _normalise_quaternion(xs[i])
         if nb_ > 1:
             impacts[0] += resolve_contacts_kernel(xs, kind, p, par[_P_RB], par[_P_REST])
@@ -453,6 +515,7 @@ def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: f
         y2 = np.empty(STATE_DIM)
         piece = _start_piece(y, r_break)
         no_extra = np.zeros(3)  # ensemble members are independent balls
+        rev = np.zeros(1, dtype=np.bool_)
         en0 = _ball_energy(y, w, kind, p, coil_xy, par)
         e0[i] = en0
         worst = 0.0
@@ -462,8 +525,8 @@ def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: f
         last = 0
         for s in range(n_steps):
             yp[:] = y
-            piece = _ball_step(y, step, piece, w, kind, p, coil_xy, par, no_extra, k, yt, y1,
-                               y2)
+            piece = _ball_advance(y, step, piece, w, kind, p, coil_xy, par, no_extra, k, yt,
+                                  y1, y2, rev)
             _normalise_quaternion(y)
             if not _finite(y):
                 code = 2

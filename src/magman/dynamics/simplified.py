@@ -16,8 +16,10 @@ The spin about the normal, which the exact model carries, is taken as zero.
 
 F is the sum of gravity (tilted with the platform), the 3D coil force of
 :mod:`magman.coilfield`, viscous friction -b v and rolling resistance
--mu_r N v/|v| with N the normal force.  N comes from Newton's law along the
-surface normal: N = m (q'^T H q') / sqrt(1 + |g|^2) - F . n.
+-mu_r N v/|v| with N the normal force, all from :mod:`magman.dynamics.forces`.
+N comes from Newton's law along the surface normal:
+N = m (q'^T H q') / sqrt(1 + |g|^2) - F . n.  A ball at rest stays while
+|F_t| <= mu_r N (static contact); the integrator locates the stop within a step.
 """
 
 from __future__ import annotations
@@ -92,6 +94,80 @@ def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarra
 
 
 @nb.njit(cache=True)
+def _reverses(y: np.ndarray, v0x: float, v0y: float) -> bool:
+    # Whether a (stage) state's velocity points against v0 (or is zero): the
+    # rolling resistance -mu_r N v/|v| has jumped between them.
+    return y[2] * v0x + y[3] * v0y <= 0.0
+
+
+@nb.njit(cache=True)
+def _ball_rk4(y: np.ndarray, h: float, w: np.ndarray, kind: int, p: np.ndarray,
+              coil_xy: np.ndarray, strength: float, depth: float, m: float, inertance: float,
+              gvec: np.ndarray, b: float, mu_r: float, extra: np.ndarray, out: np.ndarray
+              ) -> bool:
+    # One RK4 step of one ball, the other balls' force ``extra`` held; returns
+    # whether a stage or the result reverses the start velocity.
+    k1 = np.empty(4)
+    k2 = np.empty(4)
+    k3 = np.empty(4)
+    k4 = np.empty(4)
+    _ball_rhs(y, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k1)
+    s2 = y + 0.5 * h * k1
+    _ball_rhs(s2, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k2)
+    s3 = y + 0.5 * h * k2
+    _ball_rhs(s3, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k3)
+    s4 = y + h * k3
+    _ball_rhs(s4, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k4)
+    for j in range(4):
+        out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    return (_reverses(s2, y[2], y[3]) or _reverses(s3, y[2], y[3])
+            or _reverses(s4, y[2], y[3]) or _reverses(out, y[2], y[3]))
+
+
+@nb.njit(cache=True)
+def _stop_within_step(y0: np.ndarray, y1: np.ndarray, h: float, w: np.ndarray, kind: int,
+                      p: np.ndarray, coil_xy: np.ndarray, strength: float, depth: float,
+                      m: float, inertance: float, gvec: np.ndarray, b: float, mu_r: float,
+                      extra: np.ndarray) -> None:
+    """Redo a step in which rolling resistance reverses the ball (y0 -> y1), in place in y1.
+
+    The resistance -mu_r N v/|v| jumps where v passes zero, and an RK step
+    whose stages straddle the jump is wrong to first order: a stopping ball
+    can even settle at a speed the stages' alternating friction cancels (the
+    jitter and energy gain of a ball that stops).  The stop is located by
+    bisection on the step length, the longest step none of whose stages
+    reverses v; there v is set to exactly 0, which only removes kinetic
+    energy, and the rest of the step starts from rest, where
+    :func:`magman.dynamics.forces.rolling_resistance` holds the ball (static
+    contact) or lets it roll off along the tangential force.  A reversal that
+    leaves more speed than mu_r |g| h at the located point (about what rolling
+    resistance removes in one step) is a sharp turn, not a stop: the plain
+    step is kept.
+    """
+    lo = 0.0
+    hi = h
+    ylo = y0.copy()
+    yt = np.empty(4)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _ball_rk4(y0, mid, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
+                     mu_r, extra, yt):
+            hi = mid
+        else:
+            lo = mid
+            ylo[:] = yt
+        if hi - lo <= 1e-12 * h:
+            break
+    g = math.sqrt(gvec[0] * gvec[0] + gvec[1] * gvec[1] + gvec[2] * gvec[2])
+    if math.sqrt(ylo[2] * ylo[2] + ylo[3] * ylo[3]) > mu_r * g * h:
+        return
+    ylo[2] = 0.0
+    ylo[3] = 0.0
+    _ball_rk4(ylo, h - lo, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
+              extra, y1)
+
+
+@nb.njit(cache=True)
 def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
                               kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
                               strength: float, depth: float, m: float, inertance: float,
@@ -99,7 +175,9 @@ def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: 
                               rb: float, restitution: float, impacts: np.ndarray) -> int:
     """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code.
 
-    Ball-ball contacts are resolved after every step; ``impacts[0]`` counts them.
+    A step in which rolling resistance stops a ball is redone for that ball
+    (:func:`_stop_within_step`, the other balls' attraction held).  Ball-ball
+    contacts are resolved after every step; ``impacts[0]`` counts them.
     """
     n = substeps(dt, max_dt)
     step = dt / n
@@ -107,18 +185,32 @@ def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: 
     for _ in range(n):
         k1 = simplified_rhs_kernel(xs, w, kind, p, coil_xy, strength, depth, m, inertance,
                                    gvec, b, mu_r, c_att)
-        k2 = simplified_rhs_kernel(xs + 0.5 * step * k1, w, kind, p, coil_xy, strength, depth,
-                                   m, inertance, gvec, b, mu_r, c_att)
-        k3 = simplified_rhs_kernel(xs + 0.5 * step * k2, w, kind, p, coil_xy, strength, depth,
-                                   m, inertance, gvec, b, mu_r, c_att)
-        k4 = simplified_rhs_kernel(xs + step * k3, w, kind, p, coil_xy, strength, depth, m,
-                                   inertance, gvec, b, mu_r, c_att)
+        s2 = xs + 0.5 * step * k1
+        k2 = simplified_rhs_kernel(s2, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
+        s3 = xs + 0.5 * step * k2
+        k3 = simplified_rhs_kernel(s3, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
+        s4 = xs + step * k3
+        k4 = simplified_rhs_kernel(s4, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
         xn = xs + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         for i in range(xs.shape[0]):
             for j in range(4):
                 if not math.isfinite(xn[i, j]):
                     xs[:, :] = x0
                     return 2
+        if mu_r > 0.0:
+            extra = np.zeros((0, 3))
+            for i in range(xs.shape[0]):
+                v0x, v0y = xs[i, 2], xs[i, 3]
+                if (v0x != 0.0 or v0y != 0.0) and (
+                        _reverses(s2[i], v0x, v0y) or _reverses(s3[i], v0x, v0y)
+                        or _reverses(s4[i], v0x, v0y) or _reverses(xn[i], v0x, v0y)):
+                    if extra.shape[0] == 0:
+                        extra = pair_forces_kernel(xs, kind, p, c_att)
+                    _stop_within_step(xs[i], xn[i], step, w, kind, p, coil_xy, strength, depth,
+                                      m, inertance, gvec, b, mu_r, extra[i])
         if xs.shape[0] > 1:
             impacts[0] += resolve_contacts_kernel(xn, kind, p, rb, restitution)
         for i in range(xs.shape[0]):
