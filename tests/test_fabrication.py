@@ -409,3 +409,26 @@ def test_missing_output_folder_fails_before_the_work(monkeypatch, capsys, tmp_pa
     rc, _, err = run_cli(["surface", "export", "--out", str(tmp_path / "no" / "x.stl")],
                          monkeypatch, capsys)
     assert rc == 2 and "does not exist" in err
+
+
+def test_pictures_and_model_figures_leave_the_backend_alone(tmp_path):
+    # A notebook user's backend survives drawing: no module here calls matplotlib.use.
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('pdf')\n"
+        "import numpy as np\n"
+        "from magman.fabrication import pictures\n"
+        "from magman.fabrication.connector import build_connector\n"
+        "from magman.model_figures import thesis_spec\n"
+        "from magman.dynamics.rolling import RollingModel, simulate_ensemble\n"
+        f"pictures.render_connector(build_connector(), {str(tmp_path / 'c.png')!r})\n"
+        "spec = thesis_spec()\n"
+        "x0 = RollingModel(spec).initial_state([[0.03, 0.0]], [[0.0, 0.1]])\n"
+        "simulate_ensemble(spec, x0, 0.1, sample_dt=0.01).plot()\n"
+        "print(matplotlib.get_backend())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "pdf"
+    assert (tmp_path / "c.png").stat().st_size > 1000

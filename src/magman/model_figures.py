@@ -255,79 +255,91 @@ class ModelFigures:
             "spin": self.spin_summary()}
 
     def plot(self, out_dir: str | Path) -> list[Path]:
-        """Write fig_3_2_release.png, fig_3_3_star.png, fig_3_5_spin.png into ``out_dir``."""
-        import matplotlib
+        """Write fig_3_2_release.png, fig_3_3_star.png, fig_3_5_spin.png into ``out_dir``.
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        Uses :class:`matplotlib.figure.Figure` objects (no pyplot): the
+        caller's matplotlib backend is left alone.
+        """
+        from matplotlib.figure import Figure
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = []
         big_r = float(self.spec.surface.params[0])
         rim = self.spec.surface.rho_max
+        rc = CoilArrayParams().coil_radius_m
 
-        # Fig. 3.2: responses of the two experiments (first seconds).
-        fig, ax = plt.subplots(4, 2, figsize=(10, 10), sharex="col")
+        # Fig. 3.2: responses of the two experiments (first seconds).  One legend
+        # per row, outside the axes on the right: the columns show the same curves.
+        fig = Figure(figsize=(12, 10.5), layout="constrained")
+        ax = fig.subplots(4, 2, sharex="col")
         for col, (run, t_max) in enumerate(((self.release, 2.0), (self.star, 10.0))):
             k = run.t <= t_max
             t, s = run.t[k], run.states[k]
             ax[0, col].plot(t, s[:, 0] * 1e3, label="x")
             ax[0, col].plot(t, s[:, 1] * 1e3, label="y")
             ax[0, col].set_ylabel("position [mm]")
-            ax[1, col].plot(t, s[:, 2] * 1e2, label="vx")
-            ax[1, col].plot(t, s[:, 3] * 1e2, label="vy")
+            ax[1, col].plot(t, s[:, 2] * 1e2, label="$v_x$")
+            ax[1, col].plot(t, s[:, 3] * 1e2, label="$v_y$")
             ax[1, col].set_ylabel("velocity [cm/s]")
-            ax[2, col].plot(t, s[:, 4], label=r"$\omega_n$ (= $\omega_z$ on the flat part)")
+            ax[2, col].plot(t, s[:, 4], label=r"$\omega_n$" "\n" r"(= $\omega_z$ on the flat part)")
             ax[2, col].set_ylabel(r"$\omega_n$ [rad/s]")
             for j, name in enumerate("wxyz"):
-                ax[3, col].plot(t, s[:, 5 + j], label=f"q{name}")
+                ax[3, col].plot(t, s[:, 5 + j], label=f"$q_{name}$")
             # ZXZ theta = arccos(R_zz): where the thesis's model is singular (0, pi).
             theta = np.arccos(np.clip(1.0 - 2.0 * (s[:, 6] ** 2 + s[:, 7] ** 2), -1, 1))
-            ax[3, col].plot(t, theta / math.pi, "k:", label=r"ZXZ $\theta/\pi$")
-            ax[3, col].set_ylabel("orientation")
+            ax[3, col].plot(t, theta / math.pi, "k:",
+                            label=r"ZXZ $\theta/\pi$" "\n" "(thesis singular at 0, 1)")
+            ax[3, col].set_ylabel("orientation quaternion")
             ax[3, col].set_xlabel("t [s]")
             for a in ax[:, col]:
                 a.grid(alpha=0.3)
-                a.legend(fontsize=7, loc="upper right")
-        ax[0, 0].set_title(f"release at rest from {self.release.states[0, 0] * 1e3:.1f} mm: "
-                           f"period {self.period_s:.4f} s")
-        ax[0, 1].set_title("Eq. 3.46: (3 r_c, 0), v = (20, 5) cm/s")
-        fig.tight_layout()
+        for row in ax:
+            row[1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                          borderaxespad=0.0)
+        ax[0, 0].set_title(f"release at rest from {self.release.states[0, 0] * 1e3:.1f} mm "
+                           f"(7 $r_c$): period {self.period_s:.4f} s", fontsize=10)
+        ax[0, 1].set_title(f"Eq. 3.46: from (3 $r_c$, 0) = ({3 * rc * 1e3:.1f}, 0) mm, "
+                           "v = (20, 5) cm/s", fontsize=10)
+        fig.suptitle(f"Fig. 3.2, exact rolling model, {self.spec.ball.mass_kg * 1e3:.0f} g ball, "
+                     f"no friction, coils off ($r_c$ = {rc * 1e3:.1f} mm, the coil radius)",
+                     fontsize=11)
         paths.append(out / "fig_3_2_release.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
 
         # Fig. 3.3: the star and its inner circle.
-        fig, axs = plt.subplots(figsize=(6.5, 6.5))
+        fig = Figure(figsize=(6.5, 6.5), layout="constrained")
+        axs = fig.subplots()
         phi = np.linspace(0, 2 * math.pi, 400)
         axs.plot(self.star.xy[:, 0] * 1e3, self.star.xy[:, 1] * 1e3, lw=0.4, color="C0")
         for r, style, lab in ((big_r, "k--", f"flat region R = {big_r * 1e3:.0f} mm"),
-                              (rim, "k-", f"rim (contact at r_build), {rim * 1e3:.1f} mm"),
+                              (rim, "k-", f"rim: farthest centre on the surface, "
+                                          f"{rim * 1e3:.1f} mm"),
                               (self.inner_radius_invariant_m, "r-",
-                               f"|L|/|v| = {self.inner_radius_invariant_m * 1e3:.3f} mm")):
+                               f"inner circle |L|/|v| = {self.inner_radius_invariant_m * 1e3:.3f}"
+                               " mm (L = x $v_y$ - y $v_x$)")):
             axs.plot(r * 1e3 * np.cos(phi), r * 1e3 * np.sin(phi), style, lw=1.0, label=lab)
         axs.set_aspect("equal")
         axs.set_xlabel("x [mm]")
         axs.set_ylabel("y [mm]")
-        axs.set_title(f"Eq. 3.46, {self.star.t[-1]:.0f} s: min rho = "
-                      f"{self.inner_radius_simulated_m * 1e3:.3f} mm")
-        axs.legend(fontsize=8, loc="upper right")
-        fig.tight_layout()
+        axs.set_title(f"Fig. 3.3 (Eq. 3.46), {self.star.t[-1]:.0f} s: smallest $\\rho$ = "
+                      f"{self.inner_radius_simulated_m * 1e3:.3f} mm", fontsize=10)
+        axs.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
         paths.append(out / "fig_3_3_star.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
 
         # Fig. 3.5: exact against simplified, three spins.
         n = len(self.spin_runs)
-        fig, ax = plt.subplots(2, n, figsize=(4.5 * n, 8.5), squeeze=False)
+        fig = Figure(figsize=(4.5 * n, 8.5), layout="constrained")
+        ax = fig.subplots(2, n, squeeze=False)
         for j, (label, (ex, si)) in enumerate(self.spin_runs.items()):
             a = ax[0, j]
             a.plot(si.xy[:, 0] * 1e3, si.xy[:, 1] * 1e3, lw=0.6, color="C1", label="simplified")
             a.plot(ex.xy[:, 0] * 1e3, ex.xy[:, 1] * 1e3, lw=0.6, color="C0", label="exact")
             a.plot(big_r * 1e3 * np.cos(phi), big_r * 1e3 * np.sin(phi), "k--", lw=0.8)
             a.set_aspect("equal")
-            a.set_title(label, fontsize=9)
+            a.set_title(label.replace("omega_z0", r"$\omega_{z0}$").replace(" pi ", r" $\pi$ "),
+                        fontsize=9)
             a.set_xlabel("x [mm]")
             a.set_ylabel("y [mm]")
             a.legend(fontsize=7, loc="upper right")
@@ -336,10 +348,8 @@ class ModelFigures:
             b.set_xlabel("t [s]")
             b.set_ylabel(r"$\omega_n$ [rad/s] (exact)")
             b.grid(alpha=0.3)
-        fig.tight_layout()
         paths.append(out / "fig_3_5_spin.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
         return paths
 
 
