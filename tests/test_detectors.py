@@ -418,3 +418,22 @@ def test_tuner_recovers_from_bad_thresholds(ren: Renderer) -> None:
     assert res.objective < 0.1 / MM_PER_PX
     det = make(ColourClassifier(list(res.rules)))
     assert all(det.detect(im)[0].found for im in images)
+
+
+def test_presets_are_derived_from_the_paints() -> None:
+    from magman.vision.colour import PAINTS, derive_preset, hue_spread
+
+    for name, rgb in PAINTS.items():
+        assert PRESETS[name] == derive_preset(name, rgb)
+        centre, half, s_min = hue_spread(rgb)
+        # the whole spread, plus the paint margin, lies inside the preset's interval
+        d = abs((centre - PRESETS[name].hue_deg + 180.0) % 360.0 - 180.0)
+        assert d + half + 8.0 <= PRESETS[name].hue_tol_deg + 0.05
+        assert s_min > PRESETS[name].s_min
+
+
+def test_orange_preset_accepts_over_exposed_orange() -> None:
+    # 1.8 x over-exposed orange (230, 110, 30): red clips, hue 43 deg (the old preset ended at 40)
+    cl = ColourClassifier([PRESETS["orange"]], bits=8)
+    img = np.array([[[255, 198, 54], [230, 110, 30], [69, 33, 9]]], np.uint8)
+    assert np.all(cl.classify(img) == 1)

@@ -117,16 +117,93 @@ class HueRule:
         return HueRule.from_dict(d)
 
 
-PRESETS: dict[str, HueRule] = {
-    "red": HueRule("red", 0.0, s_min=0.5),
-    "orange": HueRule("orange", 28.0, 12.0, 0.5),
-    "yellow": HueRule("yellow", 55.0, 15.0, 0.5),
-    "green": HueRule("green", 125.0, s_min=0.5),
-    "cyan": HueRule("cyan", 185.0, 15.0, 0.5),
-    "blue": HueRule("blue", 228.0, s_min=0.5),
-    "magenta": HueRule("magenta", 305.0, s_min=0.5),
+PAINTS: dict[str, tuple[int, int, int]] = {
+    "red": (200, 35, 35), "blue": (30, 60, 190), "green": (40, 160, 60),
+    "yellow": (215, 190, 40), "magenta": (180, 40, 160), "orange": (230, 110, 30),
+    "cyan": (40, 170, 190), "purple": (110, 50, 170),
 }
-"""Named rules for painted balls on a white background (hue +- 20 deg, S >= 0.5, V >= 0.15)."""
+"""Reference paints of the balls [DN at full illumination]: what :data:`PRESETS` derive from
+(and what :mod:`magman.vision.render` paints with)."""
+
+EXPOSURE_RANGE = (0.3, 1.8)
+"""Scale of a paint's DN the presets must survive: 0.3 (a dim frame, a shaded limb) to 1.8
+(an over-exposed frame: the brightest channel clips at 255 while the others keep growing, which
+turns the hue -- orange (230, 110, 30) reaches 43 deg at 1.8 x; an independent renderer showed
+its orange at a median of 41 deg)."""
+
+WHITE_BALANCE = 0.15
+"""Relative error of the red and of the blue channel gain against green that the presets must
+survive (a white balance off by +-15 %, warm or cool light)."""
+
+PAINT_MARGIN_DEG = 8.0
+"""Hue margin beyond the computed spread [deg]: paint batches differ from the reference paints,
+and demosaicing and noise scatter the hue of single pixels."""
+
+MIN_TOLERANCE_DEG = 20.0
+"""Smallest preset half-width [deg] (the classic hue +- 20 deg rule)."""
+
+
+def hue_spread(rgb: Sequence[int], exposure: tuple[float, float] = EXPOSURE_RANGE,
+               white_balance: float = WHITE_BALANCE, n: int = 61) -> tuple[float, float, float]:
+    """Hue span of a paint under exposure and white-balance changes.
+
+    The paint's DN are scaled by k in ``exposure`` and the red and blue gains
+    by 1 +- ``white_balance``, then clipped to 0-255, as a sensor does.  Adding
+    white (ambient light, a highlight) leaves the hue unchanged -- it keeps the
+    channel differences -- until a channel clips, so clipping and the light's
+    colour are what turn it.
+
+    Returns
+    -------
+    (centre, half_width, min_saturation) : hue [deg] of the span's middle, half its width
+    [deg], and the lowest saturation met [-].
+    """
+    c = np.asarray([float(x) for x in rgb])
+    k = np.linspace(exposure[0], exposure[1], n)
+    g = np.linspace(1.0 - white_balance, 1.0 + white_balance, 7)
+    kk, gr, gb = np.meshgrid(k, g, g, indexing="ij")
+    cols = np.clip(np.stack([kk * gr * c[0], kk * c[1], kk * gb * c[2]], axis=-1), 0, 255)
+    mx, mn = cols.max(axis=-1), cols.min(axis=-1)
+    d = mx - mn
+    if np.any(d <= 0):
+        raise ParameterError(f"paint {tuple(rgb)} turns grey within the exposure range")
+    r_, g_, b_ = cols[..., 0], cols[..., 1], cols[..., 2]
+    h = np.where(mx == r_, 60.0 * (g_ - b_) / d,
+                 np.where(mx == g_, 120.0 + 60.0 * (b_ - r_) / d, 240.0 + 60.0 * (r_ - g_) / d))
+    h0 = _hsv_scalar(c[0], c[1], c[2])[0]
+    rel = (h - h0 + 180.0) % 360.0 - 180.0  # unwrapped around the paint's own hue
+    lo, hi = float(rel.min()), float(rel.max())
+    return (h0 + 0.5 * (lo + hi)) % 360.0, 0.5 * (hi - lo), float((d / mx).min())
+
+
+def derive_preset(name: str, rgb: Sequence[int], margin_deg: float = PAINT_MARGIN_DEG,
+                  min_tol_deg: float = MIN_TOLERANCE_DEG) -> HueRule:
+    """The preset of a paint: its hue spread (:func:`hue_spread`) plus a margin.
+
+    Centre hue: the middle of the spread; half-width: half the spread plus
+    ``margin_deg``, at least ``min_tol_deg``; s_min: 0.5 (every paint keeps
+    S >= 0.65 over the spread, while the white print, the highlights and the
+    outline's mixed pixels fall below); v_min 0.15 (shadows and dark noise).
+    Neighbouring presets may overlap: a classifier gives a colour to the
+    nearest centre hue among the rules that accept it.
+    """
+    centre, half, _ = hue_spread(rgb)
+    return HueRule(name, round(centre, 1), round(max(half + margin_deg, min_tol_deg), 1),
+                   0.5, 0.15)
+
+
+PRESETS: dict[str, HueRule] = {
+    "red": HueRule("red", 359.9, 20.0, 0.5, 0.15),
+    "blue": HueRule("blue", 226.9, 20.0, 0.5, 0.15),
+    "green": HueRule("green", 131.1, 20.0, 0.5, 0.15),
+    "yellow": HueRule("yellow", 53.0, 20.0, 0.5, 0.15),
+    "magenta": HueRule("magenta", 306.3, 27.2, 0.5, 0.15),
+    "orange": HueRule("orange", 31.7, 20.0, 0.5, 0.15),
+    "cyan": HueRule("cyan", 186.4, 20.0, 0.5, 0.15),
+    "purple": HueRule("purple", 274.0, 24.1, 0.5, 0.15),
+}
+"""Named rules for the reference paints on a white background: ``derive_preset(name,
+PAINTS[name])`` (a test checks that they agree); written out so that importing costs nothing."""
 
 
 def parse_rule(spec: str) -> HueRule:

@@ -46,16 +46,13 @@ import numpy as np
 
 from magman.params import ParameterError, SurfaceParams, check_positive
 from magman.surface import Bowl
+from magman.vision.colour import PAINTS
 from magman.vision.correction import ray_surface_intersection
 from magman.vision.pinhole import PinholeCamera
 
 # -- appearance -------------------------------------------------------------------------
 
-BALL_COLOURS: dict[str, tuple[int, int, int]] = {
-    "red": (200, 35, 35), "blue": (30, 60, 190), "green": (40, 160, 60),
-    "yellow": (215, 190, 40), "magenta": (180, 40, 160), "orange": (230, 110, 30),
-    "cyan": (40, 170, 190), "purple": (110, 50, 170),
-}
+BALL_COLOURS: dict[str, tuple[int, int, int]] = dict(PAINTS)
 """Paint colours [DN at full illumination], in the order :func:`default_looks` uses."""
 
 
