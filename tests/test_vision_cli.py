@@ -50,7 +50,7 @@ def test_synthetic_calibration_recovers_the_camera(scene: Path) -> None:
     assert cal.homography is not None and cal.ball_radius_m == 0.015
 
 
-def test_detect_gives_platform_millimetres(scene: Path, capsys) -> None:
+def test_detect_gives_platform_metres(scene: Path, capsys) -> None:
     rc, out, _ = run(capsys, "vision", "detect", str(scene / "frames"), "--calibration",
                      str(scene / "cal.json"), "--colours", "red,blue")
     assert rc == 0
@@ -61,7 +61,7 @@ def test_detect_gives_platform_millimetres(scene: Path, capsys) -> None:
     for r in rows:
         assert r["found"] == "True"
         c = np.array(truth["frames"][int(r["frame"])]["balls"][int(r["ball"])]["centre_m"])
-        err.append(np.hypot(float(r["x_mm"]) - c[0] * 1e3, float(r["y_mm"]) - c[1] * 1e3))
+        err.append(np.hypot(float(r["x_m"]) - c[0], float(r["y_m"]) - c[1]) * 1e3)
     # detection p95 < 0.3 mm plus the synthetic calibration's pose error (a few mm
     # at 0.4 m move flat-region points by ~ r / 0.4 m x that along the view: < 0.3 mm)
     assert np.max(err) < 0.6 and np.mean(err) < 0.2
@@ -88,10 +88,10 @@ def test_detect_reads_videos(scene: Path, tmp_path: Path, capsys) -> None:
     truth = json.loads((scene / "frames" / "truth.json").read_text())
     assert len(rows) == 10 and all(r["found"] for r in rows)
     for r in rows:
-        c = np.array(truth["frames"][r["frame"]]["balls"][r["ball"]]["centre_m"]) * 1e3
+        c = np.array(truth["frames"][r["frame"]]["balls"][r["ball"]]["centre_m"])
         # JPEG changes edge pixels by a few DN, symmetrically: a few tenths of a
         # pixel (0.46 mm/px) on top of the PNG case's 0.6 mm bound
-        assert np.hypot(r["x_mm"] - c[0], r["y_mm"] - c[1]) < 1.0
+        assert np.hypot(r["x_m"] - c[0], r["y_m"] - c[1]) < 1.0e-3
 
 
 def test_annotate_and_tune(scene: Path, capsys) -> None:
@@ -144,3 +144,102 @@ def test_bad_input_is_one_line_exit_2(scene: Path, tmp_path: Path, capsys) -> No
     (tmp_path / "bad.png").write_bytes(b"not an image")
     rc, _, err = run(capsys, "vision", "detect", str(tmp_path / "bad.png"), "--calibration", cal)
     assert rc == 2 and "not a readable image" in err
+
+
+@pytest.fixture(scope="module")
+def anywhere(tmp_path_factory, scene: Path) -> Path:
+    """4 frames of 4 balls anywhere on the bowl, up to its rim (next to the dark floor)."""
+    d = tmp_path_factory.mktemp("anywhere")
+    assert main(["vision", "render", "--out", str(d), "--n", "4", "--balls", "4",
+                 "--seed", "11", "--region", "slope"]) == 0
+    return d
+
+
+def test_annotate_within_the_bowl_finds_every_ball(anywhere: Path, scene: Path,
+                                                    capsys) -> None:
+    truth = json.loads((anywhere / "truth.json").read_text())
+    n_visible = sum(b["visible"] for f in truth["frames"] for b in f["balls"])
+    rc, out, _ = run(capsys, "vision", "annotate", str(anywhere), "--calibration",
+                     str(scene / "cal.json"), "--out", str(anywhere / "a.json"), "--json")
+    s = json.loads(out)
+    assert rc == 0 and s["bowl_region"] and s["circles"] == n_visible
+    # f r_b / (0.4 m - z): 32.5 px on the flat region, up to ~33 px on the slopes
+    assert abs(s["mean_radius_px"] - 32.8) < 1.0
+
+
+def test_tune_says_when_it_could_not_improve(scene: Path, capsys) -> None:
+    # one evaluation: only the start is measured, so nothing can improve
+    rc, out, err = run(capsys, "vision", "tune", str(scene / "frames"), "--colours", "red",
+                       "blue", "--max-evaluations", "1", "--json")
+    t = json.loads(out)
+    assert rc == 0 and t["improved"] is False and "could not improve" in err
+    assert "tuning [" in err  # the progress bar
+
+
+def test_calibrate_from_the_16_coplanar_coil_markers(tmp_path: Path, capsys) -> None:
+    from magman.vision.calibration import marker_points
+
+    cam = PinholeCamera.overhead()
+    img = observe_markers(cam, marker_points(), noise_px=0.05, seed=2)
+    pts = tmp_path / "coils.csv"
+    pts.write_text("\n".join(f"{u},{v}" for u, v in img))
+    out = tmp_path / "c.json"
+    rc, _, err = run(capsys, "vision", "calibrate", "--points", str(pts), "--out", str(out))
+    assert rc == 2 and "--camera-matrix" in err and err.count("\n") == 1 and not out.exists()
+    k = f"{cam.fx},{cam.fy},{cam.cx},{cam.cy}"
+    rc, o, _ = run(capsys, "vision", "calibrate", "--points", str(pts), "--camera-matrix", k,
+                   "--out", str(out), "--json")
+    assert rc == 0 and json.loads(o)["points"] == 16
+    # 0.05 px noise over markers spanning ~250 px at 0.4 m: the pose to well under 1 mm
+    assert np.linalg.norm(load_calibration(out).camera.centre_world - cam.centre_world) < 1e-3
+
+
+def test_uncorrected_detect_refuses_a_second_ball_radius(scene: Path, capsys) -> None:
+    rc, _, err = run(capsys, "vision", "detect", str(scene / "frames"), "--calibration",
+                     str(scene / "cal.json"), "--uncorrected", "--ball-radius", "0.01")
+    assert rc == 2 and "--ball-radius 0.01" in err and err.count("\n") == 1
+    rc, out, _ = run(capsys, "vision", "detect", str(scene / "frames"), "--calibration",
+                     str(scene / "cal.json"), "--uncorrected", "--colours", "red,blue",
+                     "--max-frames", "1", "--json")
+    d = json.loads(out)
+    assert rc == 0 and d["ball_radius_m"] == 0.015
+    assert all(abs(x["z_m"] - 0.015) < 1e-12 for x in d["detections"])
+
+
+def test_render_checks_its_folder_first_and_defaults_to_out(tmp_path: Path, capsys,
+                                                            monkeypatch) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    rc, _, err = run(capsys, "vision", "render", "--out", str(afile / "r"), "--n", "1")
+    assert rc == 2 and "--out" in err and err.count("\n") == 1
+    monkeypatch.chdir(tmp_path)
+    rc, _, _ = run(capsys, "vision", "render", "--n", "1")
+    assert rc == 0 and (tmp_path / "out" / "truth.json").is_file()
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["detect", "x", "--calibration", "c.json", "--bits", "9"], "--bits"),
+    (["detect", "x", "--calibration", "c.json", "--radius-px", "-1"], "--radius-px"),
+    (["detect", "x", "--calibration", "c.json", "--radius-px", "nan"], "--radius-px"),
+    (["detect", "x", "--calibration", "c.json", "--max-frames", "0"], "--max-frames"),
+    (["render", "--n", "0"], "--n"),
+    (["render", "--balls", "9"], "--balls"),
+    (["render", "--seed", "-1"], "--seed"),
+    (["render", "--ball-radius", "0"], "--ball-radius"),
+    (["calibrate", "--synthetic", "--camera-height", "-2"], "--camera-height"),
+    (["calibrate", "--points", "p.csv", "--camera-matrix", "1,2,x,4"], "--camera-matrix"),
+    (["calibrate", "--synthetic", "--out", ""], "--out"),
+    (["tune", "x", "--max-evaluations", "0"], "--max-evaluations"),
+])
+def test_bad_numbers_name_the_option(argv: list[str], option: str, tmp_path: Path, capsys,
+                                     monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    rc, out, err = run(capsys, "vision", *argv)
+    assert rc == 2 and option in err and err.count("\n") == 1 and out == ""
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("sub", ["detect", "annotate", "tune", "render", "calibrate"])
+def test_help_has_an_example(sub: str, capsys) -> None:
+    rc, out, _ = run(capsys, "vision", sub, "--help")
+    assert rc == 0 and "example: magman vision" in out

@@ -28,12 +28,15 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from magman.params import ParameterError, check_positive
+from magman.params import ParameterError, SurfaceParams, check_positive
 from magman.vision.colour import check_image
+
+if TYPE_CHECKING:
+    from magman.vision.pinhole import PinholeCamera
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,13 +244,47 @@ def subpixel_edges(channel: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.column_stack([pu + t * dx, pv + t * dy])
 
 
-def annotate_image(image: np.ndarray, options: AnnotateOptions | None = None
-                   ) -> list[Annotation]:
-    """Circles in one frame, strongest Hough response first (see the module docstring)."""
+def bowl_region(camera: PinholeCamera, surface: SurfaceParams | None = None,
+                margin_px: float = 2.0) -> np.ndarray:
+    """Pixels (H, W) bool where the printed bowl is seen (its top face out to r_build).
+
+    The rim circle rho = r_build at its height is projected by ``camera`` and
+    filled, grown by ``margin_px``.  Outside lies the dark floor, whose
+    saturation is noise (S = (max - min) / max of small values) and fills the
+    Hough transform with false circles.
+    """
+    import cv2
+
+    from magman.surface import Bowl
+
+    phys = Bowl(SurfaceParams() if surface is None else surface).physical
+    a = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
+    x, y = phys.rho_max * np.cos(a), phys.rho_max * np.sin(a)
+    rim = camera.project(np.column_stack([x, y, phys.height(x, y)]))
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    cv2.fillPoly(mask, [np.round(rim * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    if margin_px > 0:
+        k = int(2 * math.ceil(margin_px) + 1)
+        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    return mask.astype(bool)
+
+
+def annotate_image(image: np.ndarray, options: AnnotateOptions | None = None,
+                   mask: np.ndarray | None = None) -> list[Annotation]:
+    """Circles in one frame, strongest Hough response first (see the module docstring).
+
+    With ``mask`` (H, W) bool (e.g. :func:`bowl_region`) the saturation outside
+    it is set to zero and circles whose centre lies outside are dropped.
+    """
     import cv2
 
     opt = AnnotateOptions() if options is None else options
     s = saturation(image)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != s.shape:
+            raise ParameterError(f"mask must have the image's shape {s.shape}, got {m.shape}")
+        s = np.where(m, s, 0).astype(np.uint8)
     blurred = cv2.GaussianBlur(s, (opt.blur_px, opt.blur_px), 0)
     min_dist = opt.min_distance_px or 1.6 * opt.min_radius_px
     circles = cv2.HoughCircles(blurred, cv2.HOUGH_GRADIENT, dp=1, minDist=min_dist,
@@ -255,6 +292,13 @@ def annotate_image(image: np.ndarray, options: AnnotateOptions | None = None
                                minRadius=opt.min_radius_px, maxRadius=opt.max_radius_px)
     if circles is None:
         return []
+    if mask is not None:
+        cu_, cv_ = circles[0, :, 0], circles[0, :, 1]
+        iu = np.clip(np.round(cu_).astype(int), 0, m.shape[1] - 1)
+        iv = np.clip(np.round(cv_).astype(int), 0, m.shape[0] - 1)
+        circles = circles[:, m[iv, iu]]
+        if circles.shape[1] == 0:
+            return []
     fine = cv2.GaussianBlur(s, (3, 3), 0)
     edges = cv2.Canny(fine, 0.5 * opt.canny_high, opt.canny_high, L2gradient=True)
     ev, eu = np.nonzero(edges)
@@ -276,10 +320,10 @@ def annotate_image(image: np.ndarray, options: AnnotateOptions | None = None
     return out
 
 
-def annotate_frames(images: Sequence[np.ndarray], options: AnnotateOptions | None = None
-                    ) -> list[list[Annotation]]:
-    """:func:`annotate_image` for every frame."""
-    return [annotate_image(im, options) for im in images]
+def annotate_frames(images: Sequence[np.ndarray], options: AnnotateOptions | None = None,
+                    mask: np.ndarray | None = None) -> list[list[Annotation]]:
+    """:func:`annotate_image` for every frame (one ``mask`` for all)."""
+    return [annotate_image(im, options, mask) for im in images]
 
 
 def annotations_to_array(annotations: Sequence[Sequence[Annotation]], n_max: int | None = None
@@ -312,6 +356,7 @@ def save_annotations(path: str | Path, names: Sequence[str],
          "frames": [{"file": str(n), "circles": [c.to_dict() for c in a]}
                     for n, a in zip(names, annotations, strict=True)]}
     p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(d, indent=1))
     return p
 

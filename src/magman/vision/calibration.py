@@ -255,7 +255,8 @@ def calibrate_camera(image_points: np.ndarray, world_points: np.ndarray,
     if estimate_intrinsics and _coplanar(w):
         raise ParameterError(
             "one view of coplanar markers cannot separate focal length from distance; "
-            "give camera_matrix_guess or add markers off the plane (ring_marker_points)")
+            "give the camera matrix (--camera-matrix; camera_matrix_guess in Python) or add "
+            "markers off the plane (the 8 slope markers)")
     if estimate_intrinsics:
         if k is None:
             k = _initial_camera_matrix(img, w, width, height)
@@ -272,7 +273,9 @@ def calibrate_camera(image_points: np.ndarray, world_points: np.ndarray,
         ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, rvecs[0], tvecs[0],
                                       useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
     else:
-        ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        # coplanar markers (the 16 over the coils): IPPE, the planar solver, starts the pose
+        start = cv2.SOLVEPNP_IPPE if _coplanar(w) else cv2.SOLVEPNP_ITERATIVE
+        ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, flags=start)
         if ok:
             ok, rvec, tvec = cv2.solvePnP(w, img, k, dist, rvec, tvec, useExtrinsicGuess=True,
                                           flags=cv2.SOLVEPNP_ITERATIVE)
@@ -405,8 +408,9 @@ def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | 
     image_points : ndarray, shape (N, 2)
         Detected markers [px], in the order of ``world_points``.
     world_points : ndarray, shape (N, 3), optional
-        Marker positions [m]; :func:`default_markers` by default (16 coil
-        markers row-major, then 8 on the slope ring at rho = 90 mm).
+        Marker positions [m]; by default :func:`default_marker_set` for the
+        number of image points: the 16 coil markers row-major (coplanar: needs
+        ``camera_matrix_guess``), or those then 8 on the slope ring at rho = 90 mm.
     image_size : (int, int)
         (width, height) [px].
     camera_matrix_guess, estimate_intrinsics, estimate_distortion :
@@ -422,10 +426,190 @@ def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | 
     Calibration
     """
     rb = check_positive("ball_radius", ball_radius)
-    w = default_markers(coils, surface) if world_points is None else world_points
+    img = _points(image_points, 2, "image_points", 4)
+    w = default_marker_set(img.shape[0], coils, surface) if world_points is None \
+        else world_points
     cam = calibrate_camera(image_points, w, image_size, camera_matrix_guess,
                            estimate_intrinsics=estimate_intrinsics,
                            estimate_distortion=estimate_distortion)
     return Calibration(camera=cam, homography=homography_from_camera(cam, rb),
                        ball_radius_m=rb, rms_px=reprojection_rms(cam, image_points, w),
                        info={"markers": int(np.asarray(w).shape[0])})
+
+
+# -- inputs and the synthetic calibration ------------------------------------------------
+
+def read_marker_points(path: str | Path, option: str = "--points"
+                       ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Marker image points (N, 2) [px] and, if given, their world points (N, 3) [m].
+
+    CSV rows ``u,v`` (the default markers, in order: 16 coil markers, or those
+    and the 8 slope markers) or ``u,v,x,y,z``; a header line is skipped; or
+    JSON ``{"image_points": [...], "world_points": [...]}``.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise ParameterError(f"{option} {str(path)!r}: no such file") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"{option} {str(path)!r}: not a text file") from None
+    if p.suffix.lower() == ".json":
+        try:
+            d = json.loads(text)
+            img = np.asarray(d["image_points"], dtype=float)
+            world = np.asarray(d["world_points"], dtype=float) if d.get("world_points") \
+                else None
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise ParameterError(f"{option} {str(path)!r}: expected JSON with image_points "
+                                 f"(and world_points): {exc}") from None
+        return img, world
+    rows = []
+    for line in text.splitlines():
+        line = line.split("#")[0].strip()
+        if not line:
+            continue
+        try:
+            rows.append([float(x) for x in line.replace(";", ",").split(",")])
+        except ValueError:
+            if rows:
+                raise ParameterError(f"{option} {str(path)!r}: not numbers: {line!r}") from None
+            continue  # a header line
+    if not rows or len({len(r) for r in rows}) != 1 or len(rows[0]) not in (2, 5):
+        raise ParameterError(f"{option} {str(path)!r}: expected rows of u,v or u,v,x,y,z")
+    a = np.asarray(rows)
+    return a[:, :2], (a[:, 2:] if a.shape[1] == 5 else None)
+
+
+def read_camera_matrix(spec: str, option: str = "--camera-matrix") -> np.ndarray:
+    """A 3x3 camera matrix from ``"fx,fy,cx,cy"`` [px] or a JSON file.
+
+    The file holds a 3x3 list, an object with ``camera_matrix`` (3x3), a
+    camera (``fx, fy, cx, cy``) or a calibration written by :func:`save_calibration`.
+    """
+    parts = spec.replace(";", ",").split(",")
+    if len(parts) == 4:
+        try:
+            fx, fy, cx, cy = (float(x) for x in parts)
+        except ValueError:
+            raise ParameterError(f"{option} {spec!r}: expected fx,fy,cx,cy or a JSON file") \
+                from None
+        k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    else:
+        p = Path(spec)
+        try:
+            d = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise ParameterError(f"{option} {spec!r}: neither fx,fy,cx,cy nor a file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise ParameterError(f"{option} {spec!r}: not a JSON file") from None
+        if isinstance(d, dict) and "camera_matrix" in d:
+            d = d["camera_matrix"]
+        if isinstance(d, dict):
+            try:
+                cam = Calibration.from_dict(d).camera
+            except ParameterError:
+                cam = None
+            if cam is None:
+                raise ParameterError(f"{option} {spec!r}: holds no camera matrix")
+            d = cam.camera_matrix.tolist()
+        try:
+            k = np.asarray(d, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{option} {spec!r}: the camera matrix is not numbers") from None
+    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0 \
+            or not np.allclose(k[2], [0.0, 0.0, 1.0]):
+        raise ParameterError(f"{option} {spec!r}: need fx, fy > 0 and a last row 0 0 1, got "
+                             f"{k.tolist()}")
+    return k
+
+
+def default_marker_set(n_points: int, coils: CoilArrayParams | None = None,
+                       surface: SurfaceParams | None = None) -> np.ndarray:
+    """The default markers for ``n_points`` image points: the 16 coil markers (coplanar) or
+    those and the 8 slope markers (:func:`default_markers`)."""
+    coil = marker_points(coils)
+    full = default_markers(coils, surface)
+    if n_points == coil.shape[0]:
+        return coil
+    if n_points == full.shape[0]:
+        return full
+    raise ParameterError(f"--points: {n_points} image points without world points; the default "
+                         f"markers are {coil.shape[0]} (coils) or {full.shape[0]} (coils and "
+                         "slope ring), or give u,v,x,y,z rows")
+
+
+def synthetic_calibration_points(camera: PinholeCamera, ball_radius: float, seed: int = 0
+                                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Render balls on known centres, detect them: (image points, world centres).
+
+    Balls rest over the 16 coil centres (flat region, z = r_b) and on two rings
+    of 8 points on the slope (rho = 0.92 and 0.7 of the centre's reach, up to
+    ~8 mm higher), four per frame and of four colours, so that the layout is
+    not coplanar and separates focal length from distance.  The detected points
+    are silhouette centres; :func:`calibrate_synthetic` removes their off-axis bias.
+    """
+    from magman.surface import Bowl
+    from magman.vision.colour import PAINTS, ColourClassifier, HueRule
+    from magman.vision.pipeline import make_detector, radius_from_camera
+    from magman.vision.render import BallLook, Renderer, RenderOptions
+
+    rb = check_positive("ball_radius", ball_radius)
+    cs = Bowl(SurfaceParams()).centre(rb)
+    coils = marker_points(z_m=rb)
+    rings = []
+    for frac, phase in ((0.92, np.pi / 8), (0.7, 0.0)):
+        rho = frac * cs.rho_max
+        ang = phase + np.arange(8) * np.pi / 4
+        ring = np.column_stack([rho * np.cos(ang), rho * np.sin(ang), np.zeros(8)])
+        ring[:, 2] = rb + cs.height(ring[:, 0], ring[:, 1])
+        rings.append(ring)
+    # groups of 4 far enough apart: coils of one (row, col) parity, alternate ring points
+    groups = [coils[[k for k in range(16) if (k // 4) % 2 == a and (k % 4) % 2 == b]]
+              for a in (0, 1) for b in (0, 1)]
+    groups += [ring[i::2] for ring in rings for i in (0, 1)]
+    names = ["red", "blue", "green", "yellow"]
+    looks = [BallLook(radius_m=rb, rgb=PAINTS[n], spots=0) for n in names]
+    rules = [HueRule.from_rgb(n, PAINTS[n], 15.0) for n in names]
+    ren = Renderer(camera, options=RenderOptions(motion_blur=False))
+    det = make_detector("projection", ColourClassifier(rules), [0, 1, 2, 3],
+                        radius_from_camera(camera, rb))
+    img, world = [], []
+    for g, centres in enumerate(groups):
+        fr = ren.render(centres, looks, seed=seed + g)
+        for d, c in zip(det.detect(fr.image), centres, strict=True):
+            if d.found:
+                img.append(d.centre_px)
+                world.append(c)
+    return np.asarray(img), np.asarray(world)
+
+
+def calibrate_synthetic(camera_height_m: float = 0.40, ball_radius: float = 0.015,
+                        seed: int = 0, estimate_intrinsics: bool = False) -> Calibration:
+    """Calibrate the simulated overhead camera from rendered balls (``vision calibrate
+    --synthetic``): intrinsics known (as from a checkerboard) unless ``estimate_intrinsics``,
+    pose from the detected balls, the silhouettes' off-axis bias removed in two rounds.
+    ``info`` reports the camera centre's and the focal length's errors."""
+    rb = check_positive("--ball-radius", ball_radius)
+    true_cam = PinholeCamera.overhead(height_m=check_positive("--camera-height",
+                                                              camera_height_m))
+    img, world = synthetic_calibration_points(true_cam, rb, seed)
+    if img.shape[0] < 6:
+        raise ParameterError(f"only {img.shape[0]} balls were detected in the synthetic frames")
+    size = (true_cam.width, true_cam.height)
+    k = None if estimate_intrinsics else true_cam.camera_matrix
+    cam = calibrate_camera(img, world, size, k)
+    for _ in range(2):
+        # detections are silhouette centres: remove their off-axis bias, recalibrate
+        bias = cam.silhouette(world, rb).centres_px - cam.project(world)
+        cam = calibrate_camera(img - bias, world, size, k)
+    bias = cam.silhouette(world, rb).centres_px - cam.project(world)
+    info = {"source": "synthetic", "points": int(img.shape[0]),
+            "intrinsics": "estimated" if estimate_intrinsics else "known",
+            "true_camera_centre_m": true_cam.centre_world.tolist(),
+            "camera_centre_error_m": float(np.linalg.norm(cam.centre_world
+                                                          - true_cam.centre_world)),
+            "focal_error_px": float(cam.fx - true_cam.fx)}
+    return Calibration(camera=cam, homography=homography_from_camera(cam, rb),
+                       ball_radius_m=rb, rms_px=reprojection_rms(cam, img - bias, world),
+                       info=info)

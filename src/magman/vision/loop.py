@@ -23,10 +23,9 @@ import numpy as np
 
 from magman.camera import Sensor
 from magman.surface import Bowl, SurfaceOfRevolution
-from magman.vision.colour import ColourClassifier, HueRule
 from magman.vision.correction import pixel_to_world
-from magman.vision.detectors import ProjectionDetector, TrackingDetector
 from magman.vision.pinhole import PinholeCamera
+from magman.vision.pipeline import detector_for_paints
 from magman.vision.render import BallLook, Renderer, default_looks
 
 
@@ -71,14 +70,9 @@ class RenderedSensor(Sensor):
         rb = p.ball.radius_m
         renderer = Renderer(PinholeCamera.overhead(), p.surface)
         looks = default_looks(n, rb)
-        classifier = ColourClassifier([HueRule.from_rgb(f"ball{k}", lk.rgb)
-                                       for k, lk in enumerate(looks)])
         r_px = float(renderer.camera.silhouette(np.array([[0.0, 0.0, rb]]), rb)
                      .mean_radius_px[0])
-        if scenario.sensor.detector == "tracking":
-            detector = TrackingDetector.for_colours(classifier, list(range(n)), r_px)
-        else:
-            detector = ProjectionDetector(classifier, r_px)
+        detector = detector_for_paints(scenario.sensor.detector, [lk.rgb for lk in looks], r_px)
         centre = Bowl(p.surface).centre(rb)
         sensor = cls(renderer, looks, detector, centre, rb, int(rng.integers(0, 2**31 - 1)))
         sensor.warm_up(scenario.initial.arrays()[0])

@@ -62,9 +62,15 @@ class TuneResult:
     evaluations: int
     history: list[tuple[list[dict[str, Any]], float]] = field(default_factory=list)
 
+    @property
+    def improved(self) -> bool:
+        """Whether the search found rules better than the starting ones."""
+        return self.objective < self.initial_objective - 1e-12
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         return {"rules": [r.to_dict() for r in self.rules], "objective_px": self.objective,
+                "improved": self.improved,
                 "initial_rules": [r.to_dict() for r in self.initial_rules],
                 "initial_objective_px": self.initial_objective,
                 "evaluations": self.evaluations,
@@ -111,7 +117,8 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                     make_detector: Callable[[ColourClassifier], Detector],
                     bits: int = 6, miss_penalty_px: float = 5.0, match: str = "nearest",
                     max_evaluations: int = 200, min_step_fraction: float = 1 / 16,
-                    tune_hue: bool = False, sweep: int = 6) -> TuneResult:
+                    tune_hue: bool = False, sweep: int = 6,
+                    progress: Callable[[int, int], None] | None = None) -> TuneResult:
     """Pattern search over every rule's hue tolerance, s_min and v_min.
 
     Parameters
@@ -140,6 +147,10 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
         Also move each rule's centre hue (initial step 4 deg).
     sweep : int
         Values per parameter in the initial coarse sweep (0: none).
+    progress : callable, optional
+        Called as ``progress(evaluations, max_evaluations)`` after every
+        evaluation, and once with ``(max_evaluations, max_evaluations)`` at the
+        end (the search may stop early, when its steps have shrunk).
 
     Returns
     -------
@@ -177,6 +188,8 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
             cl = ColourClassifier(make_rules(xv), bits)
             cache[key] = detection_objective(make_detector(cl), images, truth_px,
                                              miss_penalty_px, match)
+            if progress is not None:
+                progress(evals, max_evaluations)
         return cache[key]
 
     best = objective(x)
@@ -217,5 +230,7 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                         break
         if not improved:
             steps *= 0.5
+    if progress is not None and evals < max_evaluations:
+        progress(max_evaluations, max_evaluations)
     return TuneResult(make_rules(x), float(best), rules, float(initial), evals, history)
 
