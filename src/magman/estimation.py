@@ -372,6 +372,8 @@ class DelayCompensatingPredictor(Estimator):
         return np.hstack([self.pos, self.vel])
 
 
-ESTIMATORS = {"none": HeldMeasurement, "observer": LinearObserver, "reset": ResetEstimator,
-              "predictor": DelayCompensatingPredictor}
-"""Estimator classes by scenario name."""
+BUILTIN_ESTIMATORS = {"none": HeldMeasurement, "observer": LinearObserver,
+                      "reset": ResetEstimator, "predictor": DelayCompensatingPredictor}
+"""The package's estimator classes by scenario name."""
+
+from magman.registry import ESTIMATORS  # noqa: E402,F401 - built-ins + registered + plugins

@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 from magman.allocation import AllocationParams
-from magman.control import CONTROLLERS as _SINGLE
 from magman.control import Controller
 from magman.params import (
     BallParams,
@@ -38,16 +37,7 @@ from magman.params import (
     RateParams,
     SurfaceParams,
 )
-
-
-def _all_controllers() -> dict[str, type[Controller]]:
-    from magman.tasks import TASK_CONTROLLERS
-
-    return {**_SINGLE, **TASK_CONTROLLERS}
-
-
-CONTROLLERS = _all_controllers()
-"""Every controller class by scenario ``kind``."""
+from magman.registry import CONTROLLERS  # every controller by kind: built-ins + plugins
 
 
 @dataclass(frozen=True)

@@ -4,21 +4,31 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from magman.scenario import Scenario
 
+_SHIPPED = "src/magman/scenarios/ (installed: <site-packages>/magman/scenarios/; " \
+    "magman demo --list)"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``simulate`` and ``demo``."""
-    s = sub.add_parser("simulate", help="run a scenario file through the closed loop")
-    s.add_argument("scenario", help="scenario TOML file (see magman/scenarios/)")
+    s = sub.add_parser(
+        "simulate", help="run a scenario file through the closed loop",
+        description="Run a scenario TOML file through the multirate closed loop; write the "
+        "time series (series.npz, series.parquet), metrics.json and the figures into --out. "
+        f"Shipped scenario files: {_SHIPPED}.",
+        epilog="example: magman simulate my_scenario.toml --duration 5 --out out --json")
+    s.add_argument("scenario", help="scenario TOML file")
     _common(s)
     s.set_defaults(func=_simulate)
-    d = sub.add_parser("demo", help="run a shipped scenario (default: natural_oscillation)")
+    d = sub.add_parser(
+        "demo", help="run a shipped scenario (default: natural_oscillation)",
+        description="Run a shipped scenario by name; same outputs as simulate. "
+        f"Shipped scenario files: {_SHIPPED}.",
+        epilog="example: magman demo two_ball_sync --out out --json")
     d.add_argument("name", nargs="?", default="natural_oscillation",
                    help="shipped scenario name (default: natural_oscillation)")
     d.add_argument("--list", action="store_true", help="list the shipped scenarios")
@@ -28,37 +38,26 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="out", metavar="DIR",
-                   help="directory for figures and metrics.json (default: out)")
-    p.add_argument("--json", action="store_true", help="print the metrics object on stdout")
+                   help="directory for series.npz, metrics.json and figures (default: out)")
+    p.add_argument("--json", action="store_true", help="print the run's record on stdout")
     p.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
     p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
     p.add_argument("--seed", type=int, help="override the noise seed")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
-
-
-class _Progress:
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.tty = sys.stderr.isatty()
-        self.last = -1
-
-    def __call__(self, frac: float) -> None:
-        pct = int(frac * 100)
-        if self.tty:
-            bar = "#" * (pct // 4)
-            sys.stderr.write(f"\r{self.label} [{bar:<25}] {pct:3d}%")
-            if pct >= 100:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-        elif pct // 25 > self.last // 25 or pct == 100:
-            sys.stderr.write(f"{self.label}: {pct}%\n")
-        self.last = pct
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE (or a .py file) first, to register its controllers "
+                   "or estimators (repeatable; installed entry points need no option)")
 
 
 def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
-    """Run a scenario, write figures and metrics.json, print the table or JSON."""
+    """Run a scenario; write the series, metrics.json and figures; print the table or JSON."""
+    from magman.outputs import check_output_dir, make_output_dir
+    from magman.progress import Progress, Ticker
+    from magman.runs import run_record, save_run
     from magman.simulation import simulate
+    from magman.warmup import warm_up
 
+    out = check_output_dir(args.out)
     changes = {}
     if args.model:
         changes["model"] = args.model
@@ -68,40 +67,64 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         changes["seed"] = args.seed
     if changes:
         scenario = scenario.replace(**changes)
-    result = simulate(scenario, progress=_Progress(f"simulating {scenario.name}"))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    data = result.to_dict()
-    (out / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
-    files = [] if args.no_plots else result.plot(str(out))
+    # Load (or, on the first run, compile) the kernels before the timed run, so that the
+    # real-time factor measures the loop alone.
+    with Ticker("compiling the loop's kernels (first run only, cached for later runs)"):
+        warm_s = warm_up(scenario)
+    result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"))
+    make_output_dir(out)
+    files: list[str] = []
+    if not args.no_plots:
+        files = result.plot(str(out))
+    paths = save_run(result, out, extra={"figures": [str(f) for f in files],
+                                         "warm_up_wall_time_s": warm_s})
     if args.json:
-        print(json.dumps(data["metrics"]))
+        print(json.dumps(run_record(result, full_scenario=False)))
     else:
-        print(f"scenario {scenario.name} ({scenario.model} model), "
-              f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.1f} s "
-              f"(x{result.realtime_factor:.0f} real time)")
+        print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
+              f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
+              f"loop (x{result.realtime_factor:.0f} real time, without start-up)")
         if result.event:
             print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s")
         print(result.metrics().table())
-        print(f"wrote {out / 'metrics.json'}" + (f" and {len(files)} figures" if files else ""))
+        written = ", ".join(p.name for p in paths.values())
+        print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))
     return 0
+
+
+def _load_plugins(args: argparse.Namespace) -> None:
+    from magman.registry import load_plugin
+
+    for spec in args.plugin:
+        load_plugin(spec)
 
 
 def _simulate(args: argparse.Namespace) -> int:
     from magman.scenario import load_scenario
 
+    _load_plugins(args)
     return run_and_report(load_scenario(args.scenario), args)
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from magman.scenario import SCENARIO_DIR, builtin_scenario
+    from magman.scenario import builtin_scenario
 
+    _load_plugins(args)
     if args.list:
-        from magman.scenario import load_scenario
+        from magman._version import __version__
+        from magman.runs import builtin_scenario_names
+        from magman.scenario import SCENARIO_DIR, load_scenario
 
-        paths = sorted(SCENARIO_DIR.glob("*.toml"))
-        width = max(len(p.stem) for p in paths)
-        for p in paths:
-            print(f"{p.stem:<{width}}  {load_scenario(p).description}")
+        names = builtin_scenario_names()
+        desc = {n: load_scenario(SCENARIO_DIR / f"{n}.toml").description for n in names}
+        if args.json:
+            print(json.dumps({"version": __version__, "scenario_dir": str(SCENARIO_DIR),
+                              "scenarios": [{"name": n, "description": desc[n]}
+                                            for n in names]}))
+            return 0
+        width = max(len(n) for n in names)
+        for n in names:
+            print(f"{n:<{width}}  {desc[n]}")
+        print(f"(files in {SCENARIO_DIR})")
         return 0
     return run_and_report(builtin_scenario(args.name), args)

@@ -1,0 +1,222 @@
+"""Controllers and estimators by name: the one place a scenario's ``kind`` is looked up.
+
+The package's own classes are registered when this is first consulted; others
+join in one of two ways:
+
+* in code, :func:`register_controller` / :func:`register_estimator` (a class
+  decorator too)::
+
+      @magman.register_controller
+      class Hold(magman.Controller):
+          name = "my_hold"
+          ...
+
+* from an installed distribution, an entry point in the group
+  ``magman.controllers`` or ``magman.estimators`` whose value is the class
+  (``pyproject.toml``: ``[project.entry-points."magman.controllers"]
+  my_hold = "my_package.module:Hold"``).  Entry points are read on the first
+  lookup of a name that is not registered yet, so an installed plugin is found
+  by ``magman simulate`` and by :func:`magman.load_scenario` without importing
+  anything.
+
+The CLI's ``--plugin MODULE`` (``simulate``, ``demo``) imports a module (or a
+``.py`` file) first, for plugins that register themselves in code.
+
+A controller subclasses :class:`magman.control.Controller`, has a class
+attribute ``name`` (the scenario's ``[controller] kind``) and a frozen
+dataclass ``Config`` whose fields are the rest of the ``[controller]`` table.
+An estimator subclasses :class:`magman.estimation.Estimator`, has a ``name``
+(``[estimator] kind``) and is constructed as ``cls(model)`` with the
+:class:`magman.estimation.EstimatorModel` of the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import sys
+from collections.abc import Callable, Iterator, Mapping
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, TypeVar
+
+from magman.params import ParameterError
+
+T = TypeVar("T", bound=type)
+
+
+class Registry(Mapping[str, type]):
+    """Classes by name, filled from built-ins, :meth:`register` calls and entry points.
+
+    Parameters
+    ----------
+    what : str
+        ``"controller"`` or ``"estimator"`` (used in messages).
+    group : str
+        The entry-point group read for names not registered in code.
+    builtins : mapping or callable
+        The package's own classes by name, or a function returning them (called
+        on first use, so that building the registry imports nothing).
+    """
+
+    def __init__(self, what: str, group: str,
+                 builtins: Mapping[str, type] | Callable[[], Mapping[str, type]]) -> None:
+        self.what = what
+        self.group = group
+        self._builtins = builtins
+        self._classes: dict[str, type] | None = None
+        self._entry_points_read = False
+
+    def _table(self) -> dict[str, type]:
+        if self._classes is None:
+            b = self._builtins() if callable(self._builtins) else self._builtins
+            self._classes = dict(b)
+        return self._classes
+
+    def _read_entry_points(self) -> None:
+        if self._entry_points_read:
+            return
+        self._entry_points_read = True
+        table = self._table()
+        for ep in entry_points(group=self.group):
+            if ep.name in table:
+                continue
+            try:
+                cls = ep.load()
+            except Exception as exc:  # a broken plugin must not hide the others
+                raise ParameterError(f"{self.what} entry point {ep.name!r} "
+                                     f"({ep.value}) failed to load: {exc}") from None
+            self.register(cls, ep.name)
+
+    def register(self, cls: T, name: str | None = None) -> T:
+        """Add ``cls`` under ``name`` (default: ``cls.name``); returns ``cls``.
+
+        Re-registering the same class is a no-op; a different class under a taken
+        name is a :class:`~magman.params.ParameterError`.
+        """
+        key = name if name is not None else getattr(cls, "name", None)
+        if not isinstance(key, str) or not key or key == "abstract":
+            raise ParameterError(f"a {self.what} needs a class attribute 'name' (its scenario "
+                                 f"kind), got {key!r} on {getattr(cls, '__qualname__', cls)!r}")
+        self._check(cls)
+        table = self._table()
+        old = table.get(key)
+        if old is not None and old is not cls:
+            raise ParameterError(f"{self.what} kind {key!r} is already taken by "
+                                 f"{old.__module__}.{old.__qualname__}")
+        table[key] = cls
+        return cls
+
+    def unregister(self, name: str) -> None:
+        """Remove a registered class (for tests and interactive sessions)."""
+        self._table().pop(name, None)
+
+    def _check(self, cls: Any) -> None:
+        if self.what == "controller":
+            from magman.control import Controller
+
+            base: type = Controller
+        else:
+            from magman.estimation import Estimator
+
+            base = Estimator
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            raise ParameterError(f"a {self.what} must subclass {base.__module__}."
+                                 f"{base.__qualname__}, got {cls!r}")
+        if self.what == "controller":
+            cfg = getattr(cls, "Config", None)
+            if not (dataclasses.is_dataclass(cfg) and isinstance(cfg, type)):
+                raise ParameterError(f"controller {cls.__qualname__} needs a dataclass "
+                                     "'Config' (the fields of its [controller] table)")
+
+    def __getitem__(self, name: str) -> type:
+        table = self._table()
+        if name not in table:
+            self._read_entry_points()
+        return table[name]
+
+    def __contains__(self, name: object) -> bool:
+        table = self._table()
+        if name not in table:
+            self._read_entry_points()
+        return name in table
+
+    def __iter__(self) -> Iterator[str]:
+        self._read_entry_points()
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        self._read_entry_points()
+        return len(self._table())
+
+    def __repr__(self) -> str:
+        return f"Registry({self.what!r}, {sorted(self._table())!r})"
+
+
+def _builtin_controllers() -> dict[str, type]:
+    from magman.control import CONTROLLERS as single
+    from magman.tasks import TASK_CONTROLLERS
+
+    return {**single, **TASK_CONTROLLERS}
+
+
+def _builtin_estimators() -> dict[str, type]:
+    from magman.estimation import BUILTIN_ESTIMATORS
+
+    return dict(BUILTIN_ESTIMATORS)
+
+
+CONTROLLERS = Registry("controller", "magman.controllers", _builtin_controllers)
+"""Every controller class by scenario ``[controller] kind``."""
+
+ESTIMATORS = Registry("estimator", "magman.estimators", _builtin_estimators)
+"""Every estimator class by scenario ``[estimator] kind``."""
+
+
+def register_controller(cls: T, name: str | None = None) -> T:
+    """Make a :class:`~magman.control.Controller` subclass available to scenarios.
+
+    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
+    ``[controller] kind`` that selects it.
+    """
+    return CONTROLLERS.register(cls, name)
+
+
+def register_estimator(cls: T, name: str | None = None) -> T:
+    """Make an :class:`~magman.estimation.Estimator` subclass available to scenarios.
+
+    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
+    ``[estimator] kind`` that selects it; the loop constructs it as ``cls(model)``.
+    """
+    return ESTIMATORS.register(cls, name)
+
+
+def load_plugin(spec: str) -> None:
+    """Import a plugin: a module name (``my_package.controllers``) or a ``.py`` file.
+
+    The plugin registers its classes when imported.  Errors name ``spec``.
+    """
+    path = Path(spec)
+    if spec.endswith(".py"):
+        if not path.is_file():
+            raise ParameterError(f"--plugin {spec!r}: no such file")
+        name = f"magman_plugin_{path.stem}"
+        loader_spec = importlib.util.spec_from_file_location(name, path)
+        if loader_spec is None or loader_spec.loader is None:
+            raise ParameterError(f"--plugin {spec!r}: cannot be imported")
+        module = importlib.util.module_from_spec(loader_spec)
+        sys.modules[name] = module
+        try:
+            loader_spec.loader.exec_module(module)
+        except Exception as exc:
+            sys.modules.pop(name, None)
+            raise ParameterError(f"--plugin {spec!r} failed: {type(exc).__name__}: {exc}"
+                                 ) from None
+        return
+    try:
+        importlib.import_module(spec)
+    except ModuleNotFoundError as exc:
+        raise ParameterError(f"--plugin {spec!r}: module not found ({exc.name})") from None
+    except Exception as exc:
+        raise ParameterError(f"--plugin {spec!r} failed: {type(exc).__name__}: {exc}") from None
