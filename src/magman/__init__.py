@@ -81,8 +81,8 @@ _EXPORTS: dict[str, str] = {
     "register_controller": "magman.registry",
     "register_estimator": "magman.registry",
     "load_plugin": "magman.registry",
-    "CONTROLLERS": "magman.registry",
-    "ESTIMATORS": "magman.registry",
+    "CONTROLLERS": "magman.scenario",
+    "ESTIMATORS": "magman.estimation",
     # vision
     "Detector": "magman.vision.detectors",
     "Detection": "magman.vision.detectors",
@@ -155,6 +155,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
     from magman.dynamics.rolling import RollingModel
     from magman.dynamics.simplified import SimplifiedModel
     from magman.estimation import (
+        ESTIMATORS,
         DelayCompensatingPredictor,
         Estimator,
         EstimatorModel,
@@ -176,15 +177,10 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         SurfaceParams,
     )
     from magman.plotting import plot_simulation
-    from magman.registry import (
-        CONTROLLERS,
-        ESTIMATORS,
-        load_plugin,
-        register_controller,
-        register_estimator,
-    )
+    from magman.registry import load_plugin, register_controller, register_estimator
     from magman.runs import builtin_scenario_names, load_run, run_record, save_run
     from magman.scenario import (
+        CONTROLLERS,
         SCENARIO_DIR,
         Scenario,
         builtin_scenario,

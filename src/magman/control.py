@@ -23,7 +23,6 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.integrate
 
 from magman.coilfield import FieldModel
 from magman.params import BallParams, ParameterError, PIDGains, check_positive
@@ -242,6 +241,8 @@ def ideal_oscillation(speed_m_s: float, surface: SurfaceOfRevolution, mass_kg: f
 
     # The flat part analytically, the slope with quad (integrable 1/sqrt at rho_t).
     flat = min(surface.flat_radius, rho_t)
+    import scipy.integrate  # here, not at import: 0.3 s that most runs do not need
+
     slope, _ = scipy.integrate.quad(integrand, flat, rho_t, limit=200)
     return rho_t, 4.0 * (flat / v0 + slope)
 

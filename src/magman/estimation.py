@@ -29,10 +29,10 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-import scipy.signal
 
 from magman.camera import Measurement
 from magman.params import ParameterError, check_positive
+from magman.registry import Registry
 from magman.surface import SurfaceOfRevolution, surface_local
 
 
@@ -68,6 +68,8 @@ def observer_gain(poles: tuple[complex, complex], dt: float, pitch_m: float) -> 
                              f"got {poles!r}")
     phi, _ = double_integrator(dt, 1.0)
     c = np.array([[1.0 / pitch_m, 0.0]])
+    import scipy.signal  # here, not at import: 0.3 s that most runs do not need
+
     res = scipy.signal.place_poles(phi.T, c.T, p)
     return np.real(res.gain_matrix).ravel()
 
@@ -372,8 +374,7 @@ class DelayCompensatingPredictor(Estimator):
         return np.hstack([self.pos, self.vel])
 
 
-BUILTIN_ESTIMATORS = {"none": HeldMeasurement, "observer": LinearObserver,
-                      "reset": ResetEstimator, "predictor": DelayCompensatingPredictor}
-"""The package's estimator classes by scenario name."""
-
-from magman.registry import ESTIMATORS  # noqa: E402,F401 - built-ins + registered + plugins
+ESTIMATORS = Registry("estimator", "magman.estimators", {
+    "none": HeldMeasurement, "observer": LinearObserver, "reset": ResetEstimator,
+    "predictor": DelayCompensatingPredictor})
+"""Estimator classes by scenario name: built-ins, registered, entry points."""

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from magman.coilfield import FieldModel, gain_matrix
 from magman.dynamics import PlantSpec, make_model
@@ -263,4 +262,6 @@ def exit_speed_for_height(height_m: float, surface: SurfaceOfRevolution, ball: B
     v_hi = v_lo * 1.2 + 0.05
     while peak(v_hi) < 0:
         v_hi *= 1.2
+    import scipy.optimize  # here, not at import: most runs do not need it
+
     return float(scipy.optimize.brentq(peak, v_lo * 0.9, v_hi, xtol=1e-6))

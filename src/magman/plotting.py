@@ -1,7 +1,11 @@
-"""Figures of designs and closed-loop runs (matplotlib, Agg backend, PNG files).
+"""Figures of designs and closed-loop runs, as files people read without the code.
 
-Nothing here computes physics: every function takes a result object and draws it.
-Lengths are drawn in millimetres, speeds in m/s, forces in newtons.
+Nothing here computes physics: every function takes a result object and draws
+it.  Lengths are drawn in millimetres, speeds in m/s, forces in newtons, coil
+currents in milliamperes.  The figures are :class:`matplotlib.figure.Figure`
+objects, not pyplot: nothing here touches matplotlib's global state or its
+backend (a notebook keeps its own), and the file's format follows its suffix
+(PNG, PDF, SVG).
 """
 
 from __future__ import annotations
@@ -10,28 +14,34 @@ import os
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
-
-from magman.coilfield import coil_positions  # noqa: E402
-from magman.params import SurfaceParams  # noqa: E402
-from magman.surface import Bowl, SurfaceDesign, flat_arc  # noqa: E402
+from magman.coilfield import coil_positions
+from magman.params import SurfaceParams
+from magman.surface import Bowl, SurfaceDesign, flat_arc
 
 MM = 1e3
+MA = 1e3
+DPI = 110
 
 
-def _save(fig: plt.Figure, path: str | os.PathLike) -> str:
+def _camera(result: Any) -> str:
+    cam = result.scenario.platform.camera
+    return f"{cam.rate_hz:g} Hz, delayed, held"
+
+
+def _save(fig: Figure, path: str | os.PathLike[str]) -> str:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    # PNG at zlib level 1: a third of the default encoding time, files ~1.3x larger
+    kw = {"pil_kwargs": {"compress_level": 1}} if str(path).lower().endswith(".png") else {}
+    fig.savefig(path, dpi=DPI, **kw)
     return str(path)
 
 
-def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike) -> str:
+def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike[str]) -> str:
     """Fig. 2.1: cross-sections and slope angle of the first (r_s = 50 mm) and current design.
 
     A parabola of equal edge height is drawn for comparison, as in the thesis.
@@ -44,151 +54,235 @@ def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike) -> str:
     parab = Bowl(SurfaceParams(p.flat_radius_m, p.side_radius_m, p.build_radius_m,
                                "parabola", a)).physical
     rho = np.linspace(0.0, p.build_radius_m * 0.99999, 800)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig = Figure(figsize=(11, 4.4), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
     for surf, label, style in ((first, "first design, r_s = 50 mm", "--"),
                                (current, f"current, r_s = {p.side_radius_m * MM:.1f} mm", "-"),
                                (parab, f"parabola, a = {a:.2f} 1/m", ":")):
         ax1.plot(rho * MM, surf.height_rho(rho) * MM, style, label=label)
         ax2.plot(rho * MM, surf.slope_deg(rho), style, label=label)
-    ax2.axhline(design.alpha_max_deg, color="k", lw=0.8)
-    ax2.text(2, design.alpha_max_deg + 1.5, f"alpha_max = {design.alpha_max_deg:g} deg")
-    ax2.axhline(30.0, color="r", lw=0.6, ls="--")
-    ax2.text(2, 31.5, "ball stops rolling (~30 deg)", color="r")
+    # The two limits are 1.5 deg apart: name them in the legend, not as text on the lines.
+    ax2.axhline(design.alpha_max_deg, color="k", lw=0.8,
+                label=f"alpha_max = {design.alpha_max_deg:g} deg (design slope at r_build)")
+    ax2.axhline(30.0, color="r", lw=0.8, ls="--", label="ball stops rolling (about 30 deg)")
     for ax in (ax1, ax2):
         ax.axvline(p.flat_radius_m * MM, color="0.6", lw=0.6)
-        ax.set_xlabel("rho [mm]")
+        ax.set_xlabel("rho, distance from the axis [mm]")
         ax.grid(alpha=0.3)
+    ax1.text(p.flat_radius_m * MM, 0.98, " R (edge of the flat region)", color="0.4",
+             fontsize=8, va="top", transform=ax1.get_xaxis_transform())
     ax1.set_ylabel("z [mm]")
     ax1.set_title("a) radial cross-section")
     ax1.set_aspect("equal", adjustable="datalim")
-    ax1.legend(fontsize=8)
+    ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 0.9))
     ax2.set_ylabel("slope angle [deg]")
     ax2.set_ylim(0, 92)
     ax2.set_title("b) slope angle")
+    ax2.legend(fontsize=8, loc="upper left")
     return _save(fig, path)
 
 
-def _draw_platform(ax: plt.Axes, result: Any) -> None:
+def _draw_platform(ax: Any, result: Any, labels: bool = True) -> list[Any]:
+    """Coils, the flat region's edge and the bowl's edge; returns legend handles."""
     p = result.scenario.platform
     half = p.coils.pitch_m / 2 * MM
     for cx, cy in coil_positions(p.coils) * MM:
         ax.add_patch(Rectangle((cx - half, cy - half), 2 * half, 2 * half, fill=False,
                                ec="0.75", lw=0.8))
         ax.add_patch(Circle((cx, cy), half * 0.8, fill=False, ec="0.8", lw=0.6))
-    ax.add_patch(Circle((0, 0), p.surface.flat_radius_m * MM, fill=False, ec="0.4", ls="--",
-                        lw=0.8))
-    ax.add_patch(Circle((0, 0), p.surface.build_radius_m * MM, fill=False, ec="k", lw=1.0))
+    r_flat = p.surface.flat_radius_m * MM
+    r_edge = p.surface.build_radius_m * MM
+    ax.add_patch(Circle((0, 0), r_flat, fill=False, ec="0.4", ls="--", lw=0.9))
+    ax.add_patch(Circle((0, 0), r_edge, fill=False, ec="k", lw=1.1))
+    if not labels:
+        return []
+    return [Line2D([], [], color="0.4", ls="--", lw=0.9,
+                   label=f"edge of the flat region (R = {r_flat:.0f} mm)"),
+            Line2D([], [], color="k", lw=1.1, label=f"edge of the bowl ({r_edge:.0f} mm)"),
+            Patch(fill=False, ec="0.75", label=f"coils ({p.coils.rows} x {p.coils.cols}, "
+                  f"d_c = {p.coils.pitch_m * MM:.0f} mm)")]
 
 
-def plot_top_view(result: Any, path: str | os.PathLike) -> str:
+def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
     """Top view of the trajectories over the surface and the coils (like Fig. 5.6)."""
-    fig, ax = plt.subplots(figsize=(6, 6))
-    _draw_platform(ax, result)
+    fig = Figure(figsize=(6.8, 8.0), layout="constrained")
+    ax = fig.subplots()
+    handles = _draw_platform(ax, result)
     pos = result.positions * MM
     for b in range(pos.shape[1]):
-        ax.plot(pos[:, b, 0], pos[:, b, 1], lw=0.7, label=f"ball {b + 1}")
-        ax.plot(pos[0, b, 0], pos[0, b, 1], "o", ms=5, color=f"C{b}")
+        (line,) = ax.plot(pos[:, b, 0], pos[:, b, 1], lw=0.7, color=f"C{b}",
+                          label=f"ball {b + 1}")
+        handles.insert(b, line)
+        ax.plot(pos[0, b, 0], pos[0, b, 1], "o", ms=6, color=f"C{b}", mec="k", mew=0.6)
+        ax.plot(pos[-1, b, 0], pos[-1, b, 1], "s", ms=5, color=f"C{b}", mec="k", mew=0.6)
+    handles.append(Line2D([], [], ls="none", marker="o", ms=6, color="0.5", mec="k", mew=0.6,
+                          label="start"))
+    handles.append(Line2D([], [], ls="none", marker="s", ms=5, color="0.5", mec="k", mew=0.6,
+                          label=f"end (t = {result.duration_s:.1f} s)"))
     if result.reference is not None:
         ref = result.reference * MM
-        ax.plot(ref[:, 0, 0], ref[:, 0, 1], "k--", lw=0.8, label="planned reference")
-        ax.legend(fontsize=8)
+        (rl,) = ax.plot(ref[:, 0, 0], ref[:, 0, 1], "k--", lw=0.8, label="planned reference")
+        handles.append(rl)
     r = result.scenario.platform.surface.build_radius_m * MM * 1.05
     ax.set_xlim(-r, r)
     ax.set_ylim(-r, r)
     ax.set_aspect("equal")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
-    ax.set_title(f"{result.scenario.name}: trajectory (o = start)")
-    if pos.shape[1] > 1:
-        ax.legend(fontsize=8)
+    ax.set_title(f"{result.scenario.name}: trajectory seen from above")
+    fig.legend(handles=handles, fontsize=8, loc="outside lower center", ncols=2)
     return _save(fig, path)
 
 
-def plot_time_series(result: Any, path: str | os.PathLike) -> str:
-    """x, y and v_x against time for every ball, with the measurements."""
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
+    """x, y and v_x against time for every ball: truth, camera measurement, steady band."""
+    from magman.metrics import Y_BAND_M
+
+    fig = Figure(figsize=(10, 7.5), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
     t = result.t
-    for b in range(result.positions.shape[1]):
-        axes[0].plot(t, result.positions[:, b, 0] * MM, lw=0.8, color=f"C{b}")
-        axes[0].plot(t, result.measured[:, b, 0] * MM, lw=0.5, color=f"C{b}", alpha=0.4)
-        axes[1].plot(t, result.positions[:, b, 1] * MM, lw=0.8, color=f"C{b}")
-        axes[2].plot(t, result.velocities[:, b, 0], lw=0.8, color=f"C{b}")
+    n = result.positions.shape[1]
+    for b in range(n):
+        c = f"C{b}"
+        for i, ax in enumerate(axes[:2]):
+            # truth wide and pale underneath, the measurement thin and dark on top
+            ax.plot(t, result.positions[:, b, i] * MM, lw=3.0, color=c, alpha=0.3,
+                    solid_capstyle="butt")
+            ax.plot(t, result.measured[:, b, i] * MM, lw=0.8, color="k" if n == 1 else c,
+                    drawstyle="steps-post")
+        axes[2].plot(t, result.velocities[:, b, 0], lw=1.0, color=c)
+    band = Y_BAND_M * MM
+    axes[1].axhspan(-band, band, color="g", alpha=0.08)
+    handles = [Line2D([], [], lw=3.0, color="C0", alpha=0.3, label="true position"),
+               Line2D([], [], lw=0.8, color="k" if n == 1 else "C0",
+                      label=f"camera measurement ({_camera(result)})"),
+               Patch(color="g", alpha=0.15, label=f"|y| < {band:g} mm: required for a "
+                     "steady oscillation")]
+    if n > 1:
+        handles += [Line2D([], [], color=f"C{b}", lw=2, label=f"ball {b + 1}")
+                    for b in range(n)]
     m = result.metrics()
     if m.time_to_steady_s is not None:
         for ax in axes:
-            ax.axvline(m.time_to_steady_s, color="g", lw=0.8, ls="--")
-        axes[0].text(m.time_to_steady_s, axes[0].get_ylim()[1] * 0.9, " steady", color="g")
-    axes[1].axhspan(-5, 5, color="g", alpha=0.08)
+            ax.axvline(m.time_to_steady_s, color="g", lw=0.9, ls="--")
+        handles.append(Line2D([], [], color="g", lw=0.9, ls="--",
+                              label=f"steady from t = {m.time_to_steady_s:.2f} s"))
     axes[0].set_ylabel("x [mm]")
     axes[1].set_ylabel("y [mm]")
-    axes[2].set_ylabel("v_x [m/s]")
+    axes[2].set_ylabel("true v_x [m/s]")
     axes[2].set_xlabel("t [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
-    axes[0].set_title("position (thin: delayed camera measurement) and velocity")
+    axes[0].set_title(f"{result.scenario.name}: position and velocity")
+    fig.legend(handles=handles, fontsize=8, loc="outside lower center", ncols=2)
     return _save(fig, path)
 
 
-def plot_phase_portrait(result: Any, path: str | os.PathLike) -> str:
+def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
     """Phase portrait (x, v_x) with the limit cycle of the last period (Fig. 5.5)."""
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig = Figure(figsize=(7.5, 5.2), layout="constrained")
+    ax = fig.subplots()
     t = result.t
     m = result.metrics()
     for b in range(result.positions.shape[1]):
         x = result.positions[:, b, 0] * MM
         v = result.velocities[:, b, 0]
-        ax.plot(x, v, lw=0.4, color=f"C{b}", alpha=0.5)
+        ax.plot(x, v, lw=0.4, color=f"C{b}", alpha=0.5,
+                label=f"ball {b + 1}: whole run")
         if m.period_s:
             last = t >= t[-1] - m.period_s
             ax.plot(x[last], v[last], lw=2.0, color=f"C{b}",
                     label=f"ball {b + 1}: last period (limit cycle)")
     R = result.scenario.platform.surface.flat_radius_m * MM
     for s in (-R, R):
-        ax.axvline(s, color="0.5", ls="--", lw=0.8)
+        ax.axvline(s, color="0.5", ls="--", lw=0.8,
+                   label=f"edge of the flat region (x = +-{R:.0f} mm)" if s > 0 else None)
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("v_x [m/s]")
-    ax.set_title("phase portrait (dashed: edge of the flat region)")
+    ax.set_title("phase portrait")
     ax.grid(alpha=0.3)
-    if m.period_s:
-        ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
     return _save(fig, path)
 
 
-def plot_activations(result: Any, path: str | os.PathLike) -> str:
-    """Coil activations over time (one row per coil) and their mean."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True,
-                                   gridspec_kw={"height_ratios": [3, 1]})
-    u = result.activations
+def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
+    """Each coil's activation over the run, drawn at the coil's place on the array.
+
+    Left: the array seen from above (as in the top view); inside each coil's
+    square its activation u(t) over the whole run (bottom edge u = 0, top edge
+    u = 1, i.e. i_max) and its number.  Right: the largest and the mean
+    activation over time, in u and in milliamperes (i = u i_max).
+    """
+    p = result.scenario.platform
+    u = np.asarray(result.activations)
     t = result.t
-    im = ax1.imshow(u.T, aspect="auto", origin="lower", extent=(t[0], t[-1], -0.5,
-                                                                u.shape[1] - 0.5),
-                    vmin=0, vmax=1, cmap="viridis", interpolation="nearest")
-    fig.colorbar(im, ax=ax1, label="activation u")
-    ax1.set_ylabel("coil index (row-major)")
-    ax1.set_title("coil activations")
-    ax2.plot(t, u.mean(axis=1), lw=0.8, label="mean")
-    ax2.plot(t, u.max(axis=1), lw=0.5, alpha=0.7, label="max")
+    i_max_ma = p.coils.i_max_a * MA
+    fig = Figure(figsize=(12, 5.6), layout="constrained")
+    gs = fig.add_gridspec(1, 2, width_ratios=[1.0, 1.15])
+    ax1 = fig.add_subplot(gs[0])
+    ax2 = fig.add_subplot(gs[1])
+    xy = coil_positions(p.coils) * MM
+    pitch = p.coils.pitch_m * MM
+    half = pitch / 2
+    pos = result.positions * MM
+    for b in range(pos.shape[1]):
+        ax1.plot(pos[:, b, 0], pos[:, b, 1], lw=0.5, color=f"C{b}", alpha=0.35, zorder=1)
+    tt = (t - t[0]) / max(t[-1] - t[0], 1e-12) if t.size > 1 else np.zeros_like(t)
+    mean_u = u.mean(axis=0) if u.size else np.zeros(len(xy))
+    for k, (cx, cy) in enumerate(xy):
+        shade = 1.0 - 0.5 * min(mean_u[k] * 4.0, 1.0)  # darker: more used on average
+        ax1.add_patch(Rectangle((cx - half, cy - half), pitch, pitch, fc=str(shade),
+                                ec="0.55", lw=0.8, zorder=0))
+        x0, w = cx - 0.45 * pitch, 0.9 * pitch
+        y0, h = cy - 0.42 * pitch, 0.8 * pitch
+        ax1.plot(x0 + tt * w, y0 + u[:, k] * h, lw=0.6, color="C3", zorder=2)
+        ax1.text(cx - 0.46 * pitch, cy + 0.46 * pitch, str(k), fontsize=7, va="top",
+                 ha="left", color="0.2", zorder=3)
+    lim = (max(p.coils.rows, p.coils.cols) / 2 + 0.3) * pitch
+    ax1.set_xlim(-lim, lim)
+    ax1.set_ylim(-lim, lim)
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("x [mm]")
+    ax1.set_ylabel("y [mm]")
+    ax1.set_title("coils seen from above: u(t) of each coil", fontsize=10)
+    ax1.legend(handles=[
+        Line2D([], [], color="C3", lw=0.8, label=f"u over 0..{result.duration_s:.0f} s "
+               f"(square's bottom 0, top 1 = {i_max_ma:.0f} mA)"),
+        Patch(fc="0.6", ec="0.55", label="shade: mean activation"),
+        Line2D([], [], color="C0", lw=0.8, alpha=0.5, label="ball trajectory")],
+        fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=1)
+    peak = u.max(axis=1) if u.size else np.zeros_like(t)
+    ax2.plot(t, peak, lw=0.6, color="C1", label="largest activation of any coil")
+    ax2.plot(t, u.mean(axis=1) if u.size else np.zeros_like(t), lw=0.9, color="C0",
+             label="mean over the coils")
     ax2.set_ylim(-0.02, 1.02)
     ax2.set_xlabel("t [s]")
-    ax2.set_ylabel("u")
-    ax2.legend(fontsize=8)
+    ax2.set_ylabel("activation u [-]")
+    sec = ax2.secondary_yaxis("right", functions=(lambda v: v * i_max_ma,
+                                                  lambda c: c / i_max_ma))
+    sec.set_ylabel(f"coil current [mA] (i = u x {i_max_ma:.0f} mA)")
+    ax2.set_title("activations over time", fontsize=10)
+    ax2.legend(fontsize=8, loc="upper right")
     ax2.grid(alpha=0.3)
     return _save(fig, path)
 
 
-def plot_estimate(result: Any, path: str | os.PathLike) -> str:
-    """Estimate against truth: x over a short window, and the error over the run."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6))
+def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
+    """Estimate against truth: x over the last 1.5 s, and the error over the whole run."""
+    fig = Figure(figsize=(10, 6.5), layout="constrained")
+    ax1, ax2 = fig.subplots(2, 1)
     t = result.t
-    win = (t >= t[-1] - 1.5)
+    window = min(1.5, float(t[-1] - t[0])) if t.size > 1 else 0.0
+    win = t >= t[-1] - window
     ax1.plot(t[win], result.positions[win, 0, 0] * MM, "k", lw=1.2, label="truth")
     ax1.plot(t[win], result.measured[win, 0, 0] * MM, "C1", lw=0.8, drawstyle="steps-post",
-             label="camera (held, delayed)")
+             label=f"camera ({_camera(result)})")
     ax1.plot(t[win], result.estimates[win, 0, 0] * MM, "C0", lw=0.9,
              label=f"estimate ({result.scenario.estimator.kind})")
     ax1.set_ylabel("x [mm]")
-    ax1.set_title("ball 1, last 1.5 s")
-    ax1.legend(fontsize=8)
+    ax1.set_xlabel("t [s]")
+    ax1.set_title(f"ball 1: x over the last {window:.1f} s")
+    ax1.legend(fontsize=8, loc="upper left")
     ax1.grid(alpha=0.3)
     for b in range(result.positions.shape[1]):
         err = np.linalg.norm(result.estimates[:, b, :2] - result.positions[:, b, :2], axis=1)
@@ -198,36 +292,38 @@ def plot_estimate(result: Any, path: str | os.PathLike) -> str:
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("position error [mm]")
     ax2.set_yscale("log")
-    ax2.legend(fontsize=8)
+    ax2.set_title("distance from the true position, whole run"
+                  + (" (all balls)" if result.positions.shape[1] > 1 else ""))
+    ax2.legend(fontsize=8, loc="lower right")
     ax2.grid(alpha=0.3)
     return _save(fig, path)
 
 
-def plot_pair_distance(result: Any, path: str | os.PathLike) -> str:
+def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
     """Distances between the balls' centres over time, against contact (2 r_b)."""
-    fig, ax = plt.subplots(figsize=(10, 3.5))
+    fig = Figure(figsize=(10, 3.8), layout="constrained")
+    ax = fig.subplots()
     pos = result.positions
     n = pos.shape[1]
     for i in range(n):
         for j in range(i + 1, n):
             d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1) * MM
             ax.plot(result.t, d, lw=0.8, label=f"balls {i + 1}-{j + 1}")
-    ax.axhline(2 * result.scenario.platform.ball.radius_m * MM, color="r", lw=0.8)
-    ax.text(result.t[0], 2 * result.scenario.platform.ball.radius_m * MM + 1, "contact",
-            color="r")
+    contact = 2 * result.scenario.platform.ball.radius_m * MM
+    ax.axhline(contact, color="r", lw=0.8, label=f"contact (2 r_b = {contact:.0f} mm)")
     m = result.metrics().to_dict()
     if m.get("time_to_sync_s") is not None:
-        ax.axvline(m["time_to_sync_s"], color="g", ls="--", lw=0.8)
-        ax.text(m["time_to_sync_s"], ax.get_ylim()[1] * 0.92, " in sync", color="g")
+        ax.axvline(m["time_to_sync_s"], color="g", ls="--", lw=0.8,
+                   label=f"in sync from t = {m['time_to_sync_s']:.2f} s")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("centre distance [mm]")
     ax.set_title(f"ball-ball distance ({m.get('collisions', 0)} collisions)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    fig.legend(fontsize=8, loc="outside right upper")
     return _save(fig, path)
 
 
-def plot_simulation(result: Any, out_dir: str | os.PathLike, prefix: str = "") -> list[str]:
+def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = "") -> list[str]:
     """All standard figures of a run into ``out_dir``; returns the file paths."""
     out = Path(out_dir)
     files = [plot_top_view(result, out / f"{prefix}top_view.png"),

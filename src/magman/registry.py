@@ -1,7 +1,9 @@
 """Controllers and estimators by name: the one place a scenario's ``kind`` is looked up.
 
-The package's own classes are registered when this is first consulted; others
-join in one of two ways:
+The registries are :data:`magman.scenario.CONTROLLERS` and
+:data:`magman.estimation.ESTIMATORS` (also ``magman.CONTROLLERS`` and
+``magman.ESTIMATORS``), both :class:`Registry` mappings holding the package's
+own classes; others join in one of two ways:
 
 * in code, :func:`register_controller` / :func:`register_estimator` (a class
   decorator too)::
@@ -154,32 +156,14 @@ class Registry(Mapping[str, type]):
         return f"Registry({self.what!r}, {sorted(self._table())!r})"
 
 
-def _builtin_controllers() -> dict[str, type]:
-    from magman.control import CONTROLLERS as single
-    from magman.tasks import TASK_CONTROLLERS
-
-    return {**single, **TASK_CONTROLLERS}
-
-
-def _builtin_estimators() -> dict[str, type]:
-    from magman.estimation import BUILTIN_ESTIMATORS
-
-    return dict(BUILTIN_ESTIMATORS)
-
-
-CONTROLLERS = Registry("controller", "magman.controllers", _builtin_controllers)
-"""Every controller class by scenario ``[controller] kind``."""
-
-ESTIMATORS = Registry("estimator", "magman.estimators", _builtin_estimators)
-"""Every estimator class by scenario ``[estimator] kind``."""
-
-
 def register_controller(cls: T, name: str | None = None) -> T:
     """Make a :class:`~magman.control.Controller` subclass available to scenarios.
 
     Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
     ``[controller] kind`` that selects it.
     """
+    from magman.scenario import CONTROLLERS
+
     return CONTROLLERS.register(cls, name)
 
 
@@ -189,6 +173,8 @@ def register_estimator(cls: T, name: str | None = None) -> T:
     Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
     ``[estimator] kind`` that selects it; the loop constructs it as ``cls(model)``.
     """
+    from magman.estimation import ESTIMATORS
+
     return ESTIMATORS.register(cls, name)
 
 

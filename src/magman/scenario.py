@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from magman.allocation import AllocationParams
+from magman.control import CONTROLLERS as _SINGLE
 from magman.control import Controller
 from magman.params import (
     BallParams,
@@ -37,7 +38,17 @@ from magman.params import (
     RateParams,
     SurfaceParams,
 )
-from magman.registry import CONTROLLERS  # every controller by kind: built-ins + plugins
+from magman.registry import Registry
+
+
+def _all_controllers() -> dict[str, type[Controller]]:
+    from magman.tasks import TASK_CONTROLLERS
+
+    return {**_SINGLE, **TASK_CONTROLLERS}
+
+
+CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers)
+"""Every controller class by scenario ``kind``: built-ins, registered, entry points."""
 
 
 @dataclass(frozen=True)
