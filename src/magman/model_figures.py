@@ -254,10 +254,7 @@ class ModelFigures:
 
     def plot(self, out_dir: str | Path) -> list[Path]:
         """Write fig_3_2_release.png, fig_3_3_star.png, fig_3_5_spin.png into ``out_dir``."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -266,7 +263,8 @@ class ModelFigures:
         rim = self.spec.surface.rho_max
 
         # Fig. 3.2: responses of the two experiments (first seconds).
-        fig, ax = plt.subplots(4, 2, figsize=(10, 10), sharex="col")
+        fig = Figure(figsize=(10, 10))
+        ax = fig.subplots(4, 2, sharex="col")
         for col, (run, t_max) in enumerate(((self.release, 2.0), (self.star, 10.0))):
             k = run.t <= t_max
             t, s = run.t[k], run.states[k]
@@ -294,10 +292,10 @@ class ModelFigures:
         fig.tight_layout()
         paths.append(out / "fig_3_2_release.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
 
         # Fig. 3.3: the star and its inner circle.
-        fig, axs = plt.subplots(figsize=(6.5, 6.5))
+        fig = Figure(figsize=(6.5, 6.5))
+        axs = fig.subplots()
         phi = np.linspace(0, 2 * math.pi, 400)
         axs.plot(self.star.xy[:, 0] * 1e3, self.star.xy[:, 1] * 1e3, lw=0.4, color="C0")
         for r, style, lab in ((big_r, "k--", f"flat region R = {big_r * 1e3:.0f} mm"),
@@ -314,11 +312,11 @@ class ModelFigures:
         fig.tight_layout()
         paths.append(out / "fig_3_3_star.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
 
         # Fig. 3.5: exact against simplified, three spins.
         n = len(self.spin_runs)
-        fig, ax = plt.subplots(2, n, figsize=(4.5 * n, 8.5), squeeze=False)
+        fig = Figure(figsize=(4.5 * n, 8.5))
+        ax = fig.subplots(2, n, squeeze=False)
         for j, (label, (ex, si)) in enumerate(self.spin_runs.items()):
             a = ax[0, j]
             a.plot(si.xy[:, 0] * 1e3, si.xy[:, 1] * 1e3, lw=0.6, color="C1", label="simplified")
@@ -337,7 +335,6 @@ class ModelFigures:
         fig.tight_layout()
         paths.append(out / "fig_3_5_spin.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
         return paths
 
 

@@ -65,6 +65,17 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+def scenario_table(scenario: Any) -> dict[str, Any]:
+    """The scenario as a scenario file holds it (``[ball]``, ``[coils]``, ... at the top).
+
+    ``magman.scenario_from_dict(scenario_table(s))`` rebuilds ``s``; written as
+    TOML it is a scenario file that reproduces the run.
+    """
+    d = dict(scenario.to_dict())
+    platform = d.pop("platform")
+    return _clean({**platform, **d})
+
+
 def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:
     """The record of a run: what was run, by which version, what came out.
 
@@ -73,7 +84,8 @@ def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:
     result : SimulationResult
         The run.
     full_scenario : bool
-        Include ``scenario_config``, the whole scenario as plain data.
+        Include ``scenario_config``, the whole scenario as a scenario file holds
+        it (:func:`scenario_table`).
 
     Returns
     -------
@@ -98,7 +110,7 @@ def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:
     for k, v in result.metrics().to_dict().items():
         rec.setdefault(k, v)
     if full_scenario:
-        rec["scenario_config"] = sc.to_dict()
+        rec["scenario_config"] = scenario_table(sc)
     return _clean(rec)
 
 

@@ -3,7 +3,7 @@
 The renders come from a small compiled z-buffer rasteriser (orthographic camera,
 flat Lambert shading with a key and a fill light, 3x supersampling), because
 no OpenGL is available and matplotlib's painter's algorithm mis-sorts the
-facets of a concave bowl.  The drawings are matplotlib figures (Agg) in
+facets of a concave bowl.  The drawings are matplotlib Figure objects in
 millimetres.  Nothing here changes a part.
 """
 
@@ -13,18 +13,16 @@ import math
 from pathlib import Path
 
 import manifold3d as mf
-import matplotlib
+import numba as nb
+import numpy as np
+import trimesh
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
+from matplotlib.patches import Circle, Polygon, Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numba as nb  # noqa: E402
-import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
-from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
-
-from magman.fabrication.checks import overhang_deg  # noqa: E402
-from magman.fabrication.connector import ConnectorSolid  # noqa: E402
-from magman.fabrication.solid import MM, BowlSolid  # noqa: E402
+from magman.fabrication.checks import overhang_deg
+from magman.fabrication.connector import ConnectorSolid
+from magman.fabrication.solid import MM, BowlSolid
 
 PLA = np.array([0.62, 0.78, 0.95])
 """Base colour of renders (light blue PLA)."""
@@ -145,7 +143,8 @@ def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
     col = np.tile(PLA, (len(half.faces), 1))
     col[cut] = (0.90, 0.35, 0.30)
     sec = render(half, -45.0 + 25.0, 22.0, face_colours=col)
-    fig, axes = plt.subplots(1, 3, figsize=(18, 4.6), dpi=110)
+    fig = Figure(figsize=(18, 4.6), dpi=110)
+    axes = fig.subplots(1, 3)
     titles = [f"top face (design surface, faceted to {fab.chord_tol_m * MM:.3g} mm)",
               f"underside: grey = on the bed, orange = overhang > {fab.support_angle_deg:g} deg",
               "section through two mounting holes (cut face red)"]
@@ -156,13 +155,12 @@ def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
 # -- dimensioned drawings -----------------------------------------------------------
 
-def _dim(ax: plt.Axes, p0: tuple[float, float], p1: tuple[float, float], text: str,
+def _dim(ax: Axes, p0: tuple[float, float], p1: tuple[float, float], text: str,
          offset: tuple[float, float] = (0.0, 0.0), fontsize: float = 8,
          ext: bool = True) -> None:
     """A dimension line from p0 to p1 shifted by ``offset``, with extension lines."""
@@ -181,7 +179,7 @@ def _dim(ax: plt.Axes, p0: tuple[float, float], p1: tuple[float, float], text: s
             rotation_mode="anchor", bbox=dict(fc="white", ec="none", pad=0.5))
 
 
-def _leader(ax: plt.Axes, at: tuple[float, float], text_at: tuple[float, float], text: str,
+def _leader(ax: Axes, at: tuple[float, float], text_at: tuple[float, float], text: str,
             fontsize: float = 8) -> None:
     ax.annotate(text, xy=at, xytext=text_at, fontsize=fontsize,
                 arrowprops=dict(arrowstyle="-|>", lw=0.6, color="k", mutation_scale=7),
@@ -207,13 +205,13 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
     r_max = max(float(np.max(o[:, 0])) for o in outline)
     z_max = max(float(np.max(o[:, 1])) for o in outline)
 
-    fig = plt.figure(figsize=(15, 10.5), dpi=110)
+    fig = Figure(figsize=(15, 10.5), dpi=110)
     gs = fig.add_gridspec(2, 2, height_ratios=[1.0, 1.35], width_ratios=[1.35, 1.0])
     ax_s = fig.add_subplot(gs[0, :])
     ax_d = fig.add_subplot(gs[1, 0])
     ax_p = fig.add_subplot(gs[1, 1])
 
-    def section(ax: plt.Axes) -> None:
+    def section(ax: Axes) -> None:
         for sgn in (1, -1):
             for o in outline:
                 ax.add_patch(Polygon(np.column_stack([sgn * o[:, 0], o[:, 1]]), closed=True,
@@ -307,21 +305,20 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
 def render_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     """A shaded view of the connector into a PNG."""
     img = render(solid.mesh, -60.0, 25.0, size=(900, 500))
-    fig, ax = plt.subplots(figsize=(9, 5), dpi=100)
+    fig = Figure(figsize=(9, 5), dpi=100)
+    ax = fig.subplots()
     ax.imshow(img)
     ax.axis("off")
     ax.set_title("interconnecting part (Fig. 2.3)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
@@ -330,7 +327,8 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     p = solid.params
     length, w = p.link_length_m * MM, p.link_width_m * MM
     t, d, lp = p.link_thickness_m * MM, p.peg_diameter_m * MM, p.peg_length_m * MM
-    fig, (ax_p, ax_e) = plt.subplots(2, 1, figsize=(8, 8), dpi=110)
+    fig = Figure(figsize=(8, 8), dpi=110)
+    ax_p, ax_e = fig.subplots(2, 1)
     # Plan.
     th = np.linspace(np.pi / 2, 3 * np.pi / 2, 60)
     left = np.column_stack([w / 2 * np.cos(th), w / 2 * np.sin(th)])
@@ -373,7 +371,6 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 

@@ -132,12 +132,10 @@ class ErrorStats:
 
     def plot(self) -> Figure:
         """Error vectors as points (thesis Fig. 4.4d), with the mean and the p95 circle."""
-        import matplotlib
+        from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        fig = Figure(figsize=(4.5, 4.5))
+        ax = fig.subplots()
         e = self.errors
         if len(e):
             ax.plot(e[:, 0], e[:, 1], ".", ms=3, alpha=0.6, label="detection - truth")
