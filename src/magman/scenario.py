@@ -47,6 +47,7 @@ from magman.params import (
     ParameterError,
     Platform,
 )
+from magman.registry import Registry
 from magman.schema import Spec, build, check_value, declare, key, spec_of, validate
 
 
@@ -56,8 +57,8 @@ def _all_controllers() -> dict[str, type[Controller]]:
     return {**_SINGLE, **TASK_CONTROLLERS}
 
 
-CONTROLLERS = _all_controllers()
-"""Every controller class by scenario ``kind``."""
+CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers)
+"""Every controller class by scenario ``kind``: built-ins, registered, entry points."""
 
 
 def _estimator_kinds() -> list[str]:
