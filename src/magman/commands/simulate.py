@@ -134,13 +134,13 @@ def _demo(args: argparse.Namespace) -> int:
         names = builtin_scenario_names()
         desc = {n: load_scenario(SCENARIO_DIR / f"{n}.toml").description for n in names}
         if args.json:
-            print(json.dumps({"version": __version__, "scenario_dir": str(SCENARIO_DIR),
+            print(json.dumps({"version": __version__, "folder": str(SCENARIO_DIR.resolve()),
                               "scenarios": [{"name": n, "description": desc[n]}
                                             for n in names]}))
             return 0
         width = max(len(n) for n in names)
         for n in names:
             print(f"{n:<{width}}  {desc[n]}")
-        print(f"(files in {SCENARIO_DIR})")
+        print(f"(files in {SCENARIO_DIR.resolve()})")
         return 0
     return run_and_report(builtin_scenario(args.name), args)
