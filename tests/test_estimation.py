@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from magman.camera import Camera, Measurement, ModelSensor
+from magman.camera import CameraModel, ModelSensor
 from magman.estimation import (
     DelayCompensatingPredictor,
     EstimatorModel,
@@ -12,6 +12,7 @@ from magman.estimation import (
     observer_eigenvalues,
     observer_gain,
 )
+from magman.measurement import Measurement
 from magman.params import CameraParams, ParameterError
 
 DT = 1 / 270
@@ -40,20 +41,24 @@ def test_bad_poles_rejected():
 
 
 def test_camera_zero_order_hold_delay_and_units():
-    cam = Camera(CameraParams(delay_samples=1), 6, PITCH, ModelSensor(0.0, None))
-    got = {}
+    cam = CameraModel(CameraParams(delay_samples=1), ModelSensor(0.0, None))
+    pending, got = [], {}
     for k in range(30):
+        t = k * DT
         pos = np.array([[0.001 * k, -0.002 * k, 0.0]])
-        if cam.is_frame_tick(k):
-            cam.capture(k, pos, np.zeros((1, 3)), None)
-        m = cam.deliver(k)
-        if m is not None:
-            got[k] = m
+        if cam.frame_due(t):
+            pending.append(cam.capture(t, pos, np.zeros((1, 3)), None))
+        while pending and pending[0].delivery_s <= t + 1e-12:
+            got[k] = pending.pop(0)
     assert sorted(got) == [6, 12, 18, 24]  # one camera period (6 ticks) late
     for k, m in got.items():
-        assert m.capture_tick == k - 6
-        np.testing.assert_allclose(m.positions_dc, [[0.001 * (k - 6) / PITCH,
-                                                     -0.002 * (k - 6) / PITCH]])
+        assert m.capture_s == (k - 6) * DT and m.frame_id == (k - 6) // 6
+        assert abs(m.age_s(k * DT) - 1 / 45) < 1e-12
+        np.testing.assert_allclose(m.positions_m, [[0.001 * (k - 6), -0.002 * (k - 6)]])
+
+
+def _meas(capture_tick, deliver_tick, positions_m):
+    return Measurement(capture_tick * DT, deliver_tick * DT, np.asarray(positions_m, float))
 
 
 def _double_integrator_run(est, force_fn, n=540, noise=0.0, seed=0, delay=6):
@@ -65,12 +70,11 @@ def _double_integrator_run(est, force_fn, n=540, noise=0.0, seed=0, delay=6):
     est.reset(np.array([[0.0, 0.0]]))
     for k in range(n):
         if k % 6 == 0:
-            pending.append(Measurement(k, k + delay,
-                                       (pos + rng.normal(0, noise, pos.shape)) / PITCH))
-        meas = None
-        while pending and pending[0].deliver_tick <= k:
-            meas = pending.pop(0)
-        xh = est.update(k, meas, applied)
+            pending.append(_meas(k, k + delay, pos + rng.normal(0, noise, pos.shape)))
+        meas = []
+        while pending and pending[0].delivery_s <= k * DT + 1e-12:
+            meas = [pending.pop(0)]
+        xh = est.update(k * DT, meas, applied)
         out.append((xh.copy(), np.hstack([pos, vel])))
         f = force_fn(k)
         applied = f
@@ -103,10 +107,10 @@ def test_reset_estimator_resets_to_measurement_on_frames():
     model = EstimatorModel(DT, PITCH, INERT)
     est = ResetEstimator(model)
     est.reset(np.zeros((1, 2)))
-    m = Measurement(0, 6, np.array([[0.4, -0.8]]))
+    m = _meas(0, 6, [[0.4 * PITCH, -0.8 * PITCH]])
     for k in range(6):
-        est.update(k, None, np.zeros((1, 2)))
-    xh = est.update(6, m, np.zeros((1, 2)))
+        est.update(k * DT, [], np.zeros((1, 2)))
+    xh = est.update(6 * DT, [m], np.zeros((1, 2)))
     np.testing.assert_allclose(xh[0, :2], [0.4 * PITCH, -0.8 * PITCH])
 
 
@@ -116,6 +120,41 @@ def test_not_found_measurement_does_not_corrupt_estimate():
                 DelayCompensatingPredictor(model)):
         est.reset(np.array([[0.01, 0.0]]))
         for k in range(20):
-            m = Measurement(k - 6, k, np.array([[np.nan, np.nan]])) if k % 6 == 0 else None
-            xh = est.update(k, m, np.zeros((1, 2)))
+            m = [_meas(k - 6, k, [[np.nan, np.nan]])] if k % 6 == 0 else []
+            xh = est.update(k * DT, m, np.zeros((1, 2)))
         assert np.all(np.isfinite(xh)), est.name
+
+
+def test_predictor_compensates_each_frames_measured_age():
+    """Frames arrive 4..10 ticks after capture (not one frame): the estimate stays exact."""
+    model = EstimatorModel(DT, PITCH, INERT)
+    rng = np.random.default_rng(3)
+    est = DelayCompensatingPredictor(model, measurement_std_m=1e-4, force_std_n=1e-3)
+    est.reset(np.zeros((1, 2)))
+    pos, vel = np.array([[0.01, -0.02]]), np.array([[0.1, 0.05]])
+    pending, applied, errs = [], np.zeros((1, 2)), []
+    for k in range(540):
+        if k % 6 == 0:
+            pending.append(_meas(k, k + int(rng.integers(4, 11)), pos))
+        due = [m for m in pending if m.delivery_s <= k * DT + 1e-12]
+        pending = [m for m in pending if m not in due]
+        xh = est.update(k * DT, sorted(due, key=lambda m: m.capture_s), applied)
+        errs.append(np.abs(xh[0] - np.hstack([pos, vel])[0]))
+        f = np.array([[0.02 * np.sin(k / 40), -0.01]])
+        applied = f
+        pos = pos + DT * vel + 0.5 * DT**2 * f / INERT
+        vel = vel + DT * f / INERT
+    err = np.array(errs[-60:])
+    # Exact model, no noise: whatever each frame's age, predicting over it is exact
+    # once the Kalman transient has decayed (same bound as the fixed-delay test).
+    assert err[:, :2].max() < 1e-6 and err[:, 2:].max() < 1e-5
+
+
+def test_predictor_steps_fractional_intervals():
+    """A tick of 1.5 control periods (a late runtime tick) is one exact held-force step."""
+    model = EstimatorModel(DT, PITCH, INERT)
+    p, v = model.step(np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]]), np.array([[0.01, 0.0]]),
+                      1.5 * DT)
+    tau = 1.5 * DT
+    assert abs(p[0, 0] - (0.1 * tau + 0.5 * 0.01 / INERT * tau**2)) < 1e-15
+    assert abs(v[0, 0] - (0.1 + 0.01 / INERT * tau)) < 1e-15

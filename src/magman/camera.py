@@ -3,9 +3,11 @@
 A camera frame is taken every T_cam = 1/f_cam (zero-order hold of the ball
 positions at the frame instant), measured by a :class:`Sensor`, and delivered
 ``delay_samples`` camera periods later (26.1 ms of exposure, transfer and
-processing round up to one period at 45 Hz).  The output is in *coil
-diameters*, as the thesis's controller expects (Eq. 5.2); NaN marks a ball that
-was not found.
+processing round up to one period at 45 Hz), plus a modelled processing
+delay.  The output is a :class:`magman.measurement.Measurement`: positions in
+metres with capture and delivery times in seconds; NaN marks a ball that was
+not found.  :class:`magman.sources.model.ModelSource` makes the camera model
+with the plant a measurement source like any real one.
 
 Two sensors implement :class:`Sensor`: :class:`ModelSensor` (the true position
 plus Gaussian noise, what the thesis simulated) and, in :mod:`magman.vision`,
@@ -15,34 +17,11 @@ a sensor that renders the frame and runs a detector on it.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
+from magman.measurement import Measurement
 from magman.params import CameraParams
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """One delivered camera measurement.
-
-    Attributes
-    ----------
-    capture_tick : int
-        Control tick at which the frame was taken.
-    deliver_tick : int
-        Control tick at which it reaches the estimator.
-    positions_dc : ndarray, shape (B, 2)
-        Measured ball positions in coil diameters (NaN: not found).
-    processing_s : float
-        Time the sensor needed [s] (0 for the model sensor).
-    """
-
-    capture_tick: int
-    deliver_tick: int
-    positions_dc: np.ndarray
-    processing_s: float = 0.0
 
 
 class Sensor(ABC):
@@ -90,51 +69,60 @@ class ModelSensor(Sensor):
         return p, 0.0
 
 
-class Camera:
-    """Zero-order hold at f_cam, a delay of whole camera periods, output in coil diameters.
+class CameraModel:
+    """Zero-order hold at f_cam and a modelled latency; output :class:`Measurement` in metres.
+
+    A frame is taken at the first control tick at or after each frame instant
+    n T_cam (the loop calls :meth:`frame_due` every tick) and is delivered
+    ``delay_samples`` T_cam + ``processing_delay_s`` after its capture.  The
+    processing delay is a *modelled* value (``[sensor] processing_delay_s``),
+    never the wall time the detector took: a simulation must give the same
+    result on a loaded machine.
 
     Parameters
     ----------
     params : CameraParams
         Rate and delay (noise lives in the sensor).
-    control_per_camera : int
-        Control ticks per camera period (6 at 270/45 Hz).
-    coil_pitch_m : float
-        Coil diameter d_c [m] used for the output scaling.
     sensor : Sensor
         What turns the true state into positions.
-    add_processing_delay : bool
-        If True, the sensor's measured processing time is added to the delay
-        (rounded up to whole control ticks), on top of ``delay_samples``.
+    processing_delay_s : float
+        Modelled processing time added to the delay [s].
+    source : str
+        Label carried by every measurement.
     """
 
-    def __init__(self, params: CameraParams, control_per_camera: int, coil_pitch_m: float,
-                 sensor: Sensor, add_processing_delay: bool = False) -> None:
+    def __init__(self, params: CameraParams, sensor: Sensor, processing_delay_s: float = 0.0,
+                 source: str = "model") -> None:
         self.params = params
-        self.n = int(control_per_camera)
-        self.pitch = float(coil_pitch_m)
         self.sensor = sensor
-        self.add_processing_delay = add_processing_delay
-        self._pending: deque[Measurement] = deque()
-        self.control_dt = params.period_s / self.n
+        self.period_s = params.period_s
+        self.delay_s = params.delay_samples * params.period_s + float(processing_delay_s)
+        self.source = source
+        self.reset()
 
-    def is_frame_tick(self, tick: int) -> bool:
-        """True when a frame is taken at this control tick."""
-        return tick % self.n == 0
+    def reset(self, t0_s: float = 0.0) -> None:
+        """First frame at ``t0_s`` [s]."""
+        self.t0 = float(t0_s)
+        self.frames = 0
 
-    def capture(self, tick: int, centres: np.ndarray, velocities: np.ndarray,
-                orientations: np.ndarray | None) -> None:
-        """Take a frame at control tick ``tick`` (call only on frame ticks)."""
-        t = tick * self.control_dt
-        pos, proc = self.sensor.measure(t, centres, velocities, orientations)
-        delay = self.params.delay_samples * self.n
-        if self.add_processing_delay and proc > 0:
-            delay += int(np.ceil(proc / self.control_dt - 1e-9))
-        self._pending.append(Measurement(tick, tick + delay, pos / self.pitch, proc))
+    @property
+    def next_frame_s(self) -> float:
+        """Instant of the next frame [s]."""
+        return self.t0 + self.frames * self.period_s
 
-    def deliver(self, tick: int) -> Measurement | None:
-        """The newest measurement due at or before ``tick``, if any (older ones are dropped)."""
-        out = None
-        while self._pending and self._pending[0].deliver_tick <= tick:
-            out = self._pending.popleft()
-        return out
+    def frame_due(self, now_s: float) -> bool:
+        """True when a frame instant has come (to 1e-9 of a period)."""
+        return now_s >= self.next_frame_s - 1e-9 * self.period_s
+
+    def capture(self, now_s: float, centres: np.ndarray, velocities: np.ndarray,
+                orientations: np.ndarray | None) -> Measurement:
+        """Take the frame at ``now_s`` from the true state (B, 3) [m]."""
+        pos, _ = self.sensor.measure(now_s, centres, velocities, orientations)
+        m = Measurement(capture_s=now_s, delivery_s=now_s + self.delay_s,
+                        positions_m=np.asarray(pos, dtype=float), source=self.source,
+                        frame_id=self.frames)
+        # Frame instants advance by whole periods from t0 (no drift); a late poll
+        # skips the instants it missed, as a real camera's frames would be lost.
+        self.frames = max(self.frames + 1,
+                          int(np.floor((now_s - self.t0) / self.period_s + 1e-9)) + 1)
+        return m

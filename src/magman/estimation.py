@@ -1,9 +1,11 @@
 """State estimation between camera frames (Sec 5.4).
 
 All estimators run at the control rate (270 Hz), receive the camera's delayed
-measurements in coil diameters and the force the feedback linearisation
-believes it applied, and return the state estimate per ball in SI units,
-``[x, y, vx, vy]`` (m, m/s).  One base class, one class per strategy:
+measurements (:class:`magman.measurement.Measurement`, metres, capture and
+delivery times in seconds) and the force the feedback linearisation believes
+it applied, and return the state estimate per ball in SI units,
+``[x, y, vx, vy]`` (m, m/s).  Time is in seconds throughout, never in ticks:
+a real camera does not know the control rate.  One base class, one class per strategy:
 
 * :class:`HeldMeasurement` -- no model: the last measurement, velocity by
   differences of frames;
@@ -16,22 +18,32 @@ believes it applied, and return the state estimate per ball in SI units,
   a prediction over the delay with the stored inputs, using a model that also
   knows friction and the slopes' gravity.
 
-Call contract: ``update(tick, measurement, applied_force)`` once per control
-tick k = 0, 1, ...; ``applied_force`` (B, 2) [N] is the model force of the
-activations that were held during tick k-1 (zeros at k = 0); ``measurement``
-is what the camera delivered at tick k, or None.
+Call contract: ``reset(positions, velocities=None, t_s=0.0)`` states the
+balls' state at time ``t_s``; then ``update(t_s, measurements, applied_force)``
+once per control tick, at increasing ``t_s``: ``applied_force`` (B, 2) [N] is
+the model force held since the previous call (ignored on the first call after
+a reset), ``measurements`` the frames accepted since the previous call, oldest
+capture first (the :class:`magman.supervisor.Supervisor` gates them).  Only
+the predictor uses the *measured* age of each frame (``t_s - capture_s``); the
+thesis's estimators (observer, reset) are the fixed-rate designs of Sec 5.4
+and keep its uncompensated delay, by design.
+
+Intervals that are a whole number of control periods (to 1e-9 of a period) are
+stepped with exactly the control period, so that a simulation whose clock is
+``k * dt`` computes what the tick-indexed loop computed.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 import scipy.signal
 
-from magman.camera import Measurement
+from magman.measurement import Measurement
 from magman.params import ParameterError, check_positive
 from magman.surface import SurfaceOfRevolution, surface_local
 
@@ -81,15 +93,16 @@ def observer_eigenvalues(gain: np.ndarray, dt: float, pitch_m: float) -> np.ndar
 
 
 @nb.njit(cache=True)
-def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dt: float,
+def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dts: np.ndarray,
                        inertance: float, friction_b: float, use_slopes: bool, kind: int,
                        p: np.ndarray, k_grav: float) -> None:
-    """Advance pos/vel (B, 2) in place through ``forces`` (n, B, 2), one tick each.
+    """Advance pos/vel (B, 2) in place through ``forces`` (n, B, 2), held for ``dts`` (n,) [s].
 
-    Each tick holds the force: exact for the double integrator of Eq. 5.1; the
-    friction and slope terms are evaluated at the tick's start.
+    Each step holds the force: exact for the double integrator of Eq. 5.1; the
+    friction and slope terms are evaluated at the step's start.
     """
     for k in range(forces.shape[0]):
+        dt = dts[k]
         for b in range(pos.shape[0]):
             ax = (forces[k, b, 0] - friction_b * vel[b, 0]) / inertance
             ay = (forces[k, b, 1] - friction_b * vel[b, 1]) / inertance
@@ -104,6 +117,33 @@ def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dt:
             pos[b, 1] += dt * vel[b, 1] + 0.5 * dt * dt * ay
             vel[b, 0] += dt * ax
             vel[b, 1] += dt * ay
+
+
+def snap_interval(interval_s: float, dt: float) -> float:
+    """``interval_s`` rounded to a whole number of periods ``dt`` if within 1e-9 dt of one.
+
+    Clock times ``k * dt`` differ by ``(k1 - k0) * dt`` only up to rounding; the
+    snapped value is exactly ``n * dt``, what a tick-counting loop would use.
+    """
+    n = round(interval_s / dt)
+    if n >= 0 and abs(interval_s - n * dt) <= 1e-9 * dt:
+        return n * dt
+    return interval_s
+
+
+def split_interval(interval_s: float, dt: float) -> np.ndarray:
+    """Steps covering ``interval_s`` [s]: whole control periods ``dt``, then the remainder."""
+    iv = snap_interval(interval_s, dt)
+    if iv <= 0:
+        return np.zeros(0)
+    n = int(iv // dt)
+    rest = iv - n * dt
+    if rest <= 1e-9 * dt:
+        rest = 0.0
+    steps = np.full(n + (1 if rest > 0 else 0), dt)
+    if rest > 0:
+        steps[-1] = rest
+    return steps
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,22 +174,32 @@ class EstimatorModel:
     mass_kg: float = 0.0
     gravity_m_s2: float = 9.81
 
-    def steps(self, pos: np.ndarray, vel: np.ndarray, forces: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance balls at pos/vel (B, 2) through held forces (n, B, 2) [N], one tick each."""
+    def steps(self, pos: np.ndarray, vel: np.ndarray, forces: np.ndarray,
+              dts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance balls at pos/vel (B, 2) through held forces (n, B, 2) [N].
+
+        Each force is held for ``dts[i]`` [s] (default: one control period each).
+        """
         pos = np.array(pos, dtype=float)
         vel = np.array(vel, dtype=float)
+        forces = np.ascontiguousarray(forces, dtype=float)
+        dts = np.full(forces.shape[0], self.dt) if dts is None else \
+            np.ascontiguousarray(dts, dtype=float)
         s = self.surface
-        model_steps_kernel(pos, vel, np.ascontiguousarray(forces, dtype=float), self.dt,
+        model_steps_kernel(pos, vel, forces, dts,
                            self.inertance_kg, self.friction_b, s is not None,
                            0 if s is None else s.kind, _NO_PARAMS if s is None else s.params,
                            self.mass_kg * self.gravity_m_s2 / self.inertance_kg)
         return pos, vel
 
-    def step(self, pos: np.ndarray, vel: np.ndarray, force: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-        """One control period with the force (B, 2) held."""
-        return self.steps(pos, vel, np.asarray(force, dtype=float)[None])
+    def step(self, pos: np.ndarray, vel: np.ndarray, force: np.ndarray,
+             interval_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Hold the force (B, 2) for ``interval_s`` [s] (default one control period)."""
+        if interval_s is None:
+            return self.steps(pos, vel, np.asarray(force, dtype=float)[None])
+        steps = split_interval(interval_s, self.dt)
+        f = np.broadcast_to(np.asarray(force, dtype=float), (steps.size,) + np.shape(force))
+        return self.steps(pos, vel, f, steps)
 
 
 _NO_PARAMS = np.zeros(0)
@@ -165,16 +215,24 @@ class Estimator(ABC):
         self.n_balls = 0
 
     @abstractmethod
-    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
-        """Start from positions (B, 2) [m] (and velocities, default zero)."""
+    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None,
+              t_s: float = 0.0) -> None:
+        """Start from positions (B, 2) [m] (and velocities, default zero) at time ``t_s``."""
 
     @abstractmethod
-    def update(self, tick: int, measurement: Measurement | None,
+    def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
-        """Advance to control tick ``tick``; return the estimate (B, 4) [x, y, vx, vy]."""
+        """Advance to time ``t_s`` [s]; return the estimate (B, 4) [x, y, vx, vy]."""
 
-    def _measured(self, measurement: Measurement) -> np.ndarray:
-        return np.asarray(measurement.positions_dc, dtype=float) * self.model.pitch_m
+    def _elapsed(self, t_s: float) -> float:
+        """Time since the previous call (snapped to whole periods), and remember ``t_s``."""
+        dt = snap_interval(t_s - self.t_last, self.model.dt)
+        self.t_last = t_s
+        return dt
+
+    def estimate(self) -> np.ndarray:
+        """The current estimate (B, 4) without advancing."""
+        return np.hstack([self.pos, self.vel])
 
 
 class HeldMeasurement(Estimator):
@@ -182,29 +240,37 @@ class HeldMeasurement(Estimator):
 
     name = "none"
 
-    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
+    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None,
+              t_s: float = 0.0) -> None:
         """Start at ``positions`` (B, 2) [m]."""
         self.pos = np.array(positions, dtype=float)
         self.vel = np.zeros_like(self.pos) if velocities is None else np.array(velocities)
-        self.last_tick: int | None = None
+        self.last_capture: float | None = None
+        self.t_last = t_s
 
-    def update(self, tick: int, measurement: Measurement | None,
+    def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
         """Return the held measurement and the frame-difference velocity."""
-        if measurement is not None:
-            y = self._measured(measurement)
+        self.t_last = t_s
+        for m in measurements:
+            y = np.asarray(m.positions_m, dtype=float)
             ok = np.all(np.isfinite(y), axis=1)
-            if self.last_tick is not None:
-                dt = (measurement.capture_tick - self.last_tick) * self.model.dt
+            if self.last_capture is not None:
+                dt = snap_interval(m.capture_s - self.last_capture, self.model.dt)
                 if dt > 0:
                     self.vel[ok] = (y[ok] - self.pos[ok]) / dt
             self.pos[ok] = y[ok]
-            self.last_tick = measurement.capture_tick
+            self.last_capture = m.capture_s
         return np.hstack([self.pos, self.vel])
 
 
 class LinearObserver(Estimator):
     """Prediction observer of Eq. 5.5: x(k+1) = Phi x(k) + Gamma tau(k) + L (y(k) - C x(k)).
+
+    The output injection uses the newest frame, held between frames, as the
+    thesis did; the gain is designed for the control period, and a step of
+    another length (a late tick in the runtime) propagates the model over that
+    length with the same injection.
 
     Parameters
     ----------
@@ -221,27 +287,28 @@ class LinearObserver(Estimator):
         self.gain = (observer_gain((0.9 + 0.05j, 0.9 - 0.05j), model.dt, model.pitch_m)
                      if gain is None else np.asarray(gain, dtype=float))
 
-    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
+    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None,
+              t_s: float = 0.0) -> None:
         """Start at ``positions`` (B, 2) [m]."""
         self.pos = np.array(positions, dtype=float)
         self.vel = np.zeros_like(self.pos) if velocities is None else np.array(velocities)
         self.y_held: np.ndarray | None = None  # the held measurement [d_c]
-        self._started = False
+        self.t_last = t_s
 
-    def update(self, tick: int, measurement: Measurement | None,
+    def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
         """One step of Eq. 5.5 with the measurement held during the previous tick."""
-        if self._started:
+        elapsed = self._elapsed(t_s)
+        if elapsed > 0:
             innov = np.zeros_like(self.pos)
             if self.y_held is not None:
                 innov = self.y_held - self.pos / self.model.pitch_m
                 innov[~np.isfinite(innov)] = 0.0
-            pos, vel = self.model.step(self.pos, self.vel, applied_force)
+            pos, vel = self.model.step(self.pos, self.vel, applied_force, elapsed)
             self.pos = pos + self.gain[0] * innov
             self.vel = vel + self.gain[1] * innov
-        self._started = True
-        if measurement is not None:
-            y = np.asarray(measurement.positions_dc, dtype=float)
+        for m in measurements:
+            y = np.asarray(m.positions_m, dtype=float) / self.model.pitch_m
             if self.y_held is None:
                 self.y_held = y.copy()
             ok = np.all(np.isfinite(y), axis=1)
@@ -259,22 +326,23 @@ class ResetEstimator(Estimator):
         super().__init__(model)
         self.observer = LinearObserver(model, gain)
 
-    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
+    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None,
+              t_s: float = 0.0) -> None:
         """Start at ``positions`` (B, 2) [m]."""
-        self.observer.reset(positions, velocities)
+        self.observer.reset(positions, velocities, t_s)
         self.pos = np.array(positions, dtype=float)
         self.vel = np.zeros_like(self.pos) if velocities is None else np.array(velocities)
-        self._started = False
+        self.t_last = t_s
 
-    def update(self, tick: int, measurement: Measurement | None,
+    def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
         """Simulate the model; on a new frame reset to (measured position, observer velocity)."""
-        obs = self.observer.update(tick, measurement, applied_force)
-        if self._started:
-            self.pos, self.vel = self.model.step(self.pos, self.vel, applied_force)
-        self._started = True
-        if measurement is not None:
-            y = self._measured(measurement)
+        obs = self.observer.update(t_s, measurements, applied_force)
+        elapsed = self._elapsed(t_s)
+        if elapsed > 0:
+            self.pos, self.vel = self.model.step(self.pos, self.vel, applied_force, elapsed)
+        for m in measurements:
+            y = np.asarray(m.positions_m, dtype=float)
             ok = np.all(np.isfinite(y), axis=1)
             self.pos[ok] = y[ok]
             self.vel[ok] = obs[ok, 2:]
@@ -282,12 +350,15 @@ class ResetEstimator(Estimator):
 
 
 class DelayCompensatingPredictor(Estimator):
-    """Kalman filter at each frame's capture instant plus prediction over the camera delay.
+    """Kalman filter at each frame's capture instant plus prediction over its measured age.
 
-    Each frame corrects the estimate of the state *when it was taken*; the
-    current state is then predicted forward through the forces applied since,
-    which the estimator stores.  With the camera's one-period delay this removes
-    the 22 ms lag that the thesis's estimators keep.
+    Each frame corrects the estimate of the state *when it was taken*
+    (``capture_s``); the current state is then predicted forward through the
+    forces applied since, which the estimator stores with their times.  The
+    prediction covers the frame's measured age, whatever it is (the camera
+    model's whole periods, a real camera's jittering latency), not an assumed
+    one frame; with the camera's one-period delay this removes the 22 ms lag
+    that the thesis's estimators keep.
 
     Parameters
     ----------
@@ -313,63 +384,107 @@ class DelayCompensatingPredictor(Estimator):
         self.r = max(check_positive("measurement_std_m", measurement_std_m, True), 5e-5) ** 2
         self.force_var = check_positive("force_std_n", force_std_n) ** 2
         self.rel_var = check_positive("force_rel_std", force_rel_std, True) ** 2
-        dt = model.dt
-        # White acceleration noise held over each control tick: Q = g g^T s_a^2.
-        g = np.array([0.5 * dt * dt, dt]) / model.inertance_kg
-        self.q_unit = np.outer(g, g)
-        self.phi_tick = np.array([[1.0, dt], [0.0, 1.0]])
+        self.phi_tick, self.q_unit = self._transition(model.dt)
 
-    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        # White acceleration noise held over the step: Q = g g^T s_a^2.
+        g = np.array([0.5 * dt * dt, dt]) / self.model.inertance_kg
+        return np.array([[1.0, dt], [0.0, 1.0]]), np.outer(g, g)
+
+    def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None,
+              t_s: float = 0.0) -> None:
         """Start at ``positions`` (B, 2) [m] with a wide prior on the velocity."""
         self.pos = np.array(positions, dtype=float)
         self.vel = np.zeros_like(self.pos) if velocities is None else np.array(velocities)
         self.z_pos = self.pos.copy()
         self.z_vel = self.vel.copy()
-        self.z_tick: int | None = None
+        self.z_t: float | None = None  # time of the filtered state (a capture instant)
         self.p = np.diag([self.r, 0.5**2])  # shared by every ball and axis
-        self.forces: dict[int, np.ndarray] = {}
+        # Forces held over [start, start + length): (start_s, length_s, force (B, 2)).
+        self.segments: list[tuple[float, float, np.ndarray]] = []
+        self.t_last = t_s
 
-    def _propagate(self, pos: np.ndarray, vel: np.ndarray, start: int, stop: int
+    def _pieces(self, a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
+        """Forces (n, B, 2) and durations (n,) covering [a, b) (zero force where none stored)."""
+        forces, dts = [], []
+        zero = np.zeros_like(self.pos)
+        t = a
+        dt = self.model.dt
+        for start, length, f in self.segments:
+            end = start + length
+            if end <= t:
+                continue
+            if start >= b:
+                break
+            if start > t:  # a gap in the record: nothing was applied
+                gap = snap_interval(start - t, dt)
+                if gap > 0:
+                    forces.append(zero)
+                    dts.append(gap)
+                t = start
+            stop = min(end, b)
+            piece = length if (t == start and stop == end) else snap_interval(stop - t, dt)
+            if piece > 0:
+                forces.append(f)
+                dts.append(piece)
+            t = stop
+        if t < b and snap_interval(b - t, dt) > 0:
+            forces.append(zero)
+            dts.append(snap_interval(b - t, dt))
+        return (np.stack(forces) if forces else np.zeros((0,) + zero.shape)), np.array(dts)
+
+    def _propagate(self, pos: np.ndarray, vel: np.ndarray, a: float, b: float
                    ) -> tuple[np.ndarray, np.ndarray]:
-        if stop <= start:
+        if b <= a:
             return pos.copy(), vel.copy()
-        zero = np.zeros_like(pos)
-        forces = np.stack([self.forces.get(k, zero) for k in range(start, stop)])
-        return self.model.steps(pos, vel, forces)
+        forces, dts = self._pieces(a, b)
+        return self.model.steps(pos, vel, forces, dts)
 
-    def update(self, tick: int, measurement: Measurement | None,
+    def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
-        """Store the last force; on a frame, correct at its capture tick and predict to now."""
-        if tick > 0:
-            self.forces[tick - 1] = np.array(applied_force, dtype=float)
-        if measurement is None:
-            if tick > 0:
-                self.pos, self.vel = self.model.step(self.pos, self.vel, self.forces[tick - 1])
+        """Store the last force; on frames, correct at their capture times and predict to now."""
+        t_prev = self.t_last
+        elapsed = self._elapsed(t_s)
+        if elapsed > 0:
+            self.segments.append((t_prev, elapsed, np.array(applied_force, dtype=float)))
+        if not measurements:
+            if elapsed > 0:
+                self.pos, self.vel = self.model.step(self.pos, self.vel,
+                                                     self.segments[-1][2], elapsed)
             return np.hstack([self.pos, self.vel])
-        c = measurement.capture_tick
-        y = self._measured(measurement)
-        ok = np.all(np.isfinite(y), axis=1)
-        if self.z_tick is None:
-            self.z_pos[ok] = y[ok]
-            self.z_tick = c
-        else:
-            self.z_pos, self.z_vel = self._propagate(self.z_pos, self.z_vel, self.z_tick, c)
-            zero = np.zeros(1)
-            for k in range(self.z_tick, c):
-                f2 = float(np.max(np.sum(self.forces.get(k, zero) ** 2, axis=-1)))
-                q = self.q_unit * (self.force_var + self.rel_var * f2)
-                self.p = self.phi_tick @ self.p @ self.phi_tick.T + q
-            self.z_tick = c
-            k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
-            innov = y - self.z_pos
-            innov[~ok] = 0.0
-            self.z_pos = self.z_pos + k_gain[0] * innov
-            self.z_vel = self.z_vel + k_gain[1] * innov
-            self.p = self.p - np.outer(k_gain, self.p[0, :])
-        self.pos, self.vel = self._propagate(self.z_pos, self.z_vel, c, tick)
-        for k in [k for k in self.forces if k < c]:
-            del self.forces[k]
+        for m in measurements:
+            self._correct(m)
+        c = self.z_t
+        self.pos, self.vel = self._propagate(self.z_pos, self.z_vel, c, t_s)
+        # forget the forces before the newest capture (no frame can correct before it)
+        self.segments = [s for s in self.segments if s[0] + s[1] > c]
         return np.hstack([self.pos, self.vel])
+
+    def _correct(self, m: Measurement) -> None:
+        c = float(m.capture_s)
+        y = np.asarray(m.positions_m, dtype=float)
+        ok = np.all(np.isfinite(y), axis=1)
+        if self.z_t is None:
+            self.z_pos[ok] = y[ok]
+            self.z_t = c
+            return
+        if c < self.z_t:  # older than the filtered state: nothing to learn from it
+            return
+        self.z_pos, self.z_vel = self._propagate(self.z_pos, self.z_vel, self.z_t, c)
+        forces, dts = self._pieces(self.z_t, c)
+        for f, d in zip(forces, dts, strict=True):
+            phi, q_unit = (self.phi_tick, self.q_unit) if d == self.model.dt else \
+                self._transition(d)
+            f2 = float(np.max(np.sum(f ** 2, axis=-1))) if f.size else 0.0
+            q = q_unit * (self.force_var + self.rel_var * f2)
+            self.p = phi @ self.p @ phi.T + q
+        self.z_t = c
+        k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
+        innov = y - self.z_pos
+        innov[~ok] = 0.0
+        self.z_pos = self.z_pos + k_gain[0] * innov
+        self.z_vel = self.z_vel + k_gain[1] * innov
+        self.p = self.p - np.outer(k_gain, self.p[0, :])
 
 
 ESTIMATORS = {"none": HeldMeasurement, "observer": LinearObserver, "reset": ResetEstimator,

@@ -28,6 +28,7 @@ import numpy as np
 from magman.allocation import AllocationParams
 from magman.control import CONTROLLERS as _SINGLE
 from magman.control import Controller
+from magman.faults import FaultConfig
 from magman.params import (
     BallParams,
     CameraParams,
@@ -38,6 +39,7 @@ from magman.params import (
     RateParams,
     SurfaceParams,
 )
+from magman.supervisor import SupervisorConfig
 
 
 def _all_controllers() -> dict[str, type[Controller]]:
@@ -115,16 +117,23 @@ class SensorConfig:
     detector : str
         Detector for the rendered mode: ``"projection"`` or ``"tracking"``.
     add_processing_delay : bool
-        Add the measured processing time to the delay (rendered mode).
+        Add ``processing_delay_s`` to the camera delay.
+    processing_delay_s : float
+        Modelled processing time of the sensor [s] (measured once and written
+        into the scenario; a simulation never reads the wall clock).
     """
 
     mode: str = "model"
     detector: str = "projection"
     add_processing_delay: bool = False
+    processing_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("model", "rendered"):
             raise ParameterError(f"sensor.mode must be 'model' or 'rendered', got {self.mode!r}")
+        d = self.processing_delay_s
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0 <= d < 1:
+            raise ParameterError(f"sensor.processing_delay_s must be in [0, 1) s, got {d!r}")
 
 
 @dataclass(frozen=True)
@@ -210,6 +219,8 @@ class Scenario:
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     initial: InitialState = field(default_factory=InitialState)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     duration_s: float = 20.0
     seed: int = 0
 
@@ -260,7 +271,8 @@ _TOP_KEYS = {"name", "description", "model", "duration_s", "seed"}
 _PLATFORM_TABLES = {"ball": BallParams, "coils": CoilArrayParams, "surface": SurfaceParams,
                     "camera": CameraParams, "plant": PlantParams, "rates": RateParams}
 _OTHER_TABLES = {"estimator": EstimatorConfig, "allocation": AllocationParams,
-                 "sensor": SensorConfig, "initial": InitialState, "controller": None}
+                 "sensor": SensorConfig, "initial": InitialState, "controller": None,
+                 "faults": FaultConfig, "supervisor": SupervisorConfig}
 
 
 def _convert(value: Any, annotation: Any, default: Any, where: str) -> Any:

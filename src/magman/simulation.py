@@ -1,21 +1,27 @@
 """The multirate closed loop (Sec 5.3, Fig. 5.1-5.2) and its result.
 
 Timing: the camera takes a frame every T_cam (45 Hz) and delivers it one
-camera period later; estimator, controller and feedback linearisation run at
-the control rate (270 Hz = 6 f_cam); the plant is integrated in continuous
-time between control ticks with the activations held, in steps no longer than
-the physics step.  At control tick k (t_k = k T_ctrl):
+camera period (plus the modelled processing delay) later; estimator,
+controller and feedback linearisation run at the control rate (270 Hz =
+6 f_cam); the plant is integrated in continuous time between control ticks
+with the activations held, in steps no longer than the physics step.  At
+control tick k (t_k = k T_ctrl, the simulated clock; the wall clock is never
+read by anything that decides):
 
-1. the camera captures the true state if k is a frame tick, and delivers what
-   is due;
-2. the estimator advances to k with the delivered frame and the force applied
-   during tick k-1;
-3. the controller asks for forces; the allocation turns them into activations
-   u in [0, 1] at the *estimated* positions, with the controller's coil model;
-4. the plant integrates [t_k, t_k+1] with the plant's (mismatched) coil model.
+1. the source (:class:`magman.sources.model.ModelSource`: the plant through
+   the camera model and the fault injector) returns the measurements due;
+2. the control step (:class:`magman.step.ControlStep`, the same object the
+   real-time runtime and replay drive) gates them, advances the estimator to
+   t_k compensating each measurement's age, asks the controller for forces and
+   allocates activations u in [0, 1] at the *estimated* positions, with the
+   controller's coil model; the supervisor turns the command into all-off on a
+   fault;
+3. the coil link (:class:`magman.faults.SimulatedLink` when driver stalls are
+   injected) hands the activations to the plant, which integrates
+   [t_k, t_k+1] with its own (mismatched) coil model.
 
 The loop is the only place that wires the parts together; each of them stays a
-pure component (models, estimator, controller, allocation) with no I/O.
+pure component with no I/O.
 """
 
 from __future__ import annotations
@@ -27,15 +33,18 @@ from typing import Any
 
 import numpy as np
 
-from magman.allocation import Allocator
-from magman.camera import Camera, ModelSensor, Sensor
-from magman.coilfield import FieldModel, activation_to_weight, field_model
+from magman.camera import CameraModel, ModelSensor, Sensor
+from magman.coilfield import activation_to_weight
 from magman.coilfield import force as coil_force
-from magman.control import ControlContext, Controller
 from magman.dynamics import PlantModel, PlantSpec, make_model
-from magman.estimation import ESTIMATORS, Estimator, EstimatorModel, observer_gain
+from magman.faults import FaultInjector, SimulatedLink, fault_metrics
+from magman.measurement import Command
 from magman.scenario import Scenario
-from magman.surface import Bowl, SurfaceOfRevolution
+from magman.sources.model import ModelSource, Truth
+from magman.step import ControlStep, build_estimator, controller_field
+
+__all__ = ["SimulationResult", "simulate", "build_estimator", "build_sensor", "build_source",
+           "controller_field"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +86,11 @@ class SimulationResult:
     event_time_s : float or None
         When it happened.
     wall_time_s : float
-        Wall-clock duration of the run [s].
+        Wall-clock duration of the run [s] (reported, never used by the loop).
+    ticks : int
+        Control ticks run (also when the histories were not kept).
+    supervisor_counts : dict
+        How often each supervisor reaction happened (outliers, stale frames, ...).
     """
 
     scenario: Scenario
@@ -97,6 +110,8 @@ class SimulationResult:
     event: str | None = None
     event_time_s: float | None = None
     wall_time_s: float = 0.0
+    ticks: int = 0
+    supervisor_counts: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -117,6 +132,10 @@ class SimulationResult:
             self._cache["metrics"] = compute_metrics(self)
         return self._cache["metrics"]
 
+    def fault_metrics(self) -> dict[str, Any]:
+        """Reactions to the scenario's injected faults (:func:`magman.faults.fault_metrics`)."""
+        return fault_metrics(self.t, self.activations, self.estimates, self.scenario.faults)
+
     def to_dict(self, series: bool = False) -> dict[str, Any]:
         """Metrics and run facts; with ``series`` also the histories as lists."""
         d: dict[str, Any] = {"scenario": self.scenario.name, "model": self.scenario.model,
@@ -125,6 +144,9 @@ class SimulationResult:
                              "wall_time_s": self.wall_time_s,
                              "realtime_factor": self.realtime_factor,
                              "metrics": self.metrics().to_dict()}
+        if self.scenario.faults.active:
+            d["metrics"].update(self.fault_metrics())
+            d["metrics"]["supervisor_counts"] = dict(self.supervisor_counts)
         if series:
             for name in ("t", "positions", "velocities", "estimates", "measured",
                          "force_desired", "force_model", "activations"):
@@ -138,39 +160,6 @@ class SimulationResult:
         return plot_simulation(self, out_dir, prefix)
 
 
-def controller_field(scenario: Scenario) -> FieldModel:
-    """The coil model the controller side believes in (nominal coefficient)."""
-    p = scenario.platform
-    return field_model(p.coils, p.ball)
-
-
-def build_estimator(scenario: Scenario, surface_centre: SurfaceOfRevolution) -> Estimator:
-    """The scenario's estimator, reset to the initial positions."""
-    p = scenario.platform
-    dt = 1.0 / p.rates.control_rate_hz
-    cfg = scenario.estimator
-    model = EstimatorModel(
-        dt=dt, pitch_m=p.coils.pitch_m, inertance_kg=p.ball.inertance_kg,
-        friction_b=p.plant.friction_b if cfg.uses("model_friction") else 0.0,
-        surface=surface_centre if cfg.uses("model_slopes") else None,
-        mass_kg=p.ball.mass_kg, gravity_m_s2=p.plant.gravity_m_s2)
-    cls = ESTIMATORS[cfg.kind]
-    if cfg.kind == "predictor":
-        std = cfg.measurement_std_m or p.camera.noise_std_m
-        est = cls(model, measurement_std_m=std, force_std_n=cfg.force_std_n,
-                  force_rel_std=cfg.force_rel_std)
-    elif cfg.kind in ("observer", "reset"):
-        gain = np.asarray(cfg.gain) if cfg.gain else observer_gain(
-            (complex(cfg.poles[0], cfg.poles[1]), complex(cfg.poles[0], -cfg.poles[1])), dt,
-            p.coils.pitch_m)
-        est = cls(model, gain)
-    else:
-        est = cls(model)
-    pos, vel, _ = scenario.initial.arrays()
-    est.reset(pos)
-    return est
-
-
 def build_sensor(scenario: Scenario, rng: np.random.Generator) -> Sensor:
     """The scenario's sensor: the camera model, or rendering + detection."""
     if scenario.sensor.mode == "model":
@@ -180,8 +169,24 @@ def build_sensor(scenario: Scenario, rng: np.random.Generator) -> Sensor:
     return RenderedSensor.from_scenario(scenario, rng)
 
 
+def build_source(scenario: Scenario, rng: np.random.Generator, truth: Truth) -> ModelSource:
+    """The plant seen through the scenario's camera model and fault injector."""
+    p = scenario.platform
+    delay = scenario.sensor.processing_delay_s if scenario.sensor.add_processing_delay else 0.0
+    camera = CameraModel(p.camera, build_sensor(scenario, rng), delay,
+                         source=f"model:{scenario.sensor.mode}")
+    faults = FaultInjector(scenario.faults, scenario.seed, p.camera.period_s) \
+        if scenario.faults.active else None
+    return ModelSource(camera, truth, faults)
+
+
+TickHook = Callable[[int, float, np.ndarray, Command, np.ndarray], None]
+"""Called every tick with (k, t [s], true centres (B, 3), command, activations at the coils)."""
+
+
 def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None,
-             plant_model: PlantModel | None = None) -> SimulationResult:
+             plant_model: PlantModel | None = None, recorder: Any = None,
+             keep_history: bool = True, on_tick: TickHook | None = None) -> SimulationResult:
     """Run the multirate closed loop of a scenario.
 
     Parameters
@@ -192,6 +197,13 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         Called with the completed fraction (0..1) about 50 times.
     plant_model : PlantModel, optional
         Use this plant instead of ``make_model(scenario.model, ...)``.
+    recorder : magman.recording.Recorder, optional
+        Receives every tick's measurements, driver status, command and truth.
+    keep_history : bool
+        Keep the histories (False: constant memory for long runs; the result
+        then holds no ticks, use ``on_tick`` or the recorder).
+    on_tick : callable, optional
+        See :data:`TickHook`.
 
     Returns
     -------
@@ -201,7 +213,6 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     rng = np.random.default_rng(scenario.seed)
     spec = PlantSpec.from_platform(p)
     plant = plant_model or make_model(scenario.model, spec)
-    n_per_frame = p.control_per_camera
     dt = 1.0 / p.rates.control_rate_hz
     n_ticks = int(round(scenario.duration_s / dt))
     pos0, vel0, spin0 = scenario.initial.arrays()
@@ -209,62 +220,62 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     k_coils = p.coils.n_coils
     x = plant.initial_state(pos0, vel0, spin=spin0)
 
-    surface_c = Bowl(p.surface).centre(p.ball.radius_m)
-    ctx = ControlContext(dt=dt, pitch_m=p.coils.pitch_m, ball=p.ball, surface=surface_c,
-                         flat_radius_m=p.surface.flat_radius_m, n_balls=n_balls,
-                         gravity_m_s2=p.plant.gravity_m_s2, field=controller_field(scenario),
-                         friction_b=p.plant.friction_b,
-                         exclusion_radius_m=scenario.allocation.exclusion_radius_m)
-    controller: Controller = scenario.controller_class(scenario.controller, ctx)
-    estimator = build_estimator(scenario, surface_c)
-    allocator = Allocator(controller_field(scenario), p.coils, scenario.allocation)
-    camera = Camera(p.camera, n_per_frame, p.coils.pitch_m, build_sensor(scenario, rng),
-                    scenario.sensor.add_processing_delay)
+    step = ControlStep(scenario)
+    state: dict[str, Any] = {}
+    has_orient = hasattr(plant, "orientation")
 
-    hist_pos = np.full((n_ticks, n_balls, 3), np.nan)
-    hist_vel = np.full((n_ticks, n_balls, 3), np.nan)
-    hist_est = np.full((n_ticks, n_balls, 4), np.nan)
-    hist_meas = np.full((n_ticks, n_balls, 2), np.nan)
-    hist_fdes = np.zeros((n_ticks, n_balls, 2))
-    hist_fmod = np.zeros((n_ticks, n_balls, 2))
-    hist_fpl = np.zeros((n_ticks, n_balls, 3))
-    hist_u = np.zeros((n_ticks, k_coils))
-    hist_res = np.zeros((n_ticks, n_balls))
+    def truth() -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        return state["c"], state["v"], plant.orientation(state["x"]) if has_orient else None
+
+    source = build_source(scenario, rng, truth)
+    link = SimulatedLink(scenario.faults, k_coils) if scenario.faults.driver_stall_windows_s \
+        else None
+
+    n_hist = n_ticks if keep_history else 0
+    hist_pos = np.full((n_hist, n_balls, 3), np.nan)
+    hist_vel = np.full((n_hist, n_balls, 3), np.nan)
+    hist_est = np.full((n_hist, n_balls, 4), np.nan)
+    hist_meas = np.full((n_hist, n_balls, 2), np.nan)
+    hist_fdes = np.zeros((n_hist, n_balls, 2))
+    hist_fmod = np.zeros((n_hist, n_balls, 2))
+    hist_fpl = np.zeros((n_hist, n_balls, 3))
+    hist_u = np.zeros((n_hist, k_coils))
+    hist_uc = np.zeros((n_hist, k_coils)) if link is not None else hist_u
     has_spin = hasattr(plant, "spin")
-    hist_spin = np.zeros((n_ticks, n_balls)) if has_spin else None
-    has_ref = controller.reference_positions(0.0) is not None
-    hist_ref = np.full((n_ticks, n_balls, 2), np.nan) if has_ref else None
+    hist_spin = np.zeros((n_hist, n_balls)) if has_spin else None
+    has_ref = step.controller.reference_positions(0.0) is not None
+    hist_ref = np.full((n_hist, n_balls, 2), np.nan) if has_ref else None
 
-    applied = np.zeros((n_balls, 2))
     held = np.full((n_balls, 2), np.nan)
     event, event_time = None, None
     report_every = max(1, n_ticks // 50)
-    wall0 = time.perf_counter()
+    wall0 = time.perf_counter()  # reported only; nothing in the loop depends on it
     n_done = 0
     for k in range(n_ticks):
         t = k * dt
         centres, vels = plant.kinematics(x)
-        if camera.is_frame_tick(k):
-            camera.capture(k, centres, vels, plant.orientation(x) if hasattr(
-                plant, "orientation") else None)
-        meas = camera.deliver(k)
-        if meas is not None:
-            held = meas.positions_dc * p.coils.pitch_m
-        est = estimator.update(k, meas, applied)
-        f_des = controller.compute(t, est)
-        est_h = surface_c.height(est[:, 0], est[:, 1])
-        alloc = allocator.solve(np.column_stack([est[:, :2], est_h]), f_des)
-        u = alloc.activations
+        state["c"], state["v"], state["x"] = centres, vels, x
+        delivered = source.poll(t)
+        if delivered:
+            held = delivered[-1].positions_m
+        status = link.status(t) if link is not None else None
+        cmd = step.step(t, delivered, driver_status=status)
+        u = link.transmit(t, cmd.activations) if link is not None else cmd.activations
         w = activation_to_weight(u, p.coils)
-        applied = alloc.force_n
-
-        hist_pos[k], hist_vel[k], hist_est[k], hist_meas[k] = centres, vels, est, held
-        hist_fdes[k], hist_fmod[k], hist_u[k] = f_des, alloc.force_n, u
-        hist_res[k] = alloc.residual_n
-        if hist_spin is not None:
-            hist_spin[k] = plant.spin(x)
-        if hist_ref is not None:
-            hist_ref[k] = controller.reference_positions(t)
+        if recorder is not None:
+            recorder.tick(k, t, delivered, status, cmd, centres)
+        if on_tick is not None:
+            on_tick(k, t, centres, cmd, u)
+        if keep_history:
+            hist_pos[k], hist_vel[k], hist_est[k], hist_meas[k] = centres, vels, cmd.estimate, held
+            hist_fdes[k], hist_fmod[k], hist_u[k] = cmd.force_desired, cmd.force_model, \
+                cmd.activations
+            if link is not None:
+                hist_uc[k] = u
+            if hist_spin is not None:
+                hist_spin[k] = plant.spin(x)
+            if hist_ref is not None:
+                hist_ref[k] = cmd.reference
         n_done = k + 1
 
         x, ev = plant.advance(x, w, t, dt)
@@ -273,21 +284,24 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
             break
         if progress is not None and k % report_every == 0:
             progress(k / n_ticks)
-    sl = slice(0, n_done)
-    # The true coil force at every tick, from the recorded positions and activations
-    # (kept out of the loop: it is a record, not part of the control).
-    weights = activation_to_weight(hist_u[sl], p.coils)
-    for k in range(n_done):
+    sl = slice(0, min(n_done, n_hist))
+    # The true coil force at every tick, from the recorded positions and the activations
+    # the coils held (kept out of the loop: it is a record, not part of the control).
+    weights = activation_to_weight(hist_uc[sl], p.coils)
+    for k in range(weights.shape[0]):
         hist_fpl[k] = coil_force(spec.field, hist_pos[k], weights[k])
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(1.0)
+    n_kept = weights.shape[0]
+    residual = np.linalg.norm(hist_fdes[sl] - hist_fmod[sl], axis=2)
     return SimulationResult(
-        scenario=scenario, t=np.arange(n_done) * dt, positions=hist_pos[sl],
+        scenario=scenario, t=np.arange(n_kept) * dt, positions=hist_pos[sl],
         velocities=hist_vel[sl], estimates=hist_est[sl], measured=hist_meas[sl],
         force_desired=hist_fdes[sl], force_model=hist_fmod[sl], force_plant=hist_fpl[sl],
-        activations=hist_u[sl], allocation_residual=hist_res[sl],
+        activations=hist_u[sl], allocation_residual=residual,
         spin=None if hist_spin is None else hist_spin[sl],
         reference=None if hist_ref is None else hist_ref[sl],
         collisions=int(plant.impacts[0]), event=event,
-        event_time_s=event_time, wall_time_s=wall)
+        event_time_s=event_time, wall_time_s=wall, ticks=n_done,
+        supervisor_counts=dict(step.supervisor.counts))

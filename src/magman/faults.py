@@ -1,0 +1,303 @@
+"""Fault injection: what goes wrong between the ball and the coils, on purpose.
+
+A scenario's ``[faults]`` table (:class:`FaultConfig`) describes the faults;
+:class:`FaultInjector` applies them to the measurements a source delivers and
+tells the loop when the coil driver is stalled.  The injector is independent of
+where the measurements come from: ``simulate`` applies it to the camera model,
+the twin applies it to what it publishes.  Its random draws come from their own
+generator (seeded from the scenario's seed), so that a scenario without faults
+draws exactly the camera noise it drew before faults existed.
+
+Faults on the measurement side:
+
+* ``dropout_windows_s``: no frame at all is delivered inside these windows;
+* ``stall_windows_s``: the source repeats the last frame it had before the
+  window (same capture time and frame id), as a hung frame grabber does;
+* ``frame_loss_rate``: each frame is lost with this probability;
+* ``outlier_rate``: each frame's ball is replaced, with this probability, by an
+  absurd value: a finite offset of ``outlier_offset_m`` in a random direction,
+  1e30, or NaN (equally often);
+* ``duplicate_rate``: a frame is delivered twice;
+* ``out_of_order_rate``: a frame is held back 1.5 camera periods, so that it
+  arrives after its successor;
+* ``late_rate``: a frame is held back ``late_delay_s``;
+* ``ball_removed_s`` / ``ball_returned_s``: the ball is lifted off the platform
+  (the camera sees nothing) and put back.
+
+On the coil side, ``driver_stall_windows_s``: the link to the coils delivers no
+command inside these windows; the device keeps its last command until its own
+watchdog (``device_watchdog_s``, 50 ms as docs/protocol.md specifies) switches
+the coils off.
+
+:func:`fault_metrics` measures the reactions: ``fault_to_all_off_s`` (from the
+ball's removal to the first tick with every activation 0),
+``max_activation_after_all_off`` (until the ball is back) and
+``max_estimate_jump_m`` (largest single-tick change of any estimated position).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from magman.measurement import Measurement
+from magman.params import ParameterError
+
+
+def _windows(name: str, value: Any) -> tuple[tuple[float, float], ...]:
+    try:
+        w = tuple((float(a), float(b)) for a, b in value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"faults.{name} must be a list of [start_s, end_s] pairs, "
+                             f"got {value!r}") from None
+    for a, b in w:
+        if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
+            raise ParameterError(f"faults.{name} needs 0 <= start_s < end_s, got {value!r}")
+    return w
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """The ``[faults]`` table: faults to inject (all off by default; times in s).
+
+    Attributes
+    ----------
+    dropout_windows_s : tuple of (start, end)
+        No frames delivered in [start, end) [s].
+    stall_windows_s : tuple of (start, end)
+        The source repeats its last frame in [start, end) [s].
+    frame_loss_rate : float
+        Probability that a frame is lost [-].
+    outlier_rate : float
+        Probability that a frame carries an absurd position [-].
+    outlier_offset_m : float
+        Size of the finite outliers [m].
+    duplicate_rate, out_of_order_rate, late_rate : float
+        Probabilities that a frame is delivered twice, after its successor, or
+        ``late_delay_s`` late [-].
+    late_delay_s : float
+        Extra delay of a late frame [s].
+    ball_removed_s : float
+        When the ball is taken off the platform [s]; negative: never.
+    ball_returned_s : float
+        When it is put back [s]; negative: never.
+    driver_stall_windows_s : tuple of (start, end)
+        No command reaches the coils in [start, end) [s].
+    device_watchdog_s : float
+        The device switches its coils off after this long without a command [s].
+    """
+
+    dropout_windows_s: tuple[tuple[float, float], ...] = ()
+    stall_windows_s: tuple[tuple[float, float], ...] = ()
+    frame_loss_rate: float = 0.0
+    outlier_rate: float = 0.0
+    outlier_offset_m: float = 0.2
+    duplicate_rate: float = 0.0
+    out_of_order_rate: float = 0.0
+    late_rate: float = 0.0
+    late_delay_s: float = 0.15
+    ball_removed_s: float = -1.0
+    ball_returned_s: float = -1.0
+    driver_stall_windows_s: tuple[tuple[float, float], ...] = ()
+    device_watchdog_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("dropout_windows_s", "stall_windows_s", "driver_stall_windows_s"):
+            object.__setattr__(self, name, _windows(name, getattr(self, name)))
+        for name in ("frame_loss_rate", "outlier_rate", "duplicate_rate",
+                     "out_of_order_rate", "late_rate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
+                raise ParameterError(f"faults.{name} must be a probability in [0, 1], "
+                                     f"got {v!r}")
+        for name in ("outlier_offset_m", "late_delay_s", "device_watchdog_s",
+                     "ball_removed_s", "ball_returned_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"faults.{name} must be a number, got {v!r}")
+        for name in ("outlier_offset_m", "late_delay_s", "device_watchdog_s"):
+            if getattr(self, name) <= 0:
+                raise ParameterError(f"faults.{name} must be > 0, got {getattr(self, name)!r}")
+        if 0 <= self.ball_returned_s <= self.ball_removed_s:
+            raise ParameterError(f"faults.ball_returned_s = {self.ball_returned_s} must come "
+                                 f"after ball_removed_s = {self.ball_removed_s}")
+        if self.ball_returned_s >= 0 and self.ball_removed_s < 0:
+            raise ParameterError("faults.ball_returned_s needs ball_removed_s")
+
+    @property
+    def active(self) -> bool:
+        """Whether any fault is configured."""
+        return self != FaultConfig()
+
+    def ball_present(self, t_s: float) -> bool:
+        """Whether the ball is on the platform (visible) at ``t_s``."""
+        if self.ball_removed_s < 0 or t_s < self.ball_removed_s:
+            return True
+        return 0 <= self.ball_returned_s <= t_s
+
+    def driver_stalled(self, t_s: float) -> bool:
+        """Whether the coil link delivers nothing at ``t_s``."""
+        return any(a <= t_s < b for a, b in self.driver_stall_windows_s)
+
+
+def _in(windows: tuple[tuple[float, float], ...], t: float) -> bool:
+    return any(a <= t < b for a, b in windows)
+
+
+class FaultInjector:
+    """Applies a :class:`FaultConfig` to measurements as they are captured.
+
+    Parameters
+    ----------
+    config : FaultConfig
+        What to inject.
+    seed : int
+        Seed of the injector's own generator.
+    camera_period_s : float
+        T_cam [s] (the out-of-order hold-back is 1.5 periods).
+    """
+
+    def __init__(self, config: FaultConfig, seed: int, camera_period_s: float) -> None:
+        self.config = config
+        self.rng = np.random.default_rng([int(seed), 0xFA175])
+        self.period = float(camera_period_s)
+        self.last_good: Measurement | None = None
+        self.counts: dict[str, int] = {}
+
+    def _count(self, name: str) -> None:
+        self.counts[name] = self.counts.get(name, 0) + 1
+
+    def apply(self, m: Measurement) -> list[Measurement]:
+        """What the source delivers for the captured frame ``m`` (zero, one or two frames).
+
+        The returned measurements carry their (possibly changed) delivery times;
+        the caller delivers them when those times come.
+        """
+        c = self.config
+        t = m.capture_s
+        if not c.active:
+            return [m]
+        if _in(c.stall_windows_s, t):
+            self._count("stalled")
+            if self.last_good is None:
+                return []
+            return [replace(self.last_good, delivery_s=m.delivery_s)]
+        pos = np.array(m.positions_m, dtype=float)
+        if not c.ball_present(t):
+            pos[:] = np.nan
+        # Draw every random number every frame, so that one fault's rate does not
+        # shift another fault's draws.
+        u = self.rng.random(6)
+        angle = self.rng.uniform(0, 2 * np.pi, size=pos.shape[0])
+        ball = self.rng.integers(0, pos.shape[0])
+        kind = self.rng.integers(0, 3)
+        if u[0] < c.outlier_rate and np.all(np.isfinite(pos[ball])):
+            self._count("outlier")
+            if kind == 0:
+                pos[ball] += c.outlier_offset_m * np.array([np.cos(angle[ball]),
+                                                            np.sin(angle[ball])])
+            elif kind == 1:
+                pos[ball] = 1e30
+            else:
+                pos[ball] = np.nan
+        out = replace(m, positions_m=pos)
+        self.last_good = out
+        if _in(c.dropout_windows_s, t):
+            self._count("dropout")
+            return []
+        if u[1] < c.frame_loss_rate:
+            self._count("lost")
+            return []
+        if u[2] < c.late_rate:
+            self._count("late")
+            out = replace(out, delivery_s=out.delivery_s + c.late_delay_s)
+        elif u[3] < c.out_of_order_rate:
+            self._count("out_of_order")
+            out = replace(out, delivery_s=out.delivery_s + 1.5 * self.period)
+        if u[4] < c.duplicate_rate:
+            self._count("duplicate")
+            return [out, out]
+        return [out]
+
+
+class SimulatedLink:
+    """The coil link in simulation: commands reach the plant unless the link is stalled.
+
+    The device side keeps its last command until its watchdog switches the
+    coils off; the host side sees the acknowledgements stop (``last_ack_age_s``
+    grows), which is what :class:`magman.supervisor.Supervisor` reacts to.
+
+    Parameters
+    ----------
+    config : FaultConfig
+        The stall windows and the device watchdog.
+    n_coils : int
+        K.
+    """
+
+    def __init__(self, config: FaultConfig, n_coils: int) -> None:
+        self.config = config
+        self.held = np.zeros(n_coils)
+        self.last_rx_s: float | None = None
+        self.sent = 0
+        self.acked = 0
+
+    def status(self, t_s: float) -> Any:
+        """The driver's status at ``t_s`` as the host sees it."""
+        from magman.drivers.base import DriverStatus
+
+        age = float("nan") if self.last_rx_s is None else t_s - self.last_rx_s
+        return DriverStatus(ok=True, sent=self.sent, acked=self.acked, last_ack_age_s=age,
+                            message="stalled" if self.config.driver_stalled(t_s) else "")
+
+    def transmit(self, t_s: float, activations: np.ndarray) -> np.ndarray:
+        """Send at ``t_s``; returns what the coils hold over the next tick."""
+        self.sent += 1
+        if not self.config.driver_stalled(t_s):
+            self.held = np.array(activations, dtype=float)
+            self.last_rx_s = t_s
+            self.acked += 1
+        elif self.last_rx_s is None or t_s - self.last_rx_s >= self.config.device_watchdog_s:
+            self.held = np.zeros_like(self.held)  # the device's watchdog
+        return self.held
+
+
+def fault_metrics(t: np.ndarray, activations: np.ndarray, estimates: np.ndarray,
+                  config: FaultConfig) -> dict[str, float | None]:
+    """Reactions to the injected faults (see the module docstring).
+
+    Parameters
+    ----------
+    t : ndarray (N,)
+        Tick times [s].
+    activations : ndarray (N, K)
+        Commanded activations.
+    estimates : ndarray (N, B, >=2)
+        Estimated positions [m] in the first two columns.
+    config : FaultConfig
+        What was injected.
+    """
+    out: dict[str, float | None] = {}
+    pos = np.asarray(estimates)[:, :, :2]
+    if len(t) > 1:
+        jump = np.linalg.norm(np.diff(pos, axis=0), axis=2)
+        jump = jump[np.isfinite(jump)]
+        out["max_estimate_jump_m"] = float(jump.max()) if jump.size else None
+    else:
+        out["max_estimate_jump_m"] = None
+    if config.ball_removed_s >= 0:
+        off = np.all(activations == 0.0, axis=1)
+        after = (t >= config.ball_removed_s) & off
+        if np.any(after):
+            k = int(np.argmax(after))
+            out["fault_to_all_off_s"] = float(t[k] - config.ball_removed_s)
+            end = config.ball_returned_s if config.ball_returned_s >= 0 else np.inf
+            window = (t >= t[k]) & (t < end)
+            out["max_activation_after_all_off"] = float(np.max(activations[window]))
+        else:
+            out["fault_to_all_off_s"] = None
+            out["max_activation_after_all_off"] = None
+    return out

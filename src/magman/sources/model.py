@@ -1,0 +1,62 @@
+"""The camera model with the plant as a measurement source (simulation's sensor side).
+
+:class:`ModelSource` is a :class:`magman.sources.base.Source` like a real
+camera: ``poll(now_s)`` returns the measurements delivered since the last call.
+At each frame instant it takes the true state from ``truth()`` (the plant),
+measures it with the camera model (:class:`magman.camera.CameraModel`: zero-order
+hold at f_cam, modelled delay, noise or rendering plus detection), passes the
+frame through the fault injector (:class:`magman.faults.FaultInjector`, if
+any) and holds it until its delivery time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from magman.camera import CameraModel
+from magman.faults import FaultInjector
+from magman.measurement import Measurement
+from magman.sources.base import Source
+
+Truth = Callable[[], tuple[np.ndarray, np.ndarray, "np.ndarray | None"]]
+"""Returns the true (centres (B, 3) [m], velocities (B, 3) [m/s], orientations or None)."""
+
+
+class ModelSource(Source):
+    """The plant seen through the camera model.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Frame timing, delay and sensor.
+    truth : callable
+        The plant's true state now (see :data:`Truth`).
+    faults : FaultInjector, optional
+        Faults applied to every captured frame.
+    """
+
+    url = "model://"
+
+    def __init__(self, camera: CameraModel, truth: Truth,
+                 faults: FaultInjector | None = None) -> None:
+        self.camera = camera
+        self.truth = truth
+        self.faults = faults
+        self.pending: list[Measurement] = []
+        self.captured = 0
+
+    def poll(self, now_s: float) -> list[Measurement]:
+        """Capture if a frame is due; return what is due for delivery, oldest capture first."""
+        if self.camera.frame_due(now_s):
+            m = self.camera.capture(now_s, *self.truth())
+            self.captured += 1
+            self.pending.extend(self.faults.apply(m) if self.faults is not None else [m])
+        if not self.pending:
+            return []
+        eps = 1e-9 * self.camera.period_s
+        due = [m for m in self.pending if m.delivery_s <= now_s + eps]
+        if due:
+            self.pending = [m for m in self.pending if m.delivery_s > now_s + eps]
+        return due

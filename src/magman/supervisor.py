@@ -1,0 +1,290 @@
+"""The safety layer between the measurements, the control step and the coils.
+
+Kept out of the controllers so that every controller gets it, and the only
+place that decides "safe state".  Each tick :class:`Supervisor`:
+
+1. **gates the measurements** (:meth:`Supervisor.gate`): a frame whose capture
+   time is not newer than the last accepted one is *stale* (duplicated,
+   out-of-order, or a stalled source repeating itself) and dropped; a frame
+   older than ``max_frame_age_s`` is *late* and dropped; a frame captured in
+   the future is dropped.  Per ball, a non-finite position or one off the bowl
+   is "not seen", and a position farther from the ball's last accepted one than
+   the ball can have moved is an *outlier* (the ball is then NaN in the frame
+   passed on).  The gate is physical (:class:`MotionLimits`): a ball on the bowl
+   is never faster than ``v_max = sqrt(2 m g h_rim / I)`` (all the potential
+   energy of the rim turned into rolling kinetic energy 1/2 I v^2, I = 7/5 m)
+   and the coils accelerate it by at most ``a_max`` (the largest sum of the
+   coils' pulls anywhere on the array, over I), so in Delta t since the last
+   accepted capture it moves at most ``v_max Delta t + a_max Delta t^2 / 2``;
+   the two measurements' noise adds ``gate_sigmas * sqrt(2) * sigma``.  The gate
+   grows while frames are rejected, so a ball that really moved is accepted
+   again after a while.
+2. **times each ball** since it was last seen: beyond ``lost_timeout_s`` (0.2 s)
+   the ball is lost and every coil is switched off; until then the loop
+   coasts on the estimate.  A lost ball is **re-acquired** when
+   ``reacquire_frames`` consecutive frames agree with each other within the
+   gate; the control step then resets the estimator there and restarts the
+   controller.
+3. **checks the estimate** (:meth:`Supervisor.diverged`): a non-finite
+   estimate, or one farther from an accepted measurement than the ball can
+   have moved over the measurement's age (plus ``divergence_margin_m``),
+   resets the estimator to the measurement.
+4. **watches the coil driver** (:meth:`Supervisor.driver`): a status that is
+   not ok, or no acknowledgement for ``driver_timeout_s``, switches all coils
+   off until the driver is healthy again.
+
+The verdict (:meth:`Supervisor.verdict`) is all-off or not, and the names of
+the faults active this tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from magman.measurement import Measurement
+from magman.params import ParameterError
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """The ``[supervisor]`` table (times in s, lengths in m).
+
+    Attributes
+    ----------
+    lost_timeout_s : float
+        A ball not seen for this long is lost: all coils off [s].
+    max_frame_age_s : float
+        Frames older than this when they arrive are dropped as late [s].
+    gate_sigmas : float
+        Noise allowance of the outlier gate in standard deviations [-].
+    reacquire_frames : int
+        Consecutive consistent frames that re-acquire a lost ball.
+    divergence_margin_m : float
+        Estimator error allowed beyond the physical bound before a reset [m].
+    driver_timeout_s : float
+        No driver acknowledgement for this long: all coils off [s].
+    """
+
+    lost_timeout_s: float = 0.2
+    max_frame_age_s: float = 0.1
+    gate_sigmas: float = 5.0
+    reacquire_frames: int = 2
+    divergence_margin_m: float = 0.005
+    driver_timeout_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("lost_timeout_s", "max_frame_age_s", "gate_sigmas",
+                     "divergence_margin_m", "driver_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                    not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"supervisor.{name} must be a number > 0, got {v!r}")
+        r = self.reacquire_frames
+        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+            raise ParameterError(f"supervisor.reacquire_frames must be an integer >= 1, "
+                                 f"got {r!r}")
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """How fast a ball on this platform can move (for the gate).
+
+    Attributes
+    ----------
+    speed_max_m_s : float
+        v_max = sqrt(2 m g h_rim / I) [m/s].
+    accel_max_m_s2 : float
+        Largest coil acceleration [m/s^2].
+    noise_std_m : float
+        Measurement noise per axis [m].
+    bowl_radius_m : float
+        Positions beyond this radius are not on the bowl [m].
+    """
+
+    speed_max_m_s: float
+    accel_max_m_s2: float
+    noise_std_m: float
+    bowl_radius_m: float
+
+    @classmethod
+    def from_scenario(cls, scenario: Any) -> MotionLimits:
+        """The limits of a scenario's platform (controller-side coil model)."""
+        from magman.coilfield import coil_positions, field_model
+        from magman.coilfield import force as coil_force
+        from magman.surface import Bowl
+
+        p = scenario.platform
+        surf = Bowl(p.surface).centre(p.ball.radius_m)
+        h_rim = float(surf.height_rho(surf.rho_max))
+        v_max = math.sqrt(2.0 * p.ball.mass_kg * p.plant.gravity_m_s2 * h_rim
+                          / p.ball.inertance_kg)
+        # The largest sum of every coil's full pull over a 1 mm grid covering the array
+        # (+ one pitch): an upper bound of |sum_k w_k F_k| for any weights in [0, 1].
+        fm = field_model(p.coils, p.ball)
+        xy = coil_positions(p.coils)
+        ext = float(np.max(np.abs(xy))) + p.coils.pitch_m
+        g = np.arange(-ext, ext + 1e-9, 1e-3)
+        gx, gy = np.meshgrid(g, g)
+        pts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+        total = np.zeros(len(pts))
+        for k in range(fm.n_coils):
+            w = np.zeros(fm.n_coils)
+            w[k] = 1.0
+            f = coil_force(fm, pts, w)
+            total += np.hypot(f[:, 0], f[:, 1])
+        a_max = float(total.max()) / p.ball.inertance_kg
+        return cls(v_max, a_max, float(p.camera.noise_std_m), float(surf.rho_max))
+
+    def gate_m(self, interval_s: float, sigmas: float) -> float:
+        """How far a ball can be from a position measured ``interval_s`` earlier [m]."""
+        dt = max(float(interval_s), 0.0)
+        noise = sigmas * math.sqrt(2.0) * max(self.noise_std_m, 1e-4)
+        return self.speed_max_m_s * dt + 0.5 * self.accel_max_m_s2 * dt * dt + noise
+
+
+class Supervisor:
+    """Gating, ball-lost timers, estimator checks and the driver watch (module docstring).
+
+    Parameters
+    ----------
+    config : SupervisorConfig
+        Timeouts and gate settings.
+    limits : MotionLimits
+        The physical gate.
+    n_balls : int
+        B.
+    """
+
+    def __init__(self, config: SupervisorConfig, limits: MotionLimits, n_balls: int) -> None:
+        self.config = config
+        self.limits = limits
+        self.n_balls = int(n_balls)
+        self.reset(0.0, None)
+
+    def reset(self, t_s: float, positions: np.ndarray | None) -> None:
+        """Start at ``t_s``; balls with finite ``positions`` (B, 2) [m] count as seen then."""
+        b = self.n_balls
+        pos = np.full((b, 2), np.nan) if positions is None else \
+            np.array(positions, dtype=float).reshape(b, 2)
+        self.acquired = np.all(np.isfinite(pos), axis=1)
+        self.last_pos = pos.copy()  # last accepted position per ball
+        self.last_seen = np.where(self.acquired, t_s, -np.inf)  # its capture time
+        self.cand_pos = np.full((b, 2), np.nan)  # re-acquisition candidates
+        self.cand_t = np.full(b, -np.inf)
+        self.cand_n = np.zeros(b, dtype=int)
+        self.last_capture = -np.inf
+        self.last_frame_id: int | None = None
+        self.driver_fault = False
+        self.reacquired: list[int] = []
+        self.counts: dict[str, int] = {}
+        self.tick_faults: set[str] = set()
+
+    def _count(self, name: str) -> None:
+        self.counts[name] = self.counts.get(name, 0) + 1
+        self.tick_faults.add(name)
+
+    def gate(self, t_s: float, measurements: Sequence[Measurement]) -> list[Measurement]:
+        """The measurements to pass on, oldest first, with rejected balls NaN.
+
+        Also updates the timers and the re-acquisition state; the balls that
+        were re-acquired in this call are left in :attr:`reacquired`.
+        """
+        self.tick_faults = set()
+        self.reacquired = []
+        out = []
+        cfg, lim = self.config, self.limits
+        for m in sorted(measurements, key=lambda m: m.capture_s):
+            c = float(m.capture_s)
+            if not math.isfinite(c) or c > t_s + 1e-9:
+                self._count("bad_time")
+                continue
+            if c <= self.last_capture or (m.frame_id >= 0 and m.frame_id == self.last_frame_id):
+                self._count("stale_frame")
+                continue
+            if t_s - c > cfg.max_frame_age_s:
+                self._count("late_frame")
+                continue
+            self.last_capture = c
+            self.last_frame_id = m.frame_id
+            y = np.array(m.positions_m, dtype=float).reshape(self.n_balls, 2)
+            with np.errstate(invalid="ignore", over="ignore"):
+                rho = np.hypot(y[:, 0], y[:, 1])
+            seen = np.all(np.isfinite(y), axis=1) & (rho <= lim.bowl_radius_m)
+            if np.any(np.isfinite(y).all(axis=1) & ~seen):
+                self._count("off_bowl")
+            for b in range(self.n_balls):
+                if not seen[b]:
+                    y[b] = np.nan
+                    continue
+                if self.acquired[b]:
+                    gate = lim.gate_m(c - self.last_seen[b], cfg.gate_sigmas)
+                    if np.hypot(*(y[b] - self.last_pos[b])) > gate:
+                        self._count("outlier")
+                        y[b] = np.nan
+                        continue
+                    self.last_pos[b] = y[b]
+                    self.last_seen[b] = c
+                    continue
+                # lost or not yet acquired: wait for consistent frames
+                gate = lim.gate_m(c - self.cand_t[b], cfg.gate_sigmas)
+                if self.cand_n[b] > 0 and np.hypot(*(y[b] - self.cand_pos[b])) <= gate:
+                    self.cand_n[b] += 1
+                else:
+                    self.cand_n[b] = 1
+                self.cand_pos[b] = y[b]
+                self.cand_t[b] = c
+                if self.cand_n[b] >= cfg.reacquire_frames:
+                    self.acquired[b] = True
+                    self.last_pos[b] = y[b]
+                    self.last_seen[b] = c
+                    self.cand_n[b] = 0
+                    self.reacquired.append(b)
+                    self._count("reacquired")
+                else:
+                    y[b] = np.nan
+            out.append(replace(m, positions_m=y))
+        # ball-lost timers
+        lost = self.acquired & (t_s - self.last_seen > cfg.lost_timeout_s)
+        if np.any(lost):
+            self.acquired[lost] = False
+            self.cand_n[lost] = 0
+            self._count("ball_lost")
+        return out
+
+    def diverged(self, t_s: float, estimate: np.ndarray,
+                 accepted: Sequence[Measurement]) -> np.ndarray:
+        """(B,) bool: balls whose estimate must be reset (non-finite, or too far off)."""
+        est = np.asarray(estimate, dtype=float)
+        bad = ~np.all(np.isfinite(est), axis=1)
+        for m in accepted:
+            y = m.positions_m
+            age = t_s - m.capture_s
+            bound = self.limits.gate_m(age, self.config.gate_sigmas) + \
+                self.config.divergence_margin_m
+            with np.errstate(invalid="ignore"):
+                far = np.hypot(est[:, 0] - y[:, 0], est[:, 1] - y[:, 1]) > bound
+            bad |= far & np.all(np.isfinite(y), axis=1)
+        if np.any(bad):
+            self._count("estimator_reset")
+        return bad
+
+    def driver(self, t_s: float, status: Any) -> None:
+        """Take the coil driver's :class:`~magman.drivers.base.DriverStatus` into account."""
+        age = float(status.last_ack_age_s)
+        fault = (not status.ok) or (math.isfinite(age) and age > self.config.driver_timeout_s)
+        self.driver_fault = bool(fault)
+        if fault:
+            self._count("driver")
+
+    def verdict(self) -> tuple[bool, tuple[str, ...]]:
+        """(all coils off?, the faults active this tick)."""
+        faults = set(self.tick_faults)
+        if not np.all(self.acquired):
+            faults.add("ball_lost")
+        off = self.driver_fault or not bool(np.all(self.acquired))
+        return off, tuple(sorted(faults))
