@@ -72,22 +72,35 @@ class PID:
         self.prev_error: np.ndarray | None = None
 
     def update(self, error_m: np.ndarray) -> np.ndarray:
-        """Force [N] for position errors [m] (reference minus estimate), shape (channels,)."""
+        """Force [N] for position errors [m] (reference minus estimate), shape (channels,).
+
+        A non-finite error gives 0 N on its channel and leaves that channel's
+        state as it was, so that one bad estimate never latches a NaN into the
+        integral or the derivative filter.
+        """
         g = self.gains
         e = np.asarray(error_m, dtype=float) / self.pitch
+        ok = np.isfinite(e)
+        if not np.all(ok):
+            e = np.where(ok, e, self.prev_error if self.prev_error is not None else 0.0)
         if self.prev_error is None:
             self.prev_error = e.copy()
         # D(s) = K_D N s/(s + N): backward Euler  d_k = (d_{k-1} + N (e_k - e_{k-1})) / (1 + N dt)
-        self.deriv = (self.deriv + g.n * (e - self.prev_error)) / (1.0 + g.n * self.dt)
-        self.prev_error = e.copy()
+        deriv = (self.deriv + g.n * (e - self.prev_error)) / (1.0 + g.n * self.dt)
         limit = g.force_limit_n
-        raw = g.kp * e + self.integral + g.kd * self.deriv
+        raw = g.kp * e + self.integral + g.kd * deriv
         out = np.minimum(np.maximum(raw, -limit), limit)
         # Clamping: integrate only where the output is not saturated or the error
         # would pull it back out of saturation.
         frozen = (raw != out) & (e * raw > 0)
-        self.integral = self.integral + (g.ki * self.dt) * np.where(frozen, 0.0, e)
-        return self.scale * out
+        integral = self.integral + (g.ki * self.dt) * np.where(frozen, 0.0, e)
+        if np.all(ok):
+            self.deriv, self.prev_error, self.integral = deriv, e.copy(), integral
+            return self.scale * out
+        self.deriv = np.where(ok, deriv, self.deriv)
+        self.prev_error = np.where(ok, e, self.prev_error)
+        self.integral = np.where(ok, integral, self.integral)
+        return self.scale * np.where(ok, out, 0.0)
 
 
 @dataclass(frozen=True, eq=False)

@@ -289,14 +289,18 @@ def fault_metrics(t: np.ndarray, activations: np.ndarray, estimates: np.ndarray,
     else:
         out["max_estimate_jump_m"] = None
     if config.ball_removed_s >= 0:
-        off = np.all(activations == 0.0, axis=1)
-        after = (t >= config.ball_removed_s) & off
-        if np.any(after):
-            k = int(np.argmax(after))
-            out["fault_to_all_off_s"] = float(t[k] - config.ball_removed_s)
-            end = config.ball_returned_s if config.ball_returned_s >= 0 else np.inf
-            window = (t >= t[k]) & (t < end)
-            out["max_activation_after_all_off"] = float(np.max(activations[window]))
+        # The coils may be all off by chance (a ball on the slope gets no push): the
+        # reaction is the first all-off tick after the removal from which the coils
+        # stay off until the ball is back (or the run ends).
+        end = config.ball_returned_s if config.ball_returned_s >= 0 else np.inf
+        window = (t >= config.ball_removed_s) & (t < end)
+        idx = np.flatnonzero(window)
+        off = np.all(activations[idx] == 0.0, axis=1) if idx.size else np.zeros(0, bool)
+        if idx.size and off[-1]:
+            on = np.flatnonzero(~off)
+            first = idx[on[-1] + 1] if on.size else idx[0]
+            out["fault_to_all_off_s"] = float(t[first] - config.ball_removed_s)
+            out["max_activation_after_all_off"] = float(np.max(activations[first:idx[-1] + 1]))
         else:
             out["fault_to_all_off_s"] = None
             out["max_activation_after_all_off"] = None

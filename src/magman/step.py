@@ -142,6 +142,8 @@ class ControlStep:
         self.supervisor.reset(t_s, pos)
         self._applied = np.zeros((self.n_balls, 2))
         self._was_off = not bool(np.all(known))
+        self._estimate: np.ndarray | None = None
+        self._estimate_t: float | None = None
         self.ticks = 0
 
     def _reset_estimate(self, t_s: float, est: np.ndarray, which: np.ndarray,
@@ -165,13 +167,13 @@ class ControlStep:
              driver_status: Any = None) -> Command:
         """One control tick at time ``t_s`` [s] (see the module docstring)."""
         sup = self.supervisor
-        accepted = sup.gate(t_s, measurements)
+        accepted = sup.gate(t_s, measurements, self._estimate, self._estimate_t)
         if driver_status is not None:
             sup.driver(t_s, driver_status)
         est = self.estimator.update(t_s, accepted, self._applied)
         which = np.zeros(self.n_balls, dtype=bool)
         which[sup.reacquired] = True
-        which |= sup.diverged(t_s, est, accepted)
+        which |= sup.diverged(est)
         if np.any(which):
             est = self._reset_estimate(t_s, est, which, accepted)
         all_off, faults = sup.verdict()
@@ -202,6 +204,7 @@ class ControlStep:
         else:
             u = np.clip(u, 0.0, 1.0)
         self._applied = f_mod
+        self._estimate, self._estimate_t = est, t_s
         self.ticks += 1
         ref = self.controller.reference_positions(t_s) if self._has_ref else None
         return Command(t_s=float(t_s), activations=u, estimate=est, force_desired=f_des,

@@ -25,10 +25,13 @@ place that decides "safe state".  Each tick :class:`Supervisor`:
    ``reacquire_frames`` consecutive frames agree with each other within the
    gate; the control step then resets the estimator there and restarts the
    controller.
-3. **checks the estimate** (:meth:`Supervisor.diverged`): a non-finite
-   estimate, or one farther from an accepted measurement than the ball can
-   have moved over the measurement's age (plus ``divergence_margin_m``),
-   resets the estimator to the measurement.
+3. **checks the estimate**: a frame is accepted only if it also lies within
+   the gate (over its age, plus ``divergence_margin_m``) of the current
+   estimate, so that an outlier that slips through the first gate after lost
+   frames is still rejected; when ``reacquire_frames + 1`` consecutive
+   rejected frames agree with each other, the estimate is what diverged, and
+   the estimator is reset there.  A non-finite estimate is reset at once
+   (:meth:`Supervisor.diverged`).
 4. **watches the coil driver** (:meth:`Supervisor.driver`): a status that is
    not ok, or no acknowledgement for ``driver_timeout_s``, switches all coils
    off until the driver is healthy again.
@@ -188,16 +191,25 @@ class Supervisor:
         self.counts[name] = self.counts.get(name, 0) + 1
         self.tick_faults.add(name)
 
-    def gate(self, t_s: float, measurements: Sequence[Measurement]) -> list[Measurement]:
+    def gate(self, t_s: float, measurements: Sequence[Measurement],
+             estimate: np.ndarray | None = None, estimate_t_s: float | None = None
+             ) -> list[Measurement]:
         """The measurements to pass on, oldest first, with rejected balls NaN.
 
-        Also updates the timers and the re-acquisition state; the balls that
-        were re-acquired in this call are left in :attr:`reacquired`.
+        ``estimate`` (B, >=2) is the estimator's latest state, valid at
+        ``estimate_t_s``: an accepted position must lie within the gate both of
+        the ball's last accepted position and of that estimate.  Frames that fail
+        are candidates: ``reacquire_frames + 1`` consecutive candidates that agree
+        with each other mean the estimate, not the frames, is wrong, and the ball
+        is re-locked there.  Updates the timers; the balls re-acquired or
+        re-locked in this call (the estimator must be reset to them) are left in
+        :attr:`reacquired`.
         """
         self.tick_faults = set()
         self.reacquired = []
         out = []
         cfg, lim = self.config, self.limits
+        est = None if estimate is None else np.asarray(estimate, dtype=float)
         for m in sorted(measurements, key=lambda m: m.capture_s):
             c = float(m.capture_s)
             if not math.isfinite(c) or c > t_s + 1e-9:
@@ -222,15 +234,24 @@ class Supervisor:
                     y[b] = np.nan
                     continue
                 if self.acquired[b]:
-                    gate = lim.gate_m(c - self.last_seen[b], cfg.gate_sigmas)
-                    if np.hypot(*(y[b] - self.last_pos[b])) > gate:
-                        self._count("outlier")
-                        y[b] = np.nan
+                    near_last = np.hypot(*(y[b] - self.last_pos[b])) <= \
+                        lim.gate_m(c - self.last_seen[b], cfg.gate_sigmas)
+                    near_est = est is None or estimate_t_s is None or \
+                        not np.all(np.isfinite(est[b, :2])) or \
+                        np.hypot(*(y[b] - est[b, :2])) <= \
+                        lim.gate_m(abs(c - estimate_t_s), cfg.gate_sigmas) + \
+                        cfg.divergence_margin_m
+                    if near_last and near_est:
+                        self.last_pos[b] = y[b]
+                        self.last_seen[b] = c
+                        self.cand_n[b] = 0
                         continue
-                    self.last_pos[b] = y[b]
-                    self.last_seen[b] = c
-                    continue
-                # lost or not yet acquired: wait for consistent frames
+                    self._count("outlier")
+                    need = cfg.reacquire_frames + 1
+                else:
+                    need = cfg.reacquire_frames
+                # a candidate: re-acquire (lost ball) or re-lock (the estimate is wrong)
+                # once enough consecutive candidates agree with each other
                 gate = lim.gate_m(c - self.cand_t[b], cfg.gate_sigmas)
                 if self.cand_n[b] > 0 and np.hypot(*(y[b] - self.cand_pos[b])) <= gate:
                     self.cand_n[b] += 1
@@ -238,13 +259,13 @@ class Supervisor:
                     self.cand_n[b] = 1
                 self.cand_pos[b] = y[b]
                 self.cand_t[b] = c
-                if self.cand_n[b] >= cfg.reacquire_frames:
+                if self.cand_n[b] >= need:
+                    self._count("reacquired" if not self.acquired[b] else "estimator_reset")
                     self.acquired[b] = True
                     self.last_pos[b] = y[b]
                     self.last_seen[b] = c
                     self.cand_n[b] = 0
                     self.reacquired.append(b)
-                    self._count("reacquired")
                 else:
                     y[b] = np.nan
             out.append(replace(m, positions_m=y))
@@ -256,19 +277,9 @@ class Supervisor:
             self._count("ball_lost")
         return out
 
-    def diverged(self, t_s: float, estimate: np.ndarray,
-                 accepted: Sequence[Measurement]) -> np.ndarray:
-        """(B,) bool: balls whose estimate must be reset (non-finite, or too far off)."""
-        est = np.asarray(estimate, dtype=float)
-        bad = ~np.all(np.isfinite(est), axis=1)
-        for m in accepted:
-            y = m.positions_m
-            age = t_s - m.capture_s
-            bound = self.limits.gate_m(age, self.config.gate_sigmas) + \
-                self.config.divergence_margin_m
-            with np.errstate(invalid="ignore"):
-                far = np.hypot(est[:, 0] - y[:, 0], est[:, 1] - y[:, 1]) > bound
-            bad |= far & np.all(np.isfinite(y), axis=1)
+    def diverged(self, estimate: np.ndarray) -> np.ndarray:
+        """(B,) bool: balls whose estimate is not finite (to be reset)."""
+        bad = ~np.all(np.isfinite(np.asarray(estimate, dtype=float)), axis=1)
         if np.any(bad):
             self._count("estimator_reset")
         return bad

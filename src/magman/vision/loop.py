@@ -8,10 +8,14 @@ motion blur over the exposure), runs the detector on it, and maps the detected
 silhouette centres to platform coordinates by intersecting the camera rays with
 the ball-centre surface (:func:`magman.vision.correction.pixel_to_world`).  A
 ball that is not found is NaN -- the estimator then coasts and the allocation
-switches the coils off if the estimate itself becomes unusable.  The measured
-processing time (detection and correction, not the rendering, which stands in
-for the physical camera) can be added to the camera delay
-(``[sensor] add_processing_delay = true``).
+switches the coils off if the estimate itself becomes unusable.
+
+Timing: the processing time (detection and correction, not the rendering,
+which stands in for the physical camera) is measured and kept in
+:attr:`RenderedSensor.processing_s` for benchmarks only.  The loop's camera
+delay uses the *modelled* ``[sensor] processing_delay_s`` (measured once and
+written into the scenario), never the wall clock, so that a run gives the same
+result on an idle and on a loaded machine.
 """
 
 from __future__ import annotations
@@ -97,7 +101,11 @@ class RenderedSensor(Sensor):
 
     def measure(self, t: float, centres: np.ndarray, velocities: np.ndarray,
                 orientations: np.ndarray | None) -> tuple[np.ndarray, float]:
-        """Positions (B, 2) [m] measured from a rendered frame (NaN: not found)."""
+        """Positions (B, 2) [m] measured from a rendered frame (NaN: not found).
+
+        The second value is the measured processing time [s], for reports only:
+        :class:`magman.camera.CameraModel` ignores it.
+        """
         world = np.array(centres, dtype=float)
         world[:, 2] += self.rb  # dynamics heights are above the flat-region centre height
         frame = self.renderer.render(world, self.looks, orientations, velocities,
