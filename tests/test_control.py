@@ -83,3 +83,15 @@ def test_reference_has_speed_slope_and_period():
                                [ref(ti + 1.6)[0] for ti in (0.1, 0.7, 1.3)], atol=1e-12)
     slopes = np.abs(np.diff(x) / np.diff(t))
     assert slopes.max() < 0.24 + 1e-9
+
+
+def test_pid_never_latches_a_nan():
+    """Issue 9: one NaN error once made every PID output NaN forever."""
+    a = PID(PIDGains(), 1 / 270, PITCH)
+    b = PID(PIDGains(), 1 / 270, PITCH)
+    errs = [0.001, 0.002, np.nan, np.inf, 0.003, 0.001]
+    out_a = [a.update(np.array([e]))[0] for e in errs]
+    out_b = [b.update(np.array([e]))[0] for e in errs if np.isfinite(e)]
+    assert out_a[2] == 0.0 and out_a[3] == 0.0
+    # the bad samples are skipped: the PID continues as if they had not come
+    np.testing.assert_array_equal([out_a[i] for i in (0, 1, 4, 5)], out_b)
