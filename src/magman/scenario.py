@@ -42,6 +42,7 @@ import numpy as np
 from magman.allocation import AllocationParams
 from magman.control import CONTROLLERS as _SINGLE
 from magman.control import Controller, NaturalOscillation, PositionHold, ReferenceTracking
+from magman.faults import FaultConfig
 from magman.params import (
     BallParams,
     ParameterError,
@@ -49,6 +50,7 @@ from magman.params import (
 )
 from magman.registry import Registry
 from magman.schema import Spec, build, check_value, declare, key, spec_of, validate
+from magman.supervisor import SupervisorConfig
 
 
 def _all_controllers() -> dict[str, type[Controller]]:
@@ -127,12 +129,16 @@ class SensorConfig:
     detector : str
         Detector for the rendered mode: ``"projection"`` or ``"tracking"``.
     add_processing_delay : bool
-        Add the measured processing time to the delay (rendered mode).
+        Add ``processing_delay_s`` to the camera delay.
+    processing_delay_s : float
+        Modelled processing time of the sensor [s] (measured once and written
+        into the scenario; a simulation never reads the wall clock).
     """
 
     mode: str = key("model", choices=("model", "rendered"))
     detector: str = key("projection", choices=("projection", "tracking"))
     add_processing_delay: bool = key(False)
+    processing_delay_s: float = key(0.0, unit="s", ge=0, lt=1.0, plausible=(0, 0.1))
 
     def __post_init__(self) -> None:
         validate(self, "sensor")
@@ -234,6 +240,8 @@ class Scenario:
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     initial: InitialState = field(default_factory=InitialState)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     duration_s: float = key(20.0, unit="s", gt=0)
     seed: int = key(0, ge=0, le=2**63 - 1)
 
@@ -327,6 +335,26 @@ declare(ReferenceTracking.Config,
         axis_deg=_ANGLES, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
 declare(PositionHold.Config,
         target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))
+
+
+_WINDOWS = Spec("s", ge=0, plausible=(0, 1e5))
+declare(FaultConfig,
+        dropout_windows_s=_WINDOWS, stall_windows_s=_WINDOWS, driver_stall_windows_s=_WINDOWS,
+        frame_loss_rate=Spec("-", ge=0, le=1), outlier_rate=Spec("-", ge=0, le=1),
+        duplicate_rate=Spec("-", ge=0, le=1), out_of_order_rate=Spec("-", ge=0, le=1),
+        late_rate=Spec("-", ge=0, le=1),
+        outlier_offset_m=Spec("m", gt=0, plausible=(0, 10.0)),
+        late_delay_s=Spec("s", gt=0, plausible=(0, 10.0)),
+        ball_removed_s=Spec("s", ge=-1, plausible=(-1, 1e5)),
+        ball_returned_s=Spec("s", ge=-1, plausible=(-1, 1e5)),
+        device_watchdog_s=Spec("s", gt=0, plausible=(0, 1.0)))
+declare(SupervisorConfig,
+        lost_timeout_s=Spec("s", gt=0, plausible=(0, 10.0)),
+        max_frame_age_s=Spec("s", gt=0, plausible=(0, 1.0)),
+        gate_sigmas=Spec("-", gt=0, plausible=(0, 100.0)),
+        reacquire_frames=Spec(ge=1, plausible=(1, 1000)),
+        divergence_margin_m=Spec("m", gt=0, plausible=(0, 0.1)),
+        driver_timeout_s=Spec("s", gt=0, plausible=(0, 1.0)))
 
 
 def _declare_tasks() -> None:
