@@ -1,0 +1,373 @@
+"""The real-time runtime: the control step at 270 Hz on absolute deadlines, wall-clock time.
+
+The same control step as :func:`magman.simulation.simulate`, with a
+:class:`WallClock` instead of simulated ticks, a :class:`~magman.sources.Source`
+(its own thread) instead of the camera model, and a
+:class:`~magman.drivers.Driver` instead of the plant's input.
+
+Timing of tick k (release r_k = t_0 + k T):
+
+1. sleep until r_k - ``spin_s``, then spin on ``time.perf_counter`` to r_k
+   (a sleep alone wakes 50-100 us late, more on a loaded machine);
+2. drain the source (measurements carry capture and delivery times on the
+   loop's clock), run the step, send the command; stamps: woken, polled,
+   stepped, sent;
+3. the tick *missed its deadline* if the command went out after the next
+   release r_{k+1} (implicit deadline = period).  A late loop never bunches
+   ticks to catch up: it skips to the first release still in the future and
+   counts the skipped ones as missed.
+
+Latency figures: ``step_latency`` = sent - woken (poll + step + send),
+``wake_latency`` = woken - release.  Frame age at a tick = tick time minus the
+capture time of the newest measurement delivered so far.
+
+Whatever ends the run -- the duration, SIGINT, SIGTERM, an exception in the
+step, the source or the driver -- the driver's ``all_off`` runs before the
+runtime returns or raises (a SIGKILL leaves the device's 50 ms watchdog).
+
+To meet deadlines on a loaded machine the loop thread asks for SCHED_FIFO
+(where permitted) and freezes the objects alive at start out of the garbage
+collector (``gc.freeze``), so that a collection never walks the imported
+libraries inside a tick.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from magman.drivers.base import Driver
+from magman.measurement import Command, Measurement
+from magman.sources.base import Source
+
+
+def realtime_priority(priority: int = 10) -> str:
+    """Ask for SCHED_FIFO at ``priority`` for the calling thread; returns the policy obtained."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError, AttributeError):
+        pass
+    try:
+        os.nice(-5)
+        return "SCHED_OTHER nice -5"
+    except (PermissionError, OSError):
+        return "SCHED_OTHER"
+
+
+class WallClock:
+    """Absolute deadlines on ``time.perf_counter``: sleep, then spin the last ``spin_s``.
+
+    Parameters
+    ----------
+    period_s : float
+        Tick period [s].
+    spin_s : float
+        Busy-wait before each deadline [s].
+    """
+
+    def __init__(self, period_s: float, spin_s: float = 2e-4) -> None:
+        self.period_s = float(period_s)
+        self.spin_s = float(spin_s)
+        self.t0 = time.perf_counter()
+
+    def now(self) -> float:
+        """Seconds since the clock started."""
+        return time.perf_counter() - self.t0
+
+    def wait_until(self, t_s: float) -> float:
+        """Return at (not before) clock time ``t_s``; returns the time woken."""
+        target = self.t0 + t_s
+        rest = target - time.perf_counter() - self.spin_s
+        if rest > 0:
+            time.sleep(rest)
+        while True:
+            now = time.perf_counter()
+            if now >= target:
+                return now - self.t0
+
+
+@dataclass
+class TickLog:
+    """Per-tick stamps and values, preallocated in chunks (bounded per run)."""
+
+    n_coils: int
+    n_balls: int
+    chunk: int = 1 << 14
+    n: int = 0
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+    SPEC = {"release": (), "woken": (), "polled": (), "stepped": (), "sent": (),
+            "captured": (), "delivered": (), "n_meas": (), "all_off": ()}
+
+    def __post_init__(self) -> None:
+        self._grow(self.chunk)
+
+    def _shape(self, name: str, n: int) -> tuple[int, ...]:
+        per = {"activations": (self.n_coils,), "estimate": (self.n_balls, 4),
+               "measured": (self.n_balls, 2), "force_desired": (self.n_balls, 2),
+               "force_model": (self.n_balls, 2)}.get(name, ())
+        return (n, *per)
+
+    def _names(self) -> list[str]:
+        return [*self.SPEC, "activations", "estimate", "measured", "force_desired",
+                "force_model"]
+
+    def _grow(self, n: int) -> None:
+        for name in self._names():
+            new = np.full(self._shape(name, n), np.nan)
+            if name in self.arrays:
+                new[: self.n] = self.arrays[name][: self.n]
+            self.arrays[name] = new
+
+    def row(self) -> int:
+        """Index of a new row (grows the arrays when full)."""
+        if self.n == len(self.arrays["release"]):
+            self._grow(2 * self.n)
+        self.n += 1
+        return self.n - 1
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name][: self.n]
+
+
+@dataclass
+class RunOutcome:
+    """What a run did: the tick log, counts, and why it stopped."""
+
+    log: TickLog
+    period_s: float
+    ticks: int = 0
+    missed: int = 0
+    skipped: int = 0
+    measurements: int = 0
+    stopped_by: str = "duration"
+    error: BaseException | None = None
+    scheduler: str = ""
+    wall_s: float = 0.0
+
+
+class Runtime:
+    """Runs a control step against a source and a driver in wall-clock time.
+
+    Parameters
+    ----------
+    step : object
+        ``step(t_s, measurements) -> Command``, ``reset()`` (a ControlStep).
+    source : Source
+        Configured (open) measurement source.
+    driver : Driver
+        Configured (open) coil driver.
+    rate_hz : float
+        Control rate.
+    n_balls, n_coils : int
+        Sizes of the records.
+    clock : WallClock, optional
+        The loop's clock (sources must be stamped on it: pass ``clock.now`` to them).
+    realtime : bool
+        Ask for SCHED_FIFO and freeze the GC.
+    """
+
+    def __init__(self, step: Any, source: Source, driver: Driver, rate_hz: float,
+                 n_balls: int, n_coils: int, clock: WallClock | None = None,
+                 realtime: bool = True) -> None:
+        self.step = step
+        self.source = source
+        self.driver = driver
+        self.period = 1.0 / float(rate_hz)
+        self.clock = clock or WallClock(self.period)
+        self.n_balls, self.n_coils = int(n_balls), int(n_coils)
+        self.realtime = realtime
+        self._stop_reason: str | None = None
+
+    def request_stop(self, reason: str = "stopped") -> None:
+        """Ask the loop to end after the current tick (thread- and signal-safe)."""
+        self._stop_reason = reason
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.request_stop(signal.Signals(signum).name)
+
+    def run(self, duration_s: float | None = None,
+            on_tick: Callable[[int, Command], None] | None = None) -> RunOutcome:
+        """Run until ``duration_s`` (None: until a signal or :meth:`request_stop`).
+
+        The coils are switched off before this returns or raises.
+        """
+        log = TickLog(self.n_coils, self.n_balls)
+        out = RunOutcome(log, self.period)
+        main = threading.current_thread() is threading.main_thread()
+        old = {}
+        if main:
+            old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        gc_was = gc.isenabled()
+        try:
+            if self.realtime:
+                out.scheduler = realtime_priority(10)
+                gc.collect()
+                gc.freeze()
+            self._loop(out, duration_s, on_tick)
+        except BaseException as exc:  # the coils go off first; the caller sees the error
+            out.error = exc
+            out.stopped_by = f"error: {type(exc).__name__}"
+        finally:
+            _safe_all_off(self.driver)
+            for s, h in old.items():
+                signal.signal(s, h)
+            if self.realtime:
+                gc.unfreeze()
+                if gc_was:
+                    gc.enable()
+                with contextlib.suppress(OSError):
+                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return out
+
+    def _loop(self, out: RunOutcome, duration_s: float | None,
+              on_tick: Callable[[int, Command], None] | None) -> None:
+        clock, period, log = self.clock, self.period, out.log
+        n_ticks = math.inf if duration_s is None else int(round(duration_s / period))
+        t_start = clock.now() + 2 * period  # a little lead for the first deadline
+        k = 0
+        captured, delivered = math.nan, math.nan
+        held = np.full((self.n_balls, 2), np.nan)
+        wall0 = time.perf_counter()
+        while k < n_ticks and self._stop_reason is None:
+            release = t_start + k * period
+            woken = clock.wait_until(release)
+            meas: list[Measurement] = self.source.poll(woken)
+            polled = clock.now()
+            if meas:
+                newest = max(meas, key=lambda m: m.capture_s)
+                if not captured == captured or newest.capture_s > captured:
+                    captured, delivered = newest.capture_s, newest.delivery_s
+                    held = newest.positions_m
+                out.measurements += len(meas)
+            cmd = self.step.step(woken, meas)
+            stepped = clock.now()
+            self.driver.send(cmd.activations)
+            sent = clock.now()
+            i = log.row()
+            a = log.arrays
+            a["release"][i], a["woken"][i], a["polled"][i] = release, woken, polled
+            a["stepped"][i], a["sent"][i] = stepped, sent
+            a["captured"][i], a["delivered"][i], a["n_meas"][i] = captured, delivered, len(meas)
+            a["all_off"][i] = float(cmd.all_off)
+            a["activations"][i] = cmd.activations
+            a["estimate"][i] = cmd.estimate
+            a["measured"][i] = held
+            a["force_desired"][i] = cmd.force_desired
+            a["force_model"][i] = cmd.force_model
+            out.ticks += 1
+            if on_tick is not None:
+                on_tick(i, cmd)
+            k += 1
+            nxt = t_start + k * period
+            if sent > nxt:
+                out.missed += 1
+                late = clock.now()
+                if late > nxt:  # skip to the first release in the future, never bunch
+                    skip = int(math.floor((late - nxt) / period)) + 1
+                    k += skip
+                    out.skipped += skip
+        if self._stop_reason is not None:
+            out.stopped_by = self._stop_reason
+        out.wall_s = time.perf_counter() - wall0
+
+
+def _safe_all_off(driver: Driver) -> None:
+    """``driver.all_off()``, twice for a lossy link; never raises."""
+    for _ in range(2):
+        try:
+            driver.all_off()
+        except Exception:
+            pass
+
+
+# -- the run's figures ----------------------------------------------------------------------
+
+def timing_figures(out: RunOutcome) -> dict[str, Any]:
+    """Deadline, latency and frame-age figures of a run (SI)."""
+    log = out.log
+    n = out.ticks
+    total = n + out.skipped
+    step_lat = log["sent"] - log["woken"]
+    wake = log["woken"] - log["release"]
+    age = log["woken"] - log["captured"]
+    age = age[np.isfinite(age)]
+
+    def pct(a: np.ndarray, q: float) -> float | None:
+        return float(np.percentile(a, q)) if a.size else None
+
+    d = {"ticks": n, "ticks_skipped": out.skipped,
+         "deadline_miss_frac": (out.missed + out.skipped) / total if total else None,
+         "deadline_misses": out.missed,
+         "step_latency_p50_s": pct(step_lat, 50), "step_latency_p99_s": pct(step_lat, 99),
+         "step_latency_max_s": pct(step_lat, 100),
+         "wake_latency_p50_s": pct(wake, 50), "wake_latency_p99_s": pct(wake, 99),
+         "wake_latency_max_s": pct(wake, 100),
+         "frame_age_mean_s": float(age.mean()) if age.size else None,
+         "frame_age_p99_s": pct(age, 99),
+         "measurements": out.measurements,
+         "rate_hz": 1.0 / out.period_s, "wall_time_s": out.wall_s,
+         "scheduler": out.scheduler, "stopped_by": out.stopped_by}
+    return d
+
+
+@dataclass
+class RunHistory:
+    """A run's histories in the form :func:`magman.metrics.compute_metrics` reads.
+
+    The true state of a real ball is unknown to the runtime: ``positions`` and
+    ``velocities`` are the controller's estimate (x, y on the ball-centre
+    surface, h from it), so the metrics describe the motion as the loop saw it;
+    ``estimate_rms_m`` is then meaningless and is reported as None.
+    """
+
+    scenario: Any
+    t: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    estimates: np.ndarray
+    measured: np.ndarray
+    activations: np.ndarray
+    force_desired: np.ndarray
+    force_model: np.ndarray
+    allocation_residual: np.ndarray
+    reference: np.ndarray | None = None
+    collisions: int = 0
+    event: str | None = None
+
+    @classmethod
+    def from_log(cls, scenario: Any, log: TickLog, surface: Any) -> RunHistory:
+        """Histories from a tick log; ``surface`` is the ball-centre surface (height h(x, y))."""
+        t = log["woken"] - (log["woken"][0] if log.n else 0.0)
+        est = log["estimate"]
+        h = surface.height(est[..., 0], est[..., 1]) if log.n else np.zeros(est.shape[:2])
+        pos = np.concatenate([est[..., :2], h[..., None]], axis=2)
+        vel = np.concatenate([est[..., 2:4], np.zeros(est.shape[:2] + (1,))], axis=2)
+        res = np.linalg.norm(log["force_desired"] - log["force_model"], axis=2)
+        return cls(scenario, t, pos, vel, est, log["measured"], log["activations"],
+                   log["force_desired"], log["force_model"], res)
+
+
+def task_metrics(history: RunHistory) -> dict[str, Any]:
+    """The scenario's metrics from a run's histories (``estimate_rms_m`` dropped, see above)."""
+    from magman.metrics import compute_metrics
+
+    finite = np.all(np.isfinite(history.estimates.reshape(len(history.t), -1)), axis=1)
+    if len(history.t) < 10 or not np.any(finite):
+        return {}
+    m = compute_metrics(history).to_dict()
+    m["estimate_rms_m"] = None
+    for b in m.get("balls", []):
+        b["estimate_rms_m"] = None
+    return m
