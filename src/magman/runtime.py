@@ -50,6 +50,9 @@ from magman.drivers.base import Driver
 from magman.measurement import Command, Measurement
 from magman.sources.base import Source
 
+TickHook = Callable[[int, float, list, Any, Command], None]
+"""Called after every tick with (index, t [s], measurements, driver status, command)."""
+
 
 def realtime_priority(priority: int = 10) -> str:
     """Ask for SCHED_FIFO at ``priority`` for the calling thread; returns the policy obtained."""
@@ -176,11 +179,15 @@ class Runtime:
         The loop's clock (sources must be stamped on it: pass ``clock.now`` to them).
     realtime : bool
         Ask for SCHED_FIFO and freeze the GC.
+    feed_status : bool
+        Pass the driver's status to the step every tick (the supervisor
+        switches off on a silent driver).
     """
 
     def __init__(self, step: Any, source: Source, driver: Driver, rate_hz: float,
                  n_balls: int, n_coils: int, clock: WallClock | None = None,
-                 realtime: bool = True) -> None:
+                 realtime: bool = True, feed_status: bool = True) -> None:
+        self.feed_status = feed_status
         self.step = step
         self.source = source
         self.driver = driver
@@ -198,7 +205,7 @@ class Runtime:
         self.request_stop(signal.Signals(signum).name)
 
     def run(self, duration_s: float | None = None,
-            on_tick: Callable[[int, Command], None] | None = None) -> RunOutcome:
+            on_tick: TickHook | None = None) -> RunOutcome:
         """Run until ``duration_s`` (None: until a signal or :meth:`request_stop`).
 
         The coils are switched off before this returns or raises.
@@ -232,7 +239,7 @@ class Runtime:
         return out
 
     def _loop(self, out: RunOutcome, duration_s: float | None,
-              on_tick: Callable[[int, Command], None] | None) -> None:
+              on_tick: TickHook | None) -> None:
         clock, period, log = self.clock, self.period, out.log
         n_ticks = math.inf if duration_s is None else int(round(duration_s / period))
         t_start = clock.now() + 2 * period  # a little lead for the first deadline
@@ -251,7 +258,8 @@ class Runtime:
                     captured, delivered = newest.capture_s, newest.delivery_s
                     held = newest.positions_m
                 out.measurements += len(meas)
-            cmd = self.step.step(woken, meas)
+            status = self.driver.status() if self.feed_status else None
+            cmd = self.step.step(woken, meas, driver_status=status)
             stepped = clock.now()
             self.driver.send(cmd.activations)
             sent = clock.now()
@@ -268,7 +276,7 @@ class Runtime:
             a["force_model"][i] = cmd.force_model
             out.ticks += 1
             if on_tick is not None:
-                on_tick(i, cmd)
+                on_tick(i, woken, meas, status, cmd)
             k += 1
             nxt = t_start + k * period
             if sent > nxt:
@@ -312,6 +320,9 @@ def timing_figures(out: RunOutcome) -> dict[str, Any]:
          "deadline_misses": out.missed,
          "step_latency_p50_s": pct(step_lat, 50), "step_latency_p99_s": pct(step_lat, 99),
          "step_latency_max_s": pct(step_lat, 100),
+         "step_compute_p50_s": pct(log["stepped"] - log["polled"], 50),
+         "step_compute_p99_s": pct(log["stepped"] - log["polled"], 99),
+         "send_p99_s": pct(log["sent"] - log["stepped"], 99),
          "wake_latency_p50_s": pct(wake, 50), "wake_latency_p99_s": pct(wake, 99),
          "wake_latency_max_s": pct(wake, 100),
          "frame_age_mean_s": float(age.mean()) if age.size else None,
@@ -371,3 +382,105 @@ def task_metrics(history: RunHistory) -> dict[str, Any]:
     for b in m.get("balls", []):
         b["estimate_rms_m"] = None
     return m
+
+
+# -- one session: URLs in, report out -------------------------------------------------------
+
+def warm_up(step: Any, scenario: Any) -> None:
+    """Run the step's compiled paths once on fake frames, then reset it (no compile in a tick)."""
+    pos0 = scenario.initial.arrays()[0]
+    dt = 1.0 / scenario.platform.rates.control_rate_hz
+    for k in range(60):
+        t = k * dt
+        m = Measurement(capture_s=t - 0.026, delivery_s=t, positions_m=pos0, frame_id=k) \
+            if k % 6 == 0 and t > 0.03 else None
+        step.step(t, [m] if m is not None else [])
+    step.reset()
+
+
+def run_session(scenario: Any, source_url: str, driver_url: str,
+                duration_s: float | None = None, realtime: bool = True,
+                recorder: Any = None, ready: Callable[[], None] | None = None
+                ) -> dict[str, Any]:
+    """Open the source and the driver, run the scenario's control step, close; the report.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Platform and control settings (its plant and duration are not used).
+    source_url, driver_url : str
+        See :func:`magman.sources.open_source` and :func:`magman.drivers.open_driver`.
+    duration_s : float or None
+        Run time [s]; None: until SIGINT/SIGTERM.
+    realtime : bool
+        SCHED_FIFO and a frozen GC for the loop.
+    recorder : object, optional
+        ``tick(k, t, measurements, status, cmd, None)`` every tick, off the hot path.
+    ready : callable, optional
+        Called when the devices are open, just before the first tick.
+
+    Returns
+    -------
+    dict
+        Timing figures, link counters and the task's metrics (see ``magman run --help``).
+
+    Raises
+    ------
+    ValueError
+        Bad URL, missing device (nothing is left open).
+    """
+    from magman._version import __version__
+    from magman.drivers import open_driver
+    from magman.sources import open_source
+    from magman.step import ControlStep
+
+    p = scenario.platform
+    rate = p.rates.control_rate_hz
+    clock = WallClock(1.0 / rate)
+    source = open_source(source_url, scenario, clock=clock.now)
+    driver = open_driver(driver_url, p.coils.n_coils)
+    step = ControlStep(scenario)
+    warm_up(step, scenario)
+    if hasattr(source, "prepare_frames") and "frames" in source_url:
+        source.prepare_frames()
+    driver.configure()
+    try:
+        source.configure()
+    except BaseException:
+        driver.close()
+        raise
+    if getattr(source, "measurer", None) is not None:
+        img = np.zeros((8, 8, 3), np.uint8)
+        with contextlib.suppress(Exception):
+            source.measurer.measure(img)
+    hook = None
+    if recorder is not None:
+        def hook(i: int, t: float, meas: list, status: Any, cmd: Command) -> None:
+            recorder.tick(i, t, meas, status, cmd, None)
+    rt = Runtime(step, source, driver, rate, scenario.initial.n_balls, p.coils.n_coils,
+                 clock=clock, realtime=realtime)
+    try:
+        step.reset(clock.now(), np.full((scenario.initial.n_balls, 2), np.nan))
+        if ready is not None:
+            ready()
+        out = rt.run(duration_s, on_tick=hook)
+    finally:
+        with contextlib.suppress(Exception):
+            source.close()
+        driver.close()
+    report: dict[str, Any] = {"scenario": scenario.name, "seed": scenario.seed,
+                              "model": scenario.model, "version": __version__,
+                              "source": source_url, "driver": driver_url}
+    report.update(timing_figures(out))
+    sstats = source.stats() if hasattr(source, "stats") else {}
+    dstats = driver.stats() if hasattr(driver, "stats") else {}
+    report["frames_lost"] = sstats.get("frames_lost")
+    report["commands_sent"] = dstats.get("commands_sent", out.ticks)
+    report["all_off_ticks"] = int(np.nansum(out.log["all_off"]))
+    report["source_stats"] = sstats
+    report["driver_stats"] = dstats
+    hist = RunHistory.from_log(scenario, out.log, step.surface)
+    report.update(task_metrics(hist))
+    if out.error is not None:
+        raise out.error
+    return report

@@ -53,7 +53,6 @@ class ProtocolDriver(Driver):
         self.last_ack_s = float("nan")
         self.last_acked_seq = -1
         self.currents = np.full(self.n_coils, np.nan)
-        self.rtt_s: list[float] = []
         self.last_error = ""
 
     # -- bytes (subclasses) ----------------------------------------------------------------
@@ -131,9 +130,6 @@ class ProtocolDriver(Driver):
                 self.watchdog_reports += 1
             if msg.status & protocol.STATUS_CURRENTS_VALID and msg.currents_a.size == self.n_coils:
                 self.currents = msg.currents_a
-            rtt = (protocol.us(now) - msg.host_time_us) & 0xFFFFFFFF
-            if rtt < 10_000_000 and len(self.rtt_s) < 1_000_000:
-                self.rtt_s.append(rtt * 1e-6)
 
     def status(self) -> DriverStatus:
         """Health: ok while ACKs arrive within :data:`ACK_TIMEOUT_S`."""
@@ -149,12 +145,9 @@ class ProtocolDriver(Driver):
 
     def stats(self) -> dict:
         """Counters for a run report (SI)."""
-        rtt = np.array(self.rtt_s) if self.rtt_s else np.array([np.nan])
         return {"driver": self.url, "commands_sent": self.sent, "commands_dropped": self.dropped,
                 "acks": self.acked, "device_watchdog_reports": self.watchdog_reports,
-                "device_rx_errors": self.device_rx_errors,
-                "ack_rtt_p50_s": float(np.nanpercentile(rtt, 50)) if self.rtt_s else None,
-                "ack_rtt_p99_s": float(np.nanpercentile(rtt, 99)) if self.rtt_s else None}
+                "device_rx_errors": self.device_rx_errors}
 
     def close(self) -> None:
         """All off, read the last ACKs, release the port."""

@@ -1,0 +1,135 @@
+"""``magman twin serve`` and ``magman run``: the hardware-in-the-loop bench and the runtime."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``twin serve`` and ``run``."""
+    t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)")
+    tsub = t.add_subparsers(dest="twin_command", metavar="SUBCOMMAND")
+    tsub.required = True
+    s = tsub.add_parser(
+        "serve", help="serve the twin on UDP+TCP PORT in wall-clock time",
+        description="Serve the plant of SCENARIO as the coil modules (UDP PORT, the wire "
+        "protocol of docs/protocol.md, 50 ms watchdog) and the camera (TCP PORT, "
+        "positions or rendered frames at the camera rate with the real latency). "
+        "Example: magman twin serve natural_oscillation --port 7700 --duration 70 --json")
+    _scenario_arg(s)
+    s.add_argument("--port", type=int, required=True, help="UDP and TCP port")
+    s.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    s.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    s.add_argument("--camera", choices=("positions", "frames"), default="positions",
+                   help="what the camera sends (default: positions)")
+    s.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
+    s.add_argument("--seed", type=int, help="camera noise seed (default: the scenario's)")
+    s.add_argument("--json", action="store_true", help="print the report as JSON on exit")
+    s.set_defaults(func=_twin_serve)
+
+    r = sub.add_parser(
+        "run", help="run the control step in real time against a source and a driver",
+        description="Run SCENARIO's control step at the control rate on absolute "
+        "deadlines, reading measurements from --source and commanding --driver; "
+        "all coils off on exit, Ctrl-C, SIGTERM or any error. "
+        "Example: magman run natural_oscillation --twin 127.0.0.1:7700 --duration 60 --json")
+    _scenario_arg(r)
+    r.add_argument("--source", metavar="URL", help="measurement source (twin://, camera://, "
+                   "video://, folder://, gst://, genicam://, raspi-ballpos-shm://, "
+                   "raspi-ballpos-http://)")
+    r.add_argument("--driver", metavar="URL",
+                   help="coil driver (twin://, udp://, serial://, null://)")
+    r.add_argument("--twin", metavar="HOST:PORT",
+                   help="shorthand for --source twin://HOST:PORT --driver twin://HOST:PORT")
+    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    r.add_argument("--record", metavar="LOG", help="write a recording of the run")
+    r.add_argument("--no-realtime", action="store_true",
+                   help="do not ask for SCHED_FIFO or freeze the GC")
+    r.add_argument("--json", action="store_true", help="print the report as JSON")
+    r.set_defaults(func=_run)
+
+
+def _scenario_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", default="natural_oscillation",
+                   help="shipped scenario name or TOML file (default: natural_oscillation)")
+
+
+def _load(name: str):  # noqa: ANN202 - returns a Scenario
+    from pathlib import Path
+
+    from magman.scenario import builtin_scenario, load_scenario
+
+    if name.endswith(".toml") or Path(name).is_file():
+        return load_scenario(name)
+    return builtin_scenario(name)
+
+
+def _twin_serve(args: argparse.Namespace) -> int:
+    from magman.twin import Twin, TwinConfig
+
+    sc = _load(args.scenario)
+    if args.model:
+        sc = sc.replace(model=args.model)
+    cfg = TwinConfig(host=args.host, port=args.port, camera=args.camera,
+                     duration_s=args.duration,
+                     seed=sc.seed if args.seed is None else args.seed)
+    twin = Twin(sc, cfg)
+
+    def ready() -> None:
+        print(f"magman twin: serving {sc.name} ({sc.model} model, camera {cfg.camera}) on "
+              f"udp+tcp {cfg.host}:{cfg.port}", file=sys.stderr, flush=True)
+
+    report = twin.serve(ready)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for k in ("commands_received", "command_seq_gaps", "watchdog_trips",
+                  "max_command_silence_to_all_off_s", "frames_published"):
+            print(f"{k:<34} {report.get(k)}")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from magman.runtime import run_session
+
+    src, drv = args.source, args.driver
+    if args.twin:
+        if src or drv:
+            raise ValueError("--twin replaces --source and --driver; give one or the other")
+        src = drv = f"twin://{args.twin}"
+    if not src or not drv:
+        raise ValueError("magman run needs --source URL and --driver URL (or --twin HOST:PORT)")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration must be positive, got {args.duration}")
+    sc = _load(args.scenario)
+    recorder = None
+    if args.record:
+        recorder = _open_recorder(args.record, sc)
+    try:
+        report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
+                             recorder=recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for k in ("ticks", "deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
+                  "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
+                  "time_to_steady_s", "y_rms_m", "stopped_by"):
+            v = report.get(k)
+            print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
+    return 0
+
+
+def _open_recorder(path: str, scenario):  # noqa: ANN001, ANN202
+    from magman.outputs import check_output_file
+
+    check_output_file(path, "--record")
+    try:
+        from magman.recording import Recorder
+    except ImportError:
+        raise ValueError("--record: recordings are not available in this build") from None
+    return Recorder(path, scenario)
