@@ -441,18 +441,12 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     driver = open_driver(driver_url, p.coils.n_coils)
     step = ControlStep(scenario)
     warm_up(step, scenario)
-    if hasattr(source, "prepare_frames") and "frames" in source_url:
-        source.prepare_frames()
     driver.configure()
     try:
         source.configure()
     except BaseException:
         driver.close()
         raise
-    if getattr(source, "measurer", None) is not None:
-        img = np.zeros((8, 8, 3), np.uint8)
-        with contextlib.suppress(Exception):
-            source.measurer.measure(img)
     hook = None
     if recorder is not None:
         def hook(i: int, t: float, meas: list, status: Any, cmd: Command) -> None:

@@ -28,7 +28,6 @@ run starts), so runs started a few seconds apart are comparable.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import heapq
 import math
 import multiprocessing as mp
@@ -47,6 +46,7 @@ from magman._version import __version__
 from magman.coilfield import activation_to_weight
 from magman.dynamics import PlantSpec, make_model
 from magman.scenario import Scenario
+from magman.sources.background import die_with_parent
 
 CAMERA_MODES = ("positions", "frames")
 PROCESSING_S = 0.0046
@@ -348,17 +348,11 @@ class _TruthRun:
 
 # -- the camera process ------------------------------------------------------------------------
 
-def _die_with_parent() -> None:
-    with contextlib.suppress(Exception):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
 def _camera_main(pipe: Any, parent_end: Any, listener: socket.socket, udp: socket.socket,
                  scenario: Scenario, mode: str, epoch: float, seed: int, latency_s: float,
                  noise_std_m: float) -> None:
     """The camera: renders or measures each snapshot and streams it at its delivery time."""
-    _die_with_parent()
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the device process decides when to stop
     parent_end.close()
     udp.close()
@@ -367,6 +361,9 @@ def _camera_main(pipe: Any, parent_end: Any, listener: socket.socket, udp: socke
     except Exception as exc:  # report, never hang the parent
         pipe.send(f"{type(exc).__name__}: {exc}")
         return
+    from magman.runtime import realtime_priority
+
+    realtime_priority(5)  # below the device and the control loop, above everything else
     pipe.send("ready")
     cam.run(pipe, listener, epoch)
 
@@ -384,6 +381,7 @@ class _Camera:
         self.subscribers: list[socket.socket] = []
         self.subscribers_seen = 0
         self.frames_sent = 0
+        self.frames_dropped = 0
         if mode == "frames":
             from magman.vision.pinhole import PinholeCamera
             from magman.vision.render import Renderer, default_looks
@@ -411,12 +409,23 @@ class _Camera:
         return t_exp + self.delay, k, t_cap, img
 
     def run(self, pipe: Any, listener: socket.socket, epoch: float) -> None:
+        """Serve until the device process says stop (or dies).
+
+        One snapshot is taken from the pipe at a time and due frames are sent
+        in between; a snapshot whose delivery time has already passed when the
+        camera gets to it is dropped (a real camera loses a frame rather than
+        delivering a backlog).
+        """
         sel = selectors.DefaultSelector()
         sel.register(pipe, selectors.EVENT_READ, "pipe")
         sel.register(listener, selectors.EVENT_READ, "listen")
         pending: list[tuple[float, int, float, Any]] = []
         while True:
             now = time.monotonic() - epoch
+            while pending and pending[0][0] <= now:
+                _, k, t_cap, data = heapq.heappop(pending)
+                self._publish(k, t_cap, data, time.monotonic() - epoch)
+                now = time.monotonic() - epoch
             timeout = (pending[0][0] - now) if pending else 0.1
             for key, _ in sel.select(max(0.0, timeout)):
                 if key.data == "listen":
@@ -427,22 +436,20 @@ class _Camera:
                         conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8 << 20)
                         self.subscribers.append(conn)
                         self.subscribers_seen += 1
-                elif key.data == "pipe":
-                    try:
-                        while pipe.poll():
-                            snap = pipe.recv()
-                            if snap is None:
-                                return self._close(pipe)
-                            if isinstance(snap, tuple) and snap[0] == "epoch":
-                                epoch = snap[1]
-                                continue
-                            heapq.heappush(pending, self._message(snap))
-                    except (EOFError, OSError):
-                        return self._close(None)
-            now = time.monotonic() - epoch
-            while pending and pending[0][0] <= now:
-                _, k, t_cap, data = heapq.heappop(pending)
-                self._publish(k, t_cap, data, time.monotonic() - epoch)
+                    continue
+                try:
+                    snap = pipe.recv()
+                except (EOFError, OSError):
+                    return self._close(None)
+                if snap is None:
+                    return self._close(pipe)
+                if snap[0] == "epoch":
+                    epoch = snap[1]
+                    continue
+                if snap[1] + self.delay < time.monotonic() - epoch:
+                    self.frames_dropped += 1
+                    continue
+                heapq.heappush(pending, self._message(snap))
 
     def _publish(self, k: int, t_cap: float, data: Any, t_send: float) -> None:
         if not self.subscribers:
@@ -467,5 +474,6 @@ class _Camera:
         if pipe is not None:
             with contextlib.suppress(OSError):
                 pipe.send({"frames_published": self.frames_sent,
+                           "camera_frames_dropped": self.frames_dropped,
                            "subscribers": self.subscribers_seen})
         os._exit(0)

@@ -86,14 +86,16 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
     n_balls = scenario.initial.n_balls
 
     if scheme == "twin":
+        from magman.sources.background import ProcessSource
         from magman.sources.frames import FrameMeasurer
         from magman.sources.twin import TwinSource
 
         q = _options(url, ("calibration",))
         host, port = split_host_port(url, "source")
         cal = q.get("calibration")
-        return TwinSource(host, port, lambda: FrameMeasurer.for_scenario(scenario, cal),
-                          clock=clock, url=url)
+        inner = TwinSource(host, port, lambda: FrameMeasurer.for_scenario(scenario, cal),
+                           clock=clock, url=url)
+        return ProcessSource(inner, warm_up=inner.prepare_frames)
 
     if scheme.startswith("raspi-ballpos"):
         from magman.sources import raspi_ballpos as rb
@@ -144,6 +146,9 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
         q = _options(url, (*common, "serial"))
         opener = fr.genicam_grabber(unquote(urlsplit(url).path), url, q.get("serial"))
         period = None
+    from magman.sources.background import ProcessSource
+
     measurer = fr.FrameMeasurer.for_scenario(scenario, q.get("calibration"))
     lat = _number(q, "latency_s", default_latency, url, positive=False)
-    return fr.GrabberSource(url, opener, measurer, lat, clock, period)
+    return ProcessSource(fr.GrabberSource(url, opener, measurer, lat, clock, period),
+                         warm_up=measurer.warm_up)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from magman.measurement import Measurement
-from magman.sources.threaded import ThreadedSource
+from magman.sources.background import ThreadedSource
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -93,6 +93,13 @@ class FrameMeasurer:
         else:
             detector = ProjectionDetector(classifier, r_px)
         return cls(detector, to_world)
+
+    def warm_up(self, shape: tuple[int, int, int] = (480, 640, 3)) -> None:
+        """Compile the detector's kernels on a blank frame (not counted as processing)."""
+        self.measure(np.zeros(shape, np.uint8))
+        self.processing_s.clear()
+        if hasattr(self.detector, "reset"):
+            self.detector.reset()
 
     def measure(self, image: np.ndarray) -> np.ndarray:
         """(B, 2) positions [m] of one RGB frame."""

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from magman.measurement import Measurement
-from magman.sources.threaded import ThreadedSource
+from magman.sources.background import ThreadedSource
 
 DEFAULT_KEY = 3145914
 """The tracker's key for both the segment and the semaphore."""

@@ -3,7 +3,7 @@
 The camera sends length-prefixed :mod:`magman.protocol` frames over TCP:
 POSITIONS (a calibrated tracker) or IMAGE (raw frames, detected here by a
 :class:`~magman.sources.frames.FrameMeasurer`).  Both carry the camera's own
-capture and send times; a :class:`~magman.sources.threaded.ClockMap` maps them
+capture and send times; a :class:`~magman.sources.background.ClockMap` maps them
 to the loop's clock.  Delivery is when the measurement is ready for the loop
 (after detection for frames).
 """
@@ -18,8 +18,8 @@ import numpy as np
 
 from magman import protocol
 from magman.measurement import Measurement
+from magman.sources.background import ClockMap, ThreadedSource
 from magman.sources.frames import FrameMeasurer
-from magman.sources.threaded import ClockMap, ThreadedSource
 
 
 class TwinSource(ThreadedSource):
@@ -64,9 +64,10 @@ class TwinSource(ThreadedSource):
         self.sock.settimeout(0.2)
 
     def prepare_frames(self) -> None:
-        """Build the detector now (before the clock runs) rather than at the first frame."""
+        """Build and compile the detector now (before the clock runs), not at the first frame."""
         if self.measurer is None:
             self.measurer = self._factory()
+            self.measurer.warm_up()
 
     def _recv_exact(self, n: int) -> bytes:
         while len(self._buf) < n:
