@@ -224,9 +224,10 @@ class UdpDriver(ProtocolDriver):
 class SerialDriver(ProtocolDriver):
     """The protocol on a serial line through pyserial: COBS frames, 0x00-delimited.
 
-    ``serial:///dev/ttyUSB0?baud=921600``.  At 270 Hz a 16-coil COMMAND is 48
-    bytes on the line (46 + COBS overhead + delimiter), 480 bits with 8N1: the
-    line needs at least 130 kbit/s each way; 921600 baud leaves margin.
+    ``serial:///dev/ttyUSB0?baud=921600``.  A 16-coil COMMAND is 50 bytes, 52 on
+    the line (COBS overhead + delimiter), 520 bits with 8N1: at 270 Hz the line
+    needs 140 kbit/s each way (an ACK with 16 currents, 58 bytes, needs 162 kbit/s);
+    921600 baud leaves a factor of 5.
 
     Parameters
     ----------

@@ -23,6 +23,7 @@ camera latency minus half the exposure).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -184,6 +185,8 @@ def opencv_grabber(target: Any, what: str, api: int | None = None
     def open_() -> tuple[Callable, Callable]:
         import cv2
 
+        with contextlib.suppress(AttributeError):  # the error below says it in one line
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
         cap = cv2.VideoCapture(target) if api is None else cv2.VideoCapture(target, api)
         if not cap.isOpened():
             raise ValueError(f"source {what}: cannot open it with OpenCV")
