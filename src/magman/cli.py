@@ -39,6 +39,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "connector": ("connector", "export the interconnecting part (Fig. 2.3)"),
     "vision": ("vision", "ball detection, annotation, threshold tuning, rendering and "
                "calibration"),
+    "twin": ("runtime", "the digital twin as hardware (coil modules + camera)"),
+    "run": ("runtime", "close the loop in real time against a camera and the coils"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""
 
