@@ -1,0 +1,274 @@
+/* magman firmware core: the 270 Hz control step in C99, float32, no heap.
+ *
+ * Mirrors the Python reference module by module, with the same names:
+ *   coilfield.c   <- magman/coilfield.py   (gain kernel, Eq. 1.5; f^2 map, Eq. 1.3)
+ *   allocation.c  <- magman/allocation.py  (box-constrained ridge LSQ, exact active set)
+ *   surface.c     <- magman/surface.py     (flat + arc centre surface, Eq. 2.3 / 3.8)
+ *   estimation.c  <- magman/estimation.py  (predictor, observer Eq. 5.5, reset Eq. 5.8)
+ *   control.c     <- magman/control.py     (PID Eq. 5.9, natural oscillation, tracking)
+ *   step.c        <- the control step      (estimation -> control -> allocation)
+ *
+ * Units are SI throughout (m, s, N); the PID converts its error to coil
+ * diameters on entry, as the Python does.  Capacities are compile-time
+ * constants; every array lives in the caller's mm_step_t (static storage on the
+ * target).  No recursion, no dynamic memory, only float (the Cortex-M4F FPU is
+ * single precision; the build adds -Wdouble-promotion to keep doubles out).
+ */
+#ifndef MAGMAN_FW_H
+#define MAGMAN_FW_H
+
+#include <stdint.h>
+
+#define MM_MAX_COILS 64 /* 8 x 8 */
+#define MM_MAX_BALLS 4
+#define MM_MAX_ROWS (2 * MM_MAX_BALLS)
+/* Forces the predictor keeps for the replay over the camera delay [ticks]:
+ * 6 ticks per frame at 45/270 Hz, a one-frame delay plus processing: 12;
+ * 64 leaves room for a stalled camera (0.24 s at 270 Hz). */
+#define MM_FORCE_HISTORY 64
+
+/* Coil status codes of the active-set method (allocation.py _EXCL ... _FREE). */
+#define MM_EXCL (-1)
+#define MM_LOW 0
+#define MM_UP 1
+#define MM_FREE 2
+
+/* Allocation result flags (allocation.py FLAG_*). */
+#define MM_FLAG_OK 0
+#define MM_FLAG_NOT_CONVERGED 1
+#define MM_FLAG_BAD_INPUT 2
+#define MM_FLAG_NONFINITE 3
+
+/* Surface kinds (surface.py PLANE, FLAT_ARC). */
+#define MM_SURFACE_PLANE 0
+#define MM_SURFACE_FLAT_ARC 1
+
+/* Estimator kinds. */
+#define MM_EST_PREDICTOR 0
+#define MM_EST_OBSERVER 1
+#define MM_EST_RESET 2
+
+/* Controller kinds. */
+#define MM_CTRL_NATURAL_OSCILLATION 0
+#define MM_CTRL_REFERENCE_TRACKING 1
+#define MM_CTRL_POSITION_HOLD 2
+
+/* ---- coilfield.c ------------------------------------------------------- */
+void mm_gain_kernel(float x, float y, float h, const float coil_xy[][2], int n_coils,
+                    float strength, float depth, float gx[], float gy[]);
+void mm_weights_to_activations(const float w[], int n, float q, float c3, float out[]);
+void mm_activations_to_weights(const float u[], int n, float q, float c3, float out[]);
+
+/* ---- allocation.c ------------------------------------------------------ */
+typedef struct {
+    float G[MM_MAX_ROWS][MM_MAX_COILS];
+    float F[MM_MAX_ROWS];
+    float ub[MM_MAX_COILS];
+    int8_t status[MM_MAX_COILS];
+    float w[MM_MAX_COILS];
+    float M[MM_MAX_ROWS][MM_MAX_ROWS];
+    float r[MM_MAX_ROWS];
+    float y[MM_MAX_ROWS];
+    float e[MM_MAX_ROWS];
+    float wstar[MM_MAX_COILS];
+    float gnorm[MM_MAX_COILS];
+    float dual_scale; /* error bound of the last dual solve, see allocation.c */
+    int has_solution;
+} mm_alloc_ws_t;
+
+typedef struct {
+    float regularization;     /* lam [N^2] */
+    float exclusion_radius_m; /* r_c [m] */
+    int max_iterations;
+} mm_alloc_params_t;
+
+typedef struct {
+    float activations[MM_MAX_COILS];
+    float weights[MM_MAX_COILS];
+    float force_n[MM_MAX_BALLS][2];
+    float residual_n[MM_MAX_BALLS];
+    float cost;
+    int iterations;
+    int flag;
+} mm_alloc_result_t;
+
+int mm_solve_exact(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, int warm,
+                   int *converged);
+int mm_allocate(mm_alloc_ws_t *ws, const mm_alloc_params_t *prm, const float coil_xy[][2],
+                int K, float strength, float depth, float q, float c3, const float pos[][3],
+                const float forces[][2], int B, int warm_start, mm_alloc_result_t *res);
+
+/* ---- surface.c --------------------------------------------------------- */
+typedef struct {
+    int kind;
+    float flat_radius_m; /* R */
+    float arc_radius_m;  /* r_e of the centre surface */
+} mm_surface_t;
+
+void mm_profile_eval(const mm_surface_t *s, float rho, float *h, float *d1, float *d2);
+float mm_surface_height(const mm_surface_t *s, float x, float y);
+void mm_surface_gradient(const mm_surface_t *s, float x, float y, float *hx, float *hy);
+
+/* ---- estimation.c ------------------------------------------------------ */
+typedef struct {
+    float dt, pitch_m, inertance_kg, friction_b;
+    int use_slopes;
+    mm_surface_t surface;
+    float k_grav; /* m g / I [m/s^2] */
+} mm_est_model_t;
+
+typedef struct {
+    int kind;
+    int n_balls;
+    mm_est_model_t model;
+    /* observer / reset: gain L = (l0, l1) [m/d_c, m/(s d_c)] */
+    float gain[2];
+    /* predictor */
+    float r_var, force_var, rel_var;
+    float q_unit[2][2];
+    /* state */
+    float pos[MM_MAX_BALLS][2], vel[MM_MAX_BALLS][2];
+    /* observer (also the reset estimator's inner observer) */
+    float obs_pos[MM_MAX_BALLS][2], obs_vel[MM_MAX_BALLS][2];
+    float y_held[MM_MAX_BALLS][2]; /* [d_c], NaN where not seen */
+    int has_y_held, started, obs_started;
+    /* predictor */
+    float z_pos[MM_MAX_BALLS][2], z_vel[MM_MAX_BALLS][2];
+    int32_t z_tick;
+    int has_z;
+    float p[2][2];
+    float forces[MM_FORCE_HISTORY][MM_MAX_BALLS][2]; /* ring, index tick % HISTORY */
+    int32_t force_tick[MM_FORCE_HISTORY];            /* tick stored there, -1 none */
+} mm_estimator_t;
+
+void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
+                   const float force[][2], int B);
+void mm_estimator_reset(mm_estimator_t *e, const float positions[][2]);
+/* One control tick: measurement positions [m] (NaN = not found), or none. */
+void mm_estimator_update(mm_estimator_t *e, int32_t tick, int has_meas, int32_t capture_tick,
+                         const float meas[][2], const float applied[][2],
+                         float out[][4]);
+
+/* ---- control.c --------------------------------------------------------- */
+typedef struct {
+    float kp, ki, kd, n, force_limit_n;
+} mm_pid_gains_t;
+
+typedef struct {
+    mm_pid_gains_t gains;
+    float dt, pitch, scale;
+    int channels;
+    float integral[2 * MM_MAX_BALLS], deriv[2 * MM_MAX_BALLS], prev_error[2 * MM_MAX_BALLS];
+    int has_prev;
+} mm_pid_t;
+
+void mm_pid_init(mm_pid_t *pid, const mm_pid_gains_t *g, float dt, float pitch_m,
+                 int channels, float output_scale);
+void mm_pid_reset(mm_pid_t *pid);
+void mm_pid_update(mm_pid_t *pid, const float error_m[], float out[]);
+
+typedef struct {
+    float speed_m_s, amplitude_m, period_s;
+} mm_osc_reference_t;
+
+void mm_osc_reference(const mm_osc_reference_t *r, float t, float *pos, float *vel);
+
+typedef struct {
+    int kind;
+    int n_balls;
+    float mass_scale;
+    float axis[MM_MAX_BALLS][2], perp[MM_MAX_BALLS][2];
+    /* natural oscillation */
+    float force_n, v_max_m_s, radius_m;
+    float direction[MM_MAX_BALLS];
+    /* reference tracking */
+    mm_osc_reference_t reference;
+    float phase_s[MM_MAX_BALLS];
+    /* position hold */
+    float target[MM_MAX_BALLS][2];
+    mm_pid_t pid_x, pid_y; /* pid_y: across the axis (or both axes: position hold) */
+} mm_controller_t;
+
+void mm_controller_reset(mm_controller_t *c);
+void mm_controller_compute(mm_controller_t *c, float t, const float est[][4],
+                           float force[][2], float ref[][2]);
+
+/* ---- step.c ------------------------------------------------------------ */
+typedef struct {
+    int n_balls, n_coils;
+    float dt;
+    float coil_xy[MM_MAX_COILS][2];
+    float strength, depth, q, c3;
+    mm_alloc_params_t alloc;
+    mm_surface_t surface; /* the allocation's height h(x, y) */
+} mm_step_config_t;
+
+typedef struct {
+    mm_step_config_t cfg;
+    mm_estimator_t est;
+    mm_controller_t ctrl;
+    mm_alloc_ws_t ws;
+    float applied[MM_MAX_BALLS][2];
+} mm_step_t;
+
+typedef struct {
+    float activations[MM_MAX_COILS];
+    float estimate[MM_MAX_BALLS][4];
+    float force_desired[MM_MAX_BALLS][2];
+    float force_model[MM_MAX_BALLS][2];
+    float residual_n[MM_MAX_BALLS];
+    float reference[MM_MAX_BALLS][2];
+    int flag, iterations;
+} mm_command_t;
+
+void mm_step_reset(mm_step_t *s, const float positions[][2]);
+void mm_step(mm_step_t *s, int32_t tick, int has_meas, int32_t capture_tick,
+             const float meas[][2], mm_command_t *cmd);
+
+/* ---- configure.c: the flat configuration array ------------------------- */
+#define MM_CFG_N_BALLS 0
+#define MM_CFG_N_COILS 1
+#define MM_CFG_DT 2
+#define MM_CFG_STRENGTH 3
+#define MM_CFG_DEPTH 4
+#define MM_CFG_Q 5
+#define MM_CFG_C3 6
+#define MM_CFG_LAM 7
+#define MM_CFG_R_EXCL 8
+#define MM_CFG_MAX_ITER 9
+#define MM_CFG_SURF_KIND 10
+#define MM_CFG_SURF_R 11
+#define MM_CFG_SURF_RE 12
+#define MM_CFG_EST_KIND 13
+#define MM_CFG_PITCH 14
+#define MM_CFG_INERTANCE 15
+#define MM_CFG_FRICTION 16
+#define MM_CFG_USE_SLOPES 17
+#define MM_CFG_K_GRAV 18
+#define MM_CFG_GAIN0 19
+#define MM_CFG_GAIN1 20
+#define MM_CFG_R_VAR 21
+#define MM_CFG_FORCE_VAR 22
+#define MM_CFG_REL_VAR 23
+#define MM_CFG_CTRL_KIND 24
+#define MM_CFG_MASS_SCALE 25
+#define MM_CFG_FORCE_N 26
+#define MM_CFG_V_MAX 27
+#define MM_CFG_RADIUS 28
+#define MM_CFG_REF_SPEED 29
+#define MM_CFG_REF_AMP 30
+#define MM_CFG_REF_PERIOD 31
+#define MM_CFG_PID_X 32
+#define MM_CFG_PID_Y 37
+#define MM_CFG_AXIS 42
+#define MM_CFG_PHASE 50
+#define MM_CFG_TARGET 54
+#define MM_CFG_COIL_XY 62
+#define MM_CFG_MAX (MM_CFG_COIL_XY + 2 * MM_MAX_COILS)
+
+int mm_configure(mm_step_t *s, const float *params, int n);
+unsigned mm_sizeof_step(void);
+unsigned mm_sizeof_alloc_ws(void);
+unsigned mm_sizeof_command(void);
+
+#endif

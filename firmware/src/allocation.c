@@ -1,0 +1,417 @@
+/* Feedback linearisation (Sec 5.1, 1.4), mirrors magman/allocation.py.
+ *
+ *   minimise   J(w) = ||G w - F||^2 + lam ||w||^2     subject to 0 <= w_k <= ub_k
+ *
+ * solved by the same primal active-set method (Nocedal & Wright, Alg. 16.3) with
+ * the push-through form: on a free set S with the upper set U fixed,
+ *   (lam I + G_S G_S^T) y = r,  r = F - G_U ub_U,  w_S = G_S^T y          (m x m)
+ * and KKT  w_k = clip(G_k . y, 0, ub_k).
+ *
+ * Numerical differences, float32's (eps = 1.2e-7; the Python runs in double):
+ * the minimiser on a working set with fewer free coils than rows is solved in
+ * the primal (|S| x |S|) form, since the dual matrix is then rank deficient
+ * plus lam (see solve_free); there the bound multipliers come from the
+ * residual, G_k . y = -G_k . e / lam (an identity at a full step).  The sign
+ * tests' tolerance uses the computed |M^-1| instead of the worst-case 1/lam,
+ * which in float32 would hide violations up to 40 % of |G_k| |y|. */
+#include <float.h>
+#include <math.h>
+
+#include "magman_fw.h"
+
+/* Solve A x = b in place for SPD A (n x n) in ws->M by Cholesky; b in ws->r, x in ws->y.
+ * A diagonal pivot that rounding made non-positive is replaced by sqrt(lam),
+ * the smallest it can be in exact arithmetic. */
+static void cholesky_solve(mm_alloc_ws_t *ws, int n, float lam)
+{
+    for (int j = 0; j < n; ++j) {
+        float d = ws->M[j][j];
+        for (int p = 0; p < j; ++p)
+            d -= ws->M[j][p] * ws->M[j][p];
+        d = d > 0.0f ? sqrtf(d) : sqrtf(lam);
+        ws->M[j][j] = d;
+        for (int i = j + 1; i < n; ++i) {
+            float v = ws->M[i][j];
+            for (int p = 0; p < j; ++p)
+                v -= ws->M[i][p] * ws->M[j][p];
+            ws->M[i][j] = v / d;
+        }
+    }
+    for (int i = 0; i < n; ++i) {
+        float v = ws->r[i];
+        for (int p = 0; p < i; ++p)
+            v -= ws->M[i][p] * ws->y[p];
+        ws->y[i] = v / ws->M[i][i];
+    }
+    for (int i = n - 1; i >= 0; --i) {
+        float v = ws->y[i];
+        for (int p = i + 1; p < n; ++p)
+            v -= ws->M[p][i] * ws->y[p];
+        ws->y[i] = v / ws->M[i][i];
+    }
+}
+
+/* The minimiser on the working set into ws->wstar for the free coils (_dual_solve):
+ * w_S = (G_S^T G_S + lam I)^-1 G_S^T r = G_S^T (lam I + G_S G_S^T)^-1 r,
+ * r = F - G_U ub_U.  The two sides are equal (push-through identity); in
+ * float32 the side whose matrix has no eigenvalue lam is taken: with |S| < m
+ * free coils G_S G_S^T is rank deficient, cond(lam I + G_S G_S^T) ~ |G|^2/lam
+ * ~ 1e5, and the Cholesky error eps cond |y| (|y| ~ |r|/lam) reaches w_S at the
+ * per-cent level (seen: 4 % on one coil); the primal (|S| x |S|) matrix then has
+ * the problem's own conditioning sigma_max^2/sigma_min^2 of G_S.  With |S| > m
+ * the dual (m x m) is full rank and the primal is the singular one. */
+static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
+{
+    int8_t idx[MM_MAX_ROWS];
+    int n_free = 0;
+    for (int i = 0; i < m; ++i)
+        ws->r[i] = ws->F[i];
+    for (int k = 0; k < K; ++k) {
+        const int s = ws->status[k];
+        if (s == MM_UP) {
+            for (int i = 0; i < m; ++i)
+                ws->r[i] -= ws->G[i][k] * ws->ub[k];
+        } else if (s == MM_FREE) {
+            if (n_free < m)
+                idx[n_free] = (int8_t)k;
+            ++n_free;
+        }
+    }
+    if (n_free < m) {
+        /* primal: (G_S^T G_S + lam I) w_S = G_S^T r; r is reused as the right side */
+        float rhs[MM_MAX_ROWS];
+        for (int a = 0; a < n_free; ++a) {
+            const int ka = idx[a];
+            float v = 0.0f;
+            for (int i = 0; i < m; ++i)
+                v += ws->G[i][ka] * ws->r[i];
+            rhs[a] = v;
+            for (int b = 0; b <= a; ++b) {
+                const int kb = idx[b];
+                float h = a == b ? lam : 0.0f;
+                for (int i = 0; i < m; ++i)
+                    h += ws->G[i][ka] * ws->G[i][kb];
+                ws->M[a][b] = h;
+            }
+        }
+        for (int a = 0; a < n_free; ++a)
+            ws->r[a] = rhs[a];
+        cholesky_solve(ws, n_free, lam);
+        for (int a = 0; a < n_free; ++a)
+            ws->wstar[idx[a]] = ws->y[a];
+        return 0;
+    }
+    /* dual: (lam I + G_S G_S^T) y = r, w_S = G_S^T y */
+    for (int i = 0; i < m; ++i) {
+        for (int j = 0; j <= i; ++j)
+            ws->M[i][j] = i == j ? lam : 0.0f;
+    }
+    for (int k = 0; k < K; ++k) {
+        if (ws->status[k] != MM_FREE)
+            continue;
+        for (int i = 0; i < m; ++i) {
+            const float gi = ws->G[i][k];
+            for (int j = 0; j <= i; ++j)
+                ws->M[i][j] += gi * ws->G[j][k];
+        }
+    }
+    float mf = 0.0f, nr = 0.0f;
+    for (int i = 0; i < m; ++i) {
+        nr += ws->r[i] * ws->r[i];
+        for (int j = 0; j <= i; ++j)
+            mf += (i != j ? 2.0f : 1.0f) * ws->M[i][j] * ws->M[i][j];
+    }
+    cholesky_solve(ws, m, lam);
+    for (int k = 0; k < K; ++k) {
+        if (ws->status[k] != MM_FREE)
+            continue;
+        float v = 0.0f;
+        for (int i = 0; i < m; ++i)
+            v += ws->G[i][k] * ws->y[i];
+        ws->wstar[k] = v;
+    }
+    /* |M^-1|_2 <= |L^-1|_F^2, L^-1 by forward substitution on the factor */
+    float linv = 0.0f;
+    for (int j = 0; j < m; ++j) {
+        float x[MM_MAX_ROWS];
+        for (int i = j; i < m; ++i) {
+            float v = i == j ? 1.0f : 0.0f;
+            for (int p = j; p < i; ++p)
+                v -= ws->M[i][p] * x[p];
+            x[i] = v / ws->M[i][i];
+            linv += x[i] * x[i];
+        }
+    }
+    float ny = 0.0f;
+    for (int i = 0; i < m; ++i)
+        ny += ws->y[i] * ws->y[i];
+    /* Backward error of the solve, (M + dM) y = r + dr with |dM| <= c eps |M|,
+     * |dr| <= c eps |r|: |dy| <= c eps |M^-1| (|M| |y| + |r|); times |G_k| in
+     * the test (Python's bound, with its 1/lam replaced by the computed |M^-1|). */
+    ws->dual_scale = linv * (sqrtf(mf) * sqrtf(ny) + sqrtf(nr));
+    return 1;
+}
+
+/* e = G w - F into ws->e; returns |(|G| |w| + |F|)|_2, the scale of e's rounding error. */
+static float residual(mm_alloc_ws_t *ws, int m, int K)
+{
+    float s2 = 0.0f;
+    for (int i = 0; i < m; ++i) {
+        float v = -ws->F[i];
+        float a = fabsf(ws->F[i]);
+        for (int k = 0; k < K; ++k) {
+            const float t = ws->G[i][k] * ws->w[k];
+            v += t;
+            a += fabsf(t);
+        }
+        ws->e[i] = v;
+        s2 += a * a;
+    }
+    return sqrtf(s2);
+}
+
+/* Primal active-set iterations from a feasible (w, status) (_active_set). */
+static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, int *converged)
+{
+    /* Both error bounds carry c = K + m + 2 roundings (K + 1 terms accumulated
+     * into r or e, m in the dot products). */
+    const float c_tol = (float)(K + m + 2) * FLT_EPSILON;
+    int it = 0;
+    while (it < max_iter) {
+        ++it;
+        const int dual = solve_free(ws, m, K, lam);
+        float alpha = 1.0f;
+        int block = -1;
+        int8_t block_to = MM_LOW;
+        for (int k = 0; k < K; ++k) {
+            if (ws->status[k] != MM_FREE)
+                continue;
+            const float p = ws->wstar[k] - ws->w[k];
+            if (p < 0.0f) {
+                const float t = ws->w[k] / (-p);
+                if (t < alpha) {
+                    alpha = t;
+                    block = k;
+                    block_to = MM_LOW;
+                }
+            } else if (p > 0.0f) {
+                const float t = (ws->ub[k] - ws->w[k]) / p;
+                if (t < alpha) {
+                    alpha = t;
+                    block = k;
+                    block_to = MM_UP;
+                }
+            }
+        }
+        if (block >= 0) {
+            /* Blocked: move to the first bound hit and fix that coil there. */
+            for (int k = 0; k < K; ++k) {
+                if (ws->status[k] == MM_FREE) {
+                    const float wk = ws->w[k] + alpha * (ws->wstar[k] - ws->w[k]);
+                    ws->w[k] = fminf(fmaxf(wk, 0.0f), ws->ub[k]);
+                }
+            }
+            ws->status[block] = block_to;
+            ws->w[block] = block_to == MM_LOW ? 0.0f : ws->ub[block];
+            continue;
+        }
+        for (int k = 0; k < K; ++k)
+            if (ws->status[k] == MM_FREE)
+                ws->w[k] = ws->wstar[k];
+        /* Full step: w minimises J on this working set; check the bound multipliers
+         * v_k = G_k . y, or (primal solve: y not formed) -G_k . e / lam. */
+        const float scale = dual ? ws->dual_scale : residual(ws, m, K) / lam;
+        int worst = -1;
+        float worst_v = 0.0f;
+        for (int k = 0; k < K; ++k) {
+            const int s = ws->status[k];
+            if (s != MM_LOW && s != MM_UP)
+                continue;
+            float v = 0.0f;
+            if (dual) {
+                for (int i = 0; i < m; ++i)
+                    v += ws->G[i][k] * ws->y[i];
+            } else {
+                for (int i = 0; i < m; ++i)
+                    v -= ws->G[i][k] * ws->e[i];
+                v /= lam;
+            }
+            const float viol = s == MM_LOW ? v : ws->ub[k] - v;
+            const float excess = viol - c_tol * ws->gnorm[k] * scale;
+            if (excess > 0.0f && viol > worst_v) {
+                worst_v = viol;
+                worst = k;
+            }
+        }
+        if (worst < 0) {
+            *converged = 1;
+            return it;
+        }
+        ws->status[worst] = MM_FREE;
+    }
+    *converged = 0;
+    return it;
+}
+
+static void cold_start(mm_alloc_ws_t *ws, int K)
+{
+    for (int k = 0; k < K; ++k) {
+        ws->w[k] = 0.0f;
+        ws->status[k] = ws->ub[k] <= 0.0f ? MM_EXCL : MM_LOW;
+    }
+}
+
+/* Cheap cold guess: the unconstrained ridge solution clipped into the box (_projected_start). */
+static void projected_start(mm_alloc_ws_t *ws, int m, int K, float lam)
+{
+    for (int k = 0; k < K; ++k) {
+        ws->w[k] = 0.0f;
+        ws->status[k] = ws->ub[k] <= 0.0f ? MM_EXCL : MM_FREE;
+    }
+    solve_free(ws, m, K, lam);
+    for (int k = 0; k < K; ++k) {
+        if (ws->status[k] == MM_EXCL)
+            continue;
+        const float v = ws->wstar[k];
+        if (!(v > 0.0f)) {
+            ws->status[k] = MM_LOW;
+        } else if (v >= ws->ub[k]) {
+            ws->status[k] = MM_UP;
+            ws->w[k] = ws->ub[k];
+        } else {
+            ws->w[k] = v;
+        }
+    }
+}
+
+/* Keep the previous working set where it is still consistent with the new box (_warm_start). */
+static void warm_start(mm_alloc_ws_t *ws, int K)
+{
+    for (int k = 0; k < K; ++k) {
+        const int s = ws->status[k];
+        if (ws->ub[k] <= 0.0f) {
+            ws->status[k] = MM_EXCL;
+            ws->w[k] = 0.0f;
+        } else if (s == MM_EXCL || s == MM_LOW || !(ws->w[k] >= 0.0f)) {
+            ws->status[k] = MM_LOW;
+            ws->w[k] = 0.0f;
+        } else if (s == MM_UP || ws->w[k] >= ws->ub[k]) {
+            ws->status[k] = MM_UP;
+            ws->w[k] = ws->ub[k];
+        } else {
+            ws->status[k] = MM_FREE;
+        }
+    }
+}
+
+/* Warm attempt (if warm), else the projected cold start; then the plain cold
+ * start on hitting the cap (_solve_exact).  G, F, ub in ws; returns iterations. */
+int mm_solve_exact(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, int warm,
+                   int *converged)
+{
+    for (int k = 0; k < K; ++k) {
+        float s = 0.0f;
+        for (int i = 0; i < m; ++i)
+            s += ws->G[i][k] * ws->G[i][k];
+        ws->gnorm[k] = sqrtf(s);
+    }
+    if (warm)
+        warm_start(ws, K);
+    else
+        projected_start(ws, m, K, lam);
+    int total = active_set(ws, m, K, lam, max_iter, converged);
+    if (*converged)
+        return total;
+    cold_start(ws, K);
+    return total + active_set(ws, m, K, lam, max_iter, converged);
+}
+
+/* Whole allocation for B balls (_allocate_kernel + Allocator.solve).  Non-finite
+ * input or intermediate results switch every coil off and forget the warm start. */
+int mm_allocate(mm_alloc_ws_t *ws, const mm_alloc_params_t *prm, const float coil_xy[][2],
+                int K, float strength, float depth, float q, float c3, const float pos[][3],
+                const float forces[][2], int B, int warm_start_flag, mm_alloc_result_t *res)
+{
+    const int m = 2 * B;
+    const float lam = prm->regularization;
+    int finite = 1;
+    for (int b = 0; b < B; ++b) {
+        for (int j = 0; j < 3; ++j)
+            if (!isfinite(pos[b][j]))
+                finite = 0;
+        for (int j = 0; j < 2; ++j)
+            if (!isfinite(forces[b][j]))
+                finite = 0;
+    }
+    int flag = MM_FLAG_OK;
+    int iters = 0;
+    float cost = 0.0f;
+    if (finite) {
+        const float r2x = prm->exclusion_radius_m * prm->exclusion_radius_m;
+        for (int k = 0; k < K; ++k)
+            ws->ub[k] = 1.0f;
+        for (int b = 0; b < B; ++b) {
+            const float x = pos[b][0], yb = pos[b][1], h = pos[b][2];
+            mm_gain_kernel(x, yb, h, coil_xy, K, strength, depth, ws->G[2 * b],
+                           ws->G[2 * b + 1]);
+            ws->F[2 * b] = forces[b][0];
+            ws->F[2 * b + 1] = forces[b][1];
+            for (int k = 0; k < K; ++k) {
+                const float dx = coil_xy[k][0] - x, dy = coil_xy[k][1] - yb;
+                if (dx * dx + dy * dy < r2x)
+                    ws->ub[k] = 0.0f;
+            }
+        }
+        int ok = 0;
+        iters = mm_solve_exact(ws, m, K, lam, prm->max_iterations,
+                               warm_start_flag && ws->has_solution, &ok);
+        if (!ok)
+            flag = MM_FLAG_NOT_CONVERGED;
+        for (int k = 0; k < K; ++k)
+            ws->w[k] = fminf(fmaxf(ws->w[k], 0.0f), ws->ub[k]); /* no-op when feasible */
+        (void)residual(ws, m, K);
+        cost = 0.0f;
+        for (int i = 0; i < m; ++i)
+            cost += ws->e[i] * ws->e[i];
+        for (int k = 0; k < K; ++k)
+            cost += lam * ws->w[k] * ws->w[k];
+        int good = isfinite(cost);
+        for (int k = 0; k < K; ++k)
+            if (!isfinite(ws->w[k]))
+                good = 0;
+        if (!good)
+            flag = MM_FLAG_NONFINITE;
+    } else {
+        flag = MM_FLAG_BAD_INPUT;
+    }
+    res->flag = flag;
+    res->iterations = iters;
+    if (flag >= MM_FLAG_BAD_INPUT) {
+        /* Lost ball or overflow: all coils off and forget the warm start. */
+        for (int k = 0; k < K; ++k) {
+            ws->w[k] = 0.0f;
+            ws->status[k] = MM_LOW;
+            res->activations[k] = 0.0f;
+            res->weights[k] = 0.0f;
+        }
+        for (int b = 0; b < B; ++b) {
+            res->force_n[b][0] = res->force_n[b][1] = 0.0f;
+            res->residual_n[b] = INFINITY;
+        }
+        res->cost = INFINITY;
+        ws->has_solution = 0;
+        return flag;
+    }
+    ws->has_solution = 1;
+    mm_weights_to_activations(ws->w, K, q, c3, res->activations);
+    for (int k = 0; k < K; ++k)
+        res->weights[k] = ws->w[k];
+    for (int b = 0; b < B; ++b) {
+        const float ex = ws->e[2 * b], ey = ws->e[2 * b + 1];
+        res->force_n[b][0] = ws->F[2 * b] + ex;
+        res->force_n[b][1] = ws->F[2 * b + 1] + ey;
+        res->residual_n[b] = sqrtf(ex * ex + ey * ey);
+    }
+    res->cost = cost;
+    return flag;
+}

@@ -1,0 +1,98 @@
+/* One flat float array configures a step (the binding, the vectors and the
+ * serial link all use it); the layout is MM_CFG_* in magman_fw.h and
+ * magman/firmware.py's CONFIG_FIELDS. */
+#include <math.h>
+#include <string.h>
+
+#include "magman_fw.h"
+
+static void gains(mm_pid_gains_t *g, const float *p)
+{
+    g->kp = p[0];
+    g->ki = p[1];
+    g->kd = p[2];
+    g->n = p[3];
+    g->force_limit_n = p[4];
+}
+
+int mm_configure(mm_step_t *s, const float *p, int n)
+{
+    if (n < MM_CFG_COIL_XY)
+        return -1;
+    const int B = (int)p[MM_CFG_N_BALLS], K = (int)p[MM_CFG_N_COILS];
+    if (B < 1 || B > MM_MAX_BALLS || K < 1 || K > MM_MAX_COILS || n < MM_CFG_COIL_XY + 2 * K)
+        return -1;
+    memset(s, 0, sizeof *s);
+    mm_step_config_t *c = &s->cfg;
+    c->n_balls = B;
+    c->n_coils = K;
+    c->dt = p[MM_CFG_DT];
+    c->strength = p[MM_CFG_STRENGTH];
+    c->depth = p[MM_CFG_DEPTH];
+    c->q = p[MM_CFG_Q];
+    c->c3 = p[MM_CFG_C3];
+    c->alloc.regularization = p[MM_CFG_LAM];
+    c->alloc.exclusion_radius_m = p[MM_CFG_R_EXCL];
+    c->alloc.max_iterations = (int)p[MM_CFG_MAX_ITER];
+    c->surface.kind = (int)p[MM_CFG_SURF_KIND];
+    c->surface.flat_radius_m = p[MM_CFG_SURF_R];
+    c->surface.arc_radius_m = p[MM_CFG_SURF_RE];
+    for (int k = 0; k < K; ++k) {
+        c->coil_xy[k][0] = p[MM_CFG_COIL_XY + 2 * k];
+        c->coil_xy[k][1] = p[MM_CFG_COIL_XY + 2 * k + 1];
+    }
+
+    mm_estimator_t *e = &s->est;
+    e->kind = (int)p[MM_CFG_EST_KIND];
+    e->n_balls = B;
+    e->model.dt = c->dt;
+    e->model.pitch_m = p[MM_CFG_PITCH];
+    e->model.inertance_kg = p[MM_CFG_INERTANCE];
+    e->model.friction_b = p[MM_CFG_FRICTION];
+    e->model.use_slopes = p[MM_CFG_USE_SLOPES] != 0.0f;
+    e->model.surface = c->surface;
+    e->model.k_grav = p[MM_CFG_K_GRAV];
+    e->gain[0] = p[MM_CFG_GAIN0];
+    e->gain[1] = p[MM_CFG_GAIN1];
+    e->r_var = p[MM_CFG_R_VAR];
+    e->force_var = p[MM_CFG_FORCE_VAR];
+    e->rel_var = p[MM_CFG_REL_VAR];
+    /* white acceleration noise held over a tick: Q = g g^T s_a^2, g = [dt^2/2, dt]/I */
+    const float g0 = 0.5f * c->dt * c->dt / e->model.inertance_kg;
+    const float g1 = c->dt / e->model.inertance_kg;
+    e->q_unit[0][0] = g0 * g0;
+    e->q_unit[0][1] = e->q_unit[1][0] = g0 * g1;
+    e->q_unit[1][1] = g1 * g1;
+
+    mm_controller_t *ct = &s->ctrl;
+    ct->kind = (int)p[MM_CFG_CTRL_KIND];
+    ct->n_balls = B;
+    ct->mass_scale = p[MM_CFG_MASS_SCALE];
+    ct->force_n = p[MM_CFG_FORCE_N];
+    ct->v_max_m_s = p[MM_CFG_V_MAX];
+    ct->radius_m = p[MM_CFG_RADIUS];
+    ct->reference.speed_m_s = p[MM_CFG_REF_SPEED];
+    ct->reference.amplitude_m = p[MM_CFG_REF_AMP];
+    ct->reference.period_s = p[MM_CFG_REF_PERIOD];
+    for (int b = 0; b < B; ++b) {
+        ct->axis[b][0] = p[MM_CFG_AXIS + 2 * b];
+        ct->axis[b][1] = p[MM_CFG_AXIS + 2 * b + 1];
+        ct->perp[b][0] = -ct->axis[b][1];
+        ct->perp[b][1] = ct->axis[b][0];
+        ct->phase_s[b] = p[MM_CFG_PHASE + b];
+        ct->target[b][0] = p[MM_CFG_TARGET + 2 * b];
+        ct->target[b][1] = p[MM_CFG_TARGET + 2 * b + 1];
+    }
+    mm_pid_gains_t gx, gy;
+    gains(&gx, p + MM_CFG_PID_X);
+    gains(&gy, p + MM_CFG_PID_Y);
+    const float pitch = e->model.pitch_m;
+    mm_pid_init(&ct->pid_x, &gx, c->dt, pitch, B, ct->mass_scale);
+    mm_pid_init(&ct->pid_y, &gy, c->dt, pitch,
+                ct->kind == MM_CTRL_POSITION_HOLD ? 2 * B : B, ct->mass_scale);
+    return 0;
+}
+
+unsigned mm_sizeof_step(void) { return (unsigned)sizeof(mm_step_t); }
+unsigned mm_sizeof_alloc_ws(void) { return (unsigned)sizeof(mm_alloc_ws_t); }
+unsigned mm_sizeof_command(void) { return (unsigned)sizeof(mm_command_t); }
