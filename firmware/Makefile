@@ -2,7 +2,7 @@
 # the vector runner) and the cross build for the STM32F4 Discovery.
 CC ?= cc
 WARN := -std=c99 -pedantic -Wall -Wextra -Wconversion -Wdouble-promotion -Wshadow -Werror
-SRCS := src/coilfield.c src/allocation.c src/surface.c src/estimation.c src/control.c src/step.c src/configure.c
+SRCS := src/coilfield.c src/allocation.c src/surface.c src/estimation.c src/control.c src/step.c src/supervisor.c src/configure.c
 BUILD ?= build
 
 .PHONY: host clean

@@ -110,44 +110,116 @@ float mm_surface_height(const mm_surface_t *s, float x, float y);
 void mm_surface_gradient(const mm_surface_t *s, float x, float y, float *hx, float *hy);
 
 /* ---- estimation.c ------------------------------------------------------ */
+/* Times are double seconds on the loop's clock (float32 cannot hold a clock:
+ * its ulp at one hour is 0.24 ms); only the few time differences per tick are
+ * double, the state and dynamics are float32. */
 typedef struct {
     float dt, pitch_m, inertance_kg, friction_b;
+    double dt_s; /* the control period as the Python has it (interval snapping) */
     int use_slopes;
     mm_surface_t surface;
     float k_grav; /* m g / I [m/s^2] */
 } mm_est_model_t;
 
+/* Forces the predictor keeps: one segment per tick since the newest accepted
+ * capture.  64 ticks (0.24 s) exceed the supervisor's lost timeout (configure
+ * checks it): past it every coil is off and a dropped segment's force is zero,
+ * as the gap that replaces it. */
+#define MM_SEGMENTS 64
+
+typedef struct {
+    double start_s, length_s;
+    float force[MM_MAX_BALLS][2];
+} mm_segment_t;
+
+typedef struct {
+    double capture_s;
+    int32_t frame_id;
+    float positions_m[MM_MAX_BALLS][2]; /* NaN where a ball was not found */
+} mm_measurement_t;
+
+typedef struct {
+    float pos[MM_MAX_BALLS][2], vel[MM_MAX_BALLS][2];
+    float y_held[MM_MAX_BALLS][2]; /* [d_c], NaN where not seen */
+    int has_y_held;
+    double t_last;
+} mm_observer_t;
+
 typedef struct {
     int kind;
     int n_balls;
     mm_est_model_t model;
-    /* observer / reset: gain L = (l0, l1) [m/d_c, m/(s d_c)] */
-    float gain[2];
-    /* predictor */
-    float r_var, force_var, rel_var;
-    float q_unit[2][2];
-    /* state */
+    float gain[2];  /* observer / reset: L = (l0, l1) [m/d_c, m/(s d_c)] */
+    float r_var, force_var, rel_var; /* predictor R [m^2], Q scales [N^2], [-] */
     float pos[MM_MAX_BALLS][2], vel[MM_MAX_BALLS][2];
-    /* observer (also the reset estimator's inner observer) */
-    float obs_pos[MM_MAX_BALLS][2], obs_vel[MM_MAX_BALLS][2];
-    float y_held[MM_MAX_BALLS][2]; /* [d_c], NaN where not seen */
-    int has_y_held, started, obs_started;
+    double t_last;
+    mm_observer_t obs; /* observer, and the reset estimator's velocity observer */
     /* predictor */
     float z_pos[MM_MAX_BALLS][2], z_vel[MM_MAX_BALLS][2];
-    int32_t z_tick;
+    double z_t;
     int has_z;
     float p[2][2];
-    float forces[MM_FORCE_HISTORY][MM_MAX_BALLS][2]; /* ring, index tick % HISTORY */
-    int32_t force_tick[MM_FORCE_HISTORY];            /* tick stored there, -1 none */
+    mm_segment_t seg[MM_SEGMENTS]; /* FIFO: seg_head, seg_count */
+    int seg_head, seg_count;
 } mm_estimator_t;
 
+double mm_snap_interval(double interval_s, double dt);
 void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
-                   const float force[][2], int B);
-void mm_estimator_reset(mm_estimator_t *e, const float positions[][2]);
-/* One control tick: measurement positions [m] (NaN = not found), or none. */
-void mm_estimator_update(mm_estimator_t *e, int32_t tick, int has_meas, int32_t capture_tick,
-                         const float meas[][2], const float applied[][2],
-                         float out[][4]);
+                   const float force[][2], int B, float dt);
+void mm_estimator_reset(mm_estimator_t *e, const float positions[][2],
+                        const float velocities[][2], double t_s);
+void mm_estimator_update(mm_estimator_t *e, double t_s, const mm_measurement_t *meas,
+                         int n_meas, const float applied[][2], float out[][4]);
+
+/* ---- supervisor.c ------------------------------------------------------ */
+#define MM_MAX_MEAS 8 /* measurements per tick */
+
+/* Fault bits of a tick (the Python's fault names). */
+#define MM_FAULT_BAD_TIME (1u << 0)
+#define MM_FAULT_STALE_FRAME (1u << 1)
+#define MM_FAULT_LATE_FRAME (1u << 2)
+#define MM_FAULT_OFF_BOWL (1u << 3)
+#define MM_FAULT_OUTLIER (1u << 4)
+#define MM_FAULT_REACQUIRED (1u << 5)
+#define MM_FAULT_BALL_LOST (1u << 6)
+#define MM_FAULT_ESTIMATOR_RESET (1u << 7)
+#define MM_FAULT_DRIVER (1u << 8)
+#define MM_FAULT_CONTROLLER_NAN (1u << 9)
+#define MM_FAULT_ALLOCATION_NAN (1u << 10)
+
+typedef struct {
+    double lost_timeout_s, max_frame_age_s, gate_sigmas, divergence_margin_m,
+        driver_timeout_s;
+    int reacquire_frames;
+    /* MotionLimits */
+    double speed_max_m_s, accel_max_m_s2, noise_std_m, bowl_radius_m;
+} mm_supervisor_config_t;
+
+typedef struct {
+    mm_supervisor_config_t cfg;
+    int n_balls;
+    int acquired[MM_MAX_BALLS];
+    float last_pos[MM_MAX_BALLS][2];
+    double last_seen[MM_MAX_BALLS];
+    float cand_pos[MM_MAX_BALLS][2];
+    double cand_t[MM_MAX_BALLS];
+    int cand_n[MM_MAX_BALLS];
+    double last_capture;
+    int32_t last_frame_id;
+    int has_frame_id;
+    int driver_fault;
+    int reacquired[MM_MAX_BALLS]; /* this tick */
+    uint32_t tick_faults;
+} mm_supervisor_t;
+
+void mm_supervisor_reset(mm_supervisor_t *s, double t_s, const float positions[][2]);
+double mm_gate_m(const mm_supervisor_config_t *c, double interval_s);
+int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *in, int n_in,
+                       mm_measurement_t *out);
+void mm_supervisor_diverged(mm_supervisor_t *s, double t_s, const float est[][4],
+                            const mm_measurement_t *acc, int n_acc, int bad[]);
+void mm_supervisor_driver(mm_supervisor_t *s, int ok, double last_ack_age_s);
+int mm_supervisor_verdict(const mm_supervisor_t *s, uint32_t *faults);
 
 /* ---- control.c --------------------------------------------------------- */
 typedef struct {
@@ -205,10 +277,15 @@ typedef struct {
 
 typedef struct {
     mm_step_config_t cfg;
+    mm_supervisor_t sup;
     mm_estimator_t est;
     mm_controller_t ctrl;
     mm_alloc_ws_t ws;
+    mm_alloc_result_t res;
+    mm_measurement_t accepted[MM_MAX_MEAS];
     float applied[MM_MAX_BALLS][2];
+    int was_off;
+    uint32_t ticks;
 } mm_step_t;
 
 typedef struct {
@@ -219,11 +296,15 @@ typedef struct {
     float residual_n[MM_MAX_BALLS];
     float reference[MM_MAX_BALLS][2];
     int flag, iterations;
+    int all_off;
+    uint32_t faults;
 } mm_command_t;
 
-void mm_step_reset(mm_step_t *s, const float positions[][2]);
-void mm_step(mm_step_t *s, int32_t tick, int has_meas, int32_t capture_tick,
-             const float meas[][2], mm_command_t *cmd);
+/* positions (B, 2) [m], NaN: unknown (coils off until acquired). */
+void mm_step_reset(mm_step_t *s, double t_s, const float positions[][2]);
+/* driver_ok < 0: no driver status this tick. */
+void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
+             int driver_ok, double driver_ack_age_s, mm_command_t *cmd);
 
 /* ---- configure.c: the flat configuration array ------------------------- */
 #define MM_CFG_N_BALLS 0
@@ -258,15 +339,25 @@ void mm_step(mm_step_t *s, int32_t tick, int has_meas, int32_t capture_tick,
 #define MM_CFG_REF_SPEED 29
 #define MM_CFG_REF_AMP 30
 #define MM_CFG_REF_PERIOD 31
-#define MM_CFG_PID_X 32
-#define MM_CFG_PID_Y 37
-#define MM_CFG_AXIS 42
-#define MM_CFG_PHASE 50
-#define MM_CFG_TARGET 54
-#define MM_CFG_COIL_XY 62
+#define MM_CFG_LOST_TIMEOUT 32
+#define MM_CFG_MAX_FRAME_AGE 33
+#define MM_CFG_GATE_SIGMAS 34
+#define MM_CFG_REACQUIRE 35
+#define MM_CFG_DIV_MARGIN 36
+#define MM_CFG_DRIVER_TIMEOUT 37
+#define MM_CFG_SPEED_LIMIT 38
+#define MM_CFG_ACCEL_LIMIT 39
+#define MM_CFG_NOISE_STD 40
+#define MM_CFG_BOWL_RADIUS 41
+#define MM_CFG_PID_X 42
+#define MM_CFG_PID_Y 47
+#define MM_CFG_AXIS 52
+#define MM_CFG_PHASE 60
+#define MM_CFG_TARGET 64
+#define MM_CFG_COIL_XY 72
 #define MM_CFG_MAX (MM_CFG_COIL_XY + 2 * MM_MAX_COILS)
 
-int mm_configure(mm_step_t *s, const float *params, int n);
+int mm_configure(mm_step_t *s, const double *params, int n);
 unsigned mm_sizeof_step(void);
 unsigned mm_sizeof_alloc_ws(void);
 unsigned mm_sizeof_command(void);

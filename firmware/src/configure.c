@@ -6,16 +6,16 @@
 
 #include "magman_fw.h"
 
-static void gains(mm_pid_gains_t *g, const float *p)
+static void gains(mm_pid_gains_t *g, const double *p)
 {
-    g->kp = p[0];
-    g->ki = p[1];
-    g->kd = p[2];
-    g->n = p[3];
-    g->force_limit_n = p[4];
+    g->kp = (float)p[0];
+    g->ki = (float)p[1];
+    g->kd = (float)p[2];
+    g->n = (float)p[3];
+    g->force_limit_n = (float)p[4];
 }
 
-int mm_configure(mm_step_t *s, const float *p, int n)
+int mm_configure(mm_step_t *s, const double *p, int n)
 {
     if (n < MM_CFG_COIL_XY)
         return -1;
@@ -26,62 +26,74 @@ int mm_configure(mm_step_t *s, const float *p, int n)
     mm_step_config_t *c = &s->cfg;
     c->n_balls = B;
     c->n_coils = K;
-    c->dt = p[MM_CFG_DT];
-    c->strength = p[MM_CFG_STRENGTH];
-    c->depth = p[MM_CFG_DEPTH];
-    c->q = p[MM_CFG_Q];
-    c->c3 = p[MM_CFG_C3];
-    c->alloc.regularization = p[MM_CFG_LAM];
-    c->alloc.exclusion_radius_m = p[MM_CFG_R_EXCL];
+    c->dt = (float)p[MM_CFG_DT];
+    c->strength = (float)p[MM_CFG_STRENGTH];
+    c->depth = (float)p[MM_CFG_DEPTH];
+    c->q = (float)p[MM_CFG_Q];
+    c->c3 = (float)p[MM_CFG_C3];
+    c->alloc.regularization = (float)p[MM_CFG_LAM];
+    c->alloc.exclusion_radius_m = (float)p[MM_CFG_R_EXCL];
     c->alloc.max_iterations = (int)p[MM_CFG_MAX_ITER];
     c->surface.kind = (int)p[MM_CFG_SURF_KIND];
-    c->surface.flat_radius_m = p[MM_CFG_SURF_R];
-    c->surface.arc_radius_m = p[MM_CFG_SURF_RE];
+    c->surface.flat_radius_m = (float)p[MM_CFG_SURF_R];
+    c->surface.arc_radius_m = (float)p[MM_CFG_SURF_RE];
     for (int k = 0; k < K; ++k) {
-        c->coil_xy[k][0] = p[MM_CFG_COIL_XY + 2 * k];
-        c->coil_xy[k][1] = p[MM_CFG_COIL_XY + 2 * k + 1];
+        c->coil_xy[k][0] = (float)p[MM_CFG_COIL_XY + 2 * k];
+        c->coil_xy[k][1] = (float)p[MM_CFG_COIL_XY + 2 * k + 1];
     }
 
     mm_estimator_t *e = &s->est;
     e->kind = (int)p[MM_CFG_EST_KIND];
     e->n_balls = B;
     e->model.dt = c->dt;
-    e->model.pitch_m = p[MM_CFG_PITCH];
-    e->model.inertance_kg = p[MM_CFG_INERTANCE];
-    e->model.friction_b = p[MM_CFG_FRICTION];
-    e->model.use_slopes = p[MM_CFG_USE_SLOPES] != 0.0f;
+    e->model.pitch_m = (float)p[MM_CFG_PITCH];
+    e->model.inertance_kg = (float)p[MM_CFG_INERTANCE];
+    e->model.friction_b = (float)p[MM_CFG_FRICTION];
+    e->model.use_slopes = p[MM_CFG_USE_SLOPES] != 0.0;
     e->model.surface = c->surface;
-    e->model.k_grav = p[MM_CFG_K_GRAV];
-    e->gain[0] = p[MM_CFG_GAIN0];
-    e->gain[1] = p[MM_CFG_GAIN1];
-    e->r_var = p[MM_CFG_R_VAR];
-    e->force_var = p[MM_CFG_FORCE_VAR];
-    e->rel_var = p[MM_CFG_REL_VAR];
-    /* white acceleration noise held over a tick: Q = g g^T s_a^2, g = [dt^2/2, dt]/I */
-    const float g0 = 0.5f * c->dt * c->dt / e->model.inertance_kg;
-    const float g1 = c->dt / e->model.inertance_kg;
-    e->q_unit[0][0] = g0 * g0;
-    e->q_unit[0][1] = e->q_unit[1][0] = g0 * g1;
-    e->q_unit[1][1] = g1 * g1;
+    e->model.k_grav = (float)p[MM_CFG_K_GRAV];
+    e->gain[0] = (float)p[MM_CFG_GAIN0];
+    e->gain[1] = (float)p[MM_CFG_GAIN1];
+    e->r_var = (float)p[MM_CFG_R_VAR];
+    e->force_var = (float)p[MM_CFG_FORCE_VAR];
+    e->rel_var = (float)p[MM_CFG_REL_VAR];
+
+    e->model.dt_s = p[MM_CFG_DT];
+
+    mm_supervisor_t *sv = &s->sup;
+    sv->n_balls = B;
+    sv->cfg.lost_timeout_s = p[MM_CFG_LOST_TIMEOUT];
+    sv->cfg.max_frame_age_s = p[MM_CFG_MAX_FRAME_AGE];
+    sv->cfg.gate_sigmas = p[MM_CFG_GATE_SIGMAS];
+    sv->cfg.reacquire_frames = (int)p[MM_CFG_REACQUIRE];
+    sv->cfg.divergence_margin_m = p[MM_CFG_DIV_MARGIN];
+    sv->cfg.driver_timeout_s = p[MM_CFG_DRIVER_TIMEOUT];
+    sv->cfg.speed_max_m_s = p[MM_CFG_SPEED_LIMIT];
+    sv->cfg.accel_max_m_s2 = p[MM_CFG_ACCEL_LIMIT];
+    sv->cfg.noise_std_m = p[MM_CFG_NOISE_STD];
+    sv->cfg.bowl_radius_m = p[MM_CFG_BOWL_RADIUS];
+    /* the predictor's force record must outlast the lost timeout (MM_SEGMENTS) */
+    if (!(sv->cfg.lost_timeout_s < (double)(MM_SEGMENTS - 2) * p[MM_CFG_DT]))
+        return -2;
 
     mm_controller_t *ct = &s->ctrl;
     ct->kind = (int)p[MM_CFG_CTRL_KIND];
     ct->n_balls = B;
-    ct->mass_scale = p[MM_CFG_MASS_SCALE];
-    ct->force_n = p[MM_CFG_FORCE_N];
-    ct->v_max_m_s = p[MM_CFG_V_MAX];
-    ct->radius_m = p[MM_CFG_RADIUS];
-    ct->reference.speed_m_s = p[MM_CFG_REF_SPEED];
-    ct->reference.amplitude_m = p[MM_CFG_REF_AMP];
-    ct->reference.period_s = p[MM_CFG_REF_PERIOD];
+    ct->mass_scale = (float)p[MM_CFG_MASS_SCALE];
+    ct->force_n = (float)p[MM_CFG_FORCE_N];
+    ct->v_max_m_s = (float)p[MM_CFG_V_MAX];
+    ct->radius_m = (float)p[MM_CFG_RADIUS];
+    ct->reference.speed_m_s = (float)p[MM_CFG_REF_SPEED];
+    ct->reference.amplitude_m = (float)p[MM_CFG_REF_AMP];
+    ct->reference.period_s = (float)p[MM_CFG_REF_PERIOD];
     for (int b = 0; b < B; ++b) {
-        ct->axis[b][0] = p[MM_CFG_AXIS + 2 * b];
-        ct->axis[b][1] = p[MM_CFG_AXIS + 2 * b + 1];
+        ct->axis[b][0] = (float)p[MM_CFG_AXIS + 2 * b];
+        ct->axis[b][1] = (float)p[MM_CFG_AXIS + 2 * b + 1];
         ct->perp[b][0] = -ct->axis[b][1];
         ct->perp[b][1] = ct->axis[b][0];
-        ct->phase_s[b] = p[MM_CFG_PHASE + b];
-        ct->target[b][0] = p[MM_CFG_TARGET + 2 * b];
-        ct->target[b][1] = p[MM_CFG_TARGET + 2 * b + 1];
+        ct->phase_s[b] = (float)p[MM_CFG_PHASE + b];
+        ct->target[b][0] = (float)p[MM_CFG_TARGET + 2 * b];
+        ct->target[b][1] = (float)p[MM_CFG_TARGET + 2 * b + 1];
     }
     mm_pid_gains_t gx, gy;
     gains(&gx, p + MM_CFG_PID_X);

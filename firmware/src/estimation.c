@@ -1,9 +1,11 @@
 /* State estimation between camera frames (Sec 5.4), mirrors magman/estimation.py.
  *
- * Contract (as the Python's): mm_estimator_update(tick, measurement, applied)
- * once per control tick k = 0, 1, ...; applied (B, 2) [N] is the model force of
- * the activations held during tick k-1 (zeros at k = 0); the measurement is in
- * metres with NaN where a ball was not found. */
+ * Contract (as the Python's): mm_estimator_reset(positions, velocities, t_s)
+ * states the balls' state at t_s; then mm_estimator_update(t_s, measurements,
+ * applied) once per control tick at increasing t_s, with the model force held
+ * since the previous call and the measurements the supervisor accepted, oldest
+ * capture first.  Intervals within 1e-9 of a whole number of control periods
+ * are stepped with exactly the period (snap_interval). */
 #include <math.h>
 #include <string.h>
 
@@ -11,19 +13,38 @@
 
 static int row_finite(const float v[2]) { return isfinite(v[0]) && isfinite(v[1]); }
 
-/* One control period with the force held (model_steps_kernel, one tick):
- * exact for the double integrator of Eq. 5.1/5.4; friction and slope gravity at
- * the tick's start. */
-void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
-                   const float force[][2], int B)
+/* interval_s rounded to a whole number of periods dt if within 1e-9 dt of one. */
+double mm_snap_interval(double interval_s, double dt)
 {
-    const float dt = m->dt;
+    const double n = round(interval_s / dt);
+    if (n >= 0.0 && fabs(interval_s - n * dt) <= 1e-9 * dt)
+        return n * dt;
+    return interval_s;
+}
+
+/* Python's float floor division a // b for a >= 0, b > 0 (via fmod, as CPython). */
+static double floordiv(double a, double b)
+{
+    const double mod = fmod(a, b);
+    const double div = (a - mod) / b;
+    double fl = floor(div);
+    if (div - fl > 0.5)
+        fl += 1.0;
+    return fl;
+}
+
+/* Hold the force for dt (model_steps_kernel, one step): exact for the double
+ * integrator of Eq. 5.1/5.4; friction and slope gravity at the step's start. */
+void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
+                   const float force[][2], int B, float dt)
+{
     for (int b = 0; b < B; ++b) {
         float ax = (force[b][0] - m->friction_b * vel[b][0]) / m->inertance_kg;
         float ay = (force[b][1] - m->friction_b * vel[b][1]) / m->inertance_kg;
         if (m->use_slopes) {
             float hx, hy;
             mm_surface_gradient(&m->surface, pos[b][0], pos[b][1], &hx, &hy);
+            /* simplified model on z = h: gravity's share along the slope */
             const float q = m->k_grav / (1.0f + hx * hx + hy * hy);
             ax -= q * hx;
             ay -= q * hy;
@@ -35,178 +56,287 @@ void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
     }
 }
 
-void mm_estimator_reset(mm_estimator_t *e, const float positions[][2])
+/* EstimatorModel.step with an interval: whole control periods, then the rest
+ * (split_interval). */
+static void model_step_interval(const mm_est_model_t *m, float pos[][2], float vel[][2],
+                                const float force[][2], int B, double interval_s)
+{
+    const double iv = mm_snap_interval(interval_s, m->dt_s);
+    if (iv <= 0.0)
+        return;
+    const double n = floordiv(iv, m->dt_s);
+    double rest = iv - n * m->dt_s;
+    if (rest <= 1e-9 * m->dt_s)
+        rest = 0.0;
+    for (long i = 0; i < (long)n; ++i)
+        mm_model_step(m, pos, vel, force, B, m->dt);
+    if (rest > 0.0)
+        mm_model_step(m, pos, vel, force, B, (float)rest);
+}
+
+static void observer_reset(mm_observer_t *o, const float pos[][2], const float vel[][2],
+                           double t_s)
+{
+    memcpy(o->pos, pos, sizeof o->pos);
+    memcpy(o->vel, vel, sizeof o->vel);
+    o->has_y_held = 0;
+    o->t_last = t_s;
+}
+
+void mm_estimator_reset(mm_estimator_t *e, const float positions[][2],
+                        const float velocities[][2], double t_s)
 {
     for (int b = 0; b < MM_MAX_BALLS; ++b) {
         for (int j = 0; j < 2; ++j) {
-            const float p0 = b < e->n_balls ? positions[b][j] : 0.0f;
-            e->pos[b][j] = e->obs_pos[b][j] = e->z_pos[b][j] = p0;
-            e->vel[b][j] = e->obs_vel[b][j] = e->z_vel[b][j] = 0.0f;
-            e->y_held[b][j] = NAN;
+            const int in = b < e->n_balls;
+            e->pos[b][j] = e->z_pos[b][j] = in ? positions[b][j] : 0.0f;
+            e->vel[b][j] = e->z_vel[b][j] = in && velocities ? velocities[b][j] : 0.0f;
         }
     }
-    e->has_y_held = 0;
-    e->started = 0;
-    e->obs_started = 0;
+    observer_reset(&e->obs, (const float(*)[2])e->pos, (const float(*)[2])e->vel, t_s);
+    e->t_last = t_s;
     e->has_z = 0;
-    e->z_tick = 0;
+    e->z_t = 0.0;
     /* P = diag(R, 0.5^2): shared by every ball and axis */
     e->p[0][0] = e->r_var;
     e->p[0][1] = e->p[1][0] = 0.0f;
     e->p[1][1] = 0.25f;
-    for (int i = 0; i < MM_FORCE_HISTORY; ++i)
-        e->force_tick[i] = -1;
+    e->seg_head = e->seg_count = 0;
 }
 
-/* LinearObserver.update: one step of Eq. 5.5 with the measurement held during
- * the previous tick, x(k+1) = Phi x(k) + Gamma tau(k) + L (y(k) - C x(k)). */
-static void observer_update(mm_estimator_t *e, int has_meas, const float meas[][2],
-                            const float applied[][2])
+/* Time since the previous call (snapped to whole periods); remembers t_s. */
+static double elapsed(double *t_last, double t_s, double dt)
+{
+    const double d = mm_snap_interval(t_s - *t_last, dt);
+    *t_last = t_s;
+    return d;
+}
+
+/* LinearObserver.update: Eq. 5.5, x(k+1) = Phi x(k) + Gamma tau(k) + L (y(k) - C x(k)),
+ * with the newest frame held between frames. */
+static void observer_update(const mm_estimator_t *e, mm_observer_t *o, double t_s,
+                            const mm_measurement_t *meas, int n_meas, const float applied[][2])
 {
     const int B = e->n_balls;
     const float pitch = e->model.pitch_m;
-    if (e->obs_started) {
+    const double d = elapsed(&o->t_last, t_s, e->model.dt_s);
+    if (d > 0.0) {
         float innov[MM_MAX_BALLS][2];
         for (int b = 0; b < B; ++b) {
             for (int j = 0; j < 2; ++j) {
                 float v = 0.0f;
-                if (e->has_y_held) {
-                    v = e->y_held[b][j] - e->obs_pos[b][j] / pitch;
+                if (o->has_y_held) {
+                    v = o->y_held[b][j] - o->pos[b][j] / pitch;
                     if (!isfinite(v))
                         v = 0.0f;
                 }
                 innov[b][j] = v;
             }
         }
-        mm_model_step(&e->model, e->obs_pos, e->obs_vel, applied, B);
+        model_step_interval(&e->model, o->pos, o->vel, applied, B, d);
         for (int b = 0; b < B; ++b) {
             for (int j = 0; j < 2; ++j) {
-                e->obs_pos[b][j] += e->gain[0] * innov[b][j];
-                e->obs_vel[b][j] += e->gain[1] * innov[b][j];
+                o->pos[b][j] += e->gain[0] * innov[b][j];
+                o->vel[b][j] += e->gain[1] * innov[b][j];
             }
         }
     }
-    e->obs_started = 1;
-    if (has_meas) {
+    for (int i = 0; i < n_meas; ++i) {
         for (int b = 0; b < B; ++b) {
-            const int ok = row_finite(meas[b]);
+            const int ok = row_finite(meas[i].positions_m[b]);
             for (int j = 0; j < 2; ++j)
-                e->y_held[b][j] = ok ? meas[b][j] / pitch : NAN; /* [d_c] */
+                o->y_held[b][j] = ok ? meas[i].positions_m[b][j] / pitch : NAN; /* [d_c] */
         }
-        e->has_y_held = 1;
+        o->has_y_held = 1;
     }
 }
 
-/* Forces applied at a tick, zero where none is stored (self.forces.get(k, zero)). */
-static const float (*stored_force(const mm_estimator_t *e, int32_t k))[2]
+/* ---- the predictor's force record ---- */
+
+static mm_segment_t *segment(mm_estimator_t *e, int i)
+{
+    return &e->seg[(e->seg_head + i) % MM_SEGMENTS];
+}
+
+static void push_segment(mm_estimator_t *e, double start, double length, const float f[][2])
+{
+    if (e->seg_count == MM_SEGMENTS) { /* full: drop the oldest (see MM_SEGMENTS) */
+        e->seg_head = (e->seg_head + 1) % MM_SEGMENTS;
+        --e->seg_count;
+    }
+    mm_segment_t *s = segment(e, e->seg_count++);
+    s->start_s = start;
+    s->length_s = length;
+    memcpy(s->force, f, sizeof(float) * 2u * (unsigned)e->n_balls);
+}
+
+typedef void (*piece_fn)(mm_estimator_t *e, const float f[][2], double d, void *ctx);
+
+/* Forces and durations covering [a, b), zero where none is stored (_pieces). */
+static void walk_pieces(mm_estimator_t *e, double a, double b, piece_fn fn, void *ctx)
 {
     static const float zero[MM_MAX_BALLS][2];
-    if (k < 0)
-        return zero;
-    const int i = (int)(k % MM_FORCE_HISTORY);
-    return e->force_tick[i] == k ? e->forces[i] : zero;
+    const double dt = e->model.dt_s;
+    double t = a;
+    for (int i = 0; i < e->seg_count; ++i) {
+        const mm_segment_t *s = segment(e, i);
+        const double end = s->start_s + s->length_s;
+        if (end <= t)
+            continue;
+        if (s->start_s >= b)
+            break;
+        if (s->start_s > t) { /* a gap in the record: nothing was applied */
+            const double gap = mm_snap_interval(s->start_s - t, dt);
+            if (gap > 0.0)
+                fn(e, zero, gap, ctx);
+            t = s->start_s;
+        }
+        const double stop = end < b ? end : b;
+        const double piece =
+            (t == s->start_s && stop == end) ? s->length_s : mm_snap_interval(stop - t, dt);
+        if (piece > 0.0)
+            fn(e, (const float(*)[2])s->force, piece, ctx);
+        t = stop;
+    }
+    if (t < b) {
+        const double rest = mm_snap_interval(b - t, dt);
+        if (rest > 0.0)
+            fn(e, zero, rest, ctx);
+    }
 }
 
-static void propagate(const mm_estimator_t *e, float pos[][2], float vel[][2], int32_t start,
-                      int32_t stop)
+typedef struct {
+    float (*pos)[2], (*vel)[2];
+} state_ref_t;
+
+static void propagate_piece(mm_estimator_t *e, const float f[][2], double d, void *ctx)
 {
-    for (int32_t k = start; k < stop; ++k)
-        mm_model_step(&e->model, pos, vel, stored_force(e, k), e->n_balls);
+    state_ref_t *s = ctx;
+    mm_model_step(&e->model, s->pos, s->vel, f, e->n_balls, (float)d);
 }
 
-/* DelayCompensatingPredictor.update: store the last force; on a frame, correct
- * the state at its capture tick (Kalman) and predict to now with the stored forces. */
-static void predictor_update(mm_estimator_t *e, int32_t tick, int has_meas,
-                             int32_t capture_tick, const float meas[][2],
-                             const float applied[][2])
+/* P <- Phi P Phi^T + Q over one piece, Q = g g^T (s_f^2 + s_rel^2 |f|_max^2),
+ * g = [d^2/2, d] / I (white acceleration noise held over the piece). */
+static void covariance_piece(mm_estimator_t *e, const float f[][2], double d_s, void *ctx)
+{
+    (void)ctx;
+    const float d = (float)d_s;
+    float f2 = 0.0f;
+    for (int b = 0; b < e->n_balls; ++b)
+        f2 = fmaxf(f2, f[b][0] * f[b][0] + f[b][1] * f[b][1]);
+    const float s = e->force_var + e->rel_var * f2;
+    const float g0 = 0.5f * d * d / e->model.inertance_kg, g1 = d / e->model.inertance_kg;
+    const float p00 = e->p[0][0], p01 = e->p[0][1], p11 = e->p[1][1];
+    e->p[0][0] = p00 + 2.0f * d * p01 + d * d * p11 + g0 * g0 * s;
+    e->p[0][1] = p01 + d * p11 + g0 * g1 * s;
+    e->p[1][0] = e->p[0][1];
+    e->p[1][1] = p11 + g1 * g1 * s;
+}
+
+static void propagate(mm_estimator_t *e, float pos[][2], float vel[][2], double a, double b)
+{
+    if (b <= a)
+        return;
+    state_ref_t s = {pos, vel};
+    walk_pieces(e, a, b, propagate_piece, &s);
+}
+
+/* Kalman correction at the frame's capture instant (_correct). */
+static void predictor_correct(mm_estimator_t *e, const mm_measurement_t *m)
 {
     const int B = e->n_balls;
-    if (tick > 0) {
-        const int i = (int)((tick - 1) % MM_FORCE_HISTORY);
-        memcpy(e->forces[i], applied, sizeof(float) * 2u * (unsigned)B);
-        e->force_tick[i] = tick - 1;
-    }
-    if (!has_meas) {
-        if (tick > 0)
-            mm_model_step(&e->model, e->pos, e->vel, stored_force(e, tick - 1), B);
-        return;
-    }
-    const int32_t c = capture_tick;
+    const double c = m->capture_s;
     if (!e->has_z) {
         for (int b = 0; b < B; ++b)
-            if (row_finite(meas[b])) {
-                e->z_pos[b][0] = meas[b][0];
-                e->z_pos[b][1] = meas[b][1];
+            if (row_finite(m->positions_m[b])) {
+                e->z_pos[b][0] = m->positions_m[b][0];
+                e->z_pos[b][1] = m->positions_m[b][1];
             }
-        e->z_tick = c;
+        e->z_t = c;
         e->has_z = 1;
-    } else {
-        propagate(e, e->z_pos, e->z_vel, e->z_tick, c);
-        const float dt = e->model.dt;
-        for (int32_t k = e->z_tick; k < c; ++k) {
-            const float(*f)[2] = stored_force(e, k);
-            float f2 = 0.0f;
-            for (int b = 0; b < B; ++b)
-                f2 = fmaxf(f2, f[b][0] * f[b][0] + f[b][1] * f[b][1]);
-            const float s = e->force_var + e->rel_var * f2;
-            /* P <- Phi P Phi^T + Q, Phi = [[1, dt], [0, 1]] */
-            const float p00 = e->p[0][0], p01 = e->p[0][1], p11 = e->p[1][1];
-            e->p[0][0] = p00 + 2.0f * dt * p01 + dt * dt * p11 + e->q_unit[0][0] * s;
-            e->p[0][1] = p01 + dt * p11 + e->q_unit[0][1] * s;
-            e->p[1][0] = e->p[0][1];
-            e->p[1][1] = p11 + e->q_unit[1][1] * s;
-        }
-        e->z_tick = c;
-        const float k0 = e->p[0][0] / (e->p[0][0] + e->r_var);
-        const float k1 = e->p[1][0] / (e->p[0][0] + e->r_var);
-        for (int b = 0; b < B; ++b) {
-            const int ok = row_finite(meas[b]);
-            for (int j = 0; j < 2; ++j) {
-                const float innov = ok ? meas[b][j] - e->z_pos[b][j] : 0.0f;
-                e->z_pos[b][j] += k0 * innov;
-                e->z_vel[b][j] += k1 * innov;
-            }
-        }
-        /* P <- P - K P[0, :] */
-        const float p00 = e->p[0][0], p01 = e->p[0][1], p10 = e->p[1][0], p11 = e->p[1][1];
-        e->p[0][0] = p00 - k0 * p00;
-        e->p[0][1] = p01 - k0 * p01;
-        e->p[1][0] = p10 - k1 * p00;
-        e->p[1][1] = p11 - k1 * p01;
+        return;
     }
-    memcpy(e->pos, e->z_pos, sizeof e->pos);
-    memcpy(e->vel, e->z_vel, sizeof e->vel);
-    propagate(e, e->pos, e->vel, c, tick);
+    if (c < e->z_t) /* older than the filtered state: nothing to learn from it */
+        return;
+    propagate(e, e->z_pos, e->z_vel, e->z_t, c);
+    walk_pieces(e, e->z_t, c, covariance_piece, NULL);
+    e->z_t = c;
+    const float k0 = e->p[0][0] / (e->p[0][0] + e->r_var);
+    const float k1 = e->p[1][0] / (e->p[0][0] + e->r_var);
+    for (int b = 0; b < B; ++b) {
+        const int ok = row_finite(m->positions_m[b]);
+        for (int j = 0; j < 2; ++j) {
+            const float innov = ok ? m->positions_m[b][j] - e->z_pos[b][j] : 0.0f;
+            e->z_pos[b][j] += k0 * innov;
+            e->z_vel[b][j] += k1 * innov;
+        }
+    }
+    /* P <- P - K P[0, :] */
+    const float p00 = e->p[0][0], p01 = e->p[0][1], p10 = e->p[1][0], p11 = e->p[1][1];
+    e->p[0][0] = p00 - k0 * p00;
+    e->p[0][1] = p01 - k0 * p01;
+    e->p[1][0] = p10 - k1 * p00;
+    e->p[1][1] = p11 - k1 * p01;
 }
 
-void mm_estimator_update(mm_estimator_t *e, int32_t tick, int has_meas, int32_t capture_tick,
-                         const float meas[][2], const float applied[][2], float out[][4])
+/* DelayCompensatingPredictor.update: store the last force; on frames, correct
+ * at their capture times and predict to now over each frame's measured age. */
+static void predictor_update(mm_estimator_t *e, double t_s, const mm_measurement_t *meas,
+                             int n_meas, const float applied[][2])
+{
+    const double t_prev = e->t_last;
+    const double d = elapsed(&e->t_last, t_s, e->model.dt_s);
+    if (d > 0.0)
+        push_segment(e, t_prev, d, applied);
+    if (n_meas == 0) {
+        if (d > 0.0)
+            model_step_interval(&e->model, e->pos, e->vel,
+                                (const float(*)[2])segment(e, e->seg_count - 1)->force,
+                                e->n_balls, d);
+        return;
+    }
+    for (int i = 0; i < n_meas; ++i)
+        predictor_correct(e, &meas[i]);
+    const double c = e->z_t;
+    memcpy(e->pos, e->z_pos, sizeof e->pos);
+    memcpy(e->vel, e->z_vel, sizeof e->vel);
+    propagate(e, e->pos, e->vel, c, t_s);
+    /* forget the forces before the newest capture (no frame can correct before it) */
+    while (e->seg_count > 0 && !(segment(e, 0)->start_s + segment(e, 0)->length_s > c)) {
+        e->seg_head = (e->seg_head + 1) % MM_SEGMENTS;
+        --e->seg_count;
+    }
+}
+
+void mm_estimator_update(mm_estimator_t *e, double t_s, const mm_measurement_t *meas,
+                         int n_meas, const float applied[][2], float out[][4])
 {
     const int B = e->n_balls;
     if (e->kind == MM_EST_PREDICTOR) {
-        predictor_update(e, tick, has_meas, capture_tick, meas, applied);
+        predictor_update(e, t_s, meas, n_meas, applied);
     } else if (e->kind == MM_EST_OBSERVER) {
-        observer_update(e, has_meas, meas, applied);
-        memcpy(e->pos, e->obs_pos, sizeof e->pos);
-        memcpy(e->vel, e->obs_vel, sizeof e->vel);
+        observer_update(e, &e->obs, t_s, meas, n_meas, applied);
+        e->t_last = t_s;
+        memcpy(e->pos, e->obs.pos, sizeof e->pos);
+        memcpy(e->vel, e->obs.vel, sizeof e->vel);
     } else {
         /* ResetEstimator: simulate the model; on a new frame reset to (measured
          * position, observer velocity) (Eq. 5.8). */
-        observer_update(e, has_meas, meas, applied);
-        if (e->started)
-            mm_model_step(&e->model, e->pos, e->vel, applied, B);
-        if (has_meas) {
+        observer_update(e, &e->obs, t_s, meas, n_meas, applied);
+        const double d = elapsed(&e->t_last, t_s, e->model.dt_s);
+        if (d > 0.0)
+            model_step_interval(&e->model, e->pos, e->vel, applied, B, d);
+        for (int i = 0; i < n_meas; ++i) {
             for (int b = 0; b < B; ++b) {
-                if (!row_finite(meas[b]))
+                if (!row_finite(meas[i].positions_m[b]))
                     continue;
-                e->pos[b][0] = meas[b][0];
-                e->pos[b][1] = meas[b][1];
-                e->vel[b][0] = e->obs_vel[b][0];
-                e->vel[b][1] = e->obs_vel[b][1];
+                e->pos[b][0] = meas[i].positions_m[b][0];
+                e->pos[b][1] = meas[i].positions_m[b][1];
+                e->vel[b][0] = e->obs.vel[b][0];
+                e->vel[b][1] = e->obs.vel[b][1];
             }
         }
     }
-    e->started = 1;
     for (int b = 0; b < B; ++b) {
         out[b][0] = e->pos[b][0];
         out[b][1] = e->pos[b][1];

@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,10 @@ CONFIG_FIELDS: tuple[tuple[str, int], ...] = (
     ("use_slopes", 1), ("k_grav", 1), ("gain0", 1), ("gain1", 1), ("r_var", 1),
     ("force_var", 1), ("rel_var", 1), ("ctrl_kind", 1), ("mass_scale", 1), ("force_n", 1),
     ("v_max", 1), ("radius", 1), ("ref_speed", 1), ("ref_amp", 1), ("ref_period", 1),
-    ("pid_x", 5), ("pid_y", 5), ("axis", 2 * MAX_BALLS), ("phase", MAX_BALLS),
+    ("lost_timeout", 1), ("max_frame_age", 1), ("gate_sigmas", 1), ("reacquire", 1),
+    ("div_margin", 1), ("driver_timeout", 1), ("speed_limit", 1), ("accel_limit", 1),
+    ("noise_std", 1), ("bowl_radius", 1), ("pid_x", 5), ("pid_y", 5),
+    ("axis", 2 * MAX_BALLS), ("phase", MAX_BALLS),
     ("target", 2 * MAX_BALLS), ("coil_xy", 2 * MAX_COILS))
 _OFFSET: dict[str, int] = {}
 _o = 0
@@ -56,7 +60,12 @@ ESTIMATOR_KINDS = {"predictor": 0, "observer": 1, "reset": 2}
 CONTROLLER_KINDS = {"natural_oscillation": 0, "reference_tracking": 1, "position_hold": 2}
 
 _SOURCES = ("coilfield.c", "allocation.c", "surface.c", "estimation.c", "control.c",
-            "step.c", "configure.c")
+            "step.c", "supervisor.c", "configure.c")
+MAX_MEAS = 8
+
+FAULT_BITS = ("bad_time", "stale_frame", "late_frame", "off_bowl", "outlier", "reacquired",
+              "ball_lost", "estimator_reset", "driver", "controller_nan", "allocation_nan")
+"""The firmware's fault bits (MM_FAULT_*), bit i = FAULT_BITS[i]: the supervisor's names."""
 WARNINGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wdouble-promotion",
             "-Wshadow", "-Werror")
 
@@ -73,7 +82,15 @@ class CCommand(ctypes.Structure):
                 ("force_model", ctypes.c_float * (2 * MAX_BALLS)),
                 ("residual_n", ctypes.c_float * MAX_BALLS),
                 ("reference", ctypes.c_float * (2 * MAX_BALLS)),
-                ("flag", ctypes.c_int), ("iterations", ctypes.c_int)]
+                ("flag", ctypes.c_int), ("iterations", ctypes.c_int),
+                ("all_off", ctypes.c_int), ("faults", ctypes.c_uint32)]
+
+
+class CMeasurement(ctypes.Structure):
+    """``mm_measurement_t``: one delivered frame."""
+
+    _fields_ = [("capture_s", ctypes.c_double), ("frame_id", ctypes.c_int32),
+                ("positions_m", ctypes.c_float * (2 * MAX_BALLS))]
 
 
 class CAllocParams(ctypes.Structure):
@@ -147,12 +164,14 @@ def library() -> ctypes.CDLL:
             fp = ctypes.POINTER(ctypes.c_float)
             vp = ctypes.c_void_p
             ci, cf = ctypes.c_int, ctypes.c_float
-            lib.mm_configure.argtypes = [vp, fp, ci]
+            dp = ctypes.POINTER(ctypes.c_double)
+            lib.mm_configure.argtypes = [vp, dp, ci]
             lib.mm_configure.restype = ci
             for name in ("mm_sizeof_step", "mm_sizeof_alloc_ws", "mm_sizeof_command"):
                 getattr(lib, name).restype = ctypes.c_uint
-            lib.mm_step_reset.argtypes = [vp, fp]
-            lib.mm_step.argtypes = [vp, ctypes.c_int32, ci, ctypes.c_int32, fp,
+            cd = ctypes.c_double
+            lib.mm_step_reset.argtypes = [vp, cd, fp]
+            lib.mm_step.argtypes = [vp, cd, ctypes.POINTER(CMeasurement), ci, ci, cd,
                                     ctypes.POINTER(CCommand)]
             lib.mm_gain_kernel.argtypes = [cf, cf, cf, fp, ci, cf, cf, fp, fp]
             lib.mm_weights_to_activations.argtypes = [fp, ci, cf, cf, fp]
@@ -222,25 +241,24 @@ class CAllocator:
 
 # -- configuration ----------------------------------------------------------------------
 
-def config_array(scenario, n_balls: int | None = None) -> np.ndarray:  # noqa: ANN001
-    """The firmware's flat configuration (float32, CONFIG_SIZE) for a scenario.
+def config_array(scenario: Any) -> np.ndarray:
+    """The firmware's flat configuration (float64, CONFIG_SIZE) for a scenario.
 
-    Built from the same objects :func:`magman.simulation.simulate` builds (field
-    model, estimator, controller), so both steps share every number.
+    Read off a Python :class:`magman.step.ControlStep` of the same scenario
+    (estimator, controller, allocation, supervisor and its motion limits), so
+    both steps share every number.
 
     Raises
     ------
     ParameterError
         A part of the scenario the firmware does not implement (named).
     """
-    from magman.control import ControlContext
     from magman.estimation import DelayCompensatingPredictor, LinearObserver
-    from magman.simulation import build_estimator, controller_field
-    from magman.surface import FLAT_ARC, PLANE, Bowl
+    from magman.step import ControlStep, controller_field
+    from magman.surface import FLAT_ARC, PLANE
 
     p = scenario.platform
-    pos0, _, _ = scenario.initial.arrays()
-    b = pos0.shape[0] if n_balls is None else n_balls
+    b = scenario.initial.n_balls
     k = p.coils.n_coils
     if not 1 <= b <= MAX_BALLS:
         raise ParameterError(f"initial.positions_m: the firmware takes 1..{MAX_BALLS} balls, "
@@ -255,22 +273,22 @@ def config_array(scenario, n_balls: int | None = None) -> np.ndarray:  # noqa: A
     if ctrl_kind not in CONTROLLER_KINDS:
         raise ParameterError(f"controller.kind = {ctrl_kind!r} is not in the firmware "
                              f"(it has {sorted(CONTROLLER_KINDS)})")
-    surface_c = Bowl(p.surface).centre(p.ball.radius_m)
+    ref = ControlStep(scenario)
+    surface_c = ref.surface
     if surface_c.kind not in (PLANE, FLAT_ARC):
         raise ParameterError(f"surface.profile = {p.surface.profile!r}: the firmware has "
                              f"the arc profile only")
-    dt = 1.0 / p.rates.control_rate_hz
     field = controller_field(scenario)
     alloc = scenario.allocation
     c = np.zeros(CONFIG_SIZE)
 
-    def put(name: str, value) -> None:  # noqa: ANN001
+    def put(name: str, value: Any) -> None:
         v = np.ravel(np.asarray(value, dtype=float))
         c[_OFFSET[name]:_OFFSET[name] + v.size] = v
 
     put("n_balls", b)
     put("n_coils", k)
-    put("dt", dt)
+    put("dt", ref.dt)
     put("strength", field.strength)
     put("depth", field.depth_m)
     put("q", p.coils.f_quad * p.coils.i_max_a**2)
@@ -282,15 +300,13 @@ def config_array(scenario, n_balls: int | None = None) -> np.ndarray:  # noqa: A
     if surface_c.kind == FLAT_ARC:
         put("surf_r", surface_c.params[0])
         put("surf_re", surface_c.params[1])
-    est = build_estimator(scenario, surface_c)
+    est = ref.estimator
     m = est.model
     put("est_kind", ESTIMATOR_KINDS[est_kind])
     put("pitch", m.pitch_m)
     put("inertance", m.inertance_kg)
     put("friction", m.friction_b)
     put("use_slopes", 1 if m.surface is not None else 0)
-    if m.surface is not None and m.surface.kind not in (PLANE, FLAT_ARC):
-        raise ParameterError("estimator.model_slopes: the firmware has the arc profile only")
     put("k_grav", m.mass_kg * m.gravity_m_s2 / m.inertance_kg)
     if isinstance(est, DelayCompensatingPredictor):
         put("r_var", est.r)
@@ -300,17 +316,12 @@ def config_array(scenario, n_balls: int | None = None) -> np.ndarray:  # noqa: A
         obs = est if isinstance(est, LinearObserver) else est.observer
         put("gain0", obs.gain[0])
         put("gain1", obs.gain[1])
-    ctx = ControlContext(dt=dt, pitch_m=p.coils.pitch_m, ball=p.ball, surface=surface_c,
-                         flat_radius_m=p.surface.flat_radius_m, n_balls=b,
-                         gravity_m_s2=p.plant.gravity_m_s2, field=field,
-                         friction_b=p.plant.friction_b,
-                         exclusion_radius_m=alloc.exclusion_radius_m)
-    ctrl = scenario.controller_class(scenario.controller, ctx)
+    ctrl = ref.controller
     cfg = scenario.controller
     put("ctrl_kind", CONTROLLER_KINDS[ctrl_kind])
-    put("mass_scale", ctx.mass_scale)
+    put("mass_scale", ctrl.ctx.mass_scale)
 
-    def gains(g) -> list[float]:  # noqa: ANN001
+    def gains(g: Any) -> list[float]:
         return [g.kp, g.ki, g.kd, g.n, g.force_limit_n]
 
     if ctrl_kind == "position_hold":
@@ -329,53 +340,118 @@ def config_array(scenario, n_balls: int | None = None) -> np.ndarray:  # noqa: A
             put("ref_amp", ctrl.reference.amplitude_m)
             put("ref_period", ctrl.reference.period_s)
             put("phase", ctrl.phase)
+    sv, lim = ref.supervisor.config, ref.supervisor.limits
+    put("lost_timeout", sv.lost_timeout_s)
+    put("max_frame_age", sv.max_frame_age_s)
+    put("gate_sigmas", sv.gate_sigmas)
+    put("reacquire", sv.reacquire_frames)
+    put("div_margin", sv.divergence_margin_m)
+    put("driver_timeout", sv.driver_timeout_s)
+    put("speed_limit", lim.speed_max_m_s)
+    put("accel_limit", lim.accel_max_m_s2)
+    put("noise_std", lim.noise_std_m)
+    put("bowl_radius", lim.bowl_radius_m)
     put("coil_xy", field.coil_xy)
-    return c.astype(np.float32)
+    return c
 
 
-class CStep:
-    """The firmware's control step, configured from a scenario (host build).
+class _Counts:
+    """The part of :class:`magman.supervisor.Supervisor` that ``simulate()`` reads."""
 
-    ``step(tick, measurement)`` advances one control tick; the measurement is
-    ``None`` or ``(capture_tick, positions_m (B, 2))`` with NaN for a ball not
-    found.  Returns the tick's :class:`CCommand` as numpy arrays.
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+
+class _Reference:
+    """The part of the controller ``simulate()`` asks (whether it has a reference)."""
+
+    def __init__(self, has_reference: bool) -> None:
+        self.has_reference = has_reference
+
+    def reference_positions(self, t: float) -> np.ndarray | None:
+        return np.zeros((1, 2)) if self.has_reference else None
+
+
+class CControlStep:
+    """The firmware's control step behind :class:`magman.step.ControlStep`'s interface.
+
+    ``step(t_s, measurements, driver_status=None)`` returns a
+    :class:`magman.measurement.Command` computed by the C core (host build,
+    float32).  ``supervisor.counts`` counts the *ticks* on which each fault was
+    active (the Python counts occurrences; two outliers in one tick count once here).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        As for :class:`~magman.step.ControlStep`; the parts the firmware lacks
+        raise :class:`~magman.params.ParameterError` naming the key.
     """
 
-    def __init__(self, scenario, n_balls: int | None = None) -> None:  # noqa: ANN001
+    def __init__(self, scenario: Any) -> None:
         self.lib = library()
-        self.config = config_array(scenario, n_balls)
+        self.scenario = scenario
+        self.config = config_array(scenario)
         self.n_balls = int(self.config[0])
         self.n_coils = int(self.config[1])
+        self.dt = float(self.config[_OFFSET["dt"]])
         self._mem = ctypes.create_string_buffer(self.lib.mm_sizeof_step())
         self._cmd = CCommand()
-        self._meas = np.zeros((MAX_BALLS, 2), np.float32)
-        if self.lib.mm_configure(self._mem, _ptr(self.config), CONFIG_SIZE) != 0:
-            raise ParameterError("firmware rejected the configuration")
-        pos0, _, _ = scenario.initial.arrays()
-        self.reset(pos0[:self.n_balls])
+        self._meas = (CMeasurement * MAX_MEAS)()
+        cfg = np.ascontiguousarray(self.config, dtype=np.float64)
+        rc = self.lib.mm_configure(self._mem, cfg.ctypes.data_as(
+            ctypes.POINTER(ctypes.c_double)), CONFIG_SIZE)
+        if rc == -2:
+            raise ParameterError("supervisor.lost_timeout_s must be below 62 control periods "
+                                 "for the firmware (its force record holds 64)")
+        if rc != 0:
+            raise ParameterError("the firmware rejected the configuration")
+        self.supervisor = _Counts()
+        self.controller = _Reference(scenario.controller_kind == "reference_tracking")
+        self.reset()
 
-    def reset(self, positions: np.ndarray) -> None:
-        """Start the estimator at ``positions`` (B, 2) [m]; zero the controller."""
+    def reset(self, t_s: float = 0.0, positions_m: np.ndarray | None = None) -> None:
+        """As :meth:`magman.step.ControlStep.reset`."""
+        pos = self.scenario.initial.arrays()[0] if positions_m is None else \
+            np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
         p = np.zeros((MAX_BALLS, 2), np.float32)
-        p[:self.n_balls] = positions
-        self.lib.mm_step_reset(self._mem, _ptr(p))
+        p[:self.n_balls] = pos
+        self.lib.mm_step_reset(self._mem, float(t_s), _ptr(p))
+        self.supervisor.counts = {}
+        self.ticks = 0
 
-    def step(self, tick: int, measurement: tuple[int, np.ndarray] | None) -> dict:
-        """One tick; returns activations (K,), estimate (B, 4), force_desired, force_model."""
-        has = measurement is not None
-        cap = 0
-        if has:
-            cap, pos = measurement
-            self._meas[:self.n_balls] = pos
-        self.lib.mm_step(self._mem, int(tick), int(has), int(cap), _ptr(self._meas),
+    def step(self, t_s: float, measurements: Any, driver_status: Any = None) -> Any:
+        """One control tick at ``t_s`` [s]; see :meth:`magman.step.ControlStep.step`."""
+        from magman.measurement import Command
+
+        ms = list(measurements)
+        if len(ms) > MAX_MEAS:  # the oldest are stale anyway
+            ms = sorted(ms, key=lambda m: m.capture_s)[-MAX_MEAS:]
+        b = self.n_balls
+        for i, m in enumerate(ms):
+            cm = self._meas[i]
+            cm.capture_s = float(m.capture_s)
+            cm.frame_id = int(m.frame_id)
+            pos = np.full(2 * MAX_BALLS, np.nan, np.float32)
+            pos[:2 * b] = np.asarray(m.positions_m, dtype=np.float64).reshape(b, 2).ravel()
+            ctypes.memmove(cm.positions_m, pos.ctypes.data, pos.nbytes)
+        ok, age = -1, 0.0
+        if driver_status is not None:
+            ok, age = int(bool(driver_status.ok)), float(driver_status.last_ack_age_s)
+        self.lib.mm_step(self._mem, float(t_s), self._meas, len(ms), ok, age,
                          ctypes.byref(self._cmd))
-        c, b, k = self._cmd, self.n_balls, self.n_coils
-        return {"activations": np.ctypeslib.as_array(c.activations)[:k].astype(float),
-                "estimate": np.ctypeslib.as_array(c.estimate)[:4 * b].reshape(b, 4)
-                .astype(float),
-                "force_desired": np.ctypeslib.as_array(c.force_desired)[:2 * b].reshape(b, 2)
-                .astype(float),
-                "force_model": np.ctypeslib.as_array(c.force_model)[:2 * b].reshape(b, 2)
-                .astype(float),
-                "flag": int(c.flag), "iterations": int(c.iterations)}
-
+        c, k = self._cmd, self.n_coils
+        faults = tuple(name for i, name in enumerate(FAULT_BITS) if c.faults >> i & 1)
+        for name in faults:
+            self.supervisor.counts[name] = self.supervisor.counts.get(name, 0) + 1
+        self.ticks += 1
+        ref = np.ctypeslib.as_array(c.reference)[:2 * b].reshape(b, 2).astype(float)
+        return Command(
+            t_s=float(t_s),
+            activations=np.ctypeslib.as_array(c.activations)[:k].astype(float),
+            estimate=np.ctypeslib.as_array(c.estimate)[:4 * b].reshape(b, 4).astype(float),
+            force_desired=np.ctypeslib.as_array(c.force_desired)[:2 * b].reshape(b, 2)
+            .astype(float),
+            force_model=np.ctypeslib.as_array(c.force_model)[:2 * b].reshape(b, 2)
+            .astype(float),
+            all_off=bool(c.all_off), faults=tuple(sorted(faults)),
+            reference=ref if self.controller.has_reference else None)

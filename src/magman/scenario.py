@@ -201,6 +201,9 @@ class Scenario:
         The controller's configuration; its class is ``CONTROLLERS[controller_kind]``.
     controller_kind : str
         Key of :data:`magman.control.CONTROLLERS`.
+    controller_backend : str
+        ``[controller] backend``: ``"python"`` (default) or ``"c"`` (the C99
+        firmware core through :mod:`magman.firmware`, software in the loop).
     estimator, allocation, sensor, initial
         See the respective dataclasses.
     duration_s : float
@@ -215,6 +218,7 @@ class Scenario:
     model: str = "simplified"
     controller_kind: str = "natural_oscillation"
     controller: Any = None
+    controller_backend: str = "python"
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)
@@ -230,6 +234,9 @@ class Scenario:
         if self.controller_kind not in CONTROLLERS:
             raise ParameterError(f"controller.kind must be one of {sorted(CONTROLLERS)}, "
                                  f"got {self.controller_kind!r}")
+        if self.controller_backend not in ("python", "c"):
+            raise ParameterError(f"controller.backend must be 'python' or 'c', "
+                                 f"got {self.controller_backend!r}")
         cfg_cls = CONTROLLERS[self.controller_kind].Config
         if self.controller is None:
             object.__setattr__(self, "controller", cfg_cls())
@@ -253,7 +260,10 @@ class Scenario:
         """Nested plain-data form (what a TOML file would hold)."""
         d = _asdict(self)
         d["controller"] = {"kind": self.controller_kind, **d["controller"]}
+        if self.controller_backend != "python":
+            d["controller"]["backend"] = self.controller_backend
         d.pop("controller_kind")
+        d.pop("controller_backend")
         return d
 
 
@@ -335,6 +345,7 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     platform = Platform(**parts)
     ctrl = dict(data.get("controller", {}))
     kind = ctrl.pop("kind", "natural_oscillation")
+    backend = ctrl.pop("backend", "python")
     if kind not in CONTROLLERS:
         raise ParameterError(f"controller.kind must be one of {sorted(CONTROLLERS)}, "
                              f"got {kind!r}")
@@ -345,7 +356,7 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     if "duration_s" in top and isinstance(top["duration_s"], int):
         top["duration_s"] = float(top["duration_s"])
     return Scenario(platform=platform, controller_kind=kind, controller=controller,
-                    **kwargs, **top)
+                    controller_backend=backend, **kwargs, **top)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -41,7 +41,7 @@ from magman.faults import FaultInjector, SimulatedLink, fault_metrics
 from magman.measurement import Command
 from magman.scenario import Scenario
 from magman.sources.model import ModelSource, Truth
-from magman.step import ControlStep, build_estimator, controller_field
+from magman.step import build_estimator, controller_field, make_control_step
 
 __all__ = ["SimulationResult", "simulate", "build_estimator", "build_sensor", "build_source",
            "controller_field"]
@@ -220,7 +220,7 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     k_coils = p.coils.n_coils
     x = plant.initial_state(pos0, vel0, spin=spin0)
 
-    step = ControlStep(scenario)
+    step = make_control_step(scenario)
     state: dict[str, Any] = {}
     has_orient = hasattr(plant, "orientation")
 

@@ -206,3 +206,13 @@ class ControlStep:
         ref = self.controller.reference_positions(t_s) if self._has_ref else None
         return Command(t_s=float(t_s), activations=u, estimate=est, force_desired=f_des,
                        force_model=f_mod, all_off=all_off, faults=faults, reference=ref)
+
+
+def make_control_step(scenario: Any) -> Any:
+    """The scenario's control step: :class:`ControlStep`, or with ``[controller]
+    backend = "c"`` the firmware's (:class:`magman.firmware.CControlStep`, same interface)."""
+    if getattr(scenario, "controller_backend", "python") == "c":
+        from magman.firmware import CControlStep
+
+        return CControlStep(scenario)
+    return ControlStep(scenario)
