@@ -160,42 +160,47 @@ PHASE_TOLERANCE = 0.05
 
 
 def sync_metrics(result: Any) -> dict[str, Any]:
-    """Phase of two balls oscillating on their axes a quarter period apart.
+    """Phase of N balls oscillating on their axes, evenly spread (two: a quarter period apart).
 
-    At every centre crossing of ball 2, its delay after ball 1's latest
-    crossing should be a quarter of ball 1's current period (measured over its
-    last two half periods, which a tilted bowl makes unequal); the phase error
-    is the difference, in fractions of that period.  The balls are
+    At every centre crossing of ball k (k = 1..N-1, counting from 0), its delay
+    after ball 0's latest crossing should be k/(2N) of ball 0's current period
+    (measured over its last two half periods, which a tilted bowl makes
+    unequal; a quarter period for two balls); the phase error is the
+    difference, in fractions of that period, modulo half a period.  The balls are
     *in sync* from the first crossing after which every phase error is below
-    5 % and both stay within 5 mm of their axes; ``time_to_sync_s`` is that time
+    5 % and all stay within 5 mm of their axes; ``time_to_sync_s`` is that time
     and ``phase_error_frac`` the largest error from then on.
     """
     t = result.t
     angles = _axes(result)
+    n_b = result.positions.shape[1]
     tc, ax = [], []
-    for b in range(2):
+    for b in range(n_b):
         e = np.array([math.cos(angles[b]), math.sin(angles[b])])
         along = result.positions[:, b, :2] @ e
         across = result.positions[:, b, :2] @ np.array([-e[1], e[0]])
         speed = np.linalg.norm(result.velocities[:, b, :], axis=1)
         tc.append(crossings(t, along, speed)[0])
         ax.append(across)
-    t1, t2 = tc
-    errs, times = [], []
-    for c in t2:
-        prev = t1[t1 < c]
-        if prev.size < 3:
-            continue
-        period = prev[-1] - prev[-3]  # a whole period: robust to unequal half periods
-        err = ((c - prev[-1]) - 0.25 * period) / period
-        errs.append((err + 0.25) % 0.5 - 0.25)  # crossings come every half period
-        times.append(c)
+    t1 = tc[0]
+    events = []
+    for k in range(1, n_b):
+        for c in tc[k]:
+            prev = t1[t1 < c]
+            if prev.size < 3:
+                continue
+            period = prev[-1] - prev[-3]  # a whole period: robust to unequal half periods
+            err = ((c - prev[-1]) - k / (2 * n_b) * period) / period
+            events.append((c, (err + 0.25) % 0.5 - 0.25))  # crossings come every half period
+    events.sort(key=lambda ev: ev[0])
+    errs = [ev[1] for ev in events]
+    times = [ev[0] for ev in events]
     errs_a, times_a = np.abs(np.array(errs)), np.array(times)
     out: dict[str, Any] = {"time_to_sync_s": None, "phase_error_frac": None,
                            "sync_crossings": int(times_a.size)}
     if times_a.size < 3:
         return out
-    off_axis = np.maximum(np.abs(ax[0]), np.abs(ax[1])) >= Y_BAND_M
+    off_axis = np.max(np.abs(np.array(ax)), axis=0) >= Y_BAND_M
     t_off = t[np.nonzero(off_axis)[0][-1]] if np.any(off_axis) else -np.inf
     bad = np.nonzero((errs_a >= PHASE_TOLERANCE) | (times_a <= t_off))[0]
     first = bad[-1] + 1 if bad.size else 0

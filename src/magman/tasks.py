@@ -24,6 +24,7 @@ m; PID gains as everywhere in coil diameters (see :mod:`magman.control`).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -106,9 +107,22 @@ def _speed_push(direction: float, v_along: float, v_ref: float, gain: float, fri
 
 
 class SyncOscillation(Controller):
-    """Two balls on perpendicular axes, a quarter period apart (see the module docstring)."""
+    """N balls (2 to 4) on their own axes, phases evenly spread (see the module docstring).
+
+    Two balls: perpendicular axes a quarter period apart (Sec 5.7.1).  N balls
+    on axes ``k 180/N`` deg (any axes may be given): ball k should cross the
+    centre ``k T / (2 N)`` after ball 1, in the same sense along its axis.  For
+    sinusoidal motion the balls then lie on a circle of diameter A through the
+    centre (A: amplitude) at fixed chords A sin(pi/N) apart -- the arrangement
+    that keeps them farthest apart; crossing in the opposite sense (the same
+    timing modulo half a period) would bring neighbours to A sin(pi/N)/2.  So
+    for N >= 3 the phase law compares crossings of the same sense over whole
+    periods; for two balls both senses are equally safe, and the phase is
+    compared modulo half a period as before.
+    """
 
     name = "sync_oscillation"
+    MAX_BALLS = 4
 
     @dataclass(frozen=True)
     class Config:
@@ -119,7 +133,8 @@ class SyncOscillation(Controller):
         speed_m_s : float
             Nominal flat-region speed v0 [m/s].
         axis_deg : tuple of float
-            Oscillation axis of each ball [deg]; (0, 90): ball 1 along x, ball 2 along y.
+            Oscillation axis of each ball [deg]; (0, 90): ball 1 along x, ball 2
+            along y.  With N != 2 balls give N angles, e.g. (0, 60, 120).
         start_radius_m : float
             Distance of the start points from the centre on each axis [m].
         phase_gain : float
@@ -127,14 +142,14 @@ class SyncOscillation(Controller):
             a period): dv/v0 = phase_gain * e + phase_integral_gain * sum(e).
         phase_integral_gain : float
             Integral action per crossing: removes the steady phase error that a
-            proportional law keeps when the two balls' natural periods differ
+            proportional law keeps when the balls' natural periods differ
             (the tilt, the coils' mismatch).
         max_speed_change : float
             Cap of |dv/v0|.
         speed_gain_n_s_m : float
             Inner speed loop gain [N/(m/s)] for the 110 g reference ball (mass-scaled).
         launch_tolerance_m : float
-            Ball 1 launches once both balls are this close to their start points.
+            Ball 1 launches once all balls are this close to their start points.
         safety_margin_m : float
             The safety layer keeps the centres 2 r_b + this apart [m].
         safety_horizon_s : float
@@ -162,10 +177,15 @@ class SyncOscillation(Controller):
 
     def __init__(self, config: Config, ctx: ControlContext) -> None:
         super().__init__(config, ctx)
-        if ctx.n_balls != 2:
-            raise ParameterError(f"sync_oscillation needs exactly 2 balls, got {ctx.n_balls}")
+        n = ctx.n_balls
+        if not 2 <= n <= self.MAX_BALLS:
+            raise ParameterError(f"sync_oscillation needs 2 to {self.MAX_BALLS} balls, got {n}")
+        if len(config.axis_deg) != n:
+            raise ParameterError(f"controller.axis_deg needs one angle per ball ({n}), got "
+                                 f"{config.axis_deg!r}")
         check_positive("controller.speed_m_s", config.speed_m_s)
-        self.axis, self.perp = _axes(config.axis_deg, 2)
+        self.n = n
+        self.axis, self.perp = _axes(config.axis_deg, n)
         _, period = ideal_oscillation(config.speed_m_s, ctx.surface, ctx.ball.mass_kg,
                                       ctx.ball.inertance_kg, ctx.gravity_m_s2)
         self.nominal_period = period
@@ -176,23 +196,37 @@ class SyncOscillation(Controller):
 
     def reset(self) -> None:
         """Back to the formation phase."""
-        c, ctx = self.config, self.ctx
-        self.pid_y = PID(c.pid_y, ctx.dt, ctx.pitch_m, 2, ctx.mass_scale)
-        self.pid_hold = PID(c.pid_hold, ctx.dt, ctx.pitch_m, 4, ctx.mass_scale)
-        self.mode = np.array([self.FORM, self.FORM])
+        c, ctx, n = self.config, self.ctx, self.n
+        self.pid_y = PID(c.pid_y, ctx.dt, ctx.pitch_m, n, ctx.mass_scale)
+        self.pid_hold = PID(c.pid_hold, ctx.dt, ctx.pitch_m, 2 * n, ctx.mass_scale)
+        self.mode = np.full(n, self.FORM)
         self.start: np.ndarray | None = None
-        self.direction = np.zeros(2)
+        self.direction = np.zeros(n)
         self.prev_along: np.ndarray | None = None
-        self.crossings: list[list[float]] = [[], []]
-        self.phase_error = 0.0
-        self.phase_integral = 0.0
-        self.v_ref = np.full(2, c.speed_m_s)
+        self.crossings: list[list[float]] = [[] for _ in range(n)]
+        self.senses: list[list[float]] = [[] for _ in range(n)]
+        self.launch_time: float | None = None
+        self.phase_errors = np.zeros(n)  # e_b of ball b against ball 1 [periods]
+        self.phase_integrals = np.zeros(n)
+        self.v_ref = np.full(n, c.speed_m_s)
+
+    @property
+    def phase_error(self) -> float:
+        """The latest phase error [periods]: ball 2's for two balls, else the largest."""
+        if self.n == 2:
+            return float(self.phase_errors[1])
+        return float(self.phase_errors[np.argmax(np.abs(self.phase_errors))])
+
+    @property
+    def phase_integral(self) -> float:
+        """Ball 2's phase integral (two balls)."""
+        return float(self.phase_integrals[1])
 
     def _crossing_updates(self, t: float, along: np.ndarray, v_along: np.ndarray) -> None:
         if self.prev_along is None:
             self.prev_along = along.copy()
             return
-        for b in range(2):
+        for b in range(self.n):
             if self.mode[b] != self.OSC:
                 continue
             if self.prev_along[b] * along[b] < 0 and abs(v_along[b]) > 0.02:
@@ -204,10 +238,21 @@ class SyncOscillation(Controller):
                 if own and tc - own[-1] < 0.3 * self.nominal_period:
                     continue
                 own.append(tc)
-                self._update_phase(b, tc)
+                self.senses[b].append(1.0 if along[b] > 0 else -1.0)
+                if self.n == 2:
+                    self._update_phase_pair(b, tc)
+                else:
+                    self._update_phase_sensed(b, tc)
         self.prev_along = along.copy()
 
-    def _update_phase(self, b: int, tc: float) -> None:
+    def _own_period(self, b: int) -> float:
+        """Ball b's last whole period (robust to unequal half periods), clamped [s]."""
+        own = self.crossings[b]
+        full = own[-1] - own[-3] if len(own) >= 3 else self.nominal_period
+        return min(max(full, 0.5 * self.nominal_period), 2.0 * self.nominal_period)
+
+    def _update_phase_pair(self, b: int, tc: float) -> None:
+        """Two balls: ball 2 half a half-period after ball 1, modulo half a period."""
         other = self.crossings[1 - b]
         if not other:
             return
@@ -223,24 +268,84 @@ class SyncOscillation(Controller):
         # Ball 2 should cross half a half-period after ball 1; e > 0: ball 2 is late.
         lag = (tc - other[-1]) / half - 0.5
         lag = (lag + 0.5) % 1.0 - 0.5
-        e = 0.5 * lag if b == 1 else -0.5 * lag  # in periods (a half period is 0.5)
-        self.phase_error = e
+        self._set_error(1, 0.5 * lag if b == 1 else -0.5 * lag)  # in periods
+
+    def _update_phase_sensed(self, b: int, tc: float) -> None:
+        """N >= 3: ball k crosses k T/(2N) after ball 1's crossing of the same sense."""
+        sense = self.senses[b][-1]
+
+        def last_same(k: int) -> float | None:
+            for tk, sk in zip(reversed(self.crossings[k]), reversed(self.senses[k]),
+                              strict=True):
+                if sk == sense:
+                    return tk
+            return None
+
+        if b > 0:
+            ref = last_same(0)
+            if ref is not None:
+                lag = (tc - ref) / self._own_period(b) - b / (2 * self.n)
+                self._set_error(b, (lag + 0.5) % 1.0 - 0.5)
+            return
+        period = self._own_period(0)
+        for k in range(1, self.n):
+            ref = last_same(k)
+            if ref is not None:
+                lag = (tc - ref) / period - (1.0 - k / (2 * self.n))
+                self._set_error(k, -((lag + 0.5) % 1.0 - 0.5))
+
+    def _set_error(self, k: int, e: float) -> None:
+        """Record ball k's phase error e [periods] (> 0: late) and update the speed references."""
         c = self.config
         cap = c.max_speed_change
-        self.phase_integral = float(np.clip(self.phase_integral + c.phase_integral_gain * e,
-                                            -cap, cap))
-        rel = float(np.clip(c.phase_gain * e + self.phase_integral, -cap, cap))
-        self.v_ref = c.speed_m_s * np.array([1.0 - rel, 1.0 + rel])
+        self.phase_errors[k] = e
+        self.phase_integrals[k] = float(np.clip(self.phase_integrals[k]
+                                                + c.phase_integral_gain * e, -cap, cap))
+        rel = np.clip(c.phase_gain * self.phase_errors + self.phase_integrals, -cap, cap)
+        rel[0] = 0.0
+        # followers speed up when late; ball 1 gives way by their mean (two balls: -rel_2)
+        self.v_ref = c.speed_m_s * (1.0 + rel)
+        self.v_ref[0] = c.speed_m_s * (1.0 - float(np.clip(rel[1:].sum() / (self.n - 1),
+                                                           -cap, cap)))
+
+    def _formation_sides(self, pos: np.ndarray) -> np.ndarray:
+        """N >= 3: the start side on each axis whose paths keep the balls farthest apart.
+
+        Each ball goes to +-start_radius on its own axis; of the 2^N choices, take
+        the one whose straight paths, travelled in step, have the largest
+        smallest distance between any two balls (ties: the shorter total path).
+        Nearest sides alone make paths cross (measured: 7 contacts in one of four
+        seeds while forming up).
+        """
+        r = self.config.start_radius_m
+        tau = np.linspace(0.0, 1.0, 21)[:, None, None]
+        best, best_key = None, None
+        for sides in itertools.product((1.0, -1.0), repeat=self.n):
+            start = np.array(sides)[:, None] * r * self.axis
+            path = pos[None] + tau * (start - pos)[None]  # (21, N, 2)
+            gaps = np.linalg.norm(path[:, :, None] - path[:, None], axis=3)
+            gaps += np.eye(self.n)[None] * 1e9
+            key = (round(float(gaps.min()), 4), -float(np.linalg.norm(start - pos, axis=1).sum()))
+            if best_key is None or key > best_key:
+                best, best_key = np.array(sides), key
+        return best
+
+    def _release_delay(self, b: int) -> float:
+        """N >= 3: wait after ball 1's launch so that ball b crosses in turn, same sense [s]."""
+        same_side = np.sign(self.start[b] @ self.axis[b]) == np.sign(self.start[0] @ self.axis[0])
+        return self.nominal_period * (b / (2 * self.n) + (0.0 if same_side else 0.5))
 
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """Formation, launch, then the phase-locked speed loops; safety-filtered."""
-        c, ctx = self.config, self.ctx
+        c, ctx, n = self.config, self.ctx, self.n
         pos, vel = estimate[:, :2], estimate[:, 2:4]
         along = rowdot(pos, self.axis)
         across = rowdot(pos, self.perp)
         v_along = rowdot(vel, self.axis)
         if self.start is None:
             side = np.where(along >= 0, 1.0, -1.0)
+            if n > 2:
+                side = self._formation_sides(pos)
             self.start = side[:, None] * c.start_radius_m * self.axis
         self._crossing_updates(t, along, v_along)
 
@@ -250,15 +355,22 @@ class SyncOscillation(Controller):
         if self.mode[0] == self.FORM and np.all(near & slow):
             self.mode[0] = self.OSC
             self.direction[0] = -np.sign(along[0]) or 1.0
-        if self.mode[1] == self.FORM and self.mode[0] == self.OSC and self.crossings[0]:
-            self.mode[1] = self.OSC
-            self.direction[1] = -np.sign(along[1]) or 1.0
+            self.launch_time = t
+        for b in range(1, n):
+            if self.mode[b] != self.FORM or self.mode[0] != self.OSC:
+                continue
+            # two balls: release when ball 1 crosses the centre (as the thesis planned)
+            go = bool(self.crossings[0]) if n == 2 else \
+                t - self.launch_time >= self._release_delay(b)
+            if go:
+                self.mode[b] = self.OSC
+                self.direction[b] = -np.sign(along[b]) or 1.0
 
-        f = np.zeros((2, 2))
-        hold = self.pid_hold.update((self.start - pos).ravel()).reshape(2, 2)
+        f = np.zeros((n, 2))
+        hold = self.pid_hold.update((self.start - pos).ravel()).reshape(n, 2)
         fy = self.pid_y.update(-across)
         inside = np.linalg.norm(pos, axis=1) < ctx.flat_radius_m
-        for b in range(2):
+        for b in range(n):
             if self.mode[b] == self.FORM:
                 f[b] = hold[b]
                 continue

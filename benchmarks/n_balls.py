@@ -1,0 +1,158 @@
+"""Synchronised oscillations of N balls over many seeds, against phase-shifted reference tracking.
+
+Each seed draws arbitrary rest positions of N small balls in the flat region
+(at least 5 mm between surfaces), a tilt azimuth, and a +-20 % error of the
+controller's coil model against the plant's (alternating 0.8 and 1.2); camera
+noise 0.3 mm, the one-frame delay and friction are on.  The scenario is
+``two_ball_sync`` (N = 2) or ``three_ball_sync`` with N axes k 180/N deg apart.
+A seed succeeds when the balls are in sync (every phase error below 5 % of the
+period, all within 5 mm of their axes) within 10 s and stay so for 60 s with
+zero collisions.
+
+The peer, on the same seeds: the strongest non-cascade alternative the package
+has -- PID tracking of the piecewise-linear oscillation reference
+(``reference_tracking``, Sec 5.5.2) on the same axes and speed, each ball's
+reference shifted by k T/(2N); no formation, no phase loop, no safety layer.
+
+    python benchmarks/n_balls.py --balls N [--seeds S] [--json] [--duration S] [--jobs J]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from multiprocessing import Pool
+
+import numpy as np
+
+from magman.control import ReferenceTracking, ideal_oscillation
+from magman.scenario import InitialState, builtin_scenario
+from magman.simulation import simulate
+from magman.surface import Bowl
+
+SYNC_WITHIN_S = 10.0
+HOLD_S = 60.0
+
+
+def base_scenario(n_balls: int):
+    """The shipped scenario for N balls, axes evenly spread."""
+    base = builtin_scenario("two_ball_sync" if n_balls == 2 else "three_ball_sync")
+    axes = tuple(k * 180.0 / n_balls for k in range(n_balls))
+    return base.replace(controller=dataclasses.replace(base.controller, axis_deg=axes))
+
+
+def seed_scenario(n_balls: int, seed: int, duration: float, peer: bool = False):
+    """The benchmark's scenario for one seed."""
+    rng = np.random.default_rng(1000 + seed)
+    base = base_scenario(n_balls)
+    r_max = base.platform.surface.flat_radius_m - 0.008
+    gap = 2 * base.platform.ball.radius_m + 0.005
+    while True:
+        rho = r_max * np.sqrt(rng.uniform(0, 1, n_balls))
+        phi = rng.uniform(0, 2 * np.pi, n_balls)
+        p = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
+        d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(n_balls)
+        if np.all(d > gap):
+            break
+    factor = 0.8 if seed % 2 == 0 else 1.2
+    plant = dataclasses.replace(base.platform.plant, coil_coefficient_factor=factor,
+                                tilt_azimuth_deg=float(rng.uniform(0, 360)))
+    s = base.replace(platform=base.platform.with_(plant=plant), seed=seed,
+                     duration_s=duration,
+                     initial=InitialState(positions_m=tuple(map(tuple, p.tolist()))))
+    if peer:
+        c = base.controller
+        ball = s.platform.ball
+        surf = Bowl(s.platform.surface).centre(ball.radius_m)
+        _, period = ideal_oscillation(c.speed_m_s, surf, ball.mass_kg, ball.inertance_kg,
+                                      s.platform.plant.gravity_m_s2)
+        s = s.replace(controller_kind="reference_tracking", controller=ReferenceTracking.Config(
+            speed_m_s=c.speed_m_s, axis_deg=c.axis_deg,
+            phase_s=tuple(k * period / (2 * n_balls) for k in range(n_balls))))
+    return s
+
+
+def run_seed(args: tuple[int, int, float, bool]) -> dict:
+    """Run one seed and judge it."""
+    n_balls, seed, duration, peer = args
+    r = simulate(seed_scenario(n_balls, seed, duration, peer))
+    m = r.metrics().to_dict()
+    if peer:
+        from magman.metrics import sync_metrics
+
+        m.update(sync_metrics(r))
+    t_sync = m.get("time_to_sync_s")
+    held = (r.duration_s - t_sync) if t_sync is not None else 0.0
+    ok = (t_sync is not None and t_sync <= SYNC_WITHIN_S and held >= HOLD_S - 1e-9
+          and m["collisions"] == 0 and m["phase_error_frac"] is not None
+          and m["phase_error_frac"] < 0.05 and not m["left_surface"])
+    pos = r.positions[:, :, :2]
+    dmin = min(float(np.min(np.linalg.norm(pos[:, i] - pos[:, j], axis=1)))
+               for i in range(n_balls) for j in range(i + 1, n_balls))
+    return {"seed": seed, "success": bool(ok), "time_to_sync_s": t_sync,
+            "phase_error_frac": m.get("phase_error_frac"), "collisions": m["collisions"],
+            "left_surface": m["left_surface"], "min_distance_m": dmin,
+            "mean_activation": m["mean_activation"],
+            "coil_factor": r.scenario.platform.plant.coil_coefficient_factor,
+            "realtime_factor": r.realtime_factor}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--balls", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--duration", type=float, default=SYNC_WITHIN_S + HOLD_S)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--no-peer", action="store_true", help="skip the reference-tracking peer")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    if not 2 <= args.balls <= 4:
+        ap.error(f"--balls must be 2..4, got {args.balls}")
+    work = [(args.balls, s, args.duration, False) for s in range(args.seeds)]
+    peer_work = [] if args.no_peer else [(args.balls, s, args.duration, True)
+                                         for s in range(args.seeds)]
+    with Pool(args.jobs) as pool:
+        runs = pool.map(run_seed, work)
+        peer_runs = pool.map(run_seed, peer_work)
+
+    def worst(key, rs):
+        vals = [r[key] for r in rs]
+        return None if any(v is None for v in vals) else max(vals)
+
+    out = {"balls": args.balls, "seeds": args.seeds, "duration_s": args.duration,
+           "successes": sum(r["success"] for r in runs),
+           "total_collisions": sum(r["collisions"] for r in runs),
+           "max_phase_error_frac": worst("phase_error_frac", runs),
+           "max_time_to_sync_s": worst("time_to_sync_s", runs),
+           "min_distance_m": min(r["min_distance_m"] for r in runs),
+           "mean_activation": float(np.mean([r["mean_activation"] for r in runs]))}
+    if peer_runs:
+        out.update({"peer": "phase-shifted reference tracking (PID on the Sec 5.5.2 "
+                            "reference, shifted k T/(2N))",
+                    "peer_successes": sum(r["success"] for r in peer_runs),
+                    "peer_total_collisions": sum(r["collisions"] for r in peer_runs),
+                    "peer_seeds_with_collision": sum(r["collisions"] > 0 for r in peer_runs),
+                    "peer_max_phase_error_frac": worst("phase_error_frac", peer_runs),
+                    "peer_min_distance_m": min(r["min_distance_m"] for r in peer_runs)})
+    out["runs"] = runs
+    out["peer_runs"] = peer_runs
+    if args.json:
+        print(json.dumps(out))
+        return
+    for r in runs:
+        ts = "-" if r["time_to_sync_s"] is None else f"{r['time_to_sync_s']:.1f}"
+        pe = "-" if r["phase_error_frac"] is None else f"{r['phase_error_frac']:.3f}"
+        print(f"seed {r['seed']:3d}  coil x{r['coil_factor']:.1f}  sync {ts:>5} s  "
+              f"phase err {pe}  collisions {r['collisions']}  "
+              f"min dist {r['min_distance_m'] * 1e3:.1f} mm  "
+              f"{'ok' if r['success'] else 'FAIL'}")
+    for k, v in out.items():
+        if k not in ("runs", "peer_runs"):
+            print(f"{k:28s} {v:.4g}" if isinstance(v, float) and math.isfinite(v)
+                  else f"{k:28s} {v}")
+
+
+if __name__ == "__main__":
+    main()
