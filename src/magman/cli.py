@@ -41,6 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                "calibration"),
     "twin": ("runtime", "the digital twin as hardware (coil modules + camera)"),
     "run": ("runtime", "close the loop in real time against a camera and the coils"),
+    "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""
 
