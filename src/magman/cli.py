@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-COMMAND_MODULES = ("surface", "simulate", "figures", "connector", "vision")
+COMMAND_MODULES = ("surface", "simulate", "figures", "connector", "vision", "recording")
 """Modules of :mod:`magman.commands` whose subcommands make up the CLI."""
 
 

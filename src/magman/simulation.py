@@ -263,7 +263,7 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         u = link.transmit(t, cmd.activations) if link is not None else cmd.activations
         w = activation_to_weight(u, p.coils)
         if recorder is not None:
-            recorder.tick(k, t, delivered, status, cmd, centres)
+            recorder.tick(k, t, delivered, status, cmd, centres, vels)
         if on_tick is not None:
             on_tick(k, t, centres, cmd, u)
         if keep_history:

@@ -34,6 +34,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
     p.add_argument("--seed", type=int, help="override the noise seed")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--record", metavar="LOG", help="record the run into LOG (.mcap; an "
+                   "array export LOG.npz is written beside it)")
 
 
 class _Progress:
@@ -68,7 +70,19 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         changes["seed"] = args.seed
     if changes:
         scenario = scenario.replace(**changes)
-    result = simulate(scenario, progress=_Progress(f"simulating {scenario.name}"))
+    recorder = None
+    if args.record is not None:
+        from magman.outputs import check_output_file
+        from magman.recording import Recorder
+
+        check_output_file(args.record, "--record", suffixes=(".mcap",))
+        recorder = Recorder(args.record, scenario, origin="simulate")
+    try:
+        result = simulate(scenario, progress=_Progress(f"simulating {scenario.name}"),
+                          recorder=recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = result.to_dict()
