@@ -41,6 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                "calibration"),
     "twin": ("runtime", "the digital twin as hardware (coil modules + camera)"),
     "run": ("runtime", "close the loop in real time against a camera and the coils"),
+    "replay": ("recording", "re-run the control step on a recording and compare its commands"),
+    "plot": ("recording", "draw the demo's figures from a recording"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""

@@ -53,6 +53,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, metavar="S", help="override duration_s")
     p.add_argument("--seed", type=nonnegative_int, help="override the noise seed (>= 0)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--record", metavar="LOG", help="record the run into LOG (.mcap; an "
+                   "array export LOG.npz is written beside it)")
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE (or a .py file) first, to register its controllers "
                    "or estimators (repeatable; installed entry points need no option)")
@@ -86,7 +88,19 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     # real-time factor measures the loop alone.
     with Ticker("compiling the loop's kernels (first run only, cached for later runs)"):
         warm_s = warm_up(scenario)
-    result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"))
+    recorder = None
+    if args.record is not None:
+        from magman.outputs import check_output_file
+        from magman.recording import Recorder
+
+        check_output_file(args.record, "--record", suffixes=(".mcap",))
+        recorder = Recorder(args.record, scenario, origin="simulate")
+    try:
+        result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
+                          recorder=recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
     make_output_dir(out)
     files: list[str] = []
     if not args.no_plots:
