@@ -450,8 +450,9 @@ def test_random_adversarial_fuzz() -> None:
             F.flat[rng.integers(F.size)] = rng.choice(specials)
         res = allocator.solve(pos, F, warm_start=bool(rng.integers(2)))
         _check_safe(res)
-        assert res.valid == bool(np.all(np.isfinite(pos)) and np.all(np.isfinite(F))) or (
-            not res.valid and np.max(np.abs(F)) > 1e150)
+        above = pos.shape[1] == 2 or bool(np.all(pos[:, 2] > -MODEL.depth_m))
+        assert res.valid == bool(np.all(np.isfinite(pos)) and np.all(np.isfinite(F))
+                                 and above) or (not res.valid and np.max(np.abs(F)) > 1e150)
 
 
 def test_iteration_cap_keeps_feasible_iterate() -> None:
@@ -476,6 +477,8 @@ def test_iteration_cap_keeps_feasible_iterate() -> None:
     ({"regularization": -1e-6}, "regularization"),
     ({"regularization": 0.0}, "regularization"),
     ({"regularization": float("nan")}, "regularization"),
+    ({"regularization": 1e-300}, r"regularization must be in \[1e-12, 0.01\] N\^2, got 1e-300"),
+    ({"regularization": 1.0}, "regularization .* got 1.0"),
     ({"exclusion_radius_m": -0.01}, "exclusion_radius_m"),
     ({"max_iterations": 0}, "max_iterations"),
     ({"max_iterations": 2.5}, "max_iterations"),
@@ -515,3 +518,38 @@ def test_to_dict_round_trip() -> None:
                       "iterations", "valid", "converged"}
     np.testing.assert_array_equal(np.array(d["force_n"]), res.force_n)
     assert len(d["activations"]) == K and len(d["residual_n"]) == 2
+
+
+# -- degenerate inputs ----------------------------------------------------------------------
+
+def test_ball_at_a_coil_point_switches_all_coils_off() -> None:
+    """A centre at (or below) a coil point, h = -d, is outside the model (the point
+    dipole's force is singular there): all coils off, valid=False, no exception."""
+    allocator = Allocator(MODEL, COILS)
+    xy = MODEL.coil_xy[5]
+    for h in (-MODEL.depth_m, -MODEL.depth_m - 1e-3):
+        res = allocator.solve([[xy[0], xy[1], h]], [[0.1, 0.0]])
+        assert not res.valid and not np.any(res.activations) and not np.any(res.weights)
+    # just above it the problem is valid again (finite, if absurd)
+    res = allocator.solve([[xy[0] + 1e-3, xy[1], -MODEL.depth_m + 1e-3]], [[0.1, 0.0]])
+    assert res.valid and np.all((res.activations >= 0) & (res.activations <= 1))
+    with pytest.raises(ParameterError, match="coil points"):
+        gain_matrix(MODEL, [[xy[0], xy[1], -MODEL.depth_m]])
+
+
+@pytest.mark.parametrize("k", [0, 5, 6, 10, 15])
+def test_tiny_targets_converge_to_all_off(k) -> None:
+    """|F| from 1e-16 N down to the smallest subnormal, at coil axes (symmetric
+    positions): converged, all coils off, the residual the target itself."""
+    allocator = Allocator(MODEL, COILS)
+    p = MODEL.coil_xy[k][None, :]
+    for e in (16, 100, 166, 200, 250, 300, 318):
+        for d in ((1.0, 1.0), (1.0, -1.0), (1.0, 0.0)):
+            F = np.array([d]) * 10.0**-e
+            res = allocator.solve(p, F, warm_start=False)
+            assert res.converged and res.valid
+            assert not np.any(res.weights)
+            assert res.residual_n[0] == pytest.approx(np.hypot(*F[0]), rel=1e-12, abs=1e-300)
+    # above the threshold a target (towards the centre: coils there can pull) is solved
+    res = allocator.solve(p, -1e-13 * np.sign(p), warm_start=False)
+    assert res.converged and np.any(res.weights)

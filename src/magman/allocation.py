@@ -84,6 +84,10 @@ _EPS = float(np.finfo(float).eps)
 DEFAULT_REGULARIZATION = 1e-7
 """Default ridge weight lam [N^2 per unit weight^2]; see :class:`AllocationParams`."""
 
+REGULARIZATION_MIN = 1e-12
+REGULARIZATION_MAX = 1e-2
+"""Range of the ridge weight lam [N^2] that :class:`AllocationParams` accepts."""
+
 
 @dataclass(frozen=True)
 class AllocationParams:
@@ -114,7 +118,12 @@ class AllocationParams:
           <= 1 + |G|^2 / lam ~ 1e7, so the solve keeps ~9 significant digits in y
           and the returned w is KKT-optimal to ~1e-16 N^2 in the gradient.
 
-        Must be > 0 (strict convexity; the Woodbury form needs it).
+        Must lie in [REGULARIZATION_MIN, REGULARIZATION_MAX] = [1e-12, 1e-2]:
+        below, lam I + G_S G_S^T (|G|^2 ~ 1 N^2) has a condition number beyond
+        1e12 and the dual y loses its last digits (at 1e-300 the ridge is lost in
+        rounding and valid problems come back with the wrong coils); above, the
+        ridge outweighs the force term for the weaker free coils (sigma^2 ~
+        1e-2 N^2) and the allocation gives up most of the force.
     exclusion_radius_m : float
         Coils whose axis is horizontally closer than this to any ball centre are
         switched off [m]; default the coil radius r_c = 12.5 mm (Sec 5.6).  Use
@@ -128,7 +137,11 @@ class AllocationParams:
     max_iterations: int = 100
 
     def __post_init__(self) -> None:
-        check_positive("allocation.regularization", self.regularization)
+        lam = check_positive("allocation.regularization", self.regularization)
+        if not REGULARIZATION_MIN <= lam <= REGULARIZATION_MAX:
+            raise ParameterError(
+                f"allocation.regularization must be in [{REGULARIZATION_MIN:g}, "
+                f"{REGULARIZATION_MAX:g}] N^2, got {self.regularization!r}")
         check_positive("allocation.exclusion_radius_m", self.exclusion_radius_m,
                        allow_zero=True)
         mi = self.max_iterations
@@ -425,7 +438,8 @@ def _cost(G: np.ndarray, F: np.ndarray, lam: float, w: np.ndarray, e: np.ndarray
 @nb.njit(cache=True)
 def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, strength: float,
                      depth: float, lam: float, r_excl: float, max_iter: int, warm: bool,
-                     q: float, c3: float, G: np.ndarray, F: np.ndarray, ub: np.ndarray,
+                     q: float, c3: float, tiny: float, G: np.ndarray, F: np.ndarray,
+                     ub: np.ndarray,
                      status: np.ndarray, w: np.ndarray, M: np.ndarray, r: np.ndarray,
                      y: np.ndarray, wstar: np.ndarray, gnorm: np.ndarray, e: np.ndarray,
                      out: np.ndarray) -> tuple[float, int, int]:
@@ -434,8 +448,10 @@ def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, s
     pos (B, 2|3) [m], forces (B, 2) [N].  ``out`` (2K + 3B,) receives the
     activations u, the weights w, the achieved forces (B x 2, row-major) [N] and
     the residuals (B,) [N], so the caller copies one array.  Non-finite input,
-    or non-finite intermediate results (absurd but finite input, e.g. a centre in
-    the coil plane), switch every coil off.
+    a centre at or below the coil points' plane (h <= -d, where the force of a
+    coil point is singular: outside the model), or non-finite intermediate
+    results (absurd but finite input) switch every coil off.  Target components
+    below ``tiny`` [N] count as zero (see :class:`Allocator`).
     """
     B = pos.shape[0]
     K = coil_xy.shape[0]
@@ -447,6 +463,8 @@ def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, s
         for j in range(2):
             if not math.isfinite(forces[b, j]):
                 finite = False
+        if pos.shape[1] > 2 and not depth + pos[b, 2] > 0.0:
+            finite = False  # at or below the coil points (NaN h is caught above)
     flag = FLAG_OK
     cost = 0.0
     iters = 0
@@ -459,8 +477,8 @@ def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, s
             yb = pos[b, 1]
             h = pos[b, 2] if pos.shape[1] > 2 else 0.0
             gain_kernel(x, yb, h, coil_xy, strength, depth, G[2 * b:2 * b + 2])
-            F[2 * b] = forces[b, 0]
-            F[2 * b + 1] = forces[b, 1]
+            F[2 * b] = forces[b, 0] if abs(forces[b, 0]) >= tiny else 0.0
+            F[2 * b + 1] = forces[b, 1] if abs(forces[b, 1]) >= tiny else 0.0
             for k in range(K):
                 dx = coil_xy[k, 0] - x
                 dy = coil_xy[k, 1] - yb
@@ -495,11 +513,14 @@ def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, s
     for k in range(K):
         out[K + k] = w[k]
     for b in range(B):
-        ex = e[2 * b]
-        ey = e[2 * b + 1]
-        out[2 * K + 2 * b] = F[2 * b] + ex
-        out[2 * K + 2 * b + 1] = F[2 * b + 1] + ey
-        out[2 * K + 2 * B + b] = math.sqrt(ex * ex + ey * ey)
+        ax = F[2 * b] + e[2 * b]
+        ay = F[2 * b + 1] + e[2 * b + 1]
+        out[2 * K + 2 * b] = ax
+        out[2 * K + 2 * b + 1] = ay
+        # against the requested force (F holds it, but tiny components zeroed)
+        ex = ax - forces[b, 0]
+        ey = ay - forces[b, 1]
+        out[2 * K + 2 * B + b] = math.hypot(ex, ey)
     return cost, iters, flag
 
 
@@ -562,6 +583,11 @@ class Allocator:
         self._coil_xy = np.ascontiguousarray(model.coil_xy, dtype=float)
         self._q = coils.f_quad * coils.i_max_a**2
         self._c3 = coils.f_cubic * coils.i_max_a**3
+        # Targets below the rounding floor of the forces the coils make (16 eps
+        # times one coil's peak pull, ~2.5e-15 N) cannot be told from zero; as
+        # targets they drive y ~ F/lam into the subnormal range (|F| < 1e-164 N),
+        # where the sign tests see only rounding noise and never settle.
+        self._tiny = 16.0 * _EPS * model.peak_force_n()
         self._ws: dict[int, _Workspace] = {}
 
     @property
@@ -591,8 +617,11 @@ class Allocator:
         Returns
         -------
         AllocationResult
-            Non-finite positions or forces give all coils off and ``valid=False``
-            (no exception: a lost ball must switch the coils off).
+            Non-finite positions or forces, or a centre at or below the coil
+            points (h <= -d, e.g. a ball "at" a coil: the point-dipole force is
+            singular there), give all coils off and ``valid=False`` (no
+            exception: a lost ball must switch the coils off).  Force components
+            below 16 eps times one coil's peak pull (~2.5e-15 N) count as zero.
         """
         try:
             p = np.asarray(positions, dtype=np.float64)
@@ -621,7 +650,7 @@ class Allocator:
         prm = self.params
         cost, iters, flag = _allocate_kernel(
             p, f, self._coil_xy, self.model.strength, self.model.depth_m, prm.regularization,
-            prm.exclusion_radius_m, prm.max_iterations, warm, self._q, self._c3,
+            prm.exclusion_radius_m, prm.max_iterations, warm, self._q, self._c3, self._tiny,
             ws.G, ws.F, ws.ub, ws.status, ws.w, ws.M, ws.r, ws.y, ws.wstar, ws.gnorm, ws.e,
             ws.out)
         valid = flag < FLAG_BAD_INPUT

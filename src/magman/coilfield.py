@@ -192,8 +192,10 @@ def force(model: FieldModel, positions: np.ndarray, weights: np.ndarray) -> np.n
         Ball centres (x, y[, h]) [m], h the height above the flat-region centre height.
     weights : array_like, shape (K,)
         Coil weights w in [0, 1] (see the module docstring).
+
+    Centres must lie above the coil points (h > -d).
     """
-    p = _positions(positions)
+    p = _above_coils(model, _positions(positions))
     w = np.ascontiguousarray(weights, dtype=float)
     out = np.empty((p.shape[0], 3))
     for b in range(p.shape[0]):
@@ -203,11 +205,23 @@ def force(model: FieldModel, positions: np.ndarray, weights: np.ndarray) -> np.n
 
 
 def potential(model: FieldModel, positions: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Coil potential energy of each ball [J], shape (B,); force = -grad of it."""
-    p = _positions(positions)
+    """Coil potential energy of each ball [J], shape (B,); force = -grad of it (h > -d)."""
+    p = _above_coils(model, _positions(positions))
     w = np.ascontiguousarray(weights, dtype=float)
     return np.array([force_kernel(q[0], q[1], q[2], w, model.coil_xy, model.strength,
                                   model.depth_m)[3] for q in p])
+
+
+def _above_coils(model: FieldModel, p: np.ndarray) -> np.ndarray:
+    # The point-dipole force is singular at a coil point: the model holds for
+    # centres above the coil points' plane only (h > -d; on the bowl h >= 0).
+    low = p[:, 2] <= -model.depth_m
+    if np.any(low):
+        b = int(np.argmax(low))
+        raise ParameterError(
+            f"ball {b} at h = {p[b, 2]!r} m is at or below the coil points "
+            f"(h must be > -depth_m = {-model.depth_m!r} m)")
+    return p
 
 
 def gain_matrix(model: FieldModel, positions: np.ndarray) -> np.ndarray:
@@ -215,8 +229,9 @@ def gain_matrix(model: FieldModel, positions: np.ndarray) -> np.ndarray:
 
     Rows 2b and 2b+1 are the x and y force on ball b; several balls are stacked
     so that one weight vector serves all of them (joint feedback linearisation).
+    Centres must lie above the coil points (h > -d).
     """
-    p = _positions(positions)
+    p = _above_coils(model, _positions(positions))
     g = np.empty((2 * p.shape[0], model.n_coils))
     for b in range(p.shape[0]):
         gain_kernel(p[b, 0], p[b, 1], p[b, 2], model.coil_xy, model.strength, model.depth_m,
