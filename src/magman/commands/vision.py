@@ -232,7 +232,9 @@ class _ProgressBar:
         self._last = pct
         bar = "#" * int(self.width * frac) + "-" * (self.width - int(self.width * frac))
         end = "\n" if done >= total or not self.tty else ""
-        print(f"\r{self.label} [{bar}] {done}/{total}", end=end, file=sys.stderr, flush=True)
+        start = "\r" if self.tty else ""
+        print(f"{start}{self.label} [{bar}] {done}/{total}", end=end, file=sys.stderr,
+              flush=True)
 
 
 # --- subcommands ---------------------------------------------------------------------------------
