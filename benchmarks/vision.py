@@ -6,17 +6,32 @@ flat region at 0.2 m/s, 45 frames/s (all effects on: shading, highlight, paint
 spots, contact shadow, motion blur, Bayer mosaic, noise), medians of per-call
 times, kernels compiled before timing.  The headline figures are steady-state:
 each method runs back to back over the 20 frames, many passes (as the reference
-figures are taken).  ``cold_caches`` repeats every figure with the methods
-taking turns, one pass each, so that each starts with what the others (Hough's
-large buffers) left in the caches -- closer to a detector meeting each camera
-frame fresh from memory, and a stricter test of the ratios.
+figures are taken).  ``methods_taking_turns`` repeats every figure with the
+methods taking turns, one pass each, so that each starts with what the others
+(Hough's large buffers) left in the caches -- closer to a detector meeting each
+camera frame fresh from memory, and a stricter test of the ratios.
+
+Same-work pairs (``same_work`` in ``--json``): each pair finds the same balls
+from the same RGB frame, the whole pipeline timed on both sides:
+
+* one ball: the thesis detector for one colour against ``cvtColor`` (HSV) +
+  ``inRange`` for that colour + 7x7 blur + ``HoughCircles`` (one ball, one
+  colour: ``hough_one_pipeline_ms``);
+* four balls: the 4-ball search (and the 4-ball tracking) against ``cvtColor``
+  + 7x7 blur of the S channel + ``HoughCircles`` finding the four
+  (``hough_pipeline_ms``).
+
+``hough_ms`` (HoughCircles alone on a pre-blurred S channel, all four balls)
+against the one-ball thesis detector is kept as ``hough_over_thesis`` but
+is not a same-work pair.
 
 * ``copy_ms``: ``np.copyto`` of a frame (the floor of any per-frame work);
 * ``inrange_ms``: one ``cv2.inRange`` over the frame;
 * ``hough_ms``: ``cv2.HoughCircles`` on the blurred S channel (blur and colour
-  conversion done beforehand, so the peer is timed at its fastest; radius
-  range 0.8-1.25 x the ball's);
+  conversion done beforehand; radius range 0.8-1.25 x the ball's);
   ``hough_pipeline_ms`` includes ``cvtColor`` and the 7x7 blur;
+  ``hough_one_pipeline_ms``: ``cvtColor`` + ``inRange`` of one colour + blur +
+  ``HoughCircles`` (one ball);
 * ``thesis_one_ball_ms``: :class:`ProjectionDetector` for one of the colours
   (coarse pass over every 16th pixel with a 4-bit table, full-resolution
   projections with the 6-bit table in a window);
@@ -28,8 +43,14 @@ frame fresh from memory, and a stricter test of the ratios.
   each pass, a search, is not timed); ``track_four_same_ms``: the same with 4
   balls of one colour (other frames of the same motion).
 
-Requirements: thesis >= 20x faster than Hough and <= 2x inRange; search of 4
-<= 2x inRange; tracking 4 <= 3x copy.
+Requirements: thesis >= 20x faster than the one-ball Hough pipeline and <= 2x
+inRange; search of 4 <= 2x inRange; tracking 4 <= 3x copy.
+
+Independent renderer (``independent_renderer``; needs ``magman[mujoco]`` and
+OSMesa, skipped with the reason otherwise): the same detector and correction
+on frames drawn by MuJoCo (:mod:`magman.vision.mujoco_render`) with the
+presets, 4 balls per frame on the flat region and on the slopes, well exposed
+(light gain 1) and over-exposed (1.8: the orange ball's hue turns to ~40 deg).
 
 Also the tracker's accuracy over 100 frames of 4 balls circling at 0.3 m/s
 (4 colours; 4 balls of one colour) and how many full-frame searches it needed.
@@ -143,6 +164,24 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
         s = cv2.GaussianBlur(cv2.cvtColor(f, cv2.COLOR_RGB2HSV)[:, :, 1], (7, 7), 0)
         return hough(s)
 
+    # one colour (the thesis detector's, ball 0): OpenCV's HSV has H in 0-180 (2 deg)
+    rule = rules_for(one)[0]
+    h0, tol = rule.hue_deg / 2.0, rule.hue_tol_deg / 2.0
+    one_lo = np.array([max(h0 - tol, 0), int(255 * rule.s_min), int(255 * rule.v_min)],
+                      np.uint8)
+    one_hi = np.array([min(h0 + tol, 180), 255, 255], np.uint8)
+    wrap = (h0 - tol < 0) or (h0 + tol > 180)
+    wrap_lo = np.array([(h0 - tol) % 180 if h0 - tol < 0 else 0, one_lo[1], one_lo[2]],
+                       np.uint8)
+    wrap_hi = np.array([255 if h0 - tol < 0 else (h0 + tol) % 180, 255, 255], np.uint8)
+
+    def hough_one_pipeline(f: np.ndarray) -> object:
+        hsv = cv2.cvtColor(f, cv2.COLOR_RGB2HSV)
+        m = cv2.inRange(hsv, one_lo, one_hi)
+        if wrap:
+            m = cv2.bitwise_or(m, cv2.inRange(hsv, wrap_lo, wrap_hi))
+        return hough(cv2.GaussianBlur(m, (7, 7), 0))
+
     thesis = ProjectionDetector(ColourClassifier(rules_for(one)), r_px)
     thesis_full = ProjectionDetector(ColourClassifier(rules_for(one)), r_px, coarse_step=1)
     f4 = seq
@@ -154,6 +193,12 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
     for det, fr in ((thesis, f1), (thesis_full, f1), (search, f4), (track, seq),
                     (track_same, seq_same)):
         det.detect(fr[0])  # compile / load the kernels
+    # the peers do the work they are compared for: one circle for one colour, four for four
+    n_one = [0 if (c := hough_one_pipeline(f)) is None else c.shape[1] for f in f1]
+    n_four = [0 if (c := hough_pipeline(f)) is None else c.shape[1] for f in f1]
+    if min(n_one) < 1 or min(n_four) < 4:
+        print(f"warning: Hough found {min(n_one)}-{max(n_one)} circles for one colour and "
+              f"{min(n_four)}-{max(n_four)} for four balls")
 
     def search_one(f: np.ndarray) -> None:
         search.reset()
@@ -164,6 +209,7 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
         "inrange_ms": lambda i: cv2.inRange(f1[i], lo, hi),
         "hough_ms": lambda i: hough(s_blur[i]),
         "hough_pipeline_ms": lambda i: hough_pipeline(f1[i]),
+        "hough_one_pipeline_ms": lambda i: hough_one_pipeline(f1[i]),
         "thesis_one_ball_ms": lambda i: thesis.detect(f1[i]),
         "thesis_full_frame_ms": lambda i: thesis_full.detect(f1[i]),
         "search_four_ms": lambda i: search_one(f4[i]),
@@ -195,9 +241,9 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
     for name in methods:
         for _ in range(rounds):
             block(name, steady[name])
-    # Cold caches: rounds in which every method makes one pass in turn, so each starts
-    # with what the others (Hough's large buffers) left in the caches -- closer to a
-    # detector that meets each camera frame fresh from memory.
+    # Methods taking turns: rounds in which every method makes one pass in turn, so each
+    # starts with what the others (Hough's large buffers) left in the caches -- closer to
+    # a detector that meets each camera frame fresh from memory.
     cold: dict[str, list[int]] = {k: [] for k in methods}
     for _ in range(rounds):
         for name in methods:
@@ -208,13 +254,20 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
     def summary(times: dict[str, list[int]]) -> dict[str, float]:
         out = {k: float(np.median(v) * 1e-6) for k, v in times.items()}
         out["hough_over_thesis"] = out["hough_ms"] / out["thesis_one_ball_ms"]
+        out["same_work"] = {
+            "one_ball_hough_pipeline_over_thesis":
+                out["hough_one_pipeline_ms"] / out["thesis_one_ball_ms"],
+            "four_balls_hough_pipeline_over_search":
+                out["hough_pipeline_ms"] / out["search_four_ms"],
+            "four_balls_hough_pipeline_over_tracking":
+                out["hough_pipeline_ms"] / out["track_four_ms"]}
         out["thesis_over_inrange"] = out["thesis_one_ball_ms"] / out["inrange_ms"]
         out["search_four_over_inrange"] = out["search_four_ms"] / out["inrange_ms"]
         out["track_four_over_copy"] = out["track_four_ms"] / out["copy_ms"]
         out["track_four_same_over_copy"] = out["track_four_same_ms"] / out["copy_ms"]
         return out
 
-    return {**summary(steady), "cold_caches": summary(cold)}
+    return {**summary(steady), "methods_taking_turns": summary(cold)}
 
 
 def accuracy(ren: Renderer, n: int) -> dict[str, object]:
@@ -283,11 +336,43 @@ def accuracy(ren: Renderer, n: int) -> dict[str, object]:
     return out
 
 
+def independent(n: int) -> dict[str, object]:
+    """Accuracy on MuJoCo frames (module docstring); ``{"skipped": reason}`` without MuJoCo."""
+    from magman.vision.mujoco_render import mujoco_accuracy, mujoco_available
+
+    ok, why = mujoco_available()
+    if not ok:
+        return {"skipped": why}
+    out: dict[str, object] = {}
+    for gain in (1.0, 1.8):
+        for i, colours in enumerate((("red", "orange", "yellow", "blue"),
+                                     ("green", "magenta", "cyan", "purple"))):
+            acc = mujoco_accuracy(n, colours, light_gain=gain, seed=100 + i)
+            out[f"gain{gain:g}_{'_'.join(colours)}"] = acc.to_dict()
+    flat = [v["flat_mm"] for v in out.values()]
+    slope = [v["slope_mm"] for v in out.values()]
+
+    def pooled(st: list[dict], key: str) -> float:
+        return float(max(x[key] for x in st))
+
+    out["worst"] = {"flat_mean_norm_mm": pooled(flat, "mean_norm"),
+                    "flat_p95_norm_mm": pooled(flat, "p95_norm"),
+                    "slope_mean_norm_mm": pooled(slope, "mean_norm"),
+                    "slope_p95_norm_mm": pooled(slope, "p95_norm"),
+                    "missed": int(sum(sum(v["missed"].values()) for v in out.values()
+                                      if isinstance(v, dict) and "missed" in v)),
+                    "balls": int(sum(v["flat_mm"]["n_truth"] + v["slope_mm"]["n_truth"]
+                                     for v in out.values()
+                                     if isinstance(v, dict) and "flat_mm" in v))}
+    return out
+
+
 def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
     """The requirements, evaluated."""
     c = {}
-    for label, tt in (("", t), ("cold caches: ", t["cold_caches"])):
-        c[f"{label}thesis >= 20x faster than Hough"] = tt["hough_over_thesis"] >= 20.0
+    for label, tt in (("", t), ("methods taking turns: ", t["methods_taking_turns"])):
+        c[f"{label}thesis >= 20x faster than the one-ball Hough pipeline"] = \
+            tt["same_work"]["one_ball_hough_pipeline_over_thesis"] >= 20.0
         c[f"{label}thesis <= 2x inRange"] = tt["thesis_over_inrange"] <= 2.0
         c[f"{label}search 4 <= 2x inRange"] = tt["search_four_over_inrange"] <= 2.0
         c[f"{label}track 4 <= 3x copy"] = tt["track_four_over_copy"] <= 3.0
@@ -302,13 +387,24 @@ def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
                 slope["corrected_mm"]["p95_norm"] < 0.5
             c[f"{key} {rules}: slope homography p95 > 1 mm"] = \
                 slope["homography_mm"]["p95_norm"] > 1.0
+    ind = a.get("independent_renderer", {})
+    if "worst" in ind:
+        w = ind["worst"]
+        c["MuJoCo frames: no ball missed"] = w["missed"] == 0
+        c["MuJoCo frames: flat mean < 0.1 mm"] = w["flat_mean_norm_mm"] < 0.1
+        c["MuJoCo frames: flat p95 < 0.3 mm"] = w["flat_p95_norm_mm"] < 0.3
+        c["MuJoCo frames: slope p95 < 0.5 mm"] = w["slope_p95_norm_mm"] < 0.5
     return c
 
 
 def _timing_text(t: dict) -> str:
-    cold = t["cold_caches"]
-    rows = [f"  {'':28s} {'steady':>9s} {'cold':>9s}"]
-    rows += [f"  {k:28s} {v:9.4f} {cold[k]:9.4f}" for k, v in t.items() if k != "cold_caches"]
+    turns = t["methods_taking_turns"]
+    rows = [f"  {'':40s} {'steady':>9s} {'in turns':>9s}"]
+    rows += [f"  {k:40s} {v:9.4f} {turns[k]:9.4f}" for k, v in t.items()
+             if not isinstance(v, dict)]
+    rows.append("  same work (the whole pipeline on both sides):")
+    rows += [f"  {k:40s} {v:9.2f} {turns['same_work'][k]:9.2f}"
+             for k, v in t["same_work"].items()]
     return "\n".join(rows)
 
 
@@ -325,6 +421,7 @@ def main() -> None:
         print(json.dumps(t) if args.json else _timing_text(t))
         return
     a = accuracy(ren, args.frames)
+    a["independent_renderer"] = independent(max(1, args.frames // 8))
     c = checks(t, a)
     if args.json:
         # The timing figures also at the top level, with the headline accuracy figures,
@@ -336,6 +433,12 @@ def main() -> None:
             head[f"{key}_flat_p95_mm"] = flat["corrected_mm"]["p95_norm"]
             head[f"{key}_slope_corrected_p95_mm"] = slope["corrected_mm"]["p95_norm"]
             head[f"{key}_slope_homography_p95_mm"] = slope["homography_mm"]["p95_norm"]
+        ind = a["independent_renderer"]
+        if "worst" in ind:
+            head["mujoco_flat_mean_mm"] = ind["worst"]["flat_mean_norm_mm"]
+            head["mujoco_flat_p95_mm"] = ind["worst"]["flat_p95_norm_mm"]
+            head["mujoco_slope_p95_mm"] = ind["worst"]["slope_p95_norm_mm"]
+            head["mujoco_missed"] = ind["worst"]["missed"]
         print(json.dumps({**t, **head, "all_requirements_met": all(c.values()), "timing": t,
                           "accuracy": a, "requirements": c}))
         return
@@ -365,6 +468,15 @@ def main() -> None:
         print(f"  {name} (100 frames, 0.3 m/s): corrected mean {cm['mean_norm']:.3f}"
               f" p95 {cm['p95_norm']:.3f} mm, found {ev['pixels']['n_found']}/"
               f"{ev['pixels']['n_truth']}, full-frame searches {ev['full_frame_searches']}")
+    ind = a["independent_renderer"]
+    if "worst" in ind:
+        w = ind["worst"]
+        print(f"  independent renderer (MuJoCo, presets, light gain 1 and 1.8, {w['balls']} "
+              f"balls): flat mean {w['flat_mean_norm_mm']:.3f} p95 {w['flat_p95_norm_mm']:.3f}"
+              f" mm, slopes mean {w['slope_mean_norm_mm']:.3f} p95 "
+              f"{w['slope_p95_norm_mm']:.3f} mm (worst of the cases), missed {w['missed']}")
+    else:
+        print(f"  independent renderer: skipped ({ind['skipped']})")
     an = a["annotation_px"]
     print(f"  annotation [px]: refined mean {an['refined']['mean_norm']:.3f} p95 "
           f"{an['refined']['p95_norm']:.3f}; Hough alone mean {an['hough']['mean_norm']:.3f} "
