@@ -26,6 +26,9 @@ from magman.surface import Bowl, SurfaceDesign, flat_arc
 MM = 1e3
 MA = 1e3
 DPI = 110
+# The run figures are laid out by hand (fixed margins, checked by eye on the PNGs):
+# matplotlib's constrained layout draws every figure twice more, which doubled the
+# time of ``magman demo``'s figures.
 
 
 def _camera(result: Any) -> str:
@@ -105,8 +108,8 @@ def _draw_platform(ax: Any, result: Any, labels: bool = True) -> list[Any]:
 
 def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
     """Top view of the trajectories over the surface and the coils (like Fig. 5.6)."""
-    fig = Figure(figsize=(6.8, 8.0), layout="constrained")
-    ax = fig.subplots()
+    fig = Figure(figsize=(6.8, 7.4))
+    ax = fig.add_axes((0.13, 0.19, 0.80, 0.80 * 6.8 / 7.4))  # square
     handles = _draw_platform(ax, result)
     pos = result.positions * MM
     for b in range(pos.shape[1]):
@@ -130,7 +133,8 @@ def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_title(f"{result.scenario.name}: trajectory seen from above")
-    fig.legend(handles=handles, fontsize=8, loc="outside lower center", ncols=2)
+    fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
+               ncols=2)
     return _save(fig, path)
 
 
@@ -138,7 +142,8 @@ def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
     """x, y and v_x against time for every ball: truth, camera measurement, steady band."""
     from magman.metrics import Y_BAND_M
 
-    fig = Figure(figsize=(10, 7.5), layout="constrained")
+    fig = Figure(figsize=(10, 8.2))
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.165, hspace=0.12)
     axes = fig.subplots(3, 1, sharex=True)
     t = result.t
     n = result.positions.shape[1]
@@ -174,13 +179,15 @@ def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].set_title(f"{result.scenario.name}: position and velocity")
-    fig.legend(handles=handles, fontsize=8, loc="outside lower center", ncols=2)
+    fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
+               ncols=2)
     return _save(fig, path)
 
 
 def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
     """Phase portrait (x, v_x) with the limit cycle of the last period (Fig. 5.5)."""
-    fig = Figure(figsize=(7.5, 5.2), layout="constrained")
+    fig = Figure(figsize=(7.5, 5.6))
+    fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.25)
     ax = fig.subplots()
     t = result.t
     m = result.metrics()
@@ -201,7 +208,8 @@ def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
     ax.set_ylabel("v_x [m/s]")
     ax.set_title("phase portrait")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="lower center",
+               bbox_to_anchor=(0.5, 0.005), ncols=2)
     return _save(fig, path)
 
 
@@ -217,10 +225,9 @@ def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
     u = np.asarray(result.activations)
     t = result.t
     i_max_ma = p.coils.i_max_a * MA
-    fig = Figure(figsize=(12, 5.6), layout="constrained")
-    gs = fig.add_gridspec(1, 2, width_ratios=[1.0, 1.15])
-    ax1 = fig.add_subplot(gs[0])
-    ax2 = fig.add_subplot(gs[1])
+    fig = Figure(figsize=(12, 5.6))
+    ax1 = fig.add_axes((0.06, 0.24, 0.35 * 0.95, 0.95 * 0.75))  # square: 0.35 * 12 = 0.75 * 5.6
+    ax2 = fig.add_axes((0.50, 0.24, 0.40, 0.70))
     xy = coil_positions(p.coils) * MM
     pitch = p.coils.pitch_m * MM
     half = pitch / 2
@@ -250,7 +257,8 @@ def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
                f"(square's bottom 0, top 1 = {i_max_ma:.0f} mA)"),
         Patch(fc="0.6", ec="0.55", label="shade: mean activation"),
         Line2D([], [], color="C0", lw=0.8, alpha=0.5, label="ball trajectory")],
-        fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=1)
+        fontsize=7, loc="lower center", bbox_to_anchor=(0.06 + 0.35 * 0.95 / 2, 0.005),
+        bbox_transform=fig.transFigure, ncols=1)
     peak = u.max(axis=1) if u.size else np.zeros_like(t)
     ax2.plot(t, peak, lw=0.6, color="C1", label="largest activation of any coil")
     ax2.plot(t, u.mean(axis=1) if u.size else np.zeros_like(t), lw=0.9, color="C0",
@@ -269,7 +277,8 @@ def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
 
 def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
     """Estimate against truth: x over the last 1.5 s, and the error over the whole run."""
-    fig = Figure(figsize=(10, 6.5), layout="constrained")
+    fig = Figure(figsize=(10, 6.5))
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.08, hspace=0.38)
     ax1, ax2 = fig.subplots(2, 1)
     t = result.t
     window = min(1.5, float(t[-1] - t[0])) if t.size > 1 else 0.0
@@ -301,7 +310,8 @@ def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
 
 def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
     """Distances between the balls' centres over time, against contact (2 r_b)."""
-    fig = Figure(figsize=(10, 3.8), layout="constrained")
+    fig = Figure(figsize=(10, 3.8))
+    fig.subplots_adjust(left=0.08, right=0.74, top=0.9, bottom=0.14)
     ax = fig.subplots()
     pos = result.positions
     n = pos.shape[1]
@@ -319,7 +329,8 @@ def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
     ax.set_ylabel("centre distance [mm]")
     ax.set_title(f"ball-ball distance ({m.get('collisions', 0)} collisions)")
     ax.grid(alpha=0.3)
-    fig.legend(fontsize=8, loc="outside right upper")
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="upper left",
+               bbox_to_anchor=(0.75, 0.9))
     return _save(fig, path)
 
 
