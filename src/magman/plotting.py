@@ -44,7 +44,7 @@ def _save(fig: Figure, path: str | os.PathLike[str]) -> str:
     return str(path)
 
 
-def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike[str]) -> str:
+def surface_design_figure(design: SurfaceDesign) -> Figure:
     """Fig. 2.1: cross-sections and slope angle of the first (r_s = 50 mm) and current design.
 
     A parabola of equal edge height is drawn for comparison, as in the thesis.
@@ -82,7 +82,7 @@ def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike[str]) -> 
     ax2.set_ylim(0, 92)
     ax2.set_title("b) slope angle")
     ax2.legend(fontsize=8, loc="upper left")
-    return _save(fig, path)
+    return fig
 
 
 def _draw_platform(ax: Any, result: Any, labels: bool = True) -> list[Any]:
@@ -106,7 +106,7 @@ def _draw_platform(ax: Any, result: Any, labels: bool = True) -> list[Any]:
                   f"d_c = {p.coils.pitch_m * MM:.0f} mm)")]
 
 
-def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
+def top_view_figure(result: Any) -> Figure:
     """Top view of the trajectories over the surface and the coils (like Fig. 5.6)."""
     fig = Figure(figsize=(6.8, 7.4))
     ax = fig.add_axes((0.13, 0.19, 0.80, 0.80 * 6.8 / 7.4))  # square
@@ -135,10 +135,10 @@ def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
     ax.set_title(f"{result.scenario.name}: trajectory seen from above")
     fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncols=2)
-    return _save(fig, path)
+    return fig
 
 
-def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
+def time_series_figure(result: Any) -> Figure:
     """x, y and v_x against time for every ball: truth, camera measurement, steady band."""
     from magman.metrics import Y_BAND_M
 
@@ -181,10 +181,10 @@ def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
     axes[0].set_title(f"{result.scenario.name}: position and velocity")
     fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncols=2)
-    return _save(fig, path)
+    return fig
 
 
-def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
+def phase_portrait_figure(result: Any) -> Figure:
     """Phase portrait (x, v_x) with the limit cycle of the last period (Fig. 5.5)."""
     fig = Figure(figsize=(7.5, 5.6))
     fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.25)
@@ -210,10 +210,10 @@ def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="lower center",
                bbox_to_anchor=(0.5, 0.005), ncols=2)
-    return _save(fig, path)
+    return fig
 
 
-def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
+def activations_figure(result: Any) -> Figure:
     """Each coil's activation over the run, drawn at the coil's place on the array.
 
     Left: the array seen from above (as in the top view); inside each coil's
@@ -272,10 +272,10 @@ def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
     ax2.set_title("activations over time", fontsize=10)
     ax2.legend(fontsize=8, loc="upper right")
     ax2.grid(alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
-def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
+def estimate_figure(result: Any) -> Figure:
     """Estimate against truth: x over the last 1.5 s, and the error over the whole run."""
     fig = Figure(figsize=(10, 6.5))
     fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.08, hspace=0.38)
@@ -305,10 +305,10 @@ def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
                   + (" (all balls)" if result.positions.shape[1] > 1 else ""))
     ax2.legend(fontsize=8, loc="lower right")
     ax2.grid(alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
-def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
+def pair_distance_figure(result: Any) -> Figure:
     """Distances between the balls' centres over time, against contact (2 r_b)."""
     fig = Figure(figsize=(10, 3.8))
     fig.subplots_adjust(left=0.08, right=0.74, top=0.9, bottom=0.14)
@@ -331,17 +331,96 @@ def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="upper left",
                bbox_to_anchor=(0.75, 0.9))
-    return _save(fig, path)
+    return fig
 
 
-def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = "") -> list[str]:
-    """All standard figures of a run into ``out_dir``; returns the file paths."""
+def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike[str]) -> str:
+    """Write :func:`surface_design_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(surface_design_figure(design), path)
+
+
+def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
+    """Write :func:`top_view_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(top_view_figure(result), path)
+
+
+def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
+    """Write :func:`time_series_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(time_series_figure(result), path)
+
+
+def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
+    """Write :func:`phase_portrait_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(phase_portrait_figure(result), path)
+
+
+def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
+    """Write :func:`activations_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(activations_figure(result), path)
+
+
+def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
+    """Write :func:`estimate_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(estimate_figure(result), path)
+
+
+def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
+    """Write :func:`pair_distance_figure` to ``path`` (format from its suffix); returns it."""
+    return _save(pair_distance_figure(result), path)
+
+
+def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = "",
+                    workers: int | None = None) -> list[str]:
+    """All standard figures of a run into ``out_dir``; returns the file paths.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    out_dir : path
+        Folder for the PNG files (created if missing).
+    prefix : str
+        Prepended to every file name.
+    workers : int, optional
+        Processes that draw (the figures are independent; drawing is most of the
+        time of ``magman demo`` after the loop).  Default: 2 where the platform
+        forks and has two processors, else 1.  The figures are the same either way.
+    """
     out = Path(out_dir)
-    files = [plot_top_view(result, out / f"{prefix}top_view.png"),
-             plot_time_series(result, out / f"{prefix}time_series.png"),
-             plot_phase_portrait(result, out / f"{prefix}phase_portrait.png"),
-             plot_activations(result, out / f"{prefix}activations.png"),
-             plot_estimate(result, out / f"{prefix}estimate.png")]
+    jobs = [(plot_activations, "activations"), (plot_estimate, "estimate"),
+            (plot_top_view, "top_view"), (plot_time_series, "time_series"),
+            (plot_phase_portrait, "phase_portrait")]
     if result.positions.shape[1] > 1:
-        files.append(plot_pair_distance(result, out / f"{prefix}ball_distance.png"))
-    return files
+        jobs.append((plot_pair_distance, "ball_distance"))
+    paths = [out / f"{prefix}{name}.png" for _, name in jobs]
+    if workers is None:
+        workers = 2 if (os.cpu_count() or 1) > 1 and hasattr(os, "fork") else 1
+    if workers > 1 and hasattr(os, "fork"):
+        import multiprocessing
+
+        out.mkdir(parents=True, exist_ok=True)
+        result.metrics()  # computed once, inherited by the child
+        # The parent draws the two costliest, the child the rest (a fork inherits the
+        # result: nothing is pickled).
+        half = len(jobs) // 2
+        child = multiprocessing.get_context("fork").Process(
+            target=_draw_all, args=(result, jobs[half:], paths[half:]), daemon=True)
+        child.start()
+        try:
+            _draw_all(result, jobs[:half], paths[:half])
+        finally:
+            child.join()
+        if child.exitcode != 0:
+            raise RuntimeError(f"drawing {[n for _, n in jobs[half:]]} failed in a worker "
+                               f"process (exit code {child.exitcode})")
+    else:
+        _draw_all(result, jobs, paths)
+    order = ["top_view", "time_series", "phase_portrait", "activations", "estimate",
+             "ball_distance"]
+    by_name = {name: str(p) for (_, name), p in zip(jobs, paths, strict=True)}
+    return [by_name[n] for n in order if n in by_name]
+
+
+def _draw_all(result: Any, jobs: list[tuple[Any, str]], paths: list[Path]) -> None:
+    for (fn, _), path in zip(jobs, paths, strict=True):
+        fn(result, path)
