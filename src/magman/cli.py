@@ -43,6 +43,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("runtime", "close the loop in real time against a camera and the coils"),
     "replay": ("recording", "re-run the control step on a recording and compare its commands"),
     "plot": ("recording", "draw the demo's figures from a recording"),
+    "view": ("view", "play a recording in the browser"),
+    "animate": ("view", "write a recording's top view and traces as MP4 or GIF"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""

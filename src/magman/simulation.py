@@ -26,6 +26,7 @@ pure component with no I/O.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -186,7 +187,8 @@ TickHook = Callable[[int, float, np.ndarray, Command, np.ndarray], None]
 
 def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None,
              plant_model: PlantModel | None = None, recorder: Any = None,
-             keep_history: bool = True, on_tick: TickHook | None = None) -> SimulationResult:
+             keep_history: bool = True, on_tick: TickHook | None = None,
+             controls: Any = None) -> SimulationResult:
     """Run the multirate closed loop of a scenario.
 
     Parameters
@@ -204,6 +206,10 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         then holds no ticks, use ``on_tick`` or the recorder).
     on_tick : callable, optional
         See :data:`TickHook`.
+    controls : object, optional
+        An operator's controls (the live view's buttons), read before every tick:
+        ``all_off`` (bool) switches every coil off through the supervisor from
+        that tick on, ``stop`` (bool) ends the run (event ``"stopped"``).
 
     Returns
     -------
@@ -259,7 +265,16 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         if delivered:
             held = delivered[-1].positions_m
         status = link.status(t) if link is not None else None
+        if controls is not None:
+            if controls.stop:
+                event, event_time = "stopped", t
+                break
+            if hasattr(step.supervisor, "operator_off"):
+                step.supervisor.operator_off = bool(controls.all_off)
         cmd = step.step(t, delivered, driver_status=status)
+        if controls is not None and controls.all_off and not cmd.all_off:
+            cmd = dataclasses.replace(cmd, activations=np.zeros_like(cmd.activations),
+                                      all_off=True, faults=(*cmd.faults, "operator_off"))
         u = link.transmit(t, cmd.activations) if link is not None else cmd.activations
         w = activation_to_weight(u, p.coils)
         if recorder is not None:

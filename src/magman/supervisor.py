@@ -183,6 +183,7 @@ class Supervisor:
         self.last_capture = -np.inf
         self.last_frame_id: int | None = None
         self.driver_fault = False
+        self.operator_off = False  # an operator's "all coils off" (the live view's button)
         self.reacquired: list[int] = []
         self.counts: dict[str, int] = {}
         self.tick_faults: set[str] = set()
@@ -297,5 +298,7 @@ class Supervisor:
         faults = set(self.tick_faults)
         if not np.all(self.acquired):
             faults.add("ball_lost")
-        off = self.driver_fault or not bool(np.all(self.acquired))
+        if self.operator_off:
+            faults.add("operator_off")
+        off = self.driver_fault or self.operator_off or not bool(np.all(self.acquired))
         return off, tuple(sorted(faults))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import TYPE_CHECKING
 
 EXIT_EVENT = 1
@@ -55,6 +56,11 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--record", metavar="LOG", help="record the run into LOG (.mcap; an "
                    "array export LOG.npz is written beside it)")
+    p.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
+                   help="serve a live view on http://127.0.0.1:PORT/ and pace the simulation "
+                   "to wall-clock time (0: any free port)")
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+                   help="with --view: simulated seconds per wall-clock second (default: 1)")
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE (or a .py file) first, to register its controllers "
                    "or estimators (repeatable; installed entry points need no option)")
@@ -84,20 +90,32 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
             opts = [o for o, k in (("--duration", "duration_s"), ("--seed", "seed"),
                                    ("--model", "model")) if k in changes]
             raise ParameterError(f"{', '.join(opts)}: {exc}") from None
+    if args.record is not None:
+        from magman.outputs import check_output_file
+
+        check_output_file(args.record, "--record", suffixes=(".mcap",))
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
     with Ticker("compiling the loop's kernels (first run only, cached for later runs)"):
         warm_s = warm_up(scenario)
     recorder = None
     if args.record is not None:
-        from magman.outputs import check_output_file
         from magman.recording import Recorder
 
-        check_output_file(args.record, "--record", suffixes=(".mcap",))
         recorder = Recorder(args.record, scenario, origin="simulate")
     try:
-        result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
-                          recorder=recorder)
+        if args.view is not None:
+            from magman.runs import builtin_scenario_names
+            from magman.scenario import builtin_scenario
+            from magman.view.live import simulate_viewed
+
+            result = simulate_viewed(
+                scenario, args.view, speed=args.speed, scenarios=builtin_scenario_names(),
+                load=builtin_scenario, recorder=recorder,
+                announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
+        else:
+            result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
+                              recorder=recorder)
     finally:
         if recorder is not None:
             recorder.close()
@@ -107,7 +125,7 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         files = result.plot(str(out))
     paths = save_run(result, out, extra={"figures": [str(f) for f in files],
                                          "warm_up_wall_time_s": warm_s})
-    rc = 0 if result.event is None else EXIT_EVENT
+    rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
     if args.json:
         print(json.dumps(run_record(result, full_scenario=False)))
     else:

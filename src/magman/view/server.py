@@ -183,6 +183,7 @@ def serve(port: int, feed_port: int, controls_port: int, recording: str | None,
     state.controls_addr = (host, controls_port) if controls_port else None
     if recording:
         state.recording = Path(recording).read_bytes()
+        state.layout = json.dumps(json.loads(state.recording)["layout"]).encode()
     threading.Thread(target=_feed, args=(state, feed), daemon=True).start()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
     print(f"ready {httpd.server_address[1]} {feed.getsockname()[1]}", flush=True)
