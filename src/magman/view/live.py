@@ -106,7 +106,11 @@ class LiveView:
         self._tick_walls.append(now)
         if measurements:
             self._measured = max(measurements, key=lambda m: m.capture_s).positions_m
+        was_off = self.publisher.controls.all_off
         controls = self.publisher.poll_controls()
+        if controls.all_off and not was_off:
+            # Arrived during tick k's hook: the loop applies it from tick k + 1 on.
+            controls.all_off_requested_tick = k
         if controls.scenario and self.switchable:
             controls.stop = True  # the run ends; simulate_viewed starts the chosen one
         if self.publisher.due(t_s):

@@ -35,12 +35,15 @@ class Controls:
         A scenario the page asked to switch to (honoured where the process allows it).
     requests : int
         Control messages received.
+    all_off_requested_tick : int
+        The tick during which the last all-off request arrived (-1: none).
     """
 
     all_off: bool = False
     stop: bool = False
     scenario: str | None = None
     requests: int = 0
+    all_off_requested_tick: int = -1
 
     def apply(self, msg: dict[str, Any]) -> None:
         """Apply one control message from the page."""
@@ -150,8 +153,9 @@ class ViewPublisher:
         self.next_due = max(self.next_due + self.period, t_s) if math.isfinite(
             self.next_due) else t_s + self.period
         snap = build()
-        snap["controls"] = {"all_off": self.controls.all_off, "stop": self.controls.stop,
-                            "requests": self.controls.requests}
+        c = self.controls
+        snap["controls"] = {"all_off": c.all_off, "stop": c.stop, "requests": c.requests,
+                            "all_off_requested_tick": c.all_off_requested_tick}
         ok = self.server.send(json.dumps(snap, separators=(",", ":")).encode())
         self.sent += 1
         if self.sent % self._layout_every == 0:

@@ -1,0 +1,123 @@
+"""The live view in a real headless browser (Debian's chromium, driven by Playwright).
+
+Runs ``magman simulate natural_oscillation --view 0 --record LOG`` and checks the
+page itself: no console errors, the ball drawn where the recorded simulation
+had it at the same tick, coil colours that change, the all-off button
+switching the coils off at the tick after the request arrived, page updates at
+>= 20 Hz while the loop ticks at 270 Hz.  A screenshot is kept as an artefact
+(``out/test-artifacts/live_view.png``, or ``$MAGMAN_TEST_ARTIFACTS``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - depends on the machine
+    sync_playwright = None
+
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None or sync_playwright is None,
+    reason="browser test skipped: needs Debian's chromium and the playwright package")
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = Path(os.environ.get("MAGMAN_TEST_ARTIFACTS", ROOT / "out" / "test-artifacts"))
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SCENARIO = ROOT / "src" / "magman" / "scenarios" / "natural_oscillation.toml"
+
+
+def _start(tmp_path: Path, duration: float) -> tuple[subprocess.Popen, str, Path]:
+    log = tmp_path / "run.mcap"
+    cmd = [sys.executable, "-m", "magman.cli", "simulate", str(SCENARIO), "--view", "0",
+           "--duration", str(duration), "--record", str(log), "--out", str(tmp_path / "out"),
+           "--no-plots", "--json"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    deadline = time.monotonic() + 240  # the first run may compile the kernels
+    assert proc.stderr is not None
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        m = re.search(r"live view on (http://127\.0\.0\.1:\d+/)", line)
+        if m:
+            return proc, m.group(1), log
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise AssertionError("the simulation did not announce its view")
+
+
+def test_live_view_in_a_real_browser(tmp_path):
+    from magman.recording import log_arrays
+
+    proc, url, log = _start(tmp_path, duration=9.0)
+    samples, errors = [], []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(viewport={"width": 1100, "height": 720})
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(url)
+        page.wait_for_function("window.magmanView && window.magmanView.updates > 10",
+                               timeout=20000)
+        js = """() => { const v = window.magmanView; return {tick: v.last.tick,
+            t: v.last.t, drawn: v.drawn.balls[0], fills: v.drawn.coilFill, u: v.last.u,
+            updates: v.updates, now: performance.now(), rate: v.last.health.tick_rate_hz,
+            all_off: v.last.all_off,
+            controls: v.last.controls, scale: v.layout.rim_radius_m * 1.08,
+            width: document.getElementById('bowl').width}; }"""
+        for _ in range(25):
+            samples.append(page.evaluate(js))
+            time.sleep(0.12)
+        page.click("#btn-off")
+        page.wait_for_function("window.magmanView.last.all_off === true", timeout=5000)
+        time.sleep(0.4)
+        after = page.evaluate(js)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "live_view.png"))
+        browser.close()
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert errors == []
+
+    rec = log_arrays(log)
+    ticks = rec["tick"]
+    truth = dict(zip(rec["truth_tick"].tolist(), rec["truth_positions_m"], strict=True))
+    # The ball is drawn where the simulation had it at the tick the page shows.
+    for s in samples:
+        half, w = s["scale"], s["width"]
+        x = (s["drawn"]["true_px"][0] - w / 2) / (w / (2 * half))
+        y = -(s["drawn"]["true_px"][1] - w / 2) / (w / (2 * half))
+        # Snapshots carry metres rounded to 1e-6 m: at most 5e-7 m off, plus float noise.
+        np.testing.assert_allclose([x, y], truth[s["tick"]][0, :2], atol=6e-7)
+    xs = [s["drawn"]["true_px"][0] for s in samples]
+    assert max(xs) - min(xs) > 50  # it moved across the bowl on the page
+    assert len({tuple(s["fills"]) for s in samples}) > 5  # the coil colours change
+    # The page redraws at >= 20 Hz (counted by the page over the 3 s of sampling) while
+    # the loop ticks at 270 Hz (the loop's own count over its last 270 ticks).
+    fps = 1e3 * (samples[-1]["updates"] - samples[0]["updates"]) / (
+        samples[-1]["now"] - samples[0]["now"])
+    assert fps >= 20, fps
+    assert np.median([s["rate"] for s in samples]) > 250
+    # All off at the next tick: the request arrived during tick k, tick k+1 is the first off.
+    k_req = after["controls"]["all_off_requested_tick"]
+    assert k_req >= 0 and after["all_off"] and max(after["u"]) == 0
+    faults = rec["faults"]
+    first_off = next(int(ticks[i]) for i in range(len(ticks)) if "operator_off" in faults[i])
+    assert first_off == k_req + 1
+    i_off = int(np.searchsorted(ticks, first_off))
+    assert np.all(rec["activations"][i_off:] == 0)
+    assert np.any(rec["activations"][i_off - 1] > 0) or "ball_lost" in faults[i_off - 1]
+    assert (ARTIFACTS / "live_view.png").stat().st_size > 10_000
