@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from magman.coilfield import field_model
-from magman.control import NaturalOscillation
+from magman.control import NaturalOscillation, ideal_oscillation
 from magman.dynamics import PlantSpec, make_model
 from magman.params import BallParams, PlantParams, SurfaceParams
 from magman.planning import (
@@ -43,12 +43,23 @@ def test_ball_ball_impact_in_both_models(model_name):
     assert m.impacts[0] == 1
 
 
-def test_attraction_is_the_same_in_both_models():
-    spec = PlantSpec(SMALL, plane(), FIELD, PlantParams(friction_b=0.0), 1e-4)
-    pos = [[0.0, 0.0], [0.025, 0.0]]
-    acc = [make_model(n, spec).rhs(0.0, make_model(n, spec).initial_state(
-        pos, [[0.0, 0.0], [0.0, 0.0]]), np.zeros(16))[0, 2] for n in ("simplified", "rolling")]
-    assert math.isclose(acc[0], acc[1], rel_tol=1e-12) and acc[0] > 0
+@pytest.mark.parametrize("model_name", ["simplified", "rolling"])
+def test_attraction_matches_the_induced_dipole_law(model_name):
+    # Independent of the kernels: PlantParams.attraction_n is defined as the pull
+    # between two small balls (r_b = 10 mm) 25 mm apart, falling as d^-4.  On a
+    # level plane, coils off, no friction, each ball then accelerates towards the
+    # other at 5/7 F / m (the rolling inertance, Eq. 3.44), equal and opposite.
+    plant = PlantParams(friction_b=0.0)
+    assert SMALL.radius_m == 0.010
+    spec = PlantSpec(SMALL, plane(), FIELD, plant, 1e-4)
+    m = make_model(model_name, spec)
+    for d, angle in ((0.025, 0.0), (0.05, 0.7), (0.0301, 2.0)):
+        e = np.array([math.cos(angle), math.sin(angle)])
+        x = m.initial_state([[0.01, -0.005], [0.01, -0.005] + d * e], np.zeros((2, 2)))
+        acc = m.rhs(0.0, x, np.zeros(16))[:, 2:4]
+        expected = 5.0 / 7.0 * plant.attraction_n * (0.025 / d) ** 4 / SMALL.mass_kg
+        np.testing.assert_allclose(acc[0], expected * e, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(acc[1], -expected * e, rtol=1e-12, atol=1e-15)
 
 
 def test_force_budget_inside_and_outside_the_array():
@@ -97,12 +108,41 @@ def sync_runs():
     return ours, peer
 
 
+# Bounds of the synchronised oscillation (small balls, v0 = 0.18 m/s).
+# Time to sync: the metric judges ball 2's crossings only once ball 1 has crossed
+# three times, i.e. at least one whole period T (ideal_oscillation at v0) after
+# ball 1's launch; at most 10 s, the benchmark's criterion (benchmarks/two_balls.py).
+# Phase error (in periods) once in sync, an estimate of its sources:
+# * the controller times crossings on the estimate (0.5 mm rms at 0.18 m/s: 2.8 ms,
+#   0.14 % of T), which enters the speed command and, with dln T/dln v = -0.63,
+#   the period: ~0.1 % per crossing, ~0.5 % at 3 sigma over a run;
+# * the proportional phase law leaves a steady error where the two axes' natural
+#   periods differ: the 0.5 deg tilt at 30 deg changes the period to second order
+#   (~0.7 % along x, its share cos^2 30 vs sin^2 30 -> ~0.35 % difference), and the
+#   loop removes 0.63 of an error per period: ~0.6 %;
+# * the transient left at the first judged crossing: ball 2 is released at ball 1's
+#   first centre crossing from the same start radius with the same speed loop, so
+#   the two launches cancel to ~1 %.
+# Sum ~2 %: the largest phase error after sync is to stay below 2.5 % (the metric's
+# own 5 % is the definition of "in sync", so it would bound nothing).
+SYNC_MAX_S = 10.0
+SYNC_PHASE_TOL = 0.025
+
+
+def _check_sync(m: dict, scenario) -> None:
+    p = scenario.platform
+    period = ideal_oscillation(scenario.controller.speed_m_s,
+                               Bowl(p.surface).centre(p.ball.radius_m), p.ball.mass_kg,
+                               p.ball.inertance_kg)[1]
+    assert m["collisions"] == 0 and not m["left_surface"]
+    assert m["time_to_sync_s"] is not None
+    assert period <= m["time_to_sync_s"] < SYNC_MAX_S
+    assert m["phase_error_frac"] < SYNC_PHASE_TOL
+
+
 def test_two_balls_synchronise_without_collisions(sync_runs):
     ours, _ = sync_runs
-    m = ours.metrics().to_dict()
-    assert m["collisions"] == 0 and not m["left_surface"]
-    assert m["time_to_sync_s"] is not None and m["time_to_sync_s"] < 10
-    assert m["phase_error_frac"] < 0.05
+    _check_sync(ours.metrics().to_dict(), ours.scenario)
 
 
 def test_thesis_style_independent_oscillators_collide(sync_runs):
@@ -114,8 +154,7 @@ def test_thesis_style_independent_oscillators_collide(sync_runs):
 
 def test_small_ball_sync_works_with_the_rolling_model():
     s = builtin_scenario("two_ball_sync").replace(duration_s=15.0, model="rolling")
-    m = simulate(s).metrics().to_dict()
-    assert m["collisions"] == 0 and m["time_to_sync_s"] is not None
+    _check_sync(simulate(s).metrics().to_dict(), s)
 
 
 @pytest.mark.parametrize("name", ["trajectory_circle", "trajectory_figure8"])
