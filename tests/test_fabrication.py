@@ -285,6 +285,36 @@ def test_3mf_read_back(default, tmp_path):
     assert m.volume / MM**3 == pytest.approx(r.volume_m3, rel=1e-7)
 
 
+def test_3mf_read_by_lib3mf(default, tmp_path):
+    # An independent reader: lib3mf, the 3MF Consortium's reference implementation,
+    # in strict mode (warnings are errors of the file).
+    lib3mf = pytest.importorskip("lib3mf", reason="lib3mf not installed (pip install lib3mf)")
+    solid, r = default
+    mesh = solid.print_mesh()
+    path = write_mesh(mesh, tmp_path / "bowl.3mf", title="bowl <A&B>")
+    model = lib3mf.get_wrapper().CreateModel()
+    reader = model.QueryReader("3mf")
+    reader.SetStrictModeActive(True)
+    reader.ReadFromFile(str(path))
+    assert reader.GetWarningCount() == 0
+    assert model.GetUnit() == lib3mf.ModelUnit.MilliMeter
+    assert model.GetBuildItems().Count() == 1
+    meta = model.GetMetaDataGroup()
+    assert [(meta.GetMetaData(i).GetName(), meta.GetMetaData(i).GetValue())
+            for i in range(meta.GetMetaDataCount())] == [("Title", "bowl <A&B>")]
+    objects = model.GetMeshObjects()
+    assert objects.Count() == 1 and objects.MoveNext()
+    obj = objects.GetCurrentMeshObject()
+    assert obj.IsManifoldAndOriented()
+    v = np.array([q.Coordinates[:] for q in obj.GetVertices()])
+    f = np.array([t.Indices[:] for t in obj.GetTriangleIndices()])
+    np.testing.assert_array_equal(f, mesh.faces)
+    # lib3mf stores float32: a 200 mm part to ~1e-5 mm (the file has 9 digits)
+    np.testing.assert_allclose(v, mesh.vertices, rtol=0, atol=2e-5)
+    assert trimesh.Trimesh(v, f, process=False).volume / MM**3 == pytest.approx(
+        r.volume_m3, rel=1e-6)
+
+
 # -- bad input -------------------------------------------------------------------------
 
 BAD = [

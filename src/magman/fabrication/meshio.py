@@ -3,7 +3,8 @@
 Both files are in millimetres, the unit slicers assume for STL and that 3MF
 states.  STL goes through trimesh; 3MF is written here directly (the core
 specification's zip of three XML parts), because trimesh's 3MF exporter needs
-networkx, which the package does not depend on.
+networkx, which the package does not depend on.  The tests read the files back
+with lib3mf, the 3MF Consortium's reference library, in strict mode.
 """
 
 from __future__ import annotations
