@@ -437,3 +437,18 @@ def test_orange_preset_accepts_over_exposed_orange() -> None:
     cl = ColourClassifier([PRESETS["orange"]], bits=8)
     img = np.array([[[255, 198, 54], [230, 110, 30], [69, 33, 9]]], np.uint8)
     assert np.all(cl.classify(img) == 1)
+
+
+def test_coarse_table_labels_every_pure_bin_exactly() -> None:
+    # the coarse table is the majority of the fine bins inside each of its bins; where all
+    # 16^3 colours of a coarse bin share one exact label, so do its fine bins' centres,
+    # and the coarse label must be that label
+    cl = ColourClassifier([PRESETS["red"], PRESETS["orange"], PRESETS["blue"]], bits=6)
+    v = np.arange(256, dtype=np.uint8)
+    r, g, b = np.meshgrid(v, v, v, indexing="ij")
+    img = np.stack([r, g, b], axis=-1).reshape(4096, 4096, 3)
+    exact = cl.classify_exact(img).reshape(16, 16, 16, 16, 16, 16)
+    exact = exact.transpose(0, 2, 4, 1, 3, 5).reshape(4096, 4096)  # coarse bin x colour
+    pure = np.all(exact == exact[:, :1], axis=1)
+    assert pure.sum() > 3000  # most bins are pure
+    assert np.array_equal(cl.coarse_lut[pure], exact[pure, 0])
