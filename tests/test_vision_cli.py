@@ -243,3 +243,26 @@ def test_bad_numbers_name_the_option(argv: list[str], option: str, tmp_path: Pat
 def test_help_has_an_example(sub: str, capsys) -> None:
     rc, out, _ = run(capsys, "vision", sub, "--help")
     assert rc == 0 and "example: magman vision" in out
+
+
+def test_bad_files_name_the_option(scene: Path, tmp_path: Path, capsys) -> None:
+    binary = tmp_path / "bin.dat"
+    binary.write_bytes(b"\x00\x01\xff\xfe")
+    few = tmp_path / "few.csv"
+    few.write_text("1,2\n3,4\n5,6\n")
+    cal = str(scene / "cal.json")
+    cases = [
+        (["detect", "-5", "--calibration", cal], "camera index"),  # OpenCV crashed on it
+        (["detect", str(scene / "frames"), "--calibration", str(binary)], "--calibration"),
+        (["detect", str(scene / "frames"), "--calibration", cal, "--rules", str(binary)],
+         "--rules"),
+        (["detect", str(scene / "frames"), "--calibration", cal, "--colours", "red:400"],
+         "--colours"),
+        (["calibrate", "--points", str(few), "--out", str(tmp_path / "c.json")], "--points"),
+        (["tune", str(scene / "frames"), "--annotations", str(binary)], "--annotations"),
+        (["render", "--ball-radius", "0.5", "--out", str(tmp_path / "r")], "--ball-radius"),
+    ]
+    for argv, option in cases:
+        rc, out, err = run(capsys, "vision", *argv)
+        assert rc == 2 and option in err and err.count("\n") == 1 and out == "", argv
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bin.dat", "few.csv"]

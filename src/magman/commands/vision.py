@@ -205,6 +205,9 @@ def _load_calibration(path: str | None, option: str = "--calibration") -> Any:
         return load_calibration(p)
     except UnicodeDecodeError:
         raise ParameterError(f"{option} {path!r}: not a text file") from None
+    except ParameterError as exc:
+        msg = str(exc).removeprefix(f"{p}: ")
+        raise ParameterError(f"{option} {path!r}: {msg}") from None
 
 
 def _ball_radius(args: argparse.Namespace, calib: Any) -> float:
@@ -306,6 +309,8 @@ def _annotate_options(args: argparse.Namespace, calib: Any) -> Any:
 
     _at_least("--max-circles", getattr(args, "max_circles", 8), 1)
     radius = _positive("--radius-px", args.radius_px)
+    if radius is not None and radius < 3.0:
+        raise ParameterError(f"--radius-px must be >= 3 for the Hough search, got {radius}")
     if radius is None and calib is not None and calib.camera is not None:
         radius = radius_from_camera(calib.camera, _ball_radius(args, calib))
     kw = {"max_circles": getattr(args, "max_circles", 8)}
@@ -382,7 +387,11 @@ def _tune(args: argparse.Namespace) -> int:
         check_output_file(ann_path, "FOLDER")
     names, images = load_folder(args.folder)
     if ann_path.exists():
-        ann_names, ann = load_annotations(ann_path)
+        try:
+            ann_names, ann = load_annotations(ann_path)
+        except ParameterError as exc:
+            msg = str(exc).removeprefix(f"{ann_path}: ")
+            raise ParameterError(f"--annotations {str(ann_path)!r}: {msg}") from None
         by_name = dict(zip(ann_names, ann, strict=True))
         missing = [n for n in names if n not in by_name]
         if missing:
@@ -426,6 +435,8 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    from magman.params import SurfaceParams
+    from magman.surface import Bowl
     from magman.vision.render import default_looks
     from magman.vision.samples import render_samples
 
@@ -434,7 +445,11 @@ def _render(args: argparse.Namespace) -> int:
     _at_least("--seed", args.seed, 0)
     _positive("--ball-radius", args.ball_radius)
     out = check_output_dir(args.out, "--out")
-    looks = default_looks(args.balls, args.ball_radius)
+    try:
+        looks = default_looks(args.balls, args.ball_radius)
+        Bowl(SurfaceParams()).centre(args.ball_radius)
+    except ParameterError as exc:
+        raise ParameterError(f"--ball-radius {args.ball_radius}: {exc}") from None
     path = render_samples(out, args.n, seed=args.seed, n_balls=args.balls, region=args.region,
                           looks=looks)
     summary = {"frames": args.n, "balls": args.balls, "seed": args.seed,

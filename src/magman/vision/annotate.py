@@ -368,6 +368,8 @@ def load_annotations(path: str | Path) -> tuple[list[str], list[list[Annotation]
         d = json.loads(p.read_text())
     except json.JSONDecodeError as exc:
         raise ParameterError(f"{p}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"{p}: not a text file") from None
     if not isinstance(d, dict) or d.get("format") != "magman-vision-annotations":
         raise ParameterError(f"{p}: not a magman-vision-annotations file")
     names = [str(f["file"]) for f in d["frames"]]

@@ -477,6 +477,9 @@ def read_marker_points(path: str | Path, option: str = "--points"
             continue  # a header line
     if not rows or len({len(r) for r in rows}) != 1 or len(rows[0]) not in (2, 5):
         raise ParameterError(f"{option} {str(path)!r}: expected rows of u,v or u,v,x,y,z")
+    if len(rows) < 6:
+        raise ParameterError(f"{option} {str(path)!r}: {len(rows)} points; a camera needs at "
+                             "least 6 markers")
     a = np.asarray(rows)
     return a[:, :2], (a[:, 2:] if a.shape[1] == 5 else None)
 

@@ -67,7 +67,13 @@ def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[st
             yield f.name, read_image(f)
             n += 1
         return
+    try:  # OpenCV's own warnings would add lines to the one-line error
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    except AttributeError:  # pragma: no cover - older OpenCV
+        pass
     if source.strip().lstrip("-").isdigit() and not path.exists():
+        if int(source) < 0:  # OpenCV crashes on some negative indices
+            raise ParameterError(f"camera index must be >= 0, got {source}")
         cap = cv2.VideoCapture(int(source))
         what = f"camera {source}"
     elif path.is_file():
@@ -79,7 +85,8 @@ def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[st
     else:
         raise ParameterError(f"{source}: no such file, folder or camera")
     if not cap.isOpened():
-        raise ParameterError(f"{what}: cannot open as a video")
+        raise ParameterError(f"{what}: cannot open as a video (or not an image file: "
+                             f"{', '.join(IMAGE_SUFFIXES)})")
     try:
         while max_frames is None or n < max_frames:
             ok, bgr = cap.read()

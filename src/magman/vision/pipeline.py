@@ -70,7 +70,10 @@ def colour_rules(words: Sequence[str] | None, tuned: dict[str, HueRule] | None =
     names: list[str] = []
     balls: list[int] = []
     for w in split:
-        rule = parse_rule(w)
+        try:
+            rule = parse_rule(w)
+        except ParameterError as exc:
+            raise ParameterError(f"--colours {w!r}: {exc}") from None
         rule = (tuned or {}).get(rule.name, rule)
         if rule.name not in names:
             names.append(rule.name)
