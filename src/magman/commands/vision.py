@@ -343,7 +343,7 @@ def _annotate(args: argparse.Namespace) -> int:
     opt = _annotate_options(args, calib)
     names, images = load_folder(args.folder)
     mask = _bowl_mask(calib, images[0].shape[:2])
-    ann = annotate_frames(images, opt, mask=mask)
+    ann = annotate_frames(images, opt, mask=mask, progress=_ProgressBar("annotating"))
     make_output_dir(out.parent)
     save_annotations(out, names, ann, opt)
     radii = [c.radius_px for a in ann for c in a]
@@ -400,7 +400,8 @@ def _tune(args: argparse.Namespace) -> int:
         ann = [by_name[n] for n in names]
     else:
         opt = _annotate_options(args, calib)
-        ann = annotate_frames(images, opt, mask=_bowl_mask(calib, images[0].shape[:2]))
+        ann = annotate_frames(images, opt, mask=_bowl_mask(calib, images[0].shape[:2]),
+                              progress=_ProgressBar("annotating"))
         save_annotations(ann_path, names, ann, opt)
     truth = annotations_to_array(ann)
     if truth.shape[1] == 0:
@@ -451,7 +452,7 @@ def _render(args: argparse.Namespace) -> int:
     except ParameterError as exc:
         raise ParameterError(f"--ball-radius {args.ball_radius}: {exc}") from None
     path = render_samples(out, args.n, seed=args.seed, n_balls=args.balls, region=args.region,
-                          looks=looks)
+                          looks=looks, progress=_ProgressBar("rendering"))
     summary = {"frames": args.n, "balls": args.balls, "seed": args.seed,
                "truth": str(path), "folder": str(out)}
     if args.json:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -321,9 +321,17 @@ def annotate_image(image: np.ndarray, options: AnnotateOptions | None = None,
 
 
 def annotate_frames(images: Sequence[np.ndarray], options: AnnotateOptions | None = None,
-                    mask: np.ndarray | None = None) -> list[list[Annotation]]:
-    """:func:`annotate_image` for every frame (one ``mask`` for all)."""
-    return [annotate_image(im, options, mask) for im in images]
+                    mask: np.ndarray | None = None,
+                    progress: Callable[[int, int], None] | None = None
+                    ) -> list[list[Annotation]]:
+    """:func:`annotate_image` for every frame (one ``mask`` for all); ``progress(done,
+    total)`` after each frame."""
+    out = []
+    for k, im in enumerate(images):
+        out.append(annotate_image(im, options, mask))
+        if progress is not None:
+            progress(k + 1, len(images))
+    return out
 
 
 def annotations_to_array(annotations: Sequence[Sequence[Annotation]], n_max: int | None = None

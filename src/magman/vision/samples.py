@@ -16,20 +16,23 @@ from magman.vision.render import Renderer, RenderOptions
 from magman.vision.scenes import sample_scenes
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Callable, Sequence
 
 def render_samples(out_dir: str | Path, n: int, seed: int = 0, n_balls: int = 1,
                    region: str = "any", camera: PinholeCamera | None = None,
                    looks: Sequence[BallLook] | None = None,
                    options: RenderOptions | None = None,
                    surface: SurfaceParams | None = None,
-                   max_speed: float = 0.4) -> Path:
+                   max_speed: float = 0.4,
+                   progress: Callable[[int, int], None] | None = None) -> Path:
     """Render ``n`` random frames to PNG files plus ``truth.json`` (for ``magman vision render``).
 
     Writes ``frame_0000.png`` ... and ``truth.json`` with the camera
     (:meth:`PinholeCamera.to_dict`), surface, options, looks and, per frame, the
     file name and :meth:`RenderedFrame.to_dict`.  Frame k uses noise seed
     ``seed + k``; scenes come from :func:`sample_scenes` with ``seed``.
+    ``progress(done, n)`` is called after every frame.  The folder is created
+    only when the first frame is ready.
 
     Returns
     -------
@@ -38,7 +41,6 @@ def render_samples(out_dir: str | Path, n: int, seed: int = 0, n_balls: int = 1,
     """
     import cv2
     out = Path(out_dir)
-    out = make_output_dir(out)
     cam = PinholeCamera.overhead() if camera is None else camera
     lks = default_looks(n_balls) if looks is None else list(looks)
     surf = SurfaceParams() if surface is None else surface
@@ -46,16 +48,19 @@ def render_samples(out_dir: str | Path, n: int, seed: int = 0, n_balls: int = 1,
     frames = []
     for k, (c, q, v) in enumerate(sample_scenes(n, lks, region, seed, surf, max_speed)):
         fr = ren.render(c, lks, q, v, seed=seed + k)
+        if k == 0:
+            make_output_dir(out)
         name = f"frame_{k:04d}.png"
         if not cv2.imwrite(str(out / name), cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR)):
             raise OSError(f"could not write {out / name}")
         frames.append({"file": name, **fr.to_dict()})
+        if progress is not None:
+            progress(k + 1, n)
     truth = {"camera": cam.to_dict(), "surface": asdict(surf), "options": asdict(ren.options),
              "looks": [asdict(lk) for lk in lks], "frames": frames}
     path = out / "truth.json"
     path.write_text(json.dumps(truth, indent=1))
     return path
-
 
 
 __all__ = ["render_samples"]
