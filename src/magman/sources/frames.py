@@ -58,10 +58,9 @@ class FrameMeasurer:
         """The scenario's detector and the calibration file (or the twin's overhead camera)."""
         from magman.surface import Bowl
         from magman.vision.calibration import load_calibration
-        from magman.vision.colour import ColourClassifier, HueRule
         from magman.vision.correction import pixel_to_world
-        from magman.vision.detectors import ProjectionDetector, TrackingDetector
         from magman.vision.pinhole import PinholeCamera
+        from magman.vision.pipeline import detector_for_paints
         from magman.vision.render import default_looks
 
         p = scenario.platform
@@ -72,8 +71,6 @@ class FrameMeasurer:
             cal = load_calibration(calibration)
             camera, hom = cal.camera, cal.homography
         looks = default_looks(n, rb)
-        classifier = ColourClassifier([HueRule.from_rgb(f"ball{k}", lk.rgb)
-                                       for k, lk in enumerate(looks)])
         surface = Bowl(p.surface).centre(rb)
         if camera is not None:
             r_px = float(camera.silhouette(np.array([[0.0, 0.0, rb]]), rb).mean_radius_px[0])
@@ -89,10 +86,7 @@ class FrameMeasurer:
             def to_world(px: np.ndarray) -> np.ndarray:
                 return hom.apply(px)
         det_kind = getattr(scenario.sensor, "detector", "projection")
-        if det_kind == "tracking":
-            detector = TrackingDetector.for_colours(classifier, list(range(n)), r_px)
-        else:
-            detector = ProjectionDetector(classifier, r_px)
+        detector = detector_for_paints(det_kind, [lk.rgb for lk in looks], r_px)
         return cls(detector, to_world)
 
     def warm_up(self, shape: tuple[int, int, int] = (480, 640, 3)) -> None:
