@@ -33,22 +33,22 @@ from magman.outputs import check_output_dir, check_output_file, make_output_dir
 from magman.params import ParameterError
 
 _EXAMPLES = {
-    "vision": "example: magman vision render --n 5 && magman vision calibrate --synthetic "
+    "vision": "magman vision render --n 5 && magman vision calibrate --synthetic "
               "&& magman vision detect out --calibration out/calibration.json",
-    "detect": "example: magman vision detect out --calibration out/calibration.json "
-              "--colours red,blue",
-    "annotate": "example: magman vision annotate out --calibration out/calibration.json",
-    "tune": "example: magman vision tune out --calibration out/calibration.json --colours red "
+    "detect": "magman vision detect out --calibration out/calibration.json --colours red,blue",
+    "annotate": "magman vision annotate out --calibration out/calibration.json",
+    "tune": "magman vision tune out --calibration out/calibration.json --colours red "
             "--out out/rules.json",
-    "render": "example: magman vision render --n 20 --balls 2 --region slope --out out/frames",
-    "calibrate": "example: magman vision calibrate --points markers.csv --camera-matrix "
+    "render": "magman vision render --n 20 --balls 2 --region slope --out out/frames",
+    "calibrate": "magman vision calibrate --points markers.csv --camera-matrix "
                  "834.8,834.8,319.5,239.5 --out out/calibration.json",
 }
 
 
 def _parser(sub: argparse._SubParsersAction, name: str, help_: str) -> argparse.ArgumentParser:
-    return sub.add_parser(name, help=help_, description=help_, epilog=_EXAMPLES[name],
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    from magman.cli import help_kwargs
+
+    return sub.add_parser(name, help=help_, description=help_, **help_kwargs(_EXAMPLES[name]))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
