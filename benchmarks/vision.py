@@ -160,9 +160,18 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
                                 param2=20, minRadius=int(0.8 * r_px),
                                 maxRadius=int(1.25 * r_px) + 1)
 
+    # the peers' pipelines write into preallocated buffers (their strongest form: no
+    # allocation of fresh frame-sized arrays per call)
+    hsv_buf = np.empty_like(f1[0])
+    ch_buf = np.empty(f1[0].shape[:2], np.uint8)
+    m_buf = np.empty_like(ch_buf)
+    blur_buf = np.empty_like(ch_buf)
+
     def hough_pipeline(f: np.ndarray) -> object:
-        s = cv2.GaussianBlur(cv2.cvtColor(f, cv2.COLOR_RGB2HSV)[:, :, 1], (7, 7), 0)
-        return hough(s)
+        cv2.cvtColor(f, cv2.COLOR_RGB2HSV, dst=hsv_buf)
+        cv2.extractChannel(hsv_buf, 1, dst=ch_buf)
+        cv2.GaussianBlur(ch_buf, (7, 7), 0, dst=blur_buf)
+        return hough(blur_buf)
 
     # one colour (the thesis detector's, ball 0): OpenCV's HSV has H in 0-180 (2 deg)
     rule = rules_for(one)[0]
@@ -176,11 +185,13 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
     wrap_hi = np.array([255 if h0 - tol < 0 else (h0 + tol) % 180, 255, 255], np.uint8)
 
     def hough_one_pipeline(f: np.ndarray) -> object:
-        hsv = cv2.cvtColor(f, cv2.COLOR_RGB2HSV)
-        m = cv2.inRange(hsv, one_lo, one_hi)
+        cv2.cvtColor(f, cv2.COLOR_RGB2HSV, dst=hsv_buf)
+        cv2.inRange(hsv_buf, one_lo, one_hi, dst=ch_buf)
         if wrap:
-            m = cv2.bitwise_or(m, cv2.inRange(hsv, wrap_lo, wrap_hi))
-        return hough(cv2.GaussianBlur(m, (7, 7), 0))
+            cv2.inRange(hsv_buf, wrap_lo, wrap_hi, dst=m_buf)
+            cv2.bitwise_or(ch_buf, m_buf, dst=ch_buf)
+        cv2.GaussianBlur(ch_buf, (7, 7), 0, dst=blur_buf)
+        return hough(blur_buf)
 
     thesis = ProjectionDetector(ColourClassifier(rules_for(one)), r_px)
     thesis_full = ProjectionDetector(ColourClassifier(rules_for(one)), r_px, coarse_step=1)
