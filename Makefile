@@ -1,17 +1,28 @@
-# Two set-up commands: `make demo` and `make test`. Both create .venv on first use.
+# Set-up and everyday commands.  `make demo` and `make test` create .venv on first use.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+# Every module of the package for the API reference (the CLI is documented by `magman --help`).
+DOC_MODULES := $(shell cd src && find magman -name '*.py' | sed 's/\.py$$//; s/\/__init__$$//; s/\//./g' \
+                 | grep -v '^magman\.commands\|^magman\.cli$$' | sort)
 
-.PHONY: demo test test-all lint bench clean
+.PHONY: install demo test test-all lint bench docs clean
 
+install: $(STAMP)
+
+# Installs with pip's own progress, then compiles the numba kernels once with a progress
+# bar (otherwise the first run spends about a minute compiling, silently).
 $(STAMP): pyproject.toml
+	@echo "== creating $(VENV)"
 	@$(PY) -m venv $(VENV) 2>/dev/null || { \
 	  echo "python3 -m venv unavailable; falling back to virtualenv"; \
 	  $(PY) -m pip install --user -q virtualenv && $(PY) -m virtualenv -q $(VENV); }
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	@echo "== installing pip, magman and its dependencies (about a minute on a fresh machine)"
+	$(BIN)/python -m pip install --progress-bar on --upgrade pip
+	$(BIN)/python -m pip install --progress-bar on -e '.[dev]'
+	@echo "== compiling the kernels"
+	$(BIN)/python -m magman.warmup
 	@touch $(STAMP)
 
 demo: $(STAMP)
@@ -30,5 +41,12 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/allocation.py
 	$(BIN)/python benchmarks/closed_loop.py
 
+# The API reference from the docstrings (pdoc), into docs/api/ (not committed); any
+# warning fails the target.
+docs: $(STAMP)
+	rm -rf docs/api
+	$(BIN)/python -W error -m pdoc --docformat numpy -o docs/api $(DOC_MODULES)
+	@echo "API reference: docs/api/index.html"
+
 clean:
-	rm -rf $(VENV) out build dist
+	rm -rf $(VENV) out build dist docs/api

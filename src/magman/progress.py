@@ -61,7 +61,8 @@ class Progress:
             if pct >= 100:
                 self.stream.write("\n")
             self.stream.flush()
-        elif pct // 25 > self.last // 25 or (pct == 100 and self.last < 100):
+        elif (self.total and frac > 0) or pct // 25 > self.last // 25 or \
+                (pct == 100 and self.last < 100):  # counted work: a line per item
             tail = f" ({note})" if note else ""
             self.stream.write(f"{self.label}: {pct}%{count} after {elapsed:.1f} s{tail}\n")
             self.stream.flush()

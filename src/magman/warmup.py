@@ -14,7 +14,7 @@ processes find it.
   before the timed run, so that the reported real-time factor measures the
   loop alone;
 * ``python -m magman.warmup`` builds the cache for every shipped scenario with
-  a progress bar (``make install`` runs it).
+  a progress bar (the Makefile's install step runs it).
 """
 
 from __future__ import annotations
@@ -44,18 +44,30 @@ def warm_up(scenario: Any, ticks: int = WARM_UP_TICKS) -> float:
 
 
 def warm_up_all(names: Sequence[str] | None = None, progress: Any = None) -> dict[str, float]:
-    """Warm every shipped scenario (or ``names``) on both plant models; wall time per run [s]."""
+    """Warm every shipped scenario (or ``names``) on its own plant model, and the demo on both.
+
+    Numba compiles per argument type, not per array size, so this covers every
+    kernel the shipped scenarios call (simplified and rolling plants, the model
+    and the rendered sensors, both detectors).  Returns the wall time per run [s].
+    """
     from magman.runs import builtin_scenario_names
     from magman.scenario import builtin_scenario
 
     names = list(names) if names is not None else builtin_scenario_names()
-    jobs = [(n, m) for n in names for m in ("simplified", "rolling")]
+    jobs = []
+    for n in names:
+        sc = builtin_scenario(n)
+        jobs.append((f"{n} ({sc.model})", sc))
+        if n == "natural_oscillation":
+            other = "rolling" if sc.model == "simplified" else "simplified"
+            jobs.append((f"{n} ({other})", sc.replace(model=other)))
+    if progress is not None:
+        progress.total = len(jobs)
     times = {}
-    for n, m in jobs:
-        sc = builtin_scenario(n).replace(model=m)
-        times[f"{n}/{m}"] = warm_up(sc)
+    for label, sc in jobs:
+        times[label] = warm_up(sc)
         if progress is not None:
-            progress.step(f"{n} ({m})")
+            progress.step(label)
     return times
 
 
@@ -72,8 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     names = args.names or builtin_scenario_names()
     t0 = time.perf_counter()
-    bar = Progress("compiling kernels (once per install)", total=2 * len(names), delay_s=0.0)
-    bar(0.0)
+    bar = Progress("compiling kernels (once per install)", delay_s=0.0)
+    print(f"compiling the numba kernels of {len(names)} scenarios (a few minutes, once; "
+          "later runs load them in a fraction of a second)", file=sys.stderr)
     warm_up_all(names, bar)
     print(f"kernels ready in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return 0
