@@ -3,8 +3,8 @@
 The renders come from a small compiled z-buffer rasteriser (orthographic camera,
 flat Lambert shading with a key and a fill light, 3x supersampling), because
 no OpenGL is available and matplotlib's painter's algorithm mis-sorts the
-facets of a concave bowl.  The drawings are matplotlib Figure objects in
-millimetres.  Nothing here changes a part.
+facets of a concave bowl.  The drawings are matplotlib ``Figure`` objects
+(no pyplot, the caller's backend untouched) in millimetres.  Nothing here changes a part.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 import trimesh
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
+from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon, Rectangle
 
 from magman.fabrication.checks import overhang_deg
