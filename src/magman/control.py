@@ -81,7 +81,8 @@ class PID:
         g = self.gains
         e = np.asarray(error_m, dtype=float) / self.pitch
         ok = np.isfinite(e)
-        if not np.all(ok):
+        all_ok = bool(ok.all())
+        if not all_ok:
             e = np.where(ok, e, self.prev_error if self.prev_error is not None else 0.0)
         if self.prev_error is None:
             self.prev_error = e.copy()
@@ -94,7 +95,7 @@ class PID:
         # would pull it back out of saturation.
         frozen = (raw != out) & (e * raw > 0)
         integral = self.integral + (g.ki * self.dt) * np.where(frozen, 0.0, e)
-        if np.all(ok):
+        if all_ok:
             self.deriv, self.prev_error, self.integral = deriv, e.copy(), integral
             return self.scale * out
         self.deriv = np.where(ok, deriv, self.deriv)

@@ -35,6 +35,7 @@ stepped with exactly the control period, so that a simulation whose clock is
 
 from __future__ import annotations
 
+import functools
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -174,6 +175,10 @@ class EstimatorModel:
     mass_kg: float = 0.0
     gravity_m_s2: float = 9.81
 
+    @functools.cached_property
+    def _one_period(self) -> np.ndarray:
+        return np.full(1, self.dt)
+
     def steps(self, pos: np.ndarray, vel: np.ndarray, forces: np.ndarray,
               dts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance balls at pos/vel (B, 2) through held forces (n, B, 2) [N].
@@ -183,8 +188,10 @@ class EstimatorModel:
         pos = np.array(pos, dtype=float)
         vel = np.array(vel, dtype=float)
         forces = np.ascontiguousarray(forces, dtype=float)
-        dts = np.full(forces.shape[0], self.dt) if dts is None else \
-            np.ascontiguousarray(dts, dtype=float)
+        if dts is None:
+            dts = self._one_period if forces.shape[0] == 1 else np.full(forces.shape[0], self.dt)
+        else:
+            dts = np.ascontiguousarray(dts, dtype=float)
         s = self.surface
         model_steps_kernel(pos, vel, forces, dts,
                            self.inertance_kg, self.friction_b, s is not None,
@@ -195,7 +202,7 @@ class EstimatorModel:
     def step(self, pos: np.ndarray, vel: np.ndarray, force: np.ndarray,
              interval_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Hold the force (B, 2) for ``interval_s`` [s] (default one control period)."""
-        if interval_s is None:
+        if interval_s is None or interval_s == self.dt:
             return self.steps(pos, vel, np.asarray(force, dtype=float)[None])
         steps = split_interval(interval_s, self.dt)
         f = np.broadcast_to(np.asarray(force, dtype=float), (steps.size,) + np.shape(force))
@@ -385,6 +392,7 @@ class DelayCompensatingPredictor(Estimator):
         self.force_var = check_positive("force_std_n", force_std_n) ** 2
         self.rel_var = check_positive("force_rel_std", force_rel_std, True) ** 2
         self.phi_tick, self.q_unit = self._transition(model.dt)
+        self.max_segments = int(np.ceil(1.0 / model.dt))  # one second of forces
 
     def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         # White acceleration noise held over the step: Q = g g^T s_a^2.
@@ -451,6 +459,10 @@ class DelayCompensatingPredictor(Estimator):
             if elapsed > 0:
                 self.pos, self.vel = self.model.step(self.pos, self.vel,
                                                      self.segments[-1][2], elapsed)
+            if len(self.segments) > self.max_segments:
+                # Frames older than this are refused anyway (the supervisor's
+                # max_frame_age_s is far shorter): bounded memory without frames.
+                del self.segments[: len(self.segments) - self.max_segments]
             return np.hstack([self.pos, self.vel])
         for m in measurements:
             self._correct(m)
@@ -470,14 +482,16 @@ class DelayCompensatingPredictor(Estimator):
             return
         if c < self.z_t:  # older than the filtered state: nothing to learn from it
             return
-        self.z_pos, self.z_vel = self._propagate(self.z_pos, self.z_vel, self.z_t, c)
-        forces, dts = self._pieces(self.z_t, c)
-        for f, d in zip(forces, dts, strict=True):
-            phi, q_unit = (self.phi_tick, self.q_unit) if d == self.model.dt else \
-                self._transition(d)
-            f2 = float(np.max(np.sum(f ** 2, axis=-1))) if f.size else 0.0
-            q = q_unit * (self.force_var + self.rel_var * f2)
-            self.p = phi @ self.p @ phi.T + q
+        forces, dts = self._pieces(self.z_t, c) if c > self.z_t else (np.zeros(0), np.zeros(0))
+        if forces.size:
+            self.z_pos, self.z_vel = self.model.steps(self.z_pos, self.z_vel, forces, dts)
+            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1)
+            for k in range(dts.size):
+                d = dts[k]
+                phi, q_unit = (self.phi_tick, self.q_unit) if d == self.model.dt else \
+                    self._transition(d)
+                q = q_unit * (self.force_var + self.rel_var * f2[k])
+                self.p = phi @ self.p @ phi.T + q
         self.z_t = c
         k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
         innov = y - self.z_pos

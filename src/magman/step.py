@@ -171,10 +171,9 @@ class ControlStep:
         if driver_status is not None:
             sup.driver(t_s, driver_status)
         est = self.estimator.update(t_s, accepted, self._applied)
-        which = np.zeros(self.n_balls, dtype=bool)
-        which[sup.reacquired] = True
-        which |= sup.diverged(est)
-        if np.any(which):
+        if sup.reacquired or not np.isfinite(est).all():
+            which = sup.diverged(est)
+            which[sup.reacquired] = True
             est = self._reset_estimate(t_s, est, which, accepted)
         all_off, faults = sup.verdict()
         zeros_f = np.zeros((self.n_balls, 2))
@@ -186,7 +185,7 @@ class ControlStep:
                 self.allocator.reset()
                 self._was_off = False
             f_des = np.asarray(self.controller.compute(t_s, est), dtype=float)
-            if not np.all(np.isfinite(f_des)):
+            if not np.isfinite(f_des).all():
                 faults = tuple(sorted(set(faults) | {"controller_nan"}))
                 all_off, f_des = True, zeros_f
             else:
@@ -194,7 +193,7 @@ class ControlStep:
                 alloc = self.allocator.solve(np.column_stack([est[:, :2], est_h]), f_des)
                 u = alloc.activations
                 f_mod = alloc.force_n
-                if not (np.all(np.isfinite(u)) and np.all(np.isfinite(f_mod))):
+                if not (np.isfinite(u).all() and np.isfinite(f_mod).all()):
                     faults = tuple(sorted(set(faults) | {"allocation_nan"}))
                     all_off = True
         if all_off:
@@ -202,7 +201,7 @@ class ControlStep:
             f_mod = zeros_f
             self._was_off = True
         else:
-            u = np.clip(u, 0.0, 1.0)
+            u = np.minimum(np.maximum(u, 0.0), 1.0)
         self._applied = f_mod
         self._estimate, self._estimate_t = est, t_s
         self.ticks += 1

@@ -42,9 +42,10 @@ the faults active this tick.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -117,8 +118,7 @@ class MotionLimits:
     @classmethod
     def from_scenario(cls, scenario: Any) -> MotionLimits:
         """The limits of a scenario's platform (controller-side coil model)."""
-        from magman.coilfield import coil_positions, field_model
-        from magman.coilfield import force as coil_force
+        from magman.coilfield import field_model
         from magman.surface import Bowl
 
         p = scenario.platform
@@ -126,21 +126,8 @@ class MotionLimits:
         h_rim = float(surf.height_rho(surf.rho_max))
         v_max = math.sqrt(2.0 * p.ball.mass_kg * p.plant.gravity_m_s2 * h_rim
                           / p.ball.inertance_kg)
-        # The largest sum of every coil's full pull over a 1 mm grid covering the array
-        # (+ one pitch): an upper bound of |sum_k w_k F_k| for any weights in [0, 1].
-        fm = field_model(p.coils, p.ball)
-        xy = coil_positions(p.coils)
-        ext = float(np.max(np.abs(xy))) + p.coils.pitch_m
-        g = np.arange(-ext, ext + 1e-9, 1e-3)
-        gx, gy = np.meshgrid(g, g)
-        pts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-        total = np.zeros(len(pts))
-        for k in range(fm.n_coils):
-            w = np.zeros(fm.n_coils)
-            w[k] = 1.0
-            f = coil_force(fm, pts, w)
-            total += np.hypot(f[:, 0], f[:, 1])
-        a_max = float(total.max()) / p.ball.inertance_kg
+        a_max = coil_pull_bound_n(field_model(p.coils, p.ball), p.coils.pitch_m) \
+            / p.ball.inertance_kg
         return cls(v_max, a_max, float(p.camera.noise_std_m), float(surf.rho_max))
 
     def gate_m(self, interval_s: float, sigmas: float) -> float:
@@ -148,6 +135,34 @@ class MotionLimits:
         dt = max(float(interval_s), 0.0)
         noise = sigmas * math.sqrt(2.0) * max(self.noise_std_m, 1e-4)
         return self.speed_max_m_s * dt + 0.5 * self.accel_max_m_s2 * dt * dt + noise
+
+
+def coil_pull_bound_n(field: Any, margin_m: float, step_m: float = 5e-4) -> float:
+    """Largest sum of every coil's full in-plane pull at one point [N] (flat region).
+
+    Upper bound of |sum_k w_k F_k| for any weights w_k in [0, 1]: each coil at
+    full activation pulls with strength * rho_k / (rho_k^2 + d^2)^3 in the plane
+    (:class:`magman.coilfield.FieldModel`); the sum of the magnitudes is taken
+    on a ``step_m`` grid over the array plus ``margin_m``.
+    """
+    return _pull_bound(tuple(map(tuple, np.asarray(field.coil_xy, dtype=float))),
+                       float(field.strength), float(field.depth_m), float(margin_m),
+                       float(step_m))
+
+
+@functools.lru_cache(maxsize=32)
+def _pull_bound(coil_xy: tuple, strength: float, depth_m: float, margin_m: float,
+                step_m: float) -> float:
+    xy = np.asarray(coil_xy)
+    ext = float(np.max(np.abs(xy))) + margin_m
+    g = np.arange(-ext, ext + 0.5 * step_m, step_m)
+    gx, gy = np.meshgrid(g, g)
+    total = np.zeros_like(gx)
+    d2 = depth_m ** 2
+    for cx, cy in xy:
+        r2 = (gx - cx) ** 2 + (gy - cy) ** 2
+        total += strength * np.sqrt(r2) / (r2 + d2) ** 3
+    return float(total.max())
 
 
 class Supervisor:
@@ -207,6 +222,13 @@ class Supervisor:
         """
         self.tick_faults = set()
         self.reacquired = []
+        if not measurements:
+            lost = self.acquired & (t_s - self.last_seen > self.config.lost_timeout_s)
+            if lost.any():
+                self.acquired[lost] = False
+                self.cand_n[lost] = 0
+                self._count("ball_lost")
+            return []
         out = []
         cfg, lim = self.config, self.limits
         est = None if estimate is None else np.asarray(estimate, dtype=float)
@@ -268,10 +290,10 @@ class Supervisor:
                     self.reacquired.append(b)
                 else:
                     y[b] = np.nan
-            out.append(replace(m, positions_m=y))
+            out.append(Measurement(m.capture_s, m.delivery_s, y, m.source, m.frame_id))
         # ball-lost timers
         lost = self.acquired & (t_s - self.last_seen > cfg.lost_timeout_s)
-        if np.any(lost):
+        if lost.any():
             self.acquired[lost] = False
             self.cand_n[lost] = 0
             self._count("ball_lost")
@@ -294,8 +316,10 @@ class Supervisor:
 
     def verdict(self) -> tuple[bool, tuple[str, ...]]:
         """(all coils off?, the faults active this tick)."""
+        all_seen = bool(self.acquired.all())
+        if all_seen and not self.tick_faults:
+            return self.driver_fault, ()
         faults = set(self.tick_faults)
-        if not np.all(self.acquired):
+        if not all_seen:
             faults.add("ball_lost")
-        off = self.driver_fault or not bool(np.all(self.acquired))
-        return off, tuple(sorted(faults))
+        return self.driver_fault or not all_seen, tuple(sorted(faults))

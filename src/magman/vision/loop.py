@@ -21,6 +21,7 @@ result on an idle and on a loaded machine.
 from __future__ import annotations
 
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -65,7 +66,7 @@ class RenderedSensor(Sensor):
         self.seed = int(seed)
         self.frames = 0
         self.not_found = 0
-        self.processing_s: list[float] = []
+        self.processing_s: deque[float] = deque(maxlen=100_000)  # bounded in long runs
 
     @classmethod
     def from_scenario(cls, scenario: Any, rng: np.random.Generator) -> RenderedSensor:
