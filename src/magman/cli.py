@@ -13,7 +13,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-COMMAND_MODULES = ("surface", "simulate", "figures", "connector", "vision", "runtime")
+COMMAND_MODULES = ("surface", "simulate", "figures", "connector", "vision", "recording",
+                   "runtime")
 """Modules of :mod:`magman.commands` whose subcommands make up the CLI."""
 
 
