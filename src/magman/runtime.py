@@ -34,10 +34,12 @@ libraries inside a tick.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -50,8 +52,16 @@ from magman.drivers.base import Driver
 from magman.measurement import Command, Measurement
 from magman.sources.base import Source
 
-TickHook = Callable[[int, float, list, Any, Command], None]
-"""Called after every tick with (index, t [s], measurements, driver status, command)."""
+TickHook = Callable[[int, float, list, Any, Command, dict], None]
+"""Called after every tick with (index, t [s], measurements, driver status, command, stamps)."""
+
+SWITCH_INTERVAL_S = 2e-4
+"""Interpreter-lock switch interval during a run [s]."""
+
+
+def rebase(m: Measurement, t0: float) -> Measurement:
+    """``m`` with its times moved from ``time.perf_counter`` to a clock started at ``t0``."""
+    return dataclasses.replace(m, capture_s=m.capture_s - t0, delivery_s=m.delivery_s - t0)
 
 
 def realtime_priority(priority: int = 10) -> str:
@@ -176,7 +186,9 @@ class Runtime:
     n_balls, n_coils : int
         Sizes of the records.
     clock : WallClock, optional
-        The loop's clock (sources must be stamped on it: pass ``clock.now`` to them).
+        The loop's clock; it is restarted (time zero) when :meth:`run` starts.
+        Sources stamp their measurements on ``time.perf_counter``; the loop
+        moves them to its own time base.
     realtime : bool
         Ask for SCHED_FIFO and freeze the GC.
     feed_status : bool
@@ -208,7 +220,10 @@ class Runtime:
             on_tick: TickHook | None = None) -> RunOutcome:
         """Run until ``duration_s`` (None: until a signal or :meth:`request_stop`).
 
-        The coils are switched off before this returns or raises.
+        The loop's time starts at zero, where the step is reset with the
+        scenario's initial positions (what :func:`magman.recording.replay`
+        assumes); the first tick is two periods later.  The coils are switched
+        off before this returns or raises.
         """
         log = TickLog(self.n_coils, self.n_balls)
         out = RunOutcome(log, self.period)
@@ -217,17 +232,24 @@ class Runtime:
         if main:
             old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         gc_was = gc.isenabled()
+        switch = sys.getswitchinterval()
         try:
             if self.realtime:
                 out.scheduler = realtime_priority(10)
                 gc.collect()
                 gc.freeze()
+            # Another thread (recorder, source) holds the interpreter lock for at most
+            # this long when the loop wakes (default 5 ms: more than a period).
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+            self.clock.t0 = time.perf_counter()
+            self.step.reset(0.0)
             self._loop(out, duration_s, on_tick)
         except BaseException as exc:  # the coils go off first; the caller sees the error
             out.error = exc
             out.stopped_by = f"error: {type(exc).__name__}"
         finally:
             _safe_all_off(self.driver)
+            sys.setswitchinterval(switch)
             for s, h in old.items():
                 signal.signal(s, h)
             if self.realtime:
@@ -250,7 +272,7 @@ class Runtime:
         while k < n_ticks and self._stop_reason is None:
             release = t_start + k * period
             woken = clock.wait_until(release)
-            meas: list[Measurement] = self.source.poll(woken)
+            meas = [rebase(m, clock.t0) for m in self.source.poll(woken)]
             polled = clock.now()
             if meas:
                 newest = max(meas, key=lambda m: m.capture_s)
@@ -276,7 +298,9 @@ class Runtime:
             a["force_model"][i] = cmd.force_model
             out.ticks += 1
             if on_tick is not None:
-                on_tick(i, woken, meas, status, cmd)
+                on_tick(i, woken, meas, status, cmd, {
+                    "release_s": release, "woken_s": woken, "polled_s": polled,
+                    "stepped_s": stepped, "sent_s": sent})
             k += 1
             nxt = t_start + k * period
             if sent > nxt:
@@ -414,8 +438,10 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
         Run time [s]; None: until SIGINT/SIGTERM.
     realtime : bool
         SCHED_FIFO and a frozen GC for the loop.
-    recorder : object, optional
-        ``tick(k, t, measurements, status, cmd, None)`` every tick, off the hot path.
+    recorder : callable, optional
+        Returns a :class:`magman.recording.Recorder` (``tick(k, t, measurements,
+        status, cmd, stamps=...)`` every tick; it queues, its thread writes);
+        called once the devices answer, so that bad input writes nothing.
     ready : callable, optional
         Called when the devices are open, just before the first tick.
 
@@ -436,8 +462,7 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
 
     p = scenario.platform
     rate = p.rates.control_rate_hz
-    clock = WallClock(1.0 / rate)
-    source = open_source(source_url, scenario, clock=clock.now)
+    source = open_source(source_url, scenario, clock=time.perf_counter)
     driver = open_driver(driver_url, p.coils.n_coils)
     step = ControlStep(scenario)
     warm_up(step, scenario)
@@ -447,14 +472,21 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     except BaseException:
         driver.close()
         raise
-    hook = None
+    hook, rec = None, None
     if recorder is not None:
-        def hook(i: int, t: float, meas: list, status: Any, cmd: Command) -> None:
-            recorder.tick(i, t, meas, status, cmd, None)
+        try:
+            rec = recorder()
+        except BaseException:
+            with contextlib.suppress(Exception):
+                source.close()
+            driver.close()
+            raise
+
+        def hook(i: int, t: float, meas: list, status: Any, cmd: Command, stamps: dict) -> None:
+            rec.tick(i, t, meas, status, cmd, stamps=stamps)
     rt = Runtime(step, source, driver, rate, scenario.initial.n_balls, p.coils.n_coils,
-                 clock=clock, realtime=realtime)
+                 realtime=realtime)
     try:
-        step.reset(clock.now(), np.full((scenario.initial.n_balls, 2), np.nan))
         if ready is not None:
             ready()
         out = rt.run(duration_s, on_tick=hook)
@@ -462,6 +494,7 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
         with contextlib.suppress(Exception):
             source.close()
         driver.close()
+        info = rec.close() if rec is not None else None
     report: dict[str, Any] = {"scenario": scenario.name, "seed": scenario.seed,
                               "model": scenario.model, "version": __version__,
                               "source": source_url, "driver": driver_url}
@@ -475,6 +508,8 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     report["driver_stats"] = dstats
     hist = RunHistory.from_log(scenario, out.log, step.surface)
     report.update(task_metrics(hist))
+    if info is not None:
+        report["record"] = info
     if out.error is not None:
         raise out.error
     return report

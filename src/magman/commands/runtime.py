@@ -104,15 +104,17 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be positive, got {args.duration}")
     sc = _load(args.scenario)
-    recorder = None
+    factory = None
     if args.record:
-        recorder = _open_recorder(args.record, sc)
-    try:
-        report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
-                             recorder=recorder)
-    finally:
-        if recorder is not None:
-            recorder.close()
+        from magman.outputs import check_output_file
+        from magman.recording import Recorder
+
+        check_output_file(args.record, "--record", suffixes=(".mcap",))
+
+        def factory():  # noqa: ANN202 - opened once the devices answer: bad input writes nothing
+            return Recorder(args.record, sc, origin="run", on_full="drop")
+    report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
+                         recorder=factory)
     if args.json:
         print(json.dumps(report))
     else:
@@ -122,14 +124,3 @@ def _run(args: argparse.Namespace) -> int:
             v = report.get(k)
             print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
     return 0
-
-
-def _open_recorder(path: str, scenario):  # noqa: ANN001, ANN202
-    from magman.outputs import check_output_file
-
-    check_output_file(path, "--record")
-    try:
-        from magman.recording import Recorder
-    except ImportError:
-        raise ValueError("--record: recordings are not available in this build") from None
-    return Recorder(path, scenario)
