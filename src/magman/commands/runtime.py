@@ -113,8 +113,13 @@ def _run(args: argparse.Namespace) -> int:
 
         def factory():  # noqa: ANN202 - opened once the devices answer: bad input writes nothing
             return Recorder(args.record, sc, origin="run", on_full="drop")
+    def ready() -> None:
+        print(f"magman run: {sc.name} at {sc.platform.rates.control_rate_hz:g} Hz, "
+              f"source {src}, driver {drv} (Ctrl-C stops, coils off)", file=sys.stderr,
+              flush=True)
+
     report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
-                         recorder=factory)
+                         recorder=factory, ready=ready)
     if args.json:
         print(json.dumps(report))
     else:
