@@ -208,6 +208,42 @@ def test_folder_source_detects_rendered_frames(tmp_path):
         np.testing.assert_allclose(m.positions_m[0], xy, atol=5e-4)
 
 
+def test_video_source_paces_and_detects_a_file(tmp_path):
+    import cv2
+
+    from magman.vision.pinhole import PinholeCamera
+    from magman.vision.render import Renderer, default_looks
+
+    sc = builtin_scenario("natural_oscillation_rendered")
+    rb = sc.platform.ball.radius_m
+    r = Renderer(PinholeCamera.overhead(), sc.platform.surface)
+    path = tmp_path / "run.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 45.0, (640, 480))
+    if not vw.isOpened():
+        pytest.skip("this OpenCV cannot write MJPG/AVI")
+    xs = np.linspace(-0.03, 0.03, 6)
+    for k, x in enumerate(xs):
+        img = r.render(np.array([[x, 0.0, rb]]), default_looks(1, rb), seed=k).image
+        vw.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    vw.release()
+    with open_source(f"video://{path}", sc) as src:
+        got = poll_until(src, 6, timeout=20)
+    assert [m.frame_id for m in got] == list(range(6))
+    # Paced at the file's 45 fps on an absolute schedule: never faster than the file.
+    assert got[-1].delivery_s - got[0].delivery_s >= 5 / 45 - 1e-3
+    # MJPEG blurs colour edges: 1 mm (the detector alone is 0.07 mm on lossless frames).
+    np.testing.assert_allclose([m.positions_m[0, 0] for m in got], xs, atol=1e-3)
+
+
+def test_gstreamer_source_says_when_opencv_lacks_it():
+    from magman.sources.frames import opencv_has_gstreamer
+
+    if opencv_has_gstreamer():
+        pytest.skip("this OpenCV has GStreamer")
+    with pytest.raises(ValueError, match="built without GStreamer"):
+        open_source("gst://videotestsrc ! appsink", SCENARIO)
+
+
 def test_clock_map_takes_the_smallest_transit():
     cm = ClockMap(window=4)
     for arrival, send in [(10.0030, 0.0), (10.0212, 0.02), (10.0401, 0.04)]:

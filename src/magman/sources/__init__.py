@@ -140,6 +140,9 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
     elif scheme == "gst":
         import cv2
 
+        if not fr.opencv_has_gstreamer():
+            raise ValueError(f"source {url!r}: this OpenCV is built without GStreamer "
+                             "(cv2.getBuildInformation(); install an OpenCV built with it)")
         q = {}
         opener, period = fr.opencv_grabber(unquote(rest), url, cv2.CAP_GSTREAMER), None
     else:  # genicam

@@ -163,6 +163,8 @@ class GrabberSource(ThreadedSource):
             self._next = now if self._next is None else self._next + self.period_s
             if self._next > now:
                 time.sleep(self._next - now)
+            elif now - self._next > self.period_s:  # late by a frame: drop the schedule
+                self._next = now
         img = self._grab()
         if img is None:
             self.ended = True
@@ -221,6 +223,15 @@ def folder_grabber(path: Path, what: str) -> Callable[[], tuple[Callable, Callab
             return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         return grab, lambda: None
     return open_
+
+
+def opencv_has_gstreamer() -> bool:
+    """Whether this OpenCV build can open GStreamer pipelines."""
+    import re
+
+    import cv2
+
+    return re.search(r"GStreamer:\s+YES", cv2.getBuildInformation()) is not None
 
 
 def video_fps(path: str) -> float:
