@@ -29,10 +29,12 @@ thesis's ZXZ Euler angles (singular at theta = 0, pi, Sec 3.8) and its
 three-parameter quaternion (division by eta = 0, Sec 3.8.1), nothing here is
 singular in the orientation.
 
-Forces: the 3D coil field (:func:`magman.coilfield.force_kernel`, minus the
-gradient of its potential), gravity m g (tilted with the platform), viscous
-friction -b v and rolling resistance -mu_r N v/|v| with N the normal reaction
-from the constraint, all applied at the centre as in the simplified model.
+Forces (:mod:`magman.dynamics.forces`, shared with the simplified model): the
+3D coil field (:func:`magman.coilfield.force_kernel`, minus the gradient of its
+potential), gravity m g (tilted with the platform), viscous friction -b v,
+rolling resistance -mu_r N v/|v| with N the normal reaction from the
+constraint and static contact at rest, and the other balls' attraction, all
+applied at the centre.
 
 Integration: fixed-step explicit Runge-Kutta of order 8 (the 12-stage
 8th-order solution of Dormand-Prince 8(5,3), Hairer-Norsett-Wanner's DOP853
@@ -55,7 +57,8 @@ import numpy as np
 
 from magman.coilfield import force_kernel
 from magman.dynamics.base import EVENTS, PlantModel, PlantSpec, substeps
-from magman.dynamics.simplified import pair_forces_kernel, resolve_contacts_kernel
+from magman.dynamics.contacts import resolve_contacts_kernel
+from magman.dynamics.forces import applied_force, pair_forces_kernel, rolling_resistance
 from magman.params import ParameterError
 from magman.surface import (
     FLAT_ARC,
@@ -194,26 +197,20 @@ def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray
     ndx = -gdx * iq - nx * gg
     ndy = -gdy * iq - ny * gg
     ndz = -nz * gg
-    fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, par[_P_STR], par[_P_DEP])
-    b = par[_P_B]
     # extra: forces from the other balls (attraction), held over the step
-    fx += m * par[_P_GX] - b * vx + extra[0]
-    fy += m * par[_P_GY] - b * vy + extra[1]
-    fz += m * par[_P_GZ] - b * vz + extra[2]
+    fx, fy, fz = applied_force(x, y, h, vx, vy, vz, w, coil_xy, par[_P_STR], par[_P_DEP], m,
+                               par[_P_GX], par[_P_GY], par[_P_GZ], par[_P_B], extra)
     fn = fx * nx + fy * ny + fz * nz
     ftx = fx - fn * nx
     fty = fy - fn * ny
     ftz = fz - fn * nz
     mu = par[_P_MU]
+    held = False
     if mu > 0.0:
-        # Normal reaction N = m (v . n' along -n) - F.n = m c/q - F.n (>0: pressed).
-        normal = m * c * iq - fn
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if normal > 0.0 and speed > 1e-9:
-            k = mu * normal / speed
-            ftx -= k * vx
-            fty -= k * vy
-            ftz -= k * vz
+        rx, ry, rz, held = rolling_resistance(fx, fy, fz, vx, vy, vz, nx, ny, nz, c * iq, m, mu)
+        ftx += rx
+        fty += ry
+        ftz += rz
     # n x n' (its z part is not needed: only vx', vy' are integrated) and n x v
     cx = ny * ndz - nz * ndy
     cy = nz * ndx - nx * ndz
@@ -225,8 +222,12 @@ def _ball_rhs(s: np.ndarray, w: np.ndarray, piece: int, kind: int, p: np.ndarray
     an = c * iq  # normal acceleration n . v' = -v . n' = v_xy^T H v_xy / q
     out[0] = vx
     out[1] = vy
-    out[2] = k1 * ftx + k2 * cx + an * nx
-    out[3] = k1 * fty + k2 * cy + an * ny
+    if held:  # static contact: the centre stays at rest (the ball may spin about n)
+        out[2] = 0.0
+        out[3] = 0.0
+    else:
+        out[2] = k1 * ftx + k2 * cx + an * nx
+        out[3] = k1 * fty + k2 * cy + an * ny
     out[4] = (ux * ndx + uy * ndy + uz * ndz) / rb
     # omega = omega_n n + (n x v)/r_b;  q' = 1/2 (0, omega) (x) q
     inv = 1.0 / rb
@@ -273,8 +274,11 @@ def rolling_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
 @nb.njit(cache=True)
 def _rk_step(y0: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
              coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, k: np.ndarray,
-             yt: np.ndarray, y1: np.ndarray) -> None:
+             yt: np.ndarray, y1: np.ndarray, rev: np.ndarray) -> None:
     # One explicit RK8 step of length h from y0 into y1; k (12, 9), yt (9,) scratch.
+    # With rolling resistance, rev[0] is set when a stage or the result reverses
+    # the start velocity (the resistance has jumped inside the step).
+    watch = par[_P_MU] > 0.0 and (y0[2] != 0.0 or y0[3] != 0.0)
     _ball_rhs(y0, w, piece, kind, p, coil_xy, par, extra, k[0])
     for st in range(1, STAGES):
         for j in range(STATE_DIM):
@@ -282,12 +286,16 @@ def _rk_step(y0: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: 
             for r in range(st):
                 acc += _RK_A[st, r] * k[r, j]
             yt[j] = y0[j] + h * acc
+        if watch and yt[2] * y0[2] + yt[3] * y0[3] <= 0.0:
+            rev[0] = True
         _ball_rhs(yt, w, piece, kind, p, coil_xy, par, extra, k[st])
     for j in range(STATE_DIM):
         acc = 0.0
         for st in range(STAGES):
             acc += _RK_B[st] * k[st, j]
         y1[j] = y0[j] + h * acc
+    if watch and y1[2] * y0[2] + y1[3] * y0[3] <= 0.0:
+        rev[0] = True
 
 
 @nb.njit(cache=True)
@@ -310,13 +318,13 @@ def _start_piece(y: np.ndarray, r_break: float) -> int:
 @nb.njit(cache=True)
 def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p: np.ndarray,
                coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray, k: np.ndarray,
-               yt: np.ndarray, y1: np.ndarray, y2: np.ndarray) -> int:
+               yt: np.ndarray, y1: np.ndarray, y2: np.ndarray, rev: np.ndarray) -> int:
     # Advance one ball by h in place, splitting the step where it crosses rho = R;
-    # returns the piece the ball ends on.
+    # returns the piece the ball ends on (rev: see _rk_step).
     r_break = par[_P_BRK]
     remaining = h
     for _ in range(_MAX_CROSSINGS):
-        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, extra, k, yt, y1)
+        _rk_step(y, remaining, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, rev)
         if r_break < 0.0 or _side(y1, r_break) == piece or not math.isfinite(y1[0] + y1[1]):
             y[:] = y1
             return piece
@@ -330,7 +338,7 @@ def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p:
         tau = remaining * g0 / (g0 - g1) if g0 != g1 else 0.5 * remaining
         t_done = tau
         for _it in range(60):
-            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, extra, k, yt, y2)
+            _rk_step(y, tau, piece, w, kind, p, coil_xy, par, extra, k, yt, y2, rev)
             t_done = tau
             rho = math.sqrt(y2[0] * y2[0] + y2[1] * y2[1])
             g = rho - r_break
@@ -356,6 +364,60 @@ def _ball_step(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int, p:
     # accept the last trial step.
     y[:] = y1
     return _side(y1, r_break)
+
+
+@nb.njit(cache=True)
+def _ball_advance(y: np.ndarray, h: float, piece: int, w: np.ndarray, kind: int,
+                  p: np.ndarray, coil_xy: np.ndarray, par: np.ndarray, extra: np.ndarray,
+                  k: np.ndarray, yt: np.ndarray, y1: np.ndarray, y2: np.ndarray,
+                  rev: np.ndarray) -> int:
+    """One ball's step of h [s] in place (:func:`_ball_step`), with stops located.
+
+    The rolling resistance -mu_r N v/|v| jumps where v passes zero; an RK step
+    whose stages straddle the jump is wrong to first order (a stopping ball
+    jitters and gains energy).  Such a step is redone: the stop is located by
+    bisection on the step length (the longest step none of whose stages
+    reverses v), v is set to exactly 0 there, which only removes kinetic
+    energy, and the rest of the step starts from rest, where
+    :func:`magman.dynamics.forces.rolling_resistance` holds the ball (static
+    contact) or lets it roll off along the tangential force.  A reversal that
+    leaves more speed than mu_r |g| h at the located point (about what rolling
+    resistance removes in one step) is a sharp turn, not a stop: the plain step
+    is kept.  Returns the piece the ball ends on.
+    """
+    if par[_P_MU] <= 0.0 or (y[2] == 0.0 and y[3] == 0.0):
+        return _ball_step(y, h, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
+    y0 = y.copy()
+    rev[0] = False
+    end_piece = _ball_step(y, h, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
+    if not rev[0]:
+        return end_piece
+    lo = 0.0
+    hi = h
+    ylo = y0.copy()
+    lo_piece = piece
+    trial = np.empty(STATE_DIM)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        trial[:] = y0
+        rev[0] = False
+        tp = _ball_step(trial, mid, piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
+        if rev[0]:
+            hi = mid
+        else:
+            lo = mid
+            ylo[:] = trial
+            lo_piece = tp
+        if hi - lo <= 1e-12 * h:
+            break
+    g = math.sqrt(par[_P_GX] ** 2 + par[_P_GY] ** 2 + par[_P_GZ] ** 2)
+    if math.sqrt(ylo[2] * ylo[2] + ylo[3] * ylo[3]) > par[_P_MU] * g * h:
+        return end_piece
+    y[:] = ylo
+    y[2] = 0.0
+    y[3] = 0.0
+    rev[0] = False
+    return _ball_step(y, h - lo, lo_piece, w, kind, p, coil_xy, par, extra, k, yt, y1, y2, rev)
 
 
 @nb.njit(cache=True)
@@ -386,7 +448,7 @@ def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: flo
     With several balls, their mutual attraction is evaluated at the start of
     each step and held over it (first-order splitting of a weak, slowly varying
     coupling), and contacts are resolved after each step with the simplified
-    model's impulse rule (:func:`magman.dynamics.simplified.resolve_contacts_kernel`:
+    models' impulse rule (:func:`magman.dynamics.contacts.resolve_contacts_kernel`:
     it changes the centre velocity; the rolling constraint then fixes the
     rolling part of omega, and the spin omega_n is unchanged); ``impacts[0]``
     counts the collisions.
@@ -405,12 +467,13 @@ def rolling_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: flo
     y1 = np.empty(STATE_DIM)
     y2 = np.empty(STATE_DIM)
     extra = np.zeros((nb_, 3))
+    rev = np.zeros(1, dtype=np.bool_)
     for _ in range(n):
         if nb_ > 1:
             extra = pair_forces_kernel(xs, kind, p, par[_P_ATT])
         for i in range(nb_):
-            pieces[i] = _ball_step(xs[i], step, pieces[i], w, kind, p, coil_xy, par, extra[i],
-                                   k, yt, y1, y2)
+            pieces[i] = _ball_advance(xs[i], step, pieces[i], w, kind, p, coil_xy, par,
+                                      extra[i], k, yt, y1, y2, rev)
             _normalise_quaternion(xs[i])
         if nb_ > 1:
             impacts[0] += resolve_contacts_kernel(xs, kind, p, par[_P_RB], par[_P_REST])
@@ -452,6 +515,7 @@ def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: f
         y2 = np.empty(STATE_DIM)
         piece = _start_piece(y, r_break)
         no_extra = np.zeros(3)  # ensemble members are independent balls
+        rev = np.zeros(1, dtype=np.bool_)
         en0 = _ball_energy(y, w, kind, p, coil_xy, par)
         e0[i] = en0
         worst = 0.0
@@ -461,8 +525,8 @@ def rolling_ensemble_kernel(x0: np.ndarray, w: np.ndarray, n_steps: int, step: f
         last = 0
         for s in range(n_steps):
             yp[:] = y
-            piece = _ball_step(y, step, piece, w, kind, p, coil_xy, par, no_extra, k, yt, y1,
-                               y2)
+            piece = _ball_advance(y, step, piece, w, kind, p, coil_xy, par, no_extra, k, yt,
+                                  y1, y2, rev)
             _normalise_quaternion(y)
             if not _finite(y):
                 code = 2
@@ -563,7 +627,9 @@ class RollingModel(PlantModel):
     ``x, y`` [m], ``vx, vy`` [m/s]: horizontal centre position and velocity on the
     centre surface; ``omega_n`` [rad/s]: spin about the surface normal;
     ``q``: unit quaternion (w, x, y, z), body to world, carried for pictures only.
-    Several balls move independently: no ball-ball attraction or contacts here.
+    Several balls attract each other (induced dipoles, :mod:`magman.dynamics.forces`)
+    and collide (:mod:`magman.dynamics.contacts`), as in the simplified model;
+    :func:`simulate_ensemble` integrates independent balls instead.
     """
 
     name = "rolling"
@@ -732,14 +798,15 @@ class EnsembleResult:
                 if drift.size else 0.0}
 
     def plot(self, ax: Any = None, max_balls: int = 20) -> Any:
-        """Top view of the sampled centre paths [mm] of up to ``max_balls`` balls."""
-        import matplotlib
+        """Top view of the sampled centre paths [mm] of up to ``max_balls`` balls.
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
+        Draws into ``ax`` or, by default, into a new :class:`matplotlib.figure.Figure`
+        (no pyplot, the backend untouched); returns the axes (``ax.figure`` to save).
+        """
         if ax is None:
-            _, ax = plt.subplots(figsize=(5, 5))
+            from matplotlib.figure import Figure
+
+            ax = Figure(figsize=(5, 5)).subplots()
         for i in range(min(max_balls, self.states.shape[1])):
             ax.plot(self.states[:, i, 0] * 1e3, self.states[:, i, 1] * 1e3, lw=0.7)
         ax.set_aspect("equal")
