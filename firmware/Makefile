@@ -14,3 +14,26 @@ $(BUILD)/libmagman_fw.so: $(SRCS) include/magman_fw.h
 
 clean:
 	rm -rf $(BUILD)
+
+# ---- cross build for the STM32F4 Discovery (Cortex-M4F) -------------------------
+CROSS ?= arm-none-eabi-
+MCU := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+CROSS_FLAGS := $(WARN) $(MCU) -O2 -fno-math-errno -ffunction-sections -fdata-sections \
+	-Iinclude -Itests -Itarget $(EXTRA)
+CROSS_LD := -nostartfiles -Wl,--gc-sections -Ttarget/stm32f4.ld --specs=nano.specs \
+	--specs=nosys.specs -lm
+VECTORS ?= $(BUILD)/vectors.c
+
+.PHONY: cross-vectors cross-pil
+cross-vectors: $(BUILD)/vectors.elf
+cross-pil: $(BUILD)/pil.elf
+
+$(BUILD)/vectors.elf: $(SRCS) tests/runner.c $(VECTORS) target/main_vectors.c target/startup.c \
+		target/semihost.c target/stm32f4.ld include/magman_fw.h
+	@mkdir -p $(BUILD)
+	$(CROSS)gcc $(CROSS_FLAGS) -o $@ $(SRCS) tests/runner.c $(VECTORS) target/main_vectors.c \
+		target/startup.c target/semihost.c $(CROSS_LD)
+
+$(BUILD)/pil.elf: $(SRCS) target/main_pil.c target/startup.c target/stm32f4.ld include/magman_fw.h
+	@mkdir -p $(BUILD)
+	$(CROSS)gcc $(CROSS_FLAGS) -o $@ $(SRCS) target/main_pil.c target/startup.c $(CROSS_LD)

@@ -53,6 +53,16 @@
 #define MM_CTRL_REFERENCE_TRACKING 1
 #define MM_CTRL_POSITION_HOLD 2
 
+/* Inline helpers: newlib's isfinite() and fminf()/fmaxf() are library calls on
+ * the target (__fpclassifyf), 10-20 instructions each in the hot loops. */
+static inline int mm_isfinite(float x) { return (x - x) == 0.0f; } /* NaN for inf, NaN */
+static inline int mm_isfinite_d(double x) { return (x - x) == 0.0; }
+static inline float mm_clamp(float x, float lo, float hi)
+{
+    return x < lo ? lo : (x > hi ? hi : x); /* NaN stays NaN */
+}
+static inline float mm_max(float a, float b) { return a > b ? a : b; }
+
 /* ---- coilfield.c ------------------------------------------------------- */
 void mm_gain_kernel(float x, float y, float h, const float coil_xy[][2], int n_coils,
                     float strength, float depth, float gx[], float gy[]);
@@ -72,7 +82,9 @@ typedef struct {
     float e[MM_MAX_ROWS];
     float wstar[MM_MAX_COILS];
     float gnorm[MM_MAX_COILS];
-    float dual_scale; /* error bound of the last dual solve, see allocation.c */
+    float m_norm2, r_norm2; /* |M|_F^2 and |r|^2 of the last dual solve (error bound) */
+    int8_t free_idx[MM_MAX_COILS]; /* the free coils of the last solve, n_free of them */
+    int n_free;
     int has_solution;
 } mm_alloc_ws_t;
 

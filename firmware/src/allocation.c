@@ -58,11 +58,11 @@ static void cholesky_solve(mm_alloc_ws_t *ws, int n, float lam)
  * free coils G_S G_S^T is rank deficient, cond(lam I + G_S G_S^T) ~ |G|^2/lam
  * ~ 1e5, and the Cholesky error eps cond |y| (|y| ~ |r|/lam) reaches w_S at the
  * per-cent level (seen: 4 % on one coil); the primal (|S| x |S|) matrix then has
- * the problem's own conditioning sigma_max^2/sigma_min^2 of G_S.  With |S| > m
- * the dual (m x m) is full rank and the primal is the singular one. */
+ * the problem's own conditioning sigma_max^2/sigma_min^2 of G_S.  With |S| >= m
+ * the dual (m x m) is used, as in the Python.  Leaves the free coils in
+ * ws->free_idx; returns 1 for the dual form (y valid), 0 for the primal. */
 static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
 {
-    int8_t idx[MM_MAX_ROWS];
     int n_free = 0;
     for (int i = 0; i < m; ++i)
         ws->r[i] = ws->F[i];
@@ -72,22 +72,21 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
             for (int i = 0; i < m; ++i)
                 ws->r[i] -= ws->G[i][k] * ws->ub[k];
         } else if (s == MM_FREE) {
-            if (n_free < m)
-                idx[n_free] = (int8_t)k;
-            ++n_free;
+            ws->free_idx[n_free++] = (int8_t)k;
         }
     }
+    ws->n_free = n_free;
     if (n_free < m) {
         /* primal: (G_S^T G_S + lam I) w_S = G_S^T r; r is reused as the right side */
         float rhs[MM_MAX_ROWS];
         for (int a = 0; a < n_free; ++a) {
-            const int ka = idx[a];
+            const int ka = ws->free_idx[a];
             float v = 0.0f;
             for (int i = 0; i < m; ++i)
                 v += ws->G[i][ka] * ws->r[i];
             rhs[a] = v;
             for (int b = 0; b <= a; ++b) {
-                const int kb = idx[b];
+                const int kb = ws->free_idx[b];
                 float h = a == b ? lam : 0.0f;
                 for (int i = 0; i < m; ++i)
                     h += ws->G[i][ka] * ws->G[i][kb];
@@ -98,39 +97,80 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
             ws->r[a] = rhs[a];
         cholesky_solve(ws, n_free, lam);
         for (int a = 0; a < n_free; ++a)
-            ws->wstar[idx[a]] = ws->y[a];
+            ws->wstar[ws->free_idx[a]] = ws->y[a];
         return 0;
     }
     /* dual: (lam I + G_S G_S^T) y = r, w_S = G_S^T y */
+    if (m == 2) {
+        /* one ball: the 2 x 2 case written out (the same Cholesky, in registers) */
+        float m00 = lam, m10 = 0.0f, m11 = lam;
+        const float *g0 = ws->G[0], *g1 = ws->G[1];
+        for (int a = 0; a < n_free; ++a) {
+            const int k = ws->free_idx[a];
+            m00 += g0[k] * g0[k];
+            m10 += g1[k] * g0[k];
+            m11 += g1[k] * g1[k];
+        }
+        ws->m_norm2 = m00 * m00 + 2.0f * m10 * m10 + m11 * m11;
+        ws->r_norm2 = ws->r[0] * ws->r[0] + ws->r[1] * ws->r[1];
+        float l00 = m00 > 0.0f ? sqrtf(m00) : sqrtf(lam);
+        const float l10 = m10 / l00;
+        float d = m11 - l10 * l10;
+        const float l11 = d > 0.0f ? sqrtf(d) : sqrtf(lam);
+        const float z0 = ws->r[0] / l00;
+        const float z1 = (ws->r[1] - l10 * z0) / l11;
+        const float y1 = z1 / l11;
+        const float y0 = (z0 - l10 * y1) / l00;
+        ws->M[0][0] = l00;
+        ws->M[1][0] = l10;
+        ws->M[1][1] = l11;
+        ws->y[0] = y0;
+        ws->y[1] = y1;
+        for (int a = 0; a < n_free; ++a) {
+            const int k = ws->free_idx[a];
+            ws->wstar[k] = g0[k] * y0 + g1[k] * y1;
+        }
+        return 1;
+    }
     for (int i = 0; i < m; ++i) {
         for (int j = 0; j <= i; ++j)
             ws->M[i][j] = i == j ? lam : 0.0f;
     }
-    for (int k = 0; k < K; ++k) {
-        if (ws->status[k] != MM_FREE)
-            continue;
+    for (int a = 0; a < n_free; ++a) {
+        const int k = ws->free_idx[a];
         for (int i = 0; i < m; ++i) {
             const float gi = ws->G[i][k];
             for (int j = 0; j <= i; ++j)
                 ws->M[i][j] += gi * ws->G[j][k];
         }
     }
+    /* |M|_F and |r| for the error bound (dual_error_scale), before M is factored */
     float mf = 0.0f, nr = 0.0f;
     for (int i = 0; i < m; ++i) {
         nr += ws->r[i] * ws->r[i];
         for (int j = 0; j <= i; ++j)
             mf += (i != j ? 2.0f : 1.0f) * ws->M[i][j] * ws->M[i][j];
     }
+    ws->m_norm2 = mf;
+    ws->r_norm2 = nr;
     cholesky_solve(ws, m, lam);
-    for (int k = 0; k < K; ++k) {
-        if (ws->status[k] != MM_FREE)
-            continue;
+    for (int a = 0; a < n_free; ++a) {
+        const int k = ws->free_idx[a];
         float v = 0.0f;
         for (int i = 0; i < m; ++i)
             v += ws->G[i][k] * ws->y[i];
         ws->wstar[k] = v;
     }
-    /* |M^-1|_2 <= |L^-1|_F^2, L^-1 by forward substitution on the factor */
+    return 1;
+}
+
+/* The error bound of the last dual solve, needed only at a full step: the
+ * backward error (M + dM) y = r + dr, |dM| <= c eps |M|, |dr| <= c eps |r|,
+ * gives |dy| <= c eps |M^-1| (|M| |y| + |r|); |M^-1|_2 <= |L^-1|_F^2 with L^-1
+ * by forward substitution on the factor (the Python's bound, with its 1/lam
+ * replaced by the computed |M^-1|). */
+static float dual_error_scale(mm_alloc_ws_t *ws, int m)
+{
     float linv = 0.0f;
     for (int j = 0; j < m; ++j) {
         float x[MM_MAX_ROWS];
@@ -145,11 +185,7 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
     float ny = 0.0f;
     for (int i = 0; i < m; ++i)
         ny += ws->y[i] * ws->y[i];
-    /* Backward error of the solve, (M + dM) y = r + dr with |dM| <= c eps |M|,
-     * |dr| <= c eps |r|: |dy| <= c eps |M^-1| (|M| |y| + |r|); times |G_k| in
-     * the test (Python's bound, with its 1/lam replaced by the computed |M^-1|). */
-    ws->dual_scale = linv * (sqrtf(mf) * sqrtf(ny) + sqrtf(nr));
-    return 1;
+    return linv * (sqrtf(ws->m_norm2) * sqrtf(ny) + sqrtf(ws->r_norm2));
 }
 
 /* e = G w - F into ws->e; returns |(|G| |w| + |F|)|_2, the scale of e's rounding error. */
@@ -180,12 +216,12 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
     while (it < max_iter) {
         ++it;
         const int dual = solve_free(ws, m, K, lam);
+        const int n_free = ws->n_free;
         float alpha = 1.0f;
         int block = -1;
         int8_t block_to = MM_LOW;
-        for (int k = 0; k < K; ++k) {
-            if (ws->status[k] != MM_FREE)
-                continue;
+        for (int a = 0; a < n_free; ++a) {
+            const int k = ws->free_idx[a];
             const float p = ws->wstar[k] - ws->w[k];
             if (p < 0.0f) {
                 const float t = ws->w[k] / (-p);
@@ -205,22 +241,20 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
         }
         if (block >= 0) {
             /* Blocked: move to the first bound hit and fix that coil there. */
-            for (int k = 0; k < K; ++k) {
-                if (ws->status[k] == MM_FREE) {
-                    const float wk = ws->w[k] + alpha * (ws->wstar[k] - ws->w[k]);
-                    ws->w[k] = fminf(fmaxf(wk, 0.0f), ws->ub[k]);
-                }
+            for (int a = 0; a < n_free; ++a) {
+                const int k = ws->free_idx[a];
+                const float wk = ws->w[k] + alpha * (ws->wstar[k] - ws->w[k]);
+                ws->w[k] = mm_clamp(wk, 0.0f, ws->ub[k]);
             }
             ws->status[block] = block_to;
             ws->w[block] = block_to == MM_LOW ? 0.0f : ws->ub[block];
             continue;
         }
-        for (int k = 0; k < K; ++k)
-            if (ws->status[k] == MM_FREE)
-                ws->w[k] = ws->wstar[k];
+        for (int a = 0; a < n_free; ++a)
+            ws->w[ws->free_idx[a]] = ws->wstar[ws->free_idx[a]];
         /* Full step: w minimises J on this working set; check the bound multipliers
          * v_k = G_k . y, or (primal solve: y not formed) -G_k . e / lam. */
-        const float scale = dual ? ws->dual_scale : residual(ws, m, K) / lam;
+        const float scale = dual ? dual_error_scale(ws, m) : residual(ws, m, K) / lam;
         int worst = -1;
         float worst_v = 0.0f;
         for (int k = 0; k < K; ++k) {
@@ -228,7 +262,9 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
             if (s != MM_LOW && s != MM_UP)
                 continue;
             float v = 0.0f;
-            if (dual) {
+            if (dual && m == 2) {
+                v = ws->G[0][k] * ws->y[0] + ws->G[1][k] * ws->y[1];
+            } else if (dual) {
                 for (int i = 0; i < m; ++i)
                     v += ws->G[i][k] * ws->y[i];
             } else {
@@ -337,10 +373,10 @@ int mm_allocate(mm_alloc_ws_t *ws, const mm_alloc_params_t *prm, const float coi
     int finite = 1;
     for (int b = 0; b < B; ++b) {
         for (int j = 0; j < 3; ++j)
-            if (!isfinite(pos[b][j]))
+            if (!mm_isfinite(pos[b][j]))
                 finite = 0;
         for (int j = 0; j < 2; ++j)
-            if (!isfinite(forces[b][j]))
+            if (!mm_isfinite(forces[b][j]))
                 finite = 0;
     }
     int flag = MM_FLAG_OK;
@@ -368,16 +404,16 @@ int mm_allocate(mm_alloc_ws_t *ws, const mm_alloc_params_t *prm, const float coi
         if (!ok)
             flag = MM_FLAG_NOT_CONVERGED;
         for (int k = 0; k < K; ++k)
-            ws->w[k] = fminf(fmaxf(ws->w[k], 0.0f), ws->ub[k]); /* no-op when feasible */
+            ws->w[k] = mm_clamp(ws->w[k], 0.0f, ws->ub[k]); /* no-op when feasible */
         (void)residual(ws, m, K);
         cost = 0.0f;
         for (int i = 0; i < m; ++i)
             cost += ws->e[i] * ws->e[i];
         for (int k = 0; k < K; ++k)
             cost += lam * ws->w[k] * ws->w[k];
-        int good = isfinite(cost);
+        int good = mm_isfinite(cost);
         for (int k = 0; k < K; ++k)
-            if (!isfinite(ws->w[k]))
+            if (!mm_isfinite(ws->w[k]))
                 good = 0;
         if (!good)
             flag = MM_FLAG_NONFINITE;

@@ -63,7 +63,7 @@ void mm_weights_to_activations(const float w[], int n, float q, float c3, float 
             }
             u = un;
         }
-        out[k] = fminf(fmaxf(u, 0.0f), 1.0f);
+        out[k] = mm_clamp(u, 0.0f, 1.0f);
     }
 }
 
@@ -72,7 +72,7 @@ void mm_activations_to_weights(const float u[], int n, float q, float c3, float 
 {
     for (int k = 0; k < n; ++k) {
         float uk = u[k];
-        uk = uk > 0.0f ? fminf(uk, 1.0f) : 0.0f;
+        uk = uk > 0.0f ? (uk < 1.0f ? uk : 1.0f) : 0.0f;
         out[k] = weight_of_activation(uk, q, c3);
     }
 }

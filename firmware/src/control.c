@@ -36,7 +36,7 @@ void mm_pid_update(mm_pid_t *pid, const float error_m[], float out[])
         pid->deriv[c] = (pid->deriv[c] + g->n * (e - prev)) / (1.0f + g->n * pid->dt);
         pid->prev_error[c] = e;
         const float raw = g->kp * e + pid->integral[c] + g->kd * pid->deriv[c];
-        const float o = fminf(fmaxf(raw, -limit), limit);
+        const float o = mm_clamp(raw, -limit, limit);
         const int frozen = (raw != o) && (e * raw > 0.0f);
         pid->integral[c] += (g->ki * pid->dt) * (frozen ? 0.0f : e);
         out[c] = pid->scale * o;
@@ -50,7 +50,7 @@ void mm_osc_reference(const mm_osc_reference_t *r, float t, float *pos, float *v
 {
     const float v = r->speed_m_s, a = r->amplitude_m;
     const float ramp = 2.0f * a / v;
-    const float rest = fmaxf(0.5f * r->period_s - ramp, 0.0f);
+    const float rest = mm_max(0.5f * r->period_s - ramp, 0.0f);
     const float full = 2.0f * (ramp + rest);
     float tau = fmodf(t + 0.5f * ramp + 0.5f * rest, full);
     if (tau < 0.0f)

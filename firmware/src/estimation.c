@@ -11,7 +11,7 @@
 
 #include "magman_fw.h"
 
-static int row_finite(const float v[2]) { return isfinite(v[0]) && isfinite(v[1]); }
+static int row_finite(const float v[2]) { return mm_isfinite(v[0]) && mm_isfinite(v[1]); }
 
 /* interval_s rounded to a whole number of periods dt if within 1e-9 dt of one. */
 double mm_snap_interval(double interval_s, double dt)
@@ -127,7 +127,7 @@ static void observer_update(const mm_estimator_t *e, mm_observer_t *o, double t_
                 float v = 0.0f;
                 if (o->has_y_held) {
                     v = o->y_held[b][j] - o->pos[b][j] / pitch;
-                    if (!isfinite(v))
+                    if (!mm_isfinite(v))
                         v = 0.0f;
                 }
                 innov[b][j] = v;
@@ -223,7 +223,7 @@ static void covariance_piece(mm_estimator_t *e, const float f[][2], double d_s, 
     const float d = (float)d_s;
     float f2 = 0.0f;
     for (int b = 0; b < e->n_balls; ++b)
-        f2 = fmaxf(f2, f[b][0] * f[b][0] + f[b][1] * f[b][1]);
+        f2 = mm_max(f2, f[b][0] * f[b][0] + f[b][1] * f[b][1]);
     const float s = e->force_var + e->rel_var * f2;
     const float g0 = 0.5f * d * d / e->model.inertance_kg, g1 = d / e->model.inertance_kg;
     const float p00 = e->p[0][0], p01 = e->p[0][1], p11 = e->p[1][1];

@@ -11,7 +11,7 @@ void mm_step_reset(mm_step_t *s, double t_s, const float positions[][2])
     float pos[MM_MAX_BALLS][2] = {{0.0f}};
     int all_known = 1;
     for (int b = 0; b < B; ++b) {
-        const int known = isfinite(positions[b][0]) && isfinite(positions[b][1]);
+        const int known = mm_isfinite(positions[b][0]) && mm_isfinite(positions[b][1]);
         all_known &= known;
         pos[b][0] = known ? positions[b][0] : 0.0f;
         pos[b][1] = known ? positions[b][1] : 0.0f;
@@ -37,7 +37,7 @@ static void reset_estimate(mm_step_t *s, double t_s, float est[][4], const int w
     for (int i = 0; i < n_acc; ++i)
         for (int b = 0; b < B; ++b) {
             const float *y = s->accepted[i].positions_m[b];
-            if (isfinite(y[0]) && isfinite(y[1])) {
+            if (mm_isfinite(y[0]) && mm_isfinite(y[1])) {
                 newest[b][0] = y[0];
                 newest[b][1] = y[1];
             }
@@ -47,8 +47,8 @@ static void reset_estimate(mm_step_t *s, double t_s, float est[][4], const int w
         pos[b][1] = which[b] ? newest[b][1] : est[b][1];
         vel[b][0] = which[b] ? 0.0f : est[b][2];
         vel[b][1] = which[b] ? 0.0f : est[b][3];
-        if (!(isfinite(pos[b][0]) && isfinite(pos[b][1]) && isfinite(vel[b][0]) &&
-              isfinite(vel[b][1]))) {
+        if (!(mm_isfinite(pos[b][0]) && mm_isfinite(pos[b][1]) && mm_isfinite(vel[b][0]) &&
+              mm_isfinite(vel[b][1]))) {
             for (int j = 0; j < 2; ++j) { /* np.nan_to_num: NaN -> 0, +-inf -> +-max */
                 const float v = newest[b][j];
                 pos[b][j] = isnan(v) ? 0.0f : (isinf(v) ? (v > 0.0f ? 3.4028235e38f
@@ -107,7 +107,7 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
                               cmd->force_desired, cmd->reference);
         int finite = 1;
         for (int b = 0; b < B; ++b)
-            finite &= isfinite(cmd->force_desired[b][0]) && isfinite(cmd->force_desired[b][1]);
+            finite &= mm_isfinite(cmd->force_desired[b][0]) && mm_isfinite(cmd->force_desired[b][1]);
         if (!finite) {
             faults |= MM_FAULT_CONTROLLER_NAN;
             all_off = 1;
@@ -128,13 +128,13 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
             int good = 1;
             for (int k = 0; k < K; ++k) {
                 cmd->activations[k] = res->activations[k];
-                good &= isfinite(res->activations[k]);
+                good &= mm_isfinite(res->activations[k]);
             }
             for (int b = 0; b < B; ++b) {
                 cmd->force_model[b][0] = res->force_n[b][0];
                 cmd->force_model[b][1] = res->force_n[b][1];
                 cmd->residual_n[b] = res->residual_n[b];
-                good &= isfinite(res->force_n[b][0]) && isfinite(res->force_n[b][1]);
+                good &= mm_isfinite(res->force_n[b][0]) && mm_isfinite(res->force_n[b][1]);
             }
             if (!good) {
                 faults |= MM_FAULT_ALLOCATION_NAN;
@@ -149,7 +149,7 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
         s->was_off = 1;
     } else {
         for (int k = 0; k < K; ++k)
-            cmd->activations[k] = fminf(fmaxf(cmd->activations[k], 0.0f), 1.0f);
+            cmd->activations[k] = mm_clamp(cmd->activations[k], 0.0f, 1.0f);
     }
     memcpy(s->applied, cmd->force_model, sizeof s->applied);
     s->ticks += 1u;

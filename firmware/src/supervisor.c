@@ -9,7 +9,7 @@
 void mm_supervisor_reset(mm_supervisor_t *s, double t_s, const float positions[][2])
 {
     for (int b = 0; b < s->n_balls; ++b) {
-        const int known = isfinite(positions[b][0]) && isfinite(positions[b][1]);
+        const int known = mm_isfinite(positions[b][0]) && mm_isfinite(positions[b][1]);
         s->acquired[b] = known;
         s->last_pos[b][0] = positions[b][0];
         s->last_pos[b][1] = positions[b][1];
@@ -67,7 +67,7 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
     for (int i = 0; i < n; ++i) {
         const mm_measurement_t *m = &in[order[i]];
         const double c = m->capture_s;
-        if (!isfinite(c) || c > t_s + 1e-9) {
+        if (!mm_isfinite_d(c) || c > t_s + 1e-9) {
             s->tick_faults |= MM_FAULT_BAD_TIME;
             continue;
         }
@@ -87,7 +87,7 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
         *o = *m;
         for (int b = 0; b < B; ++b) {
             float *y = o->positions_m[b];
-            const int finite = isfinite(y[0]) && isfinite(y[1]);
+            const int finite = mm_isfinite(y[0]) && mm_isfinite(y[1]);
             const double rho = finite ? sqrt((double)y[0] * (double)y[0] + (double)y[1] * (double)y[1]) : 0.0;
             const int seen = finite && rho <= cfg->bowl_radius_m;
             if (finite && !seen)
@@ -146,11 +146,11 @@ void mm_supervisor_diverged(mm_supervisor_t *s, double t_s, const float est[][4]
 {
     int any = 0;
     for (int b = 0; b < s->n_balls; ++b) {
-        bad[b] = !(isfinite(est[b][0]) && isfinite(est[b][1]) && isfinite(est[b][2]) &&
-                   isfinite(est[b][3]));
+        bad[b] = !(mm_isfinite(est[b][0]) && mm_isfinite(est[b][1]) && mm_isfinite(est[b][2]) &&
+                   mm_isfinite(est[b][3]));
         for (int i = 0; i < n_acc; ++i) {
             const float *y = acc[i].positions_m[b];
-            if (!(isfinite(y[0]) && isfinite(y[1])))
+            if (!(mm_isfinite(y[0]) && mm_isfinite(y[1])))
                 continue;
             const double bound =
                 mm_gate_m(&s->cfg, t_s - acc[i].capture_s) + s->cfg.divergence_margin_m;
@@ -166,7 +166,7 @@ void mm_supervisor_diverged(mm_supervisor_t *s, double t_s, const float est[][4]
 void mm_supervisor_driver(mm_supervisor_t *s, int ok, double last_ack_age_s)
 {
     const int fault =
-        !ok || (isfinite(last_ack_age_s) && last_ack_age_s > s->cfg.driver_timeout_s);
+        !ok || (mm_isfinite_d(last_ack_age_s) && last_ack_age_s > s->cfg.driver_timeout_s);
     s->driver_fault = fault;
     if (fault)
         s->tick_faults |= MM_FAULT_DRIVER;

@@ -9,7 +9,7 @@
 static void arc_profile(float u, float r, float *h, float *d1, float *d2)
 {
     /* keep the root's argument positive past the vertical tangent: finite, never NaN */
-    const float s2 = fmaxf(r * r - u * u, 1e-18f * r * r);
+    const float s2 = mm_max(r * r - u * u, 1e-18f * r * r);
     const float s = sqrtf(s2);
     *h = r - s;
     *d1 = u / s;

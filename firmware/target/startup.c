@@ -14,11 +14,14 @@ void Default_Handler(void)
     }
 }
 
-/* The 16 Cortex-M system vectors (no peripheral interrupt is used). */
-__attribute__((section(".isr_vector"), used)) static void (*const vectors[16])(void) = {
-    (void (*)(void))(&_estack), Reset_Handler, Default_Handler, Default_Handler,
-    Default_Handler, Default_Handler, Default_Handler, 0, 0, 0, 0, Default_Handler,
-    Default_Handler, 0, Default_Handler, Default_Handler,
+/* The 16 Cortex-M system vectors (no peripheral interrupt is used): the initial
+ * stack pointer, then the handlers, as addresses. */
+__attribute__((section(".isr_vector"), used)) static const uintptr_t vectors[16] = {
+    (uintptr_t)&_estack,         (uintptr_t)Reset_Handler,   (uintptr_t)Default_Handler,
+    (uintptr_t)Default_Handler,  (uintptr_t)Default_Handler, (uintptr_t)Default_Handler,
+    (uintptr_t)Default_Handler,  0u, 0u, 0u, 0u,           (uintptr_t)Default_Handler,
+    (uintptr_t)Default_Handler,  0u,                         (uintptr_t)Default_Handler,
+    (uintptr_t)Default_Handler,
 };
 
 #define SCB_CPACR (*(volatile uint32_t *)0xE000ED88u)

@@ -53,16 +53,23 @@ static int within(float got, float exp, float tol)
     return fabsf(got - exp) <= tol; /* false for a NaN got */
 }
 
+/* Markers around one traced step (a build with VEC_TRACE_CASE/VEC_TRACE_TICK):
+ * the host finds their addresses in the ELF and counts the instructions between. */
+__attribute__((noinline)) void vec_marker_begin(void);
+__attribute__((noinline)) void vec_marker_end(void);
+__attribute__((noinline)) void vec_marker_begin(void) { __asm volatile("" ::: "memory"); }
+__attribute__((noinline)) void vec_marker_end(void) { __asm volatile("" ::: "memory"); }
+
 static mm_step_t step;
-static mm_alloc_ws_t ws[MM_MAX_BALLS + 1];
 static mm_command_t cmd;
 
 int run_vectors(vec_put_fn put, vec_clock_fn clock, uint32_t overhead)
 {
     uint32_t all_pass = 0u, all_total = 0u;
     const int K = vk_n_coils;
-    /* gain kernel (Eq. 1.5) */
     uint32_t pass = 0u, first = 0u;
+#ifndef VEC_TRACE_CASE
+    /* gain kernel (Eq. 1.5) */
     for (int i = 0; i < vk_n_gain; ++i) {
         float gx[16], gy[16];
         mm_gain_kernel(vk_gain_pos[i][0], vk_gain_pos[i][1], vk_gain_pos[i][2], vk_coil_xy, K,
@@ -94,6 +101,7 @@ int run_vectors(vec_put_fn put, vec_clock_fn clock, uint32_t overhead)
     all_total += (uint32_t)vk_n_w;
     /* allocation (warm-started sequence, then cold problems) */
     pass = 0u;
+    static mm_alloc_ws_t ws[MM_MAX_BALLS + 1];
     const mm_alloc_params_t prm = {vk_alloc_lam, vk_alloc_rexcl, vk_alloc_maxit};
     memset(ws, 0, sizeof ws);
     for (int i = 0; i < vk_n_alloc; ++i) {
@@ -112,10 +120,15 @@ int run_vectors(vec_put_fn put, vec_clock_fn clock, uint32_t overhead)
     report(put, "allocation", pass, (uint32_t)vk_n_alloc, first);
     all_pass += pass;
     all_total += (uint32_t)vk_n_alloc;
+#endif
     /* whole steps */
     uint32_t max_count = 0u;
     for (int c = 0; c < v_n_cases; ++c) {
         const vec_case_t *vc = &v_cases[c];
+#ifdef VEC_TRACE_CASE
+        if (c != VEC_TRACE_CASE)
+            continue;
+#endif
         if (mm_configure(&step, vc->config, vc->config_size) != 0) {
             report(put, vc->name, 0u, (uint32_t)vc->n_ticks, 0u);
             all_total += (uint32_t)vc->n_ticks;
@@ -125,16 +138,28 @@ int run_vectors(vec_put_fn put, vec_clock_fn clock, uint32_t overhead)
         const int B = step.cfg.n_balls;
         pass = 0u;
         first = 0u;
-        uint32_t case_max = 0u;
+        uint32_t case_max = 0u, case_argmax = 0u;
         for (int i = 0; i < vc->n_ticks; ++i) {
             const vec_tick_t *t = &vc->ticks[i];
             const uint32_t t0 = clock ? clock() : 0u;
+#ifdef VEC_TRACE_TICK
+            if (i == VEC_TRACE_TICK)
+                vec_marker_begin();
+#endif
             mm_step(&step, t->t_s, vc->meas + t->meas_first, t->n_meas, t->driver_ok,
                     t->driver_age_s, &cmd);
+#ifdef VEC_TRACE_TICK
+            if (i == VEC_TRACE_TICK) {
+                vec_marker_end();
+                return 0;
+            }
+#endif
             if (clock) {
                 const uint32_t n = clock() - t0 - overhead;
-                if (n > case_max)
+                if (n > case_max) {
                     case_max = n;
+                    case_argmax = (uint32_t)i;
+                }
             }
             int ok = cmd.all_off == t->all_off;
             const float *exp = vc->expected + (long)i * K, *tol = vc->tol + (long)i * K;
@@ -155,6 +180,16 @@ int run_vectors(vec_put_fn put, vec_clock_fn clock, uint32_t overhead)
                 first = (uint32_t)i;
         }
         report(put, vc->name, pass, (uint32_t)vc->n_ticks, first);
+        if (clock) {
+            char *q = put_s(line, "max_step_count ");
+            q = put_s(q, vc->name);
+            q = put_s(q, " ");
+            q = put_u(q, case_max);
+            q = put_s(q, " at_tick ");
+            q = put_u(q, case_argmax);
+            *q = '\0';
+            put(line);
+        }
         all_pass += pass;
         all_total += (uint32_t)vc->n_ticks;
         if (case_max > max_count)
