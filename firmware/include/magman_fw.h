@@ -122,12 +122,20 @@ float mm_surface_height(const mm_surface_t *s, float x, float y);
 void mm_surface_gradient(const mm_surface_t *s, float x, float y, float *hx, float *hy);
 
 /* ---- estimation.c ------------------------------------------------------ */
-/* Times are double seconds on the loop's clock (float32 cannot hold a clock:
- * its ulp at one hour is 0.24 ms); only the few time differences per tick are
- * double, the state and dynamics are float32. */
+/* Time.  The interface takes double seconds on the loop's clock (float32
+ * cannot hold a clock: its ulp at one hour is 0.24 ms).  Inside, every time
+ * is an int64 count of MM_TU_PER_TICK-ths of a control period ("time units",
+ * 2^31 per period): the Cortex-M4 has no double FPU, and the Python's rule
+ * "an interval within 1e-9 of a whole number of periods is that number"
+ * becomes an exact integer test (|rest| <= MM_TU_SNAP = 2 units = 0.93e-9
+ * periods).  Intervals enter the float32 dynamics as seconds. */
+typedef int64_t mm_tu_t;
+#define MM_TU_PER_TICK ((int64_t)1 << 31)
+#define MM_TU_SNAP ((int64_t)2)
+#define MM_TU_NEVER INT64_MIN
 typedef struct {
     float dt, pitch_m, inertance_kg, friction_b;
-    double dt_s; /* the control period as the Python has it (interval snapping) */
+    float s_per_tu; /* dt / MM_TU_PER_TICK [s] */
     int use_slopes;
     mm_surface_t surface;
     float k_grav; /* m g / I [m/s^2] */
@@ -140,7 +148,7 @@ typedef struct {
 #define MM_SEGMENTS 64
 
 typedef struct {
-    double start_s, length_s;
+    mm_tu_t start, length;
     float force[MM_MAX_BALLS][2];
 } mm_segment_t;
 
@@ -148,13 +156,14 @@ typedef struct {
     double capture_s;
     int32_t frame_id;
     float positions_m[MM_MAX_BALLS][2]; /* NaN where a ball was not found */
+    mm_tu_t capture;                    /* set by the supervisor's gate */
 } mm_measurement_t;
 
 typedef struct {
     float pos[MM_MAX_BALLS][2], vel[MM_MAX_BALLS][2];
     float y_held[MM_MAX_BALLS][2]; /* [d_c], NaN where not seen */
     int has_y_held;
-    double t_last;
+    mm_tu_t t_last;
 } mm_observer_t;
 
 typedef struct {
@@ -164,23 +173,23 @@ typedef struct {
     float gain[2];  /* observer / reset: L = (l0, l1) [m/d_c, m/(s d_c)] */
     float r_var, force_var, rel_var; /* predictor R [m^2], Q scales [N^2], [-] */
     float pos[MM_MAX_BALLS][2], vel[MM_MAX_BALLS][2];
-    double t_last;
+    mm_tu_t t_last;
     mm_observer_t obs; /* observer, and the reset estimator's velocity observer */
     /* predictor */
     float z_pos[MM_MAX_BALLS][2], z_vel[MM_MAX_BALLS][2];
-    double z_t;
+    mm_tu_t z_t;
     int has_z;
     float p[2][2];
     mm_segment_t seg[MM_SEGMENTS]; /* FIFO: seg_head, seg_count */
     int seg_head, seg_count;
 } mm_estimator_t;
 
-double mm_snap_interval(double interval_s, double dt);
+mm_tu_t mm_snap_interval(mm_tu_t interval);
 void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
                    const float force[][2], int B, float dt);
 void mm_estimator_reset(mm_estimator_t *e, const float positions[][2],
-                        const float velocities[][2], double t_s);
-void mm_estimator_update(mm_estimator_t *e, double t_s, const mm_measurement_t *meas,
+                        const float velocities[][2], mm_tu_t t);
+void mm_estimator_update(mm_estimator_t *e, mm_tu_t t, const mm_measurement_t *meas,
                          int n_meas, const float applied[][2], float out[][4]);
 
 /* ---- supervisor.c ------------------------------------------------------ */
@@ -200,11 +209,14 @@ void mm_estimator_update(mm_estimator_t *e, double t_s, const mm_measurement_t *
 #define MM_FAULT_ALLOCATION_NAN (1u << 10)
 
 typedef struct {
-    double lost_timeout_s, max_frame_age_s, gate_sigmas, divergence_margin_m,
-        driver_timeout_s;
+    mm_tu_t lost_timeout, max_frame_age; /* time units */
+    double driver_timeout_s;
+    float gate_sigmas, divergence_margin_m;
     int reacquire_frames;
     /* MotionLimits */
-    double speed_max_m_s, accel_max_m_s2, noise_std_m, bowl_radius_m;
+    float speed_max_m_s, accel_max_m_s2, noise_std_m, bowl_radius_m;
+    float s_per_tu;
+    double tu_per_s; /* MM_TU_PER_TICK / dt */
 } mm_supervisor_config_t;
 
 typedef struct {
@@ -212,11 +224,11 @@ typedef struct {
     int n_balls;
     int acquired[MM_MAX_BALLS];
     float last_pos[MM_MAX_BALLS][2];
-    double last_seen[MM_MAX_BALLS];
+    mm_tu_t last_seen[MM_MAX_BALLS];
     float cand_pos[MM_MAX_BALLS][2];
-    double cand_t[MM_MAX_BALLS];
+    mm_tu_t cand_t[MM_MAX_BALLS];
     int cand_n[MM_MAX_BALLS];
-    double last_capture;
+    mm_tu_t last_capture;
     int32_t last_frame_id;
     int has_frame_id;
     int driver_fault;
@@ -224,11 +236,12 @@ typedef struct {
     uint32_t tick_faults;
 } mm_supervisor_t;
 
-void mm_supervisor_reset(mm_supervisor_t *s, double t_s, const float positions[][2]);
-double mm_gate_m(const mm_supervisor_config_t *c, double interval_s);
-int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *in, int n_in,
+mm_tu_t mm_time_units(const mm_supervisor_config_t *c, double t_s);
+void mm_supervisor_reset(mm_supervisor_t *s, mm_tu_t t, const float positions[][2]);
+float mm_gate_m(const mm_supervisor_config_t *c, mm_tu_t interval);
+int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in, int n_in,
                        mm_measurement_t *out);
-void mm_supervisor_diverged(mm_supervisor_t *s, double t_s, const float est[][4],
+void mm_supervisor_diverged(mm_supervisor_t *s, mm_tu_t t, const float est[][4],
                             const mm_measurement_t *acc, int n_acc, int bad[]);
 void mm_supervisor_driver(mm_supervisor_t *s, int ok, double last_ack_age_s);
 int mm_supervisor_verdict(const mm_supervisor_t *s, uint32_t *faults);

@@ -58,22 +58,24 @@ int mm_configure(mm_step_t *s, const double *p, int n)
     e->force_var = (float)p[MM_CFG_FORCE_VAR];
     e->rel_var = (float)p[MM_CFG_REL_VAR];
 
-    e->model.dt_s = p[MM_CFG_DT];
+    e->model.s_per_tu = (float)(p[MM_CFG_DT] / (double)MM_TU_PER_TICK);
 
     mm_supervisor_t *sv = &s->sup;
     sv->n_balls = B;
-    sv->cfg.lost_timeout_s = p[MM_CFG_LOST_TIMEOUT];
-    sv->cfg.max_frame_age_s = p[MM_CFG_MAX_FRAME_AGE];
-    sv->cfg.gate_sigmas = p[MM_CFG_GATE_SIGMAS];
+    sv->cfg.tu_per_s = (double)MM_TU_PER_TICK / p[MM_CFG_DT];
+    sv->cfg.s_per_tu = e->model.s_per_tu;
+    sv->cfg.lost_timeout = mm_time_units(&sv->cfg, p[MM_CFG_LOST_TIMEOUT]);
+    sv->cfg.max_frame_age = mm_time_units(&sv->cfg, p[MM_CFG_MAX_FRAME_AGE]);
+    sv->cfg.gate_sigmas = (float)p[MM_CFG_GATE_SIGMAS];
     sv->cfg.reacquire_frames = (int)p[MM_CFG_REACQUIRE];
-    sv->cfg.divergence_margin_m = p[MM_CFG_DIV_MARGIN];
+    sv->cfg.divergence_margin_m = (float)p[MM_CFG_DIV_MARGIN];
     sv->cfg.driver_timeout_s = p[MM_CFG_DRIVER_TIMEOUT];
-    sv->cfg.speed_max_m_s = p[MM_CFG_SPEED_LIMIT];
-    sv->cfg.accel_max_m_s2 = p[MM_CFG_ACCEL_LIMIT];
-    sv->cfg.noise_std_m = p[MM_CFG_NOISE_STD];
-    sv->cfg.bowl_radius_m = p[MM_CFG_BOWL_RADIUS];
+    sv->cfg.speed_max_m_s = (float)p[MM_CFG_SPEED_LIMIT];
+    sv->cfg.accel_max_m_s2 = (float)p[MM_CFG_ACCEL_LIMIT];
+    sv->cfg.noise_std_m = (float)p[MM_CFG_NOISE_STD];
+    sv->cfg.bowl_radius_m = (float)p[MM_CFG_BOWL_RADIUS];
     /* the predictor's force record must outlast the lost timeout (MM_SEGMENTS) */
-    if (!(sv->cfg.lost_timeout_s < (double)(MM_SEGMENTS - 2) * p[MM_CFG_DT]))
+    if (!(p[MM_CFG_LOST_TIMEOUT] < (double)(MM_SEGMENTS - 2) * p[MM_CFG_DT]))
         return -2;
 
     mm_controller_t *ct = &s->ctrl;

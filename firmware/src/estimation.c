@@ -1,11 +1,11 @@
 /* State estimation between camera frames (Sec 5.4), mirrors magman/estimation.py.
  *
- * Contract (as the Python's): mm_estimator_reset(positions, velocities, t_s)
- * states the balls' state at t_s; then mm_estimator_update(t_s, measurements,
- * applied) once per control tick at increasing t_s, with the model force held
+ * Contract (as the Python's): mm_estimator_reset(positions, velocities, t)
+ * states the balls' state at t; then mm_estimator_update(t, measurements,
+ * applied) once per control tick at increasing t, with the model force held
  * since the previous call and the measurements the supervisor accepted, oldest
- * capture first.  Intervals within 1e-9 of a whole number of control periods
- * are stepped with exactly the period (snap_interval). */
+ * capture first.  Times in time units (magman_fw.h); intervals within 1e-9 of
+ * a whole number of control periods are stepped with exactly the period. */
 #include <math.h>
 #include <string.h>
 
@@ -13,24 +13,20 @@
 
 static int row_finite(const float v[2]) { return mm_isfinite(v[0]) && mm_isfinite(v[1]); }
 
-/* interval_s rounded to a whole number of periods dt if within 1e-9 dt of one. */
-double mm_snap_interval(double interval_s, double dt)
+/* An interval rounded to a whole number of periods if within MM_TU_SNAP of one
+ * (snap_interval: the Python's 1e-9 of a period). */
+mm_tu_t mm_snap_interval(mm_tu_t iv)
 {
-    const double n = round(interval_s / dt);
-    if (n >= 0.0 && fabs(interval_s - n * dt) <= 1e-9 * dt)
-        return n * dt;
-    return interval_s;
+    const mm_tu_t n = (iv + MM_TU_PER_TICK / 2) >> 31; /* nearest whole period */
+    const mm_tu_t rest = iv - n * MM_TU_PER_TICK;
+    if (n >= 0 && rest <= MM_TU_SNAP && rest >= -MM_TU_SNAP)
+        return n * MM_TU_PER_TICK;
+    return iv;
 }
 
-/* Python's float floor division a // b for a >= 0, b > 0 (via fmod, as CPython). */
-static double floordiv(double a, double b)
+static float seconds(const mm_est_model_t *m, mm_tu_t d)
 {
-    const double mod = fmod(a, b);
-    const double div = (a - mod) / b;
-    double fl = floor(div);
-    if (div - fl > 0.5)
-        fl += 1.0;
-    return fl;
+    return d == MM_TU_PER_TICK ? m->dt : (float)d * m->s_per_tu;
 }
 
 /* Hold the force for dt (model_steps_kernel, one step): exact for the double
@@ -59,32 +55,32 @@ void mm_model_step(const mm_est_model_t *m, float pos[][2], float vel[][2],
 /* EstimatorModel.step with an interval: whole control periods, then the rest
  * (split_interval). */
 static void model_step_interval(const mm_est_model_t *m, float pos[][2], float vel[][2],
-                                const float force[][2], int B, double interval_s)
+                                const float force[][2], int B, mm_tu_t interval)
 {
-    const double iv = mm_snap_interval(interval_s, m->dt_s);
-    if (iv <= 0.0)
+    const mm_tu_t iv = mm_snap_interval(interval);
+    if (iv <= 0)
         return;
-    const double n = floordiv(iv, m->dt_s);
-    double rest = iv - n * m->dt_s;
-    if (rest <= 1e-9 * m->dt_s)
-        rest = 0.0;
-    for (long i = 0; i < (long)n; ++i)
+    const mm_tu_t n = iv >> 31;
+    mm_tu_t rest = iv - n * MM_TU_PER_TICK;
+    if (rest <= MM_TU_SNAP)
+        rest = 0;
+    for (mm_tu_t i = 0; i < n; ++i)
         mm_model_step(m, pos, vel, force, B, m->dt);
-    if (rest > 0.0)
-        mm_model_step(m, pos, vel, force, B, (float)rest);
+    if (rest > 0)
+        mm_model_step(m, pos, vel, force, B, seconds(m, rest));
 }
 
 static void observer_reset(mm_observer_t *o, const float pos[][2], const float vel[][2],
-                           double t_s)
+                           mm_tu_t t)
 {
     memcpy(o->pos, pos, sizeof o->pos);
     memcpy(o->vel, vel, sizeof o->vel);
     o->has_y_held = 0;
-    o->t_last = t_s;
+    o->t_last = t;
 }
 
 void mm_estimator_reset(mm_estimator_t *e, const float positions[][2],
-                        const float velocities[][2], double t_s)
+                        const float velocities[][2], mm_tu_t t)
 {
     for (int b = 0; b < MM_MAX_BALLS; ++b) {
         for (int j = 0; j < 2; ++j) {
@@ -93,10 +89,10 @@ void mm_estimator_reset(mm_estimator_t *e, const float positions[][2],
             e->vel[b][j] = e->z_vel[b][j] = in && velocities ? velocities[b][j] : 0.0f;
         }
     }
-    observer_reset(&e->obs, (const float(*)[2])e->pos, (const float(*)[2])e->vel, t_s);
-    e->t_last = t_s;
+    observer_reset(&e->obs, (const float(*)[2])e->pos, (const float(*)[2])e->vel, t);
+    e->t_last = t;
     e->has_z = 0;
-    e->z_t = 0.0;
+    e->z_t = 0;
     /* P = diag(R, 0.5^2): shared by every ball and axis */
     e->p[0][0] = e->r_var;
     e->p[0][1] = e->p[1][0] = 0.0f;
@@ -104,23 +100,23 @@ void mm_estimator_reset(mm_estimator_t *e, const float positions[][2],
     e->seg_head = e->seg_count = 0;
 }
 
-/* Time since the previous call (snapped to whole periods); remembers t_s. */
-static double elapsed(double *t_last, double t_s, double dt)
+/* Time since the previous call (snapped to whole periods); remembers t. */
+static mm_tu_t elapsed(mm_tu_t *t_last, mm_tu_t t)
 {
-    const double d = mm_snap_interval(t_s - *t_last, dt);
-    *t_last = t_s;
+    const mm_tu_t d = mm_snap_interval(t - *t_last);
+    *t_last = t;
     return d;
 }
 
 /* LinearObserver.update: Eq. 5.5, x(k+1) = Phi x(k) + Gamma tau(k) + L (y(k) - C x(k)),
  * with the newest frame held between frames. */
-static void observer_update(const mm_estimator_t *e, mm_observer_t *o, double t_s,
+static void observer_update(const mm_estimator_t *e, mm_observer_t *o, mm_tu_t t,
                             const mm_measurement_t *meas, int n_meas, const float applied[][2])
 {
     const int B = e->n_balls;
     const float pitch = e->model.pitch_m;
-    const double d = elapsed(&o->t_last, t_s, e->model.dt_s);
-    if (d > 0.0) {
+    const mm_tu_t d = elapsed(&o->t_last, t);
+    if (d > 0) {
         float innov[MM_MAX_BALLS][2];
         for (int b = 0; b < B; ++b) {
             for (int j = 0; j < 2; ++j) {
@@ -158,49 +154,48 @@ static mm_segment_t *segment(mm_estimator_t *e, int i)
     return &e->seg[(e->seg_head + i) % MM_SEGMENTS];
 }
 
-static void push_segment(mm_estimator_t *e, double start, double length, const float f[][2])
+static void push_segment(mm_estimator_t *e, mm_tu_t start, mm_tu_t length, const float f[][2])
 {
     if (e->seg_count == MM_SEGMENTS) { /* full: drop the oldest (see MM_SEGMENTS) */
         e->seg_head = (e->seg_head + 1) % MM_SEGMENTS;
         --e->seg_count;
     }
     mm_segment_t *s = segment(e, e->seg_count++);
-    s->start_s = start;
-    s->length_s = length;
+    s->start = start;
+    s->length = length;
     memcpy(s->force, f, sizeof(float) * 2u * (unsigned)e->n_balls);
 }
 
-typedef void (*piece_fn)(mm_estimator_t *e, const float f[][2], double d, void *ctx);
+typedef void (*piece_fn)(mm_estimator_t *e, const float f[][2], mm_tu_t d, void *ctx);
 
 /* Forces and durations covering [a, b), zero where none is stored (_pieces). */
-static void walk_pieces(mm_estimator_t *e, double a, double b, piece_fn fn, void *ctx)
+static void walk_pieces(mm_estimator_t *e, mm_tu_t a, mm_tu_t b, piece_fn fn, void *ctx)
 {
     static const float zero[MM_MAX_BALLS][2];
-    const double dt = e->model.dt_s;
-    double t = a;
+    mm_tu_t t = a;
     for (int i = 0; i < e->seg_count; ++i) {
         const mm_segment_t *s = segment(e, i);
-        const double end = s->start_s + s->length_s;
+        const mm_tu_t end = s->start + s->length;
         if (end <= t)
             continue;
-        if (s->start_s >= b)
+        if (s->start >= b)
             break;
-        if (s->start_s > t) { /* a gap in the record: nothing was applied */
-            const double gap = mm_snap_interval(s->start_s - t, dt);
-            if (gap > 0.0)
+        if (s->start > t) { /* a gap in the record: nothing was applied */
+            const mm_tu_t gap = mm_snap_interval(s->start - t);
+            if (gap > 0)
                 fn(e, zero, gap, ctx);
-            t = s->start_s;
+            t = s->start;
         }
-        const double stop = end < b ? end : b;
-        const double piece =
-            (t == s->start_s && stop == end) ? s->length_s : mm_snap_interval(stop - t, dt);
-        if (piece > 0.0)
+        const mm_tu_t stop = end < b ? end : b;
+        const mm_tu_t piece =
+            (t == s->start && stop == end) ? s->length : mm_snap_interval(stop - t);
+        if (piece > 0)
             fn(e, (const float(*)[2])s->force, piece, ctx);
         t = stop;
     }
     if (t < b) {
-        const double rest = mm_snap_interval(b - t, dt);
-        if (rest > 0.0)
+        const mm_tu_t rest = mm_snap_interval(b - t);
+        if (rest > 0)
             fn(e, zero, rest, ctx);
     }
 }
@@ -209,18 +204,18 @@ typedef struct {
     float (*pos)[2], (*vel)[2];
 } state_ref_t;
 
-static void propagate_piece(mm_estimator_t *e, const float f[][2], double d, void *ctx)
+static void propagate_piece(mm_estimator_t *e, const float f[][2], mm_tu_t d, void *ctx)
 {
     state_ref_t *s = ctx;
-    mm_model_step(&e->model, s->pos, s->vel, f, e->n_balls, (float)d);
+    mm_model_step(&e->model, s->pos, s->vel, f, e->n_balls, seconds(&e->model, d));
 }
 
 /* P <- Phi P Phi^T + Q over one piece, Q = g g^T (s_f^2 + s_rel^2 |f|_max^2),
  * g = [d^2/2, d] / I (white acceleration noise held over the piece). */
-static void covariance_piece(mm_estimator_t *e, const float f[][2], double d_s, void *ctx)
+static void covariance_piece(mm_estimator_t *e, const float f[][2], mm_tu_t d_u, void *ctx)
 {
     (void)ctx;
-    const float d = (float)d_s;
+    const float d = seconds(&e->model, d_u);
     float f2 = 0.0f;
     for (int b = 0; b < e->n_balls; ++b)
         f2 = mm_max(f2, f[b][0] * f[b][0] + f[b][1] * f[b][1]);
@@ -233,7 +228,7 @@ static void covariance_piece(mm_estimator_t *e, const float f[][2], double d_s, 
     e->p[1][1] = p11 + g1 * g1 * s;
 }
 
-static void propagate(mm_estimator_t *e, float pos[][2], float vel[][2], double a, double b)
+static void propagate(mm_estimator_t *e, float pos[][2], float vel[][2], mm_tu_t a, mm_tu_t b)
 {
     if (b <= a)
         return;
@@ -245,7 +240,7 @@ static void propagate(mm_estimator_t *e, float pos[][2], float vel[][2], double 
 static void predictor_correct(mm_estimator_t *e, const mm_measurement_t *m)
 {
     const int B = e->n_balls;
-    const double c = m->capture_s;
+    const mm_tu_t c = m->capture;
     if (!e->has_z) {
         for (int b = 0; b < B; ++b)
             if (row_finite(m->positions_m[b])) {
@@ -281,15 +276,15 @@ static void predictor_correct(mm_estimator_t *e, const mm_measurement_t *m)
 
 /* DelayCompensatingPredictor.update: store the last force; on frames, correct
  * at their capture times and predict to now over each frame's measured age. */
-static void predictor_update(mm_estimator_t *e, double t_s, const mm_measurement_t *meas,
+static void predictor_update(mm_estimator_t *e, mm_tu_t t, const mm_measurement_t *meas,
                              int n_meas, const float applied[][2])
 {
-    const double t_prev = e->t_last;
-    const double d = elapsed(&e->t_last, t_s, e->model.dt_s);
-    if (d > 0.0)
+    const mm_tu_t t_prev = e->t_last;
+    const mm_tu_t d = elapsed(&e->t_last, t);
+    if (d > 0)
         push_segment(e, t_prev, d, applied);
     if (n_meas == 0) {
-        if (d > 0.0)
+        if (d > 0)
             model_step_interval(&e->model, e->pos, e->vel,
                                 (const float(*)[2])segment(e, e->seg_count - 1)->force,
                                 e->n_balls, d);
@@ -297,34 +292,34 @@ static void predictor_update(mm_estimator_t *e, double t_s, const mm_measurement
     }
     for (int i = 0; i < n_meas; ++i)
         predictor_correct(e, &meas[i]);
-    const double c = e->z_t;
+    const mm_tu_t c = e->z_t;
     memcpy(e->pos, e->z_pos, sizeof e->pos);
     memcpy(e->vel, e->z_vel, sizeof e->vel);
-    propagate(e, e->pos, e->vel, c, t_s);
+    propagate(e, e->pos, e->vel, c, t);
     /* forget the forces before the newest capture (no frame can correct before it) */
-    while (e->seg_count > 0 && !(segment(e, 0)->start_s + segment(e, 0)->length_s > c)) {
+    while (e->seg_count > 0 && !(segment(e, 0)->start + segment(e, 0)->length > c)) {
         e->seg_head = (e->seg_head + 1) % MM_SEGMENTS;
         --e->seg_count;
     }
 }
 
-void mm_estimator_update(mm_estimator_t *e, double t_s, const mm_measurement_t *meas,
+void mm_estimator_update(mm_estimator_t *e, mm_tu_t t, const mm_measurement_t *meas,
                          int n_meas, const float applied[][2], float out[][4])
 {
     const int B = e->n_balls;
     if (e->kind == MM_EST_PREDICTOR) {
-        predictor_update(e, t_s, meas, n_meas, applied);
+        predictor_update(e, t, meas, n_meas, applied);
     } else if (e->kind == MM_EST_OBSERVER) {
-        observer_update(e, &e->obs, t_s, meas, n_meas, applied);
-        e->t_last = t_s;
+        observer_update(e, &e->obs, t, meas, n_meas, applied);
+        e->t_last = t;
         memcpy(e->pos, e->obs.pos, sizeof e->pos);
         memcpy(e->vel, e->obs.vel, sizeof e->vel);
     } else {
         /* ResetEstimator: simulate the model; on a new frame reset to (measured
          * position, observer velocity) (Eq. 5.8). */
-        observer_update(e, &e->obs, t_s, meas, n_meas, applied);
-        const double d = elapsed(&e->t_last, t_s, e->model.dt_s);
-        if (d > 0.0)
+        observer_update(e, &e->obs, t, meas, n_meas, applied);
+        const mm_tu_t d = elapsed(&e->t_last, t);
+        if (d > 0)
             model_step_interval(&e->model, e->pos, e->vel, applied, B, d);
         for (int i = 0; i < n_meas; ++i) {
             for (int b = 0; b < B; ++b) {

@@ -7,6 +7,7 @@
 
 void mm_step_reset(mm_step_t *s, double t_s, const float positions[][2])
 {
+    const mm_tu_t t = mm_time_units(&s->sup.cfg, t_s);
     const int B = s->cfg.n_balls;
     float pos[MM_MAX_BALLS][2] = {{0.0f}};
     int all_known = 1;
@@ -17,10 +18,10 @@ void mm_step_reset(mm_step_t *s, double t_s, const float positions[][2])
         pos[b][1] = known ? positions[b][1] : 0.0f;
     }
     s->est.n_balls = s->ctrl.n_balls = s->sup.n_balls = B;
-    mm_estimator_reset(&s->est, (const float(*)[2])pos, NULL, t_s);
+    mm_estimator_reset(&s->est, (const float(*)[2])pos, NULL, t);
     mm_controller_reset(&s->ctrl);
     s->ws.has_solution = 0;
-    mm_supervisor_reset(&s->sup, t_s, positions);
+    mm_supervisor_reset(&s->sup, t, positions);
     memset(s->applied, 0, sizeof s->applied);
     s->was_off = !all_known;
     s->ticks = 0u;
@@ -28,7 +29,7 @@ void mm_step_reset(mm_step_t *s, double t_s, const float positions[][2])
 
 /* Reset the estimator with the `which` balls at their newest accepted position
  * (ControlStep._reset_estimate). */
-static void reset_estimate(mm_step_t *s, double t_s, float est[][4], const int which[],
+static void reset_estimate(mm_step_t *s, mm_tu_t t, float est[][4], const int which[],
                            int n_acc)
 {
     const int B = s->cfg.n_balls;
@@ -58,7 +59,7 @@ static void reset_estimate(mm_step_t *s, double t_s, float est[][4], const int w
             vel[b][0] = vel[b][1] = 0.0f;
         }
     }
-    mm_estimator_reset(&s->est, (const float(*)[2])pos, (const float(*)[2])vel, t_s);
+    mm_estimator_reset(&s->est, (const float(*)[2])pos, (const float(*)[2])vel, t);
     for (int b = 0; b < B; ++b) {
         est[b][0] = pos[b][0];
         est[b][1] = pos[b][1];
@@ -75,20 +76,21 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
     const mm_step_config_t *cfg = &s->cfg;
     const int B = cfg->n_balls, K = cfg->n_coils;
     mm_supervisor_t *sup = &s->sup;
-    const int n_acc = mm_supervisor_gate(sup, t_s, meas, n_meas, s->accepted);
+    const mm_tu_t t = mm_time_units(&sup->cfg, t_s);
+    const int n_acc = mm_supervisor_gate(sup, t, meas, n_meas, s->accepted);
     if (driver_ok >= 0)
         mm_supervisor_driver(sup, driver_ok, driver_ack_age_s);
-    mm_estimator_update(&s->est, t_s, s->accepted, n_acc, (const float(*)[2])s->applied,
+    mm_estimator_update(&s->est, t, s->accepted, n_acc, (const float(*)[2])s->applied,
                         cmd->estimate);
     int which[MM_MAX_BALLS], any = 0;
-    mm_supervisor_diverged(sup, t_s, (const float(*)[4])cmd->estimate, s->accepted, n_acc,
+    mm_supervisor_diverged(sup, t, (const float(*)[4])cmd->estimate, s->accepted, n_acc,
                            which);
     for (int b = 0; b < B; ++b) {
         which[b] |= sup->reacquired[b];
         any |= which[b];
     }
     if (any)
-        reset_estimate(s, t_s, cmd->estimate, which, n_acc);
+        reset_estimate(s, t, cmd->estimate, which, n_acc);
     uint32_t faults = 0u;
     int all_off = mm_supervisor_verdict(sup, &faults);
     memset(cmd->force_desired, 0, sizeof cmd->force_desired);

@@ -1,50 +1,59 @@
 /* The safety layer between measurements, control step and coils, mirrors
  * magman/supervisor.py: gating (stale, late, future, off-bowl frames; outliers
  * beyond the physical gate), ball-lost timers with re-acquisition, estimator
- * divergence checks, the driver watch, and the all-off verdict. */
+ * divergence checks, the driver watch, and the all-off verdict.  Times in time
+ * units (magman_fw.h); distances compared squared, in float32. */
 #include <math.h>
 
 #include "magman_fw.h"
 
-void mm_supervisor_reset(mm_supervisor_t *s, double t_s, const float positions[][2])
+/* Seconds on the loop's clock -> time units (the nearest; |t| < 1.7e7 s). */
+mm_tu_t mm_time_units(const mm_supervisor_config_t *c, double t_s)
+{
+    const double x = t_s * c->tu_per_s;
+    return x >= 0.0 ? (mm_tu_t)(x + 0.5) : -(mm_tu_t)(-x + 0.5);
+}
+
+void mm_supervisor_reset(mm_supervisor_t *s, mm_tu_t t, const float positions[][2])
 {
     for (int b = 0; b < s->n_balls; ++b) {
         const int known = mm_isfinite(positions[b][0]) && mm_isfinite(positions[b][1]);
         s->acquired[b] = known;
         s->last_pos[b][0] = positions[b][0];
         s->last_pos[b][1] = positions[b][1];
-        s->last_seen[b] = known ? t_s : -(double)INFINITY;
+        s->last_seen[b] = known ? t : MM_TU_NEVER;
         s->cand_pos[b][0] = s->cand_pos[b][1] = NAN;
-        s->cand_t[b] = -(double)INFINITY;
+        s->cand_t[b] = MM_TU_NEVER;
         s->cand_n[b] = 0;
         s->reacquired[b] = 0;
     }
-    s->last_capture = -(double)INFINITY;
+    s->last_capture = MM_TU_NEVER;
     s->has_frame_id = 0;
     s->last_frame_id = -1;
     s->driver_fault = 0;
     s->tick_faults = 0u;
 }
 
-/* How far a ball can be from a position measured interval_s earlier [m]
+/* How far a ball can be from a position measured `interval` earlier [m]
  * (MotionLimits.gate_m): v_max dt + a_max dt^2 / 2 + the two frames' noise. */
-double mm_gate_m(const mm_supervisor_config_t *c, double interval_s)
+float mm_gate_m(const mm_supervisor_config_t *c, mm_tu_t interval)
 {
-    const double dt = interval_s > 0.0 ? interval_s : 0.0;
-    const double sigma = c->noise_std_m > 1e-4 ? c->noise_std_m : 1e-4;
-    const double noise = c->gate_sigmas * sqrt(2.0) * sigma;
-    return c->speed_max_m_s * dt + 0.5 * c->accel_max_m_s2 * dt * dt + noise;
+    const float dt = interval > 0 ? (float)interval * c->s_per_tu : 0.0f;
+    const float sigma = c->noise_std_m > 1e-4f ? c->noise_std_m : 1e-4f;
+    const float noise = c->gate_sigmas * 1.41421356f * sigma;
+    return c->speed_max_m_s * dt + 0.5f * c->accel_max_m_s2 * dt * dt + noise;
 }
 
-static double dist(const float a[2], const float b[2])
+/* |a - b| > r, squared (no square root) */
+static int farther(const float a[2], const float b[2], float r)
 {
-    const double dx = (double)a[0] - (double)b[0], dy = (double)a[1] - (double)b[1];
-    return sqrt(dx * dx + dy * dy);
+    const float dx = a[0] - b[0], dy = a[1] - b[1];
+    return dx * dx + dy * dy > r * r;
 }
 
 /* The measurements to pass on, oldest first, rejected balls NaN (Supervisor.gate);
  * returns how many.  Also runs the ball-lost timers. */
-int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *in, int n_in,
+int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in, int n_in,
                        mm_measurement_t *out)
 {
     const mm_supervisor_config_t *cfg = &s->cfg;
@@ -66,17 +75,18 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
     int n_out = 0;
     for (int i = 0; i < n; ++i) {
         const mm_measurement_t *m = &in[order[i]];
-        const double c = m->capture_s;
-        if (!mm_isfinite_d(c) || c > t_s + 1e-9) {
+        /* a capture in the future (beyond 1e-9 s, half a time unit) or not finite */
+        if (!mm_isfinite_d(m->capture_s) || mm_time_units(cfg, m->capture_s) > t) {
             s->tick_faults |= MM_FAULT_BAD_TIME;
             continue;
         }
+        const mm_tu_t c = mm_time_units(cfg, m->capture_s);
         if (c <= s->last_capture ||
             (m->frame_id >= 0 && s->has_frame_id && m->frame_id == s->last_frame_id)) {
             s->tick_faults |= MM_FAULT_STALE_FRAME;
             continue;
         }
-        if (t_s - c > cfg->max_frame_age_s) {
+        if (t - c > cfg->max_frame_age) {
             s->tick_faults |= MM_FAULT_LATE_FRAME;
             continue;
         }
@@ -85,11 +95,12 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
         s->has_frame_id = 1;
         mm_measurement_t *o = &out[n_out++];
         *o = *m;
+        o->capture = c;
         for (int b = 0; b < B; ++b) {
             float *y = o->positions_m[b];
             const int finite = mm_isfinite(y[0]) && mm_isfinite(y[1]);
-            const double rho = finite ? sqrt((double)y[0] * (double)y[0] + (double)y[1] * (double)y[1]) : 0.0;
-            const int seen = finite && rho <= cfg->bowl_radius_m;
+            const float r = cfg->bowl_radius_m;
+            const int seen = finite && !(y[0] * y[0] + y[1] * y[1] > r * r);
             if (finite && !seen)
                 s->tick_faults |= MM_FAULT_OFF_BOWL;
             if (!seen) {
@@ -97,7 +108,7 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
                 continue;
             }
             if (s->acquired[b]) {
-                if (dist(y, s->last_pos[b]) > mm_gate_m(cfg, c - s->last_seen[b])) {
+                if (farther(y, s->last_pos[b], mm_gate_m(cfg, c - s->last_seen[b]))) {
                     s->tick_faults |= MM_FAULT_OUTLIER;
                     y[0] = y[1] = NAN;
                     continue;
@@ -108,7 +119,8 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
                 continue;
             }
             /* lost or not yet acquired: wait for consistent frames */
-            if (s->cand_n[b] > 0 && dist(y, s->cand_pos[b]) <= mm_gate_m(cfg, c - s->cand_t[b]))
+            if (s->cand_n[b] > 0 &&
+                !farther(y, s->cand_pos[b], mm_gate_m(cfg, c - s->cand_t[b])))
                 s->cand_n[b] += 1;
             else
                 s->cand_n[b] = 1;
@@ -130,7 +142,7 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
     }
     /* ball-lost timers */
     for (int b = 0; b < B; ++b) {
-        if (s->acquired[b] && t_s - s->last_seen[b] > cfg->lost_timeout_s) {
+        if (s->acquired[b] && t - s->last_seen[b] > cfg->lost_timeout) {
             s->acquired[b] = 0;
             s->cand_n[b] = 0;
             s->tick_faults |= MM_FAULT_BALL_LOST;
@@ -141,20 +153,19 @@ int mm_supervisor_gate(mm_supervisor_t *s, double t_s, const mm_measurement_t *i
 
 /* bad[b]: the estimate of ball b must be reset (non-finite, or farther from an
  * accepted measurement than the ball can have moved over its age). */
-void mm_supervisor_diverged(mm_supervisor_t *s, double t_s, const float est[][4],
+void mm_supervisor_diverged(mm_supervisor_t *s, mm_tu_t t, const float est[][4],
                             const mm_measurement_t *acc, int n_acc, int bad[])
 {
     int any = 0;
     for (int b = 0; b < s->n_balls; ++b) {
-        bad[b] = !(mm_isfinite(est[b][0]) && mm_isfinite(est[b][1]) && mm_isfinite(est[b][2]) &&
-                   mm_isfinite(est[b][3]));
+        bad[b] = !(mm_isfinite(est[b][0]) && mm_isfinite(est[b][1]) &&
+                   mm_isfinite(est[b][2]) && mm_isfinite(est[b][3]));
         for (int i = 0; i < n_acc; ++i) {
             const float *y = acc[i].positions_m[b];
             if (!(mm_isfinite(y[0]) && mm_isfinite(y[1])))
                 continue;
-            const double bound =
-                mm_gate_m(&s->cfg, t_s - acc[i].capture_s) + s->cfg.divergence_margin_m;
-            if (dist(est[b], y) > bound)
+            const float bound = mm_gate_m(&s->cfg, t - acc[i].capture) + s->cfg.divergence_margin_m;
+            if (farther(est[b], y, bound))
                 bad[b] = 1;
         }
         any |= bad[b];

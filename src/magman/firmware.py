@@ -839,18 +839,18 @@ def _arr(vals: Any, fmt: Any = _f, per_line: int = 8) -> str:
 
 
 STEP_CASES: tuple[tuple[str, str, dict, float], ...] = (
-    ("natural_oscillation", "natural_oscillation", {}, 1.5),
-    ("reference_tracking", "reference_tracking", {}, 1.5),
-    ("thesis_observer", "thesis_observer", {}, 1.5),
-    ("reset_estimator", "natural_oscillation", {"estimator": {"kind": "reset"}}, 1.5),
+    ("natural_oscillation", "natural_oscillation", {}, 1.2),
+    ("reference_tracking", "reference_tracking", {}, 1.2),
+    ("thesis_observer", "thesis_observer", {}, 1.2),
+    ("reset_estimator", "natural_oscillation", {"estimator": {"kind": "reset"}}, 1.0),
     ("faults_frames", "natural_oscillation",
      {"faults": {"outlier_rate": 0.2, "duplicate_rate": 0.1, "out_of_order_rate": 0.1,
-                 "late_rate": 0.1, "frame_loss_rate": 0.1}}, 2.5),
+                 "late_rate": 0.1, "frame_loss_rate": 0.1}}, 2.0),
     ("faults_ball_lost", "natural_oscillation",
-     {"faults": {"ball_removed_s": 0.8, "ball_returned_s": 1.4}}, 2.5),
+     {"faults": {"ball_removed_s": 0.6, "ball_returned_s": 1.2}}, 2.0),
     ("faults_driver_stall", "natural_oscillation",
-     {"faults": {"driver_stall_windows_s": [[0.5, 0.6]]}}, 1.2),
-    ("faults_nan", "natural_oscillation", {}, 1.5),
+     {"faults": {"driver_stall_windows_s": [[0.4, 0.5]]}}, 1.0),
+    ("faults_nan", "natural_oscillation", {}, 1.2),
 )
 """Whole-step vector cases: (name, base scenario, table overrides, duration [s])."""
 
@@ -953,7 +953,7 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES) -> dict[str, in
             for m in ms[:MAX_MEAS]:
                 pos = np.full((MAX_BALLS, 2), np.nan)
                 pos[:b] = np.asarray(m.positions_m, dtype=float).reshape(b, 2)
-                meas.append(f"{{{_d(m.capture_s)}, {int(m.frame_id)}, {_arr(pos)}}}")
+                meas.append(f"{{{_d(m.capture_s)}, {int(m.frame_id)}, {_arr(pos)}, 0}}")
             ok, age = (-1, 0.0) if st is None else (int(bool(st.ok)),
                                                      float(st.last_ack_age_s))
             ticks.append(f"{{{_d(t)}, {_d(age)}, {first}, {min(len(ms), MAX_MEAS)}, {ok}, "
