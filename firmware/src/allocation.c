@@ -22,7 +22,7 @@
 /* Solve A x = b in place for SPD A (n x n) in ws->M by Cholesky; b in ws->r, x in ws->y.
  * A diagonal pivot that rounding made non-positive is replaced by sqrt(lam),
  * the smallest it can be in exact arithmetic. */
-static void cholesky_solve(mm_alloc_ws_t *ws, int n, float lam)
+static void cholesky_solve(mm_alloc_ws_t *ws, int n, float lam, const float rhs[])
 {
     for (int j = 0; j < n; ++j) {
         float d = ws->M[j][j];
@@ -38,7 +38,7 @@ static void cholesky_solve(mm_alloc_ws_t *ws, int n, float lam)
         }
     }
     for (int i = 0; i < n; ++i) {
-        float v = ws->r[i];
+        float v = rhs[i];
         for (int p = 0; p < i; ++p)
             v -= ws->M[i][p] * ws->y[p];
         ws->y[i] = v / ws->M[i][i];
@@ -51,17 +51,10 @@ static void cholesky_solve(mm_alloc_ws_t *ws, int n, float lam)
     }
 }
 
-/* The minimiser on the working set into ws->wstar for the free coils (_dual_solve):
- * w_S = (G_S^T G_S + lam I)^-1 G_S^T r = G_S^T (lam I + G_S G_S^T)^-1 r,
- * r = F - G_U ub_U.  The two sides are equal (push-through identity); in
- * float32 the side whose matrix has no eigenvalue lam is taken: with |S| < m
- * free coils G_S G_S^T is rank deficient, cond(lam I + G_S G_S^T) ~ |G|^2/lam
- * ~ 1e5, and the Cholesky error eps cond |y| (|y| ~ |r|/lam) reaches w_S at the
- * per-cent level (seen: 4 % on one coil); the primal (|S| x |S|) matrix then has
- * the problem's own conditioning sigma_max^2/sigma_min^2 of G_S.  With |S| >= m
- * the dual (m x m) is used, as in the Python.  Leaves the free coils in
- * ws->free_idx; returns 1 for the dual form (y valid), 0 for the primal. */
-static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
+/* r = F - G_U ub_U and the free coils (in index order) from the status, once
+ * per attempt; the iterations then update both as coils change status (one per
+ * iteration), instead of rescanning all K coils. */
+static void working_set(mm_alloc_ws_t *ws, int m, int K)
 {
     int n_free = 0;
     for (int i = 0; i < m; ++i)
@@ -76,9 +69,55 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
         }
     }
     ws->n_free = n_free;
+}
+
+/* A free coil hits a bound (to = MM_LOW or MM_UP). */
+static void fix_coil(mm_alloc_ws_t *ws, int m, int k, int8_t to)
+{
+    int a = 0;
+    while (ws->free_idx[a] != k)
+        ++a;
+    for (--ws->n_free; a < ws->n_free; ++a)
+        ws->free_idx[a] = ws->free_idx[a + 1];
+    ws->status[k] = to;
+    ws->w[k] = to == MM_LOW ? 0.0f : ws->ub[k];
+    if (to == MM_UP)
+        for (int i = 0; i < m; ++i)
+            ws->r[i] -= ws->G[i][k] * ws->ub[k];
+}
+
+/* A fixed coil becomes free. */
+static void free_coil(mm_alloc_ws_t *ws, int m, int k)
+{
+    if (ws->status[k] == MM_UP)
+        for (int i = 0; i < m; ++i)
+            ws->r[i] += ws->G[i][k] * ws->ub[k];
+    ws->status[k] = MM_FREE;
+    int a = ws->n_free++;
+    while (a > 0 && ws->free_idx[a - 1] > k) {
+        ws->free_idx[a] = ws->free_idx[a - 1];
+        --a;
+    }
+    ws->free_idx[a] = (int8_t)k;
+}
+
+/* The minimiser on the working set into ws->wstar for the free coils (_dual_solve):
+ * w_S = (G_S^T G_S + lam I)^-1 G_S^T r = G_S^T (lam I + G_S G_S^T)^-1 r,
+ * r = F - G_U ub_U.  The two sides are equal (push-through identity); in
+ * float32 the side whose matrix has no eigenvalue lam is taken: with |S| < m
+ * free coils G_S G_S^T is rank deficient, cond(lam I + G_S G_S^T) ~ |G|^2/lam
+ * ~ 1e5, and the Cholesky error eps cond |y| (|y| ~ |r|/lam) reaches w_S at the
+ * per-cent level (seen: 4 % on one coil); the primal (|S| x |S|) matrix then has
+ * the problem's own conditioning sigma_max^2/sigma_min^2 of G_S.  With |S| >= m
+ * the dual (m x m) is used, as in the Python.  The working set comes
+ * maintained (working_set, fix_coil, free_coil): r and the free coils in index
+ * order.  Returns 1 for the dual form (y valid), 0 for the primal. */
+static int solve_free(mm_alloc_ws_t *ws, int m, float lam)
+{
+    const int n_free = ws->n_free;
     if (n_free < m) {
         /* primal: (G_S^T G_S + lam I) w_S = G_S^T r; r is reused as the right side */
-        float rhs[MM_MAX_ROWS];
+        float rhs[MM_MAX_ROWS] = {0.0f};
         for (int a = 0; a < n_free; ++a) {
             const int ka = ws->free_idx[a];
             float v = 0.0f;
@@ -93,9 +132,7 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
                 ws->M[a][b] = h;
             }
         }
-        for (int a = 0; a < n_free; ++a)
-            ws->r[a] = rhs[a];
-        cholesky_solve(ws, n_free, lam);
+        cholesky_solve(ws, n_free, lam, rhs);
         for (int a = 0; a < n_free; ++a)
             ws->wstar[ws->free_idx[a]] = ws->y[a];
         return 0;
@@ -153,7 +190,7 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
     }
     ws->m_norm2 = mf;
     ws->r_norm2 = nr;
-    cholesky_solve(ws, m, lam);
+    cholesky_solve(ws, m, lam, ws->r);
     for (int a = 0; a < n_free; ++a) {
         const int k = ws->free_idx[a];
         float v = 0.0f;
@@ -171,6 +208,13 @@ static int solve_free(mm_alloc_ws_t *ws, int m, int K, float lam)
  * replaced by the computed |M^-1|). */
 static float dual_error_scale(mm_alloc_ws_t *ws, int m)
 {
+    if (m == 2) {
+        const float l00 = ws->M[0][0], l10 = ws->M[1][0], l11 = ws->M[1][1];
+        const float i00 = 1.0f / l00, i11 = 1.0f / l11, i10 = -l10 * i00 * i11;
+        const float linv2 = i00 * i00 + i10 * i10 + i11 * i11;
+        const float ny2 = ws->y[0] * ws->y[0] + ws->y[1] * ws->y[1];
+        return linv2 * (sqrtf(ws->m_norm2) * sqrtf(ny2) + sqrtf(ws->r_norm2));
+    }
     float linv = 0.0f;
     for (int j = 0; j < m; ++j) {
         float x[MM_MAX_ROWS];
@@ -209,13 +253,11 @@ static float residual(mm_alloc_ws_t *ws, int m, int K)
 /* Primal active-set iterations from a feasible (w, status) (_active_set). */
 static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, int *converged)
 {
-    /* Both error bounds carry c = K + m + 2 roundings (K + 1 terms accumulated
-     * into r or e, m in the dot products). */
-    const float c_tol = (float)(K + m + 2) * FLT_EPSILON;
     int it = 0;
+    working_set(ws, m, K);
     while (it < max_iter) {
         ++it;
-        const int dual = solve_free(ws, m, K, lam);
+        const int dual = solve_free(ws, m, lam);
         const int n_free = ws->n_free;
         float alpha = 1.0f;
         int block = -1;
@@ -246,8 +288,7 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
                 const float wk = ws->w[k] + alpha * (ws->wstar[k] - ws->w[k]);
                 ws->w[k] = mm_clamp(wk, 0.0f, ws->ub[k]);
             }
-            ws->status[block] = block_to;
-            ws->w[block] = block_to == MM_LOW ? 0.0f : ws->ub[block];
+            fix_coil(ws, m, block, block_to);
             continue;
         }
         for (int a = 0; a < n_free; ++a)
@@ -257,33 +298,47 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
         const float scale = dual ? dual_error_scale(ws, m) : residual(ws, m, K) / lam;
         int worst = -1;
         float worst_v = 0.0f;
-        for (int k = 0; k < K; ++k) {
-            const int s = ws->status[k];
-            if (s != MM_LOW && s != MM_UP)
-                continue;
-            float v = 0.0f;
-            if (dual && m == 2) {
-                v = ws->G[0][k] * ws->y[0] + ws->G[1][k] * ws->y[1];
-            } else if (dual) {
-                for (int i = 0; i < m; ++i)
-                    v += ws->G[i][k] * ws->y[i];
-            } else {
-                for (int i = 0; i < m; ++i)
-                    v -= ws->G[i][k] * ws->e[i];
-                v /= lam;
+        if (dual && m == 2) {
+            /* one ball, written out: v_k = G_k . y with y in registers */
+            const float y0 = ws->y[0], y1 = ws->y[1];
+            const float *g0 = ws->G[0], *g1 = ws->G[1];
+            for (int k = 0; k < K; ++k) {
+                const int s = ws->status[k];
+                if (s != MM_LOW && s != MM_UP)
+                    continue;
+                const float v = g0[k] * y0 + g1[k] * y1;
+                const float viol = s == MM_LOW ? v : ws->ub[k] - v;
+                if (viol > ws->gnorm[k] * scale && viol > worst_v) {
+                    worst_v = viol;
+                    worst = k;
+                }
             }
-            const float viol = s == MM_LOW ? v : ws->ub[k] - v;
-            const float excess = viol - c_tol * ws->gnorm[k] * scale;
-            if (excess > 0.0f && viol > worst_v) {
-                worst_v = viol;
-                worst = k;
+        } else {
+            for (int k = 0; k < K; ++k) {
+                const int s = ws->status[k];
+                if (s != MM_LOW && s != MM_UP)
+                    continue;
+                float v = 0.0f;
+                if (dual) {
+                    for (int i = 0; i < m; ++i)
+                        v += ws->G[i][k] * ws->y[i];
+                } else {
+                    for (int i = 0; i < m; ++i)
+                        v -= ws->G[i][k] * ws->e[i];
+                    v /= lam;
+                }
+                const float viol = s == MM_LOW ? v : ws->ub[k] - v;
+                if (viol > ws->gnorm[k] * scale && viol > worst_v) {
+                    worst_v = viol;
+                    worst = k;
+                }
             }
         }
         if (worst < 0) {
             *converged = 1;
             return it;
         }
-        ws->status[worst] = MM_FREE;
+        free_coil(ws, m, worst);
     }
     *converged = 0;
     return it;
@@ -304,7 +359,8 @@ static void projected_start(mm_alloc_ws_t *ws, int m, int K, float lam)
         ws->w[k] = 0.0f;
         ws->status[k] = ws->ub[k] <= 0.0f ? MM_EXCL : MM_FREE;
     }
-    solve_free(ws, m, K, lam);
+    working_set(ws, m, K);
+    solve_free(ws, m, lam);
     for (int k = 0; k < K; ++k) {
         if (ws->status[k] == MM_EXCL)
             continue;
@@ -345,11 +401,15 @@ static void warm_start(mm_alloc_ws_t *ws, int K)
 int mm_solve_exact(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, int warm,
                    int *converged)
 {
+    /* gnorm[k] = c eps |G_k|: the sign tests' tolerance per unit error scale; both
+     * error bounds carry c = K + m + 2 roundings (K + 1 terms accumulated into r
+     * or e, m in the dot products). */
+    const float c_tol = (float)(K + m + 2) * FLT_EPSILON;
     for (int k = 0; k < K; ++k) {
         float s = 0.0f;
         for (int i = 0; i < m; ++i)
             s += ws->G[i][k] * ws->G[i][k];
-        ws->gnorm[k] = sqrtf(s);
+        ws->gnorm[k] = c_tol * sqrtf(s);
     }
     if (warm)
         warm_start(ws, K);
