@@ -18,7 +18,7 @@ clean:
 # ---- cross build for the STM32F4 Discovery (Cortex-M4F) -------------------------
 CROSS ?= arm-none-eabi-
 MCU := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
-CROSS_FLAGS := $(WARN) $(MCU) -O2 -fno-math-errno -ffunction-sections -fdata-sections \
+CROSS_FLAGS := $(WARN) $(MCU) -O3 -ffp-contract=fast -funroll-loops -fno-math-errno -ffunction-sections -fdata-sections \
 	-Iinclude -Itests -Itarget $(EXTRA)
 CROSS_LD := -nostartfiles -Wl,--gc-sections -Ttarget/stm32f4.ld --specs=nano.specs \
 	--specs=nosys.specs -lm

@@ -30,7 +30,8 @@ static float weight_of_activation(float u, float q, float c3)
 /* Invert w = f^2(u i_max)/f^2(i_max) for u in [0, 1] (weights_to_activations_kernel):
  * safeguarded Newton on the monotone cubic; NaN or w <= 0 -> 0, w >= 1 -> 1.
  * Stops when a step no longer changes u by more than one float32 ulp at 1
- * (2^-23): the Python's 1e-15 is below float32 resolution. */
+ * (2^-23): the Python's 1e-15 is below float32 resolution; that test comes
+ * before the bracket safeguard (2-5 iterations instead of up to 24). */
 void mm_weights_to_activations(const float w[], int n, float q, float c3, float out[])
 {
     const float den = q - c3;
@@ -55,12 +56,14 @@ void mm_weights_to_activations(const float w[], int n, float q, float c3, float 
                 lo = u;
             const float dg = 2.0f * q * u - 3.0f * c3 * u * u;
             float un = dg > 0.0f ? u - g / dg : 0.5f * (lo + hi);
-            if (!(lo < un && un < hi))
-                un = 0.5f * (lo + hi);
+            /* converged first: at convergence the Newton point may sit on a bracket
+             * end (lo or hi is the previous iterate), and bisecting then would crawl */
             if (fabsf(un - u) <= 1.1920929e-7f) {
                 u = un;
                 break;
             }
+            if (!(lo < un && un < hi))
+                un = 0.5f * (lo + hi);
             u = un;
         }
         out[k] = mm_clamp(u, 0.0f, 1.0f);

@@ -96,9 +96,11 @@ void mm_controller_compute(mm_controller_t *c, float t, const float est[][4],
                            float force[][2], float ref[][2])
 {
     const int B = c->n_balls;
-    float err[2 * MM_MAX_BALLS] = {0}, fa[2 * MM_MAX_BALLS] = {0}, fp[MM_MAX_BALLS] = {0};
-    for (int b = 0; b < B; ++b)
+    float err[2 * MM_MAX_BALLS] = {0.0f}, fa[2 * MM_MAX_BALLS], fp[MM_MAX_BALLS];
+    for (int b = 0; b < B; ++b) {
         ref[b][0] = ref[b][1] = NAN;
+        err[2 * b] = err[2 * b + 1] = fa[2 * b] = fa[2 * b + 1] = fp[b] = 0.0f;
+    }
     if (c->kind == MM_CTRL_POSITION_HOLD) {
         /* PositionHold.compute: PID of both coordinates to the set point */
         for (int b = 0; b < B; ++b) {

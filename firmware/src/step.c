@@ -93,10 +93,11 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
         reset_estimate(s, t, cmd->estimate, which, n_acc);
     uint32_t faults = 0u;
     int all_off = mm_supervisor_verdict(sup, &faults);
-    memset(cmd->force_desired, 0, sizeof cmd->force_desired);
-    memset(cmd->force_model, 0, sizeof cmd->force_model);
-    for (int b = 0; b < B; ++b)
+    for (int b = 0; b < B; ++b) {
+        cmd->force_desired[b][0] = cmd->force_desired[b][1] = 0.0f;
+        cmd->force_model[b][0] = cmd->force_model[b][1] = 0.0f;
         cmd->reference[b][0] = cmd->reference[b][1] = NAN;
+    }
     cmd->flag = MM_FLAG_OK;
     cmd->iterations = 0;
     if (!all_off) {
