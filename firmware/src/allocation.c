@@ -463,18 +463,26 @@ int mm_allocate(mm_alloc_ws_t *ws, const mm_alloc_params_t *prm, const float coi
                                warm_start_flag && ws->has_solution, &ok);
         if (!ok)
             flag = MM_FLAG_NOT_CONVERGED;
-        for (int k = 0; k < K; ++k)
-            ws->w[k] = mm_clamp(ws->w[k], 0.0f, ws->ub[k]); /* no-op when feasible */
-        (void)residual(ws, m, K);
-        cost = 0.0f;
+        /* one pass: clamp (a no-op for feasible iterates; NaN stays), e = G w - F
+         * over the coils that carry weight, lam |w|^2; NaN anywhere reaches cost */
+        float reg = 0.0f;
+        for (int i = 0; i < m; ++i)
+            ws->e[i] = -ws->F[i];
+        for (int k = 0; k < K; ++k) {
+            const float wk = mm_clamp(ws->w[k], 0.0f, ws->ub[k]);
+            ws->w[k] = wk;
+            if (wk != 0.0f) { /* false for NaN: the test below catches it */
+                reg += wk * wk;
+                for (int i = 0; i < m; ++i)
+                    ws->e[i] += ws->G[i][k] * wk;
+            } else if (!(wk == 0.0f)) {
+                reg = NAN;
+            }
+        }
+        cost = lam * reg;
         for (int i = 0; i < m; ++i)
             cost += ws->e[i] * ws->e[i];
-        for (int k = 0; k < K; ++k)
-            cost += lam * ws->w[k] * ws->w[k];
-        int good = mm_isfinite(cost);
-        for (int k = 0; k < K; ++k)
-            if (!mm_isfinite(ws->w[k]))
-                good = 0;
+        const int good = mm_isfinite(cost);
         if (!good)
             flag = MM_FLAG_NONFINITE;
     } else {
