@@ -12,17 +12,16 @@ qemu-system-arm.
 from __future__ import annotations
 
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from magman import firmware as fw
 from magman.allocation import Allocator
-from magman.coilfield import activation_to_weight, field_model, gain_matrix, weight_to_activation
+from magman.coilfield import activation_to_weight, gain_matrix, weight_to_activation
 from magman.params import ParameterError
 from magman.scenario import builtin_scenario, scenario_from_dict
-from magman.step import ControlStep, controller_field
+from magman.step import controller_field
 
 pytestmark = pytest.mark.skipif(fw.compiler() is None, reason="no C compiler (cc) found")
 
