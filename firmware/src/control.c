@@ -36,7 +36,7 @@ void mm_pid_update(mm_pid_t *pid, const float error_m[], float out[])
         pid->deriv[c] = (pid->deriv[c] + g->n * (e - prev)) / (1.0f + g->n * pid->dt);
         pid->prev_error[c] = e;
         const float raw = g->kp * e + pid->integral[c] + g->kd * pid->deriv[c];
-        const float o = fminf(fmaxf(raw, -limit), limit);
+        const float o = mm_clamp(raw, -limit, limit);
         const int frozen = (raw != o) && (e * raw > 0.0f);
         pid->integral[c] += (g->ki * pid->dt) * (frozen ? 0.0f : e);
         out[c] = pid->scale * o;
@@ -50,7 +50,7 @@ void mm_osc_reference(const mm_osc_reference_t *r, float t, float *pos, float *v
 {
     const float v = r->speed_m_s, a = r->amplitude_m;
     const float ramp = 2.0f * a / v;
-    const float rest = fmaxf(0.5f * r->period_s - ramp, 0.0f);
+    const float rest = mm_max(0.5f * r->period_s - ramp, 0.0f);
     const float full = 2.0f * (ramp + rest);
     float tau = fmodf(t + 0.5f * ramp + 0.5f * rest, full);
     if (tau < 0.0f)
@@ -96,9 +96,11 @@ void mm_controller_compute(mm_controller_t *c, float t, const float est[][4],
                            float force[][2], float ref[][2])
 {
     const int B = c->n_balls;
-    float err[2 * MM_MAX_BALLS] = {0}, fa[2 * MM_MAX_BALLS] = {0}, fp[MM_MAX_BALLS] = {0};
-    for (int b = 0; b < B; ++b)
+    float err[2 * MM_MAX_BALLS] = {0.0f}, fa[2 * MM_MAX_BALLS], fp[MM_MAX_BALLS];
+    for (int b = 0; b < B; ++b) {
         ref[b][0] = ref[b][1] = NAN;
+        err[2 * b] = err[2 * b + 1] = fa[2 * b] = fa[2 * b + 1] = fp[b] = 0.0f;
+    }
     if (c->kind == MM_CTRL_POSITION_HOLD) {
         /* PositionHold.compute: PID of both coordinates to the set point */
         for (int b = 0; b < B; ++b) {
