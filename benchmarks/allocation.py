@@ -20,7 +20,12 @@ same process.
 * bias: the same problems with F scaled into the controller's range |F| <= 0.2 N,
   the force error the ridge term leaves at the default lam.
 
-Usage: ``python benchmarks/allocation.py [--json] [--problems N] [--seed S] [--sweep N]``
+* 16 x 16: four balls anywhere over a 16 x 16 array (256 coils), forces from the
+  coils near each ball; ours on all problems, bvls (seconds per problem at this
+  size) on the first ``--peer-16x16``.
+
+Usage: ``python benchmarks/allocation.py [--json] [--problems N] [--seed S] [--sweep N]
+[--problems-16x16 N] [--peer-16x16 N]``
 (``--sweep N``: force error and ||w|| against lam on N controller-range problems).
 JIT compilation happens before timing.
 """
@@ -202,6 +207,67 @@ def run(n_problems: int, seed: int) -> dict:
     }
 
 
+def make_problems_16x16(n: int, seed: int, coils: CoilArrayParams, model, radius: float,
+                        n_balls: int = 4) -> list:
+    """Four balls anywhere over a 16 x 16 array, forces from the coils near each ball.
+
+    w* is random (as in :func:`make_problems`) on the coils within 2.5 pitches of a
+    ball -- the forces a controller asks for; every coil of the array stays a
+    variable of both solvers.
+    """
+    rng = np.random.default_rng(seed)
+    half = 0.5 * coils.cols * coils.pitch_m - 0.5 * coils.pitch_m
+    k = coils.n_coils
+    out = []
+    for _ in range(n):
+        p = rng.uniform(-half, half, (n_balls, 2))
+        G = gain_matrix(model, p)
+        d = np.linalg.norm(model.coil_xy[None, :, :] - p[:, None, :], axis=-1)
+        ub = np.where((d < radius).any(axis=0), 0.0, 1.0)
+        near = d.min(axis=0) < 2.5 * coils.pitch_m
+        w_star = ub * near * rng.uniform(0, 1, k) * (rng.uniform(0, 1, k)
+                                                     < rng.uniform(0.1, 1.0))
+        out.append((p, (G @ w_star).reshape(n_balls, 2), G, ub))
+    return out
+
+
+def run_16x16(n_problems: int, n_peer: int, seed: int) -> dict:
+    """Four balls on a 16 x 16 array (256 coils, exclusion r_c/5), ours against bvls.
+
+    The peer (bvls on 256 columns) takes 0.4-30 s per problem here, so it runs on
+    the first ``n_peer`` problems; ours on all of them.
+    """
+    coils = CoilArrayParams(rows=16, cols=16)
+    model = field_model(coils)
+    params = AllocationParams(exclusion_radius_m=coils.coil_radius_m / 5)
+    lam = params.regularization
+    allocator = Allocator(model, coils, params)
+    problems = make_problems_16x16(n_problems, seed + 3, coils, model, params.exclusion_radius_m)
+    for _ in range(3):
+        allocator.solve(problems[0][0], problems[0][1], warm_start=False)
+    t_ours, res = time_ours(allocator, problems)
+    t_peer = np.empty(min(n_peer, n_problems))
+    rel = np.empty(t_peer.size)
+    for i in range(t_peer.size):
+        _, F, G, ub = problems[i]
+        f = F.ravel()
+        t0 = time.perf_counter_ns()
+        w_b = peer(G, f, ub, lam, "bvls")
+        t_peer[i] = (time.perf_counter_ns() - t0) * 1e-3
+        J_ref = cost(G, f, lam, w_b)
+        rel[i] = (cost(G, f, lam, res[i].weights) - J_ref) / J_ref if J_ref > 0 else 0.0
+    iters = np.array([r.iterations for r in res])
+    return {"problems_16x16_4ball": n_problems, "peer_problems_16x16_4ball": int(t_peer.size),
+            "ours_16x16_4ball_median_us": float(np.median(t_ours)),
+            "ours_16x16_4ball_p99_us": float(np.percentile(t_ours, 99)),
+            "ours_16x16_4ball_iterations_max": int(iters.max()),
+            "lsq_linear_16x16_4ball_median_us": float(np.median(t_peer)),
+            "speedup_16x16_4ball": float(np.median(t_peer) / np.median(t_ours)),
+            "max_rel_cost_diff_16x16_4ball": float(np.max(np.abs(rel))),
+            "min_signed_rel_cost_diff_16x16_4ball": float(np.min(rel)),
+            "all_converged_16x16_4ball": bool(all(r.converged for r in res))}
+
+
 SWEEP_LAMBDAS = (1e-10, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
 
 
@@ -237,10 +303,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="random seed")
     ap.add_argument("--sweep", type=int, default=0, metavar="N",
                     help="also sweep lam over N controller-range problems (0: off)")
+    ap.add_argument("--problems-16x16", type=int, default=300, metavar="N",
+                    help="4-ball problems on a 16 x 16 array (0: skip)")
+    ap.add_argument("--peer-16x16", type=int, default=20, metavar="N",
+                    help="of which the first N also through bvls (slow: seconds each)")
     args = ap.parse_args()
     if args.problems < 1:
         ap.error(f"--problems must be >= 1, got {args.problems}")
     out = run(args.problems, args.seed)
+    if args.problems_16x16 > 0:
+        out.update(run_16x16(args.problems_16x16, max(1, args.peer_16x16), args.seed))
     if args.sweep > 0:
         out["lam_sweep"] = lam_sweep(args.sweep, args.seed)
     if args.json:

@@ -15,6 +15,7 @@ has -- PID tracking of the piecewise-linear oscillation reference
 reference shifted by k T/(2N); no formation, no phase loop, no safety layer.
 
     python benchmarks/n_balls.py --balls N [--seeds S] [--json] [--duration S] [--jobs J]
+                                 [--bowl 4x4|8x8]
 """
 
 from __future__ import annotations
@@ -36,17 +37,21 @@ SYNC_WITHIN_S = 10.0
 HOLD_S = 60.0
 
 
-def base_scenario(n_balls: int):
-    """The shipped scenario for N balls, axes evenly spread."""
-    base = builtin_scenario("two_ball_sync" if n_balls == 2 else "three_ball_sync")
+def base_scenario(n_balls: int, bowl: str = "4x4"):
+    """The shipped scenario for N balls on the bowl, axes evenly spread."""
+    if bowl == "8x8":
+        base = builtin_scenario("three_ball_sync_8x8")
+    else:
+        base = builtin_scenario("two_ball_sync" if n_balls == 2 else "three_ball_sync")
     axes = tuple(k * 180.0 / n_balls for k in range(n_balls))
     return base.replace(controller=dataclasses.replace(base.controller, axis_deg=axes))
 
 
-def seed_scenario(n_balls: int, seed: int, duration: float, peer: bool = False):
+def seed_scenario(n_balls: int, seed: int, duration: float, peer: bool = False,
+                  bowl: str = "4x4"):
     """The benchmark's scenario for one seed."""
     rng = np.random.default_rng(1000 + seed)
-    base = base_scenario(n_balls)
+    base = base_scenario(n_balls, bowl)
     r_max = base.platform.surface.flat_radius_m - 0.008
     gap = 2 * base.platform.ball.radius_m + 0.005
     while True:
@@ -74,10 +79,10 @@ def seed_scenario(n_balls: int, seed: int, duration: float, peer: bool = False):
     return s
 
 
-def run_seed(args: tuple[int, int, float, bool]) -> dict:
+def run_seed(args: tuple[int, int, float, bool, str]) -> dict:
     """Run one seed and judge it."""
-    n_balls, seed, duration, peer = args
-    r = simulate(seed_scenario(n_balls, seed, duration, peer))
+    n_balls, seed, duration, peer, bowl = args
+    r = simulate(seed_scenario(n_balls, seed, duration, peer, bowl))
     m = r.metrics().to_dict()
     if peer:
         from magman.metrics import sync_metrics
@@ -105,13 +110,15 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--duration", type=float, default=SYNC_WITHIN_S + HOLD_S)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--bowl", choices=("4x4", "8x8"), default="4x4",
+                    help="the thesis's 4 x 4 platform, or three_ball_sync_8x8's 8 x 8 bowl")
     ap.add_argument("--no-peer", action="store_true", help="skip the reference-tracking peer")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if not 2 <= args.balls <= 4:
         ap.error(f"--balls must be 2..4, got {args.balls}")
-    work = [(args.balls, s, args.duration, False) for s in range(args.seeds)]
-    peer_work = [] if args.no_peer else [(args.balls, s, args.duration, True)
+    work = [(args.balls, s, args.duration, False, args.bowl) for s in range(args.seeds)]
+    peer_work = [] if args.no_peer else [(args.balls, s, args.duration, True, args.bowl)
                                          for s in range(args.seeds)]
     with Pool(args.jobs) as pool:
         runs = pool.map(run_seed, work)
@@ -121,7 +128,7 @@ def main() -> None:
         vals = [r[key] for r in rs]
         return None if any(v is None for v in vals) else max(vals)
 
-    out = {"balls": args.balls, "seeds": args.seeds, "duration_s": args.duration,
+    out = {"balls": args.balls, "bowl": args.bowl, "seeds": args.seeds, "duration_s": args.duration,
            "successes": sum(r["success"] for r in runs),
            "total_collisions": sum(r["collisions"] for r in runs),
            "max_phase_error_frac": worst("phase_error_frac", runs),

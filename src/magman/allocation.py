@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
+from magman.allocation_dual import NEWTON_MIN_COILS, newton_start
 from magman.coilfield import FieldModel, gain_kernel, weights_to_activations_kernel
 from magman.params import CoilArrayParams, ParameterError, check_positive
 
@@ -394,13 +395,20 @@ def _solve_exact(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
         if ok:
             return total, True
     else:
-        _projected_start(G, F, lam, ub, status, w, M, r, y)
+        if K >= NEWTON_MIN_COILS:  # large arrays: see magman.allocation_dual
+            newton_start(G, F, lam, ub, status, w, max_iter)
+        else:
+            _projected_start(G, F, lam, ub, status, w, M, r, y)
         it, ok = _active_set(G, F, lam, ub, status, w, max_iter, M, r, y, wstar, gnorm)
         total += it
         if ok:
             return total, True
-    # Fallback: the same exact method from the plain cold start w = 0.
-    _cold_start(ub, status, w)
+    # Fallback: the same exact method from the plain cold start w = 0 (large arrays:
+    # from the dual Newton working set).
+    if K >= NEWTON_MIN_COILS and warm:
+        newton_start(G, F, lam, ub, status, w, max_iter)
+    else:
+        _cold_start(ub, status, w)
     it, ok = _active_set(G, F, lam, ub, status, w, max_iter, M, r, y, wstar, gnorm)
     return total + it, ok
 
