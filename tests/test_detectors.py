@@ -418,3 +418,37 @@ def test_tuner_recovers_from_bad_thresholds(ren: Renderer) -> None:
     assert res.objective < 0.1 / MM_PER_PX
     det = make(ColourClassifier(list(res.rules)))
     assert all(det.detect(im)[0].found for im in images)
+
+
+def test_presets_are_derived_from_the_paints() -> None:
+    from magman.vision.colour import PAINTS, derive_preset, hue_spread
+
+    for name, rgb in PAINTS.items():
+        assert PRESETS[name] == derive_preset(name, rgb)
+        centre, half, s_min = hue_spread(rgb)
+        # the whole spread, plus the paint margin, lies inside the preset's interval
+        d = abs((centre - PRESETS[name].hue_deg + 180.0) % 360.0 - 180.0)
+        assert d + half + 8.0 <= PRESETS[name].hue_tol_deg + 0.05
+        assert s_min > PRESETS[name].s_min
+
+
+def test_orange_preset_accepts_over_exposed_orange() -> None:
+    # 1.8 x over-exposed orange (230, 110, 30): red clips, hue 43 deg (the old preset ended at 40)
+    cl = ColourClassifier([PRESETS["orange"]], bits=8)
+    img = np.array([[[255, 198, 54], [230, 110, 30], [69, 33, 9]]], np.uint8)
+    assert np.all(cl.classify(img) == 1)
+
+
+def test_coarse_table_labels_every_pure_bin_exactly() -> None:
+    # the coarse table is the majority of the fine bins inside each of its bins; where all
+    # 16^3 colours of a coarse bin share one exact label, so do its fine bins' centres,
+    # and the coarse label must be that label
+    cl = ColourClassifier([PRESETS["red"], PRESETS["orange"], PRESETS["blue"]], bits=6)
+    v = np.arange(256, dtype=np.uint8)
+    r, g, b = np.meshgrid(v, v, v, indexing="ij")
+    img = np.stack([r, g, b], axis=-1).reshape(4096, 4096, 3)
+    exact = cl.classify_exact(img).reshape(16, 16, 16, 16, 16, 16)
+    exact = exact.transpose(0, 2, 4, 1, 3, 5).reshape(4096, 4096)  # coarse bin x colour
+    pure = np.all(exact == exact[:, :1], axis=1)
+    assert pure.sum() > 3000  # most bins are pure
+    assert np.array_equal(cl.coarse_lut[pure], exact[pure, 0])

@@ -285,6 +285,36 @@ def test_3mf_read_back(default, tmp_path):
     assert m.volume / MM**3 == pytest.approx(r.volume_m3, rel=1e-7)
 
 
+def test_3mf_read_by_lib3mf(default, tmp_path):
+    # An independent reader: lib3mf, the 3MF Consortium's reference implementation,
+    # in strict mode (warnings are errors of the file).
+    lib3mf = pytest.importorskip("lib3mf", reason="lib3mf not installed (pip install lib3mf)")
+    solid, r = default
+    mesh = solid.print_mesh()
+    path = write_mesh(mesh, tmp_path / "bowl.3mf", title="bowl <A&B>")
+    model = lib3mf.get_wrapper().CreateModel()
+    reader = model.QueryReader("3mf")
+    reader.SetStrictModeActive(True)
+    reader.ReadFromFile(str(path))
+    assert reader.GetWarningCount() == 0
+    assert model.GetUnit() == lib3mf.ModelUnit.MilliMeter
+    assert model.GetBuildItems().Count() == 1
+    meta = model.GetMetaDataGroup()
+    assert [(meta.GetMetaData(i).GetName(), meta.GetMetaData(i).GetValue())
+            for i in range(meta.GetMetaDataCount())] == [("Title", "bowl <A&B>")]
+    objects = model.GetMeshObjects()
+    assert objects.Count() == 1 and objects.MoveNext()
+    obj = objects.GetCurrentMeshObject()
+    assert obj.IsManifoldAndOriented()
+    v = np.array([q.Coordinates[:] for q in obj.GetVertices()])
+    f = np.array([t.Indices[:] for t in obj.GetTriangleIndices()])
+    np.testing.assert_array_equal(f, mesh.faces)
+    # lib3mf stores float32: a 200 mm part to ~1e-5 mm (the file has 9 digits)
+    np.testing.assert_allclose(v, mesh.vertices, rtol=0, atol=2e-5)
+    assert trimesh.Trimesh(v, f, process=False).volume / MM**3 == pytest.approx(
+        r.volume_m3, rel=1e-6)
+
+
 # -- bad input -------------------------------------------------------------------------
 
 BAD = [
@@ -412,3 +442,26 @@ def test_output_under_a_file_fails_before_the_work(monkeypatch, capsys, tmp_path
     rc, _, err = run_cli(["surface", "export", "--out", str(tmp_path / "afile" / "x.stl")],
                          monkeypatch, capsys)
     assert rc == 2 and "--out" in err and "is a file" in err
+
+
+def test_pictures_and_model_figures_leave_the_backend_alone(tmp_path):
+    # A notebook user's backend survives drawing: no module here calls matplotlib.use.
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('pdf')\n"
+        "import numpy as np\n"
+        "from magman.fabrication import pictures\n"
+        "from magman.fabrication.connector import build_connector\n"
+        "from magman.model_figures import thesis_spec\n"
+        "from magman.dynamics.rolling import RollingModel, simulate_ensemble\n"
+        f"pictures.render_connector(build_connector(), {str(tmp_path / 'c.png')!r})\n"
+        "spec = thesis_spec()\n"
+        "x0 = RollingModel(spec).initial_state([[0.03, 0.0]], [[0.0, 0.1]])\n"
+        "simulate_ensemble(spec, x0, 0.1, sample_dt=0.01).plot()\n"
+        "print(matplotlib.get_backend())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "pdf"
+    assert (tmp_path / "c.png").stat().st_size > 1000

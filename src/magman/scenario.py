@@ -43,12 +43,15 @@ import numpy as np
 from magman.allocation import AllocationParams
 from magman.control import CONTROLLERS as _SINGLE
 from magman.control import Controller, NaturalOscillation, PositionHold, ReferenceTracking
+from magman.faults import FaultConfig
 from magman.params import (
     BallParams,
     ParameterError,
     Platform,
 )
+from magman.registry import Registry
 from magman.schema import Key, Spec, build, check_value, declare, key, spec_of, validate, walk
+from magman.supervisor import SupervisorConfig
 
 
 def _all_controllers() -> dict[str, type[Controller]]:
@@ -57,8 +60,8 @@ def _all_controllers() -> dict[str, type[Controller]]:
     return {**_SINGLE, **TASK_CONTROLLERS}
 
 
-CONTROLLERS = _all_controllers()
-"""Every controller class by scenario ``kind``."""
+CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers)
+"""Every controller class by scenario ``kind``: built-ins, registered, entry points."""
 
 
 def _estimator_kinds() -> list[str]:
@@ -127,12 +130,16 @@ class SensorConfig:
     detector : str
         Detector for the rendered mode: ``"projection"`` or ``"tracking"``.
     add_processing_delay : bool
-        Add the measured processing time to the delay (rendered mode).
+        Add ``processing_delay_s`` to the camera delay.
+    processing_delay_s : float
+        Modelled processing time of the sensor [s] (measured once and written
+        into the scenario; a simulation never reads the wall clock).
     """
 
     mode: str = key("model", choices=("model", "rendered"))
     detector: str = key("projection", choices=("projection", "tracking"))
     add_processing_delay: bool = key(False)
+    processing_delay_s: float = key(0.0, unit="s", ge=0, lt=1.0, plausible=(0, 0.1))
 
     def __post_init__(self) -> None:
         validate(self, "sensor")
@@ -216,6 +223,9 @@ class Scenario:
         Key of :data:`CONTROLLERS` (``kind`` in the ``[controller]`` table).
     controller : Controller.Config
         The controller's configuration; its class is ``CONTROLLERS[controller_kind]``.
+    controller_backend : str
+        ``[controller] backend``: ``"python"`` (default) or ``"c"`` (the C99
+        firmware core through :mod:`magman.firmware`, software in the loop).
     estimator, allocation, sensor, initial
         See the respective dataclasses.
     duration_s : float
@@ -230,10 +240,13 @@ class Scenario:
     model: str = key("simplified", choices=("simplified", "rolling"))
     controller_kind: str = key("natural_oscillation", choices=lambda: CONTROLLERS)
     controller: Any = None
+    controller_backend: str = key("python", choices=("python", "c"))
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     initial: InitialState = field(default_factory=InitialState)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     duration_s: float = key(20.0, unit="s", gt=0)
     seed: int = key(0, ge=0, le=2**63 - 1)
 
@@ -327,6 +340,26 @@ declare(ReferenceTracking.Config,
         axis_deg=_ANGLES, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
 declare(PositionHold.Config,
         target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))
+
+
+_WINDOWS = Spec("s", ge=0, plausible=(0, 1e5))
+declare(FaultConfig,
+        dropout_windows_s=_WINDOWS, stall_windows_s=_WINDOWS, driver_stall_windows_s=_WINDOWS,
+        frame_loss_rate=Spec("-", ge=0, le=1), outlier_rate=Spec("-", ge=0, le=1),
+        duplicate_rate=Spec("-", ge=0, le=1), out_of_order_rate=Spec("-", ge=0, le=1),
+        late_rate=Spec("-", ge=0, le=1),
+        outlier_offset_m=Spec("m", gt=0, plausible=(0, 10.0)),
+        late_delay_s=Spec("s", gt=0, plausible=(0, 10.0)),
+        ball_removed_s=Spec("s", ge=-1, plausible=(-1, 1e5)),
+        ball_returned_s=Spec("s", ge=-1, plausible=(-1, 1e5)),
+        device_watchdog_s=Spec("s", gt=0, plausible=(0, 1.0)))
+declare(SupervisorConfig,
+        lost_timeout_s=Spec("s", gt=0, plausible=(0, 10.0)),
+        max_frame_age_s=Spec("s", gt=0, plausible=(0, 1.0)),
+        gate_sigmas=Spec("-", gt=0, plausible=(0, 100.0)),
+        reacquire_frames=Spec(ge=1, plausible=(1, 1000)),
+        divergence_margin_m=Spec("m", gt=0, plausible=(0, 0.1)),
+        driver_timeout_s=Spec("s", gt=0, plausible=(0, 1.0)))
 
 
 def _declare_tasks() -> None:

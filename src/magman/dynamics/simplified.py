@@ -16,8 +16,10 @@ The spin about the normal, which the exact model carries, is taken as zero.
 
 F is the sum of gravity (tilted with the platform), the 3D coil force of
 :mod:`magman.coilfield`, viscous friction -b v and rolling resistance
--mu_r N v/|v| with N the normal force.  N comes from Newton's law along the
-surface normal: N = m (q'^T H q') / sqrt(1 + |g|^2) - F . n.
+-mu_r N v/|v| with N the normal force, all from :mod:`magman.dynamics.forces`.
+N comes from Newton's law along the surface normal:
+N = m (q'^T H q') / sqrt(1 + |g|^2) - F . n.  A ball at rest stays while
+|F_t| <= mu_r N (static contact); the integrator locates the stop within a step.
 """
 
 from __future__ import annotations
@@ -27,8 +29,9 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.coilfield import force_kernel
 from magman.dynamics.base import EVENTS, PlantModel, substeps
+from magman.dynamics.contacts import resolve_contacts_kernel
+from magman.dynamics.forces import applied_force, pair_forces_kernel, rolling_resistance
 from magman.surface import surface_local
 
 
@@ -39,20 +42,22 @@ def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: 
     x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
     h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
     vz = hx * vx + hy * vy
-    fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, strength, depth)
-    fx += m * gvec[0] - b * vx + extra[0]
-    fy += m * gvec[1] - b * vy + extra[1]
-    fz += m * gvec[2] - b * vz + extra[2]
+    fx, fy, fz = applied_force(x, y, h, vx, vy, vz, w, coil_xy, strength, depth, m, gvec[0],
+                               gvec[1], gvec[2], b, extra)
     c = vx * vx * hxx + 2.0 * vx * vy * hxy + vy * vy * hyy
     if mu_r > 0.0:
-        q = math.sqrt(1.0 + hx * hx + hy * hy)
-        normal = m * c / q - (-fx * hx - fy * hy + fz) / q
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if normal > 0.0 and speed > 1e-9:
-            s = mu_r * normal / speed
-            fx -= s * vx
-            fy -= s * vy
-            fz -= s * vz
+        iq = 1.0 / math.sqrt(1.0 + hx * hx + hy * hy)
+        rx, ry, rz, held = rolling_resistance(fx, fy, fz, vx, vy, vz, -hx * iq, -hy * iq, iq,
+                                              c * iq, m, mu_r)
+        if held:  # static contact: the ball stays at rest
+            out[0] = 0.0
+            out[1] = 0.0
+            out[2] = 0.0
+            out[3] = 0.0
+            return
+        fx += rx
+        fy += ry
+        fz += rz
     qx = (fx + fz * hx) / inertance - hx * c
     qy = (fy + fz * hy) / inertance - hy * c
     gg = 1.0 / (1.0 + hx * hx + hy * hy)
@@ -75,36 +80,6 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
 
 
 @nb.njit(cache=True)
-def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
-    """Induced-dipole attraction c / d^4 between every pair of balls, (B, 3) [N].
-
-    Centres are (x, y, h(x, y)); the force acts along the 3D line of centres.
-    The distance is floored at 1 mm so that no input produces an infinite force.
-    """
-    n = xs.shape[0]
-    out = np.zeros((n, 3))
-    if c_att == 0.0 or n < 2:
-        return out
-    hs = np.empty(n)
-    for i in range(n):
-        hs[i] = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
-    for i in range(n):
-        for j in range(i + 1, n):
-            dx = xs[j, 0] - xs[i, 0]
-            dy = xs[j, 1] - xs[i, 1]
-            dz = hs[j] - hs[i]
-            d = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-3)
-            f = c_att / (d * d * d * d * d)  # |F| / d, to scale the unit vector
-            out[i, 0] += f * dx
-            out[i, 1] += f * dy
-            out[i, 2] += f * dz
-            out[j, 0] -= f * dx
-            out[j, 1] -= f * dy
-            out[j, 2] -= f * dz
-    return out
-
-
-@nb.njit(cache=True)
 def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
                           coil_xy: np.ndarray, strength: float, depth: float, m: float,
                           inertance: float, gvec: np.ndarray, b: float, mu_r: float,
@@ -119,56 +94,77 @@ def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarra
 
 
 @nb.njit(cache=True)
-def resolve_contacts_kernel(xs: np.ndarray, kind: int, p: np.ndarray, rb: float,
-                            restitution: float) -> int:
-    """Separate overlapping balls and apply the impact impulse, in place; returns impacts.
+def _reverses(y: np.ndarray, v0x: float, v0y: float) -> bool:
+    # Whether a (stage) state's velocity points against v0 (or is zero): the
+    # rolling resistance -mu_r N v/|v| has jumped between them.
+    return y[2] * v0x + y[3] * v0y <= 0.0
 
-    Contact model: two equal balls touch when their centres are 2 r_b apart.  An
-    overlap left by a time step is removed by moving both centres apart along
-    the horizontal line of centres (no interpenetration survives a step); if
-    they approach, the normal relative velocity is reversed and scaled by the
-    restitution e, momentum conserved: dv_i = -(1 + e)/2 (v_rel . n) n.  Each
-    ball keeps rolling (the impulse acts on the inertance 7/5 m of both balls
-    alike, so the equal-mass formula holds), and the ball-ball friction is
-    neglected.
+
+@nb.njit(cache=True)
+def _ball_rk4(y: np.ndarray, h: float, w: np.ndarray, kind: int, p: np.ndarray,
+              coil_xy: np.ndarray, strength: float, depth: float, m: float, inertance: float,
+              gvec: np.ndarray, b: float, mu_r: float, extra: np.ndarray, out: np.ndarray
+              ) -> bool:
+    # One RK4 step of one ball, the other balls' force ``extra`` held; returns
+    # whether a stage or the result reverses the start velocity.
+    k1 = np.empty(4)
+    k2 = np.empty(4)
+    k3 = np.empty(4)
+    k4 = np.empty(4)
+    _ball_rhs(y, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k1)
+    s2 = y + 0.5 * h * k1
+    _ball_rhs(s2, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k2)
+    s3 = y + 0.5 * h * k2
+    _ball_rhs(s3, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k3)
+    s4 = y + h * k3
+    _ball_rhs(s4, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k4)
+    for j in range(4):
+        out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    return (_reverses(s2, y[2], y[3]) or _reverses(s3, y[2], y[3])
+            or _reverses(s4, y[2], y[3]) or _reverses(out, y[2], y[3]))
+
+
+@nb.njit(cache=True)
+def _stop_within_step(y0: np.ndarray, y1: np.ndarray, h: float, w: np.ndarray, kind: int,
+                      p: np.ndarray, coil_xy: np.ndarray, strength: float, depth: float,
+                      m: float, inertance: float, gvec: np.ndarray, b: float, mu_r: float,
+                      extra: np.ndarray) -> None:
+    """Redo a step in which rolling resistance reverses the ball (y0 -> y1), in place in y1.
+
+    The resistance -mu_r N v/|v| jumps where v passes zero, and an RK step
+    whose stages straddle the jump is wrong to first order: a stopping ball
+    can even settle at a speed the stages' alternating friction cancels (the
+    jitter and energy gain of a ball that stops).  The stop is located by
+    bisection on the step length, the longest step none of whose stages
+    reverses v; there v is set to exactly 0, which only removes kinetic
+    energy, and the rest of the step starts from rest, where
+    :func:`magman.dynamics.forces.rolling_resistance` holds the ball (static
+    contact) or lets it roll off along the tangential force.  A reversal that
+    leaves more speed than mu_r |g| h at the located point (about what rolling
+    resistance removes in one step) is a sharp turn, not a stop: the plain
+    step is kept.
     """
-    n = xs.shape[0]
-    impacts = 0
-    dmin = 2.0 * rb
-    for i in range(n):
-        for j in range(i + 1, n):
-            hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
-            hj = surface_local(kind, p, xs[j, 0], xs[j, 1])[0]
-            dx = xs[j, 0] - xs[i, 0]
-            dy = xs[j, 1] - xs[i, 1]
-            dz = hj - hi
-            d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if d >= dmin:
-                continue
-            dh = math.sqrt(dx * dx + dy * dy)
-            if dh < 1e-12:
-                nx, ny = 1.0, 0.0
-            else:
-                nx, ny = dx / dh, dy / dh
-            # horizontal separation that restores a 3D distance of 2 r_b
-            need = math.sqrt(max(dmin * dmin - dz * dz, 0.0))
-            push = 0.5 * (need - dh) + 1e-12
-            xs[i, 0] -= push * nx
-            xs[i, 1] -= push * ny
-            xs[j, 0] += push * nx
-            xs[j, 1] += push * ny
-            vn = (xs[j, 2] - xs[i, 2]) * nx + (xs[j, 3] - xs[i, 3]) * ny
-            if vn < 0.0:
-                k = 0.5 * (1.0 + restitution) * vn
-                xs[i, 2] += k * nx
-                xs[i, 3] += k * ny
-                xs[j, 2] -= k * nx
-                xs[j, 3] -= k * ny
-                # A collision is an impact faster than 1 mm/s; slower ones are the
-                # jitter of balls resting against each other (held by attraction).
-                if vn < -1e-3:
-                    impacts += 1
-    return impacts
+    lo = 0.0
+    hi = h
+    ylo = y0.copy()
+    yt = np.empty(4)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _ball_rk4(y0, mid, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
+                     mu_r, extra, yt):
+            hi = mid
+        else:
+            lo = mid
+            ylo[:] = yt
+        if hi - lo <= 1e-12 * h:
+            break
+    g = math.sqrt(gvec[0] * gvec[0] + gvec[1] * gvec[1] + gvec[2] * gvec[2])
+    if math.sqrt(ylo[2] * ylo[2] + ylo[3] * ylo[3]) > mu_r * g * h:
+        return
+    ylo[2] = 0.0
+    ylo[3] = 0.0
+    _ball_rk4(ylo, h - lo, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
+              extra, y1)
 
 
 @nb.njit(cache=True)
@@ -179,7 +175,9 @@ def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: 
                               rb: float, restitution: float, impacts: np.ndarray) -> int:
     """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code.
 
-    Ball-ball contacts are resolved after every step; ``impacts[0]`` counts them.
+    A step in which rolling resistance stops a ball is redone for that ball
+    (:func:`_stop_within_step`, the other balls' attraction held).  Ball-ball
+    contacts are resolved after every step; ``impacts[0]`` counts them.
     """
     n = substeps(dt, max_dt)
     step = dt / n
@@ -187,18 +185,32 @@ def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: 
     for _ in range(n):
         k1 = simplified_rhs_kernel(xs, w, kind, p, coil_xy, strength, depth, m, inertance,
                                    gvec, b, mu_r, c_att)
-        k2 = simplified_rhs_kernel(xs + 0.5 * step * k1, w, kind, p, coil_xy, strength, depth,
-                                   m, inertance, gvec, b, mu_r, c_att)
-        k3 = simplified_rhs_kernel(xs + 0.5 * step * k2, w, kind, p, coil_xy, strength, depth,
-                                   m, inertance, gvec, b, mu_r, c_att)
-        k4 = simplified_rhs_kernel(xs + step * k3, w, kind, p, coil_xy, strength, depth, m,
-                                   inertance, gvec, b, mu_r, c_att)
+        s2 = xs + 0.5 * step * k1
+        k2 = simplified_rhs_kernel(s2, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
+        s3 = xs + 0.5 * step * k2
+        k3 = simplified_rhs_kernel(s3, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
+        s4 = xs + step * k3
+        k4 = simplified_rhs_kernel(s4, w, kind, p, coil_xy, strength, depth, m, inertance,
+                                   gvec, b, mu_r, c_att)
         xn = xs + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         for i in range(xs.shape[0]):
             for j in range(4):
                 if not math.isfinite(xn[i, j]):
                     xs[:, :] = x0
                     return 2
+        if mu_r > 0.0:
+            extra = np.zeros((0, 3))
+            for i in range(xs.shape[0]):
+                v0x, v0y = xs[i, 2], xs[i, 3]
+                if (v0x != 0.0 or v0y != 0.0) and (
+                        _reverses(s2[i], v0x, v0y) or _reverses(s3[i], v0x, v0y)
+                        or _reverses(s4[i], v0x, v0y) or _reverses(xn[i], v0x, v0y)):
+                    if extra.shape[0] == 0:
+                        extra = pair_forces_kernel(xs, kind, p, c_att)
+                    _stop_within_step(xs[i], xn[i], step, w, kind, p, coil_xy, strength, depth,
+                                      m, inertance, gvec, b, mu_r, extra[i])
         if xs.shape[0] > 1:
             impacts[0] += resolve_contacts_kernel(xn, kind, p, rb, restitution)
         for i in range(xs.shape[0]):
