@@ -63,6 +63,15 @@ class _Parser(argparse.ArgumentParser):
         """Print the usage error on one line and exit with code 2."""
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
 
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """As argparse, but refuse ``--opt=--`` (argparse turns that value into [])."""
+        ns, rest = super().parse_known_args(args, namespace)
+        for a in self._actions:
+            if a.option_strings and a.nargs is None and a.type is not None \
+                    and getattr(ns, a.dest, None) == []:
+                self.error(f"argument {'/'.join(a.option_strings)}: expected a value, got '--'")
+        return ns, rest
+
 
 class UsageError(ValueError):
     """Bad command-line input that argparse cannot detect by itself."""
