@@ -730,7 +730,7 @@ def recorded_inputs(scenario: Any) -> list[tuple[float, list, Any]]:
             self.ticks: list[tuple[float, list, Any]] = []
 
         def tick(self, k: int, t: float, delivered: list, status: Any, cmd: Any,
-                 centres: Any) -> None:
+                 centres: Any, velocities: Any = None) -> None:
             self.ticks.append((t, list(delivered), status))
 
     rec = _Rec()
