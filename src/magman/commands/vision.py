@@ -245,7 +245,7 @@ class _ProgressBar:
 def _detect(args: argparse.Namespace) -> int:
     from magman.vision.colour import ColourClassifier
     from magman.vision.evaluate import pixels_to_platform
-    from magman.vision.frames import iter_frames
+    from magman.vision.frames import frame_count, iter_frames
     from magman.vision.pipeline import make_detector, radius_from_camera
 
     _at_least("--max-frames", args.max_frames, 1)
@@ -271,7 +271,11 @@ def _detect(args: argparse.Namespace) -> int:
     det = make_detector(args.detector, ColourClassifier(rules, args.bits), balls, radius)
     expect = (calib.camera.height, calib.camera.width) if calib.camera is not None else None
     rows = []
+    total = frame_count(args.source, args.max_frames)
+    bar = _ProgressBar("detecting") if total is not None and total > 20 else None
     for i, (name, frame) in enumerate(iter_frames(args.source, args.max_frames)):
+        if bar is not None:
+            bar(i + 1, total)
         if expect is not None and frame.shape[:2] != expect:
             raise ParameterError(f"{args.source}: frame {name} is {frame.shape[1]}x"
                                  f"{frame.shape[0]} px but the calibration is for "

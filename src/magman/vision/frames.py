@@ -43,6 +43,18 @@ def load_folder(folder: str | Path) -> tuple[list[str], list[np.ndarray]]:
     return [f.name for f in files], [read_image(f) for f in files]
 
 
+def frame_count(source: str, max_frames: int | None = None) -> int | None:
+    """How many frames :func:`iter_frames` will yield, if known (image folders and files)."""
+    path = Path(source)
+    if path.is_dir():
+        n = len(image_files(path))
+    elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+        n = 1
+    else:
+        return None  # a video's frame count in its header is not reliable; a camera has none
+    return n if max_frames is None else min(n, max_frames)
+
+
 def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[str, np.ndarray]]:
     """(name, RGB frame) from a video file, an image file or folder, or a camera index.
 
