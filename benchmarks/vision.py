@@ -38,6 +38,8 @@ is not a same-work pair.
   ``thesis_full_frame_ms``: the same method on every pixel (``coarse_step=1``);
 * ``search_four_ms``: :class:`TrackingDetector` finding 4 balls of 4 colours
   from scratch (full-frame coarse search every 4th pixel, then windows);
+* ``tuning``: rebuilding both colour tables (``colour_tables_build_ms``) and
+  150 evaluations of :func:`tune_thresholds` on 20 frames of 2 balls;
 * ``track_four_ms``: the same tracker following the 4 balls through the
   sequence (windows around constant-velocity predictions; the first frame of
   each pass, a search, is not timed); ``track_four_same_ms``: the same with 4
@@ -281,6 +283,30 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
     return {**summary(steady), "methods_taking_turns": summary(cold)}
 
 
+def tuning_speed(ren: Renderer) -> dict[str, float]:
+    """Rebuilding the colour tables and 150 tuning evaluations on 20 frames of 2 balls."""
+    looks = default_looks(2)
+    rules = rules_for(looks)
+    ColourClassifier(rules)  # compile
+    ts = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        ColourClassifier(rules)
+        ts.append(time.perf_counter() - t0)
+    frames = [ren.render(c, looks, q, v, seed=k)
+              for k, (c, q, v) in enumerate(sample_scenes(20, looks, "any", seed=5))]
+    truth = np.stack([np.where(f.visible[:, None], f.silhouette_px, np.nan) for f in frames])
+    r_px = float(np.mean([f.radii_px for f in frames]))
+    t0 = time.perf_counter()
+    res = tune_thresholds([f.image for f in frames], truth, rules,
+                          lambda c: ProjectionDetector(c, r_px), match="index",
+                          max_evaluations=150, min_step_fraction=1e-9)
+    dt = time.perf_counter() - t0
+    return {"colour_tables_build_ms": float(np.median(ts) * 1e3),
+            "tune_evaluations": res.evaluations, "tune_s": dt,
+            "tune_ms_per_evaluation": dt / res.evaluations * 1e3}
+
+
 def accuracy(ren: Renderer, n: int) -> dict[str, object]:
     """The accuracy figures (module docstring)."""
     cam = ren.camera
@@ -413,6 +439,7 @@ def _timing_text(t: dict) -> str:
     rows = [f"  {'':40s} {'steady':>9s} {'in turns':>9s}"]
     rows += [f"  {k:40s} {v:9.4f} {turns[k]:9.4f}" for k, v in t.items()
              if not isinstance(v, dict)]
+    rows.append("  tuning: " + ", ".join(f"{k} {v:.3g}" for k, v in t["tuning"].items()))
     rows.append("  same work (the whole pipeline on both sides):")
     rows += [f"  {k:40s} {v:9.2f} {turns['same_work'][k]:9.2f}"
              for k, v in t["same_work"].items()]
@@ -428,6 +455,7 @@ def main() -> None:
     args = ap.parse_args()
     ren = Renderer(PinholeCamera.overhead(), SurfaceParams())
     t = timing(ren, args.reps)
+    t["tuning"] = tuning_speed(ren)
     if args.timing_only:
         print(json.dumps(t) if args.json else _timing_text(t))
         return

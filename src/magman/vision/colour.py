@@ -457,7 +457,7 @@ class ColourClassifier:
         its bins take the majority label of the fine table's bins inside them, so
         a coarse pass still sees the balls.
 
-    Building both tables takes about 25 ms for 6 bits on a 2-core machine
+    Building both tables takes 13-25 ms for 6 bits on a 2-core machine
     (2^18 exact-rule evaluations for the fine table, 2^18 look-ups for the
     coarse one; it took 0.7-1.2 s when the coarse table evaluated the rule at
     all 2^24 colours); ``fill="majority"`` does that for the fine table and

@@ -15,9 +15,10 @@ a pattern (coordinate) search with shrinking steps.  The objective is
 piecewise constant in the thresholds (pixels switch class at discrete values),
 which defeats gradient methods and makes Nelder-Mead stall on plateaus; a
 pattern search with steps larger than the plateaus does not.
-Each evaluation rebuilds the lookup tables (2^18 entries, about 25 ms; see
+Each evaluation rebuilds the lookup tables (2^18 entries, 13-25 ms; see
 :class:`~magman.vision.colour.ColourClassifier`) and runs the detector on every
-frame (well under 1 ms a frame), so 150 evaluations on 20 frames take a few seconds.
+frame (well under 1 ms a frame): 150 evaluations on 20 frames take about 2.5 s
+(``benchmarks/vision.py``, ``tuning``).
 """
 
 from __future__ import annotations
