@@ -52,7 +52,9 @@ Independent renderer (``independent_renderer``; needs ``magman[mujoco]`` and
 OSMesa, skipped with the reason otherwise): the same detector and correction
 on frames drawn by MuJoCo (:mod:`magman.vision.mujoco_render`) with the
 presets, 4 balls per frame on the flat region and on the slopes, well exposed
-(light gain 1) and over-exposed (1.8: the orange ball's hue turns to ~40 deg).
+(light gain 1) and over-exposed (1.8: the orange ball's hue turns to ~40 deg);
+beside it the peer, ``cv2.HoughCircles`` on the blurred S channel mapped
+through the same correction.
 
 Also the tracker's accuracy over 100 frames of 4 balls circling at 0.3 m/s
 (4 colours; 4 balls of one colour) and how many full-frame searches it needed.
@@ -384,7 +386,7 @@ def independent(n: int) -> dict[str, object]:
     for gain in (1.0, 1.8):
         for i, colours in enumerate((("red", "orange", "yellow", "blue"),
                                      ("green", "magenta", "cyan", "purple"))):
-            acc = mujoco_accuracy(n, colours, light_gain=gain, seed=100 + i)
+            acc = mujoco_accuracy(n, colours, light_gain=gain, seed=100 + i, peer=True)
             out[f"gain{gain:g}_{'_'.join(colours)}"] = acc.to_dict()
     flat = [v["flat_mm"] for v in out.values()]
     slope = [v["slope_mm"] for v in out.values()]
@@ -396,6 +398,10 @@ def independent(n: int) -> dict[str, object]:
                     "flat_p95_norm_mm": pooled(flat, "p95_norm"),
                     "slope_mean_norm_mm": pooled(slope, "mean_norm"),
                     "slope_p95_norm_mm": pooled(slope, "p95_norm"),
+                    "hough_flat_mean_norm_mm": pooled([v["hough_flat_mm"] for v in out.values()],
+                                                      "mean_norm"),
+                    "hough_slope_p95_norm_mm": pooled([v["hough_slope_mm"] for v in out.values()],
+                                                      "p95_norm"),
                     "missed": int(sum(sum(v["missed"].values()) for v in out.values()
                                       if isinstance(v, dict) and "missed" in v)),
                     "balls": int(sum(v["flat_mm"]["n_truth"] + v["slope_mm"]["n_truth"]
@@ -431,6 +437,8 @@ def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
         c["MuJoCo frames: flat mean < 0.1 mm"] = w["flat_mean_norm_mm"] < 0.1
         c["MuJoCo frames: flat p95 < 0.3 mm"] = w["flat_p95_norm_mm"] < 0.3
         c["MuJoCo frames: slope p95 < 0.5 mm"] = w["slope_p95_norm_mm"] < 0.5
+        c["MuJoCo frames: flat mean below HoughCircles'"] = \
+            w["flat_mean_norm_mm"] < w["hough_flat_mean_norm_mm"]
     return c
 
 
@@ -478,6 +486,8 @@ def main() -> None:
             head["mujoco_flat_p95_mm"] = ind["worst"]["flat_p95_norm_mm"]
             head["mujoco_slope_p95_mm"] = ind["worst"]["slope_p95_norm_mm"]
             head["mujoco_missed"] = ind["worst"]["missed"]
+            head["mujoco_hough_flat_mean_mm"] = ind["worst"]["hough_flat_mean_norm_mm"]
+            head["mujoco_hough_slope_p95_mm"] = ind["worst"]["hough_slope_p95_norm_mm"]
         print(json.dumps({**t, **head, "all_requirements_met": all(c.values()), "timing": t,
                           "accuracy": a, "requirements": c}))
         return
@@ -513,7 +523,10 @@ def main() -> None:
         print(f"  independent renderer (MuJoCo, presets, light gain 1 and 1.8, {w['balls']} "
               f"balls): flat mean {w['flat_mean_norm_mm']:.3f} p95 {w['flat_p95_norm_mm']:.3f}"
               f" mm, slopes mean {w['slope_mean_norm_mm']:.3f} p95 "
-              f"{w['slope_p95_norm_mm']:.3f} mm (worst of the cases), missed {w['missed']}")
+              f"{w['slope_p95_norm_mm']:.3f} mm (worst of the cases), missed {w['missed']}; "
+              f"HoughCircles through the same correction: flat mean "
+              f"{w['hough_flat_mean_norm_mm']:.3f}, slopes p95 {w['hough_slope_p95_norm_mm']:.3f}"
+              " mm")
     else:
         print(f"  independent renderer: skipped ({ind['skipped']})")
     an = a["annotation_px"]

@@ -244,6 +244,10 @@ class MujocoAccuracy:
         The scene's lighting (:class:`MujocoScene`).
     cut_by_border : int
         Balls left out because the image border cuts their disc.
+    hough_flat, hough_slope : ErrorStats or None
+        The peer (``peer=True``): ``cv2.HoughCircles`` on the blurred S channel
+        (within the bowl's region, radius 0.8-1.25 x), its centres matched to
+        the nearest true ball and mapped through the same correction [mm].
     """
 
     flat: ErrorStats
@@ -252,18 +256,24 @@ class MujocoAccuracy:
     missed: dict[str, int]
     light_gain: float
     cut_by_border: int = 0
+    hough_flat: ErrorStats | None = None
+    hough_slope: ErrorStats | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready summary."""
         return {"flat_mm": self.flat.to_dict(), "slope_mm": self.slope.to_dict(),
                 "colours": list(self.colours), "missed": dict(self.missed),
-                "light_gain": self.light_gain, "cut_by_border": self.cut_by_border}
+                "light_gain": self.light_gain, "cut_by_border": self.cut_by_border,
+                "hough_flat_mm": None if self.hough_flat is None else self.hough_flat.to_dict(),
+                "hough_slope_mm": None if self.hough_slope is None
+                else self.hough_slope.to_dict()}
 
 
 def mujoco_accuracy(n_frames: int = 10, colours: Sequence[str] = ("red", "orange", "yellow",
                                                                      "blue"),
                     light_gain: float = 1.0, seed: int = 0, ball_radius: float = 0.015,
-                    surface: SurfaceParams | None = None) -> MujocoAccuracy:
+                    surface: SurfaceParams | None = None, peer: bool = False
+                    ) -> MujocoAccuracy:
     """Render balls with MuJoCo, detect them with the presets, correct, compare with the truth.
 
     ``n_frames`` scenes with the balls on the flat region and as many on the
@@ -275,11 +285,13 @@ def mujoco_accuracy(n_frames: int = 10, colours: Sequence[str] = ("red", "orange
     presets, its apparent radius from our camera model; the correction is
     :func:`~magman.vision.correction.pixel_to_world` with a
     :class:`~magman.vision.pinhole.PinholeCamera` made from the same numbers
-    (:meth:`PinholeCamera.overhead`).
+    (:meth:`PinholeCamera.overhead`).  With ``peer`` also the Hough transform's
+    centres through the same correction (:class:`MujocoAccuracy`).
     """
+    from magman.vision.annotate import AnnotateOptions, annotate_image, bowl_region
     from magman.vision.colour import PAINTS, PRESETS, ColourClassifier
     from magman.vision.detectors import ProjectionDetector
-    from magman.vision.evaluate import error_stats, pixels_to_platform
+    from magman.vision.evaluate import error_stats, match_nearest, pixels_to_platform
     from magman.vision.pinhole import PinholeCamera
     from magman.vision.render import BallLook, sample_scenes
 
@@ -301,9 +313,12 @@ def mujoco_accuracy(n_frames: int = 10, colours: Sequence[str] = ("red", "orange
     missed = dict.fromkeys(names, 0)
     cut = 0
     stats = {}
+    hough_stats: dict[str, ErrorStats] = {}
+    opt = AnnotateOptions.for_radius(r_px, max_circles=len(names))
+    region_mask = bowl_region(cam, surf) if peer else None
     with MujocoRenderer(scene, surf) as ren:
         for k, region in enumerate(("flat", "slope")):
-            est, tru = [], []
+            est, tru, hough_px, truth_px = [], [], [], []
             for centres, _, _ in sample_scenes(n_frames, looks, region, seed=seed + 1000 * k,
                                                surface=surf):
                 image = ren.render(centres)
@@ -318,6 +333,20 @@ def mujoco_accuracy(n_frames: int = 10, colours: Sequence[str] = ("red", "orange
                 px[~whole] = np.nan
                 est.append(pixels_to_platform(px, ball_radius, camera=cam, surface=surf))
                 tru.append(np.where(whole[:, None], centres, np.nan))
+                if peer:
+                    hp = np.full((len(names), 2), np.nan)
+                    for j, a in enumerate(annotate_image(image, opt, region_mask)):
+                        hp[j] = a.hough_centre_px
+                    hough_px.append(hp)
+                    truth_px.append(np.where(whole[:, None], cam.project(centres), np.nan))
             e = np.concatenate(est)[:, :2] * 1e3
             stats[region] = error_stats(e, np.concatenate(tru)[:, :2] * 1e3, "mm")
-    return MujocoAccuracy(stats["flat"], stats["slope"], names, missed, float(light_gain), cut)
+            if peer:
+                # pair each true ball with the nearest Hough circle (in the image), then map
+                matched = match_nearest(np.stack(hough_px), np.stack(truth_px), r_px)
+                hw = pixels_to_platform(matched.reshape(-1, 2), ball_radius, camera=cam,
+                                        surface=surf)
+                hough_stats[region] = error_stats(hw[:, :2] * 1e3,
+                                                  np.concatenate(tru)[:, :2] * 1e3, "mm")
+    return MujocoAccuracy(stats["flat"], stats["slope"], names, missed, float(light_gain), cut,
+                          hough_stats.get("flat"), hough_stats.get("slope"))
