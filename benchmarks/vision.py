@@ -38,6 +38,8 @@ is not a same-work pair.
   ``thesis_full_frame_ms``: the same method on every pixel (``coarse_step=1``);
 * ``search_four_ms``: :class:`TrackingDetector` finding 4 balls of 4 colours
   from scratch (full-frame coarse search every 4th pixel, then windows);
+* ``tuning``: rebuilding both colour tables (``colour_tables_build_ms``) and
+  150 evaluations of :func:`tune_thresholds` on 20 frames of 2 balls;
 * ``track_four_ms``: the same tracker following the 4 balls through the
   sequence (windows around constant-velocity predictions; the first frame of
   each pass, a search, is not timed); ``track_four_same_ms``: the same with 4
@@ -50,7 +52,9 @@ Independent renderer (``independent_renderer``; needs ``magman[mujoco]`` and
 OSMesa, skipped with the reason otherwise): the same detector and correction
 on frames drawn by MuJoCo (:mod:`magman.vision.mujoco_render`) with the
 presets, 4 balls per frame on the flat region and on the slopes, well exposed
-(light gain 1) and over-exposed (1.8: the orange ball's hue turns to ~40 deg).
+(light gain 1) and over-exposed (1.8: the orange ball's hue turns to ~40 deg);
+beside it the peer, ``cv2.HoughCircles`` on the blurred S channel mapped
+through the same correction.
 
 Also the tracker's accuracy over 100 frames of 4 balls circling at 0.3 m/s
 (4 colours; 4 balls of one colour) and how many full-frame searches it needed.
@@ -281,6 +285,30 @@ def timing(ren: Renderer, reps: int) -> dict[str, float]:
     return {**summary(steady), "methods_taking_turns": summary(cold)}
 
 
+def tuning_speed(ren: Renderer) -> dict[str, float]:
+    """Rebuilding the colour tables and 150 tuning evaluations on 20 frames of 2 balls."""
+    looks = default_looks(2)
+    rules = rules_for(looks)
+    ColourClassifier(rules)  # compile
+    ts = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        ColourClassifier(rules)
+        ts.append(time.perf_counter() - t0)
+    frames = [ren.render(c, looks, q, v, seed=k)
+              for k, (c, q, v) in enumerate(sample_scenes(20, looks, "any", seed=5))]
+    truth = np.stack([np.where(f.visible[:, None], f.silhouette_px, np.nan) for f in frames])
+    r_px = float(np.mean([f.radii_px for f in frames]))
+    t0 = time.perf_counter()
+    res = tune_thresholds([f.image for f in frames], truth, rules,
+                          lambda c: ProjectionDetector(c, r_px), match="index",
+                          max_evaluations=150, min_step_fraction=1e-9)
+    dt = time.perf_counter() - t0
+    return {"colour_tables_build_ms": float(np.median(ts) * 1e3),
+            "tune_evaluations": res.evaluations, "tune_s": dt,
+            "tune_ms_per_evaluation": dt / res.evaluations * 1e3}
+
+
 def accuracy(ren: Renderer, n: int) -> dict[str, object]:
     """The accuracy figures (module docstring)."""
     cam = ren.camera
@@ -358,7 +386,7 @@ def independent(n: int) -> dict[str, object]:
     for gain in (1.0, 1.8):
         for i, colours in enumerate((("red", "orange", "yellow", "blue"),
                                      ("green", "magenta", "cyan", "purple"))):
-            acc = mujoco_accuracy(n, colours, light_gain=gain, seed=100 + i)
+            acc = mujoco_accuracy(n, colours, light_gain=gain, seed=100 + i, peer=True)
             out[f"gain{gain:g}_{'_'.join(colours)}"] = acc.to_dict()
     flat = [v["flat_mm"] for v in out.values()]
     slope = [v["slope_mm"] for v in out.values()]
@@ -370,6 +398,10 @@ def independent(n: int) -> dict[str, object]:
                     "flat_p95_norm_mm": pooled(flat, "p95_norm"),
                     "slope_mean_norm_mm": pooled(slope, "mean_norm"),
                     "slope_p95_norm_mm": pooled(slope, "p95_norm"),
+                    "hough_flat_mean_norm_mm": pooled([v["hough_flat_mm"] for v in out.values()],
+                                                      "mean_norm"),
+                    "hough_slope_p95_norm_mm": pooled([v["hough_slope_mm"] for v in out.values()],
+                                                      "p95_norm"),
                     "missed": int(sum(sum(v["missed"].values()) for v in out.values()
                                       if isinstance(v, dict) and "missed" in v)),
                     "balls": int(sum(v["flat_mm"]["n_truth"] + v["slope_mm"]["n_truth"]
@@ -405,6 +437,8 @@ def checks(t: dict[str, float], a: dict[str, object]) -> dict[str, bool]:
         c["MuJoCo frames: flat mean < 0.1 mm"] = w["flat_mean_norm_mm"] < 0.1
         c["MuJoCo frames: flat p95 < 0.3 mm"] = w["flat_p95_norm_mm"] < 0.3
         c["MuJoCo frames: slope p95 < 0.5 mm"] = w["slope_p95_norm_mm"] < 0.5
+        c["MuJoCo frames: flat mean below HoughCircles'"] = \
+            w["flat_mean_norm_mm"] < w["hough_flat_mean_norm_mm"]
     return c
 
 
@@ -413,6 +447,7 @@ def _timing_text(t: dict) -> str:
     rows = [f"  {'':40s} {'steady':>9s} {'in turns':>9s}"]
     rows += [f"  {k:40s} {v:9.4f} {turns[k]:9.4f}" for k, v in t.items()
              if not isinstance(v, dict)]
+    rows.append("  tuning: " + ", ".join(f"{k} {v:.3g}" for k, v in t["tuning"].items()))
     rows.append("  same work (the whole pipeline on both sides):")
     rows += [f"  {k:40s} {v:9.2f} {turns['same_work'][k]:9.2f}"
              for k, v in t["same_work"].items()]
@@ -428,6 +463,7 @@ def main() -> None:
     args = ap.parse_args()
     ren = Renderer(PinholeCamera.overhead(), SurfaceParams())
     t = timing(ren, args.reps)
+    t["tuning"] = tuning_speed(ren)
     if args.timing_only:
         print(json.dumps(t) if args.json else _timing_text(t))
         return
@@ -450,6 +486,8 @@ def main() -> None:
             head["mujoco_flat_p95_mm"] = ind["worst"]["flat_p95_norm_mm"]
             head["mujoco_slope_p95_mm"] = ind["worst"]["slope_p95_norm_mm"]
             head["mujoco_missed"] = ind["worst"]["missed"]
+            head["mujoco_hough_flat_mean_mm"] = ind["worst"]["hough_flat_mean_norm_mm"]
+            head["mujoco_hough_slope_p95_mm"] = ind["worst"]["hough_slope_p95_norm_mm"]
         print(json.dumps({**t, **head, "all_requirements_met": all(c.values()), "timing": t,
                           "accuracy": a, "requirements": c}))
         return
@@ -485,7 +523,10 @@ def main() -> None:
         print(f"  independent renderer (MuJoCo, presets, light gain 1 and 1.8, {w['balls']} "
               f"balls): flat mean {w['flat_mean_norm_mm']:.3f} p95 {w['flat_p95_norm_mm']:.3f}"
               f" mm, slopes mean {w['slope_mean_norm_mm']:.3f} p95 "
-              f"{w['slope_p95_norm_mm']:.3f} mm (worst of the cases), missed {w['missed']}")
+              f"{w['slope_p95_norm_mm']:.3f} mm (worst of the cases), missed {w['missed']}; "
+              f"HoughCircles through the same correction: flat mean "
+              f"{w['hough_flat_mean_norm_mm']:.3f}, slopes p95 {w['hough_slope_p95_norm_mm']:.3f}"
+              " mm")
     else:
         print(f"  independent renderer: skipped ({ind['skipped']})")
     an = a["annotation_px"]
