@@ -387,9 +387,10 @@ def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = 
         forks and has two processors, else 1.  The figures are the same either way.
     """
     out = Path(out_dir)
-    jobs = [(plot_activations, "activations"), (plot_estimate, "estimate"),
-            (plot_top_view, "top_view"), (plot_time_series, "time_series"),
-            (plot_phase_portrait, "phase_portrait")]
+    # in two halves of about equal drawing time (the first half in this process)
+    jobs = [(plot_estimate, "estimate"), (plot_phase_portrait, "phase_portrait"),
+            (plot_activations, "activations"), (plot_top_view, "top_view"),
+            (plot_time_series, "time_series")]
     if result.positions.shape[1] > 1:
         jobs.append((plot_pair_distance, "ball_distance"))
     paths = [out / f"{prefix}{name}.png" for _, name in jobs]
@@ -400,8 +401,7 @@ def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = 
 
         out.mkdir(parents=True, exist_ok=True)
         result.metrics()  # computed once, inherited by the child
-        # The parent draws the two costliest, the child the rest (a fork inherits the
-        # result: nothing is pickled).
+        # A fork inherits the result: nothing is pickled.
         half = len(jobs) // 2
         child = multiprocessing.get_context("fork").Process(
             target=_draw_all, args=(result, jobs[half:], paths[half:]), daemon=True)

@@ -173,7 +173,7 @@ def save_run(result: Any, out_dir: str | os.PathLike[str], parquet: bool | None 
     out.mkdir(parents=True, exist_ok=True)
     arrays = series_arrays(result)
     paths = {"npz": out / "series.npz", "metrics": out / "metrics.json"}
-    np.savez_compressed(paths["npz"], **arrays)
+    np.savez(paths["npz"], **arrays)  # uncompressed: 2 MB for the demo, 40 ms faster
     if parquet is None:
         try:
             import pyarrow  # noqa: F401

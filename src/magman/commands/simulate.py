@@ -12,10 +12,6 @@ EXIT_EVENT = 1
 if TYPE_CHECKING:
     from magman.scenario import Scenario
 
-_SHIPPED = "src/magman/scenarios/ (installed: <site-packages>/magman/scenarios/; " \
-    "magman demo --list)"
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``simulate`` and ``demo``."""
     from magman.cli import SCENARIO_DIR, help_kwargs
@@ -45,7 +41,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     from magman.cli import nonnegative_int, positive_float
 
     p.add_argument("--out", default="out", metavar="DIR",
-                   help="directory for figures and metrics.json (default: out)")
+                   help="directory for series.npz/.parquet, metrics.json and the figures "
+                   "(default: out)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object: scenario, seed, model, version, event, "
                    "event_time_s and the metrics")
