@@ -285,3 +285,26 @@ def test_json_outputs_are_records(tmp_path):
     saved = json.loads((out / "metrics.json").read_text())
     assert RECORD_KEYS <= set(saved) and saved["scenario_config"]["name"] == rec["scenario"]
     assert {k: saved[k] for k in RECORD_KEYS} == {k: rec[k] for k in RECORD_KEYS}
+
+
+def test_no_module_imports_from_the_cli_commands():
+    """The CLI only parses and calls the library: nothing else imports ``magman.commands``."""
+    import ast
+
+    pkg = Path(magman.__file__).parent
+    offenders = []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg.parent).with_suffix("")
+        if rel.parts[:2] == ("magman", "commands") or rel.parts == ("magman", "cli"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                if node.module == "magman":
+                    names += [f"magman.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            if any(n == "magman.commands" or n.startswith("magman.commands.") for n in names):
+                offenders.append(str(rel))
+    assert offenders == []
