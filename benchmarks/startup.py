@@ -1,0 +1,111 @@
+"""Start-up of the command line and of a second ``magman demo``, beside their floors.
+
+Each command runs as a whole process ``--runs`` times after one warm-up run (which
+also fills numba's kernel cache); the median wall time and CPU time (user + sys
+of the process and its children) are printed with the ratio to a peer that does
+the least the command must do:
+
+* ``magman --help``, ``magman --version`` against ``python -c pass`` (the
+  interpreter alone);
+* ``magman demo --out DIR --json`` (20 s simulated, figures, saved series)
+  against ``python -c "import numpy, numba, matplotlib.figure"`` (the libraries
+  any run that computes and draws must load).
+
+Then, in this process, the phases of a demo (imports, kernel load, the loop,
+figures, files) by CPU time.  Usage: ``python benchmarks/startup.py [--runs N] [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+PY = sys.executable
+
+
+def _magman(*args: str) -> list[str]:
+    return [PY, "-m", "magman.cli", *args]
+
+
+def measure(cmd: list[str], runs: int) -> dict[str, float]:
+    """Median wall and CPU seconds of ``cmd`` over ``runs`` runs after one warm-up."""
+    subprocess.run(cmd, capture_output=True, check=True)
+    walls, cpus = [], []
+    for _ in range(runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(cmd, capture_output=True, check=True)
+        walls.append(time.perf_counter() - t0)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus),
+            "wall_min_s": min(walls), "wall_max_s": max(walls)}
+
+
+def phases() -> dict[str, float]:
+    """CPU seconds of each phase of a demo, in a fresh interpreter."""
+    code = r"""
+import json, time
+t = [time.process_time()]
+def mark(): t.append(time.process_time())
+import numpy, numba; mark()
+import magman
+sc = magman.builtin_scenario("natural_oscillation"); mark()
+from magman.warmup import warm_up
+warm_up(sc); mark()
+r = magman.simulate(sc); mark()
+import magman.plotting; mark()
+import tempfile
+d = tempfile.mkdtemp()
+r.plot(d); mark()
+magman.save_run(r, d); mark()
+names = ["numpy_numba", "scenario", "kernel_load", "loop", "matplotlib", "figures_parent",
+         "save_run"]
+print(json.dumps({n: b - a for n, a, b in zip(names, t, t[1:])}))
+"""
+    out = subprocess.run([PY, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=5, help="counted runs per command (default 5)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args()
+    out_dir = tempfile.mkdtemp(prefix="magman-startup-")
+    cases = {
+        "help": (_magman("--help"), [PY, "-c", "pass"]),
+        "version": (_magman("--version"), [PY, "-c", "pass"]),
+        "demo": (_magman("demo", "--out", out_dir, "--json"),
+                 [PY, "-c", "import numpy, numba, matplotlib.figure"]),
+    }
+    res: dict[str, dict] = {"cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]}
+    for name, (cmd, peer) in cases.items():
+        ours, floor = measure(cmd, args.runs), measure(peer, args.runs)
+        res[name] = {**ours, "peer": " ".join(peer[1:]), "peer_wall_s": floor["wall_s"],
+                     "peer_cpu_s": floor["cpu_s"],
+                     "wall_ratio_to_peer": ours["wall_s"] / floor["wall_s"]}
+    res["demo_phases_cpu_s"] = phases()
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"{res['cpus']} CPUs, load {res['load_1min']:.1f}; medians of {args.runs} runs")
+    for name in cases:
+        r = res[name]
+        print(f"  {name:<8} wall {r['wall_s']:6.3f} s  cpu {r['cpu_s']:6.3f} s   "
+              f"peer ({r['peer']}) wall {r['peer_wall_s']:6.3f} s  "
+              f"ratio {r['wall_ratio_to_peer']:5.2f}")
+    print("  demo phases (cpu s): " + ", ".join(f"{k} {v:.2f}"
+                                                for k, v in res["demo_phases_cpu_s"].items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
