@@ -22,8 +22,11 @@ Scenarios: :class:`Scenario`, :func:`load_scenario`, :func:`builtin_scenario`,
 :func:`register_controller` / :func:`register_estimator` (or the entry-point
 groups ``magman.controllers`` / ``magman.estimators``, see
 :mod:`magman.registry`).  Vision: :class:`ProjectionDetector`,
-:class:`TrackingDetector`.  Parameters: :class:`Platform` and its parts, all
-SI.  The tutorial is ``docs/tutorial.md``; the data flow ``docs/architecture.md``.
+:class:`TrackingDetector`.  The control step on its own (:class:`ControlStep`,
+driven by ``simulate``, the real-time runtime and :func:`replay`), with
+:func:`open_source` and :func:`open_driver` by URL.  Parameters:
+:class:`Platform` and its parts, all SI.  The tutorial is ``docs/tutorial.md``;
+the data flow ``docs/architecture.md``.
 """
 
 from __future__ import annotations
@@ -89,6 +92,11 @@ _EXPORTS: dict[str, str] = {
     "BallSpec": "magman.vision.detectors",
     "ProjectionDetector": "magman.vision.detectors",
     "TrackingDetector": "magman.vision.detectors",
+    # the control step and what drives it
+    "ControlStep": "magman.step",
+    "open_source": "magman.sources",
+    "open_driver": "magman.drivers",
+    "replay": "magman.recording",
     # loop contracts
     "Measurement": "magman.measurement",
     "Command": "magman.measurement",
@@ -111,16 +119,16 @@ _EXPORTS: dict[str, str] = {
 __all__ = [
     "__version__", "AllocationParams", "AllocationResult", "Allocator", "BallParams", "BallSpec",
     "Bowl", "CONTROLLERS", "CameraParams", "CoilArrayParams", "Command", "ControlContext",
-    "Controller", "DelayCompensatingPredictor", "Detection", "Detector", "Driver", "ESTIMATORS",
-    "Estimator", "EstimatorModel", "FieldModel", "HeldMeasurement", "LinearObserver",
-    "Measurement", "Metrics", "NaturalOscillation", "PID", "PIDGains", "ParameterError",
-    "PlantModel", "PlantParams", "PlantSpec", "Platform", "PositionHold", "ProjectionDetector",
-    "RateParams", "ReferenceTracking", "ResetEstimator", "RollingModel", "SCENARIO_DIR",
-    "Scenario", "SimplifiedModel", "SimulationResult", "Source", "SurfaceParams",
+    "ControlStep", "Controller", "DelayCompensatingPredictor", "Detection", "Detector", "Driver",
+    "ESTIMATORS", "Estimator", "EstimatorModel", "FieldModel", "HeldMeasurement",
+    "LinearObserver", "Measurement", "Metrics", "NaturalOscillation", "PID", "PIDGains",
+    "ParameterError", "PlantModel", "PlantParams", "PlantSpec", "Platform", "PositionHold",
+    "ProjectionDetector", "RateParams", "ReferenceTracking", "ResetEstimator", "RollingModel",
+    "SCENARIO_DIR", "Scenario", "SimplifiedModel", "SimulationResult", "Source", "SurfaceParams",
     "TrackingDetector", "builtin_scenario", "builtin_scenario_names", "compute_metrics",
     "design_surface", "field_model", "load_plugin", "load_run", "load_scenario", "make_model",
-    "plot_simulation", "register_controller", "register_estimator", "run_record", "save_run",
-    "scenario_from_dict", "simulate"
+    "open_driver", "open_source", "plot_simulation", "register_controller", "register_estimator",
+    "replay", "run_record", "save_run", "scenario_from_dict", "simulate"
 ]
 """Everything ``import magman`` offers (each loaded on first use)."""
 
@@ -150,7 +158,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         PositionHold,
         ReferenceTracking,
     )
-    from magman.drivers import Driver
+    from magman.drivers import Driver, open_driver
     from magman.dynamics import PlantModel, PlantSpec, make_model
     from magman.dynamics.rolling import RollingModel
     from magman.dynamics.simplified import SimplifiedModel
@@ -177,6 +185,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         SurfaceParams,
     )
     from magman.plotting import plot_simulation
+    from magman.recording import replay
     from magman.registry import load_plugin, register_controller, register_estimator
     from magman.runs import builtin_scenario_names, load_run, run_record, save_run
     from magman.scenario import (
@@ -188,7 +197,8 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         scenario_from_dict,
     )
     from magman.simulation import SimulationResult, simulate
-    from magman.sources import Source
+    from magman.sources import Source, open_source
+    from magman.step import ControlStep
     from magman.surface import Bowl, design_surface
     from magman.vision.detectors import (
         BallSpec,

@@ -71,9 +71,9 @@ def scenario_table(scenario: Any) -> dict[str, Any]:
     ``magman.scenario_from_dict(scenario_table(s))`` rebuilds ``s``; written as
     TOML it is a scenario file that reproduces the run.
     """
-    d = dict(scenario.to_dict())
-    platform = d.pop("platform")
-    return _clean({**platform, **d})
+    from magman.recording import scenario_table as table  # one definition, shared with logs
+
+    return _clean(table(scenario))
 
 
 def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:

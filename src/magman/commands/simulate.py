@@ -83,7 +83,7 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
             raise ParameterError(f"{', '.join(opts)}: {exc}") from None
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
-    with Ticker("compiling the loop's kernels (first run only, cached for later runs)"):
+    with Ticker("loading the compiled kernels (the first run compiles them, about a minute)"):
         warm_s = warm_up(scenario)
     recorder = None
     if args.record is not None:
