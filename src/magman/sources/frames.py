@@ -58,10 +58,9 @@ class FrameMeasurer:
         """The scenario's detector and the calibration file (or the twin's overhead camera)."""
         from magman.surface import Bowl
         from magman.vision.calibration import load_calibration
-        from magman.vision.colour import ColourClassifier, HueRule
         from magman.vision.correction import pixel_to_world
-        from magman.vision.detectors import ProjectionDetector, TrackingDetector
         from magman.vision.pinhole import PinholeCamera
+        from magman.vision.pipeline import detector_for_paints
         from magman.vision.render import default_looks
 
         p = scenario.platform
@@ -72,8 +71,6 @@ class FrameMeasurer:
             cal = load_calibration(calibration)
             camera, hom = cal.camera, cal.homography
         looks = default_looks(n, rb)
-        classifier = ColourClassifier([HueRule.from_rgb(f"ball{k}", lk.rgb)
-                                       for k, lk in enumerate(looks)])
         surface = Bowl(p.surface).centre(rb)
         if camera is not None:
             r_px = float(camera.silhouette(np.array([[0.0, 0.0, rb]]), rb).mean_radius_px[0])
@@ -89,10 +86,7 @@ class FrameMeasurer:
             def to_world(px: np.ndarray) -> np.ndarray:
                 return hom.apply(px)
         det_kind = getattr(scenario.sensor, "detector", "projection")
-        if det_kind == "tracking":
-            detector = TrackingDetector.for_colours(classifier, list(range(n)), r_px)
-        else:
-            detector = ProjectionDetector(classifier, r_px)
+        detector = detector_for_paints(det_kind, [lk.rgb for lk in looks], r_px)
         return cls(detector, to_world)
 
     def warm_up(self, shape: tuple[int, int, int] = (480, 640, 3)) -> None:
@@ -163,6 +157,8 @@ class GrabberSource(ThreadedSource):
             self._next = now if self._next is None else self._next + self.period_s
             if self._next > now:
                 time.sleep(self._next - now)
+            elif now - self._next > self.period_s:  # late by a frame: drop the schedule
+                self._next = now
         img = self._grab()
         if img is None:
             self.ended = True
@@ -221,6 +217,15 @@ def folder_grabber(path: Path, what: str) -> Callable[[], tuple[Callable, Callab
             return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         return grab, lambda: None
     return open_
+
+
+def opencv_has_gstreamer() -> bool:
+    """Whether this OpenCV build can open GStreamer pipelines."""
+    import re
+
+    import cv2
+
+    return re.search(r"GStreamer:\s+YES", cv2.getBuildInformation()) is not None
 
 
 def video_fps(path: str) -> float:
