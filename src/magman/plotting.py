@@ -389,7 +389,7 @@ def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = 
     out = Path(out_dir)
     # in two halves of about equal drawing time (the first half in this process)
     jobs = [(plot_estimate, "estimate"), (plot_phase_portrait, "phase_portrait"),
-            (plot_activations, "activations"), (plot_top_view, "top_view"),
+            (plot_top_view, "top_view"), (plot_activations, "activations"),
             (plot_time_series, "time_series")]
     if result.positions.shape[1] > 1:
         jobs.append((plot_pair_distance, "ball_distance"))
@@ -402,7 +402,7 @@ def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = 
         out.mkdir(parents=True, exist_ok=True)
         result.metrics()  # computed once, inherited by the child
         # A fork inherits the result: nothing is pickled.
-        half = len(jobs) // 2
+        half = (len(jobs) + 1) // 2
         child = multiprocessing.get_context("fork").Process(
             target=_draw_all, args=(result, jobs[half:], paths[half:]), daemon=True)
         child.start()
