@@ -13,10 +13,6 @@ EXIT_EVENT = 1
 if TYPE_CHECKING:
     from magman.scenario import Scenario
 
-_SHIPPED = "src/magman/scenarios/ (installed: <site-packages>/magman/scenarios/; " \
-    "magman demo --list)"
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``simulate`` and ``demo``."""
     from magman.cli import SCENARIO_DIR, help_kwargs
@@ -46,7 +42,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     from magman.cli import nonnegative_int, positive_float
 
     p.add_argument("--out", default="out", metavar="DIR",
-                   help="directory for figures and metrics.json (default: out)")
+                   help="directory for series.npz/.parquet, metrics.json and the figures "
+                   "(default: out)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object: scenario, seed, model, version, event, "
                    "event_time_s and the metrics")
@@ -96,7 +93,7 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         check_output_file(args.record, "--record", suffixes=(".mcap",))
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
-    with Ticker("compiling the loop's kernels (first run only, cached for later runs)"):
+    with Ticker("loading the compiled kernels (the first run compiles them, about a minute)"):
         warm_s = warm_up(scenario)
     recorder = None
     if args.record is not None:
