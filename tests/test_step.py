@@ -108,10 +108,12 @@ def test_duplicated_stale_and_out_of_order_frames_change_nothing():
 
 
 def test_late_frames_are_dropped():
-    clean = acts(run(240, drop=lambda k: k == 96))
-    # the frame of tick 90 arrives 0.15 s late (older than max_frame_age_s = 0.1 s)
-    late = acts(run(240, drop=lambda k: k == 96,
-                    extra=lambda k: [frame(90, delay=42)] if k == 132 else []))
+    # frames captured at ticks 90..126 never come, except the one of tick 90, which
+    # arrives 42 ticks (0.156 s, more than max_frame_age_s = 0.1 s) after its capture
+    # as the newest frame there is: it must be refused for its age alone
+    gap = lambda k: 96 <= k <= 132  # noqa: E731
+    clean = acts(run(240, drop=gap))
+    late = acts(run(240, drop=gap, extra=lambda k: [frame(90, delay=42)] if k == 132 else []))
     assert np.array_equal(clean, late)
 
 
