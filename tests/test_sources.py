@@ -229,8 +229,9 @@ def test_video_source_paces_and_detects_a_file(tmp_path):
     with open_source(f"video://{path}", sc) as src:
         got = poll_until(src, 6, timeout=20)
     assert [m.frame_id for m in got] == list(range(6))
-    # Paced at the file's 45 fps on an absolute schedule: never faster than the file.
-    assert got[-1].delivery_s - got[0].delivery_s >= 5 / 45 - 1e-3
+    # Paced at the file's 45 fps on an absolute schedule: never faster than the file
+    # (from frame 1: the first read also opens the decoder).
+    assert got[-1].capture_s - got[1].capture_s >= 4 / 45 - 1e-3
     # MJPEG blurs colour edges: 1 mm (the detector alone is 0.07 mm on lossless frames).
     np.testing.assert_allclose([m.positions_m[0, 0] for m in got], xs, atol=1e-3)
 

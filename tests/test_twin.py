@@ -129,7 +129,7 @@ def test_port_in_use_is_exit_2_one_line(capsys):
 
 @pytest.mark.parametrize("args, needle", [
     (["--port", "0"], "--port must be in 1..65535"),
-    (["--port", "7000", "--duration", "-1"], "--duration must be positive"),
+    (["--port", "7000", "--duration", "-1"], "--duration: must be a finite number > 0"),
     (["nope", "--port", "7000"], "unknown scenario 'nope'"),
 ])
 def test_twin_bad_input(args, needle, capsys):

@@ -9,23 +9,30 @@ import sys
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``twin serve`` and ``run``."""
-    t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)")
+    from magman.cli import help_kwargs, nonnegative_int, positive_float
+
+    t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)",
+                       description="The digital twin as hardware: magman twin serve.",
+                       **help_kwargs("magman twin serve natural_oscillation --port 7700"))
     tsub = t.add_subparsers(dest="twin_command", metavar="SUBCOMMAND")
     tsub.required = True
     s = tsub.add_parser(
         "serve", help="serve the twin on UDP+TCP PORT in wall-clock time",
         description="Serve the plant of SCENARIO as the coil modules (UDP PORT, the wire "
         "protocol of docs/protocol.md, 50 ms watchdog) and the camera (TCP PORT, "
-        "positions or rendered frames at the camera rate with the real latency). "
-        "Example: magman twin serve natural_oscillation --port 7700 --duration 70 --json")
+        "positions or rendered frames at the camera rate with the real latency); on exit "
+        "(duration, SIGTERM, SIGINT) it reports its counters.",
+        **help_kwargs("magman twin serve natural_oscillation --port 7700 --duration 70 --json"))
     _scenario_arg(s)
-    s.add_argument("--port", type=int, required=True, help="UDP and TCP port")
+    s.add_argument("--port", type=int, required=True, help="UDP and TCP port (1..65535)")
     s.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
-    s.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    s.add_argument("--duration", type=positive_float, metavar="S",
+                   help="stop after S seconds (default: at SIGTERM/SIGINT)")
     s.add_argument("--camera", choices=("positions", "frames"), default="positions",
                    help="what the camera sends (default: positions)")
     s.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
-    s.add_argument("--seed", type=int, help="camera noise seed (default: the scenario's)")
+    s.add_argument("--seed", type=nonnegative_int,
+                   help="camera noise seed (default: the scenario's)")
     s.add_argument("--json", action="store_true", help="print the report as JSON on exit")
     s.set_defaults(func=_twin_serve)
 
@@ -33,8 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run", help="run the control step in real time against a source and a driver",
         description="Run SCENARIO's control step at the control rate on absolute "
         "deadlines, reading measurements from --source and commanding --driver; "
-        "all coils off on exit, Ctrl-C, SIGTERM or any error. "
-        "Example: magman run natural_oscillation --twin 127.0.0.1:7700 --duration 60 --json")
+        "all coils off on exit, Ctrl-C, SIGTERM or any error.",
+        **help_kwargs("magman run natural_oscillation --twin 127.0.0.1:7700 --duration 60 "
+                      "--json"))
     _scenario_arg(r)
     r.add_argument("--source", metavar="URL", help="measurement source (twin://, camera://, "
                    "video://, folder://, gst://, genicam://, raspi-ballpos-shm://, "
@@ -43,8 +51,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="coil driver (twin://, udp://, serial://, null://)")
     r.add_argument("--twin", metavar="HOST:PORT",
                    help="shorthand for --source twin://HOST:PORT --driver twin://HOST:PORT")
-    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    r.add_argument("--record", metavar="LOG", help="write a recording of the run")
+    r.add_argument("--duration", type=positive_float, metavar="S",
+                   help="stop after S seconds (default: at Ctrl-C/SIGTERM)")
+    r.add_argument("--record", metavar="LOG",
+                   help="record the run into LOG (.mcap; an .npz export beside it)")
     r.add_argument("--no-realtime", action="store_true",
                    help="do not ask for SCHED_FIFO or freeze the GC")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -101,8 +111,6 @@ def _run(args: argparse.Namespace) -> int:
         src = drv = f"twin://{args.twin}"
     if not src or not drv:
         raise ValueError("magman run needs --source URL and --driver URL (or --twin HOST:PORT)")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration must be positive, got {args.duration}")
     sc = _load(args.scenario)
     factory = None
     if args.record:
