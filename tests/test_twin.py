@@ -39,11 +39,16 @@ def test_twin_device_and_camera_behave_like_the_hardware():
     twin = TwinProcess(duration=4.0)
     try:
         cam = socket.create_connection(("127.0.0.1", twin.port), timeout=5)
-        held = read_stream(cam, 10)  # before any command: the operator's hand holds the ball
+        # Before any command the operator's hand holds the ball: 1 s of frames, in which
+        # the 0.5 deg tilt alone would roll a free ball ~1 cm ((5/7) g sin(0.5 deg) t^2 / 2).
+        held = read_stream(cam, 45)
         drv = UdpDriver("127.0.0.1", twin.port, 16)
         drv.configure()
+        # Coil 10 at (12.5, 12.5) mm, 7.9 mm from the ball at (20, 15) mm (near its
+        # strongest pull, 0.7 N at 6.5 mm): fully on, it captures the ball within ~0.1 s,
+        # against the tilt, which pulls away from it (azimuth 30 deg).
         u = np.zeros(16)
-        u[5] = 0.5
+        u[10] = 1.0
         for _ in range(60):
             drv.send(u)
             time.sleep(0.004)
@@ -72,6 +77,9 @@ def test_twin_device_and_camera_behave_like_the_hardware():
     pos0 = SC.initial.arrays()[0]
     for m in held:
         assert np.all(np.abs(m.positions_m - pos0) < 5 * CAM.noise_std_m + 1e-6)
+    # Released and commanded: the plant integrates the held activations -> at the coil.
+    d = [np.hypot(*(m.positions_m[0] - [0.0125, 0.0125])) for m in moving]
+    assert min(d) < 0.002
 
     # Device: every command applied and acknowledged, with the currents it drives.
     assert st.ok and st.acked == st.sent
