@@ -245,6 +245,13 @@ def test_gstreamer_source_says_when_opencv_lacks_it():
         open_source("gst://videotestsrc ! appsink", SCENARIO)
 
 
+def test_genicam_source_names_a_missing_producer():
+    pytest.importorskip("harvesters", reason="the optional extra 'genicam' is not installed")
+    src = open_source("genicam:///no/such/producer.cti", SCENARIO)
+    with pytest.raises(ValueError, match="no GenTL producer file '/no/such/producer.cti'"):
+        src.configure()
+
+
 def test_clock_map_takes_the_smallest_transit():
     cm = ClockMap(window=4)
     for arrival, send in [(10.0030, 0.0), (10.0212, 0.02), (10.0401, 0.04)]:
