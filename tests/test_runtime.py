@@ -160,11 +160,13 @@ def test_run_metrics_come_from_the_loops_own_histories():
      "unknown driver URL scheme 'bar'"),
     (["run", "--driver", "null://"], "needs --source URL and --driver URL"),
     (["run", "--twin", "127.0.0.1:9", "--source", "twin://x:1"], "--twin replaces"),
-    (["run", "--twin", "127.0.0.1:9"], "no device answered"),
+    (["run", "--source", "twin://127.0.0.1:9", "--driver", "twin://127.0.0.1:9?wait_s=0.3"],
+     "no device answered within 0.3 s"),
     (["run", "--source", "twin://127.0.0.1:9", "--driver", "null://"], "no twin camera there"),
     (["run", "--source", "camera://0", "--driver", "serial:///dev/no-tty"],
      "cannot open '/dev/no-tty'"),
     (["run", "--twin", "127.0.0.1:9", "--record", "x.txt"], "--record"),
+    (["run", "--source", "twin://h:1", "--driver", "udp://h:1?wait_s=-1"], "wait_s must be"),
 ])
 def test_run_bad_input_is_exit_2_one_line(args, needle, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

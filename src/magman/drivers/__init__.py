@@ -8,7 +8,9 @@
 =================================  ==========================================
 
 Every URL may add ``?check=0`` to skip the round trip that ``configure``
-makes to prove the device is there.
+makes to prove the device is there, and ``?wait_s=S`` to wait that long for
+it (default 20 s for the twin, which may still be starting beside the run,
+0.5 s for a device).
 """
 
 from __future__ import annotations
@@ -75,12 +77,14 @@ def open_driver(url: str, n_coils: int) -> Driver:
     if scheme in ("twin", "udp"):
         from magman.drivers.link import UdpDriver
 
-        q = _query(url, "driver", ("check",))
+        q = _query(url, "driver", ("check", "wait_s"))
         host, port = split_host_port(url, "driver")
-        return UdpDriver(host, port, n_coils, url=url, check=_flag(q, "check", url))
+        wait = _wait(q, url, 20.0 if scheme == "twin" else 0.5)
+        return UdpDriver(host, port, n_coils, url=url, check=_flag(q, "check", url),
+                         check_timeout_s=wait)
     from magman.drivers.link import SerialDriver
 
-    q = _query(url, "driver", ("baud", "check"))
+    q = _query(url, "driver", ("baud", "check", "wait_s"))
     parts = urlsplit(url)
     port = parts.path if not parts.netloc else parts.netloc + parts.path
     if not port:
@@ -91,4 +95,18 @@ def open_driver(url: str, n_coils: int) -> Driver:
         raise ValueError(f"driver {url!r}: baud must be an integer, got {q['baud']!r}") from None
     if baud <= 0:
         raise ValueError(f"driver {url!r}: baud must be positive, got {baud}")
-    return SerialDriver(port, baud, n_coils, url=url, check=_flag(q, "check", url))
+    return SerialDriver(port, baud, n_coils, url=url, check=_flag(q, "check", url),
+                        check_timeout_s=_wait(q, url, 0.5))
+
+
+def _wait(q: dict[str, str], url: str, default: float) -> float:
+    if "wait_s" not in q:
+        return default
+    try:
+        v = float(q["wait_s"])
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and v < 3600):
+        raise ValueError(f"driver {url!r}: wait_s must be a number of seconds in (0, 3600), "
+                         f"got {q['wait_s']!r}")
+    return v

@@ -69,12 +69,16 @@ class ProtocolDriver(Driver):
 
     # -- Driver ----------------------------------------------------------------------------
     def configure(self) -> None:
-        """Check the device by one ALL_OFF round trip (if ``check``)."""
+        """Check the device by an ALL_OFF round trip (if ``check``), repeated every 0.1 s
+        until ``check_timeout_s`` (a device that is still starting answers a later one)."""
         if not self.check:
             return
-        self.all_off()
         t_end = time.monotonic() + self.check_timeout_s
+        t_next = 0.0
         while time.monotonic() < t_end:
+            if time.monotonic() >= t_next:
+                self.all_off()
+                t_next = time.monotonic() + 0.1
             self._drain()
             if self.acked:
                 return
