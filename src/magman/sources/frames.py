@@ -1,8 +1,9 @@
-"""Frame sources: a frame grabber, the detector and the calibration, on their own thread.
+"""Frame sources: a frame grabber, the detector and the calibration, in their own process.
 
 :class:`FrameMeasurer` turns one RGB frame into ball positions in metres: the
-scenario's detector (colour classes of :func:`magman.vision.render.default_looks`,
-as the rendered scenarios use) and then the calibration -- a full camera model
+scenario's detector built as the closed loop's sensor builds it
+(:func:`magman.vision.pipeline.detector_for_paints` on the paints of
+:func:`magman.vision.render.default_looks`) and then the calibration -- a full camera model
 (:func:`magman.vision.correction.pixel_to_world`, exact on the curved surface)
 or, failing that, the homography of the ball-centre plane (the thesis's
 pipeline).  Without a calibration file the twin's overhead camera
@@ -58,10 +59,9 @@ class FrameMeasurer:
         """The scenario's detector and the calibration file (or the twin's overhead camera)."""
         from magman.surface import Bowl
         from magman.vision.calibration import load_calibration
-        from magman.vision.colour import ColourClassifier, HueRule
         from magman.vision.correction import pixel_to_world
-        from magman.vision.detectors import ProjectionDetector, TrackingDetector
         from magman.vision.pinhole import PinholeCamera
+        from magman.vision.pipeline import detector_for_paints
         from magman.vision.render import default_looks
 
         p = scenario.platform
@@ -72,8 +72,6 @@ class FrameMeasurer:
             cal = load_calibration(calibration)
             camera, hom = cal.camera, cal.homography
         looks = default_looks(n, rb)
-        classifier = ColourClassifier([HueRule.from_rgb(f"ball{k}", lk.rgb)
-                                       for k, lk in enumerate(looks)])
         surface = Bowl(p.surface).centre(rb)
         if camera is not None:
             r_px = float(camera.silhouette(np.array([[0.0, 0.0, rb]]), rb).mean_radius_px[0])
@@ -88,12 +86,8 @@ class FrameMeasurer:
 
             def to_world(px: np.ndarray) -> np.ndarray:
                 return hom.apply(px)
-        det_kind = getattr(scenario.sensor, "detector", "projection")
-        if det_kind == "tracking":
-            detector = TrackingDetector.for_colours(classifier, list(range(n)), r_px)
-        else:
-            detector = ProjectionDetector(classifier, r_px)
-        return cls(detector, to_world)
+        kind = getattr(scenario.sensor, "detector", "projection")
+        return cls(detector_for_paints(kind, [lk.rgb for lk in looks], r_px), to_world)
 
     def warm_up(self, shape: tuple[int, int, int] = (480, 640, 3)) -> None:
         """Compile the detector's kernels on a blank frame (not counted as processing)."""
