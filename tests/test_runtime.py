@@ -122,6 +122,18 @@ def test_an_exception_in_the_step_ends_with_all_coils_off():
     assert drv.all_offs >= 1 and np.all(drv.last == 0)
 
 
+def test_tick_log_keeps_the_latest_rows_in_bounded_chunks():
+    from magman.runtime import TickLog
+
+    log = TickLog(2, 1, chunk=10, max_rows=25)
+    for k in range(57):
+        a, i = log.row()
+        a["woken"][i] = k
+    # 3 chunks of 10 kept (max_rows rounded up to whole chunks): rows 30..56.
+    assert log.n == 27 and log.dropped == 30
+    np.testing.assert_array_equal(log["woken"], np.arange(30, 57))
+
+
 def test_measurements_are_moved_to_the_loops_time_base():
     m = Measurement(105.0, 105.03, np.zeros((1, 2)))
     r = rebase(m, 100.0)
@@ -137,13 +149,13 @@ def test_run_metrics_come_from_the_loops_own_histories():
     t = np.arange(n) * T
     w = 2 * np.pi / 2.0  # 2 s period
     for k in range(n):
-        i = log.row()
-        log.arrays["woken"][i] = t[k]
-        log.arrays["estimate"][i] = [0.03 * np.sin(w * t[k]), 0.0, 0.03 * w * np.cos(w * t[k]),
-                                     0.0]
-        log.arrays["activations"][i] = 0.0
-        log.arrays["force_desired"][i] = 0.0
-        log.arrays["force_model"][i] = 0.0
+        a, i = log.row()
+        a["woken"][i] = t[k]
+        a["estimate"][i] = [0.03 * np.sin(w * t[k]), 0.0, 0.03 * w * np.cos(w * t[k]), 0.0]
+        a["measured"][i] = np.nan
+        a["activations"][i] = 0.0
+        a["force_desired"][i] = 0.0
+        a["force_model"][i] = 0.0
     from magman.surface import Bowl
 
     surf = Bowl(SC.platform.surface).centre(SC.platform.ball.radius_m)

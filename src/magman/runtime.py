@@ -43,7 +43,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -110,48 +110,62 @@ class WallClock:
                 return now - self.t0
 
 
-@dataclass
 class TickLog:
-    """Per-tick stamps and values, preallocated in chunks (bounded per run)."""
+    """Per-tick stamps and values in fixed chunks: no copy in the loop, bounded memory.
 
-    n_coils: int
-    n_balls: int
-    chunk: int = 1 << 14
-    n: int = 0
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    Rows go into preallocated chunks of ``chunk`` ticks (a new chunk is one
+    ``np.empty`` per field, microseconds); beyond ``max_rows`` the oldest chunk
+    is dropped, so a run without a duration keeps its last hour (at 270 Hz).
 
-    SPEC = {"release": (), "woken": (), "polled": (), "stepped": (), "sent": (),
-            "captured": (), "delivered": (), "n_meas": (), "all_off": ()}
+    Parameters
+    ----------
+    n_coils, n_balls : int
+        Sizes of the per-tick arrays.
+    chunk : int
+        Ticks per chunk.
+    max_rows : int
+        Ticks kept at most.
+    """
 
-    def __post_init__(self) -> None:
-        self._grow(self.chunk)
+    SCALARS = ("release", "woken", "polled", "stepped", "sent", "captured", "delivered",
+               "n_meas", "all_off")
 
-    def _shape(self, name: str, n: int) -> tuple[int, ...]:
-        per = {"activations": (self.n_coils,), "estimate": (self.n_balls, 4),
-               "measured": (self.n_balls, 2), "force_desired": (self.n_balls, 2),
-               "force_model": (self.n_balls, 2)}.get(name, ())
-        return (n, *per)
+    def __init__(self, n_coils: int, n_balls: int, chunk: int = 1 << 14,
+                 max_rows: int = 270 * 3600) -> None:
+        self.n_coils, self.n_balls = int(n_coils), int(n_balls)
+        self.chunk = int(chunk)
+        self.max_chunks = max(2, -(-int(max_rows) // self.chunk))
+        self.shapes = {**{k: () for k in self.SCALARS}, "activations": (self.n_coils,),
+                       "estimate": (self.n_balls, 4), "measured": (self.n_balls, 2),
+                       "force_desired": (self.n_balls, 2), "force_model": (self.n_balls, 2)}
+        self._chunks: list[dict[str, np.ndarray]] = []
+        self._used = self.chunk  # rows used in the last chunk
+        self.dropped = 0
+        self._new_chunk()
+        self._used = 0
 
-    def _names(self) -> list[str]:
-        return [*self.SPEC, "activations", "estimate", "measured", "force_desired",
-                "force_model"]
+    def _new_chunk(self) -> None:
+        self._chunks.append({k: np.empty((self.chunk, *sh)) for k, sh in self.shapes.items()})
+        if len(self._chunks) > self.max_chunks:
+            self._chunks.pop(0)
+            self.dropped += self.chunk
+        self._used = 0
 
-    def _grow(self, n: int) -> None:
-        for name in self._names():
-            new = np.full(self._shape(name, n), np.nan)
-            if name in self.arrays:
-                new[: self.n] = self.arrays[name][: self.n]
-            self.arrays[name] = new
+    def row(self) -> tuple[dict[str, np.ndarray], int]:
+        """(arrays of the current chunk, row index in it) for a new tick."""
+        if self._used == self.chunk:
+            self._new_chunk()
+        self._used += 1
+        return self._chunks[-1], self._used - 1
 
-    def row(self) -> int:
-        """Index of a new row (grows the arrays when full)."""
-        if self.n == len(self.arrays["release"]):
-            self._grow(2 * self.n)
-        self.n += 1
-        return self.n - 1
+    @property
+    def n(self) -> int:
+        """Rows kept."""
+        return (len(self._chunks) - 1) * self.chunk + self._used
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.arrays[name][: self.n]
+        parts = [c[name] for c in self._chunks[:-1]] + [self._chunks[-1][name][: self._used]]
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
 
 @dataclass
@@ -285,8 +299,7 @@ class Runtime:
             stepped = clock.now()
             self.driver.send(cmd.activations)
             sent = clock.now()
-            i = log.row()
-            a = log.arrays
+            a, i = log.row()
             a["release"][i], a["woken"][i], a["polled"][i] = release, woken, polled
             a["stepped"][i], a["sent"][i] = stepped, sent
             a["captured"][i], a["delivered"][i], a["n_meas"][i] = captured, delivered, len(meas)
@@ -308,6 +321,8 @@ class Runtime:
                 late = clock.now()
                 if late > nxt:  # skip to the first release in the future, never bunch
                     skip = int(math.floor((late - nxt) / period)) + 1
+                    if n_ticks != math.inf:
+                        skip = min(skip, n_ticks - k)  # none counted past the end
                     k += skip
                     out.skipped += skip
         if self._stop_reason is not None:

@@ -49,6 +49,8 @@ from magman.scenario import Scenario
 from magman.sources.background import die_with_parent
 
 CAMERA_MODES = ("positions", "frames")
+HISTORY_S = 600.0
+"""The twin keeps the true trajectory of this long for its truth metrics [s]."""
 PROCESSING_S = 0.0046
 """Detection time of the thesis's vision system [s] (part of the 26.1 ms latency);
 in ``frames`` mode the runtime spends its own instead."""
@@ -142,10 +144,14 @@ class Twin:
         self.frames_captured = 0
         self.acks_sent = 0
         self._stop = False
-        self._hist_t: list[float] = []
-        self._hist_pos: list[np.ndarray] = []
-        self._hist_vel: list[np.ndarray] = []
-        self._hist_u: list[np.ndarray] = []
+        # The true state at every applied command, for the truth metrics: a ring of the
+        # last HISTORY_S seconds at 270 Hz (float32: 6 MB per ball and 10 minutes).
+        n = int(HISTORY_S * 300)
+        self._hist_t = np.zeros(n)
+        self._hist_pos = np.zeros((n, self.n_balls, 3), np.float32)
+        self._hist_vel = np.zeros((n, self.n_balls, 3), np.float32)
+        self._hist_u = np.zeros((n, p.coils.n_coils), np.float32)
+        self._n_hist = 0
         self._warm_up()
         self._camera: Any = None
         self._pipe: Any = None
@@ -176,10 +182,10 @@ class Twin:
 
     def _record(self, t: float) -> None:
         c, v = self.plant.kinematics(self.x)
-        self._hist_t.append(t)
-        self._hist_pos.append(c)
-        self._hist_vel.append(v)
-        self._hist_u.append(self.device.activations)
+        i = self._n_hist % len(self._hist_t)
+        self._hist_t[i], self._hist_pos[i], self._hist_vel[i] = t, c, v
+        self._hist_u[i] = self.device.activations
+        self._n_hist += 1
 
     # -- camera ------------------------------------------------------------------------------
     def _start_camera(self, epoch: float) -> None:
@@ -311,15 +317,18 @@ class Twin:
         return d
 
     def truth_metrics(self) -> dict[str, Any] | None:
-        """Metrics of the true trajectory, sampled at every applied command, from the release."""
-        if len(self._hist_t) < 10:
+        """Metrics of the true trajectory, sampled at every applied command, from the release
+        (the last :data:`HISTORY_S` seconds)."""
+        if self._n_hist < 10:
             return None
         from magman.metrics import compute_metrics
 
-        t = np.array(self._hist_t)
-        pos = np.array(self._hist_pos)
-        res = _TruthRun(self.scenario, t - t[0], pos, np.array(self._hist_vel),
-                        np.array(self._hist_u), self.event)
+        n = len(self._hist_t)
+        order = np.arange(self._n_hist - min(self._n_hist, n), self._n_hist) % n
+        t = self._hist_t[order]
+        res = _TruthRun(self.scenario, t - t[0], self._hist_pos[order].astype(float),
+                        self._hist_vel[order].astype(float), self._hist_u[order].astype(float),
+                        self.event)
         m = compute_metrics(res).to_dict()
         m.pop("estimate_rms_m", None)
         for b in m.get("balls", []):
