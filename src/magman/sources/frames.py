@@ -1,8 +1,9 @@
-"""Frame sources: a frame grabber, the detector and the calibration, on their own thread.
+"""Frame sources: a frame grabber, the detector and the calibration, in their own process.
 
 :class:`FrameMeasurer` turns one RGB frame into ball positions in metres: the
-scenario's detector (colour classes of :func:`magman.vision.render.default_looks`,
-as the rendered scenarios use) and then the calibration -- a full camera model
+scenario's detector built as the closed loop's sensor builds it
+(:func:`magman.vision.pipeline.detector_for_paints` on the paints of
+:func:`magman.vision.render.default_looks`) and then the calibration -- a full camera model
 (:func:`magman.vision.correction.pixel_to_world`, exact on the curved surface)
 or, failing that, the homography of the ball-centre plane (the thesis's
 pipeline).  Without a calibration file the twin's overhead camera
@@ -85,9 +86,8 @@ class FrameMeasurer:
 
             def to_world(px: np.ndarray) -> np.ndarray:
                 return hom.apply(px)
-        det_kind = getattr(scenario.sensor, "detector", "projection")
-        detector = detector_for_paints(det_kind, [lk.rgb for lk in looks], r_px)
-        return cls(detector, to_world)
+        kind = getattr(scenario.sensor, "detector", "projection")
+        return cls(detector_for_paints(kind, [lk.rgb for lk in looks], r_px), to_world)
 
     def warm_up(self, shape: tuple[int, int, int] = (480, 640, 3)) -> None:
         """Compile the detector's kernels on a blank frame (not counted as processing)."""
