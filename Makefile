@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/magman demo --out out
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -rs
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m ''
