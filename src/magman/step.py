@@ -142,6 +142,8 @@ class ControlStep:
         self.supervisor.reset(t_s, pos)
         self._applied = np.zeros((self.n_balls, 2))
         self._was_off = not bool(np.all(known))
+        self._estimate: np.ndarray | None = None
+        self._estimate_t: float | None = None
         self.ticks = 0
 
     def _reset_estimate(self, t_s: float, est: np.ndarray, which: np.ndarray,
@@ -165,14 +167,13 @@ class ControlStep:
              driver_status: Any = None) -> Command:
         """One control tick at time ``t_s`` [s] (see the module docstring)."""
         sup = self.supervisor
-        accepted = sup.gate(t_s, measurements)
+        accepted = sup.gate(t_s, measurements, self._estimate, self._estimate_t)
         if driver_status is not None:
             sup.driver(t_s, driver_status)
         est = self.estimator.update(t_s, accepted, self._applied)
-        which = np.zeros(self.n_balls, dtype=bool)
-        which[sup.reacquired] = True
-        which |= sup.diverged(t_s, est, accepted)
-        if np.any(which):
+        if sup.reacquired or not np.isfinite(est).all():
+            which = sup.diverged(est)
+            which[sup.reacquired] = True
             est = self._reset_estimate(t_s, est, which, accepted)
         all_off, faults = sup.verdict()
         zeros_f = np.zeros((self.n_balls, 2))
@@ -184,7 +185,7 @@ class ControlStep:
                 self.allocator.reset()
                 self._was_off = False
             f_des = np.asarray(self.controller.compute(t_s, est), dtype=float)
-            if not np.all(np.isfinite(f_des)):
+            if not np.isfinite(f_des).all():
                 faults = tuple(sorted(set(faults) | {"controller_nan"}))
                 all_off, f_des = True, zeros_f
             else:
@@ -192,7 +193,7 @@ class ControlStep:
                 alloc = self.allocator.solve(np.column_stack([est[:, :2], est_h]), f_des)
                 u = alloc.activations
                 f_mod = alloc.force_n
-                if not (np.all(np.isfinite(u)) and np.all(np.isfinite(f_mod))):
+                if not (np.isfinite(u).all() and np.isfinite(f_mod).all()):
                     faults = tuple(sorted(set(faults) | {"allocation_nan"}))
                     all_off = True
         if all_off:
@@ -200,8 +201,9 @@ class ControlStep:
             f_mod = zeros_f
             self._was_off = True
         else:
-            u = np.clip(u, 0.0, 1.0)
+            u = np.minimum(np.maximum(u, 0.0), 1.0)
         self._applied = f_mod
+        self._estimate, self._estimate_t = est, t_s
         self.ticks += 1
         ref = self.controller.reference_positions(t_s) if self._has_ref else None
         return Command(t_s=float(t_s), activations=u, estimate=est, force_desired=f_des,

@@ -25,10 +25,13 @@ place that decides "safe state".  Each tick :class:`Supervisor`:
    ``reacquire_frames`` consecutive frames agree with each other within the
    gate; the control step then resets the estimator there and restarts the
    controller.
-3. **checks the estimate** (:meth:`Supervisor.diverged`): a non-finite
-   estimate, or one farther from an accepted measurement than the ball can
-   have moved over the measurement's age (plus ``divergence_margin_m``),
-   resets the estimator to the measurement.
+3. **checks the estimate**: a frame is accepted only if it also lies within
+   the gate (over its age, plus ``divergence_margin_m``) of the current
+   estimate, so that an outlier that slips through the first gate after lost
+   frames is still rejected; when ``reacquire_frames + 1`` consecutive
+   rejected frames agree with each other, the estimate is what diverged, and
+   the estimator is reset there.  A non-finite estimate is reset at once
+   (:meth:`Supervisor.diverged`).
 4. **watches the coil driver** (:meth:`Supervisor.driver`): a status that is
    not ok, or no acknowledgement for ``driver_timeout_s``, switches all coils
    off until the driver is healthy again.
@@ -39,9 +42,10 @@ the faults active this tick.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -114,8 +118,7 @@ class MotionLimits:
     @classmethod
     def from_scenario(cls, scenario: Any) -> MotionLimits:
         """The limits of a scenario's platform (controller-side coil model)."""
-        from magman.coilfield import coil_positions, field_model
-        from magman.coilfield import force as coil_force
+        from magman.coilfield import field_model
         from magman.surface import Bowl
 
         p = scenario.platform
@@ -123,21 +126,8 @@ class MotionLimits:
         h_rim = float(surf.height_rho(surf.rho_max))
         v_max = math.sqrt(2.0 * p.ball.mass_kg * p.plant.gravity_m_s2 * h_rim
                           / p.ball.inertance_kg)
-        # The largest sum of every coil's full pull over a 1 mm grid covering the array
-        # (+ one pitch): an upper bound of |sum_k w_k F_k| for any weights in [0, 1].
-        fm = field_model(p.coils, p.ball)
-        xy = coil_positions(p.coils)
-        ext = float(np.max(np.abs(xy))) + p.coils.pitch_m
-        g = np.arange(-ext, ext + 1e-9, 1e-3)
-        gx, gy = np.meshgrid(g, g)
-        pts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-        total = np.zeros(len(pts))
-        for k in range(fm.n_coils):
-            w = np.zeros(fm.n_coils)
-            w[k] = 1.0
-            f = coil_force(fm, pts, w)
-            total += np.hypot(f[:, 0], f[:, 1])
-        a_max = float(total.max()) / p.ball.inertance_kg
+        a_max = coil_pull_bound_n(field_model(p.coils, p.ball), p.coils.pitch_m) \
+            / p.ball.inertance_kg
         return cls(v_max, a_max, float(p.camera.noise_std_m), float(surf.rho_max))
 
     def gate_m(self, interval_s: float, sigmas: float) -> float:
@@ -145,6 +135,34 @@ class MotionLimits:
         dt = max(float(interval_s), 0.0)
         noise = sigmas * math.sqrt(2.0) * max(self.noise_std_m, 1e-4)
         return self.speed_max_m_s * dt + 0.5 * self.accel_max_m_s2 * dt * dt + noise
+
+
+def coil_pull_bound_n(field: Any, margin_m: float, step_m: float = 5e-4) -> float:
+    """Largest sum of every coil's full in-plane pull at one point [N] (flat region).
+
+    Upper bound of |sum_k w_k F_k| for any weights w_k in [0, 1]: each coil at
+    full activation pulls with strength * rho_k / (rho_k^2 + d^2)^3 in the plane
+    (:class:`magman.coilfield.FieldModel`); the sum of the magnitudes is taken
+    on a ``step_m`` grid over the array plus ``margin_m``.
+    """
+    return _pull_bound(tuple(map(tuple, np.asarray(field.coil_xy, dtype=float))),
+                       float(field.strength), float(field.depth_m), float(margin_m),
+                       float(step_m))
+
+
+@functools.lru_cache(maxsize=32)
+def _pull_bound(coil_xy: tuple, strength: float, depth_m: float, margin_m: float,
+                step_m: float) -> float:
+    xy = np.asarray(coil_xy)
+    ext = float(np.max(np.abs(xy))) + margin_m
+    g = np.arange(-ext, ext + 0.5 * step_m, step_m)
+    gx, gy = np.meshgrid(g, g)
+    total = np.zeros_like(gx)
+    d2 = depth_m ** 2
+    for cx, cy in xy:
+        r2 = (gx - cx) ** 2 + (gy - cy) ** 2
+        total += strength * np.sqrt(r2) / (r2 + d2) ** 3
+    return float(total.max())
 
 
 class Supervisor:
@@ -180,6 +198,7 @@ class Supervisor:
         self.last_capture = -np.inf
         self.last_frame_id: int | None = None
         self.driver_fault = False
+        self.operator_off = False  # an operator's "all coils off" (the live view's button)
         self.reacquired: list[int] = []
         self.counts: dict[str, int] = {}
         self.tick_faults: set[str] = set()
@@ -188,16 +207,32 @@ class Supervisor:
         self.counts[name] = self.counts.get(name, 0) + 1
         self.tick_faults.add(name)
 
-    def gate(self, t_s: float, measurements: Sequence[Measurement]) -> list[Measurement]:
+    def gate(self, t_s: float, measurements: Sequence[Measurement],
+             estimate: np.ndarray | None = None, estimate_t_s: float | None = None
+             ) -> list[Measurement]:
         """The measurements to pass on, oldest first, with rejected balls NaN.
 
-        Also updates the timers and the re-acquisition state; the balls that
-        were re-acquired in this call are left in :attr:`reacquired`.
+        ``estimate`` (B, >=2) is the estimator's latest state, valid at
+        ``estimate_t_s``: an accepted position must lie within the gate both of
+        the ball's last accepted position and of that estimate.  Frames that fail
+        are candidates: ``reacquire_frames + 1`` consecutive candidates that agree
+        with each other mean the estimate, not the frames, is wrong, and the ball
+        is re-locked there.  Updates the timers; the balls re-acquired or
+        re-locked in this call (the estimator must be reset to them) are left in
+        :attr:`reacquired`.
         """
         self.tick_faults = set()
         self.reacquired = []
+        if not measurements:
+            lost = self.acquired & (t_s - self.last_seen > self.config.lost_timeout_s)
+            if lost.any():
+                self.acquired[lost] = False
+                self.cand_n[lost] = 0
+                self._count("ball_lost")
+            return []
         out = []
         cfg, lim = self.config, self.limits
+        est = None if estimate is None else np.asarray(estimate, dtype=float)
         for m in sorted(measurements, key=lambda m: m.capture_s):
             c = float(m.capture_s)
             if not math.isfinite(c) or c > t_s + 1e-9:
@@ -222,15 +257,24 @@ class Supervisor:
                     y[b] = np.nan
                     continue
                 if self.acquired[b]:
-                    gate = lim.gate_m(c - self.last_seen[b], cfg.gate_sigmas)
-                    if np.hypot(*(y[b] - self.last_pos[b])) > gate:
-                        self._count("outlier")
-                        y[b] = np.nan
+                    near_last = np.hypot(*(y[b] - self.last_pos[b])) <= \
+                        lim.gate_m(c - self.last_seen[b], cfg.gate_sigmas)
+                    near_est = est is None or estimate_t_s is None or \
+                        not np.all(np.isfinite(est[b, :2])) or \
+                        np.hypot(*(y[b] - est[b, :2])) <= \
+                        lim.gate_m(abs(c - estimate_t_s), cfg.gate_sigmas) + \
+                        cfg.divergence_margin_m
+                    if near_last and near_est:
+                        self.last_pos[b] = y[b]
+                        self.last_seen[b] = c
+                        self.cand_n[b] = 0
                         continue
-                    self.last_pos[b] = y[b]
-                    self.last_seen[b] = c
-                    continue
-                # lost or not yet acquired: wait for consistent frames
+                    self._count("outlier")
+                    need = cfg.reacquire_frames + 1
+                else:
+                    need = cfg.reacquire_frames
+                # a candidate: re-acquire (lost ball) or re-lock (the estimate is wrong)
+                # once enough consecutive candidates agree with each other
                 gate = lim.gate_m(c - self.cand_t[b], cfg.gate_sigmas)
                 if self.cand_n[b] > 0 and np.hypot(*(y[b] - self.cand_pos[b])) <= gate:
                     self.cand_n[b] += 1
@@ -238,37 +282,27 @@ class Supervisor:
                     self.cand_n[b] = 1
                 self.cand_pos[b] = y[b]
                 self.cand_t[b] = c
-                if self.cand_n[b] >= cfg.reacquire_frames:
+                if self.cand_n[b] >= need:
+                    self._count("reacquired" if not self.acquired[b] else "estimator_reset")
                     self.acquired[b] = True
                     self.last_pos[b] = y[b]
                     self.last_seen[b] = c
                     self.cand_n[b] = 0
                     self.reacquired.append(b)
-                    self._count("reacquired")
                 else:
                     y[b] = np.nan
-            out.append(replace(m, positions_m=y))
+            out.append(Measurement(m.capture_s, m.delivery_s, y, m.source, m.frame_id))
         # ball-lost timers
         lost = self.acquired & (t_s - self.last_seen > cfg.lost_timeout_s)
-        if np.any(lost):
+        if lost.any():
             self.acquired[lost] = False
             self.cand_n[lost] = 0
             self._count("ball_lost")
         return out
 
-    def diverged(self, t_s: float, estimate: np.ndarray,
-                 accepted: Sequence[Measurement]) -> np.ndarray:
-        """(B,) bool: balls whose estimate must be reset (non-finite, or too far off)."""
-        est = np.asarray(estimate, dtype=float)
-        bad = ~np.all(np.isfinite(est), axis=1)
-        for m in accepted:
-            y = m.positions_m
-            age = t_s - m.capture_s
-            bound = self.limits.gate_m(age, self.config.gate_sigmas) + \
-                self.config.divergence_margin_m
-            with np.errstate(invalid="ignore"):
-                far = np.hypot(est[:, 0] - y[:, 0], est[:, 1] - y[:, 1]) > bound
-            bad |= far & np.all(np.isfinite(y), axis=1)
+    def diverged(self, estimate: np.ndarray) -> np.ndarray:
+        """(B,) bool: balls whose estimate is not finite (to be reset)."""
+        bad = ~np.all(np.isfinite(np.asarray(estimate, dtype=float)), axis=1)
         if np.any(bad):
             self._count("estimator_reset")
         return bad
@@ -283,8 +317,12 @@ class Supervisor:
 
     def verdict(self) -> tuple[bool, tuple[str, ...]]:
         """(all coils off?, the faults active this tick)."""
+        all_seen = bool(self.acquired.all())
+        if all_seen and not self.tick_faults and not self.operator_off:
+            return self.driver_fault, ()
         faults = set(self.tick_faults)
-        if not np.all(self.acquired):
+        if not all_seen:
             faults.add("ball_lost")
-        off = self.driver_fault or not bool(np.all(self.acquired))
-        return off, tuple(sorted(faults))
+        if self.operator_off:
+            faults.add("operator_off")
+        return self.driver_fault or self.operator_off or not all_seen, tuple(sorted(faults))

@@ -5,60 +5,77 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
+
+EXIT_EVENT = 1
+"""Exit code of a run that ended in an event (as :data:`magman.cli.EXIT_EVENT`)."""
 
 if TYPE_CHECKING:
     from magman.scenario import Scenario
 
+_SHIPPED = "src/magman/scenarios/ (installed: <site-packages>/magman/scenarios/; " \
+    "magman demo --list)"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``simulate`` and ``demo``."""
-    s = sub.add_parser("simulate", help="run a scenario file through the closed loop")
-    s.add_argument("scenario", help="scenario TOML file (see magman/scenarios/)")
+    from magman.cli import SCENARIO_DIR, help_kwargs
+
+    s = sub.add_parser("simulate", help="run a scenario file through the closed loop",
+                       description="Run a scenario file through the closed loop. Exit code 1 "
+                       "if the run ended in an event (a ball left the surface, or the state "
+                       "turned non-finite), 2 on bad input.",
+                       **help_kwargs(f"magman simulate {SCENARIO_DIR / 'reference_tracking.toml'}"
+                                     " --duration 5 --out out --json"))
+    s.add_argument("scenario", help=f"scenario TOML file (examples in {SCENARIO_DIR})")
     _common(s)
     s.set_defaults(func=_simulate)
-    d = sub.add_parser("demo", help="run a shipped scenario (default: natural_oscillation)")
+    d = sub.add_parser("demo", help="run a shipped scenario (default: natural_oscillation)",
+                       description="Run a shipped scenario by name (magman demo --list). "
+                       "Exit codes as for simulate.",
+                       **help_kwargs("magman demo two_ball_sync --out out/sync --json"))
     d.add_argument("name", nargs="?", default="natural_oscillation",
                    help="shipped scenario name (default: natural_oscillation)")
-    d.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    d.add_argument("--list", action="store_true",
+                   help="list the shipped scenarios and their folder")
     _common(d)
     d.set_defaults(func=_demo)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    from magman.cli import nonnegative_int, positive_float
+
     p.add_argument("--out", default="out", metavar="DIR",
                    help="directory for figures and metrics.json (default: out)")
-    p.add_argument("--json", action="store_true", help="print the metrics object on stdout")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object: scenario, seed, model, version, event, "
+                   "event_time_s and the metrics")
     p.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
-    p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
-    p.add_argument("--seed", type=int, help="override the noise seed")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="override duration_s")
+    p.add_argument("--seed", type=nonnegative_int, help="override the noise seed (>= 0)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
-
-
-class _Progress:
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.tty = sys.stderr.isatty()
-        self.last = -1
-
-    def __call__(self, frac: float) -> None:
-        pct = int(frac * 100)
-        if self.tty:
-            bar = "#" * (pct // 4)
-            sys.stderr.write(f"\r{self.label} [{bar:<25}] {pct:3d}%")
-            if pct >= 100:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-        elif pct // 25 > self.last // 25 or pct == 100:
-            sys.stderr.write(f"{self.label}: {pct}%\n")
-        self.last = pct
+    p.add_argument("--record", metavar="LOG", help="record the run into LOG (.mcap; an "
+                   "array export LOG.npz is written beside it)")
+    p.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
+                   help="serve a live view on http://127.0.0.1:PORT/ and pace the simulation "
+                   "to wall-clock time (0: any free port)")
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+                   help="with --view: simulated seconds per wall-clock second (default: 1)")
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE (or a .py file) first, to register its controllers "
+                   "or estimators (repeatable; installed entry points need no option)")
 
 
 def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
-    """Run a scenario, write figures and metrics.json, print the table or JSON."""
+    """Run a scenario; write the series, metrics.json and figures; print the table or JSON."""
+    from magman.outputs import check_output_dir, make_output_dir
+    from magman.params import ParameterError
+    from magman.progress import Progress, Ticker
+    from magman.runs import run_record, save_run
     from magman.simulation import simulate
+    from magman.warmup import warm_up
 
+    out = check_output_dir(args.out, "--out")
     changes = {}
     if args.model:
         changes["model"] = args.model
@@ -67,41 +84,95 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     if args.seed is not None:
         changes["seed"] = args.seed
     if changes:
-        scenario = scenario.replace(**changes)
-    result = simulate(scenario, progress=_Progress(f"simulating {scenario.name}"))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    data = result.to_dict()
-    (out / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
-    files = [] if args.no_plots else result.plot(str(out))
+        try:
+            scenario = scenario.replace(**changes)
+        except ParameterError as exc:
+            opts = [o for o, k in (("--duration", "duration_s"), ("--seed", "seed"),
+                                   ("--model", "model")) if k in changes]
+            raise ParameterError(f"{', '.join(opts)}: {exc}") from None
+    if args.record is not None:
+        from magman.outputs import check_output_file
+
+        check_output_file(args.record, "--record", suffixes=(".mcap",))
+    # Load (or, on the first run, compile) the kernels before the timed run, so that the
+    # real-time factor measures the loop alone.
+    with Ticker("compiling the loop's kernels (first run only, cached for later runs)"):
+        warm_s = warm_up(scenario)
+    recorder = None
+    if args.record is not None:
+        from magman.recording import Recorder
+
+        recorder = Recorder(args.record, scenario, origin="simulate")
+    try:
+        if args.view is not None:
+            from magman.runs import builtin_scenario_names
+            from magman.scenario import builtin_scenario
+            from magman.view.live import simulate_viewed
+
+            result = simulate_viewed(
+                scenario, args.view, speed=args.speed, scenarios=builtin_scenario_names(),
+                load=builtin_scenario, recorder=recorder,
+                announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
+        else:
+            result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
+                              recorder=recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    make_output_dir(out)
+    files: list[str] = []
+    if not args.no_plots:
+        files = result.plot(str(out))
+    paths = save_run(result, out, extra={"figures": [str(f) for f in files],
+                                         "warm_up_wall_time_s": warm_s})
+    rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
     if args.json:
-        print(json.dumps(data["metrics"]))
+        print(json.dumps(run_record(result, full_scenario=False)))
     else:
-        print(f"scenario {scenario.name} ({scenario.model} model), "
-              f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.1f} s "
-              f"(x{result.realtime_factor:.0f} real time)")
+        print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
+              f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
+              f"loop (x{result.realtime_factor:.0f} real time, without start-up)")
         if result.event:
             print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s")
         print(result.metrics().table())
-        print(f"wrote {out / 'metrics.json'}" + (f" and {len(files)} figures" if files else ""))
-    return 0
+        written = ", ".join(p.name for p in paths.values())
+        print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))
+    return rc
+
+
+def _load_plugins(args: argparse.Namespace) -> None:
+    from magman.registry import load_plugin
+
+    for spec in args.plugin:
+        load_plugin(spec)
 
 
 def _simulate(args: argparse.Namespace) -> int:
     from magman.scenario import load_scenario
 
+    _load_plugins(args)
     return run_and_report(load_scenario(args.scenario), args)
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from magman.scenario import SCENARIO_DIR, builtin_scenario
+    from magman.scenario import builtin_scenario
 
+    _load_plugins(args)
     if args.list:
-        from magman.scenario import load_scenario
+        from magman._version import __version__
+        from magman.runs import builtin_scenario_names
+        from magman.scenario import SCENARIO_DIR, load_scenario
 
-        paths = sorted(SCENARIO_DIR.glob("*.toml"))
-        width = max(len(p.stem) for p in paths)
-        for p in paths:
-            print(f"{p.stem:<{width}}  {load_scenario(p).description}")
+        names = builtin_scenario_names()
+        desc = {n: load_scenario(SCENARIO_DIR / f"{n}.toml").description for n in names}
+        if args.json:
+            print(json.dumps({"version": __version__, "folder": str(SCENARIO_DIR.resolve()),
+                              "scenarios": [{"name": n, "description": desc[n]}
+                                            for n in names]}))
+            return 0
+        width = max(len(n) for n in names)
+        for n in names:
+            print(f"{n:<{width}}  {desc[n]}")
+        print(f"(files in {SCENARIO_DIR.resolve()})")
         return 0
     return run_and_report(builtin_scenario(args.name), args)

@@ -8,25 +8,29 @@ motion blur over the exposure), runs the detector on it, and maps the detected
 silhouette centres to platform coordinates by intersecting the camera rays with
 the ball-centre surface (:func:`magman.vision.correction.pixel_to_world`).  A
 ball that is not found is NaN -- the estimator then coasts and the allocation
-switches the coils off if the estimate itself becomes unusable.  The measured
-processing time (detection and correction, not the rendering, which stands in
-for the physical camera) can be added to the camera delay
-(``[sensor] add_processing_delay = true``).
+switches the coils off if the estimate itself becomes unusable.
+
+Timing: the processing time (detection and correction, not the rendering,
+which stands in for the physical camera) is measured and kept in
+:attr:`RenderedSensor.processing_s` for benchmarks only.  The loop's camera
+delay uses the *modelled* ``[sensor] processing_delay_s`` (measured once and
+written into the scenario), never the wall clock, so that a run gives the same
+result on an idle and on a loaded machine.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
 
 from magman.camera import Sensor
 from magman.surface import Bowl, SurfaceOfRevolution
-from magman.vision.colour import ColourClassifier, HueRule
 from magman.vision.correction import pixel_to_world
-from magman.vision.detectors import ProjectionDetector, TrackingDetector
 from magman.vision.pinhole import PinholeCamera
+from magman.vision.pipeline import detector_for_paints
 from magman.vision.render import BallLook, Renderer, default_looks
 
 
@@ -61,7 +65,7 @@ class RenderedSensor(Sensor):
         self.seed = int(seed)
         self.frames = 0
         self.not_found = 0
-        self.processing_s: list[float] = []
+        self.processing_s: deque[float] = deque(maxlen=100_000)  # bounded in long runs
 
     @classmethod
     def from_scenario(cls, scenario: Any, rng: np.random.Generator) -> RenderedSensor:
@@ -71,14 +75,9 @@ class RenderedSensor(Sensor):
         rb = p.ball.radius_m
         renderer = Renderer(PinholeCamera.overhead(), p.surface)
         looks = default_looks(n, rb)
-        classifier = ColourClassifier([HueRule.from_rgb(f"ball{k}", lk.rgb)
-                                       for k, lk in enumerate(looks)])
         r_px = float(renderer.camera.silhouette(np.array([[0.0, 0.0, rb]]), rb)
                      .mean_radius_px[0])
-        if scenario.sensor.detector == "tracking":
-            detector = TrackingDetector.for_colours(classifier, list(range(n)), r_px)
-        else:
-            detector = ProjectionDetector(classifier, r_px)
+        detector = detector_for_paints(scenario.sensor.detector, [lk.rgb for lk in looks], r_px)
         centre = Bowl(p.surface).centre(rb)
         sensor = cls(renderer, looks, detector, centre, rb, int(rng.integers(0, 2**31 - 1)))
         sensor.warm_up(scenario.initial.arrays()[0])
@@ -97,7 +96,11 @@ class RenderedSensor(Sensor):
 
     def measure(self, t: float, centres: np.ndarray, velocities: np.ndarray,
                 orientations: np.ndarray | None) -> tuple[np.ndarray, float]:
-        """Positions (B, 2) [m] measured from a rendered frame (NaN: not found)."""
+        """Positions (B, 2) [m] measured from a rendered frame (NaN: not found).
+
+        The second value is the measured processing time [s], for reports only:
+        :class:`magman.camera.CameraModel` ignores it.
+        """
         world = np.array(centres, dtype=float)
         world[:, 2] += self.rb  # dynamics heights are above the flat-region centre height
         frame = self.renderer.render(world, self.looks, orientations, velocities,
