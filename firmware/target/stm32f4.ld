@@ -9,7 +9,7 @@ MEMORY
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 128K
 }
 
-_stack_size = 4K;
+_stack_size = 2K;
 
 SECTIONS
 {
