@@ -37,3 +37,4 @@ $(BUILD)/vectors.elf: $(SRCS) tests/runner.c $(VECTORS) target/main_vectors.c ta
 $(BUILD)/pil.elf: $(SRCS) target/main_pil.c target/startup.c target/stm32f4.ld include/magman_fw.h
 	@mkdir -p $(BUILD)
 	$(CROSS)gcc $(CROSS_FLAGS) -o $@ $(SRCS) target/main_pil.c target/startup.c $(CROSS_LD)
+

@@ -65,11 +65,33 @@ static void put_byte(uint8_t b)
     USART1_DR = b;
 }
 
+/* Received bytes: the USART1 interrupt fills a ring, the main loop sleeps (WFI)
+ * while it is empty, so that the core idles between frames instead of polling
+ * (an emulator then serves the serial line at full speed, too). */
+#define NVIC_ISER1 (*(volatile uint32_t *)0xE000E104u)
+static volatile uint8_t ring[512];
+static volatile uint32_t ring_head, ring_tail;
+
+void USART1_IRQHandler(void);
+void USART1_IRQHandler(void)
+{
+    while (USART1_SR & SR_RXNE) {
+        const uint8_t b = (uint8_t)(USART1_DR & 0xFFu);
+        const uint32_t next = (ring_head + 1u) % sizeof ring;
+        if (next != ring_tail) { /* full: the byte is dropped, the frame fails its CRC */
+            ring[ring_head] = b;
+            ring_head = next;
+        }
+    }
+}
+
 static uint8_t get_byte(void)
 {
-    while (!(USART1_SR & SR_RXNE)) {
-    }
-    return (uint8_t)(USART1_DR & 0xFFu);
+    while (ring_tail == ring_head)
+        __asm volatile("wfi");
+    const uint8_t b = ring[ring_tail];
+    ring_tail = (ring_tail + 1u) % sizeof ring;
+    return b;
 }
 
 /* COBS decode (in place allowed: out <= in): the decoded length, or -1 (not COBS). */
@@ -227,7 +249,8 @@ int main(void)
 {
     RCC_APB2ENR |= 1u << 4; /* USART1 clock */
     USART1_BRR = 0x0B6u;    /* 921600 baud at 84 MHz APB2 (the emulator ignores it) */
-    USART1_CR1 = (1u << 13) | (1u << 3) | (1u << 2); /* UE, TE, RE */
+    USART1_CR1 = (1u << 13) | (1u << 5) | (1u << 3) | (1u << 2); /* UE, RXNEIE, TE, RE */
+    NVIC_ISER1 = 1u << (37 - 32);                                  /* USART1 = IRQ 37 */
     crc_init();
     int n = 0, overflow = 0;
     for (;;) {

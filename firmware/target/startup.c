@@ -14,14 +14,25 @@ void Default_Handler(void)
     }
 }
 
-/* The 16 Cortex-M system vectors (no peripheral interrupt is used): the initial
- * stack pointer, then the handlers, as addresses. */
-__attribute__((section(".isr_vector"), used)) static const uintptr_t vectors[16] = {
-    (uintptr_t)&_estack,         (uintptr_t)Reset_Handler,   (uintptr_t)Default_Handler,
-    (uintptr_t)Default_Handler,  (uintptr_t)Default_Handler, (uintptr_t)Default_Handler,
-    (uintptr_t)Default_Handler,  0u, 0u, 0u, 0u,           (uintptr_t)Default_Handler,
-    (uintptr_t)Default_Handler,  0u,                         (uintptr_t)Default_Handler,
-    (uintptr_t)Default_Handler,
+/* Weak, so that an application provides the USART1 interrupt (IRQ 37). */
+void USART1_IRQHandler(void) __attribute__((weak, alias("Default_Handler")));
+
+/* The 16 Cortex-M system vectors and the STM32F4 peripheral interrupts up to
+ * USART1 (IRQ 37), as addresses; the initial stack pointer first. */
+#define IRQ_USART1 37
+__attribute__((section(".isr_vector"), used)) static const uintptr_t vectors[16 + IRQ_USART1 + 1] = {
+    [0] = (uintptr_t)&_estack,
+    [1] = (uintptr_t)Reset_Handler,
+    [2] = (uintptr_t)Default_Handler,  /* NMI */
+    [3] = (uintptr_t)Default_Handler,  /* HardFault */
+    [4] = (uintptr_t)Default_Handler,  /* MemManage */
+    [5] = (uintptr_t)Default_Handler,  /* BusFault */
+    [6] = (uintptr_t)Default_Handler,  /* UsageFault */
+    [11] = (uintptr_t)Default_Handler, /* SVCall */
+    [12] = (uintptr_t)Default_Handler, /* DebugMon */
+    [14] = (uintptr_t)Default_Handler, /* PendSV */
+    [15] = (uintptr_t)Default_Handler, /* SysTick */
+    [16 + IRQ_USART1] = (uintptr_t)USART1_IRQHandler,
 };
 
 #define SCB_CPACR (*(volatile uint32_t *)0xE000ED88u)

@@ -458,13 +458,13 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     from magman._version import __version__
     from magman.drivers import open_driver
     from magman.sources import open_source
-    from magman.step import ControlStep
+    from magman.step import make_control_step
 
     p = scenario.platform
     rate = p.rates.control_rate_hz
     source = open_source(source_url, scenario, clock=time.perf_counter)
     driver = open_driver(driver_url, p.coils.n_coils)
-    step = ControlStep(scenario)
+    step = make_control_step(scenario)
     warm_up(step, scenario)
     driver.configure()
     try:

@@ -224,8 +224,10 @@ class Scenario:
     controller : Controller.Config
         The controller's configuration; its class is ``CONTROLLERS[controller_kind]``.
     controller_backend : str
-        ``[controller] backend``: ``"python"`` (default) or ``"c"`` (the C99
-        firmware core through :mod:`magman.firmware`, software in the loop).
+        ``[controller] backend``: ``"python"`` (default), ``"c"`` (the C99
+        firmware core through :mod:`magman.firmware`, software in the loop) or
+        ``"pil"`` (the firmware in the emulated microcontroller, processor in
+        the loop).
     estimator, allocation, sensor, initial
         See the respective dataclasses.
     duration_s : float
@@ -240,7 +242,7 @@ class Scenario:
     model: str = key("simplified", choices=("simplified", "rolling"))
     controller_kind: str = key("natural_oscillation", choices=lambda: CONTROLLERS)
     controller: Any = None
-    controller_backend: str = key("python", choices=("python", "c"))
+    controller_backend: str = key("python", choices=("python", "c", "pil"))
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)

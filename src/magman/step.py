@@ -211,10 +211,19 @@ class ControlStep:
 
 
 def make_control_step(scenario: Any) -> Any:
-    """The scenario's control step: :class:`ControlStep`, or with ``[controller]
-    backend = "c"`` the firmware's (:class:`magman.firmware.CControlStep`, same interface)."""
-    if getattr(scenario, "controller_backend", "python") == "c":
+    """The scenario's control step, by ``[controller] backend`` (same interface each).
+
+    ``"python"``: :class:`ControlStep`; ``"c"``: the firmware core on the host
+    (:class:`magman.firmware.CControlStep`); ``"pil"``: the firmware in the
+    emulated microcontroller over its serial link (:class:`magman.firmware.PILControlStep`).
+    """
+    backend = getattr(scenario, "controller_backend", "python")
+    if backend == "c":
         from magman.firmware import CControlStep
 
         return CControlStep(scenario)
+    if backend == "pil":
+        from magman.firmware import PILControlStep
+
+        return PILControlStep(scenario)
     return ControlStep(scenario)
