@@ -193,3 +193,35 @@ def test_cycle_table():
     assert fw.instruction_cycles("vpush\t{d8-d9}") == 5
     assert fw.instruction_cycles("bne.n\t8000b70 <active_set+0x2b8>") == 4
     assert fw.instruction_cycles("bic\tr0, r0, #1") == 1
+
+
+@needs_cross
+def test_pil_step_in_the_emulated_mcu_equals_python_step():
+    sc = fw.step_case_scenario("natural_oscillation", {}, 0.6)
+    inputs = _inputs(sc)
+    v = fw.step_vectors(sc, inputs)
+    pil = fw.PILControlStep(sc, timeout_s=2.0)
+    try:
+        for i, (t, ms, st) in enumerate(inputs):
+            c = pil.step(t, ms, driver_status=st)
+            assert c.all_off == v["all_off"][i], i
+            # the serial link quantises to 16 bits: half a code more
+            assert np.all(np.abs(c.activations - v["expected"][i]) <= v["tol"][i] + 0.5 / 65535)
+        assert pil.timeouts == 0
+    finally:
+        pil.close()
+
+
+def test_protocol_frames_round_trip():
+    from magman.measurement import Measurement
+    from magman.protocol import crc32
+
+    m = Measurement(capture_s=0.1, delivery_s=0.12, positions_m=np.array([[0.01, np.nan]]),
+                    frame_id=7)
+    f = fw.encode_measurement(3, 0.125, [m], 1)
+    assert f[2] == fw.MSG_MEASUREMENT and len(f) == 12 + 16 + 12 + 8
+    assert crc32(f[:-4]) == int.from_bytes(f[-4:], "little")
+    cfg = fw.encode_config(4, np.zeros(10), 0.0, np.array([[0.0, 0.0]]))
+    assert len(cfg) == 12 + 12 + 80 + 8
+    with pytest.raises(ValueError):
+        fw.decode_step(f)

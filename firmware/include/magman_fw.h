@@ -240,9 +240,8 @@ mm_tu_t mm_time_units(const mm_supervisor_config_t *c, double t_s);
 void mm_supervisor_reset(mm_supervisor_t *s, mm_tu_t t, const float positions[][2]);
 float mm_gate_m(const mm_supervisor_config_t *c, mm_tu_t interval);
 int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in, int n_in,
-                       mm_measurement_t *out);
-void mm_supervisor_diverged(mm_supervisor_t *s, mm_tu_t t, const float est[][4],
-                            const mm_measurement_t *acc, int n_acc, int bad[]);
+                       mm_measurement_t *out, const float (*est)[4], mm_tu_t est_t);
+int mm_supervisor_diverged(mm_supervisor_t *s, const float est[][4], int bad[]);
 void mm_supervisor_driver(mm_supervisor_t *s, int ok, double last_ack_age_s);
 int mm_supervisor_verdict(const mm_supervisor_t *s, uint32_t *faults);
 
@@ -309,6 +308,9 @@ typedef struct {
     mm_alloc_result_t res;
     mm_measurement_t accepted[MM_MAX_MEAS];
     float applied[MM_MAX_BALLS][2];
+    float last_est[MM_MAX_BALLS][4]; /* the previous tick's estimate (for the gate) */
+    mm_tu_t last_est_t;
+    int has_last_est;
     int was_off;
     uint32_t ticks;
 } mm_step_t;

@@ -24,6 +24,7 @@ void mm_step_reset(mm_step_t *s, double t_s, const float positions[][2])
     mm_supervisor_reset(&s->sup, t, positions);
     memset(s->applied, 0, sizeof s->applied);
     s->was_off = !all_known;
+    s->has_last_est = 0;
     s->ticks = 0u;
 }
 
@@ -77,20 +78,27 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
     const int B = cfg->n_balls, K = cfg->n_coils;
     mm_supervisor_t *sup = &s->sup;
     const mm_tu_t t = mm_time_units(&sup->cfg, t_s);
-    const int n_acc = mm_supervisor_gate(sup, t, meas, n_meas, s->accepted);
+    const int n_acc =
+        mm_supervisor_gate(sup, t, meas, n_meas, s->accepted,
+                           s->has_last_est ? (const float(*)[4])s->last_est : NULL, s->last_est_t);
     if (driver_ok >= 0)
         mm_supervisor_driver(sup, driver_ok, driver_ack_age_s);
     mm_estimator_update(&s->est, t, s->accepted, n_acc, (const float(*)[2])s->applied,
                         cmd->estimate);
-    int which[MM_MAX_BALLS], any = 0;
-    mm_supervisor_diverged(sup, t, (const float(*)[4])cmd->estimate, s->accepted, n_acc,
-                           which);
-    for (int b = 0; b < B; ++b) {
-        which[b] |= sup->reacquired[b];
-        any |= which[b];
-    }
-    if (any)
+    int any_reacquired = 0;
+    for (int b = 0; b < B; ++b)
+        any_reacquired |= sup->reacquired[b];
+    int finite = 1;
+    for (int b = 0; b < B; ++b)
+        for (int j = 0; j < 4; ++j)
+            finite &= mm_isfinite(cmd->estimate[b][j]);
+    if (any_reacquired || !finite) {
+        int which[MM_MAX_BALLS];
+        mm_supervisor_diverged(sup, (const float(*)[4])cmd->estimate, which);
+        for (int b = 0; b < B; ++b)
+            which[b] |= sup->reacquired[b];
         reset_estimate(s, t, cmd->estimate, which, n_acc);
+    }
     uint32_t faults = 0u;
     int all_off = mm_supervisor_verdict(sup, &faults);
     for (int b = 0; b < B; ++b) {
@@ -108,10 +116,10 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
         }
         mm_controller_compute(&s->ctrl, (float)t_s, (const float(*)[4])cmd->estimate,
                               cmd->force_desired, cmd->reference);
-        int finite = 1;
+        int f_ok = 1;
         for (int b = 0; b < B; ++b)
-            finite &= mm_isfinite(cmd->force_desired[b][0]) && mm_isfinite(cmd->force_desired[b][1]);
-        if (!finite) {
+            f_ok &= mm_isfinite(cmd->force_desired[b][0]) && mm_isfinite(cmd->force_desired[b][1]);
+        if (!f_ok) {
             faults |= MM_FAULT_CONTROLLER_NAN;
             all_off = 1;
             memset(cmd->force_desired, 0, sizeof cmd->force_desired);
@@ -155,6 +163,9 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
             cmd->activations[k] = mm_clamp(cmd->activations[k], 0.0f, 1.0f);
     }
     memcpy(s->applied, cmd->force_model, sizeof s->applied);
+    memcpy(s->last_est, cmd->estimate, sizeof s->last_est);
+    s->last_est_t = t;
+    s->has_last_est = 1;
     s->ticks += 1u;
     cmd->all_off = all_off;
     cmd->faults = faults;

@@ -4,6 +4,7 @@
  * divergence checks, the driver watch, and the all-off verdict.  Times in time
  * units (magman_fw.h); distances compared squared, in float32. */
 #include <math.h>
+#include <stddef.h>
 
 #include "magman_fw.h"
 
@@ -52,9 +53,14 @@ static int farther(const float a[2], const float b[2], float r)
 }
 
 /* The measurements to pass on, oldest first, rejected balls NaN (Supervisor.gate);
- * returns how many.  Also runs the ball-lost timers. */
+ * returns how many.  est (B, 4), the estimator's latest state at est_t (NULL:
+ * none since the reset): an accepted position must lie within the gate both of
+ * the ball's last accepted position and of that estimate.  Frames that fail are
+ * candidates: reacquire_frames + 1 consecutive candidates that agree mean the
+ * estimate is wrong, and the ball is re-locked there (reacquired[b], the step
+ * resets the estimator).  Also runs the ball-lost timers. */
 int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in, int n_in,
-                       mm_measurement_t *out)
+                       mm_measurement_t *out, const float (*est)[4], mm_tu_t est_t)
 {
     const mm_supervisor_config_t *cfg = &s->cfg;
     const int B = s->n_balls;
@@ -107,18 +113,26 @@ int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in
                 y[0] = y[1] = NAN;
                 continue;
             }
+            int need = cfg->reacquire_frames;
             if (s->acquired[b]) {
-                if (farther(y, s->last_pos[b], mm_gate_m(cfg, c - s->last_seen[b]))) {
-                    s->tick_faults |= MM_FAULT_OUTLIER;
-                    y[0] = y[1] = NAN;
+                const int near_last =
+                    !farther(y, s->last_pos[b], mm_gate_m(cfg, c - s->last_seen[b]));
+                const mm_tu_t age = c > est_t ? c - est_t : est_t - c;
+                const int near_est =
+                    est == NULL || !(mm_isfinite(est[b][0]) && mm_isfinite(est[b][1])) ||
+                    !farther(y, est[b], mm_gate_m(cfg, age) + cfg->divergence_margin_m);
+                if (near_last && near_est) {
+                    s->last_pos[b][0] = y[0];
+                    s->last_pos[b][1] = y[1];
+                    s->last_seen[b] = c;
+                    s->cand_n[b] = 0;
                     continue;
                 }
-                s->last_pos[b][0] = y[0];
-                s->last_pos[b][1] = y[1];
-                s->last_seen[b] = c;
-                continue;
+                s->tick_faults |= MM_FAULT_OUTLIER;
+                need = cfg->reacquire_frames + 1;
             }
-            /* lost or not yet acquired: wait for consistent frames */
+            /* a candidate: re-acquire (lost ball) or re-lock (the estimate is wrong)
+             * once enough consecutive candidates agree with each other */
             if (s->cand_n[b] > 0 &&
                 !farther(y, s->cand_pos[b], mm_gate_m(cfg, c - s->cand_t[b])))
                 s->cand_n[b] += 1;
@@ -127,14 +141,14 @@ int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in
             s->cand_pos[b][0] = y[0];
             s->cand_pos[b][1] = y[1];
             s->cand_t[b] = c;
-            if (s->cand_n[b] >= cfg->reacquire_frames) {
+            if (s->cand_n[b] >= need) {
+                s->tick_faults |= s->acquired[b] ? MM_FAULT_ESTIMATOR_RESET : MM_FAULT_REACQUIRED;
                 s->acquired[b] = 1;
                 s->last_pos[b][0] = y[0];
                 s->last_pos[b][1] = y[1];
                 s->last_seen[b] = c;
                 s->cand_n[b] = 0;
                 s->reacquired[b] = 1;
-                s->tick_faults |= MM_FAULT_REACQUIRED;
             } else {
                 y[0] = y[1] = NAN;
             }
@@ -151,27 +165,19 @@ int mm_supervisor_gate(mm_supervisor_t *s, mm_tu_t t, const mm_measurement_t *in
     return n_out;
 }
 
-/* bad[b]: the estimate of ball b must be reset (non-finite, or farther from an
- * accepted measurement than the ball can have moved over its age). */
-void mm_supervisor_diverged(mm_supervisor_t *s, mm_tu_t t, const float est[][4],
-                            const mm_measurement_t *acc, int n_acc, int bad[])
+/* bad[b]: the estimate of ball b is not finite (to be reset; Supervisor.diverged);
+ * returns whether any is. */
+int mm_supervisor_diverged(mm_supervisor_t *s, const float est[][4], int bad[])
 {
     int any = 0;
     for (int b = 0; b < s->n_balls; ++b) {
         bad[b] = !(mm_isfinite(est[b][0]) && mm_isfinite(est[b][1]) &&
                    mm_isfinite(est[b][2]) && mm_isfinite(est[b][3]));
-        for (int i = 0; i < n_acc; ++i) {
-            const float *y = acc[i].positions_m[b];
-            if (!(mm_isfinite(y[0]) && mm_isfinite(y[1])))
-                continue;
-            const float bound = mm_gate_m(&s->cfg, t - acc[i].capture) + s->cfg.divergence_margin_m;
-            if (farther(est[b], y, bound))
-                bad[b] = 1;
-        }
         any |= bad[b];
     }
     if (any)
         s->tick_faults |= MM_FAULT_ESTIMATOR_RESET;
+    return any;
 }
 
 void mm_supervisor_driver(mm_supervisor_t *s, int ok, double last_ack_age_s)
