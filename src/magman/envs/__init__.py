@@ -1,0 +1,43 @@
+"""Gymnasium environments of the digital twin (optional extra: ``pip install 'magman[rl]'``).
+
+Importing :mod:`magman.envs` registers
+
+* ``magman/NaturalOscillation-v0`` -- the demo scenario (one 110 g ball),
+* ``magman/Tracking-v0`` -- ``reference_tracking`` (follow the Sec 5.5.2 reference),
+* ``magman/TwoBallSync-v0`` -- ``two_ball_sync`` (two small balls, collisions cost),
+
+all :class:`magman.envs.platform.PlatformEnv`; keyword arguments of
+``gymnasium.make`` (``action="activation"``, ``render_mode="rgb_array"``,
+``duration_s=...``, ``scenario=...``) go to it.  Vector environments:
+``gymnasium.make_vec(ID, num_envs=N)`` (Gymnasium's synchronous vector env;
+members are independent, seeded ``seed + i`` by Gymnasium).
+
+Example -- the shipped controllers as a policy (``python -m magman.envs.example``)::
+
+    import gymnasium as gym
+    import magman.envs
+    from magman.envs.policy import ShippedControllerPolicy
+
+    env = gym.make("magman/NaturalOscillation-v0", duration_s=20.0)
+    policy = ShippedControllerPolicy(env.unwrapped)
+    obs, info = env.reset(seed=1)
+    total, done = 0.0, False
+    while not done:
+        obs, r, terminated, truncated, info = env.step(policy(obs))
+        total += r
+        done = terminated or truncated
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+ENV_IDS = {"magman/NaturalOscillation-v0": "natural_oscillation",
+           "magman/Tracking-v0": "tracking",
+           "magman/TwoBallSync-v0": "two_ball_sync"}
+"""Registered ids and their task."""
+
+for _id, _task in ENV_IDS.items():
+    if _id not in registry:
+        register(id=_id, entry_point="magman.envs.platform:make_task_env",
+                 kwargs={"task": _task}, disable_env_checker=False)
