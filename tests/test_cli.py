@@ -153,3 +153,16 @@ def test_connector_options_come_from_its_dataclass(tmp_path, capsys):
     d = json.loads(out)
     assert rc == 0 and d["connector"]["link_length_m"] == 0.04
     assert d["connector"]["opposite"] is False
+
+
+@pytest.mark.parametrize("argv, out", [
+    (["figures", "model"], "out"),
+    (["surface", "export"], "out/bowl.stl"),
+    (["connector", "export"], "out/connector.stl"),
+    (["demo"], "out"),
+    (["simulate", "x.toml"], "out"),
+])
+def test_file_writing_commands_default_to_out(argv, out):
+    from magman.cli import build_parser
+
+    assert build_parser(argv).parse_args(argv).out == out
