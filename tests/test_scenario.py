@@ -113,3 +113,9 @@ def test_plausibility_is_for_files_not_for_the_python_api():
 def test_only_shipped_names_are_builtin(name):
     with pytest.raises(ParameterError, match="unknown scenario"):
         builtin_scenario(name)
+
+
+def test_unknown_keys_all_named_and_a_missing_kind_said():
+    with pytest.raises(ParameterError, match=r"'controller\.direction_deg', 'controller\.kinx'"
+                       r".*no controller\.kind given"):
+        scenario_from_dict({"controller": {"kinx": "exit_velocity", "direction_deg": 0.0}})

@@ -460,7 +460,13 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
             ctrl_kwargs[k] = check_value(ctrl.pop(sub), sh[k], spec_of(Scenario, k),
                                          f"controller.{sub}")
     kind = ctrl_kwargs.get("controller_kind", "natural_oscillation")
-    controller = build(CONTROLLERS[kind].Config, ctrl, "controller")
+    try:
+        controller = build(CONTROLLERS[kind].Config, ctrl, "controller")
+    except ParameterError as exc:
+        if "controller_kind" in ctrl_kwargs or not str(exc).startswith("unknown key"):
+            raise
+        raise ParameterError(f"{exc}; no controller.kind given, so these are the keys of "
+                             f"{kind!r}") from None
     kwargs = {k: build(cls, data.get(k, {}), k) for k, cls in tables_t.items()}
     top = {k: check_value(data[k], sh[k], spec_of(Scenario, k), k) for k in top_keys if k in data}
     return Scenario(platform=platform, controller=controller, **ctrl_kwargs, **kwargs, **top)

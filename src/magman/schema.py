@@ -351,8 +351,9 @@ def build(cls: type, table: Any, where: str, base: Any = None,
     known = [f.name for f in fields(cls) if f.init]
     unknown = sorted(set(table) - set(known))
     if unknown:
-        raise ParameterError(f"unknown key '{_join(where, unknown[0])}' (expected one of: "
-                             f"{', '.join(sorted(known))})")
+        names = ", ".join(f"'{_join(where, u)}'" for u in unknown[:5])
+        raise ParameterError(f"unknown key{'s' if len(unknown) > 1 else ''} {names} "
+                             f"(expected one of: {', '.join(sorted(known))})")
     hints = _hints(cls)
     kwargs = {k: check_value(v, hints[k], spec_of(cls, k), _join(where, k), plausibility)
               for k, v in table.items()}
