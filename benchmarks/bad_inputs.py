@@ -11,8 +11,8 @@ option spoiled (not a number, non-finite, out of its domain, an output path
 under a file, empty, or of the wrong kind, an unknown scenario name).
 
 Every case must end with exit code 2, exactly one line on stderr that names the
-option or key (``--thickness`` or ``thickness``) and contains no traceback, and
-nothing written into the output folder.  The cases are drawn from a seeded
+option or key (``--thickness`` or ``thickness``) and shows the spoiled value,
+no traceback, and nothing written into the output folder.  The cases are drawn from a seeded
 generator (``--seed``), so that each seed gives new ones.
 
 Usage::
@@ -261,10 +261,34 @@ def _names(msg: str, needle: str) -> bool:
     return needle.startswith("--") and needle[2:].replace("-", "_") in msg
 
 
+def _shows_value(msg: str, value: Any) -> bool:
+    """Whether the message shows the spoiled value (or, for a list or table, a part of it)."""
+    if isinstance(value, (list, dict)):
+        parts = list(value.values()) if isinstance(value, dict) else value
+        flat = [x for p in parts for x in (p if isinstance(p, list) else [p])]
+        return any(_shows_value(msg, x) for x in flat) or not flat
+    if isinstance(value, float) and math.isfinite(value):
+        return any(t in msg for t in (repr(value), f"{value:g}", str(value)))
+    if isinstance(value, float):
+        return "nan" in msg or "inf" in msg
+    if isinstance(value, str):
+        if not value:
+            return "''" in msg or '""' in msg
+        try:  # a number given as text may be shown as a number (1e9 -> 1e+09)
+            v = float(value)
+            if math.isfinite(v) and _shows_value(msg, v):
+                return True
+        except ValueError:
+            pass
+        return repr(value) in msg or value in msg
+    return str(value) in msg
+
+
 def check(case: dict[str, Any], tmp: Path) -> list[str]:
     """The contract's broken clauses for one case (empty: it holds)."""
     afile = tmp / "afile"
     afile.write_text("x")
+    subs = {}
     if "args" in case:
         subs = {"afile": str(afile), "tmp": str(tmp),
                 "scenario": str(SCENARIO_DIR / "natural_oscillation.toml")}
@@ -288,6 +312,11 @@ def check(case: dict[str, Any], tmp: Path) -> list[str]:
         broken.append("traceback")
     if lines and not _names(lines[-1], case["needle"]):
         broken.append(f"does not name {case['needle']!r}")
+    value = case.get("value")
+    if isinstance(value, str) and "args" in case:
+        value = re.sub(r"\{(\w+)\}", lambda m: subs[m.group(1)], value)
+    if lines and "value" in case and not _shows_value(lines[-1], value):
+        broken.append(f"does not show the value {value!r}")
     left = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*")
                   if p.name not in ("afile", "s.toml"))
     if left:

@@ -38,6 +38,7 @@ def test_surface_design_plot(tmp_path, capsys):
     (["surface", "design", "--alpha-max", "abc"], "--alpha-max"),
     (["demo", "--seed", "-1"], "--seed"),
     (["demo", "../../x"], "'../../x'"),
+    (["demo", "--out", "  "], "--out must name a folder, got '  '"),  # the value as given
     (["demo", "--duration", "99999"], "--duration"),
     (["surface", "export", "--chord-tol", "1e-7"], "--chord-tol"),
 ])

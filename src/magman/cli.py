@@ -266,7 +266,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
             PermissionError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"magman: error: {' '.join(str(msg).split())}", file=sys.stderr)
+        text = " ".join(line.strip() for line in str(msg).splitlines())  # one line, values kept
+        print(f"magman: error: {text}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("magman: interrupted", file=sys.stderr)
