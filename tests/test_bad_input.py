@@ -90,3 +90,17 @@ def test_cli_case(args, needle, tmp_path, capsys):
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and needle in lines[0] and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing written
+
+
+@pytest.mark.slow
+def test_independent_harness_finds_no_break():
+    """benchmarks/bad_inputs.py: 200 fresh bad inputs (seed 1), none breaks the contract."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "bad_inputs.py"
+    spec = importlib.util.spec_from_file_location("bad_inputs", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.run(200, seed=1)
+    assert res["n_cases"] == 200 and res["n_broken"] == 0, res["failures"][:3]
