@@ -38,11 +38,14 @@ def test_outliers_are_gated_and_the_oscillation_reaches_steady_state():
     assert r.supervisor_counts["outlier"] + r.supervisor_counts["off_bowl"] > 40
 
 
-def test_dropout_window_longer_than_the_timeout_switches_off_and_recovers():
+@pytest.mark.parametrize("fault", ["dropout_windows_s", "stall_windows_s"])
+def test_camera_dropout_or_stall_longer_than_the_timeout_switches_off_and_recovers(fault):
+    # a stalled source keeps delivering its last frame: stale, refused, like no frame
     s = builtin_scenario("natural_oscillation").replace(
-        duration_s=6.0, faults=FaultConfig(dropout_windows_s=((3.0, 3.5),)))
+        duration_s=6.0, faults=FaultConfig(**{fault: ((3.0, 3.5),)}))
     r = simulate(s)
     off = np.all(r.activations == 0, axis=1)
+    # the last frame accepted was captured before 3.0 s: off by 3.2 s + one tick
     k0 = int(3.2 / DT) + 2
     assert np.all(off[k0:int(3.5 / DT)])
     assert np.any(r.activations[r.t > 3.7] > 0.05)
