@@ -208,3 +208,22 @@ class ControlStep:
         ref = self.controller.reference_positions(t_s) if self._has_ref else None
         return Command(t_s=float(t_s), activations=u, estimate=est, force_desired=f_des,
                        force_model=f_mod, all_off=all_off, faults=faults, reference=ref)
+
+
+def make_control_step(scenario: Any) -> Any:
+    """The scenario's control step, by ``[controller] backend`` (same interface each).
+
+    ``"python"``: :class:`ControlStep`; ``"c"``: the firmware core on the host
+    (:class:`magman.firmware.CControlStep`); ``"pil"``: the firmware in the
+    emulated microcontroller over its serial link (:class:`magman.firmware.PILControlStep`).
+    """
+    backend = getattr(scenario, "controller_backend", "python")
+    if backend == "c":
+        from magman.firmware import CControlStep
+
+        return CControlStep(scenario)
+    if backend == "pil":
+        from magman.firmware import PILControlStep
+
+        return PILControlStep(scenario)
+    return ControlStep(scenario)

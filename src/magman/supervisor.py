@@ -198,6 +198,7 @@ class Supervisor:
         self.last_capture = -np.inf
         self.last_frame_id: int | None = None
         self.driver_fault = False
+        self.operator_off = False  # an operator's "all coils off" (the live view's button)
         self.reacquired: list[int] = []
         self.counts: dict[str, int] = {}
         self.tick_faults: set[str] = set()
@@ -317,9 +318,11 @@ class Supervisor:
     def verdict(self) -> tuple[bool, tuple[str, ...]]:
         """(all coils off?, the faults active this tick)."""
         all_seen = bool(self.acquired.all())
-        if all_seen and not self.tick_faults:
+        if all_seen and not self.tick_faults and not self.operator_off:
             return self.driver_fault, ()
         faults = set(self.tick_faults)
         if not all_seen:
             faults.add("ball_lost")
-        return self.driver_fault or not all_seen, tuple(sorted(faults))
+        if self.operator_off:
+            faults.add("operator_off")
+        return self.driver_fault or self.operator_off or not all_seen, tuple(sorted(faults))

@@ -15,8 +15,10 @@ a pattern (coordinate) search with shrinking steps.  The objective is
 piecewise constant in the thresholds (pixels switch class at discrete values),
 which defeats gradient methods and makes Nelder-Mead stall on plateaus; a
 pattern search with steps larger than the plateaus does not.
-Each evaluation rebuilds the lookup table (2^18 entries, a few ms) and runs the
-detector on every frame.
+Each evaluation rebuilds the lookup tables (2^18 entries, 13-25 ms; see
+:class:`~magman.vision.colour.ColourClassifier`) and runs the detector on every
+frame (well under 1 ms a frame): 150 evaluations on 20 frames take about 2.5 s
+(``benchmarks/vision.py``, ``tuning``).
 """
 
 from __future__ import annotations
@@ -62,9 +64,15 @@ class TuneResult:
     evaluations: int
     history: list[tuple[list[dict[str, Any]], float]] = field(default_factory=list)
 
+    @property
+    def improved(self) -> bool:
+        """Whether the search found rules better than the starting ones."""
+        return self.objective < self.initial_objective - 1e-12
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         return {"rules": [r.to_dict() for r in self.rules], "objective_px": self.objective,
+                "improved": self.improved,
                 "initial_rules": [r.to_dict() for r in self.initial_rules],
                 "initial_objective_px": self.initial_objective,
                 "evaluations": self.evaluations,
@@ -111,7 +119,8 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                     make_detector: Callable[[ColourClassifier], Detector],
                     bits: int = 6, miss_penalty_px: float = 5.0, match: str = "nearest",
                     max_evaluations: int = 200, min_step_fraction: float = 1 / 16,
-                    tune_hue: bool = False, sweep: int = 6) -> TuneResult:
+                    tune_hue: bool = False, sweep: int = 6,
+                    progress: Callable[[int, int], None] | None = None) -> TuneResult:
     """Pattern search over every rule's hue tolerance, s_min and v_min.
 
     Parameters
@@ -140,6 +149,10 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
         Also move each rule's centre hue (initial step 4 deg).
     sweep : int
         Values per parameter in the initial coarse sweep (0: none).
+    progress : callable, optional
+        Called as ``progress(evaluations, max_evaluations)`` after every
+        evaluation, and once with ``(max_evaluations, max_evaluations)`` at the
+        end (the search may stop early, when its steps have shrunk).
 
     Returns
     -------
@@ -177,6 +190,8 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
             cl = ColourClassifier(make_rules(xv), bits)
             cache[key] = detection_objective(make_detector(cl), images, truth_px,
                                              miss_penalty_px, match)
+            if progress is not None:
+                progress(evals, max_evaluations)
         return cache[key]
 
     best = objective(x)
@@ -217,5 +232,7 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                         break
         if not improved:
             steps *= 0.5
+    if progress is not None and evals < max_evaluations:
+        progress(max_evaluations, max_evaluations)
     return TuneResult(make_rules(x), float(best), rules, float(initial), evals, history)
 
