@@ -269,3 +269,19 @@ def test_hil_natural_oscillation_reaches_steady_oscillation(camera):
     assert twin["command_seq_gaps"] <= 0.001 * twin["commands_received"]
     print(json.dumps({k: rep[k] for k in ("deadline_miss_frac", "step_latency_p99_s",
                                           "frame_age_mean_s", "frames_lost")}))
+
+
+@pytest.mark.slow
+def test_a_device_that_goes_silent_gives_all_off_and_a_clear_report():
+    twin = TwinProcess(duration=6.0)  # the hardware goes away while the run goes on
+    try:
+        run = magman("run", "--twin", f"127.0.0.1:{twin.port}", "--duration", "12", "--json")
+        rc, rep, err = wait_json(run)
+        twin.report()
+    finally:
+        twin.kill()
+    assert rc == 0, err
+    assert rep["driver_ok_at_end"] is False and "acknowledgement" in rep["driver_message"]
+    assert rep["fault_ticks"].get("driver", 0) > 0
+    # From the first silent tick on, every command is all-off (the supervisor's verdict).
+    assert rep["all_off_ticks"] >= rep["fault_ticks"]["driver"]

@@ -43,12 +43,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from magman.drivers.base import Driver
+from magman.drivers.base import Driver, DriverStatus
 from magman.measurement import Command, Measurement
 from magman.sources.base import Source
 
@@ -182,6 +182,7 @@ class RunOutcome:
     error: BaseException | None = None
     scheduler: str = ""
     wall_s: float = 0.0
+    fault_ticks: dict[str, int] = field(default_factory=dict)
 
 
 class Runtime:
@@ -304,6 +305,9 @@ class Runtime:
             a["stepped"][i], a["sent"][i] = stepped, sent
             a["captured"][i], a["delivered"][i], a["n_meas"][i] = captured, delivered, len(meas)
             a["all_off"][i] = float(cmd.all_off)
+            if cmd.faults:
+                for f in cmd.faults:
+                    out.fault_ticks[f] = out.fault_ticks.get(f, 0) + 1
             a["activations"][i] = cmd.activations
             a["estimate"][i] = cmd.estimate
             a["measured"][i] = held
@@ -506,6 +510,10 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
             ready()
         out = rt.run(duration_s, on_tick=hook)
     finally:
+        try:
+            end = driver.status()
+        except Exception as exc:  # the report says so; the coils still go off below
+            end = DriverStatus(ok=False, message=f"status failed: {exc}")
         with contextlib.suppress(Exception):
             source.close()
         driver.close()
@@ -519,6 +527,9 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     report["frames_lost"] = sstats.get("frames_lost")
     report["commands_sent"] = dstats.get("commands_sent", out.ticks)
     report["all_off_ticks"] = int(np.nansum(out.log["all_off"]))
+    report["fault_ticks"] = dict(sorted(out.fault_ticks.items()))
+    report["driver_ok_at_end"] = end.ok
+    report["driver_message"] = end.message
     report["source_stats"] = sstats
     report["driver_stats"] = dstats
     hist = RunHistory.from_log(scenario, out.log, step.surface)
