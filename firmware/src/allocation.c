@@ -308,7 +308,7 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
                     continue;
                 const float v = g0[k] * y0 + g1[k] * y1;
                 const float viol = s == MM_LOW ? v : ws->ub[k] - v;
-                if (viol > ws->gnorm[k] * scale && viol > worst_v) {
+                if (viol > worst_v && viol > ws->gnorm[k] * scale) { /* cheap test first */
                     worst_v = viol;
                     worst = k;
                 }
@@ -328,7 +328,7 @@ static int active_set(mm_alloc_ws_t *ws, int m, int K, float lam, int max_iter, 
                     v /= lam;
                 }
                 const float viol = s == MM_LOW ? v : ws->ub[k] - v;
-                if (viol > ws->gnorm[k] * scale && viol > worst_v) {
+                if (viol > worst_v && viol > ws->gnorm[k] * scale) { /* cheap test first */
                     worst_v = viol;
                     worst = k;
                 }
