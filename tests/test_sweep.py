@@ -155,6 +155,7 @@ def test_cli_sweep_json_and_report(tmp_path, capsys):
     (["--scheduler", "nowhere"], "--scheduler"),
     (["--scheduler", "local-cluster:0"], "local-cluster"),
     (["--workers", "0"], "--workers"),
+    (["--scheduler", "tcp://127.0.0.1:9"], "cannot connect"),
 ])
 def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys, args, needle):
     f = _spec_file(tmp_path, n=2)

@@ -473,6 +473,20 @@ def check_scheduler(scheduler: str) -> str:
                          f"local-cluster:N, got {scheduler!r}")
 
 
+def check_reachable(scheduler: str, timeout_s: float = 3.0) -> None:
+    """For ``tcp://HOST:PORT``: fail early (nothing written) if nothing listens there."""
+    if not scheduler.startswith("tcp://"):
+        return
+    import socket
+
+    host, _, port = scheduler[6:].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ParameterError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+
+
 def _warm_up(spec: SweepSpec) -> None:
     """Compile (or load from numba's disk cache) every kernel once, before any worker starts."""
     from magman.simulation import simulate

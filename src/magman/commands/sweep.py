@@ -77,10 +77,11 @@ def _sweep(args: argparse.Namespace) -> int:
         return 0
     if args.folder:
         raise ValueError(f"unexpected argument {args.folder!r} (only 'report' takes a folder)")
-    from magman.sweep import check_scheduler, load_spec, run_sweep
+    from magman.sweep import check_reachable, check_scheduler, load_spec, run_sweep
 
     spec = load_spec(args.spec)
     check_scheduler(args.scheduler)
+    check_reachable(args.scheduler)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     out = check_output_dir(args.out)
