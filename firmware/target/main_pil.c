@@ -87,8 +87,19 @@ void USART1_IRQHandler(void)
 
 static uint8_t get_byte(void)
 {
-    while (ring_tail == ring_head)
-        __asm volatile("wfi");
+    while (ring_tail == ring_head) {
+        /* Sleep with interrupts masked: a byte arriving between the test and WFI
+         * still wakes the core (WFI wakes on a pending interrupt even under
+         * PRIMASK) and is taken at cpsie, instead of being handled just before
+         * WFI and leaving the core asleep with a full ring.  A byte received
+         * before the interrupt was enabled raised none: drain it directly. */
+        __asm volatile("cpsid i" ::: "memory");
+        if (USART1_SR & SR_RXNE)
+            USART1_IRQHandler();
+        else if (ring_tail == ring_head)
+            __asm volatile("wfi");
+        __asm volatile("cpsie i" ::: "memory");
+    }
     const uint8_t b = ring[ring_tail];
     ring_tail = (ring_tail + 1u) % sizeof ring;
     return b;
