@@ -1328,10 +1328,9 @@ class PILControlStep:
     with the scenario (CONFIG) and then runs every tick over the serial link:
     MEASUREMENT out, STEP back.  Same interface as
     :class:`magman.step.ControlStep` (``reset``, ``step``, ``surface``).  The
-    emulator runs free (no -icount); the round trip is dominated by the
-    emulated serial line, one byte per emulator main-loop pass (~3.7 ms for the
-    ~150 bytes of a tick here, with TCP_NODELAY on both ends: without it, Nagle
-    and delayed ACKs add 40 ms).
+    emulator runs free (no -icount); the round trip (~160 bytes on the emulated
+    serial line per tick) measured 0.7 ms median here, with TCP_NODELAY on both
+    ends (without it, Nagle and delayed ACKs add 40 ms).
 
     Parameters
     ----------
