@@ -57,8 +57,9 @@ def test_interface_reset_repeats_the_run_bit_for_bit():
     assert np.all((a >= 0) & (a <= 1)) and np.any(a > 0)
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e30, 1e300])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e30, 1e300, 0.2])
 def test_absurd_values_never_reach_the_coils_or_the_estimate(bad):
+    # issue 9's probes: NaN, 1e30, 1e300, +0.2 m (off the bowl, rho_max = 96 mm)
     clean = run(240)
     cmds = run(240, positions=lambda k: [[bad, bad]] if k == 60 else P0)
     a = acts(cmds)
