@@ -69,6 +69,10 @@ def test_injector_counts_and_keeps_camera_noise_draws():
     m = Measurement(1.0, 1.0 + 1 / 45, np.array([[0.01, 0.0]]), frame_id=45)
     inj = FaultInjector(FaultConfig(duplicate_rate=1.0), 0, 1 / 45)
     assert len(inj.apply(m)) == 2
+    inj = FaultInjector(FaultConfig(frame_loss_rate=0.3), 0, 1 / 45)
+    kept = sum(len(inj.apply(m)) for _ in range(2000))
+    # binomial: 1400 expected, sd sqrt(2000 * 0.3 * 0.7) = 20.5; 5 sd either side
+    assert abs(kept - 1400) < 5 * 20.5
     inj = FaultInjector(FaultConfig(late_rate=1.0, late_delay_s=0.15), 0, 1 / 45)
     assert abs(inj.apply(m)[0].delivery_s - m.delivery_s - 0.15) < 1e-12
     inj = FaultInjector(FaultConfig(out_of_order_rate=1.0), 0, 1 / 45)
