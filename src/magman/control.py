@@ -78,11 +78,13 @@ class PID:
         integral or the derivative filter.
         """
         g = self.gains
-        e = np.asarray(error_m, dtype=float) / self.pitch
+        pitch = self.pitch
+        e_list = [x / pitch for x in np.asarray(error_m, dtype=float).tolist()]
+        if all(map(math.isfinite, e_list)):
+            return self._update_finite(e_list)
+        e = np.array(e_list)
         ok = np.isfinite(e)
-        all_ok = bool(ok.all())
-        if not all_ok:
-            e = np.where(ok, e, self.prev_error if self.prev_error is not None else 0.0)
+        e = np.where(ok, e, self.prev_error if self.prev_error is not None else 0.0)
         if self.prev_error is None:
             self.prev_error = e.copy()
         # D(s) = K_D N s/(s + N): backward Euler  d_k = (d_{k-1} + N (e_k - e_{k-1})) / (1 + N dt)
@@ -94,13 +96,37 @@ class PID:
         # would pull it back out of saturation.
         frozen = (raw != out) & (e * raw > 0)
         integral = self.integral + (g.ki * self.dt) * np.where(frozen, 0.0, e)
-        if all_ok:
-            self.deriv, self.prev_error, self.integral = deriv, e.copy(), integral
-            return self.scale * out
         self.deriv = np.where(ok, deriv, self.deriv)
         self.prev_error = np.where(ok, e, self.prev_error)
         self.integral = np.where(ok, integral, self.integral)
         return self.scale * np.where(ok, out, 0.0)
+
+    def _update_finite(self, e: list[float]) -> np.ndarray:
+        """:meth:`update` for finite errors [d_c], channel by channel in Python floats.
+
+        The same operations in the same order as the vectorised path (IEEE
+        doubles either way, so the same bits), without a dozen numpy calls on
+        arrays of one to eight channels.
+        """
+        g = self.gains
+        n, kp, kd, limit = g.n, g.kp, g.kd, g.force_limit_n
+        ki_dt = g.ki * self.dt
+        den = 1.0 + n * self.dt
+        prev = e if self.prev_error is None else self.prev_error.tolist()
+        out, deriv, integral = [], [], []
+        for ek, pk, dk, ik in zip(e, prev, self.deriv.tolist(), self.integral.tolist(),
+                                  strict=True):
+            # backward-Euler derivative filter, saturation and clamping as above
+            d = (dk + n * (ek - pk)) / den
+            raw = kp * ek + ik + kd * d
+            o = min(max(raw, -limit), limit)
+            frozen = raw != o and ek * raw > 0
+            integral.append(ik + ki_dt * (0.0 if frozen else ek))
+            deriv.append(d)
+            out.append(o)
+        self.deriv, self.prev_error, self.integral = np.array(deriv), np.array(e), \
+            np.array(integral)
+        return self.scale * np.array(out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -363,6 +389,7 @@ class NaturalOscillation(Controller):
         check_positive("controller.force_n", config.force_n, allow_zero=True)
         check_positive("controller.v_max_m_s", config.v_max_m_s)
         self.axis, self.perp = _axes(config.axis_deg, ctx.n_balls)
+        self._axis, self._perp = self.axis.tolist(), self.perp.tolist()
         self.radius = config.active_radius_m or ctx.flat_radius_m
         self.reset()
 
@@ -373,21 +400,33 @@ class NaturalOscillation(Controller):
 
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """+-F_m along the axis in the direction of motion, PID across it."""
-        pos, vel = estimate[:, :2], estimate[:, 2:4]
-        along = rowdot(pos, self.axis)
-        v_along = rowdot(vel, self.axis)
-        speed = np.hypot(vel[:, 0], vel[:, 1])
-        # Below 5 mm/s the direction of motion is noise: keep the last one (at the
-        # start, toward the centre), so that a ball at rest is pushed one way only.
-        start = np.where(along > 0, -1.0, 1.0)
-        held = np.where(self.direction != 0, self.direction, start)
-        direction = np.where(np.abs(v_along) > 5e-3, np.sign(v_along), held)
-        self.direction = direction
-        inside = np.hypot(pos[:, 0], pos[:, 1]) < self.radius
-        push = np.where((speed < self.config.v_max_m_s) & inside,
-                        direction * self.config.force_n * self.ctx.mass_scale, 0.0)
-        fp = self.perp_reg.force(rowdot(pos, self.perp))
-        return push[:, None] * self.axis + fp[:, None] * self.perp
+        # Ball by ball in Python floats (B is 1..4: cheaper than numpy calls on
+        # tiny arrays); the same operations in the same order as row-wise numpy.
+        # One hypot call gives |pos| and |vel| of every ball.
+        rho_speed = np.hypot(estimate[:, 0:4:2], estimate[:, 1:4:2]).tolist()
+        v_max, radius = self.config.v_max_m_s, self.radius
+        force_n, mass_scale = self.config.force_n, self.ctx.mass_scale
+        push, across, direction = [], [], []
+        for (x, y, vx, vy), (rho, speed), (ax, ay), (px, py), held in zip(
+                estimate[:, :4].tolist(), rho_speed, self._axis, self._perp,
+                self.direction.tolist(), strict=True):
+            along = x * ax + y * ay
+            v_along = vx * ax + vy * ay
+            # Below 5 mm/s the direction of motion is noise: keep the last one (at the
+            # start, toward the centre), so that a ball at rest is pushed one way only.
+            if abs(v_along) > 5e-3:
+                d = 1.0 if v_along > 0 else -1.0
+            elif held != 0:
+                d = held
+            else:
+                d = -1.0 if along > 0 else 1.0
+            direction.append(d)
+            push.append(d * force_n * mass_scale if speed < v_max and rho < radius else 0.0)
+            across.append(x * px + y * py)
+        self.direction = np.array(direction)
+        fp = self.perp_reg.pid.update([-a for a in across]).tolist()
+        return np.array([[pu * ax + fq * px, pu * ay + fq * py] for pu, fq, (ax, ay), (px, py)
+                         in zip(push, fp, self._axis, self._perp, strict=True)])
 
 
 class PositionHold(Controller):
