@@ -241,7 +241,7 @@ class Estimator(ABC):
 
     def estimate(self) -> np.ndarray:
         """The current estimate (B, 4) without advancing."""
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class HeldMeasurement(Estimator):
@@ -270,7 +270,7 @@ class HeldMeasurement(Estimator):
                     self.vel[ok] = (y[ok] - self.pos[ok]) / dt
             self.pos[ok] = y[ok]
             self.last_capture = m.capture_s
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class LinearObserver(Estimator):
@@ -323,7 +323,7 @@ class LinearObserver(Estimator):
             ok = np.all(np.isfinite(y), axis=1)
             self.y_held[ok] = y[ok]
             self.y_held[~ok] = np.nan
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class ResetEstimator(Estimator):
@@ -355,7 +355,7 @@ class ResetEstimator(Estimator):
             ok = np.all(np.isfinite(y), axis=1)
             self.pos[ok] = y[ok]
             self.vel[ok] = obs[ok, 2:]
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class DelayCompensatingPredictor(Estimator):
@@ -465,14 +465,14 @@ class DelayCompensatingPredictor(Estimator):
                 # Frames older than this are refused anyway (the supervisor's
                 # max_frame_age_s is far shorter): bounded memory without frames.
                 del self.segments[: len(self.segments) - self.max_segments]
-            return np.hstack([self.pos, self.vel])
+            return np.concatenate((self.pos, self.vel), axis=1)
         for m in measurements:
             self._correct(m)
         c = self.z_t
         self.pos, self.vel = self._propagate(self.z_pos, self.z_vel, c, t_s)
         # forget the forces before the newest capture (no frame can correct before it)
         self.segments = [s for s in self.segments if s[0] + s[1] > c]
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
     def _correct(self, m: Measurement) -> None:
         c = float(m.capture_s)
@@ -487,13 +487,12 @@ class DelayCompensatingPredictor(Estimator):
         forces, dts = self._pieces(self.z_t, c) if c > self.z_t else (np.zeros(0), np.zeros(0))
         if forces.size:
             self.z_pos, self.z_vel = self.model.steps(self.z_pos, self.z_vel, forces, dts)
-            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1)
-            for k in range(dts.size):
-                d = dts[k]
-                phi, q_unit = (self.phi_tick, self.q_unit) if d == self.model.dt else \
+            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1).tolist()
+            tick, fv, rv = self.model.dt, self.force_var, self.rel_var
+            for d, f2k in zip(dts.tolist(), f2, strict=True):  # Python floats: same bits
+                phi, q_unit = (self.phi_tick, self.q_unit) if d == tick else \
                     self._transition(d)
-                q = q_unit * (self.force_var + self.rel_var * f2[k])
-                self.p = phi @ self.p @ phi.T + q
+                self.p = phi @ self.p @ phi.T + q_unit * (fv + rv * f2k)
         self.z_t = c
         k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
         innov = y - self.z_pos

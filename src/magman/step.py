@@ -176,9 +176,7 @@ class ControlStep:
             which[sup.reacquired] = True
             est = self._reset_estimate(t_s, est, which, accepted)
         all_off, faults = sup.verdict()
-        zeros_f = np.zeros((self.n_balls, 2))
-        f_des, f_mod = zeros_f, zeros_f
-        u = np.zeros(self.n_coils)
+        f_des = f_mod = u = None  # zeros when all off (allocated only then)
         if not all_off:
             if self._was_off:  # restart: nothing wound up while the coils were off
                 self.controller.reset()
@@ -187,18 +185,22 @@ class ControlStep:
             f_des = np.asarray(self.controller.compute(t_s, est), dtype=float)
             if not np.isfinite(f_des).all():
                 faults = tuple(sorted(set(faults) | {"controller_nan"}))
-                all_off, f_des = True, zeros_f
+                all_off, f_des = True, None
             else:
-                est_h = self.surface.height(est[:, 0], est[:, 1])
-                alloc = self.allocator.solve(np.column_stack([est[:, :2], est_h]), f_des)
+                centres = np.empty((self.n_balls, 3))  # (x, y, h) of the estimate
+                centres[:, :2] = est[:, :2]
+                centres[:, 2] = self.surface.height(est[:, 0], est[:, 1])
+                alloc = self.allocator.solve(centres, f_des)
                 u = alloc.activations
                 f_mod = alloc.force_n
                 if not (np.isfinite(u).all() and np.isfinite(f_mod).all()):
                     faults = tuple(sorted(set(faults) | {"allocation_nan"}))
                     all_off = True
+        if f_des is None:
+            f_des = np.zeros((self.n_balls, 2))
         if all_off:
             u = np.zeros(self.n_coils)
-            f_mod = zeros_f
+            f_mod = np.zeros((self.n_balls, 2))
             self._was_off = True
         else:
             u = np.minimum(np.maximum(u, 0.0), 1.0)

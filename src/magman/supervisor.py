@@ -202,6 +202,25 @@ class Supervisor:
         self.reacquired: list[int] = []
         self.counts: dict[str, int] = {}
         self.tick_faults: set[str] = set()
+        self._refresh_oldest()
+
+    def _refresh_oldest(self) -> None:
+        # Oldest last-seen time of the acquired balls (inf: none): t - a is monotone
+        # in a under rounding, so "some acquired ball has t - last_seen > timeout"
+        # is exactly "t - oldest > timeout", one float comparison per healthy tick.
+        acq = self.last_seen[self.acquired]
+        self._oldest_seen = float(acq.min()) if acq.size else math.inf
+
+    def _check_lost(self, t_s: float) -> None:
+        """The ball-lost timers at ``t_s`` [s]."""
+        if not t_s - self._oldest_seen > self.config.lost_timeout_s:
+            return
+        lost = self.acquired & (t_s - self.last_seen > self.config.lost_timeout_s)
+        if lost.any():
+            self.acquired[lost] = False
+            self.cand_n[lost] = 0
+            self._count("ball_lost")
+            self._refresh_oldest()
 
     def _count(self, name: str) -> None:
         self.counts[name] = self.counts.get(name, 0) + 1
@@ -224,11 +243,7 @@ class Supervisor:
         self.tick_faults = set()
         self.reacquired = []
         if not measurements:
-            lost = self.acquired & (t_s - self.last_seen > self.config.lost_timeout_s)
-            if lost.any():
-                self.acquired[lost] = False
-                self.cand_n[lost] = 0
-                self._count("ball_lost")
+            self._check_lost(t_s)
             return []
         out = []
         cfg, lim = self.config, self.limits
@@ -292,12 +307,8 @@ class Supervisor:
                 else:
                     y[b] = np.nan
             out.append(Measurement(m.capture_s, m.delivery_s, y, m.source, m.frame_id))
-        # ball-lost timers
-        lost = self.acquired & (t_s - self.last_seen > cfg.lost_timeout_s)
-        if lost.any():
-            self.acquired[lost] = False
-            self.cand_n[lost] = 0
-            self._count("ball_lost")
+        self._refresh_oldest()  # last_seen and acquired may have changed
+        self._check_lost(t_s)
         return out
 
     def diverged(self, estimate: np.ndarray) -> np.ndarray:
