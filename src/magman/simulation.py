@@ -43,6 +43,7 @@ from magman.measurement import Command
 from magman.scenario import Scenario
 from magman.sources.model import ModelSource, Truth
 from magman.step import build_estimator, controller_field, make_control_step
+from magman.warmup import WARM_UP_TICKS
 
 __all__ = ["SimulationResult", "simulate", "build_estimator", "build_sensor", "build_source",
            "controller_field"]
@@ -87,7 +88,16 @@ class SimulationResult:
     event_time_s : float or None
         When it happened.
     wall_time_s : float
-        Wall-clock duration of the run [s] (reported, never used by the loop).
+        Wall-clock time of the closed loop after start-up [s]: the control
+        ticks from :data:`magman.warmup.WARM_UP_TICKS` on (all ticks in a run
+        shorter than twice that), without building the loop, the first
+        ticks (where each compiled kernel is first loaded in a process) and
+        the records computed after the loop.  Reported, never used by the loop.
+    timed_s : float or None
+        Simulated time those ticks cover [s] (None: all of ``duration_s``).
+    startup_wall_time_s : float
+        Wall-clock time before the timed ticks [s]: building the loop's parts
+        and the start-up ticks.
     ticks : int
         Control ticks run (also when the histories were not kept).
     supervisor_counts : dict
@@ -111,6 +121,8 @@ class SimulationResult:
     event: str | None = None
     event_time_s: float | None = None
     wall_time_s: float = 0.0
+    timed_s: float | None = None
+    startup_wall_time_s: float = 0.0
     ticks: int = 0
     supervisor_counts: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict, repr=False)
@@ -122,8 +134,14 @@ class SimulationResult:
 
     @property
     def realtime_factor(self) -> float:
-        """Simulated seconds per wall-clock second."""
-        return self.duration_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+        """Simulated seconds per wall-clock second of the loop after start-up.
+
+        ``timed_s / wall_time_s``: the ticks after the start-up ticks, so that a
+        process's first run (which loads the compiled kernels in its first
+        ticks) and a later one measure the same thing.
+        """
+        timed = self.duration_s if self.timed_s is None else self.timed_s
+        return timed / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
     def metrics(self) -> Any:
         """The run's :class:`magman.metrics.Metrics` (computed once)."""
@@ -215,6 +233,7 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     -------
     SimulationResult
     """
+    build0 = time.perf_counter()  # reported only; nothing in the loop depends on it
     p = scenario.platform
     rng = np.random.default_rng(scenario.seed)
     spec = PlantSpec.from_platform(p)
@@ -255,9 +274,15 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     held = np.full((n_balls, 2), np.nan)
     event, event_time = None, None
     report_every = max(1, n_ticks // 50)
-    wall0 = time.perf_counter()  # reported only; nothing in the loop depends on it
+    # Timing (reported only): the first ticks call each compiled kernel for the
+    # first time (loaded from numba's cache, once per process), so the clock
+    # starts after them.
+    n_startup = WARM_UP_TICKS if n_ticks >= 2 * WARM_UP_TICKS else 0
+    loop0 = wall0 = time.perf_counter()
     n_done = 0
     for k in range(n_ticks):
+        if k == n_startup:
+            wall0 = time.perf_counter()
         t = k * dt
         centres, vels = plant.kinematics(x)
         state["c"], state["v"], state["x"] = centres, vels, x
@@ -299,13 +324,17 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
             break
         if progress is not None and k % report_every == 0:
             progress(k / n_ticks)
+    loop_end = time.perf_counter()
+    if n_done > n_startup:
+        wall, timed_ticks = loop_end - wall0, n_done - n_startup
+    else:  # ended during start-up: the whole loop is timed
+        wall0, wall, timed_ticks = loop0, loop_end - loop0, n_done
     sl = slice(0, min(n_done, n_hist))
     # The true coil force at every tick, from the recorded positions and the activations
     # the coils held (kept out of the loop: it is a record, not part of the control).
     weights = activation_to_weight(hist_uc[sl], p.coils)
     for k in range(weights.shape[0]):
         hist_fpl[k] = coil_force(spec.field, hist_pos[k], weights[k])
-    wall = time.perf_counter() - wall0
     if progress is not None:
         progress(1.0)
     n_kept = weights.shape[0]
@@ -318,5 +347,6 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         spin=None if hist_spin is None else hist_spin[sl],
         reference=None if hist_ref is None else hist_ref[sl],
         collisions=int(plant.impacts[0]), event=event,
-        event_time_s=event_time, wall_time_s=wall, ticks=n_done,
+        event_time_s=event_time, wall_time_s=wall, timed_s=timed_ticks * dt,
+        startup_wall_time_s=wall0 - build0, ticks=n_done,
         supervisor_counts=dict(step.supervisor.counts))
