@@ -5,6 +5,9 @@ controller and allocation, but the plant integrated between control ticks by
 ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8) on the model's pure right-hand
 side instead of the compiled fixed-step RK4.  Both run in this process on the
 default scenario (``magman demo``) after a warm-up that compiles the kernels.
+Also printed: the whole ``simulate()`` call's wall time (building the loop and
+the records after it included) and its CPU time (user + sys) per 10 s simulated,
+which a loaded machine disturbs less than the wall clock.
 
     python benchmarks/closed_loop.py [--json] [--duration S] [--peer-duration S]
 """
@@ -48,9 +51,12 @@ def main() -> None:
 
     scen = builtin_scenario("natural_oscillation")
     simulate(scen.replace(duration_s=0.5))  # compile
-    best = None
+    best, cpu_best, call_best = None, float("inf"), float("inf")
     for _ in range(args.repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
         r = simulate(scen.replace(duration_s=args.duration))
+        cpu_best = min(cpu_best, time.process_time() - c0)  # user + sys, less load-sensitive
+        call_best = min(call_best, time.perf_counter() - w0)
         best = r if best is None or r.wall_time_s < best.wall_time_s else best
     ours = best.realtime_factor
     peer_scen = scen.replace(duration_s=args.peer_duration)
@@ -62,6 +68,10 @@ def main() -> None:
     dev = float(np.max(np.abs(short.positions - rp.positions)))
     out = {"scenario": scen.name, "simulated_s": best.duration_s,
            "wall_s": best.wall_time_s, "realtime_factor": ours,
+           "realtime_factor_measures": "simulated s per wall s of the loop after its "
+                                       "start-up ticks (SimulationResult.realtime_factor)",
+           "call_wall_s": call_best,
+           "cpu_s_per_10_s_simulated": cpu_best * 10.0 / best.duration_s,
            "peer": "solve_ivp RK45 per control tick", "peer_realtime_factor": peer,
            "speedup": ours / peer, "peer_max_position_deviation_m": dev,
            "control_rate_hz": scen.platform.rates.control_rate_hz}
