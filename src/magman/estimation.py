@@ -181,6 +181,14 @@ class EstimatorModel:
     def _one_period(self) -> np.ndarray:
         return np.full(1, self.dt)
 
+    @functools.cached_property
+    def _kernel_consts(self) -> tuple:
+        # the model's constant arguments of model_steps_kernel, built once
+        s = self.surface
+        return (self.inertance_kg, self.friction_b, s is not None, 0 if s is None else s.kind,
+                _NO_PARAMS if s is None else s.params,
+                self.mass_kg * self.gravity_m_s2 / self.inertance_kg)
+
     def steps(self, pos: np.ndarray, vel: np.ndarray, forces: np.ndarray,
               dts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance balls at pos/vel (B, 2) through held forces (n, B, 2) [N].
@@ -194,11 +202,7 @@ class EstimatorModel:
             dts = self._one_period if forces.shape[0] == 1 else np.full(forces.shape[0], self.dt)
         else:
             dts = np.ascontiguousarray(dts, dtype=float)
-        s = self.surface
-        model_steps_kernel(pos, vel, forces, dts,
-                           self.inertance_kg, self.friction_b, s is not None,
-                           0 if s is None else s.kind, _NO_PARAMS if s is None else s.params,
-                           self.mass_kg * self.gravity_m_s2 / self.inertance_kg)
+        model_steps_kernel(pos, vel, forces, dts, *self._kernel_consts)
         return pos, vel
 
     def step(self, pos: np.ndarray, vel: np.ndarray, force: np.ndarray,

@@ -264,8 +264,9 @@ class Supervisor:
             y = np.array(m.positions_m, dtype=float).reshape(self.n_balls, 2)
             with np.errstate(invalid="ignore", over="ignore"):
                 rho = np.hypot(y[:, 0], y[:, 1])
-            seen = np.all(np.isfinite(y), axis=1) & (rho <= lim.bowl_radius_m)
-            if np.any(np.isfinite(y).all(axis=1) & ~seen):
+            finite = np.isfinite(y).all(axis=1)
+            seen = finite & (rho <= lim.bowl_radius_m)
+            if (finite & ~seen).any():
                 self._count("off_bowl")
             for b in range(self.n_balls):
                 if not seen[b]:
