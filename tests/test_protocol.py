@@ -223,6 +223,7 @@ def test_device_drops_stale_counts_gaps_rejects_bad_frames():
 def test_device_all_off_command():
     d = P.DeviceEndpoint(2)
     d.receive(cmd(1, [0.5, 0.5]), 0.0)
+    assert not d.last_all_off
     d.receive(cmd(2, [0.5, 0.5], all_off=True), 0.01)
-    assert not d.outputs_on and d.all_off_commands == 1
+    assert not d.outputs_on and d.all_off_commands == 1 and d.last_all_off
     assert d.max_silence_to_all_off_s == 0.0 and not d.check_watchdog(1.0)

@@ -411,6 +411,7 @@ class DeviceEndpoint:
         self.last_seq: int | None = None
         self.last_host_time_us = 0
         self.last_valid_s = -math.inf
+        self.last_all_off = False
         self.commands_received = 0
         self.command_seq_gaps = 0
         self.commands_stale = 0
@@ -442,6 +443,7 @@ class DeviceEndpoint:
         self.last_seq = msg.seq
         self.last_host_time_us = msg.host_time_us
         self.commands_received += 1
+        self.last_all_off = msg.all_off
         if msg.all_off:
             self.all_off_commands += 1
             self._switch_off(now_s, now_s)

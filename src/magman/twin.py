@@ -21,8 +21,9 @@ the real camera, and know nothing about the controller:
 
 Both stamp their messages with their own clock (microseconds since the twin
 started); the runtime maps them to its clock.  The ball is held at its initial
-position until the first command arrives (the operator's hand lets go when the
-run starts), so runs started a few seconds apart are comparable.
+position until the first command that is not an ALL_OFF arrives (the operator's
+hand lets go when the run starts ticking; the driver's ALL_OFF check when it
+opens does not count), so runs started a few seconds apart are comparable.
 """
 
 from __future__ import annotations
@@ -260,7 +261,8 @@ class Twin:
                 if self.device.check_watchdog(now):
                     self._advance(now)
                     self.w = np.zeros_like(self.w)
-                    self._record(now)
+                    if not self.held:
+                        self._record(now)
             t_end = time.monotonic() - epoch
             self._advance(t_end)
         finally:
@@ -281,10 +283,11 @@ class Twin:
             ack = self.device.receive(data, now)
             if ack is None:
                 continue
-            if self.held:
-                self.held = False
+            if self.held and not self.device.last_all_off:
+                self.held = False  # the run's first tick: the operator lets go
             self.w = activation_to_weight(self.device.activations, self.coils)
-            self._record(now)
+            if not self.held:
+                self._record(now)
             with contextlib.suppress(OSError):
                 self.udp.sendto(ack, addr)
                 self.acks_sent += 1
