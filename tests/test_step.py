@@ -57,8 +57,9 @@ def test_interface_reset_repeats_the_run_bit_for_bit():
     assert np.all((a >= 0) & (a <= 1)) and np.any(a > 0)
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e30, 1e300])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e30, 1e300, 0.2])
 def test_absurd_values_never_reach_the_coils_or_the_estimate(bad):
+    # issue 9's probes: NaN, 1e30, 1e300, +0.2 m (off the bowl, rho_max = 96 mm)
     clean = run(240)
     cmds = run(240, positions=lambda k: [[bad, bad]] if k == 60 else P0)
     a = acts(cmds)
@@ -108,10 +109,12 @@ def test_duplicated_stale_and_out_of_order_frames_change_nothing():
 
 
 def test_late_frames_are_dropped():
-    clean = acts(run(240, drop=lambda k: k == 96))
-    # the frame of tick 90 arrives 0.15 s late (older than max_frame_age_s = 0.1 s)
-    late = acts(run(240, drop=lambda k: k == 96,
-                    extra=lambda k: [frame(90, delay=42)] if k == 132 else []))
+    # frames captured at ticks 90..126 never come, except the one of tick 90, which
+    # arrives 42 ticks (0.156 s, more than max_frame_age_s = 0.1 s) after its capture
+    # as the newest frame there is: it must be refused for its age alone
+    gap = lambda k: 96 <= k <= 132  # noqa: E731
+    clean = acts(run(240, drop=gap))
+    late = acts(run(240, drop=gap, extra=lambda k: [frame(90, delay=42)] if k == 132 else []))
     assert np.array_equal(clean, late)
 
 

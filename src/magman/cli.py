@@ -43,6 +43,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("runtime", "close the loop in real time against a camera and the coils"),
     "replay": ("recording", "re-run the control step on a recording and compare its commands"),
     "plot": ("recording", "draw the demo's figures from a recording"),
+    "view": ("view", "play a recording in the browser"),
+    "animate": ("view", "write a recording's top view and traces as MP4 or GIF"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""
@@ -60,6 +62,15 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
         """Print the usage error on one line and exit with code 2."""
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """As argparse, but refuse ``--opt=--`` (argparse turns that value into [])."""
+        ns, rest = super().parse_known_args(args, namespace)
+        for a in self._actions:
+            if a.option_strings and a.nargs is None and a.type is not None \
+                    and getattr(ns, a.dest, None) == []:
+                self.error(f"argument {'/'.join(a.option_strings)}: expected a value, got '--'")
+        return ns, rest
 
 
 class UsageError(ValueError):
@@ -255,7 +266,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
             PermissionError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"magman: error: {' '.join(str(msg).split())}", file=sys.stderr)
+        text = " ".join(line.strip() for line in str(msg).splitlines())  # one line, values kept
+        print(f"magman: error: {text}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("magman: interrupted", file=sys.stderr)

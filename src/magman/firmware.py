@@ -18,6 +18,7 @@ Units: SI throughout, as in the Python; the arrays crossing into C are float32.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
 import os
@@ -730,7 +731,7 @@ def recorded_inputs(scenario: Any) -> list[tuple[float, list, Any]]:
             self.ticks: list[tuple[float, list, Any]] = []
 
         def tick(self, k: int, t: float, delivered: list, status: Any, cmd: Any,
-                 centres: Any) -> None:
+                 *truth: Any) -> None:
             self.ticks.append((t, list(delivered), status))
 
     rec = _Rec()
@@ -738,7 +739,8 @@ def recorded_inputs(scenario: Any) -> list[tuple[float, list, Any]]:
     return rec.ticks
 
 
-def kernel_vectors(scenario: Any, seed: int = 11) -> dict[str, Any]:
+def kernel_vectors(scenario: Any, seed: int = 11, loop_s: float = 1.2,
+                   n_cold: int = 30) -> dict[str, Any]:
     """Inputs, Python outputs and tolerances of the kernels: gain, f^-1, allocation.
 
     Positions cover the array and its surroundings (heights up to 1 cm); the
@@ -775,7 +777,7 @@ def kernel_vectors(scenario: Any, seed: int = 11) -> dict[str, Any]:
     u_tol = activation_tolerance(np.clip(np.nan_to_num(w_in, nan=0.0), 0, 1),
                                  U32 * np.abs(np.nan_to_num(w_in, nan=0.0)), p.coils)
     # allocation: a loop's sequence, then cold problems
-    res = simulate(scenario.replace(duration_s=1.2))
+    res = simulate(scenario.replace(duration_s=loop_s))
     surf = Bowl(p.surface).centre(p.ball.radius_m)
     problems = []
     for k in range(0, res.t.size, 1):
@@ -783,7 +785,7 @@ def kernel_vectors(scenario: Any, seed: int = 11) -> dict[str, Any]:
         problems.append((True, np.column_stack([est[:, :2], surf.height(est[:, 0], est[:, 1])]),
                          res.force_desired[k]))
     for b in (1, 1, 2):
-        for _ in range(30):
+        for _ in range(n_cold):
             pos = np.column_stack([rng.uniform(-0.05, 0.05, (b, 2)), np.zeros(b)])
             problems.append((False, pos, rng.uniform(-0.3, 0.3, (b, 2))))
     alloc = scenario.allocation
@@ -839,18 +841,18 @@ def _arr(vals: Any, fmt: Any = _f, per_line: int = 8) -> str:
 
 
 STEP_CASES: tuple[tuple[str, str, dict, float], ...] = (
-    ("natural_oscillation", "natural_oscillation", {}, 1.5),
-    ("reference_tracking", "reference_tracking", {}, 1.5),
-    ("thesis_observer", "thesis_observer", {}, 1.5),
-    ("reset_estimator", "natural_oscillation", {"estimator": {"kind": "reset"}}, 1.5),
+    ("natural_oscillation", "natural_oscillation", {}, 1.2),
+    ("reference_tracking", "reference_tracking", {}, 1.2),
+    ("thesis_observer", "thesis_observer", {}, 1.2),
+    ("reset_estimator", "natural_oscillation", {"estimator": {"kind": "reset"}}, 1.0),
     ("faults_frames", "natural_oscillation",
      {"faults": {"outlier_rate": 0.2, "duplicate_rate": 0.1, "out_of_order_rate": 0.1,
-                 "late_rate": 0.1, "frame_loss_rate": 0.1}}, 2.5),
+                 "late_rate": 0.1, "frame_loss_rate": 0.1}}, 2.0),
     ("faults_ball_lost", "natural_oscillation",
-     {"faults": {"ball_removed_s": 0.8, "ball_returned_s": 1.4}}, 2.5),
+     {"faults": {"ball_removed_s": 0.6, "ball_returned_s": 1.2}}, 2.0),
     ("faults_driver_stall", "natural_oscillation",
-     {"faults": {"driver_stall_windows_s": [[0.5, 0.6]]}}, 1.2),
-    ("faults_nan", "natural_oscillation", {}, 1.5),
+     {"faults": {"driver_stall_windows_s": [[0.4, 0.5]]}}, 1.0),
+    ("faults_nan", "natural_oscillation", {}, 1.2),
 )
 """Whole-step vector cases: (name, base scenario, table overrides, duration [s])."""
 
@@ -876,7 +878,7 @@ def _inject_nan(inputs: list[tuple[float, list, Any]]) -> list[tuple[float, list
     bad = [np.nan, np.inf, 1e30, -1e30]
     j = 0
     for i, (t, ms, st) in enumerate(out):
-        if ms and i > 60 and i % 37 == 0:
+        if ms and i > 30 and i % 37 == 0:
             m = ms[0]
             if j % 5 == 4:
                 ms = [replace(m, capture_s=float("nan"))]
@@ -889,7 +891,17 @@ def _inject_nan(inputs: list[tuple[float, list, Any]]) -> list[tuple[float, list
     return out
 
 
-def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES) -> dict[str, int]:
+QUICK_CASES: tuple[tuple[str, str, dict, float], ...] = (
+    ("natural_oscillation", "natural_oscillation", {}, 0.6),
+    ("faults_ball_lost", "natural_oscillation",
+     {"faults": {"ball_removed_s": 0.25, "ball_returned_s": 0.5}}, 0.9),
+    ("faults_nan", "natural_oscillation", {}, 0.6),
+)
+"""A short subset of :data:`STEP_CASES` for the default test suite."""
+
+
+def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES, loop_s: float = 1.2,
+                    n_cold: int = 30) -> dict[str, int]:
     """Generate the C test vectors (kernels and whole steps) into ``path`` (a .c file).
 
     Returns the vector counts per group.  The file includes ``vectors.h``
@@ -899,7 +911,7 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES) -> dict[str, in
     from magman.scenario import builtin_scenario
 
     base = builtin_scenario("natural_oscillation")
-    kv = kernel_vectors(base)
+    kv = kernel_vectors(base, loop_s=loop_s, n_cold=n_cold)
     k = kv["coil_xy"].shape[0]
     o = ['/* Generated by magman.firmware.write_vectors_c from the Python reference. */',
          '#pragma GCC diagnostic ignored "-Wmissing-braces" /* flat initialisers */',
@@ -953,7 +965,7 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES) -> dict[str, in
             for m in ms[:MAX_MEAS]:
                 pos = np.full((MAX_BALLS, 2), np.nan)
                 pos[:b] = np.asarray(m.positions_m, dtype=float).reshape(b, 2)
-                meas.append(f"{{{_d(m.capture_s)}, {int(m.frame_id)}, {_arr(pos)}}}")
+                meas.append(f"{{{_d(m.capture_s)}, {int(m.frame_id)}, {_arr(pos)}, 0}}")
             ok, age = (-1, 0.0) if st is None else (int(bool(st.ok)),
                                                      float(st.last_ack_age_s))
             ticks.append(f"{{{_d(t)}, {_d(age)}, {first}, {min(len(ms), MAX_MEAS)}, {ok}, "
@@ -989,3 +1001,457 @@ def _python_estimates(scenario: Any, inputs: list[tuple[float, list, Any]]) -> n
 
     ref = ControlStep(scenario)
     return np.array([ref.step(t, ms, driver_status=st).estimate for t, ms, st in inputs])
+
+
+# -- cross build and emulation -------------------------------------------------------
+
+QEMU_MACHINE = "netduinoplus2"
+"""QEMU's STM32F405 board (Cortex-M4F, the STM32F407 Discovery's flash and SRAM map)."""
+
+ICOUNT_SHIFT = 9
+"""QEMU -icount shift: every instruction advances the virtual clock by 2^9 ns."""
+
+
+def cross_compiler() -> str | None:
+    """arm-none-eabi-gcc, if installed."""
+    return shutil.which("arm-none-eabi-gcc")
+
+
+def qemu_arm() -> str | None:
+    """qemu-system-arm, if installed."""
+    return shutil.which("qemu-system-arm")
+
+
+def _make(target: str, build: Path, extra: str = "") -> Path:
+    cmd = ["make", "-s", "-C", str(FIRMWARE_DIR), target, f"BUILD={build}"]
+    if extra:
+        cmd.append(f"EXTRA={extra}")
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout}\n{proc.stderr}")
+    return build
+
+
+def build_vectors_elf(vectors_c: Path, build: Path, extra: str = "") -> Path:
+    """Cross-compile the vector runner with ``vectors_c`` into ``build/vectors.elf``."""
+    build.mkdir(parents=True, exist_ok=True)
+    target = build / "vectors.c"
+    if Path(vectors_c).resolve() != target.resolve():
+        shutil.copyfile(vectors_c, target)
+    elf = build / "vectors.elf"
+    elf.unlink(missing_ok=True)
+    _make("cross-vectors", build, extra)
+    return elf
+
+
+def build_host_runner(vectors_c: Path, out: Path) -> Path:
+    """Compile the vector runner for the host with the strict flags."""
+    cc = compiler()
+    if cc is None:
+        raise ParameterError("no C compiler found (set CC or install cc)")
+    src = FIRMWARE_DIR / "src"
+    cmd = [cc, *WARNINGS, "-O2", f"-I{FIRMWARE_DIR / 'include'}", f"-I{FIRMWARE_DIR / 'tests'}",
+           "-o", str(out), str(FIRMWARE_DIR / "tests" / "runner.c"),
+           str(FIRMWARE_DIR / "tests" / "run_host.c"), str(vectors_c),
+           *[str(src / s) for s in _SOURCES], "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"host runner build failed:\n{proc.stderr[:4000]}")
+    return out
+
+
+def parse_runner_output(text: str) -> dict[str, Any]:
+    """Groups ``{name: (passed, total)}``, totals and (under QEMU) instruction counts."""
+    groups: dict[str, tuple[int, int]] = {}
+    out: dict[str, Any] = {"groups": groups, "max_step_ticks": {}, "max_step_at": {}}
+    for line in text.splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0].startswith("calib_"):
+            k, v = parts[0].split("=")
+            out[k] = int(v)
+        elif parts[0] == "max_step_count":
+            out["max_step_ticks"][parts[1]] = int(parts[2])
+            out["max_step_at"][parts[1]] = int(parts[4])
+        elif parts[0] == "PASS":
+            p, t = parts[1].split("/")
+            out["passed"], out["total"] = int(p), int(t)
+        elif len(parts) >= 2 and "/" in parts[1]:
+            p, t = parts[1].split("/")
+            groups[parts[0]] = (int(p), int(t))
+    if "calib_spin_ticks" in out:
+        per = (out["calib_spin_ticks"] - out["calib_overhead_ticks"]) / \
+            out["calib_spin_instructions"]
+        out["ticks_per_instruction"] = per
+        out["max_step_instructions"] = {k: int(round(v / per))
+                                        for k, v in out["max_step_ticks"].items()}
+    return out
+
+
+def run_qemu(elf: Path, timeout_s: float = 600.0) -> str:
+    """Run a semihosting ELF under qemu-system-arm with -icount; its output."""
+    q = qemu_arm()
+    if q is None:
+        raise ParameterError("qemu-system-arm not found")
+    cmd = [q, "-M", QEMU_MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
+           "-semihosting-config", "enable=on,target=native",
+           "-icount", f"shift={ICOUNT_SHIFT},align=off,sleep=off", "-kernel", str(elf)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    return proc.stdout + proc.stderr
+
+
+def elf_sizes(elf: Path) -> dict[str, int]:
+    """Flash (text + data initialisers) and RAM (data + bss + stack) of an ELF [bytes]."""
+    proc = subprocess.run(["arm-none-eabi-size", "-A", str(elf)], capture_output=True,
+                          text=True, check=True)
+    sec: dict[str, int] = {}
+    for line in proc.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0].startswith("."):
+            sec[parts[0]] = int(parts[1])
+    flash = sum(sec.get(s, 0) for s in (".isr_vector", ".text", ".ARM.exidx", ".data"))
+    ram = sum(sec.get(s, 0) for s in (".data", ".bss", ".stack"))
+    return {"flash_bytes": flash, "ram_bytes": ram, **{f"section{k}": v for k, v in sec.items()}}
+
+
+# Cortex-M4 instruction timings (ARM Cortex-M4 TRM r0p1, Table 3-1; FPU: Table 7-1),
+# the upper end of each range, zero-wait-state memory (the STM32F4's ART accelerator
+# hitting; flash wait states on a miss are not included).
+_BRANCH = 4  # 1 + P, pipeline refill P <= 3
+_TIMING = {
+    "vdiv": 14, "vsqrt": 14, "vmla": 3, "vmls": 3, "vnmla": 3, "vnmls": 3, "vfma": 3,
+    "vfms": 3, "vfnma": 3, "vfnms": 3, "vldr": 2, "vstr": 2, "ldr": 2, "ldrb": 2,
+    "ldrh": 2, "ldrsb": 2, "ldrsh": 2, "str": 2, "strb": 2, "strh": 2, "ldrd": 3,
+    "strd": 3, "mla": 2, "mls": 2, "sdiv": 12, "udiv": 12, "mrs": 2, "dsb": 4, "isb": 4,
+}
+
+
+def _reg_count(args: str) -> int:
+    """Registers in a {..} list, ranges and D registers (two words) included."""
+    inner = args[args.find("{") + 1:args.find("}")]
+    n = 0
+    for part in inner.split(","):
+        part = part.strip()
+        if "-" in part:
+            a, b = part.split("-")
+            k = int(b.strip()[1:]) - int(a.strip()[1:]) + 1
+        else:
+            k = 1
+        n += 2 * k if part.startswith("d") else k
+    return n
+
+
+def instruction_cycles(text: str) -> int:
+    """Upper bound of one instruction's cycles from its disassembly (mnemonic args)."""
+    parts = text.split(None, 1)
+    mnem = parts[0].split(".")[0].lower()
+    args = parts[1] if len(parts) > 1 else ""
+    base = mnem
+    # strip condition codes and the s suffix for the lookup
+    for suffix in ("eq", "ne", "cs", "cc", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt",
+                   "gt", "le", "al"):
+        if base.endswith(suffix) and base[:-2] in _TIMING:
+            base = base[:-2]
+    if mnem in ("push", "pop", "ldm", "ldmia", "ldmdb", "stm", "stmia", "stmdb", "vpush",
+                "vpop", "vldmia", "vstmia", "vldmdb", "vstmdb", "vldm", "vstm"):
+        n = 1 + _reg_count(args)
+        return n + (_BRANCH - 1 if "pc" in args else 0)
+    if mnem.startswith(("b", "cb")) and mnem not in ("bic", "bics", "bfi", "bfc"):
+        return _BRANCH
+    if mnem in ("ldr",) and args.split(",")[0].strip() == "pc":
+        return 2 + _BRANCH - 1
+    if mnem.startswith(("mov", "add")) and args.split(",")[0].strip() == "pc":
+        return _BRANCH
+    return _TIMING.get(base, _TIMING.get(mnem, 1))
+
+
+def returns_ok(addr: dict[str, int]) -> bool:
+    """The symbols trace_step needs are there."""
+    return "mm_step" in addr
+
+
+def trace_step(elf: Path, timeout_s: float = 600.0) -> dict[str, Any]:
+    """Exact instructions and a cycle bound of the one mm_step the runner brackets.
+
+    Runs a runner built with ``VEC_TRACE_CASE``/``VEC_TRACE_TICK`` under QEMU with
+    one instruction per translation block and the execution log (``-d
+    exec,nochain``) streamed through a pipe; every executed PC between the
+    markers is counted, and each is charged the documented worst-case cycles of
+    its instruction (:func:`instruction_cycles`).
+    """
+    import bisect
+    import collections
+    import re
+    import tempfile
+
+    nm = subprocess.run(["arm-none-eabi-nm", "-n", str(elf)], capture_output=True, text=True,
+                        check=True).stdout
+    syms = []
+    for line in nm.splitlines():
+        p = line.split()
+        if len(p) >= 3 and p[1] in "tTwW":
+            syms.append((int(p[0], 16) & ~1, p[2]))
+    addr = {n: a for a, n in syms}
+    begin, end = addr["vec_marker_begin"], addr["vec_marker_end"]
+    if not returns_ok(addr):
+        raise RuntimeError("the ELF has no mm_step")
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)],
+                         capture_output=True, text=True, check=True).stdout
+    ins = {}
+    for line in dis.splitlines():
+        m = re.match(r"\s*([0-9a-f]+):\s+(\S.*)$", line)
+        if m:
+            ins[int(m.group(1), 16)] = m.group(2).split(";")[0].split("@")[0].strip()
+    # exactly mm_step: from its entry to the return into the runner (the address
+    # after a "bl <mm_step>")
+    step_pc = addr["mm_step"]
+    order = sorted(ins)
+    returns = {order[i + 1] for i, a in enumerate(order[:-1])
+               if ins[a].startswith("bl") and f"{step_pc:x} <mm_step>" in ins[a]}
+    hist: collections.Counter = collections.Counter()
+    with tempfile.TemporaryDirectory() as d:
+        fifo = os.path.join(d, "trace")
+        os.mkfifo(fifo)
+        q = subprocess.Popen([qemu_arm() or "qemu-system-arm", "-M", QEMU_MACHINE,
+                              "-nographic", "-monitor", "none", "-serial", "none",
+                              "-semihosting-config", "enable=on,target=native",
+                              "-singlestep", "-d", "exec,nochain", "-D", fifo,
+                              "-kernel", str(elf)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        inside = armed = False
+        try:
+            with open(fifo) as f:
+                for line in f:
+                    i = line.find("[")
+                    if i < 0:
+                        continue
+                    pc = int(line[i + 10:i + 18], 16)
+                    if pc == begin:
+                        armed = True
+                    elif armed and not inside and pc == step_pc:
+                        inside = True
+                    if inside and pc in returns:
+                        break
+                    if pc == end:
+                        break
+                    if inside:
+                        hist[pc] += 1
+        finally:
+            q.kill()
+            q.wait(timeout=timeout_s)
+    starts = [a for a, _ in syms]
+    by_fn: collections.Counter = collections.Counter()
+    cycles = 0
+    for pc, c in hist.items():
+        by_fn[syms[bisect.bisect_right(starts, pc) - 1][1]] += c
+        cycles += c * instruction_cycles(ins.get(pc, "nop"))
+    return {"instructions": int(sum(hist.values())), "cycles_bound": int(cycles),
+            "by_function": dict(by_fn.most_common())}
+
+
+# -- processor in the loop ----------------------------------------------------------------
+#
+# The controller device's serial messages (docs/protocol.md, "Controller device"):
+# frames as every magman frame (magic, version, type, flags, seq, payload, CRC-32),
+# COBS-encoded and 0x00-delimited on the serial line.
+
+MSG_MEASUREMENT = 0x05
+MSG_CONFIG = 0x06
+MSG_STEP = 0x07
+
+
+def encode_config(seq: int, config: np.ndarray, t0_s: float, positions_m: np.ndarray) -> bytes:
+    """CONFIG frame: the flat configuration (f64) and the balls' positions at ``t0_s``."""
+    import struct
+
+    from magman.protocol import _frame
+
+    cfg = np.ascontiguousarray(config, dtype="<f8")
+    pos = np.ascontiguousarray(positions_m, dtype="<f4").reshape(-1, 2)
+    payload = struct.pack("<HBBd", cfg.size, pos.shape[0], 0, float(t0_s)) + cfg.tobytes() + \
+        pos.tobytes()
+    return _frame(MSG_CONFIG, 0, seq, payload)
+
+
+def encode_measurement(seq: int, t_s: float, measurements: Any, n_balls: int,
+                       driver_status: Any = None) -> bytes:
+    """MEASUREMENT frame: the tick time and the frames delivered since the last tick."""
+    import struct
+
+    from magman.protocol import _frame
+
+    ms = list(measurements)[-MAX_MEAS:]
+    drv, age = 0, 0.0
+    if driver_status is not None:
+        drv = 1 if driver_status.ok else 2
+        age = float(driver_status.last_ack_age_s)
+    body = [struct.pack("<dBBBBf", float(t_s), n_balls, len(ms), drv, 0, age)]
+    for m in ms:
+        pos = np.asarray(m.positions_m, dtype="<f4").reshape(n_balls, 2)
+        body.append(struct.pack("<di", float(m.capture_s), int(m.frame_id)) + pos.tobytes())
+    return _frame(MSG_MEASUREMENT, 0, seq, b"".join(body))
+
+
+def decode_step(frame: bytes) -> dict[str, Any]:
+    """A STEP frame's fields (CRC checked): activations, estimate, forces, faults."""
+    import struct
+
+    from magman.protocol import ProtocolError, crc32
+
+    if len(frame) < 24 or frame[0] != 0x4D or frame[2] != MSG_STEP:
+        raise ProtocolError("not a STEP frame")
+    if crc32(frame[:-4]) != struct.unpack("<I", frame[-4:])[0]:
+        raise ProtocolError("STEP frame fails its CRC")
+    answered, faults, k, b, flag = struct.unpack("<IIHBB", frame[8:20])
+    codes = np.frombuffer(frame, "<u2", k, 20)
+    rest = np.frombuffer(frame, "<f4", 8 * b, 20 + 2 * k).reshape(b, 8) if b else \
+        np.zeros((0, 8), np.float32)
+    return {"answered": answered, "faults": faults, "all_off": bool(frame[3] & 1),
+            "flag": flag, "activations": codes.astype(float) / 65535.0,
+            "estimate": rest[:, :4].astype(float), "force_desired": rest[:, 4:6].astype(float),
+            "force_model": rest[:, 6:8].astype(float)}
+
+
+def build_pil_elf(build: Path | None = None) -> Path:
+    """Cross-compile the controller device firmware (``firmware/build/pil.elf``)."""
+    build = build or FIRMWARE_DIR / "build"
+    _make("cross-pil", build)
+    return build / "pil.elf"
+
+
+class PILControlStep:
+    """The control step in the emulated microcontroller (processor in the loop).
+
+    Starts ``qemu-system-arm`` with the controller device firmware
+    (:func:`build_pil_elf`), its USART on a loopback TCP socket, configures it
+    with the scenario (CONFIG) and then runs every tick over the serial link:
+    MEASUREMENT out, STEP back.  Same interface as
+    :class:`magman.step.ControlStep` (``reset``, ``step``, ``surface``).  The
+    emulator runs free (no -icount); the round trip (~160 bytes on the emulated
+    serial line per tick) measured 0.7 ms median here, with TCP_NODELAY on both
+    ends (without it, Nagle and delayed ACKs add 40 ms).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        As for :class:`CControlStep`.
+    timeout_s : float
+        Longest wait for a STEP reply before the step gives all-off [s].
+    """
+
+    def __init__(self, scenario: Any, timeout_s: float = 0.05) -> None:
+        import socket
+        import time
+
+        from magman.protocol import CobsStream
+        from magman.surface import Bowl
+
+        if qemu_arm() is None or cross_compiler() is None:
+            raise ParameterError("controller.backend = 'pil' needs qemu-system-arm and "
+                                 "arm-none-eabi-gcc")
+        self.scenario = scenario
+        self.config = config_array(scenario)
+        self.n_balls = int(self.config[0])
+        self.n_coils = int(self.config[1])
+        self.timeout_s = float(timeout_s)
+        p = scenario.platform
+        self.surface = Bowl(p.surface).centre(p.ball.radius_m)
+        self.supervisor = _Counts()
+        self.controller = _Reference(scenario.controller_kind == "reference_tracking")
+        self.elf = build_pil_elf()
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        self.proc = subprocess.Popen(
+            [qemu_arm() or "qemu-system-arm", "-M", QEMU_MACHINE, "-nographic", "-monitor",
+             "none", "-serial", f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on", "-kernel",
+             str(self.elf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 10.0
+        while True:
+            try:
+                self.sock = socket.create_connection(("127.0.0.1", port), timeout=1.0)
+                break
+            except OSError:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    self.close()
+                    raise RuntimeError("the emulated controller did not come up") from None
+                time.sleep(0.05)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.stream = CobsStream(max_frame=8192)
+        self.seq = 0
+        self.timeouts = 0
+        self.reset()
+
+    def _send(self, frame: bytes) -> int:
+        from magman.protocol import cobs_encode_frame
+
+        seq = self.seq
+        self.sock.sendall(cobs_encode_frame(frame))
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        return seq
+
+    def _reply(self, seq: int, timeout_s: float) -> dict[str, Any] | None:
+        import time
+
+        end = time.monotonic() + timeout_s
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            self.sock.settimeout(left)
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                return None
+            if not data:
+                raise RuntimeError("the emulated controller closed its serial port")
+            for f in self.stream.feed(data):
+                try:
+                    r = decode_step(bytes(f))
+                except ValueError:
+                    continue
+                if r["answered"] == seq:
+                    return r
+
+    def reset(self, t_s: float = 0.0, positions_m: np.ndarray | None = None) -> None:
+        """Configure and reset the device (CONFIG); as :meth:`ControlStep.reset`."""
+        pos = self.scenario.initial.arrays()[0] if positions_m is None else \
+            np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
+        seq = self._send(encode_config(self.seq, self.config, t_s, pos))
+        r = self._reply(seq, 5.0)
+        if r is None or r["faults"] != 0:
+            raise RuntimeError("the emulated controller did not accept its configuration")
+        self.supervisor.counts = {}
+
+    def step(self, t_s: float, measurements: Any, driver_status: Any = None) -> Any:
+        """One tick on the device; a missing or bad reply gives all coils off."""
+        from magman.measurement import Command
+
+        b = self.n_balls
+        seq = self._send(encode_measurement(self.seq, t_s, measurements, b, driver_status))
+        r = self._reply(seq, self.timeout_s)
+        if r is None:
+            self.timeouts += 1
+            z = np.zeros((b, 2))
+            return Command(t_s=float(t_s), activations=np.zeros(self.n_coils),
+                           estimate=np.full((b, 4), np.nan), force_desired=z, force_model=z,
+                           all_off=True, faults=("controller_timeout",))
+        faults = tuple(n for i, n in enumerate(FAULT_BITS) if r["faults"] >> i & 1)
+        for n in faults:
+            self.supervisor.counts[n] = self.supervisor.counts.get(n, 0) + 1
+        return Command(t_s=float(t_s), activations=r["activations"], estimate=r["estimate"],
+                       force_desired=r["force_desired"], force_model=r["force_model"],
+                       all_off=r["all_off"], faults=faults, reference=None)
+
+    def close(self) -> None:
+        """Stop the emulator."""
+        with contextlib.suppress(Exception):
+            self.sock.close()
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=5)
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()

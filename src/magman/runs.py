@@ -71,9 +71,9 @@ def scenario_table(scenario: Any) -> dict[str, Any]:
     ``magman.scenario_from_dict(scenario_table(s))`` rebuilds ``s``; written as
     TOML it is a scenario file that reproduces the run.
     """
-    d = dict(scenario.to_dict())
-    platform = d.pop("platform")
-    return _clean({**platform, **d})
+    from magman.recording import scenario_table as table  # one definition, shared with logs
+
+    return _clean(table(scenario))
 
 
 def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:
@@ -173,7 +173,7 @@ def save_run(result: Any, out_dir: str | os.PathLike[str], parquet: bool | None 
     out.mkdir(parents=True, exist_ok=True)
     arrays = series_arrays(result)
     paths = {"npz": out / "series.npz", "metrics": out / "metrics.json"}
-    np.savez_compressed(paths["npz"], **arrays)
+    np.savez(paths["npz"], **arrays)  # uncompressed: 2 MB for the demo, 40 ms faster
     if parquet is None:
         try:
             import pyarrow  # noqa: F401

@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,7 @@ from magman.params import (
     Platform,
 )
 from magman.registry import Registry
-from magman.schema import Spec, build, check_value, declare, key, spec_of, validate
+from magman.schema import Key, Spec, build, check_value, declare, key, spec_of, validate, walk
 from magman.supervisor import SupervisorConfig
 
 
@@ -223,8 +224,10 @@ class Scenario:
     controller : Controller.Config
         The controller's configuration; its class is ``CONTROLLERS[controller_kind]``.
     controller_backend : str
-        ``[controller] backend``: ``"python"`` (default) or ``"c"`` (the C99
-        firmware core through :mod:`magman.firmware`, software in the loop).
+        ``[controller] backend``: ``"python"`` (default), ``"c"`` (the C99
+        firmware core through :mod:`magman.firmware`, software in the loop) or
+        ``"pil"`` (the firmware in the emulated microcontroller, processor in
+        the loop).
     estimator, allocation, sensor, initial
         See the respective dataclasses.
     duration_s : float
@@ -239,7 +242,7 @@ class Scenario:
     model: str = key("simplified", choices=("simplified", "rolling"))
     controller_kind: str = key("natural_oscillation", choices=lambda: CONTROLLERS)
     controller: Any = None
-    controller_backend: str = key("python", choices=("python", "c"))
+    controller_backend: str = key("python", choices=("python", "c", "pil"))
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     sensor: SensorConfig = field(default_factory=SensorConfig)
@@ -457,10 +460,43 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
             ctrl_kwargs[k] = check_value(ctrl.pop(sub), sh[k], spec_of(Scenario, k),
                                          f"controller.{sub}")
     kind = ctrl_kwargs.get("controller_kind", "natural_oscillation")
-    controller = build(CONTROLLERS[kind].Config, ctrl, "controller")
+    try:
+        controller = build(CONTROLLERS[kind].Config, ctrl, "controller")
+    except ParameterError as exc:
+        if "controller_kind" in ctrl_kwargs or not str(exc).startswith("unknown key"):
+            raise
+        raise ParameterError(f"{exc}; no controller.kind given, so these are the keys of "
+                             f"{kind!r}") from None
     kwargs = {k: build(cls, data.get(k, {}), k) for k, cls in tables_t.items()}
     top = {k: check_value(data[k], sh[k], spec_of(Scenario, k), k) for k in top_keys if k in data}
     return Scenario(platform=platform, controller=controller, **ctrl_kwargs, **kwargs, **top)
+
+
+def file_keys() -> Iterator[Key]:
+    """Every table and key a scenario file can hold, with its type and :class:`Spec`.
+
+    A table is a :class:`~magman.schema.Key` too (its type is the dataclass);
+    a controller's keys come once per ``kind``, with that kind in ``context``.
+    """
+    from magman.schema import _hints
+
+    platform_t, tables_t, top, ctrl = _layout()
+    sh = _hints(Scenario)
+    defaults = Scenario()
+    for k in top:
+        yield Key((k,), sh[k], spec_of(Scenario, k), getattr(defaults, k))
+    for name, cls in {**platform_t, **tables_t}.items():
+        yield Key((name,), cls, Spec(), cls())
+        if name == "ball":
+            yield Key(("ball", "preset"), str, Spec(choices=("large", "small")), "large")
+        yield from walk(cls, (name,))
+    for k in ctrl:
+        yield Key(("controller", k.removeprefix("controller_")), sh[k], spec_of(Scenario, k),
+                  getattr(defaults, k))
+    for kind, ccls in CONTROLLERS.items():
+        ctx = {"controller": {"kind": kind}}
+        yield Key(("controller",), ccls.Config, Spec(), ccls.Config(), ctx)
+        yield from walk(ccls.Config, ("controller",), context=ctx)
 
 
 build_dataclass = build

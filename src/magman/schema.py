@@ -106,7 +106,7 @@ class Spec:
         return tuple(sorted(c))
 
     def range_text(self) -> str:
-        """The hard range in words, e.g. ``> 0`` or ``in [0, 1]``."""
+        """The hard range in words, e.g. ``> 0`` or ``>= 0 and <= 1``."""
         lo = (f"> {_num(self.gt)}" if self.gt is not None else
               f">= {_num(self.ge)}" if self.ge is not None else "")
         hi = (f"< {_num(self.lt)}" if self.lt is not None else
@@ -174,6 +174,7 @@ def declare(cls: type, **specs: Spec) -> None:
     if bad:
         raise TypeError(f"{cls.__qualname__} has no field {bad[0]!r}")
     _DECLARED.setdefault(cls, {}).update(specs)
+    _leaf_fields.cache_clear()
 
 
 def spec_of(cls: type, name: str) -> Spec:
@@ -350,8 +351,9 @@ def build(cls: type, table: Any, where: str, base: Any = None,
     known = [f.name for f in fields(cls) if f.init]
     unknown = sorted(set(table) - set(known))
     if unknown:
-        raise ParameterError(f"unknown key '{_join(where, unknown[0])}' (expected one of: "
-                             f"{', '.join(sorted(known))})")
+        names = ", ".join(f"'{_join(where, u)}'" for u in unknown[:5])
+        raise ParameterError(f"unknown key{'s' if len(unknown) > 1 else ''} {names} "
+                             f"(expected one of: {', '.join(sorted(known))})")
     hints = _hints(cls)
     kwargs = {k: check_value(v, hints[k], spec_of(cls, k), _join(where, k), plausibility)
               for k, v in table.items()}
@@ -375,15 +377,21 @@ def validate(obj: Any, where: str) -> None:
     ParameterError
         Naming ``where.field`` and the value.
     """
-    cls = type(obj)
+    for name, tp, spec in _leaf_fields(type(obj)):
+        check_value(getattr(obj, name), tp, spec, _join(where, name), plausibility=False)
+
+
+@functools.cache
+def _leaf_fields(cls: type) -> tuple[tuple[str, Any, Spec], ...]:
+    """(name, annotation, spec) of the fields that are not sub-tables (these validate
+    themselves).  Cached: a declaration made later with :func:`declare` clears it."""
     hints = _hints(cls)
+    out = []
     for f in fields(cls):
-        tp = hints[f.name]
-        base, _ = _optional(tp)
-        if isinstance(base, type) and dataclasses.is_dataclass(base):
-            continue  # sub-tables validate themselves
-        check_value(getattr(obj, f.name), tp, spec_of(cls, f.name), _join(where, f.name),
-                    plausibility=False)
+        base, _ = _optional(hints[f.name])
+        if not (isinstance(base, type) and dataclasses.is_dataclass(base)):
+            out.append((f.name, hints[f.name], spec_of(cls, f.name)))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -400,12 +408,16 @@ class Key:
         The declaration.
     default : Any
         The default value.
+    context : dict
+        Other entries a file needs for this key to apply (``{"controller":
+        {"kind": "position_hold"}}`` for that controller's keys).
     """
 
     path: tuple[str, ...]
     type: Any
     spec: Spec
     default: Any
+    context: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def dotted(self) -> str:
@@ -413,7 +425,8 @@ class Key:
         return ".".join(self.path)
 
 
-def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = ()) -> Iterator[Key]:
+def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = (),
+         context: dict[str, Any] | None = None) -> Iterator[Key]:
     """Every key of ``cls`` and of its sub-tables (a sub-table itself is a Key too).
 
     Parameters
@@ -424,16 +437,19 @@ def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = ()) -> Ite
         Prefix of the yielded paths.
     skip : iterable of str
         Field names of ``cls`` to leave out.
+    context : dict, optional
+        Passed on to every :class:`Key`.
     """
     skip = set(skip)
+    context = context or {}
     defaults = cls()
     hints = _hints(cls)
     for f in fields(cls):
         if f.name in skip or not f.init:
             continue
         tp = hints[f.name]
-        k = Key((*path, f.name), tp, spec_of(cls, f.name), getattr(defaults, f.name))
+        k = Key((*path, f.name), tp, spec_of(cls, f.name), getattr(defaults, f.name), context)
         yield k
         base, _ = _optional(tp)
         if isinstance(base, type) and dataclasses.is_dataclass(base):
-            yield from walk(base, k.path)
+            yield from walk(base, k.path, context=context)

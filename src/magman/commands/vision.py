@@ -33,22 +33,22 @@ from magman.outputs import check_output_dir, check_output_file, make_output_dir
 from magman.params import ParameterError
 
 _EXAMPLES = {
-    "vision": "example: magman vision render --n 5 && magman vision calibrate --synthetic "
+    "vision": "magman vision render --n 5 && magman vision calibrate --synthetic "
               "&& magman vision detect out --calibration out/calibration.json",
-    "detect": "example: magman vision detect out --calibration out/calibration.json "
-              "--colours red,blue",
-    "annotate": "example: magman vision annotate out --calibration out/calibration.json",
-    "tune": "example: magman vision tune out --calibration out/calibration.json --colours red "
+    "detect": "magman vision detect out --calibration out/calibration.json --colours red,blue",
+    "annotate": "magman vision annotate out --calibration out/calibration.json",
+    "tune": "magman vision tune out --calibration out/calibration.json --colours red "
             "--out out/rules.json",
-    "render": "example: magman vision render --n 20 --balls 2 --region slope --out out/frames",
-    "calibrate": "example: magman vision calibrate --points markers.csv --camera-matrix "
+    "render": "magman vision render --n 20 --balls 2 --region slope --out out/frames",
+    "calibrate": "magman vision calibrate --points markers.csv --camera-matrix "
                  "834.8,834.8,319.5,239.5 --out out/calibration.json",
 }
 
 
 def _parser(sub: argparse._SubParsersAction, name: str, help_: str) -> argparse.ArgumentParser:
-    return sub.add_parser(name, help=help_, description=help_, epilog=_EXAMPLES[name],
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    from magman.cli import help_kwargs
+
+    return sub.add_parser(name, help=help_, description=help_, **help_kwargs(_EXAMPLES[name]))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -205,6 +205,9 @@ def _load_calibration(path: str | None, option: str = "--calibration") -> Any:
         return load_calibration(p)
     except UnicodeDecodeError:
         raise ParameterError(f"{option} {path!r}: not a text file") from None
+    except ParameterError as exc:
+        msg = str(exc).removeprefix(f"{p}: ")
+        raise ParameterError(f"{option} {path!r}: {msg}") from None
 
 
 def _ball_radius(args: argparse.Namespace, calib: Any) -> float:
@@ -242,7 +245,7 @@ class _ProgressBar:
 def _detect(args: argparse.Namespace) -> int:
     from magman.vision.colour import ColourClassifier
     from magman.vision.evaluate import pixels_to_platform
-    from magman.vision.frames import iter_frames
+    from magman.vision.frames import frame_count, iter_frames
     from magman.vision.pipeline import make_detector, radius_from_camera
 
     _at_least("--max-frames", args.max_frames, 1)
@@ -268,7 +271,11 @@ def _detect(args: argparse.Namespace) -> int:
     det = make_detector(args.detector, ColourClassifier(rules, args.bits), balls, radius)
     expect = (calib.camera.height, calib.camera.width) if calib.camera is not None else None
     rows = []
+    total = frame_count(args.source, args.max_frames)
+    bar = _ProgressBar("detecting") if total is not None and total > 20 else None
     for i, (name, frame) in enumerate(iter_frames(args.source, args.max_frames)):
+        if bar is not None:
+            bar(i + 1, total)
         if expect is not None and frame.shape[:2] != expect:
             raise ParameterError(f"{args.source}: frame {name} is {frame.shape[1]}x"
                                  f"{frame.shape[0]} px but the calibration is for "
@@ -306,6 +313,8 @@ def _annotate_options(args: argparse.Namespace, calib: Any) -> Any:
 
     _at_least("--max-circles", getattr(args, "max_circles", 8), 1)
     radius = _positive("--radius-px", args.radius_px)
+    if radius is not None and radius < 3.0:
+        raise ParameterError(f"--radius-px must be >= 3 for the Hough search, got {radius}")
     if radius is None and calib is not None and calib.camera is not None:
         radius = radius_from_camera(calib.camera, _ball_radius(args, calib))
     kw = {"max_circles": getattr(args, "max_circles", 8)}
@@ -338,7 +347,7 @@ def _annotate(args: argparse.Namespace) -> int:
     opt = _annotate_options(args, calib)
     names, images = load_folder(args.folder)
     mask = _bowl_mask(calib, images[0].shape[:2])
-    ann = annotate_frames(images, opt, mask=mask)
+    ann = annotate_frames(images, opt, mask=mask, progress=_ProgressBar("annotating"))
     make_output_dir(out.parent)
     save_annotations(out, names, ann, opt)
     radii = [c.radius_px for a in ann for c in a]
@@ -382,7 +391,11 @@ def _tune(args: argparse.Namespace) -> int:
         check_output_file(ann_path, "FOLDER")
     names, images = load_folder(args.folder)
     if ann_path.exists():
-        ann_names, ann = load_annotations(ann_path)
+        try:
+            ann_names, ann = load_annotations(ann_path)
+        except ParameterError as exc:
+            msg = str(exc).removeprefix(f"{ann_path}: ")
+            raise ParameterError(f"--annotations {str(ann_path)!r}: {msg}") from None
         by_name = dict(zip(ann_names, ann, strict=True))
         missing = [n for n in names if n not in by_name]
         if missing:
@@ -391,7 +404,8 @@ def _tune(args: argparse.Namespace) -> int:
         ann = [by_name[n] for n in names]
     else:
         opt = _annotate_options(args, calib)
-        ann = annotate_frames(images, opt, mask=_bowl_mask(calib, images[0].shape[:2]))
+        ann = annotate_frames(images, opt, mask=_bowl_mask(calib, images[0].shape[:2]),
+                              progress=_ProgressBar("annotating"))
         save_annotations(ann_path, names, ann, opt)
     truth = annotations_to_array(ann)
     if truth.shape[1] == 0:
@@ -426,6 +440,8 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    from magman.params import SurfaceParams
+    from magman.surface import Bowl
     from magman.vision.render import default_looks
     from magman.vision.samples import render_samples
 
@@ -434,9 +450,13 @@ def _render(args: argparse.Namespace) -> int:
     _at_least("--seed", args.seed, 0)
     _positive("--ball-radius", args.ball_radius)
     out = check_output_dir(args.out, "--out")
-    looks = default_looks(args.balls, args.ball_radius)
+    try:
+        looks = default_looks(args.balls, args.ball_radius)
+        Bowl(SurfaceParams()).centre(args.ball_radius)
+    except ParameterError as exc:
+        raise ParameterError(f"--ball-radius {args.ball_radius}: {exc}") from None
     path = render_samples(out, args.n, seed=args.seed, n_balls=args.balls, region=args.region,
-                          looks=looks)
+                          looks=looks, progress=_ProgressBar("rendering"))
     summary = {"frames": args.n, "balls": args.balls, "seed": args.seed,
                "truth": str(path), "folder": str(out)}
     if args.json:

@@ -43,6 +43,18 @@ def load_folder(folder: str | Path) -> tuple[list[str], list[np.ndarray]]:
     return [f.name for f in files], [read_image(f) for f in files]
 
 
+def frame_count(source: str, max_frames: int | None = None) -> int | None:
+    """How many frames :func:`iter_frames` will yield, if known (image folders and files)."""
+    path = Path(source)
+    if path.is_dir():
+        n = len(image_files(path))
+    elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+        n = 1
+    else:
+        return None  # a video's frame count in its header is not reliable; a camera has none
+    return n if max_frames is None else min(n, max_frames)
+
+
 def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[str, np.ndarray]]:
     """(name, RGB frame) from a video file, an image file or folder, or a camera index.
 
@@ -67,7 +79,13 @@ def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[st
             yield f.name, read_image(f)
             n += 1
         return
+    try:  # OpenCV's own warnings would add lines to the one-line error
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    except AttributeError:  # pragma: no cover - older OpenCV
+        pass
     if source.strip().lstrip("-").isdigit() and not path.exists():
+        if int(source) < 0:  # OpenCV crashes on some negative indices
+            raise ParameterError(f"camera index must be >= 0, got {source}")
         cap = cv2.VideoCapture(int(source))
         what = f"camera {source}"
     elif path.is_file():
@@ -79,7 +97,8 @@ def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[st
     else:
         raise ParameterError(f"{source}: no such file, folder or camera")
     if not cap.isOpened():
-        raise ParameterError(f"{what}: cannot open as a video")
+        raise ParameterError(f"{what}: cannot open as a video (or not an image file: "
+                             f"{', '.join(IMAGE_SUFFIXES)})")
     try:
         while max_frames is None or n < max_frames:
             ok, bgr = cap.read()
