@@ -212,19 +212,20 @@ def run_against_twin(duration, *, twin_extra=(), run_extra=(), camera="positions
 def test_hil_short_run_every_command_arrives():
     (rc, rep, err), twin = run_against_twin(3.0)
     assert rc == 0, err
-    assert rep["ticks"] + rep["ticks_skipped"] == round(3.0 / T)
+    why = json.dumps({"run": {k: v for k, v in rep.items() if k != "balls"}, "twin": twin})
+    assert rep["ticks"] + rep["ticks_skipped"] == round(3.0 / T), why
     # Over loopback nothing is lost: the twin applied every command the runtime sent
     # (the ticks, plus the ALL_OFF of configure and those of the stop and of close).
-    assert twin["commands_received"] == rep["commands_sent"]
-    assert twin["command_seq_gaps"] == 0 and twin["watchdog_trips"] == 0
-    assert rep["measurements"] > 0 and rep["frames_lost"] is not None
+    assert twin["commands_received"] == rep["commands_sent"], why
+    assert twin["command_seq_gaps"] == 0 and twin["watchdog_trips"] == 0, why
+    assert rep["measurements"] > 0 and rep["frames_lost"] is not None, why
     for key in ("deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
                 "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
                 "time_to_steady_s", "y_rms_m", "scenario", "seed", "model", "version"):
         assert key in rep
     # The frame age is at least the camera's latency from mid-exposure.
     cam = SC.platform.camera
-    assert rep["frame_age_mean_s"] >= cam.latency_s - cam.exposure_s / 2
+    assert rep["frame_age_mean_s"] >= cam.latency_s - cam.exposure_s / 2, why
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM,
