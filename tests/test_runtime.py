@@ -90,7 +90,8 @@ def test_ticks_on_absolute_deadlines_and_the_step_reset_at_time_zero():
     steps = np.diff(rel) / T
     np.testing.assert_allclose(steps, np.rint(steps), rtol=0, atol=1e-6)
     assert np.all(np.rint(steps) >= 1) and int(np.rint(steps).sum()) - len(steps) == out.skipped
-    assert np.all(log["woken"] >= rel) and np.all(log["sent"] >= log["woken"])
+    ulp = 1e-9  # perf_counter's rounding of t0 + t (~2e-13 s at 1e3 s)
+    assert np.all(log["woken"] >= rel - ulp) and np.all(log["sent"] >= log["woken"])
     # The coils were switched off at the end, after the last command.
     assert drv.all_offs >= 1 and np.all(drv.last == 0)
     assert drv.sent == out.ticks
@@ -108,7 +109,7 @@ def test_a_late_tick_is_counted_and_skipped_never_bunched():
     assert out.ticks + skip == round(0.3 / T)
     # The next tick is released on the grid, after the late one finished: not run back to back.
     assert log["release"][i + 1] > log["sent"][i]
-    assert np.all(log["woken"][1:] >= log["release"][1:])
+    assert np.all(log["woken"][1:] >= log["release"][1:] - 1e-9)  # up to perf_counter's ulp
     assert np.all(np.diff(log["release"]) >= T - 1e-9)
     fig = timing_figures(out)
     assert fig["deadline_miss_frac"] == pytest.approx((out.missed + skip) / (out.ticks + skip))
