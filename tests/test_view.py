@@ -142,3 +142,72 @@ def test_publisher_rate_is_bounded(served):
     pub = ViewPublisher(srv, LAYOUT, rate_hz=30.0)
     sent = sum(pub.offer(k / 270, lambda k=k: _snap(k)) for k in range(270 * 2))
     assert sent == 60  # 2 s of loop time at 30 Hz, whatever the tick rate
+
+
+def test_cli_view_on_a_busy_port_is_exit_2_one_line_and_writes_nothing(tmp_path, capsys):
+    from magman.cli import main
+
+    blocker = socket.socket()
+    blocker.bind(("127.0.0.1", 0))
+    blocker.listen()
+    port = blocker.getsockname()[1]
+    out = tmp_path / "out"
+    rc = main(["demo", "--duration", "0.5", "--view", str(port), "--out", str(out),
+               "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    blocker.close()
+    assert rc == 2
+    assert len(err) == 1 and f"--view {port}" in err[0] and "Traceback" not in err[0]
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    from magman.cli import main
+
+    d = tmp_path_factory.mktemp("rec")
+    log = d / "run.mcap"
+    assert main(["demo", "--duration", "3", "--record", str(log), "--out", str(d / "out"),
+                 "--no-plots", "--json"]) == 0
+    return log
+
+
+def test_recording_document_follows_the_log(recording):
+    from magman.recording import result_from_log
+    from magman.view.replay import recording_document
+
+    doc = recording_document(recording, rate_hz=30.0)
+    run = result_from_log(recording)
+    snaps = doc["snapshots"]
+    assert doc["layout"]["mode"] == "replay"
+    assert len(snaps) == pytest.approx(3.0 * 30, abs=2)  # 30 per second of run time
+    for s in snaps[::10]:
+        k = s["tick"]
+        assert s["t"] == pytest.approx(run.t[k], abs=1e-6)
+        np.testing.assert_allclose(s["balls"][0]["true"], run.positions[k, 0, :2], atol=6e-7)
+        np.testing.assert_allclose(s["u"], run.activations[k], atol=5e-5)
+
+
+def test_animate_writes_a_video_with_the_frames_it_says(recording, tmp_path):
+    import cv2
+
+    from magman.view.session import animate_recording
+
+    info = animate_recording(recording, tmp_path / "run.mp4", fps=10.0, progress=lambda f: None)
+    cap = cv2.VideoCapture(str(tmp_path / "run.mp4"))  # an independent reader (OpenCV)
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == info["frames"] == 30  # 3 s at 10 frames per second
+    gif = animate_recording(recording, tmp_path / "run.gif", fps=5.0, progress=lambda f: None)
+    from PIL import Image
+
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.n_frames == gif["frames"] == 15
+
+
+def test_animate_checks_its_output_before_reading_the_log(tmp_path):
+    from magman.view.session import animate_recording
+
+    with pytest.raises(ValueError, match="--out"):
+        animate_recording(tmp_path / "missing.mcap", tmp_path / "x.avi")

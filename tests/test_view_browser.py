@@ -121,3 +121,52 @@ def test_live_view_in_a_real_browser(tmp_path):
     assert np.all(rec["activations"][i_off:] == 0)
     assert np.any(rec["activations"][i_off - 1] > 0) or "ball_lost" in faults[i_off - 1]
     assert (ARTIFACTS / "live_view.png").stat().st_size > 10_000
+
+
+def test_recording_plays_in_the_browser(tmp_path):
+    from magman.cli import main
+
+    log = tmp_path / "run.mcap"
+    assert main(["demo", "--duration", "4", "--record", str(log), "--out",
+                 str(tmp_path / "out"), "--no-plots", "--json"]) == 0
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    proc = subprocess.Popen([sys.executable, "-m", "magman.cli", "view", str(log), "--port", "0",
+                             "--duration", "60"], stdout=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout is not None
+    m = re.search(r"on (http://127\.0\.0\.1:\d+/)", proc.stdout.readline())
+    assert m, "the player did not announce its page"
+    errors: list[str] = []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page()
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(m.group(1))
+            page.wait_for_function("window.magmanView.layout && "
+                                   "window.magmanView.layout.mode === 'replay' && "
+                                   "window.magmanView.updates > 5", timeout=20000)
+            t = "window.magmanView.last.t"
+            t0 = page.evaluate(t)
+            time.sleep(1.0)
+            t1 = page.evaluate(t)
+            assert 0.5 < t1 - t0 < 1.6  # plays at 1x
+            page.click("#btn-play")  # pause
+            time.sleep(0.3)
+            t2 = page.evaluate(t)
+            time.sleep(0.8)
+            assert page.evaluate(t) == t2  # paused
+            n = page.evaluate("document.getElementById('slider').max")
+            page.evaluate(f"(() => {{ const s = document.getElementById('slider'); "
+                          f"s.value = '{int(n) // 4}'; s.dispatchEvent(new Event('input')); }})()")
+            time.sleep(0.3)
+            assert page.evaluate(t) == pytest.approx(1.0, abs=0.05)  # scrubbed to a quarter
+            page.select_option("#speed", "4")
+            page.click("#btn-play")
+            time.sleep(0.5)
+            assert page.evaluate(t) > 2.2  # 4x: more than 1.2 s of run in 0.5 s
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert errors == []

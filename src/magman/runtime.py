@@ -42,6 +42,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -443,7 +444,8 @@ def warm_up(step: Any, scenario: Any) -> None:
 
 def run_session(scenario: Any, source_url: str, driver_url: str,
                 duration_s: float | None = None, realtime: bool = True,
-                recorder: Any = None, ready: Callable[[], None] | None = None
+                recorder: Any = None, ready: Callable[[], None] | None = None,
+                view_port: int | None = None, announce: Callable[[str], Any] | None = None
                 ) -> dict[str, Any]:
     """Open the source and the driver, run the scenario's control step, close; the report.
 
@@ -463,6 +465,11 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
         called once the devices answer, so that bad input writes nothing.
     ready : callable, optional
         Called when the devices are open, just before the first tick.
+    view_port : int, optional
+        Serve a live view on this port (:class:`magman.view.live.LiveView`); its
+        all-off button reaches the supervisor at the next tick, its stop ends the run.
+    announce : callable, optional
+        Called with the view's URL.
 
     Returns
     -------
@@ -485,7 +492,19 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     driver = open_driver(driver_url, p.coils.n_coils)
     step = make_control_step(scenario)
     warm_up(step, scenario)
-    driver.configure()
+    view = None
+    if view_port is not None:
+        from magman.view.live import LiveView
+
+        view = LiveView(scenario, view_port, "run", pace=False)  # a busy port: ValueError
+        if announce is not None:
+            announce(view.url)
+    try:
+        driver.configure()
+    except BaseException:
+        if view is not None:
+            view.close()
+        raise
     try:
         source.configure()
     except BaseException:
@@ -503,13 +522,19 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
 
         def hook(i: int, t: float, meas: list, status: Any, cmd: Command, stamps: dict) -> None:
             rec.tick(i, t, meas, status, cmd, stamps=stamps)
+    if view is not None and not hasattr(step.supervisor, "operator_off"):
+        driver = _OperatorGate(driver, view.controls)  # a step without the operator's input
     rt = Runtime(step, source, driver, rate, scenario.initial.n_balls, p.coils.n_coils,
                  realtime=realtime)
+    if view is not None:
+        hook = _viewed(hook, view, step, rt)
     try:
         if ready is not None:
             ready()
         out = rt.run(duration_s, on_tick=hook)
     finally:
+        if view is not None:
+            view.close()
         try:
             end = driver.status()
         except Exception as exc:  # the report says so; the coils still go off below
@@ -539,3 +564,70 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     if out.error is not None:
         raise out.error
     return report
+
+
+def _viewed(hook: Any, view: Any, step: Any, rt: Runtime) -> Any:
+    """The tick hook with a live view: the operator's buttons and the loop's health.
+
+    The view's work (a non-blocking read of the controls every tick, a snapshot
+    at 30 Hz) runs after the command was sent, outside the measured latency.
+    """
+    period = rt.period
+    lat: deque[float] = deque(maxlen=int(round(1.0 / period)))
+    state = {"ticks": 0, "missed": 0, "captured": math.nan}
+    edges = np.linspace(0.0, 1e-3, 11)
+
+    def viewed(i: int, t: float, meas: list, status: Any, cmd: Command, stamps: dict) -> None:
+        if hook is not None:
+            hook(i, t, meas, status, cmd, stamps)
+        sent = stamps["sent_s"]
+        lat.append(sent - stamps["woken_s"])
+        state["ticks"] += 1
+        state["missed"] += sent > stamps["release_s"] + period
+        if meas:
+            state["captured"] = max(m.capture_s for m in meas)
+        health = None
+        if view.publisher.due(t):
+            a = np.fromiter(lat, float)
+            health = {"deadline_miss_frac": state["missed"] / state["ticks"],
+                      "step_latency_p99_s": float(np.percentile(a, 99)),
+                      "latency_hist": np.histogram(np.minimum(a, edges[-1]), edges)[0].tolist(),
+                      "latency_edges_s": edges.tolist(),
+                      "frame_age_s": t - state["captured"]}
+        view.tick(i, t, meas, status, cmd, health=health)
+        c = view.controls
+        if hasattr(step.supervisor, "operator_off"):
+            step.supervisor.operator_off = bool(c.all_off)
+        if c.stop:
+            rt.request_stop("operator")
+
+    return viewed
+
+
+class _OperatorGate(Driver):
+    """A driver that sends all-off while the operator's ``controls.all_off`` is set."""
+
+    def __init__(self, driver: Driver, controls: Any) -> None:
+        self.driver, self.controls, self.url = driver, controls, driver.url
+
+    def send(self, activations: np.ndarray) -> None:
+        """Forward the activations, or zeros while the operator holds the coils off."""
+        if self.controls.all_off:
+            activations = np.zeros_like(activations)
+        self.driver.send(activations)
+
+    def all_off(self) -> None:
+        """Switch every coil off."""
+        self.driver.all_off()
+
+    def status(self) -> Any:
+        """The wrapped driver's status."""
+        return self.driver.status()
+
+    def stats(self) -> dict[str, Any]:
+        """The wrapped driver's counters."""
+        return self.driver.stats() if hasattr(self.driver, "stats") else {}
+
+    def close(self) -> None:
+        """Close the wrapped driver (all off first)."""
+        self.driver.close()

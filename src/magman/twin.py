@@ -157,6 +157,8 @@ class Twin:
         self._camera: Any = None
         self._pipe: Any = None
         self.camera_stats: dict[str, Any] = {}
+        self.view: Any = None  # a LiveView of the plant (attach_view)
+        self.estop = False  # the view's all-off: the device's emergency stop
 
     # -- plant -----------------------------------------------------------------------------
     def _warm_up(self) -> None:
@@ -187,6 +189,50 @@ class Twin:
         self._hist_t[i], self._hist_pos[i], self._hist_vel[i] = t, c, v
         self._hist_u[i] = self.device.activations
         self._n_hist += 1
+
+    # -- live view -----------------------------------------------------------------------------
+    def attach_view(self, port: int, announce: Any = None) -> None:
+        """Serve a live view of the plant (true state, held activations, device counters).
+
+        The page's all-off button is the device's emergency stop: commands are still
+        received and acknowledged, but every coil stays off until "drive" is pressed.
+        """
+        from magman.view.live import LiveView
+
+        self.view = LiveView(self.scenario, port, "twin", pace=False)
+        if announce is not None:
+            announce(self.view.url)
+
+    def _publish(self, k: int, now: float) -> None:
+        from magman.measurement import Command
+
+        view = self.view
+        if not view.publisher.due(now):
+            view.publisher.poll_controls()
+        else:
+            c, v = self.plant.kinematics(self.x)
+            nan = np.full((self.n_balls, 4), np.nan)
+            u = np.zeros(self.coils.n_coils) if self.estop else self.device.activations
+            cmd = Command(now, u, nan, nan[:, :2], nan[:, :2], all_off=self.estop,
+                          faults=("estop",) if self.estop else ())
+            view.tick(k, now, None, None, cmd, centres=c,
+                      health={k: v for k, v in self.device.counters().items()
+                              if k in ("commands_received", "command_seq_gaps",
+                                       "watchdog_trips")})
+        estop = bool(view.controls.all_off)
+        if estop != self.estop:
+            self.estop = estop
+            self.w = np.zeros_like(self.w) if estop else activation_to_weight(
+                self.device.activations, self.coils)
+        if view.controls.stop:
+            self._stop = True
+
+    def close(self) -> None:
+        """Release the sockets and the view (when :meth:`serve` was not run)."""
+        if self.view is not None:
+            self.view.close()
+        self.udp.close()
+        self.tcp.close()
 
     # -- camera ------------------------------------------------------------------------------
     def _start_camera(self, epoch: float) -> None:
@@ -257,6 +303,8 @@ class Twin:
                 while k * period + half_exp <= now:
                     self._capture(k, k * period, k * period + half_exp)
                     k += 1
+                    if self.view is not None:
+                        self._publish(k, now)
                 self._receive(now)
                 if self.device.check_watchdog(now):
                     self._advance(now)
@@ -286,6 +334,8 @@ class Twin:
             if self.held and not self.device.last_all_off:
                 self.held = False  # the run's first tick: the operator lets go
             self.w = activation_to_weight(self.device.activations, self.coils)
+            if self.estop:
+                self.w = np.zeros_like(self.w)
             if not self.held:
                 self._record(now)
             with contextlib.suppress(OSError):
@@ -293,6 +343,8 @@ class Twin:
                 self.acks_sent += 1
 
     def _shutdown(self) -> None:
+        if self.view is not None:
+            self.view.close()
         if self._pipe is not None:
             with contextlib.suppress(OSError, BrokenPipeError, EOFError):
                 self._pipe.send(None)

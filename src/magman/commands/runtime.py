@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
     s.add_argument("--seed", type=nonnegative_int,
                    help="camera noise seed (default: the scenario's)")
+    s.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
+                   help="serve a live view of the plant on http://127.0.0.1:PORT/ (its all-off "
+                   "button is the device's emergency stop)")
     s.add_argument("--json", action="store_true", help="print the report as JSON on exit")
     s.set_defaults(func=_twin_serve)
 
@@ -57,6 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="record the run into LOG (.mcap; an .npz export beside it)")
     r.add_argument("--no-realtime", action="store_true",
                    help="do not ask for SCHED_FIFO or freeze the GC")
+    r.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
+                   help="serve a live view on http://127.0.0.1:PORT/ (stop, all coils off)")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
     r.set_defaults(func=_run)
 
@@ -86,6 +91,13 @@ def _twin_serve(args: argparse.Namespace) -> int:
                      duration_s=args.duration,
                      seed=sc.seed if args.seed is None else args.seed)
     twin = Twin(sc, cfg)
+    if args.view is not None:
+        try:
+            twin.attach_view(args.view, announce=lambda url: print(
+                f"live view on {url}", file=sys.stderr, flush=True))
+        except BaseException:
+            twin.close()
+            raise
 
     def ready() -> None:
         print(f"magman twin: serving {sc.name} ({sc.model} model, camera {cfg.camera}) on "
@@ -127,7 +139,9 @@ def _run(args: argparse.Namespace) -> int:
               flush=True)
 
     report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
-                         recorder=factory, ready=ready)
+                         recorder=factory, ready=ready, view_port=args.view,
+                         announce=lambda url: print(f"live view on {url}", file=sys.stderr,
+                                                    flush=True))
     if args.json:
         print(json.dumps(report))
     else:

@@ -138,6 +138,10 @@ function drawHealth(s) {
     ["coils", s && s.all_off ? "ALL OFF" : "driven", s && s.all_off],
     ["page updates", `${view.updates} (${view.fps.toFixed(1)} /s)`],
   ];
+  const known = new Set(["tick_rate_hz", "deadline_miss_frac", "step_latency_p99_s", "frame_age_s",
+    "frames_lost", "latency_hist", "latency_edges_s"]);
+  for (const [k, v] of Object.entries(h))
+    if (!known.has(k) && (typeof v === "number" || typeof v === "string")) rows.push([k.replace(/_/g, " "), v]);
   $("health-table").innerHTML = rows.map(([k, v, bad]) => `<tr><td>${k}</td><td class="v${bad ? " bad" : ""}">${v}</td></tr>`).join("");
   const c = $("hist"), g = c.getContext("2d"); g.clearRect(0, 0, c.width, c.height);
   const bins = h.latency_hist || [], edges = h.latency_edges_s || [];
