@@ -65,11 +65,8 @@ def _map_figure(spec: SweepSpec, rows: list[dict[str, Any]], value: np.ndarray,
     axes = fig.subplots(nrows, ncols, squeeze=False)
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
-    finite = value[np.isfinite(value)]
-    vmin, vmax = (0.0, 1.0) if reducer == "mean" or not finite.size else (finite.min(),
-                                                                         finite.max())
-    im = None
-    for ax, (kx, ky) in zip(axes.ravel(), pairs, strict=False):
+    panels = []
+    for kx, ky in pairs:
         ix, cx, lx = _cells(spec, rows, kx, bins)
         iy, cy, ly = _cells(spec, rows, ky, bins) if ky != kx else (np.zeros_like(ix),
                                                                   np.array([0.0]), [""])
@@ -80,6 +77,14 @@ def _map_figure(spec: SweepSpec, rows: list[dict[str, Any]], value: np.ndarray,
                 if np.any(sel):
                     grid[b, a] = np.mean(value[sel]) if reducer == "mean" else \
                         np.median(value[sel])
+        panels.append((kx, ky, cx, lx, cy, ly, grid))
+    # colour limits from what is drawn (the cells), not from single outlying points
+    drawn = np.concatenate([g.ravel() for *_, g in panels])
+    drawn = drawn[np.isfinite(drawn)]
+    vmin, vmax = (0.0, 1.0) if reducer == "mean" or not drawn.size else (drawn.min(),
+                                                                        drawn.max())
+    im = None
+    for ax, (kx, ky, cx, lx, cy, ly, grid) in zip(axes.ravel(), panels, strict=False):
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap=cmap, vmin=vmin, vmax=vmax,
                        extent=(-0.5, len(cx) - 0.5, -0.5, len(cy) - 0.5))
         ax.set_xticks(range(len(cx)), lx, rotation=45, fontsize=7)
