@@ -42,6 +42,7 @@ the faults active this tick.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -93,6 +94,32 @@ class SupervisorConfig:
                                  f"got {r!r}")
 
 
+@functools.lru_cache(maxsize=32)
+def _max_coil_pull_n(coils: Any, ball: Any) -> float:
+    """The largest sum of every coil's full pull over a 1 mm grid covering the array
+    (+ one pitch): an upper bound of |sum_k w_k F_k| for any weights in [0, 1] [N].
+
+    Cached per (coils, ball): it costs ~0.6 s on 4 x 4 and far more on larger
+    arrays, once per run otherwise (a sweep of short runs spent most of its time here).
+    """
+    from magman.coilfield import coil_positions, field_model
+    from magman.coilfield import force as coil_force
+
+    fm = field_model(coils, ball)
+    xy = coil_positions(coils)
+    ext = float(np.max(np.abs(xy))) + coils.pitch_m
+    g = np.arange(-ext, ext + 1e-9, 1e-3)
+    gx, gy = np.meshgrid(g, g)
+    pts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    total = np.zeros(len(pts))
+    for k in range(fm.n_coils):
+        w = np.zeros(fm.n_coils)
+        w[k] = 1.0
+        f = coil_force(fm, pts, w)
+        total += np.hypot(f[:, 0], f[:, 1])
+    return float(total.max())
+
+
 @dataclass(frozen=True)
 class MotionLimits:
     """How fast a ball on this platform can move (for the gate).
@@ -117,8 +144,6 @@ class MotionLimits:
     @classmethod
     def from_scenario(cls, scenario: Any) -> MotionLimits:
         """The limits of a scenario's platform (controller-side coil model)."""
-        from magman.coilfield import coil_positions, field_model
-        from magman.coilfield import force as coil_force
         from magman.surface import Bowl
 
         p = scenario.platform
@@ -126,21 +151,7 @@ class MotionLimits:
         h_rim = float(surf.height_rho(surf.rho_max))
         v_max = math.sqrt(2.0 * p.ball.mass_kg * p.plant.gravity_m_s2 * h_rim
                           / p.ball.inertance_kg)
-        # The largest sum of every coil's full pull over a 1 mm grid covering the array
-        # (+ one pitch): an upper bound of |sum_k w_k F_k| for any weights in [0, 1].
-        fm = field_model(p.coils, p.ball)
-        xy = coil_positions(p.coils)
-        ext = float(np.max(np.abs(xy))) + p.coils.pitch_m
-        g = np.arange(-ext, ext + 1e-9, 1e-3)
-        gx, gy = np.meshgrid(g, g)
-        pts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-        total = np.zeros(len(pts))
-        for k in range(fm.n_coils):
-            w = np.zeros(fm.n_coils)
-            w[k] = 1.0
-            f = coil_force(fm, pts, w)
-            total += np.hypot(f[:, 0], f[:, 1])
-        a_max = float(total.max()) / p.ball.inertance_kg
+        a_max = _max_coil_pull_n(p.coils, p.ball) / p.ball.inertance_kg
         return cls(v_max, a_max, float(p.camera.noise_std_m), float(surf.rho_max))
 
     def gate_m(self, interval_s: float, sigmas: float) -> float:
