@@ -136,17 +136,21 @@ def test_three_ball_sync_scenario_syncs_without_collision():
     assert m["phase_error_frac"] < 0.05
 
 
-def test_four_balls_on_a_16x16_array_in_the_loop():
-    """Four balls on a 16x16 array under the 8x8 bowl scenario's surface, two seconds."""
+@pytest.mark.parametrize("size", [8, pytest.param(16, marks=pytest.mark.slow)])
+def test_four_balls_on_large_arrays_in_the_loop(size):
+    """Four balls on 8x8 / 16x16 arrays under the 8x8 bowl scenario's surface, two seconds.
+
+    (16x16 is slow: the supervisor's motion limits scan 426^2 points x 256 coils once.)
+    """
     s = builtin_scenario("three_ball_sync_8x8")
-    coils = dataclasses.replace(s.platform.coils, rows=16, cols=16)
+    coils = dataclasses.replace(s.platform.coils, rows=size, cols=size)
     s = s.replace(platform=s.platform.with_(coils=coils), duration_s=2.0,
                   controller=dataclasses.replace(s.controller,
                                                  axis_deg=(0.0, 45.0, 90.0, 135.0)),
                   initial=InitialState(positions_m=((-0.04, 0.05), (0.06, -0.02),
                                                     (-0.02, -0.06), (0.05, 0.05))))
     r = simulate(s)
-    assert r.activations.shape[1] == 256 and r.positions.shape[1] == 4
+    assert r.activations.shape[1] == size * size and r.positions.shape[1] == 4
     assert r.event is None and r.collisions == 0
     assert np.all((r.activations >= 0) & (r.activations <= 1))
     # forming up: every ball moves toward its start point on its own axis
