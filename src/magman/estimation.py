@@ -181,6 +181,14 @@ class EstimatorModel:
     def _one_period(self) -> np.ndarray:
         return np.full(1, self.dt)
 
+    @functools.cached_property
+    def _kernel_consts(self) -> tuple:
+        # the model's constant arguments of model_steps_kernel, built once
+        s = self.surface
+        return (self.inertance_kg, self.friction_b, s is not None, 0 if s is None else s.kind,
+                _NO_PARAMS if s is None else s.params,
+                self.mass_kg * self.gravity_m_s2 / self.inertance_kg)
+
     def steps(self, pos: np.ndarray, vel: np.ndarray, forces: np.ndarray,
               dts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance balls at pos/vel (B, 2) through held forces (n, B, 2) [N].
@@ -194,11 +202,7 @@ class EstimatorModel:
             dts = self._one_period if forces.shape[0] == 1 else np.full(forces.shape[0], self.dt)
         else:
             dts = np.ascontiguousarray(dts, dtype=float)
-        s = self.surface
-        model_steps_kernel(pos, vel, forces, dts,
-                           self.inertance_kg, self.friction_b, s is not None,
-                           0 if s is None else s.kind, _NO_PARAMS if s is None else s.params,
-                           self.mass_kg * self.gravity_m_s2 / self.inertance_kg)
+        model_steps_kernel(pos, vel, forces, dts, *self._kernel_consts)
         return pos, vel
 
     def step(self, pos: np.ndarray, vel: np.ndarray, force: np.ndarray,
@@ -241,7 +245,7 @@ class Estimator(ABC):
 
     def estimate(self) -> np.ndarray:
         """The current estimate (B, 4) without advancing."""
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class HeldMeasurement(Estimator):
@@ -270,7 +274,7 @@ class HeldMeasurement(Estimator):
                     self.vel[ok] = (y[ok] - self.pos[ok]) / dt
             self.pos[ok] = y[ok]
             self.last_capture = m.capture_s
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class LinearObserver(Estimator):
@@ -323,7 +327,7 @@ class LinearObserver(Estimator):
             ok = np.all(np.isfinite(y), axis=1)
             self.y_held[ok] = y[ok]
             self.y_held[~ok] = np.nan
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class ResetEstimator(Estimator):
@@ -355,7 +359,7 @@ class ResetEstimator(Estimator):
             ok = np.all(np.isfinite(y), axis=1)
             self.pos[ok] = y[ok]
             self.vel[ok] = obs[ok, 2:]
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 class DelayCompensatingPredictor(Estimator):
@@ -465,14 +469,14 @@ class DelayCompensatingPredictor(Estimator):
                 # Frames older than this are refused anyway (the supervisor's
                 # max_frame_age_s is far shorter): bounded memory without frames.
                 del self.segments[: len(self.segments) - self.max_segments]
-            return np.hstack([self.pos, self.vel])
+            return np.concatenate((self.pos, self.vel), axis=1)
         for m in measurements:
             self._correct(m)
         c = self.z_t
         self.pos, self.vel = self._propagate(self.z_pos, self.z_vel, c, t_s)
         # forget the forces before the newest capture (no frame can correct before it)
         self.segments = [s for s in self.segments if s[0] + s[1] > c]
-        return np.hstack([self.pos, self.vel])
+        return np.concatenate((self.pos, self.vel), axis=1)
 
     def _correct(self, m: Measurement) -> None:
         c = float(m.capture_s)
@@ -487,13 +491,12 @@ class DelayCompensatingPredictor(Estimator):
         forces, dts = self._pieces(self.z_t, c) if c > self.z_t else (np.zeros(0), np.zeros(0))
         if forces.size:
             self.z_pos, self.z_vel = self.model.steps(self.z_pos, self.z_vel, forces, dts)
-            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1)
-            for k in range(dts.size):
-                d = dts[k]
-                phi, q_unit = (self.phi_tick, self.q_unit) if d == self.model.dt else \
+            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1).tolist()
+            tick, fv, rv = self.model.dt, self.force_var, self.rel_var
+            for d, f2k in zip(dts.tolist(), f2, strict=True):  # Python floats: same bits
+                phi, q_unit = (self.phi_tick, self.q_unit) if d == tick else \
                     self._transition(d)
-                q = q_unit * (self.force_var + self.rel_var * f2[k])
-                self.p = phi @ self.p @ phi.T + q
+                self.p = phi @ self.p @ phi.T + q_unit * (fv + rv * f2k)
         self.z_t = c
         k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
         innov = y - self.z_pos
