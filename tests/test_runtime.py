@@ -90,7 +90,8 @@ def test_ticks_on_absolute_deadlines_and_the_step_reset_at_time_zero():
     steps = np.diff(rel) / T
     np.testing.assert_allclose(steps, np.rint(steps), rtol=0, atol=1e-6)
     assert np.all(np.rint(steps) >= 1) and int(np.rint(steps).sum()) - len(steps) == out.skipped
-    assert np.all(log["woken"] >= rel) and np.all(log["sent"] >= log["woken"])
+    ulp = 1e-9  # perf_counter's rounding of t0 + t (~2e-13 s at 1e3 s)
+    assert np.all(log["woken"] >= rel - ulp) and np.all(log["sent"] >= log["woken"])
     # The coils were switched off at the end, after the last command.
     assert drv.all_offs >= 1 and np.all(drv.last == 0)
     assert drv.sent == out.ticks
@@ -108,7 +109,7 @@ def test_a_late_tick_is_counted_and_skipped_never_bunched():
     assert out.ticks + skip == round(0.3 / T)
     # The next tick is released on the grid, after the late one finished: not run back to back.
     assert log["release"][i + 1] > log["sent"][i]
-    assert np.all(log["woken"][1:] >= log["release"][1:])
+    assert np.all(log["woken"][1:] >= log["release"][1:] - 1e-9)  # up to perf_counter's ulp
     assert np.all(np.diff(log["release"]) >= T - 1e-9)
     fig = timing_figures(out)
     assert fig["deadline_miss_frac"] == pytest.approx((out.missed + skip) / (out.ticks + skip))
@@ -212,19 +213,20 @@ def run_against_twin(duration, *, twin_extra=(), run_extra=(), camera="positions
 def test_hil_short_run_every_command_arrives():
     (rc, rep, err), twin = run_against_twin(3.0)
     assert rc == 0, err
-    assert rep["ticks"] + rep["ticks_skipped"] == round(3.0 / T)
+    why = json.dumps({"run": {k: v for k, v in rep.items() if k != "balls"}, "twin": twin})
+    assert rep["ticks"] + rep["ticks_skipped"] == round(3.0 / T), why
     # Over loopback nothing is lost: the twin applied every command the runtime sent
     # (the ticks, plus the ALL_OFF of configure and those of the stop and of close).
-    assert twin["commands_received"] == rep["commands_sent"]
-    assert twin["command_seq_gaps"] == 0 and twin["watchdog_trips"] == 0
-    assert rep["measurements"] > 0 and rep["frames_lost"] is not None
+    assert twin["commands_received"] == rep["commands_sent"], why
+    assert twin["command_seq_gaps"] == 0 and twin["watchdog_trips"] == 0, why
+    assert rep["measurements"] > 0 and rep["frames_lost"] is not None, why
     for key in ("deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
                 "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
                 "time_to_steady_s", "y_rms_m", "scenario", "seed", "model", "version"):
         assert key in rep
     # The frame age is at least the camera's latency from mid-exposure.
     cam = SC.platform.camera
-    assert rep["frame_age_mean_s"] >= cam.latency_s - cam.exposure_s / 2
+    assert rep["frame_age_mean_s"] >= cam.latency_s - cam.exposure_s / 2, why
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM,

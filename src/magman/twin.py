@@ -21,8 +21,9 @@ the real camera, and know nothing about the controller:
 
 Both stamp their messages with their own clock (microseconds since the twin
 started); the runtime maps them to its clock.  The ball is held at its initial
-position until the first command arrives (the operator's hand lets go when the
-run starts), so runs started a few seconds apart are comparable.
+position until the first command that is not an ALL_OFF arrives (the operator's
+hand lets go when the run starts ticking; the driver's ALL_OFF check when it
+opens does not count), so runs started a few seconds apart are comparable.
 """
 
 from __future__ import annotations
@@ -156,6 +157,8 @@ class Twin:
         self._camera: Any = None
         self._pipe: Any = None
         self.camera_stats: dict[str, Any] = {}
+        self.view: Any = None  # a LiveView of the plant (attach_view)
+        self.estop = False  # the view's all-off: the device's emergency stop
 
     # -- plant -----------------------------------------------------------------------------
     def _warm_up(self) -> None:
@@ -186,6 +189,50 @@ class Twin:
         self._hist_t[i], self._hist_pos[i], self._hist_vel[i] = t, c, v
         self._hist_u[i] = self.device.activations
         self._n_hist += 1
+
+    # -- live view -----------------------------------------------------------------------------
+    def attach_view(self, port: int, announce: Any = None) -> None:
+        """Serve a live view of the plant (true state, held activations, device counters).
+
+        The page's all-off button is the device's emergency stop: commands are still
+        received and acknowledged, but every coil stays off until "drive" is pressed.
+        """
+        from magman.view.live import LiveView
+
+        self.view = LiveView(self.scenario, port, "twin", pace=False)
+        if announce is not None:
+            announce(self.view.url)
+
+    def _publish(self, k: int, now: float) -> None:
+        from magman.measurement import Command
+
+        view = self.view
+        if not view.publisher.due(now):
+            view.publisher.poll_controls()
+        else:
+            c, v = self.plant.kinematics(self.x)
+            nan = np.full((self.n_balls, 4), np.nan)
+            u = np.zeros(self.coils.n_coils) if self.estop else self.device.activations
+            cmd = Command(now, u, nan, nan[:, :2], nan[:, :2], all_off=self.estop,
+                          faults=("estop",) if self.estop else ())
+            view.tick(k, now, None, None, cmd, centres=c,
+                      health={k: v for k, v in self.device.counters().items()
+                              if k in ("commands_received", "command_seq_gaps",
+                                       "watchdog_trips")})
+        estop = bool(view.controls.all_off)
+        if estop != self.estop:
+            self.estop = estop
+            self.w = np.zeros_like(self.w) if estop else activation_to_weight(
+                self.device.activations, self.coils)
+        if view.controls.stop:
+            self._stop = True
+
+    def close(self) -> None:
+        """Release the sockets and the view (when :meth:`serve` was not run)."""
+        if self.view is not None:
+            self.view.close()
+        self.udp.close()
+        self.tcp.close()
 
     # -- camera ------------------------------------------------------------------------------
     def _start_camera(self, epoch: float) -> None:
@@ -256,11 +303,14 @@ class Twin:
                 while k * period + half_exp <= now:
                     self._capture(k, k * period, k * period + half_exp)
                     k += 1
+                    if self.view is not None:
+                        self._publish(k, now)
                 self._receive(now)
                 if self.device.check_watchdog(now):
                     self._advance(now)
                     self.w = np.zeros_like(self.w)
-                    self._record(now)
+                    if not self.held:
+                        self._record(now)
             t_end = time.monotonic() - epoch
             self._advance(t_end)
         finally:
@@ -281,15 +331,20 @@ class Twin:
             ack = self.device.receive(data, now)
             if ack is None:
                 continue
-            if self.held:
-                self.held = False
+            if self.held and not self.device.last_all_off:
+                self.held = False  # the run's first tick: the operator lets go
             self.w = activation_to_weight(self.device.activations, self.coils)
-            self._record(now)
+            if self.estop:
+                self.w = np.zeros_like(self.w)
+            if not self.held:
+                self._record(now)
             with contextlib.suppress(OSError):
                 self.udp.sendto(ack, addr)
                 self.acks_sent += 1
 
     def _shutdown(self) -> None:
+        if self.view is not None:
+            self.view.close()
         if self._pipe is not None:
             with contextlib.suppress(OSError, BrokenPipeError, EOFError):
                 self._pipe.send(None)
