@@ -1418,8 +1418,15 @@ class PILControlStep:
         """Configure and reset the device (CONFIG); as :meth:`ControlStep.reset`."""
         pos = self.scenario.initial.arrays()[0] if positions_m is None else \
             np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
-        seq = self._send(encode_config(self.seq, self.config, t_s, pos))
-        r = self._reply(seq, 5.0)
+        # Bytes that reach the emulated UART before the firmware has enabled its receiver
+        # are lost, so the first CONFIG may go unanswered: send it again (a CONFIG is
+        # idempotent: it configures and resets), for at most 5 s.
+        r = None
+        for _ in range(10):
+            seq = self._send(encode_config(self.seq, self.config, t_s, pos))
+            r = self._reply(seq, 0.5)
+            if r is not None:
+                break
         if r is None or r["faults"] != 0:
             raise RuntimeError("the emulated controller did not accept its configuration")
         self.supervisor.counts = {}
