@@ -15,7 +15,7 @@ has -- PID tracking of the piecewise-linear oscillation reference
 reference shifted by k T/(2N); no formation, no phase loop, no safety layer.
 
     python benchmarks/n_balls.py --balls N [--seeds S] [--json] [--duration S] [--jobs J]
-                                 [--bowl 4x4|8x8]
+                                 [--bowl 4x4|8x8] [--speed V]
 """
 
 from __future__ import annotations
@@ -37,6 +37,10 @@ SYNC_WITHIN_S = 10.0
 HOLD_S = 60.0
 
 
+SPEED = None
+"""--speed: override of the controller's nominal speed [m/s] (None: the scenario's)."""
+
+
 def base_scenario(n_balls: int, bowl: str = "4x4"):
     """The shipped scenario for N balls on the bowl, axes evenly spread."""
     if bowl == "8x8":
@@ -44,7 +48,8 @@ def base_scenario(n_balls: int, bowl: str = "4x4"):
     else:
         base = builtin_scenario("two_ball_sync" if n_balls == 2 else "three_ball_sync")
     axes = tuple(k * 180.0 / n_balls for k in range(n_balls))
-    return base.replace(controller=dataclasses.replace(base.controller, axis_deg=axes))
+    extra = {} if SPEED is None else {"speed_m_s": SPEED}
+    return base.replace(controller=dataclasses.replace(base.controller, axis_deg=axes, **extra))
 
 
 def seed_scenario(n_balls: int, seed: int, duration: float, peer: bool = False,
@@ -112,11 +117,14 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--bowl", choices=("4x4", "8x8"), default="4x4",
                     help="the thesis's 4 x 4 platform, or three_ball_sync_8x8's 8 x 8 bowl")
+    ap.add_argument("--speed", type=float, help="controller speed_m_s override [m/s]")
     ap.add_argument("--no-peer", action="store_true", help="skip the reference-tracking peer")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if not 2 <= args.balls <= 4:
         ap.error(f"--balls must be 2..4, got {args.balls}")
+    global SPEED
+    SPEED = args.speed
     work = [(args.balls, s, args.duration, False, args.bowl) for s in range(args.seeds)]
     peer_work = [] if args.no_peer else [(args.balls, s, args.duration, True, args.bowl)
                                          for s in range(args.seeds)]
@@ -128,7 +136,8 @@ def main() -> None:
         vals = [r[key] for r in rs]
         return None if any(v is None for v in vals) else max(vals)
 
-    out = {"balls": args.balls, "bowl": args.bowl, "seeds": args.seeds, "duration_s": args.duration,
+    out = {"balls": args.balls, "bowl": args.bowl, "speed_m_s": args.speed, "seeds": args.seeds,
+           "duration_s": args.duration,
            "successes": sum(r["success"] for r in runs),
            "total_collisions": sum(r["collisions"] for r in runs),
            "max_phase_error_frac": worst("phase_error_frac", runs),
