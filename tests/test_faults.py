@@ -128,3 +128,19 @@ def test_rendered_run_identical_under_load():
     assert np.array_equal(a.activations, b.activations)
     assert np.array_equal(a.measured, b.measured, equal_nan=True)
     assert a.metrics().to_dict() == b.metrics().to_dict()
+
+
+def test_fault_scenarios_report_their_reactions_in_json(tmp_path, capsys):
+    import json
+
+    from magman.cli import main
+
+    rc = main(["demo", "faults_ball_lost", "--json", "--no-plots", "--out", str(tmp_path / "a")])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and d["fault_to_all_off_s"] <= 0.25
+    assert d["max_activation_after_all_off"] == 0
+    rc = main(["demo", "faults_outliers", "--json", "--no-plots", "--out", str(tmp_path / "b")])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and d["max_estimate_jump_m"] <= 0.01 and d["time_to_steady_s"] < 10
+    assert json.loads((tmp_path / "b" / "metrics.json").read_text())["max_estimate_jump_m"] \
+        == d["max_estimate_jump_m"]

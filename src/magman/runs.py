@@ -109,6 +109,9 @@ def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:
     }
     for k, v in result.metrics().to_dict().items():
         rec.setdefault(k, v)
+    if sc.faults.active:  # the reactions to the injected faults (magman.faults)
+        rec.update(result.fault_metrics())
+        rec["supervisor_counts"] = dict(result.supervisor_counts)
     if full_scenario:
         rec["scenario_config"] = scenario_table(sc)
     return _clean(rec)
