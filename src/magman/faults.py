@@ -45,6 +45,7 @@ import numpy as np
 
 from magman.measurement import Measurement
 from magman.params import ParameterError
+from magman.schema import key, validate
 
 
 def _windows(name: str, value: Any) -> tuple[tuple[float, float], ...]:
@@ -90,37 +91,29 @@ class FaultConfig:
         The device switches its coils off after this long without a command [s].
     """
 
-    dropout_windows_s: tuple[tuple[float, float], ...] = ()
-    stall_windows_s: tuple[tuple[float, float], ...] = ()
-    frame_loss_rate: float = 0.0
-    outlier_rate: float = 0.0
-    outlier_offset_m: float = 0.2
-    duplicate_rate: float = 0.0
-    out_of_order_rate: float = 0.0
-    late_rate: float = 0.0
-    late_delay_s: float = 0.15
-    ball_removed_s: float = -1.0
-    ball_returned_s: float = -1.0
-    driver_stall_windows_s: tuple[tuple[float, float], ...] = ()
-    device_watchdog_s: float = 0.05
+    dropout_windows_s: tuple[tuple[float, float], ...] = key((), unit="s", ge=0,
+                                                            plausible=(0, 1e5))
+    stall_windows_s: tuple[tuple[float, float], ...] = key((), unit="s", ge=0,
+                                                          plausible=(0, 1e5))
+    frame_loss_rate: float = key(0.0, unit="-", ge=0, le=1)
+    outlier_rate: float = key(0.0, unit="-", ge=0, le=1)
+    outlier_offset_m: float = key(0.2, unit="m", gt=0, plausible=(0, 10.0))
+    duplicate_rate: float = key(0.0, unit="-", ge=0, le=1)
+    out_of_order_rate: float = key(0.0, unit="-", ge=0, le=1)
+    late_rate: float = key(0.0, unit="-", ge=0, le=1)
+    late_delay_s: float = key(0.15, unit="s", gt=0, plausible=(0, 10.0))
+    ball_removed_s: float = key(-1.0, unit="s", ge=-1, plausible=(-1, 1e5))
+    ball_returned_s: float = key(-1.0, unit="s", ge=-1, plausible=(-1, 1e5))
+    driver_stall_windows_s: tuple[tuple[float, float], ...] = key((), unit="s", ge=0,
+                                                                 plausible=(0, 1e5))
+    device_watchdog_s: float = key(0.05, unit="s", gt=0, plausible=(0, 1.0))
 
     def __post_init__(self) -> None:
+        # Windows first: they are normalised to float pairs (and their order checked),
+        # then every field against its key(); then what relates two fields.
         for name in ("dropout_windows_s", "stall_windows_s", "driver_stall_windows_s"):
             object.__setattr__(self, name, _windows(name, getattr(self, name)))
-        for name in ("frame_loss_rate", "outlier_rate", "duplicate_rate",
-                     "out_of_order_rate", "late_rate"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
-                raise ParameterError(f"faults.{name} must be a probability in [0, 1], "
-                                     f"got {v!r}")
-        for name in ("outlier_offset_m", "late_delay_s", "device_watchdog_s",
-                     "ball_removed_s", "ball_returned_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ParameterError(f"faults.{name} must be a number, got {v!r}")
-        for name in ("outlier_offset_m", "late_delay_s", "device_watchdog_s"):
-            if getattr(self, name) <= 0:
-                raise ParameterError(f"faults.{name} must be > 0, got {getattr(self, name)!r}")
+        validate(self, "faults")
         if 0 <= self.ball_returned_s <= self.ball_removed_s:
             raise ParameterError(f"faults.ball_returned_s = {self.ball_returned_s} must come "
                                  f"after ball_removed_s = {self.ball_removed_s}")

@@ -344,26 +344,6 @@ declare(PositionHold.Config,
         target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))
 
 
-_WINDOWS = Spec("s", ge=0, plausible=(0, 1e5))
-declare(FaultConfig,
-        dropout_windows_s=_WINDOWS, stall_windows_s=_WINDOWS, driver_stall_windows_s=_WINDOWS,
-        frame_loss_rate=Spec("-", ge=0, le=1), outlier_rate=Spec("-", ge=0, le=1),
-        duplicate_rate=Spec("-", ge=0, le=1), out_of_order_rate=Spec("-", ge=0, le=1),
-        late_rate=Spec("-", ge=0, le=1),
-        outlier_offset_m=Spec("m", gt=0, plausible=(0, 10.0)),
-        late_delay_s=Spec("s", gt=0, plausible=(0, 10.0)),
-        ball_removed_s=Spec("s", ge=-1, plausible=(-1, 1e5)),
-        ball_returned_s=Spec("s", ge=-1, plausible=(-1, 1e5)),
-        device_watchdog_s=Spec("s", gt=0, plausible=(0, 1.0)))
-declare(SupervisorConfig,
-        lost_timeout_s=Spec("s", gt=0, plausible=(0, 10.0)),
-        max_frame_age_s=Spec("s", gt=0, plausible=(0, 1.0)),
-        gate_sigmas=Spec("-", gt=0, plausible=(0, 100.0)),
-        reacquire_frames=Spec(ge=1, plausible=(1, 1000)),
-        divergence_margin_m=Spec("m", gt=0, plausible=(0, 0.1)),
-        driver_timeout_s=Spec("s", gt=0, plausible=(0, 1.0)))
-
-
 def _declare_tasks() -> None:
     from magman.tasks import ExitVelocity, SyncOscillation, TrajectoryTracking
 

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from magman.measurement import Measurement
-from magman.params import ParameterError
+from magman.schema import key, validate
 
 
 @dataclass(frozen=True)
@@ -74,24 +74,15 @@ class SupervisorConfig:
         No driver acknowledgement for this long: all coils off [s].
     """
 
-    lost_timeout_s: float = 0.2
-    max_frame_age_s: float = 0.1
-    gate_sigmas: float = 5.0
-    reacquire_frames: int = 2
-    divergence_margin_m: float = 0.005
-    driver_timeout_s: float = 0.05
+    lost_timeout_s: float = key(0.2, unit="s", gt=0, plausible=(0, 10.0))
+    max_frame_age_s: float = key(0.1, unit="s", gt=0, plausible=(0, 1.0))
+    gate_sigmas: float = key(5.0, unit="-", gt=0, plausible=(0, 100.0))
+    reacquire_frames: int = key(2, ge=1, plausible=(1, 1000))
+    divergence_margin_m: float = key(0.005, unit="m", gt=0, plausible=(0, 0.1))
+    driver_timeout_s: float = key(0.05, unit="s", gt=0, plausible=(0, 1.0))
 
     def __post_init__(self) -> None:
-        for name in ("lost_timeout_s", "max_frame_age_s", "gate_sigmas",
-                     "divergence_margin_m", "driver_timeout_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or \
-                    not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"supervisor.{name} must be a number > 0, got {v!r}")
-        r = self.reacquire_frames
-        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
-            raise ParameterError(f"supervisor.reacquire_frames must be an integer >= 1, "
-                                 f"got {r!r}")
+        validate(self, "supervisor")
 
 
 @dataclass(frozen=True)
