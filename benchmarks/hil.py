@@ -24,7 +24,6 @@ import json
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -37,21 +36,8 @@ KEYS_RUN = ("ticks", "deadline_miss_frac", "step_latency_p50_s", "step_latency_p
 KEYS_TWIN = ("commands_received", "command_seq_gaps", "watchdog_trips",
              "max_command_silence_to_all_off_s", "frames_published", "camera_frames_dropped")
 
-
-def free_port() -> int:
-    while True:
-        t = socket.socket()
-        t.bind(("127.0.0.1", 0))
-        port = t.getsockname()[1]
-        u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            u.bind(("127.0.0.1", port))
-            return port
-        except OSError:
-            continue
-        finally:
-            t.close()
-            u.close()
+sys.path.insert(0, SRC)
+from magman.twin import free_port  # noqa: E402
 
 
 def magman(*args: str) -> subprocess.Popen:
@@ -115,7 +101,6 @@ def sigkill(scenario: str, seconds: float = 5.0) -> dict:
 
 
 def simulated(scenario: str, duration: float) -> dict:
-    sys.path.insert(0, SRC)
     from magman.scenario import builtin_scenario
     from magman.simulation import simulate
 

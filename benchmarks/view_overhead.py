@@ -30,7 +30,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from hil import finish, free_port, magman, start_twin  # noqa: E402
+from hil import finish, magman, start_twin  # noqa: E402
+from magman.twin import free_port  # noqa: E402  (hil puts src/ on the path)
 
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]

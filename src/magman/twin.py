@@ -91,6 +91,27 @@ class TwinConfig:
             raise ValueError(f"--duration must be positive, got {self.duration_s}")
 
 
+def free_port(host: str = "127.0.0.1") -> int:
+    """A port number free for both UDP and TCP on ``host`` (now), for :func:`bind_sockets`.
+
+    Used by the tests and benchmarks that start a twin on an unused port; another
+    process may still take the port before the twin binds it.
+    """
+    while True:
+        t = socket.socket()
+        t.bind((host, 0))
+        port = t.getsockname()[1]
+        u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            u.bind((host, port))
+            return port
+        except OSError:
+            continue
+        finally:
+            t.close()
+            u.close()
+
+
 def bind_sockets(host: str, port: int) -> tuple[socket.socket, socket.socket]:
     """The device's UDP socket and the camera's listening TCP socket, or a ValueError."""
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
