@@ -22,7 +22,7 @@ from magman.drivers.base import Driver, DriverStatus
 SCHEMES = ("twin", "udp", "serial", "null")
 """Driver URL schemes."""
 
-__all__ = ["Driver", "DriverStatus", "SCHEMES", "open_driver", "split_host_port"]
+__all__ = ["Driver", "DriverStatus", "SCHEMES", "open_driver", "query_options", "split_host_port"]
 
 
 def split_host_port(url: str, what: str) -> tuple[str, int]:
@@ -37,7 +37,9 @@ def split_host_port(url: str, what: str) -> tuple[str, int]:
     return parts.hostname, port
 
 
-def _query(url: str, what: str, allowed: tuple[str, ...]) -> dict[str, str]:
+def query_options(url: str, what: str, allowed: tuple[str, ...]) -> dict[str, str]:
+    """The ``?key=value`` options of ``url`` (last one wins); ValueError naming ``what``,
+    the URL and the first unknown option."""
     q = {k: v[-1] for k, v in parse_qs(urlsplit(url).query, keep_blank_values=True).items()}
     bad = sorted(set(q) - set(allowed))
     if bad:
@@ -72,19 +74,19 @@ def open_driver(url: str, n_coils: int) -> Driver:
     if scheme == "null":
         from magman.drivers.null import NullDriver
 
-        _query(url, "driver", ())
+        query_options(url, "driver", ())
         return NullDriver(n_coils)
     if scheme in ("twin", "udp"):
         from magman.drivers.link import UdpDriver
 
-        q = _query(url, "driver", ("check", "wait_s"))
+        q = query_options(url, "driver", ("check", "wait_s"))
         host, port = split_host_port(url, "driver")
         wait = _wait(q, url, 20.0 if scheme == "twin" else 0.5)
         return UdpDriver(host, port, n_coils, url=url, check=_flag(q, "check", url),
                          check_timeout_s=wait)
     from magman.drivers.link import SerialDriver
 
-    q = _query(url, "driver", ("baud", "check", "wait_s"))
+    q = query_options(url, "driver", ("baud", "check", "wait_s"))
     parts = urlsplit(url)
     port = parts.path if not parts.netloc else parts.netloc + parts.path
     if not port:

@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qs, unquote, urlsplit
+from urllib.parse import unquote, urlsplit
 
 from magman.sources.base import Source
 
@@ -35,12 +35,9 @@ __all__ = ["SCHEMES", "Source", "open_source"]
 
 
 def _options(url: str, allowed: tuple[str, ...]) -> dict[str, str]:
-    q = {k: v[-1] for k, v in parse_qs(urlsplit(url).query, keep_blank_values=True).items()}
-    bad = sorted(set(q) - set(allowed))
-    if bad:
-        raise ValueError(f"source {url!r}: unknown option {bad[0]!r} "
-                         f"(known: {', '.join(allowed) or 'none'})")
-    return q
+    from magman.drivers import query_options
+
+    return query_options(url, "source", allowed)
 
 
 def _number(q: dict[str, str], key: str, default: float, url: str, positive: bool = True

@@ -35,6 +35,16 @@ from magman.measurement import Measurement
 from magman.sources.base import Source
 
 
+def _drain(queue: deque[Measurement], lock: threading.Lock) -> list[Measurement]:
+    """Empty ``queue`` (filled by another thread under ``lock``); oldest first."""
+    if not queue:  # the common tick: nothing new, no lock taken
+        return []
+    with lock:
+        out = list(queue)
+        queue.clear()
+    return out
+
+
 class ThreadedSource(Source):
     """Base of the device sources (see the module docstring).
 
@@ -105,12 +115,7 @@ class ThreadedSource(Source):
 
     def poll(self, now_s: float) -> list[Measurement]:
         """Everything delivered since the last call, oldest first."""
-        if not self._queue:
-            return []
-        with self._lock:
-            out = list(self._queue)
-            self._queue.clear()
-        return out
+        return _drain(self._queue, self._lock)
 
     def close(self) -> None:
         """Stop the thread and release the device."""
@@ -228,12 +233,7 @@ class ProcessSource(Source):
 
     def poll(self, now_s: float) -> list[Measurement]:
         """Everything delivered since the last call, oldest first."""
-        if not self._queue:
-            return []
-        with self._lock:
-            out = list(self._queue)
-            self._queue.clear()
-        return out
+        return _drain(self._queue, self._lock)
 
     def close(self) -> None:
         """Stop the child (it reports its counters) and wait for it."""
