@@ -89,37 +89,32 @@ def help_kwargs(example: str) -> dict[str, Any]:
 
 # -- option types: the message names the value; argparse adds the option ----------------------
 
-def nonnegative_int(text: str) -> int:
-    """An integer >= 0 (seeds)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return v
+def _option_type(name: str, convert: Callable[[str], Any], ok: Callable[[Any], bool],
+                 unparsable: str, refused: str, doc: str) -> Callable[[str], Any]:
+    """An argparse ``type=``: ``convert`` the text, then require ``ok``; each message says
+    what the value must be (``unparsable`` / ``refused``) and names the text."""
+    def parse(text: str) -> Any:
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {unparsable}, got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {refused}, got {text!r}")
+        return v
+
+    parse.__name__ = parse.__qualname__ = name
+    parse.__doc__ = doc
+    return parse
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return v
-
-
-def finite_float(text: str) -> float:
-    """A finite number."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return v
+nonnegative_int: Callable[[str], int] = _option_type(
+    "nonnegative_int", int, lambda v: v >= 0,
+    "an integer >= 0", "an integer >= 0", "An integer >= 0 (seeds).")
+positive_float: Callable[[str], float] = _option_type(
+    "positive_float", float, lambda v: math.isfinite(v) and v > 0,
+    "a number > 0", "a finite number > 0", "A finite number > 0.")
+finite_float: Callable[[str], float] = _option_type(
+    "finite_float", float, math.isfinite, "a number", "finite", "A finite number.")
 
 
 # -- option blocks generated from parameter dataclasses -----------------------------------------
