@@ -11,6 +11,7 @@ backend (a notebook keeps its own), and the file's format follows its suffix
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -334,39 +335,25 @@ def pair_distance_figure(result: Any) -> Figure:
     return fig
 
 
-def plot_surface_design(design: SurfaceDesign, path: str | os.PathLike[str]) -> str:
-    """Write :func:`surface_design_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(surface_design_figure(design), path)
+def _writer(figure: Callable[[Any], Figure]) -> Callable[[Any, str | os.PathLike[str]], str]:
+    """``plot_X(obj, path)``: write ``figure(obj)`` to ``path`` (format from its suffix)
+    and return the path, for each ``X_figure`` of this module."""
+    def write(obj: Any, path: str | os.PathLike[str]) -> str:
+        return _save(figure(obj), path)
+
+    write.__name__ = write.__qualname__ = "plot_" + figure.__name__.removesuffix("_figure")
+    write.__doc__ = (f"Write :func:`{figure.__name__}` to ``path`` (format from its suffix); "
+                     "returns it.")
+    return write
 
 
-def plot_top_view(result: Any, path: str | os.PathLike[str]) -> str:
-    """Write :func:`top_view_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(top_view_figure(result), path)
-
-
-def plot_time_series(result: Any, path: str | os.PathLike[str]) -> str:
-    """Write :func:`time_series_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(time_series_figure(result), path)
-
-
-def plot_phase_portrait(result: Any, path: str | os.PathLike[str]) -> str:
-    """Write :func:`phase_portrait_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(phase_portrait_figure(result), path)
-
-
-def plot_activations(result: Any, path: str | os.PathLike[str]) -> str:
-    """Write :func:`activations_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(activations_figure(result), path)
-
-
-def plot_estimate(result: Any, path: str | os.PathLike[str]) -> str:
-    """Write :func:`estimate_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(estimate_figure(result), path)
-
-
-def plot_pair_distance(result: Any, path: str | os.PathLike[str]) -> str:
-    """Write :func:`pair_distance_figure` to ``path`` (format from its suffix); returns it."""
-    return _save(pair_distance_figure(result), path)
+plot_surface_design = _writer(surface_design_figure)
+plot_top_view = _writer(top_view_figure)
+plot_time_series = _writer(time_series_figure)
+plot_phase_portrait = _writer(phase_portrait_figure)
+plot_activations = _writer(activations_figure)
+plot_estimate = _writer(estimate_figure)
+plot_pair_distance = _writer(pair_distance_figure)
 
 
 def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = "",
