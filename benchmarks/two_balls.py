@@ -26,20 +26,17 @@ Two peers, run on the same seeds:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import math
 from multiprocessing import Pool
 
 import numpy as np
 
+from _sync import HOLD_S, SYNC_WITHIN_S, judge, print_table, seed_variant, worst
 from magman.control import NaturalOscillation, ReferenceTracking, ideal_oscillation
-from magman.scenario import InitialState, builtin_scenario
+from magman.scenario import builtin_scenario
 from magman.simulation import simulate
 from magman.surface import Bowl
 
-SYNC_WITHIN_S = 10.0
-HOLD_S = 60.0
 PEERS = {
     "independent": "two independent natural-oscillation controllers (Sec 5.7)",
     "phase_shifted_reference": "ReferenceTracking at the cascade's speed, "
@@ -49,21 +46,8 @@ PEERS = {
 
 def seed_scenario(seed: int, duration: float, peer: str | None = None):
     """The benchmark's scenario for one seed; ``peer`` one of :data:`PEERS` or None (ours)."""
-    rng = np.random.default_rng(1000 + seed)
     base = builtin_scenario("two_ball_sync")
-    r_max = base.platform.surface.flat_radius_m - 0.008
-    while True:
-        rho = r_max * np.sqrt(rng.uniform(0, 1, 2))
-        phi = rng.uniform(0, 2 * np.pi, 2)
-        p = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
-        if np.hypot(*(p[0] - p[1])) > 2 * base.platform.ball.radius_m + 0.005:
-            break
-    factor = 0.8 if seed % 2 == 0 else 1.2
-    plant = dataclasses.replace(base.platform.plant, coil_coefficient_factor=factor,
-                                tilt_azimuth_deg=float(rng.uniform(0, 360)))
-    s = base.replace(platform=base.platform.with_(plant=plant), seed=seed,
-                     duration_s=duration,
-                     initial=InitialState(positions_m=tuple(map(tuple, p.tolist()))))
+    s = seed_variant(base, 2, seed, duration)
     if peer == "independent":
         s = s.replace(controller_kind="natural_oscillation",
                       controller=NaturalOscillation.Config(axis_deg=(0.0, 90.0),
@@ -87,17 +71,9 @@ def run_seed(args: tuple[int, float, str | None]) -> dict:
     seed, duration, peer = args
     peer = peer or None
     r = simulate(seed_scenario(seed, duration, peer))
-    m = r.metrics().to_dict()
-    if peer:
-        from magman.metrics import sync_metrics
-
-        m.update(sync_metrics(r))
+    m, ok = judge(r, peer)
     t_sync = m.get("time_to_sync_s")
-    held = (r.duration_s - t_sync) if t_sync is not None else 0.0
-    ok = (t_sync is not None and t_sync <= SYNC_WITHIN_S and held >= HOLD_S - 1e-9
-          and m["collisions"] == 0 and m["phase_error_frac"] is not None
-          and m["phase_error_frac"] < 0.05 and not m["left_surface"])
-    return {"seed": seed, "success": bool(ok), "time_to_sync_s": t_sync,
+    return {"seed": seed, "success": ok, "time_to_sync_s": t_sync,
             "phase_error_frac": m.get("phase_error_frac"), "collisions": m["collisions"],
             "left_surface": m["left_surface"], "mean_activation": m["mean_activation"],
             "coil_factor": r.scenario.platform.plant.coil_coefficient_factor,
@@ -119,10 +95,6 @@ def main() -> None:
     runs = done[:args.seeds]
     peer_runs = {p: done[(i + 1) * args.seeds:(i + 2) * args.seeds]
                  for i, p in enumerate(peers)}
-
-    def worst(key, rs):
-        vals = [r[key] for r in rs]
-        return None if any(v is None for v in vals) else max(vals)
 
     out = {"seeds": args.seeds, "duration_s": args.duration,
            "successes": sum(r["success"] for r in runs),
@@ -152,16 +124,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(out))
         return
-    for r in runs:
-        ts = "-" if r["time_to_sync_s"] is None else f"{r['time_to_sync_s']:.1f}"
-        pe = "-" if r["phase_error_frac"] is None else f"{r['phase_error_frac']:.3f}"
-        print(f"seed {r['seed']:3d}  coil x{r['coil_factor']:.1f}  sync {ts:>5} s  "
-              f"phase err {pe}  collisions {r['collisions']}  "
-              f"{'ok' if r['success'] else 'FAIL'}")
-    for k, v in out.items():
-        if k not in ("runs", "peers"):
-            print(f"{k:28s} {v:.4g}" if isinstance(v, float) and math.isfinite(v)
-                  else f"{k:28s} {v}")
+    print_table(runs, out, skip=("runs", "peers"))
     for p, d in out["peers"].items():
         ts = ", ".join("-" if t is None else f"{t:.1f}" for t in d["time_to_sync_s"])
         print(f"peer {p}: {d['description']}\n  successes {d['successes']}/{args.seeds}, "
