@@ -23,18 +23,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 from multiprocessing import Pool
 
 import numpy as np
 
+from _sync import HOLD_S, SYNC_WITHIN_S, judge, print_table, seed_variant
 from magman.control import ReferenceTracking, ideal_oscillation
-from magman.scenario import InitialState, builtin_scenario
+from magman.scenario import builtin_scenario
 from magman.simulation import simulate
 from magman.surface import Bowl
-
-SYNC_WITHIN_S = 10.0
-HOLD_S = 60.0
 
 
 def base_scenario(n_balls: int, bowl: str = "4x4"):
@@ -50,23 +47,8 @@ def base_scenario(n_balls: int, bowl: str = "4x4"):
 def seed_scenario(n_balls: int, seed: int, duration: float, peer: bool = False,
                   bowl: str = "4x4"):
     """The benchmark's scenario for one seed."""
-    rng = np.random.default_rng(1000 + seed)
     base = base_scenario(n_balls, bowl)
-    r_max = base.platform.surface.flat_radius_m - 0.008
-    gap = 2 * base.platform.ball.radius_m + 0.005
-    while True:
-        rho = r_max * np.sqrt(rng.uniform(0, 1, n_balls))
-        phi = rng.uniform(0, 2 * np.pi, n_balls)
-        p = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
-        d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(n_balls)
-        if np.all(d > gap):
-            break
-    factor = 0.8 if seed % 2 == 0 else 1.2
-    plant = dataclasses.replace(base.platform.plant, coil_coefficient_factor=factor,
-                                tilt_azimuth_deg=float(rng.uniform(0, 360)))
-    s = base.replace(platform=base.platform.with_(plant=plant), seed=seed,
-                     duration_s=duration,
-                     initial=InitialState(positions_m=tuple(map(tuple, p.tolist()))))
+    s = seed_variant(base, n_balls, seed, duration)
     if peer:
         c = base.controller
         ball = s.platform.ball
@@ -83,20 +65,12 @@ def run_seed(args: tuple[int, int, float, bool, str]) -> dict:
     """Run one seed and judge it."""
     n_balls, seed, duration, peer, bowl = args
     r = simulate(seed_scenario(n_balls, seed, duration, peer, bowl))
-    m = r.metrics().to_dict()
-    if peer:
-        from magman.metrics import sync_metrics
-
-        m.update(sync_metrics(r))
+    m, ok = judge(r, peer)
     t_sync = m.get("time_to_sync_s")
-    held = (r.duration_s - t_sync) if t_sync is not None else 0.0
-    ok = (t_sync is not None and t_sync <= SYNC_WITHIN_S and held >= HOLD_S - 1e-9
-          and m["collisions"] == 0 and m["phase_error_frac"] is not None
-          and m["phase_error_frac"] < 0.05 and not m["left_surface"])
     pos = r.positions[:, :, :2]
     dmin = min(float(np.min(np.linalg.norm(pos[:, i] - pos[:, j], axis=1)))
                for i in range(n_balls) for j in range(i + 1, n_balls))
-    return {"seed": seed, "success": bool(ok), "time_to_sync_s": t_sync,
+    return {"seed": seed, "success": ok, "time_to_sync_s": t_sync,
             "phase_error_frac": m.get("phase_error_frac"), "collisions": m["collisions"],
             "left_surface": m["left_surface"], "min_distance_m": dmin,
             "mean_activation": m["mean_activation"],
@@ -148,17 +122,8 @@ def main() -> None:
     if args.json:
         print(json.dumps(out))
         return
-    for r in runs:
-        ts = "-" if r["time_to_sync_s"] is None else f"{r['time_to_sync_s']:.1f}"
-        pe = "-" if r["phase_error_frac"] is None else f"{r['phase_error_frac']:.3f}"
-        print(f"seed {r['seed']:3d}  coil x{r['coil_factor']:.1f}  sync {ts:>5} s  "
-              f"phase err {pe}  collisions {r['collisions']}  "
-              f"min dist {r['min_distance_m'] * 1e3:.1f} mm  "
-              f"{'ok' if r['success'] else 'FAIL'}")
-    for k, v in out.items():
-        if k not in ("runs", "peer_runs"):
-            print(f"{k:28s} {v:.4g}" if isinstance(v, float) and math.isfinite(v)
-                  else f"{k:28s} {v}")
+    print_table(runs, out, skip=("runs", "peer_runs"),
+                extra=lambda r: f"min dist {r['min_distance_m'] * 1e3:.1f} mm  ")
 
 
 if __name__ == "__main__":
