@@ -33,7 +33,6 @@ from magman.scenario import builtin_scenario
 from magman.simulation import simulate
 from magman.surface import Bowl
 
-
 SPEED = None
 """--speed: override of the controller's nominal speed [m/s] (None: the scenario's)."""
 

@@ -149,6 +149,32 @@ def split_interval(interval_s: float, dt: float) -> np.ndarray:
     return steps
 
 
+@nb.njit(cache=True)
+def covariance_steps_kernel(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inertance: float,
+                            force_var: float, rel_var: float) -> np.ndarray:
+    """P <- Phi P Phi^T + Q over held pieces of durations ``dts`` [s] (the predictor's Q).
+
+    Phi = [[1, d], [0, 1]] and Q = g g^T (force_var + rel_var f2) with
+    g = (d^2/2, d) / inertance, written out for the 2 x 2 case (the matrix
+    products of numpy on 2 x 2 arrays cost more in call overhead than in arithmetic).
+    """
+    p00, p01, p10, p11 = p[0, 0], p[0, 1], p[1, 0], p[1, 1]
+    for i in range(dts.shape[0]):
+        d = dts[i]
+        g0 = 0.5 * d * d / inertance
+        g1 = d / inertance
+        s = force_var + rel_var * f2[i]
+        m00 = p00 + d * p10  # (Phi P)
+        m01 = p01 + d * p11
+        p00 = m00 + d * m01 + g0 * g0 * s  # (Phi P) Phi^T + Q
+        p01 = m01 + g0 * g1 * s
+        p10 = p10 + d * p11 + g1 * g0 * s
+        p11 = p11 + g1 * g1 * s
+    out = np.empty((2, 2))
+    out[0, 0], out[0, 1], out[1, 0], out[1, 1] = p00, p01, p10, p11
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class EstimatorModel:
     """The motion model the estimators believe in (controller side, SI units).
@@ -491,12 +517,9 @@ class DelayCompensatingPredictor(Estimator):
         forces, dts = self._pieces(self.z_t, c) if c > self.z_t else (np.zeros(0), np.zeros(0))
         if forces.size:
             self.z_pos, self.z_vel = self.model.steps(self.z_pos, self.z_vel, forces, dts)
-            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1).tolist()
-            tick, fv, rv = self.model.dt, self.force_var, self.rel_var
-            for d, f2k in zip(dts.tolist(), f2, strict=True):  # Python floats: same bits
-                phi, q_unit = (self.phi_tick, self.q_unit) if d == tick else \
-                    self._transition(d)
-                self.p = phi @ self.p @ phi.T + q_unit * (fv + rv * f2k)
+            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1)
+            self.p = covariance_steps_kernel(self.p, dts, f2, self.model.inertance_kg,
+                                             self.force_var, self.rel_var)
         self.z_t = c
         k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
         innov = y - self.z_pos

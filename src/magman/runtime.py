@@ -79,6 +79,25 @@ def realtime_priority(priority: int = 10) -> str:
         return "SCHED_OTHER"
 
 
+def pin_to_cpu(which: str = "last") -> str:
+    """Keep the calling thread on one CPU, the ``"first"`` or the ``"last"``; returns it.
+
+    On the hardware-in-the-loop bench the twin (``"first"``) stands in for devices that
+    have processors of their own: on a machine with two or more CPUs the control loop
+    (``"last"``) then never waits for the plant's integration on its own core.  With
+    one CPU, or where affinity cannot be set, nothing changes (returns ``""``).
+    """
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            return ""
+        cpu = cpus[-1] if which == "last" else cpus[0]
+        os.sched_setaffinity(0, {cpu})
+        return f"cpu {cpu}"
+    except (AttributeError, OSError):
+        return ""
+
+
 class WallClock:
     """Absolute deadlines on ``time.perf_counter``: sleep, then spin the last ``spin_s``.
 
@@ -249,9 +268,13 @@ class Runtime:
             old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         gc_was = gc.isenabled()
         switch = sys.getswitchinterval()
+        affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         try:
             if self.realtime:
                 out.scheduler = realtime_priority(10)
+                pinned = pin_to_cpu("last")
+                if pinned:
+                    out.scheduler += f", {pinned}"
                 gc.collect()
                 gc.freeze()
             # Another thread (recorder, source) holds the interpreter lock for at most
@@ -274,6 +297,9 @@ class Runtime:
                     gc.enable()
                 with contextlib.suppress(OSError):
                     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                if affinity is not None:
+                    with contextlib.suppress(OSError):
+                        os.sched_setaffinity(0, affinity)
         return out
 
     def _loop(self, out: RunOutcome, duration_s: float | None,

@@ -296,13 +296,16 @@ class Twin:
         ready : callable, optional
             Called once when the device and camera listen (e.g. to print "ready").
         """
-        from magman.runtime import realtime_priority
+        from magman.runtime import pin_to_cpu, realtime_priority
 
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         epoch = time.monotonic()
         try:
             self._start_camera(epoch)
             sched = realtime_priority(20)
+            pinned = pin_to_cpu("first")  # the devices' own processors: not the loop's CPU
+            if pinned:
+                sched += f", {pinned}"
             cam = self.scenario.platform.camera
             period, half_exp = cam.period_s, 0.5 * cam.exposure_s
             sel = selectors.DefaultSelector()
@@ -446,9 +449,10 @@ def _camera_main(pipe: Any, parent_end: Any, listener: socket.socket, udp: socke
     except Exception as exc:  # report, never hang the parent
         pipe.send(f"{type(exc).__name__}: {exc}")
         return
-    from magman.runtime import realtime_priority
+    from magman.runtime import pin_to_cpu, realtime_priority
 
     realtime_priority(5)  # below the device and the control loop, above everything else
+    pin_to_cpu("first")  # with the device: the camera is hardware too
     pipe.send("ready")
     cam.run(pipe, listener, epoch)
 
