@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 # Every module of the package for the API reference (the CLI is documented by `magman --help`).
 DOC_MODULES := $(shell cd src && find magman -name '*.py' | sed 's/\.py$$//; s/\/__init__$$//; s/\//./g' \
-                 | grep -v '^magman\.commands\|^magman\.cli$$' | sort)
+                 | grep -v '^magman\.commands\|^magman\.cli$$\|^magman\.view\.__main__$$\|^magman\.envs\.' | sort)
 
 .PHONY: install demo test test-all lint bench docs clean
 
