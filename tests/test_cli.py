@@ -167,3 +167,15 @@ def test_file_writing_commands_default_to_out(argv, out):
     from magman.cli import build_parser
 
     assert build_parser(argv).parse_args(argv).out == out
+
+
+@pytest.mark.parametrize("option, value", [
+    ("--duration", "0"), ("--duration", "-1"), ("--duration", "nan"), ("--duration", "inf"),
+    ("--seed", "-1"), ("--seed", "1.5"), ("--speed", "0"), ("--view", "-3"),
+])
+def test_option_types_refuse_values_outside_their_range(option, value, capsys, tmp_path):
+    out = tmp_path / "out"
+    rc, _, err = _run(["demo", option, value, "--out", str(out), "--no-plots"], capsys)
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and option in lines[0] and value in lines[0]
+    assert not out.exists()
