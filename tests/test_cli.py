@@ -179,3 +179,20 @@ def test_option_types_refuse_values_outside_their_range(option, value, capsys, t
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and option in lines[0] and value in lines[0]
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["surface", "design", "--json"],
+    ["connector", "export", "--json"],
+    ["demo", "--list", "--json"],
+    ["demo", "--duration", "0.5", "--no-plots", "--json"],
+])
+def test_every_json_record_names_scenario_seed_model_and_version(args, capsys, tmp_path):
+    from magman._version import __version__
+
+    extra = ["--out", str(tmp_path / ("x.stl" if "connector" in args else "out"))] \
+        if args[0] in ("connector", "demo") and "--list" not in args else []
+    rc, out, _ = _run(args + extra, capsys)
+    d = json.loads(out)
+    assert rc == 0 and {"scenario", "seed", "model", "version"} <= set(d)
+    assert d["version"] == __version__

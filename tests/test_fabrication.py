@@ -380,7 +380,9 @@ def test_cli_export_json_and_pictures(monkeypatch, capsys, tmp_path):
 
 def test_surface_design_unchanged(monkeypatch, capsys):
     rc, text, _ = run_cli(["surface", "design", "--json"], monkeypatch, capsys)
-    assert rc == 0 and json.loads(text) == design_surface().to_dict()
+    record_keys = ("scenario", "seed", "model", "version")  # every --json record has them
+    d = {k: v for k, v in json.loads(text).items() if k not in record_keys}
+    assert rc == 0 and d == design_surface().to_dict()
     rc, text, _ = run_cli(["surface", "design", "--profile", "parabola", "--json"],
                           monkeypatch, capsys)
     d = json.loads(text)

@@ -82,6 +82,22 @@ def epilog(example: str) -> str:
     return f"example: {example}\nshipped scenarios: {SCENARIO_DIR}"
 
 
+def print_json(record: dict[str, Any], scenario: Any = None) -> None:
+    """Print one JSON object on stdout: ``record`` with ``scenario``, ``seed``, ``model`` and
+    ``version`` (taken from ``scenario`` when given; null where no scenario is involved)."""
+    import json
+
+    rec = dict(record)
+    if scenario is not None:
+        rec.setdefault("scenario", scenario.name)
+        rec.setdefault("seed", scenario.seed)
+        rec.setdefault("model", scenario.model)
+    for k in ("scenario", "seed", "model"):
+        rec.setdefault(k, None)
+    rec.setdefault("version", __version__)
+    print(json.dumps(rec))
+
+
 def help_kwargs(example: str) -> dict[str, Any]:
     """Keyword arguments of ``add_parser``: its ``--help`` ends with :func:`epilog`."""
     return {"epilog": epilog(example), "formatter_class": argparse.RawDescriptionHelpFormatter}

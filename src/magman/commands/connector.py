@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from magman.cli import print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,8 +53,8 @@ def _export(args: argparse.Namespace) -> int:
 
         pictures = [str(p) for p in write_connector_pictures(solid, args.pictures)]
     if args.json:
-        print(json.dumps({"file": str(path), "connector": params.to_dict(),
-                          **report.to_dict(), "pictures": pictures}))
+        print_json({"file": str(path), "connector": params.to_dict(),
+                          **report.to_dict(), "pictures": pictures})
     else:
         print(f"wrote {path} (millimetres, lowest point at z = 0)")
         print(report.text())

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from magman.cli import print_json
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``figures`` and its subcommands."""
@@ -34,7 +36,7 @@ def _model(args: argparse.Namespace) -> int:
     summary["figures"] = [str(p) for p in paths]
     (out / "model_figures.json").write_text(json.dumps(summary, indent=2))
     if args.json:
-        print(json.dumps(summary))
+        print_json({"model": "rolling", **summary})
         return 0
     r, s = summary["release"], summary["star"]
     print(f"release from {r['rho0_m'] * 1e3:.1f} mm: period {r['period_s']:.6f} s "

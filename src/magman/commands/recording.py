@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from magman.cli import print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +32,7 @@ def _replay(args: argparse.Namespace) -> int:
 
     res = replay(args.log)
     if args.json:
-        print(json.dumps(res))
+        print_json(res)
     else:
         verdict = "identical" if res["commands_identical"] else \
             f"DIFFERENT from tick {res['first_difference_tick']} " \

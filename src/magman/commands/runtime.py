@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from magman.cli import print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -105,7 +106,7 @@ def _twin_serve(args: argparse.Namespace) -> int:
 
     report = twin.serve(ready)
     if args.json:
-        print(json.dumps(report))
+        print_json(report)
     else:
         for k in ("commands_received", "command_seq_gaps", "watchdog_trips",
                   "max_command_silence_to_all_off_s", "frames_published"):
@@ -143,7 +144,7 @@ def _run(args: argparse.Namespace) -> int:
                          announce=lambda url: print(f"live view on {url}", file=sys.stderr,
                                                     flush=True))
     if args.json:
-        print(json.dumps(report))
+        print_json(report)
     else:
         for k in ("ticks", "deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
                   "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",

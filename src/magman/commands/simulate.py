@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import TYPE_CHECKING
+
+from magman.cli import print_json
 
 EXIT_EVENT = 1
 """Exit code of a run that ended in an event (as :data:`magman.cli.EXIT_EVENT`)."""
@@ -124,7 +125,7 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
                                          "warm_up_wall_time_s": warm_s})
     rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
     if args.json:
-        print(json.dumps(run_record(result, full_scenario=False)))
+        print_json(run_record(result, full_scenario=False))
     else:
         print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
               f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
@@ -163,9 +164,9 @@ def _demo(args: argparse.Namespace) -> int:
         names = builtin_scenario_names()
         desc = {n: load_scenario(SCENARIO_DIR / f"{n}.toml").description for n in names}
         if args.json:
-            print(json.dumps({"version": __version__, "folder": str(SCENARIO_DIR.resolve()),
+            print_json({"version": __version__, "folder": str(SCENARIO_DIR.resolve()),
                               "scenarios": [{"name": n, "description": desc[n]}
-                                            for n in names]}))
+                                            for n in names]})
             return 0
         width = max(len(n) for n in names)
         for n in names:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from magman.cli import print_json
 
 if TYPE_CHECKING:
     from magman.fabrication import FabricationParams
@@ -177,7 +178,7 @@ def _design(args: argparse.Namespace) -> int:
         make_output_dir(Path(args.plot).parent)
         plot_surface_design(design, args.plot)
     if args.json:
-        print(json.dumps(design.to_dict()))
+        print_json(design.to_dict())
     else:
         print(design.table())
         if args.plot:
@@ -235,7 +236,7 @@ def _export(args: argparse.Namespace) -> int:
     if args.json:
         doc = {"file": str(path), "design": design.to_dict(), "fabrication": fab.to_dict(),
                **report.to_dict(), "pictures": pictures}
-        print(json.dumps(doc))
+        print_json(doc)
     else:
         print(f"wrote {path} (millimetres, print bed at z = 0)")
         print(report.text())

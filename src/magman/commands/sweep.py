@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
+
+from magman.cli import print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -68,10 +69,10 @@ def _sweep(args: argparse.Namespace) -> int:
         paths = draw_report(spec, rows, make_output_dir(out), bins=args.bins,
                             marks=spec.marks)
         if args.json:
-            print(json.dumps({"scenario": spec.scenario_label, "seed": spec.seed,
+            print_json({"scenario": spec.scenario_label, "seed": spec.seed,
                               "model": spec.scenario_data.get("model", "simplified"),
                               "version": __version__, "points": len(rows),
-                              "figures": paths}))
+                              "figures": paths})
         else:
             print("\n".join(f"wrote {p}" for p in paths))
         return 0
@@ -89,9 +90,9 @@ def _sweep(args: argparse.Namespace) -> int:
                         progress=None if args.json and not sys.stderr.isatty() else _Bar())
     d = summary.to_dict()
     if args.json:
-        print(json.dumps({"scenario": spec.scenario_label, "seed": spec.seed,
+        print_json({"scenario": spec.scenario_label, "seed": spec.seed,
                           "model": spec.scenario_data.get("model", "simplified"),
-                          "version": __version__, **d}))
+                          "version": __version__, **d})
     else:
         print(f"{d['done']}/{d['points']} points ({d['skipped']} already done, "
               f"{d['failed']} failed, {d['successes']} successes) in {d['wall_s']:.1f} s; "

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from magman.cli import print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +43,7 @@ def _view(args: argparse.Namespace) -> int:
     info = serve_recording(args.log, args.port, args.duration,
                            announce=None if args.json else print)
     if args.json:
-        print(json.dumps(info))
+        print_json(info)
     return 0
 
 
@@ -50,5 +51,8 @@ def _animate(args: argparse.Namespace) -> int:
     from magman.view.session import animate_recording
 
     info = animate_recording(args.log, args.out, fps=args.fps, speed=args.speed)
-    print(json.dumps(info) if args.json else f"wrote {info['path']} ({info['frames']} frames)")
+    if args.json:
+        print_json(info)
+    else:
+        print(f"wrote {info['path']} ({info['frames']} frames)")
     return 0

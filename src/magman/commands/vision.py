@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from magman.cli import print_json
 from magman.outputs import check_output_dir, check_output_file, make_output_dir
 from magman.params import ParameterError
 
@@ -291,9 +292,9 @@ def _detect(args: argparse.Namespace) -> int:
                          "x_m": _num(w[0]), "y_m": _num(w[1]), "z_m": _num(w[2]),
                          "confidence": float(d.confidence)})
     if args.json:
-        print(json.dumps({"calibration": str(args.calibration), "corrected": cam is not None,
+        print_json({"calibration": str(args.calibration), "corrected": cam is not None,
                           "ball_radius_m": rb, "radius_px": radius,
-                          "colours": [r.to_dict() for r in rules], "detections": rows}))
+                          "colours": [r.to_dict() for r in rules], "detections": rows})
         return 0
     fields = ["frame", "source", "ball", "colour", "found", "u_px", "v_px", "x_m", "y_m",
               "z_m", "confidence"]
@@ -355,7 +356,7 @@ def _annotate(args: argparse.Namespace) -> int:
                "mean_radius_px": _num(float(np.mean(radii))) if radii else None,
                "bowl_region": mask is not None, "annotations": str(out)}
     if args.json:
-        print(json.dumps(summary))
+        print_json(summary)
     else:
         mr = summary["mean_radius_px"]
         print(f"{summary['circles']} circles in {summary['frames']} frames"
@@ -427,7 +428,7 @@ def _tune(args: argparse.Namespace) -> int:
         make_output_dir(out_path.parent)
         out_path.write_text(json.dumps(out, indent=1))
     if args.json:
-        print(json.dumps(out))
+        print_json(out)
         return 0
     print(f"objective {res.initial_objective:.3f} px -> {res.objective:.3f} px "
           f"({res.evaluations} evaluations, radius {radius:.2f} px)")
@@ -460,7 +461,7 @@ def _render(args: argparse.Namespace) -> int:
     summary = {"frames": args.n, "balls": args.balls, "seed": args.seed,
                "truth": str(path), "folder": str(out)}
     if args.json:
-        print(json.dumps(summary))
+        print_json(summary)
     else:
         print(f"{args.n} frames with {args.balls} ball(s) and {path.name} written to {out}")
     return 0
@@ -508,7 +509,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     save_calibration(out, calib)
     summary = {"out": str(out), "rms_px": _num(calib.rms_px), **calib.info}
     if args.json:
-        print(json.dumps(summary))
+        print_json(summary)
     else:
         print(f"calibration from {summary['points']} points, reprojection RMS "
               f"{calib.rms_px:.3f} px, written to {out}")

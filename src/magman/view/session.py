@@ -49,7 +49,7 @@ def serve_recording(log: str | Path, port: int, duration_s: float | None = None,
                     time.sleep(0.1)
             except KeyboardInterrupt:
                 pass
-            return {"log": str(log), "url": server.url, "snapshots": n,
+            return {**_labels(log), "log": str(log), "url": server.url, "snapshots": n,
                     "served_s": round(time.monotonic() - t0, 3)}
 
 
@@ -70,4 +70,12 @@ def animate_recording(log: str | Path, out: str | Path, fps: float = 25.0,
     info = animate(run, out, fps=fps, speed=speed,
                    progress=progress or Progress(f"animating {Path(log).name}"))
     info["log"] = str(log)
-    return info
+    return {**_labels(log), **info}
+
+
+def _labels(log: str | Path) -> dict[str, Any]:
+    """The recorded run's scenario, seed and model (for the ``--json`` records)."""
+    from magman.recording import log_scenario
+
+    sc, _ = log_scenario(log)
+    return {"scenario": sc.name, "seed": sc.seed, "model": sc.model}
