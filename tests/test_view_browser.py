@@ -3,8 +3,9 @@
 Runs ``magman simulate natural_oscillation --view 0 --record LOG`` and checks the
 page itself: no console errors, the ball drawn where the recorded simulation
 had it at the same tick, coil colours that change, the all-off button
-switching the coils off at the tick after the request arrived, page updates at
->= 20 Hz while the loop ticks at 270 Hz.  A screenshot is kept as an artefact
+switching the coils off at the tick after the request arrived.  (How often the
+page redraws while a loop ticks at 270 Hz is a timing figure: benchmarks/view_overhead.py
+measures it.)  A screenshot is kept as an artefact
 (``out/test-artifacts/live_view.png``, or ``$MAGMAN_TEST_ARTIFACTS``).
 """
 
@@ -105,12 +106,6 @@ def test_live_view_in_a_real_browser(tmp_path):
     xs = [s["drawn"]["true_px"][0] for s in samples]
     assert max(xs) - min(xs) > 50  # it moved across the bowl on the page
     assert len({tuple(s["fills"]) for s in samples}) > 5  # the coil colours change
-    # The page redraws at >= 20 Hz (counted by the page over the 3 s of sampling) while
-    # the loop ticks at 270 Hz (the loop's own count over its last 270 ticks).
-    fps = 1e3 * (samples[-1]["updates"] - samples[0]["updates"]) / (
-        samples[-1]["now"] - samples[0]["now"])
-    assert fps >= 20, fps
-    assert np.median([s["rate"] for s in samples]) > 250
     # All off at the next tick: the request arrived during tick k, tick k+1 is the first off.
     k_req = after["controls"]["all_off_requested_tick"]
     assert k_req >= 0 and after["all_off"] and max(after["u"]) == 0
