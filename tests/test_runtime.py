@@ -218,7 +218,11 @@ def test_hil_short_run_every_command_arrives():
     # Over loopback nothing is lost: the twin applied every command the runtime sent
     # (the ticks, plus the ALL_OFF of configure and those of the stop and of close).
     assert twin["commands_received"] == rep["commands_sent"], why
-    assert twin["command_seq_gaps"] == 0 and twin["watchdog_trips"] == 0, why
+    assert twin["command_seq_gaps"] == 0, why
+    # The device's watchdog trips only when commands really stopped for its 50 ms: the
+    # runtime skipped that many ticks (the OS can stall a process; the test cannot
+    # forbid it, but a trip without such a gap is a fault of the twin or the runtime).
+    assert twin["watchdog_trips"] == 0 or rep["ticks_skipped"] * T >= 0.05 - 2 * T, why
     assert rep["measurements"] > 0 and rep["frames_lost"] is not None, why
     for key in ("deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
                 "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
