@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from magman.allocation_dual import NEWTON_MIN_COILS, newton_start
+from magman.allocation_dual import NEWTON_MIN_COILS, chol_solve, newton_start
 from magman.coilfield import FieldModel, gain_kernel, weights_to_activations_kernel
 from magman.params import CoilArrayParams, ParameterError, check_positive
 
@@ -230,29 +230,8 @@ def _dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
         for j in range(i + 1):
             mf += (2.0 if i != j else 1.0) * M[i, j] * M[i, j]
     mf = math.sqrt(mf)
-    # Cholesky M = L L^T, lower triangle in place (M is SPD: lam > 0).
-    for j in range(m):
-        d = M[j, j]
-        for p in range(j):
-            d -= M[j, p] * M[j, p]
-        d = math.sqrt(d) if d > 0.0 else math.sqrt(lam)  # d >= lam in exact arithmetic
-        M[j, j] = d
-        for i in range(j + 1, m):
-            v = M[i, j]
-            for p in range(j):
-                v -= M[i, p] * M[j, p]
-            M[i, j] = v / d
-    # Forward, then backward substitution.
-    for i in range(m):
-        v = r[i]
-        for p in range(i):
-            v -= M[i, p] * y[p]
-        y[i] = v / M[i, i]
-    for i in range(m - 1, -1, -1):
-        v = y[i]
-        for p in range(i + 1, m):
-            v -= M[p, i] * y[p]
-        y[i] = v / M[i, i]
+    # Cholesky M = L L^T in place (M is SPD: lam > 0), then both substitutions.
+    chol_solve(M, r, y, lam)
     ny = 0.0
     nr = 0.0
     for i in range(m):

@@ -69,8 +69,12 @@ def _psi(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.ndarray
 
 
 @nb.njit(cache=True)
-def _chol_solve(H: np.ndarray, b: np.ndarray, x: np.ndarray, lam: float) -> None:
-    """x = H^-1 b for SPD H (lower triangle used, overwritten by its Cholesky factor)."""
+def chol_solve(H: np.ndarray, b: np.ndarray, x: np.ndarray, lam: float) -> None:
+    """x = H^-1 b for SPD H (lower triangle used, overwritten by its Cholesky factor).
+
+    A pivot that rounding made non-positive is replaced by sqrt(lam) (>= lam in exact
+    arithmetic).  Shared with the active-set solver of :mod:`magman.allocation`.
+    """
     m = H.shape[0]
     for j in range(m):
         d = H[j, j]
@@ -125,7 +129,7 @@ def dual_newton(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.
                     gi = G[i, k]
                     for j in range(i + 1):
                         H[i, j] += gi * G[j, k]
-        _chol_solve(H, g, y, lam)
+        chol_solve(H, g, y, lam)
     full = False
     it = 0
     eps = np.finfo(np.float64).eps
@@ -170,7 +174,7 @@ def dual_newton(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.
             break
         for i in range(m):
             g[i] = -g[i]
-        _chol_solve(H, g, d, lam)  # d = -H^-1 grad
+        chol_solve(H, g, d, lam)  # d = -H^-1 grad
         slope = 0.0
         for i in range(m):
             slope -= g[i] * d[i]  # grad . d < 0
