@@ -111,7 +111,7 @@ def field_model(coils: CoilArrayParams | None = None, ball: BallParams | None = 
 
 # -- compiled kernels ---------------------------------------------------------------
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def force_kernel(x: float, y: float, h: float, w: np.ndarray, coil_xy: np.ndarray,
                  strength: float, depth: float) -> tuple[float, float, float, float]:
     """Total coil force and potential on one ball.
@@ -152,7 +152,7 @@ def force_kernel(x: float, y: float, h: float, w: np.ndarray, coil_xy: np.ndarra
     return fx, fy, fz, u
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def gain_kernel(x: float, y: float, h: float, coil_xy: np.ndarray, strength: float,
                 depth: float, out: np.ndarray) -> None:
     """In-plane force per unit weight of every coil on one ball, into out[2, K] [N]."""
@@ -250,7 +250,7 @@ def gain_matrix(model: FieldModel, positions: np.ndarray) -> np.ndarray:
 
 # -- activation <-> weight ----------------------------------------------------------
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _weight_of_activation(u: float, q: float, c3: float) -> float:
     # f^2(u i_max) / f^2(i_max) with q = f_quad i_max^2, c3 = f_cubic i_max^3.
     return (q * u * u - c3 * u * u * u) / (q - c3)
@@ -293,7 +293,7 @@ def weights_to_activations_kernel(w: np.ndarray, q: float, c3: float, out: np.nd
         out[k] = min(max(u, 0.0), 1.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def activations_to_weights_kernel(u: np.ndarray, q: float, c3: float, out: np.ndarray) -> None:
     """w = f^2(u i_max)/f^2(i_max) element-wise into ``out``; u clipped to [0, 1], NaN -> 0."""
     for k in range(u.size):

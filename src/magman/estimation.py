@@ -95,7 +95,7 @@ def observer_eigenvalues(gain: np.ndarray, dt: float, pitch_m: float) -> np.ndar
     return ev[np.argsort(ev.imag)]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dts: np.ndarray,
                        inertance: float, friction_b: float, use_slopes: bool, kind: int,
                        p: np.ndarray, k_grav: float) -> None:

@@ -92,7 +92,7 @@ def offset_parabola(rho: float, big_r: float, a: float, rb: float
     return a * u * u + rb / q - rb, zp, 2.0 * a / (1.0 - rb * 2.0 * a / (q * q * q))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def profile_eval(kind: int, p: np.ndarray, rho: float) -> tuple[float, float, float]:
     """Height and its first two radial derivatives of a profile at ``rho``.
 
@@ -141,7 +141,7 @@ def _profile_many(kind: int, p: np.ndarray, rho: np.ndarray) -> np.ndarray:
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def surface_local(kind: int, p: np.ndarray, x: float, y: float
                   ) -> tuple[float, float, float, float, float, float]:
     """Height, gradient and Hessian of z = h(sqrt(x^2+y^2)) at one point.

@@ -61,14 +61,33 @@ def warm_up_all(names: Sequence[str] | None = None, progress: Any = None) -> dic
         if n == "natural_oscillation":
             other = "rolling" if sc.model == "simplified" else "simplified"
             jobs.append((f"{n} ({other})", sc.replace(model=other)))
+    batch = "natural_oscillation" in names
     if progress is not None:
-        progress.total = len(jobs)
+        progress.total = len(jobs) + (2 if batch else 0)
     times = {}
     for label, sc in jobs:
         times[label] = warm_up(sc)
         if progress is not None:
             progress.step(label)
+    if batch:  # the batched loop (sweeps, benchmarks/batched.py): both of its drivers
+        for parallel in (True, False):
+            label = f"batched loop ({'parallel' if parallel else 'serial'})"
+            times[label] = warm_up_batch(parallel=parallel)
+            if progress is not None:
+                progress.step(label)
     return times
+
+
+def warm_up_batch(parallel: bool = True, ticks: int = WARM_UP_TICKS) -> float:
+    """Run ``ticks`` control ticks of the batched loop (:mod:`magman.batch`); wall time [s]."""
+    from magman.batch import simulate_batch
+    from magman.scenario import builtin_scenario
+
+    sc = builtin_scenario("natural_oscillation")
+    dt = 1.0 / sc.platform.rates.control_rate_hz
+    t0 = time.perf_counter()
+    simulate_batch([sc.replace(duration_s=ticks * dt)], parallel=parallel)
+    return time.perf_counter() - t0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -27,7 +27,7 @@ from magman.coilfield import force_kernel
 from magman.surface import surface_local
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def applied_force(x: float, y: float, h: float, vx: float, vy: float, vz: float,
                   w: np.ndarray, coil_xy: np.ndarray, strength: float, depth: float, m: float,
                   gx: float, gy: float, gz: float, b: float, extra: np.ndarray
@@ -105,24 +105,27 @@ def rolling_resistance(fx: float, fy: float, fz: float, vx: float, vy: float, vz
 
 
 @nb.njit(cache=True)
-def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
-    """Induced-dipole attraction c / d^4 between every pair of balls, (B, 3) [N].
+def pair_forces_into(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float, out: np.ndarray
+                     ) -> None:
+    """Induced-dipole attraction c / d^4 between every pair of balls into ``out`` (B, 3) [N].
 
     Centres are (x, y, h(x, y)); the force acts along the 3D line of centres.
     The distance is floored at 1 mm so that no input produces an infinite force.
+    Allocates nothing (the batched loop calls it every stage).
     """
     n = xs.shape[0]
-    out = np.zeros((n, 3))
+    for i in range(n):
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+        out[i, 2] = 0.0
     if c_att == 0.0 or n < 2:
-        return out
-    hs = np.empty(n)
+        return
     for i in range(n):
-        hs[i] = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
-    for i in range(n):
+        hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
         for j in range(i + 1, n):
             dx = xs[j, 0] - xs[i, 0]
             dy = xs[j, 1] - xs[i, 1]
-            dz = hs[j] - hs[i]
+            dz = surface_local(kind, p, xs[j, 0], xs[j, 1])[0] - hi
             d = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-3)
             f = c_att / (d * d * d * d * d)  # |F| / d, to scale the unit vector
             out[i, 0] += f * dx
@@ -131,4 +134,11 @@ def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -
             out[j, 0] -= f * dx
             out[j, 1] -= f * dy
             out[j, 2] -= f * dz
+
+
+@nb.njit(cache=True)
+def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
+    """:func:`pair_forces_into` into a new (B, 3) array [N]."""
+    out = np.empty((xs.shape[0], 3))
+    pair_forces_into(xs, kind, p, c_att, out)
     return out

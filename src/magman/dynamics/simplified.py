@@ -31,11 +31,16 @@ import numpy as np
 
 from magman.dynamics.base import EVENTS, PlantModel, substeps
 from magman.dynamics.contacts import resolve_contacts_kernel
-from magman.dynamics.forces import applied_force, pair_forces_kernel, rolling_resistance
+from magman.dynamics.forces import (
+    applied_force,
+    pair_forces_into,
+    pair_forces_kernel,
+    rolling_resistance,
+)
 from magman.surface import surface_local
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: np.ndarray,
               strength: float, depth: float, m: float, inertance: float, gvec: np.ndarray,
               b: float, mu_r: float, extra: np.ndarray, out: np.ndarray) -> None:
@@ -80,16 +85,26 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
 
 
 @nb.njit(cache=True)
+def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
+                        coil_xy: np.ndarray, strength: float, depth: float, m: float,
+                        inertance: float, gvec: np.ndarray, b: float, mu_r: float,
+                        c_att: float, extra: np.ndarray, out: np.ndarray) -> None:
+    """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch."""
+    pair_forces_into(xs, kind, p, c_att, extra)
+    for i in range(xs.shape[0]):
+        _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
+                  extra[i], out[i])
+
+
+@nb.njit(cache=True)
 def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
                           coil_xy: np.ndarray, strength: float, depth: float, m: float,
                           inertance: float, gvec: np.ndarray, b: float, mu_r: float,
                           c_att: float) -> np.ndarray:
     """Right-hand side for all balls, shape (B, 4)."""
     out = np.empty_like(xs)
-    extra = pair_forces_kernel(xs, kind, p, c_att)
-    for i in range(xs.shape[0]):
-        _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
-                  extra[i], out[i])
+    simplified_rhs_into(xs, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
+                        c_att, np.empty((xs.shape[0], 3)), out)
     return out
 
 
@@ -167,58 +182,94 @@ def _stop_within_step(y0: np.ndarray, y1: np.ndarray, h: float, w: np.ndarray, k
               extra, y1)
 
 
+ADVANCE_WORK_SLOTS = 10
+"""Leading size of the scratch array of :func:`simplified_advance_into` (slots x B x 4)."""
+
+
 @nb.njit(cache=True)
-def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
-                              kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
-                              strength: float, depth: float, m: float, inertance: float,
-                              gvec: np.ndarray, b: float, mu_r: float, c_att: float,
-                              rb: float, restitution: float, impacts: np.ndarray) -> int:
+def simplified_advance_into(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
+                            kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
+                            strength: float, depth: float, m: float, inertance: float,
+                            gvec: np.ndarray, b: float, mu_r: float, c_att: float,
+                            rb: float, restitution: float, impacts: np.ndarray,
+                            work: np.ndarray) -> int:
     """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code.
 
+    ``work`` (:data:`ADVANCE_WORK_SLOTS`, B, 4) is scratch, so that the step
+    allocates nothing (the batched loop runs it for a thousand members a tick).
     A step in which rolling resistance stops a ball is redone for that ball
     (:func:`_stop_within_step`, the other balls' attraction held).  Ball-ball
     contacts are resolved after every step; ``impacts[0]`` counts them.
     """
     n = substeps(dt, max_dt)
     step = dt / n
-    x0 = xs.copy()
+    nb_ = xs.shape[0]
+    x0, k1, k2, k3, k4 = work[0], work[1], work[2], work[3], work[4]
+    s2, s3, s4, xn, extra = work[5], work[6], work[7], work[8], work[9]
+    x0[:, :] = xs
+    half = 0.5 * step
+    sixth = step / 6.0
     for _ in range(n):
-        k1 = simplified_rhs_kernel(xs, w, kind, p, coil_xy, strength, depth, m, inertance,
-                                   gvec, b, mu_r, c_att)
-        s2 = xs + 0.5 * step * k1
-        k2 = simplified_rhs_kernel(s2, w, kind, p, coil_xy, strength, depth, m, inertance,
-                                   gvec, b, mu_r, c_att)
-        s3 = xs + 0.5 * step * k2
-        k3 = simplified_rhs_kernel(s3, w, kind, p, coil_xy, strength, depth, m, inertance,
-                                   gvec, b, mu_r, c_att)
-        s4 = xs + step * k3
-        k4 = simplified_rhs_kernel(s4, w, kind, p, coil_xy, strength, depth, m, inertance,
-                                   gvec, b, mu_r, c_att)
-        xn = xs + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        for i in range(xs.shape[0]):
+        # The same operations in the same order as the array expressions
+        # xs + 0.5 * step * k1, ..., xs + step / 6.0 * (k1 + 2 k2 + 2 k3 + k4).
+        simplified_rhs_into(xs, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
+                            mu_r, c_att, extra, k1)
+        for i in range(nb_):
+            for j in range(4):
+                s2[i, j] = xs[i, j] + half * k1[i, j]
+        simplified_rhs_into(s2, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
+                            mu_r, c_att, extra, k2)
+        for i in range(nb_):
+            for j in range(4):
+                s3[i, j] = xs[i, j] + half * k2[i, j]
+        simplified_rhs_into(s3, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
+                            mu_r, c_att, extra, k3)
+        for i in range(nb_):
+            for j in range(4):
+                s4[i, j] = xs[i, j] + step * k3[i, j]
+        simplified_rhs_into(s4, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
+                            mu_r, c_att, extra, k4)
+        for i in range(nb_):
+            for j in range(4):
+                xn[i, j] = xs[i, j] + sixth * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]
+                                               + k4[i, j])
+        for i in range(nb_):
             for j in range(4):
                 if not math.isfinite(xn[i, j]):
                     xs[:, :] = x0
                     return 2
         if mu_r > 0.0:
-            extra = np.zeros((0, 3))
-            for i in range(xs.shape[0]):
+            held_extra = np.zeros((0, 3))
+            for i in range(nb_):
                 v0x, v0y = xs[i, 2], xs[i, 3]
                 if (v0x != 0.0 or v0y != 0.0) and (
                         _reverses(s2[i], v0x, v0y) or _reverses(s3[i], v0x, v0y)
                         or _reverses(s4[i], v0x, v0y) or _reverses(xn[i], v0x, v0y)):
-                    if extra.shape[0] == 0:
-                        extra = pair_forces_kernel(xs, kind, p, c_att)
+                    if held_extra.shape[0] == 0:
+                        held_extra = pair_forces_kernel(xs, kind, p, c_att)
                     _stop_within_step(xs[i], xn[i], step, w, kind, p, coil_xy, strength, depth,
-                                      m, inertance, gvec, b, mu_r, extra[i])
-        if xs.shape[0] > 1:
+                                      m, inertance, gvec, b, mu_r, held_extra[i])
+        if nb_ > 1:
             impacts[0] += resolve_contacts_kernel(xn, kind, p, rb, restitution)
-        for i in range(xs.shape[0]):
+        for i in range(nb_):
             if xn[i, 0] * xn[i, 0] + xn[i, 1] * xn[i, 1] >= rho_max * rho_max:
                 return 1
         xs[:, :] = xn
         x0[:, :] = xn
     return 0
+
+
+@nb.njit(cache=True)
+def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
+                              kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
+                              strength: float, depth: float, m: float, inertance: float,
+                              gvec: np.ndarray, b: float, mu_r: float, c_att: float,
+                              rb: float, restitution: float, impacts: np.ndarray) -> int:
+    """:func:`simplified_advance_into` with its scratch allocated here."""
+    work = np.empty((ADVANCE_WORK_SLOTS, xs.shape[0], 4))
+    return simplified_advance_into(xs, w, dt, max_dt, kind, p, rho_max, coil_xy, strength,
+                                   depth, m, inertance, gvec, b, mu_r, c_att, rb, restitution,
+                                   impacts, work)
 
 
 class SimplifiedModel(PlantModel):
