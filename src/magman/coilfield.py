@@ -284,6 +284,12 @@ def weights_to_activations_kernel(w: np.ndarray, q: float, c3: float, out: np.nd
                 lo = u
             dg = 2.0 * q * u - 3.0 * c3 * u * u
             un = u - g / dg if dg > 0.0 else 0.5 * (lo + hi)
+            # Converged: accept before the safeguard, which would otherwise
+            # bisect a converged step that lands on the bracket (12 iterations
+            # on average, up to 54, instead of 5, at most 6).
+            if abs(un - u) < 1e-15 and lo <= un <= hi:
+                u = un
+                break
             if not (lo < un < hi):
                 un = 0.5 * (lo + hi)
             if abs(un - u) < 1e-15:
