@@ -44,7 +44,8 @@ from magman.allocation import _allocate_kernel
 from magman.coilfield import activations_to_weights_kernel, force_kernel
 from magman.control import NaturalOscillation
 from magman.dynamics import EVENTS, PlantSpec, make_model
-from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, simplified_advance_into
+from magman.dynamics.base import substeps
+from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, _ball_rhs, simplified_advance_into
 from magman.estimation import covariance_steps_kernel, model_steps_kernel
 from magman.scenario import Scenario
 from magman.simulation import SimulationResult, build_source, simulate
@@ -364,7 +365,7 @@ def _predictor_update(m: int, t: float, n_due: int, kind: int, f: np.ndarray, ip
 
 
 @nb.njit(cache=True)
-def _member(m: int, k0: int, k1: int, kind: int, fp: np.ndarray, ip: np.ndarray,
+def _tick(m: int, k: int, kind: int, fp: np.ndarray, ip: np.ndarray,
             sp: np.ndarray, coils: np.ndarray, axes: np.ndarray, noise: np.ndarray,
             xs: np.ndarray, impacts: np.ndarray, pwork: np.ndarray, wpl: np.ndarray,
             ist: np.ndarray, fst: np.ndarray, pend_t: np.ndarray, pend_y: np.ndarray,
@@ -379,8 +380,12 @@ def _member(m: int, k0: int, k1: int, kind: int, fp: np.ndarray, ip: np.ndarray,
             wsgn: np.ndarray, wse: np.ndarray, wsout: np.ndarray, keep: bool,
             h_pos: np.ndarray, h_vel: np.ndarray, h_est: np.ndarray, h_meas: np.ndarray,
             h_fdes: np.ndarray, h_fmod: np.ndarray, h_fpl: np.ndarray, h_u: np.ndarray
-            ) -> None:
-    """Ticks k0..k1-1 of member m (the loop of ``simulate()``, nominal path)."""
+            ) -> bool:
+    """Control tick k of member m up to the plant (the loop of ``simulate()``, nominal path).
+
+    True: the coil weights for the plant are in ``wpl[m]``; False: the member is
+    not running (ended, fallen back, or past its ticks).
+    """
     f = fp[m]
     s = ist[m]
     g = fst[m]
@@ -391,175 +396,320 @@ def _member(m: int, k0: int, k1: int, kind: int, fp: np.ndarray, ip: np.ndarray,
     dt = f[_DT]
     cxy_pl = coils[m, 0]
     cxy_c = coils[m, 1]
+    n_ticks = ip[m, _NTICKS]
+    if k >= n_ticks or s[_STATUS] != RUNNING:
+        return False
+    t = k * dt
+    # -- the source: camera frame (zero-order hold + noise), delivery -------------
+    n_due = _camera_tick(m, t, f, ip, s, x, noise, pend_t, pend_y)
+    if n_due < 0:
+        s[_STATUS] = FALLBACK
+        return False
+    # -- supervisor gate ---------------------------------------------------------
+    for j in range(n_due):
+        c = pend_t[m, j, 0]
+        if not math.isfinite(c) or c > t + 1e-9 or c <= g[_LASTCAP] \
+                or t - c > f[_MAXAGE]:
+            s[_STATUS] = FALLBACK
+            return False
+        g[_LASTCAP] = c
+        for b in range(B):
+            yx = pend_y[m, j, b, 0]
+            yy = pend_y[m, j, b, 1]
+            if not (math.isfinite(yx) and math.isfinite(yy)) or \
+                    math.hypot(yx, yy) > f[_BOWL]:
+                s[_STATUS] = FALLBACK
+                return False
+            near_last = math.hypot(yx - last_pos[m, b, 0], yy - last_pos[m, b, 1]) <= \
+                _gate_m(c - last_seen[m, b], f[_VMAX_G], f[_AMAX_G], f[_NOISE_G],
+                        f[_SIGMAS])
+            near_est = True
+            if s[_HASEST] and math.isfinite(est_prev[m, b, 0]) and \
+                    math.isfinite(est_prev[m, b, 1]):
+                near_est = math.hypot(yx - est_prev[m, b, 0], yy - est_prev[m, b, 1]) <= \
+                    _gate_m(abs(c - g[_EST_T]), f[_VMAX_G], f[_AMAX_G], f[_NOISE_G],
+                            f[_SIGMAS]) + f[_MARGIN]
+            if not (near_last and near_est):
+                s[_STATUS] = FALLBACK
+                return False
+            last_pos[m, b, 0] = yx
+            last_pos[m, b, 1] = yy
+            last_seen[m, b] = c
+    if n_due > 0:
+        oldest = math.inf
+        for b in range(B):
+            oldest = min(oldest, last_seen[m, b])
+        g[_OLDEST] = oldest
+        for b in range(B):
+            held[m, b, 0] = pend_y[m, n_due - 1, b, 0]
+            held[m, b, 1] = pend_y[m, n_due - 1, b, 1]
+    if t - g[_OLDEST] > f[_LOST]:
+        s[_STATUS] = FALLBACK
+        return False
+    # -- estimator (DelayCompensatingPredictor.update) -----------------------------
+    if not _predictor_update(m, t, n_due, kind, f, ip, s, g, p, pend_t, pend_y, seg_t,
+                             seg_f, scr_f, scr_dt, scr_f2, z_pos, z_vel, pcov, e_pos,
+                             e_vel, applied):
+        s[_STATUS] = FALLBACK
+        return False
+    for b in range(B):
+        est[m, b, 0] = e_pos[m, b, 0]
+        est[m, b, 1] = e_pos[m, b, 1]
+        est[m, b, 2] = e_vel[m, b, 0]
+        est[m, b, 3] = e_vel[m, b, 1]
+        for j in range(4):
+            if not math.isfinite(est[m, b, j]):
+                s[_STATUS] = FALLBACK
+                return False
+    # -- controller (NaturalOscillation.compute, PID._update_finite) -------------
+    for b in range(B):
+        ex, ey, evx, evy = est[m, b, 0], est[m, b, 1], est[m, b, 2], est[m, b, 3]
+        ax, ay, px, py = axes[m, b, 0], axes[m, b, 1], axes[m, b, 2], axes[m, b, 3]
+        rho = math.hypot(ex, ey)
+        speed = math.hypot(evx, evy)
+        along = ex * ax + ey * ay
+        v_along = evx * ax + evy * ay
+        if abs(v_along) > 5e-3:
+            d = 1.0 if v_along > 0 else -1.0
+        elif direction[m, b] != 0:
+            d = direction[m, b]
+        else:
+            d = -1.0 if along > 0 else 1.0
+        direction[m, b] = d
+        push = d * f[_N_FORCE] * f[_N_MSCALE] \
+            if speed < f[_N_VMAX] and rho < f[_N_RADIUS] else 0.0
+        across = ex * px + ey * py
+        e = -across / f[_KPITCH]
+        if not math.isfinite(e):
+            s[_STATUS] = FALLBACK
+            return False
+        pk = e if not s[_PIDPREV] else pid[m, 2, b]
+        dd = (pid[m, 1, b] + f[_KN] * (e - pk)) / f[_KDEN]
+        raw = f[_KP] * e + pid[m, 0, b] + f[_KD] * dd
+        o = min(max(raw, -f[_KLIM]), f[_KLIM])
+        frozen = raw != o and e * raw > 0
+        pid[m, 0, b] = pid[m, 0, b] + f[_KI_DT] * (0.0 if frozen else e)
+        pid[m, 1, b] = dd
+        pid[m, 2, b] = e
+        fq = f[_KSCALE] * o
+        fdes[m, b, 0] = push * ax + fq * px
+        fdes[m, b, 1] = push * ay + fq * py
+    s[_PIDPREV] = 1
+    # -- allocation at the estimate ------------------------------------------------
+    for b in range(B):
+        apos[m, b, 0] = est[m, b, 0]
+        apos[m, b, 1] = est[m, b, 1]
+        apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
+    cost, iters, flag = _allocate_kernel(
+        apos[m], fdes[m], cxy_c, f[_A_STRENGTH], f[_A_DEPTH], f[_A_LAM], f[_A_REXCL],
+        ip[m, _MAXIT], s[_HASSOL] != 0, f[_A_Q], f[_A_C3], f[_A_TINY], wsG[m], wsF[m],
+        wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m], wse[m],
+        wsout[m])
+    if flag >= 2:
+        s[_STATUS] = FALLBACK
+        return False
+    s[_HASSOL] = 1
+    out = wsout[m]
+    for i in range(K):
+        out[i] = min(max(out[i], 0.0), 1.0)
+    for b in range(B):
+        applied[m, b, 0] = out[2 * K + 2 * b]
+        applied[m, b, 1] = out[2 * K + 2 * b + 1]
+        for j in range(4):
+            est_prev[m, b, j] = est[m, b, j]
+    g[_EST_T] = t
+    s[_HASEST] = 1
+    # -- the coils and the plant -------------------------------------------------
+    activations_to_weights_kernel(out[:K], f[_Q], f[_C3], wpl[m])
+    if keep:
+        for b in range(B):
+            h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
+            h_pos[m, k, b, 0] = x[b, 0]
+            h_pos[m, k, b, 1] = x[b, 1]
+            h_pos[m, k, b, 2] = h
+            h_vel[m, k, b, 0] = x[b, 2]
+            h_vel[m, k, b, 1] = x[b, 3]
+            h_vel[m, k, b, 2] = hx * x[b, 2] + hy * x[b, 3]
+            for j in range(4):
+                h_est[m, k, b, j] = est[m, b, j]
+            h_meas[m, k, b, 0] = held[m, b, 0]
+            h_meas[m, k, b, 1] = held[m, b, 1]
+            h_fdes[m, k, b, 0] = fdes[m, b, 0]
+            h_fdes[m, k, b, 1] = fdes[m, b, 1]
+            h_fmod[m, k, b, 0] = applied[m, b, 0]
+            h_fmod[m, k, b, 1] = applied[m, b, 1]
+            fx, fy, fz, _ = force_kernel(x[b, 0], x[b, 1], h, wpl[m], cxy_pl,
+                                         f[_STRENGTH], f[_DEPTH])
+            h_fpl[m, k, b, 0] = fx
+            h_fpl[m, k, b, 1] = fy
+            h_fpl[m, k, b, 2] = fz
+        for i in range(K):
+            h_u[m, k, i] = out[i]
+    # drop the delivered frames
+    npd = s[_NPEND]
+    for j in range(n_due, npd):
+        pend_t[m, j - n_due, 0] = pend_t[m, j, 0]
+        pend_t[m, j - n_due, 1] = pend_t[m, j, 1]
+        for b in range(B):
+            pend_y[m, j - n_due, b, 0] = pend_y[m, j, b, 0]
+            pend_y[m, j - n_due, b, 1] = pend_y[m, j, b, 1]
+    s[_NPEND] = npd - n_due
+    s[_NDONE] = k + 1
+    return True
+
+
+@nb.njit(cache=True)
+def _advance_one(m: int, kind: int, fp: np.ndarray, sp: np.ndarray, coils: np.ndarray,
+                 xs: np.ndarray, impacts: np.ndarray, pwork: np.ndarray, wpl: np.ndarray,
+                 ist: np.ndarray) -> None:
+    """The plant of member m over one control period (simplified_advance_into)."""
+    f = fp[m]
     gvec = np.empty(3)
     gvec[0], gvec[1], gvec[2] = f[_GX], f[_GY], f[_GZ]
-    n_ticks = ip[m, _NTICKS]
-    for k in range(k0, min(k1, n_ticks)):
-        if s[_STATUS] != RUNNING:
+    code = simplified_advance_into(xs[m], wpl[m], f[_DT], f[_PHYS_DT], kind, sp[m],
+                                   f[_RHO_MAX], coils[m, 0], f[_STRENGTH], f[_DEPTH], f[_MASS],
+                                   f[_INERT], gvec, f[_B], f[_MU], f[_CATT], f[_RB], f[_REST],
+                                   impacts[m], pwork[m])
+    if code != 0:
+        ist[m, _STATUS] = ENDED
+        ist[m, _EVENT] = code
+
+
+@nb.njit(cache=True)
+def _advance_pair(ma: int, mb: int, kind: int, fp: np.ndarray, sp: np.ndarray,
+                  coils: np.ndarray, xs: np.ndarray, wpl: np.ndarray, pwork: np.ndarray,
+                  ist: np.ndarray, n: int) -> None:
+    """The plants of two one-ball members without rolling resistance, stage by stage.
+
+    The same operations per member as :func:`simplified_advance_into` (one ball:
+    no pair forces, no contacts; mu_r = 0: no stop location), interleaved so
+    that the processor overlaps the two members' dependency chains (about a
+    quarter faster than one after the other).
+    """
+    fa, fb = fp[ma], fp[mb]
+    pa, pb = sp[ma], sp[mb]
+    ca, cb = coils[ma, 0], coils[mb, 0]
+    wa, wb = wpl[ma], wpl[mb]
+    xa, xb = xs[ma, 0], xs[mb, 0]
+    wka, wkb = pwork[ma], pwork[mb]
+    ga = np.empty(3)
+    gb = np.empty(3)
+    ga[0], ga[1], ga[2] = fa[_GX], fa[_GY], fa[_GZ]
+    gb[0], gb[1], gb[2] = fb[_GX], fb[_GY], fb[_GZ]
+    x0a, k1a, k2a, k3a, k4a, sta, xna = wka[0, 0], wka[1, 0], wka[2, 0], wka[3, 0], \
+        wka[4, 0], wka[5, 0], wka[8, 0]
+    x0b, k1b, k2b, k3b, k4b, stb, xnb = wkb[0, 0], wkb[1, 0], wkb[2, 0], wkb[3, 0], \
+        wkb[4, 0], wkb[5, 0], wkb[8, 0]
+    ea, eb = wka[9, 0], wkb[9, 0]  # the other balls' force: none
+    for j in range(4):
+        ea[j] = 0.0
+        eb[j] = 0.0
+        x0a[j] = xa[j]
+        x0b[j] = xb[j]
+    step_a = fa[_DT] / n
+    step_b = fb[_DT] / n
+    half_a, half_b = 0.5 * step_a, 0.5 * step_b
+    sixth_a, sixth_b = step_a / 6.0, step_b / 6.0
+    run_a, run_b = True, True
+    for _ in range(n):
+        if run_a:
+            _ball_rhs(xa, wa, kind, pa, ca, fa[_STRENGTH], fa[_DEPTH], fa[_MASS], fa[_INERT],
+                      ga, fa[_B], fa[_MU], ea, k1a)
+        if run_b:
+            _ball_rhs(xb, wb, kind, pb, cb, fb[_STRENGTH], fb[_DEPTH], fb[_MASS], fb[_INERT],
+                      gb, fb[_B], fb[_MU], eb, k1b)
+        for j in range(4):
+            sta[j] = xa[j] + half_a * k1a[j]
+            stb[j] = xb[j] + half_b * k1b[j]
+        if run_a:
+            _ball_rhs(sta, wa, kind, pa, ca, fa[_STRENGTH], fa[_DEPTH], fa[_MASS], fa[_INERT],
+                      ga, fa[_B], fa[_MU], ea, k2a)
+        if run_b:
+            _ball_rhs(stb, wb, kind, pb, cb, fb[_STRENGTH], fb[_DEPTH], fb[_MASS], fb[_INERT],
+                      gb, fb[_B], fb[_MU], eb, k2b)
+        for j in range(4):
+            sta[j] = xa[j] + half_a * k2a[j]
+            stb[j] = xb[j] + half_b * k2b[j]
+        if run_a:
+            _ball_rhs(sta, wa, kind, pa, ca, fa[_STRENGTH], fa[_DEPTH], fa[_MASS], fa[_INERT],
+                      ga, fa[_B], fa[_MU], ea, k3a)
+        if run_b:
+            _ball_rhs(stb, wb, kind, pb, cb, fb[_STRENGTH], fb[_DEPTH], fb[_MASS], fb[_INERT],
+                      gb, fb[_B], fb[_MU], eb, k3b)
+        for j in range(4):
+            sta[j] = xa[j] + step_a * k3a[j]
+            stb[j] = xb[j] + step_b * k3b[j]
+        if run_a:
+            _ball_rhs(sta, wa, kind, pa, ca, fa[_STRENGTH], fa[_DEPTH], fa[_MASS], fa[_INERT],
+                      ga, fa[_B], fa[_MU], ea, k4a)
+        if run_b:
+            _ball_rhs(stb, wb, kind, pb, cb, fb[_STRENGTH], fb[_DEPTH], fb[_MASS], fb[_INERT],
+                      gb, fb[_B], fb[_MU], eb, k4b)
+        for j in range(4):
+            xna[j] = xa[j] + sixth_a * (k1a[j] + 2.0 * k2a[j] + 2.0 * k3a[j] + k4a[j])
+            xnb[j] = xb[j] + sixth_b * (k1b[j] + 2.0 * k2b[j] + 2.0 * k3b[j] + k4b[j])
+        if run_a:
+            run_a = _finish_substep(ma, xa, x0a, xna, fa[_RHO_MAX], ist)
+        if run_b:
+            run_b = _finish_substep(mb, xb, x0b, xnb, fb[_RHO_MAX], ist)
+        if not (run_a or run_b):
             return
-        t = k * dt
-        # -- the source: camera frame (zero-order hold + noise), delivery -------------
-        n_due = _camera_tick(m, t, f, ip, s, x, noise, pend_t, pend_y)
-        if n_due < 0:
-            s[_STATUS] = FALLBACK
-            return
-        # -- supervisor gate ---------------------------------------------------------
-        for j in range(n_due):
-            c = pend_t[m, j, 0]
-            if not math.isfinite(c) or c > t + 1e-9 or c <= g[_LASTCAP] \
-                    or t - c > f[_MAXAGE]:
-                s[_STATUS] = FALLBACK
-                return
-            g[_LASTCAP] = c
-            for b in range(B):
-                yx = pend_y[m, j, b, 0]
-                yy = pend_y[m, j, b, 1]
-                if not (math.isfinite(yx) and math.isfinite(yy)) or \
-                        math.hypot(yx, yy) > f[_BOWL]:
-                    s[_STATUS] = FALLBACK
-                    return
-                near_last = math.hypot(yx - last_pos[m, b, 0], yy - last_pos[m, b, 1]) <= \
-                    _gate_m(c - last_seen[m, b], f[_VMAX_G], f[_AMAX_G], f[_NOISE_G],
-                            f[_SIGMAS])
-                near_est = True
-                if s[_HASEST] and math.isfinite(est_prev[m, b, 0]) and \
-                        math.isfinite(est_prev[m, b, 1]):
-                    near_est = math.hypot(yx - est_prev[m, b, 0], yy - est_prev[m, b, 1]) <= \
-                        _gate_m(abs(c - g[_EST_T]), f[_VMAX_G], f[_AMAX_G], f[_NOISE_G],
-                                f[_SIGMAS]) + f[_MARGIN]
-                if not (near_last and near_est):
-                    s[_STATUS] = FALLBACK
-                    return
-                last_pos[m, b, 0] = yx
-                last_pos[m, b, 1] = yy
-                last_seen[m, b] = c
-        if n_due > 0:
-            oldest = math.inf
-            for b in range(B):
-                oldest = min(oldest, last_seen[m, b])
-            g[_OLDEST] = oldest
-            for b in range(B):
-                held[m, b, 0] = pend_y[m, n_due - 1, b, 0]
-                held[m, b, 1] = pend_y[m, n_due - 1, b, 1]
-        if t - g[_OLDEST] > f[_LOST]:
-            s[_STATUS] = FALLBACK
-            return
-        # -- estimator (DelayCompensatingPredictor.update) -----------------------------
-        if not _predictor_update(m, t, n_due, kind, f, ip, s, g, p, pend_t, pend_y, seg_t,
-                                 seg_f, scr_f, scr_dt, scr_f2, z_pos, z_vel, pcov, e_pos,
-                                 e_vel, applied):
-            s[_STATUS] = FALLBACK
-            return
-        for b in range(B):
-            est[m, b, 0] = e_pos[m, b, 0]
-            est[m, b, 1] = e_pos[m, b, 1]
-            est[m, b, 2] = e_vel[m, b, 0]
-            est[m, b, 3] = e_vel[m, b, 1]
-            for j in range(4):
-                if not math.isfinite(est[m, b, j]):
-                    s[_STATUS] = FALLBACK
-                    return
-        # -- controller (NaturalOscillation.compute, PID._update_finite) -------------
-        for b in range(B):
-            ex, ey, evx, evy = est[m, b, 0], est[m, b, 1], est[m, b, 2], est[m, b, 3]
-            ax, ay, px, py = axes[m, b, 0], axes[m, b, 1], axes[m, b, 2], axes[m, b, 3]
-            rho = math.hypot(ex, ey)
-            speed = math.hypot(evx, evy)
-            along = ex * ax + ey * ay
-            v_along = evx * ax + evy * ay
-            if abs(v_along) > 5e-3:
-                d = 1.0 if v_along > 0 else -1.0
-            elif direction[m, b] != 0:
-                d = direction[m, b]
-            else:
-                d = -1.0 if along > 0 else 1.0
-            direction[m, b] = d
-            push = d * f[_N_FORCE] * f[_N_MSCALE] \
-                if speed < f[_N_VMAX] and rho < f[_N_RADIUS] else 0.0
-            across = ex * px + ey * py
-            e = -across / f[_KPITCH]
-            if not math.isfinite(e):
-                s[_STATUS] = FALLBACK
-                return
-            pk = e if not s[_PIDPREV] else pid[m, 2, b]
-            dd = (pid[m, 1, b] + f[_KN] * (e - pk)) / f[_KDEN]
-            raw = f[_KP] * e + pid[m, 0, b] + f[_KD] * dd
-            o = min(max(raw, -f[_KLIM]), f[_KLIM])
-            frozen = raw != o and e * raw > 0
-            pid[m, 0, b] = pid[m, 0, b] + f[_KI_DT] * (0.0 if frozen else e)
-            pid[m, 1, b] = dd
-            pid[m, 2, b] = e
-            fq = f[_KSCALE] * o
-            fdes[m, b, 0] = push * ax + fq * px
-            fdes[m, b, 1] = push * ay + fq * py
-        s[_PIDPREV] = 1
-        # -- allocation at the estimate ------------------------------------------------
-        for b in range(B):
-            apos[m, b, 0] = est[m, b, 0]
-            apos[m, b, 1] = est[m, b, 1]
-            apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
-        cost, iters, flag = _allocate_kernel(
-            apos[m], fdes[m], cxy_c, f[_A_STRENGTH], f[_A_DEPTH], f[_A_LAM], f[_A_REXCL],
-            ip[m, _MAXIT], s[_HASSOL] != 0, f[_A_Q], f[_A_C3], f[_A_TINY], wsG[m], wsF[m],
-            wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m], wse[m],
-            wsout[m])
-        if flag >= 2:
-            s[_STATUS] = FALLBACK
-            return
-        s[_HASSOL] = 1
-        out = wsout[m]
-        for i in range(K):
-            out[i] = min(max(out[i], 0.0), 1.0)
-        for b in range(B):
-            applied[m, b, 0] = out[2 * K + 2 * b]
-            applied[m, b, 1] = out[2 * K + 2 * b + 1]
-            for j in range(4):
-                est_prev[m, b, j] = est[m, b, j]
-        g[_EST_T] = t
-        s[_HASEST] = 1
-        # -- the coils and the plant -------------------------------------------------
-        activations_to_weights_kernel(out[:K], f[_Q], f[_C3], wpl[m])
-        if keep:
-            for b in range(B):
-                h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
-                h_pos[m, k, b, 0] = x[b, 0]
-                h_pos[m, k, b, 1] = x[b, 1]
-                h_pos[m, k, b, 2] = h
-                h_vel[m, k, b, 0] = x[b, 2]
-                h_vel[m, k, b, 1] = x[b, 3]
-                h_vel[m, k, b, 2] = hx * x[b, 2] + hy * x[b, 3]
-                for j in range(4):
-                    h_est[m, k, b, j] = est[m, b, j]
-                h_meas[m, k, b, 0] = held[m, b, 0]
-                h_meas[m, k, b, 1] = held[m, b, 1]
-                h_fdes[m, k, b, 0] = fdes[m, b, 0]
-                h_fdes[m, k, b, 1] = fdes[m, b, 1]
-                h_fmod[m, k, b, 0] = applied[m, b, 0]
-                h_fmod[m, k, b, 1] = applied[m, b, 1]
-                fx, fy, fz, _ = force_kernel(x[b, 0], x[b, 1], h, wpl[m], cxy_pl,
-                                             f[_STRENGTH], f[_DEPTH])
-                h_fpl[m, k, b, 0] = fx
-                h_fpl[m, k, b, 1] = fy
-                h_fpl[m, k, b, 2] = fz
-            for i in range(K):
-                h_u[m, k, i] = out[i]
-        # drop the delivered frames
-        npd = s[_NPEND]
-        for j in range(n_due, npd):
-            pend_t[m, j - n_due, 0] = pend_t[m, j, 0]
-            pend_t[m, j - n_due, 1] = pend_t[m, j, 1]
-            for b in range(B):
-                pend_y[m, j - n_due, b, 0] = pend_y[m, j, b, 0]
-                pend_y[m, j - n_due, b, 1] = pend_y[m, j, b, 1]
-        s[_NPEND] = npd - n_due
-        s[_NDONE] = k + 1
-        code = simplified_advance_into(x, wpl[m], dt, f[_PHYS_DT], kind, p, f[_RHO_MAX],
-                                       cxy_pl, f[_STRENGTH], f[_DEPTH], f[_MASS], f[_INERT],
-                                       gvec, f[_B], f[_MU], f[_CATT], f[_RB], f[_REST],
-                                       impacts[m], pwork[m])
-        if code != 0:
-            s[_STATUS] = ENDED
-            s[_EVENT] = code
+
+
+@nb.njit(cache=True, inline="always")
+def _finish_substep(m: int, x: np.ndarray, x0: np.ndarray, xn: np.ndarray, rho_max: float,
+                    ist: np.ndarray) -> bool:
+    # the end of one substep of simplified_advance_into for one ball (mu_r = 0)
+    for j in range(4):
+        if not math.isfinite(xn[j]):
+            for i in range(4):
+                x[i] = x0[i]
+            ist[m, _STATUS] = ENDED
+            ist[m, _EVENT] = 2
+            return False
+    if xn[0] * xn[0] + xn[1] * xn[1] >= rho_max * rho_max:
+        ist[m, _STATUS] = ENDED
+        ist[m, _EVENT] = 1
+        return False
+    for j in range(4):
+        x[j] = xn[j]
+        x0[j] = xn[j]
+    return True
+
+
+@nb.njit(cache=True)
+def _members(ma: int, mb: int, k0: int, k1: int, kind, fp, ip, sp, coils, axes, noise, xs,
+            impacts, pwork, wpl, ist, fst, pend_t, pend_y, held, last_pos, last_seen, e_pos,
+            e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev,
+            est, direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws,
+            wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl,
+             h_u) -> None:
+    """Ticks k0..k1-1 of members ma and mb (mb < 0: none), their plants interleaved."""
+    pairable = mb >= 0 and xs.shape[1] == 1 and fp[ma, _MU] == 0.0 and fp[mb, _MU] == 0.0
+    n = substeps(fp[ma, _DT], fp[ma, _PHYS_DT])
+    if pairable and substeps(fp[mb, _DT], fp[mb, _PHYS_DT]) != n:
+        pairable = False
+    for k in range(k0, k1):
+        ra = _tick(ma, k, kind, fp, ip, sp, coils, axes, noise, xs, impacts, pwork, wpl, ist,
+                   fst, pend_t, pend_y, held, last_pos, last_seen, e_pos, e_vel, z_pos, z_vel,
+                   pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev, est,
+                   direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy,
+                   wsws, wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod,
+                   h_fpl, h_u)
+        rb = mb >= 0 and _tick(mb, k, kind, fp, ip, sp, coils, axes, noise, xs, impacts, pwork,
+                   wpl, ist, fst, pend_t, pend_y, held, last_pos, last_seen, e_pos, e_vel,
+                   z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev,
+                   est, direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy,
+                   wsws, wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod,
+                   h_fpl, h_u)
+        if ra and rb and pairable:
+            _advance_pair(ma, mb, kind, fp, sp, coils, xs, wpl, pwork, ist, n)
+            continue
+        if ra:
+            _advance_one(ma, kind, fp, sp, coils, xs, impacts, pwork, wpl, ist)
+        if rb:
+            _advance_one(mb, kind, fp, sp, coils, xs, impacts, pwork, wpl, ist)
+        if not (ra or rb):  # both ended, fell back or ran out of ticks: for good
             return
 
 
@@ -570,15 +720,16 @@ def _run_chunk(k0: int, k1: int, kind: int, fp, ip, sp, coils, axes, noise, xs, 
                est, direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy,
                wsws, wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod,
                h_fpl, h_u) -> None:  # pragma: no cover - compiled
-    # members on the cores; each runs its ticks k0..k1-1 (all members cross
-    # every chunk boundary together)
-    for m in nb.prange(fp.shape[0]):
-        _member(m, k0, k1, kind, fp, ip, sp, coils, axes, noise, xs, impacts, pwork, wpl,
-                ist, fst, pend_t, pend_y, held, last_pos, last_seen, e_pos, e_vel, z_pos,
-                z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev, est,
-                direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws,
-                wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl,
-                h_u)
+    # pairs of members on the cores; each runs its ticks k0..k1-1 (all members
+    # cross every chunk boundary together)
+    for i in nb.prange((fp.shape[0] + 1) // 2):
+        ma, mb = 2 * i, 2 * i + 1 if 2 * i + 1 < fp.shape[0] else -1
+        _members(ma, mb, k0, k1, kind, fp, ip, sp, coils, axes, noise, xs, impacts, pwork, wpl,
+                 ist, fst, pend_t, pend_y, held, last_pos, last_seen, e_pos, e_vel, z_pos,
+                 z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev, est,
+                 direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws,
+                 wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl,
+                 h_u)
 
 
 @nb.njit(cache=True)
@@ -588,13 +739,14 @@ def _run_chunk_serial(k0: int, k1: int, kind: int, fp, ip, sp, coils, axes, nois
                est, direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy,
                wsws, wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod,
                h_fpl, h_u) -> None:  # pragma: no cover - compiled
-    for m in range(fp.shape[0]):
-        _member(m, k0, k1, kind, fp, ip, sp, coils, axes, noise, xs, impacts, pwork, wpl,
-                ist, fst, pend_t, pend_y, held, last_pos, last_seen, e_pos, e_vel, z_pos,
-                z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev, est,
-                direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws,
-                wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl,
-                h_u)
+    for i in range((fp.shape[0] + 1) // 2):
+        ma, mb = 2 * i, 2 * i + 1 if 2 * i + 1 < fp.shape[0] else -1
+        _members(ma, mb, k0, k1, kind, fp, ip, sp, coils, axes, noise, xs, impacts, pwork, wpl,
+                 ist, fst, pend_t, pend_y, held, last_pos, last_seen, e_pos, e_vel, z_pos,
+                 z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, est_prev, est,
+                 direction, pid, fdes, apos, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws,
+                 wsgn, wse, wsout, keep, h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl,
+                 h_u)
 
 
 # -- building the members' arrays ---------------------------------------------------------

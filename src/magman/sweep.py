@@ -339,32 +339,73 @@ def _scalar(v: Any) -> Any:
     return json.dumps(v)
 
 
-def run_point(spec: SweepSpec, point_id: int, values: dict[str, Any]) -> dict[str, Any]:
-    """Run one point; a failure is a result (status "failed", the error), not an exception."""
-    from magman.simulation import simulate
-
+def _row(spec: SweepSpec, point_id: int, values: dict[str, Any], result: Any = None,
+         error: str | None = None) -> dict[str, Any]:
+    """One point's table row from its run (or its error)."""
     row: dict[str, Any] = {"point_id": point_id, "seed": spec.seed + point_id}
     row.update({k: _scalar(v) for k, v in values.items()})
-    try:
-        r = simulate(point_scenario(spec, point_id, values))
-        m = r.metrics().to_dict()
+    if result is not None:
+        m = result.metrics().to_dict()
         row.update({k: _scalar(m.get(k)) for k in spec.metrics})
         row["left_surface"] = bool(m.get("left_surface"))
-        row["event"] = r.event
+        row["event"] = result.event
         row["status"], row["error"] = "ok", None
-    except Exception as exc:  # noqa: BLE001 - a failed point is recorded, the sweep goes on
+    else:
         row.update({k: None for k in spec.metrics})
         row["left_surface"], row["event"] = None, None
-        row["status"], row["error"] = "failed", f"{type(exc).__name__}: {exc}"
+        row["status"], row["error"] = "failed", error
     row["success"] = bool(spec.success(row)) if spec.success is not None else \
         row["status"] == "ok" and not row["left_surface"]
     return row
 
 
-def run_chunk(spec: SweepSpec, ids: Sequence[int], values: Sequence[dict[str, Any]]
-              ) -> list[dict[str, Any]]:
-    """Run a chunk of points one after another."""
-    return [run_point(spec, i, v) for i, v in zip(ids, values, strict=True)]
+def run_point(spec: SweepSpec, point_id: int, values: dict[str, Any]) -> dict[str, Any]:
+    """Run one point; a failure is a result (status "failed", the error), not an exception."""
+    from magman.simulation import simulate
+
+    try:
+        return _row(spec, point_id, values, simulate(point_scenario(spec, point_id, values)))
+    except Exception as exc:  # noqa: BLE001 - a failed point is recorded, the sweep goes on
+        return _row(spec, point_id, values, error=f"{type(exc).__name__}: {exc}")
+
+
+def run_chunk(spec: SweepSpec, ids: Sequence[int], values: Sequence[dict[str, Any]],
+              parallel: bool = False) -> list[dict[str, Any]]:
+    """Run a chunk of points in one batched loop (:func:`magman.batch.simulate_batch`).
+
+    Every point gives what its own ``simulate()`` run gives (the batched loop is
+    bit-identical, and points it cannot batch run through ``simulate()``), so a
+    sweep's results do not depend on the chunking or the scheduler.  A point
+    whose scenario cannot be built is a failed row; if the batch itself raises,
+    the chunk's points run one by one so that each failure is recorded alone.
+    ``parallel``: spread the batch over numba's threads (in-process sweeps;
+    worker processes are already one per core).
+    """
+    from magman.batch import simulate_batch
+
+    ids, values = list(ids), list(values)
+    rows: dict[int, dict[str, Any]] = {}
+    scens, todo = [], []
+    for i, v in zip(ids, values, strict=True):
+        try:
+            scens.append(point_scenario(spec, i, v))
+            todo.append((i, v))
+        except Exception as exc:  # noqa: BLE001 - recorded as the point's failure
+            rows[i] = _row(spec, i, v, error=f"{type(exc).__name__}: {exc}")
+    if scens:
+        try:
+            res = simulate_batch(scens, parallel=parallel)
+        except Exception:  # noqa: BLE001 - isolate the failing point(s)
+            res = None
+        for j, (i, v) in enumerate(todo):
+            if res is None:
+                rows[i] = run_point(spec, i, v)
+                continue
+            try:
+                rows[i] = _row(spec, i, v, res[j])
+            except Exception as exc:  # noqa: BLE001 - e.g. a metric that cannot be computed
+                rows[i] = _row(spec, i, v, error=f"{type(exc).__name__}: {exc}")
+    return [rows[i] for i in ids]
 
 
 def _columns(spec: SweepSpec) -> list[str]:
@@ -489,11 +530,14 @@ def check_reachable(scheduler: str, timeout_s: float = 3.0) -> None:
 
 def _warm_up(spec: SweepSpec) -> None:
     """Compile (or load from numba's disk cache) every kernel once, before any worker starts."""
+    from magman.batch import simulate_batch
     from magman.simulation import simulate
 
     s = point_scenario(spec, 0, draw_values(spec)[0])
     dt = 1.0 / s.platform.rates.control_rate_hz
     simulate(s.replace(duration_s=10 * dt))
+    # the workers' batched driver (serial: no numba threads start before the fork)
+    simulate_batch([s.replace(duration_s=10 * dt)], parallel=False)
 
 
 def _chunks(todo: list[int], size: int) -> list[list[int]]:
@@ -602,7 +646,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
         chunks = _chunks(todo, spec.chunk_size)
         if scheduler == "local":
             for c in chunks:
-                on_done(run_chunk(spec, c, [values[i] for i in c]))
+                on_done(run_chunk(spec, c, [values[i] for i in c], parallel=True))
         elif scheduler == "processes":
             _warm_up(spec)
             n = workers or os.cpu_count() or 1
