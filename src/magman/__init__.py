@@ -50,6 +50,8 @@ _EXPORTS: dict[str, str] = {
     # the closed loop and its record
     "simulate": "magman.simulation",
     "SimulationResult": "magman.simulation",
+    "simulate_batch": "magman.batch",
+    "BatchResults": "magman.batch",
     "save_run": "magman.runs",
     "load_run": "magman.runs",
     "run_record": "magman.runs",
@@ -118,7 +120,8 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = [
     "__version__", "AllocationParams", "AllocationResult", "Allocator", "BallParams", "BallSpec",
-    "Bowl", "CONTROLLERS", "CameraParams", "CoilArrayParams", "Command", "ControlContext",
+    "BatchResults", "Bowl", "CONTROLLERS", "CameraParams", "CoilArrayParams", "Command",
+    "ControlContext",
     "ControlStep", "Controller", "DelayCompensatingPredictor", "Detection", "Detector", "Driver",
     "ESTIMATORS", "Estimator", "EstimatorModel", "FieldModel", "HeldMeasurement",
     "LinearObserver", "Measurement", "Metrics", "NaturalOscillation", "PID", "PIDGains",
@@ -128,7 +131,8 @@ __all__ = [
     "TrackingDetector", "builtin_scenario", "builtin_scenario_names", "compute_metrics",
     "design_surface", "field_model", "load_plugin", "load_run", "load_scenario", "make_model",
     "open_driver", "open_source", "plot_simulation", "register_controller", "register_estimator",
-    "replay", "run_record", "save_run", "scenario_from_dict", "simulate"
+    "replay", "run_record", "save_run", "scenario_from_dict", "simulate",
+    "simulate_batch"
 ]
 """Everything ``import magman`` offers (each loaded on first use)."""
 
@@ -149,6 +153,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # for type checkers and IDEs; never executed
     from magman.allocation import AllocationParams, AllocationResult, Allocator
+    from magman.batch import BatchResults, simulate_batch
     from magman.coilfield import FieldModel, field_model
     from magman.control import (
         PID,
