@@ -8,9 +8,20 @@ Importing :mod:`magman.envs` registers
 
 all :class:`magman.envs.platform.PlatformEnv`; keyword arguments of
 ``gymnasium.make`` (``action="activation"``, ``render_mode="rgb_array"``,
-``duration_s=...``, ``scenario=...``) go to it.  Vector environments:
-``gymnasium.make_vec(ID, num_envs=N)`` (Gymnasium's synchronous vector env;
-members are independent, seeded ``seed + i`` by Gymnasium).
+``duration_s=...``, ``scenario=...``) go to it.
+
+Vector environments: ``gymnasium.make_vec(ID, num_envs=N, **kwargs)`` gives
+:class:`magman.envs.vector.BatchedPlatformVectorEnv` (the ids' vector entry
+point): all N members stepped in one compiled call on all cores, each
+bit-identical to its own ``PlatformEnv`` (seeded ``seed + i``, next-step
+autoreset, as Gymnasium's SyncVectorEnv).  It serves the simplified plant with
+the camera model, no faults and the predictor (all three shipped scenarios);
+for any other ``scenario=`` the entry point returns Gymnasium's SyncVectorEnv,
+which ``vectorization_mode="sync"`` also forces::
+
+    envs = gym.make_vec("magman/NaturalOscillation-v0", num_envs=1000)
+    obs, info = envs.reset(seed=0)
+    obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
 
 Example -- the shipped controllers as a policy (``python -m magman.envs.example``)::
 
@@ -40,4 +51,5 @@ ENV_IDS = {"magman/NaturalOscillation-v0": "natural_oscillation",
 for _id, _task in ENV_IDS.items():
     if _id not in registry:
         register(id=_id, entry_point="magman.envs.platform:make_task_env",
+                 vector_entry_point="magman.envs.vector:make_task_vector_env",
                  kwargs={"task": _task}, disable_env_checker=False)
