@@ -89,6 +89,16 @@ def test_members_equal_sync_env_across_truncation_and_autoreset(env_id, action):
         assert np.array_equal(rb[0], rs[0]) and np.array_equal(rb[3], rs[3])
 
 
+def test_members_on_the_slope_equal_sync_env():
+    # released on the slope: the allocation works at the estimate's height h > 0
+    s = builtin_scenario("natural_oscillation").replace(
+        initial=InitialState(positions_m=((0.075, 0.01),)))
+    assert s.platform.surface.flat_radius_m < 0.07
+    batched, sync = _pair("magman/NaturalOscillation-v0", 8, scenario=s, duration_s=0.2)
+    flags = _lockstep(batched, sync, 80, seed=5)
+    assert flags[1] == 8
+
+
 def test_termination_and_collisions_equal_sync_env():
     # a ball thrown off the surface (terminated, event) ...
     s = builtin_scenario("natural_oscillation").replace(
