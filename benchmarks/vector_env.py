@@ -11,6 +11,10 @@ stepped with the same pre-drawn random actions:
   ``PlatformEnv``, one Python env per member) with the first ``--sync-envs``
   members (fewer, default 50: it costs the same per member-step whatever N).
 
+Ours is timed again on one numba thread (``batched_one_thread_steps_per_s``):
+on a loaded 2-core machine the parallel step waits at its barrier for the
+busier core, and the pair of figures shows how much.
+
 Each side is timed over ``--steps`` calls of ``step`` (observations, rewards,
 flags and infos included) after a few untimed steps that load the compiled
 kernels; the rate is member-steps (control ticks of one member, 1/270 s of
@@ -79,6 +83,10 @@ def main() -> None:
 
     wall_b, obs_b = run(ours, args.num_envs)
     wall_s, obs_s = run(peer, n_sync)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # the same kernel on one core (what each core contributes)
+    wall_1, _ = run(ours, args.num_envs)
+    numba.set_num_threads(threads)
     rate_b = args.num_envs * args.steps / wall_b
     rate_s = n_sync * args.steps / wall_s
     identical = int(sum(np.array_equal(obs_b[i], obs_s[i]) for i in range(n_sync)))
@@ -89,8 +97,9 @@ def main() -> None:
         "batched_wall_s": wall_b, "sync_wall_s": wall_s,
         "batched_steps_per_s": rate_b, "sync_steps_per_s": rate_s,
         "speedup": rate_b / rate_s,
+        "batched_one_thread_steps_per_s": args.num_envs * args.steps / wall_1,
         "batched_simulated_s_per_wall_s": rate_b * ours.dt,
-        "identical_members": identical, "threads": numba.get_num_threads(),
+        "identical_members": identical, "threads": threads,
         "measures": "member-steps (one member's control tick, 1/270 s) per wall second "
                     "of vector-env step() calls",
     }
@@ -100,6 +109,8 @@ def main() -> None:
     print(f"{args.env_id} ({args.action}), {args.steps} steps, {out['threads']} threads")
     print(f"  ours  batched, {args.num_envs:5d} members  {rate_b:10.0f} member-steps/s "
           f"({wall_b / args.steps * 1e3:.2f} ms per step)")
+    print(f"        batched on 1 thread    {out['batched_one_thread_steps_per_s']:10.0f} "
+          f"member-steps/s")
     print(f"  peer  SyncVectorEnv, {n_sync:3d} members  {rate_s:10.0f} member-steps/s "
           f"({wall_s / args.steps * 1e3:.2f} ms per step)")
     print(f"  speedup {rate_b / rate_s:.1f}x; {identical}/{n_sync} sync members "

@@ -178,3 +178,16 @@ def test_bad_actions_and_step_before_reset():
     obs, *_ = envs.step(np.array([[np.nan, 5.0], [-np.inf, 0.01]]))
     lim = envs.single_action_space.high[0]
     assert np.array_equal(obs[:, 3:], [[0.0, lim], [0.0, 0.01]])
+
+
+def test_render_is_the_first_members_view():
+    batched, sync = _pair("magman/TwoBallSync-v0", 2, render_mode="rgb_array", duration_s=0.1)
+    batched.reset(seed=1)
+    sync.reset(seed=1)
+    for _ in range(3):
+        a = sync.action_space.sample()
+        batched.step(a)
+        sync.step(a)
+    img = batched.render()
+    assert img.dtype == np.uint8 and img.ndim == 3
+    assert np.array_equal(img, sync.render()[0])

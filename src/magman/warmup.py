@@ -20,6 +20,7 @@ processes find it.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import time
 from collections.abc import Sequence
@@ -75,6 +76,9 @@ def warm_up_all(names: Sequence[str] | None = None, progress: Any = None) -> dic
             times[label] = warm_up_batch(parallel=parallel)
             if progress is not None:
                 progress.step(label)
+        if importlib.util.find_spec("gymnasium") is not None:  # the batched vector env (rl)
+            from magman.envs.vector import warm_up_vector_env
+            times["batched vector env"] = warm_up_vector_env()
     return times
 
 

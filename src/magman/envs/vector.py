@@ -37,6 +37,9 @@ Supported structure: the simplified plant, ``sensor.mode = "model"``, no
 :class:`magman.params.ParameterError`; ``gym.make_vec(..., vectorization_mode=
 "sync")`` serves them (and the registered vector entry point falls back to it).
 ``render()`` returns the first member's camera view.
+
+Memory: the camera noise of a whole episode is drawn at reset, N x (duration
+x f_cam + 3) x B x 2 doubles (1000 members of the 20 s demo: 14 MB).
 """
 
 from __future__ import annotations
@@ -681,7 +684,8 @@ def make_task_vector_env(task: str, num_envs: int = 1, **kwargs: Any) -> VectorE
     """Vector entry point of the registered ids: batched where the structure allows.
 
     The batched env for the supported structure (see the module docstring),
-    otherwise Gymnasium's SyncVectorEnv of the task's ``PlatformEnv``.
+    otherwise (or with ``max_episode_steps``, a per-env wrapper) Gymnasium's
+    SyncVectorEnv of the task's ``PlatformEnv``.
     """
     from magman.envs import ENV_IDS
     from magman.scenario import builtin_scenario
@@ -690,17 +694,22 @@ def make_task_vector_env(task: str, num_envs: int = 1, **kwargs: Any) -> VectorE
             "two_ball_sync": "two_ball_sync"}[task]
     scenario = kwargs.get("scenario", scen)
     s = builtin_scenario(scenario) if isinstance(scenario, str) else scenario
-    if isinstance(s, Scenario) and unsupported_reason(s) is None:
+    # max_episode_steps (Gymnasium's TimeLimit wrapper) is a per-env wrapper: sync
+    if isinstance(s, Scenario) and unsupported_reason(s) is None \
+            and "max_episode_steps" not in kwargs:
         kwargs.setdefault("scenario", scen)
         return BatchedPlatformVectorEnv(num_envs, **kwargs)
     env_id = {v: k for k, v in ENV_IDS.items()}[task]
     return gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **kwargs)] * int(num_envs))
 
 
-def warm_up_vector_env() -> None:
-    """Compile (or load) the env kernel: two members, a few ticks of both action modes."""
-    for action in ("force", "activation"):
-        env = BatchedPlatformVectorEnv(2, "natural_oscillation", action=action, duration_s=0.05)
-        env.reset(seed=0)
-        for _ in range(8):
-            env.step(env.action_space.sample())
+def warm_up_vector_env() -> float:
+    """Compile (or load) the env kernel (one signature serves both action modes); wall time [s]."""
+    import time
+
+    t0 = time.perf_counter()
+    env = BatchedPlatformVectorEnv(2, "natural_oscillation", duration_s=0.05)
+    env.reset(seed=0)
+    for _ in range(8):  # past the first delivered frame: every branch of the kernel runs
+        env.step(np.zeros((2, 2)))
+    return time.perf_counter() - t0
