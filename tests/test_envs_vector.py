@@ -167,6 +167,17 @@ def test_bad_options_raise_parameter_error(kwargs, named):
         BatchedPlatformVectorEnv(scenario="natural_oscillation", **kwargs)
 
 
+def test_unseeded_reset_uses_the_scenarios_seed_for_every_member():
+    batched, sync = _pair("magman/Tracking-v0", 3, duration_s=0.1)
+    ob, os_ = batched.reset()[0], sync.reset()[0]
+    assert np.array_equal(ob, os_)
+    sync.action_space.seed(0)
+    for _ in range(12):
+        a = sync.action_space.sample()
+        ob, os_ = batched.step(a)[0], sync.step(a)[0]
+        assert np.array_equal(ob, os_)
+
+
 def test_bad_actions_and_step_before_reset():
     envs = BatchedPlatformVectorEnv(2, "natural_oscillation", duration_s=0.1)
     with pytest.raises(gym.error.ResetNeeded):

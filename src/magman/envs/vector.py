@@ -133,10 +133,11 @@ differently from the one-member expressions (pairwise or vector loops), so the
 two values differ by at most about (2 B + 3) u times dt times the sum of the
 terms' magnitudes (the standard bound for a reordered sum; u = 2^-53 ~ 1.1e-16).
 With B <= 2 that is 7 u ~ 8e-16 of the scale; 1e-12 leaves three orders of
-margin and still fails on any dropped or changed term (whose effect is at least
-of the order of one term, 1e-6 of the scale or more).  The scale is
-dt * (sum of |speed terms| + sum of (distance / 5 mm)^2) + 10 * impacts, see
-:meth:`BatchedPlatformVectorEnv.reward_scale`."""
+margin for the few extra roundings of the row norms, and any change of the
+reward larger than 1e-12 of its scale fails.  The scale is dt * (sum of
+|speed terms| + sum of (distance / 5 mm)^2) + 10 * impacts, see
+:meth:`BatchedPlatformVectorEnv.reward_scale`.  (Observed on the shipped ids:
+the two are equal bit for bit.)"""
 
 
 def unsupported_reason(scenario: Scenario) -> str | None:
@@ -539,10 +540,27 @@ class BatchedPlatformVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset the members; ``seed`` int -> ``seed + i``, or one seed (or None) per member.
+        """Reset the members (all, or those of ``options["reset_mask"]``).
 
-        ``options={"reset_mask": mask}`` (bool (N,)) resets only those members,
-        as SyncVectorEnv does.  A member reset with ``None`` keeps its seed.
+        Parameters
+        ----------
+        seed : int or sequence, optional
+            An int seeds member i with ``seed + i``; a sequence gives one seed
+            (or None) per member.  A member reset with None keeps the seed it
+            had (first: the scenario's), as ``PlatformEnv.reset()`` does.
+        options : dict, optional
+            ``{"reset_mask": mask}`` (bool (N,)) resets only those members, as
+            SyncVectorEnv does.
+
+        Returns
+        -------
+        obs : ndarray, (N, n_obs)
+            Per member: measurement (x, y) [m] per ball, its age [s], previous
+            action (zeros).
+        info : dict
+            ``t_s`` [s], ``true_positions_m`` (N, B, 3) [m],
+            ``true_velocities_m_s`` (N, B, 3) [m/s], ``collisions``; each with
+            its ``_key`` mask.
         """
         M = self.num_envs
         if seed is None:
@@ -575,7 +593,22 @@ class BatchedPlatformVectorEnv(VectorEnv):
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                  np.ndarray, dict[str, Any]]:
-        """One control tick of every member (members whose episode ended are reset)."""
+        """One control tick (1/270 s) of every member; members whose episode ended are reset.
+
+        Parameters
+        ----------
+        actions : array_like, (N, 2 B) or (N, K)
+            Desired forces [N] or coil activations [-]; NaN and +-inf -> 0,
+            then clipped to the action space (as ``PlatformEnv``).
+
+        Returns
+        -------
+        obs, rewards, terminated, truncated, info
+            Batched as SyncVectorEnv returns them: (N, n_obs) float64, (N,)
+            float64 [s], (N,) bool, (N,) bool; ``info`` as :meth:`reset`'s plus
+            ``activations`` (N, K) of the stepped members and ``event`` (the
+            plant's event name) of the terminated ones.
+        """
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         M = self.num_envs
