@@ -79,6 +79,7 @@ from magman.batch import (
     _E_KGRAV,
     _E_R,
     _E_RVAR,
+    _EVENT,
     _GX,
     _GY,
     _GZ,
@@ -103,11 +104,13 @@ from magman.batch import (
     _RHO_MAX,
     _SLOPES,
     _STRENGTH,
+    _advance_pair,
     _camera_tick,
     _predictor_update,
 )
 from magman.coilfield import activations_to_weights_kernel
 from magman.dynamics import EVENTS
+from magman.dynamics.base import substeps
 from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, simplified_advance_into
 from magman.envs.platform import COLLISION_PENALTY, PlatformEnv
 from magman.metrics import Y_BAND_M
@@ -209,29 +212,38 @@ def _observe(m: int, t: float, g: np.ndarray, last_meas: np.ndarray, prev_a: np.
         obs[m, 2 * B + 1 + i] = prev_a[m, i]
 
 
+_STEP, _RESET, _KEEP = 0, 1, 2
+"""What the kernel does with a member: a step with its action, a reset, nothing."""
+
+
 @nb.njit(cache=True)
-def _member(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.ndarray,
-            ip: np.ndarray, sp: np.ndarray, cxy_pl: np.ndarray, cxy_c: np.ndarray,
-            gvec: np.ndarray, lim: float, age_max: float, x0: np.ndarray, pos0: np.ndarray,
-            pcov0: np.ndarray, actions: np.ndarray, noise: np.ndarray, xs: np.ndarray,
-            impacts: np.ndarray, pwork: np.ndarray, wpl: np.ndarray, ist: np.ndarray,
-            fst: np.ndarray, pend_t: np.ndarray, pend_y: np.ndarray, e_pos: np.ndarray,
-            e_vel: np.ndarray, z_pos: np.ndarray, z_vel: np.ndarray, pcov: np.ndarray,
-            seg_t: np.ndarray, seg_f: np.ndarray, scr_f: np.ndarray, scr_dt: np.ndarray,
-            scr_f2: np.ndarray, applied: np.ndarray, apos: np.ndarray, fdes: np.ndarray,
-            wsG: np.ndarray, wsF: np.ndarray, wsub: np.ndarray, wsstat: np.ndarray,
-            wsw: np.ndarray, wsM: np.ndarray, wsr: np.ndarray, wsy: np.ndarray,
-            wsws: np.ndarray, wsgn: np.ndarray, wse: np.ndarray, wsout: np.ndarray,
-            last_meas: np.ndarray, prev_a: np.ndarray, obs: np.ndarray, cen: np.ndarray,
-            vel: np.ndarray, u: np.ndarray, new_imp: np.ndarray, event: np.ndarray) -> None:
-    """One PlatformEnv.reset() or PlatformEnv.step(actions[m]) of member m."""
-    f = fp
+def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.ndarray,
+                  ip: np.ndarray, sp: np.ndarray, coils: np.ndarray, lim: float,
+                  age_max: float, x0: np.ndarray, pos0: np.ndarray, pcov0: np.ndarray,
+                  actions: np.ndarray, noise: np.ndarray, xs: np.ndarray, impacts: np.ndarray,
+                  wpl: np.ndarray, ist: np.ndarray, fst: np.ndarray, pend_t: np.ndarray,
+                  pend_y: np.ndarray, e_pos: np.ndarray, e_vel: np.ndarray, z_pos: np.ndarray,
+                  z_vel: np.ndarray, pcov: np.ndarray, seg_t: np.ndarray, seg_f: np.ndarray,
+                  scr_f: np.ndarray, scr_dt: np.ndarray, scr_f2: np.ndarray,
+                  applied: np.ndarray, apos: np.ndarray, fdes: np.ndarray, wsG: np.ndarray,
+                  wsF: np.ndarray, wsub: np.ndarray, wsstat: np.ndarray, wsw: np.ndarray,
+                  wsM: np.ndarray, wsr: np.ndarray, wsy: np.ndarray, wsws: np.ndarray,
+                  wsgn: np.ndarray, wse: np.ndarray, wsout: np.ndarray, last_meas: np.ndarray,
+                  prev_a: np.ndarray, obs: np.ndarray, cen: np.ndarray, vel: np.ndarray,
+                  u: np.ndarray, new_imp: np.ndarray, event: np.ndarray) -> bool:
+    """PlatformEnv.reset() of member m (returns False), or its step up to the plant (True).
+
+    The step: the estimator on the frames delivered at t, the allocation at
+    its estimate (or the activations given), the coil weights into wpl[m].
+    """
+    f = fp[m]
+    p = sp[m]
     s = ist[m]
     g = fst[m]
     x = xs[m]
     B = x.shape[0]
+    cxy_c = coils[m, 1]
     K = cxy_c.shape[0]
-    dt = f[_DT]
     new_imp[m] = 0
     event[m] = 0
     if do_reset:
@@ -268,15 +280,14 @@ def _member(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.ndarray,
         wsgn[m, :] = 0.0
         wse[m, :] = 0.0
         wsout[m, :] = 0.0
-        _sense(m, 0.0, kind, f, ip, sp, s, g, x, noise, pend_t, pend_y, last_meas, cen, vel,
+        _sense(m, 0.0, kind, f, ip, p, s, g, x, noise, pend_t, pend_y, last_meas, cen, vel,
                True)
         _observe(m, 0.0, g, last_meas, prev_a, lim, age_max, obs)
-        return
+        return False
     t = g[_T]
     n_due = s[_NDUE]
     if force_mode:
-        # -- the estimator on the frames delivered at t, the allocation at its estimate --
-        if not _predictor_update(m, t, n_due, kind, f, ip, s, g, sp, pend_t, pend_y, seg_t,
+        if not _predictor_update(m, t, n_due, kind, f, ip, s, g, p, pend_t, pend_y, seg_t,
                                  seg_f, scr_f, scr_dt, scr_f2, z_pos, z_vel, pcov, e_pos,
                                  e_vel, applied):
             s[_ERR] = 2  # an interval that is not one control period: impossible here
@@ -284,7 +295,7 @@ def _member(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.ndarray,
             ex, ey = e_pos[m, b, 0], e_pos[m, b, 1]
             apos[m, b, 0] = ex
             apos[m, b, 1] = ey
-            apos[m, b, 2] = profile_eval(kind, sp, math.hypot(ex, ey))[0]
+            apos[m, b, 2] = profile_eval(kind, p, math.hypot(ex, ey))[0]
             fdes[m, b, 0] = actions[m, 2 * b]
             fdes[m, b, 1] = actions[m, 2 * b + 1]
         _, _, flag = _allocate_kernel(
@@ -312,47 +323,97 @@ def _member(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.ndarray,
             pend_y[m, j - n_due, b, 1] = pend_y[m, j, b, 1]
     s[_NPEND] = npd - n_due
     s[_NDUE] = 0
-    # -- the coils and the plant --------------------------------------------------------
     activations_to_weights_kernel(u[m], f[_Q], f[_C3], wpl[m])
+    return True
+
+
+@nb.njit(cache=True)
+def _plant(m: int, kind: int, fp: np.ndarray, sp: np.ndarray, coils: np.ndarray,
+           xs: np.ndarray, impacts: np.ndarray, pwork: np.ndarray, wpl: np.ndarray,
+           ist: np.ndarray, new_imp: np.ndarray) -> int:
+    """SimplifiedModel.advance of member m over one control tick; the event code."""
+    f = fp[m]
+    gvec = np.empty(3)
+    gvec[0], gvec[1], gvec[2] = f[_GX], f[_GY], f[_GZ]
     before = impacts[m, 0]
-    code = simplified_advance_into(x, wpl[m], dt, f[_PHYS_DT], kind, sp, f[_RHO_MAX], cxy_pl,
-                                   f[_STRENGTH], f[_DEPTH], f[_MASS], f[_INERT], gvec, f[_B],
-                                   f[_MU], f[_CATT], f[_RB], f[_REST], impacts[m], pwork[m])
+    code = simplified_advance_into(xs[m], wpl[m], f[_DT], f[_PHYS_DT], kind, sp[m],
+                                   f[_RHO_MAX], coils[m, 0], f[_STRENGTH], f[_DEPTH],
+                                   f[_MASS], f[_INERT], gvec, f[_B], f[_MU], f[_CATT],
+                                   f[_RB], f[_REST], impacts[m], pwork[m])
     new_imp[m] = impacts[m, 0] - before
-    s[_COLL] += new_imp[m]
+    ist[m, _COLL] += new_imp[m]
+    return code
+
+
+@nb.njit(cache=True)
+def _after_plant(m: int, code: int, kind: int, fp: np.ndarray, ip: np.ndarray,
+                 sp: np.ndarray, lim: float, age_max: float, actions: np.ndarray,
+                 noise: np.ndarray, xs: np.ndarray, ist: np.ndarray, fst: np.ndarray,
+                 pend_t: np.ndarray, pend_y: np.ndarray, last_meas: np.ndarray,
+                 prev_a: np.ndarray, obs: np.ndarray, cen: np.ndarray, vel: np.ndarray,
+                 event: np.ndarray) -> None:
+    """The rest of PlatformEnv.step: the clock, the camera (unless terminated), the observation."""
+    s = ist[m]
+    g = fst[m]
     k = s[_TICK] + 1
     s[_TICK] = k
-    t = k * dt
+    t = k * fp[m, _DT]
     g[_T] = t
     for i in range(prev_a.shape[1]):
         prev_a[m, i] = actions[m, i]
     event[m] = code
-    _sense(m, t, kind, f, ip, sp, s, g, x, noise, pend_t, pend_y, last_meas, cen, vel,
-           code == 0)
+    _sense(m, t, kind, fp[m], ip, sp[m], s, g, xs[m], noise, pend_t, pend_y, last_meas, cen,
+           vel, code == 0)
     _observe(m, t, g, last_meas, prev_a, lim, age_max, obs)
 
 
 @nb.njit(parallel=True, cache=True)
-def _step_members(reset, force_mode, kind, fp, ip, sp, cxy_pl, cxy_c, gvec, lim, age_max, x0,
-                  pos0, pcov0, actions, noise, xs, impacts, pwork, wpl, ist, fst, pend_t,
+def _step_members(mode, force_mode, pairable, n_sub, kind, fp, ip, sp, coils, lim, age_max,
+                  x0, pos0, pcov0, actions, noise, xs, impacts, pwork, wpl, ist, fst, pend_t,
                   pend_y, e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt,
                   scr_f2, applied, apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy,
                   wsws, wsgn, wse, wsout, last_meas, prev_a, obs, cen, vel, u, new_imp,
                   event) -> None:  # pragma: no cover - compiled
-    # reset[m]: 0 step with actions[m], 1 reset, 2 leave the member as it is
-    for m in nb.prange(xs.shape[0]):
-        if reset[m] == 2:
-            continue
-        _member(m, reset[m] == 1, force_mode, kind, fp, ip, sp, cxy_pl, cxy_c, gvec, lim,
-                age_max, x0, pos0, pcov0, actions, noise, xs, impacts, pwork, wpl, ist, fst,
-                pend_t, pend_y, e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt,
-                scr_f2, applied, apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws,
-                wsgn, wse, wsout, last_meas, prev_a, obs, cen, vel, u, new_imp, event)
+    # members in pairs on the cores: one-ball members without rolling resistance
+    # advance their plants interleaved (magman.batch._advance_pair, the same
+    # operations as simplified_advance_into), others one after the other
+    M = xs.shape[0]
+    for i in nb.prange((M + 1) // 2):
+        ma, mb = 2 * i, 2 * i + 1
+        ra = rb = False
+        if mode[ma] != _KEEP:
+            ra = _before_plant(ma, mode[ma] == _RESET, force_mode, kind, fp, ip, sp, coils,
+                               lim, age_max, x0, pos0, pcov0, actions, noise, xs, impacts,
+                               wpl, ist, fst, pend_t, pend_y, e_pos, e_vel, z_pos, z_vel,
+                               pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, apos, fdes,
+                               wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
+                               wsout, last_meas, prev_a, obs, cen, vel, u, new_imp, event)
+        if mb < M and mode[mb] != _KEEP:
+            rb = _before_plant(mb, mode[mb] == _RESET, force_mode, kind, fp, ip, sp, coils,
+                               lim, age_max, x0, pos0, pcov0, actions, noise, xs, impacts,
+                               wpl, ist, fst, pend_t, pend_y, e_pos, e_vel, z_pos, z_vel,
+                               pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, apos, fdes,
+                               wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
+                               wsout, last_meas, prev_a, obs, cen, vel, u, new_imp, event)
+        if ra and rb and pairable:
+            ist[ma, _EVENT] = 0  # _advance_pair sets the event code of a member that ends
+            ist[mb, _EVENT] = 0
+            _advance_pair(ma, mb, kind, fp, sp, coils, xs, wpl, pwork, ist, n_sub)
+            ca, cb = ist[ma, _EVENT], ist[mb, _EVENT]
+        else:
+            ca = _plant(ma, kind, fp, sp, coils, xs, impacts, pwork, wpl, ist, new_imp) \
+                if ra else 0
+            cb = _plant(mb, kind, fp, sp, coils, xs, impacts, pwork, wpl, ist, new_imp) \
+                if rb else 0
+        if ra:
+            _after_plant(ma, ca, kind, fp, ip, sp, lim, age_max, actions, noise, xs, ist, fst,
+                         pend_t, pend_y, last_meas, prev_a, obs, cen, vel, event)
+        if rb:
+            _after_plant(mb, cb, kind, fp, ip, sp, lim, age_max, actions, noise, xs, ist, fst,
+                         pend_t, pend_y, last_meas, prev_a, obs, cen, vel, event)
 
 
 # -- the environment ----------------------------------------------------------------------
-
-_STEP, _RESET, _KEEP = 0, 1, 2
 
 
 class BatchedPlatformVectorEnv(VectorEnv):
@@ -449,20 +510,23 @@ class BatchedPlatformVectorEnv(VectorEnv):
             _A_Q: al._q, _A_C3: al._c3, _A_TINY: al._tiny}
         for i, v in vals.items():
             fp[i] = v
-        gvec = np.asarray(gv, dtype=float)
-        fp[_GX], fp[_GY], fp[_GZ] = gvec
-        self._fp = fp
-        self._gvec = np.ascontiguousarray(gvec)
+        fp[_GX], fp[_GY], fp[_GZ] = np.asarray(gv, dtype=float)
+        M = self.num_envs
+        # every member's row (the batched loop's layout; the members share them here)
+        self._fp = np.ascontiguousarray(np.tile(fp, (M, 1)))
         ip = np.zeros(_NIP, dtype=np.int64)
         ip[_NTICKS], ip[_MAXIT], ip[_MAXSEG] = tpl.n_ticks, al.params.max_iterations, \
             est.max_segments
         self._std = float(cam.sensor.noise_std_m)
         ip[_HASNOISE], ip[_SLOPES] = int(self._std > 0), int(bool(slopes))
-        self._ip = np.ascontiguousarray(np.tile(ip, (self.num_envs, 1)))
+        self._ip = np.ascontiguousarray(np.tile(ip, (M, 1)))
         self._kind = int(kind)
-        self._sp = np.ascontiguousarray(sparams)
-        self._cxy_pl = np.ascontiguousarray(np.asarray(cxy, dtype=float))
-        self._cxy_c = np.ascontiguousarray(np.asarray(al._coil_xy, dtype=float))
+        self._sp = np.ascontiguousarray(np.tile(sparams, (M, 1)))
+        coils = np.stack([np.asarray(cxy, dtype=float), np.asarray(al._coil_xy, dtype=float)])
+        self._coils = np.ascontiguousarray(np.broadcast_to(coils, (M,) + coils.shape))
+        # plants of one ball without rolling resistance advance two members interleaved
+        self._pairable = tpl.n_balls == 1 and mu == 0.0
+        self._n_sub = substeps(tpl.dt, spec.physics_dt_s)
         pos0, vel0, spin0 = s.initial.arrays()
         self._pos0 = np.ascontiguousarray(np.asarray(pos0, dtype=float)[:, :2])
         self._x0 = np.ascontiguousarray(plant.initial_state(pos0, vel0, spin=spin0))
@@ -520,8 +584,8 @@ class BatchedPlatformVectorEnv(VectorEnv):
 
     def _run(self, mode: np.ndarray) -> None:
         a = self._st
-        _step_members(mode, self.action_mode == "force", self._kind, self._fp, self._ip,
-                      self._sp, self._cxy_pl, self._cxy_c, self._gvec, self._lim,
+        _step_members(mode, self.action_mode == "force", self._pairable, self._n_sub,
+                      self._kind, self._fp, self._ip, self._sp, self._coils, self._lim,
                       self._age_max, self._x0, self._pos0, self._pcov0, self._actions,
                       self._noise, a["xs"], a["impacts"], a["pwork"], a["wpl"], a["ist"],
                       a["fst"], a["pend_t"], a["pend_y"], a["e_pos"], a["e_vel"], a["z_pos"],
