@@ -5,7 +5,8 @@ the registered ids (see :mod:`magman.envs`).  Member ``i`` is the
 :class:`magman.envs.platform.PlatformEnv` of the scenario, seeded ``seed + i``
 as Gymnasium's :class:`~gymnasium.vector.SyncVectorEnv` seeds its members, and
 every ``step`` advances all members by one control tick (1/270 s) in ONE call
-of a numba kernel spread over the cores (``numba.prange`` over the members).
+of a numba kernel spread over the cores (``numba.prange`` over pairs of
+members; one-ball plants of a pair advance interleaved, as in the batched loop).
 
 Each member computes what its own ``PlatformEnv`` computes, with the same
 compiled functions and the same IEEE operations in the same order: the camera
