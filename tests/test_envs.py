@@ -131,6 +131,5 @@ def test_vector_env_steps():
     _vec(8)
 
 
-@pytest.mark.slow
 def test_vector_env_steps_1000_members():
     _vec(1000)
