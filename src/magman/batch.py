@@ -247,6 +247,20 @@ def _camera_tick(m: int, t: float, f: np.ndarray, ip: np.ndarray, s: np.ndarray,
     return n_due
 
 
+@nb.njit(cache=True, inline="always")
+def _drop_due(m: int, n_due: int, s: np.ndarray, pend_t: np.ndarray, pend_y: np.ndarray
+              ) -> None:
+    """Remove member m's n_due delivered frames from the head of its camera queue."""
+    npd = s[_NPEND]
+    for j in range(n_due, npd):
+        pend_t[m, j - n_due, 0] = pend_t[m, j, 0]
+        pend_t[m, j - n_due, 1] = pend_t[m, j, 1]
+        for b in range(pend_y.shape[2]):
+            pend_y[m, j - n_due, b, 0] = pend_y[m, j, b, 0]
+            pend_y[m, j - n_due, b, 1] = pend_y[m, j, b, 1]
+    s[_NPEND] = npd - n_due
+
+
 @nb.njit(cache=True)
 def _predictor_update(m: int, t: float, n_due: int, kind: int, f: np.ndarray, ip: np.ndarray,
                       s: np.ndarray, g: np.ndarray, p: np.ndarray, pend_t: np.ndarray,
@@ -545,15 +559,7 @@ def _tick(m: int, k: int, kind: int, fp: np.ndarray, ip: np.ndarray,
             h_fpl[m, k, b, 2] = fz
         for i in range(K):
             h_u[m, k, i] = out[i]
-    # drop the delivered frames
-    npd = s[_NPEND]
-    for j in range(n_due, npd):
-        pend_t[m, j - n_due, 0] = pend_t[m, j, 0]
-        pend_t[m, j - n_due, 1] = pend_t[m, j, 1]
-        for b in range(B):
-            pend_y[m, j - n_due, b, 0] = pend_y[m, j, b, 0]
-            pend_y[m, j - n_due, b, 1] = pend_y[m, j, b, 1]
-    s[_NPEND] = npd - n_due
+    _drop_due(m, n_due, s, pend_t, pend_y)
     s[_NDONE] = k + 1
     return True
 

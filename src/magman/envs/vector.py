@@ -95,7 +95,6 @@ from magman.batch import (
     _NFS,
     _NIP,
     _NIS,
-    _NPEND,
     _NTICKS,
     _PERIOD,
     _PHYS_DT,
@@ -107,6 +106,7 @@ from magman.batch import (
     _STRENGTH,
     _advance_pair,
     _camera_tick,
+    _drop_due,
     _predictor_update,
 )
 from magman.coilfield import activations_to_weights_kernel
@@ -315,14 +315,7 @@ def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.nd
         for i in range(K):
             u[m, i] = actions[m, i]
     # the delivered frames leave the source's queue
-    npd = s[_NPEND]
-    for j in range(n_due, npd):
-        pend_t[m, j - n_due, 0] = pend_t[m, j, 0]
-        pend_t[m, j - n_due, 1] = pend_t[m, j, 1]
-        for b in range(B):
-            pend_y[m, j - n_due, b, 0] = pend_y[m, j, b, 0]
-            pend_y[m, j - n_due, b, 1] = pend_y[m, j, b, 1]
-    s[_NPEND] = npd - n_due
+    _drop_due(m, n_due, s, pend_t, pend_y)
     s[_NDUE] = 0
     activations_to_weights_kernel(u[m], f[_Q], f[_C3], wpl[m])
     return True
