@@ -52,7 +52,8 @@ from magman.simulation import SimulationResult, build_source, simulate
 from magman.step import ControlStep
 from magman.surface import profile_eval, surface_local
 
-__all__ = ["BatchResults", "batch_structure", "simulate_batch", "unsupported_reason"]
+__all__ = ["BatchResults", "batch_structure", "plant_side_reason", "simulate_batch",
+           "unsupported_reason"]
 
 # -- columns of the per-member float parameters (fp) -------------------------------------
 _DT, _RHO_MAX, _STRENGTH, _DEPTH, _MASS, _INERT, _GX, _GY, _GZ, _B, _MU, _CATT, _RB, \
@@ -120,21 +121,33 @@ class BatchResults:
                          for r in self.results))
 
 
+def plant_side_reason(scenario: Scenario) -> str | None:
+    """Why the plant, camera or estimator of ``scenario`` are not the batched ones (None: they are).
+
+    The part of the structure the batched loop and the batched vector env
+    (:mod:`magman.envs.vector`) share; names the scenario key and its value.
+    """
+    if scenario.model != "simplified":
+        return f"model = {scenario.model!r} (batched: 'simplified')"
+    if scenario.sensor.mode != "model":
+        return f"sensor.mode = {scenario.sensor.mode!r} (batched: 'model')"
+    if scenario.faults.active:
+        return "[faults] are active (batched: no injected faults)"
+    if scenario.estimator.kind != "predictor":
+        return f"estimator.kind = {scenario.estimator.kind!r} (batched: 'predictor')"
+    return None
+
+
 def unsupported_reason(scenario: Scenario) -> str | None:
     """Why ``scenario`` cannot run in the batched kernel (None: it can)."""
-    if scenario.model != "simplified":
-        return f"model {scenario.model!r} (batched: 'simplified')"
-    if scenario.sensor.mode != "model":
-        return f"sensor.mode {scenario.sensor.mode!r} (batched: 'model')"
-    if scenario.faults.active:
-        return "injected faults"
-    if scenario.estimator.kind != "predictor":
-        return f"estimator.kind {scenario.estimator.kind!r} (batched: 'predictor')"
+    why = plant_side_reason(scenario)
+    if why is not None:
+        return why
     if scenario.controller_class is not NaturalOscillation:
-        return f"controller.kind {scenario.controller_kind!r} (batched: " \
+        return f"controller.kind = {scenario.controller_kind!r} (batched: " \
                f"'natural_oscillation')"
     if scenario.controller_backend != "python":
-        return f"controller.backend {scenario.controller_backend!r} (batched: 'python')"
+        return f"controller.backend = {scenario.controller_backend!r} (batched: 'python')"
     return None
 
 

@@ -108,6 +108,7 @@ from magman.batch import (
     _camera_tick,
     _drop_due,
     _predictor_update,
+    plant_side_reason,
 )
 from magman.coilfield import activations_to_weights_kernel
 from magman.dynamics import EVENTS
@@ -147,18 +148,10 @@ the two are equal bit for bit.)"""
 def unsupported_reason(scenario: Scenario) -> str | None:
     """Why ``scenario`` cannot run in the batched vector env (None: it can).
 
-    Names the scenario key and its value.
+    Names the scenario key and its value (the agent is the controller, so only
+    the plant, camera and estimator matter: :func:`magman.batch.plant_side_reason`).
     """
-    if scenario.model != "simplified":
-        return f"model = {scenario.model!r} (the batched vector env needs 'simplified')"
-    if scenario.sensor.mode != "model":
-        return f"sensor.mode = {scenario.sensor.mode!r} (the batched vector env needs 'model')"
-    if scenario.faults.active:
-        return "[faults] are active (the batched vector env runs without injected faults)"
-    if scenario.estimator.kind != "predictor":
-        return f"estimator.kind = {scenario.estimator.kind!r} " \
-               f"(the batched vector env needs 'predictor')"
-    return None
+    return plant_side_reason(scenario)
 
 
 # -- the compiled step ------------------------------------------------------------------
