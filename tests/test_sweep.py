@@ -131,8 +131,8 @@ def test_local_and_local_cluster_give_identical_parquet(tmp_path):
     _dask_equal(tmp_path, 3)
 
 
-@pytest.mark.slow
 def test_200_point_sweep_identical_locally_and_on_local_cluster(tmp_path):
+    # 6 s with the batched loop under both schedulers (13 min before it)
     _dask_equal(tmp_path, 100)
 
 
