@@ -831,6 +831,24 @@ def _member_params(scenario: Scenario) -> dict[str, Any]:
                 delay_periods=int(math.ceil(cam.delay_s / cam.period_s)))
 
 
+def _run_chunks(run, edges, progress, kind, fp, ip, sp, coils, axes, noise, xs, a, h, ist,
+                fst, keep) -> None:
+    # the compiled loop, chunk of ticks by chunk of ticks, reporting progress between
+    chunks = len(edges) - 1
+    for c in range(chunks):
+        run(int(edges[c]), int(edges[c + 1]), kind, fp, ip, sp, coils, axes, noise,
+                   xs, a["impacts"], a["pwork"], a["wpl"], ist, fst, a["pend_t"], a["pend_y"],
+                   a["held"], a["last_pos"], a["last_seen"], a["e_pos"], a["e_vel"],
+                   a["z_pos"], a["z_vel"], a["pcov"], a["seg_t"], a["seg_f"], a["scr_f"],
+                   a["scr_dt"], a["scr_f2"], a["applied"], a["est_prev"], a["est"],
+                   a["direction"], a["pid"], a["fdes"], a["apos"], a["wsG"], a["wsF"],
+                   a["wsub"], a["wsstat"], a["wsw"], a["wsM"], a["wsr"], a["wsy"], a["wsws"],
+                   a["wsgn"], a["wse"], a["wsout"], keep, h["h_pos"], h["h_vel"], h["h_est"],
+                   h["h_meas"], h["h_fdes"], h["h_fmod"], h["h_fpl"], h["h_u"])
+        if progress is not None:
+            progress((c + 1) / chunks)
+
+
 def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float], None] | None,
                parallel: bool) -> tuple[list[SimulationResult | None], list[str | None], float]:
     params = [_member_params(s) for s in scenarios]
@@ -886,18 +904,12 @@ def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float]
     edges = np.linspace(0, n_max, chunks + 1).astype(int)
     w0 = time.perf_counter()
     run = _run_chunk if parallel else _run_chunk_serial
-    for c in range(chunks):
-        run(int(edges[c]), int(edges[c + 1]), kind, fp, ip, sp, coils, axes, noise,
-                   xs, a["impacts"], a["pwork"], a["wpl"], ist, fst, a["pend_t"], a["pend_y"],
-                   a["held"], a["last_pos"], a["last_seen"], a["e_pos"], a["e_vel"],
-                   a["z_pos"], a["z_vel"], a["pcov"], a["seg_t"], a["seg_f"], a["scr_f"],
-                   a["scr_dt"], a["scr_f2"], a["applied"], a["est_prev"], a["est"],
-                   a["direction"], a["pid"], a["fdes"], a["apos"], a["wsG"], a["wsF"],
-                   a["wsub"], a["wsstat"], a["wsw"], a["wsM"], a["wsr"], a["wsy"], a["wsws"],
-                   a["wsgn"], a["wse"], a["wsout"], keep, h["h_pos"], h["h_vel"], h["h_est"],
-                   h["h_meas"], h["h_fdes"], h["h_fmod"], h["h_fpl"], h["h_u"])
-        if progress is not None:
-            progress((c + 1) / chunks)
+    # Pairs go to the threads four at a time as they free up (dynamic), not in
+    # two fixed halves: members differ in cost and the cores in speed (+11 %
+    # kernel throughput on this 2-core machine, 4 of 4 alternated runs).
+    with nb.parallel_chunksize(4):
+        _run_chunks(run, edges, progress, kind, fp, ip, sp, coils, axes, noise, xs, a, h, ist,
+                    fst, keep)
     kernel_wall = time.perf_counter() - w0
     results: list[SimulationResult | None] = []
     reasons: list[str | None] = []
