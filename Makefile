@@ -2,48 +2,65 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed-stamp
+CORE := $(VENV)/.core-stamp
+DEV := $(VENV)/.dev-stamp
 # Every module of the package for the API reference (the CLI is documented by `magman --help`).
 DOC_MODULES := $(shell cd src && find magman -name '*.py' | sed 's/\.py$$//; s/\/__init__$$//; s/\//./g' \
                  | grep -v '^magman\.commands\|^magman\.cli$$\|^magman\.view\.__main__$$\|^magman\.envs\.' | sort)
 
-.PHONY: install demo test test-all lint bench docs clean
+.PHONY: install install-dev demo test test-all lint bench readme docs warmup clean
 
-install: $(STAMP)
+install: $(CORE)
+install-dev: $(DEV)
 
-# Installs with pip's own progress, then compiles the numba kernels once with a progress
-# bar (otherwise the first run spends about a minute compiling, silently).
-$(STAMP): pyproject.toml
-	@echo "== creating $(VENV)"
+# Two stamps: the demo needs only the package and its run-time dependencies (about 30 s
+# from a fresh machine); the tests also need the dev extras.  Nothing is compiled here:
+# each run compiles the numba kernels it calls on first use (the demo's in about 30 s,
+# once) and caches them; `make warmup` compiles every shipped scenario's ahead of time.
+$(VENV)/bin/python:
 	@$(PY) -m venv $(VENV) 2>/dev/null || { \
 	  echo "python3 -m venv unavailable; falling back to virtualenv"; \
 	  $(PY) -m pip install --user -q virtualenv && $(PY) -m virtualenv -q $(VENV); }
-	@echo "== installing pip, magman and its dependencies (about a minute on a fresh machine)"
-	$(BIN)/python -m pip install --progress-bar on --upgrade pip
-	$(BIN)/python -m pip install --progress-bar on -e '.[dev]'
-	@echo "== compiling the kernels"
-	$(BIN)/python -m magman.warmup
-	@touch $(STAMP)
 
-demo: $(STAMP)
+$(CORE): pyproject.toml | $(VENV)/bin/python
+	@$(BIN)/python tools/quiet.py "installing magman and its dependencies into $(VENV)" -- \
+	  $(BIN)/python -m pip install -q --disable-pip-version-check -e .
+	@touch $(CORE)
+
+$(DEV): pyproject.toml $(CORE)
+	@$(BIN)/python tools/quiet.py "installing the test and development extras" -- \
+	  $(BIN)/python -m pip install -q --disable-pip-version-check -e '.[dev]'
+	@touch $(DEV)
+
+demo: $(CORE)
 	$(BIN)/magman demo --out out
 
-test: $(STAMP)
+test: $(DEV)
 	$(BIN)/python -m pytest -q -rs
 
-test-all: $(STAMP)
+test-all: $(DEV)
 	$(BIN)/python -m pytest -q -m ''
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(BIN)/ruff check src tests benchmarks
 
-bench: $(STAMP)
-	$(BIN)/python benchmarks/allocation.py
-	$(BIN)/python benchmarks/closed_loop.py
+# Every figure of the README: runs each benchmark, writes benchmarks/results.json (date, CPU,
+# cores, package versions) and regenerates the README's tables from it (tests check they agree).
+bench: $(DEV)
+	$(BIN)/python benchmarks/run_all.py --out benchmarks/results.json
+	$(BIN)/python benchmarks/readme.py benchmarks/results.json README.md
+
+# Regenerate the README's tables from benchmarks/results.json alone (no measuring).
+readme: $(DEV)
+	$(BIN)/python benchmarks/readme.py benchmarks/results.json README.md
+
+# Compile and cache the kernels of every shipped scenario now instead of on first use.
+warmup: $(CORE)
+	$(BIN)/python -m magman.warmup
 
 # The API reference from the docstrings (pdoc), into docs/api/ (not committed); any
 # warning fails the target.
-docs: $(STAMP)
+docs: $(DEV)
 	rm -rf docs/api
 	$(BIN)/python -W error -m pdoc --docformat numpy -o docs/api $(DOC_MODULES)
 	@echo "API reference: docs/api/index.html"

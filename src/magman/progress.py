@@ -77,15 +77,29 @@ class Progress:
 class Ticker:
     """Context manager for work of unknown size: after ``delay_s``, the elapsed time on stderr.
 
-    On a terminal one line redrawn every 0.5 s; elsewhere a line every 10 s.
+    On a terminal one line redrawn every 0.5 s; elsewhere a line every 5 s (no
+    log stays silent for longer), and a last line with the total once it was shown.
     Used around the first run's kernel compilation, which takes tens of seconds once.
+
+    Parameters
+    ----------
+    label : str
+        What is being waited for.
+    stream : file, optional
+        Where to write (default ``sys.stderr``).
+    delay_s : float
+        Stay silent unless the work is still running after this long [s].
+    expected_s : float, optional
+        How long the work usually takes [s], shown beside the elapsed time.
     """
 
-    def __init__(self, label: str, stream: TextIO | None = None, delay_s: float = 2.0) -> None:
+    def __init__(self, label: str, stream: TextIO | None = None, delay_s: float = 2.0,
+                 expected_s: float | None = None) -> None:
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.delay_s = delay_s
+        self.expected_s = expected_s
         self.shown = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -94,21 +108,22 @@ class Ticker:
         t0 = time.perf_counter()
         if self._stop.wait(self.delay_s):
             return
-        period = 0.5 if self.tty else 10.0
+        period = 0.5 if self.tty else 5.0
+        of = f" of about {self.expected_s:.0f} s" if self.expected_s else ""
         while True:
             elapsed = time.perf_counter() - t0
             if self.tty:
-                self.stream.write(f"\r{self.label} ... {elapsed:5.1f} s\x1b[K")
+                self.stream.write(f"\r{self.label} ... {elapsed:5.1f} s{of}\x1b[K")
             else:
-                self.stream.write(f"{self.label} ... {elapsed:.0f} s\n")
+                self.stream.write(f"{self.label} ... {elapsed:.0f} s{of}\n")
             self.stream.flush()
             self.shown = True
             if self._stop.wait(period):
                 break
-        if self.tty:
-            self.stream.write(f"\r{self.label} ... done in {time.perf_counter() - t0:.1f} s"
-                              "\x1b[K\n")
-            self.stream.flush()
+        end = "\r" if self.tty else ""
+        self.stream.write(f"{end}{self.label} ... done in {time.perf_counter() - t0:.1f} s"
+                          + ("\x1b[K\n" if self.tty else "\n"))
+        self.stream.flush()
 
     def __enter__(self) -> Ticker:
         self._thread.start()

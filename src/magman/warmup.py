@@ -13,17 +13,20 @@ processes find it.
   its loop calls is compiled or loaded; ``magman simulate``/``demo`` call it
   before the timed run, so that the reported real-time factor measures the
   loop alone;
-* ``python -m magman.warmup`` builds the cache for every shipped scenario with
-  a progress bar (the Makefile's install step runs it).
+* ``python -m magman.warmup`` (``make warmup``) builds the cache for every
+  shipped scenario ahead of time, with the elapsed time of each; nothing needs
+  it, since every kind of loop compiles on its first run.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from typing import Any
 
 WARM_UP_TICKS = 12
@@ -44,41 +47,39 @@ def warm_up(scenario: Any, ticks: int = WARM_UP_TICKS) -> float:
     return time.perf_counter() - t0
 
 
-def warm_up_all(names: Sequence[str] | None = None, progress: Any = None) -> dict[str, float]:
+def warm_up_all(names: Sequence[str] | None = None,
+                item: Callable[[str], AbstractContextManager[Any]] | None = None
+                ) -> dict[str, float]:
     """Warm every shipped scenario (or ``names``) on its own plant model, and the demo on both.
 
     Numba compiles per argument type, not per array size, so this covers every
     kernel the shipped scenarios call (simplified and rolling plants, the model
-    and the rendered sensors, both detectors).  Returns the wall time per run [s].
+    and the rendered sensors, both detectors).  ``item(label)``, when given, is a
+    context manager entered around each job (progress in time: a ticker).
+    Returns the wall time per job [s].
     """
     from magman.runs import builtin_scenario_names
     from magman.scenario import builtin_scenario
 
     names = list(names) if names is not None else builtin_scenario_names()
-    jobs = []
+    jobs: list[tuple[str, Callable[[], float]]] = []
     for n in names:
         sc = builtin_scenario(n)
-        jobs.append((f"{n} ({sc.model})", sc))
+        jobs.append((f"{n} ({sc.model})", lambda sc=sc: warm_up(sc)))
         if n == "natural_oscillation":
             other = "rolling" if sc.model == "simplified" else "simplified"
-            jobs.append((f"{n} ({other})", sc.replace(model=other)))
-    batch = "natural_oscillation" in names
-    if progress is not None:
-        progress.total = len(jobs) + (2 if batch else 0)
-    times = {}
-    for label, sc in jobs:
-        times[label] = warm_up(sc)
-        if progress is not None:
-            progress.step(label)
-    if batch:  # the batched loop (sweeps, benchmarks/batched.py): both of its drivers
+            jobs.append((f"{n} ({other})", lambda sc=sc, o=other: warm_up(sc.replace(model=o))))
+    if "natural_oscillation" in names:  # the batched loop (sweeps, benchmarks): both drivers
         for parallel in (True, False):
-            label = f"batched loop ({'parallel' if parallel else 'serial'})"
-            times[label] = warm_up_batch(parallel=parallel)
-            if progress is not None:
-                progress.step(label)
+            jobs.append((f"batched loop ({'parallel' if parallel else 'serial'})",
+                         lambda p=parallel: warm_up_batch(parallel=p)))
         if importlib.util.find_spec("gymnasium") is not None:  # the batched vector env (rl)
             from magman.envs.vector import warm_up_vector_env
-            times["batched vector env"] = warm_up_vector_env()
+            jobs.append(("batched vector env", warm_up_vector_env))
+    times = {}
+    for label, job in jobs:
+        with item(label) if item is not None else contextlib.nullcontext():
+            times[label] = job()
     return times
 
 
@@ -95,22 +96,24 @@ def warm_up_batch(parallel: bool = True, ticks: int = WARM_UP_TICKS) -> float:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m magman.warmup [NAME ...]``: build the kernel cache, with progress."""
-    from magman.progress import Progress
+    """``python -m magman.warmup [NAME ...]``: build the kernel cache, with elapsed times."""
+    from magman.progress import Ticker
     from magman.runs import builtin_scenario_names
 
     ap = argparse.ArgumentParser(prog="python -m magman.warmup",
                                  description="Compile and cache the numba kernels of the "
-                                 "shipped scenarios (both plant models), so that later runs "
-                                 "start in seconds. Example: python -m magman.warmup")
+                                 "shipped scenarios (both plant models) ahead of time; "
+                                 "otherwise each kind of loop compiles on its first run. "
+                                 "Example: python -m magman.warmup natural_oscillation")
     ap.add_argument("names", nargs="*", help="scenario names (default: all shipped)")
     args = ap.parse_args(argv)
     names = args.names or builtin_scenario_names()
     t0 = time.perf_counter()
-    bar = Progress("compiling kernels (once per install)", delay_s=0.0)
-    print(f"compiling the numba kernels of {len(names)} scenarios (a few minutes, once; "
-          "later runs load them in a fraction of a second)", file=sys.stderr)
-    warm_up_all(names, bar)
+    print(f"compiling the numba kernels of {len(names)} scenarios, once (most of the time "
+          "goes to the first scenario and to the batched loop; later runs load them from "
+          "the cache in a fraction of a second)", file=sys.stderr)
+
+    warm_up_all(names, lambda label: Ticker(f"compiling: {label}", delay_s=0.0))
     print(f"kernels ready in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return 0
 

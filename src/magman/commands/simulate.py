@@ -94,7 +94,10 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         check_output_file(args.record, "--record", suffixes=(".mcap",))
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
-    with Ticker("loading the compiled kernels (the first run compiles them, about a minute)"):
+    # Silent when the kernels load from the cache (well under the ticker's 2 s); the first
+    # run of a kind of loop compiles them once, and the ticker says so.
+    with Ticker("compiling the kernels this run needs (first use only; later runs load "
+                "them from the cache)", expected_s=35.0 if _is_demo_loop(scenario) else None):
         warm_s = warm_up(scenario)
     recorder = None
     if args.record is not None:
@@ -136,6 +139,11 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         written = ", ".join(p.name for p in paths.values())
         print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))
     return rc
+
+
+def _is_demo_loop(scenario: Scenario) -> bool:
+    """Whether the run compiles the demo's kernels (whose compile time is known: ~35 s)."""
+    return scenario.model == "simplified" and scenario.sensor.mode == "model"
 
 
 def _load_plugins(args: argparse.Namespace) -> None:
