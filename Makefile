@@ -47,8 +47,7 @@ lint: $(DEV)
 # Every figure of the README: runs each benchmark, writes benchmarks/results.json (date, CPU,
 # cores, package versions) and regenerates the README's tables from it (tests check they agree).
 bench: $(DEV)
-	$(BIN)/python benchmarks/run_all.py --out benchmarks/results.json
-	$(BIN)/python benchmarks/readme.py benchmarks/results.json README.md
+	$(BIN)/python benchmarks/run_all.py --out benchmarks/results.json --readme README.md
 
 # Regenerate the README's tables from benchmarks/results.json alone (no measuring).
 readme: $(DEV)

@@ -1,0 +1,253 @@
+"""The README's figures, written from ``benchmarks/results.json`` alone.
+
+Every measured number in README.md stands between a pair of markers::
+
+    <!-- bench:NAME -->
+    ...generated text...
+    <!-- /bench:NAME -->
+
+and this script rewrites what lies between them from the results file, through
+the templates below (``{entry.key.subkey:format}`` picks a value from an
+entry's JSON; ``{machine.cpu}`` and ``{versions.numpy}`` the file's header).
+``tests/test_readme.py`` renders the README from the committed results file and
+fails when it differs from the committed README, so a figure cannot be edited by
+hand or go stale without the file.  Example::
+
+    python benchmarks/readme.py benchmarks/results.json README.md
+    python benchmarks/readme.py benchmarks/results.json README.md --check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import string
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+MARKER = re.compile(r"(<!-- bench:(?P<name>[a-z0-9_]+) -->\n)(?P<body>.*?)"
+                    r"(<!-- /bench:(?P=name) -->)", re.S)
+
+
+class _Missing(KeyError):
+    pass
+
+
+class _Fmt(string.Formatter):
+    """``{a.b.c:fmt}`` walks dictionaries (``results[a]['result'][b][c]`` for an entry)."""
+
+    def __init__(self, data: dict) -> None:
+        self.data = data
+
+    def get_field(self, field_name: str, args: Any, kwargs: Any) -> tuple[Any, str]:
+        head, *rest = field_name.split(".")
+        if head in ("machine", "versions", "date"):
+            obj: Any = self.data[head]
+        else:
+            try:
+                entry = self.data["results"][head]
+            except KeyError:
+                raise _Missing(f"no entry {head!r} in the results file") from None
+            if rest and rest[0] in ("date", "command", "wall_s"):
+                obj = entry
+            else:
+                obj = entry.get("result")
+                if obj is None:
+                    raise _Missing(f"entry {head!r} has no result "
+                                   f"({entry.get('error', 'see its exit code')})")
+        for key in rest:
+            try:
+                obj = obj[int(key)] if isinstance(obj, list) else obj[key]
+            except (KeyError, IndexError, ValueError, TypeError):
+                raise _Missing(f"{field_name}: no key {key!r}") from None
+        return obj, field_name
+
+    def format_field(self, value: Any, format_spec: str) -> str:
+        if format_spec == "day":
+            return str(value)[:10]
+        if format_spec == "int":  # thousands with a thin space, as the README writes them
+            return f"{round(value):,}".replace(",", "\u202f")
+        if format_spec == "ms":
+            return f"{value * 1e3:.2f}"
+        if format_spec == "pct":
+            return f"{value * 100:.2f}"
+        if format_spec == "g2":
+            return f"{value:.2g}"
+        return super().format_field(value, format_spec)
+
+
+def _fill(fmt: _Fmt, template: str) -> str:
+    try:
+        return fmt.format(template)
+    except _Missing as exc:
+        return f"(not measured: {exc.args[0]})"
+
+
+def _bench_table(fmt: _Fmt) -> str:
+    """One row per benchmark; a row whose entry is missing says so and the others stand."""
+    lines = ["| script | peer, same work, same run | headline |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {_fill(fmt, c)} |" for a, b, c in BENCH_ROWS]
+    return "\n".join(lines) + "\n"
+
+
+# A table row per benchmark: (command, peer, headline); ``{id.key}`` reads entry ``id``.
+BENCH_ROWS: list[tuple[str, str, str]] = [
+    ("`hil.py --json`", "the same HIL run without SCHED_FIFO/GC freeze; `simulate()` of the "
+     "scenario",
+     "twin + `magman run`, {hil.duration_s:.0f} s at 270 Hz: steady at "
+     "{hil.positions.time_to_steady_s:.2f} s (simulated {hil.simulated.time_to_steady_s:.2f} s), "
+     "deadline misses {hil.positions.deadline_miss_frac:pct} %, step latency p50 "
+     "{hil.positions.step_latency_p50_s:ms} ms / p99 {hil.positions.step_latency_p99_s:ms} ms "
+     "(peer p99 {hil.positions_no_realtime.step_latency_p99_s:ms} ms), "
+     "{hil.positions.command_seq_gaps} of {hil.positions.commands_received:int} commands lost; "
+     "rendered frames: p99 {hil.frames.step_latency_p99_s:ms} ms, misses "
+     "{hil.frames.deadline_miss_frac:pct} %; SIGKILL of the runtime → coils off after "
+     "{hil.sigkill.max_command_silence_to_all_off_s:.3f} s (watchdog)"),
+    ("`startup_stalls.py --json`", "—",
+     "{startup_stalls.runs} starts of `magman run` against the twin: largest step latency in "
+     "the first 300 ticks median {startup_stalls.max_latency_median_s:ms} ms, max "
+     "{startup_stalls.max_latency_max_s:ms} ms; {startup_stalls.under_5ms} of "
+     "{startup_stalls.runs} under 5 ms"),
+    ("`view_overhead.py --json`", "the same HIL run without a viewer, runs alternated",
+     "with a headless Chromium watching: p99 {view_overhead.median.with.step_latency_p99_s:ms} ms "
+     "against {view_overhead.median.without.step_latency_p99_s:ms} ms (ratio "
+     "{view_overhead.step_latency_p99_ratio_with_over_without:.2f}), misses "
+     "{view_overhead.median.with.deadline_miss_frac:pct} %, page redraws "
+     "{view_overhead.median.with.page_updates_per_s:.1f} /s"),
+    ("`firmware.py --json`", "the Python step on the same inputs",
+     "SIL metrics within {firmware.sil.rel_diff:g2}; {firmware.vectors.qemu_passed}/"
+     "{firmware.vectors.qemu_total} vectors pass under QEMU; "
+     "{firmware.vectors.icount_instructions.one_ball:int} instructions per step at most "
+     "(1 ball, 16 coils); flash {firmware.size.flash_bytes:int} B, RAM "
+     "{firmware.size.ram_bytes:int} B; PIL steady at {firmware.pil.time_to_steady_s:.2f} s"),
+    ("`closed_loop.py --json`", "the same loop with a `solve_ivp` RK45 plant",
+     "{closed_loop.realtime_factor:.0f}× real time, {closed_loop.speedup:.1f}× the peer "
+     "({closed_loop.peer_realtime_factor:.1f}× real time), "
+     "{closed_loop.cpu_s_per_10_s_simulated:.2f} s CPU per 10 s simulated"),
+    ("`allocation.py --json`", "`scipy.optimize.lsq_linear` (bvls, tol 1e-14)",
+     "4×4: {allocation.ours_median_us:.1f} µs median, {allocation.speedup:.0f}× faster, costs "
+     "equal to {allocation.max_rel_cost_diff:g2}; 16×16 with 4 balls: "
+     "{allocation.ours_16x16_4ball_median_us:.0f} µs median (bvls "
+     "{allocation.lsq_linear_16x16_4ball_median_us:int} µs), "
+     "{allocation.max_rel_cost_diff_16x16_4ball:g2}"),
+    ("`rolling.py --json`", "scipy DOP853 (rtol 1e-10)",
+     "{rolling.speedup_vs_scipy_dop853:.1f}× faster; {rolling.ensemble_size:int}-ball ensemble "
+     "{rolling.ensemble_ball_seconds_per_wall_second:int} ball-s per wall s at "
+     "{rolling.max_rel_energy_drift:g2} energy drift"),
+    ("`two_balls.py --seeds 20 --json`", "phase-shifted `ReferenceTracking` (0, T/4); two "
+     "independent oscillators",
+     "cascade {two_balls.successes}/{two_balls.seeds} in sync, {two_balls.total_collisions} "
+     "collisions, sync ≤ {two_balls.max_time_to_sync_s:.2f} s; phase-shifted tracking "
+     "{two_balls.peers.phase_shifted_reference.successes}/{two_balls.seeds} "
+     "({two_balls.peers.phase_shifted_reference.total_collisions} collisions in "
+     "{two_balls.peers.phase_shifted_reference.seeds_with_collision} seeds; median sync "
+     "{two_balls.peers.phase_shifted_reference.median_time_to_sync_s:.1f} s); independent "
+     "{two_balls.peers.independent.successes}/{two_balls.seeds}"),
+    ("`batched.py --json`", "the same members through `simulate()` one by one, and in one "
+     "process per core",
+     "{batched.batch_size:int} demo runs of {batched.duration_s:.0f} s (own seeds, friction, "
+     "coil error, tilt): {batched.ball_seconds_per_wall_second:int} ball-s per wall s (best of "
+     "{batched.repeats}; median {batched.ball_seconds_per_wall_second_median:int}), "
+     "{batched.speedup_vs_sequential:.0f}× one by one "
+     "({batched.sequential_ball_seconds_per_wall_second:.1f}), "
+     "{batched.speedup_vs_processes:.0f}× in processes "
+     "({batched.processes_ball_seconds_per_wall_second:.1f}); "
+     "{batched.identical_members} of {batched.sequential_members} checked members "
+     "bit-identical to their `simulate()`"),
+    ("`vector_env.py --json`", "Gymnasium's `SyncVectorEnv` of the same members",
+     "{vector_env.num_envs:int} members: {vector_env.batched_steps_per_s:int} member-steps per "
+     "s, {vector_env.speedup:.1f}× ({vector_env.sync_steps_per_s:int}); "
+     "{vector_env.identical_members}/{vector_env.sync_envs} members identical"),
+    ("`n_balls.py --balls 3 --seeds 20 --json`", "phase-shifted reference tracking",
+     "thesis bowl (4×4): {n_balls_4x4.successes}/{n_balls_4x4.seeds}, "
+     "{n_balls_4x4.total_collisions} collisions (peer {n_balls_4x4.peer_successes}/"
+     "{n_balls_4x4.seeds}, {n_balls_4x4.peer_total_collisions}); `--bowl 8x8`: "
+     "{n_balls_8x8.successes}/{n_balls_8x8.seeds}, {n_balls_8x8.total_collisions} collisions "
+     "(`docs/sweeps.md` says why)"),
+    ("`vision.py --json`", "`cv2.HoughCircles` pipelines doing the same work",
+     "one ball {vision.same_work.one_ball_hough_pipeline_over_ours:.0f}× faster than the whole "
+     "Hough pipeline for one colour, four balls "
+     "{vision.same_work.four_balls_search_hough_over_ours:.1f}× (search) and "
+     "{vision.same_work.four_balls_track_hough_over_ours:.0f}× (tracking); on MuJoCo's "
+     "independent renderer: flat mean {vision.mujoco_flat_mean_mm:.3f} mm, slopes p95 "
+     "{vision.mujoco_slope_p95_mm:.3f} mm, {vision.mujoco_missed} balls missed (Hough through "
+     "the same correction {vision.mujoco_hough_flat_mean_mm:.3f} mm); our renderer: flat mean "
+     "{vision.r15mm_flat_mean_mm:.3f} mm, slopes p95 {vision.r15mm_slope_corrected_p95_mm:.2f} mm "
+     "corrected ({vision.r15mm_slope_homography_p95_mm:.1f} mm homography)"),
+    ("`soak.py --json`", "a fault-free run of the same length",
+     "{soak.simulated_s:int} simulated s with random dropouts, stalls, outliers, "
+     "lost balls and driver stalls: {soak.ticks:int} ticks at {soak.realtime_factor:.0f}× real "
+     "time (fault-free peer {soak.peer_realtime_factor:.0f}×), crashed: "
+     "{soak.crashed}, {soak.bad_coil_ticks} ticks with a bad coil value, "
+     "{soak.non_finite_estimate_ticks} non-finite estimates, "
+     "{soak.supervisor_counts.ball_lost} losses, {soak.supervisor_counts.reacquired} "
+     "re-acquired, resident memory {soak.rss_start_mb:.1f} → {soak.rss_end_mb:.1f} MB"),
+    ("`bad_inputs.py --n 200 --json`", "— (its own spoiling rules, not the schema's)",
+     "{bad_inputs.n_cases} fresh bad inputs ({bad_inputs.n_scenario_files} scenario files, "
+     "{bad_inputs.n_command_lines} command lines): {bad_inputs.n_broken} break the contract"),
+    ("`startup.py --json`", "`python -c pass`; `python -c 'import numpy, numba, "
+     "matplotlib.figure'`",
+     "`magman --help` {startup.help.wall_s:.3f} s; a second `magman demo --out DIR --json` "
+     "{startup.demo.wall_s:.2f} s wall (median; CPU {startup.demo.cpu_s:.2f} s)"),
+]
+
+TEMPLATES: dict[str, str | Callable[[_Fmt], str]] = {
+    "machine": "Figures measured by `make bench` on {date:day} ({machine.cpu}, "
+               "{machine.cores} cores, {machine.memory_gib} GiB; Python {machine.python}, "
+               "numpy {versions.numpy}, numba {versions.numba}, scipy {versions.scipy}); every "
+               "number below is in `benchmarks/results.json` with its command and its date.\n",
+    "benchmarks": _bench_table,
+    "tests": "`make test` runs the default suite: {tests.passed:int} passed, "
+             "{tests.skipped} skipped and {tests.deselected_slow} slow ones deselected, in "
+             "{tests.suite_wall_s:.0f} s on this machine once installed; from a fresh clone "
+             "`bash .ci/run` (install, compilation of the kernels the tests call, the suite) "
+             "took {fresh_clone.ci_wall_s:.0f} s.\n",
+    "first_run": "On the machine of the figures below, the first `make demo` from a fresh "
+                 "clone took {fresh_demo.first_wall_s:.0f} s (every package downloaded, the "
+                 "demo's kernels compiled once) and the second {fresh_demo.second_wall_s:.1f} s.\n",
+}
+
+def render(readme: str, results: dict) -> str:
+    """``readme`` with every marked block rewritten from ``results``."""
+    fmt = _Fmt(results)
+
+    def sub(m: re.Match[str]) -> str:
+        name = m["name"]
+        if name not in TEMPLATES:
+            raise KeyError(f"README block bench:{name} has no template in benchmarks/readme.py")
+        t = TEMPLATES[name]
+        body = t(fmt) if callable(t) else _fill(fmt, t).rstrip("\n") + "\n"
+        return m.group(1) + body + m.group(4)
+
+    return MARKER.sub(sub, readme)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", help="benchmarks/results.json")
+    ap.add_argument("readme", help="README.md")
+    ap.add_argument("--check", action="store_true", help="exit 1 if the README differs")
+    args = ap.parse_args(argv)
+    results = json.loads(Path(args.results).read_text())
+    path = Path(args.readme)
+    old = path.read_text()
+    new = render(old, results)
+    if args.check:
+        if new != old:
+            print(f"{path} differs from what {args.results} gives: run make readme",
+                  file=sys.stderr)
+            return 1
+        return 0
+    if new != old:
+        tmp = path.with_suffix(".md.tmp")
+        tmp.write_text(new)
+        tmp.replace(path)
+        print(f"rewrote the measured blocks of {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
