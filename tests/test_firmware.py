@@ -11,6 +11,7 @@ qemu-system-arm.
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 
 import numpy as np
@@ -42,6 +43,29 @@ def test_host_library_builds_with_warnings_as_errors():
     path = fw.build_host_library(force=True)
     assert path.exists()
     assert "-Werror" in fw.WARNINGS and "-Wconversion" in fw.WARNINGS
+
+
+def test_an_installed_package_builds_in_the_per_user_cache_keyed_by_its_sources(
+        tmp_path, monkeypatch):
+    src = tmp_path / "site-packages" / "magman" / "_firmware"
+    shutil.copytree(fw.FIRMWARE_DIR, src, ignore=shutil.ignore_patterns("build"))
+    monkeypatch.setattr(fw, "FIRMWARE_DIR", src)
+    monkeypatch.setattr(fw, "PACKAGED", True)
+    monkeypatch.delenv(fw.BUILD_DIR_ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    fw.sources_hash.cache_clear()
+    try:
+        first = fw.build_dir()
+        assert first.parent == tmp_path / "cache" / "magman" / "firmware"
+        assert not first.is_relative_to(src.parent)  # never into the installed package
+        (src / "src" / "step.c").write_text((src / "src" / "step.c").read_text() + "\n")
+        fw.sources_hash.cache_clear()
+        assert fw.build_dir() != first  # other sources, another build
+        monkeypatch.setenv(fw.BUILD_DIR_ENV, str(tmp_path / "mine"))
+        assert fw.build_dir() == tmp_path / "mine"
+        assert fw.host_library_path().is_relative_to(tmp_path / "mine")
+    finally:
+        fw.sources_hash.cache_clear()
 
 
 def test_gain_kernel_equals_python_within_float32_bound():

@@ -13,6 +13,27 @@ control -> allocation, :mod:`magman.estimation`, :mod:`magman.control`,
   simulation builds, so both sides share every parameter,
 * and runs the C step (:class:`CStep`).
 
+Where the sources are and where their builds go
+-----------------------------------------------
+The C sources ship inside the package: a wheel installs them as
+``magman/_firmware`` (``src``, ``include``, ``tests``, ``target``, ``Makefile``,
+``vectors/generate.py``), so the C backend (software in the loop) and the PIL
+backend (with ``arm-none-eabi-gcc`` and ``qemu-system-arm``) work from
+``pip install``.  In a source checkout (an editable install) they are the
+checkout's ``firmware/``.  :data:`FIRMWARE_DIR` is the one that exists, the
+package's first.
+
+Build outputs (the host shared library, the cross builds) never go into an
+installed package, which may be read-only.  :func:`build_dir` is, in order:
+
+1. ``$MAGMAN_FIRMWARE_BUILD``, if set (any writable directory);
+2. in a source checkout, ``firmware/build`` (ignored by git; the Makefile's
+   default), if the checkout is writable;
+3. otherwise a per-user cache, ``$XDG_CACHE_HOME/magman/firmware/<hash>``
+   (``~/.cache`` without ``XDG_CACHE_HOME``), where ``<hash>`` is the first 16
+   hex digits of the SHA-256 of the sources: two installed versions never share
+   a build, and a reinstall of the same sources reuses it.
+
 Units: SI throughout, as in the Python; the arrays crossing into C are float32.
 """
 
@@ -20,6 +41,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
+import hashlib
 import math
 import os
 import shutil
@@ -32,8 +55,14 @@ import numpy as np
 
 from magman.params import ParameterError
 
-FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
-"""The firmware sources (present in a source checkout)."""
+_PACKAGED_DIR = Path(__file__).resolve().parent / "_firmware"
+_CHECKOUT_DIR = Path(__file__).resolve().parents[2] / "firmware"
+PACKAGED = _PACKAGED_DIR.is_dir()
+"""True when the sources are the installed package's (a wheel), False in a checkout."""
+FIRMWARE_DIR = _PACKAGED_DIR if PACKAGED else _CHECKOUT_DIR
+"""The firmware sources: ``magman/_firmware`` when installed, else the checkout's ``firmware/``."""
+BUILD_DIR_ENV = "MAGMAN_FIRMWARE_BUILD"
+"""The environment variable that sets :func:`build_dir`."""
 
 MAX_COILS = 64
 MAX_BALLS = 4
@@ -120,9 +149,46 @@ def compiler() -> str | None:
     return None
 
 
+@functools.cache
+def sources_hash() -> str:
+    """SHA-256 (16 hex digits) of the firmware sources' paths and contents (``build/`` aside)."""
+    h = hashlib.sha256()
+    for f in sorted(FIRMWARE_DIR.rglob("*")):
+        rel = f.relative_to(FIRMWARE_DIR)
+        if f.is_file() and rel.parts[0] != "build":
+            h.update(rel.as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def build_dir() -> Path:
+    """The directory the firmware's build outputs go to (see the module docstring).
+
+    ``$MAGMAN_FIRMWARE_BUILD`` if set; else a writable checkout's ``firmware/build``;
+    else ``$XDG_CACHE_HOME/magman/firmware/<sources_hash()>`` (default ``~/.cache``),
+    never the installed package's directory.
+    """
+    env = os.environ.get(BUILD_DIR_ENV)
+    if env:
+        return Path(env).expanduser().resolve()
+    if not PACKAGED and os.access(FIRMWARE_DIR, os.W_OK):
+        return FIRMWARE_DIR / "build"
+    cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(cache).expanduser().resolve() / "magman" / "firmware" / sources_hash()
+
+
+def _make_dir(d: Path) -> Path:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"cannot create the firmware build directory {d} "
+                             f"({exc.strerror}): set {BUILD_DIR_ENV} to a writable "
+                             f"directory") from None
+    return d
+
+
 def host_library_path() -> Path:
-    """Where the host shared library is built."""
-    return FIRMWARE_DIR / "build" / "host" / "libmagman_fw.so"
+    """Where the host shared library is built (``build_dir()/host/libmagman_fw.so``)."""
+    return build_dir() / "host" / "libmagman_fw.so"
 
 
 def build_host_library(force: bool = False) -> Path:
@@ -137,7 +203,8 @@ def build_host_library(force: bool = False) -> Path:
     """
     src = FIRMWARE_DIR / "src"
     if not src.is_dir():
-        raise ParameterError(f"firmware sources not found at {src} (a source checkout has them)")
+        raise ParameterError(f"firmware sources not found at {src}: a wheel installs them as "
+                             f"magman/_firmware, a source checkout has them in firmware/")
     cc = compiler()
     if cc is None:
         raise ParameterError("no C compiler found (set CC or install cc): backend 'c' needs one")
@@ -146,7 +213,7 @@ def build_host_library(force: bool = False) -> Path:
     if not force and out.exists() and all(d.stat().st_mtime <= out.stat().st_mtime
                                           for d in deps):
         return out
-    out.parent.mkdir(parents=True, exist_ok=True)
+    _make_dir(out.parent)
     tmp = out.with_suffix(f".{os.getpid()}.tmp")
     cmd = [cc, *WARNINGS, "-O2", "-fPIC", "-shared", f"-I{FIRMWARE_DIR / 'include'}",
            "-o", str(tmp), *[str(src / s) for s in _SOURCES], "-lm"]
@@ -1034,7 +1101,7 @@ def _make(target: str, build: Path, extra: str = "") -> Path:
 
 def build_vectors_elf(vectors_c: Path, build: Path, extra: str = "") -> Path:
     """Cross-compile the vector runner with ``vectors_c`` into ``build/vectors.elf``."""
-    build.mkdir(parents=True, exist_ok=True)
+    _make_dir(build)
     target = build / "vectors.c"
     if Path(vectors_c).resolve() != target.resolve():
         shutil.copyfile(vectors_c, target)
@@ -1314,8 +1381,8 @@ def decode_step(frame: bytes) -> dict[str, Any]:
 
 
 def build_pil_elf(build: Path | None = None) -> Path:
-    """Cross-compile the controller device firmware (``firmware/build/pil.elf``)."""
-    build = build or FIRMWARE_DIR / "build"
+    """Cross-compile the controller device firmware (``pil.elf`` in ``build`` or build_dir())."""
+    build = _make_dir(build or build_dir())
     _make("cross-pil", build)
     return build / "pil.elf"
 
