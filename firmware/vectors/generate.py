@@ -2,7 +2,9 @@
 
 Usage: ``python firmware/vectors/generate.py OUT.c [--quick]``; then
 ``make -C firmware cross-vectors VECTORS=OUT.c`` (or copy it to
-``firmware/build/vectors.c``).  The vectors are generated, not committed: they
+``firmware/build/vectors.c``); from an installed package the directory is
+``magman.firmware.FIRMWARE_DIR`` (``magman/_firmware``) and make needs a writable
+``BUILD=DIR``.  The vectors are generated, not committed: they
 follow the Python reference (``magman.firmware.write_vectors_c``, ~6 s for the
 full set, 2.6 MB of C).
 """
