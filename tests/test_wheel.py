@@ -142,7 +142,6 @@ def _metrics(inst: dict, backend: str | None) -> dict:
     return json.loads(r.stdout)
 
 
-@pytest.mark.slow
 def test_installed_package_is_the_wheel_with_its_firmware(installed: dict) -> None:
     info = _info(installed)
     venv_dir = installed["env_dir"].resolve()
@@ -153,7 +152,6 @@ def test_installed_package_is_the_wheel_with_its_firmware(installed: dict) -> No
     assert Path(info["build"]).parent == (installed["root"] / "cache" / "magman" / "firmware")
 
 
-@pytest.mark.slow
 def test_demo_runs_from_the_wheel(installed: dict) -> None:
     out = installed["work"] / "demo"
     r = _run(installed, "demo", "--duration", "1", "--out", str(out), "--json")
@@ -163,7 +161,6 @@ def test_demo_runs_from_the_wheel(installed: dict) -> None:
     assert (out / "metrics.json").is_file()
 
 
-@pytest.mark.slow
 def test_c_backend_runs_from_the_wheel_and_agrees_with_python(installed: dict) -> None:
     c, py = _metrics(installed, "c"), _metrics(installed, None)
     for key in SIL_METRICS:
@@ -193,7 +190,6 @@ def _get(port: int, path: str) -> tuple[int, bytes]:
     return r.status, r.read()
 
 
-@pytest.mark.slow
 def test_live_view_page_is_served_from_the_wheel(installed: dict) -> None:
     proc = subprocess.Popen(
         [str(installed["magman"]), "demo", "--view", "0", "--duration", "600", "--no-plots",
