@@ -1,17 +1,6 @@
-"""Measurement sources: the lab tracker's shared memory and HTTP, frame folders, URLs.
+"""Measurement sources: frame folders, video files, URLs (the lab tracker: its own file)."""
 
-The raspi-ballpos layout is reproduced as the tracker creates it: a SysV
-segment of N structs "ff" (native float32 x, y in pixels, zeroed on
-creation) and a SysV semaphore set with the same key, one semaphore at 1;
-the writer takes it (-1), copies, and gives it back (+1).
-"""
-
-import json
-import os
-import struct
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
@@ -19,22 +8,8 @@ import pytest
 from magman.scenario import builtin_scenario
 from magman.sources import open_source
 from magman.sources.background import ClockMap
-from magman.sources.raspi_ballpos import centres_from_json
-from magman.vision.calibration import Homography, save_calibration
 
 SCENARIO = builtin_scenario("natural_oscillation")
-# 0.1 mm per pixel, image centre (320, 240) over the platform's origin
-H = np.array([[1e-4, 0.0, -0.032], [0.0, 1e-4, -0.024], [0.0, 0.0, 1.0]])
-
-
-def to_m(px):
-    px = np.asarray(px, float)
-    return px * 1e-4 - np.array([0.032, 0.024])
-
-
-@pytest.fixture
-def calibration(tmp_path):
-    return str(save_calibration(tmp_path / "cal.json", Homography(H)))
 
 
 def poll_until(src, n=1, timeout=3.0):
@@ -43,148 +18,6 @@ def poll_until(src, n=1, timeout=3.0):
         out += src.poll(time.monotonic())
         time.sleep(0.001)
     return out
-
-
-class Segment:
-    """A raspi-ballpos segment + semaphore (a test key, to stay clear of a real tracker)."""
-
-    def __init__(self, n_balls):
-        sysv_ipc = pytest.importorskip("sysv_ipc")
-        self.key = 0x4D470000 + (os.getpid() & 0xFFFF)
-        self.n = n_balls
-        self.shm = sysv_ipc.SharedMemory(self.key, sysv_ipc.IPC_CREX, mode=0o666,
-                                         size=8 * n_balls, init_character=b"\x00")
-        self.sem = sysv_ipc.Semaphore(self.key, sysv_ipc.IPC_CREX, mode=0o666, initial_value=1)
-
-    def write(self, centres):
-        data = b"".join(struct.pack("ff", *c) for c in centres)
-        self.sem.acquire()
-        try:
-            self.shm.write(data, 0)
-        finally:
-            self.sem.release()
-
-    def remove(self):
-        self.shm.detach()
-        self.shm.remove()
-        self.sem.remove()
-
-
-@pytest.fixture
-def segment():
-    s = Segment(2)
-    yield s
-    s.remove()
-
-
-def test_shm_source_maps_every_new_frame_to_metres(segment, calibration):
-    url = f"raspi-ballpos-shm://{segment.key}?balls=2&calibration={calibration}&latency_s=0.02"
-    rng = np.random.default_rng(0)
-    px = rng.uniform(100, 500, (2, 2)).astype(np.float32)
-    segment.write(px)  # the first frame is there before the source opens
-    with open_source(url, SCENARIO) as src:
-        for k in range(20):
-            if k:
-                px = rng.uniform(100, 500, (2, 2)).astype(np.float32)
-                if k == 7:
-                    px[1] = np.nan  # the tracker writes NaN for a ball it did not find
-                segment.write(px)
-            t0 = time.monotonic()
-            got = poll_until(src)
-            assert len(got) == 1, f"frame {k}"
-            m = got[0]
-            assert m.frame_id == k
-            expect = to_m(px.astype(float))
-            np.testing.assert_allclose(m.positions_m[0], expect[0], atol=1e-9)
-            if k == 7:
-                assert not m.valid[1]
-            else:
-                np.testing.assert_allclose(m.positions_m[1], expect[1], atol=1e-9)
-            assert m.capture_s == pytest.approx(m.delivery_s - 0.02, abs=1e-3)
-            assert m.capture_s <= t0 + 1.0  # stamped on the source's clock
-        assert src.poll(time.monotonic()) == []  # unchanged memory: no new frame
-
-
-def test_shm_source_respects_the_semaphore(segment, calibration):
-    url = f"raspi-ballpos-shm://{segment.key}?balls=2&calibration={calibration}"
-    segment.write([(320, 240), (330, 250)])
-    with open_source(url, SCENARIO) as src:
-        assert len(poll_until(src)) == 1
-        segment.sem.acquire()  # a writer in the middle of its copy
-        segment.shm.write(struct.pack("ffff", 400, 240, 330, 250), 0)
-        time.sleep(0.15)
-        assert src.poll(time.monotonic()) == []
-        segment.sem.release()
-        got = poll_until(src)
-        np.testing.assert_allclose(got[0].positions_m[0], to_m([400, 240]), atol=1e-9)
-
-
-def test_missing_segment_is_a_clear_error(calibration):
-    pytest.importorskip("sysv_ipc")
-    src = open_source(f"raspi-ballpos-shm://987654321?calibration={calibration}", SCENARIO)
-    with pytest.raises(ValueError, match="no shared-memory segment with key 987654321"):
-        src.configure()
-
-
-class Centres(BaseHTTPRequestHandler):
-    data = [None]
-
-    def do_GET(self):  # noqa: N802 - http.server API
-        if self.path != "/centers":
-            self.send_error(404)
-            return
-        body = json.dumps(type(self).data).encode()
-        self.send_response(200)
-        self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(body)))
-        self.end_headers()
-        self.wfile.write(body)
-
-    def log_message(self, *args):
-        pass
-
-
-@pytest.fixture
-def http_tracker():
-    handler = type("H", (Centres,), {"data": [None, None]})
-    srv = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    th = threading.Thread(target=srv.serve_forever, daemon=True)
-    th.start()
-    yield srv, handler
-    srv.shutdown()
-    srv.server_close()
-
-
-def test_http_source_reads_centers_json(http_tracker, calibration):
-    srv, handler = http_tracker
-    port = srv.server_address[1]
-    url = f"raspi-ballpos-http://127.0.0.1:{port}?balls=2&calibration={calibration}"
-    frames = [[[320.0, 240.0], None], [[330.5, 241.0], [100.0, 50.0, 0.3]],
-              [None, [110.0, 60.0]]]
-    handler.data = frames[0]  # there before the source opens
-    with open_source(url, SCENARIO) as src:
-        for k, data in enumerate(frames):
-            handler.data = data
-            got = poll_until(src)
-            assert len(got) == 1 and got[0].frame_id == k
-            for b, c in enumerate(data):
-                if c is None:
-                    assert not got[0].valid[b]
-                else:
-                    np.testing.assert_allclose(got[0].positions_m[b], to_m(c[:2]), atol=1e-12)
-
-
-def test_http_source_without_a_tracker_is_a_clear_error(calibration):
-    src = open_source(f"raspi-ballpos-http://127.0.0.1:9?calibration={calibration}", SCENARIO)
-    with pytest.raises(ValueError, match="GET http://127.0.0.1:9/centers failed"):
-        src.configure()
-
-
-def test_centres_json_is_read_defensively():
-    out = centres_from_json([[1, 2], None, "x", [3], [float("nan"), 1], [5, 6]], 5)
-    assert out[0].tolist() == [1, 2]
-    assert np.all(np.isnan(out[1:5]))
-    assert np.all(np.isnan(centres_from_json({"a": 1}, 2)))
 
 
 def test_folder_source_detects_rendered_frames(tmp_path):
@@ -281,37 +114,3 @@ def test_missing_folder_is_a_clear_error(tmp_path):
     src = open_source(f"folder://{tmp_path}/none", SCENARIO)
     with pytest.raises(ValueError, match="is not a folder"):
         src.configure()
-
-
-@pytest.mark.slow
-def test_runtime_reads_the_tracker_at_the_camera_rate(segment, calibration):
-    """`magman run` against the shared memory written at 45 Hz: every frame is read."""
-    from magman.runtime import run_session
-
-    url = f"raspi-ballpos-shm://{segment.key}?balls=1&calibration={calibration}"
-    sc = SCENARIO
-    state = {"run": False, "writes": 0, "stop": False}
-
-    def writer():
-        k = 0
-        while not state["stop"]:
-            x = 320 + 150 * np.sin(2 * np.pi * k / 95)  # the ball oscillates across the image
-            segment.write([(x, 240.0), (0.0, 0.0)])
-            if state["run"]:
-                state["writes"] += 1
-            k += 1
-            time.sleep(1 / 45)
-
-    th = threading.Thread(target=writer, daemon=True)
-    th.start()
-    try:
-        rep = run_session(sc, url, "null://", duration_s=3.0, realtime=True,
-                          ready=lambda: state.update(run=True))
-    finally:
-        state["stop"] = True
-        th.join(1)
-    # Polling at 100 Hz misses a 45 Hz frame only if a read is delayed by a whole frame.
-    assert rep["measurements"] >= 0.9 * state["writes"] - 2
-    # Age at a tick = latency (0.026 s) + time since the newest delivery: half a frame
-    # period (11.1 ms) on average, plus the polling lag, on average half the 10 ms poll.
-    assert 0.026 + 0.0111 - 0.002 <= rep["frame_age_mean_s"] <= 0.026 + 0.0111 + 0.010

@@ -13,8 +13,11 @@
 
 Frame sources and the lab tracker take ``?calibration=FILE`` (from ``magman
 vision calibrate``); sources without their own time stamps take
-``?latency_s=``; the lab tracker takes ``?balls=N`` (default: the scenario's)
-and ``?poll_hz=``.
+``?latency_s=``; the lab tracker takes ``?balls=N`` (default: the scenario's),
+``?poll_hz=`` and ``?stale_s=`` (unchanged positions or failing reads for
+this long end the stream, default 1 s; see :mod:`magman.sources.raspi_ballpos`),
+its shared memory ``?format=fff`` (x, y, rotation per ball, the default) or
+``?format=ff`` (x, y).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
+from magman.schema import ParameterError
 from magman.sources.base import Source
 
 SCHEMES = ("twin", "camera", "video", "folder", "gst", "genicam", "raspi-ballpos-shm",
@@ -97,21 +101,31 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
     if scheme.startswith("raspi-ballpos"):
         from magman.sources import raspi_ballpos as rb
 
-        q = _options(url, ("calibration", "balls", "poll_hz", "latency_s"))
-        n = int(_number(q, "balls", n_balls, url))
+        shm = scheme == "raspi-ballpos-shm"
+        q = _options(url, ("calibration", "balls", "poll_hz", "latency_s", "stale_s",
+                           *(("format",) if shm else ())))
+        n_f = _number(q, "balls", n_balls, url)
+        if n_f != int(n_f):
+            raise ParameterError(f"source {url!r}: balls must be a whole number, "
+                                 f"got {q['balls']!r}")
+        n = int(n_f)
         poll = _number(q, "poll_hz", 100.0, url)
         lat = _number(q, "latency_s", 0.026, url, positive=False)
+        stale = _number(q, "stale_s", rb.DEFAULT_STALE_S, url)
+        fmt = rb.check_format(q.get("format", rb.DEFAULT_FORMAT), url)
         to_world = rb.pixel_mapper(q.get("calibration", ""), scenario, url)
-        if scheme == "raspi-ballpos-shm":
+        if shm:
             key_s = urlsplit(url).netloc or str(rb.DEFAULT_KEY)
             try:
                 key = int(key_s)
             except ValueError:
                 raise ValueError(f"source {url!r}: the key must be an integer, "
                                  f"got {key_s!r}") from None
-            return rb.ShmSource(key, n, to_world, poll, lat, clock, url=url)
+            return rb.ShmSource(key, n, to_world, poll, lat, clock, url=url, fmt=fmt,
+                                stale_s=stale)
         host, port = split_host_port(url, "source")
-        return rb.HttpSource(host, port, n, to_world, poll, lat, clock, url=url)
+        return rb.HttpSource(host, port, n, to_world, poll, lat, clock, url=url,
+                             stale_s=stale)
 
     from magman.sources import frames as fr
 

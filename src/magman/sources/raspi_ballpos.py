@@ -1,24 +1,58 @@
 """The lab's camera tracker, aa4cc/raspi-ballpos, read the two ways it publishes.
 
-* ``raspi-ballpos-shm://3145914?balls=N&calibration=FILE``: a SysV shared-memory
-  segment of N structs ``"ff"`` (two native float32: x, y in image pixels;
-  NaN when not found), guarded by a SysV semaphore set with the same key
-  (one semaphore, 1 = free; a reader takes it with semop -1, copies, gives it
-  back with +1).  Read through the ``sysv_ipc`` package.
+* ``raspi-ballpos-shm://3145914?balls=N&calibration=FILE``: a SysV
+  shared-memory segment of structs ``"fff"`` per ball (native float32 x, y
+  in image pixels before the homography, and the ball's rotation; NaN when
+  not found; zeroed when the tracker creates it), guarded by a SysV
+  semaphore set with the same key (one semaphore, 1 = free; a reader or
+  writer takes it with semop -1, copies, gives it back with +1).  This is
+  ``sharepos.py``'s ``DEFAULT_FORMAT = "fff"`` (since 2018-03-07) and the
+  Simulink reader's ``Position_t {float x, y, r}``; ``?format=ff`` reads the
+  8-byte variant (x, y).  The tracker sizes the segment for 100 balls (older
+  versions: for the balls it tracks); it must hold at least ``balls`` items
+  of the format, and a whole number of them.  Read through ``sysv_ipc``.
 * ``raspi-ballpos-http://HOST:5001?calibration=FILE``: ``GET /centers``, a
-  JSON list with one ``[x, y]`` (or ``[x, y, angle]``) or ``null`` per ball.
+  JSON list with one ``[x, y, rotation]`` (NaN sent as ``null``) or ``null``
+  per ball.
 
-Neither carries a frame counter or a time stamp, so the source polls at
-``poll_hz`` (default 100 Hz, twice the tracker's 50 fps) and delivers a
-measurement each time the centres change, stamped ``capture = read time -
-latency_s`` (default 0.026 s, the thesis's budget: set it for your tracker).
-Pixels become metres through the calibration file of ``magman vision
-calibrate`` (full camera model on the curved surface, else its homography).
+Neither carries a frame counter or a time stamp.  The source polls at
+``poll_hz`` (default 100 Hz, twice the tracker's 50 fps) and stamps what it
+reads ``capture = read time - latency_s`` (default 0.026 s, the thesis's
+budget: set it for your tracker).  Pixels become metres through the
+calibration file of ``magman vision calibrate`` (full camera model on the
+curved surface, else its homography).
+
+**A still ball, a dead tracker** (no time stamp to tell them apart).  A read
+is a new frame when the positions changed, or, when they did not, when the
+tracker shows it is alive: another process took the semaphore since our own
+last operation (the tracker takes it once per frame, also for a ball lying
+still) or, for HTTP, the GET succeeded.  So a ball lying still under a
+noise-free tracker keeps being delivered and is not declared lost.  A real
+camera's noise changes the positions every frame; positions unchanged for
+``stale_s`` (default 1 s) while a ball is found end the stream with a
+:class:`TrackerError` that says which case it is (nobody takes the
+semaphore: the tracker stopped; somebody still does: a perfectly still
+ball, or a second reader left behind by a dead tracker).  Reads that fail
+for ``stale_s`` end it too.  A semaphore held by a process that no longer
+runs, a removed semaphore (the tracker exited or restarted) and a segment
+zeroed after it held positions (the tracker restarted: its ball order may
+have changed) end it at once.  A source that stops delivering leaves the
+supervisor to declare the balls lost (``lost_timeout_s``, 0.2 s: all coils
+off); the message is the source's ``error`` (``source_stats.source_error``
+in the run report).
+
+The semaphore is taken with SEM_UNDO (the kernel gives it back if this
+process dies holding it) and never waited on without a bound: non-blocking
+tries (IPC_NOWAIT) until half a poll period has passed, because the
+``sysv_ipc`` wheels for Linux are built without ``semtimedop``, where
+``acquire(timeout)`` blocks for ever (``sysv_ipc.SEMAPHORE_TIMEOUT_SUPPORTED``
+is False; osvenskan/sysv_ipc#69).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import struct
 import time
 import urllib.error
@@ -29,12 +63,68 @@ from typing import Any
 import numpy as np
 
 from magman.measurement import Measurement
+from magman.schema import ParameterError
 from magman.sources.background import ThreadedSource
 
 DEFAULT_KEY = 3145914
 """The tracker's key for both the segment and the semaphore."""
-ITEM = "ff"
-"""One ball: x, y (native float32)."""
+FORMATS = {"fff": "x, y, rotation", "ff": "x, y"}
+"""Item layouts per ball (native float32, as ``struct`` packs them): name -> fields."""
+DEFAULT_FORMAT = "fff"
+"""The tracker's layout (``sharepos.DEFAULT_FORMAT``)."""
+DEFAULT_STALE_S = 1.0
+"""Positions unchanged (a ball found) or reads failing for this long end the stream [s]."""
+
+
+class TrackerError(RuntimeError):
+    """The tracker stopped, restarted or left its semaphore taken (the stream ends)."""
+
+
+def check_format(fmt: str, url: str) -> str:
+    """``fmt`` if it is a known item layout, else ParameterError naming ``format``."""
+    if fmt not in FORMATS:
+        raise ParameterError(f"source {url!r}: format must be one of "
+                             f"{', '.join(FORMATS)} (per ball: "
+                             f"{'; '.join(f'{k} = {v}' for k, v in FORMATS.items())}), "
+                             f"got {fmt!r}")
+    return fmt
+
+
+def check_segment_size(size: int, n_balls: int, fmt: str, url: str) -> None:
+    """ParameterError naming ``balls`` or ``format`` when a segment of ``size`` bytes
+    cannot hold ``n_balls`` items of ``fmt``."""
+    item = struct.calcsize(fmt)
+    if size % item:
+        fits = [f for f in FORMATS if size % struct.calcsize(f) == 0]
+        hint = f" (it is for format={fits[0]}?)" if fits else ""
+        raise ParameterError(f"source {url!r}: format={fmt} has {item} bytes per ball, "
+                             f"but the segment has {size} bytes, not a multiple{hint}")
+    if size < n_balls * item:
+        raise ParameterError(f"source {url!r}: balls={n_balls} needs {n_balls * item} bytes "
+                             f"({n_balls} x {item}, format={fmt}), the segment has {size} "
+                             f"({size // item} balls)")
+
+
+def process_state(pid: int) -> str:
+    """``"running"``, ``"gone"`` (no such process, or a zombie) or ``"unknown"`` (pid 0)."""
+    if pid <= 0:
+        return "unknown"
+    if os.path.isdir("/proc/self"):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+            return "gone" if state in ("Z", "X") else "running"
+        except FileNotFoundError:
+            return "gone"
+        except (OSError, IndexError):
+            pass
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return "gone"
+    except PermissionError:
+        return "running"
+    return "running"
 
 
 def pixel_mapper(calibration: str, scenario: Any, what: str
@@ -59,35 +149,60 @@ def pixel_mapper(calibration: str, scenario: Any, what: str
 
 
 class _PollingSource(ThreadedSource):
-    """Polls a position table, delivers when it changes (no frame counter in the tracker)."""
+    """Polls a position table, delivers new frames (the module docstring's rule).
+
+    A subclass's ``_read_frame`` returns None (nothing readable this time) or
+    ``(key, pixels, alive)``: ``key`` compares frames (bytes), ``pixels`` is
+    (n_balls, 2) with NaN for a ball not found, ``alive`` says the tracker
+    showed it is running since the previous read.
+    """
 
     def __init__(self, url: str, to_world: Callable[[np.ndarray], np.ndarray], n_balls: int,
-                 poll_hz: float, latency_s: float, clock: Callable[[], float]) -> None:
+                 poll_hz: float, latency_s: float, clock: Callable[[], float],
+                 stale_s: float = DEFAULT_STALE_S) -> None:
         super().__init__(url, clock)
         self.to_world = to_world
         self.n_balls = int(n_balls)
         self.period = 1.0 / float(poll_hz)
         self.latency_s = float(latency_s)
-        self._last: np.ndarray | None = None
+        self.stale_s = float(stale_s)
+        self._last_key: bytes | None = None
+        self._changed_t: float | None = None
+        self._alive_t: float | None = None
         self._k = 0
         self._next: float | None = None
         self.reads = 0
-
-    @staticmethod
-    def _same(a: np.ndarray, b: np.ndarray) -> bool:
-        return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+        self.repeated = 0
 
     def _read(self) -> Measurement | None:
         now = self.clock()
         self._next = now if self._next is None else max(self._next + self.period, now - self.period)
         if self._next > now:
             time.sleep(self._next - now)
-        px = self._read_pixels()
+        frame = self._read_frame()
         self.reads += 1
         t = self.clock()
-        if px is None or (self._last is not None and self._same(px, self._last)):
+        if self._changed_t is None:
+            self._changed_t = t
+        if frame is None:  # nothing read: only the clock runs
+            if t - self._changed_t > self.stale_s:
+                raise TrackerError(self._failing_message(t - self._changed_t))
             return None
-        self._last = px
+        key, px, alive = frame
+        if alive:
+            self._alive_t = t
+        if key != self._last_key:
+            self._last_key, self._changed_t = key, t
+        elif not np.any(np.isfinite(px)):  # no ball found: nothing to drive, nothing stale
+            self._changed_t = t
+            return None
+        else:
+            if t - self._changed_t > self.stale_s:  # alive lately, or silent?
+                recent = self._alive_t is not None and t - self._alive_t < 0.5 * self.stale_s
+                raise TrackerError(self._unchanged_message(t - self._changed_t, recent))
+            if not alive:
+                return None
+            self.repeated += 1
         out = np.full((self.n_balls, 2), np.nan)
         ok = np.all(np.isfinite(px), axis=1)
         if np.any(ok):
@@ -97,28 +212,65 @@ class _PollingSource(ThreadedSource):
         self._k += 1
         return m
 
-    def _read_pixels(self) -> np.ndarray | None:
+    def _read_frame(self) -> tuple[bytes, np.ndarray, bool] | None:
+        raise NotImplementedError
+
+    def _unchanged_message(self, age_s: float, alive: bool) -> str:
+        raise NotImplementedError
+
+    def _failing_message(self, age_s: float) -> str:
         raise NotImplementedError
 
     def stats(self) -> dict:
-        """Counters, plus the number of reads."""
+        """Counters, plus the reads and the unchanged frames delivered."""
         d = super().stats()
         d["reads"] = self.reads
+        d["repeated_frames"] = self.repeated
         return d
 
 
 class ShmSource(_PollingSource):
-    """``raspi-ballpos-shm://KEY``: the tracker's SysV segment and semaphore."""
+    """``raspi-ballpos-shm://KEY``: the tracker's SysV segment and semaphore.
+
+    Parameters
+    ----------
+    key : int
+        The segment's and the semaphore's key.
+    n_balls : int
+        Balls read, from the first item on.
+    to_world : callable
+        (N, 2) pixels -> (N, 2) metres.
+    poll_hz : float
+        Reads per second [Hz].
+    latency_s : float
+        Capture = read time - latency [s].
+    clock : callable
+        The loop's clock [s].
+    url : str
+        For messages.
+    fmt : str
+        Item layout, a key of :data:`FORMATS`.
+    stale_s : float
+        See the module docstring [s].
+    """
 
     def __init__(self, key: int, n_balls: int, to_world: Callable[[np.ndarray], np.ndarray],
                  poll_hz: float = 100.0, latency_s: float = 0.026,
-                 clock: Callable[[], float] = time.monotonic, url: str = "") -> None:
+                 clock: Callable[[], float] = time.monotonic, url: str = "",
+                 fmt: str = DEFAULT_FORMAT, stale_s: float = DEFAULT_STALE_S) -> None:
         super().__init__(url or f"raspi-ballpos-shm://{key}", to_world, n_balls, poll_hz,
-                         latency_s, clock)
+                         latency_s, clock, stale_s)
         self.key = int(key)
-        self.size = struct.calcsize(ITEM) * self.n_balls
+        self.fmt = check_format(fmt, self.url)
+        self.item = struct.calcsize(self.fmt)
+        self.size = self.item * self.n_balls
+        self.lock_wait_s = 0.5 * self.period
         self._shm: Any = None
         self._sem: Any = None
+        self._had_data = False
+        self._holder = 0
+        self._other = 0
+        self.busy = 0
 
     def _open(self) -> None:
         import sysv_ipc
@@ -131,26 +283,103 @@ class ShmSource(_PollingSource):
         try:
             self._sem = sysv_ipc.Semaphore(self.key)
         except sysv_ipc.ExistentialError:
+            self._shm.detach()
             raise ValueError(f"source {self.url}: no semaphore with key {self.key}") from None
-        if self._shm.size < self.size:
-            raise ValueError(f"source {self.url}: segment of {self._shm.size} bytes is too "
-                             f"small for {self.n_balls} balls ({self.size} bytes)")
-        self._busy = sysv_ipc.BusyError
-
-    def _read_pixels(self) -> np.ndarray | None:
         try:
-            self._sem.acquire(0.05)
-        except self._busy:
-            return None
+            check_segment_size(self._shm.size, self.n_balls, self.fmt, self.url)
+        except ParameterError:
+            self._shm.detach()
+            raise
+        self._sem.undo = True  # the kernel gives it back if we die holding it
+        self._sem.block = False  # IPC_NOWAIT: _acquire bounds the wait itself
+        self._busy_error = sysv_ipc.BusyError
+        self._gone_error = sysv_ipc.ExistentialError
+
+    def _acquire(self) -> bool:
+        """Take the semaphore within ``lock_wait_s``; False if it stayed taken."""
+        deadline = time.monotonic() + self.lock_wait_s
+        while True:
+            try:
+                self._sem.acquire()
+                return True
+            except self._busy_error:
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(2e-4)
+
+    def _gone(self) -> TrackerError:
+        return TrackerError(f"source {self.url}: the semaphore of key {self.key} was removed: "
+                            "raspi-ballpos exited or restarted (it removes both when it exits)")
+
+    def _read_frame(self) -> tuple[bytes, np.ndarray, bool] | None:
+        try:
+            last = self._sem.last_pid  # someone else took it since our own last operation?
+            if not self._acquire():
+                self.busy += 1
+                self._holder = self._sem.last_pid
+                if process_state(self._holder) == "gone":
+                    raise TrackerError(
+                        f"source {self.url}: the semaphore of key {self.key} is held by pid "
+                        f"{self._holder}, which is no longer running (killed while copying, "
+                        "without SEM_UNDO); restart raspi-ballpos (it resets the semaphore)")
+                return None
+        except self._gone_error:
+            raise self._gone() from None
         try:
             raw = self._shm.read(self.size, 0)
         finally:
-            self._sem.release()
-        return np.frombuffer(raw, dtype=np.float32).astype(float).reshape(self.n_balls, 2)
+            try:
+                self._sem.release()
+            except self._gone_error:
+                raise self._gone() from None
+        self._holder = 0
+        if any(raw):
+            self._had_data = True
+        elif self._had_data:
+            raise TrackerError(f"source {self.url}: the segment of key {self.key} was zeroed "
+                               "after it held positions: raspi-ballpos restarted (its balls "
+                               "may be numbered anew); start the run again")
+        other = last not in (0, os.getpid())
+        if other:
+            self._other = last
+        alive = other and (raw != self._last_key or process_state(last) != "gone")
+        items = np.frombuffer(raw, dtype=np.float32).reshape(self.n_balls, self.item // 4)
+        px = items[:, :2].astype(float)
+        px[~np.any(items.view(np.uint32), axis=1)] = np.nan  # zeroed: not written yet
+        return raw, px, alive
+
+    def _who(self) -> str:
+        if not self._other:
+            return "no other process has taken it since the source opened"
+        state = {"gone": "no longer running", "running": "still running",
+                 "unknown": "unknown"}[process_state(self._other)]
+        return f"pid {self._other}, the last other process to take the semaphore, is {state}"
+
+    def _unchanged_message(self, age_s: float, alive: bool) -> str:
+        head = f"source {self.url}: the positions have not changed for {age_s:.2f} s"
+        if not alive:
+            return (f"{head} and no other process takes the semaphore: raspi-ballpos stopped "
+                    f"writing ({self._who()})")
+        return (f"{head} while another process keeps taking the semaphore ({self._who()}): "
+                "a ball lying perfectly still under a noise-free tracker (raise ?stale_s=), "
+                "or raspi-ballpos stopped and another reader remains")
+
+    def _failing_message(self, age_s: float) -> str:
+        state = process_state(self._holder)
+        return (f"source {self.url}: no frame for {age_s:.2f} s: the semaphore of key "
+                f"{self.key} stays held by pid {self._holder} "
+                f"({'running' if state == 'running' else state})")
 
     def _release(self) -> None:
         if self._shm is not None:
             self._shm.detach()
+            self._shm = None
+
+    def stats(self) -> dict:
+        """Counters, plus the reads that found the semaphore taken."""
+        d = super().stats()
+        d["semaphore_busy"] = self.busy
+        return d
 
 
 class HttpSource(_PollingSource):
@@ -159,12 +388,14 @@ class HttpSource(_PollingSource):
     def __init__(self, host: str, port: int, n_balls: int,
                  to_world: Callable[[np.ndarray], np.ndarray], poll_hz: float = 100.0,
                  latency_s: float = 0.026, clock: Callable[[], float] = time.monotonic,
-                 url: str = "", timeout_s: float = 0.2) -> None:
+                 url: str = "", timeout_s: float = 0.2,
+                 stale_s: float = DEFAULT_STALE_S) -> None:
         super().__init__(url or f"raspi-ballpos-http://{host}:{port}", to_world, n_balls,
-                         poll_hz, latency_s, clock)
+                         poll_hz, latency_s, clock, stale_s)
         self.endpoint = f"http://{host}:{port}/centers"
         self.timeout_s = float(timeout_s)
         self.http_errors = 0
+        self._last_error = ""
 
     def _get(self) -> Any:
         with urllib.request.urlopen(self.endpoint, timeout=self.timeout_s) as r:
@@ -178,13 +409,30 @@ class HttpSource(_PollingSource):
             raise ValueError(f"source {self.url}: GET {self.endpoint} failed ({reason})") \
                 from None
 
-    def _read_pixels(self) -> np.ndarray | None:
+    def _read_frame(self) -> tuple[bytes, np.ndarray, bool] | None:
         try:
             data = self._get()
-        except (OSError, urllib.error.URLError, ValueError):
+        except (OSError, urllib.error.URLError, ValueError) as exc:
             self.http_errors += 1
+            self._last_error = str(getattr(exc, "reason", exc))
             return None
-        return centres_from_json(data, self.n_balls)
+        px = centres_from_json(data, self.n_balls)
+        return px.tobytes(), px, True  # an answer: the tracker's process is running
+
+    def _unchanged_message(self, age_s: float, alive: bool) -> str:
+        return (f"source {self.url}: GET {self.endpoint} has answered the same positions for "
+                f"{age_s:.2f} s: a ball lying perfectly still under a noise-free tracker "
+                "(raise ?stale_s=), or raspi-ballpos's camera loop stopped")
+
+    def _failing_message(self, age_s: float) -> str:
+        return (f"source {self.url}: GET {self.endpoint} has failed for {age_s:.2f} s "
+                f"({self._last_error})")
+
+    def stats(self) -> dict:
+        """Counters, plus the failed GETs."""
+        d = super().stats()
+        d["http_errors"] = self.http_errors
+        return d
 
 
 def centres_from_json(data: Any, n_balls: int) -> np.ndarray:
