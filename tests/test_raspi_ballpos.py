@@ -226,16 +226,83 @@ def test_a_still_ball_under_a_noise_free_tracker_stays_seen(trackers, calibratio
         assert src.error is None
 
 
-def test_a_still_ball_beyond_stale_s_ends_with_a_message(trackers, calibration):
+def test_a_still_ball_stays_seen_beyond_stale_s_when_only_the_tracker_is_attached(
+        trackers, calibration):
+    """Only the tracker and the source on the segment: the semaphore's takers are the tracker."""
+    tr = trackers(fresh_key(), 1)
+    url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.1"
+    tr.cmd("run", 50, 320, 240, 0.0)
+    with open_source(url, SCENARIO) as src:
+        got, t_end = [], time.monotonic() + 0.6  # six times stale_s
+        while time.monotonic() < t_end:
+            got += src.poll(time.monotonic())
+            time.sleep(0.005)
+        assert src.error is None
+        assert len(got) >= 2 and got[-1].capture_s - got[0].capture_s > 0.1
+    tr.cmd("stop")
+
+
+OTHER_READER = """
+import sys, time, sysv_ipc
+seg, sem = sysv_ipc.SharedMemory(int(sys.argv[1])), sysv_ipc.Semaphore(int(sys.argv[1]))
+sem.undo = True  # killed at the end of a test: never leave the semaphore taken
+print("attached", flush=True)
+while True:
+    sem.acquire()
+    seg.read(12, 0)
+    sem.release()
+    time.sleep(0.01)
+"""
+
+
+class OtherReader:
+    """A second reader of the segment (say sharepos.py's monitor), in its own process."""
+
+    def __init__(self, key):
+        self.proc = subprocess.Popen([sys.executable, "-c", OTHER_READER, str(key)],
+                                     stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout.readline().strip() == "attached"
+
+    def close(self):
+        self.proc.kill()
+        self.proc.wait(5)
+
+
+def test_a_still_ball_beyond_stale_s_with_another_reader_ends_with_a_message(
+        trackers, calibration):
     tr = trackers(fresh_key(), 1)
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
     tr.cmd("run", 50, 320, 240, 0.0)
-    with open_source(url, SCENARIO) as src:
-        err = wait_for_error(src)
-        assert err is not None and "have not changed for" in err
-        assert f"another process keeps taking the semaphore (pid {tr.pid}" in err
-        assert "raise ?stale_s=" in err
-    tr.cmd("stop")
+    other = OtherReader(tr.key)
+    try:
+        with open_source(url, SCENARIO) as src:
+            err = wait_for_error(src)
+    finally:
+        other.close()
+        tr.cmd("stop")
+    assert err is not None and "have not changed for" in err
+    assert "another process keeps taking the semaphore" in err
+    assert "up to 3 processes were attached to the segment" in err
+    assert "raise ?stale_s=" in err
+
+
+def test_a_dead_tracker_with_another_reader_left_is_not_a_still_ball(trackers, calibration):
+    """The reader's semaphore operations go on: unchanged positions are trusted for stale_s."""
+    tr = trackers(fresh_key(), 1)
+    url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
+    tr.write([[320, 240, 0.0]])
+    other = OtherReader(tr.key)
+    try:
+        with open_source(url, SCENARIO) as src:
+            assert len(poll_until(src)) == 1
+            tr.kill()  # the reader stays: two processes still attached
+            err = wait_for_error(src)
+            delivered = poll_until(src, 1000, timeout=0.1)
+    finally:
+        other.close()
+    assert "have not changed for" in err and "another reader remains" in err
+    # Delivered as a still ball only within stale_s (at most one per 100 Hz read).
+    assert len(delivered) <= 0.3 * 100 + 2
 
 
 def test_a_tracker_that_stops_writing_is_reported(trackers, calibration):
@@ -300,20 +367,27 @@ def test_a_tracker_killed_holding_the_semaphore_without_undo_cannot_freeze_the_r
         assert src.poll(time.monotonic()) == []
 
 
-def test_a_tracker_killed_with_undo_is_reported_as_stopped(trackers, calibration):
+def test_a_tracker_killed_with_undo_is_reported_as_gone(trackers, calibration):
     tr = trackers(fresh_key(), 1, undo=True)
     tr.write([[320, 240, 0]])
-    url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
+    url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=30"
     with open_source(url, SCENARIO) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("hold")
         tr.kill()
         assert sysv_ipc.Semaphore(tr.key).value == 1  # the kernel undid its -1
-        err = wait_for_error(src)
+        err = wait_for_error(src)  # long before stale_s: the tracker has detached
         assert src.poll(time.monotonic()) == []  # the dead writer's pid is not a frame
-    assert "raspi-ballpos stopped writing" in err
-    assert (f"pid {tr.pid}, the last other process to take the semaphore, is no longer "
-            "running") in err
+    assert f"no other process is attached to the segment of key {tr.key}: raspi-ballpos " \
+        "is not running" in err
+
+
+def test_a_segment_without_its_tracker_is_refused(trackers, calibration):
+    tr = trackers(fresh_key(), 1)
+    tr.kill()  # the segment stays, nobody attached
+    src = open_source(f"raspi-ballpos-shm://{tr.key}?calibration={calibration}", SCENARIO)
+    with pytest.raises(ValueError, match=f"raspi-ballpos is not running .* ipcrm -M {tr.key}"):
+        src.configure()
 
 
 def test_a_tracker_that_exits_and_restarts_is_reported(trackers, calibration):
@@ -330,17 +404,60 @@ def test_a_tracker_that_exits_and_restarts_is_reported(trackers, calibration):
         in err
 
 
-def test_a_tracker_killed_and_restarted_on_its_segment_is_reported(trackers, calibration):
+def test_a_tracker_started_again_on_its_segment_is_reported(trackers, calibration):
+    tr = trackers(fresh_key(), 1)
+    tr.write([[320, 240, 0]])
+    url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}"
+    with open_source(url, SCENARIO) as src:
+        assert len(poll_until(src)) == 1
+        trackers(tr.key, 1)  # a second one reuses the segment and zeroes it
+        err = wait_for_error(src)
+        assert src.poll(time.monotonic()) == []
+    assert "was zeroed after it held positions: raspi-ballpos restarted" in err
+
+
+def test_a_tracker_killed_and_restarted_is_reported(trackers, calibration):
     tr = trackers(fresh_key(), 1)
     tr.write([[320, 240, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}"
     with open_source(url, SCENARIO) as src:
         assert len(poll_until(src)) == 1
         tr.kill()  # the segment stays; the next tracker reuses and zeroes it
-        trackers(tr.key, 1)
+        trackers(tr.key, 1).write([[330, 240, 0]])
         err = wait_for_error(src)
-        assert src.poll(time.monotonic()) == []
-    assert "was zeroed after it held positions: raspi-ballpos restarted" in err
+        assert src.poll(time.monotonic()) == []  # nothing of the new tracker is taken
+    # Whichever the source saw first: the tracker detached, or the segment zeroed.
+    assert "raspi-ballpos is not running" in err or "raspi-ballpos restarted" in err
+
+
+READER_DIES_MID_COPY = """
+import sys, time
+from magman.sources.raspi_ballpos import ShmSource
+src = ShmSource(int(sys.argv[1]), 1, lambda px: px)
+src._open()
+class Stuck:  # the copy never ends: the reader dies holding the semaphore
+    def read(self, *a):
+        print("copying", flush=True)
+        time.sleep(60)
+src._shm = Stuck()
+src._read_frame()
+"""
+
+
+def test_a_reader_killed_in_its_copy_leaves_the_semaphore_free(trackers):
+    """Our side takes it with SEM_UNDO: the kernel gives it back, the tracker goes on."""
+    tr = trackers(fresh_key(), 1)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    reader = subprocess.Popen([sys.executable, "-c", READER_DIES_MID_COPY, str(tr.key)],
+                              stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert reader.stdout.readline().strip() == "copying"
+        assert sysv_ipc.Semaphore(tr.key).value == 0  # held by the reader
+    finally:
+        reader.kill()
+        reader.wait(5)
+    assert sysv_ipc.Semaphore(tr.key).value == 1
+    tr.write([[1, 2, 3]])  # would block for ever without the kernel's undo
 
 
 def test_missing_segment_is_a_clear_error(calibration):
@@ -382,7 +499,8 @@ def test_a_restart_during_a_run_ends_in_coils_off_with_the_reason(trackers, cali
     stop.set()
     th.join(5)
     err = rep["source_stats"]["source_error"]
-    assert err is not None and "raspi-ballpos restarted" in err
+    assert err is not None
+    assert "raspi-ballpos restarted" in err or "raspi-ballpos is not running" in err
     assert rep["measurements"] >= 10
     # The last 0.5 s: every coil off (the ball is lost 0.2 s after the last frame).
     tail = [(off, a) for t, off, a in ticks if t > ticks[-1][0] - 0.5]

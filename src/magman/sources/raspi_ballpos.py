@@ -152,9 +152,11 @@ class _PollingSource(ThreadedSource):
     """Polls a position table, delivers new frames (the module docstring's rule).
 
     A subclass's ``_read_frame`` returns None (nothing readable this time) or
-    ``(key, pixels, alive)``: ``key`` compares frames (bytes), ``pixels`` is
-    (n_balls, 2) with NaN for a ball not found, ``alive`` says the tracker
-    showed it is running since the previous read.
+    ``(key, pixels, alive, sure)``: ``key`` compares frames (bytes), ``pixels``
+    is (n_balls, 2) with NaN for a ball not found, ``alive`` says the tracker
+    showed it is running since the previous read, ``sure`` that this evidence
+    can only have come from the tracker since the positions last changed
+    (then unchanged positions are trusted beyond ``stale_s``).
     """
 
     def __init__(self, url: str, to_world: Callable[[np.ndarray], np.ndarray], n_balls: int,
@@ -188,7 +190,7 @@ class _PollingSource(ThreadedSource):
             if t - self._changed_t > self.stale_s:
                 raise TrackerError(self._failing_message(t - self._changed_t))
             return None
-        key, px, alive = frame
+        key, px, alive, sure = frame
         if alive:
             self._alive_t = t
         if key != self._last_key:
@@ -199,7 +201,8 @@ class _PollingSource(ThreadedSource):
         else:
             if t - self._changed_t > self.stale_s:  # alive lately, or silent?
                 recent = self._alive_t is not None and t - self._alive_t < 0.5 * self.stale_s
-                raise TrackerError(self._unchanged_message(t - self._changed_t, recent))
+                if not (recent and sure):
+                    raise TrackerError(self._unchanged_message(t - self._changed_t, recent))
             if not alive:
                 return None
             self.repeated += 1
@@ -212,7 +215,7 @@ class _PollingSource(ThreadedSource):
         self._k += 1
         return m
 
-    def _read_frame(self) -> tuple[bytes, np.ndarray, bool] | None:
+    def _read_frame(self) -> tuple[bytes, np.ndarray, bool, bool] | None:
         raise NotImplementedError
 
     def _unchanged_message(self, age_s: float, alive: bool) -> str:
@@ -270,6 +273,7 @@ class ShmSource(_PollingSource):
         self._had_data = False
         self._holder = 0
         self._other = 0
+        self._max_attached = 0
         self.busy = 0
 
     def _open(self) -> None:
@@ -287,9 +291,13 @@ class ShmSource(_PollingSource):
             raise ValueError(f"source {self.url}: no semaphore with key {self.key}") from None
         try:
             check_segment_size(self._shm.size, self.n_balls, self.fmt, self.url)
+            self._check_attached()
         except ParameterError:
             self._shm.detach()
             raise
+        except TrackerError as exc:
+            self._shm.detach()
+            raise ValueError(str(exc)) from None
         self._sem.undo = True  # the kernel gives it back if we die holding it
         self._sem.block = False  # IPC_NOWAIT: _acquire bounds the wait itself
         self._busy_error = sysv_ipc.BusyError
@@ -311,7 +319,7 @@ class ShmSource(_PollingSource):
         return TrackerError(f"source {self.url}: the semaphore of key {self.key} was removed: "
                             "raspi-ballpos exited or restarted (it removes both when it exits)")
 
-    def _read_frame(self) -> tuple[bytes, np.ndarray, bool] | None:
+    def _read_frame(self) -> tuple[bytes, np.ndarray, bool, bool] | None:
         try:
             last = self._sem.last_pid  # someone else took it since our own last operation?
             if not self._acquire():
@@ -339,14 +347,28 @@ class ShmSource(_PollingSource):
             raise TrackerError(f"source {self.url}: the segment of key {self.key} was zeroed "
                                "after it held positions: raspi-ballpos restarted (its balls "
                                "may be numbered anew); start the run again")
+        attached = self._check_attached()
+        changed = raw != self._last_key
+        self._max_attached = attached if changed else max(self._max_attached, attached)
         other = last not in (0, os.getpid())
         if other:
             self._other = last
-        alive = other and (raw != self._last_key or process_state(last) != "gone")
+        alive = other and (changed or process_state(last) != "gone")
+        sure = self._max_attached <= 2  # the tracker and this source: the touches are its
         items = np.frombuffer(raw, dtype=np.float32).reshape(self.n_balls, self.item // 4)
         px = items[:, :2].astype(float)
         px[~np.any(items.view(np.uint32), axis=1)] = np.nan  # zeroed: not written yet
-        return raw, px, alive
+        return raw, px, alive, sure
+
+    def _check_attached(self) -> int:
+        """Processes attached to the segment; TrackerError when only this one is."""
+        n = int(self._shm.number_attached)
+        if n <= 1:
+            raise TrackerError(f"source {self.url}: no other process is attached to the "
+                               f"segment of key {self.key}: raspi-ballpos is not running (it "
+                               "stays attached while it runs; a segment left by a killed "
+                               f"tracker goes with ipcrm -M {self.key})")
+        return n
 
     def _who(self) -> str:
         if not self._other:
@@ -360,9 +382,11 @@ class ShmSource(_PollingSource):
         if not alive:
             return (f"{head} and no other process takes the semaphore: raspi-ballpos stopped "
                     f"writing ({self._who()})")
-        return (f"{head} while another process keeps taking the semaphore ({self._who()}): "
-                "a ball lying perfectly still under a noise-free tracker (raise ?stale_s=), "
-                "or raspi-ballpos stopped and another reader remains")
+        return (f"{head} while another process keeps taking the semaphore ({self._who()}) "
+                f"and up to {self._max_attached} processes were attached to the segment "
+                "(another reader's, not only the tracker's): a ball lying perfectly still "
+                "under a noise-free tracker (raise ?stale_s=), or raspi-ballpos stopped or "
+                "left and another reader remains")
 
     def _failing_message(self, age_s: float) -> str:
         state = process_state(self._holder)
@@ -409,7 +433,7 @@ class HttpSource(_PollingSource):
             raise ValueError(f"source {self.url}: GET {self.endpoint} failed ({reason})") \
                 from None
 
-    def _read_frame(self) -> tuple[bytes, np.ndarray, bool] | None:
+    def _read_frame(self) -> tuple[bytes, np.ndarray, bool, bool] | None:
         try:
             data = self._get()
         except (OSError, urllib.error.URLError, ValueError) as exc:
@@ -417,7 +441,8 @@ class HttpSource(_PollingSource):
             self._last_error = str(getattr(exc, "reason", exc))
             return None
         px = centres_from_json(data, self.n_balls)
-        return px.tobytes(), px, True  # an answer: the tracker's process is running
+        # An answer: the tracker's process runs, though maybe not its camera loop.
+        return px.tobytes(), px, True, False
 
     def _unchanged_message(self, age_s: float, alive: bool) -> str:
         return (f"source {self.url}: GET {self.endpoint} has answered the same positions for "
