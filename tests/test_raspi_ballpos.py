@@ -247,6 +247,8 @@ import sys, time, sysv_ipc
 seg, sem = sysv_ipc.SharedMemory(int(sys.argv[1])), sysv_ipc.Semaphore(int(sys.argv[1]))
 sem.undo = True  # killed at the end of a test: never leave the semaphore taken
 print("attached", flush=True)
+while sys.argv[2:] == ["idle"]:  # attached, never reading
+    time.sleep(1)
 while True:
     sem.acquire()
     seg.read(12, 0)
@@ -258,8 +260,8 @@ while True:
 class OtherReader:
     """A second reader of the segment (say sharepos.py's monitor), in its own process."""
 
-    def __init__(self, key):
-        self.proc = subprocess.Popen([sys.executable, "-c", OTHER_READER, str(key)],
+    def __init__(self, key, *args):
+        self.proc = subprocess.Popen([sys.executable, "-c", OTHER_READER, str(key), *args],
                                      stdout=subprocess.PIPE, text=True)
         assert self.proc.stdout.readline().strip() == "attached"
 
@@ -380,6 +382,27 @@ def test_a_tracker_killed_with_undo_is_reported_as_gone(trackers, calibration):
         assert src.poll(time.monotonic()) == []  # the dead writer's pid is not a frame
     assert f"no other process is attached to the segment of key {tr.key}: raspi-ballpos " \
         "is not running" in err
+
+
+def test_the_kernels_undo_for_a_killed_tracker_is_not_a_frame(trackers, calibration):
+    """The undo leaves the dead tracker's pid as the semaphore's last: not a sign of life."""
+    tr = trackers(fresh_key(), 1, undo=True)
+    tr.write([[320, 240, 0]])
+    other = OtherReader(tr.key, "idle")  # keeps the segment attached, takes nothing
+    url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
+    try:
+        with open_source(url, SCENARIO) as src:
+            assert len(poll_until(src)) == 1
+            tr.cmd("hold")
+            tr.kill()
+            assert sysv_ipc.Semaphore(tr.key).last_pid == tr.pid
+            err = wait_for_error(src)
+            assert src.poll(time.monotonic()) == []
+    finally:
+        other.close()
+    assert "no other process takes the semaphore: raspi-ballpos stopped writing" in err
+    assert (f"pid {tr.pid}, the last other process to take the semaphore, is no longer "
+            "running") in err
 
 
 def test_a_segment_without_its_tracker_is_refused(trackers, calibration):
