@@ -24,22 +24,27 @@ curved surface, else its homography).
 
 **A still ball, a dead tracker** (no time stamp to tell them apart).  A read
 is a new frame when the positions changed, or, when they did not, when the
-tracker shows it is alive: another process took the semaphore since our own
-last operation (the tracker takes it once per frame, also for a ball lying
-still) or, for HTTP, the GET succeeded.  So a ball lying still under a
-noise-free tracker keeps being delivered and is not declared lost.  A real
-camera's noise changes the positions every frame; positions unchanged for
-``stale_s`` (default 1 s) while a ball is found end the stream with a
-:class:`TrackerError` that says which case it is (nobody takes the
-semaphore: the tracker stopped; somebody still does: a perfectly still
-ball, or a second reader left behind by a dead tracker).  Reads that fail
-for ``stale_s`` end it too.  A semaphore held by a process that no longer
-runs, a removed semaphore (the tracker exited or restarted) and a segment
-zeroed after it held positions (the tracker restarted: its ball order may
-have changed) end it at once.  A source that stops delivering leaves the
-supervisor to declare the balls lost (``lost_timeout_s``, 0.2 s: all coils
-off); the message is the source's ``error`` (``source_stats.source_error``
-in the run report).
+tracker shows it is alive: another running process took the semaphore since
+our own last operation (the tracker takes it once per frame, also for a ball
+lying still), or, for HTTP, the GET succeeded.  So a ball lying still under a
+noise-free tracker keeps being delivered and is not declared lost.  While
+only the tracker and this source are attached to the segment (the tracker
+stays attached while it runs) those semaphore operations can only be the
+tracker's, and unchanged positions are trusted for as long as they last.
+Otherwise (another reader attached since the positions last changed, or
+HTTP) they are trusted for ``stale_s`` (default 1 s), then the stream ends.
+Positions unchanged for ``stale_s`` with nobody else taking the semaphore,
+reads failing for ``stale_s``, a semaphore held for ``stale_s`` or by a
+process that no longer runs, a removed semaphore (the tracker exited or
+restarted), a segment zeroed after it held positions (the tracker
+restarted: its ball order may have changed) and a segment nobody else is
+attached to (the tracker is not running) end the stream with a
+:class:`TrackerError` that says which.  Unchanged positions with every
+ball NaN are not a frame and start no timer (nothing can be driven).  A source that stops
+delivering leaves the supervisor to declare the balls lost
+(``lost_timeout_s``, 0.2 s: all coils off); the message is the source's
+``error`` (``source_stats.source_error`` in the run report).  The table in
+docs/runtime.md lists every case.
 
 The semaphore is taken with SEM_UNDO (the kernel gives it back if this
 process dies holding it) and never waited on without a bound: non-blocking
