@@ -18,11 +18,12 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 import pytest
 
-from magman.scenario import builtin_scenario
+from magman.scenario import InitialState, builtin_scenario
 from magman.schema import ParameterError
 from magman.sources import open_source
 from magman.vision.calibration import Homography, save_calibration
@@ -30,6 +31,8 @@ from magman.vision.calibration import Homography, save_calibration
 sysv_ipc = pytest.importorskip("sysv_ipc")
 
 SCENARIO = builtin_scenario("natural_oscillation")
+SCENARIOS = {n: SCENARIO.replace(initial=InitialState(
+    positions_m=tuple((0.04 * i - 0.06, 0.0) for i in range(n)))) for n in (1, 2, 3, 4)}
 # 0.1 mm per pixel, image centre (320, 240) over the platform's origin
 H = np.array([[1e-4, 0.0, -0.032], [0.0, 1e-4, -0.024], [0.0, 0.0, 1.0]])
 # The homography of float32 pixels < 640 in float64: a few roundings of values
@@ -37,6 +40,12 @@ H = np.array([[1e-4, 0.0, -0.032], [0.0, 1e-4, -0.024], [0.0, 0.0, 1.0]])
 ATOL_M = 1e-12
 TRACKER = Path(__file__).with_name("ballpos_tracker.py")
 _keys = itertools.count()
+
+
+def open_src(url):
+    """The source for ``url``, with a scenario of as many balls as its ``?balls=`` (1)."""
+    n = int(parse_qs(urlsplit(url).query).get("balls", ["1"])[0])
+    return open_source(url, SCENARIOS[n])
 
 
 def to_m(px):
@@ -139,7 +148,7 @@ def test_shm_reads_every_frame_of_1_to_4_balls_in_both_layouts(trackers, calibra
     url = f"raspi-ballpos-shm://{tr.key}?balls={n}&calibration={calibration}{opt}"
     items = items_for(rng, n, fmt)
     tr.write(items)  # the first frame is there before the source opens
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         for k in range(8):
             if k:
                 items = items_for(rng, n, fmt)
@@ -160,7 +169,7 @@ def test_zeroed_items_are_not_a_ball_in_the_image_corner(trackers, calibration):
     tr = trackers(fresh_key(), 2)
     tr.write([[0, 0, 0], [300, 200, 0.1]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=2&calibration={calibration}"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         m = poll_until(src)[0]
     assert m.valid.tolist() == [False, True]
 
@@ -176,8 +185,7 @@ def test_zeroed_items_are_not_a_ball_in_the_image_corner(trackers, calibration):
 def test_segment_size_is_checked_against_the_balls(trackers, calibration, count, fmt, query,
                                                    needle):
     tr = trackers(fresh_key(), count, fmt)
-    src = open_source(f"raspi-ballpos-shm://{tr.key}?{query}&calibration={calibration}",
-                      SCENARIO)
+    src = open_src(f"raspi-ballpos-shm://{tr.key}?{query}&calibration={calibration}")
     with pytest.raises(ParameterError, match=needle.replace("(", r"\(").replace(")", r"\)")
                        .replace("?", r"\?")):
         src.configure()
@@ -187,6 +195,7 @@ def test_segment_size_is_checked_against_the_balls(trackers, calibration, count,
     ("format=fdf", "format must be one of fff, ff .* got 'fdf'"),
     ("format=", "format must be one of fff, ff .* got ''"),
     ("balls=2.5", "balls must be a whole number, got '2.5'"),
+    ("balls=2", "balls=2 but scenario 'natural_oscillation' has 1 ball "),
     ("stale_s=0", "stale_s must be positive, got '0'"),
 ])
 def test_bad_tracker_options_name_the_option(calibration, query, needle):
@@ -207,7 +216,7 @@ def test_a_still_ball_under_a_noise_free_tracker_stays_seen(trackers, calibratio
     tr = trackers(fresh_key(), 2)
     url = f"raspi-ballpos-shm://{tr.key}?balls=2&calibration={calibration}&stale_s=60"
     tr.write([[320, 240, 0.5], [100, 50, 0.0]])
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("run", 50, 320, 240, 0.5, 100, 50, 0.0)
         got = poll_until(src, 10)
@@ -232,7 +241,7 @@ def test_a_still_ball_stays_seen_beyond_stale_s_when_only_the_tracker_is_attache
     tr = trackers(fresh_key(), 1)
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.1"
     tr.cmd("run", 50, 320, 240, 0.0)
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         got, t_end = [], time.monotonic() + 0.6  # six times stale_s
         while time.monotonic() < t_end:
             got += src.poll(time.monotonic())
@@ -277,7 +286,7 @@ def test_a_still_ball_beyond_stale_s_with_another_reader_ends_with_a_message(
     tr.cmd("run", 50, 320, 240, 0.0)
     other = OtherReader(tr.key)
     try:
-        with open_source(url, SCENARIO) as src:
+        with open_src(url) as src:
             err = wait_for_error(src)
     finally:
         other.close()
@@ -295,7 +304,7 @@ def test_a_dead_tracker_with_another_reader_left_is_not_a_still_ball(trackers, c
     tr.write([[320, 240, 0.0]])
     other = OtherReader(tr.key)
     try:
-        with open_source(url, SCENARIO) as src:
+        with open_src(url) as src:
             assert len(poll_until(src)) == 1
             tr.kill()  # the reader stays: two processes still attached
             err = wait_for_error(src)
@@ -311,7 +320,7 @@ def test_a_tracker_that_stops_writing_is_reported(trackers, calibration):
     tr = trackers(fresh_key(), 1)
     tr.write([[320, 240, 0.0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         err = wait_for_error(src)
         got = src.poll(time.monotonic())
     assert len(got) == 1  # the first read, then nothing: the bytes never changed
@@ -323,7 +332,7 @@ def test_the_source_waits_for_a_writer_in_its_copy(trackers, calibration):
     tr = trackers(fresh_key(), 2)
     tr.write([[320, 240, 0], [330, 250, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=2&calibration={calibration}"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("hold")  # in the middle of its copy
         seg = sysv_ipc.SharedMemory(tr.key)
@@ -343,7 +352,7 @@ def test_a_writer_holding_the_semaphore_for_stale_s_is_reported(trackers, calibr
     tr = trackers(fresh_key(), 1)
     tr.write([[320, 240, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("hold")
         err = wait_for_error(src)
@@ -356,7 +365,7 @@ def test_a_tracker_killed_holding_the_semaphore_without_undo_cannot_freeze_the_r
     tr = trackers(fresh_key(), 2, undo=False)
     tr.write([[320, 240, 0], [330, 250, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=2&calibration={calibration}&stale_s=30"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("hold")
         tr.kill()
@@ -373,7 +382,7 @@ def test_a_tracker_killed_with_undo_is_reported_as_gone(trackers, calibration):
     tr = trackers(fresh_key(), 1, undo=True)
     tr.write([[320, 240, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=30"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("hold")
         tr.kill()
@@ -391,7 +400,7 @@ def test_the_kernels_undo_for_a_killed_tracker_is_not_a_frame(trackers, calibrat
     other = OtherReader(tr.key, "idle")  # keeps the segment attached, takes nothing
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}&stale_s=0.3"
     try:
-        with open_source(url, SCENARIO) as src:
+        with open_src(url) as src:
             assert len(poll_until(src)) == 1
             tr.cmd("hold")
             tr.kill()
@@ -417,7 +426,7 @@ def test_a_tracker_that_exits_and_restarts_is_reported(trackers, calibration):
     tr = trackers(fresh_key(), 1)
     tr.write([[320, 240, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.cmd("exit")  # removes the segment and the semaphore, as sharemem.c does
         trackers(tr.key, 1).write([[330, 240, 0]])  # a new one under the same key
@@ -431,7 +440,7 @@ def test_a_tracker_started_again_on_its_segment_is_reported(trackers, calibratio
     tr = trackers(fresh_key(), 1)
     tr.write([[320, 240, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         trackers(tr.key, 1)  # a second one reuses the segment and zeroes it
         err = wait_for_error(src)
@@ -443,7 +452,7 @@ def test_a_tracker_killed_and_restarted_is_reported(trackers, calibration):
     tr = trackers(fresh_key(), 1)
     tr.write([[320, 240, 0]])
     url = f"raspi-ballpos-shm://{tr.key}?balls=1&calibration={calibration}"
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         assert len(poll_until(src)) == 1
         tr.kill()  # the segment stays; the next tracker reuses and zeroes it
         trackers(tr.key, 1).write([[330, 240, 0]])
@@ -613,7 +622,7 @@ def test_http_reads_centers_of_1_to_4_balls(http_tracker, calibration, n):
     centers = [None] * n
     handler.centers = tuple(centers)
     seen = []
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         for k in range(6):
             before = expected(centers)
             centers = [tuple(c) for c in items_for(rng, n, "fff")]
@@ -641,7 +650,7 @@ def test_http_still_ball_stays_seen_and_failing_gets_are_reported(http_tracker, 
     handler.centers = ((320.0, 240.0, float("nan")),)
     url = (f"raspi-ballpos-http://127.0.0.1:{port}?balls=1&calibration={calibration}"
            "&stale_s=60")
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         got = poll_until(src, 5)
         assert len(got) == 5  # each answer is a frame: the tracker's process is running
         assert {tuple(m.positions_m[0]) for m in got} == {tuple(to_m([320, 240]))}
@@ -656,7 +665,7 @@ def test_http_unchanged_beyond_stale_s_is_reported(http_tracker, calibration):
     handler.centers = ((320.0, 240.0, 0.0), None)
     url = (f"raspi-ballpos-http://127.0.0.1:{port}?balls=2&calibration={calibration}"
            "&stale_s=0.3")
-    with open_source(url, SCENARIO) as src:
+    with open_src(url) as src:
         err = wait_for_error(src)
     assert "has answered the same positions for" in err
 

@@ -109,6 +109,11 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
             raise ParameterError(f"source {url!r}: balls must be a whole number, "
                                  f"got {q['balls']!r}")
         n = int(n_f)
+        if n != n_balls:  # the step takes one position per ball of the scenario
+            raise ParameterError(f"source {url!r}: balls={q['balls']} but scenario "
+                                 f"{scenario.name!r} has {n_balls} "
+                                 f"ball{'s' if n_balls != 1 else ''} (the tracker's first "
+                                 f"{n_balls} items are read without ?balls=)")
         poll = _number(q, "poll_hz", 100.0, url)
         lat = _number(q, "latency_s", 0.026, url, positive=False)
         stale = _number(q, "stale_s", rb.DEFAULT_STALE_S, url)
