@@ -195,6 +195,7 @@ def test_segment_size_is_checked_against_the_balls(trackers, calibration, count,
     ("format=fdf", "format must be one of fff, ff .* got 'fdf'"),
     ("format=", "format must be one of fff, ff .* got ''"),
     ("balls=2.5", "balls must be a whole number, got '2.5'"),
+    ("balls=inf", "balls must be a whole number, got 'inf'"),
     ("balls=2", "balls=2 but scenario 'natural_oscillation' has 1 ball "),
     ("stale_s=0", "stale_s must be positive, got '0'"),
 ])

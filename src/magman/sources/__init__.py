@@ -14,14 +14,16 @@
 Frame sources and the lab tracker take ``?calibration=FILE`` (from ``magman
 vision calibrate``); sources without their own time stamps take
 ``?latency_s=``; the lab tracker takes ``?balls=N`` (default: the scenario's),
-``?poll_hz=`` and ``?stale_s=`` (unchanged positions or failing reads for
-this long end the stream, default 1 s; see :mod:`magman.sources.raspi_ballpos`),
+``?poll_hz=`` and ``?stale_s=`` (default 1 s: how long unchanged positions
+are trusted when it is not certain the tracker still writes, and failing
+reads tolerated, before the stream ends; see :mod:`magman.sources.raspi_ballpos`),
 its shared memory ``?format=fff`` (x, y, rotation per ball, the default) or
 ``?format=ff`` (x, y).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -105,7 +107,7 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
         q = _options(url, ("calibration", "balls", "poll_hz", "latency_s", "stale_s",
                            *(("format",) if shm else ())))
         n_f = _number(q, "balls", n_balls, url)
-        if n_f != int(n_f):
+        if not math.isfinite(n_f) or n_f != int(n_f):
             raise ParameterError(f"source {url!r}: balls must be a whole number, "
                                  f"got {q['balls']!r}")
         n = int(n_f)
