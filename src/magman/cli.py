@@ -6,8 +6,9 @@ being run is imported (the others are listed from :data:`COMMANDS`), so that
 ``magman --help`` and ``magman --version`` start without numpy, numba or OpenCV.
 
 Exit codes: 0 success; 1 the work ran but ended in an event (a simulated ball
-left the surface, or the state turned non-finite: ``--json`` says which and
-when); 2 bad input (one line on stderr that names the option or key and the
+left the surface, or the state turned non-finite; in ``magman run``, a tick whose
+step outlasted the device's watchdog while a coil was on: ``--json`` says which
+and when); 2 bad input (one line on stderr that names the option or key and the
 value, never a traceback, nothing written); 130 interrupted.
 """
 
@@ -53,7 +54,8 @@ COMMAND_MODULES = tuple(dict.fromkeys(m for m, _ in COMMANDS.values()))
 """Modules of :mod:`magman.commands` whose subcommands make up the CLI."""
 
 EXIT_EVENT = 1
-"""Exit code of a run that ended in an event (left the surface, non-finite state)."""
+"""Exit code of a run that ended in an event (left the surface, non-finite state, a
+watchdog overrun of ``magman run``)."""
 
 
 class _Parser(argparse.ArgumentParser):

@@ -21,19 +21,37 @@ Latency figures: ``step_latency`` = sent - woken (poll + step + send),
 ``wake_latency`` = woken - release.  Frame age at a tick = tick time minus the
 capture time of the newest measurement delivered so far.
 
+A tick whose step latency exceeds the device's watchdog
+(:data:`magman.protocol.WATCHDOG_S`, 50 ms) while the command in force had a
+coil on is a *watchdog overrun*: a real module would have switched its coils
+off in the middle of the tick.  The runtime counts them
+(``watchdog_overruns``), the report names the first, and ``magman run`` exits
+with code 1 (an event) when there was one.
+
+No tick does first-call work: before the devices are opened, :func:`warm_up`
+drives the control step through every path it can take (tracking, outliers,
+stale, late and future frames, NaN and off-bowl positions, coasting, a lost
+ball and all-off, re-acquisition, a re-locked estimator, a failing driver, the
+stages' non-finite outputs) at times off the control grid, as a wall clock
+wakes, so that numba has compiled (or loaded) every argument type and Python
+has imported every module and filled every cache before the first tick.
+
 Whatever ends the run -- the duration, SIGINT, SIGTERM, an exception in the
 step, the source or the driver -- the driver's ``all_off`` runs before the
 runtime returns or raises (a SIGKILL leaves the device's 50 ms watchdog).
 
 To meet deadlines on a loaded machine the loop thread asks for SCHED_FIFO
-(where permitted) and freezes the objects alive at start out of the garbage
-collector (``gc.freeze``), so that a collection never walks the imported
-libraries inside a tick.
+(where permitted), locks the process's memory (``mlockall``, where permitted:
+no page fault or swap-in inside a tick) and freezes the objects alive at start
+out of the garbage collector (``gc.freeze``), so that a collection never walks
+the imported libraries inside a tick.  The report says what was granted
+(``sched_fifo_granted``, ``memory_locked``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import gc
 import math
@@ -49,15 +67,20 @@ from typing import Any
 
 import numpy as np
 
+from magman import protocol
 from magman.drivers.base import Driver, DriverStatus
 from magman.measurement import Command, Measurement
 from magman.sources.base import Source
+from magman.supervisor import MotionLimits, SupervisorConfig
 
 TickHook = Callable[[int, float, list, Any, Command, dict], None]
 """Called after every tick with (index, t [s], measurements, driver status, command, stamps)."""
 
 SWITCH_INTERVAL_S = 2e-4
 """Interpreter-lock switch interval during a run [s]."""
+
+FIRST_TICKS = 300
+"""The start-up window of the report's ``first_300_ticks_max_step_latency_s`` [ticks]."""
 
 
 def rebase(m: Measurement, t0: float) -> Measurement:
@@ -77,6 +100,53 @@ def realtime_priority(priority: int = 10) -> str:
         return "SCHED_OTHER nice -5"
     except (PermissionError, OSError):
         return "SCHED_OTHER"
+
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
+_CAP_IPC_LOCK = 14  # <linux/capability.h>
+
+
+def lock_memory() -> tuple[bool, str]:
+    """Lock every page of the process in RAM, now and later (``mlockall``); (granted, why).
+
+    Attempted only where it cannot make a later allocation fail: with the
+    ``CAP_IPC_LOCK`` capability or an unlimited ``RLIMIT_MEMLOCK`` (under a
+    finite limit, ``MCL_FUTURE`` would turn the first allocation beyond it into
+    an out-of-memory error in the middle of a run).
+    """
+    if not sys.platform.startswith("linux"):
+        return False, f"not on {sys.platform}"
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_MEMLOCK)[0]
+    if soft != resource.RLIM_INFINITY and not _has_capability(_CAP_IPC_LOCK):
+        return False, (f"RLIMIT_MEMLOCK is {soft} bytes and no CAP_IPC_LOCK "
+                       "(ulimit -l unlimited, or setcap cap_ipc_lock)")
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+            return False, f"mlockall: {os.strerror(ctypes.get_errno())}"
+    except (OSError, AttributeError) as exc:
+        return False, f"mlockall: {exc}"
+    return True, "mlockall(MCL_CURRENT | MCL_FUTURE)"
+
+
+def unlock_memory() -> None:
+    """Undo :func:`lock_memory` (``munlockall``); never raises."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).munlockall()
+
+
+def _has_capability(bit: int) -> bool:
+    """The calling thread has capability ``bit`` in its effective set (Linux /proc)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("CapEff:"):
+                    return bool(int(line.split()[1], 16) >> bit & 1)
+    except (OSError, ValueError):
+        pass
+    return False
 
 
 def pin_to_cpu(which: str = "last") -> str:
@@ -201,8 +271,16 @@ class RunOutcome:
     stopped_by: str = "duration"
     error: BaseException | None = None
     scheduler: str = ""
+    sched_fifo: bool = False
+    memory_locked: bool = False
+    memory_lock: str = "not asked (realtime off)"
     wall_s: float = 0.0
     fault_ticks: dict[str, int] = field(default_factory=dict)
+    watchdog_s: float = protocol.WATCHDOG_S
+    watchdog_overruns: int = 0
+    overrun_first_s: float | None = None
+    overrun_max_s: float = 0.0
+    first_ticks_max_latency_s: float = 0.0
 
 
 class Runtime:
@@ -229,12 +307,17 @@ class Runtime:
     feed_status : bool
         Pass the driver's status to the step every tick (the supervisor
         switches off on a silent driver).
+    watchdog_s : float
+        The device's watchdog [s] (:data:`magman.protocol.WATCHDOG_S`): a tick
+        whose step latency exceeds it while a coil is on is a watchdog overrun.
     """
 
     def __init__(self, step: Any, source: Source, driver: Driver, rate_hz: float,
                  n_balls: int, n_coils: int, clock: WallClock | None = None,
-                 realtime: bool = True, feed_status: bool = True) -> None:
+                 realtime: bool = True, feed_status: bool = True,
+                 watchdog_s: float = protocol.WATCHDOG_S) -> None:
         self.feed_status = feed_status
+        self.watchdog_s = float(watchdog_s)
         self.step = step
         self.source = source
         self.driver = driver
@@ -261,7 +344,7 @@ class Runtime:
         off before this returns or raises.
         """
         log = TickLog(self.n_coils, self.n_balls)
-        out = RunOutcome(log, self.period)
+        out = RunOutcome(log, self.period, watchdog_s=self.watchdog_s)
         main = threading.current_thread() is threading.main_thread()
         old = {}
         if main:
@@ -272,11 +355,13 @@ class Runtime:
         try:
             if self.realtime:
                 out.scheduler = realtime_priority(10)
+                out.sched_fifo = out.scheduler.startswith("SCHED_FIFO")
                 pinned = pin_to_cpu("last")
                 if pinned:
                     out.scheduler += f", {pinned}"
                 gc.collect()
                 gc.freeze()
+                out.memory_locked, out.memory_lock = lock_memory()
             # Another thread (recorder, source) holds the interpreter lock for at most
             # this long when the loop wakes (default 5 ms: more than a period).
             sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -292,6 +377,8 @@ class Runtime:
             for s, h in old.items():
                 signal.signal(s, h)
             if self.realtime:
+                if out.memory_locked:
+                    unlock_memory()
                 gc.unfreeze()
                 if gc_was:
                     gc.enable()
@@ -310,6 +397,8 @@ class Runtime:
         k = 0
         captured, delivered = math.nan, math.nan
         held = np.full((self.n_balls, 2), np.nan)
+        watchdog = self.watchdog_s
+        coils_on = False  # the command in force (the devices start all off)
         wall0 = time.perf_counter()
         while k < n_ticks and self._stop_reason is None:
             release = t_start + k * period
@@ -327,6 +416,15 @@ class Runtime:
             stepped = clock.now()
             self.driver.send(cmd.activations)
             sent = clock.now()
+            latency = sent - woken
+            if latency > watchdog and coils_on:  # a real module switched off meanwhile
+                out.watchdog_overruns += 1
+                if out.overrun_first_s is None:
+                    out.overrun_first_s = woken
+                out.overrun_max_s = max(out.overrun_max_s, latency)
+            if out.ticks < FIRST_TICKS and latency > out.first_ticks_max_latency_s:
+                out.first_ticks_max_latency_s = latency
+            coils_on = bool(cmd.activations.any())
             a, i = log.row()
             a["release"][i], a["woken"][i], a["polled"][i] = release, woken, polled
             a["stepped"][i], a["sent"][i] = stepped, sent
@@ -385,11 +483,20 @@ def timing_figures(out: RunOutcome) -> dict[str, Any]:
     def pct(a: np.ndarray, q: float) -> float | None:
         return float(np.percentile(a, q)) if a.size else None
 
+    on = np.any(log["activations"] > 0, axis=1) if n else np.zeros(0, bool)
+    gaps = np.diff(log["sent"])[on[:-1]] if n > 1 else np.zeros(0)
     d = {"ticks": n, "ticks_skipped": out.skipped,
          "deadline_miss_frac": (out.missed + out.skipped) / total if total else None,
          "deadline_misses": out.missed,
          "step_latency_p50_s": pct(step_lat, 50), "step_latency_p99_s": pct(step_lat, 99),
          "step_latency_max_s": pct(step_lat, 100),
+         f"first_{FIRST_TICKS}_ticks_max_step_latency_s": out.first_ticks_max_latency_s
+         if n else None,
+         "watchdog_s": out.watchdog_s, "watchdog_overruns": out.watchdog_overruns,
+         "watchdog_overrun_first_s": out.overrun_first_s,
+         "watchdog_overrun_max_latency_s": out.overrun_max_s if out.watchdog_overruns
+         else None,
+         "max_command_gap_coils_on_s": float(gaps.max()) if gaps.size else None,
          "step_compute_p50_s": pct(log["stepped"] - log["polled"], 50),
          "step_compute_p99_s": pct(log["stepped"] - log["polled"], 99),
          "send_p99_s": pct(log["sent"] - log["stepped"], 99),
@@ -399,7 +506,11 @@ def timing_figures(out: RunOutcome) -> dict[str, Any]:
          "frame_age_p99_s": pct(age, 99),
          "measurements": out.measurements,
          "rate_hz": 1.0 / out.period_s, "wall_time_s": out.wall_s,
-         "scheduler": out.scheduler, "stopped_by": out.stopped_by}
+         "scheduler": out.scheduler, "sched_fifo_granted": out.sched_fifo,
+         "memory_locked": out.memory_locked, "memory_lock": out.memory_lock,
+         "stopped_by": out.stopped_by}
+    if out.watchdog_overruns:
+        d["event"], d["event_time_s"] = "watchdog_overrun", out.overrun_first_s
     return d
 
 
@@ -456,16 +567,219 @@ def task_metrics(history: RunHistory) -> dict[str, Any]:
 
 # -- one session: URLs in, report out -------------------------------------------------------
 
-def warm_up(step: Any, scenario: Any) -> None:
-    """Run the step's compiled paths once on fake frames, then reset it (no compile in a tick)."""
-    pos0 = scenario.initial.arrays()[0]
-    dt = 1.0 / scenario.platform.rates.control_rate_hz
-    for k in range(60):
-        t = k * dt
-        m = Measurement(capture_s=t - 0.026, delivery_s=t, positions_m=pos0, frame_id=k) \
-            if k % 6 == 0 and t > 0.03 else None
-        step.step(t, [m] if m is not None else [])
-    step.reset()
+WARM_UP_JITTER = (0.0, 0.0, 0.31, 1e-3, 0.6, 0.05, 2e-4, 0.9)
+"""Offsets of the warm-up's ticks from the control grid [periods], in turn (two on it).
+
+A wall clock wakes off the grid, and an interval that is not a whole number of
+control periods takes other code in the estimators (and other numba argument
+types) than one that is; the warm-up has both, and ticks several periods late."""
+
+WarmUpInput = tuple[float, list[Measurement], DriverStatus, str | None]
+"""One warm-up tick: (t_s, measurements, driver status, stage fault or None)."""
+
+STAGE_FAULTS = ("estimator_nan", "controller_nan", "allocation_nan", "operator_off")
+"""What :func:`warm_up` makes go wrong inside the step (no input can cause the first
+three: the gate refuses non-finite positions), one tick each."""
+
+
+def warm_up_inputs(scenario: Any) -> list[WarmUpInput]:
+    """A synthetic run that takes the control step through every path it has.
+
+    Balls at rest at the scenario's initial positions, seen by a camera at its
+    rate and latency, ticks off the control grid (:data:`WARM_UP_JITTER`), in
+    phases (each long enough for the scenario's ``[supervisor]`` timeouts):
+
+    1. the first tick's backlog (frames late, out of order, none acknowledged yet),
+       then tracking with coils on: one frame per camera period, two at once,
+       ticks several periods late;
+    2. bad frames between good ones: an outlier, a duplicate, an out-of-order
+       frame, one captured in the future, a NaN capture time, NaN, infinite and
+       off-bowl (finite, absurd) positions;
+    3. a re-lock: ``reacquire_frames + 1`` consistent frames far from the estimate
+       (the estimator is reset there);
+    4. no frames: coasting, a late tick, the ball lost and all coils off, then a
+       frame too old on arrival;
+    5. re-acquisition (``reacquire_frames`` frames) and the controller's restart;
+    6. frames without ball 0 until it is lost (the others seen), re-acquisition;
+    7. the driver: not ok, an acknowledgement older than ``driver_timeout_s``, none yet;
+    8. the stages' faults (:data:`STAGE_FAULTS`), one tick each, for :func:`warm_up`.
+
+    Returns
+    -------
+    list of (t_s, measurements, driver_status, stage_fault)
+        Times [s] on the clock the step was reset at (0), increasing.
+    """
+    p = scenario.platform
+    dt = 1.0 / p.rates.control_rate_hz
+    per_frame = max(1, int(round(1.0 / (p.camera.rate_hz * dt))))  # ticks per frame
+    cfg = getattr(scenario, "supervisor", None) or SupervisorConfig()
+    age = min(p.camera.latency_s, 0.5 * cfg.max_frame_age_s)  # accepted frames' age [s]
+    home = np.array(scenario.initial.arrays()[0], dtype=float).reshape(-1, 2)
+    rho = np.hypot(home[:, 0], home[:, 1])
+    unit = np.where(rho[:, None] > 1e-9, home / np.maximum(rho, 1e-9)[:, None], [1.0, 0.0])
+    # far: across the centre at 0.6 of the bowl's radius -- beyond any gate of the
+    # estimate (>= 0.6 rho_max away), on the bowl
+    far = -0.6 * MotionLimits.from_scenario(scenario).bowl_radius_m * unit
+    lost_ticks = int(math.ceil(cfg.lost_timeout_s / dt)) + 2 * per_frame
+    gap_ticks = int(math.ceil(1.5 * cfg.max_frame_age_s / dt)) + per_frame
+    out: list[WarmUpInput] = []
+    ok = DriverStatus(ok=True, last_ack_age_s=0.5 * dt)
+    st = {"k": 0, "fid": 0, "cap": -math.inf, "where": home}
+
+    def tick(frames: list[Measurement] = (), status: DriverStatus = ok,
+             fault: str | None = None, late: int = 0) -> float:
+        st["k"] += 1 + late
+        k = st["k"]
+        t = k * dt + WARM_UP_JITTER[k % len(WARM_UP_JITTER)] * dt
+        out.append((t, list(frames), status, fault))
+        return t
+
+    def now() -> float:  # the next tick's time
+        k = st["k"] + 1
+        return k * dt + WARM_UP_JITTER[k % len(WARM_UP_JITTER)] * dt
+
+    def frame(pos: np.ndarray | None = None, capture: float | None = None,
+              fid: int | None = None) -> Measurement:
+        t = now()
+        c = t - age if capture is None else capture
+        if fid is None:
+            st["fid"] += 1
+            fid = st["fid"]
+        if capture is None:  # the newest capture the gate took (an outlier's too)
+            st["cap"] = c
+        return Measurement(c, min(t, c + age) if math.isfinite(c) else t,
+                           np.array(st["where"] if pos is None else pos, dtype=float),
+                           "warm-up", fid)
+
+    def slot(frames: list[Measurement] | None = None, **kw: Any) -> None:
+        """One camera period: a frame (or ``frames``) at its first tick, none after."""
+        tick([frame()] if frames is None else frames, **kw)
+        for _ in range(per_frame - 1):
+            tick()
+
+    # 1. backlog of the first tick (captured before the loop's time zero), tracking
+    backlog = [frame(capture=-0.3), frame(capture=-0.25 - cfg.max_frame_age_s),
+               frame(capture=-0.2)]
+    tick(backlog[::-1] + [frame()], status=DriverStatus(ok=True))  # no ack yet (NaN age)
+    for _ in range(per_frame - 1):
+        tick()
+    for _ in range(4):
+        slot()
+    tick([frame(capture=now() - age - 0.5 * dt), frame()])  # two frames in one tick
+    tick(late=3)  # a late tick between frames
+    tick([frame()], late=2)  # and one with a frame
+    for _ in range(3):
+        slot()
+    # 2. bad frames, each followed by a good one (the ball is never lost)
+    nan_row = home.copy()
+    nan_row[0] = np.nan
+    inf_row = home.copy()
+    inf_row[0] = np.inf
+    off_bowl = home.copy()
+    off_bowl[0] = 1e30
+    bad = [lambda: [frame(far)],  # outlier
+           lambda: [frame(nan_row)], lambda: [frame(inf_row)], lambda: [frame(off_bowl)],
+           lambda: [frame(capture=math.nan)],  # no capture time
+           lambda: [frame(capture=now() + dt)],  # from the future
+           lambda: [frame(capture=st["cap"], fid=st["fid"])],  # duplicate
+           lambda: [frame(capture=st["cap"] - 0.5 * dt)]]  # out of order
+    for make in bad:
+        slot(make())
+        slot()
+    # 3. re-lock: consistent frames far from the estimate reset it there
+    st["where"] = far
+    for _ in range(cfg.reacquire_frames + 3):
+        slot()
+    # 4. no frames: coast, a late tick, lost, all off; then a frame too old on arrival
+    # (newer than the last one taken: older ones are stale before they are late)
+    tick(late=3)
+    for _ in range(max(lost_ticks, gap_ticks)):
+        tick()
+    slot([frame(capture=now() - 1.25 * cfg.max_frame_age_s)])
+    # 5. re-acquire at home, the controller restarts
+    st["where"] = home
+    for _ in range(cfg.reacquire_frames + 4):
+        slot()
+    # 6. ball 0 unseen while the others are: lost, then re-acquired
+    for _ in range(lost_ticks // per_frame + 1):
+        slot([frame(nan_row)])
+    for _ in range(cfg.reacquire_frames + 4):
+        slot()
+    # 7. the driver: failing, silent, not yet acknowledged, healthy again
+    for status in (DriverStatus(ok=False, message="warm-up"), DriverStatus(ok=False),
+                   DriverStatus(ok=True, last_ack_age_s=2.0 * cfg.driver_timeout_s),
+                   DriverStatus(ok=True), ok, ok):
+        tick([frame()], status=status)
+    for _ in range(2):
+        slot()
+    # 8. the stages' own faults, each followed by recovery
+    for fault in STAGE_FAULTS:
+        tick([frame()], fault=fault)
+        for _ in range(2 * per_frame - 1):
+            tick([frame()] if st["k"] % per_frame == 0 else [])
+    return out
+
+
+def warm_up(step: Any, scenario: Any) -> int:
+    """Drive ``step`` through :func:`warm_up_inputs`, then reset it; returns the ticks run.
+
+    After this no path of the step does first-call work (numba compilation or
+    cache loading for a new argument type, a lazy import, a cache filled)
+    inside a real tick.  The stage faults (:data:`STAGE_FAULTS`) are made by
+    wrapping the stage of a :class:`magman.step.ControlStep` for one tick (its
+    output NaN, or the operator's all-off); another backend (the firmware's)
+    gets the inputs alone.  The reset at the end leaves the step as a new one
+    (tested: a warmed-up step computes what a fresh step computes).
+    """
+    inputs = warm_up_inputs(scenario)
+    try:
+        for t, meas, status, fault in inputs:
+            with _stage_fault(step, fault):
+                step.step(t, meas, driver_status=status)
+    finally:
+        step.reset()
+    return len(inputs)
+
+
+def _nan_like(result: Any) -> Any:
+    """A stage's output with its numbers NaN (an allocation result: its activations)."""
+    if hasattr(result, "activations"):  # AllocationResult
+        return dataclasses.replace(result, activations=np.full_like(result.activations,
+                                                                     np.nan))
+    return np.full_like(np.asarray(result, dtype=float), np.nan)
+
+
+@contextlib.contextmanager
+def _stage_fault(step: Any, fault: str | None) -> Any:
+    """For the block: one stage of ``step`` misbehaves as ``fault`` names (None: nothing)."""
+    stages = {"estimator_nan": ("estimator", "update"), "controller_nan": ("controller", "compute"),
+              "allocation_nan": ("allocator", "solve")}
+    if fault == "operator_off":
+        sup = getattr(step, "supervisor", None)
+        if not hasattr(sup, "operator_off"):
+            yield
+            return
+        sup.operator_off = True
+        try:
+            yield
+        finally:
+            sup.operator_off = False
+        return
+    obj = getattr(step, stages[fault][0], None) if fault in stages else None
+    name = stages[fault][1] if fault in stages else ""
+    method = getattr(obj, name, None)
+    if method is None:
+        yield
+        return
+
+    def faulty(*args: Any, **kwargs: Any) -> Any:
+        return _nan_like(method(*args, **kwargs))
+
+    setattr(obj, name, faulty)  # the instance's attribute shadows the class's method
+    try:
+        yield
+    finally:
+        delattr(obj, name)
 
 
 def run_session(scenario: Any, source_url: str, driver_url: str,

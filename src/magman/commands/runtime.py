@@ -11,6 +11,8 @@ from magman.cli import print_json
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``twin serve`` and ``run``."""
     from magman.cli import help_kwargs, nonnegative_int, positive_float
+    from magman.protocol import WATCHDOG_S
+
 
     t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)",
                        description="The digital twin as hardware: magman twin serve.",
@@ -44,7 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run", help="run the control step in real time against a source and a driver",
         description="Run SCENARIO's control step at the control rate on absolute "
         "deadlines, reading measurements from --source and commanding --driver; "
-        "all coils off on exit, Ctrl-C, SIGTERM or any error.",
+        "all coils off on exit, Ctrl-C, SIGTERM or any error. Exit codes: 0 done; "
+        f"1 a watchdog overrun: a tick's step took longer than the device's watchdog "
+        f"({1e3 * WATCHDOG_S:g} ms) while a coil was on (the report's watchdog_overruns, "
+        "event and event_time_s); 2 bad input; 130 interrupted.",
         **help_kwargs("magman run natural_oscillation --twin 127.0.0.1:7700 --duration 60 "
                       "--json"))
     _scenario_arg(r)
@@ -147,8 +152,20 @@ def _run(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         for k in ("ticks", "deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
+                  "first_300_ticks_max_step_latency_s", "watchdog_overruns",
                   "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
-                  "time_to_steady_s", "y_rms_m", "stopped_by"):
+                  "time_to_steady_s", "y_rms_m", "sched_fifo_granted", "memory_locked",
+                  "stopped_by"):
             v = report.get(k)
-            print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
+            print(f"{k:<34} {v:.4g}" if isinstance(v, float) else f"{k:<34} {v}")
+    n = report.get("watchdog_overruns") or 0
+    if n:
+        from magman.cli import EXIT_EVENT
+
+        print(f"magman run: {n} tick(s) took longer than the device's watchdog "
+              f"({1e3 * report['watchdog_s']:g} ms) while a coil was on, the first at "
+              f"{report['event_time_s']:.3f} s, the longest "
+              f"{1e3 * report['watchdog_overrun_max_latency_s']:.1f} ms: a real module "
+              "switched its coils off meanwhile", file=sys.stderr)
+        return EXIT_EVENT
     return 0
