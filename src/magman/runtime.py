@@ -41,8 +41,8 @@ step, the source or the driver -- the driver's ``all_off`` runs before the
 runtime returns or raises (a SIGKILL leaves the device's 50 ms watchdog).
 
 To meet deadlines on a loaded machine the loop thread asks for SCHED_FIFO
-(where permitted), locks the process's memory (``mlockall``, where permitted:
-no page fault or swap-in inside a tick) and freezes the objects alive at start
+(where permitted), locks the process's memory (:func:`lock_memory`, where
+permitted: no page it touched is swapped out or reclaimed) and freezes the objects alive at start
 out of the garbage collector (``gc.freeze``), so that a collection never walks
 the imported libraries inside a tick.  The report says what was granted
 (``sched_fifo_granted``, ``memory_locked``).
@@ -53,6 +53,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import dataclasses
+import errno
 import gc
 import math
 import os
@@ -102,17 +103,25 @@ def realtime_priority(priority: int = 10) -> str:
         return "SCHED_OTHER"
 
 
-_MCL_CURRENT, _MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # <sys/mman.h> on Linux
 _CAP_IPC_LOCK = 14  # <linux/capability.h>
 
 
 def lock_memory() -> tuple[bool, str]:
-    """Lock every page of the process in RAM, now and later (``mlockall``); (granted, why).
+    """Keep the process's pages in RAM (``mlockall``); returns (granted, how or why not).
+
+    ``MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT``: every page the process has
+    touched, or will touch, stays resident (no swap-out, no reclaim of library
+    code under memory pressure, hence no major page fault inside a tick), and
+    nothing is populated ahead: without ``MCL_ONFAULT`` the kernel would fault
+    in every mapping at once (0.2 s here) and each later allocation whole, in
+    the tick that makes it (a new chunk of the tick log: 2-10 ms).  A kernel
+    without ``MCL_ONFAULT`` (before 4.4) gets ``MCL_CURRENT`` alone.
 
     Attempted only where it cannot make a later allocation fail: with the
     ``CAP_IPC_LOCK`` capability or an unlimited ``RLIMIT_MEMLOCK`` (under a
-    finite limit, ``MCL_FUTURE`` would turn the first allocation beyond it into
-    an out-of-memory error in the middle of a run).
+    finite limit, locked future pages would turn the first allocation beyond it
+    into an out-of-memory error in the middle of a run).
     """
     if not sys.platform.startswith("linux"):
         return False, f"not on {sys.platform}"
@@ -124,11 +133,14 @@ def lock_memory() -> tuple[bool, str]:
                        "(ulimit -l unlimited, or setcap cap_ipc_lock)")
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-            return False, f"mlockall: {os.strerror(ctypes.get_errno())}"
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
+            return True, "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)"
+        err = ctypes.get_errno()
+        if err == errno.EINVAL and libc.mlockall(_MCL_CURRENT) == 0:
+            return True, "mlockall(MCL_CURRENT) (no MCL_ONFAULT in this kernel)"
+        return False, f"mlockall: {os.strerror(ctypes.get_errno() or err)}"
     except (OSError, AttributeError) as exc:
         return False, f"mlockall: {exc}"
-    return True, "mlockall(MCL_CURRENT | MCL_FUTURE)"
 
 
 def unlock_memory() -> None:
@@ -232,7 +244,8 @@ class TickLog:
         self._used = self.chunk  # rows used in the last chunk
         self.dropped = 0
         self._new_chunk()
-        self._used = 0
+        for a in self._chunks[0].values():  # its pages now, not in the first ticks
+            a.fill(np.nan)
 
     def _new_chunk(self) -> None:
         self._chunks.append({k: np.empty((self.chunk, *sh)) for k, sh in self.shapes.items()})
@@ -483,6 +496,7 @@ def timing_figures(out: RunOutcome) -> dict[str, Any]:
     def pct(a: np.ndarray, q: float) -> float | None:
         return float(np.percentile(a, q)) if a.size else None
 
+    after = step_lat[max(0, FIRST_TICKS - log.dropped):]  # the rows kept past the start-up
     on = np.any(log["activations"] > 0, axis=1) if n else np.zeros(0, bool)
     gaps = np.diff(log["sent"])[on[:-1]] if n > 1 else np.zeros(0)
     d = {"ticks": n, "ticks_skipped": out.skipped,
@@ -492,6 +506,7 @@ def timing_figures(out: RunOutcome) -> dict[str, Any]:
          "step_latency_max_s": pct(step_lat, 100),
          f"first_{FIRST_TICKS}_ticks_max_step_latency_s": out.first_ticks_max_latency_s
          if n else None,
+         f"after_first_{FIRST_TICKS}_ticks_max_step_latency_s": pct(after, 100),
          "watchdog_s": out.watchdog_s, "watchdog_overruns": out.watchdog_overruns,
          "watchdog_overrun_first_s": out.overrun_first_s,
          "watchdog_overrun_max_latency_s": out.overrun_max_s if out.watchdog_overruns
