@@ -316,7 +316,7 @@ class Runtime:
         Sources stamp their measurements on ``time.perf_counter``; the loop
         moves them to its own time base.
     realtime : bool
-        Ask for SCHED_FIFO and freeze the GC.
+        Ask for SCHED_FIFO, lock the memory (:func:`lock_memory`) and freeze the GC.
     feed_status : bool
         Pass the driver's status to the step every tick (the supervisor
         switches off on a silent driver).
@@ -813,7 +813,7 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     duration_s : float or None
         Run time [s]; None: until SIGINT/SIGTERM.
     realtime : bool
-        SCHED_FIFO and a frozen GC for the loop.
+        SCHED_FIFO, locked memory and a frozen GC for the loop.
     recorder : callable, optional
         Returns a :class:`magman.recording.Recorder` (``tick(k, t, measurements,
         status, cmd, stamps=...)`` every tick; it queues, its thread writes);

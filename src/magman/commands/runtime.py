@@ -65,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--record", metavar="LOG",
                    help="record the run into LOG (.mcap; an .npz export beside it)")
     r.add_argument("--no-realtime", action="store_true",
-                   help="do not ask for SCHED_FIFO or freeze the GC")
+                   help="do not ask for SCHED_FIFO, lock the memory or freeze the GC")
     r.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view on http://127.0.0.1:PORT/ (stop, all coils off)")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
