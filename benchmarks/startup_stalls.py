@@ -153,9 +153,9 @@ def main() -> None:
             for tree in trees:
                 r = run(tree, i)
                 runs[tree].append(r)
-                if not args.json and "error" in r:
+                if "error" in r:  # progress on stderr (the JSON goes to stdout)
                     print(f"{tree:>4} run {i + 1:>2}: {r['error']}", file=sys.stderr, flush=True)
-                elif not args.json:
+                else:
                     print(f"{tree:>4} run {i + 1:>2}: first {FIRST} ticks max "
                           f"{1e3 * r['first']:7.3f} ms, after {1e3 * (r['after'] or 0):6.3f} ms,"
                           f" overruns {r['overruns']}, exit {r['exit']}", file=sys.stderr,

@@ -42,10 +42,10 @@ runtime returns or raises (a SIGKILL leaves the device's 50 ms watchdog).
 
 To meet deadlines on a loaded machine the loop thread asks for SCHED_FIFO
 (where permitted), locks the process's memory (:func:`lock_memory`, where
-permitted: no page it touched is swapped out or reclaimed) and freezes the objects alive at start
-out of the garbage collector (``gc.freeze``), so that a collection never walks
-the imported libraries inside a tick.  The report says what was granted
-(``sched_fifo_granted``, ``memory_locked``).
+permitted: no page it touched is swapped out or reclaimed) and freezes the
+objects alive at start out of the garbage collector (``gc.freeze``), so that a
+collection never walks the imported libraries inside a tick.  The report says
+what was granted (``sched_fifo_granted``, ``memory_locked``).
 """
 
 from __future__ import annotations
