@@ -138,7 +138,9 @@ def nan_output(monkeypatch, obj, name):
     monkeypatch.setattr(obj, name, once)
 
 
-@pytest.mark.parametrize("name", ["natural_oscillation", "thesis_observer", "two_ball_sync"])
+@pytest.mark.parametrize("name", ["natural_oscillation",
+                                  pytest.param("thesis_observer", marks=pytest.mark.slow),
+                                  pytest.param("two_ball_sync", marks=pytest.mark.slow)])
 def test_after_the_warm_up_no_path_of_the_step_compiles_imports_or_runs_new_code(
         name, monkeypatch):
     sc = builtin_scenario(name)
@@ -341,6 +343,7 @@ def test_lock_memory_says_why_not_under_a_finite_limit_without_the_capability(mo
     assert not ok and "RLIMIT_MEMLOCK" in why
 
 
+@pytest.mark.slow
 def test_magman_run_reports_the_start_up_figures():
     twin = TwinProcess(duration=40)
     try:
