@@ -1,6 +1,6 @@
-"""The wire protocol between the PC and the coil modules (and the twin's camera).
+"""The wire protocol between the PC and the coil modules (and the twin's camera), version 2.
 
-One binary format, specified in ``docs/protocol.md`` (byte layouts, examples):
+One binary format, specified in ``docs/protocol.md`` (byte layouts, rules, examples):
 every message is a *frame* -- an 8-byte header (magic, version, type, flags,
 sequence number), a type-specific payload, and a CRC-32 trailer over all bytes
 before it.  All integers and floats are little-endian (the byte order of the
@@ -9,18 +9,25 @@ polynomial 0x04C11DB7, reflected, init and final XOR 0xFFFFFFFF).
 
 Message types:
 
-* ``COMMAND`` (PC -> device): per-coil activations quantised to 16 bits
-  (q = round(u * 65535)), the host's send time for round-trip measurement.
-* ``ACK`` (device -> PC): which command was applied, status flags, rejected
-  frame count and the measured coil currents where the device has them.
+* ``COMMAND`` (PC -> module): the PC's session id, the addressed module, per-coil
+  activations quantised to 16 bits (q = round(u * 65535)), the host's send time.
+* ``ACK`` (module -> PC): which command of which session was applied, the module's
+  boot id, status flags, rejected-frame count and the measured coil currents.
+* ``ERROR`` (endpoint -> PC): why a frame was rejected, with the endpoint's
+  supported versions and the first 16 bytes of the rejected frame (layout frozen
+  for every version from 2 on).
 * ``POSITIONS`` (camera -> PC): one frame's ball centres in metres with the
   camera's own capture and send times.
 * ``IMAGE`` (camera -> PC): one raw frame (8-bit, row-major) with the same times.
 
+Version-1 COMMAND and ACK (no session, no module) are kept as
+:func:`encode_v1_command` / :func:`decode_v1` for the PC's legacy probe, which
+recognises an old device by name instead of by silence.
+
 Transports: a UDP datagram carries exactly one frame; a serial line carries
 frames COBS-encoded and terminated by a zero byte (:func:`cobs_encode_frame`,
-:class:`CobsStream`); a TCP stream carries each frame behind a 32-bit length
-(:func:`length_prefixed`).
+:class:`CobsStream`); a TCP stream carries each frame behind a 32-bit
+little-endian length (:func:`length_prefixed`).
 
 Decoding never raises anything but :class:`ProtocolError` (a ValueError),
 whatever the input bytes.
@@ -29,6 +36,7 @@ whatever the input bytes.
 from __future__ import annotations
 
 import math
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -38,50 +46,97 @@ from cobs import cobs
 
 MAGIC = 0x4D
 """First byte of every frame ('M')."""
-VERSION = 1
-"""Protocol version this module speaks."""
+VERSION = 2
+"""Protocol version this module speaks (coil modules and camera)."""
+VERSION_MIN = 2
+"""Lowest version the device side here accepts (reported in ERROR)."""
+LEGACY_VERSION = 1
+"""The previous version, recognised by the PC's legacy probe."""
+CONTROLLER_LINK_VERSION = 1
+"""Version byte of the controller-device link (MEASUREMENT, CONFIG, STEP; separate link)."""
 
-COMMAND, ACK, POSITIONS, IMAGE = 0x01, 0x02, 0x03, 0x04
+COMMAND, ACK, POSITIONS, IMAGE, ERROR = 0x01, 0x02, 0x03, 0x04, 0x08
 """Message types."""
-TYPE_NAMES = {COMMAND: "COMMAND", ACK: "ACK", POSITIONS: "POSITIONS", IMAGE: "IMAGE"}
+TYPE_NAMES = {COMMAND: "COMMAND", ACK: "ACK", POSITIONS: "POSITIONS", IMAGE: "IMAGE",
+              ERROR: "ERROR"}
 
 FLAG_ALL_OFF = 0x01
-"""COMMAND flag: switch every coil off (the activations are ignored)."""
+"""COMMAND flag: switch every coil of the module off (the activations are ignored)."""
 
 STATUS_OUTPUTS_OFF = 0x01
-"""ACK status bit: the coils are off now (ALL_OFF command or watchdog)."""
+"""ACK status bit: the module's coils are off after this command."""
 STATUS_WATCHDOG_TRIPPED = 0x02
-"""ACK status bit: the watchdog switched the coils off since the previous ACK."""
+"""ACK status bit: the watchdog switched the coils off since the module's previous ACK."""
 STATUS_CURRENTS_VALID = 0x04
 """ACK status bit: the current fields hold measurements."""
+STATUS_NEW_SESSION = 0x08
+"""ACK status bit: this command started the session on the module."""
+_STATUS_RESERVED = 0xF0
+
+ERR_BAD_VERSION, ERR_BAD_TYPE, ERR_BAD_LENGTH, ERR_BAD_MODULE = 1, 2, 3, 4
+ERR_BAD_COIL_COUNT, ERR_BAD_FIELD, ERR_SESSION_BUSY = 5, 6, 7
+"""ERROR reasons (docs/protocol.md, section 6)."""
+REASON_NAMES = {ERR_BAD_VERSION: "BAD_VERSION", ERR_BAD_TYPE: "BAD_TYPE",
+                ERR_BAD_LENGTH: "BAD_LENGTH", ERR_BAD_MODULE: "BAD_MODULE",
+                ERR_BAD_COIL_COUNT: "BAD_COIL_COUNT", ERR_BAD_FIELD: "BAD_FIELD",
+                ERR_SESSION_BUSY: "SESSION_BUSY"}
+MODULE_ENDPOINT = 0xFF
+"""ERROR module field: the endpoint itself (the frame named no module it could read)."""
 
 CURRENT_UNKNOWN = -32768
 """i16 value of a current the device does not measure."""
 
 WATCHDOG_S = 0.050
-"""Device watchdog: all coils off when no valid command arrived for this long [s]."""
+"""Device watchdog: a module's coils off when it applied no command for this long [s]."""
+SESSION_IDLE_S = 0.050
+"""A module's session with no applied command for this long may be replaced [s]."""
+ACK_TIMEOUT_S = 0.050
+"""PC: a command unanswered for this long makes its module not ok [s]."""
+PROBE_INTERVAL_S = 0.1
+"""PC: interval of the start-up probe's rounds [s]."""
 
 Q_MAX = 65535
 """Full-scale activation code."""
 
-MAX_COILS = 1024
+MAX_COILS = 256
+"""Coils per module."""
+MAX_MODULES = 255
+"""Modules per endpoint (ids 0..254)."""
+MAX_DEVICE_FRAME = 548
+"""Largest COMMAND/ACK/ERROR [bytes]: fits a 576-byte IPv4 datagram unfragmented."""
 MAX_BALLS = 255
 MAX_IMAGE_BYTES = 64 * 1024 * 1024
 
 _HEADER = struct.Struct("<BBBBI")  # magic, version, type, flags, seq
 _CRC = struct.Struct("<I")
-_CMD = struct.Struct("<IH")  # host_time_us, n_coils
-_ACK = struct.Struct("<IIBBHH")  # cmd_seq, echo_host_time_us, status, reserved, rx_errors, n
-_POS = struct.Struct("<QQB3x")  # capture_us, send_us, n_balls
-_IMG = struct.Struct("<QQHHBB2x")  # capture_us, send_us, width, height, channels, encoding
+_CMD = struct.Struct("<IIBBH")  # session, host_time_us, module, reserved, n_coils
+_ACK = struct.Struct("<IIIIBBHH")  # session, cmd_seq, host_time_us, boot_id, module,
+#                                    status, rx_errors, n_currents
+_ERR = struct.Struct("<BBBBII16s")  # reason, module, vmin, vmax, boot_id, detail, echo
+_V1_CMD = struct.Struct("<IH")  # host_time_us, n_coils
+_V1_ACK = struct.Struct("<IIBBHH")  # cmd_seq, host_time_us, status, reserved, rx_errors, n
+_POS = struct.Struct("<QQB3s")  # capture_us, send_us, n_balls, reserved
+_IMG = struct.Struct("<QQHHBB2s")  # capture_us, send_us, width, height, channels, encoding
 _LEN = struct.Struct("<I")
 
 HEADER_SIZE = _HEADER.size
 CRC_SIZE = _CRC.size
+ERROR_SIZE = HEADER_SIZE + _ERR.size + CRC_SIZE
+MIN_FRAME = HEADER_SIZE + CRC_SIZE
 
 
 class ProtocolError(ValueError):
-    """A frame that is not valid (bad CRC, length, magic, version, type or field)."""
+    """A frame that is not valid (bad CRC, length, magic, version, type or field).
+
+    Attributes
+    ----------
+    version : int or None
+        The frame's version byte when that was the reason (another version).
+    """
+
+    def __init__(self, message: str, version: int | None = None) -> None:
+        super().__init__(message)
+        self.version = version
 
 
 def crc32(data: bytes | bytearray | memoryview) -> int:
@@ -90,7 +145,7 @@ def crc32(data: bytes | bytearray | memoryview) -> int:
 
 
 def quantise(activations: np.ndarray) -> np.ndarray:
-    """Activations -> uint16 codes: NaN -> 0, clipped to [0, 1], round(u * 65535)."""
+    """Activations -> uint16 codes: NaN/inf -> 0, clipped to [0, 1], round(u * 65535)."""
     u = np.asarray(activations, dtype=float).ravel()
     u = np.where(np.isfinite(u), u, 0.0)
     return np.rint(np.clip(u, 0.0, 1.0) * Q_MAX).astype("<u2")
@@ -112,26 +167,40 @@ def seq_gap(new: int, last: int) -> int:
     return ((new - last) & 0xFFFFFFFF) - 1
 
 
+def new_id() -> int:
+    """A random non-zero u32 (session ids, boot ids)."""
+    while True:
+        v = int.from_bytes(os.urandom(4), "little")
+        if v:
+            return v
+
+
 @dataclass(frozen=True, eq=False)
 class CommandMsg:
-    """COMMAND: activations for every coil of the device.
+    """COMMAND: activations for every coil of one module.
 
     Attributes
     ----------
     seq : int
-        Sequence number (u32, +1 per command, wraps).
+        The PC's command number in the session (u32, +1 per tick, wraps).
     codes : ndarray of uint16, shape (K,)
-        Quantised activations (u = code / 65535; current reference u * i_max).
+        Quantised activations of the module's coils (u = code / 65535).
     host_time_us : int
-        The host's send time [us] mod 2^32 (echoed in the ACK for round trips).
+        The host's send time [us] mod 2^32 (echoed in the ACK).
     all_off : bool
-        Switch every coil off (codes ignored).
+        Switch every coil of the module off (codes ignored).
+    session : int
+        The PC's session id (non-zero).
+    module : int
+        The addressed module.
     """
 
     seq: int
     codes: np.ndarray
     host_time_us: int = 0
     all_off: bool = False
+    session: int = 1
+    module: int = 0
 
     @property
     def activations(self) -> np.ndarray:
@@ -141,22 +210,28 @@ class CommandMsg:
 
 @dataclass(frozen=True, eq=False)
 class AckMsg:
-    """ACK: the device applied a command.
+    """ACK: a module applied a command.
 
     Attributes
     ----------
     seq : int
-        The device's own ACK counter.
+        The module's ACK counter (1 for its first ACK after power-up).
     cmd_seq : int
-        Sequence number of the command now applied.
+        Sequence number of the command answered.
     host_time_us : int
         That command's ``host_time_us``, echoed.
     status : int
         ``STATUS_*`` bits.
     rx_errors : int
-        Frames the device rejected so far (mod 2^16).
+        Frames the endpoint rejected so far (mod 2^16).
     currents_a : ndarray, shape (K,)
         Measured coil currents [A] (NaN where not measured).
+    session : int
+        That command's session, echoed.
+    boot_id : int
+        The module's boot id (changes at every reset).
+    module : int
+        The answering module.
     """
 
     seq: int
@@ -165,6 +240,59 @@ class AckMsg:
     status: int = 0
     rx_errors: int = 0
     currents_a: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    session: int = 1
+    boot_id: int = 1
+    module: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class ErrorMsg:
+    """ERROR: an endpoint rejected a frame.
+
+    Attributes
+    ----------
+    seq : int
+        The endpoint's ERROR counter.
+    reason : int
+        ``ERR_*``.
+    module : int
+        The rejecting module (:data:`MODULE_ENDPOINT`: the endpoint).
+    version_min, version_max : int
+        The protocol versions the endpoint accepts.
+    boot_id : int
+        Boot id of that module (or of the endpoint).
+    detail : int
+        Per reason (the version received, the module's coil count, ...).
+    echo : bytes
+        The first 16 bytes of the rejected frame (zero-padded).
+    version : int
+        The ERROR frame's own version byte (the sender's version).
+    """
+
+    seq: int
+    reason: int
+    module: int
+    version_min: int
+    version_max: int
+    boot_id: int
+    detail: int
+    echo: bytes
+    version: int = VERSION
+
+    @property
+    def reason_name(self) -> str:
+        """The reason's name (``BAD_VERSION``, ...)."""
+        return REASON_NAMES.get(self.reason, f"reason {self.reason}")
+
+    @property
+    def echo_version(self) -> int:
+        """Version byte of the rejected frame."""
+        return self.echo[1]
+
+    @property
+    def echo_session(self) -> int:
+        """Bytes 8..11 of the rejected frame: its session if it was a version-2 COMMAND."""
+        return int.from_bytes(self.echo[8:12], "little")
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,33 +334,64 @@ class ImageMsg:
     image: np.ndarray
 
 
-Message = CommandMsg | AckMsg | PositionsMsg | ImageMsg
+@dataclass(frozen=True, eq=False)
+class V1AckMsg:
+    """A version-1 ACK (what an old device answers to the legacy probe)."""
+
+    seq: int
+    cmd_seq: int
+    host_time_us: int
+    status: int
+    n_currents: int
 
 
-def _frame(mtype: int, flags: int, seq: int, payload: bytes) -> bytes:
-    body = _HEADER.pack(MAGIC, VERSION, mtype, flags, seq & 0xFFFFFFFF) + payload
+Message = CommandMsg | AckMsg | ErrorMsg | PositionsMsg | ImageMsg
+
+
+def _frame(mtype: int, flags: int, seq: int, payload: bytes,
+           version: int = CONTROLLER_LINK_VERSION) -> bytes:
+    """A frame with a CRC; the default version byte is the controller-device link's."""
+    body = _HEADER.pack(MAGIC, version, mtype, flags, seq & 0xFFFFFFFF) + payload
     return body + _CRC.pack(crc32(body))
 
 
 def encode_command(seq: int, activations: np.ndarray, host_time_us: int = 0,
-                   all_off: bool = False) -> bytes:
-    """One COMMAND frame; activations are sanitised by :func:`quantise`."""
+                   all_off: bool = False, session: int = 1, module: int = 0) -> bytes:
+    """One COMMAND frame; activations are sanitised by :func:`quantise` (zeros for ALL_OFF)."""
     q = quantise(activations)
-    if q.size > MAX_COILS:
-        raise ProtocolError(f"at most {MAX_COILS} coils per command, got {q.size}")
-    payload = _CMD.pack(host_time_us & 0xFFFFFFFF, q.size) + q.tobytes()
-    return _frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload)
+    if not 1 <= q.size <= MAX_COILS:
+        raise ProtocolError(f"a module has 1..{MAX_COILS} coils, got {q.size}")
+    if not 0 <= module < MAX_MODULES:
+        raise ProtocolError(f"module id must be in 0..{MAX_MODULES - 1}, got {module}")
+    if not 0 < session <= 0xFFFFFFFF:
+        raise ProtocolError(f"session id must be a non-zero u32, got {session}")
+    if all_off:
+        q = np.zeros_like(q)
+    payload = _CMD.pack(session, host_time_us & 0xFFFFFFFF, module, 0, q.size) + q.tobytes()
+    return _frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload, VERSION)
 
 
 def encode_ack(seq: int, cmd_seq: int, host_time_us: int = 0, status: int = 0,
-               rx_errors: int = 0, currents_a: np.ndarray | None = None) -> bytes:
+               rx_errors: int = 0, currents_a: np.ndarray | None = None, session: int = 1,
+               boot_id: int = 1, module: int = 0) -> bytes:
     """One ACK frame; currents in A are sent as i16 milliamperes (NaN -> unknown)."""
     c = np.zeros(0) if currents_a is None else np.asarray(currents_a, dtype=float).ravel()
-    ma = np.where(np.isfinite(c), np.clip(np.rint(c * 1000.0), -32767, 32767),
+    ma = np.where(np.isfinite(c), np.clip(np.rint(np.nan_to_num(c) * 1000.0), -32767, 32767),
                   CURRENT_UNKNOWN).astype("<i2")
-    payload = _ACK.pack(cmd_seq & 0xFFFFFFFF, host_time_us & 0xFFFFFFFF, status & 0xFF, 0,
-                        rx_errors & 0xFFFF, ma.size) + ma.tobytes()
-    return _frame(ACK, 0, seq, payload)
+    payload = _ACK.pack(session & 0xFFFFFFFF, cmd_seq & 0xFFFFFFFF, host_time_us & 0xFFFFFFFF,
+                        boot_id & 0xFFFFFFFF, module, status & 0xFF, rx_errors & 0xFFFF,
+                        ma.size) + ma.tobytes()
+    return _frame(ACK, 0, seq, payload, VERSION)
+
+
+def encode_error(seq: int, reason: int, module: int, boot_id: int, detail: int,
+                 rejected: bytes, version_min: int = VERSION_MIN,
+                 version_max: int = VERSION) -> bytes:
+    """One ERROR frame for the ``rejected`` frame (its first 16 bytes are echoed)."""
+    echo = bytes(rejected[:16]).ljust(16, b"\x00")
+    payload = _ERR.pack(reason, module, version_min, version_max, boot_id & 0xFFFFFFFF,
+                        detail & 0xFFFFFFFF, echo)
+    return _frame(ERROR, 0, seq, payload, version_max)
 
 
 def encode_positions(seq: int, capture_us: int, send_us: int, positions_m: np.ndarray) -> bytes:
@@ -240,8 +399,8 @@ def encode_positions(seq: int, capture_us: int, send_us: int, positions_m: np.nd
     p = np.asarray(positions_m, dtype="<f4").reshape(-1, 2)
     if p.shape[0] > MAX_BALLS:
         raise ProtocolError(f"at most {MAX_BALLS} balls per frame, got {p.shape[0]}")
-    payload = _POS.pack(capture_us, send_us, p.shape[0]) + p.tobytes()
-    return _frame(POSITIONS, 0, seq, payload)
+    payload = _POS.pack(capture_us, send_us, p.shape[0], b"\x00" * 3) + p.tobytes()
+    return _frame(POSITIONS, 0, seq, payload, VERSION)
 
 
 def encode_image(seq: int, capture_us: int, send_us: int, image: np.ndarray) -> bytes:
@@ -253,60 +412,111 @@ def encode_image(seq: int, capture_us: int, send_us: int, image: np.ndarray) -> 
         h, w, c = a.shape
     else:
         raise ProtocolError(f"image must be (H, W) or (H, W, C), got shape {a.shape}")
-    payload = _IMG.pack(capture_us, send_us, w, h, c, 0) + a.tobytes()
-    return _frame(IMAGE, 0, seq, payload)
+    if a.size > MAX_IMAGE_BYTES:
+        raise ProtocolError(f"image of {a.size} bytes exceeds {MAX_IMAGE_BYTES}")
+    payload = _IMG.pack(capture_us, send_us, w, h, c, 0, b"\x00\x00") + a.tobytes()
+    return _frame(IMAGE, 0, seq, payload, VERSION)
 
 
-def decode(frame: bytes | bytearray | memoryview) -> Message:
-    """Parse and check one frame; raises :class:`ProtocolError` on anything invalid."""
-    b = memoryview(frame).cast("B") if not isinstance(frame, bytes) else frame
+def encode_v1_command(seq: int, n_coils: int, host_time_us: int = 0,
+                      all_off: bool = True) -> bytes:
+    """A version-1 COMMAND with zero codes (the PC's legacy probe: ALL_OFF by default)."""
+    payload = _V1_CMD.pack(host_time_us & 0xFFFFFFFF, n_coils) + bytes(2 * n_coils)
+    return _frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload, LEGACY_VERSION)
+
+
+def _checked(frame: bytes | bytearray | memoryview) -> tuple[bytes, int, int, int, int, int]:
+    b = bytes(frame)
     n = len(b)
-    if n < HEADER_SIZE + CRC_SIZE:
+    if n < MIN_FRAME:
         raise ProtocolError(f"frame of {n} bytes is shorter than header + CRC")
     (crc_rx,) = _CRC.unpack_from(b, n - CRC_SIZE)
-    if crc32(b[: n - CRC_SIZE]) != crc_rx:
+    if crc32(memoryview(b)[: n - CRC_SIZE]) != crc_rx:
         raise ProtocolError("CRC mismatch")
     magic, version, mtype, flags, seq = _HEADER.unpack_from(b, 0)
     if magic != MAGIC:
         raise ProtocolError(f"bad magic 0x{magic:02x}")
+    return b, n, version, mtype, flags, seq
+
+
+def decode_v1(frame: bytes | bytearray | memoryview) -> V1AckMsg:
+    """A version-1 ACK (CRC checked); ProtocolError for anything else."""
+    b, n, version, mtype, _, seq = _checked(frame)
+    if version != LEGACY_VERSION or mtype != ACK:
+        raise ProtocolError("not a version-1 ACK")
+    m = n - MIN_FRAME
+    if m < _V1_ACK.size:
+        raise ProtocolError("v1 ACK payload too short")
+    cseq, t_us, status, _, _, k = _V1_ACK.unpack_from(b, HEADER_SIZE)
+    if m != _V1_ACK.size + 2 * k:
+        raise ProtocolError(f"v1 ACK with {k} currents has {m} payload bytes")
+    return V1AckMsg(seq, cseq, t_us, status, k)
+
+
+def decode(frame: bytes | bytearray | memoryview) -> Message:
+    """Parse and check one frame; raises :class:`ProtocolError` on anything invalid.
+
+    ERROR frames are decoded whatever their version byte (their layout is the same
+    in every version); any other frame must be version :data:`VERSION`.
+    """
+    b, n, version, mtype, flags, seq = _checked(frame)
+    m = n - MIN_FRAME
+    if mtype == ERROR:
+        if m != _ERR.size:
+            raise ProtocolError(f"ERROR has {m} payload bytes, not {_ERR.size}")
+        if flags:
+            raise ProtocolError(f"ERROR flags 0x{flags:02x}: reserved bits set")
+        reason, module, vmin, vmax, boot, detail, echo = _ERR.unpack_from(b, HEADER_SIZE)
+        return ErrorMsg(seq, reason, module, vmin, vmax, boot, detail, echo, version)
     if version != VERSION:
-        raise ProtocolError(f"protocol version {version} (this end speaks {VERSION})")
-    body = b[HEADER_SIZE: n - CRC_SIZE]
-    m = len(body)
+        raise ProtocolError(f"protocol version {version} (this end speaks {VERSION})",
+                            version=version)
     if mtype == COMMAND:
         if m < _CMD.size:
             raise ProtocolError("COMMAND payload too short")
-        t_us, k = _CMD.unpack_from(body, 0)
-        if m != _CMD.size + 2 * k:
+        session, t_us, module, res, k = _CMD.unpack_from(b, HEADER_SIZE)
+        if m != _CMD.size + 2 * k or k == 0:
             raise ProtocolError(f"COMMAND for {k} coils has {m} payload bytes")
-        codes = np.frombuffer(body, dtype="<u2", count=k, offset=_CMD.size).copy()
-        return CommandMsg(seq, codes, t_us, bool(flags & FLAG_ALL_OFF))
+        if flags & ~FLAG_ALL_OFF or res or session == 0:
+            raise ProtocolError("COMMAND with a reserved field set or session 0")
+        codes = np.frombuffer(b, dtype="<u2", count=k, offset=HEADER_SIZE + _CMD.size).copy()
+        return CommandMsg(seq, codes, t_us, bool(flags & FLAG_ALL_OFF), session, module)
+    if flags:
+        raise ProtocolError(f"{TYPE_NAMES.get(mtype, 'frame')} flags 0x{flags:02x}: "
+                            "reserved bits set")
     if mtype == ACK:
         if m < _ACK.size:
             raise ProtocolError("ACK payload too short")
-        cseq, t_us, status, _, rx_err, k = _ACK.unpack_from(body, 0)
+        session, cseq, t_us, boot, module, status, rx_err, k = _ACK.unpack_from(b, HEADER_SIZE)
         if m != _ACK.size + 2 * k:
             raise ProtocolError(f"ACK with {k} currents has {m} payload bytes")
-        ma = np.frombuffer(body, dtype="<i2", count=k, offset=_ACK.size)
+        if status & _STATUS_RESERVED:
+            raise ProtocolError(f"ACK status 0x{status:02x}: reserved bits set")
+        ma = np.frombuffer(b, dtype="<i2", count=k, offset=HEADER_SIZE + _ACK.size)
         cur = np.where(ma == CURRENT_UNKNOWN, np.nan, ma / 1000.0)
-        return AckMsg(seq, cseq, t_us, status, rx_err, cur)
+        return AckMsg(seq, cseq, t_us, status, rx_err, cur, session, boot, module)
     if mtype == POSITIONS:
         if m < _POS.size:
             raise ProtocolError("POSITIONS payload too short")
-        cap, snd, k = _POS.unpack_from(body, 0)
+        cap, snd, k, res = _POS.unpack_from(b, HEADER_SIZE)
         if m != _POS.size + 8 * k:
             raise ProtocolError(f"POSITIONS for {k} balls has {m} payload bytes")
-        p = np.frombuffer(body, dtype="<f4", count=2 * k, offset=_POS.size)
+        if any(res):
+            raise ProtocolError("POSITIONS reserved bytes set")
+        p = np.frombuffer(b, dtype="<f4", count=2 * k, offset=HEADER_SIZE + _POS.size)
         return PositionsMsg(seq, cap, snd, p.astype(float).reshape(k, 2))
     if mtype == IMAGE:
         if m < _IMG.size:
             raise ProtocolError("IMAGE payload too short")
-        cap, snd, w, h, c, enc = _IMG.unpack_from(body, 0)
+        cap, snd, w, h, c, enc, res = _IMG.unpack_from(b, HEADER_SIZE)
         if enc != 0:
             raise ProtocolError(f"IMAGE encoding {enc} unknown")
+        if any(res):
+            raise ProtocolError("IMAGE reserved bytes set")
         if w * h * c != m - _IMG.size or w == 0 or h == 0 or c == 0:
             raise ProtocolError(f"IMAGE {w}x{h}x{c} has {m - _IMG.size} pixel bytes")
-        img = np.frombuffer(body, dtype=np.uint8, offset=_IMG.size).reshape(h, w, c)
+        img = np.frombuffer(b, dtype=np.uint8, count=w * h * c,
+                            offset=HEADER_SIZE + _IMG.size).reshape(h, w, c)
         return ImageMsg(seq, cap, snd, img[:, :, 0] if c == 1 else img)
     raise ProtocolError(f"unknown message type 0x{mtype:02x}")
 
@@ -383,117 +593,220 @@ def us(t_s: float) -> int:
 
 # -- the device side ----------------------------------------------------------------------
 
+class _Module:
+    """One module's state on the device side (docs/protocol.md, sections 5 and 7)."""
+
+    def __init__(self, index: int, n_coils: int) -> None:
+        self.index = index
+        self.n_coils = n_coils
+        self.activations = np.zeros(n_coils)
+        self.outputs_on = False
+        self.session = 0
+        self.last_seq = 0
+        self.t_applied = -math.inf
+        self.ack_seq = 0
+        self.tripped_since_ack = False
+
+
 class DeviceEndpoint:
     """The device side of the protocol as a pure state machine (time passed in, no I/O).
 
-    This is what module firmware implements and what the twin runs: it accepts
-    valid COMMAND frames for its number of coils, drops stale and duplicated
-    ones (sequence number not newer than the last applied), counts skipped
-    sequence numbers, answers every applied command with an ACK, and switches
-    every coil off when no valid command has arrived for :data:`WATCHDOG_S`.
+    This is what module firmware implements and what the twin runs: one endpoint
+    serving one or more modules, each with its own coils, session and sequence
+    state, watchdog and ACK counter (docs/protocol.md, sections 5-8).  A frame
+    is checked in the documented order; a rejected one is answered with an ERROR
+    (unless it fails its CRC), an ALL_OFF switches off before any other check,
+    a new session replaces an idle one, and a module whose last applied command
+    is :data:`WATCHDOG_S` old switches its coils off.
 
     Parameters
     ----------
-    n_coils : int
-        Coils this device drives (a COMMAND for another number is rejected).
+    n_coils : int or sequence of int
+        Coils of the single module, or of each module (module ids 0, 1, ...).
     i_max_a : float
         Current at activation 1 [A] (the currents the ACK reports are u * i_max).
     watchdog_s : float
-        Silence after which the coils go off [s].
+        Silence after which a module's coils go off [s].
+    boot_id : int, optional
+        This power-up's boot id (default: random, non-zero).
+    session_idle_s : float
+        Silence after which a module's session may be replaced [s].
     """
 
-    def __init__(self, n_coils: int, i_max_a: float = 0.42, watchdog_s: float = WATCHDOG_S) -> None:
-        self.n_coils = int(n_coils)
+    def __init__(self, n_coils: int | list[int] | tuple[int, ...], i_max_a: float = 0.42,
+                 watchdog_s: float = WATCHDOG_S, boot_id: int | None = None,
+                 session_idle_s: float = SESSION_IDLE_S) -> None:
+        counts = [int(n_coils)] if np.ndim(n_coils) == 0 else [int(k) for k in n_coils]
+        if not counts or len(counts) > MAX_MODULES or not all(1 <= k <= MAX_COILS
+                                                              for k in counts):
+            raise ValueError(f"a device endpoint serves 1..{MAX_MODULES} modules of "
+                             f"1..{MAX_COILS} coils, got {counts}")
+        self.modules = [_Module(i, k) for i, k in enumerate(counts)]
+        self.n_coils = sum(counts)
         self.i_max_a = float(i_max_a)
         self.watchdog_s = float(watchdog_s)
-        self.activations = np.zeros(self.n_coils)
-        self.outputs_on = False
-        self.last_seq: int | None = None
-        self.last_host_time_us = 0
-        self.last_valid_s = -math.inf
+        self.session_idle_s = float(session_idle_s)
+        self.boot_id = new_id() if boot_id is None else int(boot_id) & 0xFFFFFFFF
         self.last_all_off = False
         self.commands_received = 0
         self.command_seq_gaps = 0
         self.commands_stale = 0
+        self.commands_refused = 0
         self.rx_errors = 0
+        self.errors_sent = 0
+        self.sessions = 0
         self.watchdog_trips = 0
         self.all_off_commands = 0
         self.max_silence_to_all_off_s = 0.0
         self.first_command_s: float | None = None
-        self._ack_seq = 0
-        self._tripped_since_ack = False
+        self._error_seq = 0
 
-    def receive(self, frame: bytes, now_s: float) -> bytes | None:
-        """Handle one received frame at ``now_s``; returns the ACK to send, if any."""
-        try:
-            msg = decode(frame)
-        except ProtocolError:
-            self.rx_errors += 1
-            return None
-        if not isinstance(msg, CommandMsg) or len(msg.codes) != self.n_coils:
-            self.rx_errors += 1
-            return None
-        if self.last_seq is not None:
-            if not seq_newer(msg.seq, self.last_seq):
-                self.commands_stale += 1
-                return None
-            self.command_seq_gaps += seq_gap(msg.seq, self.last_seq)
-        if self.first_command_s is None:
-            self.first_command_s = now_s
-        self.last_seq = msg.seq
-        self.last_host_time_us = msg.host_time_us
-        self.commands_received += 1
-        self.last_all_off = msg.all_off
-        if msg.all_off:
-            self.all_off_commands += 1
-            self._switch_off(now_s, now_s)
-        else:
-            self.activations = msg.activations
-            self.outputs_on = bool(np.any(msg.codes))
-        self.last_valid_s = now_s
-        return self.ack()
+    # -- endpoint-wide views ------------------------------------------------------------
+    @property
+    def activations(self) -> np.ndarray:
+        """The held activations of every module's coils, module 0 first."""
+        return np.concatenate([m.activations for m in self.modules])
 
-    def check_watchdog(self, now_s: float) -> bool:
-        """Switch off if the silence reached the watchdog time; True when it tripped now."""
-        if self.outputs_on and now_s - self.last_valid_s >= self.watchdog_s:
-            self.watchdog_trips += 1
-            self._tripped_since_ack = True
-            self._switch_off(self.last_valid_s, now_s)
-            return True
-        return False
+    @property
+    def outputs_on(self) -> bool:
+        """Some coil of some module is driven."""
+        return any(m.outputs_on for m in self.modules)
+
+    @property
+    def last_seq(self) -> int | None:
+        """Module 0's last applied seq (None before its first session)."""
+        m = self.modules[0]
+        return m.last_seq if m.session else None
 
     @property
     def watchdog_deadline_s(self) -> float:
-        """When the watchdog trips if nothing arrives (inf while the coils are off)."""
-        return self.last_valid_s + self.watchdog_s if self.outputs_on else math.inf
+        """When the first watchdog trips if nothing arrives (inf while every coil is off)."""
+        return min((m.t_applied + self.watchdog_s for m in self.modules if m.outputs_on),
+                   default=math.inf)
 
-    def _switch_off(self, last_valid_s: float, now_s: float) -> None:
-        self.activations = np.zeros(self.n_coils)
-        self.outputs_on = False
-        if math.isfinite(last_valid_s):
+    # -- frames -------------------------------------------------------------------------
+    def receive(self, frame: bytes, now_s: float) -> bytes | None:
+        """Handle one received frame at ``now_s``; the reply (ACK or ERROR) to send, if any."""
+        b = bytes(frame)
+        n = len(b)
+        if n < MIN_FRAME or b[0] != MAGIC or crc32(b[:-CRC_SIZE]) != \
+                _CRC.unpack_from(b, n - CRC_SIZE)[0]:
+            self.rx_errors += 1  # noise: nothing in it can be trusted, not even the sender
+            return None
+        version, mtype, flags = b[1], b[2], b[3]
+        if mtype == COMMAND and flags & FLAG_ALL_OFF:  # emergency stop, any version
+            if version == VERSION and n >= 20 and b[16] < len(self.modules):
+                self._switch_off(self.modules[b[16]], now_s, now_s)
+            else:
+                for m in self.modules:
+                    self._switch_off(m, now_s, now_s)
+        if version != VERSION:
+            return self._error(ERR_BAD_VERSION, MODULE_ENDPOINT, version, b)
+        if mtype == ERROR:
+            self.rx_errors += 1
+            return None
+        if mtype != COMMAND:
+            return self._error(ERR_BAD_TYPE, MODULE_ENDPOINT, mtype, b)
+        k = _struct_u16(b, 18) if n >= 20 else -1
+        if n > MAX_DEVICE_FRAME or n < 24 or n != 24 + 2 * k:
+            return self._error(ERR_BAD_LENGTH, MODULE_ENDPOINT, n, b)
+        mid = b[16]
+        if mid >= len(self.modules):
+            return self._error(ERR_BAD_MODULE, MODULE_ENDPOINT, len(self.modules), b)
+        session, t_us = struct.unpack_from("<II", b, 8)
+        for bad, off in ((flags & ~FLAG_ALL_OFF, 3), (b[17], 17), (session == 0, 8)):
+            if bad:
+                return self._error(ERR_BAD_FIELD, mid, off, b)
+        mod = self.modules[mid]
+        if k != mod.n_coils:
+            return self._error(ERR_BAD_COIL_COUNT, mid, mod.n_coils, b)
+        seq = _HEADER.unpack_from(b, 0)[4]
+        all_off = bool(flags & FLAG_ALL_OFF)
+        new = False
+        if mod.session == 0 or (session != mod.session
+                                and now_s - mod.t_applied >= self.session_idle_s):
+            mod.session, mod.last_seq, new = session, seq, True
+            self.sessions += 1
+        elif session != mod.session:
+            self.commands_refused += 1
+            return self._error(ERR_SESSION_BUSY, mid, mod.session, b)
+        elif all_off:
+            if seq_newer(seq, mod.last_seq):
+                mod.last_seq = seq
+        elif seq_newer(seq, mod.last_seq):
+            self.command_seq_gaps += seq_gap(seq, mod.last_seq)
+            mod.last_seq = seq
+        else:
+            self.commands_stale += 1
+            return None
+        codes = np.frombuffer(b, dtype="<u2", count=k, offset=20)
+        return self._apply(mod, seq, session, t_us, codes, all_off, new, now_s)
+
+    def _apply(self, mod: _Module, seq: int, session: int, t_us: int, codes: np.ndarray,
+               all_off: bool, new: bool, now_s: float) -> bytes:
+        if self.first_command_s is None:
+            self.first_command_s = now_s
+        self.commands_received += 1
+        self.last_all_off = all_off
+        if all_off:
+            self.all_off_commands += 1
+            self._switch_off(mod, now_s, now_s)
+        else:
+            mod.activations = dequantise(codes)
+            mod.outputs_on = bool(np.any(codes))
+        mod.t_applied = now_s
+        status = STATUS_CURRENTS_VALID | (0 if mod.outputs_on else STATUS_OUTPUTS_OFF)
+        if mod.tripped_since_ack:
+            status |= STATUS_WATCHDOG_TRIPPED
+            mod.tripped_since_ack = False
+        if new:
+            status |= STATUS_NEW_SESSION
+        mod.ack_seq = (mod.ack_seq + 1) & 0xFFFFFFFF
+        return encode_ack(mod.ack_seq, seq, t_us, status, self.rx_errors,
+                          mod.activations * self.i_max_a, session, self.boot_id, mod.index)
+
+    def _error(self, reason: int, module: int, detail: int, frame: bytes) -> bytes:
+        self.rx_errors += 1
+        self.errors_sent += 1
+        self._error_seq = (self._error_seq + 1) & 0xFFFFFFFF
+        return encode_error(self._error_seq, reason, module, self.boot_id, detail, frame)
+
+    def check_watchdog(self, now_s: float) -> bool:
+        """Switch off every module whose silence reached the watchdog time; True if any did."""
+        tripped = False
+        for m in self.modules:
+            if m.outputs_on and now_s - m.t_applied >= self.watchdog_s:
+                self.watchdog_trips += 1
+                m.tripped_since_ack = True
+                self._switch_off(m, m.t_applied, now_s)
+                tripped = True
+        return tripped
+
+    def _switch_off(self, mod: _Module, last_valid_s: float, now_s: float) -> None:
+        if mod.outputs_on and math.isfinite(last_valid_s):
             self.max_silence_to_all_off_s = max(self.max_silence_to_all_off_s,
                                                 now_s - last_valid_s)
+        mod.activations = np.zeros(mod.n_coils)
+        mod.outputs_on = False
 
     def currents_a(self) -> np.ndarray:
-        """Coil currents [A] (the current loop is taken as ideal: u * i_max)."""
+        """Coil currents [A] of every module (the current loop is taken as ideal: u * i_max)."""
         return self.activations * self.i_max_a
-
-    def ack(self) -> bytes:
-        """An ACK frame for the last applied command."""
-        status = STATUS_CURRENTS_VALID | (0 if self.outputs_on else STATUS_OUTPUTS_OFF)
-        if self._tripped_since_ack:
-            status |= STATUS_WATCHDOG_TRIPPED
-            self._tripped_since_ack = False
-        self._ack_seq = (self._ack_seq + 1) & 0xFFFFFFFF
-        return encode_ack(self._ack_seq, self.last_seq or 0, self.last_host_time_us, status,
-                          self.rx_errors, self.currents_a())
 
     def counters(self) -> dict[str, float | int]:
         """The figures the twin reports on exit."""
         return {"commands_received": self.commands_received,
                 "command_seq_gaps": self.command_seq_gaps,
                 "commands_stale": self.commands_stale,
+                "commands_refused": self.commands_refused,
                 "frames_rejected": self.rx_errors,
+                "errors_sent": self.errors_sent,
+                "sessions": self.sessions,
+                "modules": len(self.modules),
                 "all_off_commands": self.all_off_commands,
                 "watchdog_trips": self.watchdog_trips,
                 "max_command_silence_to_all_off_s": self.max_silence_to_all_off_s}
+
+
+def _struct_u16(b: bytes, offset: int) -> int:
+    return b[offset] | (b[offset + 1] << 8)

@@ -323,9 +323,14 @@ class Runtime:
                     held = newest.positions_m
                 out.measurements += len(meas)
             status = self.driver.status() if self.feed_status else None
+            if status is not None and status.fatal and self._stop_reason is None:
+                self._stop_reason = "driver fault"  # latched in the driver: ALL_OFF from now
             cmd = self.step.step(woken, meas, driver_status=status)
             stepped = clock.now()
-            self.driver.send(cmd.activations)
+            if cmd.all_off:  # flagged ALL_OFF, never zero codes meaning "off"
+                self.driver.all_off()
+            else:
+                self.driver.send(cmd.activations)
             sent = clock.now()
             a, i = log.row()
             a["release"][i], a["woken"][i], a["polled"][i] = release, woken, polled
@@ -637,10 +642,11 @@ class _OperatorGate(Driver):
         self.driver, self.controls, self.url = driver, controls, driver.url
 
     def send(self, activations: np.ndarray) -> None:
-        """Forward the activations, or zeros while the operator holds the coils off."""
+        """Forward the activations, or ALL_OFF while the operator holds the coils off."""
         if self.controls.all_off:
-            activations = np.zeros_like(activations)
-        self.driver.send(activations)
+            self.driver.all_off()
+        else:
+            self.driver.send(activations)
 
     def all_off(self) -> None:
         """Switch every coil off."""

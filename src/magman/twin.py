@@ -4,8 +4,10 @@ A :class:`Twin` is two processes that behave like the real coil modules and
 the real camera, and know nothing about the controller:
 
 * the **device** (this process): listens on ``UDP HOST:PORT`` and speaks the
-  device side of :mod:`magman.protocol` (:class:`~magman.protocol.DeviceEndpoint`:
-  sequence numbers, ACKs with currents, the 50 ms watchdog).  It integrates the
+  device side of :mod:`magman.protocol` version 2 (:class:`~magman.protocol.DeviceEndpoint`:
+  one endpoint of ``modules`` modules, each with its session and sequence state, ACKs
+  with currents and its 50 ms watchdog; ERROR replies; a boot id per process, so
+  the twin stays "powered" between runs and every run is a new session).  It integrates the
   plant (either model) on its own clock, with the activations of the last valid
   command held until the next one arrives -- exactly what the modules' current
   loops do -- and samples the true state at every camera exposure;
@@ -73,6 +75,9 @@ class TwinConfig:
         Stop after this long [s] (None: until SIGTERM/SIGINT).
     seed : int
         Seed of the camera noise.
+    modules : int
+        Modules the device endpoint serves (the platform's coils in that many
+        consecutive blocks, ids 0..modules-1).
     """
 
     host: str = "127.0.0.1"
@@ -80,6 +85,7 @@ class TwinConfig:
     camera: str = "positions"
     duration_s: float | None = None
     seed: int = 0
+    modules: int = 1
 
     def __post_init__(self) -> None:
         if self.camera not in CAMERA_MODES:
@@ -89,6 +95,9 @@ class TwinConfig:
             raise ValueError(f"--port must be in 1..65535, got {self.port}")
         if self.duration_s is not None and not (self.duration_s > 0):
             raise ValueError(f"--duration must be positive, got {self.duration_s}")
+        if not 1 <= int(self.modules) <= protocol.MAX_MODULES:
+            raise ValueError(f"--modules must be in 1..{protocol.MAX_MODULES}, "
+                             f"got {self.modules}")
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -156,7 +165,11 @@ class Twin:
         pos0, vel0, spin0 = scenario.initial.arrays()
         self.n_balls = pos0.shape[0]
         self.x = self.plant.initial_state(pos0, vel0, spin=spin0)
-        self.device = protocol.DeviceEndpoint(p.coils.n_coils, p.coils.i_max_a)
+        k, m = p.coils.n_coils, int(config.modules)
+        if k % m or k // m > protocol.MAX_COILS:
+            raise ValueError(f"--modules {m} must divide the {k} coils into modules of at "
+                             f"most {protocol.MAX_COILS}")
+        self.device = protocol.DeviceEndpoint([k // m] * m, p.coils.i_max_a)
         self.udp, self.tcp = bind_sockets(config.host, config.port)
         self.w = np.zeros(p.coils.n_coils)
         self.t_plant = 0.0
@@ -352,19 +365,24 @@ class Twin:
             except OSError:
                 return
             self._advance(now)
-            ack = self.device.receive(data, now)
-            if ack is None:
-                continue
-            if self.held and not self.device.last_all_off:
+            received = self.device.commands_received
+            reply = self.device.receive(data, now)
+            applied = self.device.commands_received > received
+            if applied and self.held and not self.device.last_all_off:
                 self.held = False  # the run's first tick: the operator lets go
+            # Every frame may have changed the outputs (an ALL_OFF of any version or
+            # session switches off even when it is refused).
             self.w = activation_to_weight(self.device.activations, self.coils)
             if self.estop:
                 self.w = np.zeros_like(self.w)
-            if not self.held:
+            if applied and not self.held:
                 self._record(now)
+            if reply is None:
+                continue
             with contextlib.suppress(OSError):
-                self.udp.sendto(ack, addr)
-                self.acks_sent += 1
+                self.udp.sendto(reply, addr)
+                if reply[2] == protocol.ACK:
+                    self.acks_sent += 1
 
     def _shutdown(self) -> None:
         if self.view is not None:

@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
     s.add_argument("--seed", type=nonnegative_int,
                    help="camera noise seed (default: the scenario's)")
+    s.add_argument("--modules", type=nonnegative_int, default=1, metavar="M",
+                   help="serve M coil modules on the one port (ids 0..M-1, the coils in M "
+                   "consecutive blocks; drive them with --driver twin://HOST:PORT?modules=M)")
     s.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view of the plant on http://127.0.0.1:PORT/ (its all-off "
                    "button is the device's emergency stop)")
@@ -90,7 +93,8 @@ def _twin_serve(args: argparse.Namespace) -> int:
         sc = sc.replace(model=args.model)
     cfg = TwinConfig(host=args.host, port=args.port, camera=args.camera,
                      duration_s=args.duration,
-                     seed=sc.seed if args.seed is None else args.seed)
+                     seed=sc.seed if args.seed is None else args.seed,
+                     modules=args.modules)
     twin = Twin(sc, cfg)
     if args.view is not None:
         try:
@@ -151,4 +155,8 @@ def _run(args: argparse.Namespace) -> int:
                   "time_to_steady_s", "y_rms_m", "stopped_by"):
             v = report.get(k)
             print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
+    fault = (report.get("driver_stats") or {}).get("fault")
+    if fault:  # a hardware fault ended the run (the coils are off): not bad input, exit 1
+        print(f"magman: driver fault: {fault}", file=sys.stderr)
+        return 1
     return 0

@@ -23,17 +23,22 @@ class DriverStatus:
     Attributes
     ----------
     ok : bool
-        The device acknowledges commands in time.
+        The device acknowledges commands in time (and nothing failed).
     sent : int
         Commands sent.
     acked : int
         Commands acknowledged (equal to ``sent`` for drivers without acknowledgements).
     last_ack_age_s : float
-        Time since the last acknowledgement [s] (NaN if none yet).
+        How long the link has owed an acknowledgement [s]: for a protocol link the
+        longest time one of its newest commands has waited for its ACK (0 when every
+        command is answered); NaN if the driver cannot tell.
     currents_a : tuple of float
         Measured coil currents [A] where the device reports them.
     message : str
         Human-readable state (the reason when not ok).
+    fatal : bool
+        A fault that ends the run (a module rebooted, refused the session, ...): the
+        driver sends only ALL_OFF from now on and the runtime stops.
     """
 
     ok: bool = True
@@ -42,6 +47,7 @@ class DriverStatus:
     last_ack_age_s: float = float("nan")
     currents_a: tuple[float, ...] = field(default_factory=tuple)
     message: str = ""
+    fatal: bool = False
 
 
 class Driver(ABC):
