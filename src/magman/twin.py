@@ -125,6 +125,9 @@ def bind_sockets(host: str, port: int) -> tuple[socket.socket, socket.socket]:
     """The device's UDP socket and the camera's listening TCP socket, or a ValueError."""
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    # A twin started again on the port of one that was killed (a power cycle) must not
+    # wait for the old camera connections' TIME_WAIT; a live listener still refuses it.
+    tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         for s, kind in ((udp, "UDP"), (tcp, "TCP")):
             try:
