@@ -119,3 +119,31 @@ def test_a_twin_power_cycled_mid_run_ends_the_run_with_coils_off_and_says_so():
     # ALL_OFFs; its coils are off at the end (no watchdog needed).
     assert after["commands_received"] >= 2 and after["watchdog_trips"] <= 1
     assert after["all_off_commands"] >= 1
+
+
+def test_a_camera_of_another_version_is_named_in_the_report():
+    from magman.sources.twin import TwinSource
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    src = TwinSource("127.0.0.1", port, lambda: None)
+    try:
+        src.configure()
+        conn, _ = srv.accept()
+        good = P.encode_positions(0, 1000, 2000, [[0.01, 0.0]])
+        old = bytearray(good)
+        old[1] = 1  # the version-1 layout is the same: only the version byte tells
+        old[-4:] = P.crc32(bytes(old[:-4])).to_bytes(4, "little")
+        conn.sendall(P.length_prefixed(good) + P.length_prefixed(bytes(old)))
+        deadline = time.monotonic() + 5
+        while src.error is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        got = src.poll(0.0)
+        conn.close()
+    finally:
+        src.close()
+        srv.close()
+    assert [m.frame_id for m in got] == [0]
+    assert "protocol version 1 (this end speaks 2)" in src.stats()["source_error"]

@@ -94,7 +94,9 @@ class TwinSource(ThreadedSource):
         arrival = self.clock()
         try:
             msg = protocol.decode(frame)
-        except protocol.ProtocolError:
+        except protocol.ProtocolError as exc:
+            if exc.version is not None:  # a camera of another version: say so, not silence
+                raise ValueError(f"source {self.url}: the camera sends {exc}") from None
             self.decode_errors += 1
             return None
         if isinstance(msg, protocol.PositionsMsg):
