@@ -586,6 +586,10 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     report["fault_ticks"] = dict(sorted(out.fault_ticks.items()))
     report["driver_ok_at_end"] = end.ok
     report["driver_message"] = end.message
+    # The link's round trips (command sent -> its ACK arrived), docs/protocol.md section 9.
+    report["ack_rtt_p50_s"] = dstats.get("rtt_p50_s")
+    report["ack_rtt_p99_s"] = dstats.get("rtt_p99_s")
+    report["acks_late"] = dstats.get("acks_late")
     report["source_stats"] = sstats
     report["driver_stats"] = dstats
     hist = RunHistory.from_log(scenario, out.log, step.surface)

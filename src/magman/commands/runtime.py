@@ -152,7 +152,7 @@ def _run(args: argparse.Namespace) -> int:
     else:
         for k in ("ticks", "deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
                   "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
-                  "time_to_steady_s", "y_rms_m", "stopped_by"):
+                  "ack_rtt_p99_s", "time_to_steady_s", "y_rms_m", "stopped_by"):
             v = report.get(k)
             print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
     fault = (report.get("driver_stats") or {}).get("fault")
