@@ -111,7 +111,7 @@ class UdpLink(Link):
         """Every datagram waiting, each with the kernel's arrival time moved to monotonic."""
         out: list[tuple[bytes, float]] = []
         anc = socket.CMSG_SPACE(16)
-        mono, real = time.monotonic(), time.time()
+        mono = real = 0.0
         while True:
             try:
                 data, cmsg, _, _ = self.sock.recvmsg(65536, anc)
@@ -124,6 +124,8 @@ class UdpLink(Link):
                 if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
                     return out
                 raise
+            if not out:
+                mono, real = time.monotonic(), time.time()
             t = mono
             for level, kind, blob in cmsg:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(blob) >= 16:
@@ -202,6 +204,7 @@ class _ModuleState:
         self.spec = spec
         self.link = link
         self.coils = np.asarray(spec.coils, dtype=int)
+        self.whole: bool = False  # the only module, platform order: no indexing per tick
         self.name = f"module {spec.module_id} of {link.url}"
         self.history: dict[int, list] = {}  # seq -> [send_s, host_us, acked]
         self.order: collections.deque[int] = collections.deque()
@@ -316,6 +319,11 @@ class ProtocolDriver(Driver):
             raise ValueError(f"driver {self.url}: the modules must cover coils 0..{n_coils - 1} "
                              f"once each, got {covered}")
         self.mods = [_ModuleState(m, self.links[m.link]) for m in modules]
+        if len(self.mods) == 1:
+            self.mods[0].whole = list(self.mods[0].spec.coils) == list(range(self.n_coils))
+        self._zeros = {id(m): np.zeros(len(m.coils)) for m in self.mods}
+        self._currents: tuple[float, ...] = (float("nan"),) * self.n_coils
+        self._currents_dirty = False
         self._by_key = {(m.spec.link, m.spec.module_id): m for m in self.mods}
         self._link_index = {id(lk): i for i, lk in enumerate(self.links)}
         self.check = bool(check)
@@ -453,7 +461,7 @@ class ProtocolDriver(Driver):
         now = time.monotonic()
         host = protocol.us(now) & _U32
         for m in mods:
-            codes = np.zeros(len(m.coils)) if u is None else u[m.coils]
+            codes = self._zeros[id(m)] if u is None else (u if m.whole else u[m.coils])
             frame = protocol.encode_command(self.seq, codes, host, u is None, self.session,
                                             m.spec.module_id)
             ok = self._write(m.link, frame)
@@ -551,6 +559,7 @@ class ProtocolDriver(Driver):
             m.watchdog_reports += 1
         if ack.status & protocol.STATUS_CURRENTS_VALID and ack.currents_a.size == len(m.coils):
             m.currents = ack.currents_a
+            self._currents_dirty = True
         if m.boot_id is None:
             m.boot_id = ack.boot_id
         elif ack.boot_id != m.boot_id:
@@ -575,17 +584,21 @@ class ProtocolDriver(Driver):
         time a command has waited for its ACK (0 when none is owed)."""
         self._drain()
         now = time.monotonic()
-        worst, wait = None, 0.0
-        never = [m for m in self.mods if m.boot_id is None]
+        worst, wait, never = None, 0.0, None
+        sent = acked = 0
         for m in self.mods:
-            w = m.waiting_s(now)
+            sent += m.sent
+            acked += m.acks
+            if m.boot_id is None and never is None:
+                never = m
+            w = 0.0 if m.owed_since is None else now - m.owed_since
             if w > wait:
                 worst, wait = m, w
-        ok = not self.fatal and not never and wait <= ACK_TIMEOUT_S
+        ok = not self.fatal and never is None and wait <= ACK_TIMEOUT_S
         if self.fatal:
             msg = self.fatal
-        elif never:
-            msg = f"no acknowledgement yet from {never[0].name}"
+        elif never is not None:
+            msg = f"no acknowledgement yet from {never.name}"
         elif not ok:
             msg = (f"no acknowledgement from {worst.name} for {wait:.3f} s "
                    "(link down or device off?): all coils off")
@@ -593,12 +606,14 @@ class ProtocolDriver(Driver):
             msg = "ok"
         if self.last_error and not ok:
             msg += f" (last error: {self.last_error})"
-        cur = np.full(self.n_coils, np.nan)
-        for m in self.mods:
-            cur[m.coils] = m.currents
-        return DriverStatus(ok=ok, sent=self.sent, acked=self.acked, last_ack_age_s=wait,
-                            currents_a=tuple(float(c) for c in cur), message=msg,
-                            fatal=bool(self.fatal))
+        if self._currents_dirty:  # rebuilt only when an ACK brought new currents
+            cur = np.full(self.n_coils, np.nan)
+            for m in self.mods:
+                cur[m.coils] = m.currents
+            self._currents = tuple(cur.tolist())
+            self._currents_dirty = False
+        return DriverStatus(ok=ok, sent=sent, acked=acked, last_ack_age_s=wait,
+                            currents_a=self._currents, message=msg, fatal=bool(self.fatal))
 
     def stats(self) -> dict:
         """Counters and round-trip times for a run report (SI), in total and per module."""
