@@ -425,9 +425,14 @@ class Runtime:
                     held = newest.positions_m
                 out.measurements += len(meas)
             status = self.driver.status() if self.feed_status else None
+            if status is not None and status.fatal and self._stop_reason is None:
+                self._stop_reason = "driver fault"  # latched in the driver: ALL_OFF from now
             cmd = self.step.step(woken, meas, driver_status=status)
             stepped = clock.now()
-            self.driver.send(cmd.activations)
+            if cmd.all_off:  # flagged ALL_OFF, never zero codes meaning "off"
+                self.driver.all_off()
+            else:
+                self.driver.send(cmd.activations)
             sent = clock.now()
             latency = sent - woken
             if latency > watchdog and coils_on:  # a real module switched off meanwhile
@@ -910,6 +915,10 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     report["fault_ticks"] = dict(sorted(out.fault_ticks.items()))
     report["driver_ok_at_end"] = end.ok
     report["driver_message"] = end.message
+    # The link's round trips (command sent -> its ACK arrived), docs/protocol.md section 9.
+    report["ack_rtt_p50_s"] = dstats.get("rtt_p50_s")
+    report["ack_rtt_p99_s"] = dstats.get("rtt_p99_s")
+    report["acks_late"] = dstats.get("acks_late")
     report["source_stats"] = sstats
     report["driver_stats"] = dstats
     hist = RunHistory.from_log(scenario, out.log, step.surface)
@@ -966,10 +975,11 @@ class _OperatorGate(Driver):
         self.driver, self.controls, self.url = driver, controls, driver.url
 
     def send(self, activations: np.ndarray) -> None:
-        """Forward the activations, or zeros while the operator holds the coils off."""
+        """Forward the activations, or ALL_OFF while the operator holds the coils off."""
         if self.controls.all_off:
-            activations = np.zeros_like(activations)
-        self.driver.send(activations)
+            self.driver.all_off()
+        else:
+            self.driver.send(activations)
 
     def all_off(self) -> None:
         """Switch every coil off."""
