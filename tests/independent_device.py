@@ -63,6 +63,7 @@ REASONS = {1: "BAD_VERSION", 2: "BAD_TYPE", 3: "BAD_LENGTH", 4: "BAD_MODULE",
            5: "BAD_COIL_COUNT", 6: "BAD_FIELD", 7: "SESSION_BUSY"}
 R_BAD_VERSION, R_BAD_TYPE, R_BAD_LENGTH, R_BAD_MODULE = 1, 2, 3, 4
 R_BAD_COIL_COUNT, R_BAD_FIELD, R_SESSION_BUSY = 5, 6, 7
+FOREIGN_SESSION = 0x5E55104D  # the holder named by the "refuse" knob's SESSION_BUSY
 ACK_MODES = ("normal", "none", "seq_ahead_1000", "seq_behind_50", "replay_behind_50",
              "stale_host_time", "wrong_cmd_seq", "wrong_session", "duplicate", "replay_last",
              "bad_crc")
@@ -213,6 +214,7 @@ class Module:
     t_last_drive: float | None = None  # last applied command with non-zero codes
     # behaviour knobs (set through the control port)
     silent: bool = False
+    refuse: bool = False  # answer SESSION_BUSY (another session holds the module)
     ack_mode: str = "normal"
     ack_delay_s: float = 0.0
     history: dict[int, int] = field(default_factory=dict)  # cmd seq -> host_time_us
@@ -370,6 +372,11 @@ class Endpoint:
         # 8. coil count
         if c["n_coils"] != m.k:
             return self._answer(now, sender, frame, R_BAD_COIL_COUNT, mid, m.k, step=8)
+        if m.refuse:  # as if another PC held the module (§10): refused, not applied
+            self.log(now, "refused", m=mid, session=c["session"], seq=c["seq"],
+                     holder=FOREIGN_SESSION)
+            return self._answer(now, sender, frame, R_SESSION_BUSY, mid, FOREIGN_SESSION,
+                                step=9)
         # 9. sessions (§5)
         return self._session(m, c, now, sender)
 
@@ -496,6 +503,8 @@ class Endpoint:
     def _set_knobs(self, m: Module, knobs: dict[str, Any]) -> None:
         if "silent" in knobs:
             m.silent = bool(knobs["silent"])
+        if "refuse" in knobs:
+            m.refuse = bool(knobs["refuse"])
         if "ack_mode" in knobs:
             if knobs["ack_mode"] not in ACK_MODES:
                 raise ValueError(f"ack_mode {knobs['ack_mode']!r} not in {ACK_MODES}")
