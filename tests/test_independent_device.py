@@ -465,9 +465,10 @@ def test_future_version_device_exit_2_naming_both_versions(device, camera) -> No
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "h/proto at bf17878..f196fbc: the error line is on stderr 4-25 ms after the device's "
-    "ERROR, but the process exits 0.6-2.1 s after it (about 0.95 s of main-thread CPU after "
-    "writing stderr, no system calls: teardown)"))
+    "h/proto at f196fbc: the error line is on stderr 4-25 ms after the device's ERROR, but "
+    "the process exits 0.6-2.1 s after it (strace: 0.6-0.95 s of main-thread CPU with no "
+    "system call between the last stderr write and the first munmap, i.e. interpreter "
+    "finalisation)"))
 def test_wrong_version_process_exits_within_half_a_second_of_the_error(device, camera) -> None:
     d = device("--udp", "0", "--modules", "1", "--coils-per-module", "16", "--speak", "3")
     r = Run(camera, d.url).wait()
@@ -630,6 +631,19 @@ def test_error_after_the_probe_is_a_latched_fault_all_off_everywhere(device, cam
     first_tick = after[0]["seq"]
     on = [(e["m"], e["seq"]) for e in after if e["seq"] > first_tick and not e["all_off"]]
     assert on == [], on[:5]
+
+
+@pytest.mark.slow
+def test_module_in_use_at_the_probe_exit_2_naming_the_session(device, camera) -> None:
+    d = device("--udp", "0", "--modules", "1", "--coils-per-module", "16")
+    d.control(op="set", module=0, refuse=True)  # another PC's session holds the module
+    r = Run(camera, d.url).wait()
+    assert r.rc == 2, r.describe()
+    line = _one_error_line(r.err)
+    assert "module 0" in line and f"{dev.FOREIGN_SESSION:x}" in line.lower(), line
+    # §9: SESSION_BUSY is waited out for two more probe rounds before it is named
+    assert len(d.events("refused")) >= 3, d.events("refused")
+    assert d.events("apply") == []
 
 
 @pytest.mark.slow
