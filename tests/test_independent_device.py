@@ -429,6 +429,40 @@ def test_two_consecutive_runs_drive_one_powered_device(device, camera) -> None:
         assert not any(any(e["codes"]) for e in applied if e["seq"] > drive[-1]["seq"])
 
 
+def test_module_coil_lists_quantisation_and_acks_without_currents(device, camera,
+                                                                 tmp_path: Path) -> None:
+    """§9 ``?modules=`` lists (each module's coils in its own order, here of 4 and 12
+    coils) and §3's quantisation, against the run's own record of its activations; the
+    device measures no current (34-byte ACKs)."""
+    np = pytest.importorskip("numpy")
+    d = device("--udp", "0", "--coils", "4,12", "--no-currents")
+    lists = [[3, 2, 1, 0], list(range(4, 16))]
+    url = d.url + "?modules=" + "/".join(",".join(map(str, c)) for c in lists)
+    r = Run(camera, url, 1.0, "--record", str(tmp_path / "run.mcap")).wait()
+    assert r.rc == 0, r.describe()
+    assert [m["acks"] > 0 for m in r.report["driver_stats"]["modules"]] == [True, True]
+    rec = np.load(tmp_path / "run.npz")
+    u, all_off = rec["activations"], rec["all_off"]
+    q = np.rint(np.clip(np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0), 0, 1) * 65535)
+    by_seq: dict[int, dict[int, dict]] = {}
+    for e in d.events("apply"):
+        by_seq.setdefault(e["seq"], {})[e["m"]] = e
+    first = min(by_seq)
+
+    def tick_matches(k: int, seq: int) -> bool:
+        cmds = by_seq.get(seq, {})
+        return len(cmds) == 2 and all(
+            cmds[m]["all_off"] == bool(all_off[k])
+            and (all_off[k] or cmds[m]["codes"] == [int(q[k, c]) for c in lists[m]])
+            for m in (0, 1))
+
+    # tick k is the command `first + offset + k` (the probe's ALL_OFFs come first):
+    # exactly one offset explains every tick's codes on both modules
+    offsets = [o for o in range(6)
+               if all(tick_matches(k, first + o + k) for k in range(len(u)))]
+    assert len(offsets) == 1 and len(u) > 100 and q.any(), (offsets, len(u))
+
+
 def _first_error_sent(d: Device, echo_version: int | None = None) -> dict:
     errs = [e for e in d.events("error")
             if echo_version is None or e["echo_version"] == echo_version]
