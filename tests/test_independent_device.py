@@ -497,14 +497,8 @@ def test_future_version_device_exit_2_naming_both_versions(device, camera) -> No
     assert r.t_error_line - sent["t"] < 0.5 + 0.010, (_exit_after(r, sent["t"]), line)
 
 
-@pytest.mark.slow
-# Not strict: the teardown is CPU-bound, so at load 8 on 2 cores it ends in time in about
-# 2 runs of 7 (exit 0.61-0.88 s after the reply in the other 5); a strict xfail would flake.
-@pytest.mark.xfail(strict=False, reason=(
-    "h/proto at 5822c69: the error line is on stderr 3-25 ms after the device's ERROR, but "
-    "the process usually exits 0.6-0.9 s (once 2.1 s) after it (strace: 0.6-0.95 s of "
-    "main-thread CPU with no system call between the last stderr write and the first "
-    "munmap, i.e. interpreter finalisation)"))
+# The whole process, teardown included: bad input ends the process without the
+# interpreter's finalisation (magman.cli.console_main), which took 0.6-0.9 s at load 8.
 def test_wrong_version_process_exits_within_half_a_second_of_the_error(device, camera) -> None:
     d = device("--udp", "0", "--modules", "1", "--coils-per-module", "16", "--speak", "3")
     r = Run(camera, d.url).wait()

@@ -291,5 +291,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     return int(rc or 0)
 
 
+def console_main() -> None:
+    """The ``magman`` command: :func:`main`, then exit.
+
+    Bad input (exit 2) has, by contract, written nothing and left nothing running that
+    needs an orderly shutdown, so the process ends at once instead of going through the
+    interpreter's finalisation (0.1-0.9 s with numba's and LLVM's modules loaded): a
+    device that refused the protocol version is answered within the half second
+    docs/protocol.md promises.  Children (background sources) are ended by their own
+    parent-death signal.
+    """
+    rc = main()
+    if rc == 2:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(2)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()
