@@ -132,3 +132,58 @@ def test_parallel_drawing_writes_the_same_files(run, tmp_path):
         "estimate.png"]
     for a, b in zip(one, two, strict=True):
         assert open(a, "rb").read() == open(b, "rb").read(), a
+
+
+_WORKERS_SCRIPT = r"""
+import sys
+import magman
+from magman.figure_workers import start_figure_workers
+workers = start_figure_workers()
+assert workers is not None
+sc = magman.builtin_scenario(sys.argv[1]).replace(duration_s=float(sys.argv[2]))
+r = magman.simulate(sc)
+workers.submit(r, sys.argv[3])
+planned = workers.paths()
+got = workers.wait()
+assert got == planned, (got, planned)
+assert "matplotlib" not in sys.modules  # the drawing stayed in the workers
+print("\n".join(got))
+"""
+
+
+@pytest.mark.parametrize("name", ["natural_oscillation", "two_ball_sync"])
+def test_figure_workers_write_plot_simulations_bytes(name, tmp_path):
+    """Warm workers started before the run (the demo's way) write plot_simulation's files,
+    byte for byte, and the caller's process never imports matplotlib."""
+    import subprocess
+    import sys
+
+    duration = TICKS / 270.0
+    out = subprocess.run([sys.executable, "-c", _WORKERS_SCRIPT, name, str(duration),
+                          str(tmp_path / "workers")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    got = out.stdout.split()
+    sc = magman.builtin_scenario(name).replace(duration_s=duration)
+    want = P.plot_simulation(magman.simulate(sc), tmp_path / "direct", workers=1)
+    assert [p.split("/")[-1] for p in got] == [p.split("/")[-1] for p in want]
+    for a, b in zip(got, want, strict=True):
+        assert open(a, "rb").read() == open(b, "rb").read(), a
+
+
+class _Unplottable:
+    """Enough of a result to be handed over, not enough to be drawn."""
+
+    positions = np.zeros((3, 1, 3))
+
+    def metrics(self):
+        return None
+
+
+def test_figure_workers_report_a_drawing_failure_and_close_without_a_job(tmp_path):
+    from magman.figure_workers import FigureWorkers
+
+    FigureWorkers().close()  # no job: the workers end at once
+    w = FigureWorkers()
+    w.submit(_Unplottable(), tmp_path)
+    with pytest.raises(RuntimeError, match="AttributeError"):
+        w.wait()

@@ -356,6 +356,17 @@ plot_estimate = _writer(estimate_figure)
 plot_pair_distance = _writer(pair_distance_figure)
 
 
+def simulation_jobs(result: Any) -> list[tuple[Callable[[Any, Any], str], str]]:
+    """(writer, name) of each standard figure of a run, in two halves of about equal
+    drawing time (:func:`plot_simulation` draws the first half in its own process)."""
+    jobs = [(plot_estimate, "estimate"), (plot_phase_portrait, "phase_portrait"),
+            (plot_top_view, "top_view"), (plot_activations, "activations"),
+            (plot_time_series, "time_series")]
+    if result.positions.shape[1] > 1:
+        jobs.append((plot_pair_distance, "ball_distance"))
+    return jobs
+
+
 def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = "",
                     workers: int | None = None) -> list[str]:
     """All standard figures of a run into ``out_dir``; returns the file paths.
@@ -374,12 +385,7 @@ def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = 
         forks and has two processors, else 1.  The figures are the same either way.
     """
     out = Path(out_dir)
-    # in two halves of about equal drawing time (the first half in this process)
-    jobs = [(plot_estimate, "estimate"), (plot_phase_portrait, "phase_portrait"),
-            (plot_top_view, "top_view"), (plot_activations, "activations"),
-            (plot_time_series, "time_series")]
-    if result.positions.shape[1] > 1:
-        jobs.append((plot_pair_distance, "ball_distance"))
+    jobs = simulation_jobs(result)
     paths = [out / f"{prefix}{name}.png" for _, name in jobs]
     if workers is None:
         workers = 2 if (os.cpu_count() or 1) > 1 and hasattr(os, "fork") else 1

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from magman.cli import print_json
 
@@ -66,12 +67,8 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     """Run a scenario; write the series, metrics.json and figures; print the table or JSON."""
-    from magman.outputs import check_output_dir, make_output_dir
+    from magman.outputs import check_output_dir
     from magman.params import ParameterError
-    from magman.progress import Progress, Ticker
-    from magman.runs import run_record, save_run
-    from magman.simulation import simulate
-    from magman.warmup import warm_up
 
     out = check_output_dir(args.out, "--out")
     changes = {}
@@ -92,6 +89,26 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         from magman.outputs import check_output_file
 
         check_output_file(args.record, "--record", suffixes=(".mcap",))
+    # The drawing processes import matplotlib while the loop runs on the other core.
+    workers = None
+    if not args.no_plots and args.view is None:
+        from magman.figure_workers import start_figure_workers
+
+        workers = start_figure_workers()
+    try:
+        return _run(scenario, args, out, workers)
+    finally:
+        if workers is not None:
+            workers.close()
+
+
+def _run(scenario: Scenario, args: argparse.Namespace, out: Path, workers: Any) -> int:
+    from magman.outputs import make_output_dir
+    from magman.progress import Progress, Ticker
+    from magman.runs import run_record, save_run
+    from magman.simulation import simulate
+    from magman.warmup import warm_up
+
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
     with Ticker("loading the compiled kernels (the first run compiles them, about a minute)"):
@@ -119,10 +136,15 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
             recorder.close()
     make_output_dir(out)
     files: list[str] = []
-    if not args.no_plots:
+    if workers is not None:  # they draw while this process writes the series
+        workers.submit(result, out)
+        files = workers.paths()
+    elif not args.no_plots:
         files = result.plot(str(out))
     paths = save_run(result, out, extra={"figures": [str(f) for f in files],
                                          "warm_up_wall_time_s": warm_s})
+    if workers is not None:
+        files = workers.wait()
     rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
     if args.json:
         print_json(run_record(result, full_scenario=False))

@@ -1,0 +1,253 @@
+"""Drawing processes started before a run, so that its figures cost little wall time after it.
+
+Drawing a run's figures (:func:`magman.plotting.plot_simulation`) costs about
+a second on a 2-core machine, half of it importing matplotlib and loading its
+fonts.  :class:`FigureWorkers` forks a process at the start of a command
+(before the closed loop); it imports matplotlib and draws one throw-away
+figure while the loop runs on the other core, then forks a second, equally
+warm process, and both wait.  :meth:`FigureWorkers.submit` hands them the
+finished result (pickled through a pipe); they draw the two halves of
+:func:`magman.plotting.plot_simulation`'s figures in parallel while the caller
+does something else (writes the series), and :meth:`FigureWorkers.wait`
+returns the paths.  The figures are those of ``plot_simulation`` byte for
+byte: the same functions draw them, in a process like the one they would be
+drawn in.
+
+This module never imports matplotlib itself (the caller's process stays
+free of it); without ``os.fork`` or with one processor,
+:func:`start_figure_workers` returns None and the caller draws with
+``result.plot(out_dir)`` as before.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import sys
+import traceback
+from pathlib import Path
+from typing import Any
+
+__all__ = ["FigureWorkers", "start_figure_workers", "simulation_figure_names"]
+
+_ORDER = ("top_view", "time_series", "phase_portrait", "activations", "estimate",
+          "ball_distance")
+# plot_simulation's jobs, in its order; the first half is drawn by the first process
+_JOBS = ("estimate", "phase_portrait", "top_view", "activations", "time_series",
+         "ball_distance")
+
+
+def simulation_figure_names(n_balls: int) -> list[str]:
+    """Names (without ``.png``) of the figures of a run of ``n_balls`` balls, drawing order."""
+    return [n for n in _JOBS if n != "ball_distance" or n_balls > 1]
+
+
+def _read_exact(fd: int, n: int) -> bytes:
+    chunks, got = [], 0
+    while got < n:
+        b = os.read(fd, min(n - got, 1 << 20))
+        if not b:
+            raise EOFError("pipe closed")
+        chunks.append(b)
+        got += len(b)
+    return b"".join(chunks)
+
+
+def _send(fd: int, obj: Any) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    msg = len(data).to_bytes(8, "little") + data
+    view = memoryview(msg)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _recv(fd: int) -> Any:
+    n = int.from_bytes(_read_exact(fd, 8), "little")
+    return pickle.loads(_read_exact(fd, n))
+
+
+def _warm() -> None:
+    """Import the drawing code and draw one small figure with text (fonts, Agg, PNG)."""
+    import io
+
+    from magman.plotting import Figure
+
+    fig = Figure(figsize=(2, 1.5))
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1], label="warm-up")
+    ax.set_xlabel("x [mm]")
+    ax.legend(fontsize=8)
+    fig.savefig(io.BytesIO(), format="png", dpi=50)
+
+
+def _draw(job: tuple[Any, str, str], half: int) -> list[str]:
+    """Draw one half of ``plot_simulation``'s figures of ``job`` = (result, out_dir, prefix)."""
+    from magman.plotting import _draw_all, simulation_jobs
+
+    result, out_dir, prefix = job
+    jobs = simulation_jobs(result)
+    paths = [Path(out_dir) / f"{prefix}{name}.png" for _, name in jobs]
+    cut = (len(jobs) + 1) // 2
+    sel = slice(0, cut) if half == 0 else slice(cut, None)
+    _draw_all(result, jobs[sel], paths[sel])
+    return [str(p) for p in paths[sel]]
+
+
+def _serve(job_fd: int, reply_fd: int, half: int) -> None:
+    """A worker's life: wait for one job, draw its half, reply (paths or an error)."""
+    try:
+        job = _recv(job_fd)
+    except EOFError:  # closed without a job (no figures wanted, or the caller failed)
+        return
+    try:
+        _send(reply_fd, ("ok", _draw(job, half)))
+    except Exception:  # reported to the caller, which raises
+        _send(reply_fd, ("error", traceback.format_exc()))
+
+
+def _leader(job_fd: int, reply_fd: int) -> None:
+    """First worker: warm up, fork the second worker (warm by inheritance), then draw."""
+    try:
+        _warm()
+    except Exception:
+        pass  # the error, if it persists, is reported when drawing
+    j2r, j2w = os.pipe()
+    r2r, r2w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the second worker
+        os.close(j2w)
+        os.close(r2r)
+        os.close(job_fd)
+        os.close(reply_fd)
+        _child_main(lambda: _serve(j2r, r2w, 1))
+    os.close(j2r)
+    os.close(r2w)
+    try:
+        job = _recv(job_fd)
+    except EOFError:
+        os.close(j2w)
+        os.waitpid(pid, 0)
+        return
+    _send(j2w, job)
+    os.close(j2w)
+    try:
+        mine: tuple[str, Any] = ("ok", _draw(job, 0))
+    except Exception:
+        mine = ("error", traceback.format_exc())
+    try:
+        theirs = _recv(r2r)
+    except EOFError:
+        theirs = ("error", "the second drawing process ended without a reply")
+    os.waitpid(pid, 0)
+    if mine[0] != "ok":
+        _send(reply_fd, mine)
+    elif theirs[0] != "ok":
+        _send(reply_fd, theirs)
+    else:
+        _send(reply_fd, ("ok", mine[1] + theirs[1]))
+
+
+def _child_main(body: Any) -> None:
+    """Run ``body`` in a forked child and leave without the parent's exit handlers."""
+    code = 0
+    try:
+        body()
+    except BaseException:
+        code = 1
+    finally:
+        try:
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+class FigureWorkers:
+    """Two warm drawing processes (see the module docstring); one :meth:`submit` each.
+
+    Use :func:`start_figure_workers`.  :meth:`close` (or a ``with`` block) ends
+    them without drawing when the caller does not need them after all.
+    """
+
+    def __init__(self) -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        job_r, job_w = os.pipe()
+        rep_r, rep_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:
+            os.close(job_w)
+            os.close(rep_r)
+            _child_main(lambda: _leader(job_r, rep_w))
+        os.close(job_r)
+        os.close(rep_w)
+        self._pid: int | None = pid
+        self._job_fd: int | None = job_w
+        self._reply_fd: int | None = rep_r
+        self._names: list[str] = []
+
+    def submit(self, result: Any, out_dir: str | os.PathLike[str], prefix: str = "") -> None:
+        """Hand over a run's :class:`~magman.simulation.SimulationResult`; returns at once.
+
+        ``out_dir`` is created.  The result's metrics are computed here first
+        (so that the workers need not), as ``plot_simulation`` does.
+        """
+        if self._job_fd is None:
+            raise RuntimeError("these figure workers already have their job")
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        result.metrics()
+        self._names = simulation_figure_names(result.positions.shape[1])
+        try:
+            _send(self._job_fd, (result, str(out), prefix))
+        finally:
+            os.close(self._job_fd)
+            self._job_fd = None
+        self._out, self._prefix = out, prefix
+
+    def paths(self) -> list[str]:
+        """The files :meth:`wait` will return (known at :meth:`submit`), in plot order."""
+        return [str(self._out / f"{self._prefix}{n}.png") for n in _ORDER if n in self._names]
+
+    def wait(self) -> list[str]:
+        """Wait for the figures; returns their paths as ``plot_simulation`` does.
+
+        Raises
+        ------
+        RuntimeError
+            A worker failed (its traceback is in the message).
+        """
+        if self._reply_fd is None or self._job_fd is not None:
+            raise RuntimeError("submit a result before waiting for its figures")
+        try:
+            status, value = _recv(self._reply_fd)
+        except EOFError:
+            status, value = "error", "the drawing process ended without a reply"
+        finally:
+            self.close()
+        if status != "ok":
+            raise RuntimeError(f"drawing the figures failed in a worker process:\n{value}")
+        return self.paths()
+
+    def close(self) -> None:
+        """End the workers (without drawing, if nothing was submitted)."""
+        for attr in ("_job_fd", "_reply_fd"):
+            fd = getattr(self, attr)
+            if fd is not None:
+                os.close(fd)
+                setattr(self, attr, None)
+        if self._pid is not None:
+            os.waitpid(self._pid, 0)
+            self._pid = None
+
+    def __enter__(self) -> FigureWorkers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def start_figure_workers() -> FigureWorkers | None:
+    """Fork the warm drawing processes, or None where that does not pay (no fork, one CPU)."""
+    if not hasattr(os, "fork") or (os.cpu_count() or 1) < 2:
+        return None
+    return FigureWorkers()
