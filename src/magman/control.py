@@ -101,8 +101,22 @@ class PID:
         self.integral = np.where(ok, integral, self.integral)
         return self.scale * np.where(ok, out, 0.0)
 
+    def update_floats(self, error_m: list[float]) -> list[float]:
+        """:meth:`update` on a list of Python floats, returning one (the same numbers)."""
+        pitch = self.pitch
+        e_list = [x / pitch for x in error_m]
+        if all(map(math.isfinite, e_list)):
+            scale = self.scale
+            return [scale * o for o in self._update_finite_raw(e_list)]
+        return self.update(np.array(error_m, dtype=float)).tolist()
+
     def _update_finite(self, e: list[float]) -> np.ndarray:
-        """:meth:`update` for finite errors [d_c], channel by channel in Python floats.
+        """:meth:`update` for finite errors [d_c] (see :meth:`_update_finite_raw`)."""
+        return self.scale * np.array(self._update_finite_raw(e))
+
+    def _update_finite_raw(self, e: list[float]) -> list[float]:
+        """The unscaled outputs of :meth:`update` for finite errors [d_c], channel by
+        channel in Python floats.
 
         The same operations in the same order as the vectorised path (IEEE
         doubles either way, so the same bits), without a dozen numpy calls on
@@ -126,7 +140,7 @@ class PID:
             out.append(o)
         self.deriv, self.prev_error, self.integral = np.array(deriv), np.array(e), \
             np.array(integral)
-        return self.scale * np.array(out)
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -424,7 +438,7 @@ class NaturalOscillation(Controller):
             push.append(d * force_n * mass_scale if speed < v_max and rho < radius else 0.0)
             across.append(x * px + y * py)
         self.direction = np.array(direction)
-        fp = self.perp_reg.pid.update([-a for a in across]).tolist()
+        fp = self.perp_reg.pid.update_floats([-a for a in across])
         return np.array([[pu * ax + fq * px, pu * ay + fq * py] for pu, fq, (ax, ay), (px, py)
                          in zip(push, fp, self._axis, self._perp, strict=True)])
 

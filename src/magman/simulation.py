@@ -35,7 +35,11 @@ from typing import Any
 import numpy as np
 
 from magman.camera import CameraModel, ModelSensor, Sensor
-from magman.coilfield import activation_to_weight
+from magman.coilfield import (
+    _force_many_kernel,
+    activation_to_weight,
+    activations_to_weights_kernel,
+)
 from magman.coilfield import force as coil_force
 from magman.dynamics import PlantModel, PlantSpec, make_model
 from magman.faults import FaultInjector, SimulatedLink, fault_metrics
@@ -274,6 +278,8 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     held = np.full((n_balls, 2), np.nan)
     event, event_time = None, None
     report_every = max(1, n_ticks // 50)
+    # activation_to_weight's constants, hoisted out of the tick (the same kernel)
+    q_w, c3_w = p.coils.f_quad * p.coils.i_max_a**2, p.coils.f_cubic * p.coils.i_max_a**3
     # Timing (reported only): the first ticks call each compiled kernel for the
     # first time (loaded from numba's cache, once per process), so the clock
     # starts after them.
@@ -301,7 +307,12 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
             cmd = dataclasses.replace(cmd, activations=np.zeros_like(cmd.activations),
                                       all_off=True, faults=(*cmd.faults, "operator_off"))
         u = link.transmit(t, cmd.activations) if link is not None else cmd.activations
-        w = activation_to_weight(u, p.coils)
+        if type(u) is np.ndarray and u.ndim == 1 and u.dtype == np.float64 and \
+                u.flags.c_contiguous:
+            w = np.empty_like(u)
+            activations_to_weights_kernel(u, q_w, c3_w, w)
+        else:
+            w = activation_to_weight(u, p.coils)
         if recorder is not None:
             recorder.tick(k, t, delivered, status, cmd, centres, vels)
         if on_tick is not None:
@@ -333,8 +344,16 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     # The true coil force at every tick, from the recorded positions and the activations
     # the coils held (kept out of the loop: it is a record, not part of the control).
     weights = activation_to_weight(hist_uc[sl], p.coils)
-    for k in range(weights.shape[0]):
-        hist_fpl[k] = coil_force(spec.field, hist_pos[k], weights[k])
+    fm = spec.field
+    kept = hist_pos[sl]
+    if np.isfinite(kept).all() and (kept[..., 2] > -fm.depth_m).all():
+        # what coil_force checks, once for all ticks; then its kernel tick by tick
+        for k in range(weights.shape[0]):
+            _force_many_kernel(hist_pos[k], weights[k], fm.coil_xy, fm.strength, fm.depth_m,
+                               hist_fpl[k])
+    else:  # coil_force raises, naming the tick's ball
+        for k in range(weights.shape[0]):
+            hist_fpl[k] = coil_force(fm, hist_pos[k], weights[k])
     if progress is not None:
         progress(1.0)
     n_kept = weights.shape[0]

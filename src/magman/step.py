@@ -38,6 +38,7 @@ restart from scratch (no integral wound up while the coils were off).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -50,6 +51,13 @@ from magman.estimation import ESTIMATORS, Estimator, EstimatorModel, observer_ga
 from magman.measurement import Command, Measurement
 from magman.supervisor import MotionLimits, Supervisor, SupervisorConfig
 from magman.surface import Bowl, SurfaceOfRevolution
+
+
+def _finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for the step's small float arrays, without two numpy calls."""
+    if a.size > 64:
+        return bool(np.isfinite(a).all())
+    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 def controller_field(scenario: Any) -> FieldModel:
@@ -171,7 +179,7 @@ class ControlStep:
         if driver_status is not None:
             sup.driver(t_s, driver_status)
         est = self.estimator.update(t_s, accepted, self._applied)
-        if sup.reacquired or not np.isfinite(est).all():
+        if sup.reacquired or not _finite(est):
             which = sup.diverged(est)
             which[sup.reacquired] = True
             est = self._reset_estimate(t_s, est, which, accepted)
@@ -183,7 +191,7 @@ class ControlStep:
                 self.allocator.reset()
                 self._was_off = False
             f_des = np.asarray(self.controller.compute(t_s, est), dtype=float)
-            if not np.isfinite(f_des).all():
+            if not _finite(f_des):
                 faults = tuple(sorted(set(faults) | {"controller_nan"}))
                 all_off, f_des = True, None
             else:
@@ -193,7 +201,7 @@ class ControlStep:
                 alloc = self.allocator.solve(centres, f_des)
                 u = alloc.activations
                 f_mod = alloc.force_n
-                if not (np.isfinite(u).all() and np.isfinite(f_mod).all()):
+                if not (_finite(u) and _finite(f_mod)):
                     faults = tuple(sorted(set(faults) | {"allocation_nan"}))
                     all_off = True
         if f_des is None:

@@ -128,6 +128,14 @@ class MotionLimits:
         return self.speed_max_m_s * dt + 0.5 * self.accel_max_m_s2 * dt * dt + noise
 
 
+def _hypot(x: float, y: float) -> float:
+    """numpy's hypot of two finite floats (as the array call would give), quietly on overflow."""
+    if abs(x) < 1e150 and abs(y) < 1e150:
+        return np.hypot(x, y)
+    with np.errstate(over="ignore"):
+        return np.hypot(x, y)
+
+
 def coil_pull_bound_n(field: Any, margin_m: float, step_m: float = 5e-4) -> float:
     """Largest sum of every coil's full in-plane pull at one point [N] (flat region).
 
@@ -253,24 +261,32 @@ class Supervisor:
             self.last_capture = c
             self.last_frame_id = m.frame_id
             y = np.array(m.positions_m, dtype=float).reshape(self.n_balls, 2)
-            with np.errstate(invalid="ignore", over="ignore"):
-                rho = np.hypot(y[:, 0], y[:, 1])
-            finite = np.isfinite(y).all(axis=1)
-            seen = finite & (rho <= lim.bowl_radius_m)
-            if (finite & ~seen).any():
+            # Ball by ball in Python floats (B is 1..4), with numpy's hypot: the same
+            # numbers as the row-wise numpy expressions, without their call overhead.
+            ys = y.tolist()
+            finite = [math.isfinite(yx) and math.isfinite(yy) for yx, yy in ys]
+            seen = [f and _hypot(yx, yy) <= lim.bowl_radius_m
+                    for f, (yx, yy) in zip(finite, ys, strict=True)]
+            if any(f and not s for f, s in zip(finite, seen, strict=True)):
                 self._count("off_bowl")
+            est_xy = None if est is None or estimate_t_s is None else est[:, :2].tolist()
             for b in range(self.n_balls):
                 if not seen[b]:
                     y[b] = np.nan
                     continue
+                yx, yy = ys[b]
                 if self.acquired[b]:
-                    near_last = np.hypot(*(y[b] - self.last_pos[b])) <= \
-                        lim.gate_m(c - self.last_seen[b], cfg.gate_sigmas)
-                    near_est = est is None or estimate_t_s is None or \
-                        not np.all(np.isfinite(est[b, :2])) or \
-                        np.hypot(*(y[b] - est[b, :2])) <= \
-                        lim.gate_m(abs(c - estimate_t_s), cfg.gate_sigmas) + \
-                        cfg.divergence_margin_m
+                    lx, ly = self.last_pos[b].tolist()
+                    near_last = np.hypot(yx - lx, yy - ly) <= \
+                        lim.gate_m(c - float(self.last_seen[b]), cfg.gate_sigmas)
+                    if est_xy is None:
+                        near_est = True
+                    else:
+                        ex, ey = est_xy[b]
+                        near_est = not (math.isfinite(ex) and math.isfinite(ey)) or \
+                            np.hypot(yx - ex, yy - ey) <= \
+                            lim.gate_m(abs(c - estimate_t_s), cfg.gate_sigmas) + \
+                            cfg.divergence_margin_m
                     if near_last and near_est:
                         self.last_pos[b] = y[b]
                         self.last_seen[b] = c

@@ -223,7 +223,11 @@ class SurfaceOfRevolution:
     # -- Cartesian ----------------------------------------------------------------
     def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """Height z = h(x, y) [m]."""
-        return self.height_rho(np.hypot(x, y))
+        rho = np.hypot(x, y)
+        if type(rho) is np.ndarray and rho.ndim == 1 and rho.flags.c_contiguous:
+            # profile()'s kernel without its reshaping (the control step's call, every tick)
+            return _profile_many(self.kind, self.params, rho)[:, 0]
+        return self.height_rho(rho)
 
     def gradient(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """Gradient (dh/dx, dh/dy) [-], shape ``broadcast(x, y).shape + (2,)``."""

@@ -283,6 +283,28 @@ class SimplifiedModel(PlantModel):
         return 4
 
     def _args(self) -> tuple:
+        # Built once per spec (the gravity vector alone is an array per call): the
+        # closed loop asks for them every tick.
+        cache = self.__dict__.get("_args_cache")
+        if cache is not None and cache[0] is self.spec:
+            return cache[1]
+        args = self._build_args()
+        self.__dict__["_args_cache"] = (self.spec, args)
+        return args
+
+    def _advance_args(self) -> tuple:
+        # _args() with advance's extra constants, in the kernel's order
+        cache = self.__dict__.get("_advance_cache")
+        if cache is not None and cache[0] is self.spec:
+            return cache[1]
+        s = self.spec
+        kind, p, cxy, st, d, m, inert, g, b, mu, ca = self._args()
+        args = (s.physics_dt_s, kind, p, s.surface.rho_max, cxy, st, d, m, inert, g, b, mu, ca,
+                s.ball.radius_m, s.plant.restitution)
+        self.__dict__["_advance_cache"] = (self.spec, args)
+        return args
+
+    def _build_args(self) -> tuple:
         s = self.spec
         return (s.surface.kind, s.surface.params, s.field.coil_xy, s.field.strength,
                 s.field.depth_m, s.ball.mass_kg, s.ball.inertance_kg, s.gravity,
@@ -311,12 +333,9 @@ class SimplifiedModel(PlantModel):
         Ball-ball impacts during the interval are added to ``self.impacts[0]``.
         """
         xs = np.array(x, dtype=float, order="C")
-        kind, p, cxy, st, d, m, inert, g, b, mu, ca = self._args()
-        code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float), dt,
-                                         self.spec.physics_dt_s, kind, p,
-                                         self.spec.surface.rho_max, cxy, st, d, m, inert, g, b,
-                                         mu, ca, self.spec.ball.radius_m,
-                                         self.spec.plant.restitution, self.impacts)
+        max_dt, *rest = self._advance_args()
+        code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float), dt, max_dt,
+                                         *rest, self.impacts)
         return xs, EVENTS[code]
 
     def positions(self, x: np.ndarray) -> np.ndarray:
@@ -328,8 +347,10 @@ class SimplifiedModel(PlantModel):
     def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centres (x, y, h) [m] and velocities [m/s] in one compiled pass."""
         s = self.spec.surface
-        return _observe_kernel(np.ascontiguousarray(np.atleast_2d(x), dtype=float), s.kind,
-                               s.params)
+        if not (type(x) is np.ndarray and x.ndim == 2 and x.dtype == np.float64
+                and x.flags.c_contiguous):  # the loop's own states need no conversion
+            x = np.ascontiguousarray(np.atleast_2d(x), dtype=float)
+        return _observe_kernel(x, s.kind, s.params)
 
     def velocities(self, x: np.ndarray) -> np.ndarray:
         """Centre velocities (vx, vy, vz) [m/s] with vz = grad h . (vx, vy)."""
