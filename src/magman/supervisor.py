@@ -336,7 +336,9 @@ class Supervisor:
 
     def verdict(self) -> tuple[bool, tuple[str, ...]]:
         """(all coils off?, the faults active this tick)."""
-        all_seen = bool(self.acquired.all())
+        acq = self.acquired
+        # a handful of balls: a list's all() costs less than numpy's reduction
+        all_seen = all(acq.tolist()) if acq.size <= 64 else bool(acq.all())
         if all_seen and not self.tick_faults and not self.operator_off:
             return self.driver_fault, ()
         faults = set(self.tick_faults)
