@@ -103,7 +103,7 @@ a = time.perf_counter(); workers.submit(r, d); t["submit"] = time.perf_counter()
 a = time.perf_counter(); save_run(r, d); t["save_run"] = time.perf_counter() - a
 a = time.perf_counter(); workers.wait(); t["figures_wait"] = time.perf_counter() - a
 t["total_in_process"] = time.perf_counter() - t0
-print(json.dumps({"wall_s": t, "loop_us_per_tick": us,
+print(json.dumps({"wall_s": t, "loop_us_per_tick": us, "parent_cpu_s": time.process_time(),
                   "parent_imported_matplotlib": "matplotlib" in sys.modules}))
 """
 
@@ -118,6 +118,7 @@ def demo_wall_phases(runs: int) -> dict[str, object]:
     names = list(rows[0]["wall_s"])
     return {"wall_s": {n: statistics.median(r["wall_s"][n] for r in rows) for n in names},
             "loop_us_per_tick": statistics.median(r["loop_us_per_tick"] for r in rows),
+            "parent_cpu_s": statistics.median(r["parent_cpu_s"] for r in rows),
             "parent_imported_matplotlib": any(r["parent_imported_matplotlib"] for r in rows)}
 
 
@@ -155,7 +156,8 @@ def main() -> int:
     w = res["demo_phases_wall"]
     print(f"  second demo: median wall {res['second_demo_wall_median_s']:.2f} s; phases "
           "(wall s, median): " + ", ".join(f"{k} {v:.2f}" for k, v in w["wall_s"].items())
-          + f"; loop {w['loop_us_per_tick']:.0f} us per tick")
+          + f"; loop {w['loop_us_per_tick']:.0f} us per tick; the parent's CPU time "
+          f"{w['parent_cpu_s']:.2f} s")
     print("  demo phases (cpu s): " + ", ".join(f"{k} {v:.2f}"
                                                 for k, v in res["demo_phases_cpu_s"].items()))
     print(f"  load {res['load_1min_after']:.1f} at the end")
