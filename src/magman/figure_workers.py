@@ -173,7 +173,12 @@ class FigureWorkers:
         sys.stderr.flush()
         job_r, job_w = os.pipe()
         rep_r, rep_w = os.pipe()
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except OSError:
+            for fd in (job_r, job_w, rep_r, rep_w):
+                os.close(fd)
+            raise
         if pid == 0:
             os.close(job_w)
             os.close(rep_r)
@@ -199,6 +204,8 @@ class FigureWorkers:
         self._names = simulation_figure_names(result.positions.shape[1])
         try:
             _send(self._job_fd, (result, str(out), prefix))
+        except BrokenPipeError:  # the worker is gone: wait() says so
+            pass
         finally:
             os.close(self._job_fd)
             self._job_fd = None
@@ -250,4 +257,7 @@ def start_figure_workers() -> FigureWorkers | None:
     """Fork the warm drawing processes, or None where that does not pay (no fork, one CPU)."""
     if not hasattr(os, "fork") or (os.cpu_count() or 1) < 2:
         return None
-    return FigureWorkers()
+    try:
+        return FigureWorkers()
+    except OSError:  # no process or pipe to spare: the caller draws in-process
+        return None
