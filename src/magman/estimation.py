@@ -471,7 +471,9 @@ class DelayCompensatingPredictor(Estimator):
         if t < b and snap_interval(b - t, dt) > 0:
             forces.append(zero)
             dts.append(snap_interval(b - t, dt))
-        return (np.stack(forces) if forces else np.zeros((0,) + zero.shape)), np.array(dts)
+        # np.array of equal-shape float arrays is np.stack's result in one C call
+        return (np.array(forces, dtype=float) if forces else np.zeros((0,) + zero.shape)), \
+            np.array(dts)
 
     def _propagate(self, pos: np.ndarray, vel: np.ndarray, a: float, b: float
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -526,7 +528,7 @@ class DelayCompensatingPredictor(Estimator):
         innov[~ok] = 0.0
         self.z_pos = self.z_pos + k_gain[0] * innov
         self.z_vel = self.z_vel + k_gain[1] * innov
-        self.p = self.p - np.outer(k_gain, self.p[0, :])
+        self.p = self.p - k_gain[:, None] * self.p[0, :]  # np.outer's product, one call
 
 
 ESTIMATORS = Registry("estimator", "magman.estimators", {
