@@ -136,8 +136,14 @@ def wrong_kinds(tp: typing.Any, spec: Spec) -> list[st.SearchStrategy]:
             kinds.append(st.text(max_size=12).filter(lambda s: s not in allowed))
         return kinds
     if tp is int:
-        return [*common, st.text(max_size=5), st.booleans(), _nonfinite,
-                st.floats(allow_nan=False), *_out_of_range(spec, integer=True)]
+        kinds = [*common, st.text(max_size=5), st.booleans(), _nonfinite,
+                 st.floats(allow_nan=False), *_out_of_range(spec, integer=True)]
+        if spec.multiple_of is not None:  # in range and plausible, but not a multiple
+            lo = int(spec.plausible[0] if spec.plausible else spec.ge or 0)
+            hi = int(spec.plausible[1] if spec.plausible else lo + 100)
+            kinds.append(st.integers(lo, hi).filter(lambda v: v % spec.multiple_of != 0)
+                         .filter(spec.in_range))
+        return kinds
     if tp is float:
         return [*common, st.text(max_size=5), st.booleans(), _nonfinite,
                 *_out_of_range(spec, integer=False)]

@@ -117,7 +117,8 @@ class CoilArrayParams:
     Attributes
     ----------
     rows, cols : int
-        Array size; 4 x 4 on the reference platform (Sec 1.3).
+        Array size; 4 x 4 on the reference platform (Sec 1.3).  The platform is
+        built of modules of 2 x 2 coils (Sec 1.3), so both are even.
     pitch_m : float
         Distance between neighbouring coil axes, equal to the coil diameter
         d_c [m]; 25 mm.
@@ -131,8 +132,10 @@ class CoilArrayParams:
         (Eq. 1.3) [1/A^2, 1/A^3 in units of f^2]; 11.1 and 13.6.
     """
 
-    rows: int = key(4, ge=1, plausible=(1, 64))
-    cols: int = key(4, ge=1, plausible=(1, 64))
+    rows: int = key(4, ge=2, plausible=(2, 64), multiple_of=2,
+                    hint="the array is made of modules of 2 x 2 coils")
+    cols: int = key(4, ge=2, plausible=(2, 64), multiple_of=2,
+                    hint="the array is made of modules of 2 x 2 coils")
     pitch_m: float = key(0.025, unit="m", gt=0, plausible=(5e-3, 0.2))
     i_max_a: float = key(0.42, unit="A", gt=0, plausible=(1e-3, 10.0),
                          hint="values are SI (amperes, not milliamperes)")

@@ -85,6 +85,9 @@ class Spec:
         Allowed number of items of a tuple.
     hint : str
         Appended to the message of an implausible value.
+    multiple_of : int or None
+        An integer must be a multiple of this (e.g. 2: the coil array is made of
+        2 x 2 modules); ``hint`` says why.
     """
 
     unit: str = ""
@@ -97,6 +100,7 @@ class Spec:
     min_items: int | None = None
     max_items: int | None = None
     hint: str = ""
+    multiple_of: int | None = None
 
     def allowed(self) -> tuple[str, ...] | None:
         """The allowed strings (resolving a callable), or None for any."""
@@ -144,17 +148,18 @@ def key(default: Any = dataclasses.MISSING, *,
         plausible: tuple[float | None, float | None] | None = None,
         choices: tuple[str, ...] | Callable[[], Iterable[str]] | None = None,
         min_items: int | None = None, max_items: int | None = None,
-        hint: str = "") -> Any:
+        hint: str = "", multiple_of: int | None = None) -> Any:
     """A dataclass field with its schema (see the module docstring).
 
     Parameters
     ----------
     default, default_factory
         As for :func:`dataclasses.field`.
-    unit, gt, ge, lt, le, plausible, choices, min_items, max_items, hint
+    unit, gt, ge, lt, le, plausible, choices, min_items, max_items, hint, multiple_of
         See :class:`Spec`.
     """
-    spec = Spec(unit, gt, ge, lt, le, plausible, choices, min_items, max_items, hint)
+    spec = Spec(unit, gt, ge, lt, le, plausible, choices, min_items, max_items, hint,
+                multiple_of)
     return dataclasses.field(default=default, default_factory=default_factory,
                              metadata={_META: spec})
 
@@ -239,6 +244,10 @@ def _check_number(value: Any, tp: type, spec: Spec, where: str, plausibility: bo
     if not spec.in_range(v):
         raise ParameterError(f"{where} = {_show(value)}{_unit(spec)}: must be "
                              f"{spec.range_text()}{_unit(spec)}")
+    if spec.multiple_of is not None and v % spec.multiple_of:
+        why = f" ({spec.hint})" if spec.hint else ""
+        raise ParameterError(f"{where} = {_show(value)}: must be a multiple of "
+                             f"{spec.multiple_of}{why}")
     if plausibility and not spec.is_plausible(v):
         lo, hi = spec.plausible or (None, None)
         span = (f"between {lo:g} and {hi:g}" if lo is not None and hi is not None else

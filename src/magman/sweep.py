@@ -70,6 +70,22 @@ SPEC_FILE = "spec.json"
 _SPEC_KEYS = {"scenario", "duration_s", "metrics", "seed", "success", "grid", "random",
               "chunk_size", "description", "marks"}
 
+TASK_METRICS = ("collisions", "time_to_sync_s", "phase_error_frac", "sync_crossings",
+                "sync_held_s", "tracking_rms_m", "tracking_max_m", "heights_requested_m",
+                "heights_reached_m", "height_error_m")
+"""The task figures :func:`magman.metrics.task_metrics` may add to a run's metrics."""
+
+
+def metric_names() -> tuple[str, ...]:
+    """Every name a point's metrics can hold (the keys of ``magman simulate --json``'s
+    ``metrics``): the fields of :class:`magman.metrics.Metrics` and the task figures."""
+    import dataclasses
+
+    from magman.metrics import Metrics
+
+    return tuple(f.name for f in dataclasses.fields(Metrics) if f.name != "extra") \
+        + TASK_METRICS
+
 
 @dataclass(frozen=True)
 class Success:
@@ -210,19 +226,36 @@ def parse_spec(data: dict[str, Any], base_dir: str | Path = ".") -> SweepSpec:
     if not 0 < duration < 1e5:
         raise ParameterError(f"duration_s must be in (0, 1e5) s, got {duration}")
     metrics = data.get("metrics", ["time_to_steady_s", "y_rms_m"])
-    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics):
-        raise ParameterError(f"metrics must be a list of metric names, got {metrics!r}")
+    if not isinstance(metrics, list) or not metrics \
+            or not all(isinstance(m, str) for m in metrics):
+        raise ParameterError(f"metrics must be a non-empty list of metric names, "
+                             f"got {metrics!r}")
+    known = metric_names()
+    for m in metrics:
+        if m not in known:
+            raise ParameterError(f"metrics: unknown metric {m!r} (expected some of: "
+                                 f"{', '.join(known)})")
+    if len(set(metrics)) != len(metrics):
+        dup = next(m for m in metrics if metrics.count(m) > 1)
+        raise ParameterError(f"metrics: {dup!r} is listed twice")
     grid_t = data.get("grid", {})
     if not isinstance(grid_t, dict):
-        raise ParameterError("[grid] must be a table of dotted key = [values]")
+        raise ParameterError(f"grid must be a table of dotted key = [values] ([grid]), "
+                             f"got {grid_t!r}")
+    if "grid" in data and not grid_t:
+        raise ParameterError("grid: the [grid] table is empty; give at least one "
+                             "\"dotted.key\" = [values] or leave [grid] out")
     grid: dict[str, tuple[Any, ...]] = {}
     for k, v in grid_t.items():
         if not isinstance(v, list) or not v:
             raise ParameterError(f"grid.{k!r} must be a non-empty list, got {v!r}")
         grid[k] = tuple(v)
-    rnd_t = dict(data.get("random", {}))
     if not isinstance(data.get("random", {}), dict):
-        raise ParameterError("[random] must be a table")
+        raise ParameterError(f"random must be a table ([random]), got {data['random']!r}")
+    rnd_t = dict(data.get("random", {}))
+    if "random" in data and not set(rnd_t) - {"n", "seed"}:
+        raise ParameterError(f"random: the [random] table draws no key ({data['random']!r}); "
+                             "give \"dotted.key\" = { uniform = [a, b] } or leave [random] out")
     rnd: dict[str, tuple[str, float, float]] = {}
     n = _int(rnd_t.pop("n", 0), "random.n")
     rseed = _int(rnd_t.pop("seed", 0), "random.seed")
@@ -250,6 +283,9 @@ def parse_spec(data: dict[str, Any], base_dir: str | Path = ".") -> SweepSpec:
                 set(succ) - {"metric", "min", "max"}:
             raise ParameterError(f"success must be {{ metric = NAME, min = A, max = B }}, "
                                  f"got {succ!r}")
+        if succ["metric"] not in metrics:
+            raise ParameterError(f"success.metric = {succ['metric']!r} is not one of the "
+                                 f"sweep's metrics ({', '.join(metrics)})")
         success = Success(str(succ["metric"]),
                           _number(succ.get("min", -math.inf), "success.min")
                           if "min" in succ else -math.inf,
@@ -260,17 +296,35 @@ def parse_spec(data: dict[str, Any], base_dir: str | Path = ".") -> SweepSpec:
                      success=success, chunk_size=_int(data.get("chunk_size", 20), "chunk_size",
                                                       1),
                      description=str(data.get("description", "")),
-                     marks=_marks(data.get("marks", {})))
+                     marks=_marks(data.get("marks", {}), tuple(grid) + tuple(rnd)))
     if spec.n_points < 1:
         raise ParameterError("the sweep has no points")
-    # every key must be a valid scenario key: build the first point now
-    point_scenario(spec, 0, draw_values(spec)[0])
+    if spec.success is not None and spec.success.min > spec.success.max:
+        raise ParameterError(f"success needs min <= max, got min = {spec.success.min:g}, "
+                             f"max = {spec.success.max:g}")
+    # every key and value must be valid in the scenario: the first point, then each grid
+    # value and each uniform bound (ranges are intervals) in turn, before anything runs
+    first = draw_values(spec)[0]
+    trials = [(f"grid.{k!r}", k, v) for k, vs in grid.items() for v in vs]
+    trials += [(f"random.{k!r}.uniform", k, v) for k, (kind, a, b) in rnd.items()
+               if kind == "uniform" for v in (a, b)]
+    for where, k, v in trials:
+        try:
+            _build_point(spec, 0, {**first, k: v})
+        except ParameterError as exc:
+            raise ParameterError(f"{where} = {v!r}: {exc}") from None
+    point_scenario(spec, 0, first)
     return spec
 
 
-def _marks(m: Any) -> dict[str, float]:
+def _marks(m: Any, swept: tuple[str, ...]) -> dict[str, float]:
     if not isinstance(m, dict):
         raise ParameterError(f"marks must be a table of dotted key = value, got {m!r}")
+    for k in m:
+        if k not in swept:
+            raise ParameterError(f"marks: {k!r} is not a swept key (marks go on the maps of "
+                                 f"the keys of [grid] and [random]: "
+                                 f"{', '.join(swept) or 'none'})")
     return {k: _number(v, f"marks.{k!r}") for k, v in m.items()}
 
 
@@ -318,15 +372,19 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def point_scenario(spec: SweepSpec, point_id: int, values: dict[str, Any]) -> Scenario:
-    """The scenario of one point: the spec's scenario with the drawn values set."""
+def _build_point(spec: SweepSpec, point_id: int, values: dict[str, Any]) -> Scenario:
     data = json.loads(json.dumps(spec.scenario_data))  # a deep copy of plain TOML data
     for k, v in values.items():
         _set_dotted(data, k, v)
     data["duration_s"] = spec.duration_s
     data["seed"] = spec.seed + point_id
+    return scenario_from_dict(data)
+
+
+def point_scenario(spec: SweepSpec, point_id: int, values: dict[str, Any]) -> Scenario:
+    """The scenario of one point: the spec's scenario with the drawn values set."""
     try:
-        return scenario_from_dict(data)
+        return _build_point(spec, point_id, values)
     except ParameterError as exc:
         raise ParameterError(f"sweep point {point_id} ({values}): {exc}") from None
 
