@@ -221,6 +221,50 @@ def add_dataclass_options(p: Any, cls: type, skip: Sequence[str] = (),
     return dests
 
 
+def option_names(p: argparse.ArgumentParser) -> dict[str, str]:
+    """Internal key -> the option typed, for every option of ``p`` (call after adding them).
+
+    The library's messages name keys (``fabrication.thickness_m``, ``flat_radius``); the
+    user typed options (``--thickness``, ``--flat-radius``).  A key is an option's dest,
+    or for an option of :func:`add_dataclass_options` its field (``thickness_m``), or a
+    dest with a unit suffix (``alpha_max`` -> ``alpha_max_deg``).  Store the result as
+    the parser's default ``option_names``: :func:`main` then rewrites every error.
+    """
+    out: dict[str, str] = {}
+    for a in p._actions:
+        longs = [o for o in a.option_strings if o.startswith("--")]
+        if not longs or a.dest in (argparse.SUPPRESS, "help"):
+            continue
+        dest = a.dest
+        head, _, field = dest.partition("_")
+        if field and head[:1].isupper():  # ClassName_field of add_dataclass_options
+            dest = field
+        out[dest] = longs[0]
+        if not any(dest.endswith(sfx) for sfx, _ in _UNIT_SUFFIXES):
+            for sfx, _ in _UNIT_SUFFIXES:
+                out.setdefault(dest + sfx, longs[0])
+    return out
+
+
+def as_typed(message: str, names: dict[str, str]) -> str:
+    """``message`` with each internal key of ``names`` replaced by its option.
+
+    A key is replaced with its table prefix (``fabrication.thickness_m``); a bare
+    key only if it has an underscore (a bare ``out`` may be a word of the text).
+    """
+    if not names:
+        return message
+    alts = "|".join(re.escape(k) for k in sorted(names, key=len, reverse=True))
+    pat = re.compile(rf"(?<![\w.-])(?:([a-z]\w*)\.)?({alts})(?![\w])")
+
+    def sub(m: re.Match[str]) -> str:
+        if m.group(1) is None and "_" not in m.group(2):
+            return m.group(0)
+        return names[m.group(2)]
+
+    return pat.sub(sub, message)
+
+
 def dataclass_from_args(cls: type, args: argparse.Namespace, dests: dict[str, str],
                         **extra: Any) -> Any:
     """Build ``cls`` from the options :func:`add_dataclass_options` added (plus ``extra``)."""
@@ -278,6 +322,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             PermissionError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         text = " ".join(line.strip() for line in str(msg).splitlines())  # one line, values kept
+        text = as_typed(text, getattr(args, "option_names", None) or {})
         print(f"magman: error: {text}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

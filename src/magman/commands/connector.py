@@ -9,7 +9,7 @@ from magman.cli import print_json
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``connector`` and its subcommands."""
-    from magman.cli import add_dataclass_options, help_kwargs
+    from magman.cli import add_dataclass_options, help_kwargs, option_names
     from magman.fabrication.connector import ConnectorParams
 
     p = sub.add_parser("connector", help="export the interconnecting part (Fig. 2.3)",
@@ -30,14 +30,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--pictures", metavar="DIR",
                    help="also write connector_render.png and connector_drawing.png into DIR")
     e.add_argument("--json", action="store_true", help="print one JSON object")
-    e.set_defaults(func=_export, connector_dests=dests)
+    e.set_defaults(func=_export, connector_dests=dests, option_names=option_names(e))
 
 
 def _export(args: argparse.Namespace) -> int:
     from magman.cli import dataclass_from_args
+    from magman.commands.surface import make_folders
     from magman.fabrication import build_connector, check_connector, write_mesh
     from magman.fabrication.connector import ConnectorParams
-    from magman.outputs import check_output_dir, check_output_file, make_output_dir
+    from magman.outputs import check_output_dir, check_output_file
 
     out = check_output_file(args.out, "--out", suffixes=(".stl", ".3mf"))
     if args.pictures is not None:
@@ -45,7 +46,8 @@ def _export(args: argparse.Namespace) -> int:
     params = dataclass_from_args(ConnectorParams, args, args.connector_dests)
     solid = build_connector(params)
     report = check_connector(solid)
-    make_output_dir(out.parent)
+    make_folders((out.parent, "--out"), *([(args.pictures, "--pictures")] if args.pictures
+                                          else []))
     path = write_mesh(solid.print_mesh(), out, title="magman connector")
     pictures = []
     if args.pictures:

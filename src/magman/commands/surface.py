@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import math
 from pathlib import Path
@@ -17,7 +18,7 @@ if TYPE_CHECKING:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``surface`` and its subcommands."""
-    from magman.cli import help_kwargs
+    from magman.cli import help_kwargs, option_names
 
     p = sub.add_parser("surface", help="design and export the curved surface",
                        **help_kwargs("magman surface design --alpha-max 28.5 --json"))
@@ -29,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_design_options(d)
     d.add_argument("--json", action="store_true", help="print one JSON object")
     d.add_argument("--plot", metavar="FILE", help="draw Fig. 2.1 into FILE (PNG/PDF/SVG)")
-    d.set_defaults(func=_design)
+    d.set_defaults(func=_design, option_names=option_names(d))
     e = ssub.add_parser(
         "export", help="write the printable bowl (STL/3MF) and check it",
         description="Thicken the designed top face along its outer normal, add the base, "
@@ -45,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--pictures", metavar="DIR",
                    help="also write bowl_render.png and bowl_drawing.png into DIR")
     e.add_argument("--json", action="store_true", help="print one JSON object")
-    e.set_defaults(func=_export)
+    e.set_defaults(func=_export, option_names=option_names(e))
 
 
 def add_design_options(p: argparse.ArgumentParser) -> None:
@@ -156,6 +157,34 @@ def _parabola_design_cls() -> type:
     return ParabolaDesign
 
 
+def make_folders(*folders: tuple[str | Path, str]) -> None:
+    """Create every (folder, option) before anything is written into any of them.
+
+    ``check_output_dir`` cannot see every refusal (as root every folder passes
+    ``os.access``; ``/proc`` refuses ``mkdir`` all the same), so the folders are made
+    first; one that cannot be made is bad input naming its option, and the folders
+    made before it are removed again: nothing is left behind.
+    """
+    from magman.params import ParameterError
+
+    made: list[Path] = []
+    try:
+        for folder, option in folders:
+            p = Path(folder)
+            new = [q for q in (p, *p.parents) if not q.exists()]
+            try:
+                p.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ParameterError(f"{option} {str(folder)!r}: cannot create the folder "
+                                     f"({exc.strerror or exc})") from None
+            made.extend(new)  # innermost first
+    except ParameterError:
+        for q in made:
+            with contextlib.suppress(OSError):
+                q.rmdir()
+        raise
+
+
 MAX_TRIANGLES = 250_000
 """Largest estimated triangle count ``surface export`` accepts.
 
@@ -167,7 +196,7 @@ two minutes under load and 1e-7 (2.3 million) would take far longer.
 
 
 def _design(args: argparse.Namespace) -> int:
-    from magman.outputs import check_output_file, make_output_dir
+    from magman.outputs import check_output_file
 
     if args.plot is not None:
         check_output_file(args.plot, "--plot", suffixes=(".png", ".pdf", ".svg"))
@@ -175,7 +204,7 @@ def _design(args: argparse.Namespace) -> int:
     if args.plot:
         from magman.plotting import plot_surface_design
 
-        make_output_dir(Path(args.plot).parent)
+        make_folders((Path(args.plot).parent, "--plot"))
         plot_surface_design(design, args.plot)
     if args.json:
         print_json(design.to_dict())
@@ -206,7 +235,7 @@ def _estimated_triangles(design: SurfaceDesign, fab: FabricationParams) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from magman.fabrication import build_bowl, check_bowl, write_mesh
-    from magman.outputs import check_output_dir, check_output_file, make_output_dir
+    from magman.outputs import check_output_dir, check_output_file
     from magman.params import ParameterError
 
     out = check_output_file(args.out, "--out", suffixes=(".stl", ".3mf"))
@@ -226,7 +255,8 @@ def _export(args: argparse.Namespace) -> int:
             f"no printer resolves); use a coarser tolerance")
     solid = build_bowl(design.params, fab)
     report = check_bowl(solid, n_samples=args.samples)
-    make_output_dir(out.parent)
+    make_folders((out.parent, "--out"), *([(args.pictures, "--pictures")] if args.pictures
+                                          else []))
     path = write_mesh(solid.print_mesh(), out, title=f"magman bowl ({design.params.profile})")
     pictures = []
     if args.pictures:
