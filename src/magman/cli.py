@@ -133,6 +133,22 @@ finite_float: Callable[[str], float] = _option_type(
     "finite_float", float, math.isfinite, "a number", "finite", "A finite number.")
 
 
+def check_option(value: Any, cls: type, field: str, option: str) -> Any:
+    """``value`` of ``option`` checked as the schema checks ``cls.field`` in a file (type,
+    hard range, plausibility: ``--ball-radius 15`` -> "did you mean 0.015 m?"); None passes.
+
+    Raises
+    ------
+    magman.params.ParameterError
+        Naming ``option`` and the value.
+    """
+    from magman.schema import check_value, spec_of
+
+    if value is None:
+        return None
+    return check_value(value, typing.get_type_hints(cls)[field], spec_of(cls, field), option)
+
+
 # -- option blocks generated from parameter dataclasses -----------------------------------------
 
 _UNIT_SUFFIXES = (("_kg_m3", "KG/M3"), ("_deg", "DEG"), ("_m", "M"), ("_s", "S"), ("_n", "N"))

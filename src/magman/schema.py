@@ -254,6 +254,8 @@ def _check_number(value: Any, tp: type, spec: Spec, where: str, plausibility: bo
                 f"at least {lo:g}" if lo is not None else f"at most {hi:g}")
         hint = spec.hint or ("values are SI (metres, not millimetres)"
                              if spec.unit.startswith("m") else "values are SI")
+        if spec.unit == "m" and spec.is_plausible(v / 1000.0):
+            hint = f"did you mean {v / 1000.0:g} m? {hint}"
         raise ParameterError(f"{where} = {_show(value)}{_unit(spec)} is not plausible: "
                              f"expected {span}{_unit(spec)}; {hint}")
     return v

@@ -122,6 +122,15 @@ def _run(args: argparse.Namespace) -> int:
         if src or drv:
             raise ValueError("--twin replaces --source and --driver; give one or the other")
         src = drv = f"twin://{args.twin}"
+        from urllib.parse import urlsplit
+
+        try:
+            port = urlsplit(src).port
+        except ValueError as exc:
+            raise ValueError(f"--twin {args.twin!r} is not HOST:PORT ({exc}); an IPv6 host "
+                             "goes in brackets: [::1]:7700") from None
+        if port is None:
+            raise ValueError(f"--twin {args.twin!r} is not HOST:PORT (no port)")
     if not src or not drv:
         raise ValueError("magman run needs --source URL and --driver URL (or --twin HOST:PORT)")
     sc = _load(args.scenario)

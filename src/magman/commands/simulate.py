@@ -57,7 +57,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view on http://127.0.0.1:PORT/ and pace the simulation "
                    "to wall-clock time (0: any free port)")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+    p.add_argument("--speed", type=positive_float, default=None, metavar="X",
                    help="with --view: simulated seconds per wall-clock second (default: 1)")
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE (or a .py file) first, to register its controllers "
@@ -73,6 +73,9 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     from magman.simulation import simulate
     from magman.warmup import warm_up
 
+    if args.speed is not None and args.view is None:
+        raise ParameterError(f"--speed {args.speed:g} goes with --view PORT (it paces the live "
+                             "view); without --view the run goes as fast as it can")
     out = check_output_dir(args.out, "--out")
     changes = {}
     if args.model:
@@ -111,7 +114,8 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
             from magman.view.live import simulate_viewed
 
             result = simulate_viewed(
-                scenario, args.view, speed=args.speed, scenarios=builtin_scenario_names(),
+                scenario, args.view, speed=1.0 if args.speed is None else args.speed,
+                scenarios=builtin_scenario_names(),
                 load=builtin_scenario, recorder=recorder,
                 announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
         else:

@@ -136,8 +136,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="calibration JSON to write (default out/calibration.json)")
     c.add_argument("--ball-radius", type=float, default=0.015, metavar="M",
                    help="ball radius r_b [m]: plane of the homography (default 0.015)")
-    c.add_argument("--image-size", default="640x480", metavar="WxH",
-                   help="image size for --points (default 640x480)")
+    c.add_argument("--image-size", default=None, metavar="WxH",
+                   help="--points: image size [px] (default 640x480)")
     c.add_argument("--camera-height", type=float, default=0.40, metavar="M",
                    help="--synthetic: height of the simulated overhead camera [m]")
     c.add_argument("--seed", type=int, default=0, metavar="S", help="--synthetic: noise seed")
@@ -174,6 +174,14 @@ def _positive(option: str, value: float | None) -> float | None:
     return value
 
 
+def _ball_radius_option(value: float | None) -> float | None:
+    """``--ball-radius`` checked as a scenario's ``ball.radius_m`` (15 for 0.015 is refused)."""
+    from magman.cli import check_option
+    from magman.params import BallParams
+
+    return check_option(value, BallParams, "radius_m", "--ball-radius")
+
+
 def _at_least(option: str, value: int | None, low: int, high: int | None = None) -> None:
     if value is not None and (value < low or (high is not None and value > high)):
         rng = f">= {low}" if high is None else f"in {low}..{high}"
@@ -184,7 +192,7 @@ def _colour_args(args: argparse.Namespace) -> tuple[list[Any], list[int]]:
     from magman.vision.pipeline import colour_rules, load_rules
 
     _positive("--radius-px", args.radius_px)
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     _at_least("--bits", args.bits, 1, 8)
     tuned = load_rules(args.rules) if args.rules else None
     return colour_rules(args.colours, tuned)
@@ -341,7 +349,7 @@ def _annotate(args: argparse.Namespace) -> int:
     from magman.vision.annotate import annotate_frames, save_annotations
     from magman.vision.frames import load_folder
 
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     out = check_output_file(args.out, "--out", (".json",)) if args.out else \
         check_output_file(Path(args.folder) / "annotations.json", "FOLDER")
     calib = _load_calibration(args.calibration)
@@ -449,7 +457,7 @@ def _render(args: argparse.Namespace) -> int:
     _at_least("--n", args.n, 1)
     _at_least("--balls", args.balls, 1, 8)
     _at_least("--seed", args.seed, 0)
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     out = check_output_dir(args.out, "--out")
     try:
         looks = default_looks(args.balls, args.ball_radius)
@@ -467,6 +475,22 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _image_size(text: str | None) -> tuple[int, int]:
+    """``--image-size WxH`` [px] (None: 640x480)."""
+    if text is None:
+        return 640, 480
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(x) for x in parts)
+    except ValueError:
+        raise ParameterError(f"--image-size must be WxH in pixels (e.g. 640x480), "
+                             f"got {text!r}") from None
+    if not (1 <= w <= 100_000 and 1 <= h <= 100_000):
+        raise ParameterError(f"--image-size must be WxH with W and H in 1..100000 px, "
+                             f"got {text!r}")
+    return w, h
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from magman.vision.calibration import (
         Calibration,
@@ -477,17 +501,16 @@ def _calibrate(args: argparse.Namespace) -> int:
         save_calibration,
     )
 
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     _positive("--camera-height", args.camera_height)
     _at_least("--seed", args.seed, 0)
+    size = _image_size(args.image_size)
+    if not args.points and args.image_size is not None:
+        raise ParameterError(f"--image-size {args.image_size!r} goes with --points (the "
+                             "synthetic camera's image size is known)")
     out = check_output_file(args.out, "--out", (".json",))
     if args.points:
-        try:
-            w_, h_ = (int(x) for x in args.image_size.lower().split("x"))
-        except ValueError:
-            raise ParameterError(f"--image-size must be WxH, got {args.image_size!r}") from None
-        _at_least("--image-size width", w_, 1)
-        _at_least("--image-size height", h_, 1)
+        w_, h_ = size
         k = read_camera_matrix(args.camera_matrix) if args.camera_matrix else None
         img, world = read_marker_points(args.points)
         calib = calibrate_from_markers(img, world, image_size=(w_, h_), camera_matrix_guess=k,
