@@ -95,7 +95,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     a.set_defaults(func=_annotate)
 
-    t = _parser(vs, "tune", "HSV thresholds minimising the error against annotations")
+    t = _parser(vs, "tune", "HSV thresholds minimising the error against annotations; "
+                "every 4th frame is held out and judges the result, and only the colours "
+                "the frames show are tuned")
     t.add_argument("folder", metavar="FOLDER", help="folder of images")
     t.add_argument("--annotations", metavar="FILE",
                    help="annotations JSON (default FOLDER/annotations.json, made if missing)")
@@ -124,7 +126,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = c.add_mutually_exclusive_group(required=True)
     src.add_argument("--points", metavar="FILE",
                      help="marker image points: CSV rows u,v (the 16 coil markers, or those "
-                     "then the 8 slope markers) or u,v,x,y,z [px, m], or JSON "
+                     "then the 8 slope markers, in this order: row by row from the image's "
+                     "bottom edge up, each row left to right, as a camera with world +x to "
+                     "the right and +y up sees them; then the slope markers counter-clockwise "
+                     "from 22.5 deg; a fit that turns or mirrors the array is refused) or "
+                     "labelled rows u,v,x,y,z [px, m] (any order and camera mounting), or JSON "
                      "{image_points, world_points}")
     src.add_argument("--synthetic", action="store_true",
                      help="render balls on known positions with the simulated camera, detect "
@@ -428,7 +434,16 @@ def _tune(args: argparse.Namespace) -> int:
     out = res.to_dict()
     out["radius_px"] = radius
     out["annotations"] = str(ann_path)
-    if not res.improved:
+    untouched = out["untouched_colours"]
+    if untouched:
+        print(f"note: no ball of {', '.join(untouched)} in the tuning frames: "
+              f"{'that rule is' if len(untouched) == 1 else 'those rules are'} kept as given",
+              file=sys.stderr)
+    if res.rejected:
+        print(f"warning: the tuned rules did worse on the {len(res.held_out)} held-out frames "
+              f"(objective {res.held_out_initial_objective:.3f} px -> "
+              f"{res.held_out_objective:.3f} px); the starting rules are kept", file=sys.stderr)
+    elif not res.improved:
         print(f"warning: tuning could not improve on the starting rules (objective "
               f"{res.initial_objective:.3f} px after {res.evaluations} evaluations); check the "
               "annotations (annotate --calibration) and --colours", file=sys.stderr)
@@ -440,6 +455,13 @@ def _tune(args: argparse.Namespace) -> int:
         return 0
     print(f"objective {res.initial_objective:.3f} px -> {res.objective:.3f} px "
           f"({res.evaluations} evaluations, radius {radius:.2f} px)")
+    if res.held_out:
+        h = out["held_out"]
+        h0, h1 = h["initial_objective_px"], h["objective_px"]
+        print(f"held out {len(res.held_out)} frames: objective "
+              + (f"{h0:.3f} px -> {h1:.3f} px" if h0 is not None and h1 is not None
+                 else "undefined (no ball in them)")
+              + (" (rejected)" if res.rejected else ""))
     for r in res.rules:
         print(f"  {r.name}: hue {r.hue_deg:.1f} +- {r.hue_tol_deg:.1f} deg, s >= {r.s_min:.3f}, "
               f"v >= {r.v_min:.3f}")
@@ -513,9 +535,12 @@ def _calibrate(args: argparse.Namespace) -> int:
         w_, h_ = size
         k = read_camera_matrix(args.camera_matrix) if args.camera_matrix else None
         img, world = read_marker_points(args.points)
-        calib = calibrate_from_markers(img, world, image_size=(w_, h_), camera_matrix_guess=k,
-                                       ball_radius=args.ball_radius,
-                                       estimate_intrinsics=args.estimate_intrinsics)
+        try:
+            calib = calibrate_from_markers(img, world, image_size=(w_, h_),
+                                           camera_matrix_guess=k, ball_radius=args.ball_radius,
+                                           estimate_intrinsics=args.estimate_intrinsics)
+        except ParameterError as exc:
+            raise ParameterError(f"--points {args.points!r}: {exc}") from None
         info = {"source": str(args.points), "points": int(img.shape[0]),
                 "intrinsics": "given" if k is not None and not args.estimate_intrinsics
                 else "estimated"}

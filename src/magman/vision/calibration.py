@@ -394,14 +394,82 @@ def load_calibration(path: str | Path) -> Calibration:
     return Calibration.from_dict(d)
 
 
+MARKER_ORDER = ("row by row, the rows from the image's bottom edge up and each row from left "
+                "to right, as an overhead camera with world +x to the right and +y up sees "
+                "the coils (coil k = row * cols + col of coilfield.coil_positions; the first is "
+                "the coil at the smallest x and y), then the 8 slope markers counter-clockwise "
+                "from the one at 22.5 deg")
+"""The order of plain ``u,v`` marker rows (no world points given)."""
+
+
+def check_calibration(camera: PinholeCamera, image_points: np.ndarray,
+                      world_points: np.ndarray, labelled: bool = True,
+                      max_rms_px: float | None = None) -> float:
+    """Refuse a calibration that cannot be right; return its reprojection RMS [px].
+
+    A camera must lie above the surface, with every marker in front of it (a fit
+    that puts it below has matched a mirrored image: e.g. the points listed
+    column by column); its fit must be finite and within ``max_rms_px`` (default: a
+    quarter of the smallest distance between two image points, since a point
+    matched to the wrong marker is off by at least that distance).  For plain
+    ``u,v`` rows (``labelled`` False) the order is :data:`MARKER_ORDER`; the coil
+    array looks the same turned by 90 deg, so such rows are accepted only when the
+    fit has world +x within 45 deg of the image's +u, as that order implies; a
+    camera mounted otherwise needs labelled points (u,v,x,y,z).
+
+    Raises
+    ------
+    ParameterError
+        Saying which check failed, with the figure.
+    """
+    img = _points(image_points, 2, "image_points")
+    w = _points(world_points, 3, "world_points")
+    rms = reprojection_rms(camera, img, w)
+    order = "" if labelled else f"; plain u,v rows must be in the order: {MARKER_ORDER}"
+    if not math.isfinite(rms):
+        raise ParameterError(f"the marker fit failed (reprojection RMS {rms} px): the image "
+                             f"points do not match the markers in the order given{order}")
+    if max_rms_px is None:
+        d = np.linalg.norm(img[:, None, :] - img[None, :, :], axis=2)
+        d[np.diag_indices_from(d)] = np.inf
+        max_rms_px = 0.25 * float(d.min())
+    if rms > max_rms_px:
+        raise ParameterError(f"reprojection RMS {rms:.2f} px exceeds {max_rms_px:.2f} px: the "
+                             f"image points do not match the markers in the order given{order}")
+    centre = camera.centre_world
+    top = float(w[:, 2].max())
+    if centre[2] <= top:
+        raise ParameterError(f"the fit puts the camera {top - centre[2]:.3f} m below the "
+                             f"surface: the image points are mirrored against the markers "
+                             f"(e.g. listed column by column){order}")
+    depth = (w @ camera.rotation.T + camera.translation)[:, 2]
+    if np.any(depth <= 0):
+        raise ParameterError("the fit puts markers behind the camera: the image points do "
+                             f"not match the markers{order}")
+    if not labelled:
+        ux = camera.rotation[0]  # the image's +u direction in the world
+        ang = math.degrees(math.atan2(ux[1], ux[0]))
+        if abs(ang) > 45.0:
+            raise ParameterError(f"the fit turns the coil array by {ang:.0f} deg (world +x at "
+                                 f"{ang:.0f} deg from the image's +u); plain u,v rows must be "
+                                 f"in the order: {MARKER_ORDER}; for a camera mounted turned, "
+                                 "give labelled rows u,v,x,y,z")
+    return rms
+
+
 def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | None = None,
                            image_size: tuple[int, int] = (640, 480),
                            camera_matrix_guess: np.ndarray | None = None,
                            ball_radius: float = 0.015, estimate_intrinsics: bool = False,
                            estimate_distortion: bool = False,
                            coils: CoilArrayParams | None = None,
-                           surface: SurfaceParams | None = None) -> Calibration:
+                           surface: SurfaceParams | None = None,
+                           max_rms_px: float | None = None) -> Calibration:
     """Calibrate the camera from markers and derive the ball-centre-plane homography.
+
+    The result is checked (:func:`check_calibration`): a camera below the surface, a
+    non-finite or too large fit, and plain image points (no ``world_points``) whose
+    fit turns the coil array against :data:`MARKER_ORDER` are refused.
 
     Parameters
     ----------
@@ -410,7 +478,8 @@ def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | 
     world_points : ndarray, shape (N, 3), optional
         Marker positions [m]; by default :func:`default_marker_set` for the
         number of image points: the 16 coil markers row-major (coplanar: needs
-        ``camera_matrix_guess``), or those then 8 on the slope ring at rho = 90 mm.
+        ``camera_matrix_guess``), or those then 8 on the slope ring at rho = 90 mm,
+        in :data:`MARKER_ORDER`.
     image_size : (int, int)
         (width, height) [px].
     camera_matrix_guess, estimate_intrinsics, estimate_distortion :
@@ -420,6 +489,8 @@ def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | 
         flat region, as the thesis's vision pipeline does.
     coils, surface :
         Platform geometry for the default markers.
+    max_rms_px : float, optional
+        Largest reprojection RMS accepted [px] (default: see :func:`check_calibration`).
 
     Returns
     -------
@@ -432,8 +503,10 @@ def calibrate_from_markers(image_points: np.ndarray, world_points: np.ndarray | 
     cam = calibrate_camera(image_points, w, image_size, camera_matrix_guess,
                            estimate_intrinsics=estimate_intrinsics,
                            estimate_distortion=estimate_distortion)
+    rms = check_calibration(cam, img, w, labelled=world_points is not None,
+                            max_rms_px=max_rms_px)
     return Calibration(camera=cam, homography=homography_from_camera(cam, rb),
-                       ball_radius_m=rb, rms_px=reprojection_rms(cam, image_points, w),
+                       ball_radius_m=rb, rms_px=rms,
                        info={"markers": int(np.asarray(w).shape[0])})
 
 
@@ -607,6 +680,7 @@ def calibrate_synthetic(camera_height_m: float = 0.40, ball_radius: float = 0.01
         bias = cam.silhouette(world, rb).centres_px - cam.project(world)
         cam = calibrate_camera(img - bias, world, size, k)
     bias = cam.silhouette(world, rb).centres_px - cam.project(world)
+    rms = check_calibration(cam, img - bias, world)
     info = {"source": "synthetic", "points": int(img.shape[0]),
             "intrinsics": "estimated" if estimate_intrinsics else "known",
             "true_camera_centre_m": true_cam.centre_world.tolist(),
@@ -614,5 +688,4 @@ def calibrate_synthetic(camera_height_m: float = 0.40, ball_radius: float = 0.01
                                                           - true_cam.centre_world)),
             "focal_error_px": float(cam.fx - true_cam.fx)}
     return Calibration(camera=cam, homography=homography_from_camera(cam, rb),
-                       ball_radius_m=rb, rms_px=reprojection_rms(cam, img - bias, world),
-                       info=info)
+                       ball_radius_m=rb, rms_px=rms, info=info)

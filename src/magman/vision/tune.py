@@ -63,11 +63,24 @@ class TuneResult:
     initial_objective: float
     evaluations: int
     history: list[tuple[list[dict[str, Any]], float]] = field(default_factory=list)
+    tuned: tuple[bool, ...] = ()
+    held_out: tuple[int, ...] = ()
+    held_out_initial_objective: float = float("nan")
+    held_out_objective: float = float("nan")
+    searched_rules: tuple[HueRule, ...] = ()
 
     @property
     def improved(self) -> bool:
-        """Whether the search found rules better than the starting ones."""
-        return self.objective < self.initial_objective - 1e-12
+        """Whether the search found rules better than the starting ones on the tuning
+        frames, and no worse on the held-out frames (else ``rules`` are the starting ones)."""
+        return self.objective < self.initial_objective - 1e-12 and not self.rejected
+
+    @property
+    def rejected(self) -> bool:
+        """Whether the searched rules did worse than the starting ones on the held-out
+        frames (then ``rules`` are the starting ones)."""
+        return bool(self.held_out) and \
+            self.held_out_objective > self.held_out_initial_objective + 1e-12
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -75,8 +88,67 @@ class TuneResult:
                 "improved": self.improved,
                 "initial_rules": [r.to_dict() for r in self.initial_rules],
                 "initial_objective_px": self.initial_objective,
+                "tuned_colours": [r.name for r, t in zip(self.initial_rules, self.tuned,
+                                                         strict=True) if t],
+                "untouched_colours": [r.name for r, t in zip(self.initial_rules, self.tuned,
+                                                             strict=True) if not t],
+                "held_out": {"frames": list(self.held_out),
+                             "initial_objective_px": _finite(self.held_out_initial_objective),
+                             "objective_px": _finite(self.held_out_objective),
+                             "rejected": self.rejected},
+                "searched_rules": [r.to_dict() for r in self.searched_rules],
                 "evaluations": self.evaluations,
                 "history": [{"rules": h, "objective_px": o} for h, o in self.history]}
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+def held_out_frames(n_frames: int, fraction: float = 0.25) -> tuple[int, ...]:
+    """Indices of the frames :func:`tune_thresholds` holds out: every k-th frame
+    (k = round(1 / fraction)), starting with the (k-1)-th, at least one; none for one frame
+    or ``fraction`` 0."""
+    if fraction <= 0 or n_frames < 2:
+        return ()
+    k = max(2, round(1.0 / fraction))
+    idx = tuple(range(k - 1, n_frames, k))
+    return idx or (n_frames - 1,)
+
+
+def colours_shown(images: Sequence[np.ndarray], truth_px: np.ndarray,
+                  rules: Sequence[HueRule], patch: int = 2, s_min: float = 0.15,
+                  v_min: float = 0.1) -> tuple[bool, ...]:
+    """Which rules' colours the frames show: each annotated ball is given to the rule
+    whose centre hue is nearest to its own (the circular mean hue of the saturated pixels
+    of a (2 patch + 1)^2 patch at its centre); a rule no ball is given to is not shown.
+
+    The annotations (Hough circles) know where balls are, not their colours; without
+    this a rule whose colour no frame shows would be tuned to reject the other balls
+    (spurious detections), and miss its own balls afterwards.
+    """
+    from magman.vision.colour import rgb_to_hsv
+
+    hues = np.array([r.hue_deg for r in rules])
+    shown = [False] * len(rules)
+    tru = np.asarray(truth_px, dtype=float)
+    for img, balls in zip(images, tru, strict=True):
+        h_img, w_img = img.shape[:2]
+        for c in balls:
+            if not np.all(np.isfinite(c)):
+                continue
+            u, v = int(round(c[0])), int(round(c[1]))
+            win = img[max(v - patch, 0):min(v + patch + 1, h_img),
+                      max(u - patch, 0):min(u + patch + 1, w_img)].reshape(-1, 3)
+            hsv = rgb_to_hsv(win)
+            ok = (hsv[:, 1] >= s_min) & (hsv[:, 2] >= v_min)
+            if not ok.any():
+                continue
+            a = np.radians(hsv[ok, 0])
+            hue = np.degrees(np.arctan2(np.sin(a).mean(), np.cos(a).mean())) % 360.0
+            d = np.abs((hues - hue + 180.0) % 360.0 - 180.0)
+            shown[int(np.argmin(d))] = True
+    return tuple(shown)
 
 
 def detection_objective(detector: Detector, images: Sequence[np.ndarray], truth_px: np.ndarray,
@@ -119,9 +191,16 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                     make_detector: Callable[[ColourClassifier], Detector],
                     bits: int = 6, miss_penalty_px: float = 5.0, match: str = "nearest",
                     max_evaluations: int = 200, min_step_fraction: float = 1 / 16,
-                    tune_hue: bool = False, sweep: int = 6,
+                    tune_hue: bool = False, sweep: int = 6, hold_out: float = 0.25,
+                    tune_rules: Sequence[bool] | None = None,
                     progress: Callable[[int, int], None] | None = None) -> TuneResult:
-    """Pattern search over every rule's hue tolerance, s_min and v_min.
+    """Pattern search over the hue tolerance, s_min and v_min of the rules the frames show.
+
+    The frames of :func:`held_out_frames` are held out: the search sees the others,
+    and the starting and the searched rules are both judged on the held-out ones.
+    Searched rules that do worse there are rejected (the result's ``rules`` are then
+    the starting ones and ``improved`` is False).  Only the rules of the colours the
+    tuning frames show (:func:`colours_shown`) are searched; the others are kept.
 
     Parameters
     ----------
@@ -149,6 +228,10 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
         Also move each rule's centre hue (initial step 4 deg).
     sweep : int
         Values per parameter in the initial coarse sweep (0: none).
+    hold_out : float
+        Fraction of the frames held out (0: none; needs at least 2 frames otherwise).
+    tune_rules : sequence of bool, optional
+        Which rules to search (default: :func:`colours_shown` on the tuning frames).
     progress : callable, optional
         Called as ``progress(evaluations, max_evaluations)`` after every
         evaluation, and once with ``(max_evaluations, max_evaluations)`` at the
@@ -164,6 +247,19 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
     check_positive("miss_penalty_px", miss_penalty_px, allow_zero=True)
     if not images:
         raise ParameterError("tune_thresholds needs at least one frame")
+    if hold_out > 0 and len(images) < 2:
+        raise ParameterError(f"tuning holds frames out to judge the result: it needs at least "
+                             f"2 frames, got {len(images)}")
+    all_images, all_truth = list(images), np.asarray(truth_px, dtype=float)
+    held = held_out_frames(len(all_images), hold_out)
+    keep = [i for i in range(len(all_images)) if i not in held]
+    images = [all_images[i] for i in keep]
+    truth_px = all_truth[keep]
+    tuned = tuple(bool(t) for t in tune_rules) if tune_rules is not None else \
+        colours_shown(images, truth_px, rules)
+    if len(tuned) != len(rules):
+        raise ParameterError(f"tune_rules needs one flag per rule ({len(rules)}), "
+                             f"got {len(tuned)}")
     params = list(_PARAMS) + ([("hue_deg", 0.0, 360.0, 4.0)] if tune_hue else [])
     # x[k, p]: parameter p of rule k
     x = np.array([[getattr(r, p[0]) for p in params] for r in rules], dtype=float)
@@ -197,8 +293,10 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
     best = objective(x)
     initial = best
     history = [([r.to_dict() for r in make_rules(x)], best)]
+    search = [k for k in range(len(rules)) if tuned[k]]
+    steps[[k for k in range(len(rules)) if not tuned[k]]] = 0.0  # kept as they are
     # coarse sweep: `sweep` values of each parameter across its range, others fixed
-    for k in range(len(rules)):
+    for k in search:
         for p in range(len(params)):
             if params[p][0] == "hue_deg":
                 continue
@@ -211,10 +309,10 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                 if f < best - 1e-12:
                     best, x = f, trial
                     history.append(([r.to_dict() for r in make_rules(x)], best))
-    while evals < max_evaluations and np.any(steps > min_step_fraction *
-                                             np.array([p[3] for p in params])):
+    while search and evals < max_evaluations and np.any(steps > min_step_fraction *
+                                                        np.array([p[3] for p in params])):
         improved = False
-        for k in range(len(rules)):
+        for k in search:
             for p in range(len(params)):
                 if steps[k, p] <= min_step_fraction * params[p][3]:
                     continue
@@ -234,5 +332,24 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
             steps *= 0.5
     if progress is not None and evals < max_evaluations:
         progress(max_evaluations, max_evaluations)
-    return TuneResult(make_rules(x), float(best), rules, float(initial), evals, history)
+    searched = make_rules(x)
+    h0 = h1 = float("nan")
+    if held:
+        h_img, h_tru = [all_images[i] for i in held], all_truth[list(held)]
+
+        def judge(rs: Sequence[HueRule]) -> float:
+            try:
+                return detection_objective(make_detector(ColourClassifier(rs, bits)), h_img,
+                                           h_tru, miss_penalty_px, match)
+            except ParameterError:  # no ball in the held-out frames: nothing to judge by
+                return float("nan")
+
+        h0 = judge(rules)
+        h1 = h0 if searched == rules else judge(searched)
+    res = TuneResult(searched, float(best), rules, float(initial), evals, history, tuned,
+                     held, h0, h1, searched)
+    if res.rejected:  # worse on frames it did not see: keep the starting rules
+        res = TuneResult(rules, float(best), rules, float(initial), evals, history, tuned,
+                         held, h0, h1, searched)
+    return res
 
