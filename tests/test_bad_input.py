@@ -104,3 +104,111 @@ def test_independent_harness_finds_no_break():
     spec.loader.exec_module(mod)
     res = mod.run(200, seed=1)
     assert res["n_cases"] == 200 and res["n_broken"] == 0, res["failures"][:3]
+
+
+# -- the cases of the second outside review (issue: exit 0 on bad input, 10 of 448) -----------
+
+_SWEEP = 'scenario = "natural_oscillation"\nduration_s = 0.3\n'
+SWEEP_CASES = [
+    ('success = { metric = "nope", max = 1.0 }\n', "success.metric", "'nope'"),
+    ('metrics = ["y_rms_m", "y_rms"]\n', "metrics", "'y_rms'"),
+    ('marks = { "plant.frictionb" = 0.1 }\n[grid]\n"plant.friction_b" = [0.1, 0.2]\n',
+     "marks", "'plant.frictionb'"),
+    ("[grid]\n", "grid", "[grid]"),
+    ('[grid]\n"plant.friction_b" = [0.1, "x"]\n', "plant.friction_b", "'x'"),
+    ('[random]\nn = 3\n"plant.friction_b" = { uniform = [-1.0, 0.1] }\n', "plant.friction_b",
+     "-1.0"),
+]
+
+
+@pytest.mark.parametrize("text, key, value", SWEEP_CASES, ids=[c[1] + ":" + c[2]
+                                                                for c in SWEEP_CASES])
+def test_sweep_spec_case(text, key, value, tmp_path, capsys):
+    f = tmp_path / "spec.toml"
+    f.write_text(_SWEEP + text)
+    out = tmp_path / "out"
+    rc = main(["sweep", str(f), "--out", str(out), "--scheduler", "local"])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert key in lines[0] and value in lines[0], lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spec.toml"]  # nothing written
+
+
+def test_odd_coil_array_is_refused(tmp_path, capsys):
+    # the platform is built of modules of 2 x 2 coils (Sec 1.3): no array has 3 columns
+    f = tmp_path / "s.toml"
+    f.write_text("[coils]\ncols = 3\n")
+    rc = main(["simulate", str(f), "--out", str(tmp_path / "out")])
+    line = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in line and "coils.cols = 3" in line and "2 x 2" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
+def test_shipped_scenarios_use_even_arrays():
+    import tomllib
+
+    for f in SCENARIO_DIR.glob("*.toml"):
+        coils = tomllib.loads(f.read_text()).get("coils", {})
+        assert coils.get("rows", 4) % 2 == 0 and coils.get("cols", 4) % 2 == 0, f.name
+
+
+CLI_CASES_2 = [
+    (["vision", "calibrate", "--synthetic", "--image-size", "0x0", "--out", "{tmp}/c.json"],
+     "--image-size", "0x0"),
+    (["vision", "calibrate", "--synthetic", "--image-size", "abc", "--out", "{tmp}/c.json"],
+     "--image-size", "abc"),
+    (["vision", "calibrate", "--synthetic", "--image-size", "640x480", "--out",
+      "{tmp}/c.json"], "--image-size", "640x480"),
+    (["demo", "--speed", "2", "--out", "{tmp}/o"], "--speed", "2"),
+    (["surface", "export", "--pictures", "/proc/nope", "--out", "{tmp}/o/bowl.stl"],
+     "--pictures", "/proc/nope"),
+    (["connector", "export", "--pictures", "/proc/nope", "--out", "{tmp}/o/c.stl"],
+     "--pictures", "/proc/nope"),
+    (["run", "natural_oscillation", "--twin", "[::1:7700", "--duration", "1"], "--twin",
+     "[::1:7700"),
+    (["vision", "detect", "{tmp}", "--calibration", "{afile}", "--ball-radius", "15"],
+     "--ball-radius", "0.015 m"),
+]
+
+
+@pytest.mark.parametrize("args, option, value", CLI_CASES_2, ids=[c[1] + ":" + c[2]
+                                                                   for c in CLI_CASES_2])
+def test_cli_case_2(args, option, value, tmp_path, capsys):
+    subs = {"afile": _afile(tmp_path), "tmp": str(tmp_path)}
+    rc = main([a.format(**subs) for a in args])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert option in lines[0] and value in lines[0] and "Errno" not in lines[0], lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing written
+
+
+# surface/connector: the message names the option typed, never the internal key
+TYPED_CASES = [
+    (["surface", "export", "--thickness", "-0.002"], "--thickness", "-0.002"),
+    (["surface", "export", "--min-wall", "0"], "--min-wall", "0"),
+    (["surface", "export", "--density", "0"], "--density", "0"),
+    (["surface", "export", "--hole-diameter", "0.2"], "--hole-diameter", "0.2"),
+    (["surface", "export", "--base-radius", "0.2"], "--base-radius", "0.2"),
+    (["surface", "export", "--hole-depth", "0.05"], "--hole-depth", "0.05"),
+    (["surface", "export", "--hole-segments", "3"], "--hole-segments", "3"),
+    (["surface", "export", "--flat-radius", "0.2"], "--flat-radius", "0.2"),
+    (["surface", "design", "--alpha-max", "95"], "--alpha-max", "95"),
+    (["connector", "export", "--peg-diameter", "0.01"], "--peg-diameter", "0.01"),
+    (["connector", "export", "--link-width", "0.005"], "--link-width", "0.005"),
+    (["connector", "export", "--peg-length", "0"], "--peg-length", "0"),
+]
+
+
+@pytest.mark.parametrize("args, option, value", TYPED_CASES, ids=[c[1] for c in TYPED_CASES])
+def test_surface_and_connector_name_the_option_typed(args, option, value, tmp_path, capsys):
+    out = ["--out", str(tmp_path / "o" / "part.stl")] if args[1] == "export" else []
+    rc = main([*args, *out])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, err
+    assert option in lines[0] and value in lines[0], lines[0]
+    for internal in ("fabrication.", "connector.", "surface.", "_m ", "_m=", "_deg"):
+        assert internal not in lines[0], lines[0]
+    assert not (tmp_path / "o").exists()

@@ -297,3 +297,182 @@ def test_python_api_checks_ranges_but_not_plausibility():
     with pytest.raises(ParameterError, match="faults.drop_probability"):
         _Faults(drop_probability=2.0)
     assert build(_Faults, {"delays_s": [0, 0.5]}, "faults").delays_s == (0.0, 0.5)
+
+
+# -- sweep specs: valid specs, each spoiled once, through ``magman sweep`` ------------------------
+
+from magman.sweep import metric_names  # noqa: E402
+
+_SWEEP_GRID = {"plant.friction_b": [0.05, 0.1, 0.15], "plant.tilt_deg": [0.0, 0.5],
+               "controller.pid_y.kp": [0.05, 0.065]}
+_SWEEP_RANDOM = {"plant.coil_coefficient_factor": ("uniform", 0.8, 1.2),
+                 "camera.latency_s": ("normal", 0.026, 0.002)}
+
+
+@st.composite
+def sweep_specs(draw) -> dict:
+    """A valid sweep spec: some grid keys, some random keys, metrics, success and marks."""
+    grid = {k: v[:draw(st.integers(1, len(v)))]
+            for k, v in _SWEEP_GRID.items() if draw(st.booleans())}
+    rnd_keys = [k for k in _SWEEP_RANDOM if draw(st.booleans())]
+    metrics = draw(st.lists(st.sampled_from(["time_to_steady_s", "y_rms_m", "mean_activation",
+                                             "collisions"]), min_size=1, max_size=3,
+                            unique=True))
+    spec: dict = {"scenario": "natural_oscillation", "duration_s": 0.3, "metrics": metrics,
+                  "seed": draw(st.integers(0, 100)), "chunk_size": draw(st.integers(1, 50))}
+    if grid:
+        spec["grid"] = grid
+    if rnd_keys:
+        spec["random"] = {"n": draw(st.integers(1, 4)), "seed": draw(st.integers(0, 9)),
+                          **{k: {_SWEEP_RANDOM[k][0]: list(_SWEEP_RANDOM[k][1:])}
+                             for k in rnd_keys}}
+    if draw(st.booleans()):
+        spec["success"] = {"metric": draw(st.sampled_from(metrics)), "max": 10.0}
+    swept = list(grid) + rnd_keys
+    if swept and draw(st.booleans()):
+        spec["marks"] = {k: 0.1 for k in swept[:draw(st.integers(1, len(swept)))]}
+    return spec
+
+
+_words = st.text(st.characters(min_codepoint=97, max_codepoint=122), min_size=1, max_size=8)
+_non_numbers = st.one_of(_words, st.booleans(), st.lists(st.integers(0, 3), max_size=2),
+                         st.sampled_from([math.nan, math.inf, -math.inf]))
+
+
+@st.composite
+def spoiled_sweep_specs(draw) -> tuple[dict, str, str]:
+    """(a valid spec with one entry spoiled, the key the error must name, its value's text)."""
+    spec = draw(sweep_specs())
+    grid, rnd = spec.get("grid", {}), spec.get("random", {})
+    rules = ["metric", "success_metric", "success_bound", "empty_grid", "grid_key", "grid_value",
+             "grid_empty_list", "duration", "seed", "chunk", "top_key", "scenario",
+             "marks_key", "empty_random"]
+    if grid:
+        rules.append("marks_value")
+    if len(rnd) > 2:
+        rules += ["random_kind", "uniform_order", "normal_sigma", "random_n"]
+    rule = draw(st.sampled_from(rules))
+    if rule == "metric":
+        bad = draw(_words.filter(lambda w: w not in metric_names()))
+        spec["metrics"] = [*spec["metrics"], bad]
+        return spec, "metrics", repr(bad)
+    if rule == "success_metric":
+        bad = draw(st.one_of(_words.filter(lambda w: w not in spec["metrics"]),
+                             st.sampled_from([m for m in metric_names()
+                                              if m not in spec["metrics"]])))
+        spec["success"] = {"metric": bad, "max": 1.0}
+        return spec, "success.metric", repr(bad)
+    if rule == "success_bound":
+        bad = draw(_non_numbers)
+        spec["success"] = {"metric": spec["metrics"][0], "max": bad}
+        return spec, "success.max", repr(bad)
+    if rule == "empty_grid":
+        spec["grid"] = {}
+        return spec, "grid", "[grid]"
+    if rule == "grid_key":
+        key = draw(st.sampled_from(["plant.frictionb", "plant.friction", "contoller.pid_y.kp",
+                                    "camera.latency"]))
+        spec["grid"] = {**grid, key: [0.1]}
+        return spec, key, "0.1"
+    if rule == "grid_value":
+        key = draw(st.sampled_from(sorted(_SWEEP_GRID)))
+        bad = draw(st.one_of(_words, st.booleans(), st.just(-5.0) if "friction" in key else
+                             st.just("x")))
+        spec["grid"] = {**grid, key: [*_SWEEP_GRID[key][:1], bad]}
+        spec.get("random", {}).pop(key, None)
+        return spec, key, repr(bad)
+    if rule == "grid_empty_list":
+        key = draw(st.sampled_from(sorted(_SWEEP_GRID)))
+        spec["grid"] = {**grid, key: []}
+        return spec, key, "[]"
+    if rule == "duration":
+        bad = draw(st.one_of(_non_numbers, st.sampled_from([0.0, -1.0, 2e5])))
+        spec["duration_s"] = bad
+        return spec, "duration_s", repr(bad) if not isinstance(bad, float) else f"{bad:g}"
+    if rule == "seed":
+        bad = draw(st.one_of(st.integers(-100, -1), _words, st.just(1.5)))
+        spec["seed"] = bad
+        return spec, "seed", repr(bad)
+    if rule == "chunk":
+        bad = draw(st.one_of(st.integers(-5, 0), _words))
+        spec["chunk_size"] = bad
+        return spec, "chunk_size", repr(bad)
+    if rule == "top_key":
+        bad = draw(st.sampled_from(["metric", "durations", "grids", "sucess", "mark"]))
+        spec[bad] = 1
+        return spec, bad, repr(bad)
+    if rule == "scenario":
+        bad = draw(st.sampled_from(["natural_oscilation", "nope", "../x"]))
+        spec["scenario"] = bad
+        return spec, "scenario", repr(bad)
+    if rule == "marks_key":
+        bad = draw(st.sampled_from(["plant.frictionb", "ball.mass_kg", "plant.mass"]))
+        spec["marks"] = {**spec.get("marks", {}), bad: 0.1}
+        return spec, "marks", repr(bad)
+    if rule == "marks_value":
+        key = next(iter(grid))
+        bad = draw(_non_numbers)
+        spec["marks"] = {key: bad}
+        return spec, "marks", repr(bad)
+    if rule == "empty_random":
+        spec["random"] = {"n": 3}
+        return spec, "random", "{'n': 3}"
+    key = next(k for k in rnd if k not in ("n", "seed"))
+    if rule == "random_kind":
+        bad = draw(st.sampled_from(["beta", "gauss", "uniforms"]))
+        rnd[key] = {bad: [0.1, 0.2]}
+        return spec, key, repr(bad)
+    if rule == "uniform_order":
+        rnd[key] = {"uniform": [1.2, 0.8]}
+        return spec, key, "[1.2, 0.8]"
+    if rule == "normal_sigma":
+        rnd[key] = {"normal": [0.026, -0.01]}
+        return spec, key, "-0.01"
+    bad = draw(st.one_of(st.integers(-9, 0), _words))
+    rnd["n"] = bad
+    return spec, "random.n", repr(bad)
+
+
+def sweep_toml(spec: dict) -> str:
+    """A sweep spec as TOML: tables for grid and random, quoted dotted keys."""
+    def val(v):
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{json.dumps(k)} = {val(x)}" for k, x in v.items()) + "}"
+        return toml_value(v)
+
+    lines = [f"{k} = {val(v)}" for k, v in spec.items() if k not in ("grid", "random")]
+    for table in ("grid", "random"):
+        if table in spec:
+            lines.append(f"[{table}]")
+            lines += [f"{json.dumps(k)} = {val(v)}" for k, v in spec[table].items()]
+    return "\n".join(lines) + "\n"
+
+
+@settings(max_examples=20, deadline=None)
+@given(spec=sweep_specs())
+def test_valid_sweep_specs_parse(spec):
+    from magman.sweep import parse_spec
+
+    s = parse_spec(tomllib_loads(sweep_toml(spec)))
+    assert s.n_points >= 1 and list(s.metrics) == spec["metrics"]
+
+
+def tomllib_loads(text: str) -> dict:
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+@settings(max_examples=80, deadline=None)
+@given(case=spoiled_sweep_specs())
+def test_sweep_refuses_spoiled_specs_with_one_line_and_writes_nothing(case):
+    spec, needle, value = case
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "spec.toml"
+        f.write_text(sweep_toml(spec))
+        out = Path(tmp) / "out"
+        rc, stdout, err = run_cli(["sweep", str(f), "--out", str(out), "--scheduler", "local"])
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1 and "Traceback" not in err, (spec, rc, err)
+        assert needle in lines[0] and value in lines[0], (spec, needle, value, lines[0])
+        assert sorted(p.name for p in Path(tmp).iterdir()) == ["spec.toml"]

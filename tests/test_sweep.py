@@ -170,3 +170,15 @@ def test_cli_report_of_a_missing_sweep_exit_2(tmp_path, capsys):
     rc = main(["sweep", "report", str(tmp_path), "--out", str(tmp_path / "fig")])
     assert rc == 2 and "results.parquet" in capsys.readouterr().err
     assert not (tmp_path / "fig").exists()
+
+
+def test_metric_names_are_the_names_a_run_reports():
+    # the names a spec may keep are checked against metric_names(): every key of a real
+    # run's metrics must be among them (else a valid name would be refused)
+    from magman.scenario import builtin_scenario
+    from magman.simulation import simulate
+    from magman.sweep import metric_names
+
+    for name in ("natural_oscillation", "reference_tracking"):
+        s = builtin_scenario(name).replace(duration_s=0.2)
+        assert set(simulate(s).metrics().to_dict()) <= set(metric_names()), name

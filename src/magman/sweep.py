@@ -302,18 +302,18 @@ def parse_spec(data: dict[str, Any], base_dir: str | Path = ".") -> SweepSpec:
     if spec.success is not None and spec.success.min > spec.success.max:
         raise ParameterError(f"success needs min <= max, got min = {spec.success.min:g}, "
                              f"max = {spec.success.max:g}")
-    # every key and value must be valid in the scenario: the first point, then each grid
-    # value and each uniform bound (ranges are intervals) in turn, before anything runs
-    first = draw_values(spec)[0]
+    # every key and value must be valid in the scenario before anything runs: each grid
+    # value, each uniform bound (ranges are intervals) and each normal mean alone in the
+    # scenario, so that the message names its key; then the first point, all keys at once
     trials = [(f"grid.{k!r}", k, v) for k, vs in grid.items() for v in vs]
-    trials += [(f"random.{k!r}.uniform", k, v) for k, (kind, a, b) in rnd.items()
-               if kind == "uniform" for v in (a, b)]
+    trials += [(f"random.{k!r}.{kind}", k, v) for k, (kind, a, b) in rnd.items()
+               for v in ((a, b) if kind == "uniform" else (a,))]
     for where, k, v in trials:
         try:
-            _build_point(spec, 0, {**first, k: v})
+            _build_point(spec, 0, {k: v})
         except ParameterError as exc:
             raise ParameterError(f"{where} = {v!r}: {exc}") from None
-    point_scenario(spec, 0, first)
+    point_scenario(spec, 0, draw_values(spec)[0])
     return spec
 
 
