@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -266,3 +267,158 @@ def test_bad_files_name_the_option(scene: Path, tmp_path: Path, capsys) -> None:
         rc, out, err = run(capsys, "vision", *argv)
         assert rc == 2 and option in err and err.count("\n") == 1 and out == "", argv
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bin.dat", "few.csv"]
+
+
+# -- no silent wrong answer: marker order, mirrored or failed fits, tuning -------------------
+
+def _coil_grid_order(kind: str) -> np.ndarray:
+    k = np.arange(16).reshape(4, 4)
+    return {"row-major": k.ravel(), "column-major": k.T.ravel(),
+            "turned 90 deg": np.rot90(k).ravel(), "upside down": k[::-1].ravel(),
+            "shuffled": np.random.default_rng(0).permutation(16)}[kind]
+
+
+@pytest.mark.parametrize("kind, needle", [("column-major", "below the surface"),
+                                          ("upside down", "below the surface"),
+                                          ("turned 90 deg", "turns the coil array"),
+                                          ("shuffled", "reprojection RMS")])
+def test_plain_marker_rows_in_another_order_are_refused(kind: str, needle: str, tmp_path: Path,
+                                                        capsys) -> None:
+    # The 16 coil markers as plain u,v rows, listed in another order than the stated one:
+    # before, column-major gave 'RMS 0.000 px' and a camera 0.4 m below the board, shuffled
+    # rows 'RMS nan px', both exit 0.  Now: exit 2, one line naming --points, nothing written.
+    from magman.vision.calibration import marker_points
+
+    cam = PinholeCamera.overhead()
+    img = observe_markers(cam, marker_points(), noise_px=0.05, seed=2)[_coil_grid_order(kind)]
+    pts = tmp_path / "coils.csv"
+    pts.write_text("\n".join(f"{u},{v}" for u, v in img))
+    k = f"{cam.fx},{cam.fy},{cam.cx},{cam.cy}"
+    rc, _, err = run(capsys, "vision", "calibrate", "--points", str(pts), "--camera-matrix", k,
+                     "--out", str(tmp_path / "o" / "c.json"))
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, err
+    assert "--points" in lines[0] and needle in lines[0], lines[0]
+    assert "row by row" in lines[0]  # the message states the order it expects
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["coils.csv"]
+
+
+@pytest.mark.parametrize("kind", ["column-major", "turned 90 deg", "shuffled"])
+def test_labelled_marker_rows_in_any_order_give_the_same_camera(kind: str, tmp_path: Path,
+                                                               capsys) -> None:
+    # u,v,x,y,z rows carry their own correspondence: any order is the same fit, above the board
+    from magman.vision.calibration import marker_points
+
+    cam = PinholeCamera.overhead()
+    world = marker_points()
+    img = observe_markers(cam, world, noise_px=0.05, seed=2)
+    k = f"{cam.fx},{cam.fy},{cam.cx},{cam.cy}"
+    centres = []
+    for name, order in (("ref", np.arange(16)), (kind, _coil_grid_order(kind))):
+        pts = tmp_path / f"{name}.csv"
+        pts.write_text("\n".join(",".join(map(str, (*img[i], *world[i]))) for i in order))
+        out = tmp_path / f"{name}.json"
+        rc, _, err = run(capsys, "vision", "calibrate", "--points", str(pts), "--camera-matrix",
+                         k, "--out", str(out))
+        assert rc == 0, err
+        centres.append(load_calibration(out).camera.centre_world)
+    # the same least-squares problem in another row order: equal to the solver's precision
+    assert np.linalg.norm(centres[0] - centres[1]) < 1e-6
+    assert centres[1][2] > 0.3
+
+
+def test_a_camera_turned_on_its_mount_needs_labelled_points(tmp_path: Path, capsys) -> None:
+    # a camera turned 90 deg sees the array turned: plain rows in the stated order
+    # (as the image shows the coils) would be a silent wrong answer, so they are refused
+    from magman.vision.calibration import marker_points
+
+    cam = PinholeCamera.overhead(yaw_deg=90.0)
+    world = marker_points()
+    img = observe_markers(cam, world, noise_px=0.05, seed=2)
+    k = f"{cam.fx},{cam.fy},{cam.cx},{cam.cy}"
+    plain = tmp_path / "plain.csv"
+    plain.write_text("\n".join(f"{u},{v}" for u, v in img))
+    rc, _, err = run(capsys, "vision", "calibrate", "--points", str(plain), "--camera-matrix",
+                     k, "--out", str(tmp_path / "c.json"))
+    assert rc == 2 and "labelled" in err and not (tmp_path / "c.json").exists()
+    labelled = tmp_path / "labelled.csv"
+    labelled.write_text("\n".join(",".join(map(str, (*p, *w))) for p, w in zip(img, world,
+                                                                             strict=True)))
+    rc, _, err = run(capsys, "vision", "calibrate", "--points", str(labelled),
+                     "--camera-matrix", k, "--out", str(tmp_path / "c.json"))
+    assert rc == 0, err
+    got = load_calibration(tmp_path / "c.json").camera
+    # 0.05 px noise over a ~250 px span: height and yaw to ~2e-4 relative (the tilt of a
+    # view of coplanar markers is the weak direction, not checked here)
+    assert abs(got.centre_world[2] - cam.centre_world[2]) < 1e-3
+    yaw_err = math.degrees(math.acos(min(1.0, float(got.rotation[0] @ cam.rotation[0]))))
+    assert yaw_err < 0.5
+
+
+def test_tune_changes_only_the_colours_its_frames_show(scene: Path, tmp_path: Path,
+                                                       capsys) -> None:
+    # The frames show red and blue balls, no orange one.  Before, tune narrowed the orange
+    # rule (to +-4 deg, 'improved: true') and missed every orange ball afterwards.
+    from magman.vision.appearance import BallLook
+    from magman.vision.colour import PAINTS
+    from magman.vision.samples import render_samples
+
+    rules = tmp_path / "rules.json"
+    rc, out, err = run(capsys, "vision", "tune", str(scene / "frames"), "--colours", "red",
+                       "orange", "blue", "--max-evaluations", "40", "--json", "--out",
+                       str(rules))
+    t = json.loads(out)
+    assert rc == 0 and t["tuned_colours"] == ["red", "blue"]
+    assert t["untouched_colours"] == ["orange"] and "orange" in err
+    assert t["rules"][1] == t["initial_rules"][1]  # the orange rule as given
+    # every 4th of the 20 frames is held out, and the result there is reported
+    assert t["held_out"]["frames"] == [3, 7, 11, 15, 19]
+    assert t["held_out"]["initial_objective_px"] is not None
+    assert t["held_out"]["objective_px"] is not None
+    assert t["improved"] == (t["objective_px"] < t["initial_objective_px"]
+                             and not t["held_out"]["rejected"])
+    # frames of an orange ball: the tuned rules find every ball the presets find
+    orange = tmp_path / "orange"
+    render_samples(orange, 6, seed=11, region="flat", looks=[BallLook(rgb=PAINTS["orange"])])
+    found = []
+    for extra in ([], ["--rules", str(rules)]):
+        rc, out, _ = run(capsys, "vision", "detect", str(orange), "--calibration",
+                         str(scene / "cal.json"), "--colours", "orange", *extra, "--json")
+        assert rc == 0
+        found.append(sum(d["found"] for d in json.loads(out)["detections"]))
+    assert found == [6, 6]
+
+
+def test_tune_rejects_rules_that_do_worse_on_the_held_out_frames() -> None:
+    # An independent check of the hold-out: a 'detector' whose error is the rule's hue
+    # tolerance on the tuning frames and its opposite on the held-out ones (fake images
+    # carry their frame index); the search narrows the tolerance, the held-out frames
+    # say that is worse, and the starting rule is kept.
+    from magman.vision.colour import HueRule
+    from magman.vision.tune import held_out_frames, tune_thresholds
+
+    images = [np.full((8, 8, 3), i, np.uint8) for i in range(8)]
+    truth = np.full((8, 1, 2), 4.0)
+    held = held_out_frames(8)
+    assert held == (3, 7)
+
+    class Fake:
+        def __init__(self, c):
+            self.tol = c.rules[0].hue_tol_deg
+
+        def reset(self):
+            pass
+
+        def detect(self, image):
+            from magman.vision.detectors.base import Detection
+
+            i = int(image[0, 0, 0])
+            err = self.tol / 60.0 if i not in held else 1.0 - self.tol / 60.0
+            return [Detection(found=True, centre_px=np.array([4.0 + err, 4.0]),
+                              radius_px=3.0, confidence=1.0, label=0)]
+
+    start = HueRule("red", 0.0, 30.0)
+    res = tune_thresholds(images, truth, [start], Fake, max_evaluations=30, tune_rules=[True])
+    assert res.searched_rules[0].hue_tol_deg < 30.0  # narrowed on the tuning frames
+    assert res.held_out_objective > res.held_out_initial_objective
+    assert res.rejected and not res.improved and res.rules == (start,)
