@@ -5,15 +5,23 @@ against itself): scenario files are the shipped ones with one entry spoiled by a
 rule that reads only the TOML (a number as a string, millimetres for metres, a
 negative length, a boolean, NaN, a table for a value, a value for a table, a
 list for a value, a typo in a key, a wrong list length, a broken or binary
-file), and command lines are the owned commands (``simulate``, ``demo``,
-``surface design|export``, ``connector export``, ``figures model``) with one
-option spoiled (not a number, non-finite, out of its domain, an output path
-under a file, empty, or of the wrong kind, an unknown scenario name).
+file, an odd number of coil rows or columns), sweep specs are the shipped ones
+(``docs/sweeps/*.toml``) spoiled the same way (a typo in a metric name, in
+``success.metric``, in a ``marks`` key or in a swept key, an emptied ``[grid]``,
+a word among the grid values, swapped uniform bounds, an unknown top-level key),
+and command lines are the owned commands (``simulate``, ``demo``, ``surface
+design|export``, ``connector export``, ``figures model``, ``vision calibrate |
+detect | render``, ``run --twin``) with one option spoiled (not a number,
+non-finite, out of its domain, millimetres for metres, an output path under a
+file or where no folder can be made, empty, or of the wrong kind, an unknown
+scenario name, an option without the one it goes with, a malformed image size or
+URL, marker rows in another order than the stated one).
 
 Every case must end with exit code 2, exactly one line on stderr that names the
-option or key (``--thickness`` or ``thickness``) and shows the spoiled value,
-no traceback, and nothing written into the output folder.  The cases are drawn from a seeded
-generator (``--seed``), so that each seed gives new ones.
+option or key as the user typed it (``--thickness``, not ``thickness_m``) and
+shows the spoiled value, no traceback, and nothing written into the output
+folder.  The cases are drawn from a seeded generator (``--seed``), so that each
+seed gives new ones.
 
 Usage::
 
@@ -105,6 +113,8 @@ def _spoil(rng: random.Random, path: tuple[str, ...], v: Any) -> tuple[str, Any]
             rules.append(("millimetres for metres", lambda: 1000.0 * max(abs(v), 0.001) * 1.7))
         if name.endswith(("_kg", "_hz", "radius_m", "_n")) or name in ("rows", "cols"):
             rules.append(("negative", lambda: -abs(v) - rng.choice([0.5, 1, 3])))
+        if name in ("rows", "cols"):  # the platform is built of 2 x 2 modules
+            rules += [("odd array", lambda: rng.choice([1, 3, 5, 7, 9]))] * 3
     elif isinstance(v, str):
         if name in ("name", "description"):
             rules += [("number for a name", lambda: rng.choice([5, 2.5, True]))]
@@ -154,6 +164,13 @@ def scenario_cases(rng: random.Random, n: int) -> list[dict[str, Any]]:
             cases.append({"bytes": bytes(rng.randrange(256) for _ in range(64)) + b"\xff",
                           "needle": "s.toml", "rule": "binary file", "base": f.stem})
             continue
+        if r < 0.16:  # an array no set of 2 x 2 modules makes
+            key = rng.choice(["rows", "cols"])
+            odd = rng.choice([1, 3, 5, 7, 9, 11])
+            data.setdefault("coils", {})[key] = odd
+            cases.append({"text": _toml(data), "needle": f"coils.{key}", "rule": "odd array",
+                          "base": f.stem, "value": odd})
+            continue
         path, v = rng.choice(_leaves(data))
         spoiled = _spoil(rng, path, v)
         if spoiled is None:
@@ -161,6 +178,91 @@ def scenario_cases(rng: random.Random, n: int) -> list[dict[str, Any]]:
         rule, value = spoiled
         _set(data, path, value)
         cases.append({"text": _toml(data), "needle": ".".join(path), "rule": rule,
+                      "base": f.stem, "value": value})
+    return cases
+
+
+# -- sweep specs ------------------------------------------------------------------------------
+
+SWEEP_DIR = Path(__file__).resolve().parents[1] / "docs" / "sweeps"
+
+
+def _typo(rng: random.Random, word: str) -> str:
+    i = rng.randrange(len(word))
+    return rng.choice([word[:i] + word[i + 1:], word[:i] + "x" + word[i:], word + "s"])
+
+
+def _sweep_toml(data: dict) -> str:
+    def val(v: Any) -> str:
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{json.dumps(k)} = {val(x)}" for k, x in v.items()) + "}"
+        return _toml_value(v)
+
+    lines = [f"{k} = {val(v)}" for k, v in data.items() if k not in ("grid", "random")]
+    for table in ("grid", "random"):
+        if table in data:
+            lines.append(f"[{table}]")
+            lines += [f"{json.dumps(k)} = {val(v)}" for k, v in data[table].items()]
+    return "\n".join(lines) + "\n"
+
+
+def sweep_cases(rng: random.Random, n: int) -> list[dict[str, Any]]:
+    """``n`` shipped sweep specs with one entry spoiled (the TOML alone decides the rule)."""
+    shipped = sorted(SWEEP_DIR.glob("*.toml"))
+    cases: list[dict[str, Any]] = []
+    while len(cases) < n:
+        f = rng.choice(shipped)
+        data = tomllib.loads(f.read_text())
+        data["duration_s"] = 0.3
+        rule = rng.choice(["metric", "success", "marks", "empty grid", "grid key", "grid word",
+                           "uniform order", "top key", "grid not a list"])
+        grid = data.get("grid", {})
+        rnd = {k: v for k, v in data.get("random", {}).items() if isinstance(v, dict)}
+        if rule == "metric":
+            i = rng.randrange(len(data["metrics"]))
+            bad = _typo(rng, data["metrics"][i])
+            data["metrics"][i] = bad
+            needle, value = "metrics", bad
+        elif rule == "success" and "success" in data:
+            bad = _typo(rng, data["success"]["metric"])
+            data["success"]["metric"] = bad
+            needle, value = "success.metric", bad
+        elif rule == "marks" and data.get("marks"):
+            k = rng.choice(sorted(data["marks"]))
+            bad = _typo(rng, k)
+            data["marks"][bad] = data["marks"].pop(k)
+            needle, value = "marks", bad
+        elif rule == "empty grid" and grid:
+            data["grid"] = {}
+            needle, value = "grid", "[grid]"
+        elif rule == "grid key" and grid:
+            k = rng.choice(sorted(grid))
+            bad = _typo(rng, k)
+            grid[bad] = grid.pop(k)
+            data.pop("marks", None)
+            needle, value = bad, bad
+        elif rule == "grid word" and grid:
+            k = rng.choice(sorted(grid))
+            word = rng.choice(["x", "0,1", "fast", ""])
+            grid[k] = [*grid[k][:-1], word]
+            needle, value = k, word
+        elif rule == "uniform order" and any("uniform" in v for v in rnd.values()):
+            k = rng.choice(sorted(k for k, v in rnd.items() if "uniform" in v))
+            a, b = rnd[k]["uniform"]
+            data["random"][k] = {"uniform": [b, a]}
+            needle, value = k, b
+        elif rule == "top key":
+            k = rng.choice(sorted(data))
+            bad = _typo(rng, k)
+            data[bad] = data.pop(k)
+            needle, value = bad, bad
+        elif rule == "grid not a list" and grid:
+            k = rng.choice(sorted(grid))
+            grid[k] = grid[k][0]
+            needle, value = k, grid[k]
+        else:
+            continue
+        cases.append({"spec": _sweep_toml(data), "needle": needle, "rule": f"sweep {rule}",
                       "base": f.stem, "value": value})
     return cases
 
@@ -199,6 +301,30 @@ def cli_cases(rng: random.Random, n: int) -> list[dict[str, Any]]:
         (["demo", "--out"], ["{afile}", "{afile}/o", "", "  "], "--out"),
         (["simulate", "{scenario}", "--out"], ["{afile}", "{afile}/z", ""], "--out"),
     ]
+    # options the run would have ignored, malformed sizes and URLs, mm for m, marker order
+    ignored = [
+        (["vision", "calibrate", "--synthetic", "--out", "{tmp}/c.json", "--image-size"],
+         ["0x0", "abc", "640", "-1x480", "640x0", "x", "640x480x3", "1e3x480", "640x480"],
+         "--image-size"),
+        (["vision", "calibrate", "--points", "{markers}", "--camera-matrix", "{k}", "--out",
+          "{tmp}/c.json", "--image-size"], ["0x0", "abc", "0x480", "640x", ""], "--image-size"),
+        (["demo", "--out", "{tmp}/out", "--speed"], ["2", "0.5", "10"], "--speed"),
+        (["simulate", "{scenario}", "--out", "{tmp}/out", "--speed"], ["3", "1"], "--speed"),
+        (["surface", "export", "--out", "{tmp}/out/b.stl", "--pictures"],
+         ["/proc/nope", "/proc/nope/deeper", "/proc/1/x"], "--pictures"),
+        (["connector", "export", "--out", "{tmp}/out/c.stl", "--pictures"],
+         ["/proc/nope", "/proc/nope/q"], "--pictures"),
+        (["run", "natural_oscillation", "--duration", "1", "--twin"],
+         ["[::1:7700", "[::1", "localhost", "127.0.0.1:", "127.0.0.1:x"], "--twin"),
+        (["vision", "detect", "{tmp}", "--calibration", "{afile}", "--ball-radius"],
+         ["15", "10", "20", "0.0001", "50"], "--ball-radius"),
+        (["vision", "render", "--out", "{tmp}/out", "--ball-radius"], ["15", "12.5", "0.0002"],
+         "--ball-radius"),
+        (["vision", "calibrate", "--synthetic", "--out", "{tmp}/c.json", "--ball-radius"],
+         ["15", "10"], "--ball-radius"),
+    ]
+    orders = ["column-major", "turned 90 deg", "turned 180 deg", "shuffled", "two swapped",
+              "upside down"]
     names = ["../../x", "/etc/passwd", "natural_oscilation", "NATURAL_OSCILLATION", "x.toml",
              "natural_oscillation.toml", "../scenarios/natural_oscillation", ".", ""]
     cases: list[dict[str, Any]] = []
@@ -218,6 +344,18 @@ def cli_cases(rng: random.Random, n: int) -> list[dict[str, Any]]:
                 val = repr(rng.choice(numeric[cmd][opt]))
             args = [*cmd, f"{opt}={val}", *_default_out(cmd)]
             needle = opt
+        elif r < 0.6:
+            base, vals, opt = rng.choice(ignored)
+            val = rng.choice(vals)
+            args = [*base, val]
+            needle = opt
+        elif r < 0.65:
+            order = rng.choice(orders)
+            args = ["vision", "calibrate", "--points", "{markers}", "--camera-matrix", "{k}",
+                    "--out", "{tmp}/out/c.json"]
+            cases.append({"args": args, "needle": "--points", "value": "{markers}",
+                          "markers_order": order, "rule": f"marker rows {order}"})
+            continue
         elif r < 0.85:
             base, vals, opt = rng.choice(outputs)
             val = rng.choice(vals)
@@ -239,6 +377,32 @@ def _default_out(cmd: tuple[str, ...]) -> list[str]:
     return ["--out", "{tmp}/out"]
 
 
+# The simulated overhead camera (PinholeCamera.overhead(): 0.4 m above the board, f = 834.8 px,
+# 640 x 480) written out here, and the 16 coil markers on its 25 mm grid, so that the marker
+# rows do not come from the code under test.
+_F, _CX, _CY, _Z = 0.5 * 480 * 0.40 / 0.115, 319.5, 239.5, 0.40
+_K = f"{_F},{_F},{_CX},{_CY}"
+
+
+def _marker_rows(order: str) -> str:
+    """The 16 coil markers as plain u,v rows, in the stated order or another one."""
+    pitch = 0.025
+    pts = []
+    for r in range(4):
+        for c in range(4):
+            x, y = (c - 1.5) * pitch, (r - 1.5) * pitch
+            pts.append((_CX + _F * x / _Z, _CY - _F * y / _Z))  # +x right, +y up in the image
+    idx = [[4 * r + c for c in range(4)] for r in range(4)]
+    perm = {"row-major": [i for row in idx for i in row],
+            "column-major": [idx[r][c] for c in range(4) for r in range(4)],
+            "turned 90 deg": [idx[r][c] for c in range(4) for r in range(3, -1, -1)],
+            "turned 180 deg": list(range(15, -1, -1)),
+            "shuffled": random.Random(len(order)).sample(range(16), 16),
+            "two swapped": [1, 0, *range(2, 16)],
+            "upside down": [i for row in idx[::-1] for i in row]}[order]
+    return "".join(f"{pts[i][0]:.3f},{pts[i][1]:.3f}\n" for i in perm)
+
+
 # -- the contract -----------------------------------------------------------------------------
 
 def _run(args: list[str]) -> tuple[int | None, str, str]:
@@ -255,10 +419,8 @@ def _run(args: list[str]) -> tuple[int | None, str, str]:
 
 
 def _names(msg: str, needle: str) -> bool:
-    if needle in msg:
-        return True
-    # An option may be named by its key: --alpha-max -> alpha_max (alpha_max_deg).
-    return needle.startswith("--") and needle[2:].replace("-", "_") in msg
+    # As the user typed it: --thickness, not thickness_m or fabrication.thickness_m.
+    return needle in msg
 
 
 def _shows_value(msg: str, value: Any) -> bool:
@@ -291,8 +453,14 @@ def check(case: dict[str, Any], tmp: Path) -> list[str]:
     subs = {}
     if "args" in case:
         subs = {"afile": str(afile), "tmp": str(tmp),
-                "scenario": str(SCENARIO_DIR / "natural_oscillation.toml")}
+                "scenario": str(SCENARIO_DIR / "natural_oscillation.toml"),
+                "markers": str(tmp / "markers.csv"), "k": _K}
+        (tmp / "markers.csv").write_text(_marker_rows(case.get("markers_order", "row-major")))
         args = [re.sub(r"\{(\w+)\}", lambda m: subs[m.group(1)], a) for a in case["args"]]
+    elif "spec" in case:
+        f = tmp / "spec.toml"
+        f.write_text(case["spec"])
+        args = ["sweep", str(f), "--out", str(tmp / "out"), "--scheduler", "local"]
     else:
         f = tmp / "s.toml"
         if "bytes" in case:
@@ -318,19 +486,22 @@ def check(case: dict[str, Any], tmp: Path) -> list[str]:
     if lines and "value" in case and not _shows_value(lines[-1], value):
         broken.append(f"does not show the value {value!r}")
     left = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*")
-                  if p.name not in ("afile", "s.toml"))
+                  if p.name not in ("afile", "s.toml", "spec.toml", "markers.csv"))
     if left:
         broken.append(f"wrote {left}")
     case["seconds"] = time.perf_counter() - t0
     case["stderr"] = lines[-1] if lines else ""
-    case["argv"] = args if "args" in case else ["simulate", "FILE"]
+    case["argv"] = args if "args" in case else (["sweep", "SPEC"] if "spec" in case
+                                                else ["simulate", "FILE"])
     return broken
 
 
 def run(n: int, seed: int) -> dict[str, Any]:
     """Draw ``n`` cases (about half scenario files, half command lines) and check each."""
     rng = random.Random(seed)
-    cases = scenario_cases(rng, n // 2) + cli_cases(rng, n - n // 2)
+    n_sweep = n // 8
+    cases = scenario_cases(rng, n // 2 - n_sweep) + sweep_cases(rng, n_sweep) + \
+        cli_cases(rng, n - n // 2)
     failures = []
     times = []
     t0 = time.perf_counter()
@@ -343,8 +514,9 @@ def run(n: int, seed: int) -> dict[str, Any]:
                              "needle": case["needle"], "argv": case["argv"],
                              "value": repr(case.get("value")), "broken": broken,
                              "stderr": case["stderr"][:300]})
-    return {"n_cases": len(cases), "seed": seed, "n_scenario_files": n // 2,
-            "n_command_lines": n - n // 2, "n_broken": len(failures),
+    return {"n_cases": len(cases), "seed": seed, "n_scenario_files": n // 2 - n_sweep,
+            "n_sweep_specs": n_sweep, "n_command_lines": n - n // 2,
+            "n_broken": len(failures),
             "wall_s": time.perf_counter() - t0,
             "slowest": [{"seconds": t, "argv": a} for t, a in sorted(times, reverse=True)[:3]],
             "failures": failures}
@@ -362,6 +534,7 @@ def main_(argv: list[str] | None = None) -> int:
         print(json.dumps(res))
     else:
         print(f"{res['n_cases']} bad inputs ({res['n_scenario_files']} scenario files, "
+              f"{res['n_sweep_specs']} sweep specs, "
               f"{res['n_command_lines']} command lines), seed {res['seed']}: "
               f"{res['n_broken']} broke the contract ({res['wall_s']:.1f} s)")
         for t in res["slowest"]:
