@@ -160,6 +160,8 @@ CLI_CASES_2 = [
      "--image-size", "abc"),
     (["vision", "calibrate", "--synthetic", "--image-size", "640x480", "--out",
       "{tmp}/c.json"], "--image-size", "640x480"),
+    (["vision", "calibrate", "--points", "{afile}", "--image-size", "0x480", "--out",
+      "{tmp}/c.json"], "--image-size", "0x480"),
     (["demo", "--speed", "2", "--out", "{tmp}/o"], "--speed", "2"),
     (["surface", "export", "--pictures", "/proc/nope", "--out", "{tmp}/o/bowl.stl"],
      "--pictures", "/proc/nope"),

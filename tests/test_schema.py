@@ -310,11 +310,15 @@ _SWEEP_RANDOM = {"plant.coil_coefficient_factor": ("uniform", 0.8, 1.2),
 
 
 @st.composite
-def sweep_specs(draw) -> dict:
+def sweep_specs(draw, need_grid: bool = False, need_random: bool = False) -> dict:
     """A valid sweep spec: some grid keys, some random keys, metrics, success and marks."""
     grid = {k: v[:draw(st.integers(1, len(v)))]
             for k, v in _SWEEP_GRID.items() if draw(st.booleans())}
+    if need_grid and not grid:
+        grid = {"plant.friction_b": _SWEEP_GRID["plant.friction_b"]}
     rnd_keys = [k for k in _SWEEP_RANDOM if draw(st.booleans())]
+    if need_random and not rnd_keys:
+        rnd_keys = ["plant.coil_coefficient_factor"]
     metrics = draw(st.lists(st.sampled_from(["time_to_steady_s", "y_rms_m", "mean_activation",
                                              "collisions"]), min_size=1, max_size=3,
                             unique=True))
@@ -339,19 +343,20 @@ _non_numbers = st.one_of(_words, st.booleans(), st.lists(st.integers(0, 3), max_
                          st.sampled_from([math.nan, math.inf, -math.inf]))
 
 
+SWEEP_RULES = ["metric", "success_metric", "success_bound", "empty_grid", "grid_key",
+               "grid_value", "grid_empty_list", "duration", "seed", "chunk", "top_key",
+               "scenario", "marks_key", "empty_random", "marks_value", "random_kind",
+               "uniform_order", "normal_sigma", "random_n"]
+
+
 @st.composite
-def spoiled_sweep_specs(draw) -> tuple[dict, str, str]:
-    """(a valid spec with one entry spoiled, the key the error must name, its value's text)."""
-    spec = draw(sweep_specs())
+def spoiled_sweep_specs(draw, rule: str) -> tuple[dict, str, str]:
+    """(a valid spec with one entry spoiled by ``rule``, the key the error must name, its
+    value's text)."""
+    spec = draw(sweep_specs(need_grid=rule == "marks_value",
+                            need_random=rule in ("random_kind", "uniform_order",
+                                                 "normal_sigma", "random_n")))
     grid, rnd = spec.get("grid", {}), spec.get("random", {})
-    rules = ["metric", "success_metric", "success_bound", "empty_grid", "grid_key", "grid_value",
-             "grid_empty_list", "duration", "seed", "chunk", "top_key", "scenario",
-             "marks_key", "empty_random"]
-    if grid:
-        rules.append("marks_value")
-    if len(rnd) > 2:
-        rules += ["random_kind", "uniform_order", "normal_sigma", "random_n"]
-    rule = draw(st.sampled_from(rules))
     if rule == "metric":
         bad = draw(_words.filter(lambda w: w not in metric_names()))
         spec["metrics"] = [*spec["metrics"], bad]
@@ -418,6 +423,10 @@ def spoiled_sweep_specs(draw) -> tuple[dict, str, str]:
         spec["random"] = {"n": 3}
         return spec, "random", "{'n': 3}"
     key = next(k for k in rnd if k not in ("n", "seed"))
+    if rule == "uniform_order":
+        key = next(k for k in rnd if k in _SWEEP_RANDOM and _SWEEP_RANDOM[k][0] == "uniform") \
+            if any(k in _SWEEP_RANDOM and _SWEEP_RANDOM[k][0] == "uniform" for k in rnd) \
+            else key
     if rule == "random_kind":
         bad = draw(st.sampled_from(["beta", "gauss", "uniforms"]))
         rnd[key] = {bad: [0.1, 0.2]}
@@ -463,10 +472,11 @@ def tomllib_loads(text: str) -> dict:
     return tomllib.loads(text)
 
 
-@settings(max_examples=80, deadline=None)
-@given(case=spoiled_sweep_specs())
-def test_sweep_refuses_spoiled_specs_with_one_line_and_writes_nothing(case):
-    spec, needle, value = case
+@pytest.mark.parametrize("rule", SWEEP_RULES)
+@settings(max_examples=8, deadline=None)
+@given(data=st.data())
+def test_sweep_refuses_spoiled_specs_with_one_line_and_writes_nothing(rule, data):
+    spec, needle, value = data.draw(spoiled_sweep_specs(rule), label=rule)
     with tempfile.TemporaryDirectory() as tmp:
         f = Path(tmp) / "spec.toml"
         f.write_text(sweep_toml(spec))

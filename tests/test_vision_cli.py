@@ -275,13 +275,15 @@ def _coil_grid_order(kind: str) -> np.ndarray:
     k = np.arange(16).reshape(4, 4)
     return {"row-major": k.ravel(), "column-major": k.T.ravel(),
             "turned 90 deg": np.rot90(k).ravel(), "upside down": k[::-1].ravel(),
-            "shuffled": np.random.default_rng(0).permutation(16)}[kind]
+            "shuffled": np.random.default_rng(0).permutation(16),
+            "two swapped": np.array([1, 0, *range(2, 16)])}[kind]
 
 
 @pytest.mark.parametrize("kind, needle", [("column-major", "below the surface"),
                                           ("upside down", "below the surface"),
                                           ("turned 90 deg", "turns the coil array"),
-                                          ("shuffled", "reprojection RMS")])
+                                          ("shuffled", "reprojection RMS nan"),
+                                          ("two swapped", "exceeds")])
 def test_plain_marker_rows_in_another_order_are_refused(kind: str, needle: str, tmp_path: Path,
                                                         capsys) -> None:
     # The 16 coil markers as plain u,v rows, listed in another order than the stated one:
