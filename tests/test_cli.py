@@ -33,8 +33,8 @@ def test_surface_design_plot(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["surface", "design", "--alpha-max", "90"], "alpha_max_deg"),
-    (["surface", "design", "--flat-radius", "0.2"], "flat_radius"),
+    (["surface", "design", "--alpha-max", "90"], "--alpha-max"),  # as typed, not alpha_max_deg
+    (["surface", "design", "--flat-radius", "0.2"], "--flat-radius"),
     (["surface", "design", "--alpha-max", "abc"], "--alpha-max"),
     (["demo", "--seed", "-1"], "--seed"),
     (["demo", "../../x"], "'../../x'"),

@@ -335,7 +335,9 @@ def test_bad_fabrication_input(kw, name, argv, monkeypatch, capsys, tmp_path):
         build_bowl(DESIGN, FabricationParams(**kw))
     out = tmp_path / "x.stl"
     rc, _, err = run_cli(["surface", "export", "--out", str(out), *argv], monkeypatch, capsys)
-    assert rc == 2 and name in err and err.count("\n") == 1 and not out.exists()
+    option = "--" + name.removesuffix("_m").replace("_", "-")  # as typed, not the field
+    assert rc == 2 and option in err and name not in err and err.count("\n") == 1
+    assert not out.exists()
 
 
 def test_part_larger_than_build_volume(monkeypatch, capsys, tmp_path):
@@ -422,7 +424,7 @@ def test_connector_bad_input(kw, name, monkeypatch, capsys, tmp_path):
     flag = "--" + name.removesuffix("_m").replace("_", "-")
     rc, _, err = run_cli(["connector", "export", "--out", str(tmp_path / "c.stl"), flag,
                           str(next(iter(kw.values())))], monkeypatch, capsys)
-    assert rc == 2 and name in err
+    assert rc == 2 and flag in err and name not in err  # the option typed, not the field
 
 
 def test_connector_cli(monkeypatch, capsys, tmp_path):
