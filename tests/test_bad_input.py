@@ -197,6 +197,7 @@ TYPED_CASES = [
     (["surface", "export", "--hole-segments", "3"], "--hole-segments", "3"),
     (["surface", "export", "--flat-radius", "0.2"], "--flat-radius", "0.2"),
     (["surface", "design", "--alpha-max", "95"], "--alpha-max", "95"),
+    (["surface", "design", "--ball-radius", "15"], "--ball-radius", "did you mean 0.015 m"),
     (["connector", "export", "--peg-diameter", "0.01"], "--peg-diameter", "0.01"),
     (["connector", "export", "--link-width", "0.005"], "--link-width", "0.005"),
     (["connector", "export", "--peg-length", "0"], "--peg-length", "0"),

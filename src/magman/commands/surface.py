@@ -87,8 +87,11 @@ def fabrication_from_args(args: argparse.Namespace) -> FabricationParams:
 
 def design_from_args(args: argparse.Namespace) -> SurfaceDesign:
     """The :class:`~magman.surface.SurfaceDesign` the options describe."""
+    from magman.cli import check_option
+    from magman.params import BallParams
     from magman.surface import design_surface
 
+    check_option(args.ball_radius, BallParams, "radius_m", "--ball-radius")  # 15 for 0.015
     profile = getattr(args, "profile", "arc")
     a = getattr(args, "parabola_a", None)
     if profile == "arc":
