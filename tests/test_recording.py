@@ -109,9 +109,9 @@ def test_cli_record_replay_plot_and_bad_logs(tmp_path, capsys):
     capsys.readouterr()
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not a log at all")
-    half = tmp_path / "half.mcap"
-    half.write_bytes(log.read_bytes()[: log.stat().st_size // 2])
-    for p in (bad, half, tmp_path / "missing.mcap"):
+    head = tmp_path / "head.mcap"  # cut inside its header: nothing to recover
+    head.write_bytes(log.read_bytes()[:12])
+    for p in (bad, head, tmp_path / "missing.mcap"):
         for cmd in (["replay", str(p)], ["plot", str(p), "--out", str(tmp_path / "f2")]):
             assert main(cmd) == 2
             err = capsys.readouterr().err

@@ -8,7 +8,12 @@ being run is imported (the others are listed from :data:`COMMANDS`), so that
 Exit codes: 0 success; 1 the work ran but ended in an event (a simulated ball
 left the surface, or the state turned non-finite: ``--json`` says which and
 when); 2 bad input (one line on stderr that names the option or key and the
-value, never a traceback, nothing written); 130 interrupted.
+value, never a traceback, nothing written), or an output (``--out``,
+``--record``) in use by another live process (named); 130 after SIGINT (Ctrl-C)
+and 143 after SIGTERM, for every command (:mod:`magman.interrupts`): ``simulate``
+and ``demo`` then end the loop at the next tick and write what was done, marked
+``"cut_short": true``; other commands stop and leave no half-written file.
+``magman run`` runs until a signal by design and exits 0 after one.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("runtime", "close the loop in real time against a camera and the coils"),
     "replay": ("recording", "re-run the control step on a recording and compare its commands"),
     "plot": ("recording", "draw the demo's figures from a recording"),
+    "recover": ("recording", "rewrite a recording cut short as a complete, indexed file"),
     "view": ("view", "play a recording in the browser"),
     "animate": ("view", "write a recording's top view and traces as MP4 or GIF"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
@@ -245,7 +251,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """
     parser = _Parser(prog="magman", description="Magnetic manipulation of steel balls on a "
                      "curved surface: design, model, vision, control, simulation.",
-                     **help_kwargs("magman demo --out out  (then: magman COMMAND --help)"))
+                     epilog=epilog("magman demo --out out  (then: magman COMMAND --help)")
+                     + "\nexit codes: 0 done; 1 the run ended in an event; 2 bad input or an "
+                     "output in use by another process; 130 after Ctrl-C, 143 after SIGTERM "
+                     "(simulate/demo write what was done, marked cut_short; magman run exits 0)",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"magman {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -271,18 +281,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help/--version (0) or a usage error (2, one line)
         return int(exc.code or 0)
+    from magman.interrupts import Interrupted, terminate_as_interrupt
+
     func: Callable[[argparse.Namespace], int | None] = args.func
     try:
-        rc = func(args)
+        with terminate_as_interrupt():
+            rc = func(args)
     except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
             PermissionError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         text = " ".join(line.strip() for line in str(msg).splitlines())  # one line, values kept
         print(f"magman: error: {text}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("magman: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        code, name = (exc.exit_code, str(exc)) if isinstance(exc, Interrupted) else \
+            (130, "SIGINT")
+        print(f"magman: stopped by {name} (exit {code}); files being written were left whole "
+              "or not written; a recording is closed and readable", file=sys.stderr)
+        return code
     except BrokenPipeError:  # the reader (e.g. head) closed stdout: not an error of ours
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
         return 141

@@ -34,8 +34,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import queue
 import threading
+import time
+import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -76,6 +79,26 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                        "active": {"type": "boolean"}}},
 }
 """JSON Schema of each channel."""
+
+
+FLUSH_S = 0.2
+"""Longest wall time a written tick waits in the writer before it reaches the OS [s].
+
+A recording killed by SIGKILL (or a crash) loses at most this much of its last
+ticks plus the queue (5 % of 4 s); the OS writes the page cache out by itself.
+"""
+
+SYNC_S = 1.0
+"""The writer fsyncs the log at most this often [s] (a power cut loses about this much)."""
+
+CHUNK_BYTES = 256 * 1024
+"""A chunk ends (and is written) when its uncompressed messages reach this size [bytes]."""
+
+QUEUE_TICKS_BLOCK = 64
+"""Ticks a simulation may run ahead of the writer (more would be lost by a SIGKILL)."""
+
+QUEUE_TICKS_DROP = 20000
+"""Ticks a wall-clock run may queue before it drops (it never waits for the disk)."""
 
 
 class LogError(ValueError):
@@ -143,40 +166,80 @@ class Recorder:
     on_full : {"block", "drop"}
         What :meth:`tick` does when the queue is full: wait (simulation) or
         drop and count (wall-clock runs: the loop never waits).
-    queue_size : int
-        Messages the queue holds.
+    queue_size : int, optional
+        Ticks the queue holds (default :data:`QUEUE_TICKS_BLOCK` or
+        :data:`QUEUE_TICKS_DROP`).
     npz : bool
-        Write the array export ``LOG.npz`` on close.
+        Write the array export ``LOG.npz`` on close (a stale one is removed at once).
+    flush_s : float
+        A tick reaches the OS at most this long after it was written [s] (wall time,
+        read by the writer thread only).
+    chunk_bytes : int
+        Or sooner, when the chunk in progress holds this many bytes.
+
+    Raises
+    ------
+    magman.outputs.OutputInUse
+        Another live process records into ``path``.
+
+    Notes
+    -----
+    Survives every way a run ends: header and scenario are fsynced before the
+    first tick; chunks hold whole ticks and are handed to the OS every
+    ``flush_s`` (fsynced every :data:`SYNC_S`); the readers of this module read
+    an unfinished log up to its last complete chunk (:func:`log_info`) and
+    :func:`recover` rewrites it as a complete one.
     """
 
     def __init__(self, path: str | Path, scenario: Any, origin: str = "simulate",
-                 on_full: str = "block", queue_size: int = 20000, npz: bool = True) -> None:
+                 on_full: str = "block", queue_size: int | None = None, npz: bool = True,
+                 flush_s: float = FLUSH_S, chunk_bytes: int = CHUNK_BYTES) -> None:
         from mcap.writer import Writer
+
+        from magman.outputs import OutputLock
 
         if on_full not in ("block", "drop"):
             raise ValueError(f"on_full must be 'block' or 'drop', got {on_full!r}")
         self.path = Path(path)
         self.npz_path = self.path.with_suffix(".npz") if npz else None
         self.on_full = on_full
+        self.flush_s, self.chunk_bytes = float(flush_s), int(chunk_bytes)
         self.dropped = 0
         self.written = 0
+        self.flushes = 0
         self._faults: tuple[str, ...] = ()
+        if queue_size is None:
+            queue_size = QUEUE_TICKS_BLOCK if on_full == "block" else QUEUE_TICKS_DROP
         self._q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._pending = 0
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed by the writer thread
-        self._writer = Writer(self._file)
-        self._writer.start(profile="", library=f"magman {__version__}")
-        self._channels = {}
-        for topic, schema in SCHEMAS.items():
-            sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                               data=json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid)
-        self._writer.add_metadata("magman", {
-            "version": __version__, "origin": origin, "seed": str(scenario.seed),
-            "scenario_name": scenario.name, "model": scenario.model,
-            "scenario": json.dumps(scenario_table(scenario))})
+        self._lock = OutputLock(self.path, "--record")  # one writer; released on close
+        try:
+            if self.npz_path is not None:  # an export of the log this one replaces
+                self.npz_path.unlink(missing_ok=True)
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed by the writer thread
+            # chunks are cut by _run (whole ticks, by time and size), never inside a tick
+            self._writer = Writer(self._file, chunk_size=1 << 40, enable_data_crcs=True)
+            self._writer.start(profile="", library=f"magman {__version__}")
+            self._channels = {}
+            for topic, schema in SCHEMAS.items():
+                sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
+                                                   data=json.dumps(schema).encode())
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=sid)
+            self._writer.add_metadata("magman", {
+                "version": __version__, "origin": origin, "seed": str(scenario.seed),
+                "scenario_name": scenario.name, "model": scenario.model,
+                "scenario": json.dumps(scenario_table(scenario)),
+                "started_unix_s": repr(time.time()), "pid": str(os.getpid())})
+            # header and scenario on disk before the first tick
+            self._writer.flush()
+            os.fsync(self._file.fileno())
+        except BaseException:
+            self._lock.release()
+            raise
         self._error: BaseException | None = None
+        self._closed: dict[str, Any] | None = None
         self._thread = threading.Thread(target=self._run, name="magman-recorder", daemon=True)
         self._thread.start()
 
@@ -206,43 +269,73 @@ class Recorder:
     # -- writer thread ------------------------------------------------------------------
     def _write(self, topic: str, t_s: float, msg: dict[str, Any]) -> None:
         ns = max(int(round(float(t_s) * 1e9)), 0) if math.isfinite(t_s) else 0
+        data = json.dumps(msg).encode()
         self._writer.add_message(channel_id=self._channels[topic], log_time=ns,
-                                 publish_time=ns, data=json.dumps(msg).encode())
+                                 publish_time=ns, data=data)
+        self._pending += len(data) + 31  # + the message record's header
         self.written += 1
 
+    def _item(self, item: tuple) -> None:
+        if item[0] == "fault":
+            _, k, t, name, active = item
+            self._write("/magman/fault", t, {"tick": k, "t_s": _f(t), "fault": name,
+                                             "active": bool(active)})
+            return
+        _, k, t, ms, st, cmd, tp, tv, stamps = item
+        for m in ms:
+            self._write("/magman/measurement", t, {
+                "tick": k, "t_s": _f(t), "capture_s": _f(m.capture_s),
+                "delivery_s": _f(m.delivery_s), "positions_m": _arr(m.positions_m),
+                "source": str(m.source), "frame_id": int(m.frame_id)})
+        if st is not None:
+            self._write("/magman/driver", t, {
+                "tick": k, "t_s": _f(t), "ok": bool(st.ok), "sent": int(st.sent),
+                "acked": int(st.acked), "last_ack_age_s": _f(st.last_ack_age_s),
+                "currents_a": [_f(c) for c in st.currents_a],
+                "message": str(st.message)})
+        self._write("/magman/command", t, {
+            "tick": k, "t_s": _f(cmd.t_s), "activations": _arr(cmd.activations),
+            "estimate": _arr(cmd.estimate), "force_desired": _arr(cmd.force_desired),
+            "force_model": _arr(cmd.force_model), "all_off": bool(cmd.all_off),
+            "faults": list(cmd.faults), "reference": _arr(cmd.reference),
+            "stamps": {} if stamps is None else {n: _f(v) for n, v in stamps.items()}})
+        if tp is not None:
+            self._write("/magman/truth", t, {"tick": k, "t_s": _f(t),
+                                             "positions_m": _arr(tp),
+                                             "velocities_m_s": _arr(tv)})
+
+    def _flush(self, sync: bool) -> None:
+        """End the chunk (whole ticks only) and hand it to the OS; fsync when asked."""
+        self._writer.flush()
+        if sync:
+            os.fsync(self._file.fileno())
+        self.flushes += 1
+        self._pending = 0
+
     def _run(self) -> None:
+        # Wall time is read here, in the writer's thread, never by the loop that ticks.
+        self._pending = 0  # bytes in the chunk being built
+        last_flush = last_sync = time.monotonic()
         try:
             while True:
-                item = self._q.get()
+                wait = None if self._pending == 0 else \
+                    max(0.0, last_flush + self.flush_s - time.monotonic())
+                try:
+                    item = self._q.get(timeout=wait)
+                except queue.Empty:
+                    item = ()
                 if item is None:
                     break
-                if item[0] == "fault":
-                    _, k, t, name, active = item
-                    self._write("/magman/fault", t, {"tick": k, "t_s": _f(t), "fault": name,
-                                                     "active": bool(active)})
-                    continue
-                _, k, t, ms, st, cmd, tp, tv, stamps = item
-                for m in ms:
-                    self._write("/magman/measurement", t, {
-                        "tick": k, "t_s": _f(t), "capture_s": _f(m.capture_s),
-                        "delivery_s": _f(m.delivery_s), "positions_m": _arr(m.positions_m),
-                        "source": str(m.source), "frame_id": int(m.frame_id)})
-                if st is not None:
-                    self._write("/magman/driver", t, {
-                        "tick": k, "t_s": _f(t), "ok": bool(st.ok), "sent": int(st.sent),
-                        "acked": int(st.acked), "last_ack_age_s": _f(st.last_ack_age_s),
-                        "currents_a": [_f(c) for c in st.currents_a],
-                        "message": str(st.message)})
-                self._write("/magman/command", t, {
-                    "tick": k, "t_s": _f(cmd.t_s), "activations": _arr(cmd.activations),
-                    "estimate": _arr(cmd.estimate), "force_desired": _arr(cmd.force_desired),
-                    "force_model": _arr(cmd.force_model), "all_off": bool(cmd.all_off),
-                    "faults": list(cmd.faults), "reference": _arr(cmd.reference),
-                    "stamps": {} if stamps is None else {n: _f(v) for n, v in stamps.items()}})
-                if tp is not None:
-                    self._write("/magman/truth", t, {"tick": k, "t_s": _f(t),
-                                                     "positions_m": _arr(tp),
-                                                     "velocities_m_s": _arr(tv)})
+                if item:
+                    self._item(item)
+                now = time.monotonic()
+                if self._pending and (self._pending >= self.chunk_bytes or
+                                      now - last_flush >= self.flush_s):
+                    sync = now - last_sync >= SYNC_S
+                    self._flush(sync)
+                    last_flush = now
+                    if sync:
+                        last_sync = now
         except BaseException as exc:  # reported by close(); the loop must not die of it
             self._error = exc
             while self._q.get() is not None:  # keep draining so the loop never blocks
@@ -250,55 +343,318 @@ class Recorder:
         finally:
             try:
                 self._writer.finish()
+                self._file.flush()
+                os.fsync(self._file.fileno())
             finally:
                 self._file.close()
 
     def close(self) -> dict[str, Any]:
         """Finish the log (and the npz export); returns what was written."""
+        if self._closed is not None:
+            return self._closed
         self._q.put(None)
         self._thread.join()
-        if self._error is not None:
-            raise OSError(f"recording {self.path} failed: {self._error}")
-        info: dict[str, Any] = {"log": str(self.path), "messages": self.written,
-                                "dropped": self.dropped}
-        if self.npz_path is not None:
-            export_npz(self.path, self.npz_path)
-            info["npz"] = str(self.npz_path)
+        try:
+            if self._error is not None:
+                raise OSError(f"recording {self.path} failed: {self._error}")
+            info: dict[str, Any] = {"log": str(self.path), "messages": self.written,
+                                    "dropped": self.dropped, "flushes": self.flushes}
+            if self.npz_path is not None:
+                export_npz(self.path, self.npz_path)
+                info["npz"] = str(self.npz_path)
+        finally:
+            self._lock.release()
+        self._closed = info
         return info
 
 
 # -- reading --------------------------------------------------------------------------
 
-def _messages(path: str | Path) -> tuple[dict[str, str], Iterator[tuple[str, dict]]]:
-    """(metadata, iterator of (topic, message)) of a magman MCAP log; LogError if not one."""
-    from mcap.reader import make_reader
+@dataclasses.dataclass
+class LogInfo:
+    """What a log holds and whether it was closed (see :func:`log_info`).
 
+    Attributes
+    ----------
+    path : str
+        The log.
+    closed : bool
+        Its writer finished it (footer and end magic are there).
+    intact : bool
+        Closed, and every checksum (chunks, data section, index) agrees.
+    bytes_total, bytes_read : int
+        Size of the file, and of the readable part up to its last complete record.
+    ticks : int
+        Complete ticks (commands) in the readable part.
+    first_t_s, last_t_s : float or None
+        Time of the first and last of them [s].
+    problem : str or None
+        Why reading stopped before the end, or which checksum failed.
+    writer : str or None
+        The live process still writing it (from its lock), if any.
+    """
+
+    path: str
+    closed: bool
+    intact: bool
+    bytes_total: int
+    bytes_read: int
+    ticks: int
+    first_t_s: float | None
+    last_t_s: float | None
+    problem: str | None
+    writer: str | None
+
+    def notice(self) -> str | None:
+        """One line for the user when the log was not closed or is damaged (else None)."""
+        if self.intact:
+            return None
+        span = "" if self.first_t_s is None else \
+            f" ({self.first_t_s:.3f} to {self.last_t_s:.3f} s)"
+        got = f"read {self.ticks} complete ticks{span} from its first {self.bytes_read} of " \
+              f"{self.bytes_total} bytes"
+        if self.writer is not None:
+            return (f"LOG {self.path!r} is still being written by {self.writer}: {got} "
+                    "(what reached the disk so far)")
+        if self.closed:
+            return (f"LOG {self.path!r} was closed but {self.problem}: {got}; "
+                    f"to rewrite it as a complete, indexed file: magman recover {self.path}")
+        return (f"LOG {self.path!r} was not closed (its run was killed or crashed): {got}; "
+                f"{self.problem}; to rewrite it as a complete, indexed file: "
+                f"magman recover {self.path}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return dataclasses.asdict(self)
+
+
+def _check(path: str | Path) -> Path:
     p = Path(path)
     if not p.is_file():
         raise LogError(f"LOG {str(p)!r} does not exist")
+    if p.stat().st_size == 0:
+        raise LogError(f"LOG {str(p)!r} is empty: the run that wrote it ended before its first "
+                       "byte reached the disk (nothing can be recovered)")
+    return p
+
+
+def _records(p: Path, state: dict[str, Any]) -> Iterator[tuple[str, Any]]:
+    """The records of an MCAP file in order, up to the last complete and valid one.
+
+    Yields ``("header", Header)``, ``("schema", Schema)``, ``("channel", Channel)``,
+    ``("meta", Metadata)``, ``("msg", (topic, Message))``; a chunk whose
+    checksum or decompression fails yields nothing of itself.  Reading never
+    seeks (the index is not trusted): ``state`` receives ``bytes_read``,
+    ``closed``, ``problem`` and ``intact``.
+    """
+    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    size = p.stat().st_size
+    state.update(bytes_total=size, bytes_read=0, closed=False, problem=None, intact=False)
+    topics: dict[int, str] = {}
+    footer, footer_end = None, 0
+    with open(p, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    inner = breakup_chunk(rec, validate_crc=True)  # all of it, or nothing
+                    state["bytes_read"] = f.tell()
+                    for r in inner:
+                        if isinstance(r, Schema):
+                            yield "schema", r
+                        elif isinstance(r, Channel):
+                            topics[r.id] = r.topic
+                            yield "channel", r
+                        elif isinstance(r, Message) and r.channel_id in topics:
+                            yield "msg", (topics[r.channel_id], r)
+                    continue
+                if isinstance(rec, Footer):
+                    footer, footer_end = rec, f.tell()
+                state["bytes_read"] = f.tell()
+                if isinstance(rec, Header):
+                    yield "header", rec
+                elif isinstance(rec, Metadata):
+                    yield "meta", rec
+            state["bytes_read"] = f.tell()
+        except Exception as exc:  # noqa: BLE001 - where the readable part ends, and why
+            state["problem"] = _why(p, state["bytes_read"], size, exc)
+            return
+    state["closed"] = footer is not None
+    problem = None
+    if footer is not None and footer.summary_crc != 0:
+        with open(p, "rb") as f:  # the index: from its start to the footer's fields
+            start = footer.summary_start or footer_end - 29
+            f.seek(start)
+            region = f.read(footer_end - 4 - start)
+        if zlib.crc32(region) != footer.summary_crc:
+            problem = "its index (summary section) fails its checksum"
+    state["problem"] = problem
+    state["intact"] = state["closed"] and problem is None
+
+
+def _why(p: Path, good: int, size: int, exc: Exception) -> str:
+    """Why reading stopped at byte ``good``: an unfinished last record, or damage."""
+    import struct
+
+    if good >= size:
+        return "it ends before its closing records"
+    with open(p, "rb") as f:
+        f.seek(good)
+        head = f.read(9)
+    if len(head) < 9:
+        return f"the last {size - good} bytes are the start of a record the run did not finish"
+    _, length = struct.unpack("<BQ", head)
+    if good + 9 + length > size:
+        return f"the last {size - good} bytes are a record the run did not finish"
+    return (f"the record at byte {good} is damaged ({type(exc).__name__}: {exc}); "
+            f"the {size - good} bytes from there on are not read")
+
+
+def _messages(path: str | Path) -> tuple[dict[str, str], Iterator[tuple[str, dict]]]:
+    """(metadata, iterator of (topic, message)) of a magman MCAP log; LogError if not one.
+
+    An unfinished log (its writer was killed) is read up to its last complete
+    chunk (:func:`log_info` says how much that is).
+    """
+    p = _check(path)
+    meta: dict[str, str] | None = None
+    state: dict[str, Any] = {}
     try:
-        with open(p, "rb") as f:
-            reader = make_reader(f)
-            meta = {}
-            for md in reader.iter_metadata():
-                if md.name == "magman":
-                    meta = dict(md.metadata)
+        for kind, rec in _records(p, state):
+            if kind == "meta" and rec.name == "magman":
+                meta = dict(rec.metadata)
+                break
+            if kind == "msg":
+                break
     except Exception as exc:  # noqa: BLE001 - any parse failure means "not a log"
         raise LogError(f"LOG {str(p)!r} is not an MCAP recording ({exc})") from None
-    if "scenario" not in meta:
+    if meta is None:
+        if state.get("bytes_read", 0) == 0:
+            raise LogError(f"LOG {str(p)!r} is not an MCAP recording "
+                           f"({state.get('problem') or 'no MCAP header'})")
         raise LogError(f"LOG {str(p)!r} is not a magman recording (no 'magman' metadata)")
+    if "scenario" not in meta:
+        raise LogError(f"LOG {str(p)!r} is not a magman recording (no scenario in its "
+                       "metadata)")
 
     def it() -> Iterator[tuple[str, dict]]:
         try:
-            with open(p, "rb") as f:
-                for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
-                    yield channel.topic, json.loads(message.data)
-        except (ValueError, KeyError, OSError) as exc:
-            raise LogError(f"LOG {str(p)!r} is damaged ({exc})") from None
-        except Exception as exc:  # noqa: BLE001 - mcap's own record errors
+            for kind, rec in _records(p, {}):
+                if kind == "msg":
+                    topic, m = rec
+                    yield topic, json.loads(m.data)
+        except (ValueError, KeyError) as exc:
             raise LogError(f"LOG {str(p)!r} is damaged ({exc})") from None
 
     return meta, it()
+
+
+def log_info(path: str | Path) -> LogInfo:
+    """How much of a log is readable, and whether it was closed (reads it once, no JSON).
+
+    Raises
+    ------
+    LogError
+        Missing, empty, or not a magman recording.
+    """
+    from magman.outputs import holder
+
+    meta, _ = _messages(path)
+    p = Path(path)
+    state: dict[str, Any] = {}
+    n, first, last = 0, None, None
+    for kind, rec in _records(p, state):
+        if kind == "msg" and rec[0] == "/magman/command":
+            t = rec[1].log_time * 1e-9
+            n += 1
+            first = t if first is None else first
+            last = t
+    return LogInfo(str(path), state["closed"], state["intact"], state["bytes_total"],
+                   state["bytes_read"], n, first, last, state["problem"],
+                   holder(p) if not state["closed"] else None)
+
+
+def recover(path: str | Path, out: str | Path | None = None, npz: bool = True
+            ) -> dict[str, Any]:
+    """Rewrite a log cut short (or with a damaged index) as a complete, indexed MCAP file.
+
+    Everything readable is copied (header, schemas, channels, metadata, every
+    message of every complete chunk), plus a metadata record ``magman_recovered``
+    saying how much of what was kept.  The new file is written under a temporary
+    name and renamed over ``out`` (default: ``path`` itself), so a crash during
+    the recovery leaves the old file as it was.
+
+    Parameters
+    ----------
+    path : path
+        The log.
+    out : path, optional
+        Where to write the complete log (default: in place).
+    npz : bool
+        Also write the array export beside it (``.npz``).
+
+    Returns
+    -------
+    dict
+        ``log``, ``written`` (False when the log was already complete and intact
+        and written in place), ``ticks``, and :class:`LogInfo` as ``before``.
+
+    Raises
+    ------
+    LogError
+        Not a log, or a live process still writes it.
+    """
+    from mcap.writer import Writer
+
+    from magman.outputs import OutputLock, atomic_path
+
+    info = log_info(path)
+    if info.writer is not None:
+        raise LogError(f"LOG {str(path)!r} is still being written by {info.writer}: recover "
+                       "it once that process has ended (stop it with kill -TERM <pid>)")
+    target = Path(out) if out is not None else Path(path)
+    res: dict[str, Any] = {"log": str(target), "ticks": info.ticks, "before": info.to_dict()}
+    if info.intact and out is None:
+        res["written"] = False
+        return res
+    with OutputLock(target, "--out" if out is not None else "LOG"), \
+            atomic_path(target) as tmp:
+        with open(tmp, "wb") as f:
+            w = Writer(f, enable_data_crcs=True)
+            schemas: dict[int, int] = {}
+            channels: dict[int, int] = {}
+            started = False
+            for kind, rec in _records(Path(path), {}):
+                if kind == "header":
+                    w.start(profile=rec.profile, library=rec.library)
+                    started = True
+                    continue
+                if not started:
+                    w.start(profile="", library=f"magman {__version__}")
+                    started = True
+                if kind == "schema":
+                    schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                elif kind == "channel":
+                    channels[rec.id] = w.register_channel(
+                        rec.topic, rec.message_encoding, schemas.get(rec.schema_id, 0),
+                        dict(rec.metadata))
+                elif kind == "meta":
+                    w.add_metadata(rec.name, dict(rec.metadata))
+                elif kind == "msg":
+                    m = rec[1]
+                    w.add_message(channels[m.channel_id], m.log_time, m.data, m.publish_time,
+                                  m.sequence)
+            w.add_metadata("magman_recovered", {
+                "by_version": __version__, "ticks": str(info.ticks),
+                "bytes_read": str(info.bytes_read), "bytes_total": str(info.bytes_total),
+                "closed": str(info.closed).lower(), "problem": str(info.problem)})
+            w.finish()
+    res["written"] = True
+    if npz:
+        res["npz"] = str(export_npz(target, target.with_suffix(".npz")))
+    return res
 
 
 def log_scenario(path: str | Path) -> tuple[Any, dict[str, str]]:
@@ -417,6 +773,12 @@ def log_arrays(path: str | Path) -> dict[str, np.ndarray]:
             cols["driver_tick"].append(m["tick"])
             cols["driver_ok"].append(m["ok"])
             cols["driver_last_ack_age_s"].append(_num(m["last_ack_age_s"]))
+    n_truth = len(cols["truth_tick"])
+    if 0 < n_truth < len(cols["tick"]):  # cut between a tick's command and its truth
+        for k in ("tick", "t_s", "activations", "estimate", "force_desired", "force_model",
+                  "all_off", "faults", "reference"):
+            cols[k] = cols[k][:n_truth]
+        stamps = {name: v[:n_truth] for name, v in stamps.items()}
     refs = cols.pop("reference")
     out = {k: np.array(v) for k, v in cols.items() if k not in ("m_positions_m",)}
     out["m_positions_m"] = np.array(cols["m_positions_m"], dtype=float)
@@ -429,10 +791,13 @@ def log_arrays(path: str | Path) -> dict[str, np.ndarray]:
 
 def export_npz(path: str | Path, npz_path: str | Path) -> Path:
     """Write the plain array export of a log (numpy ``.npz``, no pickles)."""
+    from magman.outputs import atomic_path
+
     arrays = log_arrays(path)
     out = Path(npz_path)
-    np.savez_compressed(out, **{k: (v.astype(str) if v.dtype == object else v)
-                                for k, v in arrays.items()})
+    with atomic_path(out) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **{k: (v.astype(str) if v.dtype == object else v)
+                                  for k, v in arrays.items()})
     return out
 
 

@@ -165,18 +165,28 @@ def save_run(result: Any, out_dir: str | os.PathLike[str], parquet: bool | None 
     parquet : bool, optional
         Write Parquet; default: when pyarrow can be imported.
     extra : dict, optional
-        More facts for ``metrics.json`` (e.g. the figures written).
+        More facts for ``metrics.json`` (e.g. the figures written, ``cut_short``).
+
+    Notes
+    -----
+    Every file is written under a temporary name beside it, fsynced and renamed
+    (:func:`magman.outputs.atomic_path`): a reader sees the old file or the new
+    one, and a crash leaves no half-written file in place.
 
     Returns
     -------
     dict
         The written paths by kind (``"npz"``, ``"parquet"``, ``"metrics"``).
     """
+    from magman.outputs import atomic_path, write_atomic
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     arrays = series_arrays(result)
     paths = {"npz": out / "series.npz", "metrics": out / "metrics.json"}
-    np.savez(paths["npz"], **arrays)  # uncompressed: 2 MB for the demo, 40 ms faster
+    # each file under a temporary name, then renamed: a reader never sees half of one
+    with atomic_path(paths["npz"]) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)  # uncompressed: 2 MB for the demo, 40 ms faster
     if parquet is None:
         try:
             import pyarrow  # noqa: F401
@@ -192,13 +202,14 @@ def save_run(result: Any, out_dir: str | os.PathLike[str], parquet: bool | None 
                                                "scenario": result.scenario.name,
                                                "units": json.dumps(UNITS)})
         paths["parquet"] = out / "series.parquet"
-        pq.write_table(table, paths["parquet"])
+        with atomic_path(paths["parquet"]) as tmp:
+            pq.write_table(table, tmp)
     rec = run_record(result)
     rec["series"] = {k: str(v.name) for k, v in paths.items() if k != "metrics"}
     rec["units"] = {k: UNITS[k] for k in arrays if k in UNITS}
     if extra:
         rec.update(_clean(extra))
-    paths["metrics"].write_text(json.dumps(rec, indent=2) + "\n")
+    write_atomic(paths["metrics"], json.dumps(rec, indent=2) + "\n")
     return paths
 
 

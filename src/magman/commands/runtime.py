@@ -124,13 +124,17 @@ def _run(args: argparse.Namespace) -> int:
         src = drv = f"twin://{args.twin}"
     if not src or not drv:
         raise ValueError("magman run needs --source URL and --driver URL (or --twin HOST:PORT)")
+    import contextlib
+
     sc = _load(args.scenario)
     factory = None
+    held = contextlib.ExitStack()
     if args.record:
-        from magman.outputs import check_output_file
+        from magman.outputs import OutputLock, check_output_file
         from magman.recording import Recorder
 
         check_output_file(args.record, "--record", suffixes=(".mcap",))
+        held.enter_context(OutputLock(args.record, "--record"))  # a second writer: exit 2 now
 
         def factory():  # noqa: ANN202 - opened once the devices answer: bad input writes nothing
             return Recorder(args.record, sc, origin="run", on_full="drop")
@@ -139,10 +143,11 @@ def _run(args: argparse.Namespace) -> int:
               f"source {src}, driver {drv} (Ctrl-C stops, coils off)", file=sys.stderr,
               flush=True)
 
-    report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
-                         recorder=factory, ready=ready, view_port=args.view,
-                         announce=lambda url: print(f"live view on {url}", file=sys.stderr,
-                                                    flush=True))
+    with held:
+        report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
+                             recorder=factory, ready=ready, view_port=args.view,
+                             announce=lambda url: print(f"live view on {url}",
+                                                        file=sys.stderr, flush=True))
     if args.json:
         print_json(report)
     else:

@@ -21,7 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("simulate", help="run a scenario file through the closed loop",
                        description="Run a scenario file through the closed loop. Exit code 1 "
                        "if the run ended in an event (a ball left the surface, or the state "
-                       "turned non-finite), 2 on bad input.",
+                       "turned non-finite), 2 on bad input or when --out/--record is in use by "
+                       "another process (named). Ctrl-C or SIGTERM ends the loop at its next "
+                       "tick and writes what was done (marked cut_short in metrics.json and "
+                       "--json; the log closed): exit 130 after SIGINT, 143 after SIGTERM.",
                        **help_kwargs(f"magman simulate {SCENARIO_DIR / 'reference_tracking.toml'}"
                                      " --duration 5 --out out --json"))
     s.add_argument("scenario", help=f"scenario TOML file (examples in {SCENARIO_DIR})")
@@ -65,8 +68,16 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
-    """Run a scenario; write the series, metrics.json and figures; print the table or JSON."""
-    from magman.outputs import check_output_dir, make_output_dir
+    """Run a scenario; write the series, metrics.json and figures; print the table or JSON.
+
+    ``--out`` and ``--record`` are locked first (exit 2 at once if another process
+    writes them).  SIGINT/SIGTERM during the run end the loop at its next tick;
+    what was done is written, marked ``cut_short``, and the exit code is 130/143.
+    """
+    import contextlib
+
+    from magman.interrupts import StopOnSignal, exit_code
+    from magman.outputs import OutputLock, check_output_dir
     from magman.params import ParameterError
     from magman.progress import Progress, Ticker
     from magman.runs import run_record, save_run
@@ -92,49 +103,68 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         from magman.outputs import check_output_file
 
         check_output_file(args.record, "--record", suffixes=(".mcap",))
-    # Load (or, on the first run, compile) the kernels before the timed run, so that the
-    # real-time factor measures the loop alone.
-    # Silent when the kernels load from the cache (well under the ticker's 2 s); the first
-    # run of a kind of loop compiles them once, and the ticker says so.
-    with Ticker("compiling the kernels this run needs (first use only; later runs load "
-                "them from the cache)", expected_s=35.0 if _is_demo_loop(scenario) else None):
-        warm_s = warm_up(scenario)
-    recorder = None
-    if args.record is not None:
-        from magman.recording import Recorder
+    with contextlib.ExitStack() as held, StopOnSignal() as stop:
+        # one writer per output, refused before any work
+        if args.record is not None:
+            held.enter_context(OutputLock(args.record, "--record"))
+        held.enter_context(OutputLock(out, "--out", folder=True))
+        # Load (or, on the first run, compile) the kernels before the timed run, so that
+        # the real-time factor measures the loop alone.
+        # Silent when the kernels load from the cache (well under the ticker's 2 s); the
+        # first run of a kind of loop compiles them once, and the ticker says so.
+        with Ticker("compiling the kernels this run needs (first use only; later runs load "
+                    "them from the cache)",
+                    expected_s=35.0 if _is_demo_loop(scenario) else None):
+            warm_s = warm_up(scenario)
+        with stop.graceful():
+            recorder = None
+            if args.record is not None:
+                from magman.recording import Recorder
 
-        recorder = Recorder(args.record, scenario, origin="simulate")
-    try:
-        if args.view is not None:
-            from magman.runs import builtin_scenario_names
-            from magman.scenario import builtin_scenario
-            from magman.view.live import simulate_viewed
+                recorder = Recorder(args.record, scenario, origin="simulate")
+            try:
+                if args.view is not None:
+                    from magman.runs import builtin_scenario_names
+                    from magman.scenario import builtin_scenario
+                    from magman.view.live import simulate_viewed
 
-            result = simulate_viewed(
-                scenario, args.view, speed=args.speed, scenarios=builtin_scenario_names(),
-                load=builtin_scenario, recorder=recorder,
-                announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
-        else:
-            result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
-                              recorder=recorder)
-    finally:
-        if recorder is not None:
-            recorder.close()
-    make_output_dir(out)
-    files: list[str] = []
-    if not args.no_plots:
-        files = result.plot(str(out))
-    paths = save_run(result, out, extra={"figures": [str(f) for f in files],
-                                         "warm_up_wall_time_s": warm_s})
+                    result = simulate_viewed(
+                        scenario, args.view, speed=args.speed,
+                        scenarios=builtin_scenario_names(), load=builtin_scenario,
+                        recorder=recorder,
+                        announce=lambda url: print(f"live view on {url}", file=sys.stderr,
+                                                   flush=True))
+                else:
+                    result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
+                                      recorder=recorder, controls=stop)
+            finally:
+                if recorder is not None:
+                    recorder.close()
+            cut = stop.name if result.event == "stopped" and stop.stop else None
+            if cut:
+                print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
+                      f"writing what was done (cut_short)", file=sys.stderr, flush=True)
+            files: list[str] = []
+            if not args.no_plots:
+                from magman.commands.recording import plot_atomic
+
+                files = plot_atomic(result, out)
+            facts = {"figures": [str(f) for f in files], "warm_up_wall_time_s": warm_s,
+                     "cut_short": bool(cut), "stopped_by": cut}
+            paths = save_run(result, out, extra=facts)
     rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
+    if stop.signum is not None:
+        rc = exit_code(stop.signum)
     if args.json:
-        print_json(run_record(result, full_scenario=False))
+        print_json({**run_record(result, full_scenario=False), "cut_short": bool(cut),
+                    "stopped_by": cut})
     else:
         print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
               f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
               f"loop (x{result.realtime_factor:.0f} real time, without start-up)")
         if result.event:
-            print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s")
+            print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s"
+                  + (f" ({cut}: cut short, exit {rc})" if cut else ""))
         print(result.metrics().table())
         written = ", ".join(p.name for p in paths.values())
         print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))

@@ -38,21 +38,29 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    from magman.commands.recording import opened
     from magman.view.session import serve_recording
 
+    log = opened(args.log)
     info = serve_recording(args.log, args.port, args.duration,
                            announce=None if args.json else print)
     if args.json:
-        print_json(info)
+        print_json({**info, "log_info": log})
     return 0
 
 
 def _animate(args: argparse.Namespace) -> int:
+    from magman.animation import SUFFIXES
+    from magman.commands.recording import opened
+    from magman.outputs import OutputLock, check_output_file
     from magman.view.session import animate_recording
 
-    info = animate_recording(args.log, args.out, fps=args.fps, speed=args.speed)
+    check_output_file(args.out, "--out", suffixes=SUFFIXES)  # before the log is read
+    log = opened(args.log)
+    with OutputLock(args.out, "--out"):
+        info = animate_recording(args.log, args.out, fps=args.fps, speed=args.speed)
     if args.json:
-        print_json(info)
+        print_json({**info, "log_info": log})
     else:
         print(f"wrote {info['path']} ({info['frames']} frames)")
     return 0
