@@ -119,16 +119,16 @@ def lock_path(path: str | os.PathLike[str], folder: bool = False) -> Path:
     return p / LOCK_NAME if folder else p.parent / f".{p.name}.lock"
 
 
-def _holder_text(fd: int) -> str:
+def _holder_text(fd: int) -> tuple[int | None, str]:
     try:
         os.lseek(fd, 0, os.SEEK_SET)
         info = json.loads(os.read(fd, 4096).decode() or "{}")
     except (OSError, ValueError):
         info = {}
     if not info.get("pid"):
-        return "another process (it has not written its id yet)"
-    return (f"process {info['pid']} ({info.get('command', '?')}, since "
-            f"{info.get('started', '?')})")
+        return None, "another process (it has not written its id yet)"
+    return int(info["pid"]), (f"process {info['pid']} ({info.get('command', '?')}, since "
+                              f"{info.get('started', '?')})")
 
 
 def holder(path: str | os.PathLike[str], folder: bool = False) -> str | None:
@@ -147,7 +147,7 @@ def holder(path: str | os.PathLike[str], folder: bool = False) -> str | None:
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
-            return _holder_text(fd)
+            return _holder_text(fd)[1]
         fcntl.flock(fd, fcntl.LOCK_UN)
         return None
     finally:
@@ -199,13 +199,13 @@ class OutputLock:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                who = _holder_text(fd)
+                pid, who = _holder_text(fd)
                 os.close(fd)
                 if created is not None:
                     _remove_empty(created)
                 raise OutputInUse(
                     f"{option} {str(path)!r} is in use by {who}: wait for it to end, stop it "
-                    f"(kill -TERM <pid>), or choose another {option}") from None
+                    f"(kill -TERM {pid or '<pid>'}), or choose another {option}") from None
             try:  # the holder before us may have unlinked the file it locked: lock the new one
                 same = os.fstat(fd).st_ino == os.stat(self.lock).st_ino
             except FileNotFoundError:

@@ -429,6 +429,7 @@ class LogInfo:
 
 
 def _check(path: str | Path) -> Path:
+    """The path of a log that exists and is not empty (LogError otherwise)."""
     p = Path(path)
     if not p.is_file():
         raise LogError(f"LOG {str(p)!r} does not exist")
@@ -450,11 +451,12 @@ def _records(p: Path, state: dict[str, Any]) -> Iterator[tuple[str, Any]]:
     from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
-    size = p.stat().st_size
+    size = p.stat().st_size  # a log still being written is read as it is now
     state.update(bytes_total=size, bytes_read=0, closed=False, problem=None, intact=False)
     topics: dict[int, str] = {}
     footer, footer_end = None, 0
-    with open(p, "rb") as f:
+    with open(p, "rb") as raw:
+        f = _Bounded(raw, size)
         reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
         try:
             for rec in reader.records:
@@ -492,6 +494,20 @@ def _records(p: Path, state: dict[str, Any]) -> Iterator[tuple[str, Any]]:
             problem = "its index (summary section) fails its checksum"
     state["problem"] = problem
     state["intact"] = state["closed"] and problem is None
+
+
+class _Bounded:
+    """A binary file read no further than ``limit`` bytes (a growing log's size when opened)."""
+
+    def __init__(self, f: Any, limit: int) -> None:
+        self.f, self.limit = f, limit
+
+    def read(self, n: int = -1) -> bytes:
+        left = self.limit - self.f.tell()
+        return self.f.read(left if n < 0 else max(0, min(n, left)))
+
+    def tell(self) -> int:
+        return self.f.tell()
 
 
 def _why(p: Path, good: int, size: int, exc: Exception) -> str:

@@ -44,15 +44,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=_recover)
 
 
-def opened(log: str) -> dict[str, Any]:
-    """Check LOG (:class:`magman.recording.LogError` if unreadable) and say on stderr when it
-    was not closed and how much of it is read; returns :meth:`LogInfo.to_dict`."""
-    from magman.recording import log_info
-
-    from magman.recording import LogError
+def opened(log: str, need_ticks: bool = True) -> dict[str, Any]:
+    """Check LOG (:class:`magman.recording.LogError` if unreadable, or without a complete
+    tick when ``need_ticks``) and say on stderr when it was not closed and how much of it
+    is read; returns :meth:`LogInfo.to_dict`."""
+    from magman.recording import LogError, log_info
 
     info = log_info(log)
-    if info.ticks == 0:
+    if info.ticks == 0 and need_ticks:
         why = "" if info.intact else f" ({info.notice()})"
         raise LogError(f"LOG {log!r} holds no complete tick{why}")
     note = info.notice()
@@ -119,7 +118,7 @@ def _recover(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_output_file(args.out, "--out", suffixes=(".mcap",))
-    opened(args.log)
+    opened(args.log, need_ticks=False)
     res = recover(args.log, args.out)
     after = log_info(res["log"]).to_dict()
     res["after"] = after
