@@ -373,3 +373,18 @@ def test_sigkilled_real_time_run_keeps_95_percent_of_its_ticks(tmp_path):
     assert n >= 0.95 * (released - skipped)
     p = run("replay", str(log), "--json")
     assert p.returncode == 0 and json.loads(p.stdout)["ticks"] == n, p.stderr
+
+
+def test_header_and_scenario_reach_the_os_before_the_first_tick(tmp_path):
+    """What a SIGKILL right after the recorder opened would leave: read by another file
+    descriptor (the OS's view), the log already names its scenario."""
+    from magman.recording import Recorder
+    from magman.scenario import builtin_scenario
+
+    s = builtin_scenario("two_ball_sync")
+    rec = Recorder(tmp_path / "h.mcap", s)
+    try:
+        scenario, meta = log_scenario(tmp_path / "h.mcap")
+        assert scenario == s and meta["seed"] == str(s.seed)
+    finally:
+        rec.close()
