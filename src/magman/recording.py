@@ -22,6 +22,14 @@ and counts it; a simulation blocks instead, since it has no deadline).
 On :meth:`Recorder.close` a plain array export is written beside the log
 (``LOG.npz``, numpy's zip of ``.npy`` arrays).
 
+A recording survives every way a run ends (docs/runtime.md): the header and
+the scenario are fsynced before the first tick, whole-tick chunks reach the OS
+every :data:`FLUSH_S` of wall time (read by the writer thread only), and the
+readers here stream the file without trusting its index, so a log whose writer
+was killed is read up to its last complete chunk (:func:`log_info` says how much,
+and whether it was closed); :func:`recover` rewrites it as a complete file.  One
+process writes a log at a time (:class:`magman.outputs.OutputLock`).
+
 :func:`replay` re-runs :class:`magman.step.ControlStep` on the recorded
 measurements and driver statuses and compares its commands with the recorded
 ones bit for bit; :func:`result_from_log` rebuilds a
