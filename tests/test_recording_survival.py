@@ -388,3 +388,92 @@ def test_header_and_scenario_reach_the_os_before_the_first_tick(tmp_path):
         assert scenario == s and meta["seed"] == str(s.seed)
     finally:
         rec.close()
+
+
+# -- the reader against every way a file can end -------------------------------------------------
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    from magman.recording import Recorder
+    from magman.scenario import builtin_scenario
+    from magman.simulation import simulate
+
+    s = builtin_scenario("faults_outliers").replace(duration_s=3.0)
+    path = tmp_path_factory.mktemp("small") / "s.mcap"
+    rec = Recorder(path, s, chunk_bytes=16 * 1024)  # many chunks: many places to cut
+    simulate(s, recorder=rec)
+    rec.close()
+    return path
+
+
+def test_every_cut_of_a_log_reads_a_prefix_of_its_ticks(small_log, tmp_path):
+    """Cut anywhere, a log reads as a prefix of the whole one, longer the later the cut,
+    and replays bit for bit; ``recover`` makes each a complete file of the same ticks."""
+    from magman.recording import log_arrays, recover, replay
+
+    full = log_arrays(small_log)
+    data = small_log.read_bytes()
+    last = 0
+    for frac in np.linspace(0.05, 0.99, 12):
+        cut = tmp_path / f"cut{frac:.2f}.mcap"
+        cut.write_bytes(data[: int(frac * len(data))])
+        info = log_info(cut)
+        assert not info.closed and "did not finish" in info.problem
+        assert info.ticks >= last
+        last = info.ticks
+        if info.ticks == 0:
+            continue
+        a = log_arrays(cut)
+        k = len(a["tick"])
+        assert k == info.ticks
+        for key in ("tick", "activations", "estimate", "truth_positions_m"):
+            assert np.array_equal(a[key], full[key][:k])
+        assert replay(cut)["commands_identical"] is True
+        recover(cut, npz=False)
+        after = log_info(cut)
+        assert after.intact and after.ticks == k
+    assert last > 0.9 * len(full["tick"])
+
+
+def test_damage_inside_a_chunk_stops_reading_there_and_recover_keeps_the_rest(small_log,
+                                                                               tmp_path):
+    from magman.recording import recover
+
+    data = bytearray(small_log.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped bit pattern in a chunk's compressed data
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    whole = log_info(small_log).ticks
+    info = log_info(bad)
+    assert not info.intact and "damaged" in info.problem and 0 < info.ticks < whole
+    res = recover(bad, tmp_path / "fixed.mcap", npz=False)
+    assert res["written"] and log_info(tmp_path / "fixed.mcap").intact
+    assert log_info(tmp_path / "fixed.mcap").ticks == info.ticks
+
+
+def test_a_closed_log_with_a_damaged_index_is_flagged_and_rewritten(small_log, tmp_path):
+    from magman.recording import recover
+
+    data = bytearray(small_log.read_bytes())
+    data[-200] ^= 0x01  # inside the summary section (the index), before the footer
+    bad = tmp_path / "index.mcap"
+    bad.write_bytes(bytes(data))
+    info = log_info(bad)
+    assert info.closed and not info.intact and "index" in info.problem
+    assert info.ticks == log_info(small_log).ticks  # the data itself is whole
+    assert recover(bad, npz=False)["written"] and log_info(bad).intact
+
+
+def test_view_and_replay_json_say_how_much_of_an_unfinished_log_they_read(small_log,
+                                                                           tmp_path, capsys):
+    from magman.cli import main
+
+    cut = tmp_path / "u.mcap"
+    cut.write_bytes(small_log.read_bytes()[: small_log.stat().st_size * 2 // 3])
+    n = log_info(cut).ticks
+    assert main(["replay", str(cut), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["log"]["ticks"] == n and "was not closed" in err
+    assert main(["view", str(cut), "--port", "0", "--duration", "0.2", "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["log_info"]["closed"] is False and "magman recover" in err

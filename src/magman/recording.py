@@ -456,7 +456,7 @@ def _records(p: Path, state: dict[str, Any]) -> Iterator[tuple[str, Any]]:
     seeks (the index is not trusted): ``state`` receives ``bytes_read``,
     ``closed``, ``problem`` and ``intact``.
     """
-    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     size = p.stat().st_size  # a log still being written is read as it is now
@@ -482,6 +482,8 @@ def _records(p: Path, state: dict[str, Any]) -> Iterator[tuple[str, Any]]:
                     continue
                 if isinstance(rec, Footer):
                     footer, footer_end = rec, f.tell()
+                if isinstance(rec, DataEnd):
+                    state["data_end"] = True  # every message is in; the index follows
                 state["bytes_read"] = f.tell()
                 if isinstance(rec, Header):
                     yield "header", rec
@@ -489,7 +491,14 @@ def _records(p: Path, state: dict[str, Any]) -> Iterator[tuple[str, Any]]:
                     yield "meta", rec
             state["bytes_read"] = f.tell()
         except Exception as exc:  # noqa: BLE001 - where the readable part ends, and why
-            state["problem"] = _why(p, state["bytes_read"], size, exc)
+            why = _why(p, state["bytes_read"], size, exc)
+            if state.get("data_end"):  # every message is in: only the index is cut or bad
+                cut = "did not finish" in why
+                state["closed"] = not cut
+                state["problem"] = f"{why} (in its index; every tick is in)" if cut else \
+                    f"its index (summary section) is damaged ({exc})"
+            else:
+                state["problem"] = why
             return
     state["closed"] = footer is not None
     problem = None
