@@ -296,8 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         code, name = (exc.exit_code, str(exc)) if isinstance(exc, Interrupted) else \
             (130, "SIGINT")
-        print(f"magman: stopped by {name} (exit {code}); files being written were left whole "
-              "or not written; a recording is closed and readable", file=sys.stderr)
+        print(f"magman: stopped by {name} (exit {code}) before the work was done; no output "
+              "is left half-written (each is written whole or not at all, a --record log is "
+              "closed); run the command again to redo it (a sweep resumes where it stopped)",
+              file=sys.stderr)
         return code
     except BrokenPipeError:  # the reader (e.g. head) closed stdout: not an error of ours
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
