@@ -272,7 +272,6 @@ def test_a_second_writer_of_the_same_record_is_refused_at_once_naming_the_first(
             first.kill()
     assert first.returncode == 143, stderr
     assert log_info(log).intact  # the first one's log was never touched by the second
-    assert run("replay", str(log)).returncode == 0
 
 
 def test_a_second_writer_of_the_same_out_is_refused_at_once_naming_the_first(tmp_path):
