@@ -85,9 +85,12 @@ def _sweep(args: argparse.Namespace) -> int:
     check_reachable(args.scheduler)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    from magman.outputs import OutputLock
+
     out = check_output_dir(args.out)
-    summary = run_sweep(spec, make_output_dir(out), args.scheduler, args.workers,
-                        progress=None if args.json and not sys.stderr.isatty() else _Bar())
+    with OutputLock(out, "--out", folder=True):  # one sweep per folder (exit 2 naming it)
+        summary = run_sweep(spec, make_output_dir(out), args.scheduler, args.workers,
+                            progress=None if args.json and not sys.stderr.isatty() else _Bar())
     d = summary.to_dict()
     if args.json:
         print_json({"scenario": spec.scenario_label, "seed": spec.seed,
