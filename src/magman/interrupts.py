@@ -62,8 +62,8 @@ def terminate_as_interrupt() -> Iterator[None]:
 
 
 class StopOnSignal:
-    """The first SIGINT/SIGTERM asks a loop to stop; before :meth:`graceful` or a second
-    signal, it raises :class:`Interrupted` at once.
+    """The first SIGINT/SIGTERM asks a loop to stop; before :meth:`arm`, or a second
+    signal, raises :class:`Interrupted` at once.
 
     It is also the ``controls`` of :func:`magman.simulation.simulate`, which reads
     ``stop`` (and ``all_off``, always False here) before every tick.
@@ -98,16 +98,11 @@ class StopOnSignal:
         if not (first and self._graceful):
             raise Interrupted(signum)
 
-    @contextlib.contextmanager
-    def graceful(self) -> Iterator[StopOnSignal]:
-        """Within the block the first signal only sets :attr:`stop`."""
+    def arm(self) -> None:
+        """From now on the first signal only sets :attr:`stop` (one that came before: stop now)."""
+        if self.signum is not None:
+            raise Interrupted(self.signum)
         self._graceful = True
-        try:
-            if self.signum is not None:  # it came just before: stop now
-                raise Interrupted(self.signum)
-            yield self
-        finally:
-            self._graceful = False
 
     def __enter__(self) -> StopOnSignal:
         if threading.current_thread() is threading.main_thread():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from magman.cli import print_json
 
@@ -76,7 +76,15 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     """
     import contextlib
 
-    from magman.interrupts import StopOnSignal, exit_code
+    from magman.interrupts import StopOnSignal
+
+    with StopOnSignal() as stop, contextlib.ExitStack() as held:
+        return _run_and_report(scenario, args, stop, held)
+
+
+def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, held: Any) -> int:
+    from magman.commands.recording import plot_atomic
+    from magman.interrupts import exit_code
     from magman.outputs import OutputLock, check_output_dir
     from magman.params import ParameterError
     from magman.progress import Progress, Ticker
@@ -103,55 +111,47 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         from magman.outputs import check_output_file
 
         check_output_file(args.record, "--record", suffixes=(".mcap",))
-    with contextlib.ExitStack() as held, StopOnSignal() as stop:
-        # one writer per output, refused before any work
-        if args.record is not None:
-            held.enter_context(OutputLock(args.record, "--record"))
-        held.enter_context(OutputLock(out, "--out", folder=True))
-        # Load (or, on the first run, compile) the kernels before the timed run, so that
-        # the real-time factor measures the loop alone.
-        # Silent when the kernels load from the cache (well under the ticker's 2 s); the
-        # first run of a kind of loop compiles them once, and the ticker says so.
-        with Ticker("compiling the kernels this run needs (first use only; later runs load "
-                    "them from the cache)",
-                    expected_s=35.0 if _is_demo_loop(scenario) else None):
-            warm_s = warm_up(scenario)
-        with stop.graceful():
-            recorder = None
-            if args.record is not None:
-                from magman.recording import Recorder
+        held.enter_context(OutputLock(args.record, "--record"))  # one writer: exit 2 now
+    held.enter_context(OutputLock(out, "--out", folder=True))
+    # Load (or, on the first run, compile) the kernels before the timed run, so that the
+    # real-time factor measures the loop alone.
+    # Silent when the kernels load from the cache (well under the ticker's 2 s); the first
+    # run of a kind of loop compiles them once, and the ticker says so.
+    with Ticker("compiling the kernels this run needs (first use only; later runs load "
+                "them from the cache)", expected_s=35.0 if _is_demo_loop(scenario) else None):
+        warm_s = warm_up(scenario)
+    stop.arm()  # from here on the first signal ends the loop and what was done is written
+    recorder = None
+    if args.record is not None:
+        from magman.recording import Recorder
 
-                recorder = Recorder(args.record, scenario, origin="simulate")
-            try:
-                if args.view is not None:
-                    from magman.runs import builtin_scenario_names
-                    from magman.scenario import builtin_scenario
-                    from magman.view.live import simulate_viewed
+        recorder = Recorder(args.record, scenario, origin="simulate")
+    try:
+        if args.view is not None:
+            from magman.runs import builtin_scenario_names
+            from magman.scenario import builtin_scenario
+            from magman.view.live import simulate_viewed
 
-                    result = simulate_viewed(
-                        scenario, args.view, speed=args.speed,
-                        scenarios=builtin_scenario_names(), load=builtin_scenario,
-                        recorder=recorder,
-                        announce=lambda url: print(f"live view on {url}", file=sys.stderr,
-                                                   flush=True))
-                else:
-                    result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
-                                      recorder=recorder, controls=stop)
-            finally:
-                if recorder is not None:
-                    recorder.close()
-            cut = stop.name if result.event == "stopped" and stop.stop else None
-            if cut:
-                print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
-                      f"writing what was done (cut_short)", file=sys.stderr, flush=True)
-            files: list[str] = []
-            if not args.no_plots:
-                from magman.commands.recording import plot_atomic
-
-                files = plot_atomic(result, out)
-            facts = {"figures": [str(f) for f in files], "warm_up_wall_time_s": warm_s,
-                     "cut_short": bool(cut), "stopped_by": cut}
-            paths = save_run(result, out, extra=facts)
+            result = simulate_viewed(
+                scenario, args.view, speed=args.speed, scenarios=builtin_scenario_names(),
+                load=builtin_scenario, recorder=recorder,
+                announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
+        else:
+            result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
+                              recorder=recorder, controls=stop)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    cut = stop.name if result.event == "stopped" and stop.stop else None
+    if cut:
+        print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
+              "writing what was done (cut_short)", file=sys.stderr, flush=True)
+    files: list[str] = []
+    if not args.no_plots:
+        files = plot_atomic(result, out)
+    paths = save_run(result, out, extra={"figures": [str(f) for f in files],
+                                         "warm_up_wall_time_s": warm_s,
+                                         "cut_short": bool(cut), "stopped_by": cut})
     rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
     if stop.signum is not None:
         rc = exit_code(stop.signum)
