@@ -64,7 +64,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view on http://127.0.0.1:PORT/ and pace the simulation "
                    "to wall-clock time (0: any free port)")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+    p.add_argument("--speed", type=positive_float, default=None, metavar="X",
                    help="with --view: simulated seconds per wall-clock second (default: 1)")
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE (or a .py file) first, to register its controllers "
