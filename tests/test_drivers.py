@@ -268,8 +268,10 @@ def test_a_device_of_another_version_answers_with_its_versions_and_the_pc_names_
 def test_wrong_coil_count_and_module_count_are_named(udp_device):
     with pytest.raises(ValueError, match="module 0 has 8 coils, the driver sends it 16"):
         UdpDriver("127.0.0.1", udp_device.port, 16).configure()
+    # 16 coils in two modules of 8: module 0 matches, so the only refusal is module 1's
+    # (with 8 coils in two of 4, modules 0 and 1 would both refuse, in either order)
     with pytest.raises(ValueError, match=r"serves 1 module\(s\).*addresses 2"):
-        open_driver(f"udp://127.0.0.1:{udp_device.port}?modules=2", 8).configure()
+        open_driver(f"udp://127.0.0.1:{udp_device.port}?modules=2", 16).configure()
 
 
 def lying_device(mutate):
