@@ -24,6 +24,7 @@ from magman.fabrication.checks import (
     analytic_volume_m3,
     c1_jump,
     profile_distance,
+    triangle_maxima,
     winding_number,
 )
 from magman.fabrication.solid import MM, WallProfile
@@ -62,7 +63,7 @@ def test_default_export_is_watertight_accurate_and_fits(default):
     assert r.euler_number == 2  # a ball with blind holes: genus 0
     assert r.volume_rel_err < 0.005
     assert r.max_top_deviation_mm <= 0.02  # at 10 000 random points of the top facets
-    assert r.max_top_deviation_edges_mm <= 0.02
+    assert r.max_top_deviation_true_mm + r.max_top_deviation_miss_mm <= 0.02
     assert r.fits_build_volume
     assert r.c1_continuous
     assert r.top_slope_ok and r.max_top_slope_deg == pytest.approx(28.5, abs=1e-9)
@@ -71,17 +72,74 @@ def test_default_export_is_watertight_accurate_and_fits(default):
 
 
 def test_faceting_bound_is_met_and_tight(default, parabola):
-    # The leading-order sagitta e = (k_m ds^2 + rho sin(a) dtheta^2)/8 is attained at
-    # the cells' centres, which are the midpoints of the quads' diagonals; the plan's
-    # prediction uses the curvature and rho at the cell's outer end, over-estimating
-    # by the variation across one cell (ds/rho ~ 3 %).  So the measured maximum must
-    # lie in [0.9, 1] x predicted and below the tolerance.
+    # Each facet's largest distance from the design is found by maximising it over
+    # the facet (concave there), with a certificate: the true maximum lies in
+    # [true, true + miss].  The plan's leading-order sagitta
+    # e = (k_m ds^2 + rho sin(a) dtheta^2)/8 is the interpolation error of the
+    # local quadratic at the midpoint of a rectangular cell's diagonal; the cells
+    # are isosceles trapezoids (cyclic in the curvature metric), whose triangles
+    # peak at the common circumcentre, slightly more than at the diagonal's
+    # midpoint but less than e taken with the cell's longer parallel, while the
+    # plan's curvature and rho at the outer end over-estimate by the variation
+    # across one cell (ds/rho ~ 3 %).  So the maximum lies in [0.9, 1] x predicted.
     for solid, r in (default, parabola):
-        assert r.max_top_deviation_edges_mm <= r.predicted_max_deviation_mm
-        assert r.max_top_deviation_edges_mm >= 0.9 * r.predicted_max_deviation_mm
+        assert r.max_top_deviation_true_mm + r.max_top_deviation_miss_mm \
+            <= r.predicted_max_deviation_mm
+        assert r.max_top_deviation_true_mm >= 0.9 * r.predicted_max_deviation_mm
         assert r.predicted_max_deviation_mm <= solid.params.chord_tol_m * MM
-        # Random points cannot beat the true maximum (to the foot point's accuracy).
-        assert r.max_top_deviation_mm <= r.max_top_deviation_edges_mm + 1e-9
+        # The certificate is worth having: it is far below the 3 % margin above.
+        assert r.max_top_deviation_miss_mm <= 1e-4 * r.predicted_max_deviation_mm
+        # Random points cannot beat the true maximum by more than it can miss.
+        assert r.max_top_deviation_mm <= r.max_top_deviation_true_mm \
+            + r.max_top_deviation_miss_mm
+
+
+def test_triangle_maxima_match_the_analytic_sphere():
+    # Inside a sphere of radius r about o the distance to it, f = r - |p - o|, is
+    # concave, and its maximum over a triangle is r - dist(o, T): trimesh's
+    # closest point of each triangle to o is an independent route to it.  Small
+    # triangles of every shape: some with the maximiser inside (the foot of o on
+    # the plane inside T), some on an edge.
+    rng = np.random.default_rng(5)
+    r, o = 100.0, np.array([1.0, -2.0, 3.0])
+    m = 400
+    axis = rng.normal(size=(m, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    u = np.cross(axis, rng.normal(size=(m, 3)))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(axis, u)
+    ang = rng.uniform(0, 2 * np.pi, (m, 3))
+    spread = rng.uniform(0.005, 0.05, (m, 3))  # angular radius of each vertex [rad]
+    off = spread[..., None] * (np.cos(ang)[..., None] * u[:, None]
+                               + np.sin(ang)[..., None] * w[:, None])
+    d = axis[:, None] + off
+    tri = o + r * d / np.linalg.norm(d, axis=2, keepdims=True)
+
+    def value(p):
+        return r - np.linalg.norm(p - o, axis=1)
+
+    def gradient(p):
+        return -(p - o) / np.linalg.norm(p - o, axis=1, keepdims=True)
+
+    best, pts, gap = triangle_maxima(tri, value, gradient)
+    expect = r - np.linalg.norm(trimesh.triangles.closest_point(tri, np.tile(o, (m, 1))) - o,
+                                axis=1)
+    # Rounding of f: |p - o| ~ r to a few ulp.
+    eps = 8 * np.spacing(r)
+    assert np.all(best <= expect + eps)          # a point of the triangle: not above
+    assert np.all(expect <= best + gap + eps)    # the certificate holds
+    # The search resolves f to its rounding: a point off the maximiser by x costs
+    # about M x^2/2 (M = 1/(r - f), the distance's largest curvature), so it stops
+    # within x = sqrt(2 eps / M) + step_tol * diam, where the gradient is at most
+    # M x (interior) or meets the edge within x (on an edge); the certificate's
+    # excess is then at most (M diam + 1) x.
+    diam = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
+    big_m = 1.0 / (r - expect)
+    x = np.sqrt(2 * eps / big_m) + 1e-7 * diam
+    assert np.all(gap <= (big_m * diam + 1.0) * x)
+    # The shapes cover both cases: maximiser inside, and on an edge.
+    inside = trimesh.triangles.points_to_barycentric(tri, pts).min(axis=1) > 1e-6
+    assert 0 < inside.sum() < m
 
 
 def test_top_facets_lie_on_or_above_the_convex_design(default):

@@ -7,7 +7,9 @@ with a value computed independently from the design:
   mesh's polygon) by Pappus's theorem in normal coordinates of the wall (see
   :func:`analytic_volume_m3`);
 * the top face's deviation is the exact distance of points of the mesh's top
-  facets from the surface of revolution, found in the point's meridian plane;
+  facets from the surface of revolution, found in the point's meridian plane,
+  at random points and maximised over every facet (where it is concave, so a
+  tangent plane bounds what the search can miss);
 * overhangs, top slopes and wall thicknesses are read off the facets and by
   casting rays through the mesh (a compiled Moller-Trumbore kernel);
 * point containment uses the generalised winding number (sum of the triangles'
@@ -20,6 +22,7 @@ SI unless a key says ``_mm``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numba as nb
@@ -127,13 +130,13 @@ def winding_number(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
 
 # -- geometry helpers ------------------------------------------------------------------
 
-def profile_distance(surface: SurfaceOfRevolution, rho: np.ndarray, z: np.ndarray,
-                     iterations: int = 12) -> np.ndarray:
-    """Signed distance [m] of points (rho, z) [m] from the profile z = h(rho), rho <= rho_max.
+def profile_foot(surface: SurfaceOfRevolution, rho: np.ndarray, z: np.ndarray,
+                 iterations: int = 12) -> np.ndarray:
+    """Foot point s [m] on the profile z = h(rho) nearest to the points (rho, z) [m].
 
     The nearest point of a surface of revolution lies in the point's meridian
-    plane, so this is the 3-D distance.  Newton's method on the foot point s,
-    g(s) = (s - rho) + (h(s) - z) h'(s) = 0, started at s = rho; positive above.
+    plane.  Newton's method on g(s) = (s - rho) + (h(s) - z) h'(s) = 0, started at
+    s = rho and kept in [0, rho_max].
     """
     rho = np.asarray(rho, float)
     z = np.asarray(z, float)
@@ -144,9 +147,134 @@ def profile_distance(surface: SurfaceOfRevolution, rho: np.ndarray, z: np.ndarra
         g = (s - rho) + (h - z) * d1
         dg = 1.0 + d1 * d1 + (h - z) * d2
         s = np.clip(s - g / dg, 0.0, surface.rho_max)
+    return s
+
+
+def profile_distance(surface: SurfaceOfRevolution, rho: np.ndarray, z: np.ndarray,
+                     iterations: int = 12) -> np.ndarray:
+    """Signed distance [m] of points (rho, z) [m] from the profile z = h(rho), rho <= rho_max.
+
+    The 3-D distance from the surface of revolution (see :func:`profile_foot`);
+    positive above.
+    """
+    rho = np.asarray(rho, float)
+    z = np.asarray(z, float)
+    s = profile_foot(surface, rho, z, iterations)
     h = surface.height_rho(s)
     d = np.hypot(s - rho, h - z)
     return np.where(z >= h, d, -d)
+
+
+def triangle_maxima(triangles: np.ndarray,
+                    value: Callable[[np.ndarray], np.ndarray],
+                    gradient: Callable[[np.ndarray], np.ndarray],
+                    n_lattice: int = 6, step_tol: float = 1e-7, max_iter: int = 400
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Maximum of a concave function over each triangle, with a certificate.
+
+    For every triangle the best point of a barycentric lattice (``n_lattice``
+    steps per edge) is refined by a compass search whose six directions are the
+    triangle's edges, halving the step until it is below ``step_tol`` (in
+    barycentric units): for a smooth concave function on a triangle this
+    converges to the maximiser, interior or on an edge.
+
+    What the search can miss is bounded, whatever it found: a concave f lies
+    below its tangent plane at the point y reached, so over the triangle
+    ``max f <= f(y) + max_i grad f(y) . (v_i - y)`` (a linear function is largest
+    at a vertex v_i).  That excess is returned as ``gap``; the true maximum lies
+    in [value, value + gap].
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (m, 3, 3)
+        Vertices of the triangles.
+    value : callable
+        f at points of shape (k, 3), returning shape (k,); concave on each triangle.
+    gradient : callable
+        Its gradient at points of shape (k, 3), returning shape (k, 3).
+    n_lattice : int
+        Lattice steps per edge for the starting points.
+    step_tol : float
+        Final step of the compass search [barycentric units].
+    max_iter : int
+        Iteration cap of the compass search.
+
+    Returns
+    -------
+    best, points, gap : ndarray, shapes (m,), (m, 3), (m,)
+        f at the point found, the point, and the certificate's excess (>= 0).
+    """
+    tri = np.asarray(triangles, float)
+    m = tri.shape[0]
+    i, j = np.meshgrid(np.arange(n_lattice + 1), np.arange(n_lattice + 1), indexing="ij")
+    keep = (i + j <= n_lattice).ravel()
+    lam = np.column_stack([n_lattice - i.ravel() - j.ravel(), i.ravel(), j.ravel()])[keep]
+    lam = lam / n_lattice
+    vals = value(np.einsum("lk,mkd->mld", lam, tri).reshape(-1, 3)).reshape(m, -1)
+    k = np.argmax(vals, axis=1)
+    bary = lam[k].copy()
+    best = vals[np.arange(m), k]
+    step = np.full(m, 1.0 / n_lattice)
+    # Moves along the three edges, both ways, in barycentric coordinates.
+    moves = np.array([[-1, 1, 0], [1, -1, 0], [-1, 0, 1], [1, 0, -1], [0, -1, 1], [0, 1, -1]],
+                     dtype=float)
+    for _ in range(max_iter):
+        act = np.flatnonzero(step > step_tol)
+        if act.size == 0:
+            break
+        cand = bary[act, None, :] + step[act, None, None] * moves[None]
+        inside = (cand >= 0.0).all(axis=2)
+        cand = np.clip(cand, 0.0, 1.0)
+        cand /= cand.sum(axis=2, keepdims=True)
+        fc = value(np.einsum("akl,ald->akd", cand, tri[act]).reshape(-1, 3)).reshape(
+            act.size, moves.shape[0])
+        fc[~inside] = -np.inf
+        kk = np.argmax(fc, axis=1)
+        fk = fc[np.arange(act.size), kk]
+        up = fk > best[act]
+        bary[act[up]] = cand[up, kk[up]]
+        best[act[up]] = fk[up]
+        step[act[~up]] *= 0.5
+    pts = np.einsum("mk,mkd->md", bary, tri)
+    g = gradient(pts)
+    gap = np.max(np.einsum("md,mkd->mk", g, tri - pts[:, None, :]), axis=1)
+    return best, pts, np.maximum(gap, 0.0)
+
+
+def top_deviation_maxima(surface: SurfaceOfRevolution, triangles_mm: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Largest distance [mm] of each top facet from the design, by :func:`triangle_maxima`.
+
+    A facet whose vertices lie on the convex top face lies in the convex set
+    above it, where the distance to the boundary is concave; its gradient is
+    the unit normal at the foot point, ``(-h' e_rho + e_z) / sqrt(1 + h'^2)``.
+
+    Parameters
+    ----------
+    surface : SurfaceOfRevolution
+        The design's top face [m].
+    triangles_mm : ndarray, shape (m, 3, 3)
+        Top facets [mm], vertices on the surface.
+
+    Returns
+    -------
+    best, points, gap : ndarray
+        Distance at the point found [mm], the point [mm], and how much more the
+        true maximum can be [mm] (the certificate of :func:`triangle_maxima`).
+    """
+
+    def value(p: np.ndarray) -> np.ndarray:
+        return profile_distance(surface, np.hypot(p[:, 0], p[:, 1]) / MM, p[:, 2] / MM) * MM
+
+    def gradient(p: np.ndarray) -> np.ndarray:
+        rho = np.hypot(p[:, 0], p[:, 1])
+        s = profile_foot(surface, rho / MM, p[:, 2] / MM)
+        d1 = surface.profile(s)[..., 1]
+        q = np.sqrt(1.0 + d1 * d1)
+        safe = np.where(rho > 0.0, rho, 1.0)  # h'(0) = 0: no radial part on the axis
+        return np.column_stack([-d1 / q * p[:, 0] / safe, -d1 / q * p[:, 1] / safe, 1.0 / q])
+
+    return triangle_maxima(triangles_mm, value, gradient)
 
 
 def sample_faces(mesh: trimesh.Trimesh, faces: np.ndarray, n: int,
@@ -339,9 +467,12 @@ class BowlReport:
         The design's volume by :func:`analytic_volume_m3` (holes subtracted).
     max_top_deviation_mm : float
         Largest distance from the design of random points on the top facets.
-    max_top_deviation_edges_mm : float
-        The same at every top facet's edge midpoints, which include the quads'
-        centres where the interpolation error peaks.
+    max_top_deviation_true_mm : float
+        The largest distance of any point of the top facets, maximised over each
+        facet (see :func:`top_deviation_maxima`; attained at a point found).
+    max_top_deviation_miss_mm : float
+        How much the true maximum can exceed ``max_top_deviation_true_mm``: the
+        facets' concavity certificate (true max <= true + miss).
     predicted_max_deviation_mm : float
         The sampling plan's leading-order bound (see :mod:`~magman.fabrication.solid`).
     max_overhang_deg, max_overhang_at_mm : float, dict
@@ -373,7 +504,8 @@ class BowlReport:
     analytic_volume_m3: float
     volume_rel_err: float
     max_top_deviation_mm: float
-    max_top_deviation_edges_mm: float
+    max_top_deviation_true_mm: float
+    max_top_deviation_miss_mm: float
     predicted_max_deviation_mm: float
     chord_tol_mm: float
     n_theta: int
@@ -423,7 +555,7 @@ class BowlReport:
             f"filament                   {self.filament_mass_g:.1f} g at "
             f"{self.density_kg_m3 / 1e3:g} g/cm^3",
             f"top face deviation         {self.max_top_deviation_mm:.4f} mm max at random "
-            f"points, {self.max_top_deviation_edges_mm:.4f} mm at facet edge midpoints "
+            f"points, {self.max_top_deviation_true_mm:.4f} mm maximised over every facet "
             f"(tolerance {self.chord_tol_mm:g} mm, predicted "
             f"{self.predicted_max_deviation_mm:.4f} mm; {self.n_theta} x {self.n_radial} "
             f"samples)",
@@ -511,12 +643,11 @@ def check_bowl(solid: BowlSolid, n_samples: int = 10_000, seed: int = 0,
     fn = mesh.face_normals
     top_faces = np.flatnonzero(on_top[mesh.faces].all(axis=1) & (fn[:, 2] > 0))
 
-    # Top face deviation: random points and facet-edge midpoints.
+    # Top face deviation: random points, and each facet's maximum.
     pts, _ = sample_faces(mesh, top_faces, n_samples, rng)
     dev = profile_distance(surf, np.hypot(pts[:, 0], pts[:, 1]) / MM, pts[:, 2] / MM)
-    tri = mesh.triangles[top_faces]
-    mids = 0.5 * (tri + np.roll(tri, -1, axis=1)).reshape(-1, 3)
-    dev_e = profile_distance(surf, np.hypot(mids[:, 0], mids[:, 1]) / MM, mids[:, 2] / MM)
+    dev_t, _, gap_t = top_deviation_maxima(surf, mesh.triangles[top_faces])
+    dev_true = float(np.max(dev_t))
 
     vol = float(mesh.volume) / MM**3
     vol_a = analytic_volume_m3(solid.surface_params, fab)
@@ -556,7 +687,8 @@ def check_bowl(solid: BowlSolid, n_samples: int = 10_000, seed: int = 0,
         euler_number=int(mesh.euler_number), n_faces=int(len(mesh.faces)),
         volume_m3=vol, analytic_volume_m3=vol_a, volume_rel_err=abs(vol - vol_a) / vol_a,
         max_top_deviation_mm=float(np.max(np.abs(dev))) * MM,
-        max_top_deviation_edges_mm=float(np.max(np.abs(dev_e))) * MM,
+        max_top_deviation_true_mm=dev_true,
+        max_top_deviation_miss_mm=float(np.max(dev_t + gap_t)) - dev_true,
         predicted_max_deviation_mm=solid.plan.predicted_max_dev_m * MM,
         chord_tol_mm=fab.chord_tol_m * MM, n_theta=solid.plan.n_theta,
         n_radial=int(len(solid.plan.rho)),

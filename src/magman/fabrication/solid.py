@@ -45,6 +45,16 @@ largest at the cell's centre:
 
     e = (k_m ds^2 + rho sin(a) dtheta^2) / 8.
 
+A cell is in fact an isosceles trapezoid (parallels a = rho_i dtheta and b =
+rho_(i+1) dtheta, height ds).  In the metric of the curvatures it is still an
+isosceles trapezoid, so it is cyclic: the interpolant of the quadratic on a
+triangle inscribed in a circle of radius r_c deviates by (r_c^2 - |x - c|^2)/2,
+and both triangles, whichever diagonal splits the cell, peak at most r_c^2/2,
+at the common circumcentre (off the diagonal, inside the acute one).  With
+H^2 = k_m ds^2 and the parallels scaled by sqrt(k_p), r_c^2 <= (H^2 + b^2)/4
+whenever b^2 - a^2 <= 8 H^2 (here b^2 - a^2 ~ 2 sin(a) dtheta^2 ds, about 1 %
+of it), so e taken with the outer parallel still bounds it.
+
 The top face is convex (h'' >= 0, h' >= 0), so every facet lies on or above the
 true surface and e is the one-sided normal distance.  ``dtheta`` is chosen from a
 fraction f of the tolerance at the worst parallel (max rho sin a, at r_build),
