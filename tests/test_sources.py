@@ -82,14 +82,19 @@ def test_shm_source_maps_every_new_frame_to_metres(segment, calibration):
     rng = np.random.default_rng(0)
     px = rng.uniform(100, 500, (2, 2)).astype(np.float32)
     segment.write(px)  # the first frame is there before the source opens
-    with open_source(url, SCENARIO) as src:
+    readings = []  # every reading of the source's clock, in order
+
+    def clock():
+        readings.append(time.monotonic())
+        return readings[-1]
+
+    with open_source(url, SCENARIO, clock=clock) as src:
         for k in range(20):
             if k:
                 px = rng.uniform(100, 500, (2, 2)).astype(np.float32)
                 if k == 7:
                     px[1] = np.nan  # the tracker writes NaN for a ball it did not find
                 segment.write(px)
-            t0 = time.monotonic()
             got = poll_until(src)
             assert len(got) == 1, f"frame {k}"
             m = got[0]
@@ -100,8 +105,10 @@ def test_shm_source_maps_every_new_frame_to_metres(segment, calibration):
                 assert not m.valid[1]
             else:
                 np.testing.assert_allclose(m.positions_m[1], expect[1], atol=1e-9)
-            assert m.capture_s == pytest.approx(m.delivery_s - 0.02, abs=1e-3)
-            assert m.capture_s <= t0 + 1.0  # stamped on the source's clock
+            # Stamped on the source's clock: captured latency_s before a reading of it,
+            # delivered at that reading or a later one (no wall-clock figure to miss).
+            seen = readings[:readings.index(m.delivery_s) + 1]
+            assert m.capture_s in {t - 0.02 for t in seen}
         assert src.poll(time.monotonic()) == []  # unchanged memory: no new frame
 
 
