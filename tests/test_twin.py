@@ -49,8 +49,10 @@ def test_twin_device_and_camera_behave_like_the_hardware():
         # against the tilt, which pulls away from it (azimuth 30 deg).
         u = np.zeros(16)
         u[10] = 1.0
+        sent_at = []
         for _ in range(60):
             drv.send(u)
+            sent_at.append(time.monotonic())
             time.sleep(0.004)
         drv.send(np.full(16, np.nan))  # sanitised to zeros by the driver
         time.sleep(0.02)
@@ -85,7 +87,11 @@ def test_twin_device_and_camera_behave_like_the_hardware():
     assert st.ok and st.acked == st.sent
     assert rep["commands_received"] == 63  # configure's ALL_OFF, 60 + 1 commands, close's ALL_OFF
     assert rep["command_seq_gaps"] == 0 and rep["frames_rejected"] == 0
-    assert rep["watchdog_trips"] == 0 and rep["max_command_silence_to_all_off_s"] == 0.0
+    # The watchdog stays quiet while commands come every 4 ms; it may trip only where
+    # this process stalled for its 50 ms between two sends (a loaded machine).
+    stalled = np.max(np.diff(sent_at)) >= P.WATCHDOG_S
+    assert rep["watchdog_trips"] == 0 or stalled
+    assert rep["max_command_silence_to_all_off_s"] == 0.0 or stalled
     assert rep["all_off_commands"] == 2
     for key in ("scenario", "seed", "model", "version"):
         assert key in rep

@@ -68,17 +68,26 @@ def test_stream_sends_layout_then_newest_snapshots_and_controls_come_back(served
     srv, pub = served
     got = []
 
-    def feed(k0: int) -> None:
-        for k in range(k0, k0 + 50):
-            pub.offer(k / 270, lambda k=k: _snap(k))
-            time.sleep(0.002)
-
     import threading
 
-    th = threading.Thread(target=feed, args=(0,))
+    done = threading.Event()
+
+    def feed() -> None:
+        # Offers go on until the client has its events (not for a fixed wall time,
+        # which a loaded machine can spend before the client even connects).
+        k = 0
+        while not done.is_set() and k < 100_000:
+            pub.offer(k / 270, lambda k=k: _snap(k))
+            k += 1
+            time.sleep(0.002)
+
+    th = threading.Thread(target=feed)
     th.start()
-    got = _events(srv.port, 6)
-    th.join()
+    try:
+        got = _events(srv.port, 6)
+    finally:
+        done.set()
+        th.join()
     assert got[0][0] == "layout" and got[0][1]["scenario"] == "test"
     ticks = [d["tick"] for name, d in got if name == "message"]
     assert len(ticks) >= 3 and ticks == sorted(ticks)

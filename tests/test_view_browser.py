@@ -63,7 +63,8 @@ def _start(tmp_path: Path, duration: float) -> tuple[subprocess.Popen, str, Path
 def test_live_view_in_a_real_browser(tmp_path):
     from magman.recording import log_arrays
 
-    proc, url, log = _start(tmp_path, duration=9.0)
+    # Long enough for any machine's pace; the page's stop button ends the run.
+    proc, url, log = _start(tmp_path, duration=120.0)
     samples, errors = [], []
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -79,7 +80,11 @@ def test_live_view_in_a_real_browser(tmp_path):
             all_off: v.last.all_off,
             controls: v.last.controls, scale: v.layout.rim_radius_m * 1.08,
             width: document.getElementById('bowl').width}; }"""
-        for _ in range(25):
+        # Sample while 3 s of the run go by (its time, not the wall clock's: a loaded
+        # machine slows the run, not what the page must show of it).
+        deadline = time.monotonic() + 120
+        while (len(samples) < 25 or samples[-1]["t"] - samples[0]["t"] < 3.0) \
+                and time.monotonic() < deadline:
             samples.append(page.evaluate(js))
             time.sleep(0.12)
         page.click("#btn-off")
@@ -88,6 +93,7 @@ def test_live_view_in_a_real_browser(tmp_path):
         after = page.evaluate(js)
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "live_view.png"))
+        page.click("#btn-stop")
         browser.close()
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
@@ -137,29 +143,47 @@ def test_recording_plays_in_the_browser(tmp_path):
             page = browser.new_page()
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
+            # The page's clock is Playwright's (timers, rAF and performance.now): played
+            # time is checked against the time the page was given, not the wall clock.
+            page.clock.install()
             page.goto(m.group(1))
             page.wait_for_function("window.magmanView.layout && "
                                    "window.magmanView.layout.mode === 'replay' && "
                                    "window.magmanView.updates > 5", timeout=20000)
+            n = int(page.evaluate("document.getElementById('slider').max"))
+
+            def scrub(i):
+                page.evaluate(f"(() => {{ const s = document.getElementById('slider'); "
+                              f"s.value = '{i}'; s.dispatchEvent(new Event('input')); }})()")
+
+            # Pause the page's clock (1 s ahead: Playwright refuses a time already past),
+            # then play from the start.
+            page.clock.pause_at(page.evaluate("Date.now()") / 1000 + 1.0)
+            scrub(0)
+            if page.text_content("#btn-play") == "Play":
+                page.click("#btn-play")
+            page.clock.run_for(100)
             t = "window.magmanView.last.t"
+            # The page shows the newest snapshot (30 per s of run time, each on a 270 Hz
+            # tick) not after the played time, which advances on a 33 ms timer.
+            snap, timer = 1 / 30 + 1 / 270, 0.033
             t0 = page.evaluate(t)
-            time.sleep(1.0)
+            page.clock.run_for(1000)
             t1 = page.evaluate(t)
-            assert 0.5 < t1 - t0 < 1.6  # plays at 1x
+            assert t1 - t0 == pytest.approx(1.0, abs=snap + timer)  # plays at 1x
             page.click("#btn-play")  # pause
-            time.sleep(0.3)
+            page.clock.run_for(100)
             t2 = page.evaluate(t)
-            time.sleep(0.8)
+            page.clock.run_for(800)
             assert page.evaluate(t) == t2  # paused
-            n = page.evaluate("document.getElementById('slider').max")
-            page.evaluate(f"(() => {{ const s = document.getElementById('slider'); "
-                          f"s.value = '{int(n) // 4}'; s.dispatchEvent(new Event('input')); }})()")
-            time.sleep(0.3)
-            assert page.evaluate(t) == pytest.approx(1.0, abs=0.05)  # scrubbed to a quarter
+            scrub(n // 4)
+            page.clock.run_for(100)
+            t3 = page.evaluate(t)
+            assert t3 == pytest.approx(1.0, abs=0.05)  # scrubbed to a quarter
             page.select_option("#speed", "4")
             page.click("#btn-play")
-            time.sleep(0.5)
-            assert page.evaluate(t) > 2.2  # 4x: more than 1.2 s of run in 0.5 s
+            page.clock.run_for(500)
+            assert page.evaluate(t) - t3 == pytest.approx(4 * 0.5, abs=snap + 4 * timer)  # 4x
             browser.close()
     finally:
         proc.terminate()
