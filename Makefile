@@ -3,11 +3,13 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+VENV_OLDEST := .venv-oldest
+OLDEST_STAMP := $(VENV_OLDEST)/.installed-stamp
 # Every module of the package for the API reference (the CLI is documented by `magman --help`).
 DOC_MODULES := $(shell cd src && find magman -name '*.py' | sed 's/\.py$$//; s/\/__init__$$//; s/\//./g' \
                  | grep -v '^magman\.commands\|^magman\.cli$$\|^magman\.view\.__main__$$\|^magman\.envs\.' | sort)
 
-.PHONY: install demo test test-all lint bench docs clean
+.PHONY: install demo test test-oldest test-all lint bench docs clean
 
 install: $(STAMP)
 
@@ -31,6 +33,26 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -rs
 
+# The same default suite against the LOWEST versions pyproject.toml allows for the direct
+# dependencies (their own dependencies resolve to the newest that fit), in a separate venv.
+# The resolver is uv's (`--resolution lowest-direct`), installed from PyPI into that venv;
+# pip has no such mode.  Its numba keeps its compiled kernels in the venv: numba's cache
+# index holds one numba version's entries, so the two venvs sharing __pycache__ would
+# throw each other's kernels away and recompile them every time.
+$(OLDEST_STAMP) test-oldest: export NUMBA_CACHE_DIR := $(abspath $(VENV_OLDEST))/numba-cache
+
+$(OLDEST_STAMP): pyproject.toml
+	@echo "== creating $(VENV_OLDEST)"
+	@$(PY) -m venv $(VENV_OLDEST)
+	$(VENV_OLDEST)/bin/python -m pip install -q --upgrade pip uv
+	$(VENV_OLDEST)/bin/uv pip install --python $(VENV_OLDEST)/bin/python \
+	  --resolution lowest-direct -e '.[dev]'
+	$(VENV_OLDEST)/bin/python -m magman.warmup
+	@touch $(OLDEST_STAMP)
+
+test-oldest: $(OLDEST_STAMP)
+	$(VENV_OLDEST)/bin/python -m pytest -q -rs
+
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m ''
 
@@ -49,4 +71,4 @@ docs: $(STAMP)
 	@echo "API reference: docs/api/index.html"
 
 clean:
-	rm -rf $(VENV) out build dist docs/api
+	rm -rf $(VENV) $(VENV_OLDEST) out build dist docs/api
