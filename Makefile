@@ -4,11 +4,13 @@ VENV := .venv
 BIN := $(VENV)/bin
 CORE := $(VENV)/.core-stamp
 DEV := $(VENV)/.dev-stamp
+VENV_OLDEST := .venv-oldest
+OLDEST_STAMP := $(VENV_OLDEST)/.installed-stamp
 # Every module of the package for the API reference (the CLI is documented by `magman --help`).
 DOC_MODULES := $(shell cd src && find magman -name '*.py' | sed 's/\.py$$//; s/\/__init__$$//; s/\//./g' \
                  | grep -v '^magman\.commands\|^magman\.cli$$\|^magman\.view\.__main__$$\|^magman\.envs\.' | sort)
 
-.PHONY: install install-dev demo test test-all lint bench readme docs warmup clean
+.PHONY: install install-dev demo test test-oldest test-all lint bench readme docs warmup clean
 
 install: $(CORE)
 install-dev: $(DEV)
@@ -38,6 +40,25 @@ demo: $(CORE)
 test: $(DEV)
 	$(BIN)/python -m pytest -q -rs
 
+# The same default suite against the LOWEST versions pyproject.toml allows for the direct
+# dependencies (their own dependencies resolve to the newest that fit), in a separate venv.
+# The resolver is uv's (`--resolution lowest-direct`), installed from PyPI into that venv;
+# pip has no such mode.  Its numba keeps its compiled kernels in the venv: numba's cache
+# index holds one numba version's entries, so the two venvs sharing __pycache__ would
+# throw each other's kernels away and recompile them every time.
+$(OLDEST_STAMP) test-oldest: export NUMBA_CACHE_DIR := $(abspath $(VENV_OLDEST))/numba-cache
+
+$(OLDEST_STAMP): pyproject.toml
+	@echo "== creating $(VENV_OLDEST)"
+	@$(PY) -m venv $(VENV_OLDEST)
+	$(VENV_OLDEST)/bin/python -m pip install -q --upgrade pip uv
+	$(VENV_OLDEST)/bin/uv pip install --python $(VENV_OLDEST)/bin/python \
+	  --resolution lowest-direct -e '.[dev]'
+	@touch $(OLDEST_STAMP)
+
+test-oldest: $(OLDEST_STAMP)
+	$(VENV_OLDEST)/bin/python -m pytest -q -rs
+
 test-all: $(DEV)
 	$(BIN)/python -m pytest -q -m ''
 
@@ -65,4 +86,4 @@ docs: $(DEV)
 	@echo "API reference: docs/api/index.html"
 
 clean:
-	rm -rf $(VENV) out build dist docs/api
+	rm -rf $(VENV) $(VENV_OLDEST) out build dist docs/api
