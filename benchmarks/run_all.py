@@ -35,25 +35,25 @@ import readme  # noqa: E402  (this folder's README writer)
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
-# id -> the script and its arguments (the README quotes these commands).  Order: quick
-# first, so a broken set-up shows early; the real-time ones last, on a settled machine.
+# id -> the script and its arguments (the README quotes these commands).  Order: the
+# throughput-bound first, the timing-sensitive and real-time ones last, on a settled machine.
 BENCHMARKS: dict[str, list[str]] = {
-    "allocation": ["allocation.py"],
-    "closed_loop": ["closed_loop.py"],
-    "rolling": ["rolling.py"],
-    "startup": ["startup.py"],
     "bad_inputs": ["bad_inputs.py", "--n", "200"],
     "two_balls": ["two_balls.py", "--seeds", "20"],
     "n_balls_4x4": ["n_balls.py", "--balls", "3", "--seeds", "20"],
     "n_balls_8x8": ["n_balls.py", "--balls", "3", "--seeds", "20", "--bowl", "8x8"],
+    "vision": ["vision.py"],
+    "allocation": ["allocation.py"],
+    "rolling": ["rolling.py"],
+    "closed_loop": ["closed_loop.py"],
+    "startup": ["startup.py"],
     "batched": ["batched.py"],
     "vector_env": ["vector_env.py"],
-    "vision": ["vision.py"],
-    "firmware": ["firmware.py"],
     "soak": ["soak.py"],
+    "firmware": ["firmware.py"],
     "hil": ["hil.py"],
     "view_overhead": ["view_overhead.py"],
-    "startup_stalls": ["startup_stalls.py"],
+    "startup_stalls": ["startup_stalls.py", "--runs", "30"],
 }
 EXTRA = ("tests", "fresh_demo", "fresh_clone")
 """Not scripts: the default suite in this environment, a fresh clone's first and second
