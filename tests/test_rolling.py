@@ -530,3 +530,30 @@ def test_cli_figures_model_reproduces_the_thesis_runs(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 1000
     bad = tmp_path / "model_figures.json"
     assert main(["figures", "model", "--out", str(bad)]) == 2
+
+
+@pytest.mark.parametrize("azimuth_deg", [0.0, 30.0, -120.0])
+def test_tilted_plane_accelerates_downhill_at_five_sevenths_g_sin_tilt(azimuth_deg):
+    # A ball released at rest on a plane tilted by beta towards the azimuth alpha
+    # (the direction in which the surface falls, PlantParams) rolls without slip
+    # down the slope: (7/5) m a = m g sin(beta), so x(t) = (1/2) (5/7) g sin(beta)
+    # t^2 (cos alpha, sin alpha), spin about n stays 0.  The simplified model
+    # must agree in sign and size, and the ball's potential energy (world height)
+    # must fall.
+    tilt = 2.0
+    plant = PlantParams(friction_b=0.0, tilt_deg=tilt, tilt_azimuth_deg=azimuth_deg)
+    spec = PlantSpec(BALL, plane(), field_model(), plant, 1.0 / 1080.0)
+    a = 5.0 / 7.0 * plant.gravity_m_s2 * math.sin(math.radians(tilt))
+    u = np.array([math.cos(math.radians(azimuth_deg)), math.sin(math.radians(azimuth_deg))])
+    t, w = 0.5, np.zeros(16)
+    expected = 0.5 * a * t * t * u
+    for name in ("rolling", "simplified"):
+        model = make_model(name, spec)
+        x, ev = model.advance(model.initial_state([[0.0, 0.0]], [[0.0, 0.0]]), w, 0.0, t)
+        assert ev is None
+        # constant acceleration: RK4 and RK8 are exact up to round-off (~1e-16 m)
+        np.testing.assert_allclose(x[0, :2], expected, rtol=0, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(x[0, 2:4], a * t * u, rtol=0, atol=1e-12, err_msg=name)
+        # downhill: the world height -g.r/|g| of the centre decreases
+        gvec = np.array(plant.gravity_vector())
+        assert -gvec[:2] @ x[0, :2] < 0.0
