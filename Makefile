@@ -64,5 +64,15 @@ docs: $(DEV)
 	$(BIN)/python -W error -m pdoc --docformat numpy -o docs/api $(DOC_MODULES)
 	@echo "API reference: docs/api/index.html"
 
+# Mutation testing of the safety and physics core (cosmic-ray 8; scope, operators and each
+# target's tests in tools/mutation.toml, see docs/testing.md): prints the kill ratio and every
+# survivor; about 15-20 min on 2 cores.  TEST_PY=... CR_PY=... use existing interpreters
+# (the project's dependencies / cosmic-ray) instead of $(VENV).
+.PHONY: mutation
+mutation: $(if $(TEST_PY),,$(DEV))
+	@$(or $(CR_PY),$(BIN)/python) -c "import cosmic_ray" 2>/dev/null || \
+	  $(or $(CR_PY),$(BIN)/python) -m pip install -q --disable-pip-version-check 'cosmic-ray>=8,<9'
+	$(or $(CR_PY),$(BIN)/python) tools/mutation.py --python $(or $(TEST_PY),$(BIN)/python)
+
 clean:
 	rm -rf $(VENV) out build dist docs/api
