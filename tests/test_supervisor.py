@@ -143,6 +143,11 @@ def test_stale_duplicate_future_and_late_frames_are_dropped_by_name():
     # a newer capture time but the same frame counter: a duplicated frame
     assert sup.gate(0.07, [Measurement(0.045, 0.07, P1, frame_id=1)]) == []
     assert sup.tick_faults == {"stale_frame"}
+    # counters start at 0: frame 0 repeated is a duplicate too
+    sup0 = _one()
+    assert _passed(sup0.gate(0.01, [Measurement(0.01, 0.01, P1, frame_id=0)])) == [True]
+    assert sup0.gate(0.02, [Measurement(0.015, 0.02, P1, frame_id=0)]) == []
+    assert sup0.tick_faults == {"stale_frame"}
     # captured in the future, or at no time at all
     assert sup.gate(0.08, [Measurement(0.09, 0.08, P1, frame_id=4)]) == []
     assert sup.tick_faults == {"bad_time"}
@@ -217,6 +222,39 @@ def test_a_frame_far_from_the_estimate_is_rejected_and_consistent_ones_relock():
     out = sup.gate(0.02, [Measurement(0.02, 0.02, P1, frame_id=2)],
                    estimate=np.full((1, 4), np.nan), estimate_t_s=0.02)
     assert _passed(out) == [True]
+    out = sup.gate(0.03, [Measurement(0.03, 0.03, P1, frame_id=3)], estimate=est)
+    assert _passed(out) == [True]  # an estimate without its time is not used
+
+
+def test_timers_and_gates_depend_only_on_time_differences():
+    # The loop's clock may start anywhere (a monotonic clock of the host): shifting
+    # every time by the same offset changes no verdict and no gating decision.  (A
+    # tick of 1/273 s keeps every event off the 0.2 s boundary, where round-off of the
+    # offset times could decide.)
+    def trace(t0):
+        sup = Supervisor(CFG, TIGHT, 2)
+        sup.reset(t0, np.array([[0.02, 0.01], [-0.03, 0.0]]))
+        got = []
+        for k in range(1, 126):
+            t = t0 + k / 273
+            ms = []
+            if k % 6 == 0:
+                y = np.array([[0.02 + 0.1 * (k / 273), 0.01], [-0.03, 0.0]])
+                if k > 60:
+                    y[1] = np.nan  # ball 1 hidden from 0.22 s on
+                if k == 30:
+                    y[0] += 0.03  # one outlier
+                ms.append(Measurement(t, t, y, frame_id=k))
+            est = np.array([[0.02 + 0.1 * (k / 273), 0.01, 0, 0], [-0.03, 0.0, 0, 0]])
+            out = sup.gate(t, ms, estimate=est, estimate_t_s=t)
+            got.append((sup.verdict(), [_passed([m]) for m in out]))
+        return got
+
+    ref = trace(0.0)
+    assert ref[-1][0] == (True, ("ball_lost",))  # ball 1 lost at the end
+    assert ref[29][0] == (False, ("outlier",))
+    for t0 in (-50.0, 1000.0):
+        assert trace(t0) == ref, t0
 
 
 def test_lost_ball_is_reacquired_after_reacquire_frames_consistent_frames_only():
