@@ -162,6 +162,14 @@ def test_stale_duplicate_future_and_late_frames_are_dropped_by_name():
     assert sup.counts == {"stale_frame": 3, "bad_time": 2, "late_frame": 1}
 
 
+def test_a_frame_exactly_max_frame_age_old_is_not_late():
+    # "older than max_frame_age_s" is late; times exact in binary (0.125 s)
+    sup = _one(cfg=SupervisorConfig(max_frame_age_s=0.125))
+    assert _passed(sup.gate(0.25, [Measurement(0.125, 0.25, P1, frame_id=1)])) == [True]
+    assert sup.gate(0.3, [Measurement(0.17, 0.3, P1, frame_id=2)]) == []
+    assert sup.tick_faults == {"late_frame"}
+
+
 def test_frames_are_passed_on_oldest_first():
     sup = _one()
     ms = [Measurement(0.03, 0.04, P1, frame_id=2), Measurement(0.01, 0.04, P1, frame_id=1)]
