@@ -327,3 +327,19 @@ def test_reset_counts_only_balls_with_finite_positions_as_seen():
     assert sup.verdict() == (True, ("ball_lost",))
     sup.reset(0.0, None)
     assert sup.verdict()[0] is True
+
+
+def test_a_ball_seen_exactly_lost_timeout_ago_is_not_lost_while_another_is():
+    # "beyond lost_timeout_s the ball is lost": ball 0 (last seen at 0) is beyond it,
+    # ball 1 (last seen at 0.125 s) exactly at it (times exact in binary), so only
+    # ball 0 has to be re-acquired: in the next frame ball 1 passes, ball 0 does not.
+    cfg = SupervisorConfig(lost_timeout_s=0.25)
+    p = np.array([[0.02, 0.01], [-0.03, 0.0]])
+    sup = Supervisor(cfg, LIMITS, 2)
+    sup.reset(0.0, p)
+    sup.gate(0.125, [Measurement(0.125, 0.125, np.array([[np.nan, np.nan], p[1]]),
+                                 frame_id=1)])
+    sup.gate(0.375, [])
+    assert sup.verdict() == (True, ("ball_lost",))
+    out = sup.gate(0.376, [Measurement(0.376, 0.376, p, frame_id=2)])
+    assert np.isnan(out[0].positions_m[0]).all() and np.isfinite(out[0].positions_m[1]).all()

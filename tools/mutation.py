@@ -123,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", default=str(ROOT / "build" / "mutation"))
     ap.add_argument("--only", action="append", help="run only this target (repeatable)")
     ap.add_argument("--list", action="store_true", help="count the mutants, run nothing")
+    ap.add_argument("--report", action="store_true",
+                    help="only report the last run's sessions (after editing `equivalent`)")
     args = ap.parse_args(argv)
     cfg = tomllib.loads(Path(args.config).read_text())
     ops = re.compile("|".join(f"(?:{o})" for o in cfg["operators"]))
@@ -136,12 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     rows, survivors = [], []
     # one scratch copy for all targets (cosmic-ray restores each file after its mutants)
     tree = work / "tree"
-    shutil.rmtree(tree, ignore_errors=True)
-    tree.mkdir(parents=True)
-    for d in ("src", "tests"):
-        shutil.copytree(ROOT / d, tree / d, ignore=shutil.ignore_patterns(
-            "__pycache__", "*.nbi", "*.nbc"))
-    shutil.copy(ROOT / "pyproject.toml", tree / "pyproject.toml")
+    if not args.report:
+        shutil.rmtree(tree, ignore_errors=True)
+        tree.mkdir(parents=True)
+        for d in ("src", "tests"):
+            shutil.copytree(ROOT / d, tree / d, ignore=shutil.ignore_patterns(
+                "__pycache__", "*.nbi", "*.nbc"))
+        shutil.copy(ROOT / "pyproject.toml", tree / "pyproject.toml")
     for t in targets:
         module = t["file"]
         src = (tree / module).read_text().splitlines()
@@ -159,18 +162,19 @@ def main(argv: list[str] | None = None) -> int:
         env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(tree / "src"),
                    PYTHONDONTWRITEBYTECODE="1")
         session = work / f"{t['name']}.sqlite"
-        session.unlink(missing_ok=True)
-        _run([str(cr), "init", "cr.toml", str(session)], tree, env)
-        only = re.compile(t["only_lines"]) if t.get("only_lines") else None
-        n = _select(session, ranges, ops, only, src)
-        print(f"{t['name']}: {n} mutants in {module} ({', '.join(t['functions'])})",
-              flush=True)
-        if args.list:
-            rows.append((t["name"], n, 0, 0, 0, 0.0))
-            continue
         ts = time.monotonic()
-        _run([str(cr), "baseline", "cr.toml"], tree, env)
-        _run([str(cr), "exec", "cr.toml", str(session)], tree, env)
+        if not args.report:
+            session.unlink(missing_ok=True)
+            _run([str(cr), "init", "cr.toml", str(session)], tree, env)
+            only = re.compile(t["only_lines"]) if t.get("only_lines") else None
+            n = _select(session, ranges, ops, only, src)
+            print(f"{t['name']}: {n} mutants in {module} ({', '.join(t['functions'])})",
+                  flush=True)
+            if args.list:
+                rows.append((t["name"], n, 0, 0, 0, 0.0))
+                continue
+            _run([str(cr), "baseline", "cr.toml"], tree, env)
+            _run([str(cr), "exec", "cr.toml", str(session)], tree, env)
         res = _results(session)
         killed = survived = timeouts = 0
         for mut, r in res:
