@@ -553,3 +553,13 @@ def test_tiny_targets_converge_to_all_off(k) -> None:
     # above the threshold a target (towards the centre: coils there can pull) is solved
     res = allocator.solve(p, -1e-13 * np.sign(p), warm_start=False)
     assert res.converged and np.any(res.weights)
+
+
+def test_centre_in_the_coil_points_plane_is_outside_the_model_anywhere() -> None:
+    """h <= -d is outside the model (the centre at or below the coil points' plane),
+    between the coils too, where the point-dipole force would be finite: all off."""
+    allocator = Allocator(MODEL, COILS)
+    between = 0.5 * (MODEL.coil_xy[5] + MODEL.coil_xy[6]) + [0.0, 3e-3]
+    for h in (-MODEL.depth_m, -MODEL.depth_m - 1e-3):
+        res = allocator.solve([[between[0], between[1], h]], [[0.1, 0.0]])
+        assert not res.valid and not np.any(res.activations) and not np.any(res.weights)
