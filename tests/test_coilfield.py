@@ -102,3 +102,10 @@ def test_activation_weight_inverse_and_safe():
 def test_bad_positions_rejected():
     with pytest.raises(ParameterError, match="NaN"):
         force(field_model(), [[np.nan, 0.0]], np.zeros(16))
+
+
+def test_activation_of_no_weight_is_zero_and_of_full_weight_is_one_exactly():
+    # The ends of the map are exact: w = 0 is a coil off (activation 0, not a Newton
+    # residue that would still drive a small current), w = 1 is i_max (activation 1).
+    u = weight_to_activation(np.array([0.0, -0.0, 1.0]), COILS)
+    assert u.tolist() == [0.0, 0.0, 1.0]

@@ -227,3 +227,12 @@ def test_device_all_off_command():
     d.receive(cmd(2, [0.5, 0.5], all_off=True), 0.01)
     assert not d.outputs_on and d.all_off_commands == 1 and d.last_all_off
     assert d.max_silence_to_all_off_s == 0.0 and not d.check_watchdog(1.0)
+
+
+def test_a_command_for_exactly_max_coils_is_sent_and_one_more_is_refused():
+    # "at most MAX_COILS coils per command": the limit itself is a valid command.
+    u = np.linspace(0.0, 1.0, P.MAX_COILS)
+    msg = P.decode(P.encode_command(7, u))
+    assert np.array_equal(msg.codes, P.quantise(u))
+    with pytest.raises(P.ProtocolError, match=str(P.MAX_COILS)):
+        P.encode_command(7, np.zeros(P.MAX_COILS + 1))
