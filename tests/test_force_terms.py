@@ -92,3 +92,19 @@ def test_ball_at_rest_is_held_exactly_while_the_pull_is_below_mu_n(pull):
         assert held is False
         np.testing.assert_allclose([rx, ry, rz], [-0.005 * 0.6, -0.005 * 0.8, 0.0],
                                    rtol=1e-12, atol=1e-18)
+
+
+def test_ball_at_rest_on_a_slope_is_held_by_the_reaction_opposite_the_downhill_pull():
+    # On a 3 deg slope the weight's tangential part m g sin(a) (along the slope, with
+    # a z component) is held while mu_r m g cos(a) exceeds it: the reaction is exactly
+    # minus that tangential part, so the centre's net tangential force is zero.
+    g = 9.81
+    a = math.radians(3.0)
+    n = (-math.sin(a), 0.0, math.cos(a))
+    f = np.array([0.0, 0.0, -M * g])
+    ft = f - (f @ n) * np.array(n)
+    mu = 1.5 * math.tan(a)
+    rx, ry, rz, held = rolling_resistance(*f, 0.0, 0.0, 0.0, *n, 0.0, M, mu)
+    assert held is True
+    assert abs(ft[2]) > 1e-3  # the tangential pull has a vertical part
+    np.testing.assert_allclose([rx, ry, rz], -ft, rtol=1e-14, atol=1e-18)
