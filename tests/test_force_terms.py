@@ -108,3 +108,17 @@ def test_ball_at_rest_on_a_slope_is_held_by_the_reaction_opposite_the_downhill_p
     assert held is True
     assert abs(ft[2]) > 1e-3  # the tangential pull has a vertical part
     np.testing.assert_allclose([rx, ry, rz], -ft, rtol=1e-14, atol=1e-18)
+
+
+def test_normal_reaction_on_a_general_slope_from_the_force_along_the_normal():
+    # A normal tilted 20 deg towards azimuth 30 deg, an applied force with every
+    # component: N = -F.n (c_n = 0), resistance mu N against v (v tangent).
+    mu = 0.03
+    a, b = math.radians(20.0), math.radians(30.0)
+    n = np.array([-math.sin(a) * math.cos(b), -math.sin(a) * math.sin(b), math.cos(a)])
+    f = np.array([0.2, -0.35, -M * 9.81])
+    v = np.cross(n, [0.3, 0.7, 0.1])  # tangent to the surface
+    r = rolling_resistance(*f, *v, *n, 0.0, M, mu)
+    normal = -float(f @ n)
+    np.testing.assert_allclose(r[:3], -mu * normal * v / np.linalg.norm(v), rtol=1e-13,
+                               atol=1e-18)
