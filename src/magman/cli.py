@@ -6,9 +6,15 @@ being run is imported (the others are listed from :data:`COMMANDS`), so that
 ``magman --help`` and ``magman --version`` start without numpy, numba or OpenCV.
 
 Exit codes: 0 success; 1 the work ran but ended in an event (a simulated ball
-left the surface, or the state turned non-finite: ``--json`` says which and
-when); 2 bad input (one line on stderr that names the option or key and the
-value, never a traceback, nothing written); 130 interrupted.
+left the surface, or the state turned non-finite; in ``magman run``, a tick whose
+step outlasted the device's watchdog while a coil was on, or a driver fault: ``--json``
+says which and when); 2 bad input (one line on stderr that names the option or key and
+the value, never a traceback, nothing written), or an output (``--out``,
+``--record``) in use by another live process (named); 130 after SIGINT (Ctrl-C)
+and 143 after SIGTERM, for every command (:mod:`magman.interrupts`): ``simulate``
+and ``demo`` then end the loop at the next tick and write what was done, marked
+``"cut_short": true``; other commands stop and leave no half-written file.
+``magman run`` runs until a signal by design and exits 0 after one.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("runtime", "close the loop in real time against a camera and the coils"),
     "replay": ("recording", "re-run the control step on a recording and compare its commands"),
     "plot": ("recording", "draw the demo's figures from a recording"),
+    "recover": ("recording", "rewrite a recording cut short as a complete, indexed file"),
     "view": ("view", "play a recording in the browser"),
     "animate": ("view", "write a recording's top view and traces as MP4 or GIF"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
@@ -53,7 +60,8 @@ COMMAND_MODULES = tuple(dict.fromkeys(m for m, _ in COMMANDS.values()))
 """Modules of :mod:`magman.commands` whose subcommands make up the CLI."""
 
 EXIT_EVENT = 1
-"""Exit code of a run that ended in an event (left the surface, non-finite state)."""
+"""Exit code of a run that ended in an event (left the surface, non-finite state, a
+watchdog overrun of ``magman run``)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -131,6 +139,22 @@ positive_float: Callable[[str], float] = _option_type(
     "a number > 0", "a finite number > 0", "A finite number > 0.")
 finite_float: Callable[[str], float] = _option_type(
     "finite_float", float, math.isfinite, "a number", "finite", "A finite number.")
+
+
+def check_option(value: Any, cls: type, field: str, option: str) -> Any:
+    """``value`` of ``option`` checked as the schema checks ``cls.field`` in a file (type,
+    hard range, plausibility: ``--ball-radius 15`` -> "did you mean 0.015 m?"); None passes.
+
+    Raises
+    ------
+    magman.params.ParameterError
+        Naming ``option`` and the value.
+    """
+    from magman.schema import check_value, spec_of
+
+    if value is None:
+        return None
+    return check_value(value, typing.get_type_hints(cls)[field], spec_of(cls, field), option)
 
 
 # -- option blocks generated from parameter dataclasses -----------------------------------------
@@ -221,6 +245,50 @@ def add_dataclass_options(p: Any, cls: type, skip: Sequence[str] = (),
     return dests
 
 
+def option_names(p: argparse.ArgumentParser) -> dict[str, str]:
+    """Internal key -> the option typed, for every option of ``p`` (call after adding them).
+
+    The library's messages name keys (``fabrication.thickness_m``, ``flat_radius``); the
+    user typed options (``--thickness``, ``--flat-radius``).  A key is an option's dest,
+    or for an option of :func:`add_dataclass_options` its field (``thickness_m``), or a
+    dest with a unit suffix (``alpha_max`` -> ``alpha_max_deg``).  Store the result as
+    the parser's default ``option_names``: :func:`main` then rewrites every error.
+    """
+    out: dict[str, str] = {}
+    for a in p._actions:
+        longs = [o for o in a.option_strings if o.startswith("--")]
+        if not longs or a.dest in (argparse.SUPPRESS, "help"):
+            continue
+        dest = a.dest
+        head, _, field = dest.partition("_")
+        if field and head[:1].isupper():  # ClassName_field of add_dataclass_options
+            dest = field
+        out[dest] = longs[0]
+        if not any(dest.endswith(sfx) for sfx, _ in _UNIT_SUFFIXES):
+            for sfx, _ in _UNIT_SUFFIXES:
+                out.setdefault(dest + sfx, longs[0])
+    return out
+
+
+def as_typed(message: str, names: dict[str, str]) -> str:
+    """``message`` with each internal key of ``names`` replaced by its option.
+
+    A key is replaced with its table prefix (``fabrication.thickness_m``); a bare
+    key only if it has an underscore (a bare ``out`` may be a word of the text).
+    """
+    if not names:
+        return message
+    alts = "|".join(re.escape(k) for k in sorted(names, key=len, reverse=True))
+    pat = re.compile(rf"(?<![\w.-])(?:([a-z]\w*)\.)?({alts})(?![\w])")
+
+    def sub(m: re.Match[str]) -> str:
+        if m.group(1) is None and "_" not in m.group(2):
+            return m.group(0)
+        return names[m.group(2)]
+
+    return pat.sub(sub, message)
+
+
 def dataclass_from_args(cls: type, args: argparse.Namespace, dests: dict[str, str],
                         **extra: Any) -> Any:
     """Build ``cls`` from the options :func:`add_dataclass_options` added (plus ``extra``)."""
@@ -245,7 +313,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """
     parser = _Parser(prog="magman", description="Magnetic manipulation of steel balls on a "
                      "curved surface: design, model, vision, control, simulation.",
-                     **help_kwargs("magman demo --out out  (then: magman COMMAND --help)"))
+                     epilog=epilog("magman demo --out out  (then: magman COMMAND --help)")
+                     + "\nexit codes: 0 done; 1 the run ended in an event; 2 bad input or an "
+                     "output in use by another process; 130 after Ctrl-C, 143 after SIGTERM "
+                     "(simulate/demo write what was done, marked cut_short; magman run exits 0)",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"magman {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -271,23 +343,50 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help/--version (0) or a usage error (2, one line)
         return int(exc.code or 0)
+    from magman.interrupts import Interrupted, terminate_as_interrupt
+
     func: Callable[[argparse.Namespace], int | None] = args.func
     try:
-        rc = func(args)
+        with terminate_as_interrupt():
+            rc = func(args)
     except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
             PermissionError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         text = " ".join(line.strip() for line in str(msg).splitlines())  # one line, values kept
+        text = as_typed(text, getattr(args, "option_names", None) or {})
         print(f"magman: error: {text}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("magman: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        code, name = (exc.exit_code, str(exc)) if isinstance(exc, Interrupted) else \
+            (130, "SIGINT")
+        print(f"magman: stopped by {name} (exit {code}) before the work was done; no output "
+              "is left half-written (each is written whole or not at all, a --record log is "
+              "closed); run the command again to redo it (a sweep resumes where it stopped)",
+              file=sys.stderr)
+        return code
     except BrokenPipeError:  # the reader (e.g. head) closed stdout: not an error of ours
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
         return 141
     return int(rc or 0)
 
 
+def console_main() -> None:
+    """The ``magman`` command: :func:`main`, then exit.
+
+    Bad input (exit 2) has, by contract, written nothing and left nothing running that
+    needs an orderly shutdown, so the process ends at once instead of going through the
+    interpreter's finalisation (0.1-0.9 s with numba's and LLVM's modules loaded): a
+    device that refused the protocol version is answered within the half second
+    docs/protocol.md promises.  Children (background sources) are ended by their own
+    parent-death signal.
+    """
+    rc = main()
+    if rc == 2:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(2)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()

@@ -11,6 +11,8 @@ from magman.cli import print_json
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``twin serve`` and ``run``."""
     from magman.cli import help_kwargs, nonnegative_int, positive_float
+    from magman.protocol import WATCHDOG_S
+
 
     t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)",
                        description="The digital twin as hardware: magman twin serve.",
@@ -34,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--model", choices=("simplified", "rolling"), help="override the plant model")
     s.add_argument("--seed", type=nonnegative_int,
                    help="camera noise seed (default: the scenario's)")
+    s.add_argument("--modules", type=nonnegative_int, default=1, metavar="M",
+                   help="serve M coil modules on the one port (ids 0..M-1, the coils in M "
+                   "consecutive blocks; drive them with --driver twin://HOST:PORT?modules=M)")
     s.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view of the plant on http://127.0.0.1:PORT/ (its all-off "
                    "button is the device's emergency stop)")
@@ -44,7 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run", help="run the control step in real time against a source and a driver",
         description="Run SCENARIO's control step at the control rate on absolute "
         "deadlines, reading measurements from --source and commanding --driver; "
-        "all coils off on exit, Ctrl-C, SIGTERM or any error.",
+        "all coils off on exit, Ctrl-C, SIGTERM or any error. Exit codes: 0 done; "
+        f"1 a watchdog overrun: a tick's step took longer than the device's watchdog "
+        f"({1e3 * WATCHDOG_S:g} ms) while a coil was on (the report's watchdog_overruns, "
+        "event and event_time_s); 2 bad input; 130 interrupted.",
         **help_kwargs("magman run natural_oscillation --twin 127.0.0.1:7700 --duration 60 "
                       "--json"))
     _scenario_arg(r)
@@ -60,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--record", metavar="LOG",
                    help="record the run into LOG (.mcap; an .npz export beside it)")
     r.add_argument("--no-realtime", action="store_true",
-                   help="do not ask for SCHED_FIFO or freeze the GC")
+                   help="do not ask for SCHED_FIFO, lock the memory or freeze the GC")
     r.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view on http://127.0.0.1:PORT/ (stop, all coils off)")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -90,7 +98,8 @@ def _twin_serve(args: argparse.Namespace) -> int:
         sc = sc.replace(model=args.model)
     cfg = TwinConfig(host=args.host, port=args.port, camera=args.camera,
                      duration_s=args.duration,
-                     seed=sc.seed if args.seed is None else args.seed)
+                     seed=sc.seed if args.seed is None else args.seed,
+                     modules=args.modules)
     twin = Twin(sc, cfg)
     if args.view is not None:
         try:
@@ -122,15 +131,28 @@ def _run(args: argparse.Namespace) -> int:
         if src or drv:
             raise ValueError("--twin replaces --source and --driver; give one or the other")
         src = drv = f"twin://{args.twin}"
+        from urllib.parse import urlsplit
+
+        try:
+            port = urlsplit(src).port
+        except ValueError as exc:
+            raise ValueError(f"--twin {args.twin!r} is not HOST:PORT ({exc}); an IPv6 host "
+                             "goes in brackets: [::1]:7700") from None
+        if port is None:
+            raise ValueError(f"--twin {args.twin!r} is not HOST:PORT (no port)")
     if not src or not drv:
         raise ValueError("magman run needs --source URL and --driver URL (or --twin HOST:PORT)")
+    import contextlib
+
     sc = _load(args.scenario)
     factory = None
+    held = contextlib.ExitStack()
     if args.record:
-        from magman.outputs import check_output_file
+        from magman.outputs import OutputLock, check_output_file
         from magman.recording import Recorder
 
         check_output_file(args.record, "--record", suffixes=(".mcap",))
+        held.enter_context(OutputLock(args.record, "--record"))  # a second writer: exit 2 now
 
         def factory():  # noqa: ANN202 - opened once the devices answer: bad input writes nothing
             return Recorder(args.record, sc, origin="run", on_full="drop")
@@ -139,16 +161,33 @@ def _run(args: argparse.Namespace) -> int:
               f"source {src}, driver {drv} (Ctrl-C stops, coils off)", file=sys.stderr,
               flush=True)
 
-    report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
-                         recorder=factory, ready=ready, view_port=args.view,
-                         announce=lambda url: print(f"live view on {url}", file=sys.stderr,
-                                                    flush=True))
+    with held:
+        report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
+                             recorder=factory, ready=ready, view_port=args.view,
+                             announce=lambda url: print(f"live view on {url}",
+                                                        file=sys.stderr, flush=True))
     if args.json:
         print_json(report)
     else:
         for k in ("ticks", "deadline_miss_frac", "step_latency_p50_s", "step_latency_p99_s",
+                  "first_300_ticks_max_step_latency_s", "watchdog_overruns",
                   "frame_age_mean_s", "frame_age_p99_s", "frames_lost", "commands_sent",
-                  "time_to_steady_s", "y_rms_m", "stopped_by"):
+                  "ack_rtt_p99_s", "time_to_steady_s", "y_rms_m", "sched_fifo_granted",
+                  "memory_locked", "stopped_by"):
             v = report.get(k)
-            print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
+            print(f"{k:<34} {v:.4g}" if isinstance(v, float) else f"{k:<34} {v}")
+    from magman.cli import EXIT_EVENT
+
+    fault = (report.get("driver_stats") or {}).get("fault")
+    if fault:  # a hardware fault ended the run (the coils are off): not bad input, exit 1
+        print(f"magman: driver fault: {fault}", file=sys.stderr)
+        return EXIT_EVENT
+    n = report.get("watchdog_overruns") or 0
+    if n:
+        print(f"magman run: {n} tick(s) took longer than the device's watchdog "
+              f"({1e3 * report['watchdog_s']:g} ms) while a coil was on, the first at "
+              f"{report['event_time_s']:.3f} s, the longest "
+              f"{1e3 * report['watchdog_overrun_max_latency_s']:.1f} ms: a real module "
+              "switched its coils off meanwhile", file=sys.stderr)
+        return EXIT_EVENT
     return 0

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 import sys
-from typing import TYPE_CHECKING
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from magman.cli import print_json
 
@@ -21,7 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("simulate", help="run a scenario file through the closed loop",
                        description="Run a scenario file through the closed loop. Exit code 1 "
                        "if the run ended in an event (a ball left the surface, or the state "
-                       "turned non-finite), 2 on bad input.",
+                       "turned non-finite), 2 on bad input or when --out/--record is in use by "
+                       "another process (named). Ctrl-C or SIGTERM ends the loop at its next "
+                       "tick and writes what was done (marked cut_short in metrics.json and "
+                       "--json; the log closed): exit 130 after SIGINT, 143 after SIGTERM.",
                        **help_kwargs(f"magman simulate {SCENARIO_DIR / 'reference_tracking.toml'}"
                                      " --duration 5 --out out --json"))
     s.add_argument("scenario", help=f"scenario TOML file (examples in {SCENARIO_DIR})")
@@ -57,7 +64,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--view", type=nonnegative_int, metavar="PORT", default=None,
                    help="serve a live view on http://127.0.0.1:PORT/ and pace the simulation "
                    "to wall-clock time (0: any free port)")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+    p.add_argument("--speed", type=positive_float, default=None, metavar="X",
                    help="with --view: simulated seconds per wall-clock second (default: 1)")
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE (or a .py file) first, to register its controllers "
@@ -65,14 +72,33 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
-    """Run a scenario; write the series, metrics.json and figures; print the table or JSON."""
-    from magman.outputs import check_output_dir, make_output_dir
+    """Run a scenario; write the series, metrics.json and figures; print the table or JSON.
+
+    ``--out`` and ``--record`` are locked first (exit 2 at once if another process
+    writes them).  SIGINT/SIGTERM during the run end the loop at its next tick;
+    what was done is written, marked ``cut_short``, and the exit code is 130/143.
+    """
+    import contextlib
+
+    from magman.interrupts import StopOnSignal
+
+    with StopOnSignal() as stop, contextlib.ExitStack() as held:
+        return _run_and_report(scenario, args, stop, held)
+
+
+def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, held: Any) -> int:
+    from magman.commands.recording import plot_atomic
+    from magman.interrupts import exit_code
+    from magman.outputs import OutputLock, check_output_dir
     from magman.params import ParameterError
     from magman.progress import Progress, Ticker
     from magman.runs import run_record, save_run
     from magman.simulation import simulate
     from magman.warmup import warm_up
 
+    if args.speed is not None and args.view is None:
+        raise ParameterError(f"--speed {args.speed:g} goes with --view PORT (it paces the live "
+                             "view); without --view the run goes as fast as it can")
     out = check_output_dir(args.out, "--out")
     changes = {}
     if args.model:
@@ -92,6 +118,16 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
         from magman.outputs import check_output_file
 
         check_output_file(args.record, "--record", suffixes=(".mcap",))
+        held.enter_context(OutputLock(args.record, "--record"))  # one writer: exit 2 now
+    held.enter_context(OutputLock(out, "--out", folder=True))
+    # The drawing processes import matplotlib while the loop runs on the other core.
+    workers = None
+    if not args.no_plots and args.view is None:
+        from magman.figure_workers import start_figure_workers
+
+        workers = start_figure_workers()
+        if workers is not None:
+            held.callback(workers.close)
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
     # Silent when the kernels load from the cache (well under the ticker's 2 s); the first
@@ -99,6 +135,7 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     with Ticker("compiling the kernels this run needs (first use only; later runs load "
                 "them from the cache)", expected_s=35.0 if _is_demo_loop(scenario) else None):
         warm_s = warm_up(scenario)
+    stop.arm()  # from here on the first signal ends the loop and what was done is written
     recorder = None
     if args.record is not None:
         from magman.recording import Recorder
@@ -111,30 +148,49 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
             from magman.view.live import simulate_viewed
 
             result = simulate_viewed(
-                scenario, args.view, speed=args.speed, scenarios=builtin_scenario_names(),
-                load=builtin_scenario, recorder=recorder,
+                scenario, args.view, speed=1.0 if args.speed is None else args.speed,
+                scenarios=builtin_scenario_names(), load=builtin_scenario, recorder=recorder,
                 announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
         else:
             result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
-                              recorder=recorder)
+                              recorder=recorder, controls=stop)
     finally:
         if recorder is not None:
             recorder.close()
-    make_output_dir(out)
+    cut = stop.name if result.event == "stopped" and stop.stop else None
+    if cut:
+        print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
+              "writing what was done (cut_short)", file=sys.stderr, flush=True)
     files: list[str] = []
-    if not args.no_plots:
-        files = result.plot(str(out))
+    tmp = None
+    if workers is not None:  # they draw (into a hidden folder) while this process saves
+        tmp = Path(tempfile.mkdtemp(prefix=".figures-", dir=out))
+        held.callback(shutil.rmtree, tmp, ignore_errors=True)
+        workers.submit(result, tmp)
+        files = [str(out / Path(f).name) for f in workers.paths()]
+    elif not args.no_plots:
+        files = plot_atomic(result, out)
     paths = save_run(result, out, extra={"figures": [str(f) for f in files],
-                                         "warm_up_wall_time_s": warm_s})
+                                         "warm_up_wall_time_s": warm_s,
+                                         "cut_short": bool(cut), "stopped_by": cut})
+    if workers is not None:  # each figure appears whole or not at all
+        files = []
+        for f in workers.wait():
+            os.replace(f, out / Path(f).name)
+            files.append(str(out / Path(f).name))
     rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
+    if stop.signum is not None:
+        rc = exit_code(stop.signum)
     if args.json:
-        print_json(run_record(result, full_scenario=False))
+        print_json({**run_record(result, full_scenario=False), "cut_short": bool(cut),
+                    "stopped_by": cut})
     else:
         print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
               f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
               f"loop (x{result.realtime_factor:.0f} real time, without start-up)")
         if result.event:
-            print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s")
+            print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s"
+                  + (f" ({cut}: cut short, exit {rc})" if cut else ""))
         print(result.metrics().table())
         written = ", ".join(p.name for p in paths.values())
         print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))

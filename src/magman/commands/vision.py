@@ -95,7 +95,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     a.set_defaults(func=_annotate)
 
-    t = _parser(vs, "tune", "HSV thresholds minimising the error against annotations")
+    t = _parser(vs, "tune", "HSV thresholds minimising the error against annotations; "
+                "every 4th frame is held out and judges the result, and only the colours "
+                "the frames show are tuned")
     t.add_argument("folder", metavar="FOLDER", help="folder of images")
     t.add_argument("--annotations", metavar="FILE",
                    help="annotations JSON (default FOLDER/annotations.json, made if missing)")
@@ -124,7 +126,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = c.add_mutually_exclusive_group(required=True)
     src.add_argument("--points", metavar="FILE",
                      help="marker image points: CSV rows u,v (the 16 coil markers, or those "
-                     "then the 8 slope markers) or u,v,x,y,z [px, m], or JSON "
+                     "then the 8 slope markers, in this order: row by row from the image's "
+                     "bottom edge up, each row left to right, as a camera with world +x to "
+                     "the right and +y up sees them; then the slope markers counter-clockwise "
+                     "from 22.5 deg; a fit that turns or mirrors the array is refused) or "
+                     "labelled rows u,v,x,y,z [px, m] (any order and camera mounting), or JSON "
                      "{image_points, world_points}")
     src.add_argument("--synthetic", action="store_true",
                      help="render balls on known positions with the simulated camera, detect "
@@ -136,8 +142,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="calibration JSON to write (default out/calibration.json)")
     c.add_argument("--ball-radius", type=float, default=0.015, metavar="M",
                    help="ball radius r_b [m]: plane of the homography (default 0.015)")
-    c.add_argument("--image-size", default="640x480", metavar="WxH",
-                   help="image size for --points (default 640x480)")
+    c.add_argument("--image-size", default=None, metavar="WxH",
+                   help="--points: image size [px] (default 640x480)")
     c.add_argument("--camera-height", type=float, default=0.40, metavar="M",
                    help="--synthetic: height of the simulated overhead camera [m]")
     c.add_argument("--seed", type=int, default=0, metavar="S", help="--synthetic: noise seed")
@@ -174,6 +180,14 @@ def _positive(option: str, value: float | None) -> float | None:
     return value
 
 
+def _ball_radius_option(value: float | None) -> float | None:
+    """``--ball-radius`` checked as a scenario's ``ball.radius_m`` (15 for 0.015 is refused)."""
+    from magman.cli import check_option
+    from magman.params import BallParams
+
+    return check_option(value, BallParams, "radius_m", "--ball-radius")
+
+
 def _at_least(option: str, value: int | None, low: int, high: int | None = None) -> None:
     if value is not None and (value < low or (high is not None and value > high)):
         rng = f">= {low}" if high is None else f"in {low}..{high}"
@@ -184,7 +198,7 @@ def _colour_args(args: argparse.Namespace) -> tuple[list[Any], list[int]]:
     from magman.vision.pipeline import colour_rules, load_rules
 
     _positive("--radius-px", args.radius_px)
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     _at_least("--bits", args.bits, 1, 8)
     tuned = load_rules(args.rules) if args.rules else None
     return colour_rules(args.colours, tuned)
@@ -341,7 +355,7 @@ def _annotate(args: argparse.Namespace) -> int:
     from magman.vision.annotate import annotate_frames, save_annotations
     from magman.vision.frames import load_folder
 
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     out = check_output_file(args.out, "--out", (".json",)) if args.out else \
         check_output_file(Path(args.folder) / "annotations.json", "FOLDER")
     calib = _load_calibration(args.calibration)
@@ -420,7 +434,16 @@ def _tune(args: argparse.Namespace) -> int:
     out = res.to_dict()
     out["radius_px"] = radius
     out["annotations"] = str(ann_path)
-    if not res.improved:
+    untouched = out["untouched_colours"]
+    if untouched:
+        print(f"note: no ball of {', '.join(untouched)} in the tuning frames: "
+              f"{'that rule is' if len(untouched) == 1 else 'those rules are'} kept as given",
+              file=sys.stderr)
+    if res.rejected:
+        print(f"warning: the tuned rules did worse on the {len(res.held_out)} held-out frames "
+              f"(objective {res.held_out_initial_objective:.3f} px -> "
+              f"{res.held_out_objective:.3f} px); the starting rules are kept", file=sys.stderr)
+    elif not res.improved:
         print(f"warning: tuning could not improve on the starting rules (objective "
               f"{res.initial_objective:.3f} px after {res.evaluations} evaluations); check the "
               "annotations (annotate --calibration) and --colours", file=sys.stderr)
@@ -432,6 +455,13 @@ def _tune(args: argparse.Namespace) -> int:
         return 0
     print(f"objective {res.initial_objective:.3f} px -> {res.objective:.3f} px "
           f"({res.evaluations} evaluations, radius {radius:.2f} px)")
+    if res.held_out:
+        h = out["held_out"]
+        h0, h1 = h["initial_objective_px"], h["objective_px"]
+        print(f"held out {len(res.held_out)} frames: objective "
+              + (f"{h0:.3f} px -> {h1:.3f} px" if h0 is not None and h1 is not None
+                 else "undefined (no ball in them)")
+              + (" (rejected)" if res.rejected else ""))
     for r in res.rules:
         print(f"  {r.name}: hue {r.hue_deg:.1f} +- {r.hue_tol_deg:.1f} deg, s >= {r.s_min:.3f}, "
               f"v >= {r.v_min:.3f}")
@@ -449,7 +479,7 @@ def _render(args: argparse.Namespace) -> int:
     _at_least("--n", args.n, 1)
     _at_least("--balls", args.balls, 1, 8)
     _at_least("--seed", args.seed, 0)
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     out = check_output_dir(args.out, "--out")
     try:
         looks = default_looks(args.balls, args.ball_radius)
@@ -467,6 +497,22 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _image_size(text: str | None) -> tuple[int, int]:
+    """``--image-size WxH`` [px] (None: 640x480)."""
+    if text is None:
+        return 640, 480
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(x) for x in parts)
+    except ValueError:
+        raise ParameterError(f"--image-size must be WxH in pixels (e.g. 640x480), "
+                             f"got {text!r}") from None
+    if not (1 <= w <= 100_000 and 1 <= h <= 100_000):
+        raise ParameterError(f"--image-size must be WxH with W and H in 1..100000 px, "
+                             f"got {text!r}")
+    return w, h
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from magman.vision.calibration import (
         Calibration,
@@ -477,22 +523,24 @@ def _calibrate(args: argparse.Namespace) -> int:
         save_calibration,
     )
 
-    _positive("--ball-radius", args.ball_radius)
+    _ball_radius_option(args.ball_radius)
     _positive("--camera-height", args.camera_height)
     _at_least("--seed", args.seed, 0)
+    size = _image_size(args.image_size)
+    if not args.points and args.image_size is not None:
+        raise ParameterError(f"--image-size {args.image_size!r} goes with --points (the "
+                             "synthetic camera's image size is known)")
     out = check_output_file(args.out, "--out", (".json",))
     if args.points:
-        try:
-            w_, h_ = (int(x) for x in args.image_size.lower().split("x"))
-        except ValueError:
-            raise ParameterError(f"--image-size must be WxH, got {args.image_size!r}") from None
-        _at_least("--image-size width", w_, 1)
-        _at_least("--image-size height", h_, 1)
+        w_, h_ = size
         k = read_camera_matrix(args.camera_matrix) if args.camera_matrix else None
         img, world = read_marker_points(args.points)
-        calib = calibrate_from_markers(img, world, image_size=(w_, h_), camera_matrix_guess=k,
-                                       ball_radius=args.ball_radius,
-                                       estimate_intrinsics=args.estimate_intrinsics)
+        try:
+            calib = calibrate_from_markers(img, world, image_size=(w_, h_),
+                                           camera_matrix_guess=k, ball_radius=args.ball_radius,
+                                           estimate_intrinsics=args.estimate_intrinsics)
+        except ParameterError as exc:
+            raise ParameterError(f"--points {args.points!r}: {exc}") from None
         info = {"source": str(args.points), "points": int(img.shape[0]),
                 "intrinsics": "given" if k is not None and not args.estimate_intrinsics
                 else "estimated"}
