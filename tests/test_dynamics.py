@@ -295,3 +295,21 @@ def test_ball_at_rest_stays_where_static_contact_holds_and_rolls_where_not(name)
     assert np.array_equal(x1[0], x[0])
     # not held: rolls down (towards the centre)
     assert x1[1, 1] < free - 1e-3
+
+
+@pytest.mark.parametrize(("tilt", "azimuth"), [(0.0, 0.0), (2.0, 0.0), (5.0, 30.0),
+                                               (-3.0, 200.0)])
+def test_tilted_platform_gravity_has_magnitude_g_tilt_from_down_and_falls_at_azimuth(
+        tilt, azimuth):
+    # Gravity in the platform frame: |g| unchanged, at angle |tilt| from -z, its
+    # horizontal part pointing where the surface falls (the azimuth) for tilt > 0.
+    p = PlantParams(tilt_deg=tilt, tilt_azimuth_deg=azimuth)
+    g = np.array(p.gravity_vector())
+    assert math.isclose(np.linalg.norm(g), p.gravity_m_s2, rel_tol=1e-15)
+    assert math.isclose(math.degrees(math.acos(-g[2] / p.gravity_m_s2)), abs(tilt),
+                        abs_tol=1e-6)
+    if tilt != 0.0:
+        a = math.radians(azimuth)
+        horiz = g[:2] / np.linalg.norm(g[:2])
+        np.testing.assert_allclose(horiz, math.copysign(1.0, tilt) *
+                                   np.array([math.cos(a), math.sin(a)]), atol=1e-12)
