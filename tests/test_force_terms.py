@@ -122,3 +122,25 @@ def test_normal_reaction_on_a_general_slope_from_the_force_along_the_normal():
     normal = -float(f @ n)
     np.testing.assert_allclose(r[:3], -mu * normal * v / np.linalg.norm(v), rtol=1e-13,
                                atol=1e-18)
+
+
+@pytest.mark.parametrize("ratio", [0.98, 1.02])
+def test_ball_at_rest_on_a_general_slope_rolls_off_or_is_held_by_mu_n(ratio):
+    # Normal tilted 20 deg towards azimuth 30 deg, weight plus a sideways pull: the
+    # tangential part F_t (all three components non-zero) against mu_r N with
+    # mu_r N = ratio |F_t|.  Below (ratio < 1) the ball starts to roll with the
+    # kinetic reaction -mu_r N F_t/|F_t|; above it is held by -F_t.
+    a, b = math.radians(20.0), math.radians(30.0)
+    n = np.array([-math.sin(a) * math.cos(b), -math.sin(a) * math.sin(b), math.cos(a)])
+    f = np.array([0.05, -0.08, -M * 9.81])
+    ft = f - (f @ n) * n
+    normal = -float(f @ n)
+    assert np.all(np.abs(ft) > 1e-3)
+    mu = ratio * np.linalg.norm(ft) / normal
+    rx, ry, rz, held = rolling_resistance(*f, 0.0, 0.0, 0.0, *n, 0.0, M, mu)
+    if ratio < 1.0:
+        assert held is False
+        np.testing.assert_allclose([rx, ry, rz], -ratio * ft, rtol=1e-12, atol=1e-18)
+    else:
+        assert held is True
+        np.testing.assert_allclose([rx, ry, rz], -ft, rtol=1e-12, atol=1e-18)
