@@ -232,6 +232,12 @@ def test_a_frame_far_from_the_estimate_is_rejected_and_consistent_ones_relock():
     assert _passed(out) == [True]
     out = sup.gate(0.03, [Measurement(0.03, 0.03, P1, frame_id=3)], estimate=est)
     assert _passed(out) == [True]  # an estimate without its time is not used
+    for half in ([[np.nan, 0.01, 0, 0]], [[0.05, np.nan, 0, 0]]):  # one coordinate unknown
+        out = sup.gate(sup.last_capture + 0.01,
+                       [Measurement(sup.last_capture + 0.01, sup.last_capture + 0.01, P1,
+                                    frame_id=sup.last_frame_id + 1)],
+                       estimate=np.array(half), estimate_t_s=sup.last_capture + 0.01)
+        assert _passed(out) == [True]
 
 
 def test_timers_and_gates_depend_only_on_time_differences():
