@@ -3,7 +3,7 @@
 For every target of ``tools/mutation.toml`` (a file, the functions in it to
 mutate, the tests that guard them) this
 
-1. copies ``src/`` and ``tests/`` into a scratch tree (the worktree is never
+1. copies ``src/``, ``tests/`` and ``docs/`` into a scratch tree (the worktree is never
    mutated, so an interrupted run leaves nothing behind);
 2. lets ``cosmic-ray init`` enumerate the mutants of the file, then keeps
    only those inside the listed functions and made by the listed operators
@@ -141,9 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report:
         shutil.rmtree(tree, ignore_errors=True)
         tree.mkdir(parents=True)
-        for d in ("src", "tests"):
+        for d in ("src", "tests", "docs"):  # docs: the protocol's tests read its examples
             shutil.copytree(ROOT / d, tree / d, ignore=shutil.ignore_patterns(
-                "__pycache__", "*.nbi", "*.nbc"))
+                "__pycache__", "*.nbi", "*.nbc", "api"))
         shutil.copy(ROOT / "pyproject.toml", tree / "pyproject.toml")
     for t in targets:
         module = t["file"]
