@@ -433,3 +433,18 @@ def test_a_command_for_exactly_max_coils_is_sent_and_none_or_one_more_is_refused
     for n in (0, P.MAX_COILS + 1):
         with pytest.raises(P.ProtocolError, match=str(P.MAX_COILS)):
             P.encode_command(7, np.zeros(n))
+
+
+def test_command_module_ids_and_session_ids_at_their_limits():
+    # module ids 0..MAX_MODULES-1 and session ids 1..2^32-1 (non-zero u32) are valid;
+    # one past either end is refused with the valid range in the message.
+    u = [0.25, 0.5]
+    for module in (0, P.MAX_MODULES - 1):
+        assert P.decode(P.encode_command(3, u, module=module)).module == module
+    with pytest.raises(P.ProtocolError, match=rf"0\.\.{P.MAX_MODULES - 1}\b"):
+        P.encode_command(3, u, module=P.MAX_MODULES)
+    for session in (1, 0xFFFFFFFF):
+        assert P.decode(P.encode_command(3, u, session=session)).session == session
+    for session in (0, 0x100000000):
+        with pytest.raises(P.ProtocolError, match="session"):
+            P.encode_command(3, u, session=session)
