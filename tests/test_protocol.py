@@ -422,3 +422,29 @@ def test_a_reboot_is_a_new_boot_id_and_a_new_session():
     b = reply(after, cmd(2, [0.5, 0.5]), 0.1)
     assert a.boot_id != b.boot_id and a.boot_id and b.boot_id
     assert b.status & P.STATUS_NEW_SESSION and b.seq == 1
+
+
+def test_a_command_for_exactly_max_coils_is_sent_and_none_or_one_more_is_refused():
+    # "a module has 1..MAX_COILS coils": both ends are valid commands.
+    for n in (1, P.MAX_COILS):
+        u = np.linspace(0.0, 1.0, n)
+        msg = P.decode(P.encode_command(7, u))
+        assert np.array_equal(msg.codes, P.quantise(u))
+    for n in (0, P.MAX_COILS + 1):
+        with pytest.raises(P.ProtocolError, match=str(P.MAX_COILS)):
+            P.encode_command(7, np.zeros(n))
+
+
+def test_command_module_ids_and_session_ids_at_their_limits():
+    # module ids 0..MAX_MODULES-1 and session ids 1..2^32-1 (non-zero u32) are valid;
+    # one past either end is refused with the valid range in the message.
+    u = [0.25, 0.5]
+    for module in (0, P.MAX_MODULES - 1):
+        assert P.decode(P.encode_command(3, u, module=module)).module == module
+    with pytest.raises(P.ProtocolError, match=rf"0\.\.{P.MAX_MODULES - 1}\b"):
+        P.encode_command(3, u, module=P.MAX_MODULES)
+    for session in (1, 0xFFFFFFFF):
+        assert P.decode(P.encode_command(3, u, session=session)).session == session
+    for session in (0, 0x100000000):
+        with pytest.raises(P.ProtocolError, match="session"):
+            P.encode_command(3, u, session=session)
