@@ -230,6 +230,29 @@ def test_signal_ends_demo_cleanly_and_writes_what_was_done(tmp_path, sig):
     assert not [f for f in out.iterdir() if f.name.startswith(".")]  # no temporary, no lock
 
 
+def test_sigterm_with_a_live_view_writes_what_was_done(tmp_path):
+    # The view paces the run to wall time and has its own stop; a signal must end the
+    # run as cleanly as without it: log closed, --out written, marked cut short.
+    log, out = tmp_path / "v.mcap", tmp_path / "o"
+    proc = demo(log, out, 120.0, "--view", "0")
+    try:
+        wait_for(lambda: chunks_on_disk(log) > 20, proc=proc)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, stderr
+    rec = json.loads(stdout)
+    assert rec["cut_short"] is True and rec["stopped_by"] == "SIGTERM"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["cut_short"] is True
+    with np.load(out / "series.npz") as z:
+        n = len(z["t"])
+    info = log_info(log)
+    assert info.closed and info.intact and info.ticks == n
+
+
 def test_sigterm_during_start_up_writes_nothing_and_says_so(tmp_path):
     out = tmp_path / "o"
     proc = magman("demo", "--duration", "5", "--no-plots", "--out", str(out))
@@ -476,3 +499,35 @@ def test_view_and_replay_json_say_how_much_of_an_unfinished_log_they_read(small_
     assert main(["view", str(cut), "--port", "0", "--duration", "0.2", "--json"]) == 0
     out, err = capsys.readouterr()
     assert json.loads(out)["log_info"]["closed"] is False and "magman recover" in err
+
+
+# Every other command that writes an --out holds its lock too (magman.cli.locked_output).
+_HOLDER = ("import sys, time; from magman.outputs import OutputLock; "
+           "l = OutputLock(sys.argv[1], '--out', folder=sys.argv[2] == 'dir'); l.__enter__(); "
+           "print('held', flush=True); time.sleep(60)")
+
+
+@pytest.mark.parametrize("argv, kind", [
+    (["surface", "export", "--out", "{p}"], "bowl.stl"),
+    (["connector", "export", "--out", "{p}"], "c.3mf"),
+    (["figures", "model", "--out", "{p}"], "dir"),
+    (["vision", "render", "--n", "1", "--out", "{p}"], "dir"),
+    (["vision", "calibrate", "--synthetic", "--out", "{p}"], "cal.json"),
+])
+def test_every_writer_refuses_an_out_in_use(tmp_path, capsys, argv, kind):
+    from magman.cli import main
+
+    path = tmp_path / ("o" if kind == "dir" else kind)
+    holder = subprocess.Popen([sys.executable, "-c", _HOLDER, str(path), kind], env=ENV,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        before = sorted(p.name for p in tmp_path.rglob("*"))
+        rc = main([a.replace("{p}", str(path)) for a in argv])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1, err
+        assert f"in use by process {holder.pid}" in err and "--out" in err, err
+        assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+    finally:
+        holder.kill()
+        holder.wait()

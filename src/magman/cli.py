@@ -335,6 +335,29 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def locked_output(func: Callable[[argparse.Namespace], int | None], folder: bool = False,
+                  option: str = "--out") -> Callable[[argparse.Namespace], int | None]:
+    """``func`` run holding the lock of its ``--out`` (one writer per output).
+
+    A second process given the same output gets exit 2 at once, naming the first
+    (:class:`magman.outputs.OutputLock`); the lock is taken after the path has been
+    checked, so a bad path still gets its own one-line error and nothing is written.
+    """
+    def run(args: argparse.Namespace) -> int | None:
+        from magman.outputs import OutputLock, check_output_dir, check_output_file
+
+        path = getattr(args, option.lstrip("-").replace("-", "_"), None)
+        if path is None:
+            return func(args)
+        (check_output_dir if folder else check_output_file)(path, option)
+        with OutputLock(path, option, folder=folder):
+            return func(args)
+
+    run.__name__ = run.__qualname__ = getattr(func, "__name__", "run")
+    run.__doc__ = func.__doc__
+    return run
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``magman`` console command; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -38,6 +38,7 @@ from scipy.special import ellipk
 from magman.coilfield import field_model
 from magman.dynamics import PlantSpec, make_model
 from magman.dynamics.rolling import RollingModel, error_step, simulate_ensemble
+from magman.outputs import savefig_atomic
 from magman.params import (
     BallParams,
     CoilArrayParams,
@@ -305,7 +306,7 @@ class ModelFigures:
                      f"no friction, coils off ($r_c$ = {rc * 1e3:.1f} mm, the coil radius)",
                      fontsize=11)
         paths.append(out / "fig_3_2_release.png")
-        fig.savefig(paths[-1], dpi=110)
+        savefig_atomic(fig, paths[-1], dpi=110)
 
         # Fig. 3.3: the star and its inner circle.
         fig = Figure(figsize=(6.5, 6.5), layout="constrained")
@@ -326,7 +327,7 @@ class ModelFigures:
                       f"{self.inner_radius_simulated_m * 1e3:.3f} mm", fontsize=10)
         axs.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
         paths.append(out / "fig_3_3_star.png")
-        fig.savefig(paths[-1], dpi=110)
+        savefig_atomic(fig, paths[-1], dpi=110)
 
         # Fig. 3.5: exact against simplified, three spins.
         n = len(self.spin_runs)
@@ -349,7 +350,7 @@ class ModelFigures:
             b.set_ylabel(r"$\omega_n$ [rad/s] (exact)")
             b.grid(alpha=0.3)
         paths.append(out / "fig_3_5_spin.png")
-        fig.savefig(paths[-1], dpi=110)
+        savefig_atomic(fig, paths[-1], dpi=110)
         return paths
 
 

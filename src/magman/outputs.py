@@ -20,6 +20,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from magman.params import ParameterError
 
@@ -275,6 +276,15 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+
+
+def savefig_atomic(fig: Any, path: str | os.PathLike[str], **kwargs: Any) -> Path:
+    """``fig.savefig(path, **kwargs)`` through a temporary file and a rename (format from
+    ``path``'s suffix, as savefig would take it)."""
+    fmt = kwargs.pop("format", None) or (Path(path).suffix.lstrip(".") or None)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=fmt, **kwargs)
+    return Path(path)
 
 
 def write_atomic(path: str | os.PathLike[str], data: bytes | str) -> Path:

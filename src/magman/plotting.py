@@ -21,6 +21,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
 from magman.coilfield import coil_positions
+from magman.outputs import savefig_atomic
 from magman.params import SurfaceParams
 from magman.surface import Bowl, SurfaceDesign, flat_arc
 
@@ -41,7 +42,7 @@ def _save(fig: Figure, path: str | os.PathLike[str]) -> str:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     # PNG at zlib level 1: a third of the default encoding time, files ~1.3x larger
     kw = {"pil_kwargs": {"compress_level": 1}} if str(path).lower().endswith(".png") else {}
-    fig.savefig(path, dpi=DPI, **kw)
+    savefig_atomic(fig, path, dpi=DPI, **kw)  # a reader never meets half a figure
     return str(path)
 
 

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from magman._version import __version__
+from magman.outputs import write_atomic
 from magman.params import ParameterError
 from magman.scenario import SCENARIO_DIR, Scenario, scenario_from_dict
 
@@ -681,8 +682,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
                                  f"differs); choose another folder")
     parts = out / PARTS_DIR
     parts.mkdir(parents=True, exist_ok=True)
-    spec_path.write_text(json.dumps({"sha256": spec.digest(), "version": __version__,
-                                     "spec": spec.to_json()}, indent=1) + "\n")
+    write_atomic(spec_path, json.dumps({"sha256": spec.digest(), "version": __version__,
+                                        "spec": spec.to_json()}, indent=1) + "\n")
     wall0 = time.perf_counter()
     values = draw_values(spec)
     rows = _done_rows(parts)

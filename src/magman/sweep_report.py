@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from magman.outputs import savefig_atomic
 from magman.sweep import SweepSpec, numeric_column
 
 
@@ -131,7 +132,7 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
                       f"success fraction ({crit}); {int(succ.sum())}/{n} points", "success "
                       "fraction", bins, marks, "RdYlGn")
     p = out / "success_maps.png"
-    fig.savefig(p, dpi=110)
+    savefig_atomic(fig, p, dpi=110)
     paths.append(str(p))
     numeric = [m for m in spec.metrics
                if all(isinstance(r.get(m), (int, float, type(None))) for r in rows)]
@@ -142,7 +143,7 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
                           f"median {m} ({defined.sum()}/{n} points defined)", m, bins, marks,
                           "viridis")
         p = out / f"map_{m}.png"
-        fig.savefig(p, dpi=110)
+        savefig_atomic(fig, p, dpi=110)
         paths.append(str(p))
     if numeric:
         fig = Figure(figsize=(4.2 * len(numeric), 3.4), layout="constrained")
@@ -157,6 +158,6 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
             ax.set_title(f"{v.size}/{n} defined", fontsize=9)
         fig.suptitle("metric distributions")
         p = out / "metric_distributions.png"
-        fig.savefig(p, dpi=110)
+        savefig_atomic(fig, p, dpi=110)
         paths.append(str(p))
     return paths

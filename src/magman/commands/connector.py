@@ -9,7 +9,7 @@ from magman.cli import print_json
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``connector`` and its subcommands."""
-    from magman.cli import add_dataclass_options, help_kwargs, option_names
+    from magman.cli import add_dataclass_options, help_kwargs, locked_output, option_names
     from magman.fabrication.connector import ConnectorParams
 
     p = sub.add_parser("connector", help="export the interconnecting part (Fig. 2.3)",
@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--pictures", metavar="DIR",
                    help="also write connector_render.png and connector_drawing.png into DIR")
     e.add_argument("--json", action="store_true", help="print one JSON object")
-    e.set_defaults(func=_export, connector_dests=dests, option_names=option_names(e))
+    e.set_defaults(func=locked_output(_export), connector_dests=dests, option_names=option_names(e))
 
 
 def _export(args: argparse.Namespace) -> int:

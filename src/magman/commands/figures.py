@@ -10,7 +10,7 @@ from magman.cli import print_json
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``figures`` and its subcommands."""
-    from magman.cli import help_kwargs
+    from magman.cli import help_kwargs, locked_output
 
     p = sub.add_parser("figures", help="reproduce the thesis's figures",
                        **help_kwargs("magman figures model --out out --json"))
@@ -22,19 +22,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--out", default="out", metavar="DIR",
                    help="directory for the PNG figures and model_figures.json (default out)")
     m.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    m.set_defaults(func=_model)
+    m.set_defaults(func=locked_output(_model, folder=True))
 
 
 def _model(args: argparse.Namespace) -> int:
     from magman.model_figures import compute_model_figures
-    from magman.outputs import check_output_dir, make_output_dir
+    from magman.outputs import check_output_dir, make_output_dir, write_atomic
 
     out = check_output_dir(args.out, "--out")
     figs = compute_model_figures()
     paths = figs.plot(make_output_dir(out))
     summary = figs.to_dict()
     summary["figures"] = [str(p) for p in paths]
-    (out / "model_figures.json").write_text(json.dumps(summary, indent=2))
+    write_atomic(out / "model_figures.json", json.dumps(summary, indent=2))
     if args.json:
         print_json({"model": "rolling", **summary})
         return 0

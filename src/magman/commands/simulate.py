@@ -150,6 +150,7 @@ def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, hel
             result = simulate_viewed(
                 scenario, args.view, speed=1.0 if args.speed is None else args.speed,
                 scenarios=builtin_scenario_names(), load=builtin_scenario, recorder=recorder,
+                stop=stop,
                 announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
         else:
             result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),

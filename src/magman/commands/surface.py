@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``surface`` and its subcommands."""
-    from magman.cli import help_kwargs, option_names
+    from magman.cli import help_kwargs, locked_output, option_names
 
     p = sub.add_parser("surface", help="design and export the curved surface",
                        **help_kwargs("magman surface design --alpha-max 28.5 --json"))
@@ -46,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--pictures", metavar="DIR",
                    help="also write bowl_render.png and bowl_drawing.png into DIR")
     e.add_argument("--json", action="store_true", help="print one JSON object")
-    e.set_defaults(func=_export, option_names=option_names(e))
+    e.set_defaults(func=locked_output(_export), option_names=option_names(e))
 
 
 def add_design_options(p: argparse.ArgumentParser) -> None:

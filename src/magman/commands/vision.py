@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from magman.cli import print_json
-from magman.outputs import check_output_dir, check_output_file, make_output_dir
+from magman.outputs import check_output_dir, check_output_file, make_output_dir, write_atomic
 from magman.params import ParameterError
 
 _EXAMPLES = {
@@ -54,6 +54,8 @@ def _parser(sub: argparse._SubParsersAction, name: str, help_: str) -> argparse.
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``vision`` and its subcommands."""
+    from magman.cli import locked_output
+
     p = _parser(sub, "vision", "ball detection, annotation, threshold tuning, rendering and "
                 "calibration")
     vs = p.add_subparsers(dest="vision_command", metavar="SUBCOMMAND",
@@ -93,7 +95,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--max-circles", type=int, default=8, metavar="N",
                    help="at most N balls per frame (default 8)")
     a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    a.set_defaults(func=_annotate)
+    a.set_defaults(func=locked_output(_annotate))
 
     t = _parser(vs, "tune", "HSV thresholds minimising the error against annotations; "
                 "every 4th frame is held out and judges the result, and only the colours "
@@ -108,7 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="objective evaluations (default 150)")
     t.add_argument("--out", metavar="FILE", help="write the tuned rules (for detect --rules)")
     t.add_argument("--json", action="store_true", help="print one JSON object")
-    t.set_defaults(func=_tune)
+    t.set_defaults(func=locked_output(_tune))
 
     r = _parser(vs, "render", "sample frames of the simulated camera with ground truth")
     r.add_argument("--out", default="out", metavar="DIR", help="output folder (default out)")
@@ -120,7 +122,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--ball-radius", type=float, default=0.015, metavar="M",
                    help="ball radius r_b [m] (default 0.015)")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    r.set_defaults(func=_render)
+    r.set_defaults(func=locked_output(_render, folder=True))
 
     c = _parser(vs, "calibrate", "camera + homography from markers or a synthetic frame")
     src = c.add_mutually_exclusive_group(required=True)
@@ -152,7 +154,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "simulated camera's intrinsics are known, as from a checkerboard "
                    "calibration); needs markers off one plane")
     c.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    c.set_defaults(func=_calibrate)
+    c.set_defaults(func=locked_output(_calibrate))
 
 
 def _colour_options(p: argparse.ArgumentParser) -> None:
@@ -449,7 +451,7 @@ def _tune(args: argparse.Namespace) -> int:
               "annotations (annotate --calibration) and --colours", file=sys.stderr)
     if out_path is not None:
         make_output_dir(out_path.parent)
-        out_path.write_text(json.dumps(out, indent=1))
+        write_atomic(out_path, json.dumps(out, indent=1))
     if args.json:
         print_json(out)
         return 0

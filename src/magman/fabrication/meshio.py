@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from magman.outputs import atomic_path, write_atomic
 from magman.params import ParameterError
 
 FORMATS = (".stl", ".3mf")
@@ -92,9 +93,10 @@ def write_mesh(mesh: trimesh.Trimesh, path: str | Path, title: str = "magman par
     path = Path(path)
     fmt = mesh_format(path)
     if fmt == ".stl":
-        path.write_bytes(trimesh.exchange.stl.export_stl(mesh))
+        write_atomic(path, trimesh.exchange.stl.export_stl(mesh))
         return path
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w",
+                                                   compression=zipfile.ZIP_DEFLATED) as z:
         z.writestr("[Content_Types].xml", _CONTENT_TYPES)
         z.writestr("_rels/.rels", _RELS)
         z.writestr("3D/3dmodel.model", _model_xml(np.asarray(mesh.vertices),

@@ -23,6 +23,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle
 from magman.fabrication.checks import overhang_deg
 from magman.fabrication.connector import ConnectorSolid
 from magman.fabrication.solid import MM, BowlSolid
+from magman.outputs import savefig_atomic
 
 PLA = np.array([0.62, 0.78, 0.95])
 """Base colour of renders (light blue PLA)."""
@@ -154,7 +155,7 @@ def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
         ax.axis("off")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path)
+    savefig_atomic(fig, path)
     return path
 
 
@@ -304,7 +305,7 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
     ax_p.set_title("Plan (hidden: holes, base edge)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path)
+    savefig_atomic(fig, path)
     return path
 
 
@@ -318,7 +319,7 @@ def render_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     ax.set_title("interconnecting part (Fig. 2.3)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path)
+    savefig_atomic(fig, path)
     return path
 
 
@@ -370,7 +371,7 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     fig.suptitle("Interconnecting part, dimensions in mm", fontsize=11)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path)
+    savefig_atomic(fig, path)
     return path
 
 

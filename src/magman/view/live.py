@@ -148,9 +148,25 @@ class Tee:
             tap.tick(*args)
 
 
+class _Either:
+    """The page's controls, with a second source that can also ask the loop to stop."""
+
+    def __init__(self, page: Any, other: Any) -> None:
+        self.page, self.other = page, other
+
+    @property
+    def stop(self) -> bool:
+        return bool(self.page.stop or self.other.stop)
+
+    @property
+    def all_off(self) -> bool:
+        return bool(self.page.all_off)
+
+
 def simulate_viewed(scenario: Any, port: int, speed: float = 1.0,
                     scenarios: list[str] | None = None, load: Any = None,
-                    announce: Any = None, recorder: Any = None, **kwargs: Any) -> Any:
+                    announce: Any = None, recorder: Any = None, stop: Any = None,
+                    **kwargs: Any) -> Any:
     """:func:`magman.simulation.simulate` with a live view, paced to wall-clock time.
 
     The page's "scenario" control (when ``scenarios`` and ``load`` are given)
@@ -173,6 +189,9 @@ def simulate_viewed(scenario: Any, port: int, speed: float = 1.0,
         Called with the page's URL once it is served.
     recorder : Recorder, optional
         Records the (first) run beside the view.
+    stop : object, optional
+        A second source of ``stop`` (e.g. :class:`magman.interrupts.StopOnSignal`):
+        when it is set the run ends at its next tick, as with the page's stop.
     **kwargs
         Passed on to ``simulate`` (progress, ...).
     """
@@ -182,11 +201,13 @@ def simulate_viewed(scenario: Any, port: int, speed: float = 1.0,
         if announce is not None:
             announce(view.url)
         while True:
-            result = simulate(scenario, recorder=Tee(recorder, view), controls=view.controls,
+            controls = view.controls if stop is None else _Either(view.controls, stop)
+            result = simulate(scenario, recorder=Tee(recorder, view), controls=controls,
                               **kwargs)
             recorder = None  # a recording holds one run
             nxt = view.controls.scenario
-            if result.event != "stopped" or not (nxt and load is not None):
+            if result.event != "stopped" or not (nxt and load is not None) or \
+                    (stop is not None and stop.stop):
                 return result
             scenario = load(nxt)
             view.restart(scenario, "simulate", scenarios)

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from magman.outputs import write_atomic
 from magman.view.layout import scenario_layout
 from magman.view.publisher import snapshot
 
@@ -54,5 +55,5 @@ def recording_document(log: str | Path, rate_hz: float = 30.0) -> dict[str, Any]
 def write_recording_document(log: str | Path, path: str | Path, rate_hz: float = 30.0) -> int:
     """Write :func:`recording_document` as JSON to ``path``; returns the snapshot count."""
     doc = recording_document(log, rate_hz)
-    Path(path).write_text(json.dumps(doc, separators=(",", ":")))
+    write_atomic(path, json.dumps(doc, separators=(",", ":")))
     return len(doc["snapshots"])

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from magman.outputs import write_atomic
 from magman.params import ParameterError, SurfaceParams, check_positive
 from magman.vision.colour import check_image
 
@@ -365,7 +366,7 @@ def save_annotations(path: str | Path, names: Sequence[str],
                     for n, a in zip(names, annotations, strict=True)]}
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(d, indent=1))
+    write_atomic(p, json.dumps(d, indent=1))
     return p
 
 

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from magman.outputs import write_atomic
 from magman.params import CoilArrayParams, ParameterError, SurfaceParams, check_positive
 from magman.vision.pinhole import PinholeCamera
 
@@ -380,7 +381,7 @@ def save_calibration(path: str | Path, obj: Calibration | PinholeCamera | Homogr
     elif not isinstance(obj, Calibration):
         raise ParameterError(f"cannot save a {type(obj).__name__} as a calibration")
     p = Path(path)
-    p.write_text(json.dumps(obj.to_dict(), indent=1))
+    write_atomic(p, json.dumps(obj.to_dict(), indent=1))
     return p
 
 

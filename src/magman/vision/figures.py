@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from magman.outputs import savefig_atomic
 from magman.vision.correction import (
     CorrectionProfile,
     HomographyErrorProfile,
@@ -137,6 +138,6 @@ def save_figures(out_dir: str | Path, z0: float = 0.40, dpi: int = 120) -> list[
     paths = []
     for name, fig in (("fig_4_1.png", fig_4_1(z0)), ("fig_4_2.png", fig_4_2(z0))):
         path = out / name
-        fig.savefig(path, dpi=dpi)
+        savefig_atomic(fig, path, dpi=dpi)
         paths.append(path)
     return paths

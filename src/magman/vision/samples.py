@@ -8,7 +8,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from magman.outputs import make_output_dir
+from magman.outputs import make_output_dir, write_atomic
 from magman.params import SurfaceParams
 from magman.vision.appearance import BallLook, default_looks
 from magman.vision.pinhole import PinholeCamera
@@ -51,15 +51,17 @@ def render_samples(out_dir: str | Path, n: int, seed: int = 0, n_balls: int = 1,
         if k == 0:
             make_output_dir(out)
         name = f"frame_{k:04d}.png"
-        if not cv2.imwrite(str(out / name), cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"could not write {out / name}")
+        ok, png = cv2.imencode(".png", cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise OSError(f"could not encode {out / name}")
+        write_atomic(out / name, png.tobytes())
         frames.append({"file": name, **fr.to_dict()})
         if progress is not None:
             progress(k + 1, n)
     truth = {"camera": cam.to_dict(), "surface": asdict(surf), "options": asdict(ren.options),
              "looks": [asdict(lk) for lk in lks], "frames": frames}
     path = out / "truth.json"
-    path.write_text(json.dumps(truth, indent=1))
+    write_atomic(path, json.dumps(truth, indent=1))
     return path
 
 
