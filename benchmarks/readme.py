@@ -118,11 +118,14 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "{view_overhead.median.with.deadline_miss_frac:pct} %, page redraws "
      "{view_overhead.median.with.page_updates_per_s:.1f} /s"),
     ("`firmware.py --json`", "the Python step on the same inputs",
-     "SIL metrics within {firmware.sil.rel_diff:g2}; {firmware.vectors.qemu_passed}/"
-     "{firmware.vectors.qemu_total} vectors pass under QEMU; "
-     "{firmware.vectors.icount_instructions.one_ball:int} instructions per step at most "
-     "(1 ball, 16 coils); flash {firmware.size.flash_bytes:int} B, RAM "
-     "{firmware.size.ram_bytes:int} B; PIL steady at {firmware.pil.time_to_steady_s:.2f} s"),
+     "SIL metrics within {firmware.sil_max_metric_rel_diff:g2} (time to steady "
+     "{firmware.sil_time_to_steady_max_diff_s:g2} s); {firmware.qemu_vectors_passed}/"
+     "{firmware.qemu_vectors_total} vectors pass under QEMU; "
+     "{firmware.instructions_per_step_max:int} instructions per step at most (≤ "
+     "{firmware.cycles_per_step_bound:int} cycles of {firmware.cycle_budget_per_step:int} at "
+     "168 MHz/270 Hz); flash {firmware.flash_bytes:int} B, RAM {firmware.ram_bytes:int} B; "
+     "PIL steady at {firmware.pil.time_to_steady_s:.2f} s (deadline misses "
+     "{firmware.pil.deadline_miss_frac:pct} %: the emulator, not a board)"),
     ("`closed_loop.py --json`", "the same loop with a `solve_ivp` RK45 plant",
      "{closed_loop.realtime_factor:.0f}× real time, {closed_loop.speedup:.1f}× the peer "
      "({closed_loop.peer_realtime_factor:.1f}× real time), "
@@ -168,10 +171,10 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "{n_balls_8x8.successes}/{n_balls_8x8.seeds}, {n_balls_8x8.total_collisions} collisions "
      "(`docs/sweeps.md` says why)"),
     ("`vision.py --json`", "`cv2.HoughCircles` pipelines doing the same work",
-     "one ball {vision.same_work.one_ball_hough_pipeline_over_ours:.0f}× faster than the whole "
+     "one ball {vision.same_work.one_ball_hough_pipeline_over_thesis:.0f}× faster than the whole "
      "Hough pipeline for one colour, four balls "
-     "{vision.same_work.four_balls_search_hough_over_ours:.1f}× (search) and "
-     "{vision.same_work.four_balls_track_hough_over_ours:.0f}× (tracking); on MuJoCo's "
+     "{vision.same_work.four_balls_hough_pipeline_over_search:.1f}× (search) and "
+     "{vision.same_work.four_balls_hough_pipeline_over_tracking:.0f}× (tracking); on MuJoCo's "
      "independent renderer: flat mean {vision.mujoco_flat_mean_mm:.3f} mm, slopes p95 "
      "{vision.mujoco_slope_p95_mm:.3f} mm, {vision.mujoco_missed} balls missed (Hough through "
      "the same correction {vision.mujoco_hough_flat_mean_mm:.3f} mm); our renderer: flat mean "
@@ -187,11 +190,12 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "re-acquired, resident memory {soak.rss_start_mb:.1f} → {soak.rss_end_mb:.1f} MB"),
     ("`bad_inputs.py --n 200 --json`", "— (its own spoiling rules, not the schema's)",
      "{bad_inputs.n_cases} fresh bad inputs ({bad_inputs.n_scenario_files} scenario files, "
-     "{bad_inputs.n_command_lines} command lines): {bad_inputs.n_broken} break the contract"),
+     "{bad_inputs.n_sweep_specs} sweep specs, {bad_inputs.n_command_lines} command lines): {bad_inputs.n_broken} break the contract"),
     ("`startup.py --json`", "`python -c pass`; `python -c 'import numpy, numba, "
      "matplotlib.figure'`",
      "`magman --help` {startup.help.wall_s:.3f} s; a second `magman demo --out DIR --json` "
-     "{startup.demo.wall_s:.2f} s wall (median; CPU {startup.demo.cpu_s:.2f} s)"),
+     "{startup.demo.wall_s:.2f} s wall (median of runs from {startup.demo.wall_min_s:.2f} to "
+     "{startup.demo.wall_max_s:.2f} s; CPU of all its processes {startup.demo.cpu_s:.2f} s)"),
 ]
 
 TEMPLATES: dict[str, str | Callable[[_Fmt], str]] = {
