@@ -106,11 +106,16 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "rendered frames: p99 {hil.frames.step_latency_p99_s:ms} ms, misses "
      "{hil.frames.deadline_miss_frac:pct} %; SIGKILL of the runtime → coils off after "
      "{hil.sigkill.max_command_silence_to_all_off_s:.3f} s (watchdog)"),
-    ("`startup_stalls.py --json`", "—",
-     "{startup_stalls.runs} starts of `magman run` against the twin: largest step latency in "
-     "the first 300 ticks median {startup_stalls.max_latency_median_s:ms} ms, max "
-     "{startup_stalls.max_latency_max_s:ms} ms; {startup_stalls.under_5ms} of "
-     "{startup_stalls.runs} under 5 ms"),
+    ("`startup_stalls.py --runs 30 --json`", "—",
+     "{startup_stalls.runs} starts of `magman run` against a fresh twin: the largest step "
+     "latency over each run's first 300 ticks min/median/p90/max "
+     "{startup_stalls.this.first_300_ticks_max_step_latency.min_s:ms}/"
+     "{startup_stalls.this.first_300_ticks_max_step_latency.median_s:ms}/"
+     "{startup_stalls.this.first_300_ticks_max_step_latency.p90_s:ms}/"
+     "{startup_stalls.this.first_300_ticks_max_step_latency.max_s:ms} ms, "
+     "{startup_stalls.this.first_300_ticks_max_step_latency.under_5ms} of "
+     "{startup_stalls.runs} under 5 ms; {startup_stalls.this.watchdog_overruns} watchdog "
+     "overruns"),
     ("`view_overhead.py --json`", "the same HIL run without a viewer, runs alternated",
      "with a headless Chromium watching: p99 {view_overhead.median.with.step_latency_p99_s:ms} ms "
      "against {view_overhead.median.without.step_latency_p99_s:ms} ms (ratio "
@@ -190,7 +195,8 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "re-acquired, resident memory {soak.rss_start_mb:.1f} → {soak.rss_end_mb:.1f} MB"),
     ("`bad_inputs.py --n 200 --json`", "— (its own spoiling rules, not the schema's)",
      "{bad_inputs.n_cases} fresh bad inputs ({bad_inputs.n_scenario_files} scenario files, "
-     "{bad_inputs.n_sweep_specs} sweep specs, {bad_inputs.n_command_lines} command lines): {bad_inputs.n_broken} break the contract"),
+     "{bad_inputs.n_sweep_specs} sweep specs, {bad_inputs.n_command_lines} command lines): "
+     "{bad_inputs.n_broken} break the contract"),
     ("`startup.py --json`", "`python -c pass`; `python -c 'import numpy, numba, "
      "matplotlib.figure'`",
      "`magman --help` {startup.help.wall_s:.3f} s; a second `magman demo --out DIR --json` "

@@ -139,7 +139,9 @@ def run_tests(timeout_s: float) -> dict:
     rc, out, err, wall = _run(cmd, ROOT, timeout_s)
     counts = {k if not k.startswith("error") else "errors": int(n)
               for n, k in _SUMMARY.findall(out.strip().splitlines()[-1] if out.strip() else "")}
+    failures = [ln for ln in out.splitlines() if ln.startswith(("FAILED", "ERROR"))]
     return {"command": "make test", "date": _now(), "wall_s": round(wall, 1), "exit_code": rc,
+            "failures": failures[:20],
             "result": {"passed": counts.get("passed", 0), "failed": counts.get("failed", 0),
                        "skipped": counts.get("skipped", 0),
                        "deselected_slow": counts.get("deselected", 0),
@@ -168,7 +170,8 @@ def run_fresh_clone(timeout_s: float, results: Path, readme_path: str) -> dict:
         demo_wall = time.perf_counter() - t1
     last = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
     counts = {k: int(n) for n, k in _SUMMARY.findall(last)}
-    return {"command": "git clone … && bash .ci/run", "date": _now(),
+    failures = [ln for ln in proc.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
+    return {"command": "git clone … && bash .ci/run", "date": _now(), "failures": failures[:20],
             "wall_s": round(wall, 1), "exit_code": proc.returncode,
             "result": {"ci_wall_s": round(wall, 1), "passed": counts.get("passed", 0),
                        "failed": counts.get("failed", 0), "skipped": counts.get("skipped", 0),
