@@ -163,7 +163,6 @@ def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, hel
         print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
               "writing what was done (cut_short)", file=sys.stderr, flush=True)
     files: list[str] = []
-    tmp = None
     if workers is not None:  # they draw (into a hidden folder) while this process saves
         tmp = Path(tempfile.mkdtemp(prefix=".figures-", dir=out))
         held.callback(shutil.rmtree, tmp, ignore_errors=True)
