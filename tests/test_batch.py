@@ -56,7 +56,7 @@ def test_members_equal_their_own_simulate_runs() -> None:
     res = simulate_batch(MEMBERS)
     assert res.batched == list(range(len(MEMBERS))) and not res.fallback
     for member, r in zip(MEMBERS, res, strict=True):
-        _assert_same(r, simulate(member))
+        _assert_same(r, simulate(member, engine="objects"))
     # the members really differ (the test would be weak if they did not)
     assert len({float(r.positions[-1, 0, 0]) for r in res}) == len(MEMBERS)
 
@@ -75,7 +75,7 @@ def test_structures_are_grouped_two_balls_and_an_8x8_array() -> None:
     res = simulate_batch([two, MEMBERS[0], big])
     assert not res.fallback
     for member, r in zip([two, MEMBERS[0], big], res, strict=True):
-        _assert_same(r, simulate(member))
+        _assert_same(r, simulate(member, engine="objects"))
 
 
 def test_a_member_that_leaves_the_surface() -> None:
@@ -83,7 +83,7 @@ def test_a_member_that_leaves_the_surface() -> None:
     wild = _scenario(duration_s=3.0, controller__force_n=0.5, controller__v_max_m_s=5.0,
                      controller__active_radius_m=0.2)
     res = simulate_batch([wild, MEMBERS[0]])
-    alone = simulate(wild)
+    alone = simulate(wild, engine="objects")
     assert alone.event == "left_surface"
     _assert_same(res[0], alone)
 
@@ -99,10 +99,57 @@ def test_fallback_to_simulate_is_exact_and_says_why() -> None:
     assert "controller.kind" in res.fallback[0]
     assert "nominal path" in res.fallback[1]
     for member, r in zip([other, lost], res.results[:2], strict=True):
-        _assert_same(r, simulate(member))
-    assert simulate(lost).supervisor_counts.get("ball_lost")
+        _assert_same(r, simulate(member, engine="objects"))
+    assert simulate(lost, engine="objects").supervisor_counts.get("ball_lost")
 
 
 def test_bad_members_are_refused() -> None:
     with pytest.raises(ParameterError, match=r"scenarios\[1\]"):
         simulate_batch([MEMBERS[0], "natural_oscillation"])
+
+
+def test_simulate_runs_compiled_bit_for_bit_and_falls_back_where_it_must() -> None:
+    """simulate()'s default engine is the kernel with one member: the same run exactly."""
+    from magman.interrupts import StopOnSignal
+
+    member = MEMBERS[1]
+    objects = simulate(member, engine="objects")
+    _assert_same(simulate(member), objects)
+    _assert_same(simulate(member, engine="compiled", controls=StopOnSignal()), objects)
+    # the nominal path left (the first frame is late): run again tick by tick, exactly
+    lost = _scenario(supervisor__lost_timeout_s=0.01)
+    auto = simulate(lost)
+    assert auto.supervisor_counts.get("ball_lost")
+    _assert_same(auto, simulate(lost, engine="objects"))
+
+
+def test_simulate_compiled_names_what_it_lacks() -> None:
+    other = scenario_from_dict({**load_scenario_data("reference_tracking", SCENARIO_DIR),
+                                "duration_s": 0.1})
+    with pytest.raises(ParameterError, match="controller.kind"):
+        simulate(other, engine="compiled")
+    with pytest.raises(ParameterError, match="on_tick"):
+        simulate(MEMBERS[0], engine="compiled", on_tick=lambda *a: None)
+    with pytest.raises(ParameterError, match="engine = 'fast'"):
+        simulate(MEMBERS[0], engine="fast")
+
+
+def test_a_stop_between_chunks_ends_the_compiled_run_as_simulate_does() -> None:
+    """controls.stop, read between chunks, ends the run before a tick: that tick's time."""
+
+    class StopAfter:
+        stop_only, all_off = True, False
+
+        def __init__(self, reads: int) -> None:
+            self.reads = reads
+
+        @property
+        def stop(self) -> bool:
+            self.reads -= 1
+            return self.reads < 0
+
+    r = simulate(MEMBERS[0], controls=StopAfter(3), engine="compiled")
+    assert r.event == "stopped" and 0 < r.ticks < 405
+    assert r.event_time_s == pytest.approx(r.ticks / 270.0, abs=1e-12)
+    head = simulate(MEMBERS[0].replace(duration_s=r.ticks / 270.0), engine="objects")
+    assert np.array_equal(r.positions, head.positions)

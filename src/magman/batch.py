@@ -53,7 +53,7 @@ from magman.step import ControlStep
 from magman.surface import profile_eval, surface_local
 
 __all__ = ["BatchResults", "batch_structure", "plant_side_reason", "simulate_batch",
-           "unsupported_reason"]
+           "simulate_compiled", "unsupported_reason"]
 
 # -- columns of the per-member float parameters (fp) -------------------------------------
 _DT, _RHO_MAX, _STRENGTH, _DEPTH, _MASS, _INERT, _GX, _GY, _GZ, _B, _MU, _CATT, _RB, \
@@ -832,10 +832,13 @@ def _member_params(scenario: Scenario) -> dict[str, Any]:
 
 
 def _run_chunks(run, edges, progress, kind, fp, ip, sp, coils, axes, noise, xs, a, h, ist,
-                fst, keep) -> None:
-    # the compiled loop, chunk of ticks by chunk of ticks, reporting progress between
+                fst, keep, stop) -> int | None:
+    # the compiled loop, chunk of ticks by chunk of ticks, reporting progress between;
+    # returns the tick before which ``stop()`` ended it (None: it ran to the end)
     chunks = len(edges) - 1
     for c in range(chunks):
+        if stop is not None and stop():
+            return int(edges[c])
         run(int(edges[c]), int(edges[c + 1]), kind, fp, ip, sp, coils, axes, noise,
                    xs, a["impacts"], a["pwork"], a["wpl"], ist, fst, a["pend_t"], a["pend_y"],
                    a["held"], a["last_pos"], a["last_seen"], a["e_pos"], a["e_vel"],
@@ -847,10 +850,13 @@ def _run_chunks(run, edges, progress, kind, fp, ip, sp, coils, axes, noise, xs, 
                    h["h_meas"], h["h_fdes"], h["h_fmod"], h["h_fpl"], h["h_u"])
         if progress is not None:
             progress((c + 1) / chunks)
+    return None
 
 
 def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float], None] | None,
-               parallel: bool) -> tuple[list[SimulationResult | None], list[str | None], float]:
+               parallel: bool, stop: Callable[[], bool] | None = None
+               ) -> tuple[list[SimulationResult | None], list[str | None], float]:
+    build0 = time.perf_counter()
     params = [_member_params(s) for s in scenarios]
     M = len(params)
     B, K = params[0]["x0"].shape[0], params[0]["coils"].shape[1]
@@ -908,8 +914,8 @@ def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float]
     # two fixed halves: members differ in cost and the cores in speed (+11 %
     # kernel throughput on this 2-core machine, 4 of 4 alternated runs).
     with nb.parallel_chunksize(4):
-        _run_chunks(run, edges, progress, kind, fp, ip, sp, coils, axes, noise, xs, a, h, ist,
-                    fst, keep)
+        stopped_at = _run_chunks(run, edges, progress, kind, fp, ip, sp, coils, axes, noise,
+                                 xs, a, h, ist, fst, keep, stop)
     kernel_wall = time.perf_counter() - w0
     results: list[SimulationResult | None] = []
     reasons: list[str | None] = []
@@ -923,6 +929,9 @@ def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float]
         sl = slice(0, min(n_done, n_hist))
         ended = ist[i, _STATUS] == ENDED
         event = EVENTS[int(ist[i, _EVENT])] if ended else None
+        event_time = (n_done - 1) * q["dt"] + q["dt"] if ended else None
+        if not ended and stopped_at is not None and n_done < q["n_ticks"]:
+            event, event_time = "stopped", n_done * q["dt"]  # as simulate() stops: before it
         dt = q["dt"]
         fdes_h, fmod_h = h["h_fdes"][i, sl], h["h_fmod"][i, sl]
         results.append(SimulationResult(
@@ -931,9 +940,9 @@ def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float]
             measured=h["h_meas"][i, sl], force_desired=fdes_h, force_model=fmod_h,
             force_plant=h["h_fpl"][i, sl], activations=h["h_u"][i, sl],
             allocation_residual=np.linalg.norm(fdes_h - fmod_h, axis=2),
-            collisions=int(a["impacts"][i, 0]), event=event,
-            event_time_s=(n_done - 1) * dt + dt if ended else None, wall_time_s=share,
-            timed_s=n_done * dt, ticks=n_done, supervisor_counts={}))
+            collisions=int(a["impacts"][i, 0]), event=event, event_time_s=event_time,
+            wall_time_s=share, timed_s=n_done * dt, startup_wall_time_s=w0 - build0,
+            ticks=n_done, supervisor_counts={}))
         reasons.append(None)
     return results, reasons, kernel_wall
 
@@ -998,9 +1007,25 @@ def simulate_batch(scenarios: Sequence[Scenario], keep_history: bool = True,
                 batched.append(i)
         done += len(idx)
     for i in sorted(fallback):
-        results[i] = simulate(scenarios[i], keep_history=keep_history)
+        results[i] = simulate(scenarios[i], keep_history=keep_history, engine="objects")
         done += 1 if i not in batched else 0
         if progress is not None:
             progress(min(1.0, done / n_total))
     return BatchResults(results=list(results), batched=sorted(batched), fallback=fallback,
                         wall_time_s=time.perf_counter() - t0, kernel_wall_time_s=kernel_wall)
+
+
+def simulate_compiled(scenario: Scenario, progress: Callable[[float], None] | None = None,
+                      keep_history: bool = True, controls: Any = None
+                      ) -> SimulationResult | None:
+    """``simulate(scenario)`` as the batched kernel's one member, on this thread.
+
+    ``controls.stop`` is read between chunks of ticks (about 1/50 of the run);
+    the run then ends before the chunk's first tick, with event ``"stopped"``
+    as :func:`magman.simulation.simulate` ends it.  Returns None when the run
+    left the nominal path (the caller then runs it tick by tick) -- the kernel
+    leaves it exactly where the tick-by-tick loop would first differ.
+    """
+    stop = (lambda: bool(controls.stop)) if controls is not None else None
+    results, _, _ = _run_group([scenario], keep_history, progress, False, stop)
+    return results[0]

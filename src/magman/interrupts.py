@@ -75,6 +75,7 @@ class StopOnSignal:
     """
 
     all_off = False
+    stop_only = True  # never switches the coils off: simulate() may run compiled
 
     def __init__(self) -> None:
         self.signum: int | None = None

@@ -49,8 +49,8 @@ from magman.sources.model import ModelSource, Truth
 from magman.step import build_estimator, controller_field, make_control_step
 from magman.warmup import WARM_UP_TICKS
 
-__all__ = ["SimulationResult", "simulate", "build_estimator", "build_sensor", "build_source",
-           "controller_field"]
+__all__ = ["ENGINES", "SimulationResult", "compiled_reason", "simulate", "build_estimator",
+           "build_sensor", "build_source", "controller_field"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,11 +207,44 @@ TickHook = Callable[[int, float, np.ndarray, Command, np.ndarray], None]
 """Called every tick with (k, t [s], true centres (B, 3), command, activations at the coils)."""
 
 
+ENGINES = ("auto", "compiled", "objects")
+"""How :func:`simulate` runs a loop: ``"compiled"`` in the batched loop's kernel with one
+member (:mod:`magman.batch`), ``"objects"`` tick by tick through the Python objects the
+runtime drives (:class:`magman.step.ControlStep`), ``"auto"`` compiled where it can."""
+
+
+def compiled_reason(scenario: Scenario, plant_model: Any = None, recorder: Any = None,
+                    on_tick: Any = None, controls: Any = None) -> str | None:
+    """Why :func:`simulate` cannot run ``scenario`` compiled (None: it can).
+
+    The compiled loop runs whole chunks of ticks without returning to Python, so
+    it takes no per-tick hooks (recorder, ``on_tick``, another plant object) and
+    only controls that can do no more than stop (``stop_only``, read between
+    chunks); and the scenario must have the batched structure.
+    """
+    if plant_model is not None:
+        return "plant_model is given (the compiled loop has its own plant)"
+    if recorder is not None or on_tick is not None:
+        return "a recorder or on_tick hook needs every tick in Python"
+    if controls is not None and not getattr(controls, "stop_only", False):
+        return "controls that can switch the coils off are read every tick in Python"
+    from magman.batch import unsupported_reason  # batch builds on this module
+
+    return unsupported_reason(scenario)
+
+
 def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None,
              plant_model: PlantModel | None = None, recorder: Any = None,
              keep_history: bool = True, on_tick: TickHook | None = None,
-             controls: Any = None) -> SimulationResult:
+             controls: Any = None, engine: str = "auto") -> SimulationResult:
     """Run the multirate closed loop of a scenario.
+
+    The same run two ways, bit for bit (``tests/test_batch.py``): compiled, in
+    the batched loop's kernel with one member, where the scenario has the
+    batched structure and nothing needs each tick in Python
+    (:func:`compiled_reason`); otherwise, and whenever the compiled run leaves
+    the loop's nominal path (an outlier frame, a lost ball, a failed
+    allocation), tick by tick through the control-step objects.
 
     Parameters
     ----------
@@ -231,12 +264,41 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     controls : object, optional
         An operator's controls (the live view's buttons), read before every tick:
         ``all_off`` (bool) switches every coil off through the supervisor from
-        that tick on, ``stop`` (bool) ends the run (event ``"stopped"``).
+        that tick on, ``stop`` (bool) ends the run (event ``"stopped"``).  Compiled
+        runs take only controls with ``stop_only = True`` (they read ``stop``
+        between chunks of ticks, about 1/50 of the run).
+    engine : {"auto", "compiled", "objects"}
+        See :data:`ENGINES`; ``"compiled"`` raises ParameterError naming what
+        the run lacks for it.
 
     Returns
     -------
     SimulationResult
     """
+    if engine not in ENGINES:
+        from magman.params import ParameterError
+
+        raise ParameterError(f"engine = {engine!r}: expected one of {', '.join(ENGINES)}")
+    if engine != "objects":
+        why = compiled_reason(scenario, plant_model, recorder, on_tick, controls)
+        if why is None:
+            from magman.batch import simulate_compiled
+
+            result = simulate_compiled(scenario, progress, keep_history, controls)
+            if result is not None:
+                return result
+        elif engine == "compiled":
+            from magman.params import ParameterError
+
+            raise ParameterError(f"engine = 'compiled': {why}")
+    return _simulate_objects(scenario, progress, plant_model, recorder, keep_history, on_tick,
+                             controls)
+
+
+def _simulate_objects(scenario: Scenario, progress: Callable[[float], None] | None,
+                      plant_model: PlantModel | None, recorder: Any, keep_history: bool,
+                      on_tick: TickHook | None, controls: Any) -> SimulationResult:
+    """:func:`simulate` tick by tick through the control-step objects."""
     build0 = time.perf_counter()  # reported only; nothing in the loop depends on it
     p = scenario.platform
     rng = np.random.default_rng(scenario.seed)
