@@ -360,12 +360,27 @@ def locked_output(func: Callable[[argparse.Namespace], int | None], folder: bool
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``magman`` console command; returns the exit code."""
+    return _main(argv)[0]
+
+
+def _main(argv: Sequence[str] | None) -> tuple[int, bool]:
+    """:func:`main`, and whether the process may end without the interpreter's finalisation.
+
+    That is so after bad input (exit 2: nothing was written or started) and after a
+    command that declares ``quick_exit`` (its parser's default) returned: such a
+    command has closed every file and process it opened before returning.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help/--version (0) or a usage error (2, one line)
-        return int(exc.code or 0)
+        return int(exc.code or 0), exc.code == 2
+    rc = _run_command(args)
+    return rc, rc == 2 or (rc in (0, 1) and bool(getattr(args, "quick_exit", False)))
+
+
+def _run_command(args: argparse.Namespace) -> int:
     from magman.interrupts import Interrupted, terminate_as_interrupt
 
     func: Callable[[argparse.Namespace], int | None] = args.func
@@ -401,13 +416,15 @@ def console_main() -> None:
     interpreter's finalisation (0.1-0.9 s with numba's and LLVM's modules loaded): a
     device that refused the protocol version is answered within the half second
     docs/protocol.md promises.  Children (background sources) are ended by their own
-    parent-death signal.
+    parent-death signal.  So does a command whose parser sets ``quick_exit`` (``demo``,
+    ``simulate``: 0.3 s of a 2 s run) once it returned 0 or 1, everything it wrote
+    closed and its drawing processes ended.
     """
-    rc = main()
-    if rc == 2:
+    rc, quick = _main(None)
+    if quick:
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(2)
+        os._exit(rc)
     sys.exit(rc)
 
 

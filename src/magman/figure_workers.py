@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 import pickle
 import sys
+import threading
 import traceback
 from pathlib import Path
 from typing import Any
@@ -53,12 +54,15 @@ def _read_exact(fd: int, n: int) -> bytes:
     return b"".join(chunks)
 
 
-def _send(fd: int, obj: Any) -> None:
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    msg = len(data).to_bytes(8, "little") + data
+def _write_all(fd: int, msg: bytes) -> None:
     view = memoryview(msg)
     while view:
         view = view[os.write(fd, view):]
+
+
+def _send(fd: int, obj: Any) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    _write_all(fd, len(data).to_bytes(8, "little") + data)
 
 
 def _recv(fd: int) -> Any:
@@ -66,18 +70,46 @@ def _recv(fd: int) -> Any:
     return pickle.loads(_read_exact(fd, n))
 
 
-def _warm() -> None:
-    """Import the drawing code and draw one small figure with text (fonts, Agg, PNG)."""
+def _warm(half: int) -> None:
+    """Draw one small figure with what the figures of ``half`` of the jobs use.
+
+    Fonts at the sizes they use, a log axis (its mathtext tick labels), legends,
+    a secondary axis, patches and text: each is slow the first time in a process
+    (font files, parsers, caches), so the first real figure does not pay for it.
+    """
     import io
+
+    import numpy as np
+    from matplotlib.patches import Rectangle
 
     from magman.plotting import Figure
 
     fig = Figure(figsize=(2, 1.5))
     ax = fig.subplots()
-    ax.plot([0, 1], [0, 1], label="warm-up")
     ax.set_xlabel("x [mm]")
-    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    if half == 0:  # estimate, phase portrait, top view
+        ax.plot(np.arange(1, 5), [1e-4, 1e-3, 1e-2, 1e-1], label="log",
+                drawstyle="steps-post")
+        ax.set_yscale("log")
+        ax.set_title("warm-up", y=1.0)
+        ax.legend(fontsize=8)
+    else:  # activations, time series (, ball distance)
+        ax.plot([0, 1], [0, 1], label="warm-up")
+        ax.add_patch(Rectangle((0, 0), 0.5, 0.5, fc="0.8", ec="0.5"))
+        ax.text(0.1, 0.9, "0", fontsize=7)
+        ax.set_title("warm-up", fontsize=10, y=1.0)
+        ax.legend(fontsize=7)
+        ax.secondary_yaxis("right", functions=(lambda v: 2 * v, lambda c: c / 2)
+                           ).set_ylabel("mA")
     fig.savefig(io.BytesIO(), format="png", dpi=50)
+
+
+def _warm_quietly(half: int) -> None:
+    try:
+        _warm(half)
+    except Exception:
+        pass  # the error, if it persists, is reported when drawing
 
 
 def _draw(job: tuple[Any, str, str], half: int) -> list[str]:
@@ -94,7 +126,8 @@ def _draw(job: tuple[Any, str, str], half: int) -> list[str]:
 
 
 def _serve(job_fd: int, reply_fd: int, half: int) -> None:
-    """A worker's life: wait for one job, draw its half, reply (paths or an error)."""
+    """A worker's life: warm up, wait for one job, draw its half, reply (paths or an error)."""
+    _warm_quietly(half)
     try:
         job = _recv(job_fd)
     except EOFError:  # closed without a job (no figures wanted, or the caller failed)
@@ -106,9 +139,9 @@ def _serve(job_fd: int, reply_fd: int, half: int) -> None:
 
 
 def _leader(job_fd: int, reply_fd: int) -> None:
-    """First worker: warm up, fork the second worker (warm by inheritance), then draw."""
+    """First worker: import matplotlib, fork the second worker; both warm up, then draw."""
     try:
-        _warm()
+        import magman.plotting  # noqa: F401 - imported once, for both processes
     except Exception:
         pass  # the error, if it persists, is reported when drawing
     j2r, j2w = os.pipe()
@@ -122,6 +155,7 @@ def _leader(job_fd: int, reply_fd: int) -> None:
         _child_main(lambda: _serve(j2r, r2w, 1))
     os.close(j2r)
     os.close(r2w)
+    _warm_quietly(0)
     try:
         job = _recv(job_fd)
     except EOFError:
@@ -189,6 +223,7 @@ class FigureWorkers:
         self._job_fd: int | None = job_w
         self._reply_fd: int | None = rep_r
         self._names: list[str] = []
+        self._sender: threading.Thread | None = None
 
     def submit(self, result: Any, out_dir: str | os.PathLike[str], prefix: str = "") -> None:
         """Hand over a run's :class:`~magman.simulation.SimulationResult`; returns at once.
@@ -202,13 +237,18 @@ class FigureWorkers:
         out.mkdir(parents=True, exist_ok=True)
         result.metrics()
         self._names = simulation_figure_names(result.positions.shape[1])
-        try:
-            _send(self._job_fd, (result, str(out), prefix))
-        except BrokenPipeError:  # the worker is gone: wait() says so
-            pass
-        finally:
-            os.close(self._job_fd)
-            self._job_fd = None
+        fd, self._job_fd = self._job_fd, None
+        data = pickle.dumps((result, str(out), prefix), protocol=pickle.HIGHEST_PROTOCOL)
+
+        def send() -> None:  # blocks until the worker, still warming up, reads it all
+            try:
+                _write_all(fd, len(data).to_bytes(8, "little") + data)
+            except BrokenPipeError:  # the worker is gone: wait() says so
+                pass
+            finally:
+                os.close(fd)
+        self._sender = threading.Thread(target=send, name="figure-job", daemon=True)
+        self._sender.start()
         self._out, self._prefix = out, prefix
 
     def paths(self) -> list[str]:
@@ -245,6 +285,9 @@ class FigureWorkers:
         if self._pid is not None:
             os.waitpid(self._pid, 0)
             self._pid = None
+        if self._sender is not None:  # done: the worker read the job, or is gone
+            self._sender.join()
+            self._sender = None
 
     def __enter__(self) -> FigureWorkers:
         return self

@@ -77,12 +77,12 @@ def surface_design_figure(design: SurfaceDesign) -> Figure:
     ax1.text(p.flat_radius_m * MM, 0.98, " R (edge of the flat region)", color="0.4",
              fontsize=8, va="top", transform=ax1.get_xaxis_transform())
     ax1.set_ylabel("z [mm]")
-    ax1.set_title("a) radial cross-section")
+    ax1.set_title("a) radial cross-section", y=1.0)
     ax1.set_aspect("equal", adjustable="datalim")
     ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 0.9))
     ax2.set_ylabel("slope angle [deg]")
     ax2.set_ylim(0, 92)
-    ax2.set_title("b) slope angle")
+    ax2.set_title("b) slope angle", y=1.0)
     ax2.legend(fontsize=8, loc="upper left")
     return fig
 
@@ -134,7 +134,7 @@ def top_view_figure(result: Any) -> Figure:
     ax.set_aspect("equal")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
-    ax.set_title(f"{result.scenario.name}: trajectory seen from above")
+    ax.set_title(f"{result.scenario.name}: trajectory seen from above", y=1.0)
     fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncols=2)
     return fig
@@ -180,7 +180,7 @@ def time_series_figure(result: Any) -> Figure:
     axes[2].set_xlabel("t [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"{result.scenario.name}: position and velocity")
+    axes[0].set_title(f"{result.scenario.name}: position and velocity", y=1.0)
     fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncols=2)
     return fig
@@ -208,7 +208,7 @@ def phase_portrait_figure(result: Any) -> Figure:
                    label=f"edge of the flat region (x = +-{R:.0f} mm)" if s > 0 else None)
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("v_x [m/s]")
-    ax.set_title("phase portrait")
+    ax.set_title("phase portrait", y=1.0)
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="lower center",
                bbox_to_anchor=(0.5, 0.005), ncols=2)
@@ -253,7 +253,7 @@ def activations_figure(result: Any) -> Figure:
     ax1.set_aspect("equal")
     ax1.set_xlabel("x [mm]")
     ax1.set_ylabel("y [mm]")
-    ax1.set_title("coils seen from above: u(t) of each coil", fontsize=10)
+    ax1.set_title("coils seen from above: u(t) of each coil", fontsize=10, y=1.0)
     ax1.legend(handles=[
         Line2D([], [], color="C3", lw=0.8, label=f"u over 0..{result.duration_s:.0f} s "
                f"(square's bottom 0, top 1 = {i_max_ma:.0f} mA)"),
@@ -271,7 +271,7 @@ def activations_figure(result: Any) -> Figure:
     sec = ax2.secondary_yaxis("right", functions=(lambda v: v * i_max_ma,
                                                   lambda c: c / i_max_ma))
     sec.set_ylabel(f"coil current [mA] (i = u x {i_max_ma:.0f} mA)")
-    ax2.set_title("activations over time", fontsize=10)
+    ax2.set_title("activations over time", fontsize=10, y=1.0)
     ax2.legend(fontsize=8, loc="upper right")
     ax2.grid(alpha=0.3)
     return fig
@@ -292,7 +292,7 @@ def estimate_figure(result: Any) -> Figure:
              label=f"estimate ({result.scenario.estimator.kind})")
     ax1.set_ylabel("x [mm]")
     ax1.set_xlabel("t [s]")
-    ax1.set_title(f"ball 1: x over the last {window:.1f} s")
+    ax1.set_title(f"ball 1: x over the last {window:.1f} s", y=1.0)
     ax1.legend(fontsize=8, loc="upper left")
     ax1.grid(alpha=0.3)
     for b in range(result.positions.shape[1]):
@@ -304,7 +304,7 @@ def estimate_figure(result: Any) -> Figure:
     ax2.set_ylabel("position error [mm]")
     ax2.set_yscale("log")
     ax2.set_title("distance from the true position, whole run"
-                  + (" (all balls)" if result.positions.shape[1] > 1 else ""))
+                  + (" (all balls)" if result.positions.shape[1] > 1 else ""), y=1.0)
     ax2.legend(fontsize=8, loc="lower right")
     ax2.grid(alpha=0.3)
     return fig
@@ -329,7 +329,7 @@ def pair_distance_figure(result: Any) -> Figure:
                    label=f"in sync from t = {m['time_to_sync_s']:.2f} s")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("centre distance [mm]")
-    ax.set_title(f"ball-ball distance ({m.get('collisions', 0)} collisions)")
+    ax.set_title(f"ball-ball distance ({m.get('collisions', 0)} collisions)", y=1.0)
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="upper left",
                bbox_to_anchor=(0.75, 0.9))

@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                      " --duration 5 --out out --json"))
     s.add_argument("scenario", help=f"scenario TOML file (examples in {SCENARIO_DIR})")
     _common(s)
-    s.set_defaults(func=_simulate)
+    s.set_defaults(func=_simulate, quick_exit=True)
     d = sub.add_parser("demo", help="run a shipped scenario (default: natural_oscillation)",
                        description="Run a shipped scenario by name (magman demo --list). "
                        "Exit codes as for simulate.",
@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--list", action="store_true",
                    help="list the shipped scenarios and their folder")
     _common(d)
-    d.set_defaults(func=_demo)
+    d.set_defaults(func=_demo, quick_exit=True)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
