@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
+
+# No detached compile of the one-kernel loop beside the tests (magman.loop_cache): the
+# tests that need it compile it in the foreground.
+os.environ.setdefault("MAGMAN_BACKGROUND_COMPILE", "0")
 
 
 def pytest_terminal_summary(terminalreporter: Any) -> None:

@@ -242,9 +242,11 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     The same run two ways, bit for bit (``tests/test_batch.py``): compiled, in
     the batched loop's kernel with one member, where the scenario has the
     batched structure and nothing needs each tick in Python
-    (:func:`compiled_reason`); otherwise, and whenever the compiled run leaves
-    the loop's nominal path (an outlier frame, a lost ball, a failed
-    allocation), tick by tick through the control-step objects.
+    (:func:`compiled_reason`) and the kernel is in the cache
+    (:mod:`magman.loop_cache`: until then ``"auto"`` does not wait two minutes
+    for it); otherwise, and whenever the compiled run leaves the loop's nominal
+    path (an outlier frame, a lost ball, a failed allocation), tick by tick
+    through the control-step objects.
 
     Parameters
     ----------
@@ -268,8 +270,8 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         runs take only controls with ``stop_only = True`` (they read ``stop``
         between chunks of ticks, about 1/50 of the run).
     engine : {"auto", "compiled", "objects"}
-        See :data:`ENGINES`; ``"compiled"`` raises ParameterError naming what
-        the run lacks for it.
+        See :data:`ENGINES`; ``"compiled"`` compiles the kernel if it is not
+        cached yet, and raises ParameterError naming what the run lacks for it.
 
     Returns
     -------
@@ -281,13 +283,16 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
         raise ParameterError(f"engine = {engine!r}: expected one of {', '.join(ENGINES)}")
     if engine != "objects":
         why = compiled_reason(scenario, plant_model, recorder, on_tick, controls)
-        if why is None:
+        from magman import loop_cache
+
+        if why is None and (engine == "compiled" or loop_cache.ready()):
             from magman.batch import simulate_compiled
 
             result = simulate_compiled(scenario, progress, keep_history, controls)
+            loop_cache.mark_ready()
             if result is not None:
                 return result
-        elif engine == "compiled":
+        elif why is not None and engine == "compiled":
             from magman.params import ParameterError
 
             raise ParameterError(f"engine = 'compiled': {why}")

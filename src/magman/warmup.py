@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -70,9 +71,9 @@ def warm_up_all(names: Sequence[str] | None = None,
             other = "rolling" if sc.model == "simplified" else "simplified"
             jobs.append((f"{n} ({other})", lambda sc=sc, o=other: warm_up(sc.replace(model=o))))
     if "natural_oscillation" in names:  # the batched loop (sweeps, benchmarks): both drivers
-        for parallel in (True, False):
-            jobs.append((f"batched loop ({'parallel' if parallel else 'serial'})",
-                         lambda p=parallel: warm_up_batch(parallel=p)))
+        jobs.append(("batched loop (parallel)", lambda: warm_up_batch(parallel=True)))
+        # the one-member kernel simulate() runs (and marks ready: magman.loop_cache)
+        jobs.append(("compiled loop (one member)", warm_up_compiled))
         if importlib.util.find_spec("gymnasium") is not None:  # the batched vector env (rl)
             from magman.envs.vector import warm_up_vector_env
             jobs.append(("batched vector env", warm_up_vector_env))
@@ -81,6 +82,18 @@ def warm_up_all(names: Sequence[str] | None = None,
         with item(label) if item is not None else contextlib.nullcontext():
             times[label] = job()
     return times
+
+
+def warm_up_compiled(ticks: int = WARM_UP_TICKS) -> float:
+    """Run ``ticks`` ticks of the demo in the one-member kernel (compiled, cached, marked)."""
+    from magman.scenario import builtin_scenario
+    from magman.simulation import simulate
+
+    sc = builtin_scenario("natural_oscillation")
+    dt = 1.0 / sc.platform.rates.control_rate_hz
+    t0 = time.perf_counter()
+    simulate(sc.replace(duration_s=ticks * dt), engine="compiled")
+    return time.perf_counter() - t0
 
 
 def warm_up_batch(parallel: bool = True, ticks: int = WARM_UP_TICKS) -> float:
@@ -106,7 +119,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  "otherwise each kind of loop compiles on its first run. "
                                  "Example: python -m magman.warmup natural_oscillation")
     ap.add_argument("names", nargs="*", help="scenario names (default: all shipped)")
+    ap.add_argument("--compiled-loop", action="store_true",
+                    help="only the one-member kernel simulate() runs, niced, quietly (what "
+                    "magman.loop_cache starts in the background)")
     args = ap.parse_args(argv)
+    if args.compiled_loop:
+        os.nice(10)
+        warm_up_compiled()
+        return 0
     names = args.names or builtin_scenario_names()
     t0 = time.perf_counter()
     print(f"compiling the numba kernels of {len(names)} scenarios, once (most of the time "

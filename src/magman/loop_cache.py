@@ -1,0 +1,111 @@
+"""Whether the compiled closed loop is in numba's cache, and compiling it in the background.
+
+:func:`magman.simulation.simulate` runs the batched kernel with one member
+where it can (``engine="auto"``).  That kernel is the whole closed loop in one
+compiled function: about two minutes of compiling on a 2-core machine, once,
+against half a minute for the small kernels of the tick-by-tick loop.  So a
+first run does not wait for it: until the kernel is in the cache, ``"auto"``
+runs tick by tick (the same results, bit for bit) and the command line starts
+:func:`compile_in_background`, a detached, niced process (``python -m
+magman.warmup --compiled-loop``) that compiles the kernel into numba's cache
+and then leaves a marker (:func:`ready`); every later run loads the kernel in
+a fraction of a second.
+
+The marker is a file under ``$XDG_CACHE_HOME/magman/loop/`` (default
+``~/.cache``) named by a hash of what numba's cache depends on: the Python
+and numba versions, the environment (``sys.prefix``) and the size and
+modification time of the package's sources the kernel is compiled from.  A run
+that compiles the kernel in the foreground (``engine="compiled"``,
+:func:`magman.batch.simulate_batch`) marks it too.  Setting
+``MAGMAN_BACKGROUND_COMPILE=0`` turns the background process off (the test
+suite does, so that it does not run beside the tests).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+__all__ = ["BACKGROUND_ENV", "compile_in_background", "mark_ready", "marker_path", "ready"]
+
+BACKGROUND_ENV = "MAGMAN_BACKGROUND_COMPILE"
+"""Set to ``0`` to never start the background compile."""
+
+# the sources the one-member kernel is compiled from (numba's cache index checks only
+# the kernel's own file: the marker checks them all)
+_SOURCES = ("batch.py", "allocation.py", "coilfield.py", "estimation.py", "surface.py",
+            "dynamics/simplified.py", "dynamics/base.py", "dynamics/forces.py")
+
+
+def _key() -> str:
+    import numba
+
+    root = Path(__file__).parent
+    h = hashlib.sha256()
+    h.update(f"{sys.version} {sys.prefix} numba {numba.__version__}".encode())
+    for name in _SOURCES:
+        try:
+            st = (root / name).stat()
+        except OSError:
+            continue
+        h.update(f"{name} {st.st_size} {st.st_mtime_ns}".encode())
+    return h.hexdigest()[:20]
+
+
+def marker_path() -> Path:
+    """The marker file of this environment's compiled loop (it may not exist)."""
+    cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(cache).expanduser() / "magman" / "loop" / f"{_key()}.ready"
+
+
+def ready() -> bool:
+    """Whether the one-member kernel has been compiled into the cache for these sources."""
+    try:
+        return marker_path().is_file()
+    except OSError:
+        return False
+
+
+def mark_ready() -> None:
+    """Record that the kernel is compiled and cached (after a run that used it)."""
+    path = marker_path()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.touch()
+    except OSError:  # a read-only home: later runs compile in the background again
+        pass
+
+
+def compile_in_background() -> bool:
+    """Start the detached compile unless it runs already or is not wanted; True if started.
+
+    The lock file beside the marker is held by the compiling process for its
+    whole life, so concurrent commands start one compile, not several.
+    """
+    if os.environ.get(BACKGROUND_ENV, "1") == "0" or ready():
+        return False
+    lock = marker_path().with_suffix(".lock")
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        return False
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # another process compiles it now
+            return False
+        # the child inherits the locked file description and holds it until it ends
+        subprocess.Popen([sys.executable, "-m", "magman.warmup", "--compiled-loop"],
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL, start_new_session=True,
+                         pass_fds=(fd,), env={**os.environ, "NUMBA_NUM_THREADS": "1"})
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
