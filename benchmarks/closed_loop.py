@@ -1,5 +1,8 @@
 """Real-time factor of the default closed loop, against a solve_ivp-per-tick peer.
 
+Ours is ``simulate()`` of the demo run compiled (the batched kernel with one
+member, ``engine="compiled"``); the same run tick by tick through the Python
+control-step objects (``engine="objects"``, bit-identical) is printed beside it.
 The peer is the obvious implementation of the same loop: identical estimator,
 controller and allocation, but the plant integrated between control ticks by
 ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8) on the model's pure right-hand
@@ -50,26 +53,39 @@ def main() -> None:
     args = ap.parse_args()
 
     scen = builtin_scenario("natural_oscillation")
-    simulate(scen.replace(duration_s=0.5))  # compile
-    best, cpu_best, call_best = None, float("inf"), float("inf")
-    for _ in range(args.repeats):
-        c0, w0 = time.process_time(), time.perf_counter()
-        r = simulate(scen.replace(duration_s=args.duration))
-        cpu_best = min(cpu_best, time.process_time() - c0)  # user + sys, less load-sensitive
-        call_best = min(call_best, time.perf_counter() - w0)
-        best = r if best is None or r.wall_time_s < best.wall_time_s else best
+
+    def best_of(engine: str):
+        simulate(scen.replace(duration_s=0.5), engine=engine)  # compile or load
+        best, cpu_best, call_best = None, float("inf"), float("inf")
+        for _ in range(args.repeats):
+            c0, w0 = time.process_time(), time.perf_counter()
+            r = simulate(scen.replace(duration_s=args.duration), engine=engine)
+            cpu_best = min(cpu_best, time.process_time() - c0)  # user + sys: load-robust
+            call_best = min(call_best, time.perf_counter() - w0)
+            best = r if best is None or r.wall_time_s < best.wall_time_s else best
+        return best, cpu_best, call_best
+
+    best, cpu_best, call_best = best_of("compiled")
+    objects, objects_cpu, _ = best_of("objects")
     ours = best.realtime_factor
     peer_scen = scen.replace(duration_s=args.peer_duration)
     t0 = time.perf_counter()
     rp = simulate(peer_scen, plant_model=SolveIvpModel(PlantSpec.from_platform(peer_scen.platform)))
     peer = rp.duration_s / (time.perf_counter() - t0)
     # The two plants agree on the trajectory (same loop, same seed): a sanity check.
-    short = simulate(peer_scen)
+    short = simulate(peer_scen, engine="objects")
     dev = float(np.max(np.abs(short.positions - rp.positions)))
+    same = bool(np.array_equal(best.positions, objects.positions))
     out = {"scenario": scen.name, "simulated_s": best.duration_s,
            "wall_s": best.wall_time_s, "realtime_factor": ours,
            "realtime_factor_measures": "simulated s per wall s of the loop after its "
-                                       "start-up ticks (SimulationResult.realtime_factor)",
+                                       "start-up ticks (SimulationResult.realtime_factor); "
+                                       "ours: simulate(engine='compiled'), the batched "
+                                       "kernel with one member",
+           "objects_realtime_factor": objects.realtime_factor,
+           "objects_cpu_s_per_10_s_simulated": objects_cpu * 10.0 / objects.duration_s,
+           "compiled_over_objects": ours / objects.realtime_factor,
+           "compiled_equals_objects": same,
            "call_wall_s": call_best,
            "cpu_s_per_10_s_simulated": cpu_best * 10.0 / best.duration_s,
            "peer": "solve_ivp RK45 per control tick", "peer_realtime_factor": peer,

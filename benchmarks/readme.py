@@ -132,7 +132,9 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "PIL steady at {firmware.pil.time_to_steady_s:.2f} s (deadline misses "
      "{firmware.pil.deadline_miss_frac:pct} %: the emulator, not a board)"),
     ("`closed_loop.py --json`", "the same loop with a `solve_ivp` RK45 plant",
-     "{closed_loop.realtime_factor:.0f}× real time, {closed_loop.speedup:.1f}× the peer "
+     "{closed_loop.realtime_factor:.0f}× real time compiled (one kernel; tick by tick "
+     "{closed_loop.objects_realtime_factor:.0f}×, the same run), {closed_loop.speedup:.0f}× "
+     "the peer "
      "({closed_loop.peer_realtime_factor:.1f}× real time), "
      "{closed_loop.cpu_s_per_10_s_simulated:.2f} s CPU per 10 s simulated"),
     ("`allocation.py --json`", "`scipy.optimize.lsq_linear` (bvls, tol 1e-14)",
@@ -217,7 +219,12 @@ TEMPLATES: dict[str, str | Callable[[_Fmt], str]] = {
              "took {fresh_clone.ci_wall_s:.0f} s.\n",
     "first_run": "On the machine of the figures below, the first `make demo` from a fresh "
                  "clone took {fresh_demo.first_wall_s:.0f} s (every package downloaded, the "
-                 "demo's kernels compiled once) and the second {fresh_demo.second_wall_s:.1f} s.\n",
+                 "tick-by-tick loop's kernels compiled once). It also starts the one-kernel "
+                 "loop's compile in the background, ready "
+                 "{fresh_demo.fast_loop_ready_after_first_s:.0f} s after the first demo "
+                 "ended; a demo in the meantime runs tick by tick "
+                 "({fresh_demo.second_at_once_wall_s:.1f} s, the same results), and every "
+                 "demo after it takes {fresh_demo.second_wall_s:.1f} s.\n",
 }
 
 def render(readme: str, results: dict) -> str:

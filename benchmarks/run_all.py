@@ -181,23 +181,49 @@ def run_fresh_clone(timeout_s: float, results: Path, readme_path: str) -> dict:
 
 
 def run_fresh_demo(timeout_s: float) -> dict:
-    """``git clone`` of HEAD, then ``make demo`` twice: the first installs (without pip's
-    cache, so every package is downloaded) and compiles, the second only runs."""
+    """``git clone`` of HEAD, then ``make demo``: the first installs (without pip's cache, so
+    every package is downloaded), compiles the tick-by-tick loop's kernels and starts the
+    one-kernel loop's compile in the background (magman.loop_cache); a second demo at once
+    (tick by tick, beside that compile); then, once the kernel is marked ready, three more
+    (the median is the second demo of the README: what every later run takes)."""
     walls, rcs = [], []
     with tempfile.TemporaryDirectory() as tmp:
         dest = Path(tmp) / "magman"
         subprocess.run(["git", "clone", "-q", str(ROOT), str(dest)], check=True)
         env = {k: v for k, v in os.environ.items() if not k.startswith("VIRTUAL_ENV")}
         env["PIP_NO_CACHE_DIR"] = "1"
-        for _ in range(2):
+        env["XDG_CACHE_HOME"] = str(Path(tmp) / "cache")  # a new user's caches
+
+        def demo() -> None:
             t0 = time.perf_counter()
             proc = subprocess.run(["make", "demo"], cwd=dest, capture_output=True, text=True,
                                   timeout=timeout_s, env=env)
             walls.append(time.perf_counter() - t0)
             rcs.append(proc.returncode)
-    return {"command": "git clone … && make demo && make demo", "date": _now(),
+
+        demo()
+        first_end = time.perf_counter()
+        demo()
+        probe = [str(dest / ".venv" / "bin" / "python"), "-c",
+                 "from magman.loop_cache import ready; print(ready())"]
+        ready_after = None
+        while time.perf_counter() - first_end < timeout_s:
+            out = subprocess.run(probe, capture_output=True, text=True, env=env, cwd=dest)
+            if out.stdout.strip() == "True":
+                ready_after = time.perf_counter() - first_end
+                break
+            time.sleep(2.0)
+        for _ in range(3):
+            demo()
+    later = sorted(walls[2:])
+    return {"command": "git clone … && make demo (x5)", "date": _now(),
             "wall_s": round(sum(walls), 1), "exit_code": max(rcs, key=abs),
-            "result": {"first_wall_s": round(walls[0], 1), "second_wall_s": round(walls[1], 2)}}
+            "result": {"first_wall_s": round(walls[0], 1),
+                       "second_at_once_wall_s": round(walls[1], 2),
+                       "fast_loop_ready_after_first_s": None if ready_after is None
+                       else round(ready_after, 0),
+                       "second_wall_s": round(later[len(later) // 2], 2) if later else None,
+                       "later_walls_s": [round(w, 2) for w in walls[2:]]}}
 
 
 def _now() -> str:

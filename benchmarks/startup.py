@@ -134,7 +134,13 @@ def main() -> int:
         "demo": (_magman("demo", "--out", out_dir, "--json"),
                  [PY, "-c", "import numpy, numba, matplotlib.figure"]),
     }
-    res: dict[str, dict] = {"cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]}
+    # the one-kernel loop a second demo runs, compiled now if it is not yet (what the
+    # first demo starts in the background: magman.loop_cache)
+    t0 = time.perf_counter()
+    subprocess.run([PY, "-m", "magman.warmup", "--compiled-loop"], check=True)
+    ready_s = time.perf_counter() - t0
+    res: dict[str, dict] = {"cpus": os.cpu_count(), "load_1min": os.getloadavg()[0],
+                            "compiled_loop_ready_s": ready_s}
     for name, (cmd, peer) in cases.items():
         ours, floor = measure(cmd, args.runs), measure(peer, args.runs)
         res[name] = {**ours, "peer": " ".join(peer[1:]), "peer_wall_s": floor["wall_s"],
