@@ -212,6 +212,8 @@ def _is_demo_loop(scenario: Scenario) -> bool:
 
 
 def _load_plugins(args: argparse.Namespace) -> None:
+    if not args.plugin:
+        return
     from magman.registry import load_plugin
 
     for spec in args.plugin:
