@@ -8,7 +8,7 @@ BUILD ?= build
 .PHONY: host clean
 host: $(BUILD)/libmagman_fw.so
 
-$(BUILD)/libmagman_fw.so: $(SRCS) include/magman_fw.h
+$(BUILD)/libmagman_fw.so: $(SRCS) include/magman_fw.h include/magman_cfg.h
 	@mkdir -p $(BUILD)
 	$(CC) $(WARN) -O2 -fPIC -shared -Iinclude -o $@ $(SRCS) -lm
 
@@ -29,12 +29,12 @@ cross-vectors: $(BUILD)/vectors.elf
 cross-pil: $(BUILD)/pil.elf
 
 $(BUILD)/vectors.elf: $(SRCS) tests/runner.c $(VECTORS) target/main_vectors.c target/startup.c \
-		target/semihost.c target/stm32f4.ld include/magman_fw.h
+		target/semihost.c target/stm32f4.ld include/magman_fw.h include/magman_cfg.h
 	@mkdir -p $(BUILD)
 	$(CROSS)gcc $(CROSS_FLAGS) -o $@ $(SRCS) tests/runner.c $(VECTORS) target/main_vectors.c \
 		target/startup.c target/semihost.c $(CROSS_LD)
 
-$(BUILD)/pil.elf: $(SRCS) target/main_pil.c target/startup.c target/stm32f4.ld include/magman_fw.h
+$(BUILD)/pil.elf: $(SRCS) target/main_pil.c target/startup.c target/stm32f4.ld include/magman_fw.h include/magman_cfg.h
 	@mkdir -p $(BUILD)
 	$(CROSS)gcc $(CROSS_FLAGS) -o $@ $(SRCS) target/main_pil.c target/startup.c $(CROSS_LD)
 

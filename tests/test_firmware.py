@@ -49,8 +49,8 @@ def test_an_installed_package_builds_in_the_per_user_cache_keyed_by_its_sources(
         tmp_path, monkeypatch):
     src = tmp_path / "site-packages" / "magman" / "_firmware"
     shutil.copytree(fw.FIRMWARE_DIR, src, ignore=shutil.ignore_patterns("build"))
-    monkeypatch.setattr(fw, "FIRMWARE_DIR", src)
-    monkeypatch.setattr(fw, "PACKAGED", True)
+    monkeypatch.setattr(fw.sources, "FIRMWARE_DIR", src)  # where every build reads it
+    monkeypatch.setattr(fw.sources, "PACKAGED", True)
     monkeypatch.delenv(fw.BUILD_DIR_ENV, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     fw.sources_hash.cache_clear()

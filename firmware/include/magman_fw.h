@@ -19,8 +19,10 @@
 
 #include <stdint.h>
 
-#define MM_MAX_COILS 64 /* 8 x 8 */
-#define MM_MAX_BALLS 4
+/* MM_MAX_BALLS, MM_MAX_COILS and the configuration's MM_CFG_* offsets: generated from
+ * firmware/config_fields.toml (see magman_cfg.h). */
+#include "magman_cfg.h"
+
 #define MM_MAX_ROWS (2 * MM_MAX_BALLS)
 /* Forces the predictor keeps for the replay over the camera delay [ticks]:
  * 6 ticks per frame at 45/270 Hz, a one-frame delay plus processing: 12;
@@ -334,56 +336,7 @@ void mm_step(mm_step_t *s, double t_s, const mm_measurement_t *meas, int n_meas,
              int driver_ok, double driver_ack_age_s, mm_command_t *cmd);
 
 /* ---- configure.c: the flat configuration array ------------------------- */
-#define MM_CFG_N_BALLS 0
-#define MM_CFG_N_COILS 1
-#define MM_CFG_DT 2
-#define MM_CFG_STRENGTH 3
-#define MM_CFG_DEPTH 4
-#define MM_CFG_Q 5
-#define MM_CFG_C3 6
-#define MM_CFG_LAM 7
-#define MM_CFG_R_EXCL 8
-#define MM_CFG_MAX_ITER 9
-#define MM_CFG_SURF_KIND 10
-#define MM_CFG_SURF_R 11
-#define MM_CFG_SURF_RE 12
-#define MM_CFG_EST_KIND 13
-#define MM_CFG_PITCH 14
-#define MM_CFG_INERTANCE 15
-#define MM_CFG_FRICTION 16
-#define MM_CFG_USE_SLOPES 17
-#define MM_CFG_K_GRAV 18
-#define MM_CFG_GAIN0 19
-#define MM_CFG_GAIN1 20
-#define MM_CFG_R_VAR 21
-#define MM_CFG_FORCE_VAR 22
-#define MM_CFG_REL_VAR 23
-#define MM_CFG_CTRL_KIND 24
-#define MM_CFG_MASS_SCALE 25
-#define MM_CFG_FORCE_N 26
-#define MM_CFG_V_MAX 27
-#define MM_CFG_RADIUS 28
-#define MM_CFG_REF_SPEED 29
-#define MM_CFG_REF_AMP 30
-#define MM_CFG_REF_PERIOD 31
-#define MM_CFG_LOST_TIMEOUT 32
-#define MM_CFG_MAX_FRAME_AGE 33
-#define MM_CFG_GATE_SIGMAS 34
-#define MM_CFG_REACQUIRE 35
-#define MM_CFG_DIV_MARGIN 36
-#define MM_CFG_DRIVER_TIMEOUT 37
-#define MM_CFG_SPEED_LIMIT 38
-#define MM_CFG_ACCEL_LIMIT 39
-#define MM_CFG_NOISE_STD 40
-#define MM_CFG_BOWL_RADIUS 41
-#define MM_CFG_PID_X 42
-#define MM_CFG_PID_Y 47
-#define MM_CFG_AXIS 52
-#define MM_CFG_PHASE 60
-#define MM_CFG_TARGET 64
-#define MM_CFG_COIL_XY 72
-#define MM_CFG_MAX (MM_CFG_COIL_XY + 2 * MM_MAX_COILS)
-
+/* MM_CFG_* (offsets), MM_CFG_MAX (size): magman_cfg.h, generated from the field table. */
 int mm_configure(mm_step_t *s, const double *params, int n);
 unsigned mm_sizeof_step(void);
 unsigned mm_sizeof_alloc_ws(void);

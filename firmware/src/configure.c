@@ -1,6 +1,6 @@
-/* One flat float array configures a step (the binding, the vectors and the
- * serial link all use it); the layout is MM_CFG_* in magman_fw.h and
- * magman/firmware.py's CONFIG_FIELDS. */
+/* One flat double array configures a step (the binding, the vectors and the
+ * serial link all use it); its layout, MM_CFG_* in magman_cfg.h, is generated
+ * from firmware/config_fields.toml, which magman.firmware.layout reads too. */
 #include <math.h>
 #include <string.h>
 

@@ -1,0 +1,128 @@
+"""The firmware's control step on the host (software in the loop): :class:`CControlStep`.
+
+The C core (host build, float32, :mod:`magman.firmware.host`) behind the
+interface of :class:`magman.step.ControlStep` (``reset``, ``step``, a supervisor
+with fault counts, a controller that says whether it has a reference), so every
+loop that runs a Python step runs this one with ``[controller] backend = "c"``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Any
+
+import numpy as np
+
+from magman.firmware.configuration import config_array
+from magman.firmware.host import (
+    FAULT_BITS,
+    MAX_MEAS,
+    CCommand,
+    CMeasurement,
+    fptr,
+    library,
+)
+from magman.firmware.layout import CONFIG_SIZE, MAX_BALLS, OFFSET
+from magman.params import ParameterError
+
+
+class FaultCounts:
+    """The part of :class:`magman.supervisor.Supervisor` that ``simulate()`` reads."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+
+class ReferenceFlag:
+    """The part of the controller ``simulate()`` asks (whether it has a reference)."""
+
+    def __init__(self, has_reference: bool) -> None:
+        self.has_reference = has_reference
+
+    def reference_positions(self, t: float) -> np.ndarray | None:
+        return np.zeros((1, 2)) if self.has_reference else None
+
+
+class CControlStep:
+    """The firmware's control step behind :class:`magman.step.ControlStep`'s interface.
+
+    ``step(t_s, measurements, driver_status=None)`` returns a
+    :class:`magman.measurement.Command` computed by the C core (host build,
+    float32).  ``supervisor.counts`` counts the *ticks* on which each fault was
+    active (the Python counts occurrences; two outliers in one tick count once here).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        As for :class:`~magman.step.ControlStep`; the parts the firmware lacks
+        raise :class:`~magman.params.ParameterError` naming the key.
+    """
+
+    def __init__(self, scenario: Any) -> None:
+        self.lib = library()
+        self.scenario = scenario
+        self.config = config_array(scenario)
+        self.n_balls = int(self.config[0])
+        self.n_coils = int(self.config[1])
+        self.dt = float(self.config[OFFSET["dt"]])
+        self._mem = ctypes.create_string_buffer(self.lib.mm_sizeof_step())
+        self._cmd = CCommand()
+        self._meas = (CMeasurement * MAX_MEAS)()
+        cfg = np.ascontiguousarray(self.config, dtype=np.float64)
+        rc = self.lib.mm_configure(self._mem, cfg.ctypes.data_as(
+            ctypes.POINTER(ctypes.c_double)), CONFIG_SIZE)
+        if rc == -2:
+            raise ParameterError("supervisor.lost_timeout_s must be below 62 control periods "
+                                 "for the firmware (its force record holds 64)")
+        if rc != 0:
+            raise ParameterError("the firmware rejected the configuration")
+        self.supervisor = FaultCounts()
+        self.controller = ReferenceFlag(scenario.controller_kind == "reference_tracking")
+        self.reset()
+
+    def reset(self, t_s: float = 0.0, positions_m: np.ndarray | None = None) -> None:
+        """As :meth:`magman.step.ControlStep.reset`."""
+        pos = self.scenario.initial.arrays()[0] if positions_m is None else \
+            np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
+        p = np.zeros((MAX_BALLS, 2), np.float32)
+        p[:self.n_balls] = pos
+        self.lib.mm_step_reset(self._mem, float(t_s), fptr(p))
+        self.supervisor.counts = {}
+        self.ticks = 0
+
+    def step(self, t_s: float, measurements: Any, driver_status: Any = None) -> Any:
+        """One control tick at ``t_s`` [s]; see :meth:`magman.step.ControlStep.step`."""
+        from magman.measurement import Command
+
+        ms = list(measurements)
+        if len(ms) > MAX_MEAS:  # the oldest are stale anyway
+            ms = sorted(ms, key=lambda m: m.capture_s)[-MAX_MEAS:]
+        b = self.n_balls
+        for i, m in enumerate(ms):
+            cm = self._meas[i]
+            cm.capture_s = float(m.capture_s)
+            cm.frame_id = int(m.frame_id)
+            pos = np.full(2 * MAX_BALLS, np.nan, np.float32)
+            pos[:2 * b] = np.asarray(m.positions_m, dtype=np.float64).reshape(b, 2).ravel()
+            ctypes.memmove(cm.positions_m, pos.ctypes.data, pos.nbytes)
+        ok, age = -1, 0.0
+        if driver_status is not None:
+            ok, age = int(bool(driver_status.ok)), float(driver_status.last_ack_age_s)
+        self.lib.mm_step(self._mem, float(t_s), self._meas, len(ms), ok, age,
+                         ctypes.byref(self._cmd))
+        c, k = self._cmd, self.n_coils
+        faults = tuple(name for i, name in enumerate(FAULT_BITS) if c.faults >> i & 1)
+        for name in faults:
+            self.supervisor.counts[name] = self.supervisor.counts.get(name, 0) + 1
+        self.ticks += 1
+        ref = np.ctypeslib.as_array(c.reference)[:2 * b].reshape(b, 2).astype(float)
+        return Command(
+            t_s=float(t_s),
+            activations=np.ctypeslib.as_array(c.activations)[:k].astype(float),
+            estimate=np.ctypeslib.as_array(c.estimate)[:4 * b].reshape(b, 4).astype(float),
+            force_desired=np.ctypeslib.as_array(c.force_desired)[:2 * b].reshape(b, 2)
+            .astype(float),
+            force_model=np.ctypeslib.as_array(c.force_model)[:2 * b].reshape(b, 2)
+            .astype(float),
+            all_off=bool(c.all_off), faults=tuple(sorted(faults)),
+            reference=ref if self.controller.has_reference else None)
