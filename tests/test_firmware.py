@@ -157,6 +157,38 @@ def test_step_equals_python_step_tick_by_tick(case):
         assert not v["all_off"][-1]
 
 
+def test_two_frames_in_one_tick_reach_the_c_step_as_they_are():
+    """A camera that catches up delivers two frames in one tick: the C step sees both.
+
+    The binding passes the frames as an array of CMeasurement, so its stride must be
+    mm_measurement_t's (it was not: the second frame was read 8 bytes off, its capture
+    time garbage, a stale frame and a centimetre of estimate error).  Every delivered
+    frame is held back to the next delivery, then both go in one tick.
+    """
+    from magman.step import ControlStep
+
+    sc = fw.step_case_scenario("natural_oscillation", {}, 0.6)
+    inputs, held = [], []
+    for t, ms, st in _inputs(sc):
+        if ms and not held:
+            held, ms = list(ms), []
+        elif ms:
+            ms, held = held + list(ms), []
+        inputs.append((t, ms, st))
+    assert sum(len(ms) == 2 for _, ms, _ in inputs) >= 10
+    v = fw.step_vectors(sc, inputs)
+    ref = ControlStep(sc)
+    dx, dv = v["bounds"]["dx_m"], v["bounds"]["dv_m_s"]
+    cs = fw.CControlStep(sc)
+    for i, (t, ms, st) in enumerate(inputs):
+        c, p = cs.step(t, ms, driver_status=st), ref.step(t, ms, driver_status=st)
+        assert c.all_off == v["all_off"][i] and set(c.faults) == set(p.faults), i
+        assert np.all(np.abs(c.activations - v["expected"][i]) <= v["tol"][i]), i
+        if not p.all_off:
+            assert np.all(np.abs(c.estimate[:, :2] - p.estimate[:, :2]) <= dx), i
+            assert np.all(np.abs(c.estimate[:, 2:] - p.estimate[:, 2:]) <= dv), i
+
+
 def test_backend_key_parses_and_rejects_bad_values():
     d = {"controller": {"kind": "natural_oscillation", "backend": "c"}}
     sc = scenario_from_dict(d)

@@ -57,10 +57,15 @@ class CCommand(ctypes.Structure):
 
 
 class CMeasurement(ctypes.Structure):
-    """``mm_measurement_t``: one delivered frame."""
+    """``mm_measurement_t``: one delivered frame.
+
+    ``capture`` (the capture time in the C step's time units) is the supervisor's
+    to set; it is here so that an array of these has the C array's stride.
+    """
 
     _fields_ = [("capture_s", ctypes.c_double), ("frame_id", ctypes.c_int32),
-                ("positions_m", ctypes.c_float * (2 * MAX_BALLS))]
+                ("positions_m", ctypes.c_float * (2 * MAX_BALLS)),
+                ("capture", ctypes.c_int64)]
 
 
 class CAllocParams(ctypes.Structure):
