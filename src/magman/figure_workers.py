@@ -126,8 +126,7 @@ def _draw(job: tuple[Any, str, str], half: int) -> list[str]:
 
 
 def _serve(job_fd: int, reply_fd: int, half: int) -> None:
-    """A worker's life: warm up, wait for one job, draw its half, reply (paths or an error)."""
-    _warm_quietly(half)
+    """A worker's life: wait for one job, draw its half, reply (paths or an error)."""
     try:
         job = _recv(job_fd)
     except EOFError:  # closed without a job (no figures wanted, or the caller failed)
@@ -139,11 +138,15 @@ def _serve(job_fd: int, reply_fd: int, half: int) -> None:
 
 
 def _leader(job_fd: int, reply_fd: int) -> None:
-    """First worker: import matplotlib, fork the second worker; both warm up, then draw."""
+    """First worker: import matplotlib and warm up for both halves, then fork the second
+    worker (warm by inheritance: two processes beside the caller's would share its two
+    cores while it is busiest), then draw."""
     try:
         import magman.plotting  # noqa: F401 - imported once, for both processes
     except Exception:
         pass  # the error, if it persists, is reported when drawing
+    _warm_quietly(0)
+    _warm_quietly(1)
     j2r, j2w = os.pipe()
     r2r, r2w = os.pipe()
     pid = os.fork()
@@ -155,7 +158,6 @@ def _leader(job_fd: int, reply_fd: int) -> None:
         _child_main(lambda: _serve(j2r, r2w, 1))
     os.close(j2r)
     os.close(r2w)
-    _warm_quietly(0)
     try:
         job = _recv(job_fd)
     except EOFError:
