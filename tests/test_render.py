@@ -22,9 +22,9 @@ from magman.vision.render import (
     RenderOptions,
     default_looks,
     quat_to_matrix,
-    render_samples,
     sample_scenes,
 )
+from magman.vision.samples import render_samples
 
 RB = 0.015
 SURF = SurfaceParams()

@@ -335,7 +335,7 @@ def vm_locked_kb() -> int:
 def test_lock_memory_says_why_not_under_a_finite_limit_without_the_capability(monkeypatch):
     import resource
 
-    import magman.runtime as rt
+    import magman.realtime as rt
 
     monkeypatch.setattr(rt, "_has_capability", lambda bit: False)
     monkeypatch.setattr(resource, "getrlimit", lambda what: (8 << 20, 8 << 20))

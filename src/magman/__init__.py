@@ -83,8 +83,8 @@ _EXPORTS: dict[str, str] = {
     "LinearObserver": "magman.estimation",
     "ResetEstimator": "magman.estimation",
     "HeldMeasurement": "magman.estimation",
-    "register_controller": "magman.registry",
-    "register_estimator": "magman.registry",
+    "register_controller": "magman.scenario",
+    "register_estimator": "magman.estimation",
     "load_plugin": "magman.registry",
     "CONTROLLERS": "magman.scenario",
     "ESTIMATORS": "magman.estimation",
@@ -175,6 +175,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         HeldMeasurement,
         LinearObserver,
         ResetEstimator,
+        register_estimator,
     )
     from magman.measurement import Command, Measurement
     from magman.metrics import Metrics, compute_metrics
@@ -191,7 +192,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
     )
     from magman.plotting import plot_simulation
     from magman.recording import replay
-    from magman.registry import load_plugin, register_controller, register_estimator
+    from magman.registry import load_plugin
     from magman.runs import builtin_scenario_names, load_run, run_record, save_run
     from magman.scenario import (
         CONTROLLERS,
@@ -199,6 +200,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         Scenario,
         builtin_scenario,
         load_scenario,
+        register_controller,
         scenario_from_dict,
     )
     from magman.simulation import SimulationResult, simulate

@@ -65,7 +65,7 @@ def animate(run: Any, path: str | os.PathLike[str], fps: float = 25.0, speed: fl
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
-    from magman.view.layout import coil_centres
+    from magman.coilfield import coil_positions
 
     out = Path(path)
     if out.suffix.lower() not in SUFFIXES:
@@ -105,7 +105,7 @@ def animate(run: Any, path: str | os.PathLike[str], fps: float = 25.0, speed: fl
     for r, label in ((rim, "rim"), (p.surface.flat_radius_m * MM, "flat region")):
         ax.add_patch(Circle((0, 0), r, fill=False, color="0.6", lw=0.8))
         ax.text(0, -r + 2, label, ha="center", va="bottom", fontsize=7, color="0.4")
-    centres = coil_centres(p.coils.rows, p.coils.cols, p.coils.pitch_m) * MM
+    centres = coil_positions(p.coils) * MM
     coils = PatchCollection([Circle(c, 0.46 * p.coils.pitch_m * MM) for c in centres],
                             cmap="Oranges", edgecolor="0.5", linewidth=0.5)
     coils.set_clim(0.0, 1.0)

@@ -219,7 +219,12 @@ def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
-def _axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+def oscillation_axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit axes (n, 2) of n balls' oscillations and their normals, from ``axis_deg``.
+
+    One angle [deg] is every ball's; otherwise one per ball (a ParameterError names
+    ``controller.axis_deg``).
+    """
     if len(angles_deg) not in (1, n):
         raise ParameterError(f"controller.axis_deg needs 1 or {n} angles, got {angles_deg!r}")
     a = np.radians(np.resize(np.asarray(angles_deg, dtype=float), n))
@@ -340,7 +345,7 @@ class ReferenceTracking(Controller):
 
     def __init__(self, config: Config, ctx: ControlContext) -> None:
         super().__init__(config, ctx)
-        self.axis, self.perp = _axes(config.axis_deg, ctx.n_balls)
+        self.axis, self.perp = oscillation_axes(config.axis_deg, ctx.n_balls)
         amp, period = ideal_oscillation(config.speed_m_s, ctx.surface, ctx.ball.mass_kg,
                                         ctx.ball.inertance_kg, ctx.gravity_m_s2)
         self.reference = OscillationReference(config.speed_m_s, amp, period)
@@ -402,7 +407,7 @@ class NaturalOscillation(Controller):
         super().__init__(config, ctx)
         check_positive("controller.force_n", config.force_n, allow_zero=True)
         check_positive("controller.v_max_m_s", config.v_max_m_s)
-        self.axis, self.perp = _axes(config.axis_deg, ctx.n_balls)
+        self.axis, self.perp = oscillation_axes(config.axis_deg, ctx.n_balls)
         self._axis, self._perp = self.axis.tolist(), self.perp.tolist()
         self.radius = config.active_radius_m or ctx.flat_radius_m
         self.reset()

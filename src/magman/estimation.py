@@ -39,6 +39,7 @@ import functools
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numba as nb
 import numpy as np
@@ -533,5 +534,17 @@ class DelayCompensatingPredictor(Estimator):
 
 ESTIMATORS = Registry("estimator", "magman.estimators", {
     "none": HeldMeasurement, "observer": LinearObserver, "reset": ResetEstimator,
-    "predictor": DelayCompensatingPredictor})
+    "predictor": DelayCompensatingPredictor}, base=Estimator)
 """Estimator classes by scenario name: built-ins, registered, entry points."""
+
+
+_E = TypeVar("_E", bound=type)
+
+
+def register_estimator(cls: _E, name: str | None = None) -> _E:
+    """Make an :class:`~magman.estimation.Estimator` subclass available to scenarios.
+
+    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
+    ``[estimator] kind`` that selects it; the loop constructs it as ``cls(model)``.
+    """
+    return ESTIMATORS.register(cls, name)

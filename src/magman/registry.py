@@ -60,13 +60,19 @@ class Registry(Mapping[str, type]):
     builtins : mapping or callable
         The package's own classes by name, or a function returning them (called
         on first use, so that building the registry imports nothing).
+    base : type or callable
+        The class every entry must subclass, or a function returning it (called on
+        the first registration; the registry's owner passes it, so this module
+        imports neither :mod:`magman.control` nor :mod:`magman.estimation`).
     """
 
     def __init__(self, what: str, group: str,
-                 builtins: Mapping[str, type] | Callable[[], Mapping[str, type]]) -> None:
+                 builtins: Mapping[str, type] | Callable[[], Mapping[str, type]],
+                 base: type | Callable[[], type] = object) -> None:
         self.what = what
         self.group = group
         self._builtins = builtins
+        self._base = base
         self._classes: dict[str, type] | None = None
         self._entry_points_read = False
 
@@ -115,14 +121,7 @@ class Registry(Mapping[str, type]):
         self._table().pop(name, None)
 
     def _check(self, cls: Any) -> None:
-        if self.what == "controller":
-            from magman.control import Controller
-
-            base: type = Controller
-        else:
-            from magman.estimation import Estimator
-
-            base = Estimator
+        base = self._base if isinstance(self._base, type) else self._base()
         if not (isinstance(cls, type) and issubclass(cls, base)):
             raise ParameterError(f"a {self.what} must subclass {base.__module__}."
                                  f"{base.__qualname__}, got {cls!r}")
@@ -156,26 +155,20 @@ class Registry(Mapping[str, type]):
         return f"Registry({self.what!r}, {sorted(self._table())!r})"
 
 
-def register_controller(cls: T, name: str | None = None) -> T:
-    """Make a :class:`~magman.control.Controller` subclass available to scenarios.
-
-    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
-    ``[controller] kind`` that selects it.
-    """
-    from magman.scenario import CONTROLLERS
-
-    return CONTROLLERS.register(cls, name)
+# Moved next to the registries they fill (registry must not import its users): the
+# old names keep working for one release and warn.
+_MOVED = {"register_controller": "magman.scenario", "register_estimator": "magman.estimation"}
 
 
-def register_estimator(cls: T, name: str | None = None) -> T:
-    """Make an :class:`~magman.estimation.Estimator` subclass available to scenarios.
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        import warnings
 
-    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
-    ``[estimator] kind`` that selects it; the loop constructs it as ``cls(model)``.
-    """
-    from magman.estimation import ESTIMATORS
-
-    return ESTIMATORS.register(cls, name)
+        warnings.warn(f"magman.registry.{name} moved to {_MOVED[name]}.{name} (or use "
+                      f"magman.{name}); the old path goes in the next release",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_plugin(spec: str) -> None:

@@ -36,7 +36,7 @@ import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -53,6 +53,8 @@ from magman.registry import Registry
 from magman.schema import Key, Spec, build, check_value, declare, key, spec_of, validate, walk
 from magman.supervisor import SupervisorConfig
 
+_C = TypeVar("_C", bound=type)
+
 
 def _all_controllers() -> dict[str, type[Controller]]:
     from magman.tasks import TASK_CONTROLLERS
@@ -60,8 +62,18 @@ def _all_controllers() -> dict[str, type[Controller]]:
     return {**_SINGLE, **TASK_CONTROLLERS}
 
 
-CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers)
+CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers,
+                       base=Controller)
 """Every controller class by scenario ``kind``: built-ins, registered, entry points."""
+
+
+def register_controller(cls: _C, name: str | None = None) -> _C:
+    """Make a :class:`~magman.control.Controller` subclass available to scenarios.
+
+    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
+    ``[controller] kind`` that selects it.
+    """
+    return CONTROLLERS.register(cls, name)
 
 
 def _estimator_kinds() -> list[str]:
@@ -385,9 +397,9 @@ def _is_table(tp: Any) -> bool:
 
 def _layout() -> tuple[dict[str, type], dict[str, type], list[str], list[str]]:
     """(platform tables, scenario tables, top-level keys, [controller] keys) of a file."""
-    from magman.schema import _hints
+    from magman.schema import type_hints
 
-    ph, sh = _hints(Platform), _hints(Scenario)
+    ph, sh = type_hints(Platform), type_hints(Scenario)
     platform = {f.name: ph[f.name] for f in fields(Platform)}
     tables = {f.name: sh[f.name] for f in fields(Scenario)
               if f.name != "platform" and _is_table(sh[f.name])}
@@ -405,7 +417,7 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     ParameterError
         Naming the dotted key and the value of the first bad entry.
     """
-    from magman.schema import _hints
+    from magman.schema import type_hints
 
     if not isinstance(data, dict):
         raise ParameterError(f"a scenario must be a table of keys, got {data!r}")
@@ -431,7 +443,7 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
         platform = Platform(**parts)
     except (TypeError, ValueError) as exc:
         raise ParameterError(str(exc)) from None
-    sh = _hints(Scenario)
+    sh = type_hints(Scenario)
     ctrl = dict(data.get("controller", {}))
     ctrl_kwargs = {}
     for k in ctrl_keys:
@@ -458,10 +470,10 @@ def file_keys() -> Iterator[Key]:
     A table is a :class:`~magman.schema.Key` too (its type is the dataclass);
     a controller's keys come once per ``kind``, with that kind in ``context``.
     """
-    from magman.schema import _hints
+    from magman.schema import type_hints
 
     platform_t, tables_t, top, ctrl = _layout()
-    sh = _hints(Scenario)
+    sh = type_hints(Scenario)
     defaults = Scenario()
     for k in top:
         yield Key((k,), sh[k], spec_of(Scenario, k), getattr(defaults, k))

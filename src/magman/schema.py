@@ -191,7 +191,8 @@ def spec_of(cls: type, name: str) -> Spec:
 
 
 @functools.cache
-def _hints(cls: type) -> dict[str, Any]:
+def type_hints(cls: type) -> dict[str, Any]:
+    """The resolved field types of dataclass ``cls`` (``typing.get_type_hints``)."""
     return typing.get_type_hints(cls)
 
 
@@ -365,7 +366,7 @@ def build(cls: type, table: Any, where: str, base: Any = None,
         names = ", ".join(f"'{_join(where, u)}'" for u in unknown[:5])
         raise ParameterError(f"unknown key{'s' if len(unknown) > 1 else ''} {names} "
                              f"(expected one of: {', '.join(sorted(known))})")
-    hints = _hints(cls)
+    hints = type_hints(cls)
     kwargs = {k: check_value(v, hints[k], spec_of(cls, k), _join(where, k), plausibility)
               for k, v in table.items()}
     try:
@@ -396,7 +397,7 @@ def validate(obj: Any, where: str) -> None:
 def _leaf_fields(cls: type) -> tuple[tuple[str, Any, Spec], ...]:
     """(name, annotation, spec) of the fields that are not sub-tables (these validate
     themselves).  Cached: a declaration made later with :func:`declare` clears it."""
-    hints = _hints(cls)
+    hints = type_hints(cls)
     out = []
     for f in fields(cls):
         base, _ = _optional(hints[f.name])
@@ -454,7 +455,7 @@ def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = (),
     skip = set(skip)
     context = context or {}
     defaults = cls()
-    hints = _hints(cls)
+    hints = type_hints(cls)
     for f in fields(cls):
         if f.name in skip or not f.init:
             continue

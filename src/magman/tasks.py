@@ -34,8 +34,8 @@ from magman.control import (
     PID,
     ControlContext,
     Controller,
-    _axes,
     ideal_oscillation,
+    oscillation_axes,
     rowdot,
 )
 from magman.params import ParameterError, PIDGains, PlantParams, check_positive
@@ -185,7 +185,7 @@ class SyncOscillation(Controller):
                                  f"{config.axis_deg!r}")
         check_positive("controller.speed_m_s", config.speed_m_s)
         self.n = n
-        self.axis, self.perp = _axes(config.axis_deg, n)
+        self.axis, self.perp = oscillation_axes(config.axis_deg, n)
         _, period = ideal_oscillation(config.speed_m_s, ctx.surface, ctx.ball.mass_kg,
                                       ctx.ball.inertance_kg, ctx.gravity_m_s2)
         self.nominal_period = period

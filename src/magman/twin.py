@@ -228,15 +228,16 @@ class Twin:
         self._n_hist += 1
 
     # -- live view -----------------------------------------------------------------------------
-    def attach_view(self, port: int, announce: Any = None) -> None:
+    def attach_view(self, view: Any, announce: Any = None) -> None:
         """Serve a live view of the plant (true state, held activations, device counters).
 
-        The page's all-off button is the device's emergency stop: commands are still
-        received and acknowledged, but every coil stays off until "drive" is pressed.
+        ``view`` is an open :class:`magman.view.live.LiveView` of this twin's scenario
+        (``LiveView(twin.scenario, port, "twin", pace=False)``; the interface layer
+        builds it, so this module imports no view code).  The page's all-off button is
+        the device's emergency stop: commands are still received and acknowledged, but
+        every coil stays off until "drive" is pressed.
         """
-        from magman.view.live import LiveView
-
-        self.view = LiveView(self.scenario, port, "twin", pace=False)
+        self.view = view
         if announce is not None:
             announce(self.view.url)
 
@@ -312,7 +313,7 @@ class Twin:
         ready : callable, optional
             Called once when the device and camera listen (e.g. to print "ready").
         """
-        from magman.runtime import pin_to_cpu, realtime_priority
+        from magman.realtime import pin_to_cpu, realtime_priority
 
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         epoch = time.monotonic()
@@ -470,7 +471,7 @@ def _camera_main(pipe: Any, parent_end: Any, listener: socket.socket, udp: socke
     except Exception as exc:  # report, never hang the parent
         pipe.send(f"{type(exc).__name__}: {exc}")
         return
-    from magman.runtime import pin_to_cpu, realtime_priority
+    from magman.realtime import pin_to_cpu, realtime_priority
 
     realtime_priority(5)  # below the device and the control loop, above everything else
     pin_to_cpu("first")  # with the device: the camera is hardware too

@@ -103,7 +103,10 @@ def _twin_serve(args: argparse.Namespace) -> int:
     twin = Twin(sc, cfg)
     if args.view is not None:
         try:
-            twin.attach_view(args.view, announce=lambda url: print(
+            from magman.view.live import LiveView
+
+            view = LiveView(twin.scenario, args.view, "twin", pace=False)
+            twin.attach_view(view, announce=lambda url: print(
                 f"live view on {url}", file=sys.stderr, flush=True))
         except BaseException:
             twin.close()
@@ -161,9 +164,15 @@ def _run(args: argparse.Namespace) -> int:
               f"source {src}, driver {drv} (Ctrl-C stops, coils off)", file=sys.stderr,
               flush=True)
 
+    def open_view():  # noqa: ANN202 - opened once the devices answer and the step is warm
+        from magman.view.live import LiveView
+
+        return LiveView(sc, args.view, "run", pace=False)
+
     with held:
         report = run_session(sc, src, drv, args.duration, realtime=not args.no_realtime,
-                             recorder=factory, ready=ready, view_port=args.view,
+                             recorder=factory, ready=ready,
+                             open_view=None if args.view is None else open_view,
                              announce=lambda url: print(f"live view on {url}",
                                                         file=sys.stderr, flush=True))
     if args.json:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from magman.measurement import Measurement
+from magman.realtime import realtime_priority
 from magman.sources.base import Source
 
 
@@ -271,8 +272,6 @@ def _reader_main(inner: ThreadedSource, conn: Any, parent_end: Any,
         with contextlib.suppress(OSError):
             conn.send(msg)
         os._exit(0)
-    from magman.runtime import realtime_priority
-
     realtime_priority(5)  # below the control loop, above everything else
     conn.send("ok")
 

@@ -12,13 +12,22 @@ any) and holds it until its delivery time.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
 from magman.camera import CameraModel
-from magman.faults import FaultInjector
 from magman.measurement import Measurement
 from magman.sources.base import Source
+
+
+class MeasurementFaults(Protocol):
+    """What the source needs of a fault injector (:class:`magman.faults.FaultInjector`)."""
+
+    def apply(self, m: Measurement) -> list[Measurement]:
+        """The measurements the link delivers in place of ``m`` (none, ``m``, or altered)."""
+        ...
+
 
 Truth = Callable[[], tuple[np.ndarray, np.ndarray, "np.ndarray | None"]]
 """Returns the true (centres (B, 3) [m], velocities (B, 3) [m/s], orientations or None)."""
@@ -40,7 +49,7 @@ class ModelSource(Source):
     url = "model://"
 
     def __init__(self, camera: CameraModel, truth: Truth,
-                 faults: FaultInjector | None = None) -> None:
+                 faults: MeasurementFaults | None = None) -> None:
         self.camera = camera
         self.truth = truth
         self.faults = faults

@@ -484,9 +484,11 @@ class HomographyErrorProfile:
                 "radial_error_m": self.radial_error.tolist()}
 
     def plot(self) -> Figure:
-        """Fig. 4.1 (see :func:`magman.vision.figures.fig_4_1`)."""
-        from magman.vision.figures import plot_homography_error
-        return plot_homography_error(self)
+        """Fig. 4.1: deprecated, use :func:`magman.vision.figures.plot_homography_error`.
+
+        The figures module imports this one; the method stays for one release and warns.
+        """
+        return _deprecated_plot("plot_homography_error", self)
 
 
 def homography_error_profile(z0: float = 0.40, flat_radius: float = 0.053,
@@ -541,9 +543,11 @@ class CorrectionProfile:
                 "max_disagreement_m": self.max_disagreement_m}
 
     def plot(self) -> Figure:
-        """Fig. 4.2 (see :func:`magman.vision.figures.fig_4_2`)."""
-        from magman.vision.figures import plot_correction
-        return plot_correction(self)
+        """Fig. 4.2: deprecated, use :func:`magman.vision.figures.plot_correction`.
+
+        The figures module imports this one; the method stays for one release and warns.
+        """
+        return _deprecated_plot("plot_correction", self)
 
 
 def correction_profile(z0: float = 0.40, flat_radius: float = 0.053, r_e: float = 0.0895,
@@ -562,3 +566,12 @@ def correction_profile(z0: float = 0.40, flat_radius: float = 0.053, r_e: float 
     pts, _ = ray_surface_intersection(origin, d, surf, 0.0)
     return CorrectionProfile(rho_m, rho_w, height, pts[:, 0], pts[:, 2], float(z0),
                              float(flat_radius), float(r_e))
+
+
+def _deprecated_plot(name: str, profile: Any) -> Figure:
+    import importlib
+    import warnings
+
+    warnings.warn(f"profile.plot() is deprecated: use magman.vision.figures.{name}(profile); "
+                  "it goes in the next release", DeprecationWarning, stacklevel=3)
+    return getattr(importlib.import_module("magman.vision.figures"), name)(profile)

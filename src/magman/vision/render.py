@@ -529,13 +529,19 @@ class Renderer:
 
 
 
-def render_samples(*args, **kwargs):  # noqa: ANN002, ANN003 - forwarded
-    """:func:`magman.vision.samples.render_samples` (kept here for existing callers)."""
-    from magman.vision.samples import render_samples as _rs
+def __getattr__(name: str) -> Any:
+    # magman.vision.samples imports this module: the old path of its function is a
+    # shim that warns (one release), not an import back up.
+    if name == "render_samples":
+        import importlib
+        import warnings
 
-    return _rs(*args, **kwargs)
+        warnings.warn("magman.vision.render.render_samples moved to "
+                      "magman.vision.samples.render_samples; the old path goes in the next "
+                      "release", DeprecationWarning, stacklevel=2)
+        return importlib.import_module("magman.vision.samples").render_samples
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["BALL_COLOURS", "BallLook", "Lighting", "RenderOptions", "RenderedFrame", "Renderer",
-           "default_looks", "quat_to_matrix", "random_quaternions", "render_samples",
-           "sample_scenes"]
+           "default_looks", "quat_to_matrix", "random_quaternions", "sample_scenes"]

@@ -1,0 +1,289 @@
+"""The package's layers (docs/architecture.md, "Layers"; issue 21).
+
+Two checks:
+
+* the import-linter contracts in ``pyproject.toml`` (``[tool.importlinter]``): every
+  module imports only from the layers below it, no cycles between sibling modules;
+  import-linter counts function-level imports too;
+* a walk over the syntax trees of ``src/magman``: no private name (``_x``) of one
+  module used by another, and every function-level import of magman or of a
+  third-party package is in :data:`LAZY_IMPORTS` with its reason.
+
+Privacy rule: a private name belongs to its module.  The modules of one
+*subpackage* (``magman.vision``, ``magman.vision.detectors``, ...) may share privates
+among themselves -- a subpackage is one concept split into files (``vision.render``
+and its kernels ``vision.render_kernels``) -- but no module of the top-level package
+``magman`` may use another's, and no module may use a private of a module outside
+its own subpackage.
+"""
+
+from __future__ import annotations
+
+import ast
+import fnmatch
+import functools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "magman"
+
+ISSUE21 = "issue 21: batch/simulation redesign in progress"
+
+# -- reasons, shared by the entries of LAZY_IMPORTS ----------------------------------------------
+CLI = ("start-up: the CLI imports a command's library code only when that command runs "
+       "(`magman --help` stays under the start-up budget of tests/test_startup.py)")
+MPL = ("start-up: matplotlib (0.3 s) is imported only by the code that draws; the library "
+       "never imports it at module level")
+CV2 = "start-up: OpenCV (0.1-0.2 s) is imported only where images are read, drawn or warped"
+SCIPY = "start-up: scipy's submodules (0.1-0.3 s) only for the one solver that needs them"
+ARROW = "extra `sweep`: pyarrow (Parquet tables)"
+DASK = "extra `cluster`: dask.distributed"
+MUJOCO = "extra `mujoco`: the independent renderer"
+HARV = "extra `genicam`: harvesters (GenICam cameras)"
+SYSV = "optional: sysv_ipc is not installed on Windows (a Linux shared-memory source)"
+SERIAL = "start-up: pyserial only when a serial link opens"
+MCAP = "start-up: mcap only when an MCAP recording is written or read"
+FFMPEG = "start-up: imageio-ffmpeg (and PIL) only when a video or GIF is written"
+NUMBA = ("start-up: the imported module pulls numba and compiled kernels (1-2 s); only the "
+         "code path that needs it pays for it")
+SOURCES = ("start-up: a source or driver kind is imported only when a URL of that kind "
+           "opens (open_source / open_driver dispatch)")
+VISION = ("start-up: the vision pipeline (OpenCV, renderer kernels) only when a rendered "
+          "sensor or a camera source is used")
+OWNED = f"{ISSUE21}: in a module the integrator is rewriting (listed, not moved here)"
+WARMUP = ("start-up: warm-up drives every loop once so that numba compiles before the "
+          "first tick; each loop is imported only when warmed")
+LATE = ("start-up: the view server and its recording reader are imported only when a "
+        "page is served")
+RECORD = "start-up: a recording's reader and writer import the model only to rebuild a run"
+
+LAZY_IMPORTS: dict[tuple[str, str], str] = {
+    # (importing module, pattern of the imported module) -> reason; patterns use fnmatch.
+    ("magman.cli", "*"): CLI,
+    ("magman.commands.*", "*"): CLI,
+    # third-party packages, wherever imported
+    ("*", "matplotlib*"): MPL,
+    ("*", "cv2"): CV2,
+    ("*", "scipy*"): SCIPY,
+    ("*", "pyarrow*"): ARROW,
+    ("*", "distributed"): DASK,
+    ("*", "mujoco"): MUJOCO,
+    ("*", "harvesters*"): HARV,
+    ("*", "sysv_ipc"): SYSV,
+    ("*", "serial*"): SERIAL,
+    ("*", "mcap*"): MCAP,
+    ("*", "imageio_ffmpeg"): FFMPEG,
+    ("*", "PIL*"): FFMPEG,
+    # modules the integrator (batch/simulation redesign) or another helper (firmware
+    # package) is rewriting: not touched in this pass
+    ("magman.batch", "magman.*"): OWNED,
+    ("magman.simulation", "magman.*"): OWNED,
+    ("magman.firmware", "magman.*"): OWNED,
+    ("magman.figure_workers", "magman.*"): OWNED,
+    ("magman.plotting", "magman.*"): OWNED,
+    ("magman.envs.vector", "magman.*"): OWNED,
+    ("magman.dynamics.*", "magman.*"): OWNED,
+    # magman's own modules
+    ("magman.allocation", "magman.coilfield"): NUMBA,
+    ("magman.animation", "magman.coilfield"): NUMBA,
+    ("magman.drivers", "magman.drivers.*"): SOURCES,
+    ("magman.envs.platform", "magman.vision.*"): VISION,
+    ("magman.faults", "magman.drivers.base"): SOURCES,
+    ("magman.recording", "magman.*"): RECORD,
+    ("magman.runs", "magman.outputs"): "start-up: the atomic writer only when a run is saved",
+    ("magman.runs", "magman.recording"): RECORD,
+    ("magman.runs", "magman.scenario"): RECORD,
+    ("magman.runtime", "magman.*"): ("start-up: `magman run` opens the source, driver and "
+                                     "control step (numba) only when a session starts"),
+    ("magman.scenario", "magman.*"): ("start-up: the task controllers, the surface (numba) "
+                                      "and the estimators only when a scenario is checked"),
+    ("magman.sources", "magman.*"): SOURCES,
+    ("magman.sources.frames", "magman.*"): VISION,
+    ("magman.sources.raspi_ballpos", "magman.*"): VISION,
+    ("magman.step", "magman.firmware"): ("optional: the C and PIL controller backends "
+                                         "(the firmware core is built on first use)"),
+    ("magman.supervisor", "magman.*"): NUMBA,
+    ("magman.sweep", "magman.*"): ("start-up: a sweep imports the loop it runs (simulate or "
+                                   "simulate_batch) only when it runs"),
+    ("magman.twin", "magman.*"): ("start-up: the twin's child processes import the camera "
+                                  "model and renderer only where they run"),
+    ("magman.view.*", "magman.*"): LATE,
+    ("magman.vision.*", "magman.*"): VISION,
+    ("magman.warmup", "magman.*"): WARMUP,
+}
+
+IGNORE_STDLIB = frozenset(sys.stdlib_module_names) | {"__future__"}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(SRC.parent).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _package_of(path: Path, module: str) -> str:
+    return module if path.name == "__init__.py" else module.rpartition(".")[0]
+
+
+def _resolve(node: ast.ImportFrom, package: str) -> str:
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")
+    if node.level > 1:
+        base = base[:-(node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+@functools.cache
+def _modules() -> list[tuple[Path, str, ast.Module]]:
+    return [(p, _module_name(p), ast.parse(p.read_text(encoding="utf-8"), str(p)))
+            for p in sorted(SRC.rglob("*.py"))]
+
+
+def _is_module(name: str) -> bool:
+    parts = name.split(".")
+    return (SRC.parent.joinpath(*parts).with_suffix(".py").is_file()
+            or SRC.parent.joinpath(*parts, "__init__.py").is_file())
+
+
+def _may_share_privates(importer: str, owner: str) -> bool:
+    """The privacy rule of the module docstring: siblings of one subpackage only."""
+    a, b = importer.rpartition(".")[0], owner.rpartition(".")[0]
+    if _is_module(importer) and SRC.parent.joinpath(*importer.split("."), "__init__.py").is_file():
+        a = importer  # a package's __init__ is part of that package
+    if SRC.parent.joinpath(*owner.split("."), "__init__.py").is_file():
+        b = owner
+    return a == b and a != "magman"
+
+
+def private_uses(modules=None) -> list[str]:
+    """Every use of another module's private name: ``from m import _x`` and ``m._x``."""
+    found = []
+    for path, mod, tree in modules or _modules():
+        pkg = _package_of(path, mod)
+        aliases: dict[str, str] = {}  # local name -> magman module it is bound to
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.startswith("magman"):
+                        aliases[a.asname or a.name] = a.name if a.asname else a.name
+            elif isinstance(node, ast.ImportFrom):
+                src = _resolve(node, pkg)
+                if not src.startswith("magman"):
+                    continue
+                for a in node.names:
+                    full = f"{src}.{a.name}"
+                    if _is_module(full):
+                        aliases[a.asname or a.name] = full
+                    elif (a.name.startswith("_") and not a.name.startswith("__")
+                          and src != mod and not _may_share_privates(mod, src)):
+                        found.append(f"{mod}:{node.lineno} from {src} import {a.name}")
+        for node in ast.walk(tree):
+            if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                    and not node.attr.startswith("__")):
+                continue
+            chain, base = [node.attr], node.value
+            while isinstance(base, ast.Attribute):
+                chain.append(base.attr)
+                base = base.value
+            if not isinstance(base, ast.Name) or base.id not in aliases:
+                continue
+            owner = ".".join([aliases[base.id], *reversed(chain[1:])])
+            if owner != mod and _is_module(owner) and not _may_share_privates(mod, owner):
+                found.append(f"{mod}:{node.lineno} {owner}.{node.attr}")
+    return found
+
+
+def lazy_imports(modules=None) -> list[tuple[str, str, int]]:
+    """Every import of magman or a third-party package inside a function body."""
+    if modules is None:
+        return _all_lazy_imports()
+    return _lazy_imports(modules)
+
+
+@functools.cache
+def _all_lazy_imports() -> list[tuple[str, str, int]]:
+    return _lazy_imports(_modules())
+
+
+def _lazy_imports(modules) -> list[tuple[str, str, int]]:
+    found = []
+    for path, mod, tree in modules or _modules():
+        pkg = _package_of(path, mod)
+        stack: list[tuple[ast.AST, bool]] = [(tree, False)]
+        while stack:
+            node, in_function = stack.pop()
+            if in_function and isinstance(node, ast.Import):
+                found += [(mod, a.name, node.lineno) for a in node.names]
+            elif in_function and isinstance(node, ast.ImportFrom):
+                found.append((mod, _resolve(node, pkg), node.lineno))
+            inner = in_function or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef,
+                                                     ast.Lambda))
+            stack += [(c, inner) for c in ast.iter_child_nodes(node)]
+    return sorted(x for x in found if x[1].split(".")[0] not in IGNORE_STDLIB)
+
+
+def lazy_reason(importer: str, imported: str) -> str | None:
+    for (who, what), why in LAZY_IMPORTS.items():
+        if fnmatch.fnmatchcase(importer, who) and fnmatch.fnmatchcase(imported, what):
+            return why
+    return None
+
+
+def test_import_linter_contracts_are_kept():
+    pytest.importorskip("importlinter", reason="import-linter (dev extra) is not installed")
+    proc = subprocess.run(
+        [sys.executable, "-c", "import sys; from importlinter.cli import lint_imports_command;"
+         " sys.exit(lint_imports_command())", "--no-cache"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(
+            [str(SRC.parent), *filter(None, [os.environ.get("PYTHONPATH")])])})
+    out = proc.stdout + proc.stderr
+    if proc.returncode != 0:
+        broken = out[out.find("Broken contracts"):] if "Broken contracts" in out else out
+        pytest.fail(f"import-linter contracts broken (lint-imports):\n{broken}", pytrace=False)
+
+
+def test_no_private_names_across_modules():
+    uses = private_uses()
+    # the private names used by modules being rewritten elsewhere (see the report of
+    # issue 21): they leave with those modules' redesign
+    owned = ("magman.batch:", "magman.simulation:", "magman.envs.vector:",
+             "magman.figure_workers:", "magman.firmware:")
+    bad = [u for u in uses if not u.startswith(owned)]
+    assert not bad, "private names used across modules:\n" + "\n".join(bad)
+
+
+def test_every_function_level_import_has_a_reason():
+    missing = [f"{m}:{line} imports {what}" for m, what, line in lazy_imports()
+               if lazy_reason(m, what) is None]
+    assert not missing, ("function-level imports without an entry in LAZY_IMPORTS "
+                         "(move them to module level, or add the reason):\n"
+                         + "\n".join(missing))
+
+
+def test_every_table_entry_is_used():
+    used = {(who, what) for (who, what) in LAZY_IMPORTS
+            if any(fnmatch.fnmatchcase(m, who) and fnmatch.fnmatchcase(i, what)
+                   for m, i, _ in lazy_imports())}
+    stale = sorted(set(LAZY_IMPORTS) - used)
+    assert not stale, f"LAZY_IMPORTS entries that match no import any more: {stale}"
+
+
+def test_the_walk_sees_what_it_guards():
+    """The AST checks on a two-module fixture: a private import, an attribute, a lazy import."""
+    a = ast.parse("import magman.params as p\n"
+                  "from magman.schema import _hints\n"
+                  "def f():\n    import cv2\n    from magman.outputs import write_atomic\n"
+                  "    return p._private\n")
+    mods = [(SRC / "zz_fixture.py", "magman.zz_fixture", a)]
+    assert private_uses(mods) == ["magman.zz_fixture:2 from magman.schema import _hints",
+                                  "magman.zz_fixture:6 magman.params._private"]
+    assert [x[1] for x in lazy_imports(mods)] == ["cv2", "magman.outputs"]
+    assert lazy_reason("magman.zz_fixture", "magman.outputs") is None
