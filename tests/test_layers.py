@@ -287,3 +287,28 @@ def test_the_walk_sees_what_it_guards():
                                   "magman.zz_fixture:6 magman.params._private"]
     assert [x[1] for x in lazy_imports(mods)] == ["cv2", "magman.outputs"]
     assert lazy_reason("magman.zz_fixture", "magman.outputs") is None
+
+
+def test_old_import_paths_warn_and_give_the_moved_object():
+    import magman.estimation
+    import magman.registry
+    import magman.scenario
+    import magman.vision.render
+    import magman.vision.samples
+
+    for old, new, name in [(magman.registry, magman.scenario, "register_controller"),
+                           (magman.registry, magman.estimation, "register_estimator"),
+                           (magman.vision.render, magman.vision.samples, "render_samples")]:
+        with pytest.warns(DeprecationWarning, match=name):
+            assert getattr(old, name) is getattr(new, name)
+    with pytest.raises(AttributeError):
+        magman.registry.no_such_name  # noqa: B018 - the shim still refuses unknown names
+
+
+def test_profile_plot_warns_and_draws_the_figure():
+    pytest.importorskip("matplotlib")
+    from magman.vision.correction import correction_profile
+
+    with pytest.warns(DeprecationWarning, match="plot_correction"):
+        fig = correction_profile(n=11).plot()
+    assert fig.axes

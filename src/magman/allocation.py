@@ -66,6 +66,10 @@ import numpy as np
 
 from magman.allocation_dual import NEWTON_MIN_COILS, chol_solve, newton_start
 from magman.coilfield import FieldModel, gain_kernel, weights_to_activations_kernel
+from magman.loop_params import DEFAULT_REGULARIZATION as DEFAULT_REGULARIZATION
+from magman.loop_params import REGULARIZATION_MAX as REGULARIZATION_MAX
+from magman.loop_params import REGULARIZATION_MIN as REGULARIZATION_MIN
+from magman.loop_params import AllocationParams
 from magman.params import CoilArrayParams, ParameterError, check_positive
 
 # Coil status codes of the active-set method.
@@ -81,74 +85,6 @@ FLAG_BAD_INPUT = 2
 FLAG_NONFINITE = 3
 
 _EPS = float(np.finfo(float).eps)
-
-DEFAULT_REGULARIZATION = 1e-7
-"""Default ridge weight lam [N^2 per unit weight^2]; see :class:`AllocationParams`."""
-
-REGULARIZATION_MIN = 1e-12
-REGULARIZATION_MAX = 1e-2
-"""Range of the ridge weight lam [N^2] that :class:`AllocationParams` accepts."""
-
-
-@dataclass(frozen=True)
-class AllocationParams:
-    """Parameters of the feedback linearisation.
-
-    Attributes
-    ----------
-    regularization : float
-        Ridge weight lam > 0 [N^2 per unit weight^2] on ||w||^2; default 1e-7.
-        Why this value:
-
-        * Force error.  For a reachable force F = G w* (w* in the box), J(w) <= J(w*)
-          gives the rigorous bound ||G w - F||^2 <= lam (||w*||^2 - ||w||^2) <= lam K,
-          i.e. at most sqrt(lam K) = 1.3 mN for K = 16 in the worst case.  The typical
-          bias is much smaller, ~lam |F| / sigma^2 with sigma ~ 0.1-1 N the singular
-          values of the free coils' gains: for random reachable forces scaled into the
-          controller's range |F| <= 0.2 N the measured error is median 0.54 uN,
-          99.9th percentile 54 uN, max 0.14 mN over 20 000 problems
-          (``benchmarks/allocation.py --sweep 20000``), negligible against 0.2 N and
-          the model's own accuracy.  lam = 1e-6 gives 5 uN median but 0.5 mN max;
-          1e-4 gives 0.5 mN median.
-        * Low activations.  Among the many weight vectors that produce F (K = 16
-          unknowns, 2 equations per ball) the ridge picks, as lam -> 0, the one of
-          minimum norm; w ~ (u i_max)^2 is roughly the coil's power.  Lowering lam
-          (1e-10) changes the mean ||w|| by 0.1 % only, while raising it
-          buys lower activations only by giving up force (1e-4: -4 % in ||w||).
-        * Conditioning.  The (m x m) matrix lam I + G_S G_S^T has condition number
-          <= 1 + |G|^2 / lam ~ 1e7, so the solve keeps ~9 significant digits in y
-          and the returned w is KKT-optimal to ~1e-16 N^2 in the gradient.
-
-        Must lie in [REGULARIZATION_MIN, REGULARIZATION_MAX] = [1e-12, 1e-2]:
-        below, lam I + G_S G_S^T (|G|^2 ~ 1 N^2) has a condition number beyond
-        1e12 and the dual y loses its last digits (at 1e-300 the ridge is lost in
-        rounding and valid problems come back with the wrong coils); above, the
-        ridge outweighs the force term for the weaker free coils (sigma^2 ~
-        1e-2 N^2) and the allocation gives up most of the force.
-    exclusion_radius_m : float
-        Coils whose axis is horizontally closer than this to any ball centre are
-        switched off [m]; default the coil radius r_c = 12.5 mm (Sec 5.6).  Use
-        r_c/5 with several balls (Sec 5.7); 0 disables the exclusion.
-    max_iterations : int
-        Cap on active-set iterations per attempt (warm, then cold restart).
-    """
-
-    regularization: float = DEFAULT_REGULARIZATION
-    exclusion_radius_m: float = 0.0125
-    max_iterations: int = 100
-
-    def __post_init__(self) -> None:
-        lam = check_positive("allocation.regularization", self.regularization)
-        if not REGULARIZATION_MIN <= lam <= REGULARIZATION_MAX:
-            raise ParameterError(
-                f"allocation.regularization must be in [{REGULARIZATION_MIN:g}, "
-                f"{REGULARIZATION_MAX:g}] N^2, got {self.regularization!r}")
-        check_positive("allocation.exclusion_radius_m", self.exclusion_radius_m,
-                       allow_zero=True)
-        mi = self.max_iterations
-        if isinstance(mi, bool) or not isinstance(mi, (int, np.integer)) or mi < 1:
-            raise ParameterError(
-                f"allocation.max_iterations must be an integer >= 1, got {mi!r}")
 
 
 @dataclass(frozen=True)

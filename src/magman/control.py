@@ -26,6 +26,7 @@ import numpy as np
 
 from magman.coilfield import FieldModel
 from magman.params import BallParams, ParameterError, PIDGains, check_positive
+from magman.schema import Spec, declare
 from magman.surface import SurfaceOfRevolution
 
 REFERENCE_MASS_KG = 0.110
@@ -490,3 +491,20 @@ CONTROLLERS: dict[str, type[Controller]] = {
     c.name: c for c in (NaturalOscillation, ReferenceTracking, PositionHold)}
 """The thesis's controllers by scenario ``kind``; :mod:`magman.tasks` adds the others."""
 """Controller classes by scenario ``kind``."""
+
+
+# -- the ranges of the controllers' [controller] keys (magman.schema) --------------------
+
+AXIS_DEG_SPEC = Spec("deg", min_items=1, plausible=(-360.0, 360.0))
+"""Range of a controller's ``axis_deg``: one angle for every ball, or one per ball."""
+
+declare(NaturalOscillation.Config,
+        force_n=Spec("N", ge=0, plausible=(0, 1.0)),
+        v_max_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
+        active_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+        axis_deg=AXIS_DEG_SPEC)
+declare(ReferenceTracking.Config,
+        speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)),
+        axis_deg=AXIS_DEG_SPEC, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
+declare(PositionHold.Config,
+        target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))

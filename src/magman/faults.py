@@ -37,103 +37,13 @@ ball's removal to the first tick with every activation 0),
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from magman.loop_params import FaultConfig
 from magman.measurement import Measurement
-from magman.params import ParameterError
-from magman.schema import key, validate
-
-
-def _windows(name: str, value: Any) -> tuple[tuple[float, float], ...]:
-    try:
-        w = tuple((float(a), float(b)) for a, b in value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"faults.{name} must be a list of [start_s, end_s] pairs, "
-                             f"got {value!r}") from None
-    for a, b in w:
-        if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
-            raise ParameterError(f"faults.{name} needs 0 <= start_s < end_s, got {value!r}")
-    return w
-
-
-@dataclass(frozen=True)
-class FaultConfig:
-    """The ``[faults]`` table: faults to inject (all off by default; times in s).
-
-    Attributes
-    ----------
-    dropout_windows_s : tuple of (start, end)
-        No frames delivered in [start, end) [s].
-    stall_windows_s : tuple of (start, end)
-        The source repeats its last frame in [start, end) [s].
-    frame_loss_rate : float
-        Probability that a frame is lost [-].
-    outlier_rate : float
-        Probability that a frame carries an absurd position [-].
-    outlier_offset_m : float
-        Size of the finite outliers [m].
-    duplicate_rate, out_of_order_rate, late_rate : float
-        Probabilities that a frame is delivered twice, after its successor, or
-        ``late_delay_s`` late [-].
-    late_delay_s : float
-        Extra delay of a late frame [s].
-    ball_removed_s : float
-        When the ball is taken off the platform [s]; negative: never.
-    ball_returned_s : float
-        When it is put back [s]; negative: never.
-    driver_stall_windows_s : tuple of (start, end)
-        No command reaches the coils in [start, end) [s].
-    device_watchdog_s : float
-        The device switches its coils off after this long without a command [s].
-    """
-
-    dropout_windows_s: tuple[tuple[float, float], ...] = key((), unit="s", ge=0,
-                                                            plausible=(0, 1e5))
-    stall_windows_s: tuple[tuple[float, float], ...] = key((), unit="s", ge=0,
-                                                          plausible=(0, 1e5))
-    frame_loss_rate: float = key(0.0, unit="-", ge=0, le=1)
-    outlier_rate: float = key(0.0, unit="-", ge=0, le=1)
-    outlier_offset_m: float = key(0.2, unit="m", gt=0, plausible=(0, 10.0))
-    duplicate_rate: float = key(0.0, unit="-", ge=0, le=1)
-    out_of_order_rate: float = key(0.0, unit="-", ge=0, le=1)
-    late_rate: float = key(0.0, unit="-", ge=0, le=1)
-    late_delay_s: float = key(0.15, unit="s", gt=0, plausible=(0, 10.0))
-    ball_removed_s: float = key(-1.0, unit="s", ge=-1, plausible=(-1, 1e5))
-    ball_returned_s: float = key(-1.0, unit="s", ge=-1, plausible=(-1, 1e5))
-    driver_stall_windows_s: tuple[tuple[float, float], ...] = key((), unit="s", ge=0,
-                                                                 plausible=(0, 1e5))
-    device_watchdog_s: float = key(0.05, unit="s", gt=0, plausible=(0, 1.0))
-
-    def __post_init__(self) -> None:
-        # Windows first: they are normalised to float pairs (and their order checked),
-        # then every field against its key(); then what relates two fields.
-        for name in ("dropout_windows_s", "stall_windows_s", "driver_stall_windows_s"):
-            object.__setattr__(self, name, _windows(name, getattr(self, name)))
-        validate(self, "faults")
-        if 0 <= self.ball_returned_s <= self.ball_removed_s:
-            raise ParameterError(f"faults.ball_returned_s = {self.ball_returned_s} must come "
-                                 f"after ball_removed_s = {self.ball_removed_s}")
-        if self.ball_returned_s >= 0 and self.ball_removed_s < 0:
-            raise ParameterError("faults.ball_returned_s needs ball_removed_s")
-
-    @property
-    def active(self) -> bool:
-        """Whether any fault is configured."""
-        return self != FaultConfig()
-
-    def ball_present(self, t_s: float) -> bool:
-        """Whether the ball is on the platform (visible) at ``t_s``."""
-        if self.ball_removed_s < 0 or t_s < self.ball_removed_s:
-            return True
-        return 0 <= self.ball_returned_s <= t_s
-
-    def driver_stalled(self, t_s: float) -> bool:
-        """Whether the coil link delivers nothing at ``t_s``."""
-        return any(a <= t_s < b for a, b in self.driver_stall_windows_s)
 
 
 def _in(windows: tuple[tuple[float, float], ...], t: float) -> bool:

@@ -31,39 +31,49 @@ weaker than the controller believes.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from magman.allocation import AllocationParams
-from magman.control import CONTROLLERS as _SINGLE
-from magman.control import Controller, NaturalOscillation, PositionHold, ReferenceTracking
-from magman.faults import FaultConfig
+from magman.loop_params import AllocationParams, FaultConfig, SupervisorConfig
 from magman.params import (
     BallParams,
     ParameterError,
     Platform,
 )
 from magman.registry import Registry
-from magman.schema import Key, Spec, build, check_value, declare, key, spec_of, validate, walk
-from magman.supervisor import SupervisorConfig
+from magman.schema import Key, Spec, build, check_value, key, spec_of, validate, walk
+
+if TYPE_CHECKING:
+    from magman.control import Controller
 
 _C = TypeVar("_C", bound=type)
 
+# The package's own controllers and estimators are looked up by module name on first
+# use, as the plugins' entry points are: a scenario is parameters only (layer 0 of
+# docs/architecture.md) and imports none of the control step's code.
+_BUILTIN_CONTROLLERS = (("magman.control", "CONTROLLERS"), ("magman.tasks", "TASK_CONTROLLERS"))
+
 
 def _all_controllers() -> dict[str, type[Controller]]:
-    from magman.tasks import TASK_CONTROLLERS
+    out: dict[str, type[Controller]] = {}
+    for module, table in _BUILTIN_CONTROLLERS:
+        out.update(getattr(importlib.import_module(module), table))
+    return out
 
-    return {**_SINGLE, **TASK_CONTROLLERS}
+
+def _controller_base() -> type[Controller]:
+    return importlib.import_module("magman.control").Controller
 
 
 CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers,
-                       base=Controller)
+                       base=_controller_base)
 """Every controller class by scenario ``kind``: built-ins, registered, entry points."""
 
 
@@ -77,9 +87,7 @@ def register_controller(cls: _C, name: str | None = None) -> _C:
 
 
 def _estimator_kinds() -> list[str]:
-    from magman.estimation import ESTIMATORS
-
-    return list(ESTIMATORS)
+    return list(importlib.import_module("magman.estimation").ESTIMATORS)
 
 
 @dataclass(frozen=True)
@@ -335,58 +343,6 @@ def _asdict(obj: Any) -> Any:
     if isinstance(obj, (tuple, list)):
         return [_asdict(v) for v in obj]
     return obj
-
-
-# -- ranges of parameter dataclasses defined where magman.schema is not imported -------------
-
-declare(AllocationParams,
-        regularization=Spec("N^2", gt=0, plausible=(1e-15, 1.0)),
-        exclusion_radius_m=Spec("m", ge=0, plausible=(0, 0.1)),
-        max_iterations=Spec(ge=1, plausible=(1, 100_000)))
-_ANGLES = Spec("deg", min_items=1, plausible=(-360.0, 360.0))
-declare(NaturalOscillation.Config,
-        force_n=Spec("N", ge=0, plausible=(0, 1.0)),
-        v_max_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
-        active_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-        axis_deg=_ANGLES)
-declare(ReferenceTracking.Config,
-        speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)),
-        axis_deg=_ANGLES, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
-declare(PositionHold.Config,
-        target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))
-
-
-def _declare_tasks() -> None:
-    from magman.tasks import ExitVelocity, SyncOscillation, TrajectoryTracking
-
-    declare(SyncOscillation.Config,
-            speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)), axis_deg=_ANGLES,
-            start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-            phase_gain=Spec("-", plausible=(-100.0, 100.0)),
-            phase_integral_gain=Spec("-", plausible=(-100.0, 100.0)),
-            max_speed_change=Spec("-", ge=0, plausible=(0, 1.0)),
-            speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
-            launch_tolerance_m=Spec("m", ge=0, plausible=(0, 0.1)),
-            safety_margin_m=Spec("m", ge=0, plausible=(0, 0.1)),
-            safety_horizon_s=Spec("s", ge=0, plausible=(0, 10.0)))
-    declare(TrajectoryTracking.Config,
-            path=Spec(choices=("circle", "figure_eight")),
-            size_m=Spec("m", gt=0, plausible=(0, 0.5)),
-            margin=Spec("-", gt=0, le=1.0),
-            v_cap_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
-            lead_in_s=Spec("s", ge=0, plausible=(0, 1e3)))
-    declare(ExitVelocity.Config,
-            heights_m=Spec("m", gt=0, min_items=1, plausible=(0, 0.1)),
-            direction_deg=Spec("deg", plausible=(-360.0, 360.0)),
-            start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-            release_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-            hold_s=Spec("s", ge=0, plausible=(0, 100.0)),
-            speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
-            ramp_fraction=Spec("-", gt=0, le=1.0),
-            force_limit_n=Spec("N", gt=0, plausible=(0, 10.0)))
-
-
-_declare_tasks()
 
 
 # -- TOML ----------------------------------------------------------------------------

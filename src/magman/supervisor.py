@@ -50,39 +50,8 @@ from typing import Any
 
 import numpy as np
 
+from magman.loop_params import SupervisorConfig
 from magman.measurement import Measurement
-from magman.schema import key, validate
-
-
-@dataclass(frozen=True)
-class SupervisorConfig:
-    """The ``[supervisor]`` table (times in s, lengths in m).
-
-    Attributes
-    ----------
-    lost_timeout_s : float
-        A ball not seen for this long is lost: all coils off [s].
-    max_frame_age_s : float
-        Frames older than this when they arrive are dropped as late [s].
-    gate_sigmas : float
-        Noise allowance of the outlier gate in standard deviations [-].
-    reacquire_frames : int
-        Consecutive consistent frames that re-acquire a lost ball.
-    divergence_margin_m : float
-        Estimator error allowed beyond the physical bound before a reset [m].
-    driver_timeout_s : float
-        No driver acknowledgement for this long: all coils off [s].
-    """
-
-    lost_timeout_s: float = key(0.2, unit="s", gt=0, plausible=(0, 10.0))
-    max_frame_age_s: float = key(0.1, unit="s", gt=0, plausible=(0, 1.0))
-    gate_sigmas: float = key(5.0, unit="-", gt=0, plausible=(0, 100.0))
-    reacquire_frames: int = key(2, ge=1, plausible=(1, 1000))
-    divergence_margin_m: float = key(0.005, unit="m", gt=0, plausible=(0, 0.1))
-    driver_timeout_s: float = key(0.05, unit="s", gt=0, plausible=(0, 1.0))
-
-    def __post_init__(self) -> None:
-        validate(self, "supervisor")
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from magman.control import (
+    AXIS_DEG_SPEC,
     PID,
     ControlContext,
     Controller,
@@ -45,6 +46,7 @@ from magman.planning import (
     figure_eight_path,
     time_parametrise,
 )
+from magman.schema import Spec, declare
 
 
 class CollisionAvoidance:
@@ -606,3 +608,32 @@ class ExitVelocity(Controller):
 TASK_CONTROLLERS: dict[str, type[Controller]] = {
     c.name: c for c in (SyncOscillation, TrajectoryTracking, ExitVelocity)}
 """Task controllers by scenario ``kind``."""
+
+
+# -- the ranges of the tasks' [controller] keys (magman.schema) ----------------------------
+
+declare(SyncOscillation.Config,
+        speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)), axis_deg=AXIS_DEG_SPEC,
+        start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+        phase_gain=Spec("-", plausible=(-100.0, 100.0)),
+        phase_integral_gain=Spec("-", plausible=(-100.0, 100.0)),
+        max_speed_change=Spec("-", ge=0, plausible=(0, 1.0)),
+        speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
+        launch_tolerance_m=Spec("m", ge=0, plausible=(0, 0.1)),
+        safety_margin_m=Spec("m", ge=0, plausible=(0, 0.1)),
+        safety_horizon_s=Spec("s", ge=0, plausible=(0, 10.0)))
+declare(TrajectoryTracking.Config,
+        path=Spec(choices=("circle", "figure_eight")),
+        size_m=Spec("m", gt=0, plausible=(0, 0.5)),
+        margin=Spec("-", gt=0, le=1.0),
+        v_cap_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
+        lead_in_s=Spec("s", ge=0, plausible=(0, 1e3)))
+declare(ExitVelocity.Config,
+        heights_m=Spec("m", gt=0, min_items=1, plausible=(0, 0.1)),
+        direction_deg=Spec("deg", plausible=(-360.0, 360.0)),
+        start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+        release_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+        hold_s=Spec("s", ge=0, plausible=(0, 100.0)),
+        speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
+        ramp_fraction=Spec("-", gt=0, le=1.0),
+        force_limit_n=Spec("N", gt=0, plausible=(0, 10.0)))

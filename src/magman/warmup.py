@@ -29,9 +29,7 @@ from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
 from typing import Any
 
-WARM_UP_TICKS = 12
-"""Control ticks of a warm-up run: two camera frames at 270/45 Hz, so that the
-estimator sees a delivered measurement and every kernel of the loop is called."""
+from magman.loop_params import WARM_UP_TICKS as WARM_UP_TICKS
 
 
 def warm_up(scenario: Any, ticks: int = WARM_UP_TICKS) -> float:
