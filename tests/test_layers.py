@@ -93,15 +93,11 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("magman.animation", "magman.coilfield"): NUMBA,
     ("magman.drivers", "magman.drivers.*"): SOURCES,
     ("magman.envs.platform", "magman.vision.*"): VISION,
-    ("magman.faults", "magman.drivers.base"): SOURCES,
     ("magman.recording", "magman.*"): RECORD,
-    ("magman.runs", "magman.outputs"): "start-up: the atomic writer only when a run is saved",
-    ("magman.runs", "magman.recording"): RECORD,
-    ("magman.runs", "magman.scenario"): RECORD,
     ("magman.runtime", "magman.*"): ("start-up: `magman run` opens the source, driver and "
                                      "control step (numba) only when a session starts"),
-    ("magman.scenario", "magman.*"): ("start-up: the task controllers, the surface (numba) "
-                                      "and the estimators only when a scenario is checked"),
+    ("magman.scenario", "magman.surface"): ("start-up: the bowl's geometry (numba) only when "
+                                            "a scenario checks its initial positions"),
     ("magman.sources", "magman.*"): SOURCES,
     ("magman.sources.frames", "magman.*"): VISION,
     ("magman.sources.raspi_ballpos", "magman.*"): VISION,

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from magman.drivers.base import DriverStatus
 from magman.loop_params import FaultConfig
 from magman.measurement import Measurement
 
@@ -150,8 +151,6 @@ class SimulatedLink:
 
     def status(self, t_s: float) -> Any:
         """The driver's status at ``t_s`` as the host sees it."""
-        from magman.drivers.base import DriverStatus
-
         age = float("nan") if self.last_rx_s is None else t_s - self.last_rx_s
         return DriverStatus(ok=True, sent=self.sent, acked=self.acked, last_ack_age_s=age,
                             message="stalled" if self.config.driver_stalled(t_s) else "")

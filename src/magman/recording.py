@@ -54,7 +54,11 @@ from typing import Any
 import numpy as np
 
 from magman._version import __version__
+from magman.drivers.base import DriverStatus
 from magman.measurement import Command, Measurement
+from magman.outputs import OutputLock, atomic_path, holder
+from magman.params import ParameterError
+from magman.scenario import scenario_from_dict
 
 _NUM = {"type": ["number", "string"]}
 _ARR = {"type": "array"}
@@ -203,8 +207,6 @@ class Recorder:
                  on_full: str = "block", queue_size: int | None = None, npz: bool = True,
                  flush_s: float = FLUSH_S, chunk_bytes: int = CHUNK_BYTES) -> None:
         from mcap.writer import Writer
-
-        from magman.outputs import OutputLock
 
         if on_full not in ("block", "drop"):
             raise ValueError(f"on_full must be 'block' or 'drop', got {on_full!r}")
@@ -592,8 +594,6 @@ def log_info(path: str | Path) -> LogInfo:
     LogError
         Missing, empty, or not a magman recording.
     """
-    from magman.outputs import holder
-
     meta, _ = _messages(path)
     p = Path(path)
     state: dict[str, Any] = {}
@@ -640,8 +640,6 @@ def recover(path: str | Path, out: str | Path | None = None, npz: bool = True
         Not a log, or a live process still writes it.
     """
     from mcap.writer import Writer
-
-    from magman.outputs import OutputLock, atomic_path
 
     info = log_info(path)
     if info.writer is not None:
@@ -692,9 +690,6 @@ def recover(path: str | Path, out: str | Path | None = None, npz: bool = True
 
 def log_scenario(path: str | Path) -> tuple[Any, dict[str, str]]:
     """The recorded scenario and the metadata of a log."""
-    from magman.params import ParameterError
-    from magman.scenario import scenario_from_dict
-
     meta, _ = _messages(path)
     try:
         return scenario_from_dict(json.loads(meta["scenario"])), meta
@@ -708,8 +703,6 @@ def _measurement(m: dict) -> Measurement:
 
 
 def _status(d: dict) -> Any:
-    from magman.drivers.base import DriverStatus
-
     return DriverStatus(ok=d["ok"], sent=d["sent"], acked=d["acked"],
                         last_ack_age_s=_num(d["last_ack_age_s"]),
                         currents_a=tuple(_num(c) for c in d["currents_a"]),
@@ -824,8 +817,6 @@ def log_arrays(path: str | Path) -> dict[str, np.ndarray]:
 
 def export_npz(path: str | Path, npz_path: str | Path) -> Path:
     """Write the plain array export of a log (numpy ``.npz``, no pickles)."""
-    from magman.outputs import atomic_path
-
     arrays = log_arrays(path)
     out = Path(npz_path)
     with atomic_path(out) as tmp, open(tmp, "wb") as f:

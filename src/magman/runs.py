@@ -28,6 +28,9 @@ from typing import Any
 import numpy as np
 
 from magman._version import __version__
+from magman.outputs import atomic_path, write_atomic
+from magman.recording import scenario_table as table  # one definition, shared with logs
+from magman.scenario import SCENARIO_DIR
 
 SERIES = ("t", "positions", "velocities", "estimates", "measured", "force_desired",
           "force_model", "force_plant", "activations", "allocation_residual", "spin",
@@ -43,8 +46,6 @@ UNITS = {"t": "s", "positions": "m", "velocities": "m/s", "estimates": "m, m/s",
 
 def builtin_scenario_names() -> list[str]:
     """Names of the shipped scenarios (files ``magman/scenarios/*.toml``), sorted."""
-    from magman.scenario import SCENARIO_DIR
-
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
@@ -71,8 +72,6 @@ def scenario_table(scenario: Any) -> dict[str, Any]:
     ``magman.scenario_from_dict(scenario_table(s))`` rebuilds ``s``; written as
     TOML it is a scenario file that reproduces the run.
     """
-    from magman.recording import scenario_table as table  # one definition, shared with logs
-
     return _clean(table(scenario))
 
 
@@ -178,8 +177,6 @@ def save_run(result: Any, out_dir: str | os.PathLike[str], parquet: bool | None 
     dict
         The written paths by kind (``"npz"``, ``"parquet"``, ``"metrics"``).
     """
-    from magman.outputs import atomic_path, write_atomic
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     arrays = series_arrays(result)

@@ -67,9 +67,13 @@ from typing import Any
 import numpy as np
 
 from magman import protocol
+from magman._version import __version__
+from magman.drivers import open_driver
 from magman.drivers.base import Driver, DriverStatus
 from magman.measurement import Command, Measurement
+from magman.metrics import compute_metrics
 from magman.realtime import lock_memory, pin_to_cpu, realtime_priority, unlock_memory
+from magman.sources import open_source
 from magman.sources.base import Source
 from magman.supervisor import MotionLimits, SupervisorConfig
 
@@ -481,8 +485,6 @@ class RunHistory:
 
 def task_metrics(history: RunHistory) -> dict[str, Any]:
     """The scenario's metrics from a run's histories (``estimate_rms_m`` dropped, see above)."""
-    from magman.metrics import compute_metrics
-
     finite = np.all(np.isfinite(history.estimates.reshape(len(history.t), -1)), axis=1)
     if len(history.t) < 10 or not np.any(finite):
         return {}
@@ -751,9 +753,6 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     ValueError
         Bad URL, missing device (nothing is left open).
     """
-    from magman._version import __version__
-    from magman.drivers import open_driver
-    from magman.sources import open_source
     from magman.step import make_control_step
 
     p = scenario.platform

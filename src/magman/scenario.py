@@ -48,7 +48,7 @@ from magman.params import (
     Platform,
 )
 from magman.registry import Registry
-from magman.schema import Key, Spec, build, check_value, key, spec_of, validate, walk
+from magman.schema import Key, Spec, build, check_value, key, spec_of, type_hints, validate, walk
 
 if TYPE_CHECKING:
     from magman.control import Controller
@@ -353,8 +353,6 @@ def _is_table(tp: Any) -> bool:
 
 def _layout() -> tuple[dict[str, type], dict[str, type], list[str], list[str]]:
     """(platform tables, scenario tables, top-level keys, [controller] keys) of a file."""
-    from magman.schema import type_hints
-
     ph, sh = type_hints(Platform), type_hints(Scenario)
     platform = {f.name: ph[f.name] for f in fields(Platform)}
     tables = {f.name: sh[f.name] for f in fields(Scenario)
@@ -373,8 +371,6 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     ParameterError
         Naming the dotted key and the value of the first bad entry.
     """
-    from magman.schema import type_hints
-
     if not isinstance(data, dict):
         raise ParameterError(f"a scenario must be a table of keys, got {data!r}")
     platform_t, tables_t, top_keys, ctrl_keys = _layout()
@@ -426,8 +422,6 @@ def file_keys() -> Iterator[Key]:
     A table is a :class:`~magman.schema.Key` too (its type is the dataclass);
     a controller's keys come once per ``kind``, with that kind in ``context``.
     """
-    from magman.schema import type_hints
-
     platform_t, tables_t, top, ctrl = _layout()
     sh = type_hints(Scenario)
     defaults = Scenario()

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from magman._version import __version__
+from magman.metrics import Metrics
 from magman.outputs import write_atomic
 from magman.params import ParameterError
 from magman.scenario import SCENARIO_DIR, Scenario, scenario_from_dict
@@ -81,8 +82,6 @@ def metric_names() -> tuple[str, ...]:
     """Every name a point's metrics can hold (the keys of ``magman simulate --json``'s
     ``metrics``): the fields of :class:`magman.metrics.Metrics` and the task figures."""
     import dataclasses
-
-    from magman.metrics import Metrics
 
     return tuple(f.name for f in dataclasses.fields(Metrics) if f.name != "extra") \
         + TASK_METRICS

@@ -48,6 +48,8 @@ from magman import protocol
 from magman._version import __version__
 from magman.coilfield import activation_to_weight
 from magman.dynamics import PlantSpec, make_model
+from magman.measurement import Command
+from magman.metrics import compute_metrics
 from magman.scenario import Scenario
 from magman.sources.background import die_with_parent
 
@@ -242,8 +244,6 @@ class Twin:
             announce(self.view.url)
 
     def _publish(self, k: int, now: float) -> None:
-        from magman.measurement import Command
-
         view = self.view
         if not view.publisher.due(now):
             view.publisher.poll_controls()
@@ -422,7 +422,6 @@ class Twin:
         (the last :data:`HISTORY_S` seconds)."""
         if self._n_hist < 10:
             return None
-        from magman.metrics import compute_metrics
 
         n = len(self._hist_t)
         order = np.arange(self._n_hist - min(self._n_hist, n), self._n_hist) % n
