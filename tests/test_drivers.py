@@ -1,7 +1,7 @@
 """Coil drivers: sanitised activations on the wire, the PC side of protocol version 2
 (probe, sessions, ACK acceptance, liveness, reboots, version errors, modules), URLs.
 
-The device at the other end is :class:`magman.protocol.DeviceEndpoint` served on a
+The device at the other end is :class:`magman.protocol_device.DeviceEndpoint` served on a
 real UDP socket or on the master side of a pseudo-terminal pair, or a deliberately
 wrong device whose replies are built here with ``struct`` from the tables of
 docs/protocol.md (a version-1 device, a version-3 device, ACKs that lie).
@@ -21,6 +21,7 @@ from magman import protocol as P
 from magman.drivers import open_driver
 from magman.drivers.link import ACK_TIMEOUT_S, ProtocolDriver, SerialDriver, UdpDriver
 from magman.drivers.null import NullDriver
+from magman.protocol_device import DeviceEndpoint
 
 BAD = np.array([np.nan, -0.5, 0.25, 1.5, np.inf, 0.0, 1.0, 0.5])
 SANE = np.array([0.0, 0.0, 0.25, 1.0, 0.0, 0.0, 1.0, 0.5])
@@ -74,7 +75,7 @@ class UdpDevice(UdpServer):
     """A DeviceEndpoint (one or several modules) behind a UdpServer."""
 
     def __init__(self, n_coils):
-        self.dev = P.DeviceEndpoint(n_coils)
+        self.dev = DeviceEndpoint(n_coils)
         self.applied = []
         super().__init__(self._answer)
 
@@ -88,7 +89,7 @@ class UdpDevice(UdpServer):
 
     def reboot(self):
         with self.lock:
-            self.dev = P.DeviceEndpoint([m.n_coils for m in self.dev.modules])
+            self.dev = DeviceEndpoint([m.n_coils for m in self.dev.modules])
 
 
 @pytest.fixture
@@ -468,7 +469,7 @@ def test_serial_driver_over_a_pty_pair():
     pytest.importorskip("serial")
     master, slave = os.openpty()
     path = os.ttyname(slave)
-    dev = P.DeviceEndpoint(8)
+    dev = DeviceEndpoint(8)
     stop = threading.Event()
     th = threading.Thread(target=serial_device, args=(master, dev, stop), daemon=True)
     th.start()

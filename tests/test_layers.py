@@ -93,7 +93,7 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("magman.animation", "magman.coilfield"): NUMBA,
     ("magman.drivers", "magman.drivers.*"): SOURCES,
     ("magman.envs.platform", "magman.vision.*"): VISION,
-    ("magman.recording", "magman.*"): RECORD,
+    ("magman.log_reader", "magman.*"): RECORD,
     ("magman.runtime", "magman.*"): ("start-up: `magman run` opens the source, driver and "
                                      "control step (numba) only when a session starts"),
     ("magman.scenario", "magman.surface"): ("start-up: the bowl's geometry (numba) only when "
@@ -287,6 +287,8 @@ def test_the_walk_sees_what_it_guards():
 
 def test_old_import_paths_warn_and_give_the_moved_object():
     import magman.estimation
+    import magman.protocol
+    import magman.protocol_device
     import magman.registry
     import magman.scenario
     import magman.vision.render
@@ -294,7 +296,8 @@ def test_old_import_paths_warn_and_give_the_moved_object():
 
     for old, new, name in [(magman.registry, magman.scenario, "register_controller"),
                            (magman.registry, magman.estimation, "register_estimator"),
-                           (magman.vision.render, magman.vision.samples, "render_samples")]:
+                           (magman.vision.render, magman.vision.samples, "render_samples"),
+                           (magman.protocol, magman.protocol_device, "DeviceEndpoint")]:
         with pytest.warns(DeprecationWarning, match=name):
             assert getattr(old, name) is getattr(new, name)
     with pytest.raises(AttributeError):

@@ -17,6 +17,7 @@ import pytest
 from cobs import cobs
 
 from magman import protocol as P
+from magman.protocol_device import DeviceEndpoint
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 S = 0xA1B2C3D4  # the documented session
@@ -74,7 +75,7 @@ def test_every_documented_example_has_a_valid_crc_and_is_what_the_encoder_writes
     assert P.encode_positions(3, 1_000_000, 1_026_100, [[0.02, -0.015]]) == pos
     assert P.encode_v1_command(0x40000000, 4, S) == legacy
     # The documented device answers are what the device side sends.
-    dev = P.DeviceEndpoint(16, boot_id=BOOT)
+    dev = DeviceEndpoint(16, boot_id=BOOT)
     assert dev.receive(v1, 0.0) == err_v
     assert dev.receive(cmd, 0.0) == err_k
 
@@ -184,7 +185,7 @@ def test_every_single_bit_flip_and_truncation_is_rejected():
 
 def test_fuzzed_frames_never_crash_the_decoder_or_the_device():
     rng = np.random.default_rng(2)
-    dev = P.DeviceEndpoint([4, 4])
+    dev = DeviceEndpoint([4, 4])
     n_valid = 0
     for _ in range(3000):
         n = int(rng.integers(0, 80))
@@ -270,7 +271,7 @@ def reply(dev, frame, now):
 
 
 def test_device_applies_holds_and_acknowledges():
-    d = P.DeviceEndpoint(4, i_max_a=0.42, boot_id=BOOT)
+    d = DeviceEndpoint(4, i_max_a=0.42, boot_id=BOOT)
     ack = reply(d, cmd(1, [0.0, 0.5, 1.0, 0.25], host=99), 0.0)
     assert (ack.cmd_seq, ack.session, ack.host_time_us, ack.boot_id) == (1, S, 99, BOOT)
     assert ack.status & P.STATUS_CURRENTS_VALID and ack.status & P.STATUS_NEW_SESSION
@@ -283,7 +284,7 @@ def test_device_applies_holds_and_acknowledges():
 
 
 def test_device_watchdog_switches_off_after_50ms_of_silence():
-    d = P.DeviceEndpoint(2)
+    d = DeviceEndpoint(2)
     d.receive(cmd(1, [0.3, 0.3]), 1.0)
     assert d.watchdog_deadline_s == pytest.approx(1.05)
     assert not d.check_watchdog(1.0 + 0.0499)
@@ -297,7 +298,7 @@ def test_device_watchdog_switches_off_after_50ms_of_silence():
 
 
 def test_device_drops_stale_within_a_session_and_counts_gaps():
-    d = P.DeviceEndpoint(2)
+    d = DeviceEndpoint(2)
     d.receive(cmd(10, [0.1, 0.1]), 0.0)
     assert d.receive(cmd(10, [0.9, 0.9]), 0.001) is None  # duplicate
     assert d.receive(cmd(8, [0.9, 0.9]), 0.002) is None  # reordered
@@ -311,7 +312,7 @@ def test_device_drops_stale_within_a_session_and_counts_gaps():
 
 def test_a_second_run_is_a_new_session_whatever_its_seq():
     # The v1 bug: a device that stayed powered dropped the next run's seq 1..N as stale.
-    d = P.DeviceEndpoint(2)
+    d = DeviceEndpoint(2)
     for q in range(1, 1001):
         d.receive(cmd(q, [0.2, 0.2]), q / 270)
     d.receive(cmd(1001, [0, 0], all_off=True), 1001 / 270)
@@ -328,7 +329,7 @@ def test_a_second_run_is_a_new_session_whatever_its_seq():
 
 
 def test_a_live_session_is_not_taken_over_but_any_all_off_stops_the_coils():
-    d = P.DeviceEndpoint(2)
+    d = DeviceEndpoint(2)
     d.receive(cmd(5, [0.5, 0.5]), 0.0)
     e = reply(d, cmd(1, [0.9, 0.9], session=0x77), 0.01)  # another PC, 10 ms later
     assert isinstance(e, P.ErrorMsg) and e.reason == P.ERR_SESSION_BUSY and e.detail == S
@@ -343,7 +344,7 @@ def test_a_live_session_is_not_taken_over_but_any_all_off_stops_the_coils():
 
 
 def test_all_off_is_applied_whatever_its_seq():
-    d = P.DeviceEndpoint(2)
+    d = DeviceEndpoint(2)
     d.receive(cmd(100, [0.5, 0.5]), 0.0)
     ack = reply(d, cmd(50, [0, 0], all_off=True), 0.001)  # "old" seq
     assert isinstance(ack, P.AckMsg) and ack.cmd_seq == 50 and not d.outputs_on
@@ -353,7 +354,7 @@ def test_all_off_is_applied_whatever_its_seq():
 
 
 def test_a_version_1_all_off_stops_a_version_2_device_and_is_answered_by_name():
-    d = P.DeviceEndpoint([2, 2])
+    d = DeviceEndpoint([2, 2])
     d.receive(cmd(1, [0.5, 0.5], module=0), 0.0)
     d.receive(cmd(1, [0.5, 0.5], module=1), 0.0)
     e = reply(d, P.encode_v1_command(7, 4, 0, all_off=True), 0.001)
@@ -370,7 +371,7 @@ def test_a_version_1_all_off_stops_a_version_2_device_and_is_answered_by_name():
     (lambda f: f.__setitem__(slice(8, 12), bytes(4)), P.ERR_BAD_FIELD, 8),
 ])
 def test_rejected_frames_get_an_error_with_reason_and_detail(mutate, reason, detail):
-    d = P.DeviceEndpoint([4, 4], boot_id=BOOT)
+    d = DeviceEndpoint([4, 4], boot_id=BOOT)
     f = bytearray(cmd(1, [0.5] * 4))
     mutate(f)
     frame = bytes(f[:-4]) + struct.pack("<I", P.crc32(bytes(f[:-4])))
@@ -381,7 +382,7 @@ def test_rejected_frames_get_an_error_with_reason_and_detail(mutate, reason, det
 
 
 def test_bad_length_and_coil_count_name_the_numbers():
-    d = P.DeviceEndpoint([4, 8])
+    d = DeviceEndpoint([4, 8])
     e = reply(d, cmd(1, [0.5] * 4, module=1), 0.0)
     assert e.reason == P.ERR_BAD_COIL_COUNT and e.detail == 8 and e.module == 1
     f = cmd(1, [0.5] * 4)
@@ -391,7 +392,7 @@ def test_bad_length_and_coil_count_name_the_numbers():
 
 
 def test_noise_and_errors_get_no_answer():
-    d = P.DeviceEndpoint(2)
+    d = DeviceEndpoint(2)
     assert d.receive(b"\x00" * 20, 0.0) is None
     bad = bytearray(cmd(1, [0.5, 0.5]))
     bad[-1] ^= 1
@@ -402,7 +403,7 @@ def test_noise_and_errors_get_no_answer():
 
 
 def test_modules_have_their_own_coils_sessions_acks_and_watchdogs():
-    d = P.DeviceEndpoint([2, 3])
+    d = DeviceEndpoint([2, 3])
     a0 = reply(d, cmd(1, [0.1, 0.2], module=0), 0.0)
     a1 = reply(d, cmd(1, [0.3, 0.4, 0.5], module=1), 0.0)
     assert (a0.module, a1.module) == (0, 1) and a0.seq == a1.seq == 1
@@ -416,9 +417,9 @@ def test_modules_have_their_own_coils_sessions_acks_and_watchdogs():
 
 
 def test_a_reboot_is_a_new_boot_id_and_a_new_session():
-    before = P.DeviceEndpoint(2)
+    before = DeviceEndpoint(2)
     a = reply(before, cmd(1, [0.5, 0.5]), 0.0)
-    after = P.DeviceEndpoint(2)  # the same board after a power cycle
+    after = DeviceEndpoint(2)  # the same board after a power cycle
     b = reply(after, cmd(2, [0.5, 0.5]), 0.1)
     assert a.boot_id != b.boot_id and a.boot_id and b.boot_id
     assert b.status & P.STATUS_NEW_SESSION and b.seq == 1

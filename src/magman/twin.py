@@ -4,7 +4,7 @@ A :class:`Twin` is two processes that behave like the real coil modules and
 the real camera, and know nothing about the controller:
 
 * the **device** (this process): listens on ``UDP HOST:PORT`` and speaks the
-  device side of :mod:`magman.protocol` version 2 (:class:`~magman.protocol.DeviceEndpoint`:
+  device side of :mod:`magman.protocol` version 2 (:class:`~magman.protocol_device.DeviceEndpoint`:
   one endpoint of ``modules`` modules, each with its session and sequence state, ACKs
   with currents and its 50 ms watchdog; ERROR replies; a boot id per process, so
   the twin stays "powered" between runs and every run is a new session).  It integrates the
@@ -50,6 +50,7 @@ from magman.coilfield import activation_to_weight
 from magman.dynamics import PlantSpec, make_model
 from magman.measurement import Command
 from magman.metrics import compute_metrics
+from magman.protocol_device import DeviceEndpoint
 from magman.scenario import Scenario
 from magman.sources.background import die_with_parent
 
@@ -174,7 +175,7 @@ class Twin:
         if k % m or k // m > protocol.MAX_COILS:
             raise ValueError(f"--modules {m} must divide the {k} coils into modules of at "
                              f"most {protocol.MAX_COILS}")
-        self.device = protocol.DeviceEndpoint([k // m] * m, p.coils.i_max_a)
+        self.device = DeviceEndpoint([k // m] * m, p.coils.i_max_a)
         self.udp, self.tcp = bind_sockets(config.host, config.port)
         self.w = np.zeros(p.coils.n_coils)
         self.t_plant = 0.0
