@@ -64,6 +64,7 @@ test-all: $(DEV)
 
 lint: $(DEV)
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/lint-imports  # the layers of docs/architecture.md (pyproject.toml [tool.importlinter])
 
 # Every figure of the README: runs each benchmark, writes benchmarks/results.json (date, CPU,
 # cores, package versions) and regenerates the README's tables from it (tests check they agree).
