@@ -57,7 +57,8 @@ VISION = ("start-up: the vision pipeline (OpenCV, renderer kernels) only when a 
           "sensor or a camera source is used")
 OWNED = f"{ISSUE21}: in a module the integrator is rewriting (listed, not moved here)"
 WARMUP = ("start-up: warm-up drives every loop once so that numba compiles before the "
-          "first tick; each loop is imported only when warmed")
+          "first tick; each loop, and the scenario files, are imported only when warmed "
+          "(magman.simulation imports this module for WARM_UP_TICKS until its redesign)")
 LATE = ("start-up: the view server and its recording reader are imported only when a "
         "page is served")
 RECORD = "start-up: a recording's reader and writer import the model only to rebuild a run"
@@ -94,8 +95,8 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("magman.drivers", "magman.drivers.*"): SOURCES,
     ("magman.envs.platform", "magman.vision.*"): VISION,
     ("magman.log_reader", "magman.*"): RECORD,
-    ("magman.runtime", "magman.*"): ("start-up: `magman run` opens the source, driver and "
-                                     "control step (numba) only when a session starts"),
+    ("magman.runtime", "magman.step"): ("start-up: `magman run` builds the control step "
+                                        "(numba) only when a session starts"),
     ("magman.scenario", "magman.surface"): ("start-up: the bowl's geometry (numba) only when "
                                             "a scenario checks its initial positions"),
     ("magman.sources", "magman.*"): SOURCES,
@@ -103,11 +104,14 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("magman.sources.raspi_ballpos", "magman.*"): VISION,
     ("magman.step", "magman.firmware"): ("optional: the C and PIL controller backends "
                                          "(the firmware core is built on first use)"),
-    ("magman.supervisor", "magman.*"): NUMBA,
-    ("magman.sweep", "magman.*"): ("start-up: a sweep imports the loop it runs (simulate or "
-                                   "simulate_batch) only when it runs"),
-    ("magman.twin", "magman.*"): ("start-up: the twin's child processes import the camera "
-                                  "model and renderer only where they run"),
+    ("magman.supervisor", "magman.coilfield"): NUMBA,
+    ("magman.supervisor", "magman.surface"): NUMBA,
+    ("magman.sweep", "magman.batch"): ("start-up: a sweep imports the loop it runs "
+                                       "(simulate_batch) only when it runs"),
+    ("magman.sweep", "magman.simulation"): ("start-up: a sweep imports the loop it runs "
+                                            "(simulate) only when it runs"),
+    ("magman.twin", "magman.vision.*"): ("start-up: the twin's camera process imports the "
+                                         "renderer only where it runs"),
     ("magman.view.*", "magman.*"): LATE,
     ("magman.vision.*", "magman.*"): VISION,
     ("magman.warmup", "magman.*"): WARMUP,

@@ -51,6 +51,7 @@ from magman.dynamics import PlantSpec, make_model
 from magman.measurement import Command
 from magman.metrics import compute_metrics
 from magman.protocol_device import DeviceEndpoint
+from magman.realtime import pin_to_cpu, realtime_priority
 from magman.scenario import Scenario
 from magman.sources.background import die_with_parent
 
@@ -314,8 +315,6 @@ class Twin:
         ready : callable, optional
             Called once when the device and camera listen (e.g. to print "ready").
         """
-        from magman.realtime import pin_to_cpu, realtime_priority
-
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         epoch = time.monotonic()
         try:
@@ -471,7 +470,6 @@ def _camera_main(pipe: Any, parent_end: Any, listener: socket.socket, udp: socke
     except Exception as exc:  # report, never hang the parent
         pipe.send(f"{type(exc).__name__}: {exc}")
         return
-    from magman.realtime import pin_to_cpu, realtime_priority
 
     realtime_priority(5)  # below the device and the control loop, above everything else
     pin_to_cpu("first")  # with the device: the camera is hardware too
