@@ -315,3 +315,24 @@ def test_profile_plot_warns_and_draws_the_figure():
     with pytest.warns(DeprecationWarning, match="plot_correction"):
         fig = correction_profile(n=11).plot()
     assert fig.axes
+
+
+def test_the_old_live_view_arguments_warn_and_still_open_a_view():
+    """runtime and twin take the view from the interface layer; the old port forms warn."""
+    import types
+
+    from magman.runtime import run_session
+    from magman.scenario import builtin_scenario
+    from magman.twin import Twin
+
+    sc = builtin_scenario("natural_oscillation")
+    with pytest.warns(DeprecationWarning, match="open_view"), pytest.raises(ValueError):
+        run_session(sc, "no-such-scheme://x", "null://", view_port=0)  # the URL fails first
+    holder = types.SimpleNamespace(scenario=sc, view=None)
+    urls = []
+    with pytest.warns(DeprecationWarning, match="LiveView"):
+        Twin.attach_view(holder, 0, announce=urls.append)
+    try:
+        assert urls == [holder.view.url] and holder.view.url.startswith("http://")
+    finally:
+        holder.view.close()

@@ -506,7 +506,8 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
                 duration_s: float | None = None, realtime: bool = True,
                 recorder: Any = None, ready: Callable[[], None] | None = None,
                 open_view: Callable[[], Any] | None = None,
-                announce: Callable[[str], Any] | None = None) -> dict[str, Any]:
+                announce: Callable[[str], Any] | None = None,
+                view_port: int | None = None) -> dict[str, Any]:
     """Open the source and the driver, run the scenario's control step, close; the report.
 
     Parameters
@@ -532,6 +533,8 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
         all-off button reaches the supervisor at the next tick, its stop ends the run.
     announce : callable, optional
         Called with the view's URL.
+    view_port : int, optional
+        Deprecated (one release): the port of a live view to open; use ``open_view``.
 
     Returns
     -------
@@ -545,6 +548,10 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     """
     from magman.step import make_control_step
 
+    if isinstance(open_view, int) and not isinstance(open_view, bool):
+        view_port, open_view = open_view, None  # the old positional view_port
+    if view_port is not None:
+        open_view = _view_on_port(scenario, view_port, "run")
     p = scenario.platform
     rate = p.rates.control_rate_hz
     source = open_source(source_url, scenario, clock=time.perf_counter)
@@ -693,3 +700,15 @@ class _OperatorGate(Driver):
     def close(self) -> None:
         """Close the wrapped driver (all off first)."""
         self.driver.close()
+
+
+def _view_on_port(scenario: Any, port: int, mode: str) -> Callable[[], Any]:
+    """The deprecated ``view_port`` form: a LiveView opened here (warns, one release)."""
+    import importlib
+    import warnings
+
+    warnings.warn("run_session(view_port=...) is deprecated: pass open_view=lambda: "
+                  "magman.view.live.LiveView(scenario, port, 'run', pace=False)",
+                  DeprecationWarning, stacklevel=3)
+    live = importlib.import_module("magman.view.live")
+    return lambda: live.LiveView(scenario, port, mode, pace=False)

@@ -239,8 +239,18 @@ class Twin:
         (``LiveView(twin.scenario, port, "twin", pace=False)``; the interface layer
         builds it, so this module imports no view code).  The page's all-off button is
         the device's emergency stop: commands are still received and acknowledged, but
-        every coil stays off until "drive" is pressed.
+        every coil stays off until "drive" is pressed.  A port number in place of
+        ``view`` (the old form) still opens one here, with a DeprecationWarning.
         """
+        if isinstance(view, int) and not isinstance(view, bool):
+            import importlib
+            import warnings
+
+            warnings.warn("Twin.attach_view(port) is deprecated: pass an open "
+                          "magman.view.live.LiveView(twin.scenario, port, 'twin', pace=False)",
+                          DeprecationWarning, stacklevel=2)
+            view = importlib.import_module("magman.view.live").LiveView(
+                self.scenario, view, "twin", pace=False)
         self.view = view
         if announce is not None:
             announce(self.view.url)
