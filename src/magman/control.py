@@ -26,6 +26,7 @@ import numpy as np
 
 from magman.coilfield import FieldModel
 from magman.params import BallParams, ParameterError, PIDGains, check_positive
+from magman.schema import Spec, declare
 from magman.surface import SurfaceOfRevolution
 
 REFERENCE_MASS_KG = 0.110
@@ -219,7 +220,12 @@ def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
-def _axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+def oscillation_axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit axes (n, 2) of n balls' oscillations and their normals, from ``axis_deg``.
+
+    One angle [deg] is every ball's; otherwise one per ball (a ParameterError names
+    ``controller.axis_deg``).
+    """
     if len(angles_deg) not in (1, n):
         raise ParameterError(f"controller.axis_deg needs 1 or {n} angles, got {angles_deg!r}")
     a = np.radians(np.resize(np.asarray(angles_deg, dtype=float), n))
@@ -340,7 +346,7 @@ class ReferenceTracking(Controller):
 
     def __init__(self, config: Config, ctx: ControlContext) -> None:
         super().__init__(config, ctx)
-        self.axis, self.perp = _axes(config.axis_deg, ctx.n_balls)
+        self.axis, self.perp = oscillation_axes(config.axis_deg, ctx.n_balls)
         amp, period = ideal_oscillation(config.speed_m_s, ctx.surface, ctx.ball.mass_kg,
                                         ctx.ball.inertance_kg, ctx.gravity_m_s2)
         self.reference = OscillationReference(config.speed_m_s, amp, period)
@@ -402,7 +408,7 @@ class NaturalOscillation(Controller):
         super().__init__(config, ctx)
         check_positive("controller.force_n", config.force_n, allow_zero=True)
         check_positive("controller.v_max_m_s", config.v_max_m_s)
-        self.axis, self.perp = _axes(config.axis_deg, ctx.n_balls)
+        self.axis, self.perp = oscillation_axes(config.axis_deg, ctx.n_balls)
         self._axis, self._perp = self.axis.tolist(), self.perp.tolist()
         self.radius = config.active_radius_m or ctx.flat_radius_m
         self.reset()
@@ -485,3 +491,20 @@ CONTROLLERS: dict[str, type[Controller]] = {
     c.name: c for c in (NaturalOscillation, ReferenceTracking, PositionHold)}
 """The thesis's controllers by scenario ``kind``; :mod:`magman.tasks` adds the others."""
 """Controller classes by scenario ``kind``."""
+
+
+# -- the ranges of the controllers' [controller] keys (magman.schema) --------------------
+
+AXIS_DEG_SPEC = Spec("deg", min_items=1, plausible=(-360.0, 360.0))
+"""Range of a controller's ``axis_deg``: one angle for every ball, or one per ball."""
+
+declare(NaturalOscillation.Config,
+        force_n=Spec("N", ge=0, plausible=(0, 1.0)),
+        v_max_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
+        active_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
+        axis_deg=AXIS_DEG_SPEC)
+declare(ReferenceTracking.Config,
+        speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)),
+        axis_deg=AXIS_DEG_SPEC, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
+declare(PositionHold.Config,
+        target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))

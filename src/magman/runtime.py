@@ -29,6 +29,7 @@ off in the middle of the tick.  The runtime counts them
 with code 1 (an event) when there was one.
 
 No tick does first-call work: before the devices are opened, :func:`warm_up`
+(:mod:`magman.step_warmup`)
 drives the control step through every path it can take (tracking, outliers,
 stale, late and future frames, NaN and off-bowl positions, coasting, a lost
 ball and all-off, re-acquisition, a re-locked estimator, a failing driver, the
@@ -51,9 +52,7 @@ what was granted (``sched_fifo_granted``, ``memory_locked``).
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
-import errno
 import gc
 import math
 import os
@@ -69,10 +68,19 @@ from typing import Any
 import numpy as np
 
 from magman import protocol
+from magman._version import __version__
+from magman.drivers import open_driver
 from magman.drivers.base import Driver, DriverStatus
 from magman.measurement import Command, Measurement
+from magman.metrics import compute_metrics
+from magman.realtime import lock_memory, pin_to_cpu, realtime_priority, unlock_memory
+from magman.sources import open_source
 from magman.sources.base import Source
-from magman.supervisor import MotionLimits, SupervisorConfig
+from magman.step_warmup import STAGE_FAULTS as STAGE_FAULTS
+from magman.step_warmup import WARM_UP_JITTER as WARM_UP_JITTER
+from magman.step_warmup import WarmUpInput as WarmUpInput
+from magman.step_warmup import warm_up as warm_up
+from magman.step_warmup import warm_up_inputs as warm_up_inputs
 
 TickHook = Callable[[int, float, list, Any, Command, dict], None]
 """Called after every tick with (index, t [s], measurements, driver status, command, stamps)."""
@@ -87,97 +95,6 @@ FIRST_TICKS = 300
 def rebase(m: Measurement, t0: float) -> Measurement:
     """``m`` with its times moved from ``time.perf_counter`` to a clock started at ``t0``."""
     return dataclasses.replace(m, capture_s=m.capture_s - t0, delivery_s=m.delivery_s - t0)
-
-
-def realtime_priority(priority: int = 10) -> str:
-    """Ask for SCHED_FIFO at ``priority`` for the calling thread; returns the policy obtained."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO {priority}"
-    except (PermissionError, OSError, AttributeError):
-        pass
-    try:
-        os.nice(-5)
-        return "SCHED_OTHER nice -5"
-    except (PermissionError, OSError):
-        return "SCHED_OTHER"
-
-
-_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # <sys/mman.h> on Linux
-_CAP_IPC_LOCK = 14  # <linux/capability.h>
-
-
-def lock_memory() -> tuple[bool, str]:
-    """Keep the process's pages in RAM (``mlockall``); returns (granted, how or why not).
-
-    ``MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT``: every page the process has
-    touched, or will touch, stays resident (no swap-out, no reclaim of library
-    code under memory pressure, hence no major page fault inside a tick), and
-    nothing is populated ahead: without ``MCL_ONFAULT`` the kernel would fault
-    in every mapping at once (0.2 s here) and each later allocation whole, in
-    the tick that makes it (a new chunk of the tick log: 2-10 ms).  A kernel
-    without ``MCL_ONFAULT`` (before 4.4) gets ``MCL_CURRENT`` alone.
-
-    Attempted only where it cannot make a later allocation fail: with the
-    ``CAP_IPC_LOCK`` capability or an unlimited ``RLIMIT_MEMLOCK`` (under a
-    finite limit, locked future pages would turn the first allocation beyond it
-    into an out-of-memory error in the middle of a run).
-    """
-    if not sys.platform.startswith("linux"):
-        return False, f"not on {sys.platform}"
-    import resource
-
-    soft = resource.getrlimit(resource.RLIMIT_MEMLOCK)[0]
-    if soft != resource.RLIM_INFINITY and not _has_capability(_CAP_IPC_LOCK):
-        return False, (f"RLIMIT_MEMLOCK is {soft} bytes and no CAP_IPC_LOCK "
-                       "(ulimit -l unlimited, or setcap cap_ipc_lock)")
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
-            return True, "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)"
-        err = ctypes.get_errno()
-        if err == errno.EINVAL and libc.mlockall(_MCL_CURRENT) == 0:
-            return True, "mlockall(MCL_CURRENT) (no MCL_ONFAULT in this kernel)"
-        return False, f"mlockall: {os.strerror(ctypes.get_errno() or err)}"
-    except (OSError, AttributeError) as exc:
-        return False, f"mlockall: {exc}"
-
-
-def unlock_memory() -> None:
-    """Undo :func:`lock_memory` (``munlockall``); never raises."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).munlockall()
-
-
-def _has_capability(bit: int) -> bool:
-    """The calling thread has capability ``bit`` in its effective set (Linux /proc)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("CapEff:"):
-                    return bool(int(line.split()[1], 16) >> bit & 1)
-    except (OSError, ValueError):
-        pass
-    return False
-
-
-def pin_to_cpu(which: str = "last") -> str:
-    """Keep the calling thread on one CPU, the ``"first"`` or the ``"last"``; returns it.
-
-    On the hardware-in-the-loop bench the twin (``"first"``) stands in for devices that
-    have processors of their own: on a machine with two or more CPUs the control loop
-    (``"last"``) then never waits for the plant's integration on its own core.  With
-    one CPU, or where affinity cannot be set, nothing changes (returns ``""``).
-    """
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-        if len(cpus) < 2:
-            return ""
-        cpu = cpus[-1] if which == "last" else cpus[0]
-        os.sched_setaffinity(0, {cpu})
-        return f"cpu {cpu}"
-    except (AttributeError, OSError):
-        return ""
 
 
 class WallClock:
@@ -573,8 +490,6 @@ class RunHistory:
 
 def task_metrics(history: RunHistory) -> dict[str, Any]:
     """The scenario's metrics from a run's histories (``estimate_rms_m`` dropped, see above)."""
-    from magman.metrics import compute_metrics
-
     finite = np.all(np.isfinite(history.estimates.reshape(len(history.t), -1)), axis=1)
     if len(history.t) < 10 or not np.any(finite):
         return {}
@@ -587,226 +502,12 @@ def task_metrics(history: RunHistory) -> dict[str, Any]:
 
 # -- one session: URLs in, report out -------------------------------------------------------
 
-WARM_UP_JITTER = (0.0, 0.0, 0.31, 1e-3, 0.6, 0.05, 2e-4, 0.9)
-"""Offsets of the warm-up's ticks from the control grid [periods], in turn (two on it).
-
-A wall clock wakes off the grid, and an interval that is not a whole number of
-control periods takes other code in the estimators (and other numba argument
-types) than one that is; the warm-up has both, and ticks several periods late."""
-
-WarmUpInput = tuple[float, list[Measurement], DriverStatus, str | None]
-"""One warm-up tick: (t_s, measurements, driver status, stage fault or None)."""
-
-STAGE_FAULTS = ("estimator_nan", "controller_nan", "allocation_nan", "operator_off")
-"""What :func:`warm_up` makes go wrong inside the step (no input can cause the first
-three: the gate refuses non-finite positions), one tick each."""
-
-
-def warm_up_inputs(scenario: Any) -> list[WarmUpInput]:
-    """A synthetic run that takes the control step through every path it has.
-
-    Balls at rest at the scenario's initial positions, seen by a camera at its
-    rate and latency, ticks off the control grid (:data:`WARM_UP_JITTER`), in
-    phases (each long enough for the scenario's ``[supervisor]`` timeouts):
-
-    1. the first tick's backlog (frames late, out of order, none acknowledged yet),
-       then tracking with coils on: one frame per camera period, two at once,
-       ticks several periods late;
-    2. bad frames between good ones: an outlier, a duplicate, an out-of-order
-       frame, one captured in the future, a NaN capture time, NaN, infinite and
-       off-bowl (finite, absurd) positions;
-    3. a re-lock: ``reacquire_frames + 1`` consistent frames far from the estimate
-       (the estimator is reset there);
-    4. no frames: coasting, a late tick, the ball lost and all coils off, then a
-       frame too old on arrival;
-    5. re-acquisition (``reacquire_frames`` frames) and the controller's restart;
-    6. frames without ball 0 until it is lost (the others seen), re-acquisition;
-    7. the driver: not ok, an acknowledgement older than ``driver_timeout_s``, none yet;
-    8. the stages' faults (:data:`STAGE_FAULTS`), one tick each, for :func:`warm_up`.
-
-    Returns
-    -------
-    list of (t_s, measurements, driver_status, stage_fault)
-        Times [s] on the clock the step was reset at (0), increasing.
-    """
-    p = scenario.platform
-    dt = 1.0 / p.rates.control_rate_hz
-    per_frame = max(1, int(round(1.0 / (p.camera.rate_hz * dt))))  # ticks per frame
-    cfg = getattr(scenario, "supervisor", None) or SupervisorConfig()
-    age = min(p.camera.latency_s, 0.5 * cfg.max_frame_age_s)  # accepted frames' age [s]
-    home = np.array(scenario.initial.arrays()[0], dtype=float).reshape(-1, 2)
-    rho = np.hypot(home[:, 0], home[:, 1])
-    unit = np.where(rho[:, None] > 1e-9, home / np.maximum(rho, 1e-9)[:, None], [1.0, 0.0])
-    # far: across the centre at 0.6 of the bowl's radius -- beyond any gate of the
-    # estimate (>= 0.6 rho_max away), on the bowl
-    far = -0.6 * MotionLimits.from_scenario(scenario).bowl_radius_m * unit
-    lost_ticks = int(math.ceil(cfg.lost_timeout_s / dt)) + 2 * per_frame
-    gap_ticks = int(math.ceil(1.5 * cfg.max_frame_age_s / dt)) + per_frame
-    out: list[WarmUpInput] = []
-    ok = DriverStatus(ok=True, last_ack_age_s=0.5 * dt)
-    st = {"k": 0, "fid": 0, "cap": -math.inf, "where": home}
-
-    def tick(frames: list[Measurement] = (), status: DriverStatus = ok,
-             fault: str | None = None, late: int = 0) -> float:
-        st["k"] += 1 + late
-        k = st["k"]
-        t = k * dt + WARM_UP_JITTER[k % len(WARM_UP_JITTER)] * dt
-        out.append((t, list(frames), status, fault))
-        return t
-
-    def now() -> float:  # the next tick's time
-        k = st["k"] + 1
-        return k * dt + WARM_UP_JITTER[k % len(WARM_UP_JITTER)] * dt
-
-    def frame(pos: np.ndarray | None = None, capture: float | None = None,
-              fid: int | None = None) -> Measurement:
-        t = now()
-        c = t - age if capture is None else capture
-        if fid is None:
-            st["fid"] += 1
-            fid = st["fid"]
-        if capture is None:  # the newest capture the gate took (an outlier's too)
-            st["cap"] = c
-        return Measurement(c, min(t, c + age) if math.isfinite(c) else t,
-                           np.array(st["where"] if pos is None else pos, dtype=float),
-                           "warm-up", fid)
-
-    def slot(frames: list[Measurement] | None = None, **kw: Any) -> None:
-        """One camera period: a frame (or ``frames``) at its first tick, none after."""
-        tick([frame()] if frames is None else frames, **kw)
-        for _ in range(per_frame - 1):
-            tick()
-
-    # 1. backlog of the first tick (captured before the loop's time zero), tracking
-    backlog = [frame(capture=-0.3), frame(capture=-0.25 - cfg.max_frame_age_s),
-               frame(capture=-0.2)]
-    tick(backlog[::-1] + [frame()], status=DriverStatus(ok=True))  # no ack yet (NaN age)
-    for _ in range(per_frame - 1):
-        tick()
-    for _ in range(4):
-        slot()
-    tick([frame(capture=now() - age - 0.5 * dt), frame()])  # two frames in one tick
-    tick(late=3)  # a late tick between frames
-    tick([frame()], late=2)  # and one with a frame
-    for _ in range(3):
-        slot()
-    # 2. bad frames, each followed by a good one (the ball is never lost)
-    nan_row = home.copy()
-    nan_row[0] = np.nan
-    inf_row = home.copy()
-    inf_row[0] = np.inf
-    off_bowl = home.copy()
-    off_bowl[0] = 1e30
-    bad = [lambda: [frame(far)],  # outlier
-           lambda: [frame(nan_row)], lambda: [frame(inf_row)], lambda: [frame(off_bowl)],
-           lambda: [frame(capture=math.nan)],  # no capture time
-           lambda: [frame(capture=now() + dt)],  # from the future
-           lambda: [frame(capture=st["cap"], fid=st["fid"])],  # duplicate
-           lambda: [frame(capture=st["cap"] - 0.5 * dt)]]  # out of order
-    for make in bad:
-        slot(make())
-        slot()
-    # 3. re-lock: consistent frames far from the estimate reset it there
-    st["where"] = far
-    for _ in range(cfg.reacquire_frames + 3):
-        slot()
-    # 4. no frames: coast, a late tick, lost, all off; then a frame too old on arrival
-    # (newer than the last one taken: older ones are stale before they are late)
-    tick(late=3)
-    for _ in range(max(lost_ticks, gap_ticks)):
-        tick()
-    slot([frame(capture=now() - 1.25 * cfg.max_frame_age_s)])
-    # 5. re-acquire at home, the controller restarts
-    st["where"] = home
-    for _ in range(cfg.reacquire_frames + 4):
-        slot()
-    # 6. ball 0 unseen while the others are: lost, then re-acquired
-    for _ in range(lost_ticks // per_frame + 1):
-        slot([frame(nan_row)])
-    for _ in range(cfg.reacquire_frames + 4):
-        slot()
-    # 7. the driver: failing, silent, not yet acknowledged, healthy again
-    for status in (DriverStatus(ok=False, message="warm-up"), DriverStatus(ok=False),
-                   DriverStatus(ok=True, last_ack_age_s=2.0 * cfg.driver_timeout_s),
-                   DriverStatus(ok=True), ok, ok):
-        tick([frame()], status=status)
-    for _ in range(2):
-        slot()
-    # 8. the stages' own faults, each followed by recovery
-    for fault in STAGE_FAULTS:
-        tick([frame()], fault=fault)
-        for _ in range(2 * per_frame - 1):
-            tick([frame()] if st["k"] % per_frame == 0 else [])
-    return out
-
-
-def warm_up(step: Any, scenario: Any) -> int:
-    """Drive ``step`` through :func:`warm_up_inputs`, then reset it; returns the ticks run.
-
-    After this no path of the step does first-call work (numba compilation or
-    cache loading for a new argument type, a lazy import, a cache filled)
-    inside a real tick.  The stage faults (:data:`STAGE_FAULTS`) are made by
-    wrapping the stage of a :class:`magman.step.ControlStep` for one tick (its
-    output NaN, or the operator's all-off); another backend (the firmware's)
-    gets the inputs alone.  The reset at the end leaves the step as a new one
-    (tested: a warmed-up step computes what a fresh step computes).
-    """
-    inputs = warm_up_inputs(scenario)
-    try:
-        for t, meas, status, fault in inputs:
-            with _stage_fault(step, fault):
-                step.step(t, meas, driver_status=status)
-    finally:
-        step.reset()
-    return len(inputs)
-
-
-def _nan_like(result: Any) -> Any:
-    """A stage's output with its numbers NaN (an allocation result: its activations)."""
-    if hasattr(result, "activations"):  # AllocationResult
-        return dataclasses.replace(result, activations=np.full_like(result.activations,
-                                                                     np.nan))
-    return np.full_like(np.asarray(result, dtype=float), np.nan)
-
-
-@contextlib.contextmanager
-def _stage_fault(step: Any, fault: str | None) -> Any:
-    """For the block: one stage of ``step`` misbehaves as ``fault`` names (None: nothing)."""
-    stages = {"estimator_nan": ("estimator", "update"), "controller_nan": ("controller", "compute"),
-              "allocation_nan": ("allocator", "solve")}
-    if fault == "operator_off":
-        sup = getattr(step, "supervisor", None)
-        if not hasattr(sup, "operator_off"):
-            yield
-            return
-        sup.operator_off = True
-        try:
-            yield
-        finally:
-            sup.operator_off = False
-        return
-    obj = getattr(step, stages[fault][0], None) if fault in stages else None
-    name = stages[fault][1] if fault in stages else ""
-    method = getattr(obj, name, None)
-    if method is None:
-        yield
-        return
-
-    def faulty(*args: Any, **kwargs: Any) -> Any:
-        return _nan_like(method(*args, **kwargs))
-
-    setattr(obj, name, faulty)  # the instance's attribute shadows the class's method
-    try:
-        yield
-    finally:
-        delattr(obj, name)
-
-
 def run_session(scenario: Any, source_url: str, driver_url: str,
                 duration_s: float | None = None, realtime: bool = True,
                 recorder: Any = None, ready: Callable[[], None] | None = None,
-                view_port: int | None = None, announce: Callable[[str], Any] | None = None
-                ) -> dict[str, Any]:
+                open_view: Callable[[], Any] | None = None,
+                announce: Callable[[str], Any] | None = None,
+                view_port: int | None = None) -> dict[str, Any]:
     """Open the source and the driver, run the scenario's control step, close; the report.
 
     Parameters
@@ -825,11 +526,15 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
         called once the devices answer, so that bad input writes nothing.
     ready : callable, optional
         Called when the devices are open, just before the first tick.
-    view_port : int, optional
-        Serve a live view on this port (:class:`magman.view.live.LiveView`); its
+    open_view : callable, optional
+        Opens the live view once the control step is warm (e.g. ``lambda:
+        magman.view.live.LiveView(scenario, port, "run", pace=False)``; the
+        interface layer builds it, so this module imports no view code); its
         all-off button reaches the supervisor at the next tick, its stop ends the run.
     announce : callable, optional
         Called with the view's URL.
+    view_port : int, optional
+        Deprecated (one release): the port of a live view to open; use ``open_view``.
 
     Returns
     -------
@@ -841,11 +546,12 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     ValueError
         Bad URL, missing device (nothing is left open).
     """
-    from magman._version import __version__
-    from magman.drivers import open_driver
-    from magman.sources import open_source
     from magman.step import make_control_step
 
+    if isinstance(open_view, int) and not isinstance(open_view, bool):
+        view_port, open_view = open_view, None  # the old positional view_port
+    if view_port is not None:
+        open_view = _view_on_port(scenario, view_port, "run")
     p = scenario.platform
     rate = p.rates.control_rate_hz
     source = open_source(source_url, scenario, clock=time.perf_counter)
@@ -853,10 +559,8 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     step = make_control_step(scenario)
     warm_up(step, scenario)
     view = None
-    if view_port is not None:
-        from magman.view.live import LiveView
-
-        view = LiveView(scenario, view_port, "run", pace=False)  # a busy port: ValueError
+    if open_view is not None:
+        view = open_view()  # a busy port: ValueError
         if announce is not None:
             announce(view.url)
     try:
@@ -996,3 +700,15 @@ class _OperatorGate(Driver):
     def close(self) -> None:
         """Close the wrapped driver (all off first)."""
         self.driver.close()
+
+
+def _view_on_port(scenario: Any, port: int, mode: str) -> Callable[[], Any]:
+    """The deprecated ``view_port`` form: a LiveView opened here (warns, one release)."""
+    import importlib
+    import warnings
+
+    warnings.warn("run_session(view_port=...) is deprecated: pass open_view=lambda: "
+                  "magman.view.live.LiveView(scenario, port, 'run', pace=False)",
+                  DeprecationWarning, stacklevel=3)
+    live = importlib.import_module("magman.view.live")
+    return lambda: live.LiveView(scenario, port, mode, pace=False)

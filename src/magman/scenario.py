@@ -31,43 +31,63 @@ weaker than the controller believes.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from magman.allocation import AllocationParams
-from magman.control import CONTROLLERS as _SINGLE
-from magman.control import Controller, NaturalOscillation, PositionHold, ReferenceTracking
-from magman.faults import FaultConfig
+from magman.loop_params import AllocationParams, FaultConfig, SupervisorConfig
 from magman.params import (
     BallParams,
     ParameterError,
     Platform,
 )
 from magman.registry import Registry
-from magman.schema import Key, Spec, build, check_value, declare, key, spec_of, validate, walk
-from magman.supervisor import SupervisorConfig
+from magman.schema import Key, Spec, build, check_value, key, spec_of, type_hints, validate, walk
+
+if TYPE_CHECKING:
+    from magman.control import Controller
+
+_C = TypeVar("_C", bound=type)
+
+# The package's own controllers and estimators are looked up by module name on first
+# use, as the plugins' entry points are: a scenario is parameters only (layer 0 of
+# docs/architecture.md) and imports none of the control step's code.
+_BUILTIN_CONTROLLERS = (("magman.control", "CONTROLLERS"), ("magman.tasks", "TASK_CONTROLLERS"))
 
 
 def _all_controllers() -> dict[str, type[Controller]]:
-    from magman.tasks import TASK_CONTROLLERS
+    out: dict[str, type[Controller]] = {}
+    for module, table in _BUILTIN_CONTROLLERS:
+        out.update(getattr(importlib.import_module(module), table))
+    return out
 
-    return {**_SINGLE, **TASK_CONTROLLERS}
+
+def _controller_base() -> type[Controller]:
+    return importlib.import_module("magman.control").Controller
 
 
-CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers)
+CONTROLLERS = Registry("controller", "magman.controllers", _all_controllers,
+                       base=_controller_base)
 """Every controller class by scenario ``kind``: built-ins, registered, entry points."""
 
 
-def _estimator_kinds() -> list[str]:
-    from magman.estimation import ESTIMATORS
+def register_controller(cls: _C, name: str | None = None) -> _C:
+    """Make a :class:`~magman.control.Controller` subclass available to scenarios.
 
-    return list(ESTIMATORS)
+    Usable as a decorator.  ``name`` defaults to ``cls.name``, the value of
+    ``[controller] kind`` that selects it.
+    """
+    return CONTROLLERS.register(cls, name)
+
+
+def _estimator_kinds() -> list[str]:
+    return list(importlib.import_module("magman.estimation").ESTIMATORS)
 
 
 @dataclass(frozen=True)
@@ -325,58 +345,6 @@ def _asdict(obj: Any) -> Any:
     return obj
 
 
-# -- ranges of parameter dataclasses defined where magman.schema is not imported -------------
-
-declare(AllocationParams,
-        regularization=Spec("N^2", gt=0, plausible=(1e-15, 1.0)),
-        exclusion_radius_m=Spec("m", ge=0, plausible=(0, 0.1)),
-        max_iterations=Spec(ge=1, plausible=(1, 100_000)))
-_ANGLES = Spec("deg", min_items=1, plausible=(-360.0, 360.0))
-declare(NaturalOscillation.Config,
-        force_n=Spec("N", ge=0, plausible=(0, 1.0)),
-        v_max_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
-        active_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-        axis_deg=_ANGLES)
-declare(ReferenceTracking.Config,
-        speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)),
-        axis_deg=_ANGLES, phase_s=Spec("s", min_items=1, plausible=(-100.0, 100.0)))
-declare(PositionHold.Config,
-        target_m=Spec("m", min_items=1, plausible=(-0.5, 0.5)))
-
-
-def _declare_tasks() -> None:
-    from magman.tasks import ExitVelocity, SyncOscillation, TrajectoryTracking
-
-    declare(SyncOscillation.Config,
-            speed_m_s=Spec("m/s", gt=0, plausible=(0, 2.0)), axis_deg=_ANGLES,
-            start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-            phase_gain=Spec("-", plausible=(-100.0, 100.0)),
-            phase_integral_gain=Spec("-", plausible=(-100.0, 100.0)),
-            max_speed_change=Spec("-", ge=0, plausible=(0, 1.0)),
-            speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
-            launch_tolerance_m=Spec("m", ge=0, plausible=(0, 0.1)),
-            safety_margin_m=Spec("m", ge=0, plausible=(0, 0.1)),
-            safety_horizon_s=Spec("s", ge=0, plausible=(0, 10.0)))
-    declare(TrajectoryTracking.Config,
-            path=Spec(choices=("circle", "figure_eight")),
-            size_m=Spec("m", gt=0, plausible=(0, 0.5)),
-            margin=Spec("-", gt=0, le=1.0),
-            v_cap_m_s=Spec("m/s", gt=0, plausible=(0, 5.0)),
-            lead_in_s=Spec("s", ge=0, plausible=(0, 1e3)))
-    declare(ExitVelocity.Config,
-            heights_m=Spec("m", gt=0, min_items=1, plausible=(0, 0.1)),
-            direction_deg=Spec("deg", plausible=(-360.0, 360.0)),
-            start_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-            release_radius_m=Spec("m", ge=0, plausible=(0, 0.5)),
-            hold_s=Spec("s", ge=0, plausible=(0, 100.0)),
-            speed_gain_n_s_m=Spec("N s/m", ge=0, plausible=(0, 1e3)),
-            ramp_fraction=Spec("-", gt=0, le=1.0),
-            force_limit_n=Spec("N", gt=0, plausible=(0, 10.0)))
-
-
-_declare_tasks()
-
-
 # -- TOML ----------------------------------------------------------------------------
 
 def _is_table(tp: Any) -> bool:
@@ -385,9 +353,7 @@ def _is_table(tp: Any) -> bool:
 
 def _layout() -> tuple[dict[str, type], dict[str, type], list[str], list[str]]:
     """(platform tables, scenario tables, top-level keys, [controller] keys) of a file."""
-    from magman.schema import _hints
-
-    ph, sh = _hints(Platform), _hints(Scenario)
+    ph, sh = type_hints(Platform), type_hints(Scenario)
     platform = {f.name: ph[f.name] for f in fields(Platform)}
     tables = {f.name: sh[f.name] for f in fields(Scenario)
               if f.name != "platform" and _is_table(sh[f.name])}
@@ -405,8 +371,6 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     ParameterError
         Naming the dotted key and the value of the first bad entry.
     """
-    from magman.schema import _hints
-
     if not isinstance(data, dict):
         raise ParameterError(f"a scenario must be a table of keys, got {data!r}")
     platform_t, tables_t, top_keys, ctrl_keys = _layout()
@@ -431,7 +395,7 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
         platform = Platform(**parts)
     except (TypeError, ValueError) as exc:
         raise ParameterError(str(exc)) from None
-    sh = _hints(Scenario)
+    sh = type_hints(Scenario)
     ctrl = dict(data.get("controller", {}))
     ctrl_kwargs = {}
     for k in ctrl_keys:
@@ -458,10 +422,8 @@ def file_keys() -> Iterator[Key]:
     A table is a :class:`~magman.schema.Key` too (its type is the dataclass);
     a controller's keys come once per ``kind``, with that kind in ``context``.
     """
-    from magman.schema import _hints
-
     platform_t, tables_t, top, ctrl = _layout()
-    sh = _hints(Scenario)
+    sh = type_hints(Scenario)
     defaults = Scenario()
     for k in top:
         yield Key((k,), sh[k], spec_of(Scenario, k), getattr(defaults, k))

@@ -4,7 +4,7 @@ A :class:`Twin` is two processes that behave like the real coil modules and
 the real camera, and know nothing about the controller:
 
 * the **device** (this process): listens on ``UDP HOST:PORT`` and speaks the
-  device side of :mod:`magman.protocol` version 2 (:class:`~magman.protocol.DeviceEndpoint`:
+  device side of :mod:`magman.protocol` version 2 (:class:`~magman.protocol_device.DeviceEndpoint`:
   one endpoint of ``modules`` modules, each with its session and sequence state, ACKs
   with currents and its 50 ms watchdog; ERROR replies; a boot id per process, so
   the twin stays "powered" between runs and every run is a new session).  It integrates the
@@ -48,6 +48,10 @@ from magman import protocol
 from magman._version import __version__
 from magman.coilfield import activation_to_weight
 from magman.dynamics import PlantSpec, make_model
+from magman.measurement import Command
+from magman.metrics import compute_metrics
+from magman.protocol_device import DeviceEndpoint
+from magman.realtime import pin_to_cpu, realtime_priority
 from magman.scenario import Scenario
 from magman.sources.background import die_with_parent
 
@@ -172,7 +176,7 @@ class Twin:
         if k % m or k // m > protocol.MAX_COILS:
             raise ValueError(f"--modules {m} must divide the {k} coils into modules of at "
                              f"most {protocol.MAX_COILS}")
-        self.device = protocol.DeviceEndpoint([k // m] * m, p.coils.i_max_a)
+        self.device = DeviceEndpoint([k // m] * m, p.coils.i_max_a)
         self.udp, self.tcp = bind_sockets(config.host, config.port)
         self.w = np.zeros(p.coils.n_coils)
         self.t_plant = 0.0
@@ -228,21 +232,30 @@ class Twin:
         self._n_hist += 1
 
     # -- live view -----------------------------------------------------------------------------
-    def attach_view(self, port: int, announce: Any = None) -> None:
+    def attach_view(self, view: Any, announce: Any = None) -> None:
         """Serve a live view of the plant (true state, held activations, device counters).
 
-        The page's all-off button is the device's emergency stop: commands are still
-        received and acknowledged, but every coil stays off until "drive" is pressed.
+        ``view`` is an open :class:`magman.view.live.LiveView` of this twin's scenario
+        (``LiveView(twin.scenario, port, "twin", pace=False)``; the interface layer
+        builds it, so this module imports no view code).  The page's all-off button is
+        the device's emergency stop: commands are still received and acknowledged, but
+        every coil stays off until "drive" is pressed.  A port number in place of
+        ``view`` (the old form) still opens one here, with a DeprecationWarning.
         """
-        from magman.view.live import LiveView
+        if isinstance(view, int) and not isinstance(view, bool):
+            import importlib
+            import warnings
 
-        self.view = LiveView(self.scenario, port, "twin", pace=False)
+            warnings.warn("Twin.attach_view(port) is deprecated: pass an open "
+                          "magman.view.live.LiveView(twin.scenario, port, 'twin', pace=False)",
+                          DeprecationWarning, stacklevel=2)
+            view = importlib.import_module("magman.view.live").LiveView(
+                self.scenario, view, "twin", pace=False)
+        self.view = view
         if announce is not None:
             announce(self.view.url)
 
     def _publish(self, k: int, now: float) -> None:
-        from magman.measurement import Command
-
         view = self.view
         if not view.publisher.due(now):
             view.publisher.poll_controls()
@@ -312,8 +325,6 @@ class Twin:
         ready : callable, optional
             Called once when the device and camera listen (e.g. to print "ready").
         """
-        from magman.runtime import pin_to_cpu, realtime_priority
-
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         epoch = time.monotonic()
         try:
@@ -421,7 +432,6 @@ class Twin:
         (the last :data:`HISTORY_S` seconds)."""
         if self._n_hist < 10:
             return None
-        from magman.metrics import compute_metrics
 
         n = len(self._hist_t)
         order = np.arange(self._n_hist - min(self._n_hist, n), self._n_hist) % n
@@ -470,7 +480,6 @@ def _camera_main(pipe: Any, parent_end: Any, listener: socket.socket, udp: socke
     except Exception as exc:  # report, never hang the parent
         pipe.send(f"{type(exc).__name__}: {exc}")
         return
-    from magman.runtime import pin_to_cpu, realtime_priority
 
     realtime_priority(5)  # below the device and the control loop, above everything else
     pin_to_cpu("first")  # with the device: the camera is hardware too
