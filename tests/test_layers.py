@@ -84,7 +84,9 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     # package) is rewriting: not touched in this pass
     ("magman.batch", "magman.*"): OWNED,
     ("magman.simulation", "magman.*"): OWNED,
-    ("magman.firmware", "magman.*"): OWNED,
+    ("magman.firmware.*", "magman.*"): ("start-up: the C core's backends, cycle model and "
+                                        "vectors build on the Python step, the plant and "
+                                        "simulate(); each is imported where that part runs"),
     ("magman.figure_workers", "magman.*"): OWNED,
     ("magman.plotting", "magman.*"): OWNED,
     ("magman.envs.vector", "magman.*"): OWNED,
@@ -255,7 +257,7 @@ def test_no_private_names_across_modules():
     # the private names used by modules being rewritten elsewhere (see the report of
     # issue 21): they leave with those modules' redesign
     owned = ("magman.batch:", "magman.simulation:", "magman.envs.vector:",
-             "magman.figure_workers:", "magman.firmware:")
+             "magman.figure_workers:")
     bad = [u for u in uses if not u.startswith(owned)]
     assert not bad, "private names used across modules:\n" + "\n".join(bad)
 

@@ -29,6 +29,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = ["FigureWorkers", "start_figure_workers", "simulation_figure_names"]
 
 _ORDER = ("top_view", "time_series", "phase_portrait", "activations", "estimate",
@@ -79,7 +81,6 @@ def _warm(half: int) -> None:
     """
     import io
 
-    import numpy as np
     from matplotlib.patches import Rectangle
 
     from magman.plotting import Figure

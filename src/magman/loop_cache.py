@@ -30,6 +30,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numba
+
 __all__ = ["BACKGROUND_ENV", "compile_in_background", "mark_ready", "marker_path", "ready"]
 
 BACKGROUND_ENV = "MAGMAN_BACKGROUND_COMPILE"
@@ -42,8 +44,6 @@ _SOURCES = ("batch.py", "allocation.py", "coilfield.py", "estimation.py", "surfa
 
 
 def _key() -> str:
-    import numba
-
     root = Path(__file__).parent
     h = hashlib.sha256()
     h.update(f"{sys.version} {sys.prefix} numba {numba.__version__}".encode())

@@ -348,7 +348,7 @@ class V1AckMsg:
 Message = CommandMsg | AckMsg | ErrorMsg | PositionsMsg | ImageMsg
 
 
-def _frame(mtype: int, flags: int, seq: int, payload: bytes,
+def encode_frame(mtype: int, flags: int, seq: int, payload: bytes,
            version: int = CONTROLLER_LINK_VERSION) -> bytes:
     """A frame with a CRC; the default version byte is the controller-device link's."""
     body = _HEADER.pack(MAGIC, version, mtype, flags, seq & 0xFFFFFFFF) + payload
@@ -368,7 +368,7 @@ def encode_command(seq: int, activations: np.ndarray, host_time_us: int = 0,
     if all_off:
         q = np.zeros_like(q)
     payload = _CMD.pack(session, host_time_us & 0xFFFFFFFF, module, 0, q.size) + q.tobytes()
-    return _frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload, VERSION)
+    return encode_frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload, VERSION)
 
 
 def encode_ack(seq: int, cmd_seq: int, host_time_us: int = 0, status: int = 0,
@@ -381,7 +381,7 @@ def encode_ack(seq: int, cmd_seq: int, host_time_us: int = 0, status: int = 0,
     payload = _ACK.pack(session & 0xFFFFFFFF, cmd_seq & 0xFFFFFFFF, host_time_us & 0xFFFFFFFF,
                         boot_id & 0xFFFFFFFF, module, status & 0xFF, rx_errors & 0xFFFF,
                         ma.size) + ma.tobytes()
-    return _frame(ACK, 0, seq, payload, VERSION)
+    return encode_frame(ACK, 0, seq, payload, VERSION)
 
 
 def encode_error(seq: int, reason: int, module: int, boot_id: int, detail: int,
@@ -391,7 +391,7 @@ def encode_error(seq: int, reason: int, module: int, boot_id: int, detail: int,
     echo = bytes(rejected[:16]).ljust(16, b"\x00")
     payload = _ERR.pack(reason, module, version_min, version_max, boot_id & 0xFFFFFFFF,
                         detail & 0xFFFFFFFF, echo)
-    return _frame(ERROR, 0, seq, payload, version_max)
+    return encode_frame(ERROR, 0, seq, payload, version_max)
 
 
 def encode_positions(seq: int, capture_us: int, send_us: int, positions_m: np.ndarray) -> bytes:
@@ -400,7 +400,7 @@ def encode_positions(seq: int, capture_us: int, send_us: int, positions_m: np.nd
     if p.shape[0] > MAX_BALLS:
         raise ProtocolError(f"at most {MAX_BALLS} balls per frame, got {p.shape[0]}")
     payload = _POS.pack(capture_us, send_us, p.shape[0], b"\x00" * 3) + p.tobytes()
-    return _frame(POSITIONS, 0, seq, payload, VERSION)
+    return encode_frame(POSITIONS, 0, seq, payload, VERSION)
 
 
 def encode_image(seq: int, capture_us: int, send_us: int, image: np.ndarray) -> bytes:
@@ -415,14 +415,14 @@ def encode_image(seq: int, capture_us: int, send_us: int, image: np.ndarray) -> 
     if a.size > MAX_IMAGE_BYTES:
         raise ProtocolError(f"image of {a.size} bytes exceeds {MAX_IMAGE_BYTES}")
     payload = _IMG.pack(capture_us, send_us, w, h, c, 0, b"\x00\x00") + a.tobytes()
-    return _frame(IMAGE, 0, seq, payload, VERSION)
+    return encode_frame(IMAGE, 0, seq, payload, VERSION)
 
 
 def encode_v1_command(seq: int, n_coils: int, host_time_us: int = 0,
                       all_off: bool = True) -> bytes:
     """A version-1 COMMAND with zero codes (the PC's legacy probe: ALL_OFF by default)."""
     payload = _V1_CMD.pack(host_time_us & 0xFFFFFFFF, n_coils) + bytes(2 * n_coils)
-    return _frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload, LEGACY_VERSION)
+    return encode_frame(COMMAND, FLAG_ALL_OFF if all_off else 0, seq, payload, LEGACY_VERSION)
 
 
 def _checked(frame: bytes | bytearray | memoryview) -> tuple[bytes, int, int, int, int, int]:

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from magman import loop_cache
 from magman.camera import CameraModel, ModelSensor, Sensor
 from magman.coilfield import (
     _force_many_kernel,
@@ -43,11 +44,12 @@ from magman.coilfield import (
 from magman.coilfield import force as coil_force
 from magman.dynamics import PlantModel, PlantSpec, make_model
 from magman.faults import FaultInjector, SimulatedLink, fault_metrics
+from magman.loop_params import WARM_UP_TICKS
 from magman.measurement import Command
+from magman.params import ParameterError
 from magman.scenario import Scenario
 from magman.sources.model import ModelSource, Truth
 from magman.step import build_estimator, controller_field, make_control_step
-from magman.warmup import WARM_UP_TICKS
 
 __all__ = ["ENGINES", "SimulationResult", "compiled_reason", "simulate", "build_estimator",
            "build_sensor", "build_source", "controller_field"]
@@ -278,13 +280,9 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
     SimulationResult
     """
     if engine not in ENGINES:
-        from magman.params import ParameterError
-
         raise ParameterError(f"engine = {engine!r}: expected one of {', '.join(ENGINES)}")
     if engine != "objects":
         why = compiled_reason(scenario, plant_model, recorder, on_tick, controls)
-        from magman import loop_cache
-
         if why is None and (engine == "compiled" or loop_cache.ready()):
             from magman.batch import simulate_compiled
 
@@ -293,8 +291,6 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
             if result is not None:
                 return result
         elif why is not None and engine == "compiled":
-            from magman.params import ParameterError
-
             raise ParameterError(f"engine = 'compiled': {why}")
     return _simulate_objects(scenario, progress, plant_model, recorder, keep_history, on_tick,
                              controls)

@@ -10,6 +10,7 @@ back.
 from __future__ import annotations
 
 import contextlib
+import struct
 import subprocess
 from typing import Any
 
@@ -20,6 +21,7 @@ from magman.firmware.configuration import config_array
 from magman.firmware.cross import QEMU_MACHINE, build_pil_elf, cross_compiler, qemu_arm
 from magman.firmware.host import FAULT_BITS, MAX_MEAS
 from magman.params import ParameterError
+from magman.protocol import CobsStream, ProtocolError, cobs_encode_frame, crc32, encode_frame
 
 # The controller device's serial messages (docs/protocol.md, "Controller device"):
 # frames as every magman frame (magic, version, type, flags, seq, payload, CRC-32),
@@ -32,23 +34,19 @@ MSG_STEP = 0x07
 
 def encode_config(seq: int, config: np.ndarray, t0_s: float, positions_m: np.ndarray) -> bytes:
     """CONFIG frame: the flat configuration (f64) and the balls' positions at ``t0_s``."""
-    import struct
 
-    from magman.protocol import _frame
 
     cfg = np.ascontiguousarray(config, dtype="<f8")
     pos = np.ascontiguousarray(positions_m, dtype="<f4").reshape(-1, 2)
     payload = struct.pack("<HBBd", cfg.size, pos.shape[0], 0, float(t0_s)) + cfg.tobytes() + \
         pos.tobytes()
-    return _frame(MSG_CONFIG, 0, seq, payload)
+    return encode_frame(MSG_CONFIG, 0, seq, payload)
 
 
 def encode_measurement(seq: int, t_s: float, measurements: Any, n_balls: int,
                        driver_status: Any = None) -> bytes:
     """MEASUREMENT frame: the tick time and the frames delivered since the last tick."""
-    import struct
 
-    from magman.protocol import _frame
 
     ms = list(measurements)[-MAX_MEAS:]
     drv, age = 0, 0.0
@@ -59,14 +57,12 @@ def encode_measurement(seq: int, t_s: float, measurements: Any, n_balls: int,
     for m in ms:
         pos = np.asarray(m.positions_m, dtype="<f4").reshape(n_balls, 2)
         body.append(struct.pack("<di", float(m.capture_s), int(m.frame_id)) + pos.tobytes())
-    return _frame(MSG_MEASUREMENT, 0, seq, b"".join(body))
+    return encode_frame(MSG_MEASUREMENT, 0, seq, b"".join(body))
 
 
 def decode_step(frame: bytes) -> dict[str, Any]:
     """A STEP frame's fields (CRC checked): activations, estimate, forces, faults."""
-    import struct
 
-    from magman.protocol import ProtocolError, crc32
 
     if len(frame) < 24 or frame[0] != 0x4D or frame[2] != MSG_STEP:
         raise ProtocolError("not a STEP frame")
@@ -106,7 +102,6 @@ class PILControlStep:
         import socket
         import time
 
-        from magman.protocol import CobsStream
         from magman.surface import Bowl
 
         if qemu_arm() is None or cross_compiler() is None:
@@ -146,7 +141,6 @@ class PILControlStep:
         self.reset()
 
     def _send(self, frame: bytes) -> int:
-        from magman.protocol import cobs_encode_frame
 
         seq = self.seq
         self.sock.sendall(cobs_encode_frame(frame))
