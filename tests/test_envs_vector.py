@@ -112,7 +112,7 @@ def test_termination_and_collisions_equal_sync_env():
                              velocities_m_s=((0.4, 0.0), (-0.4, 0.0))))
     batched, sync = _pair("magman/TwoBallSync-v0", 3, scenario=s, duration_s=0.5)
     _lockstep(batched, sync, 60, seed=4, actions=lambda k: np.zeros((3, 4)))
-    assert np.all(batched._st["ist"][:, magman.envs.vector._COLL] > 0)
+    assert np.all(batched._st["ist"][:, magman.envs.vector.ISE.collisions] > 0)
 
 
 def test_thousand_members_step():

@@ -14,7 +14,9 @@ scipy, matplotlib nor OpenCV)::
 
 Scenarios: :class:`Scenario`, :func:`load_scenario`, :func:`builtin_scenario`,
 :func:`builtin_scenario_names`.  The loop: :func:`simulate`,
-:class:`SimulationResult`, :func:`save_run`, :func:`load_run`.  Plant models:
+:class:`SimulationResult`, :func:`save_run`, :func:`load_run`; many runs at once:
+:func:`simulate_batch`, or :func:`compile` (scenarios -> :class:`Model`, whose
+:class:`State` :func:`magman.batch.run` advances).  Plant models:
 :class:`SimplifiedModel`, :class:`RollingModel` (:class:`PlantModel`,
 :class:`PlantSpec`, :func:`make_model`).  Feedback linearisation:
 :class:`Allocator`.  Control and estimation: :class:`Controller`,
@@ -52,6 +54,9 @@ _EXPORTS: dict[str, str] = {
     "SimulationResult": "magman.simulation",
     "simulate_batch": "magman.batch",
     "BatchResults": "magman.batch",
+    "compile": "magman.compiled",
+    "Model": "magman.compiled",
+    "State": "magman.compiled",
     "save_run": "magman.runs",
     "load_run": "magman.runs",
     "run_record": "magman.runs",
@@ -124,11 +129,12 @@ __all__ = [
     "ControlContext",
     "ControlStep", "Controller", "DelayCompensatingPredictor", "Detection", "Detector", "Driver",
     "ESTIMATORS", "Estimator", "EstimatorModel", "FieldModel", "HeldMeasurement",
-    "LinearObserver", "Measurement", "Metrics", "NaturalOscillation", "PID", "PIDGains",
+    "LinearObserver", "Measurement", "Metrics", "Model", "NaturalOscillation", "PID", "PIDGains",
     "ParameterError", "PlantModel", "PlantParams", "PlantSpec", "Platform", "PositionHold",
     "ProjectionDetector", "RateParams", "ReferenceTracking", "ResetEstimator", "RollingModel",
-    "SCENARIO_DIR", "Scenario", "SimplifiedModel", "SimulationResult", "Source", "SurfaceParams",
-    "TrackingDetector", "builtin_scenario", "builtin_scenario_names", "compute_metrics",
+    "SCENARIO_DIR", "Scenario", "SimplifiedModel", "SimulationResult", "Source", "State",
+    "SurfaceParams", "TrackingDetector", "builtin_scenario", "builtin_scenario_names", "compile",
+    "compute_metrics",
     "design_surface", "field_model", "load_plugin", "load_run", "load_scenario", "make_model",
     "open_driver", "open_source", "plot_simulation", "register_controller", "register_estimator",
     "replay", "run_record", "save_run", "scenario_from_dict", "simulate",
@@ -155,6 +161,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
     from magman.allocation import AllocationParams, AllocationResult, Allocator
     from magman.batch import BatchResults, simulate_batch
     from magman.coilfield import FieldModel, field_model
+    from magman.compiled import Model, State, compile
     from magman.control import (
         PID,
         ControlContext,

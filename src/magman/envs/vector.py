@@ -10,9 +10,9 @@ members; one-ball plants of a pair advance interleaved, as in the batched loop).
 
 Each member computes what its own ``PlatformEnv`` computes, with the same
 compiled functions and the same IEEE operations in the same order: the camera
-model (:func:`magman.batch._camera_tick`, the noise pre-drawn with the member's
+model (:func:`magman.member_steps.camera_tick`, the noise pre-drawn with the member's
 own generator in the order the camera model draws it), the delay-compensating
-predictor (:func:`magman.batch._predictor_update`), the exact allocation at the
+predictor (:func:`magman.member_steps.predictor_update`), the exact allocation at the
 estimate (``magman.allocation._allocate_kernel``), the activation map and the
 allocation-free plant step (:func:`magman.dynamics.simplified.simplified_advance_into`).
 Observations, ``terminated`` and ``truncated`` are therefore bit-identical to
@@ -60,61 +60,13 @@ except ImportError as exc:  # pragma: no cover - the optional extra
     raise ImportError("magman.envs needs gymnasium: pip install 'magman[rl]'") from exc
 
 from magman.allocation import _allocate_kernel
-from magman.batch import (
-    _A_C3,
-    _A_DEPTH,
-    _A_LAM,
-    _A_Q,
-    _A_REXCL,
-    _A_STRENGTH,
-    _A_TINY,
-    _B,
-    _C3,
-    _CATT,
-    _DELAY,
-    _DEPTH,
-    _DT,
-    _E_B,
-    _E_FVAR,
-    _E_INERT,
-    _E_KGRAV,
-    _E_R,
-    _E_RVAR,
-    _EVENT,
-    _GX,
-    _GY,
-    _GZ,
-    _HASNOISE,
-    _HASSOL,
-    _INERT,
-    _MASS,
-    _MAXIT,
-    _MAXSEG,
-    _MU,
-    _NFP,
-    _NFS,
-    _NIP,
-    _NIS,
-    _NTICKS,
-    _PERIOD,
-    _PHYS_DT,
-    _Q,
-    _RB,
-    _REST,
-    _RHO_MAX,
-    _SLOPES,
-    _STRENGTH,
-    _advance_pair,
-    _camera_tick,
-    _drop_due,
-    _predictor_update,
-    plant_side_reason,
-)
 from magman.coilfield import activations_to_weights_kernel
+from magman.compiled import FP, FS_TABLE, IP, IS, IS_TABLE, layout, plant_side_reason
 from magman.dynamics import EVENTS
 from magman.dynamics.base import substeps
 from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, simplified_advance_into
 from magman.envs.platform import COLLISION_PENALTY, PlatformEnv
+from magman.member_steps import advance_pair, camera_tick, drop_due, predictor_update
 from magman.metrics import Y_BAND_M
 from magman.params import ParameterError
 from magman.scenario import Scenario
@@ -123,10 +75,18 @@ from magman.surface import profile_eval, surface_local
 __all__ = ["REWARD_RTOL", "BatchedPlatformVectorEnv", "unsupported_reason"]
 
 # -- the env's own state columns, after the batched loop's ------------------------------
-_TICK, _NDUE, _COLL, _ERR = range(_NIS, _NIS + 4)
-_NIS_ENV = _NIS + 4
-_T, _LASTC = range(_NFS, _NFS + 2)
-_NFS_ENV = _NFS + 2
+ISE = layout("ISEnv", IS_TABLE + (
+    ("tick", "-", "control ticks of the episode so far"),
+    ("n_due", "-", "frames delivered at this tick, not yet given to the estimator"),
+    ("collisions", "-", "ball-ball impacts in the episode"),
+    ("error", "-", "nonzero: the member left the camera model's nominal timing"),
+))
+"""Columns of the env's integer state: :data:`magman.compiled.IS` and its own."""
+FSE = layout("FSEnv", FS_TABLE + (
+    ("t", "s", "the member's time"),
+    ("last_meas_capture", "s", "capture time of the newest measurement"),
+))
+"""Columns of the env's float state: :data:`magman.compiled.FS` and its own."""
 
 REWARD_RTOL = 1e-12
 """Bound on |reward - PlatformEnv's reward| relative to the reward's scale [-].
@@ -149,7 +109,7 @@ def unsupported_reason(scenario: Scenario) -> str | None:
     """Why ``scenario`` cannot run in the batched vector env (None: it can).
 
     Names the scenario key and its value (the agent is the controller, so only
-    the plant, camera and estimator matter: :func:`magman.batch.plant_side_reason`).
+    the plant, camera and estimator matter: :func:`magman.compiled.plant_side_reason`).
     """
     return plant_side_reason(scenario)
 
@@ -157,11 +117,16 @@ def unsupported_reason(scenario: Scenario) -> str | None:
 # -- the compiled step ------------------------------------------------------------------
 
 @nb.njit(cache=True)
-def _sense(m: int, t: float, kind: int, f: np.ndarray, ip: np.ndarray, p: np.ndarray,
-           s: np.ndarray, g: np.ndarray, x: np.ndarray, noise: np.ndarray, pend_t: np.ndarray,
-           pend_y: np.ndarray, last_meas: np.ndarray, cen: np.ndarray, vel: np.ndarray,
-           camera: bool) -> None:
+def _sense(m: int, t: float, kind: int, model: tuple, state: tuple, camera: bool) -> None:
     """PlatformEnv._sense of member m at t: truth, camera poll, newest measurement."""
+    sp = model[2]
+    ist, fst, plant, cam, pred, alloc, env = state
+    last_meas, prev_a, obs, cen, vel, u, new_imp, event = env
+    pend_t, pend_y = cam
+    p = sp[m]
+    s = ist[m]
+    g = fst[m]
+    x = plant[0][m]
     B = x.shape[0]
     for b in range(B):  # SimplifiedModel.kinematics (_observe_kernel)
         h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
@@ -172,25 +137,25 @@ def _sense(m: int, t: float, kind: int, f: np.ndarray, ip: np.ndarray, p: np.nda
         vel[m, b, 1] = x[b, 3]
         vel[m, b, 2] = hx * x[b, 2] + hy * x[b, 3]
     if not camera:  # a terminated tick delivers nothing
-        s[_NDUE] = 0
+        s[ISE.n_due] = 0
         return
-    n_due = _camera_tick(m, t, f, ip, s, x, noise, pend_t, pend_y)
+    n_due = camera_tick(m, t, model, s, x, cam)
     if n_due < 0:  # queue overflow / out-of-order delivery: impossible at a fixed delay
-        s[_ERR] = 1
+        s[ISE.error] = 1
         n_due = 0
-    s[_NDUE] = n_due
+    s[ISE.n_due] = n_due
     for j in range(n_due):
         c = pend_t[m, j, 0]
         any_ok = False
         for b in range(B):
             if math.isfinite(pend_y[m, j, b, 0]) and math.isfinite(pend_y[m, j, b, 1]):
                 any_ok = True
-        if any_ok and c >= g[_LASTC]:
+        if any_ok and c >= g[FSE.last_meas_capture]:
             for b in range(B):
                 if math.isfinite(pend_y[m, j, b, 0]) and math.isfinite(pend_y[m, j, b, 1]):
                     last_meas[m, b, 0] = pend_y[m, j, b, 0]
                     last_meas[m, b, 1] = pend_y[m, j, b, 1]
-            g[_LASTC] = c
+            g[FSE.last_meas_capture] = c
 
 
 @nb.njit(cache=True)
@@ -201,7 +166,7 @@ def _observe(m: int, t: float, g: np.ndarray, last_meas: np.ndarray, prev_a: np.
     for b in range(B):
         obs[m, 2 * b] = min(max(last_meas[m, b, 0], -lim), lim)
         obs[m, 2 * b + 1] = min(max(last_meas[m, b, 1], -lim), lim)
-    obs[m, 2 * B] = min(max(t - g[_LASTC], 0.0), age_max)
+    obs[m, 2 * B] = min(max(t - g[FSE.last_meas_capture], 0.0), age_max)
     for i in range(prev_a.shape[1]):
         obs[m, 2 * B + 1 + i] = prev_a[m, i]
 
@@ -211,25 +176,21 @@ _STEP, _RESET, _KEEP = 0, 1, 2
 
 
 @nb.njit(cache=True)
-def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.ndarray,
-                  ip: np.ndarray, sp: np.ndarray, coils: np.ndarray, lim: float,
-                  age_max: float, x0: np.ndarray, pos0: np.ndarray, pcov0: np.ndarray,
-                  actions: np.ndarray, noise: np.ndarray, xs: np.ndarray, impacts: np.ndarray,
-                  wpl: np.ndarray, ist: np.ndarray, fst: np.ndarray, pend_t: np.ndarray,
-                  pend_y: np.ndarray, e_pos: np.ndarray, e_vel: np.ndarray, z_pos: np.ndarray,
-                  z_vel: np.ndarray, pcov: np.ndarray, seg_t: np.ndarray, seg_f: np.ndarray,
-                  scr_f: np.ndarray, scr_dt: np.ndarray, scr_f2: np.ndarray,
-                  applied: np.ndarray, apos: np.ndarray, fdes: np.ndarray, wsG: np.ndarray,
-                  wsF: np.ndarray, wsub: np.ndarray, wsstat: np.ndarray, wsw: np.ndarray,
-                  wsM: np.ndarray, wsr: np.ndarray, wsy: np.ndarray, wsws: np.ndarray,
-                  wsgn: np.ndarray, wse: np.ndarray, wsout: np.ndarray, last_meas: np.ndarray,
-                  prev_a: np.ndarray, obs: np.ndarray, cen: np.ndarray, vel: np.ndarray,
-                  u: np.ndarray, new_imp: np.ndarray, event: np.ndarray) -> bool:
+def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, model: tuple,
+                  envc: tuple, actions: np.ndarray, state: tuple) -> bool:
     """PlatformEnv.reset() of member m (returns False), or its step up to the plant (True).
 
     The step: the estimator on the frames delivered at t, the allocation at
     its estimate (or the activations given), the coil weights into wpl[m].
+    ``envc`` = (lim, age_max, x0, pos0, pcov0), the env's constants.
     """
+    fp, ip, sp, coils, axes, noise = model
+    lim, age_max, x0, pos0, pcov0 = envc
+    ist, fst, plant, cam, pred, alloc, env = state
+    xs, impacts, pwork, wpl = plant
+    e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
+    apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
+    last_meas, prev_a, obs, cen, vel, u, new_imp, event = env
     f = fp[m]
     p = sp[m]
     s = ist[m]
@@ -245,7 +206,7 @@ def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.nd
         for j in range(s.shape[0]):
             s[j] = 0
         for j in range(g.shape[0]):
-            g[j] = 0.0  # t_last = 0, z_t unset (_HASZ = 0), t = 0, last capture 0
+            g[j] = 0.0  # t_last = 0, z_t unset (IS.has_z = 0), t = 0, last capture 0
         impacts[m, 0] = 0
         for b in range(B):
             for j in range(x.shape[1]):
@@ -274,17 +235,14 @@ def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.nd
         wsgn[m, :] = 0.0
         wse[m, :] = 0.0
         wsout[m, :] = 0.0
-        _sense(m, 0.0, kind, f, ip, p, s, g, x, noise, pend_t, pend_y, last_meas, cen, vel,
-               True)
+        _sense(m, 0.0, kind, model, state, True)
         _observe(m, 0.0, g, last_meas, prev_a, lim, age_max, obs)
         return False
-    t = g[_T]
-    n_due = s[_NDUE]
+    t = g[FSE.t]
+    n_due = s[ISE.n_due]
     if force_mode:
-        if not _predictor_update(m, t, n_due, kind, f, ip, s, g, p, pend_t, pend_y, seg_t,
-                                 seg_f, scr_f, scr_dt, scr_f2, z_pos, z_vel, pcov, e_pos,
-                                 e_vel, applied):
-            s[_ERR] = 2  # an interval that is not one control period: impossible here
+        if not predictor_update(m, t, n_due, kind, model, s, g, cam, pred):
+            s[ISE.error] = 2  # an interval that is not one control period: impossible here
         for b in range(B):
             ex, ey = e_pos[m, b, 0], e_pos[m, b, 1]
             apos[m, b, 0] = ex
@@ -293,11 +251,13 @@ def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.nd
             fdes[m, b, 0] = actions[m, 2 * b]
             fdes[m, b, 1] = actions[m, 2 * b + 1]
         _, _, flag = _allocate_kernel(
-            apos[m], fdes[m], cxy_c, f[_A_STRENGTH], f[_A_DEPTH], f[_A_LAM], f[_A_REXCL],
-            ip[m, _MAXIT], s[_HASSOL] != 0, f[_A_Q], f[_A_C3], f[_A_TINY], wsG[m], wsF[m],
-            wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m], wse[m],
-            wsout[m])
-        s[_HASSOL] = 1 if flag < 2 else 0  # Allocator.solve: warm start only after a valid one
+            apos[m], fdes[m], cxy_c, f[FP.alloc_strength], f[FP.alloc_depth],
+            f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations],
+            s[IS.has_solution] != 0, f[FP.alloc_q], f[FP.alloc_c3], f[FP.alloc_tiny], wsG[m],
+            wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m],
+            wse[m], wsout[m])
+        # Allocator.solve: warm start only after a valid one
+        s[IS.has_solution] = 1 if flag < 2 else 0
         out = wsout[m]
         for i in range(K):
             u[m, i] = min(max(out[i], 0.0), 1.0)
@@ -308,96 +268,97 @@ def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, fp: np.nd
         for i in range(K):
             u[m, i] = actions[m, i]
     # the delivered frames leave the source's queue
-    _drop_due(m, n_due, s, pend_t, pend_y)
-    s[_NDUE] = 0
-    activations_to_weights_kernel(u[m], f[_Q], f[_C3], wpl[m])
+    drop_due(m, n_due, s, cam)
+    s[ISE.n_due] = 0
+    activations_to_weights_kernel(u[m], f[FP.act_q], f[FP.act_c3], wpl[m])
     return True
 
 
 @nb.njit(cache=True)
-def _plant(m: int, kind: int, fp: np.ndarray, sp: np.ndarray, coils: np.ndarray,
-           xs: np.ndarray, impacts: np.ndarray, pwork: np.ndarray, wpl: np.ndarray,
-           ist: np.ndarray, new_imp: np.ndarray) -> int:
+def _plant(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray, new_imp: np.ndarray
+           ) -> int:
     """SimplifiedModel.advance of member m over one control tick; the event code."""
+    fp, ip, sp, coils, axes, noise = model
+    xs, impacts, pwork, wpl = plant
     f = fp[m]
     gvec = np.empty(3)
-    gvec[0], gvec[1], gvec[2] = f[_GX], f[_GY], f[_GZ]
+    gvec[0], gvec[1], gvec[2] = f[FP.gx], f[FP.gy], f[FP.gz]
     before = impacts[m, 0]
-    code = simplified_advance_into(xs[m], wpl[m], f[_DT], f[_PHYS_DT], kind, sp[m],
-                                   f[_RHO_MAX], coils[m, 0], f[_STRENGTH], f[_DEPTH],
-                                   f[_MASS], f[_INERT], gvec, f[_B], f[_MU], f[_CATT],
-                                   f[_RB], f[_REST], impacts[m], pwork[m])
+    code = simplified_advance_into(
+        xs[m], wpl[m], f[FP.dt], f[FP.physics_dt], kind, sp[m], f[FP.rho_max], coils[m, 0],
+        f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec, f[FP.friction_b],
+        f[FP.rolling_resistance], f[FP.attraction], f[FP.ball_radius], f[FP.restitution],
+        impacts[m], pwork[m])
     new_imp[m] = impacts[m, 0] - before
-    ist[m, _COLL] += new_imp[m]
+    ist[m, ISE.collisions] += new_imp[m]
     return code
 
 
 @nb.njit(cache=True)
-def _after_plant(m: int, code: int, kind: int, fp: np.ndarray, ip: np.ndarray,
-                 sp: np.ndarray, lim: float, age_max: float, actions: np.ndarray,
-                 noise: np.ndarray, xs: np.ndarray, ist: np.ndarray, fst: np.ndarray,
-                 pend_t: np.ndarray, pend_y: np.ndarray, last_meas: np.ndarray,
-                 prev_a: np.ndarray, obs: np.ndarray, cen: np.ndarray, vel: np.ndarray,
-                 event: np.ndarray) -> None:
+def _after_plant(m: int, code: int, kind: int, model: tuple, envc: tuple, actions: np.ndarray,
+                 state: tuple) -> None:
     """The rest of PlatformEnv.step: the clock, the camera (unless terminated), the observation."""
+    fp = model[0]
+    lim, age_max = envc[0], envc[1]
+    ist, fst = state[0], state[1]
+    last_meas, prev_a, obs, cen, vel, u, new_imp, event = state[6]
     s = ist[m]
     g = fst[m]
-    k = s[_TICK] + 1
-    s[_TICK] = k
-    t = k * fp[m, _DT]
-    g[_T] = t
+    k = s[ISE.tick] + 1
+    s[ISE.tick] = k
+    t = k * fp[m, FP.dt]
+    g[FSE.t] = t
     for i in range(prev_a.shape[1]):
         prev_a[m, i] = actions[m, i]
     event[m] = code
-    _sense(m, t, kind, fp[m], ip, sp[m], s, g, xs[m], noise, pend_t, pend_y, last_meas, cen,
-           vel, code == 0)
+    _sense(m, t, kind, model, state, code == 0)
     _observe(m, t, g, last_meas, prev_a, lim, age_max, obs)
 
 
 @nb.njit(parallel=True, cache=True)
-def _step_members(mode, force_mode, pairable, n_sub, kind, fp, ip, sp, coils, lim, age_max,
-                  x0, pos0, pcov0, actions, noise, xs, impacts, pwork, wpl, ist, fst, pend_t,
-                  pend_y, e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt,
-                  scr_f2, applied, apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy,
-                  wsws, wsgn, wse, wsout, last_meas, prev_a, obs, cen, vel, u, new_imp,
-                  event) -> None:  # pragma: no cover - compiled
+def _step_members(mode: np.ndarray, force_mode: bool, pairable: bool, n_sub: int, kind: int,
+                  model: tuple, envc: tuple, actions: np.ndarray, state: tuple
+                  ) -> None:  # pragma: no cover - compiled
     # members in pairs on the cores: one-ball members without rolling resistance
-    # advance their plants interleaved (magman.batch._advance_pair, the same
+    # advance their plants interleaved (magman.member_steps.advance_pair, the same
     # operations as simplified_advance_into), others one after the other
+    # A parallel loop takes arrays, not tuples of them: the leaves go in, each
+    # pair rebuilds the same tuples.
+    fp, ip, sp, coils, axes, noise = model
+    lim, age_max, x0, pos0, pcov0 = envc
+    ist, fst, plant, cam, pred, alloc, env = state
+    xs, impacts, pwork, wpl = plant
+    pend_t, pend_y = cam
+    e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
+    apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
+    last_meas, prev_a, obs, cen, vel, u, new_imp, event = env
     M = xs.shape[0]
     for i in nb.prange((M + 1) // 2):
+        mdl = (fp, ip, sp, coils, axes, noise)
+        ec = (lim, age_max, x0, pos0, pcov0)
+        pl = (xs, impacts, pwork, wpl)
+        st = (ist, fst, pl, (pend_t, pend_y),
+              (e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied),
+              (apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout),
+              (last_meas, prev_a, obs, cen, vel, u, new_imp, event))
         ma, mb = 2 * i, 2 * i + 1
         ra = rb = False
         if mode[ma] != _KEEP:
-            ra = _before_plant(ma, mode[ma] == _RESET, force_mode, kind, fp, ip, sp, coils,
-                               lim, age_max, x0, pos0, pcov0, actions, noise, xs, impacts,
-                               wpl, ist, fst, pend_t, pend_y, e_pos, e_vel, z_pos, z_vel,
-                               pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, apos, fdes,
-                               wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
-                               wsout, last_meas, prev_a, obs, cen, vel, u, new_imp, event)
+            ra = _before_plant(ma, mode[ma] == _RESET, force_mode, kind, mdl, ec, actions, st)
         if mb < M and mode[mb] != _KEEP:
-            rb = _before_plant(mb, mode[mb] == _RESET, force_mode, kind, fp, ip, sp, coils,
-                               lim, age_max, x0, pos0, pcov0, actions, noise, xs, impacts,
-                               wpl, ist, fst, pend_t, pend_y, e_pos, e_vel, z_pos, z_vel,
-                               pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied, apos, fdes,
-                               wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
-                               wsout, last_meas, prev_a, obs, cen, vel, u, new_imp, event)
+            rb = _before_plant(mb, mode[mb] == _RESET, force_mode, kind, mdl, ec, actions, st)
         if ra and rb and pairable:
-            ist[ma, _EVENT] = 0  # _advance_pair sets the event code of a member that ends
-            ist[mb, _EVENT] = 0
-            _advance_pair(ma, mb, kind, fp, sp, coils, xs, wpl, pwork, ist, n_sub)
-            ca, cb = ist[ma, _EVENT], ist[mb, _EVENT]
+            ist[ma, IS.event] = 0  # advance_pair sets the event code of a member that ends
+            ist[mb, IS.event] = 0
+            advance_pair(ma, mb, kind, mdl, pl, ist, n_sub)
+            ca, cb = ist[ma, IS.event], ist[mb, IS.event]
         else:
-            ca = _plant(ma, kind, fp, sp, coils, xs, impacts, pwork, wpl, ist, new_imp) \
-                if ra else 0
-            cb = _plant(mb, kind, fp, sp, coils, xs, impacts, pwork, wpl, ist, new_imp) \
-                if rb else 0
+            ca = _plant(ma, kind, mdl, pl, ist, new_imp) if ra else 0
+            cb = _plant(mb, kind, mdl, pl, ist, new_imp) if rb else 0
         if ra:
-            _after_plant(ma, ca, kind, fp, ip, sp, lim, age_max, actions, noise, xs, ist, fst,
-                         pend_t, pend_y, last_meas, prev_a, obs, cen, vel, event)
+            _after_plant(ma, ca, kind, mdl, ec, actions, st)
         if rb:
-            _after_plant(mb, cb, kind, fp, ip, sp, lim, age_max, actions, noise, xs, ist, fst,
-                         pend_t, pend_y, last_meas, prev_a, obs, cen, vel, event)
+            _after_plant(mb, cb, kind, mdl, ec, actions, st)
 
 
 # -- the environment ----------------------------------------------------------------------
@@ -483,29 +444,30 @@ class BatchedPlatformVectorEnv(VectorEnv):
         if not same:  # pragma: no cover - all three are Bowl(...).centre(r_ball)
             raise ParameterError("the batched vector env needs the plant, estimator and "
                                  "allocation on one surface")
-        fp = np.zeros(_NFP)
-        vals = {
-            _DT: tpl.dt, _RHO_MAX: spec.surface.rho_max, _STRENGTH: st, _DEPTH: dep,
-            _MASS: mass, _INERT: inert, _B: b, _MU: mu, _CATT: ca, _RB: spec.ball.radius_m,
-            _REST: spec.plant.restitution, _PHYS_DT: spec.physics_dt_s,
-            _Q: p.coils.f_quad * p.coils.i_max_a**2, _C3: p.coils.f_cubic * p.coils.i_max_a**3,
-            _PERIOD: cam.period_s, _DELAY: cam.delay_s,
-            _E_INERT: e_inert, _E_B: e_b, _E_KGRAV: k_grav, _E_R: est.r,
-            _E_FVAR: est.force_var, _E_RVAR: est.rel_var,
-            _A_STRENGTH: al.model.strength, _A_DEPTH: al.model.depth_m,
-            _A_LAM: al.params.regularization, _A_REXCL: al.params.exclusion_radius_m,
-            _A_Q: al._q, _A_C3: al._c3, _A_TINY: al._tiny}
-        for i, v in vals.items():
-            fp[i] = v
-        fp[_GX], fp[_GY], fp[_GZ] = np.asarray(gv, dtype=float)
+        fp = np.zeros(len(FP))
+        vals = dict(
+            dt=tpl.dt, rho_max=spec.surface.rho_max, strength=st, depth=dep, mass=mass,
+            inertance=inert, friction_b=b, rolling_resistance=mu, attraction=ca,
+            ball_radius=spec.ball.radius_m, restitution=spec.plant.restitution,
+            physics_dt=spec.physics_dt_s, act_q=p.coils.f_quad * p.coils.i_max_a**2,
+            act_c3=p.coils.f_cubic * p.coils.i_max_a**3, cam_period=cam.period_s,
+            cam_delay=cam.delay_s, est_inertance=e_inert, est_friction_b=e_b,
+            est_k_grav=k_grav, est_r=est.r, est_force_var=est.force_var,
+            est_rel_var=est.rel_var, alloc_strength=al.model.strength,
+            alloc_depth=al.model.depth_m, alloc_lambda=al.params.regularization,
+            alloc_exclusion=al.params.exclusion_radius_m, alloc_q=al._q, alloc_c3=al._c3,
+            alloc_tiny=al._tiny)  # the supervisor's and controller's columns stay 0: unused
+        for name, v in vals.items():
+            fp[getattr(FP, name)] = v
+        fp[FP.gx], fp[FP.gy], fp[FP.gz] = np.asarray(gv, dtype=float)
         M = self.num_envs
         # every member's row (the batched loop's layout; the members share them here)
         self._fp = np.ascontiguousarray(np.tile(fp, (M, 1)))
-        ip = np.zeros(_NIP, dtype=np.int64)
-        ip[_NTICKS], ip[_MAXIT], ip[_MAXSEG] = tpl.n_ticks, al.params.max_iterations, \
-            est.max_segments
+        ip = np.zeros(len(IP), dtype=np.int64)
+        ip[IP.n_ticks], ip[IP.max_iterations], ip[IP.max_segments] = \
+            tpl.n_ticks, al.params.max_iterations, est.max_segments
         self._std = float(cam.sensor.noise_std_m)
-        ip[_HASNOISE], ip[_SLOPES] = int(self._std > 0), int(bool(slopes))
+        ip[IP.has_noise], ip[IP.slopes] = int(self._std > 0), int(bool(slopes))
         self._ip = np.ascontiguousarray(np.tile(ip, (M, 1)))
         self._kind = int(kind)
         self._sp = np.ascontiguousarray(np.tile(sparams, (M, 1)))
@@ -538,7 +500,7 @@ class BatchedPlatformVectorEnv(VectorEnv):
         self._st = dict(
             xs=z((M,) + self._x0.shape), impacts=z((M, 1), dtype=np.int64),
             pwork=z((M, ADVANCE_WORK_SLOTS, B, 4)), wpl=z((M, K)),
-            ist=z((M, _NIS_ENV), dtype=np.int64), fst=z((M, _NFS_ENV)),
+            ist=z((M, len(ISE)), dtype=np.int64), fst=z((M, len(FSE))),
             pend_t=z((M, self._n_pend, 2)), pend_y=z((M, self._n_pend, B, 2)),
             e_pos=z((M, B, 2)), e_vel=z((M, B, 2)), z_pos=z((M, B, 2)), z_vel=z((M, B, 2)),
             pcov=z((M, 2, 2)), seg_t=z((M, self._n_seg, 2)), seg_f=z((M, self._n_seg, B, 2)),
@@ -553,6 +515,20 @@ class BatchedPlatformVectorEnv(VectorEnv):
             event=z(M, dtype=np.int64))
         self._noise = z((M, self._n_frames, B, 2))
         self._actions = z((M, A))
+        st = self._st
+        # the kernels' tuples (magman.member_steps): the batched loop's model (no
+        # controller axes: the agent is the controller) and state groups, and the env's
+        self._model = (self._fp, self._ip, self._sp, self._coils, z((M, B, 4)), self._noise)
+        self._envc = (self._lim, self._age_max, self._x0, self._pos0, self._pcov0)
+        self._state = (
+            st["ist"], st["fst"], (st["xs"], st["impacts"], st["pwork"], st["wpl"]),
+            (st["pend_t"], st["pend_y"]),
+            tuple(st[k] for k in ("e_pos", "e_vel", "z_pos", "z_vel", "pcov", "seg_t", "seg_f",
+                                  "scr_f", "scr_dt", "scr_f2", "applied")),
+            tuple(st[k] for k in ("apos", "fdes", "wsG", "wsF", "wsub", "wsstat", "wsw", "wsM",
+                                  "wsr", "wsy", "wsws", "wsgn", "wse", "wsout")),
+            tuple(st[k] for k in ("last_meas", "prev_a", "obs", "cen", "vel", "u", "new_imp",
+                                  "event")))
 
     def _draw_noise(self, members: np.ndarray) -> None:
         # The camera model's noise, drawn with the member's own generator in the
@@ -572,17 +548,8 @@ class BatchedPlatformVectorEnv(VectorEnv):
     def _run(self, mode: np.ndarray) -> None:
         a = self._st
         _step_members(mode, self.action_mode == "force", self._pairable, self._n_sub,
-                      self._kind, self._fp, self._ip, self._sp, self._coils, self._lim,
-                      self._age_max, self._x0, self._pos0, self._pcov0, self._actions,
-                      self._noise, a["xs"], a["impacts"], a["pwork"], a["wpl"], a["ist"],
-                      a["fst"], a["pend_t"], a["pend_y"], a["e_pos"], a["e_vel"], a["z_pos"],
-                      a["z_vel"], a["pcov"], a["seg_t"], a["seg_f"], a["scr_f"], a["scr_dt"],
-                      a["scr_f2"], a["applied"], a["apos"], a["fdes"], a["wsG"], a["wsF"],
-                      a["wsub"], a["wsstat"], a["wsw"], a["wsM"], a["wsr"], a["wsy"],
-                      a["wsws"], a["wsgn"], a["wse"], a["wsout"], a["last_meas"],
-                      a["prev_a"], a["obs"], a["cen"], a["vel"], a["u"], a["new_imp"],
-                      a["event"])
-        err = a["ist"][:, _ERR]
+                      self._kind, self._model, self._envc, self._actions, self._state)
+        err = a["ist"][:, ISE.error]
         if np.any(err):  # pragma: no cover - the camera's fixed delay rules it out
             raise RuntimeError(f"member {int(np.flatnonzero(err)[0])} left the camera "
                                f"model's nominal timing (code {int(err.max())})")
@@ -676,7 +643,7 @@ class BatchedPlatformVectorEnv(VectorEnv):
         st = self._st
         stepped = ~reset
         terminated = (st["event"] != 0) & stepped
-        truncated = ~terminated & stepped & (st["ist"][:, _TICK] >= self.n_ticks)
+        truncated = ~terminated & stepped & (st["ist"][:, ISE.tick] >= self.n_ticks)
         rewards = np.where(stepped, self._rewards(), 0.0)
         self._autoreset = terminated | truncated
         info = self._info(np.ones(M, np.bool_), stepped, terminated)
@@ -687,7 +654,7 @@ class BatchedPlatformVectorEnv(VectorEnv):
         rf, st, dt = self._reward_fn, self._st, self.dt
         xy, v = st["cen"][:, :, :2], st["vel"][:, :, :2]
         if rf.kind == "tracking":
-            ref = self._ref[np.minimum(st["ist"][:, _TICK], self.n_ticks)]
+            ref = self._ref[np.minimum(st["ist"][:, ISE.tick], self.n_ticks)]
             return -dt * np.sum((np.linalg.norm(xy - ref, axis=2) / Y_BAND_M) ** 2, axis=1)
         across = np.einsum("mij,ij->mi", xy, rf.perp)
         along_v = np.abs(np.einsum("mij,ij->mi", v, rf.axis))
@@ -707,7 +674,7 @@ class BatchedPlatformVectorEnv(VectorEnv):
         rf, st, dt = self._reward_fn, self._st, self.dt
         xy, v = st["cen"][:, :, :2], st["vel"][:, :, :2]
         if rf.kind == "tracking":
-            ref = self._ref[np.minimum(st["ist"][:, _TICK], self.n_ticks)]
+            ref = self._ref[np.minimum(st["ist"][:, ISE.tick], self.n_ticks)]
             return dt * np.sum((np.linalg.norm(xy - ref, axis=2) / Y_BAND_M) ** 2, axis=1)
         across = np.einsum("mij,ij->mi", xy, rf.perp)
         along_v = np.abs(np.einsum("mij,ij->mi", v, rf.axis))
@@ -724,12 +691,12 @@ class BatchedPlatformVectorEnv(VectorEnv):
         M = self.num_envs
         keep = present[:, None, None]
         info: dict[str, Any] = {
-            "t_s": np.where(present, st["fst"][:, _T], 0.0), "_t_s": present.copy(),
+            "t_s": np.where(present, st["fst"][:, FSE.t], 0.0), "_t_s": present.copy(),
             "true_positions_m": np.where(keep, st["cen"], 0.0),
             "_true_positions_m": present.copy(),
             "true_velocities_m_s": np.where(keep, st["vel"], 0.0),
             "_true_velocities_m_s": present.copy(),
-            "collisions": np.where(present, st["ist"][:, _COLL], 0),
+            "collisions": np.where(present, st["ist"][:, ISE.collisions], 0),
             "_collisions": present.copy()}
         if stepped.any():
             info["activations"] = np.where(stepped[:, None], st["u"], 0.0)
@@ -748,7 +715,7 @@ class BatchedPlatformVectorEnv(VectorEnv):
             return None
         tpl = self._tpl
         tpl._state = {"c": self._st["cen"][0].copy()}
-        tpl.k = int(self._st["ist"][0, _TICK])
+        tpl.k = int(self._st["ist"][0, ISE.tick])
         return tpl.render()
 
     def close_extras(self, **kwargs: Any) -> None:
