@@ -242,13 +242,13 @@ def _dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
 
 @nb.njit(cache=True)
 def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-                w: np.ndarray, max_iter: int, M: np.ndarray, r: np.ndarray, y: np.ndarray,
-                wstar: np.ndarray, gnorm: np.ndarray) -> tuple[int, bool]:
+                w: np.ndarray, max_iter: int, work: tuple) -> tuple[int, bool]:
     """Primal active-set iterations from a feasible (w, status); returns (iterations, converged).
 
-    ``gnorm[k]`` must hold |G_k|_2.  On return w is feasible, and if converged
-    it satisfies KKT up to rounding.
+    ``work`` = (M, r, y, wstar, gnorm), scratch; ``gnorm[k]`` must hold |G_k|_2.
+    On return w is feasible, and if converged it satisfies KKT up to rounding.
     """
+    M, r, y, wstar, gnorm = work
     m = G.shape[0]
     K = G.shape[1]
     # Sign tests accept |lam (G_k . y - bound)| below the Cholesky error bound
@@ -369,9 +369,12 @@ def _warm_start(ub: np.ndarray, status: np.ndarray, w: np.ndarray) -> None:
 
 @nb.njit(cache=True)
 def _solve_exact(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-                 w: np.ndarray, max_iter: int, warm: bool, M: np.ndarray, r: np.ndarray,
-                 y: np.ndarray, wstar: np.ndarray, gnorm: np.ndarray) -> tuple[int, bool]:
-    """Warm attempt (if ``warm``), then cold restart on hitting the cap."""
+                 w: np.ndarray, max_iter: int, warm: bool, work: tuple) -> tuple[int, bool]:
+    """Warm attempt (if ``warm``), then cold restart on hitting the cap.
+
+    ``work`` = (M, r, y, wstar, gnorm), scratch (:func:`_active_set`).
+    """
+    M, r, y, wstar, gnorm = work
     K = G.shape[1]
     m = G.shape[0]
     for k in range(K):
@@ -382,7 +385,7 @@ def _solve_exact(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
     total = 0
     if warm:
         _warm_start(ub, status, w)
-        it, ok = _active_set(G, F, lam, ub, status, w, max_iter, M, r, y, wstar, gnorm)
+        it, ok = _active_set(G, F, lam, ub, status, w, max_iter, work)
         total += it
         if ok:
             return total, True
@@ -391,7 +394,7 @@ def _solve_exact(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
             newton_start(G, F, lam, ub, status, w, max_iter)
         else:
             _projected_start(G, F, lam, ub, status, w, M, r, y)
-        it, ok = _active_set(G, F, lam, ub, status, w, max_iter, M, r, y, wstar, gnorm)
+        it, ok = _active_set(G, F, lam, ub, status, w, max_iter, work)
         total += it
         if ok:
             return total, True
@@ -401,7 +404,7 @@ def _solve_exact(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
         newton_start(G, F, lam, ub, status, w, max_iter)
     else:
         _cold_start(ub, status, w)
-    it, ok = _active_set(G, F, lam, ub, status, w, max_iter, M, r, y, wstar, gnorm)
+    it, ok = _active_set(G, F, lam, ub, status, w, max_iter, work)
     return total + it, ok
 
 
@@ -423,14 +426,17 @@ def _cost(G: np.ndarray, F: np.ndarray, lam: float, w: np.ndarray, e: np.ndarray
 
 
 @nb.njit(cache=True)
-def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, strength: float,
-                     depth: float, lam: float, r_excl: float, max_iter: int, warm: bool,
-                     q: float, c3: float, tiny: float, G: np.ndarray, F: np.ndarray,
-                     ub: np.ndarray,
-                     status: np.ndarray, w: np.ndarray, M: np.ndarray, r: np.ndarray,
-                     y: np.ndarray, wstar: np.ndarray, gnorm: np.ndarray, e: np.ndarray,
-                     out: np.ndarray) -> tuple[float, int, int]:
+def allocate_kernel(pos: np.ndarray, forces: np.ndarray, field: tuple, params: tuple,
+                    warm: bool, ws: tuple) -> tuple[float, int, int]:
     """Whole allocation for B balls into preallocated buffers; returns (cost, iterations, flag).
+
+    ``field`` = (coil_xy (K, 2) [m], strength [N m^5], depth [m]) of the
+    allocation's model; ``params`` = (lam regularisation [-], r_excl exclusion
+    radius [m], max_iter, q, c3 the activation map's coefficients, tiny [N]);
+    ``warm``: start from the previous solution held in ``ws``; ``ws`` = (G, F,
+    ub, status, w, M, r, y, wstar, gnorm, e, out), the buffers of
+    ``_Workspace`` in that order (``Allocator.solve``; the batched loops hold
+    one set per member).
 
     pos (B, 2|3) [m], forces (B, 2) [N].  ``out`` (2K + 3B,) receives the
     activations u, the weights w, the achieved forces (B x 2, row-major) [N] and
@@ -440,6 +446,9 @@ def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, s
     results (absurd but finite input) switch every coil off.  Target components
     below ``tiny`` [N] count as zero (see :class:`Allocator`).
     """
+    coil_xy, strength, depth = field
+    lam, r_excl, max_iter, q, c3, tiny = params
+    G, F, ub, status, w, M, r, y, wstar, gnorm, e, out = ws
     B = pos.shape[0]
     K = coil_xy.shape[0]
     finite = True
@@ -471,8 +480,8 @@ def _allocate_kernel(pos: np.ndarray, forces: np.ndarray, coil_xy: np.ndarray, s
                 dy = coil_xy[k, 1] - yb
                 if dx * dx + dy * dy < r2x:
                     ub[k] = 0.0
-        iters, ok = _solve_exact(G, F, lam, ub, status, w, max_iter, warm, M, r, y, wstar,
-                                 gnorm)
+        iters, ok = _solve_exact(G, F, lam, ub, status, w, max_iter, warm,
+                                 (M, r, y, wstar, gnorm))
         if not ok:
             flag = FLAG_NOT_CONVERGED
         for k in range(K):
@@ -531,6 +540,9 @@ class _Workspace:
         self.e = np.zeros(m)
         self.out = np.zeros(2 * n_coils + 3 * n_balls)
         self.has_solution = False
+        # the kernel's ``ws`` argument (allocate_kernel), built once
+        self.arrays = (self.G, self.F, self.ub, self.status, self.w, self.M, self.r, self.y,
+                       self.wstar, self.gnorm, self.e, self.out)
 
 
 class Allocator:
@@ -635,11 +647,10 @@ class Allocator:
             ws = self._ws[n_balls] = _Workspace(n_balls, self.n_coils)
         warm = bool(warm_start) and ws.has_solution
         prm = self.params
-        cost, iters, flag = _allocate_kernel(
-            p, f, self._coil_xy, self.model.strength, self.model.depth_m, prm.regularization,
-            prm.exclusion_radius_m, prm.max_iterations, warm, self._q, self._c3, self._tiny,
-            ws.G, ws.F, ws.ub, ws.status, ws.w, ws.M, ws.r, ws.y, ws.wstar, ws.gnorm, ws.e,
-            ws.out)
+        cost, iters, flag = allocate_kernel(
+            p, f, (self._coil_xy, self.model.strength, self.model.depth_m),
+            (prm.regularization, prm.exclusion_radius_m, prm.max_iterations, self._q, self._c3,
+             self._tiny), warm, ws.arrays)
         valid = flag < FLAG_BAD_INPUT
         ws.has_solution = valid
         k = self.n_coils
@@ -727,8 +738,8 @@ def solve_box_ridge(G: np.ndarray, F: np.ndarray, lam: float, upper: np.ndarray,
     wstar = np.empty(K)
     gnorm = np.empty(K)
     e = np.empty(m)
-    iters, ok = _solve_exact(Ga, Fa, lam, ub, status, w, int(max_iterations), warm, M, r, y,
-                             wstar, gnorm)
+    iters, ok = _solve_exact(Ga, Fa, lam, ub, status, w, int(max_iterations), warm,
+                             (M, r, y, wstar, gnorm))
     if not ok:
         raise RuntimeError(
             f"active set did not converge within max_iterations = {max_iterations}")

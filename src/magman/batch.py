@@ -10,7 +10,7 @@ its own plant, camera model, supervisor, estimator, controller and allocation.
 Each member computes what :func:`magman.simulation.simulate` computes for it,
 bit for bit: the kernel calls the same compiled functions for the plant
 (:func:`magman.dynamics.simplified.simplified_advance_into`), the allocation
-(``magman.allocation._allocate_kernel``), the activation map and the
+(:func:`magman.allocation.allocate_kernel`), the activation map and the
 estimator's model and covariance steps, and performs the Python parts
 (camera timing, supervisor gate, predictor bookkeeping, natural-oscillation
 law and PID) with the same IEEE operations in the same order.  The camera
@@ -49,7 +49,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from magman.allocation import _allocate_kernel
+from magman.allocation import allocate_kernel
 from magman.coilfield import activations_to_weights_kernel, force_kernel
 from magman.compiled import (
     ENDED,
@@ -270,11 +270,12 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
         apos[m, b, 0] = est[m, b, 0]
         apos[m, b, 1] = est[m, b, 1]
         apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
-    cost, iters, flag = _allocate_kernel(
-        apos[m], fdes[m], cxy_c, f[FP.alloc_strength], f[FP.alloc_depth], f[FP.alloc_lambda],
-        f[FP.alloc_exclusion], ip[m, IP.max_iterations], s[IS.has_solution] != 0,
-        f[FP.alloc_q], f[FP.alloc_c3], f[FP.alloc_tiny], wsG[m], wsF[m], wsub[m], wsstat[m],
-        wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m], wse[m], wsout[m])
+    cost, iters, flag = allocate_kernel(
+        apos[m], fdes[m], (cxy_c, f[FP.alloc_strength], f[FP.alloc_depth]),
+        (f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations], f[FP.alloc_q],
+         f[FP.alloc_c3], f[FP.alloc_tiny]), s[IS.has_solution] != 0,
+        (wsG[m], wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m],
+         wse[m], wsout[m]))
     if flag >= 2:
         s[IS.status] = FALLBACK
         return False

@@ -13,7 +13,7 @@ compiled functions and the same IEEE operations in the same order: the camera
 model (:func:`magman.member_steps.camera_tick`, the noise pre-drawn with the member's
 own generator in the order the camera model draws it), the delay-compensating
 predictor (:func:`magman.member_steps.predictor_update`), the exact allocation at the
-estimate (``magman.allocation._allocate_kernel``), the activation map and the
+estimate (:func:`magman.allocation.allocate_kernel`), the activation map and the
 allocation-free plant step (:func:`magman.dynamics.simplified.simplified_advance_into`).
 Observations, ``terminated`` and ``truncated`` are therefore bit-identical to
 the sync vector env's; the reward is computed vectorised over the members with
@@ -59,7 +59,7 @@ try:
 except ImportError as exc:  # pragma: no cover - the optional extra
     raise ImportError("magman.envs needs gymnasium: pip install 'magman[rl]'") from exc
 
-from magman.allocation import _allocate_kernel
+from magman.allocation import allocate_kernel
 from magman.coilfield import activations_to_weights_kernel
 from magman.compiled import FP, FS_TABLE, IP, IS, IS_TABLE, layout, plant_side_reason
 from magman.dynamics import EVENTS
@@ -250,12 +250,12 @@ def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, model: tu
             apos[m, b, 2] = profile_eval(kind, p, math.hypot(ex, ey))[0]
             fdes[m, b, 0] = actions[m, 2 * b]
             fdes[m, b, 1] = actions[m, 2 * b + 1]
-        _, _, flag = _allocate_kernel(
-            apos[m], fdes[m], cxy_c, f[FP.alloc_strength], f[FP.alloc_depth],
-            f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations],
-            s[IS.has_solution] != 0, f[FP.alloc_q], f[FP.alloc_c3], f[FP.alloc_tiny], wsG[m],
-            wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m],
-            wse[m], wsout[m])
+        _, _, flag = allocate_kernel(
+            apos[m], fdes[m], (cxy_c, f[FP.alloc_strength], f[FP.alloc_depth]),
+            (f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations],
+             f[FP.alloc_q], f[FP.alloc_c3], f[FP.alloc_tiny]), s[IS.has_solution] != 0,
+            (wsG[m], wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m],
+             wsgn[m], wse[m], wsout[m]))
         # Allocator.solve: warm start only after a valid one
         s[IS.has_solution] = 1 if flag < 2 else 0
         out = wsout[m]
