@@ -36,7 +36,7 @@ import numba as nb
 import numpy as np
 
 from magman.compiled import ENDED, FP, FS, IP, IS
-from magman.dynamics.simplified import _ball_rhs, simplified_advance_into
+from magman.dynamics.simplified import ball_rhs, simplified_advance_into
 from magman.estimation import covariance_steps_kernel, model_steps_kernel
 
 __all__ = ["advance_one", "advance_pair", "camera_tick", "drop_due", "predictor_update"]
@@ -281,10 +281,10 @@ def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) 
     gvec = np.empty(3)
     gvec[0], gvec[1], gvec[2] = f[FP.gx], f[FP.gy], f[FP.gz]
     code = simplified_advance_into(
-        xs[m], wpl[m], f[FP.dt], f[FP.physics_dt], kind, sp[m], f[FP.rho_max], coils[m, 0],
-        f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec, f[FP.friction_b],
-        f[FP.rolling_resistance], f[FP.attraction], f[FP.ball_radius], f[FP.restitution],
-        impacts[m], pwork[m])
+        xs[m], wpl[m], (f[FP.dt], f[FP.physics_dt], f[FP.rho_max]), kind, sp[m],
+        (coils[m, 0], f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec,
+         f[FP.friction_b], f[FP.rolling_resistance]),
+        (f[FP.attraction], f[FP.ball_radius], f[FP.restitution]), impacts[m], pwork[m])
     if code != 0:
         ist[m, IS.status] = ENDED
         ist[m, IS.event] = code
@@ -322,6 +322,10 @@ def advance_pair(ma: int, mb: int, kind: int, model: tuple, plant: tuple, ist: n
         eb[j] = 0.0
         x0a[j] = xa[j]
         x0b[j] = xb[j]
+    bca = (ca, fa[FP.strength], fa[FP.depth], fa[FP.mass], fa[FP.inertance], ga,
+           fa[FP.friction_b], fa[FP.rolling_resistance])
+    bcb = (cb, fb[FP.strength], fb[FP.depth], fb[FP.mass], fb[FP.inertance], gb,
+           fb[FP.friction_b], fb[FP.rolling_resistance])
     step_a = fa[FP.dt] / n
     step_b = fb[FP.dt] / n
     half_a, half_b = 0.5 * step_a, 0.5 * step_b
@@ -329,46 +333,30 @@ def advance_pair(ma: int, mb: int, kind: int, model: tuple, plant: tuple, ist: n
     run_a, run_b = True, True
     for _ in range(n):
         if run_a:
-            _ball_rhs(xa, wa, kind, pa, ca, fa[FP.strength], fa[FP.depth],
-                      fa[FP.mass], fa[FP.inertance], ga, fa[FP.friction_b],
-                      fa[FP.rolling_resistance], ea, k1a)
+            ball_rhs(xa, wa, kind, pa, bca, ea, k1a)
         if run_b:
-            _ball_rhs(xb, wb, kind, pb, cb, fb[FP.strength], fb[FP.depth],
-                      fb[FP.mass], fb[FP.inertance], gb, fb[FP.friction_b],
-                      fb[FP.rolling_resistance], eb, k1b)
+            ball_rhs(xb, wb, kind, pb, bcb, eb, k1b)
         for j in range(4):
             sta[j] = xa[j] + half_a * k1a[j]
             stb[j] = xb[j] + half_b * k1b[j]
         if run_a:
-            _ball_rhs(sta, wa, kind, pa, ca, fa[FP.strength], fa[FP.depth],
-                      fa[FP.mass], fa[FP.inertance], ga, fa[FP.friction_b],
-                      fa[FP.rolling_resistance], ea, k2a)
+            ball_rhs(sta, wa, kind, pa, bca, ea, k2a)
         if run_b:
-            _ball_rhs(stb, wb, kind, pb, cb, fb[FP.strength], fb[FP.depth],
-                      fb[FP.mass], fb[FP.inertance], gb, fb[FP.friction_b],
-                      fb[FP.rolling_resistance], eb, k2b)
+            ball_rhs(stb, wb, kind, pb, bcb, eb, k2b)
         for j in range(4):
             sta[j] = xa[j] + half_a * k2a[j]
             stb[j] = xb[j] + half_b * k2b[j]
         if run_a:
-            _ball_rhs(sta, wa, kind, pa, ca, fa[FP.strength], fa[FP.depth],
-                      fa[FP.mass], fa[FP.inertance], ga, fa[FP.friction_b],
-                      fa[FP.rolling_resistance], ea, k3a)
+            ball_rhs(sta, wa, kind, pa, bca, ea, k3a)
         if run_b:
-            _ball_rhs(stb, wb, kind, pb, cb, fb[FP.strength], fb[FP.depth],
-                      fb[FP.mass], fb[FP.inertance], gb, fb[FP.friction_b],
-                      fb[FP.rolling_resistance], eb, k3b)
+            ball_rhs(stb, wb, kind, pb, bcb, eb, k3b)
         for j in range(4):
             sta[j] = xa[j] + step_a * k3a[j]
             stb[j] = xb[j] + step_b * k3b[j]
         if run_a:
-            _ball_rhs(sta, wa, kind, pa, ca, fa[FP.strength], fa[FP.depth],
-                      fa[FP.mass], fa[FP.inertance], ga, fa[FP.friction_b],
-                      fa[FP.rolling_resistance], ea, k4a)
+            ball_rhs(sta, wa, kind, pa, bca, ea, k4a)
         if run_b:
-            _ball_rhs(stb, wb, kind, pb, cb, fb[FP.strength], fb[FP.depth],
-                      fb[FP.mass], fb[FP.inertance], gb, fb[FP.friction_b],
-                      fb[FP.rolling_resistance], eb, k4b)
+            ball_rhs(stb, wb, kind, pb, bcb, eb, k4b)
         for j in range(4):
             xna[j] = xa[j] + sixth_a * (k1a[j] + 2.0 * k2a[j] + 2.0 * k3a[j] + k4a[j])
             xnb[j] = xb[j] + sixth_b * (k1b[j] + 2.0 * k2b[j] + 2.0 * k3b[j] + k4b[j])

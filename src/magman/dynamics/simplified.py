@@ -41,9 +41,16 @@ from magman.surface import surface_local
 
 
 @nb.njit(cache=True, inline="always")
-def _ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, coil_xy: np.ndarray,
-              strength: float, depth: float, m: float, inertance: float, gvec: np.ndarray,
-              b: float, mu_r: float, extra: np.ndarray, out: np.ndarray) -> None:
+def ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
+             extra: np.ndarray, out: np.ndarray) -> None:
+    """dx/dt (4,) of one ball at state ``xs`` (4,) into ``out``, the others' force held.
+
+    ``w`` (K,) coil weights; ``kind``, ``p`` the centre surface; ``bc`` = (coil_xy
+    (K, 2) [m], strength [N m^5], depth [m], m [kg], inertance [kg], gvec (3,)
+    [m/s^2], b [kg/s], mu_r [-]), the ball's constants; ``extra`` (3,) the other
+    balls' force [N].
+    """
+    coil_xy, strength, depth, m, inertance, gvec, b, mu_r = bc
     x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
     h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
     vz = hx * vx + hy * vy
@@ -85,26 +92,23 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
 
 
 @nb.njit(cache=True)
-def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
-                        coil_xy: np.ndarray, strength: float, depth: float, m: float,
-                        inertance: float, gvec: np.ndarray, b: float, mu_r: float,
+def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
                         c_att: float, extra: np.ndarray, out: np.ndarray) -> None:
-    """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch."""
+    """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch.
+
+    ``bc`` as :func:`ball_rhs`; ``c_att`` the attraction coefficient [N m^4].
+    """
     pair_forces_into(xs, kind, p, c_att, extra)
     for i in range(xs.shape[0]):
-        _ball_rhs(xs[i], w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
-                  extra[i], out[i])
+        ball_rhs(xs[i], w, kind, p, bc, extra[i], out[i])
 
 
 @nb.njit(cache=True)
-def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray,
-                          coil_xy: np.ndarray, strength: float, depth: float, m: float,
-                          inertance: float, gvec: np.ndarray, b: float, mu_r: float,
+def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
                           c_att: float) -> np.ndarray:
-    """Right-hand side for all balls, shape (B, 4)."""
+    """Right-hand side for all balls, shape (B, 4) (:func:`simplified_rhs_into`)."""
     out = np.empty_like(xs)
-    simplified_rhs_into(xs, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
-                        c_att, np.empty((xs.shape[0], 3)), out)
+    simplified_rhs_into(xs, w, kind, p, bc, c_att, np.empty((xs.shape[0], 3)), out)
     return out
 
 
@@ -116,23 +120,21 @@ def _reverses(y: np.ndarray, v0x: float, v0y: float) -> bool:
 
 
 @nb.njit(cache=True)
-def _ball_rk4(y: np.ndarray, h: float, w: np.ndarray, kind: int, p: np.ndarray,
-              coil_xy: np.ndarray, strength: float, depth: float, m: float, inertance: float,
-              gvec: np.ndarray, b: float, mu_r: float, extra: np.ndarray, out: np.ndarray
-              ) -> bool:
+def _ball_rk4(y: np.ndarray, h: float, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
+              extra: np.ndarray, out: np.ndarray) -> bool:
     # One RK4 step of one ball, the other balls' force ``extra`` held; returns
     # whether a stage or the result reverses the start velocity.
     k1 = np.empty(4)
     k2 = np.empty(4)
     k3 = np.empty(4)
     k4 = np.empty(4)
-    _ball_rhs(y, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k1)
+    ball_rhs(y, w, kind, p, bc, extra, k1)
     s2 = y + 0.5 * h * k1
-    _ball_rhs(s2, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k2)
+    ball_rhs(s2, w, kind, p, bc, extra, k2)
     s3 = y + 0.5 * h * k2
-    _ball_rhs(s3, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k3)
+    ball_rhs(s3, w, kind, p, bc, extra, k3)
     s4 = y + h * k3
-    _ball_rhs(s4, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r, extra, k4)
+    ball_rhs(s4, w, kind, p, bc, extra, k4)
     for j in range(4):
         out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     return (_reverses(s2, y[2], y[3]) or _reverses(s3, y[2], y[3])
@@ -141,9 +143,7 @@ def _ball_rk4(y: np.ndarray, h: float, w: np.ndarray, kind: int, p: np.ndarray,
 
 @nb.njit(cache=True)
 def _stop_within_step(y0: np.ndarray, y1: np.ndarray, h: float, w: np.ndarray, kind: int,
-                      p: np.ndarray, coil_xy: np.ndarray, strength: float, depth: float,
-                      m: float, inertance: float, gvec: np.ndarray, b: float, mu_r: float,
-                      extra: np.ndarray) -> None:
+                      p: np.ndarray, bc: tuple, extra: np.ndarray) -> None:
     """Redo a step in which rolling resistance reverses the ball (y0 -> y1), in place in y1.
 
     The resistance -mu_r N v/|v| jumps where v passes zero, and an RK step
@@ -157,16 +157,16 @@ def _stop_within_step(y0: np.ndarray, y1: np.ndarray, h: float, w: np.ndarray, k
     contact) or lets it roll off along the tangential force.  A reversal that
     leaves more speed than mu_r |g| h at the located point (about what rolling
     resistance removes in one step) is a sharp turn, not a stop: the plain
-    step is kept.
+    step is kept.  ``bc`` as :func:`ball_rhs`.
     """
+    gvec, mu_r = bc[5], bc[7]
     lo = 0.0
     hi = h
     ylo = y0.copy()
     yt = np.empty(4)
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if _ball_rk4(y0, mid, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
-                     mu_r, extra, yt):
+        if _ball_rk4(y0, mid, w, kind, p, bc, extra, yt):
             hi = mid
         else:
             lo = mid
@@ -178,8 +178,7 @@ def _stop_within_step(y0: np.ndarray, y1: np.ndarray, h: float, w: np.ndarray, k
         return
     ylo[2] = 0.0
     ylo[3] = 0.0
-    _ball_rk4(ylo, h - lo, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b, mu_r,
-              extra, y1)
+    _ball_rk4(ylo, h - lo, w, kind, p, bc, extra, y1)
 
 
 ADVANCE_WORK_SLOTS = 10
@@ -187,13 +186,14 @@ ADVANCE_WORK_SLOTS = 10
 
 
 @nb.njit(cache=True)
-def simplified_advance_into(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
-                            kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
-                            strength: float, depth: float, m: float, inertance: float,
-                            gvec: np.ndarray, b: float, mu_r: float, c_att: float,
-                            rb: float, restitution: float, impacts: np.ndarray,
+def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: int,
+                            p: np.ndarray, bc: tuple, contact: tuple, impacts: np.ndarray,
                             work: np.ndarray) -> int:
     """Classical RK4 over ``dt`` in steps <= ``max_dt``, in place; returns an event code.
+
+    ``steps`` = (dt [s], max_dt [s], rho_max [m]: a ball beyond it is lost);
+    ``bc`` the ball's constants as :func:`ball_rhs`; ``contact`` = (c_att
+    [N m^4], rb ball radius [m], restitution [-]).
 
     ``work`` (:data:`ADVANCE_WORK_SLOTS`, B, 4) is scratch, so that the step
     allocates nothing (the batched loop runs it for a thousand members a tick).
@@ -201,6 +201,9 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: fl
     (:func:`_stop_within_step`, the other balls' attraction held).  Ball-ball
     contacts are resolved after every step; ``impacts[0]`` counts them.
     """
+    dt, max_dt, rho_max = steps
+    c_att, rb, restitution = contact
+    mu_r = bc[7]
     n = substeps(dt, max_dt)
     step = dt / n
     nb_ = xs.shape[0]
@@ -212,23 +215,19 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: fl
     for _ in range(n):
         # The same operations in the same order as the array expressions
         # xs + 0.5 * step * k1, ..., xs + step / 6.0 * (k1 + 2 k2 + 2 k3 + k4).
-        simplified_rhs_into(xs, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
-                            mu_r, c_att, extra, k1)
+        simplified_rhs_into(xs, w, kind, p, bc, c_att, extra, k1)
         for i in range(nb_):
             for j in range(4):
                 s2[i, j] = xs[i, j] + half * k1[i, j]
-        simplified_rhs_into(s2, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
-                            mu_r, c_att, extra, k2)
+        simplified_rhs_into(s2, w, kind, p, bc, c_att, extra, k2)
         for i in range(nb_):
             for j in range(4):
                 s3[i, j] = xs[i, j] + half * k2[i, j]
-        simplified_rhs_into(s3, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
-                            mu_r, c_att, extra, k3)
+        simplified_rhs_into(s3, w, kind, p, bc, c_att, extra, k3)
         for i in range(nb_):
             for j in range(4):
                 s4[i, j] = xs[i, j] + step * k3[i, j]
-        simplified_rhs_into(s4, w, kind, p, coil_xy, strength, depth, m, inertance, gvec, b,
-                            mu_r, c_att, extra, k4)
+        simplified_rhs_into(s4, w, kind, p, bc, c_att, extra, k4)
         for i in range(nb_):
             for j in range(4):
                 xn[i, j] = xs[i, j] + sixth * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]
@@ -247,8 +246,7 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: fl
                         or _reverses(s4[i], v0x, v0y) or _reverses(xn[i], v0x, v0y)):
                     if held_extra.shape[0] == 0:
                         held_extra = pair_forces_kernel(xs, kind, p, c_att)
-                    _stop_within_step(xs[i], xn[i], step, w, kind, p, coil_xy, strength, depth,
-                                      m, inertance, gvec, b, mu_r, held_extra[i])
+                    _stop_within_step(xs[i], xn[i], step, w, kind, p, bc, held_extra[i])
         if nb_ > 1:
             impacts[0] += resolve_contacts_kernel(xn, kind, p, rb, restitution)
         for i in range(nb_):
@@ -260,16 +258,12 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: fl
 
 
 @nb.njit(cache=True)
-def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, dt: float, max_dt: float,
-                              kind: int, p: np.ndarray, rho_max: float, coil_xy: np.ndarray,
-                              strength: float, depth: float, m: float, inertance: float,
-                              gvec: np.ndarray, b: float, mu_r: float, c_att: float,
-                              rb: float, restitution: float, impacts: np.ndarray) -> int:
+def simplified_advance_kernel(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: int,
+                              p: np.ndarray, bc: tuple, contact: tuple, impacts: np.ndarray
+                              ) -> int:
     """:func:`simplified_advance_into` with its scratch allocated here."""
     work = np.empty((ADVANCE_WORK_SLOTS, xs.shape[0], 4))
-    return simplified_advance_into(xs, w, dt, max_dt, kind, p, rho_max, coil_xy, strength,
-                                   depth, m, inertance, gvec, b, mu_r, c_att, rb, restitution,
-                                   impacts, work)
+    return simplified_advance_into(xs, w, steps, kind, p, bc, contact, impacts, work)
 
 
 class SimplifiedModel(PlantModel):
@@ -299,8 +293,8 @@ class SimplifiedModel(PlantModel):
             return cache[1]
         s = self.spec
         kind, p, cxy, st, d, m, inert, g, b, mu, ca = self._args()
-        args = (s.physics_dt_s, kind, p, s.surface.rho_max, cxy, st, d, m, inert, g, b, mu, ca,
-                s.ball.radius_m, s.plant.restitution)
+        args = (s.physics_dt_s, s.surface.rho_max, kind, p, (cxy, st, d, m, inert, g, b, mu),
+                (ca, s.ball.radius_m, s.plant.restitution))
         self.__dict__["_advance_cache"] = (self.spec, args)
         return args
 
@@ -323,8 +317,8 @@ class SimplifiedModel(PlantModel):
         """dx/dt (B, 4) at coil weights ``w`` (K,); time-invariant."""
         x = self.check_state(x)
         kind, p, cxy, st, d, m, inert, g, b, mu, ca = self._args()
-        return simplified_rhs_kernel(x, np.ascontiguousarray(w, dtype=float), kind, p, cxy, st,
-                                     d, m, inert, g, b, mu, ca)
+        return simplified_rhs_kernel(x, np.ascontiguousarray(w, dtype=float), kind, p,
+                                     (cxy, st, d, m, inert, g, b, mu), ca)
 
     def advance(self, x: np.ndarray, w: np.ndarray, t: float, dt: float
                 ) -> tuple[np.ndarray, str | None]:
@@ -333,9 +327,10 @@ class SimplifiedModel(PlantModel):
         Ball-ball impacts during the interval are added to ``self.impacts[0]``.
         """
         xs = np.array(x, dtype=float, order="C")
-        max_dt, *rest = self._advance_args()
-        code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float), dt, max_dt,
-                                         *rest, self.impacts)
+        max_dt, rho_max, kind, p, bc, contact = self._advance_args()
+        code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float),
+                                         (dt, max_dt, rho_max), kind, p, bc, contact,
+                                         self.impacts)
         return xs, EVENTS[code]
 
     def positions(self, x: np.ndarray) -> np.ndarray:

@@ -285,10 +285,10 @@ def _plant(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray, new_i
     gvec[0], gvec[1], gvec[2] = f[FP.gx], f[FP.gy], f[FP.gz]
     before = impacts[m, 0]
     code = simplified_advance_into(
-        xs[m], wpl[m], f[FP.dt], f[FP.physics_dt], kind, sp[m], f[FP.rho_max], coils[m, 0],
-        f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec, f[FP.friction_b],
-        f[FP.rolling_resistance], f[FP.attraction], f[FP.ball_radius], f[FP.restitution],
-        impacts[m], pwork[m])
+        xs[m], wpl[m], (f[FP.dt], f[FP.physics_dt], f[FP.rho_max]), kind, sp[m],
+        (coils[m, 0], f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec,
+         f[FP.friction_b], f[FP.rolling_resistance]),
+        (f[FP.attraction], f[FP.ball_radius], f[FP.restitution]), impacts[m], pwork[m])
     new_imp[m] = impacts[m, 0] - before
     ist[m, ISE.collisions] += new_imp[m]
     return code
