@@ -82,20 +82,19 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("*", "PIL*"): FFMPEG,
     # modules the integrator (batch/simulation redesign) or another helper (firmware
     # package) is rewriting: not touched in this pass
-    ("magman.batch", "magman.*"): OWNED,
     ("magman.simulation", "magman.*"): OWNED,
     ("magman.firmware.*", "magman.*"): ("start-up: the C core's backends, cycle model and "
                                         "vectors build on the Python step, the plant and "
                                         "simulate(); each is imported where that part runs"),
-    ("magman.figure_workers", "magman.*"): OWNED,
-    ("magman.plotting", "magman.*"): OWNED,
-    ("magman.envs.vector", "magman.*"): OWNED,
-    ("magman.dynamics.*", "magman.*"): OWNED,
     # magman's own modules
     ("magman.allocation", "magman.coilfield"): NUMBA,
     ("magman.animation", "magman.coilfield"): NUMBA,
     ("magman.drivers", "magman.drivers.*"): SOURCES,
     ("magman.envs.platform", "magman.vision.*"): VISION,
+    ("magman.envs.vector", "magman.envs"): ("the package imports this module to register its "
+                                            "entry points; its env ids are read back lazily"),
+    ("magman.figure_workers", "magman.plotting"): ("start-up: matplotlib is imported in the "
+                                                   "drawing processes only, never the caller"),
     ("magman.log_reader", "magman.*"): RECORD,
     ("magman.runtime", "magman.step"): ("start-up: `magman run` builds the control step "
                                         "(numba) only when a session starts"),
@@ -256,8 +255,7 @@ def test_no_private_names_across_modules():
     uses = private_uses()
     # the private names used by modules being rewritten elsewhere (see the report of
     # issue 21): they leave with those modules' redesign
-    owned = ("magman.batch:", "magman.simulation:", "magman.envs.vector:",
-             "magman.figure_workers:")
+    owned = ("magman.simulation:", "magman.figure_workers:")
     bad = [u for u in uses if not u.startswith(owned)]
     assert not bad, "private names used across modules:\n" + "\n".join(bad)
 

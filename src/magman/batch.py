@@ -76,6 +76,7 @@ from magman.member_steps import (
     drop_due,
     predictor_update,
 )
+from magman.params import ParameterError
 from magman.scenario import Scenario
 from magman.simulation import SimulationResult, simulate
 from magman.surface import profile_eval, surface_local
@@ -515,8 +516,6 @@ def simulate_batch(scenarios: Sequence[Scenario], keep_history: bool = True,
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(scenarios):
         if not isinstance(s, Scenario):
-            from magman.params import ParameterError
-
             raise ParameterError(f"scenarios[{i}] must be a Scenario, got {type(s).__name__}")
         why = unsupported_reason(s)
         if why is None:

@@ -40,6 +40,7 @@ from magman.params import ParameterError
 from magman.scenario import Scenario
 from magman.simulation import build_source
 from magman.step import ControlStep
+from magman.surface import Bowl
 
 __all__ = ["ENDED", "FALLBACK", "FP", "FP_TABLE", "FS", "FS_TABLE", "IP", "IP_TABLE", "IS",
            "IS_TABLE", "RUNNING", "History", "Model", "State", "batch_structure", "compile",
@@ -212,8 +213,6 @@ def unsupported_reason(scenario: Scenario) -> str | None:
 
 def batch_structure(scenario: Scenario) -> tuple:
     """What members of one model must share: balls, coils, surface kind and size."""
-    from magman.surface import Bowl
-
     p = scenario.platform
     s = Bowl(p.surface).centre(p.ball.radius_m)
     return (scenario.initial.n_balls, p.coils.n_coils, s.kind, s.params.size)

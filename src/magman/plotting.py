@@ -21,6 +21,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
 from magman.coilfield import coil_positions
+from magman.metrics import Y_BAND_M
 from magman.outputs import savefig_atomic
 from magman.params import SurfaceParams
 from magman.surface import Bowl, SurfaceDesign, flat_arc
@@ -142,7 +143,6 @@ def top_view_figure(result: Any) -> Figure:
 
 def time_series_figure(result: Any) -> Figure:
     """x, y and v_x against time for every ball: truth, camera measurement, steady band."""
-    from magman.metrics import Y_BAND_M
 
     fig = Figure(figsize=(10, 8.2))
     fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.165, hspace=0.12)

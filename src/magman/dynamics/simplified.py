@@ -29,6 +29,7 @@ import math
 import numba as nb
 import numpy as np
 
+from magman.coilfield import potential
 from magman.dynamics.base import EVENTS, PlantModel, substeps
 from magman.dynamics.contacts import resolve_contacts_kernel
 from magman.dynamics.forces import (
@@ -355,8 +356,6 @@ class SimplifiedModel(PlantModel):
 
     def energy(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """1/2 I |v|^2 - m g.r + U_coils per ball [J]."""
-        from magman.coilfield import potential
-
         pos = self.positions(x)
         v = self.velocities(x)
         s = self.spec

@@ -69,7 +69,7 @@ from magman.envs.platform import COLLISION_PENALTY, PlatformEnv
 from magman.member_steps import advance_pair, camera_tick, drop_due, predictor_update
 from magman.metrics import Y_BAND_M
 from magman.params import ParameterError
-from magman.scenario import Scenario
+from magman.scenario import Scenario, builtin_scenario
 from magman.surface import profile_eval, surface_local
 
 __all__ = ["REWARD_RTOL", "BatchedPlatformVectorEnv", "unsupported_reason"]
@@ -738,8 +738,7 @@ def make_task_vector_env(task: str, num_envs: int = 1, **kwargs: Any) -> VectorE
     otherwise (or with ``max_episode_steps``, a per-env wrapper) Gymnasium's
     SyncVectorEnv of the task's ``PlatformEnv``.
     """
-    from magman.envs import ENV_IDS
-    from magman.scenario import builtin_scenario
+    from magman.envs import ENV_IDS  # the package registers this module's entry points
 
     scen = {"natural_oscillation": "natural_oscillation", "tracking": "reference_tracking",
             "two_ball_sync": "two_ball_sync"}[task]
