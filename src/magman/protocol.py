@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from cobs import cobs
 
+from magman.deprecation import moved_names
+
 MAGIC = 0x4D
 """First byte of every frame ('M')."""
 VERSION = 2
@@ -595,15 +597,6 @@ def us(t_s: float) -> int:
     return int(math.floor(t_s * 1e6 + 0.5))
 
 
-def __getattr__(name: str) -> object:
-    # The device side moved to magman.protocol_device, which imports this module: the
-    # old path is a shim that warns (one release), not an import back up.
-    if name == "DeviceEndpoint":
-        import importlib
-        import warnings
-
-        warnings.warn("magman.protocol.DeviceEndpoint moved to "
-                      "magman.protocol_device.DeviceEndpoint; the old path goes in the next "
-                      "release", DeprecationWarning, stacklevel=2)
-        return importlib.import_module("magman.protocol_device").DeviceEndpoint
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# The device side moved to magman.protocol_device, which imports this module: the old
+# path warns (one release), not an import back up.
+__getattr__ = moved_names(__name__, {"DeviceEndpoint": "magman.protocol_device"})

@@ -43,6 +43,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, TypeVar
 
+from magman.deprecation import moved_names
 from magman.params import ParameterError
 
 T = TypeVar("T", bound=type)
@@ -157,18 +158,8 @@ class Registry(Mapping[str, type]):
 
 # Moved next to the registries they fill (registry must not import its users): the
 # old names keep working for one release and warn.
-_MOVED = {"register_controller": "magman.scenario", "register_estimator": "magman.estimation"}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _MOVED:
-        import warnings
-
-        warnings.warn(f"magman.registry.{name} moved to {_MOVED[name]}.{name} (or use "
-                      f"magman.{name}); the old path goes in the next release",
-                      DeprecationWarning, stacklevel=2)
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, {"register_controller": "magman.scenario",
+                                     "register_estimator": "magman.estimation"})
 
 
 def load_plugin(spec: str) -> None:

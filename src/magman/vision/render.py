@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from magman.deprecation import moved_names
 from magman.params import ParameterError, SurfaceParams, check_positive
 from magman.surface import Bowl
 from magman.vision.appearance import BALL_COLOURS, BallLook, Lighting, default_looks
@@ -529,18 +530,9 @@ class Renderer:
 
 
 
-def __getattr__(name: str) -> Any:
-    # magman.vision.samples imports this module: the old path of its function is a
-    # shim that warns (one release), not an import back up.
-    if name == "render_samples":
-        import importlib
-        import warnings
-
-        warnings.warn("magman.vision.render.render_samples moved to "
-                      "magman.vision.samples.render_samples; the old path goes in the next "
-                      "release", DeprecationWarning, stacklevel=2)
-        return importlib.import_module("magman.vision.samples").render_samples
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# magman.vision.samples imports this module: the old path of its function warns (one
+# release), not an import back up.
+__getattr__ = moved_names(__name__, {"render_samples": "magman.vision.samples"})
 
 
 __all__ = ["BALL_COLOURS", "BallLook", "Lighting", "RenderOptions", "RenderedFrame", "Renderer",
