@@ -255,7 +255,11 @@ def test_a_device_of_another_version_answers_with_its_versions_and_the_pc_names_
         with pytest.raises(ValueError) as exc:
             drv.configure()
         print(f"v3 device named after {time.monotonic() - t0:.3f} s")
-        # Its stop frames reached it: the probe is ALL_OFF, and so is the error path.
+        # Its stop frames reached it: the probe is ALL_OFF, and so is the error path (sent
+        # before configure() raised; the server's thread may still be reading it).
+        deadline = time.monotonic() + 2.0
+        while sum(d[1] == 2 for d in srv.received) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
         flags = [d[3] & 1 for d in srv.received if d[1] == 2]
     finally:
         srv.close()

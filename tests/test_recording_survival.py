@@ -299,7 +299,9 @@ def test_a_second_writer_of_the_same_record_is_refused_at_once_naming_the_first(
 
 def test_a_second_writer_of_the_same_out_is_refused_at_once_naming_the_first(tmp_path):
     out = tmp_path / "o"
-    first = magman("demo", "--duration", "120", "--no-plots", "--out", str(out))
+    # recorded, so that it runs tick by tick (not the one-kernel loop) and is still running
+    first = magman("demo", "--duration", "120", "--no-plots", "--out", str(out), "--record",
+                   str(tmp_path / "a.mcap"))
     try:
         wait_for(lambda: holder(out, folder=True) is not None, proc=first)
         p = run("demo", "--duration", "60", "--no-plots", "--out", str(out), "--record",

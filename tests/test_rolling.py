@@ -36,6 +36,12 @@ R_FLAT, R_E = DISH.params
 FOUR_CENTRE = np.isin(np.arange(16), [5, 6, 9, 10]).astype(float)
 
 
+def _wxyz(rotation: Rotation) -> np.ndarray:
+    """scipy's quaternion(s) scalar first (w, x, y, z), as the rolling model stores them
+    (as_quat(scalar_first=) is scipy >= 1.14 only)."""
+    return np.roll(rotation.as_quat(), 1, axis=-1)
+
+
 def spec_on(surface, friction_b: float = 0.0, rolling_resistance: float = 0.0,
             physics_dt_s: float = 1.0 / 1080.0) -> PlantSpec:
     return PlantSpec(BALL, surface, field_model(),
@@ -309,11 +315,11 @@ def test_quaternion_matches_scipy_rotation_with_spin():
     q0 = Rotation.from_euler("ZXZ", [0.3, 1.1, -0.4])
     v = np.array([0.15, -0.07])
     x = model.initial_state([[0.0, 0.0]], [v], spin=[7.0],
-                            orientation=[q0.as_quat(scalar_first=True)])
+                            orientation=[_wxyz(q0)])
     t_end = 3.0
     q = simulate_ensemble(spec, x, t_end).states[-1, 0, 5:9]
     omega = np.array([0.0, 0.0, 7.0]) + np.cross([0.0, 0.0, 1.0], [*v, 0.0]) / RB
-    exact = (Rotation.from_rotvec(omega * t_end) * q0).as_quat(scalar_first=True)
+    exact = _wxyz(Rotation.from_rotvec(omega * t_end) * q0)
     assert min(np.linalg.norm(q - exact), np.linalg.norm(q + exact)) < 1e-11
     assert abs(np.linalg.norm(q) - 1.0) < 1e-12
 
@@ -332,11 +338,11 @@ def test_no_singular_orientation_centre_trajectory_is_bitwise_identical():
     spec = spec_on(DISH)
     model = RollingModel(spec)
     rng = np.random.default_rng(7)
-    singular = Rotation.from_euler("ZXZ", [[0.4, 0.0, 1.2], [0.4, math.pi, 1.2],
-                                           [0.0, 0.0, 0.0]]).as_quat(scalar_first=True)
+    singular = _wxyz(Rotation.from_euler("ZXZ", [[0.4, 0.0, 1.2], [0.4, math.pi, 1.2],
+                                                 [0.0, 0.0, 0.0]]))
     eta_zero = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.6, 0.8]])
-    quats = np.vstack([singular, eta_zero, Rotation.random(5, rng=rng).as_quat(
-        scalar_first=True)])
+    random = rng.normal(size=(5, 4))  # normalised Gaussian 4-vectors: uniform rotations
+    quats = np.vstack([singular, eta_zero, random / np.linalg.norm(random, axis=1)[:, None]])
     b = quats.shape[0]
     x = model.initial_state(np.tile([0.07, 0.02], (b, 1)), np.tile([-0.1, 0.15], (b, 1)),
                             spin=np.full(b, 6.0), orientation=quats)

@@ -72,9 +72,13 @@ def test_rays_back_project_to_the_same_pixels():
     np.testing.assert_allclose(cam.project(o + 0.3 * d), px, atol=1e-8)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-14)
     # OpenCV's fixed-point undistortion agrees to its stopping criterion (1e-12 here).
-    und = cv2.undistortPoints(px[:, None], cam.camera_matrix, cam.dist_coeffs,
-                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200,
-                                        1e-14))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x spells the iterative form so
+        und = cv2.undistortPointsIter(px[:, None], cam.camera_matrix, cam.dist_coeffs, None,
+                                      None, criteria)
+    else:  # OpenCV 5: undistortPoints takes the criteria
+        und = cv2.undistortPoints(px[:, None], cam.camera_matrix, cam.dist_coeffs,
+                                  criteria=criteria)
     np.testing.assert_allclose(cam.pixels_to_normalised(px), und[:, 0], atol=1e-10)
 
 
