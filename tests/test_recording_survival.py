@@ -297,11 +297,14 @@ def test_a_second_writer_of_the_same_record_is_refused_at_once_naming_the_first(
     assert log_info(log).intact  # the first one's log was never touched by the second
 
 
-def test_a_second_writer_of_the_same_out_is_refused_at_once_naming_the_first(tmp_path):
+def test_a_second_writer_of_the_same_out_is_refused_at_once_naming_the_first(tmp_path,
+                                                                            tmp_path_factory):
     out = tmp_path / "o"
-    # recorded, so that it runs tick by tick (not the one-kernel loop) and is still running
+    # recorded (elsewhere), so that it runs tick by tick, not in the one-kernel loop that
+    # would end the 120 s in a fraction of a second: it is still running when asked
+    first_log = tmp_path_factory.mktemp("first") / "a.mcap"
     first = magman("demo", "--duration", "120", "--no-plots", "--out", str(out), "--record",
-                   str(tmp_path / "a.mcap"))
+                   str(first_log))
     try:
         wait_for(lambda: holder(out, folder=True) is not None, proc=first)
         p = run("demo", "--duration", "60", "--no-plots", "--out", str(out), "--record",
