@@ -128,15 +128,6 @@ def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, hel
         workers = start_figure_workers()
         if workers is not None:
             held.callback(workers.close)
-    from magman.simulation import compiled_reason
-
-    if compiled_reason(scenario) is None and args.view is None:
-        from magman.loop_cache import compile_in_background
-
-        if compile_in_background():
-            print("magman: compiling the fast (one-kernel) closed loop in the background, "
-                  "once (about 2 min on 2 cores); until it is ready runs go tick by tick, "
-                  "with the same results", file=sys.stderr, flush=True)
     # Load (or, on the first run, compile) the kernels before the timed run, so that the
     # real-time factor measures the loop alone.
     # Silent when the kernels load from the cache (well under the ticker's 2 s); the first
@@ -203,7 +194,22 @@ def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, hel
         print(result.metrics().table())
         written = ", ".join(p.name for p in paths.values())
         print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))
+    _compile_fast_loop_later(scenario, args)
     return rc
+
+
+def _compile_fast_loop_later(scenario: Scenario, args: argparse.Namespace) -> None:
+    """Once this run's work is done (so that it does not slow the run), start the one-kernel
+    loop's compile in the background if this kind of run would use it and it is not ready."""
+    from magman.simulation import compiled_reason
+
+    if compiled_reason(scenario) is None and args.view is None:
+        from magman.loop_cache import compile_in_background
+
+        if compile_in_background():
+            print("magman: compiling the fast (one-kernel) closed loop in the background, "
+                  "once (1-2 min on 2 cores); until it is ready runs go tick by tick, with "
+                  "the same results", file=sys.stderr, flush=True)
 
 
 def _is_demo_loop(scenario: Scenario) -> bool:
