@@ -161,9 +161,9 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "{batched.batch_size:int} demo runs of {batched.duration_s:.0f} s (own seeds, friction, "
      "coil error, tilt): {batched.ball_seconds_per_wall_second:int} ball-s per wall s (best of "
      "{batched.repeats}; median {batched.ball_seconds_per_wall_second_median:int}), "
-     "{batched.speedup_vs_sequential:.0f}× one by one "
+     "{batched.speedup_vs_sequential:.1f}× one by one "
      "({batched.sequential_ball_seconds_per_wall_second:.1f}), "
-     "{batched.speedup_vs_processes:.0f}× in processes "
+     "{batched.speedup_vs_processes:.1f}× in processes "
      "({batched.processes_ball_seconds_per_wall_second:.1f}); "
      "{batched.identical_members} of {batched.sequential_members} checked members "
      "bit-identical to their `simulate()`"),
