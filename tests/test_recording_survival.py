@@ -302,9 +302,7 @@ def test_a_second_writer_of_the_same_out_is_refused_at_once_naming_the_first(tmp
     out = tmp_path / "o"
     # recorded (elsewhere), so that it runs tick by tick, not in the one-kernel loop that
     # would end the 120 s in a fraction of a second: it is still running when asked
-    first_log = tmp_path_factory.mktemp("first") / "a.mcap"
-    first = magman("demo", "--duration", "120", "--no-plots", "--out", str(out), "--record",
-                   str(first_log))
+    first = demo(tmp_path_factory.mktemp("first") / "a.mcap", out)
     try:
         wait_for(lambda: holder(out, folder=True) is not None, proc=first)
         p = run("demo", "--duration", "60", "--no-plots", "--out", str(out), "--record",

@@ -33,16 +33,17 @@ from typing import Any
 from magman.loop_params import WARM_UP_TICKS as WARM_UP_TICKS
 
 
-def warm_up(scenario: Any, ticks: int = WARM_UP_TICKS) -> float:
+def warm_up(scenario: Any, ticks: int = WARM_UP_TICKS, engine: str = "auto") -> float:
     """Run ``ticks`` control ticks of ``scenario`` (results discarded); returns the wall time [s].
 
-    The simulation itself never reads the clock; only this function times it.
+    ``engine`` as for :func:`magman.simulation.simulate`.  The simulation itself never
+    reads the clock; only this function times it.
     """
     from magman.simulation import simulate
 
     dt = 1.0 / scenario.platform.rates.control_rate_hz
     t0 = time.perf_counter()
-    simulate(scenario.replace(duration_s=ticks * dt))
+    simulate(scenario.replace(duration_s=ticks * dt), engine=engine)
     return time.perf_counter() - t0
 
 
@@ -85,13 +86,8 @@ def warm_up_all(names: Sequence[str] | None = None,
 def warm_up_compiled(ticks: int = WARM_UP_TICKS) -> float:
     """Run ``ticks`` ticks of the demo in the one-member kernel (compiled, cached, marked)."""
     from magman.scenario import builtin_scenario
-    from magman.simulation import simulate
 
-    sc = builtin_scenario("natural_oscillation")
-    dt = 1.0 / sc.platform.rates.control_rate_hz
-    t0 = time.perf_counter()
-    simulate(sc.replace(duration_s=ticks * dt), engine="compiled")
-    return time.perf_counter() - t0
+    return warm_up(builtin_scenario("natural_oscillation"), ticks, engine="compiled")
 
 
 def warm_up_batch(parallel: bool = True, ticks: int = WARM_UP_TICKS) -> float:
