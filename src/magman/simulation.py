@@ -287,7 +287,8 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
             from magman.batch import simulate_compiled
 
             result = simulate_compiled(scenario, progress, keep_history, controls)
-            loop_cache.mark_ready()
+            if engine == "compiled":  # "auto" got here because it was marked already
+                loop_cache.mark_ready()
             if result is not None:
                 return result
         elif why is not None and engine == "compiled":
