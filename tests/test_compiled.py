@@ -86,10 +86,9 @@ def test_run_in_pieces_is_the_simulate_run() -> None:
 
 
 def test_compile_names_what_it_lacks() -> None:
-    tracking = scenario_from_dict({**load_scenario_data("reference_tracking", SCENARIO_DIR),
-                                   "duration_s": 0.1})
-    with pytest.raises(ParameterError, match=r"scenarios\[1\]: controller.kind"):
-        compile([_scenario(), tracking])
+    rolling = _scenario(duration_s=0.1).replace(model="rolling")
+    with pytest.raises(ParameterError, match=r"scenarios\[1\]: model = 'rolling'"):
+        compile([_scenario(), rolling])
     with pytest.raises(ParameterError, match="one structure per model"):
         compile([_scenario(), _scenario(initial__positions_m=[[-0.02, 0.025], [0.03, -0.01]])])
     with pytest.raises(ParameterError, match="at least one scenario"):

@@ -9,24 +9,39 @@ its own plant, camera model, supervisor, estimator, controller and allocation.
 
 Each member computes what :func:`magman.simulation.simulate` computes for it,
 bit for bit: the kernel calls the same compiled functions for the plant
-(:func:`magman.dynamics.simplified.simplified_advance_into`), the allocation
-(:func:`magman.allocation.allocate_kernel`), the activation map and the
-estimator's model and covariance steps, and performs the Python parts
-(camera timing, supervisor gate, predictor bookkeeping, natural-oscillation
-law and PID) with the same IEEE operations in the same order.  The camera
+(:func:`magman.dynamics.simplified.simplified_advance_into`), the supervisor
+(:func:`magman.supervisor.supervisor_gate` and its verdict, as
+:class:`magman.step.ControlStep` calls them: lost balls switch every coil off,
+re-acquired balls and non-finite estimates reset the estimator, the controller
+and the allocation restart after all-off), the allocation
+(:func:`magman.allocation.allocate_kernel`), the activation map, the
+estimator (:func:`magman.estimator_kernels.predictor_kernel`, ``observer_update``,
+``held_update``, ``reset_update``) and the controller law
+(:func:`magman.control.natural_oscillation_law`, ``reference_tracking_law``,
+``position_hold_law``, :func:`magman.tasks.trajectory_tracking_law`,
+:func:`magman.sync.sync_oscillation_law`,
+:func:`magman.exit_velocity.exit_velocity_law`) -- the very functions the
+objects of ``simulate()`` call -- and performs the remaining Python parts
+(camera timing) with the same IEEE operations in the same order.  The camera
 noise is drawn with the member's own ``numpy`` generator before the run, in
 the order ``simulate()`` draws it.  ``tests/test_batch.py`` checks the
 equality member by member.
 
 What runs in the kernel (the *batched structure*): the simplified plant, the
-camera model (noise, delay), no injected faults, the delay-compensating
-predictor, the natural-oscillation controller, the Python control-step
-backend.  The kernel follows the loop's nominal path: every frame accepted by
-the supervisor, every allocation solved.  A member that leaves it (an outlier
-or late frame, a lost ball, a non-finite estimate, an allocation that fails)
-is marked and run again whole by ``simulate()``, as is every member whose
-scenario has another structure; :attr:`BatchResults.fallback` says which.
-The result is therefore always each member's own ``simulate()`` result.
+camera model (noise, delay) with the injected outlier and lost frames and the
+ball's removal (:func:`magman.faults.compiled_reason` names the faults it
+cannot inject; their draws pre-drawn from each member's own fault injector, in
+the order ``simulate()`` draws them), any of the estimators of
+:data:`magman.layouts.EST_KINDS`, the controllers of
+:data:`magman.compiled.BATCHED_LAWS` (the thesis's laws, the synchronised
+oscillation of 2 to 4 balls and exit velocity; members of one model may
+differ in both: the kernel dispatches on ``IP.est_kind`` and
+``IP.ctrl_kind``), the Python control-step backend.  A member that leaves the
+kernel's path (an allocation that fails, a non-finite controller input, a
+camera queue out of order) is marked and run again whole by ``simulate()``,
+as is every member whose scenario has another structure;
+:attr:`BatchResults.fallback` says which.  The result is therefore always
+each member's own ``simulate()`` result.
 
 The pieces: :func:`magman.compiled.compile` turns the members into a
 :class:`~magman.compiled.Model` (their constants), ``model.initial_state()``
@@ -35,7 +50,8 @@ range of ticks, writing a :class:`~magman.compiled.History`;
 :func:`simulate_batch` (M = N, over the cores) and :func:`simulate_compiled`
 (M = 1, on the caller's thread) are that, chunk by chunk, plus the results.
 The camera model, the predictor and the plant are the shared steps of
-:mod:`magman.member_steps`; the supervisor's gate and the controller are here.
+:mod:`magman.member_steps`, the supervisor is :mod:`magman.supervisor`'s; the
+law and estimator dispatch (:func:`_control`, :func:`_estimate`) are here.
 """
 
 from __future__ import annotations
@@ -67,19 +83,33 @@ from magman.compiled import (
     plant_side_reason,
     unsupported_reason,
 )
+from magman.control import natural_oscillation_law, position_hold_law, reference_tracking_law
 from magman.dynamics import EVENTS
-from magman.dynamics.base import substeps
+from magman.estimator_kernels import held_update, observer_update, reset_update, snap_kernel
+from magman.exit_velocity import exit_velocity_law
 from magman.member_steps import (
     advance_one,
-    advance_pair,
     camera_tick,
     drop_due,
+    predictor_reset,
     predictor_update,
 )
+from magman.objects_loop import simulate_objects
 from magman.params import ParameterError
+from magman.result import SimulationResult
 from magman.scenario import Scenario
-from magman.simulation import SimulationResult, simulate
+from magman.supervisor import (
+    SB,
+    SP,
+    counts_dict,
+    reset_targets,
+    supervisor_diverged,
+    supervisor_gate,
+    supervisor_verdict,
+)
 from magman.surface import profile_eval, surface_local
+from magman.sync import sync_oscillation_law
+from magman.tasks import trajectory_tracking_law
 
 __all__ = ["BatchResults", "batch_structure", "plant_side_reason", "run", "simulate_batch",
            "simulate_compiled", "unsupported_reason"]
@@ -132,12 +162,135 @@ class BatchResults:
 # -- the compiled loop ---------------------------------------------------------------
 
 @nb.njit(cache=True, inline="always")
-def _gate_m(interval: float, vmax: float, amax: float, noise_std: float, sigmas: float
-            ) -> float:
-    # magman.supervisor.MotionLimits.gate_m
-    dt = max(interval, 0.0)
-    noise = sigmas * math.sqrt(2.0) * max(noise_std, 1e-4)
-    return vmax * dt + 0.5 * amax * dt * dt + noise
+def _restart_controller(m: int, s: np.ndarray, pid: np.ndarray, cs: np.ndarray,
+                        cs0: np.ndarray) -> None:
+    # Controller.reset() and Allocator.reset() after all-off (ControlStep.step): the
+    # law's PID channels and its own state back to their start, no warm start
+    for i in range(pid.shape[1]):
+        for b in range(pid.shape[2]):
+            pid[m, i, b] = 0.0
+    for j in range(cs.shape[1]):
+        cs[m, j] = cs0[m, j]
+    s[IS.pid_started] = 0
+    s[IS.has_solution] = 0
+
+
+@nb.njit(cache=True)
+def _law(law: int, t: float, est: np.ndarray, lp: np.ndarray, cs: np.ndarray,
+             pid: np.ndarray, started: bool, fdes: np.ndarray) -> bool:
+    """The controller law ``CTRL_KINDS[law]`` of one member: its forces into fdes (B, 2).
+
+    False: the law is not in the kernel.  Each law is the very function its
+    controller object's compute() calls (one implementation).
+    """
+    if law == 0:
+        natural_oscillation_law(t, est, lp, cs, pid, started, fdes)
+    elif law == 1:
+        reference_tracking_law(t, est, lp, cs, pid, started, fdes)
+    elif law == 2:
+        trajectory_tracking_law(t, est, lp, cs, pid, started, fdes)
+    elif law == 3:
+        position_hold_law(t, est, lp, cs, pid, started, fdes)
+    elif law == 4:  # the tasks' laws keep their PIDs in their own state
+        sync_oscillation_law(lp, cs, t, est, fdes)
+    elif law == 5:
+        exit_velocity_law(lp, cs, t, est, fdes)
+    else:
+        return False
+    return True
+
+
+@nb.njit(cache=True)
+def _estimate(m: int, t: float, n_due: int, kind: int, model: tuple, s: np.ndarray,
+              g: np.ndarray, cam: tuple, pred: tuple) -> bool:
+    """The estimator ``EST_KINDS[ip[m, IP.est_kind]]`` of member m at t (frames pend_*[m, :n_due]).
+
+    The estimate is left in e_pos/e_vel; False: not the nominal path.  Each is
+    the very function its estimator object's update() calls.  The predictor's
+    arrays hold the others' state: observer ``z_pos`` its held frame [d_c];
+    reset ``z_pos``/``z_vel`` its observer's state, ``seg_f[m, 0]`` that
+    observer's held frame; none ``FS.z_t`` the last capture time; ``IS.has_z``
+    whether a frame (capture) is held.
+    """
+    fp, ip, sp, coils, axes, noise = model
+    law = ip[m, IP.est_kind]
+    if law == 0:
+        return predictor_update(m, t, n_due, kind, model, s, g, cam, pred)
+    pend_t, pend_y = cam
+    e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
+    f = fp[m]
+    dt = f[FP.dt]
+    elapsed = snap_kernel(t - g[FS.t_last], dt)
+    g[FS.t_last] = t
+    em = (dt, f[FP.est_inertance], f[FP.est_friction_b], ip[m, IP.slopes] != 0, kind, sp[m],
+          f[FP.est_k_grav])
+    gain = (f[FP.est_gain_pos], f[FP.est_gain_vel], f[FP.est_pitch])
+    if law == 1:
+        s[IS.has_z] = observer_update((e_pos[m], e_vel[m], z_pos[m], scr_f[m, 0], scr_dt[m, :1]),
+                                      s[IS.has_z] != 0, elapsed, applied[m:m + 1], pend_y[m],
+                                      n_due, em, gain)
+    elif law == 2:
+        has, c = held_update(e_pos[m], e_vel[m], (s[IS.has_z] != 0, g[FS.z_t]), pend_y[m],
+                             pend_t[m], n_due, dt)
+        s[IS.has_z] = has
+        g[FS.z_t] = c
+    elif law == 3:
+        s[IS.has_z] = observer_update((z_pos[m], z_vel[m], seg_f[m, 0], scr_f[m, 0],
+                                       scr_dt[m, :1]), s[IS.has_z] != 0, elapsed,
+                                      applied[m:m + 1], pend_y[m], n_due, em, gain)
+        reset_update(e_pos[m], e_vel[m], z_vel[m], elapsed, applied[m:m + 1], scr_dt[m, :1],
+                     pend_y[m], n_due, em)
+    else:
+        return False
+    return True
+
+
+@nb.njit(cache=True)
+def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tuple,
+             alloc: tuple, applied: np.ndarray) -> bool:
+    """The controller law and the allocation of member m at its estimate ``est[m]`` at t.
+
+    The activations (K,) in [0, 1] are left in ``wsout[m, :K]``, the model force
+    in ``applied[m]``; False: not the kernel's path (the member falls back).
+    """
+    fp, ip, sp, coils, axes, noise = model
+    est, cs0, pid, cs = ctrl
+    apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
+    f = fp[m]
+    p = sp[m]
+    B = est.shape[1]
+    cxy_c = coils[m, 1]
+    K = cxy_c.shape[0]
+    # -- controller: the scenario's compiled law (magman.control, tasks, sync, ...) ----
+    if not _law(ip[m, IP.ctrl_kind], t, est[m], f[len(FP):], cs[m], pid[m],
+                s[IS.pid_started] != 0, fdes[m]):
+        return False
+    s[IS.pid_started] = 1
+    for b in range(B):
+        if not (math.isfinite(fdes[m, b, 0]) and math.isfinite(fdes[m, b, 1])):
+            s[IS.status] = FALLBACK  # ControlStep: controller_nan, all coils off
+            return False
+    # -- allocation at the estimate ------------------------------------------------
+    for b in range(B):
+        apos[m, b, 0] = est[m, b, 0]
+        apos[m, b, 1] = est[m, b, 1]
+        apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
+    cost, iters, flag = allocate_kernel(
+        apos[m], fdes[m], (cxy_c, f[FP.alloc_strength], f[FP.alloc_depth]),
+        (f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations], f[FP.alloc_q],
+         f[FP.alloc_c3], f[FP.alloc_tiny]), s[IS.has_solution] != 0,
+        (wsG[m], wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m],
+         wse[m], wsout[m]))
+    if flag >= 2:
+        return False
+    s[IS.has_solution] = 1
+    out = wsout[m]
+    for i in range(K):
+        out[i] = min(max(out[i], 0.0), 1.0)
+    for b in range(B):
+        applied[m, b, 0] = out[2 * K + 2 * b]
+        applied[m, b, 1] = out[2 * K + 2 * b + 1]
+    return True
 
 
 @nb.njit(cache=True)
@@ -156,8 +309,8 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
     pend_t, pend_y = cam
     e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
     apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
-    held, last_pos, last_seen, est_prev = sup
-    est, direction, pid = ctrl
+    held, sb, ss, sc, sidx, est_prev = sup
+    est, cs0, pid, cs = ctrl
     h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u = hist
     f = fp[m]
     s = ist[m]
@@ -168,7 +321,6 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
     K = coils.shape[2]
     dt = f[FP.dt]
     cxy_pl = coils[m, 0]
-    cxy_c = coils[m, 1]
     n_ticks = ip[m, IP.n_ticks]
     if k >= n_ticks or s[IS.status] != RUNNING:
         return False
@@ -178,121 +330,68 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
     if n_due < 0:
         s[IS.status] = FALLBACK
         return False
-    # -- supervisor gate ---------------------------------------------------------
-    for j in range(n_due):
-        c = pend_t[m, j, 0]
-        if not math.isfinite(c) or c > t + 1e-9 or c <= g[FS.last_capture] \
-                or t - c > f[FP.max_frame_age]:
-            s[IS.status] = FALLBACK
-            return False
-        g[FS.last_capture] = c
-        for b in range(B):
-            yx = pend_y[m, j, b, 0]
-            yy = pend_y[m, j, b, 1]
-            if not (math.isfinite(yx) and math.isfinite(yy)) or \
-                    math.hypot(yx, yy) > f[FP.bowl_radius]:
-                s[IS.status] = FALLBACK
-                return False
-            near_last = math.hypot(yx - last_pos[m, b, 0], yy - last_pos[m, b, 1]) <= \
-                _gate_m(c - last_seen[m, b], f[FP.gate_speed], f[FP.gate_accel], f[FP.gate_noise],
-                        f[FP.gate_sigmas])
-            near_est = True
-            if s[IS.has_estimate] and math.isfinite(est_prev[m, b, 0]) and \
-                    math.isfinite(est_prev[m, b, 1]):
-                near_est = math.hypot(yx - est_prev[m, b, 0], yy - est_prev[m, b, 1]) <= \
-                    _gate_m(abs(c - g[FS.est_t]), f[FP.gate_speed], f[FP.gate_accel],
-                            f[FP.gate_noise], f[FP.gate_sigmas]) + f[FP.divergence_margin]
-            if not (near_last and near_est):
-                s[IS.status] = FALLBACK
-                return False
-            last_pos[m, b, 0] = yx
-            last_pos[m, b, 1] = yy
-            last_seen[m, b] = c
-    if n_due > 0:
-        oldest = math.inf
-        for b in range(B):
-            oldest = min(oldest, last_seen[m, b])
-        g[FS.oldest_seen] = oldest
+    # -- the control step's supervisor (magman.supervisor, as ControlStep.step) ------
+    if n_due > 0:  # the newest delivered frame, as delivered (the record's "measured")
         for b in range(B):
             held[m, b, 0] = pend_y[m, n_due - 1, b, 0]
             held[m, b, 1] = pend_y[m, n_due - 1, b, 1]
-    if t - g[FS.oldest_seen] > f[FP.lost_timeout]:
+    sp_m = f[FP.gate_speed:FP.gate_speed + len(SP)]
+    # no frame ids (sidx[m, :0]): the camera model's ids rise with the capture times,
+    # so the gate's capture-time test alone decides what its id test would
+    n_pass = supervisor_gate(t, (pend_t[m, :, 0], sidx[m, :0], pend_y[m], n_due),
+                             (est_prev[m], g[FS.est_t], s[IS.has_estimate] != 0), sp_m,
+                             (sb[m], ss[m], sc[m], sidx[m]))
+    # -- estimator: the scenario's compiled estimator, on the frames passed on ---------
+    if not _estimate(m, t, n_pass, kind, model, s, g, cam, pred):
         s[IS.status] = FALLBACK
         return False
-    # -- estimator (DelayCompensatingPredictor.update) -----------------------------
-    if not predictor_update(m, t, n_due, kind, model, s, g, cam, pred):
-        s[IS.status] = FALLBACK
-        return False
+    reset = False
     for b in range(B):
         est[m, b, 0] = e_pos[m, b, 0]
         est[m, b, 1] = e_pos[m, b, 1]
         est[m, b, 2] = e_vel[m, b, 0]
         est[m, b, 3] = e_vel[m, b, 1]
+        if sb[m, b, SB.reacquired] != 0.0:
+            reset = True
         for j in range(4):
             if not math.isfinite(est[m, b, j]):
-                s[IS.status] = FALLBACK
-                return False
-    # -- controller (NaturalOscillation.compute, PID._update_finite) -------------
-    for b in range(B):
-        ex, ey, evx, evy = est[m, b, 0], est[m, b, 1], est[m, b, 2], est[m, b, 3]
-        ax, ay, px, py = axes[m, b, 0], axes[m, b, 1], axes[m, b, 2], axes[m, b, 3]
-        rho = math.hypot(ex, ey)
-        speed = math.hypot(evx, evy)
-        along = ex * ax + ey * ay
-        v_along = evx * ax + evy * ay
-        if abs(v_along) > 5e-3:
-            d = 1.0 if v_along > 0 else -1.0
-        elif direction[m, b] != 0:
-            d = direction[m, b]
-        else:
-            d = -1.0 if along > 0 else 1.0
-        direction[m, b] = d
-        push = d * f[FP.osc_force] * f[FP.osc_mass_scale] \
-            if speed < f[FP.osc_v_max] and rho < f[FP.osc_radius] else 0.0
-        across = ex * px + ey * py
-        e = -across / f[FP.pid_pitch]
-        if not math.isfinite(e):
+                reset = True
+    if reset:  # ControlStep._reset_estimate
+        which = np.zeros(B, dtype=np.bool_)
+        supervisor_diverged(est[m], which, sc[m])
+        for b in range(B):
+            if sb[m, b, SB.reacquired] != 0.0:
+                which[b] = True
+        if ip[m, IP.est_kind] != 0:  # only the predictor's reset is compiled
             s[IS.status] = FALLBACK
             return False
-        pk = e if not s[IS.pid_started] else pid[m, 2, b]
-        dd = (pid[m, 1, b] + f[FP.pid_n] * (e - pk)) / f[FP.pid_den]
-        raw = f[FP.pid_kp] * e + pid[m, 0, b] + f[FP.pid_kd] * dd
-        o = min(max(raw, -f[FP.pid_limit]), f[FP.pid_limit])
-        frozen = raw != o and e * raw > 0
-        pid[m, 0, b] = pid[m, 0, b] + f[FP.pid_ki_dt] * (0.0 if frozen else e)
-        pid[m, 1, b] = dd
-        pid[m, 2, b] = e
-        fq = f[FP.pid_scale] * o
-        fdes[m, b, 0] = push * ax + fq * px
-        fdes[m, b, 1] = push * ay + fq * py
-    s[IS.pid_started] = 1
-    # -- allocation at the estimate ------------------------------------------------
+        reset_targets(est[m], which, sb[m], est[m])
+        predictor_reset(m, t, est[m], f[FP.est_r], s, g, pred)
+    all_off = supervisor_verdict(sb[m], ss[m], sc[m])[0]
+    if all_off:
+        for i in range(K):  # the allocation starts cold after all-off: no warm start lost
+            wsout[m, i] = 0.0
+        for b in range(B):
+            fdes[m, b, 0] = 0.0
+            fdes[m, b, 1] = 0.0
+            applied[m, b, 0] = 0.0
+            applied[m, b, 1] = 0.0
+        s[IS.was_off] = 1
+    else:
+        if s[IS.was_off]:  # restart: nothing wound up while the coils were off
+            _restart_controller(m, s, pid, cs, cs0)
+            s[IS.was_off] = 0
+        if not _control(m, t, kind, model, s, ctrl, alloc, applied):
+            s[IS.status] = FALLBACK
+            return False
     for b in range(B):
-        apos[m, b, 0] = est[m, b, 0]
-        apos[m, b, 1] = est[m, b, 1]
-        apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
-    cost, iters, flag = allocate_kernel(
-        apos[m], fdes[m], (cxy_c, f[FP.alloc_strength], f[FP.alloc_depth]),
-        (f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations], f[FP.alloc_q],
-         f[FP.alloc_c3], f[FP.alloc_tiny]), s[IS.has_solution] != 0,
-        (wsG[m], wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m],
-         wse[m], wsout[m]))
-    if flag >= 2:
-        s[IS.status] = FALLBACK
-        return False
-    s[IS.has_solution] = 1
-    out = wsout[m]
-    for i in range(K):
-        out[i] = min(max(out[i], 0.0), 1.0)
-    for b in range(B):
-        applied[m, b, 0] = out[2 * K + 2 * b]
-        applied[m, b, 1] = out[2 * K + 2 * b + 1]
         for j in range(4):
             est_prev[m, b, j] = est[m, b, j]
     g[FS.est_t] = t
     s[IS.has_estimate] = 1
     # -- the coils and the plant -------------------------------------------------
-    activations_to_weights_kernel(out[:K], f[FP.act_q], f[FP.act_c3], wpl[m])
+    u = wsout[m, :K]
+    activations_to_weights_kernel(u, f[FP.act_q], f[FP.act_c3], wpl[m])
     if keep:
         for b in range(B):
             h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
@@ -316,7 +415,7 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
             h_fpl[m, k, b, 1] = fy
             h_fpl[m, k, b, 2] = fz
         for i in range(K):
-            h_u[m, k, i] = out[i]
+            h_u[m, k, i] = u[i]
     drop_due(m, n_due, s, cam)
     s[IS.n_done] = k + 1
     return True
@@ -325,21 +424,12 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
 @nb.njit(cache=True)
 def _members(ma: int, mb: int, k0: int, k1: int, kind: int, model: tuple, state: tuple,
              keep: bool, hist: tuple) -> None:
-    """Ticks k0..k1-1 of members ma and mb (mb < 0: none), their plants interleaved."""
-    fp = model[0]
+    """Ticks k0..k1-1 of members ma and mb (mb < 0: none), tick by tick."""
     ist = state[0]
     plant = state[2]
-    pairable = mb >= 0 and plant[0].shape[1] == 1 and fp[ma, FP.rolling_resistance] == 0.0 \
-        and fp[mb, FP.rolling_resistance] == 0.0
-    n = substeps(fp[ma, FP.dt], fp[ma, FP.physics_dt])
-    if pairable and substeps(fp[mb, FP.dt], fp[mb, FP.physics_dt]) != n:
-        pairable = False
     for k in range(k0, k1):
         ra = _tick(ma, k, kind, model, state, keep, hist)
         rb = mb >= 0 and _tick(mb, k, kind, model, state, keep, hist)
-        if ra and rb and pairable:
-            advance_pair(ma, mb, kind, model, plant, ist, n)
-            continue
         if ra:
             advance_one(ma, kind, model, plant, ist)
         if rb:
@@ -360,8 +450,8 @@ def _run_chunk(k0: int, k1: int, kind: int, model: tuple, state: tuple, keep: bo
     pend_t, pend_y = cam
     e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
     apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
-    held, last_pos, last_seen, est_prev = sup
-    est, direction, pid = ctrl
+    held, sb, ss, sc, sidx, est_prev = sup
+    est, cs0, pid, cs = ctrl
     h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u = hist
     M = fp.shape[0]
     for i in nb.prange((M + 1) // 2):
@@ -372,7 +462,7 @@ def _run_chunk(k0: int, k1: int, kind: int, model: tuple, state: tuple, keep: bo
                    applied),
                   (apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
                    wsout),
-                  (held, last_pos, last_seen, est_prev), (est, direction, pid)),
+                  (held, sb, ss, sc, sidx, est_prev), (est, cs0, pid, cs)),
                  keep, (h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u))
 
 
@@ -471,6 +561,9 @@ def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float]
         if not ended and stopped_at is not None and n_done < int(model.n_ticks[i]):
             event, event_time = "stopped", n_done * dt  # as simulate() stops: before it
         fdes_h, fmod_h = hist.fdes[i, sl], hist.fmod[i, sl]
+        law_reference = getattr(scen.controller_class, "law_reference", None)
+        ref = None if law_reference is None else law_reference(
+            model.fp[i, len(FP):], np.arange(fdes_h.shape[0]) * dt, model.n_balls)
         results.append(SimulationResult(
             scenario=scen, t=np.arange(fdes_h.shape[0]) * dt, positions=hist.pos[i, sl],
             velocities=hist.vel[i, sl], estimates=hist.est[i, sl],
@@ -479,7 +572,7 @@ def _run_group(scenarios: list[Scenario], keep: bool, progress: Callable[[float]
             allocation_residual=np.linalg.norm(fdes_h - fmod_h, axis=2),
             collisions=int(state.impacts[i, 0]), event=event, event_time_s=event_time,
             wall_time_s=share, timed_s=n_done * dt, startup_wall_time_s=w0 - build0,
-            ticks=n_done, supervisor_counts={}))
+            ticks=n_done, supervisor_counts=counts_dict(state.sc[i]), reference=ref))
         reasons.append(None)
     return results, reasons, kernel_wall
 
@@ -542,7 +635,7 @@ def simulate_batch(scenarios: Sequence[Scenario], keep_history: bool = True,
                 batched.append(i)
         done += len(idx)
     for i in sorted(fallback):
-        results[i] = simulate(scenarios[i], keep_history=keep_history, engine="objects")
+        results[i] = simulate_objects(scenarios[i], keep_history=keep_history)
         done += 1 if i not in batched else 0
         if progress is not None:
             progress(min(1.0, done / n_total))

@@ -6,180 +6,79 @@ dimension.  Constants live in an immutable :class:`Model` built by
 :func:`compile`; everything that changes lives in a :class:`State` made by
 :meth:`Model.initial_state` and advanced in place by the compiled kernels.
 
-The columns of the per-member parameter and counter arrays are named, as
-MuJoCo's ``mjModel``/``mjData`` fields: each layout is a ``namedtuple``
-instance of column indices (numba freezes a global namedtuple as compile-time
-constants, so ``fp[m, FP.dt]`` costs what ``fp[m, 0]`` costs).  Each layout
-is built from one table of ``(field, unit, meaning)`` rows, the place its
-fields are documented:
-
-* :data:`FP` (:data:`FP_TABLE`): float parameters, ``Model.fp`` (M, len(FP)).
-* :data:`IP` (:data:`IP_TABLE`): integer parameters, ``Model.ip`` (M, len(IP)).
-* :data:`IS` (:data:`IS_TABLE`): integer state, ``State.ist`` (M, len(IS)).
-* :data:`FS` (:data:`FS_TABLE`): float state, ``State.fst`` (M, len(FS)).
-
-A loop that keeps more per member extends a layout with :func:`layout`
-(``IS_ENV = layout("ISEnv", IS_TABLE + ...)``): the base fields keep their
-columns, so the shared kernels read them unchanged.
+The columns of the per-member parameter and counter arrays are named by the
+layouts of :mod:`magman.layouts` (``FP``, ``IP``, ``IS``, ``FS``, re-exported
+here), one table of ``(field, unit, meaning)`` rows each.
 """
 
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
-from magman.control import NaturalOscillation
+from magman.control import NaturalOscillation, PositionHold, ReferenceTracking
 from magman.dynamics import PlantSpec, make_model
 from magman.dynamics.simplified import ADVANCE_WORK_SLOTS
+from magman.exit_velocity import ExitVelocity
+from magman.faults import compiled_reason as faults_reason
+from magman.layouts import (
+    CTRL_KINDS,
+    ENDED,
+    EST_KINDS,
+    FALLBACK,
+    FP,
+    FP_TABLE,
+    FS,
+    FS_TABLE,
+    IP,
+    IP_TABLE,
+    IS,
+    IS_TABLE,
+    RUNNING,
+    layout,
+)
 from magman.params import ParameterError
 from magman.scenario import Scenario
-from magman.simulation import build_source
+from magman.sources.model import build_source
 from magman.step import ControlStep
+from magman.supervisor import SB, SS, C, supervisor_reset
 from magman.surface import Bowl
+from magman.sync import SyncOscillation
+from magman.tasks import TrajectoryTracking
 
 __all__ = ["ENDED", "FALLBACK", "FP", "FP_TABLE", "FS", "FS_TABLE", "IP", "IP_TABLE", "IS",
            "IS_TABLE", "RUNNING", "History", "Model", "State", "batch_structure", "compile",
            "layout", "plant_side_reason", "unsupported_reason"]
 
-Row = tuple[str, str, str]
-"""One field of a layout: (name, unit, meaning)."""
-
-
-def layout(name: str, table: tuple[Row, ...]) -> Any:
-    """The namedtuple instance ``(0, 1, 2, ...)`` whose field names are the table's names.
-
-    Parameters
-    ----------
-    name : str
-        The namedtuple type's name.
-    table : tuple of (name, unit, meaning)
-        The fields in column order.
-
-    Returns
-    -------
-    namedtuple
-        ``L.field`` is the column of ``field``; ``len(L)`` the number of columns.
-
-    Examples
-    --------
-    >>> L = layout("L", (("a", "s", "first"), ("b", "m", "second")))
-    >>> L.b, len(L)
-    (1, 2)
-    """
-    names = [row[0] for row in table]
-    return namedtuple(name, names)(*range(len(names)))
-
-
-FP_TABLE: tuple[Row, ...] = (
-    # plant (magman.dynamics.simplified.simplified_advance_into)
-    ("dt", "s", "control period"),
-    ("rho_max", "m", "radius of the surface's edge (a ball beyond it is lost)"),
-    ("strength", "N m^5", "coil field strength of the plant"),
-    ("depth", "m", "depth of the coil points below the flat region (plant)"),
-    ("mass", "kg", "ball mass"),
-    ("inertance", "kg", "ball inertance (mass + rolling inertia)"),
-    ("gx", "m/s^2", "gravity, x"),
-    ("gy", "m/s^2", "gravity, y"),
-    ("gz", "m/s^2", "gravity, z"),
-    ("friction_b", "kg/s", "viscous friction"),
-    ("rolling_resistance", "-", "rolling resistance coefficient"),
-    ("attraction", "N m^4", "ball-ball attraction coefficient c in c / d^4"),
-    ("ball_radius", "m", "ball radius"),
-    ("restitution", "-", "ball-ball coefficient of restitution"),
-    ("physics_dt", "s", "longest plant substep"),
-    ("act_q", "-", "activation map: quadratic coefficient f_quad i_max^2"),
-    ("act_c3", "-", "activation map: cubic coefficient f_cubic i_max^3"),
-    # camera model
-    ("cam_period", "s", "camera frame period"),
-    ("cam_delay", "s", "camera delivery delay"),
-    # supervisor
-    ("gate_speed", "m/s", "motion gate: largest ball speed"),
-    ("gate_accel", "m/s^2", "motion gate: largest ball acceleration"),
-    ("gate_noise", "m", "motion gate: measurement noise standard deviation"),
-    ("bowl_radius", "m", "measurements beyond it are rejected"),
-    ("lost_timeout", "s", "a ball unseen this long is lost"),
-    ("max_frame_age", "s", "older frames are rejected"),
-    ("gate_sigmas", "-", "motion gate width in noise standard deviations"),
-    ("divergence_margin", "m", "allowed distance of a measurement from the estimate"),
-    # estimator (DelayCompensatingPredictor)
-    ("est_inertance", "kg", "estimator model: inertance"),
-    ("est_friction_b", "kg/s", "estimator model: viscous friction"),
-    ("est_k_grav", "m/s^2", "estimator model: m g / inertance"),
-    ("est_r", "m^2", "measurement variance"),
-    ("est_force_var", "N^2", "process noise: force variance"),
-    ("est_rel_var", "-", "process noise: relative force variance"),
-    # controller (NaturalOscillation and its perpendicular PID)
-    ("osc_force", "N", "push along the axis"),
-    ("osc_mass_scale", "-", "push scale for the ball mass"),
-    ("osc_v_max", "m/s", "no push above this speed"),
-    ("osc_radius", "m", "no push beyond this radius"),
-    ("pid_kp", "-", "PID proportional gain (error in pitches)"),
-    ("pid_ki_dt", "-", "PID integral gain times the control period"),
-    ("pid_kd", "-", "PID derivative gain"),
-    ("pid_n", "-", "PID derivative filter coefficient"),
-    ("pid_den", "-", "PID derivative filter denominator 1 + n dt"),
-    ("pid_limit", "-", "PID output limit"),
-    ("pid_pitch", "m", "PID error scale (coil pitch)"),
-    ("pid_scale", "N", "PID output to force"),
-    # allocation (magman.allocation)
-    ("alloc_strength", "N m^5", "coil field strength of the allocation's model"),
-    ("alloc_depth", "m", "depth of the coil points (allocation's model)"),
-    ("alloc_lambda", "-", "regularisation"),
-    ("alloc_exclusion", "m", "exclusion radius"),
-    ("alloc_q", "-", "activation map of the allocation: quadratic coefficient"),
-    ("alloc_c3", "-", "activation map of the allocation: cubic coefficient"),
-    ("alloc_tiny", "N", "forces below this count as zero"),
-)
-FP = layout("FP", FP_TABLE)
-"""Columns of the float parameters ``fp`` (M, len(FP)); see :data:`FP_TABLE`."""
-
-IP_TABLE: tuple[Row, ...] = (
-    ("n_ticks", "-", "control ticks of the run"),
-    ("max_iterations", "-", "allocation: most active-set iterations"),
-    ("max_segments", "-", "estimator: most force segments kept"),
-    ("has_noise", "-", "1: the camera adds the pre-drawn noise"),
-    ("slopes", "-", "1: the estimator's model includes the surface slopes"),
-)
-IP = layout("IP", IP_TABLE)
-"""Columns of the integer parameters ``ip`` (M, len(IP)); see :data:`IP_TABLE`."""
-
-IS_TABLE: tuple[Row, ...] = (
-    ("frames", "-", "camera: frames due so far (next capture at frames * period)"),
-    ("captured", "-", "camera: frames captured (index into the noise)"),
-    ("n_pending", "-", "camera: frames captured, not yet delivered"),
-    ("n_segments", "-", "estimator: force segments held"),
-    ("has_solution", "-", "1: the allocation has a warm start"),
-    ("pid_started", "-", "1: the PID has a previous error"),
-    ("has_estimate", "-", "1: the supervisor has a previous estimate"),
-    ("status", "-", "RUNNING, ENDED or FALLBACK"),
-    ("event", "-", "the plant's event code (magman.dynamics.EVENTS)"),
-    ("n_done", "-", "control ticks completed"),
-    ("has_z", "-", "1: the estimator holds a corrected state"),
-)
-IS = layout("IS", IS_TABLE)
-"""Columns of the integer state ``ist`` (M, len(IS)); see :data:`IS_TABLE`."""
-
-FS_TABLE: tuple[Row, ...] = (
-    ("last_capture", "s", "supervisor: capture time of the last accepted frame"),
-    ("oldest_seen", "s", "supervisor: the earliest of the balls' last sightings"),
-    ("z_t", "s", "estimator: time of the corrected state"),
-    ("t_last", "s", "estimator: time of the previous update"),
-    ("est_t", "s", "supervisor: time of the previous estimate"),
-)
-FS = layout("FS", FS_TABLE)
-"""Columns of the float state ``fst`` (M, len(FS)); see :data:`FS_TABLE`."""
-
-RUNNING, ENDED, FALLBACK = 0, 1, 2
-"""Member status codes (``ist[m, IS.status]``): running, ended by a plant event, left
-the nominal path (the loop runs the member again through ``simulate()``)."""
-
-
 # -- the structure ---------------------------------------------------------------------
+
+# the controllers whose compiled law the kernel dispatches on (batch._control)
+# (natural oscillation, reference tracking, trajectory tracking, position hold, and the
+# tasks' synchronised oscillation of 2 to 4 balls and exit velocity)
+BATCHED_LAWS = (NaturalOscillation, ReferenceTracking, TrajectoryTracking, PositionHold,
+                SyncOscillation, ExitVelocity)
+
+
+def _plant_camera_reason(scenario: Scenario, faults: bool = False) -> str | None:
+    # the plant and camera part of the structure, shared by every batched loop;
+    # ``faults``: the caller's camera injects what the compiled camera model injects
+    # (magman.faults.compiled_reason: the batched loop), else no faults at all
+    if scenario.model != "simplified":
+        return f"model = {scenario.model!r} (batched: 'simplified')"
+    if scenario.sensor.mode != "model":
+        return f"sensor.mode = {scenario.sensor.mode!r} (batched: 'model')"
+    if faults:
+        why = faults_reason(scenario.faults)
+        if why is not None:
+            return why
+    elif scenario.faults.active:
+        return "[faults] are active (batched: no injected faults)"
+    return None
+
 
 def plant_side_reason(scenario: Scenario) -> str | None:
     """Why the plant, camera or estimator of ``scenario`` are not the batched ones (None: they are).
@@ -187,12 +86,9 @@ def plant_side_reason(scenario: Scenario) -> str | None:
     The part of the structure the batched loop and the batched vector env
     (:mod:`magman.envs.vector`) share; names the scenario key and its value.
     """
-    if scenario.model != "simplified":
-        return f"model = {scenario.model!r} (batched: 'simplified')"
-    if scenario.sensor.mode != "model":
-        return f"sensor.mode = {scenario.sensor.mode!r} (batched: 'model')"
-    if scenario.faults.active:
-        return "[faults] are active (batched: no injected faults)"
+    why = _plant_camera_reason(scenario)
+    if why is not None:
+        return why
     if scenario.estimator.kind != "predictor":
         return f"estimator.kind = {scenario.estimator.kind!r} (batched: 'predictor')"
     return None
@@ -200,12 +96,20 @@ def plant_side_reason(scenario: Scenario) -> str | None:
 
 def unsupported_reason(scenario: Scenario) -> str | None:
     """Why ``scenario`` cannot run in the batched kernel (None: it can)."""
-    why = plant_side_reason(scenario)
+    why = _plant_camera_reason(scenario, faults=True)
     if why is not None:
         return why
-    if scenario.controller_class is not NaturalOscillation:
-        return f"controller.kind = {scenario.controller_kind!r} (batched: " \
-               f"'natural_oscillation')"
+    if scenario.estimator.kind not in EST_KINDS:
+        return f"estimator.kind = {scenario.estimator.kind!r} (batched: " \
+               f"{', '.join(repr(k) for k in EST_KINDS)})"
+    cls = scenario.controller_class
+    if cls not in BATCHED_LAWS:
+        # a registered controller runs in simulate() through its Python object; the
+        # kernel dispatches on the package's compiled laws only
+        return f"controller.kind = {scenario.controller_kind!r}: {cls.__name__} has no " \
+               f"compiled law in the batched kernel (batched: " \
+               f"{', '.join(repr(c.name) for c in BATCHED_LAWS)}); simulate() runs it " \
+               f"tick by tick"
     if scenario.controller_backend != "python":
         return f"controller.backend = {scenario.controller_backend!r} (batched: 'python')"
     return None
@@ -229,9 +133,9 @@ def _member(scenario: Scenario) -> dict[str, Any]:
     step = ControlStep(scenario)
     est = step.estimator
     e_inert, e_b, slopes, e_kind, e_params, k_grav = est.model._kernel_consts
+    # the observer's gain (LinearObserver, or ResetEstimator's observer; none: zeros)
+    gain = getattr(getattr(est, "observer", est), "gain", np.zeros(2))
     ctrl = step.controller
-    pid = ctrl.perp_reg.pid
-    gains = pid.gains
     al = step.allocator
     sup = step.supervisor
     lim = sup.limits
@@ -246,6 +150,12 @@ def _member(scenario: Scenario) -> dict[str, Any]:
     std = cam.sensor.noise_std_m
     noise = rng.normal(0.0, std, size=(n_frames, n_balls, 2)) if std > 0 else \
         np.zeros((n_frames, n_balls, 2))
+    # the injected faults of each frame, from the injector's own generator (its rows
+    # after the balls' noise: member_steps.camera_tick reads them with IP.has_faults)
+    faults = source.faults.predraw(n_frames, n_balls) if source.faults is not None else \
+        np.zeros((n_frames, 3, 2))
+    noise = np.concatenate([noise, faults], axis=1)
+    fc = scenario.faults
     vals = dict(
         dt=dt, rho_max=spec.surface.rho_max, strength=st, depth=dep, mass=mass,
         inertance=inert, gx=gv[0], gy=gv[1], gz=gv[2], friction_b=b, rolling_resistance=mu,
@@ -256,28 +166,38 @@ def _member(scenario: Scenario) -> dict[str, Any]:
         gate_noise=lim.noise_std_m, bowl_radius=lim.bowl_radius_m,
         lost_timeout=sup.config.lost_timeout_s, max_frame_age=sup.config.max_frame_age_s,
         gate_sigmas=sup.config.gate_sigmas, divergence_margin=sup.config.divergence_margin_m,
-        est_inertance=e_inert, est_friction_b=e_b, est_k_grav=k_grav, est_r=est.r,
-        est_force_var=est.force_var, est_rel_var=est.rel_var, osc_force=ctrl.config.force_n,
-        osc_mass_scale=ctrl.ctx.mass_scale, osc_v_max=ctrl.config.v_max_m_s,
-        osc_radius=ctrl.radius, pid_kp=gains.kp, pid_ki_dt=gains.ki * pid.dt, pid_kd=gains.kd,
-        pid_n=gains.n, pid_den=1.0 + gains.n * pid.dt, pid_limit=gains.force_limit_n,
-        pid_pitch=pid.pitch, pid_scale=pid.scale, alloc_strength=al.model.strength,
+        reacquire_frames=sup.config.reacquire_frames, driver_timeout=sup.config.driver_timeout_s,
+        fault_removed=fc.ball_removed_s, fault_returned=fc.ball_returned_s,
+        est_inertance=e_inert, est_friction_b=e_b, est_k_grav=k_grav,
+        est_r=getattr(est, "r", 0.0), est_force_var=getattr(est, "force_var", 0.0),
+        est_rel_var=getattr(est, "rel_var", 0.0), est_gain_pos=gain[0], est_gain_vel=gain[1],
+        est_pitch=est.model.pitch_m, alloc_strength=al.model.strength,
         alloc_depth=al.model.depth_m, alloc_lambda=al.params.regularization,
         alloc_exclusion=al.params.exclusion_radius_m, alloc_q=al._q, alloc_c3=al._c3,
         alloc_tiny=al._tiny)
     fp = np.array([vals[name] for name in FP._fields], dtype=float)
     ip = np.zeros(len(IP), dtype=np.int64)
     ip[IP.n_ticks], ip[IP.max_iterations], ip[IP.max_segments] = \
-        n_ticks, al.params.max_iterations, est.max_segments
+        n_ticks, al.params.max_iterations, getattr(est, "max_segments", 0)
     ip[IP.has_noise], ip[IP.slopes] = int(std > 0), int(bool(slopes))
+    ip[IP.ctrl_kind] = CTRL_KINDS.index(scenario.controller_kind)
+    ip[IP.est_kind] = EST_KINDS.index(scenario.estimator.kind)
+    ip[IP.has_faults] = int(source.faults is not None)
+    # the law's own parameters (after the base columns of fp) and initial state
+    cp = np.asarray(getattr(ctrl, "law_params", lambda: np.zeros(0))(), float)
+    cs0 = np.asarray(getattr(ctrl, "law_state", lambda: np.zeros(0))(), float)
     if slopes and (e_kind != kind or not np.array_equal(e_params, sparams)):
         raise AssertionError("estimator surface differs from the plant's centre surface")
-    axes = np.concatenate([ctrl.axis, ctrl.perp], axis=1)
+    # the laws keep their axes in their own parameters; these are for readers of the model
+    axis, perp = getattr(ctrl, "axis", None), getattr(ctrl, "perp", None)
+    axes = np.concatenate([axis, perp], axis=1) if np.ndim(axis) == 2 and np.ndim(perp) == 2 \
+        else np.zeros((n_balls, 4))
     x0 = plant.initial_state(pos0, vel0, spin=spin0)
-    return dict(fp=fp, ip=ip, sp=np.asarray(sparams, float), kind=int(kind),
+    return dict(fp=np.concatenate([fp, cp]), cs0=cs0, ip=ip, sp=np.asarray(sparams, float),
+                kind=int(kind),
                 coils=np.stack([np.asarray(cxy, float), np.asarray(al._coil_xy, float)]),
                 axes=axes, noise=noise, x0=x0, pos0=np.asarray(pos0, float), n_ticks=n_ticks,
-                dt=dt, p_r=est.r, p_v=0.5**2, n_frames=n_frames,
+                dt=dt, p_r=getattr(est, "r", 0.0), p_v=0.5**2, n_frames=n_frames,
                 delay_periods=int(math.ceil(cam.delay_s / cam.period_s)))
 
 
@@ -306,9 +226,11 @@ class Model:
         Coil axes [m]: of the plant's field ``[:, 0]``, of the allocation's ``[:, 1]``.
     axes : ndarray, (M, B, 4)
         Controller axes per ball: the oscillation axis (x, y), its perpendicular (x, y).
-    noise : ndarray, (M, F, B, 2)
-        Camera noise of each frame [m], drawn with the member's generator in the
-        order ``simulate()`` draws it (zeros past a member's own frames).
+    noise : ndarray, (M, F, B + 3, 2)
+        Camera noise of each frame [m] (``[:, :, :B]``), drawn with the member's
+        generator in the order ``simulate()`` draws it (zeros past a member's own
+        frames), and the injected faults of each frame (``[:, :, B:]``, drawn from
+        the fault injector's generator: :meth:`magman.faults.FaultInjector.predraw`).
     x0 : ndarray, (M, B, 4)
         Initial plant state: x, y [m], vx, vy [m/s].
     pos0 : ndarray, (M, B, 2)
@@ -319,6 +241,10 @@ class Model:
         Control period [s].
     n_ticks : ndarray of int64, (M,)
         Control ticks of each member's run.
+    cs0 : ndarray, (M, NCS)
+        The controller law's initial state (its own layout, see
+        :data:`magman.layouts.CTRL_KINDS`); ``fp[:, len(FP):]`` holds the law's
+        own parameters.
     n_pend : int
         Camera queue capacity (frames in flight, plus margin).
     n_seg : int
@@ -338,6 +264,7 @@ class Model:
     pcov0: np.ndarray
     dt: np.ndarray
     n_ticks: np.ndarray
+    cs0: np.ndarray
     n_pend: int
     n_seg: int
 
@@ -367,20 +294,25 @@ class Model:
         m2 = 2 * B
         n_seg = self.n_seg
         fst = np.zeros((M, len(FS)))
-        fst[:, FS.last_capture] = -np.inf
         z = np.zeros
+        # the supervisor of each member, reset as ControlStep.reset resets it
+        sb, ss, sc = z((M, B, len(SB))), z((M, len(SS))), z((M, len(C)), dtype=np.int64)
+        for i in range(M):
+            supervisor_reset(0.0, self.pos0[i], sb[i], ss[i], sc[i])
+        ist = z((M, len(IS)), dtype=np.int64)
+        ist[:, IS.was_off] = ~np.all(np.isfinite(self.pos0), axis=(1, 2))
         return State(
             xs=np.ascontiguousarray(self.x0.copy()), impacts=z((M, 1), dtype=np.int64),
             pwork=z((M, ADVANCE_WORK_SLOTS, B, 4)), wpl=z((M, K)),
-            ist=z((M, len(IS)), dtype=np.int64), fst=fst,
+            ist=ist, fst=fst,
             pend_t=z((M, self.n_pend, 2)), pend_y=z((M, self.n_pend, B, 2)),
-            held=np.full((M, B, 2), np.nan), last_pos=self.pos0.copy(),
-            last_seen=z((M, B)), est_prev=z((M, B, 4)),
+            held=np.full((M, B, 2), np.nan), sb=sb, ss=ss, sc=sc,
+            sidx=z((M, self.n_pend), dtype=np.int64), est_prev=z((M, B, 4)),
             e_pos=self.pos0.copy(), e_vel=z((M, B, 2)), z_pos=self.pos0.copy(),
             z_vel=z((M, B, 2)), pcov=self.pcov0.copy(), seg_t=z((M, n_seg, 2)),
             seg_f=z((M, n_seg, B, 2)), scr_f=z((M, n_seg + 2, B, 2)),
             scr_dt=z((M, n_seg + 2)), scr_f2=z((M, n_seg + 2)), applied=z((M, B, 2)),
-            est=z((M, B, 4)), direction=z((M, B)), pid=z((M, 3, B)),
+            est=z((M, B, 4)), cs0=self.cs0.copy(), pid=z((M, 3, 2 * B)), cs=self.cs0.copy(),
             apos=z((M, B, 3)), fdes=z((M, B, 2)), wsG=z((M, m2, K)), wsF=z((M, m2)),
             wsub=np.ones((M, K)), wsstat=z((M, K), dtype=np.int64), wsw=z((M, K)),
             wsM=z((M, m2, m2)), wsr=z((M, m2)), wsy=z((M, m2)), wsws=z((M, K)),
@@ -409,14 +341,19 @@ class State:
       work), ``wpl`` (M, K) coil weights [-];
     * camera queue ``pend_t`` (M, Q, 2) capture and delivery times [s],
       ``pend_y`` (M, Q, B, 2) frames [m];
-    * supervisor ``held`` (M, B, 2) newest measurement [m], ``last_pos``
-      (M, B, 2) [m] and ``last_seen`` (M, B) [s] per ball, ``est_prev`` (M, B, 4)
-      previous estimate;
-    * estimator ``e_pos``, ``e_vel``, ``z_pos``, ``z_vel`` (M, B, 2) [m, m/s],
+    * supervisor ``held`` (M, B, 2) newest measurement [m], the compiled
+      supervisor's state (:mod:`magman.supervisor`) per ball ``sb`` (M, B,
+      len(SB)), scalar ``ss`` (M, len(SS)) and counters ``sc`` (M, len(C)) int64,
+      its work ``sidx`` (M, Q) int64, ``est_prev`` (M, B, 4) previous estimate;
+    * estimator ``e_pos``, ``e_vel``, ``z_pos``, ``z_vel`` (M, B, 2) [m, m/s]
+      (the other estimators' use of them: :func:`magman.batch._estimate`),
       ``pcov`` (M, 2, 2), force segments ``seg_t`` [s], ``seg_f`` [N], scratch
       ``scr_*``, ``applied`` (M, B, 2) the model force held [N];
-    * controller ``est`` (M, B, 4) estimate, ``direction`` (M, B) push sign,
-      ``pid`` (M, 3, B) integral, filtered derivative, previous error;
+    * controller ``est`` (M, B, 4) estimate, ``cs0`` (M, NCS) the law's initial
+      state (a restart after all-off returns to it), ``pid`` (M, 3, 2B) the law's
+      PID channels (integral, filtered derivative, previous error;
+      :func:`magman.control.pid_channel`), ``cs``
+      (M, NCS) the law's own state (its layout is the controller module's);
     * allocation ``apos`` (M, B, 3) [m], ``fdes`` (M, B, 2) desired forces [N],
       the solver's work and warm start ``ws*``, its output ``wsout``.
     """
@@ -430,8 +367,10 @@ class State:
     pend_t: np.ndarray
     pend_y: np.ndarray
     held: np.ndarray
-    last_pos: np.ndarray
-    last_seen: np.ndarray
+    sb: np.ndarray
+    ss: np.ndarray
+    sc: np.ndarray
+    sidx: np.ndarray
     est_prev: np.ndarray
     e_pos: np.ndarray
     e_vel: np.ndarray
@@ -445,8 +384,9 @@ class State:
     scr_f2: np.ndarray
     applied: np.ndarray
     est: np.ndarray
-    direction: np.ndarray
+    cs0: np.ndarray
     pid: np.ndarray
+    cs: np.ndarray
     apos: np.ndarray
     fdes: np.ndarray
     wsG: np.ndarray
@@ -469,15 +409,15 @@ class State:
         ``plant = (xs, impacts, pwork, wpl)``, ``cam = (pend_t, pend_y)``,
         ``pred = (e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt,
         scr_f2, applied)``, ``alloc = (apos, fdes, wsG, ..., wsout)``,
-        ``sup = (held, last_pos, last_seen, est_prev)``, ``ctrl = (est, direction, pid)``.
+        ``sup = (held, sb, ss, sc, sidx, est_prev)``, ``ctrl = (est, cs0, pid, cs)``.
         """
         return (self.ist, self.fst, (self.xs, self.impacts, self.pwork, self.wpl),
                 (self.pend_t, self.pend_y),
                 (self.e_pos, self.e_vel, self.z_pos, self.z_vel, self.pcov, self.seg_t,
                  self.seg_f, self.scr_f, self.scr_dt, self.scr_f2, self.applied),
                 self.alloc,
-                (self.held, self.last_pos, self.last_seen, self.est_prev),
-                (self.est, self.direction, self.pid))
+                (self.held, self.sb, self.ss, self.sc, self.sidx, self.est_prev),
+                (self.est, self.cs0, self.pid, self.cs))
 
     @property
     def alloc(self) -> tuple:
@@ -567,15 +507,22 @@ def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - 
     q = [_member(s) for s in scenarios]
     M = len(q)
     B = q[0]["x0"].shape[0]
-    noise = np.zeros((M, max(r["n_frames"] for r in q), B, 2))
+    noise = np.zeros((M, max(r["n_frames"] for r in q), B + 3, 2))
     for i, r in enumerate(q):
         noise[i, :r["n_frames"]] = r["noise"]
     pcov0 = np.zeros((M, 2, 2))
     pcov0[:, 0, 0] = [r["p_r"] for r in q]
     pcov0[:, 1, 1] = [r["p_v"] for r in q]
     ip = np.stack([r["ip"] for r in q])
+    # members of one structure share the law, so its parameter and state sizes
+    width, ncs = max(len(r["fp"]) for r in q), max(len(r["cs0"]) for r in q)
+    fp = np.zeros((M, width))
+    cs0 = np.zeros((M, ncs))
+    for i, r in enumerate(q):
+        fp[i, :len(r["fp"])] = r["fp"]
+        cs0[i, :len(r["cs0"])] = r["cs0"]
     return Model(
-        scenarios=tuple(scenarios), kind=q[0]["kind"], fp=np.stack([r["fp"] for r in q]),
+        scenarios=tuple(scenarios), kind=q[0]["kind"], fp=fp, cs0=cs0,
         ip=ip, sp=np.stack([r["sp"] for r in q]),
         coils=np.ascontiguousarray(np.stack([r["coils"] for r in q])),
         axes=np.ascontiguousarray(np.stack([r["axes"] for r in q])), noise=noise,

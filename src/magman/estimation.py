@@ -41,13 +41,21 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
-import numba as nb
 import numpy as np
 
+from magman.estimator_kernels import (
+    held_update,
+    model_hold_kernel,
+    model_steps_kernel,
+    observer_update,
+    predictor_kernel,
+    reset_update,
+)
+from magman.layouts import FP, FS, IP, IS
 from magman.measurement import Measurement
 from magman.params import ParameterError, check_positive
 from magman.registry import Registry
-from magman.surface import SurfaceOfRevolution, surface_local
+from magman.surface import SurfaceOfRevolution
 
 
 def double_integrator(dt: float, inertance: float) -> tuple[np.ndarray, np.ndarray]:
@@ -96,33 +104,6 @@ def observer_eigenvalues(gain: np.ndarray, dt: float, pitch_m: float) -> np.ndar
     return ev[np.argsort(ev.imag)]
 
 
-@nb.njit(cache=True, inline="always")
-def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dts: np.ndarray,
-                       inertance: float, friction_b: float, use_slopes: bool, kind: int,
-                       p: np.ndarray, k_grav: float) -> None:
-    """Advance pos/vel (B, 2) in place through ``forces`` (n, B, 2), held for ``dts`` (n,) [s].
-
-    Each step holds the force: exact for the double integrator of Eq. 5.1; the
-    friction and slope terms are evaluated at the step's start.
-    """
-    for k in range(forces.shape[0]):
-        dt = dts[k]
-        for b in range(pos.shape[0]):
-            ax = (forces[k, b, 0] - friction_b * vel[b, 0]) / inertance
-            ay = (forces[k, b, 1] - friction_b * vel[b, 1]) / inertance
-            if use_slopes:
-                _, hx, hy, _, _, _ = surface_local(kind, p, pos[b, 0], pos[b, 1])
-                # Simplified model on z = h: gravity's share along the slope; the
-                # curvature terms are second order in the small speeds on the slopes.
-                q = k_grav / (1.0 + hx * hx + hy * hy)
-                ax -= q * hx
-                ay -= q * hy
-            pos[b, 0] += dt * vel[b, 0] + 0.5 * dt * dt * ax
-            pos[b, 1] += dt * vel[b, 1] + 0.5 * dt * dt * ay
-            vel[b, 0] += dt * ax
-            vel[b, 1] += dt * ay
-
-
 def snap_interval(interval_s: float, dt: float) -> float:
     """``interval_s`` rounded to a whole number of periods ``dt`` if within 1e-9 dt of one.
 
@@ -150,30 +131,12 @@ def split_interval(interval_s: float, dt: float) -> np.ndarray:
     return steps
 
 
-@nb.njit(cache=True)
-def covariance_steps_kernel(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inertance: float,
-                            force_var: float, rel_var: float) -> np.ndarray:
-    """P <- Phi P Phi^T + Q over held pieces of durations ``dts`` [s] (the predictor's Q).
-
-    Phi = [[1, d], [0, 1]] and Q = g g^T (force_var + rel_var f2) with
-    g = (d^2/2, d) / inertance, written out for the 2 x 2 case (the matrix
-    products of numpy on 2 x 2 arrays cost more in call overhead than in arithmetic).
-    """
-    p00, p01, p10, p11 = p[0, 0], p[0, 1], p[1, 0], p[1, 1]
-    for i in range(dts.shape[0]):
-        d = dts[i]
-        g0 = 0.5 * d * d / inertance
-        g1 = d / inertance
-        s = force_var + rel_var * f2[i]
-        m00 = p00 + d * p10  # (Phi P)
-        m01 = p01 + d * p11
-        p00 = m00 + d * m01 + g0 * g0 * s  # (Phi P) Phi^T + Q
-        p01 = m01 + g0 * g1 * s
-        p10 = p10 + d * p11 + g1 * g0 * s
-        p11 = p11 + g1 * g1 * s
-    out = np.empty((2, 2))
-    out[0, 0], out[0, 1], out[1, 0], out[1, 1] = p00, p01, p10, p11
-    return out
+def frames(measurements: Sequence[Measurement], n_balls: int) -> tuple[np.ndarray, np.ndarray]:
+    """The frames (n, B, 2) [m] and their capture times (n, 1) [s], for the compiled updates."""
+    if not measurements:
+        return np.zeros((0, n_balls, 2)), np.zeros((0, 1))
+    return np.array([m.positions_m for m in measurements], dtype=float).reshape(-1, n_balls, 2), \
+        np.array([[m.capture_s] for m in measurements], dtype=float)
 
 
 @dataclass(frozen=True, eq=False)
@@ -232,14 +195,20 @@ class EstimatorModel:
         model_steps_kernel(pos, vel, forces, dts, *self._kernel_consts)
         return pos, vel
 
+    @functools.cached_property
+    def kernel_args(self) -> tuple:
+        """``em`` of the compiled steps: dt, then :func:`model_steps_kernel`'s constants."""
+        return (self.dt,) + self._kernel_consts
+
     def step(self, pos: np.ndarray, vel: np.ndarray, force: np.ndarray,
              interval_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Hold the force (B, 2) for ``interval_s`` [s] (default one control period)."""
-        if interval_s is None or interval_s == self.dt:
-            return self.steps(pos, vel, np.asarray(force, dtype=float)[None])
-        steps = split_interval(interval_s, self.dt)
-        f = np.broadcast_to(np.asarray(force, dtype=float), (steps.size,) + np.shape(force))
-        return self.steps(pos, vel, f, steps)
+        pos = np.array(pos, dtype=float)
+        vel = np.array(vel, dtype=float)
+        f = np.ascontiguousarray(np.broadcast_to(np.asarray(force, dtype=float), pos.shape))
+        model_hold_kernel(pos, vel, f[None], np.empty(1),
+                          self.dt if interval_s is None else float(interval_s), self.kernel_args)
+        return pos, vel
 
 
 _NO_PARAMS = np.zeros(0)
@@ -290,17 +259,13 @@ class HeldMeasurement(Estimator):
 
     def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
-        """Return the held measurement and the frame-difference velocity."""
+        """Return the held measurement and the frame-difference velocity (:func:`held_update`)."""
         self.t_last = t_s
-        for m in measurements:
-            y = np.asarray(m.positions_m, dtype=float)
-            ok = np.all(np.isfinite(y), axis=1)
-            if self.last_capture is not None:
-                dt = snap_interval(m.capture_s - self.last_capture, self.model.dt)
-                if dt > 0:
-                    self.vel[ok] = (y[ok] - self.pos[ok]) / dt
-            self.pos[ok] = y[ok]
-            self.last_capture = m.capture_s
+        ys, caps = frames(measurements, self.pos.shape[0])
+        last = (self.last_capture is not None,
+                0.0 if self.last_capture is None else float(self.last_capture))
+        has, c = held_update(self.pos, self.vel, last, ys, caps, ys.shape[0], self.model.dt)
+        self.last_capture = c if has else None
         return np.concatenate((self.pos, self.vel), axis=1)
 
 
@@ -332,28 +297,29 @@ class LinearObserver(Estimator):
         """Start at ``positions`` (B, 2) [m]."""
         self.pos = np.array(positions, dtype=float)
         self.vel = np.zeros_like(self.pos) if velocities is None else np.array(velocities)
-        self.y_held: np.ndarray | None = None  # the held measurement [d_c]
+        self._y_held = np.zeros_like(self.pos)  # the held measurement [d_c]
+        self._has_y = False
         self.t_last = t_s
+
+    @property
+    def y_held(self) -> np.ndarray | None:
+        """The held measurement [d_c] (NaN for a ball the newest frame missed), or None."""
+        return self._y_held if self._has_y else None
+
+    def _update(self, elapsed: float, ys: np.ndarray, applied_force: np.ndarray) -> None:
+        f = np.ascontiguousarray(np.broadcast_to(np.asarray(applied_force, dtype=float),
+                                                 self.pos.shape))
+        self._has_y = observer_update((self.pos, self.vel, self._y_held, np.empty_like(self.pos),
+                                       np.empty(1)), self._has_y, elapsed, f[None], ys,
+                                      ys.shape[0], self.model.kernel_args,
+                                      (float(self.gain[0]), float(self.gain[1]),
+                                       self.model.pitch_m))
 
     def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
         """One step of Eq. 5.5 with the measurement held during the previous tick."""
         elapsed = self._elapsed(t_s)
-        if elapsed > 0:
-            innov = np.zeros_like(self.pos)
-            if self.y_held is not None:
-                innov = self.y_held - self.pos / self.model.pitch_m
-                innov[~np.isfinite(innov)] = 0.0
-            pos, vel = self.model.step(self.pos, self.vel, applied_force, elapsed)
-            self.pos = pos + self.gain[0] * innov
-            self.vel = vel + self.gain[1] * innov
-        for m in measurements:
-            y = np.asarray(m.positions_m, dtype=float) / self.model.pitch_m
-            if self.y_held is None:
-                self.y_held = y.copy()
-            ok = np.all(np.isfinite(y), axis=1)
-            self.y_held[ok] = y[ok]
-            self.y_held[~ok] = np.nan
+        self._update(elapsed, frames(measurements, self.pos.shape[0])[0], applied_force)
         return np.concatenate((self.pos, self.vel), axis=1)
 
 
@@ -377,15 +343,12 @@ class ResetEstimator(Estimator):
     def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
         """Simulate the model; on a new frame reset to (measured position, observer velocity)."""
-        obs = self.observer.update(t_s, measurements, applied_force)
-        elapsed = self._elapsed(t_s)
-        if elapsed > 0:
-            self.pos, self.vel = self.model.step(self.pos, self.vel, applied_force, elapsed)
-        for m in measurements:
-            y = np.asarray(m.positions_m, dtype=float)
-            ok = np.all(np.isfinite(y), axis=1)
-            self.pos[ok] = y[ok]
-            self.vel[ok] = obs[ok, 2:]
+        ys = frames(measurements, self.pos.shape[0])[0]
+        self.observer._update(self.observer._elapsed(t_s), ys, applied_force)
+        f = np.ascontiguousarray(np.broadcast_to(np.asarray(applied_force, dtype=float),
+                                                 self.pos.shape))
+        reset_update(self.pos, self.vel, self.observer.vel, self._elapsed(t_s), f[None],
+                     np.empty(1), ys, ys.shape[0], self.model.kernel_args)
         return np.concatenate((self.pos, self.vel), axis=1)
 
 
@@ -435,101 +398,68 @@ class DelayCompensatingPredictor(Estimator):
     def reset(self, positions: np.ndarray, velocities: np.ndarray | None = None,
               t_s: float = 0.0) -> None:
         """Start at ``positions`` (B, 2) [m] with a wide prior on the velocity."""
+        m = self.model
+        inert, fric, slopes, kind, params, k_grav = m._kernel_consts
+        self._kind, self._params = int(kind), np.ascontiguousarray(params, dtype=float)
+        # this estimator's rows of the compiled model's layouts (predictor_kernel)
+        self._f = np.zeros(len(FP))
+        self._f[[FP.dt, FP.est_inertance, FP.est_friction_b, FP.est_k_grav, FP.est_r,
+                 FP.est_force_var, FP.est_rel_var]] = \
+            (m.dt, inert, fric, k_grav, self.r, self.force_var, self.rel_var)
+        self._ip = np.zeros(len(IP), dtype=np.int64)
+        self._ip[IP.max_segments], self._ip[IP.slopes] = self.max_segments, int(bool(slopes))
+        self._s = np.zeros(len(IS), dtype=np.int64)
+        self._g = np.zeros(len(FS))
+        self._g[FS.t_last] = t_s
         self.pos = np.array(positions, dtype=float)
-        self.vel = np.zeros_like(self.pos) if velocities is None else np.array(velocities)
+        self.vel = np.zeros_like(self.pos) if velocities is None else \
+            np.array(velocities, dtype=float)
         self.z_pos = self.pos.copy()
         self.z_vel = self.vel.copy()
-        self.z_t: float | None = None  # time of the filtered state (a capture instant)
         self.p = np.diag([self.r, 0.5**2])  # shared by every ball and axis
-        # Forces held over [start, start + length): (start_s, length_s, force (B, 2)).
-        self.segments: list[tuple[float, float, np.ndarray]] = []
-        self.t_last = t_s
+        self._applied = np.zeros_like(self.pos)
+        self._room(self.max_segments + 2)
 
-    def _pieces(self, a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
-        """Forces (n, B, 2) and durations (n,) covering [a, b) (zero force where none stored)."""
-        forces, dts = [], []
-        zero = np.zeros_like(self.pos)
-        t = a
-        dt = self.model.dt
-        for start, length, f in self.segments:
-            end = start + length
-            if end <= t:
-                continue
-            if start >= b:
-                break
-            if start > t:  # a gap in the record: nothing was applied
-                gap = snap_interval(start - t, dt)
-                if gap > 0:
-                    forces.append(zero)
-                    dts.append(gap)
-                t = start
-            stop = min(end, b)
-            piece = length if (t == start and stop == end) else snap_interval(stop - t, dt)
-            if piece > 0:
-                forces.append(f)
-                dts.append(piece)
-            t = stop
-        if t < b and snap_interval(b - t, dt) > 0:
-            forces.append(zero)
-            dts.append(snap_interval(b - t, dt))
-        # np.array of equal-shape float arrays is np.stack's result in one C call
-        return (np.array(forces, dtype=float) if forces else np.zeros((0,) + zero.shape)), \
-            np.array(dts)
+    def _room(self, n_seg: int) -> None:
+        # room for n_seg force segments, the held ones kept (held over [start, start + length))
+        old_t, old_f = getattr(self, "_seg_t", None), getattr(self, "_seg_f", None)
+        B = self.pos.shape[0]
+        self._seg_t, self._seg_f = np.zeros((n_seg, 2)), np.zeros((n_seg, B, 2))
+        if old_t is not None and old_t.shape[0] <= n_seg and old_f.shape[1] == B:
+            self._seg_t[:old_t.shape[0]], self._seg_f[:old_t.shape[0]] = old_t, old_f
+        self._scr = (np.zeros((n_seg + 2, B, 2)), np.zeros(n_seg + 2), np.zeros(n_seg + 2))
 
-    def _propagate(self, pos: np.ndarray, vel: np.ndarray, a: float, b: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        if b <= a:
-            return pos.copy(), vel.copy()
-        forces, dts = self._pieces(a, b)
-        return self.model.steps(pos, vel, forces, dts)
+    @property
+    def t_last(self) -> float:
+        """Time of the previous update [s]."""
+        return float(self._g[FS.t_last])
+
+    @property
+    def z_t(self) -> float | None:
+        """Time of the filtered state (a capture instant) [s], None before the first frame."""
+        return float(self._g[FS.z_t]) if self._s[IS.has_z] else None
+
+    @property
+    def segments(self) -> list[tuple[float, float, np.ndarray]]:
+        """The forces held since the newest capture: (start [s], length [s], force (B, 2) [N])."""
+        return [(float(self._seg_t[i, 0]), float(self._seg_t[i, 1]), self._seg_f[i].copy())
+                for i in range(int(self._s[IS.n_segments]))]
 
     def update(self, t_s: float, measurements: Sequence[Measurement],
                applied_force: np.ndarray) -> np.ndarray:
-        """Store the last force; on frames, correct at their capture times and predict to now."""
-        t_prev = self.t_last
-        elapsed = self._elapsed(t_s)
-        if elapsed > 0:
-            self.segments.append((t_prev, elapsed, np.array(applied_force, dtype=float)))
-        if not measurements:
-            if elapsed > 0:
-                self.pos, self.vel = self.model.step(self.pos, self.vel,
-                                                     self.segments[-1][2], elapsed)
-            if len(self.segments) > self.max_segments:
-                # Frames older than this are refused anyway (the supervisor's
-                # max_frame_age_s is far shorter): bounded memory without frames.
-                del self.segments[: len(self.segments) - self.max_segments]
-            return np.concatenate((self.pos, self.vel), axis=1)
-        for m in measurements:
-            self._correct(m)
-        c = self.z_t
-        self.pos, self.vel = self._propagate(self.z_pos, self.z_vel, c, t_s)
-        # forget the forces before the newest capture (no frame can correct before it)
-        self.segments = [s for s in self.segments if s[0] + s[1] > c]
-        return np.concatenate((self.pos, self.vel), axis=1)
+        """Store the last force; on frames, correct at their capture times and predict to now.
 
-    def _correct(self, m: Measurement) -> None:
-        c = float(m.capture_s)
-        y = np.asarray(m.positions_m, dtype=float)
-        ok = np.all(np.isfinite(y), axis=1)
-        if self.z_t is None:
-            self.z_pos[ok] = y[ok]
-            self.z_t = c
-            return
-        if c < self.z_t:  # older than the filtered state: nothing to learn from it
-            return
-        forces, dts = self._pieces(self.z_t, c) if c > self.z_t else (np.zeros(0), np.zeros(0))
-        if forces.size:
-            self.z_pos, self.z_vel = self.model.steps(self.z_pos, self.z_vel, forces, dts)
-            f2 = np.max(forces[..., 0] ** 2 + forces[..., 1] ** 2, axis=-1)
-            self.p = covariance_steps_kernel(self.p, dts, f2, self.model.inertance_kg,
-                                             self.force_var, self.rel_var)
-        self.z_t = c
-        k_gain = self.p[:, 0] / (self.p[0, 0] + self.r)
-        innov = y - self.z_pos
-        innov[~ok] = 0.0
-        self.z_pos = self.z_pos + k_gain[0] * innov
-        self.z_vel = self.z_vel + k_gain[1] * innov
-        self.p = self.p - k_gain[:, None] * self.p[0, :]  # np.outer's product, one call
+        The arithmetic is :func:`predictor_kernel`, the one the compiled loops call.
+        """
+        if self._s[IS.n_segments] + 1 >= self._seg_t.shape[0]:
+            self._room(2 * self._seg_t.shape[0])
+        self._applied[:] = applied_force
+        ys, caps = frames(measurements, self.pos.shape[0])
+        predictor_kernel(float(t_s), ys.shape[0], self._kind, self._f, self._ip, self._params,
+                         self._s, self._g, (caps, ys),
+                         (self.pos, self.vel, self.z_pos, self.z_vel, self.p, self._seg_t,
+                          self._seg_f) + self._scr + (self._applied,))
+        return np.concatenate((self.pos, self.vel), axis=1)
 
 
 ESTIMATORS = Registry("estimator", "magman.estimators", {

@@ -74,6 +74,39 @@ class FaultInjector:
     def _count(self, name: str) -> None:
         self.counts[name] = self.counts.get(name, 0) + 1
 
+    def _draw(self, n_balls: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+        # Draw every random number every frame, so that one fault's rate does not
+        # shift another fault's draws: u (6,), the outliers' angles (B,), ball, kind.
+        u = self.rng.random(6)
+        angle = self.rng.uniform(0, 2 * np.pi, size=n_balls)
+        ball = self.rng.integers(0, n_balls)
+        kind = self.rng.integers(0, 3)
+        return u, angle, int(ball), int(kind)
+
+    def _offset(self, angle: float) -> np.ndarray:
+        # a finite outlier's displacement (2,) [m]
+        return self.config.outlier_offset_m * np.array([np.cos(angle), np.sin(angle)])
+
+    def predraw(self, n_frames: int, n_balls: int) -> np.ndarray:
+        """The draws of the next ``n_frames`` frames, as the compiled camera applies them.
+
+        Draws from this injector's generator exactly what :meth:`apply` would draw
+        for each of those frames (it then draws nothing more); returns
+        (n_frames, 3, 2): per frame ``[code, ball]`` (code 0: no outlier, 1: the
+        finite offset, 2: 1e30, 3: NaN), ``[dx, dy]`` the finite offset [m], and
+        ``[lost, 0]`` (1: the frame is lost).  Only for the faults
+        :func:`compiled_reason` accepts (no stall windows: their frames draw nothing).
+        """
+        out = np.zeros((n_frames, 3, 2))
+        c = self.config
+        for i in range(n_frames):
+            u, angle, ball, kind = self._draw(n_balls)
+            if u[0] < c.outlier_rate:
+                out[i, 0] = kind + 1, ball
+                out[i, 1] = self._offset(angle[ball])
+            out[i, 2, 0] = float(u[1] < c.frame_loss_rate)
+        return out
+
     def apply(self, m: Measurement) -> list[Measurement]:
         """What the source delivers for the captured frame ``m`` (zero, one or two frames).
 
@@ -92,17 +125,11 @@ class FaultInjector:
         pos = np.array(m.positions_m, dtype=float)
         if not c.ball_present(t):
             pos[:] = np.nan
-        # Draw every random number every frame, so that one fault's rate does not
-        # shift another fault's draws.
-        u = self.rng.random(6)
-        angle = self.rng.uniform(0, 2 * np.pi, size=pos.shape[0])
-        ball = self.rng.integers(0, pos.shape[0])
-        kind = self.rng.integers(0, 3)
+        u, angle, ball, kind = self._draw(pos.shape[0])
         if u[0] < c.outlier_rate and np.all(np.isfinite(pos[ball])):
             self._count("outlier")
             if kind == 0:
-                pos[ball] += c.outlier_offset_m * np.array([np.cos(angle[ball]),
-                                                            np.sin(angle[ball])])
+                pos[ball] += self._offset(angle[ball])
             elif kind == 1:
                 pos[ball] = 1e30
             else:
@@ -125,6 +152,22 @@ class FaultInjector:
             self._count("duplicate")
             return [out, out]
         return [out]
+
+
+def compiled_reason(config: FaultConfig) -> str | None:
+    """Why the compiled camera model cannot inject ``config``'s faults (None: it can).
+
+    It injects outlier frames, lost frames and the ball's removal
+    (:meth:`FaultInjector.predraw`, :func:`magman.member_steps.camera_tick`); the
+    others need the tick-by-tick loop.  Names the first key it cannot inject.
+    """
+    for name in ("dropout_windows_s", "stall_windows_s", "driver_stall_windows_s"):
+        if getattr(config, name):
+            return f"faults.{name} = {list(getattr(config, name))} (batched: none)"
+    for name in ("duplicate_rate", "out_of_order_rate", "late_rate"):
+        if getattr(config, name) > 0:
+            return f"faults.{name} = {getattr(config, name)} (batched: 0)"
+    return None
 
 
 class SimulatedLink:

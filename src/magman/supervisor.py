@@ -38,6 +38,16 @@ place that decides "safe state".  Each tick :class:`Supervisor`:
 
 The verdict (:meth:`Supervisor.verdict`) is all-off or not, and the names of
 the faults active this tick.
+
+One implementation serves every loop: the logic is a handful of compiled
+(numba) functions over arrays -- :func:`supervisor_gate` (the gate and the
+timers), :func:`supervisor_diverged`, :func:`supervisor_driver`,
+:func:`supervisor_verdict`, :func:`reset_targets` (where the control step
+restarts the estimator) -- on the state laid out by :data:`SB` (per ball),
+:data:`SS` (scalars) and :data:`C` (the counters of :data:`COUNTS` and this
+tick's fault mask) and the parameters :data:`SP`.  :class:`Supervisor` (the
+objects loop, the runtime, replay) calls them on its own arrays, one call per
+method; the batched kernel (:mod:`magman.batch`) on each member's rows.
 """
 
 from __future__ import annotations
@@ -48,8 +58,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 
+from magman.layouts import FP, FP_TABLE, Row, layout
 from magman.loop_params import SupervisorConfig
 from magman.measurement import Measurement
 
@@ -97,14 +109,6 @@ class MotionLimits:
         return self.speed_max_m_s * dt + 0.5 * self.accel_max_m_s2 * dt * dt + noise
 
 
-def _hypot(x: float, y: float) -> float:
-    """numpy's hypot of two finite floats (as the array call would give), quietly on overflow."""
-    if abs(x) < 1e150 and abs(y) < 1e150:
-        return np.hypot(x, y)
-    with np.errstate(over="ignore"):
-        return np.hypot(x, y)
-
-
 def coil_pull_bound_n(field: Any, margin_m: float, step_m: float = 5e-4) -> float:
     """Largest sum of every coil's full in-plane pull at one point [N] (flat region).
 
@@ -133,8 +137,324 @@ def _pull_bound(coil_xy: tuple, strength: float, depth_m: float, margin_m: float
     return float(total.max())
 
 
+# -- the compiled supervisor: one implementation for every loop -------------------------
+#
+# The Python :class:`Supervisor` (M = 1: the objects loop, the runtime, replay) and the
+# batched kernel (:func:`magman.batch._tick`, member m) call the same functions over
+# arrays laid out by the layouts below; the kernel keeps the arrays per member.
+
+SP_FIELDS = ("gate_speed", "gate_accel", "gate_noise", "bowl_radius", "lost_timeout",
+             "max_frame_age", "gate_sigmas", "divergence_margin", "reacquire_frames",
+             "driver_timeout")
+"""The supervisor's parameters: consecutive columns of the compiled model's ``fp``."""
+SP = layout("SP", tuple(r for r in FP_TABLE if r[0] in SP_FIELDS))
+"""Columns of the supervisor's parameter vector (the rows of :data:`FP_TABLE` named in
+:data:`SP_FIELDS`, in their order there; ``fp[m, FP.gate_speed:][:len(SP)]``)."""
+if SP._fields != SP_FIELDS or \
+        FP._fields[FP.gate_speed:FP.gate_speed + len(SP)] != SP_FIELDS:  # pragma: no cover
+    raise ImportError("magman.layouts.FP must hold the supervisor's columns SP_FIELDS "
+                      "consecutively, in that order")
+
+SB_TABLE: tuple[Row, ...] = (
+    ("last_x", "m", "last accepted position, x (NaN: none)"),
+    ("last_y", "m", "last accepted position, y"),
+    ("last_seen", "s", "its capture time (-inf: never)"),
+    ("cand_x", "m", "the newest re-acquisition candidate, x"),
+    ("cand_y", "m", "the newest re-acquisition candidate, y"),
+    ("cand_t", "s", "its capture time (-inf: none)"),
+    ("cand_n", "-", "consecutive candidates that agree with each other"),
+    ("acquired", "-", "1: the ball is tracked"),
+    ("reacquired", "-", "1: re-acquired or re-locked in this tick's gate"),
+)
+SB = layout("SB", SB_TABLE)
+"""Columns of the supervisor's per-ball state ``sb`` (B, len(SB))."""
+
+SS_TABLE: tuple[Row, ...] = (
+    ("last_capture", "s", "capture time of the last accepted frame (-inf: none)"),
+    ("last_frame_id", "-", "its frame id (-1: none)"),
+    ("oldest_seen", "s", "the earliest last sighting of the acquired balls (inf: none)"),
+    ("driver_fault", "-", "1: the coil driver is not healthy"),
+    ("operator_off", "-", "1: an operator's all coils off"),
+)
+SS = layout("SS", SS_TABLE)
+"""Columns of the supervisor's scalar state ``ss`` (len(SS),)."""
+
+COUNTS: tuple[str, ...] = ("bad_time", "stale_frame", "late_frame", "off_bowl", "outlier",
+                           "reacquired", "estimator_reset", "ball_lost", "driver")
+"""The supervisor's reactions, counted: ``sc[i]`` counts ``COUNTS[i]``; ``sc[TICK]`` is the
+bit mask (bit i: ``FAULTS[i]``) of the faults of this tick."""
+FAULTS: tuple[str, ...] = (*COUNTS, "operator_off")
+"""The verdict's fault names, by bit of the mask."""
+C = layout("C", tuple((n, "-", f"times {n}") for n in COUNTS) +
+           (("tick", "-", "bit mask of this tick's faults"),))
+"""Columns of the supervisor's counters ``sc`` (len(C),) int64."""
+_OPERATOR_BIT = 1 << len(COUNTS)
+
+
+@nb.njit(cache=True, inline="always")
+def gate_m(interval: float, p: np.ndarray) -> float:
+    """How far a ball can be from a position measured ``interval`` [s] earlier [m] (p: SP)."""
+    dt = max(interval, 0.0)
+    noise = p[SP.gate_sigmas] * math.sqrt(2.0) * max(p[SP.gate_noise], 1e-4)
+    return p[SP.gate_speed] * dt + 0.5 * p[SP.gate_accel] * dt * dt + noise
+
+
+@nb.njit(cache=True, inline="always")
+def _count(sc: np.ndarray, i: int) -> None:
+    sc[i] += 1
+    sc[C.tick] |= 1 << i
+
+
+@nb.njit(cache=True)
+def _refresh_oldest(sb: np.ndarray, ss: np.ndarray) -> None:
+    # Oldest last-seen time of the acquired balls (inf: none): t - a is monotone in a
+    # under rounding, so "some acquired ball has t - last_seen > timeout" is exactly
+    # "t - oldest > timeout", one float comparison per healthy tick.
+    oldest = math.inf
+    for b in range(sb.shape[0]):
+        if sb[b, SB.acquired] != 0.0 and sb[b, SB.last_seen] < oldest:
+            oldest = sb[b, SB.last_seen]
+    ss[SS.oldest_seen] = oldest
+
+
+@nb.njit(cache=True)
+def _check_lost(t: float, p: np.ndarray, sb: np.ndarray, ss: np.ndarray, sc: np.ndarray
+                ) -> None:
+    # the ball-lost timers at t [s]
+    timeout = p[SP.lost_timeout]
+    if not t - ss[SS.oldest_seen] > timeout:
+        return
+    lost = False
+    for b in range(sb.shape[0]):
+        if sb[b, SB.acquired] != 0.0 and t - sb[b, SB.last_seen] > timeout:
+            sb[b, SB.acquired] = 0.0
+            sb[b, SB.cand_n] = 0.0
+            lost = True
+    if lost:
+        _count(sc, C.ball_lost)
+        _refresh_oldest(sb, ss)
+
+
+@nb.njit(cache=True)
+def supervisor_reset(t: float, pos: np.ndarray, sb: np.ndarray, ss: np.ndarray,
+                     sc: np.ndarray) -> None:
+    """Start at ``t`` [s]; balls with finite ``pos`` (B, 2) [m] count as seen then."""
+    for b in range(sb.shape[0]):
+        known = math.isfinite(pos[b, 0]) and math.isfinite(pos[b, 1])
+        sb[b, SB.last_x] = pos[b, 0]
+        sb[b, SB.last_y] = pos[b, 1]
+        sb[b, SB.last_seen] = t if known else -math.inf
+        sb[b, SB.cand_x] = math.nan
+        sb[b, SB.cand_y] = math.nan
+        sb[b, SB.cand_t] = -math.inf
+        sb[b, SB.cand_n] = 0.0
+        sb[b, SB.acquired] = 1.0 if known else 0.0
+        sb[b, SB.reacquired] = 0.0
+    ss[SS.last_capture] = -math.inf
+    ss[SS.last_frame_id] = -1.0
+    ss[SS.driver_fault] = 0.0
+    ss[SS.operator_off] = 0.0
+    for i in range(sc.shape[0]):
+        sc[i] = 0
+    _refresh_oldest(sb, ss)
+
+
+@nb.njit(cache=True)
+def supervisor_gate(t: float, frames: tuple, estimate: tuple, p: np.ndarray, sup: tuple
+                    ) -> int:
+    """Gate the frames delivered at ``t`` [s] (the module docstring); returns how many pass.
+
+    ``frames = (cap, fid, y, n)``: the first n of capture times [s] (>= n,), frame
+    ids (n,) int64 (or empty: none) and positions [m] (>= n, B, 2), in the order
+    they are gated (oldest capture first).  The frames passed on are moved to the
+    front of ``cap`` and ``y``, each rejected ball NaN, and their indices among the
+    n are written to ``idx`` (>= n,) int64.  ``estimate = (est, est_t, use)``: the
+    estimator's latest state (B, >=2), its time [s], and whether to check the frames
+    against it.  ``sup = (sb, ss, sc, idx)``: the state (:data:`SB`, :data:`SS`,
+    :data:`C`) and ``idx``.
+    """
+    cap, fid, y, n = frames
+    est, est_t, use_est = estimate
+    sb, ss, sc, idx = sup
+    B = sb.shape[0]
+    sc[C.tick] = 0
+    for b in range(B):
+        sb[b, SB.reacquired] = 0.0
+    if n == 0:
+        _check_lost(t, p, sb, ss, sc)
+        return 0
+    radius = p[SP.bowl_radius]
+    n_out = 0
+    for j in range(n):
+        c = cap[j]
+        f_id = fid[j] if fid.shape[0] > 0 else -1
+        if not math.isfinite(c) or c > t + 1e-9:
+            _count(sc, C.bad_time)
+            continue
+        if c <= ss[SS.last_capture] or (f_id >= 0 and f_id == ss[SS.last_frame_id]):
+            _count(sc, C.stale_frame)
+            continue
+        if t - c > p[SP.max_frame_age]:
+            _count(sc, C.late_frame)
+            continue
+        ss[SS.last_capture] = c
+        ss[SS.last_frame_id] = f_id
+        off = False
+        for b in range(B):
+            yx, yy = y[j, b, 0], y[j, b, 1]
+            if math.isfinite(yx) and math.isfinite(yy) and not math.hypot(yx, yy) <= radius:
+                off = True
+        if off:
+            _count(sc, C.off_bowl)
+        for b in range(B):
+            yx, yy = y[j, b, 0], y[j, b, 1]
+            if not (math.isfinite(yx) and math.isfinite(yy) and math.hypot(yx, yy) <= radius):
+                y[j, b, 0] = math.nan
+                y[j, b, 1] = math.nan
+                continue
+            s = sb[b]
+            if s[SB.acquired] != 0.0:
+                near_last = math.hypot(yx - s[SB.last_x], yy - s[SB.last_y]) <= \
+                    gate_m(c - s[SB.last_seen], p)
+                near_est = True
+                if use_est:
+                    ex, ey = est[b, 0], est[b, 1]
+                    if math.isfinite(ex) and math.isfinite(ey):
+                        near_est = math.hypot(yx - ex, yy - ey) <= \
+                            gate_m(abs(c - est_t), p) + p[SP.divergence_margin]
+                if near_last and near_est:
+                    s[SB.last_x] = yx
+                    s[SB.last_y] = yy
+                    s[SB.last_seen] = c
+                    s[SB.cand_n] = 0.0
+                    continue
+                _count(sc, C.outlier)
+                need = p[SP.reacquire_frames] + 1.0
+            else:
+                need = p[SP.reacquire_frames]
+            # a candidate: re-acquire (lost ball) or re-lock (the estimate is wrong)
+            # once enough consecutive candidates agree with each other
+            if s[SB.cand_n] > 0 and math.hypot(yx - s[SB.cand_x], yy - s[SB.cand_y]) <= \
+                    gate_m(c - s[SB.cand_t], p):
+                s[SB.cand_n] += 1.0
+            else:
+                s[SB.cand_n] = 1.0
+            s[SB.cand_x] = yx
+            s[SB.cand_y] = yy
+            s[SB.cand_t] = c
+            if s[SB.cand_n] >= need:
+                _count(sc, C.reacquired if s[SB.acquired] == 0.0 else C.estimator_reset)
+                s[SB.acquired] = 1.0
+                s[SB.last_x] = yx
+                s[SB.last_y] = yy
+                s[SB.last_seen] = c
+                s[SB.cand_n] = 0.0
+                s[SB.reacquired] = 1.0
+            else:
+                y[j, b, 0] = math.nan
+                y[j, b, 1] = math.nan
+        # passed on: to the front
+        if n_out != j:
+            cap[n_out] = c
+            for b in range(B):
+                y[n_out, b, 0] = y[j, b, 0]
+                y[n_out, b, 1] = y[j, b, 1]
+        idx[n_out] = j
+        n_out += 1
+    _refresh_oldest(sb, ss)  # last_seen and acquired may have changed
+    _check_lost(t, p, sb, ss, sc)
+    return n_out
+
+
+@nb.njit(cache=True)
+def supervisor_diverged(est: np.ndarray, which: np.ndarray, sc: np.ndarray) -> bool:
+    """Mark in ``which`` (B,) the balls whose estimate (B, >=2) is not finite; any?"""
+    bad = False
+    for b in range(est.shape[0]):
+        ok = True
+        for j in range(est.shape[1]):
+            if not math.isfinite(est[b, j]):
+                ok = False
+        which[b] = not ok
+        bad = bad or not ok
+    if bad:
+        _count(sc, C.estimator_reset)
+    return bad
+
+
+@nb.njit(cache=True)
+def supervisor_driver(ok: bool, ack_age_s: float, p: np.ndarray, ss: np.ndarray,
+                      sc: np.ndarray) -> None:
+    """The coil driver's health: not ok, or no acknowledgement for ``driver_timeout``."""
+    fault = (not ok) or (math.isfinite(ack_age_s) and ack_age_s > p[SP.driver_timeout])
+    ss[SS.driver_fault] = 1.0 if fault else 0.0
+    if fault:
+        _count(sc, C.driver)
+
+
+@nb.njit(cache=True)
+def supervisor_verdict(sb: np.ndarray, ss: np.ndarray, sc: np.ndarray) -> tuple:
+    """(all coils off?, the bit mask of this tick's faults by :data:`FAULTS`)."""
+    all_seen = True
+    for b in range(sb.shape[0]):
+        if sb[b, SB.acquired] == 0.0:
+            all_seen = False
+    driver = ss[SS.driver_fault] != 0.0
+    operator = ss[SS.operator_off] != 0.0
+    mask = sc[C.tick]
+    if all_seen and mask == 0 and not operator:
+        return driver, 0
+    if not all_seen:
+        mask |= 1 << C.ball_lost
+    if operator:
+        mask |= _OPERATOR_BIT
+    return driver or operator or not all_seen, mask
+
+
+@nb.njit(cache=True)
+def reset_targets(est: np.ndarray, which: np.ndarray, sb: np.ndarray, out: np.ndarray
+                  ) -> None:
+    """Where the estimator restarts (ControlStep._reset_estimate), into ``out`` (B, 4).
+
+    ``which`` (B,) balls restart at rest at their last accepted position (after this
+    tick's gate: the newest finite position among the frames it passed on); so does
+    every ball whose estimate ``est`` (B, 4) is not finite, at 0 where no position
+    is known.  The others keep their estimate.
+    """
+    for b in range(est.shape[0]):
+        nx, ny = sb[b, SB.last_x], sb[b, SB.last_y]
+        if which[b]:
+            out[b, 0], out[b, 1], out[b, 2], out[b, 3] = nx, ny, 0.0, 0.0
+        else:
+            for j in range(4):
+                out[b, j] = est[b, j]
+        ok = True
+        for j in range(4):
+            if not math.isfinite(out[b, j]):
+                ok = False
+        if not ok:  # np.nan_to_num(newest, nan=0.0): +-inf to the largest finite
+            out[b, 0] = _to_num(nx)
+            out[b, 1] = _to_num(ny)
+            out[b, 2] = 0.0
+            out[b, 3] = 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _to_num(v: float) -> float:
+    if math.isnan(v):
+        return 0.0
+    if math.isinf(v):
+        return 1.7976931348623157e308 if v > 0 else -1.7976931348623157e308
+    return v
+
+
 class Supervisor:
     """Gating, ball-lost timers, estimator checks and the driver watch (module docstring).
+
+    Each method calls the compiled function the batched loop calls for its
+    members (:func:`supervisor_gate`, :func:`supervisor_driver`, ...) on this
+    object's own arrays: ``sb`` (B, len(SB)), ``ss`` (len(SS),), ``sc``
+    (len(C),), the parameters ``params`` (len(SP),).
 
     Parameters
     ----------
@@ -150,6 +470,14 @@ class Supervisor:
         self.config = config
         self.limits = limits
         self.n_balls = int(n_balls)
+        self.params = supervisor_params(config, limits)
+        b = self.n_balls
+        self.sb = np.zeros((b, len(SB)))
+        self.ss = np.zeros(len(SS))
+        self.sc = np.zeros(len(C), dtype=np.int64)
+        self._idx = np.zeros(8, dtype=np.int64)
+        self._no_est = np.zeros((b, 2))
+        self._none = (np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, b, 2)))
         self.reset(0.0, None)
 
     def reset(self, t_s: float, positions: np.ndarray | None) -> None:
@@ -157,43 +485,81 @@ class Supervisor:
         b = self.n_balls
         pos = np.full((b, 2), np.nan) if positions is None else \
             np.array(positions, dtype=float).reshape(b, 2)
-        self.acquired = np.all(np.isfinite(pos), axis=1)
-        self.last_pos = pos.copy()  # last accepted position per ball
-        self.last_seen = np.where(self.acquired, t_s, -np.inf)  # its capture time
-        self.cand_pos = np.full((b, 2), np.nan)  # re-acquisition candidates
-        self.cand_t = np.full(b, -np.inf)
-        self.cand_n = np.zeros(b, dtype=int)
-        self.last_capture = -np.inf
-        self.last_frame_id: int | None = None
-        self.driver_fault = False
-        self.operator_off = False  # an operator's "all coils off" (the live view's button)
-        self.reacquired: list[int] = []
-        self.counts: dict[str, int] = {}
-        self.tick_faults: set[str] = set()
-        self._refresh_oldest()
+        supervisor_reset(float(t_s), pos, self.sb, self.ss, self.sc)
 
-    def _refresh_oldest(self) -> None:
-        # Oldest last-seen time of the acquired balls (inf: none): t - a is monotone
-        # in a under rounding, so "some acquired ball has t - last_seen > timeout"
-        # is exactly "t - oldest > timeout", one float comparison per healthy tick.
-        acq = self.last_seen[self.acquired]
-        self._oldest_seen = float(acq.min()) if acq.size else math.inf
+    # -- the state, as names ---------------------------------------------------------------
+    @property
+    def acquired(self) -> np.ndarray:
+        """(B,) bool: the balls tracked."""
+        return self.sb[:, SB.acquired] != 0.0
 
-    def _check_lost(self, t_s: float) -> None:
-        """The ball-lost timers at ``t_s`` [s]."""
-        if not t_s - self._oldest_seen > self.config.lost_timeout_s:
-            return
-        lost = self.acquired & (t_s - self.last_seen > self.config.lost_timeout_s)
-        if lost.any():
-            self.acquired[lost] = False
-            self.cand_n[lost] = 0
-            self._count("ball_lost")
-            self._refresh_oldest()
+    @property
+    def last_pos(self) -> np.ndarray:
+        """(B, 2) last accepted positions [m] (NaN: none)."""
+        return self.sb[:, SB.last_x:SB.last_y + 1].copy()
 
-    def _count(self, name: str) -> None:
-        self.counts[name] = self.counts.get(name, 0) + 1
-        self.tick_faults.add(name)
+    @property
+    def last_seen(self) -> np.ndarray:
+        """(B,) their capture times [s] (-inf: never)."""
+        return self.sb[:, SB.last_seen].copy()
 
+    @property
+    def cand_pos(self) -> np.ndarray:
+        """(B, 2) the newest re-acquisition candidates [m]."""
+        return self.sb[:, SB.cand_x:SB.cand_y + 1].copy()
+
+    @property
+    def cand_t(self) -> np.ndarray:
+        """(B,) their capture times [s]."""
+        return self.sb[:, SB.cand_t].copy()
+
+    @property
+    def cand_n(self) -> np.ndarray:
+        """(B,) consecutive candidates that agree."""
+        return self.sb[:, SB.cand_n].astype(int)
+
+    @property
+    def last_capture(self) -> float:
+        """Capture time of the last accepted frame [s] (-inf: none)."""
+        return float(self.ss[SS.last_capture])
+
+    @property
+    def last_frame_id(self) -> int | None:
+        """Its frame id (None: none)."""
+        f = int(self.ss[SS.last_frame_id])
+        return None if f < 0 else f
+
+    @property
+    def driver_fault(self) -> bool:
+        """The coil driver is not healthy (:meth:`driver`)."""
+        return bool(self.ss[SS.driver_fault])
+
+    @property
+    def operator_off(self) -> bool:
+        """An operator's "all coils off" (the live view's button); set by the loop."""
+        return bool(self.ss[SS.operator_off])
+
+    @operator_off.setter
+    def operator_off(self, value: bool) -> None:
+        self.ss[SS.operator_off] = 1.0 if value else 0.0
+
+    @property
+    def reacquired(self) -> list[int]:
+        """The balls re-acquired or re-locked by the last :meth:`gate` (to reset there)."""
+        return [b for b, v in enumerate(self.sb[:, SB.reacquired].tolist()) if v]
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """How often each reaction of :data:`COUNTS` happened since :meth:`reset`."""
+        return counts_dict(self.sc)
+
+    @property
+    def tick_faults(self) -> set[str]:
+        """The reactions of this tick (since the last :meth:`gate`)."""
+        mask = int(self.sc[C.tick])
+        return {n for i, n in enumerate(COUNTS) if mask >> i & 1}
+
+    # -- the tick ----------------------------------------------------------------------------
     def gate(self, t_s: float, measurements: Sequence[Measurement],
              estimate: np.ndarray | None = None, estimate_t_s: float | None = None
              ) -> list[Measurement]:
@@ -208,111 +574,71 @@ class Supervisor:
         re-locked in this call (the estimator must be reset to them) are left in
         :attr:`reacquired`.
         """
-        self.tick_faults = set()
-        self.reacquired = []
-        if not measurements:
-            self._check_lost(t_s)
-            return []
-        out = []
-        cfg, lim = self.config, self.limits
-        est = None if estimate is None else np.asarray(estimate, dtype=float)
-        for m in sorted(measurements, key=lambda m: m.capture_s):
-            c = float(m.capture_s)
-            if not math.isfinite(c) or c > t_s + 1e-9:
-                self._count("bad_time")
-                continue
-            if c <= self.last_capture or (m.frame_id >= 0 and m.frame_id == self.last_frame_id):
-                self._count("stale_frame")
-                continue
-            if t_s - c > cfg.max_frame_age_s:
-                self._count("late_frame")
-                continue
-            self.last_capture = c
-            self.last_frame_id = m.frame_id
-            y = np.array(m.positions_m, dtype=float).reshape(self.n_balls, 2)
-            # Ball by ball in Python floats (B is 1..4), with numpy's hypot: the same
-            # numbers as the row-wise numpy expressions, without their call overhead.
-            ys = y.tolist()
-            finite = [math.isfinite(yx) and math.isfinite(yy) for yx, yy in ys]
-            seen = [f and _hypot(yx, yy) <= lim.bowl_radius_m
-                    for f, (yx, yy) in zip(finite, ys, strict=True)]
-            if any(f and not s for f, s in zip(finite, seen, strict=True)):
-                self._count("off_bowl")
-            est_xy = None if est is None or estimate_t_s is None else est[:, :2].tolist()
-            for b in range(self.n_balls):
-                if not seen[b]:
-                    y[b] = np.nan
-                    continue
-                yx, yy = ys[b]
-                if self.acquired[b]:
-                    lx, ly = self.last_pos[b].tolist()
-                    near_last = np.hypot(yx - lx, yy - ly) <= \
-                        lim.gate_m(c - float(self.last_seen[b]), cfg.gate_sigmas)
-                    if est_xy is None:
-                        near_est = True
-                    else:
-                        ex, ey = est_xy[b]
-                        near_est = not (math.isfinite(ex) and math.isfinite(ey)) or \
-                            np.hypot(yx - ex, yy - ey) <= \
-                            lim.gate_m(abs(c - estimate_t_s), cfg.gate_sigmas) + \
-                            cfg.divergence_margin_m
-                    if near_last and near_est:
-                        self.last_pos[b] = y[b]
-                        self.last_seen[b] = c
-                        self.cand_n[b] = 0
-                        continue
-                    self._count("outlier")
-                    need = cfg.reacquire_frames + 1
-                else:
-                    need = cfg.reacquire_frames
-                # a candidate: re-acquire (lost ball) or re-lock (the estimate is wrong)
-                # once enough consecutive candidates agree with each other
-                gate = lim.gate_m(c - self.cand_t[b], cfg.gate_sigmas)
-                if self.cand_n[b] > 0 and np.hypot(*(y[b] - self.cand_pos[b])) <= gate:
-                    self.cand_n[b] += 1
-                else:
-                    self.cand_n[b] = 1
-                self.cand_pos[b] = y[b]
-                self.cand_t[b] = c
-                if self.cand_n[b] >= need:
-                    self._count("reacquired" if not self.acquired[b] else "estimator_reset")
-                    self.acquired[b] = True
-                    self.last_pos[b] = y[b]
-                    self.last_seen[b] = c
-                    self.cand_n[b] = 0
-                    self.reacquired.append(b)
-                else:
-                    y[b] = np.nan
-            out.append(Measurement(m.capture_s, m.delivery_s, y, m.source, m.frame_id))
-        self._refresh_oldest()  # last_seen and acquired may have changed
-        self._check_lost(t_s)
-        return out
+        ms = sorted(measurements, key=lambda m: m.capture_s) if len(measurements) > 1 \
+            else list(measurements)
+        n, b = len(ms), self.n_balls
+        if n:
+            cap = np.array([float(m.capture_s) for m in ms])
+            fid = np.array([int(m.frame_id) for m in ms], dtype=np.int64)
+            y = np.empty((n, b, 2))
+            for j, m in enumerate(ms):
+                y[j] = np.asarray(m.positions_m, dtype=float).reshape(b, 2)
+            if self._idx.shape[0] < n:
+                self._idx = np.zeros(2 * n, dtype=np.int64)
+        else:  # most ticks (6 per camera frame): no arrays to build
+            cap, fid, y = self._none
+        use = estimate is not None and estimate_t_s is not None
+        est = np.asarray(estimate, dtype=float) if use else self._no_est
+        n_out = supervisor_gate(float(t_s), (cap, fid, y, n),
+                                (est, float(estimate_t_s) if use else 0.0, use),
+                                self.params, (self.sb, self.ss, self.sc, self._idx))
+        return [Measurement(ms[j].capture_s, ms[j].delivery_s, y[i], ms[j].source,
+                            ms[j].frame_id) for i, j in enumerate(self._idx[:n_out].tolist())]
 
     def diverged(self, estimate: np.ndarray) -> np.ndarray:
         """(B,) bool: balls whose estimate is not finite (to be reset)."""
-        bad = ~np.all(np.isfinite(np.asarray(estimate, dtype=float)), axis=1)
-        if np.any(bad):
-            self._count("estimator_reset")
-        return bad
+        est = np.asarray(estimate, dtype=float)
+        which = np.zeros(est.shape[0], dtype=np.bool_)
+        supervisor_diverged(est, which, self.sc)
+        return which
 
     def driver(self, t_s: float, status: Any) -> None:
         """Take the coil driver's :class:`~magman.drivers.base.DriverStatus` into account."""
-        age = float(status.last_ack_age_s)
-        fault = (not status.ok) or (math.isfinite(age) and age > self.config.driver_timeout_s)
-        self.driver_fault = bool(fault)
-        if fault:
-            self._count("driver")
+        supervisor_driver(bool(status.ok), float(status.last_ack_age_s), self.params, self.ss,
+                          self.sc)
 
     def verdict(self) -> tuple[bool, tuple[str, ...]]:
         """(all coils off?, the faults active this tick)."""
-        acq = self.acquired
-        # a handful of balls: a list's all() costs less than numpy's reduction
-        all_seen = all(acq.tolist()) if acq.size <= 64 else bool(acq.all())
-        if all_seen and not self.tick_faults and not self.operator_off:
-            return self.driver_fault, ()
-        faults = set(self.tick_faults)
-        if not all_seen:
-            faults.add("ball_lost")
-        if self.operator_off:
-            faults.add("operator_off")
-        return self.driver_fault or self.operator_off or not all_seen, tuple(sorted(faults))
+        off, mask = supervisor_verdict(self.sb, self.ss, self.sc)
+        return bool(off), fault_names(mask)
+
+    def reset_targets(self, estimate: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Where the estimator restarts, (B, 4): see :func:`reset_targets`."""
+        out = np.empty((self.n_balls, 4))
+        reset_targets(np.asarray(estimate, dtype=float), np.asarray(which, dtype=np.bool_),
+                      self.sb, out)
+        return out
+
+
+def supervisor_params(config: SupervisorConfig, limits: MotionLimits) -> np.ndarray:
+    """The parameter vector (len(SP),) of the compiled supervisor."""
+    vals = dict(gate_speed=limits.speed_max_m_s, gate_accel=limits.accel_max_m_s2,
+                gate_noise=limits.noise_std_m, bowl_radius=limits.bowl_radius_m,
+                lost_timeout=config.lost_timeout_s, max_frame_age=config.max_frame_age_s,
+                gate_sigmas=config.gate_sigmas, divergence_margin=config.divergence_margin_m,
+                reacquire_frames=config.reacquire_frames,
+                driver_timeout=config.driver_timeout_s)
+    return np.array([float(vals[n]) for n in SP._fields])
+
+
+def counts_dict(sc: np.ndarray) -> dict[str, int]:
+    """The counters ``sc`` (len(C),) as ``{name: count}`` of the reactions that happened."""
+    return {n: int(sc[i]) for i, n in enumerate(COUNTS) if sc[i]}
+
+
+def fault_names(mask: int) -> tuple[str, ...]:
+    """The sorted names of the faults in a verdict's bit mask (:data:`FAULTS`)."""
+    mask = int(mask)
+    if not mask:
+        return ()
+    return tuple(sorted(n for i, n in enumerate(FAULTS) if mask >> i & 1))
