@@ -116,6 +116,21 @@ def test_registered_controller_runs_through_simulate(push_registered):
     assert sc.to_dict()["controller"]["kind"] == "test_constant_push"
 
 
+def test_registered_controller_is_named_by_the_batched_loop(push_registered):
+    """No compiled law: compile() names what it lacks; simulate_batch runs it tick by tick."""
+    from magman.compiled import compile as compile_model
+
+    sc = magman.scenario_from_dict({"duration_s": TICKS / 270.0, "controller": {
+        "kind": "test_constant_push", "force_n": [0.004, -0.002]}})
+    with pytest.raises(magman.ParameterError,
+                       match=r"controller.kind = 'test_constant_push': ConstantPush has no "
+                             r"compiled law"):
+        compile_model(sc)
+    res = magman.simulate_batch([sc])
+    assert res.batched == [] and "no compiled law" in res.fallback[0]
+    assert np.array_equal(res[0].force_desired, np.tile([0.004, -0.002], (TICKS, 1, 1)))
+
+
 def test_registry_refuses_what_it_cannot_run(push_registered):
     class Other(ConstantPush):
         pass

@@ -95,3 +95,32 @@ def test_pid_never_latches_a_nan():
     assert out_a[2] == 0.0 and out_a[3] == 0.0
     # the bad samples are skipped: the PID continues as if they had not come
     np.testing.assert_array_equal([out_a[i] for i in (0, 1, 4, 5)], out_b)
+
+
+def test_pid_non_finite_channel_is_skipped_and_the_others_run_as_alone():
+    """A NaN error gives 0 N on its channel and leaves its state; the others are unaffected.
+
+    Spec (PID.update): the other channel equals a one-channel PID fed only its
+    own errors, bit for bit; the skipped channel, when finite again, continues
+    as a PID that never saw the NaN ticks (a channel never started takes 0 as
+    its previous error, as a one-channel PID whose first error was 0).
+    """
+    g = PIDGains(kp=0.3, ki=0.5, kd=0.02, n=30.0, force_limit_n=0.05)
+    rng = np.random.default_rng(3)
+    e = rng.normal(0.0, 0.5 * PITCH, size=(60, 2))
+    nan_ticks = {0, 7, 8, 30}
+    both = PID(g, DT, PITCH, 2, output_scale=0.8)
+    first = PID(g, DT, PITCH, 1, output_scale=0.8)
+    second = PID(g, DT, PITCH, 1, output_scale=0.8)
+    second.update(np.array([0.0]))  # channel 1 starts with a NaN: previous error 0
+    for k in range(e.shape[0]):
+        err = e[k].copy()
+        if k in nan_ticks:
+            err[1] = np.nan
+        out = both.update(err)
+        assert out[0] == first.update(e[k, :1])[0]
+        if k in nan_ticks:
+            assert out[1] == 0.0
+        else:
+            assert out[1] == second.update(e[k, 1:])[0]
+    assert np.isfinite(both.state).all()

@@ -109,22 +109,29 @@ def test_sync_controller_needs_2_to_4_balls_and_one_axis_each():
 
 @pytest.mark.parametrize("n", [3, 4])
 def test_phase_law_compares_crossings_of_the_same_sense(n):
-    c = SyncOscillation(SyncOscillation.Config(axis_deg=tuple(k * 180 / n for k in range(n))),
-                        _ctx(n))
+    def controller():
+        c = SyncOscillation(SyncOscillation.Config(axis_deg=tuple(k * 180 / n
+                                                                  for k in range(n))), _ctx(n))
+        c._record_crossing(0, 0.0, 1.0)
+        c._record_crossing(0, 0.5 * c.nominal_period, -1.0)
+        return c
+
+    c = controller()
     T = c.nominal_period
     delta = 0.02 * T
-    c.crossings[0], c.senses[0] = [0.0, 0.5 * T], [1.0, -1.0]
     # ball 1 crosses in the + sense T/(2n) + delta after ball 0's + crossing: late by delta
-    c.crossings[1], c.senses[1] = [T / (2 * n) + delta], [1.0]
-    c._update_phase_sensed(1, c.crossings[1][-1])
+    c._record_crossing(1, T / (2 * n) + delta, 1.0)
+    c._update_phase_sensed(1, T / (2 * n) + delta)
     assert c.phase_errors[1] == pytest.approx(delta / T, rel=1e-9)
     # the same time in the opposite sense is half a period off (the unsafe arrangement)
-    c.crossings[1], c.senses[1] = [T / (2 * n) + delta], [-1.0]
-    c._update_phase_sensed(1, c.crossings[1][-1])
+    c = controller()
+    c._record_crossing(1, T / (2 * n) + delta, -1.0)
+    c._update_phase_sensed(1, T / (2 * n) + delta)
     assert abs(c.phase_errors[1]) == pytest.approx(0.5 - delta / T, rel=1e-6)
     # a late follower speeds up, ball 0 gives way
-    c.crossings[1], c.senses[1] = [T / (2 * n) + delta], [1.0]
-    c._update_phase_sensed(1, c.crossings[1][-1])
+    c = controller()
+    c._record_crossing(1, T / (2 * n) + delta, 1.0)
+    c._update_phase_sensed(1, T / (2 * n) + delta)
     assert c.v_ref[1] > c.config.speed_m_s > c.v_ref[0]
 
 

@@ -200,3 +200,90 @@ def test_sync_end_to_end_with_rendered_vision_and_the_rolling_model():
     m = r.metrics().to_dict()
     assert m["collisions"] == 0 and m["time_to_sync_s"] is not None
     assert m["time_to_sync_s"] < 10 and m["phase_error_frac"] < 0.05
+
+
+def test_the_laws_pid_is_the_controllers_pid_bit_for_bit():
+    """control.pid_step (the PID inside the compiled task laws' state vectors) against
+    control.PID.update,
+    on saturating gains and errors with non-finite channels, the first call included."""
+    from magman.control import PID, PIDP, pid_params, pid_step
+    from magman.params import PIDGains
+
+    rng = np.random.default_rng(4)
+    for trial in range(6):
+        gains = PIDGains(kp=rng.uniform(0, 2), ki=rng.uniform(0, 3), kd=rng.uniform(0, 0.5),
+                         n=rng.uniform(5, 80), force_limit_n=rng.uniform(0.01, 0.3))
+        scale = rng.uniform(0.3, 1.5)
+        ref = PID(gains, 1 / 270, 0.025, 3, scale)
+        p = pid_params(gains, 1 / 270, 0.025, scale)
+        assert len(p) == len(PIDP)
+        s = np.zeros(1 + 3 * 3)
+        out = np.empty(3)
+        for k in range(300):
+            e = rng.normal(0, 0.03, 3)
+            if (k + trial) % 7 == 0:
+                e[rng.integers(3)] = [np.nan, np.inf, -np.inf][k % 3]
+            want = ref.update(e)
+            pid_step(p, 0, s, 0, 3, e, out)
+            assert np.array_equal(out, want), (trial, k)
+            assert np.array_equal(s[1:4], ref.integral) and np.array_equal(s[4:7], ref.deriv)
+            assert np.array_equal(s[7:10], ref.prev_error)
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_formation_keeps_the_straight_paths_farthest_apart(n):
+    """The start sides the sync law picks (N >= 3), against its spec written out here:
+    of the 2^N choices of side, the largest smallest distance between any two balls on
+    straight paths travelled in step (21 points), rounded to 0.1 mm; ties: the shortest
+    total path."""
+    import itertools
+
+    from magman.control import ControlContext
+    from magman.tasks import SyncOscillation
+
+    s = builtin_scenario("three_ball_sync")
+    surf = Bowl(s.platform.surface).centre(SMALL.radius_m)
+    ctx = ControlContext(dt=1 / 270, pitch_m=0.025, ball=SMALL, surface=surf,
+                         flat_radius_m=0.053, n_balls=n, field=FIELD)
+    rng = np.random.default_rng(n)
+    for _ in range(12):
+        c = SyncOscillation(SyncOscillation.Config(
+            axis_deg=tuple(k * 180 / n for k in range(n))), ctx)
+        pos = rng.uniform(-0.04, 0.04, (n, 2))
+        c.compute(0.0, np.hstack([pos, np.zeros((n, 2))]))
+        r = c.config.start_radius_m
+        best, best_key = None, None
+        for sides in itertools.product((1.0, -1.0), repeat=n):
+            start = np.array(sides)[:, None] * r * c.axis
+            gap = min(np.hypot(*(a - b)) for tau in np.linspace(0.0, 1.0, 21)
+                      for i, j in itertools.combinations(range(n), 2)
+                      for a, b in [(pos[i] + tau * (start[i] - pos[i]),
+                                    pos[j] + tau * (start[j] - pos[j]))])
+            key = (round(gap, 4), -np.linalg.norm(start - pos, axis=1).sum())
+            if best_key is None or key > best_key:
+                best, best_key = start, key
+        assert np.array_equal(np.sign(c.start), np.sign(best))
+        assert np.allclose(c.start, best, rtol=0, atol=1e-15)
+
+
+def test_collision_avoidance_push_is_its_formula_on_analytic_courses():
+    """F = F_lim (d_safe - d_min)/d_safe (1 - tau/horizon) along the closest approach."""
+    ca = CollisionAvoidance(0.03, 0.4, 0.07)
+    # head on, 60 mm apart closing at 0.4 m/s: they would meet (d_min = 0) at tau = 0.15 s;
+    # the push is along the line of centres
+    f = ca.filter(np.array([[-0.03, 0.0, 0.2, 0.0], [0.03, 0.0, -0.2, 0.0]]), np.zeros((2, 2)))
+    push = 0.07 * (1 - 0.15 / 0.4)
+    assert f[1, 0] == pytest.approx(push, rel=1e-12) and f[0, 0] == pytest.approx(-push)
+    assert f[0, 1] == 0 and f[1, 1] == 0
+    # offset by 20 mm across: closest approach d_min = 20 mm at tau = 0.15 s, pushed apart
+    # across the motion (the direction of closest approach), on top of the given forces
+    given = np.array([[0.01, 0.0], [0.0, -0.02]])
+    f = ca.filter(np.array([[-0.03, 0.0, 0.2, 0.0], [0.03, 0.02, -0.2, 0.0]]), given)
+    push = 0.07 * (0.03 - 0.02) / 0.03 * (1 - 0.15 / 0.4)
+    # (the law's 1e-12 m^2/s^2 in tau's denominator shifts tau by tau 1e-12/|v_r|^2 and the
+    # closest approach along the motion by |v_r| that: 4e-13 m, 3e-13 N of push along x)
+    assert np.allclose(f - given, [[0.0, -push], [0.0, push]], rtol=1e-12, atol=1e-12)
+    # a third ball far away is left alone, and the count says two corrections
+    three = np.array([[-0.03, 0.0, 0.2, 0.0], [0.03, 0.02, -0.2, 0.0], [0.0, -0.045, 0.0, 0.0]])
+    f3 = ca.filter(three, np.zeros((3, 2)))
+    assert np.all(f3[2] == 0) and ca.active == 3

@@ -22,15 +22,135 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from magman.coilfield import FieldModel
+from magman.layouts import Row, layout
 from magman.params import BallParams, ParameterError, PIDGains, check_positive
 from magman.schema import Spec, declare
 from magman.surface import SurfaceOfRevolution
 
 REFERENCE_MASS_KG = 0.110
 """Mass of the ball the thesis tuned its gains for (Table 5.1) [kg]."""
+
+
+PID_TABLE: tuple[Row, ...] = (
+    ("kp", "N/d_c", "proportional gain (error in coil diameters)"),
+    ("ki_dt", "N/d_c", "integral gain times the control period"),
+    ("kd", "N s/d_c", "derivative gain"),
+    ("n", "1/s", "derivative filter coefficient N"),
+    ("den", "-", "derivative filter denominator 1 + N dt"),
+    ("limit", "N", "output limit (before the output scale)"),
+    ("pitch", "m", "error scale: the coil diameter d_c"),
+    ("scale", "-", "factor on the output (Eq. 5.10 mass ratio)"),
+)
+PIDP = layout("PIDParams", PID_TABLE)
+"""Columns of a PID's parameter vector (:func:`pid_params`, :func:`pid_update`)."""
+
+
+def pid_params(gains: PIDGains, dt: float, pitch_m: float, output_scale: float) -> np.ndarray:
+    """A PID's parameter vector (len(PIDP),): gains, period, pitch, scale (:data:`PIDP`)."""
+    vals = dict(kp=gains.kp, ki_dt=gains.ki * dt, kd=gains.kd, n=gains.n,
+                den=1.0 + gains.n * dt, limit=gains.force_limit_n, pitch=pitch_m,
+                scale=output_scale)
+    return np.array([vals[name] for name in PIDP._fields], dtype=float)
+
+
+@nb.njit(cache=True, inline="always")
+def pid_channel(st: np.ndarray, c: int, started: bool, error_m: float, p: np.ndarray
+                ) -> float:
+    """One channel c of a PID (Eq. 5.9): the force [N] for a position error [m].
+
+    ``st`` (3, C) holds the integral, the filtered derivative and the previous
+    error [d_c] of every channel; ``started``: the previous error is valid (the
+    first call differentiates nothing); ``p`` the parameters (:data:`PIDP`).
+    A non-finite error gives 0 N and leaves the channel's state as it was (a
+    channel never started takes 0 as its previous error), so that one bad
+    estimate never latches a NaN into the integral or the derivative filter.
+    """
+    e = error_m / p[PIDP.pitch]
+    if not math.isfinite(e):
+        if not started:
+            st[2, c] = 0.0
+        return p[PIDP.scale] * 0.0
+    pk = st[2, c] if started else e
+    # D(s) = K_D N s/(s + N): backward Euler  d_k = (d_{k-1} + N (e_k - e_{k-1})) / (1 + N dt)
+    d = (st[1, c] + p[PIDP.n] * (e - pk)) / p[PIDP.den]
+    raw = p[PIDP.kp] * e + st[0, c] + p[PIDP.kd] * d
+    limit = p[PIDP.limit]
+    o = min(max(raw, -limit), limit)
+    # Clamping: integrate only where the output is not saturated or the error
+    # would pull it back out of saturation.
+    frozen = raw != o and e * raw > 0
+    st[0, c] = st[0, c] + p[PIDP.ki_dt] * (0.0 if frozen else e)
+    st[1, c] = d
+    st[2, c] = e
+    return p[PIDP.scale] * o
+
+
+@nb.njit(cache=True)
+def pid_update(st: np.ndarray, started: bool, error_m: np.ndarray, p: np.ndarray,
+               out: np.ndarray) -> None:
+    """:func:`pid_channel` of every channel: forces ``out`` (C,) [N] for errors (C,) [m]."""
+    for c in range(error_m.shape[0]):
+        out[c] = pid_channel(st, c, started, error_m[c], p)
+
+
+# -- pieces the compiled task laws share (magman.sync, magman.exit_velocity) -------------
+# Python's min/max and numpy's clip/sign on floats, as compiled scalars: the laws do the
+# objects' former IEEE operations in the same order, so results keep their bits.
+
+@nb.njit(cache=True, inline="always")
+def py_max(a: float, b: float) -> float:
+    # Python's max(a, b): b only if b > a
+    return b if b > a else a
+
+
+@nb.njit(cache=True, inline="always")
+def py_min(a: float, b: float) -> float:
+    # Python's min(a, b): b only if b < a
+    return b if b < a else a
+
+
+@nb.njit(cache=True, inline="always")
+def np_clip(x: float, lo: float, hi: float) -> float:
+    # np.clip of a scalar: x on ties (signed zeros), NaN stays NaN
+    return py_min(py_max(x, lo), hi)
+
+
+@nb.njit(cache=True, inline="always")
+def np_sign(x: float) -> float:
+    # np.sign (0 for either zero, NaN for NaN)
+    if x > 0:
+        return 1.0
+    if x < 0:
+        return -1.0
+    if x == 0:
+        return 0.0
+    return x
+
+
+@nb.njit(cache=True)
+def pid_step(p: np.ndarray, po: int, s: np.ndarray, so: int, channels: int,
+             err: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """A PID held in a law's vectors, updated by :func:`pid_update`.
+
+    Parameters ``p[po:po + len(PIDP)]`` (:data:`magman.control.PIDP`); state
+    ``s[so]`` (1: a previous error exists), then the ``channels`` integrals,
+    filtered derivatives and previous errors (the (3, channels) state of
+    ``pid_channel``, row by row).  ``err`` are the errors [m], ``out`` receives
+    the forces [N].
+    """
+    pid_update(s[so + 1:so + 1 + 3 * channels].reshape((3, channels)), s[so] != 0,
+               err[:channels], p[po:po + len(PIDP)], out)
+    s[so] = 1.0
+
+
+@nb.njit(cache=True, inline="always")
+def pid_reset(s: np.ndarray, so: int, channels: int) -> None:
+    for j in range(so, so + 1 + 3 * channels):
+        s[j] = 0.0
 
 
 class PID:
@@ -41,6 +161,7 @@ class PID:
     backward Euler for the derivative filter (stable for any N dt), forward
     Euler for the integral, which is frozen while the output is saturated in the
     direction the error pushes (clamping).  Vectorised over several channels.
+    The arithmetic is :func:`pid_channel`, the one the compiled loops call.
 
     Parameters
     ----------
@@ -63,85 +184,44 @@ class PID:
         self.pitch = check_positive("pitch_m", pitch_m)
         self.scale = output_scale
         self.channels = channels
+        self.params = pid_params(gains, self.dt, self.pitch, output_scale)
         self.reset()
 
     def reset(self) -> None:
         """Zero the integral and derivative states."""
-        self.integral = np.zeros(self.channels)
-        self.deriv = np.zeros(self.channels)
-        self.prev_error: np.ndarray | None = None
+        self.state = np.zeros((3, self.channels))
+        self.started = False
+
+    @property
+    def integral(self) -> np.ndarray:
+        """The integral state per channel [d_c s]."""
+        return self.state[0]
+
+    @property
+    def deriv(self) -> np.ndarray:
+        """The filtered derivative per channel [d_c/s]."""
+        return self.state[1]
+
+    @property
+    def prev_error(self) -> np.ndarray | None:
+        """The previous error per channel [d_c] (None before the first update)."""
+        return self.state[2] if self.started else None
 
     def update(self, error_m: np.ndarray) -> np.ndarray:
         """Force [N] for position errors [m] (reference minus estimate), shape (channels,).
 
         A non-finite error gives 0 N on its channel and leaves that channel's
-        state as it was, so that one bad estimate never latches a NaN into the
-        integral or the derivative filter.
+        state as it was (see :func:`pid_channel`).
         """
-        g = self.gains
-        pitch = self.pitch
-        e_list = [x / pitch for x in np.asarray(error_m, dtype=float).tolist()]
-        if all(map(math.isfinite, e_list)):
-            return self._update_finite(e_list)
-        e = np.array(e_list)
-        ok = np.isfinite(e)
-        e = np.where(ok, e, self.prev_error if self.prev_error is not None else 0.0)
-        if self.prev_error is None:
-            self.prev_error = e.copy()
-        # D(s) = K_D N s/(s + N): backward Euler  d_k = (d_{k-1} + N (e_k - e_{k-1})) / (1 + N dt)
-        deriv = (self.deriv + g.n * (e - self.prev_error)) / (1.0 + g.n * self.dt)
-        limit = g.force_limit_n
-        raw = g.kp * e + self.integral + g.kd * deriv
-        out = np.minimum(np.maximum(raw, -limit), limit)
-        # Clamping: integrate only where the output is not saturated or the error
-        # would pull it back out of saturation.
-        frozen = (raw != out) & (e * raw > 0)
-        integral = self.integral + (g.ki * self.dt) * np.where(frozen, 0.0, e)
-        self.deriv = np.where(ok, deriv, self.deriv)
-        self.prev_error = np.where(ok, e, self.prev_error)
-        self.integral = np.where(ok, integral, self.integral)
-        return self.scale * np.where(ok, out, 0.0)
+        out = np.empty(self.channels)
+        pid_update(self.state, self.started, np.ascontiguousarray(error_m, dtype=float),
+                   self.params, out)
+        self.started = True
+        return out
 
     def update_floats(self, error_m: list[float]) -> list[float]:
         """:meth:`update` on a list of Python floats, returning one (the same numbers)."""
-        pitch = self.pitch
-        e_list = [x / pitch for x in error_m]
-        if all(map(math.isfinite, e_list)):
-            scale = self.scale
-            return [scale * o for o in self._update_finite_raw(e_list)]
         return self.update(np.array(error_m, dtype=float)).tolist()
-
-    def _update_finite(self, e: list[float]) -> np.ndarray:
-        """:meth:`update` for finite errors [d_c] (see :meth:`_update_finite_raw`)."""
-        return self.scale * np.array(self._update_finite_raw(e))
-
-    def _update_finite_raw(self, e: list[float]) -> list[float]:
-        """The unscaled outputs of :meth:`update` for finite errors [d_c], channel by
-        channel in Python floats.
-
-        The same operations in the same order as the vectorised path (IEEE
-        doubles either way, so the same bits), without a dozen numpy calls on
-        arrays of one to eight channels.
-        """
-        g = self.gains
-        n, kp, kd, limit = g.n, g.kp, g.kd, g.force_limit_n
-        ki_dt = g.ki * self.dt
-        den = 1.0 + n * self.dt
-        prev = e if self.prev_error is None else self.prev_error.tolist()
-        out, deriv, integral = [], [], []
-        for ek, pk, dk, ik in zip(e, prev, self.deriv.tolist(), self.integral.tolist(),
-                                  strict=True):
-            # backward-Euler derivative filter, saturation and clamping as above
-            d = (dk + n * (ek - pk)) / den
-            raw = kp * ek + ik + kd * d
-            o = min(max(raw, -limit), limit)
-            frozen = raw != o and ek * raw > 0
-            integral.append(ik + ki_dt * (0.0 if frozen else ek))
-            deriv.append(d)
-            out.append(o)
-        self.deriv, self.prev_error, self.integral = np.array(deriv), np.array(e), \
-            np.array(integral)
-        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -254,23 +334,7 @@ class OscillationReference:
 
     def __call__(self, t: float) -> tuple[float, float]:
         """Reference (position [m], velocity [m/s]) at time t [s]; starts at 0 moving +."""
-        v, a, period = self.speed_m_s, self.amplitude_m, self.period_s
-        ramp = 2.0 * a / v
-        rest = max(0.5 * period - ramp, 0.0)
-        # One period: up-ramp from -a... shifted so that t = 0 is the centre moving +.
-        tau = (t + 0.5 * ramp + 0.5 * rest) % (2 * (ramp + rest))
-        if tau < 0.5 * rest:
-            return -a, 0.0
-        tau -= 0.5 * rest
-        if tau < ramp:
-            return -a + v * tau, v
-        tau -= ramp
-        if tau < rest:
-            return a, 0.0
-        tau -= rest
-        if tau < ramp:
-            return a - v * tau, -v
-        return -a, 0.0
+        return oscillation_reference(float(t), self.speed_m_s, self.amplitude_m, self.period_s)
 
 
 def ideal_oscillation(speed_m_s: float, surface: SurfaceOfRevolution, mass_kg: float,
@@ -307,20 +371,173 @@ def ideal_oscillation(speed_m_s: float, surface: SurfaceOfRevolution, mass_kg: f
     return rho_t, 4.0 * (flat / v0 + slope)
 
 
-class _PerpendicularRegulation:
-    """PID of the coordinate perpendicular to each ball's oscillation axis (to zero)."""
+# -- the compiled laws ---------------------------------------------------------------------
+# Each controller's arithmetic is one numba function over arrays and floats, called by
+# the object's compute() on its own arrays and by the batched kernel for member m:
+# ``law(t, est (B, 4), lp, cs, pid (3, C), started, fdes (B, 2))``, with ``lp`` the
+# law's parameter vector (the object's ``law_params()``: a header laid out by the law's
+# layout, then PID parameter vectors (PIDP) and per-ball blocks), ``cs`` its own state
+# (``law_state()``) and ``pid`` the state of its PID channels (see pid_channel).
 
-    def __init__(self, pid: PIDGains, ctx: ControlContext) -> None:
-        self.pid = PID(pid, ctx.dt, ctx.pitch_m, ctx.n_balls, ctx.mass_scale)
+NAT_TABLE: tuple[Row, ...] = (
+    ("force", "N", "push F_m along the axis"),
+    ("mass_scale", "-", "push scale m / m_ref (Eq. 5.10)"),
+    ("v_max", "m/s", "no push above this speed"),
+    ("radius", "m", "no push beyond this radius"),
+)
+NAT = layout("NaturalOscillationParams", NAT_TABLE)
+"""Header of :func:`natural_oscillation_law`'s parameters; then the PID across the
+axis (:data:`PIDP`), then per ball the axis and its normal (ax, ay, px, py)."""
 
-    def force(self, perp: np.ndarray) -> np.ndarray:
-        return self.pid.update(-perp)
+REF_TABLE: tuple[Row, ...] = (
+    ("speed", "m/s", "reference ramp slope"),
+    ("amplitude", "m", "reference turning point"),
+    ("period", "s", "reference period"),
+)
+REF = layout("ReferenceTrackingParams", REF_TABLE)
+"""Header of :func:`reference_tracking_law`'s parameters; then PID_x, PID_y
+(:data:`PIDP` each), per ball (ax, ay, px, py), then per ball its phase [s]."""
 
 
-class ReferenceTracking(Controller):
+@nb.njit(cache=True, inline="always")
+def oscillation_reference(t: float, v: float, a: float, period: float) -> tuple[float, float]:
+    """:class:`OscillationReference` (speed v, amplitude a, period) at t [s]: (x [m], v [m/s])."""
+    ramp = 2.0 * a / v
+    rest = max(0.5 * period - ramp, 0.0)
+    # One period: up-ramp from -a... shifted so that t = 0 is the centre moving +.
+    tau = (t + 0.5 * ramp + 0.5 * rest) % (2.0 * (ramp + rest))
+    if tau < 0.5 * rest:
+        return -a, 0.0
+    tau -= 0.5 * rest
+    if tau < ramp:
+        return -a + v * tau, v
+    tau -= ramp
+    if tau < rest:
+        return a, 0.0
+    tau -= rest
+    if tau < ramp:
+        return a - v * tau, -v
+    return -a, 0.0
+
+
+@nb.njit(cache=True)
+def natural_oscillation_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.ndarray,
+                            pid: np.ndarray, started: bool, fdes: np.ndarray) -> None:
+    """:class:`NaturalOscillation`: +-F_m along each ball's axis, PID across (Sec 5.5.3).
+
+    ``lp``: :data:`NAT`, PIDP, (ax, ay, px, py) per ball; ``cs`` (B,) the push
+    direction remembered per ball (0: none yet); ``pid`` (3, B).
+    """
+    p0 = len(NAT)
+    a0 = p0 + len(PIDP)
+    pp = lp[p0:a0]
+    for b in range(est.shape[0]):
+        x, y, vx, vy = est[b, 0], est[b, 1], est[b, 2], est[b, 3]
+        ax, ay = lp[a0 + 4 * b], lp[a0 + 4 * b + 1]
+        px, py = lp[a0 + 4 * b + 2], lp[a0 + 4 * b + 3]
+        rho = np.hypot(x, y)
+        speed = np.hypot(vx, vy)
+        along = x * ax + y * ay
+        v_along = vx * ax + vy * ay
+        # Below 5 mm/s the direction of motion is noise: keep the last one (at the
+        # start, toward the centre), so that a ball at rest is pushed one way only.
+        if abs(v_along) > 5e-3:
+            d = 1.0 if v_along > 0 else -1.0
+        elif cs[b] != 0:
+            d = cs[b]
+        else:
+            d = -1.0 if along > 0 else 1.0
+        cs[b] = d
+        push = d * lp[NAT.force] * lp[NAT.mass_scale] \
+            if speed < lp[NAT.v_max] and rho < lp[NAT.radius] else 0.0
+        across = x * px + y * py
+        fq = pid_channel(pid, b, started, -across, pp)
+        fdes[b, 0] = push * ax + fq * px
+        fdes[b, 1] = push * ay + fq * py
+
+
+@nb.njit(cache=True)
+def reference_tracking_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.ndarray,
+                           pid: np.ndarray, started: bool, fdes: np.ndarray) -> None:
+    """:class:`ReferenceTracking`: PID_x to the reference along the axis, PID_y across.
+
+    ``lp``: :data:`REF`, PID_x, PID_y, (ax, ay, px, py) per ball, phase per ball;
+    ``pid`` (3, 2B): channels 0..B-1 PID_x, B..2B-1 PID_y; ``cs`` unused.
+    """
+    B = est.shape[0]
+    px0 = len(REF)
+    py0 = px0 + len(PIDP)
+    a0 = py0 + len(PIDP)
+    ph0 = a0 + 4 * B
+    ppx = lp[px0:py0]
+    ppy = lp[py0:a0]
+    for b in range(B):
+        x, y = est[b, 0], est[b, 1]
+        ax, ay = lp[a0 + 4 * b], lp[a0 + 4 * b + 1]
+        px, py = lp[a0 + 4 * b + 2], lp[a0 + 4 * b + 3]
+        along = x * ax + y * ay
+        across = x * px + y * py
+        ref = oscillation_reference(t - lp[ph0 + b], lp[REF.speed], lp[REF.amplitude],
+                                    lp[REF.period])[0]
+        fa = pid_channel(pid, b, started, ref - along, ppx)
+        fq = pid_channel(pid, B + b, started, -across, ppy)
+        fdes[b, 0] = fa * ax + fq * px
+        fdes[b, 1] = fa * ay + fq * py
+
+
+@nb.njit(cache=True)
+def position_hold_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.ndarray,
+                      pid: np.ndarray, started: bool, fdes: np.ndarray) -> None:
+    """:class:`PositionHold`: PID of x and y to each ball's set point.
+
+    ``lp``: PIDP, then (x, y) per ball [m]; ``pid`` (3, 2B): channel 2b is ball
+    b's x, 2b + 1 its y; ``cs`` unused.
+    """
+    t0 = len(PIDP)
+    pp = lp[:t0]
+    for b in range(est.shape[0]):
+        for j in range(2):
+            fdes[b, j] = pid_channel(pid, 2 * b + j, started,
+                                     lp[t0 + 2 * b + j] - est[b, j], pp)
+
+
+class CompiledLaw:
+    """Mix-in: a controller whose compute() is its compiled law on its own arrays.
+
+    The subclass sets ``law`` (the numba function), ``law_params()``,
+    ``law_state()`` and ``pid_channels``; :meth:`_reset_law` and
+    :meth:`_run_law` hold and advance the state.
+    """
+
+    law = None
+    pid_channels = 0
+
+    def law_params(self) -> np.ndarray:  # pragma: no cover - every subclass has its own
+        raise NotImplementedError
+
+    def law_state(self) -> np.ndarray:
+        """The law's own initial state (default: none)."""
+        return np.zeros(0)
+
+    def _reset_law(self) -> None:
+        self._lp = self.law_params()
+        self._cs = self.law_state()
+        self._pid = np.zeros((3, self.pid_channels))
+        self._started = False
+
+    def _run_law(self, t: float, estimate: np.ndarray) -> np.ndarray:
+        fdes = np.empty((self.ctx.n_balls, 2))
+        type(self).law(float(t), np.ascontiguousarray(estimate[:, :4], dtype=float), self._lp,
+                       self._cs, self._pid, self._started, fdes)
+        self._started = True
+        return fdes
+
+
+class ReferenceTracking(CompiledLaw, Controller):
     """PID_x tracking the piecewise-linear oscillation reference, PID_y to zero (Sec 5.5.2)."""
 
     name = "reference_tracking"
+    law = staticmethod(reference_tracking_law)
 
     @dataclass(frozen=True)
     class Config:
@@ -351,26 +568,28 @@ class ReferenceTracking(Controller):
                                         ctx.ball.inertance_kg, ctx.gravity_m_s2)
         self.reference = OscillationReference(config.speed_m_s, amp, period)
         self.phase = np.resize(np.asarray(config.phase_s, dtype=float), ctx.n_balls)
+        self.pid_channels = 2 * ctx.n_balls
         self.reset()
+
+    def law_params(self) -> np.ndarray:
+        """:func:`reference_tracking_law`'s parameters (:data:`REF`, PID_x, PID_y, axes, phases)."""
+        c, ctx, r = self.config, self.ctx, self.reference
+        return np.concatenate([
+            [r.speed_m_s, r.amplitude_m, r.period_s],
+            pid_params(c.pid_x, ctx.dt, ctx.pitch_m, ctx.mass_scale),
+            pid_params(c.pid_y, ctx.dt, ctx.pitch_m, ctx.mass_scale),
+            np.concatenate([self.axis, self.perp], axis=1).ravel(), self.phase])
 
     def reset(self) -> None:
         """Reset both PIDs."""
-        self.pid_x = PID(self.config.pid_x, self.ctx.dt, self.ctx.pitch_m, self.ctx.n_balls,
-                         self.ctx.mass_scale)
-        self.perp_reg = _PerpendicularRegulation(self.config.pid_y, self.ctx)
+        self._reset_law()
 
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """PID forces toward the reference along the axis and toward zero across it."""
-        pos = estimate[:, :2]
-        along = rowdot(pos, self.axis)
-        across = rowdot(pos, self.perp)
-        ref = np.array([self.reference(t - p)[0] for p in self.phase])
-        fa = self.pid_x.update(ref - along)
-        fp = self.perp_reg.force(across)
-        return fa[:, None] * self.axis + fp[:, None] * self.perp
+        return self._run_law(t, estimate)
 
 
-class NaturalOscillation(Controller):
+class NaturalOscillation(CompiledLaw, Controller):
     """Push with +-F_m in the direction of motion below v_max; PID across (Sec 5.5.3).
 
     The limit cycle has flat-region speed about F_m / b for viscous friction b.
@@ -379,6 +598,7 @@ class NaturalOscillation(Controller):
     """
 
     name = "natural_oscillation"
+    law = staticmethod(natural_oscillation_law)
 
     @dataclass(frozen=True)
     class Config:
@@ -409,50 +629,41 @@ class NaturalOscillation(Controller):
         check_positive("controller.force_n", config.force_n, allow_zero=True)
         check_positive("controller.v_max_m_s", config.v_max_m_s)
         self.axis, self.perp = oscillation_axes(config.axis_deg, ctx.n_balls)
-        self._axis, self._perp = self.axis.tolist(), self.perp.tolist()
         self.radius = config.active_radius_m or ctx.flat_radius_m
+        self.pid_channels = ctx.n_balls
         self.reset()
+
+    def law_params(self) -> np.ndarray:
+        """:func:`natural_oscillation_law`'s parameters (:data:`NAT`, PID across, axes)."""
+        c, ctx = self.config, self.ctx
+        return np.concatenate([
+            [c.force_n, ctx.mass_scale, c.v_max_m_s, self.radius],
+            pid_params(c.pid_y, ctx.dt, ctx.pitch_m, ctx.mass_scale),
+            np.concatenate([self.axis, self.perp], axis=1).ravel()])
+
+    def law_state(self) -> np.ndarray:
+        """The push direction per ball (0: none yet)."""
+        return np.zeros(self.ctx.n_balls)
+
+    @property
+    def direction(self) -> np.ndarray:
+        """The remembered push direction per ball (+-1; 0 before the first tick)."""
+        return self._cs
 
     def reset(self) -> None:
         """Reset the perpendicular PID and the remembered direction."""
-        self.perp_reg = _PerpendicularRegulation(self.config.pid_y, self.ctx)
-        self.direction = np.zeros(self.ctx.n_balls)
+        self._reset_law()
 
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """+-F_m along the axis in the direction of motion, PID across it."""
-        # Ball by ball in Python floats (B is 1..4: cheaper than numpy calls on
-        # tiny arrays); the same operations in the same order as row-wise numpy.
-        # One hypot call gives |pos| and |vel| of every ball.
-        rho_speed = np.hypot(estimate[:, 0:4:2], estimate[:, 1:4:2]).tolist()
-        v_max, radius = self.config.v_max_m_s, self.radius
-        force_n, mass_scale = self.config.force_n, self.ctx.mass_scale
-        push, across, direction = [], [], []
-        for (x, y, vx, vy), (rho, speed), (ax, ay), (px, py), held in zip(
-                estimate[:, :4].tolist(), rho_speed, self._axis, self._perp,
-                self.direction.tolist(), strict=True):
-            along = x * ax + y * ay
-            v_along = vx * ax + vy * ay
-            # Below 5 mm/s the direction of motion is noise: keep the last one (at the
-            # start, toward the centre), so that a ball at rest is pushed one way only.
-            if abs(v_along) > 5e-3:
-                d = 1.0 if v_along > 0 else -1.0
-            elif held != 0:
-                d = held
-            else:
-                d = -1.0 if along > 0 else 1.0
-            direction.append(d)
-            push.append(d * force_n * mass_scale if speed < v_max and rho < radius else 0.0)
-            across.append(x * px + y * py)
-        self.direction = np.array(direction)
-        fp = self.perp_reg.pid.update_floats([-a for a in across])
-        return np.array([[pu * ax + fq * px, pu * ay + fq * py] for pu, fq, (ax, ay), (px, py)
-                         in zip(push, fp, self._axis, self._perp, strict=True)])
+        return self._run_law(t, estimate)
 
 
-class PositionHold(Controller):
+class PositionHold(CompiledLaw, Controller):
     """PID of both coordinates to a fixed set point per ball (parking a ball)."""
 
     name = "position_hold"
+    law = staticmethod(position_hold_law)
 
     @dataclass(frozen=True)
     class Config:
@@ -475,16 +686,22 @@ class PositionHold(Controller):
         if t.shape[0] not in (1, ctx.n_balls):
             raise ParameterError(f"controller.target_m needs 1 or {ctx.n_balls} points")
         self.target = np.resize(t, (ctx.n_balls, 2))
+        self.pid_channels = 2 * ctx.n_balls
         self.reset()
+
+    def law_params(self) -> np.ndarray:
+        """:func:`position_hold_law`'s parameters (PID, set points)."""
+        c, ctx = self.config, self.ctx
+        return np.concatenate([pid_params(c.pid, ctx.dt, ctx.pitch_m, ctx.mass_scale),
+                               self.target.ravel()])
 
     def reset(self) -> None:
         """Reset the PIDs."""
-        self.pid = PID(self.config.pid, self.ctx.dt, self.ctx.pitch_m, 2 * self.ctx.n_balls,
-                       self.ctx.mass_scale)
+        self._reset_law()
 
     def compute(self, t: float, estimate: np.ndarray) -> np.ndarray:
         """PID forces toward the set points."""
-        return self.pid.update((self.target - estimate[:, :2]).ravel()).reshape(-1, 2)
+        return self._run_law(t, estimate)
 
 
 CONTROLLERS: dict[str, type[Controller]] = {
