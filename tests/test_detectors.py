@@ -22,13 +22,14 @@ from magman.vision.detectors import (
     BallSpec,
     Detection,
     ProjectionDetector,
+    RansacParams,
     TrackingDetector,
     secant_mask,
 )
 from magman.vision.evaluate import error_stats, evaluate_frames, match_nearest
 from magman.vision.pinhole import PinholeCamera
 from magman.vision.render import BallLook, Renderer, RenderOptions, default_looks, sample_scenes
-from magman.vision.tune import detection_objective, tune_thresholds
+from magman.vision.tune import TuneSettings, detection_objective, tune_thresholds
 
 CAM = PinholeCamera.overhead()
 BLUE = (30, 60, 200)
@@ -341,6 +342,14 @@ def test_detector_parameters_are_validated() -> None:
         TrackingDetector(cl, [BallSpec(5, 30.0)])
     with pytest.raises(ParameterError, match="radius_px"):
         BallSpec(0, 1.0)
+    with pytest.raises(ParameterError, match="ransac iterations.*got 0"):
+        RansacParams(iterations=0)
+    with pytest.raises(ParameterError, match="ransac tol_px"):
+        RansacParams(tol_px=20.0)
+    with pytest.raises(ParameterError, match="ransac must be a RansacParams"):
+        TrackingDetector(cl, [BallSpec(0, 30.0)], ransac=48)
+    t = TrackingDetector(cl, [BallSpec(0, 30.0)], ransac=RansacParams(iterations=7, tol_px=2.0))
+    assert (t.ransac_iterations, t.ransac_tol_px) == (7, 2.0)
     d = Detection.missing(3)
     assert d.to_dict() == {"found": False, "label": 3, "u": None, "v": None,
                            "radius_px": None, "confidence": 0.0}
@@ -416,6 +425,13 @@ def test_tuner_recovers_from_bad_thresholds(ren: Renderer) -> None:
     res = tune_thresholds(images, truth, bad, make, match="index", max_evaluations=60)
     assert before > 1.0 and res.initial_objective == pytest.approx(before)
     assert res.objective < 0.1 / MM_PER_PX
+    # The settings object and the keywords are one search (the keywords override it).
+    same = tune_thresholds(images, truth, bad, make, TuneSettings(match="index", bits=5),
+                           max_evaluations=60, bits=6)
+    assert (same.rules, same.objective, same.evaluations) == (res.rules, res.objective,
+                                                               res.evaluations)
+    with pytest.raises(TypeError, match="max_evaluation"):
+        tune_thresholds(images, truth, bad, make, max_evaluation=60)
     det = make(ColourClassifier(list(res.rules)))
     assert all(det.detect(im)[0].found for im in images)
 

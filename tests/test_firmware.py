@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from magman import firmware as fw
+from magman import firmware_vectors as fv
 from magman.allocation import Allocator
 from magman.coilfield import activation_to_weight, gain_matrix, weight_to_activation
 from magman.params import ParameterError
@@ -133,17 +134,17 @@ def test_allocation_nonfinite_input_switches_all_off():
 
 
 def _inputs(scenario):
-    return fw.recorded_inputs(scenario)
+    return fv.recorded_inputs(scenario)
 
 
-@pytest.mark.parametrize("case", fw.QUICK_CASES, ids=[c[0] for c in fw.QUICK_CASES])
+@pytest.mark.parametrize("case", fv.QUICK_CASES, ids=[c[0] for c in fv.QUICK_CASES])
 def test_step_equals_python_step_tick_by_tick(case):
     name, base, over, dur = case
-    sc = fw.step_case_scenario(base, over, dur)
+    sc = fv.step_case_scenario(base, over, dur)
     inputs = _inputs(sc)
     if name == "faults_nan":
-        inputs = fw._inject_nan(inputs)
-    v = fw.step_vectors(sc, inputs)
+        inputs = fv._inject_nan(inputs)
+    v = fv.step_vectors(sc, inputs)
     cs = fw.CControlStep(sc)
     for i, (t, ms, st) in enumerate(inputs):
         c = cs.step(t, ms, driver_status=st)
@@ -167,7 +168,7 @@ def test_two_frames_in_one_tick_reach_the_c_step_as_they_are():
     """
     from magman.step import ControlStep
 
-    sc = fw.step_case_scenario("natural_oscillation", {}, 0.6)
+    sc = fv.step_case_scenario("natural_oscillation", {}, 0.6)
     inputs, held = [], []
     for t, ms, st in _inputs(sc):
         if ms and not held:
@@ -176,7 +177,7 @@ def test_two_frames_in_one_tick_reach_the_c_step_as_they_are():
             ms, held = held + list(ms), []
         inputs.append((t, ms, st))
     assert sum(len(ms) == 2 for _, ms, _ in inputs) >= 10
-    v = fw.step_vectors(sc, inputs)
+    v = fv.step_vectors(sc, inputs)
     ref = ControlStep(sc)
     dx, dv = v["bounds"]["dx_m"], v["bounds"]["dv_m_s"]
     cs = fw.CControlStep(sc)
@@ -216,7 +217,7 @@ def test_c_backend_simulation_is_safe_and_oscillates():
 def quick_vectors(tmp_path_factory):
     d = tmp_path_factory.mktemp("vectors")
     path = d / "vectors.c"
-    counts = fw.write_vectors_c(path, fw.QUICK_CASES, loop_s=0.4, n_cold=10)
+    counts = fv.write_vectors_c(path, fv.QUICK_CASES, loop_s=0.4, n_cold=10)
     return path, counts
 
 
@@ -236,7 +237,7 @@ def test_vectors_pass_under_qemu_and_step_is_counted(quick_vectors, tmp_path):
     out = fw.parse_runner_output(fw.run_qemu(elf))
     assert out["passed"] == out["total"] == sum(counts.values())
     n = out["max_step_instructions"]
-    assert set(n) == {c[0] for c in fw.QUICK_CASES}
+    assert set(n) == {c[0] for c in fv.QUICK_CASES}
     assert all(1000 < v < 200_000 for v in n.values())
 
 
@@ -253,9 +254,9 @@ def test_cycle_table():
 
 @needs_cross
 def test_pil_step_in_the_emulated_mcu_equals_python_step():
-    sc = fw.step_case_scenario("natural_oscillation", {}, 0.6)
+    sc = fv.step_case_scenario("natural_oscillation", {}, 0.6)
     inputs = _inputs(sc)
-    v = fw.step_vectors(sc, inputs)
+    v = fv.step_vectors(sc, inputs)
     pil = fw.PILControlStep(sc, timeout_s=2.0)
     try:
         for i, (t, ms, st) in enumerate(inputs):

@@ -38,10 +38,19 @@ OLD_NAMES = (
     "host_library_path instruction_cycles kernel_vectors library parse_runner_output qemu_arm "
     "recorded_inputs returns_ok run_qemu sources_hash step_case_scenario step_error_bounds "
     "step_vectors trace_step weights_to_activations_c write_vectors_c _inject_nan").split()
+# ... of which the test vectors' moved above the loops, to magman.firmware_vectors (they
+# come from simulate()): the old path still gives them, with a warning, for one release
+MOVED = {"QUICK_CASES", "STEP_CASES", "kernel_vectors", "recorded_inputs", "step_case_scenario",
+         "step_vectors", "write_vectors_c", "_inject_nan"}
 
 
 def test_the_package_keeps_every_name_and_finds_the_checkouts_sources():
-    assert [n for n in OLD_NAMES if not hasattr(fw, n)] == []
+    import magman.firmware_vectors as fv
+
+    assert [n for n in OLD_NAMES if n not in MOVED and not hasattr(fw, n)] == []
+    for n in sorted(MOVED):
+        with pytest.warns(DeprecationWarning, match=f"magman.firmware_vectors.{n}"):
+            assert getattr(fw, n) is getattr(fv, n)
     # in a checkout the sources are firmware/ beside tests/ (the path logic moved one
     # level down with the package; tests/test_wheel.py checks the installed case)
     assert not fw.PACKAGED

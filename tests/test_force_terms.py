@@ -31,14 +31,20 @@ def test_applied_force_is_coils_plus_weight_minus_viscous_plus_extra():
     b = 0.1
     extra = np.array([1e-3, -2e-3, 3e-3])
     fc = force(FIELD, np.array([[x, y, h]]), w)[0]
-    got = applied_force(x, y, h, *v, w, FIELD.coil_xy, FIELD.strength, FIELD.depth_m, M,
-                        *g, b, extra)
+    got = applied_force((x, y, h), _t(v), w, FIELD.coil_xy, FIELD.strength, FIELD.depth_m, M,
+                        _t(g), b, extra)
     expected = fc + M * g - b * v + extra
     # the same sum of a few terms of size ~1 N: round-off ~1e-15 N
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
 
 
 FLAT_N = (0.0, 0.0, 1.0)
+ZERO = (0.0, 0.0, 0.0)
+
+
+def _t(a) -> tuple[float, float, float]:
+    # the kernels take 3-vectors as tuples of floats
+    return tuple(float(c) for c in a)
 
 
 def test_rolling_ball_is_braked_by_mu_times_weight_against_its_velocity():
@@ -46,7 +52,7 @@ def test_rolling_ball_is_braked_by_mu_times_weight_against_its_velocity():
     mu, g = 0.01, 9.81
     v = np.array([0.3, -0.4, 0.0])
     f = (0.05, 0.02, -M * g)
-    r = rolling_resistance(*f, *v, *FLAT_N, 0.0, M, mu)
+    r = rolling_resistance(_t(f), _t(v), FLAT_N, 0.0, M, mu)
     np.testing.assert_allclose(r[:3], -mu * M * g * v / 0.5, rtol=1e-14, atol=1e-18)
     assert r[3] is False
 
@@ -58,11 +64,11 @@ def test_normal_reaction_includes_the_centripetal_term_and_a_pull_upwards():
     v = np.array([0.5, 0.0, 0.0])
     c_n = 2.0  # m/s^2
     f = (0.0, 0.0, -M * g)
-    r = rolling_resistance(*f, *v, *FLAT_N, c_n, M, mu)
+    r = rolling_resistance(_t(f), _t(v), FLAT_N, c_n, M, mu)
     np.testing.assert_allclose(r[0], -mu * M * (g + c_n), rtol=1e-14)
-    lifted = rolling_resistance(0.0, 0.0, M * g, *v, *FLAT_N, 0.0, M, mu)
+    lifted = rolling_resistance((0.0, 0.0, M * g), _t(v), FLAT_N, 0.0, M, mu)
     assert lifted == (0.0, 0.0, 0.0, False)
-    assert rolling_resistance(*f, *v, *FLAT_N, 0.0, M, 0.0) == (0.0, 0.0, 0.0, False)
+    assert rolling_resistance(_t(f), _t(v), FLAT_N, 0.0, M, 0.0) == (0.0, 0.0, 0.0, False)
 
 
 def test_tilted_normal_uses_the_component_of_the_force_along_it():
@@ -72,7 +78,7 @@ def test_tilted_normal_uses_the_component_of_the_force_along_it():
     n = (-math.sin(a), 0.0, math.cos(a))
     t = np.array([math.cos(a), 0.0, math.sin(a)])  # tangent, uphill
     v = 0.2 * t
-    r = rolling_resistance(0.0, 0.0, -M * g, *v, *n, 0.0, M, mu)
+    r = rolling_resistance((0.0, 0.0, -M * g), _t(v), _t(n), 0.0, M, mu)
     np.testing.assert_allclose(r[:3], -mu * M * g * math.cos(a) * t, rtol=1e-13, atol=1e-18)
 
 
@@ -84,7 +90,7 @@ def test_ball_at_rest_is_held_exactly_while_the_pull_is_below_mu_n(pull):
     g = 9.81
     mu = 0.005 / (M * g)
     f = (pull * 0.6, pull * 0.8, -M * g)
-    rx, ry, rz, held = rolling_resistance(*f, 0.0, 0.0, 0.0, *FLAT_N, 0.0, M, mu)
+    rx, ry, rz, held = rolling_resistance(_t(f), ZERO, FLAT_N, 0.0, M, mu)
     if pull < 0.005:
         assert held is True
         np.testing.assert_allclose([rx, ry, rz], [-f[0], -f[1], 0.0], rtol=1e-14, atol=1e-18)
@@ -104,7 +110,7 @@ def test_ball_at_rest_on_a_slope_is_held_by_the_reaction_opposite_the_downhill_p
     f = np.array([0.0, 0.0, -M * g])
     ft = f - (f @ n) * np.array(n)
     mu = 1.5 * math.tan(a)
-    rx, ry, rz, held = rolling_resistance(*f, 0.0, 0.0, 0.0, *n, 0.0, M, mu)
+    rx, ry, rz, held = rolling_resistance(_t(f), ZERO, _t(n), 0.0, M, mu)
     assert held is True
     assert abs(ft[2]) > 1e-3  # the tangential pull has a vertical part
     np.testing.assert_allclose([rx, ry, rz], -ft, rtol=1e-14, atol=1e-18)
@@ -118,7 +124,7 @@ def test_normal_reaction_on_a_general_slope_from_the_force_along_the_normal():
     n = np.array([-math.sin(a) * math.cos(b), -math.sin(a) * math.sin(b), math.cos(a)])
     f = np.array([0.2, -0.35, -M * 9.81])
     v = np.cross(n, [0.3, 0.7, 0.1])  # tangent to the surface
-    r = rolling_resistance(*f, *v, *n, 0.0, M, mu)
+    r = rolling_resistance(_t(f), _t(v), _t(n), 0.0, M, mu)
     normal = -float(f @ n)
     np.testing.assert_allclose(r[:3], -mu * normal * v / np.linalg.norm(v), rtol=1e-13,
                                atol=1e-18)
@@ -137,7 +143,7 @@ def test_ball_at_rest_on_a_general_slope_rolls_off_or_is_held_by_mu_n(ratio):
     normal = -float(f @ n)
     assert np.all(np.abs(ft) > 1e-3)
     mu = ratio * np.linalg.norm(ft) / normal
-    rx, ry, rz, held = rolling_resistance(*f, 0.0, 0.0, 0.0, *n, 0.0, M, mu)
+    rx, ry, rz, held = rolling_resistance(_t(f), ZERO, _t(n), 0.0, M, mu)
     if ratio < 1.0:
         assert held is False
         np.testing.assert_allclose([rx, ry, rz], -ratio * ft, rtol=1e-12, atol=1e-18)

@@ -32,8 +32,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "magman"
 
-ISSUE21 = "issue 21: batch/simulation redesign in progress"
-
 # -- reasons, shared by the entries of LAZY_IMPORTS ----------------------------------------------
 CLI = ("start-up: the CLI imports a command's library code only when that command runs "
        "(`magman --help` stays under the start-up budget of tests/test_startup.py)")
@@ -55,13 +53,14 @@ SOURCES = ("start-up: a source or driver kind is imported only when a URL of tha
            "opens (open_source / open_driver dispatch)")
 VISION = ("start-up: the vision pipeline (OpenCV, renderer kernels) only when a rendered "
           "sensor or a camera source is used")
-OWNED = f"{ISSUE21}: in a module the integrator is rewriting (listed, not moved here)"
 WARMUP = ("start-up: warm-up drives every loop once so that numba compiles before the "
-          "first tick; each loop, and the scenario files, are imported only when warmed "
-          "(magman.simulation imports this module for WARM_UP_TICKS until its redesign)")
+          "first tick; each loop, and the scenario files, are imported only when warmed")
 LATE = ("start-up: the view server and its recording reader are imported only when a "
         "page is served")
 RECORD = "start-up: a recording's reader and writer import the model only to rebuild a run"
+FIRMWARE = ("start-up: the firmware package imports no numba (the header generator, the "
+            "wheel check and the C build import it alone); the Python step's numba-backed "
+            "parts only where a configuration, a tolerance or a PIL session is computed")
 
 LAZY_IMPORTS: dict[tuple[str, str], str] = {
     # (importing module, pattern of the imported module) -> reason; patterns use fnmatch.
@@ -80,33 +79,37 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("*", "mcap*"): MCAP,
     ("*", "imageio_ffmpeg"): FFMPEG,
     ("*", "PIL*"): FFMPEG,
-    # modules the integrator (batch/simulation redesign) or another helper (firmware
-    # package) is rewriting: not touched in this pass
-    ("magman.simulation", "magman.*"): OWNED,
-    ("magman.firmware.*", "magman.*"): ("start-up: the C core's backends, cycle model and "
-                                        "vectors build on the Python step, the plant and "
-                                        "simulate(); each is imported where that part runs"),
     # magman's own modules
     ("magman.allocation", "magman.coilfield"): NUMBA,
     ("magman.animation", "magman.coilfield"): NUMBA,
     ("magman.drivers", "magman.drivers.*"): SOURCES,
     ("magman.envs.platform", "magman.vision.*"): VISION,
+    ("magman.firmware.*", "magman.step"): FIRMWARE,
+    ("magman.firmware.*", "magman.estimation"): FIRMWARE,
+    ("magman.firmware.*", "magman.surface"): FIRMWARE,
+    ("magman.firmware.*", "magman.coilfield"): FIRMWARE,
     ("magman.envs.vector", "magman.envs"): ("the package imports this module to register its "
                                             "entry points; its env ids are read back lazily"),
     ("magman.figure_workers", "magman.plotting"): ("start-up: matplotlib is imported in the "
                                                    "drawing processes only, never the caller"),
     ("magman.log_reader", "magman.*"): RECORD,
-    ("magman.runtime", "magman.step"): ("start-up: `magman run` builds the control step "
-                                        "(numba) only when a session starts"),
+    ("magman.result", "magman.plotting"): ("start-up: matplotlib (via magman.plotting) only "
+                                           "when a result is drawn (SimulationResult.plot)"),
+    ("magman.runtime", "magman.step_backends"): ("start-up: `magman run` builds the control "
+                                                 "step (numba, the firmware's backends) only "
+                                                 "when a session starts"),
     ("magman.scenario", "magman.surface"): ("start-up: the bowl's geometry (numba) only when "
                                             "a scenario checks its initial positions"),
     ("magman.sources", "magman.*"): SOURCES,
+    ("magman.sources.model", "magman.vision.*"): VISION,
     ("magman.sources.frames", "magman.*"): VISION,
     ("magman.sources.raspi_ballpos", "magman.*"): VISION,
-    ("magman.step", "magman.firmware"): ("optional: the C and PIL controller backends "
-                                         "(the firmware core is built on first use)"),
     ("magman.supervisor", "magman.coilfield"): NUMBA,
     ("magman.supervisor", "magman.surface"): NUMBA,
+    ("magman.step_backends", "magman.firmware"): ("start-up: the firmware package (its "
+                                                  "layout table, ctypes bindings and serial "
+                                                  "protocol, ~60 ms) only for the C and PIL "
+                                                  "backends"),
     ("magman.sweep", "magman.batch"): ("start-up: a sweep imports the loop it runs "
                                        "(simulate_batch) only when it runs"),
     ("magman.sweep", "magman.simulation"): ("start-up: a sweep imports the loop it runs "
@@ -251,12 +254,20 @@ def test_import_linter_contracts_are_kept():
         pytest.fail(f"import-linter contracts broken (lint-imports):\n{broken}", pytrace=False)
 
 
+def test_no_import_is_exempted_from_the_contracts():
+    """The layers hold without exceptions: no contract lists ``ignored_imports``."""
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8")
+                              )["tool"]["importlinter"]["contracts"]
+    assert [c["name"] for c in contracts] == ["magman layers (docs/architecture.md)",
+                                              "no import cycles between sibling modules"]
+    assert {c["name"]: c.get("ignored_imports", []) for c in contracts} == \
+        {c["name"]: [] for c in contracts}
+
+
 def test_no_private_names_across_modules():
-    uses = private_uses()
-    # the private names used by modules being rewritten elsewhere (see the report of
-    # issue 21): they leave with those modules' redesign
-    owned = ("magman.simulation:", "magman.figure_workers:")
-    bad = [u for u in uses if not u.startswith(owned)]
+    bad = private_uses()
     assert not bad, "private names used across modules:\n" + "\n".join(bad)
 
 
@@ -276,6 +287,22 @@ def test_every_table_entry_is_used():
     assert not stale, f"LAZY_IMPORTS entries that match no import any more: {stale}"
 
 
+@pytest.mark.parametrize("module, absent", [
+    ("magman.firmware", "numba"),      # FIRMWARE: the package alone loads no numba
+    ("magman.scenario", "magman.surface"),  # the bowl's geometry only when a scenario checks
+    ("magman.result", "matplotlib"),   # a result draws only when asked to
+    ("magman.simulation", "matplotlib"),
+    ("magman.simulation", "magman.firmware"),  # the C and PIL backends on first use only
+])
+def test_the_start_up_reasons_hold(module, absent):
+    """What a start-up entry of LAZY_IMPORTS defers is really not imported with the module."""
+    code = f"import sys, {module}; print({absent!r} in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True,
+                         env={**os.environ, "PYTHONPATH": str(SRC.parent)}).stdout
+    assert out.strip() == "False"
+
+
 def test_the_walk_sees_what_it_guards():
     """The AST checks on a two-module fixture: a private import, an attribute, a lazy import."""
     a = ast.parse("import magman.params as p\n"
@@ -291,17 +318,26 @@ def test_the_walk_sees_what_it_guards():
 
 def test_old_import_paths_warn_and_give_the_moved_object():
     import magman.estimation
+    import magman.firmware
+    import magman.firmware.vectors
+    import magman.firmware_vectors
     import magman.protocol
     import magman.protocol_device
     import magman.registry
     import magman.scenario
+    import magman.step
+    import magman.step_backends
     import magman.vision.render
     import magman.vision.samples
 
     for old, new, name in [(magman.registry, magman.scenario, "register_controller"),
                            (magman.registry, magman.estimation, "register_estimator"),
                            (magman.vision.render, magman.vision.samples, "render_samples"),
-                           (magman.protocol, magman.protocol_device, "DeviceEndpoint")]:
+                           (magman.protocol, magman.protocol_device, "DeviceEndpoint"),
+                           (magman.step, magman.step_backends, "make_control_step"),
+                           (magman.firmware, magman.firmware_vectors, "write_vectors_c"),
+                           (magman.firmware.vectors, magman.firmware_vectors,
+                            "recorded_inputs")]:
         with pytest.warns(DeprecationWarning, match=name):
             assert getattr(old, name) is getattr(new, name)
     with pytest.raises(AttributeError):

@@ -92,6 +92,27 @@ def test_energy_conserved_on_dish_with_coils_on_for_60_s():
     assert worst / abs(e0) < 1e-9
 
 
+def test_ensemble_energy_error_is_the_largest_departure_of_its_own_states():
+    # The drift tests above bound max_energy_error from above only, which an output
+    # left unwritten (zeros, or whatever np.empty held) also passes.  With friction
+    # the energy falls by a known, large amount; sampled at every step, the kernel's
+    # max |E(t) - E(0)| must be exactly the largest departure of the sampled states,
+    # evaluated by RollingModel.energy (the same energy function on the same states).
+    spec = spec_on(DISH, friction_b=2e-3, rolling_resistance=0.01)
+    w = 0.5 * FOUR_CENTRE
+    model = RollingModel(spec)
+    x0 = model.initial_state([[0.08, 0.0], [-0.03, 0.06], [0.0, -0.07]],
+                             [[0.0, 0.1], [0.05, 0.0], [0.0, 0.0]])
+    h = error_step(spec, w)
+    res = simulate_ensemble(spec, x0, 0.5, dt=h, w=w, sample_dt=h)
+    assert all(e is None for e in res.events)
+    np.testing.assert_array_equal(res.energy0, model.energy(x0, w))
+    seen = np.array([np.abs(model.energy(res.states[s], w) - res.energy0)
+                     for s in range(res.t.size)]).max(axis=0)
+    np.testing.assert_array_equal(res.max_energy_error, seen)
+    assert np.all(seen > 1e-6 * res.energy0)  # friction took a visible share
+
+
 def test_order_eight_across_the_curvature_jump():
     # A trajectory that crosses rho = R many times, coils on; errors of the sampled
     # states against a 0.5 ms reference, relative to each column's range.  Order 8

@@ -289,6 +289,15 @@ def test_a_new_table_is_checked_by_its_declarations_alone(data):
         build(_Faults, {k.path[-1]: value}, "faults")
 
 
+def test_key_passes_its_options_to_the_spec_and_refuses_unknown_ones():
+    f = key(0.5, unit="m", gt=0.0, plausible=(None, 2.0), hint="metres")
+    assert f.default == 0.5
+    assert f.metadata["magman.schema"] == Spec("m", gt=0.0, plausible=(None, 2.0),
+                                               hint="metres")
+    with pytest.raises(TypeError, match="'unti'"):
+        key(1.0, unti="m")
+
+
 def test_python_api_checks_ranges_but_not_plausibility():
     assert check_value(0.3, float, Spec("m", ge=0, plausible=(0, 0.01)), "x",
                        plausibility=False) == 0.3

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import magman
-from magman.firmware import recorded_inputs, step_case_scenario
+from magman.firmware_vectors import recorded_inputs, step_case_scenario
 from magman.protocol import WATCHDOG_S
 from magman.runtime import Runtime, lock_memory, timing_figures, warm_up
 from magman.scenario import builtin_scenario

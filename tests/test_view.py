@@ -14,7 +14,7 @@ from magman.coilfield import coil_positions
 from magman.params import CoilArrayParams
 from magman.view import ViewPublisher, ViewServer
 from magman.view.layout import coil_centres
-from magman.view.publisher import snapshot
+from magman.view.publisher import CameraFrame, LoopStatus, snapshot
 
 LAYOUT = {"type": "layout", "mode": "simulate", "scenario": "test", "model": "simplified",
           "seed": 0, "coils": coil_centres(4, 4, 0.025).tolist(), "coil_radius_m": 0.0125,
@@ -48,6 +48,24 @@ def _events(port: int, n: int, timeout: float = 5.0) -> list[tuple[str, dict]]:
                 out.append((name, data))
     s.close()
     return out
+
+
+def test_snapshot_carries_the_status_and_the_camera_frame_as_the_page_reads_them():
+    # view.js reads all_off, faults, health, frame, frame_size and detections_px.
+    est = np.array([[0.01, 0.0, 0.1, 0.0], [-0.02, 0.03, 0.0, 0.0]])
+    s = snapshot(3, 0.5, np.array([0.2, np.nan]), est, np.zeros((2, 2)),
+                 status=LoopStatus(True, ("stuck_coil",), {"tick_rate_hz": 270.0}),
+                 camera=CameraFrame("data:image/jpeg;base64,AA", (640, 480),
+                                    np.array([[320.0, 240.0], [np.nan, np.nan]])))
+    assert (s["all_off"], s["faults"], s["health"]) == (True, ["stuck_coil"],
+                                                        {"tick_rate_hz": 270.0})
+    assert s["u"] == [0.2, 0.0]  # NaN never reaches the page
+    assert s["frame"] == "data:image/jpeg;base64,AA" and s["frame_size"] == [640, 480]
+    assert s["detections_px"] == [[320.0, 240.0], None]
+    plain = snapshot(3, 0.5, np.zeros(2), est, np.zeros((2, 2)))
+    assert (plain["all_off"], plain["faults"], plain["health"]) == (False, [], {})
+    assert "frame" not in plain
+    json.dumps(s)
 
 
 def test_layout_coils_match_the_field_model():

@@ -51,7 +51,7 @@ _EXPORTS: dict[str, str] = {
     "builtin_scenario_names": "magman.runs",
     # the closed loop and its record
     "simulate": "magman.simulation",
-    "SimulationResult": "magman.simulation",
+    "SimulationResult": "magman.result",
     "simulate_batch": "magman.batch",
     "BatchResults": "magman.batch",
     "compile": "magman.compiled",
@@ -200,6 +200,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
     from magman.plotting import plot_simulation
     from magman.recording import replay
     from magman.registry import load_plugin
+    from magman.result import SimulationResult
     from magman.runs import builtin_scenario_names, load_run, run_record, save_run
     from magman.scenario import (
         CONTROLLERS,
@@ -210,7 +211,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; never executed
         register_controller,
         scenario_from_dict,
     )
-    from magman.simulation import SimulationResult, simulate
+    from magman.simulation import simulate
     from magman.sources import Source, open_source
     from magman.step import ControlStep
     from magman.surface import Bowl, design_surface

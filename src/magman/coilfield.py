@@ -198,14 +198,18 @@ def force(model: FieldModel, positions: np.ndarray, weights: np.ndarray) -> np.n
     p = _above_coils(model, _positions(positions))
     w = np.ascontiguousarray(weights, dtype=float)
     out = np.empty((p.shape[0], 3))
-    _force_many_kernel(p, w, model.coil_xy, model.strength, model.depth_m, out)
+    force_many_kernel(p, w, model.coil_xy, model.strength, model.depth_m, out)
     return out
 
 
 @nb.njit(cache=True)
-def _force_many_kernel(p: np.ndarray, w: np.ndarray, coil_xy: np.ndarray, strength: float,
-                       depth: float, out: np.ndarray) -> None:
-    # force_kernel over many balls in one call (a Python loop cost 5 us per ball)
+def force_many_kernel(p: np.ndarray, w: np.ndarray, coil_xy: np.ndarray, strength: float,
+                      depth: float, out: np.ndarray) -> None:
+    """:func:`force_kernel` of B balls into ``out`` (B, 3) [N], unchecked (see :func:`force`).
+
+    ``p`` (B, 3) centres [m], ``w`` (K,) coil weights; one call instead of a Python loop
+    (5 us per ball).  The caller checks what :func:`force` checks (centres above the coils).
+    """
     for b in range(p.shape[0]):
         fx, fy, fz, _ = force_kernel(p[b, 0], p[b, 1], p[b, 2], w, coil_xy, strength, depth)
         out[b, 0] = fx

@@ -115,14 +115,14 @@ def _warm_quietly(half: int) -> None:
 
 def _draw(job: tuple[Any, str, str], half: int) -> list[str]:
     """Draw one half of ``plot_simulation``'s figures of ``job`` = (result, out_dir, prefix)."""
-    from magman.plotting import _draw_all, simulation_jobs
+    from magman.plotting import draw_all, simulation_jobs
 
     result, out_dir, prefix = job
     jobs = simulation_jobs(result)
     paths = [Path(out_dir) / f"{prefix}{name}.png" for _, name in jobs]
     cut = (len(jobs) + 1) // 2
     sel = slice(0, cut) if half == 0 else slice(cut, None)
-    _draw_all(result, jobs[sel], paths[sel])
+    draw_all(result, jobs[sel], paths[sel])
     return [str(p) for p in paths[sel]]
 
 
@@ -229,7 +229,7 @@ class FigureWorkers:
         self._sender: threading.Thread | None = None
 
     def submit(self, result: Any, out_dir: str | os.PathLike[str], prefix: str = "") -> None:
-        """Hand over a run's :class:`~magman.simulation.SimulationResult`; returns at once.
+        """Hand over a run's :class:`~magman.result.SimulationResult`; returns at once.
 
         ``out_dir`` is created.  The result's metrics are computed here first
         (so that the workers need not), as ``plot_simulation`` does.

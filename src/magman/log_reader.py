@@ -6,7 +6,7 @@ and whether it was closed); :func:`recover` rewrites it as a complete file.
 :func:`replay` re-runs :class:`magman.step.ControlStep` on the recorded
 measurements and driver statuses and compares its commands with the recorded
 ones bit for bit; :func:`result_from_log` rebuilds a
-:class:`magman.simulation.SimulationResult` so the demo's figures can be drawn
+:class:`magman.result.SimulationResult` so the demo's figures can be drawn
 from a log.  Every name here is also importable from :mod:`magman.recording`.
 """
 
@@ -492,14 +492,14 @@ def export_npz(path: str | Path, npz_path: str | Path) -> Path:
 
 
 def result_from_log(path: str | Path) -> Any:
-    """A :class:`magman.simulation.SimulationResult` rebuilt from a log (for the figures).
+    """A :class:`magman.result.SimulationResult` rebuilt from a log (for the figures).
 
     Without a true state (a log of a real run) the estimate stands in for it.
     """
     from magman.coilfield import activation_to_weight
     from magman.coilfield import force as coil_force
     from magman.dynamics import PlantSpec
-    from magman.simulation import SimulationResult
+    from magman.result import SimulationResult
     from magman.surface import Bowl
 
     scenario, _ = log_scenario(path)

@@ -273,7 +273,7 @@ OSCILLATION_TASKS = ("natural_oscillation", "reference_tracking", "sync_oscillat
 
 
 def compute_metrics(result: Any) -> Metrics:
-    """Metrics of a :class:`magman.simulation.SimulationResult`."""
+    """Metrics of a :class:`magman.result.SimulationResult`."""
     t = result.t
     pos = result.positions
     vel = result.velocities

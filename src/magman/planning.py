@@ -23,9 +23,11 @@ the nominal friction), and Brent's method on the speed.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from magman.coilfield import FieldModel, gain_matrix
@@ -110,6 +112,24 @@ def figure_eight_path(size_m: float, n: int = 1440) -> Path:
                 f"figure-eight a={a * 1e3:g} mm")
 
 
+@nb.njit(cache=True, inline="always")
+def trajectory_sample(times: np.ndarray, samples: np.ndarray, t: float, out: np.ndarray) -> None:
+    """A periodic trajectory at time t [s], linear between its samples.
+
+    ``times`` (N,) the sample times [s] (``times[-1]`` the period), ``samples``
+    (6 N,) each sample's (x, y, vx, vy, ax, ay) [SI] (:attr:`Trajectory.samples`);
+    ``out`` (6,) receives the interpolated (x, y, vx, vy, ax, ay).
+    """
+    n = times.shape[0]
+    tau = t % times[n - 1]
+    i = np.searchsorted(times, tau, side="right") - 1
+    i = min(max(i, 0), n - 2)
+    f = (tau - times[i]) / (times[i + 1] - times[i])
+    for j in range(6):
+        a = samples[6 * i + j]
+        out[j] = a + f * (samples[6 * i + 6 + j] - a)
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """A periodic time law along a path: position, velocity, acceleration at any time.
@@ -138,14 +158,21 @@ class Trajectory:
         """Duration of one lap [s]."""
         return float(self.t[-1])
 
+    @functools.cached_property
+    def samples(self) -> np.ndarray:
+        """Position, velocity, acceleration of every sample, (6 N,) row by row [SI]."""
+        return np.ascontiguousarray(np.concatenate(
+            [self.positions, self.velocities, self.accelerations], axis=1).ravel(), dtype=float)
+
+    @functools.cached_property
+    def _times(self) -> np.ndarray:
+        return np.ascontiguousarray(self.t, dtype=float)
+
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(position, velocity, acceleration) at time t [s], periodic."""
-        tau = t % self.period_s
-        i = int(np.searchsorted(self.t, tau, side="right")) - 1
-        i = min(max(i, 0), self.t.size - 2)
-        f = (tau - self.t[i]) / (self.t[i + 1] - self.t[i])
-        lerp = lambda a: a[i] + f * (a[i + 1] - a[i])  # noqa: E731
-        return lerp(self.positions), lerp(self.velocities), lerp(self.accelerations)
+        """(position, velocity, acceleration) at time t [s], periodic (trajectory_sample)."""
+        out = np.empty(6)
+        trajectory_sample(self._times, self.samples, float(t), out)
+        return out[0:2], out[2:4], out[4:6]
 
     def to_dict(self) -> dict[str, float]:
         """Summary figures."""

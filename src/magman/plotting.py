@@ -398,23 +398,24 @@ def plot_simulation(result: Any, out_dir: str | os.PathLike[str], prefix: str = 
         # A fork inherits the result: nothing is pickled.
         half = (len(jobs) + 1) // 2
         child = multiprocessing.get_context("fork").Process(
-            target=_draw_all, args=(result, jobs[half:], paths[half:]), daemon=True)
+            target=draw_all, args=(result, jobs[half:], paths[half:]), daemon=True)
         child.start()
         try:
-            _draw_all(result, jobs[:half], paths[:half])
+            draw_all(result, jobs[:half], paths[:half])
         finally:
             child.join()
         if child.exitcode != 0:
             raise RuntimeError(f"drawing {[n for _, n in jobs[half:]]} failed in a worker "
                                f"process (exit code {child.exitcode})")
     else:
-        _draw_all(result, jobs, paths)
+        draw_all(result, jobs, paths)
     order = ["top_view", "time_series", "phase_portrait", "activations", "estimate",
              "ball_distance"]
     by_name = {name: str(p) for (_, name), p in zip(jobs, paths, strict=True)}
     return [by_name[n] for n in order if n in by_name]
 
 
-def _draw_all(result: Any, jobs: list[tuple[Any, str]], paths: list[Path]) -> None:
+def draw_all(result: Any, jobs: list[tuple[Any, str]], paths: list[Path]) -> None:
+    """Draw each of ``jobs`` (:func:`simulation_jobs`' (function, name) pairs) into its path."""
     for (fn, _), path in zip(jobs, paths, strict=True):
         fn(result, path)

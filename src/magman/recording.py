@@ -33,7 +33,7 @@ process writes a log at a time (:class:`magman.outputs.OutputLock`).
 :func:`replay` re-runs :class:`magman.step.ControlStep` on the recorded
 measurements and driver statuses and compares its commands with the recorded
 ones bit for bit; :func:`result_from_log` rebuilds a
-:class:`magman.simulation.SimulationResult` so the demo's figures can be drawn
+:class:`magman.result.SimulationResult` so the demo's figures can be drawn
 from a log.
 """
 

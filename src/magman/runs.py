@@ -2,7 +2,7 @@
 
 A run directory holds
 
-* ``series.npz`` -- every history of the :class:`~magman.simulation.SimulationResult`
+* ``series.npz`` -- every history of the :class:`~magman.result.SimulationResult`
   at the control rate, SI units (``t`` [s], ``positions`` [m], ``velocities``
   [m/s], ``estimates`` [m, m/s], ``measured`` [m], forces [N], ``activations``
   u in [0, 1], ``coil_currents_a`` [A] = u i_max, ...), readable with

@@ -546,7 +546,7 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
     ValueError
         Bad URL, missing device (nothing is left open).
     """
-    from magman.step import make_control_step
+    from magman.step_backends import make_control_step
 
     if isinstance(open_view, int) and not isinstance(open_view, bool):
         view_port, open_view = open_view, None  # the old positional view_port

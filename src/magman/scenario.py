@@ -56,8 +56,9 @@ if TYPE_CHECKING:
 _C = TypeVar("_C", bound=type)
 
 # The package's own controllers and estimators are looked up by module name on first
-# use, as the plugins' entry points are: a scenario is parameters only (layer 0 of
-# docs/architecture.md) and imports none of the control step's code.
+# use, as the plugins' entry points are: a scenario is parameters checked against the
+# bowl's geometry (layer 2 of docs/architecture.md, above the physics, below the
+# control step) and imports none of the control step's code.
 _BUILTIN_CONTROLLERS = (("magman.control", "CONTROLLERS"), ("magman.tasks", "TASK_CONTROLLERS"))
 
 

@@ -141,27 +141,38 @@ _DECLARED: dict[type, dict[str, Spec]] = {}
 _DEFAULT = Spec()
 
 
+class SpecOptions(typing.TypedDict, total=False):
+    """The keyword arguments of :func:`key` besides the default: the fields of :class:`Spec`."""
+
+    unit: str
+    gt: float | None
+    ge: float | None
+    lt: float | None
+    le: float | None
+    plausible: tuple[float | None, float | None] | None
+    choices: tuple[str, ...] | Callable[[], Iterable[str]] | None
+    min_items: int | None
+    max_items: int | None
+    hint: str
+    multiple_of: int | None
+
+
 def key(default: Any = dataclasses.MISSING, *,
         default_factory: Callable[[], Any] | Any = dataclasses.MISSING,
-        unit: str = "", gt: float | None = None, ge: float | None = None,
-        lt: float | None = None, le: float | None = None,
-        plausible: tuple[float | None, float | None] | None = None,
-        choices: tuple[str, ...] | Callable[[], Iterable[str]] | None = None,
-        min_items: int | None = None, max_items: int | None = None,
-        hint: str = "", multiple_of: int | None = None) -> Any:
+        **spec: typing.Unpack[SpecOptions]) -> Any:
     """A dataclass field with its schema (see the module docstring).
 
     Parameters
     ----------
     default, default_factory
         As for :func:`dataclasses.field`.
-    unit, gt, ge, lt, le, plausible, choices, min_items, max_items, hint, multiple_of
-        See :class:`Spec`.
+    **spec
+        ``unit``, ``gt``, ``ge``, ``lt``, ``le``, ``plausible``, ``choices``,
+        ``min_items``, ``max_items``, ``hint``, ``multiple_of``: see :class:`Spec`
+        (any other name is a ``TypeError``).
     """
-    spec = Spec(unit, gt, ge, lt, le, plausible, choices, min_items, max_items, hint,
-                multiple_of)
     return dataclasses.field(default=default, default_factory=default_factory,
-                             metadata={_META: spec})
+                             metadata={_META: Spec(**spec)})
 
 
 def declare(cls: type, **specs: Spec) -> None:

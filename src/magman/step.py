@@ -47,6 +47,7 @@ import numpy as np
 from magman.allocation import Allocator
 from magman.coilfield import FieldModel, field_model
 from magman.control import ControlContext, Controller
+from magman.deprecation import moved_names
 from magman.estimation import ESTIMATORS, Estimator, EstimatorModel, observer_gain
 from magman.measurement import Command, Measurement
 from magman.supervisor import MotionLimits, Supervisor, SupervisorConfig
@@ -154,22 +155,17 @@ class ControlStep:
         self._estimate_t: float | None = None
         self.ticks = 0
 
-    def _reset_estimate(self, t_s: float, est: np.ndarray, which: np.ndarray,
-                        accepted: Sequence[Measurement]) -> np.ndarray:
-        """Reset the estimator with ``which`` balls at their newest accepted position."""
-        pos = est[:, :2].copy()
-        vel = est[:, 2:4].copy()
-        newest = self.supervisor.last_pos
-        for m in accepted:
-            ok = np.all(np.isfinite(m.positions_m), axis=1)
-            newest = np.where(ok[:, None], m.positions_m, newest)
-        pos[which] = newest[which]
-        vel[which] = 0.0
-        bad = ~np.all(np.isfinite(np.hstack([pos, vel])), axis=1)
-        pos[bad] = np.nan_to_num(newest[bad], nan=0.0)
-        vel[bad] = 0.0
-        self.estimator.reset(pos, vel, t_s=t_s)
-        return np.hstack([pos, vel])
+    def _reset_estimate(self, t_s: float, est: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Reset the estimator with ``which`` balls at their newest accepted position.
+
+        The targets come from the compiled supervisor (:func:`magman.supervisor.reset_targets`,
+        which the batched loop calls for its members): after this tick's gate a
+        ball's last accepted position is its newest finite one among the frames
+        passed on.
+        """
+        target = self.supervisor.reset_targets(est, which)
+        self.estimator.reset(target[:, :2].copy(), target[:, 2:4].copy(), t_s=t_s)
+        return target
 
     def step(self, t_s: float, measurements: Sequence[Measurement],
              driver_status: Any = None) -> Command:
@@ -179,10 +175,11 @@ class ControlStep:
         if driver_status is not None:
             sup.driver(t_s, driver_status)
         est = self.estimator.update(t_s, accepted, self._applied)
-        if sup.reacquired or not _finite(est):
+        reacquired = sup.reacquired
+        if reacquired or not _finite(est):
             which = sup.diverged(est)
-            which[sup.reacquired] = True
-            est = self._reset_estimate(t_s, est, which, accepted)
+            which[reacquired] = True
+            est = self._reset_estimate(t_s, est, which)
         all_off, faults = sup.verdict()
         f_des = f_mod = u = None  # zeros when all off (allocated only then)
         if not all_off:
@@ -220,20 +217,6 @@ class ControlStep:
                        force_model=f_mod, all_off=all_off, faults=faults, reference=ref)
 
 
-def make_control_step(scenario: Any) -> Any:
-    """The scenario's control step, by ``[controller] backend`` (same interface each).
-
-    ``"python"``: :class:`ControlStep`; ``"c"``: the firmware core on the host
-    (:class:`magman.firmware.CControlStep`); ``"pil"``: the firmware in the
-    emulated microcontroller over its serial link (:class:`magman.firmware.PILControlStep`).
-    """
-    backend = getattr(scenario, "controller_backend", "python")
-    if backend == "c":
-        from magman.firmware import CControlStep
-
-        return CControlStep(scenario)
-    if backend == "pil":
-        from magman.firmware import PILControlStep
-
-        return PILControlStep(scenario)
-    return ControlStep(scenario)
+# The backend factory moved above the firmware package, which builds on this module
+# (the old path keeps working for one release and warns).
+__getattr__ = moved_names(__name__, {"make_control_step": "magman.step_backends"})

@@ -394,7 +394,7 @@ def _tune(args: argparse.Namespace) -> int:
     )
     from magman.vision.frames import load_folder
     from magman.vision.pipeline import make_detector
-    from magman.vision.tune import tune_thresholds
+    from magman.vision.tune import TuneSettings, tune_thresholds
 
     _at_least("--max-evaluations", args.max_evaluations, 1)
     rules, balls = _colour_args(args)
@@ -430,8 +430,8 @@ def _tune(args: argparse.Namespace) -> int:
     radius = args.radius_px if args.radius_px is not None else mean_radius(ann)
     kind = "projection" if len(set(balls)) == len(balls) else "tracking"
     res = tune_thresholds(images, truth, rules,
-                          lambda c: make_detector(kind, c, balls, radius), bits=args.bits,
-                          max_evaluations=args.max_evaluations,
+                          lambda c: make_detector(kind, c, balls, radius),
+                          TuneSettings(bits=args.bits, max_evaluations=args.max_evaluations),
                           progress=_ProgressBar("tuning"))
     out = res.to_dict()
     out["radius_px"] = radius

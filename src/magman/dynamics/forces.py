@@ -28,16 +28,20 @@ from magman.surface import surface_local
 
 
 @nb.njit(cache=True, inline="always")
-def applied_force(x: float, y: float, h: float, vx: float, vy: float, vz: float,
+def applied_force(pos: tuple[float, float, float], vel: tuple[float, float, float],
                   w: np.ndarray, coil_xy: np.ndarray, strength: float, depth: float, m: float,
-                  gx: float, gy: float, gz: float, b: float, extra: np.ndarray
+                  g: tuple[float, float, float], b: float, extra: np.ndarray
                   ) -> tuple[float, float, float]:
-    """Coil force + gravity + viscous friction + ``extra`` on a ball at (x, y, h) [N].
+    """Coil force + gravity + viscous friction + ``extra`` on a ball at ``pos`` [N].
 
-    ``(vx, vy, vz)`` is the centre velocity [m/s], ``w`` the coil weights,
-    ``(gx, gy, gz)`` gravity [m/s^2], ``b`` the viscous coefficient [N s/m],
-    ``extra`` (3,) the forces from the other balls [N].
+    ``pos`` = (x, y, h) is the centre [m], ``vel`` = (vx, vy, vz) its velocity
+    [m/s], ``w`` the coil weights, ``g`` = (gx, gy, gz) gravity [m/s^2], ``b``
+    the viscous coefficient [N s/m], ``extra`` (3,) the forces from the other
+    balls [N].
     """
+    x, y, h = pos
+    vx, vy, vz = vel
+    gx, gy, gz = g
     fx, fy, fz, _ = force_kernel(x, y, h, w, coil_xy, strength, depth)
     fx += m * gx - b * vx + extra[0]
     fy += m * gy - b * vy + extra[1]
@@ -46,19 +50,19 @@ def applied_force(x: float, y: float, h: float, vx: float, vy: float, vz: float,
 
 
 @nb.njit(cache=True)
-def rolling_resistance(fx: float, fy: float, fz: float, vx: float, vy: float, vz: float,
-                       nx: float, ny: float, nz: float, c_n: float, m: float, mu: float
+def rolling_resistance(f: tuple[float, float, float], v: tuple[float, float, float],
+                       n: tuple[float, float, float], c_n: float, m: float, mu: float
                        ) -> tuple[float, float, float, bool]:
     """Rolling resistance on a ball pressed on the surface: (rx, ry, rz, held).
 
     Parameters
     ----------
-    fx, fy, fz : float
-        Applied force at the centre [N] (:func:`applied_force`).
-    vx, vy, vz : float
-        Centre velocity [m/s] (tangent to the surface).
-    nx, ny, nz : float
-        Unit surface normal.
+    f : (float, float, float)
+        Applied force (fx, fy, fz) at the centre [N] (:func:`applied_force`).
+    v : (float, float, float)
+        Centre velocity (vx, vy, vz) [m/s] (tangent to the surface).
+    n : (float, float, float)
+        Unit surface normal (nx, ny, nz).
     c_n : float
         Normal acceleration n . v' = -v . n' of the centre [m/s^2]
         (v_xy^T Hess(h) v_xy / sqrt(1 + |grad h|^2)).
@@ -85,6 +89,9 @@ def rolling_resistance(fx: float, fy: float, fz: float, vx: float, vy: float, vz
     along F_t).  The integrators bring a stopping ball to v = 0 exactly (they
     locate the stop within the step), so that a held ball stays put.
     """
+    fx, fy, fz = f
+    vx, vy, vz = v
+    nx, ny, nz = n
     fn = fx * nx + fy * ny + fz * nz
     normal = m * c_n - fn
     if not normal > 0.0 or mu <= 0.0:

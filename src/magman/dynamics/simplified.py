@@ -55,13 +55,13 @@ def ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
     x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
     h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
     vz = hx * vx + hy * vy
-    fx, fy, fz = applied_force(x, y, h, vx, vy, vz, w, coil_xy, strength, depth, m, gvec[0],
-                               gvec[1], gvec[2], b, extra)
+    fx, fy, fz = applied_force((x, y, h), (vx, vy, vz), w, coil_xy, strength, depth, m,
+                               (gvec[0], gvec[1], gvec[2]), b, extra)
     c = vx * vx * hxx + 2.0 * vx * vy * hxy + vy * vy * hyy
     if mu_r > 0.0:
         iq = 1.0 / math.sqrt(1.0 + hx * hx + hy * hy)
-        rx, ry, rz, held = rolling_resistance(fx, fy, fz, vx, vy, vz, -hx * iq, -hy * iq, iq,
-                                              c * iq, m, mu_r)
+        rx, ry, rz, held = rolling_resistance((fx, fy, fz), (vx, vy, vz),
+                                              (-hx * iq, -hy * iq, iq), c * iq, m, mu_r)
         if held:  # static contact: the ball stays at rest
             out[0] = 0.0
             out[1] = 0.0
@@ -187,6 +187,48 @@ ADVANCE_WORK_SLOTS = 10
 
 
 @nb.njit(cache=True)
+def _one_ball_advance(x: np.ndarray, w: np.ndarray, steps: tuple, kind: int, p: np.ndarray,
+                      bc: tuple, work: np.ndarray) -> int:
+    # simplified_advance_into for one ball without rolling resistance: no pair
+    # forces, no contacts, no stop location -- the same operations on 1-D rows,
+    # twice as fast as the general loops over balls (numba keeps the rows'
+    # elements in registers).  ``steps`` = (substep [s], substeps, rho_max [m]).
+    step, n, rho_max = steps
+    x0, k1, k2, k3, k4 = work[0, 0], work[1, 0], work[2, 0], work[3, 0], work[4, 0]
+    st, xn, extra = work[5, 0], work[8, 0], work[9, 0]
+    for j in range(3):
+        extra[j] = 0.0  # the other balls' force: none
+    for j in range(4):
+        x0[j] = x[j]
+    half = 0.5 * step
+    sixth = step / 6.0
+    for _ in range(n):
+        ball_rhs(x, w, kind, p, bc, extra, k1)
+        for j in range(4):
+            st[j] = x[j] + half * k1[j]
+        ball_rhs(st, w, kind, p, bc, extra, k2)
+        for j in range(4):
+            st[j] = x[j] + half * k2[j]
+        ball_rhs(st, w, kind, p, bc, extra, k3)
+        for j in range(4):
+            st[j] = x[j] + step * k3[j]
+        ball_rhs(st, w, kind, p, bc, extra, k4)
+        for j in range(4):
+            xn[j] = x[j] + sixth * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        for j in range(4):
+            if not math.isfinite(xn[j]):
+                for i in range(4):
+                    x[i] = x0[i]
+                return 2
+        if xn[0] * xn[0] + xn[1] * xn[1] >= rho_max * rho_max:
+            return 1
+        for j in range(4):
+            x[j] = xn[j]
+            x0[j] = xn[j]
+    return 0
+
+
+@nb.njit(cache=True)
 def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: int,
                             p: np.ndarray, bc: tuple, contact: tuple, impacts: np.ndarray,
                             work: np.ndarray) -> int:
@@ -208,6 +250,8 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     n = substeps(dt, max_dt)
     step = dt / n
     nb_ = xs.shape[0]
+    if nb_ == 1 and mu_r == 0.0:
+        return _one_ball_advance(xs[0], w, (step, n, rho_max), kind, p, bc, work)
     x0, k1, k2, k3, k4 = work[0], work[1], work[2], work[3], work[4]
     s2, s3, s4, xn, extra = work[5], work[6], work[7], work[8], work[9]
     x0[:, :] = xs

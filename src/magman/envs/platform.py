@@ -39,7 +39,7 @@ from magman.dynamics import PlantSpec, make_model
 from magman.metrics import Y_BAND_M
 from magman.params import ParameterError
 from magman.scenario import Scenario, builtin_scenario
-from magman.simulation import build_source
+from magman.sources.model import build_source
 from magman.step import build_estimator, control_context, controller_field
 from magman.surface import Bowl
 

@@ -6,7 +6,7 @@ the registered ids (see :mod:`magman.envs`).  Member ``i`` is the
 as Gymnasium's :class:`~gymnasium.vector.SyncVectorEnv` seeds its members, and
 every ``step`` advances all members by one control tick (1/270 s) in ONE call
 of a numba kernel spread over the cores (``numba.prange`` over pairs of
-members; one-ball plants of a pair advance interleaved, as in the batched loop).
+members).
 
 Each member computes what its own ``PlatformEnv`` computes, with the same
 compiled functions and the same IEEE operations in the same order: the camera
@@ -63,10 +63,9 @@ from magman.allocation import allocate_kernel
 from magman.coilfield import activations_to_weights_kernel
 from magman.compiled import FP, FS_TABLE, IP, IS, IS_TABLE, layout, plant_side_reason
 from magman.dynamics import EVENTS
-from magman.dynamics.base import substeps
 from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, simplified_advance_into
 from magman.envs.platform import COLLISION_PENALTY, PlatformEnv
-from magman.member_steps import advance_pair, camera_tick, drop_due, predictor_update
+from magman.member_steps import camera_tick, drop_due, predictor_update
 from magman.metrics import Y_BAND_M
 from magman.params import ParameterError
 from magman.scenario import Scenario, builtin_scenario
@@ -316,12 +315,9 @@ def _after_plant(m: int, code: int, kind: int, model: tuple, envc: tuple, action
 
 
 @nb.njit(parallel=True, cache=True)
-def _step_members(mode: np.ndarray, force_mode: bool, pairable: bool, n_sub: int, kind: int,
-                  model: tuple, envc: tuple, actions: np.ndarray, state: tuple
-                  ) -> None:  # pragma: no cover - compiled
-    # members in pairs on the cores: one-ball members without rolling resistance
-    # advance their plants interleaved (magman.member_steps.advance_pair, the same
-    # operations as simplified_advance_into), others one after the other
+def _step_members(mode: np.ndarray, force_mode: bool, kind: int, model: tuple, envc: tuple,
+                  actions: np.ndarray, state: tuple) -> None:  # pragma: no cover - compiled
+    # members in pairs on the cores, each pair's plants one after the other
     # A parallel loop takes arrays, not tuples of them: the leaves go in, each
     # pair rebuilds the same tuples.
     fp, ip, sp, coils, axes, noise = model
@@ -347,14 +343,8 @@ def _step_members(mode: np.ndarray, force_mode: bool, pairable: bool, n_sub: int
             ra = _before_plant(ma, mode[ma] == _RESET, force_mode, kind, mdl, ec, actions, st)
         if mb < M and mode[mb] != _KEEP:
             rb = _before_plant(mb, mode[mb] == _RESET, force_mode, kind, mdl, ec, actions, st)
-        if ra and rb and pairable:
-            ist[ma, IS.event] = 0  # advance_pair sets the event code of a member that ends
-            ist[mb, IS.event] = 0
-            advance_pair(ma, mb, kind, mdl, pl, ist, n_sub)
-            ca, cb = ist[ma, IS.event], ist[mb, IS.event]
-        else:
-            ca = _plant(ma, kind, mdl, pl, ist, new_imp) if ra else 0
-            cb = _plant(mb, kind, mdl, pl, ist, new_imp) if rb else 0
+        ca = _plant(ma, kind, mdl, pl, ist, new_imp) if ra else 0
+        cb = _plant(mb, kind, mdl, pl, ist, new_imp) if rb else 0
         if ra:
             _after_plant(ma, ca, kind, mdl, ec, actions, st)
         if rb:
@@ -473,9 +463,6 @@ class BatchedPlatformVectorEnv(VectorEnv):
         self._sp = np.ascontiguousarray(np.tile(sparams, (M, 1)))
         coils = np.stack([np.asarray(cxy, dtype=float), np.asarray(al._coil_xy, dtype=float)])
         self._coils = np.ascontiguousarray(np.broadcast_to(coils, (M,) + coils.shape))
-        # plants of one ball without rolling resistance advance two members interleaved
-        self._pairable = tpl.n_balls == 1 and mu == 0.0
-        self._n_sub = substeps(tpl.dt, spec.physics_dt_s)
         pos0, vel0, spin0 = s.initial.arrays()
         self._pos0 = np.ascontiguousarray(np.asarray(pos0, dtype=float)[:, :2])
         self._x0 = np.ascontiguousarray(plant.initial_state(pos0, vel0, spin=spin0))
@@ -547,8 +534,8 @@ class BatchedPlatformVectorEnv(VectorEnv):
 
     def _run(self, mode: np.ndarray) -> None:
         a = self._st
-        _step_members(mode, self.action_mode == "force", self._pairable, self._n_sub,
-                      self._kind, self._model, self._envc, self._actions, self._state)
+        _step_members(mode, self.action_mode == "force", self._kind, self._model, self._envc,
+                      self._actions, self._state)
         err = a["ist"][:, ISE.error]
         if np.any(err):  # pragma: no cover - the camera's fixed delay rules it out
             raise RuntimeError(f"member {int(np.flatnonzero(err)[0])} left the camera "

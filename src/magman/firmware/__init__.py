@@ -17,14 +17,16 @@ control -> allocation, :mod:`magman.estimation`, :mod:`magman.control`,
   C compiler on first use, no downloads) and its :mod:`ctypes` binding;
 * :mod:`~magman.firmware.c_step`: the C step behind the Python step's interface
   (:class:`CControlStep`, ``[controller] backend = "c"``);
-* :mod:`~magman.firmware.tolerances` and :mod:`~magman.firmware.vectors`: the test
-  vectors and their float32 error bounds;
+* :mod:`~magman.firmware.tolerances`: the float32 error bounds of the test
+  vectors (which :mod:`magman.firmware_vectors` generates from closed-loop runs,
+  above the loops);
 * :mod:`~magman.firmware.cross` and :mod:`~magman.firmware.cycles`: the cross
   build for the STM32F4, QEMU, and a cycle bound of one step;
 * :mod:`~magman.firmware.pil`: processor in the loop (:class:`PILControlStep`,
   ``backend = "pil"``).
 
-Every name is importable from ``magman.firmware`` as before the split.  The
+Every name is importable from ``magman.firmware`` as before the split (the
+vectors' names warn: they moved to :mod:`magman.firmware_vectors`).  The
 module-level :data:`FIRMWARE_DIR` and :data:`PACKAGED` here are copies: to move
 the sources (a test does), set them on :mod:`magman.firmware.sources`.
 
@@ -33,6 +35,7 @@ Units: SI throughout, as in the Python; the arrays crossing into C are float32.
 
 from __future__ import annotations
 
+from magman.deprecation import moved_names
 from magman.firmware import sources
 from magman.firmware.c_step import CControlStep
 from magman.firmware.configuration import CONTROLLER_KINDS, ESTIMATOR_KINDS, config_array
@@ -101,30 +104,26 @@ from magman.firmware.tolerances import (
     gain_tolerance,
     step_error_bounds,
 )
-from magman.firmware.vectors import (
-    QUICK_CASES,
-    STEP_CASES,
-    _inject_nan,  # the tests inject the NaN case's faults themselves
-    kernel_vectors,
-    recorded_inputs,
-    step_case_scenario,
-    step_vectors,
-    write_vectors_c,
-)
 
 __all__ = [
     "BUILD_DIR_ENV", "CONFIG_FIELDS", "CONFIG_SIZE", "CONTROLLER_KINDS", "C_SOURCES",
     "CAllocParams", "CAllocResult", "CAllocator", "CCommand", "CControlStep", "CMeasurement",
     "ConfigField", "ESTIMATOR_KINDS", "FAULT_BITS", "FIELDS", "FIRMWARE_DIR", "ICOUNT_SHIFT",
     "Layout", "MAX_BALLS", "MAX_COILS", "MAX_MEAS", "MSG_CONFIG", "MSG_MEASUREMENT",
-    "MSG_STEP", "OFFSET", "PACKAGED", "PILControlStep", "QEMU_MACHINE", "QUICK_CASES",
-    "STEP_CASES", "U32", "WARNINGS", "_inject_nan", "activation_tolerance",
+    "MSG_STEP", "OFFSET", "PACKAGED", "PILControlStep", "QEMU_MACHINE",
+    "U32", "WARNINGS", "activation_tolerance",
     "allocation_tolerance", "build_dir", "build_host_library", "build_host_runner",
     "build_pil_elf", "build_vectors_elf", "compiler", "config_array", "cross_compiler",
     "decode_step", "elf_sizes", "encode_config", "encode_measurement", "estimator_memory",
     "gain_matrix_c", "gain_tolerance", "host_library_path", "instruction_cycles",
-    "kernel_vectors", "library", "make_target", "parse_runner_output", "qemu_arm",
-    "recorded_inputs", "returns_ok", "run_qemu", "sources", "sources_hash",
-    "step_case_scenario", "step_error_bounds", "step_vectors", "trace_step",
-    "weights_to_activations_c", "write_vectors_c",
+    "library", "make_target", "parse_runner_output", "qemu_arm",
+    "returns_ok", "run_qemu", "sources", "sources_hash",
+    "step_error_bounds", "trace_step", "weights_to_activations_c",
 ]
+
+# The test vectors come from closed-loop runs (simulate()), above the loops that import
+# this package's backends: they moved to magman.firmware_vectors.  The old names keep
+# working for one release and warn.
+__getattr__ = moved_names(__name__, dict.fromkeys(
+    ("QUICK_CASES", "STEP_CASES", "_inject_nan", "kernel_vectors", "recorded_inputs",
+     "step_case_scenario", "step_vectors", "write_vectors_c"), "magman.firmware_vectors"))

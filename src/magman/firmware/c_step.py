@@ -23,6 +23,7 @@ from magman.firmware.host import (
     library,
 )
 from magman.firmware.layout import CONFIG_SIZE, MAX_BALLS, OFFSET
+from magman.measurement import Command
 from magman.params import ParameterError
 
 
@@ -92,8 +93,6 @@ class CControlStep:
 
     def step(self, t_s: float, measurements: Any, driver_status: Any = None) -> Any:
         """One control tick at ``t_s`` [s]; see :meth:`magman.step.ControlStep.step`."""
-        from magman.measurement import Command
-
         ms = list(measurements)
         if len(ms) > MAX_MEAS:  # the oldest are stale anyway
             ms = sorted(ms, key=lambda m: m.capture_s)[-MAX_MEAS:]

@@ -20,6 +20,7 @@ from magman.firmware.c_step import FaultCounts, ReferenceFlag
 from magman.firmware.configuration import config_array
 from magman.firmware.cross import QEMU_MACHINE, build_pil_elf, cross_compiler, qemu_arm
 from magman.firmware.host import FAULT_BITS, MAX_MEAS
+from magman.measurement import Command
 from magman.params import ParameterError
 from magman.protocol import CobsStream, ProtocolError, cobs_encode_frame, crc32, encode_frame
 
@@ -189,8 +190,6 @@ class PILControlStep:
 
     def step(self, t_s: float, measurements: Any, driver_status: Any = None) -> Any:
         """One tick on the device; a missing or bad reply gives all coils off."""
-        from magman.measurement import Command
-
         b = self.n_balls
         seq = self._send(encode_measurement(self.seq, t_s, measurements, b, driver_status))
         r = self._reply(seq, self.timeout_s)

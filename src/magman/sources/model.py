@@ -6,7 +6,8 @@ At each frame instant it takes the true state from ``truth()`` (the plant),
 measures it with the camera model (:class:`magman.camera.CameraModel`: zero-order
 hold at f_cam, modelled delay, noise or rendering plus detection), passes the
 frame through the fault injector (:class:`magman.faults.FaultInjector`, if
-any) and holds it until its delivery time.
+any) and holds it until its delivery time.  :func:`build_source` makes the one a
+scenario describes (every simulated loop's source).
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ from typing import Protocol
 
 import numpy as np
 
-from magman.camera import CameraModel
+from magman.camera import CameraModel, ModelSensor, Sensor
+from magman.faults import FaultInjector
 from magman.measurement import Measurement
+from magman.scenario import Scenario
 from magman.sources.base import Source
 
 
@@ -69,3 +72,24 @@ class ModelSource(Source):
         if due:
             self.pending = [m for m in self.pending if m.delivery_s > now_s + eps]
         return due
+
+
+def build_sensor(scenario: Scenario, rng: np.random.Generator) -> Sensor:
+    """The scenario's sensor: the camera model, or rendering + detection."""
+    if scenario.sensor.mode == "model":
+        return ModelSensor(scenario.platform.camera.noise_std_m, rng)
+    from magman.vision.loop import RenderedSensor  # heavy: OpenCV, renderer
+
+    return RenderedSensor.from_scenario(scenario, rng)
+
+
+def build_source(scenario: Scenario, rng: np.random.Generator, truth: Truth) -> ModelSource:
+    """The plant seen through the scenario's camera model and fault injector."""
+    p = scenario.platform
+    delay = scenario.sensor.processing_delay_s if scenario.sensor.add_processing_delay else 0.0
+    camera = CameraModel(p.camera, build_sensor(scenario, rng), delay,
+                         source=f"model:{scenario.sensor.mode}")
+    faults = FaultInjector(scenario.faults, scenario.seed, p.camera.period_s) \
+        if scenario.faults.active else None
+    return ModelSource(camera, truth, faults)
+

@@ -1,6 +1,6 @@
 """A live view attached to a loop: the server, the publisher, and pacing for simulations.
 
-:class:`LiveView` is a tick hook (:data:`magman.simulation.TickHook`) and a
+:class:`LiveView` is a tick hook (:data:`magman.objects_loop.TickHook`) and a
 source of operator controls (``controls.all_off``, ``controls.stop``) for
 :func:`magman.simulation.simulate` and the real-time runtime.  Viewed, a
 simulation is paced to wall-clock time (``speed`` simulated seconds per
@@ -18,7 +18,7 @@ import numpy as np
 
 from magman.measurement import Command
 from magman.view.layout import scenario_layout
-from magman.view.publisher import Controls, ViewPublisher, snapshot
+from magman.view.publisher import Controls, LoopStatus, ViewPublisher, snapshot
 from magman.view.server import ViewServer
 
 
@@ -119,7 +119,7 @@ class LiveView:
             h = {"tick_rate_hz": rate, **self.health, **(health or {})}
             self.publisher.offer(t_s, lambda: snapshot(
                 k, t_s, cmd.activations, cmd.estimate, cmd.force_desired, centres,
-                self._measured, cmd.reference, cmd.all_off, cmd.faults, h))
+                self._measured, cmd.reference, LoopStatus(cmd.all_off, cmd.faults, h)))
         if self.pace:
             delay = self._wall0 + t_s / self.speed - time.perf_counter()
             if delay > 0:

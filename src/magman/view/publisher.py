@@ -86,14 +86,55 @@ def encode_frame(image: np.ndarray, max_width: int = 320, quality: int = 70) -> 
     return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
 
 
+@dataclass(frozen=True)
+class LoopStatus:
+    """The loop's safety status in a snapshot.
+
+    Attributes
+    ----------
+    all_off : bool
+        Every coil is switched off.
+    faults : tuple of str
+        The faults active at this tick.
+    health : dict or None
+        The loop's health figures (tick rate, deadline misses, latency histogram).
+    """
+
+    all_off: bool = False
+    faults: tuple[str, ...] = ()
+    health: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """A camera frame shown with a snapshot.
+
+    Attributes
+    ----------
+    frame : str
+        The frame as a data URL (:func:`encode_frame`).
+    size : (int, int) or None
+        Width and height of the frame [px] the detections refer to.
+    detections_px : ndarray or None
+        ``(n, 2)`` detected centres [px].
+    """
+
+    frame: str
+    size: tuple[int, int] | None = None
+    detections_px: np.ndarray | None = None
+
+
 def snapshot(tick: int, t_s: float, activations: np.ndarray, estimate: np.ndarray,
              force_desired: np.ndarray, true_positions: np.ndarray | None = None,
              measured: np.ndarray | None = None, reference: np.ndarray | None = None,
-             all_off: bool = False, faults: tuple[str, ...] = (),
-             health: dict[str, Any] | None = None, frame: str | None = None,
-             detections_px: np.ndarray | None = None,
-             frame_size: tuple[int, int] | None = None) -> dict[str, Any]:
-    """One snapshot of the loop (JSON-ready); positions in metres, forces in newtons."""
+             status: LoopStatus | None = None,
+             camera: CameraFrame | None = None) -> dict[str, Any]:
+    """One snapshot of the loop (JSON-ready); positions in metres, forces in newtons.
+
+    ``status`` carries the all-off flag, the active faults and the health figures;
+    ``camera`` an optional frame with its detections.
+    """
+    status = LoopStatus() if status is None else status
     n = estimate.shape[0]
     balls = []
     for b in range(n):
@@ -107,13 +148,13 @@ def snapshot(tick: int, t_s: float, activations: np.ndarray, estimate: np.ndarra
     u = np.nan_to_num(np.asarray(activations, dtype=float), nan=0.0)
     snap: dict[str, Any] = {"type": "snapshot", "tick": int(tick), "t": round(float(t_s), 6),
                             "u": [round(float(v), 4) for v in u], "balls": balls,
-                            "all_off": bool(all_off), "faults": list(faults),
-                            "health": health or {}}
-    if frame is not None:
-        snap["frame"] = frame
-        snap["frame_size"] = list(frame_size) if frame_size else None
-        snap["detections_px"] = ([] if detections_px is None else
-                                 [_xy(d) for d in np.asarray(detections_px, float)])
+                            "all_off": bool(status.all_off), "faults": list(status.faults),
+                            "health": status.health or {}}
+    if camera is not None:
+        snap["frame"] = camera.frame
+        snap["frame_size"] = list(camera.size) if camera.size else None
+        snap["detections_px"] = ([] if camera.detections_px is None else
+                                 [_xy(d) for d in np.asarray(camera.detections_px, float)])
     return snap
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from magman.outputs import write_atomic
 from magman.view.layout import scenario_layout
-from magman.view.publisher import snapshot
+from magman.view.publisher import LoopStatus, snapshot
 
 
 def recording_document(log: str | Path, rate_hz: float = 30.0) -> dict[str, Any]:
@@ -46,7 +46,7 @@ def recording_document(log: str | Path, rate_hz: float = 30.0) -> dict[str, Any]
             int(k), float(t[k]), run.activations[k], run.estimates[k], run.force_desired[k],
             run.positions[k] if has_truth else None, run.measured[k],
             None if run.reference is None else run.reference[k],
-            bool(all_off[k]), fl))
+            LoopStatus(bool(all_off[k]), fl)))
     layout = scenario_layout(scenario, "replay", controls=())
     layout["log"] = str(log)
     return {"layout": layout, "snapshots": snaps}

@@ -178,9 +178,11 @@ def _gap(kind: int, p: np.ndarray, z_off: float, ox: float, oy: float, oz: float
 
 @nb.njit(cache=True)
 def _first_crossing(kind: int, p: np.ndarray, z_off: float, rho_max: float, z_top: float,
-                    ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
-                    ds: float) -> float:
-    """Distance along the ray to its first downward crossing of z = z_off + h(rho)."""
+                    o: tuple[float, float, float], d: tuple[float, float, float], ds: float
+                    ) -> float:
+    """Distance along the ray o + s d to its first downward crossing of z = z_off + h(rho)."""
+    ox, oy, oz = o
+    dx, dy, dz = d
     z_bot = z_off - _SLAB_MARGIN_M
     # Part of the ray inside the slab z_bot <= z <= z_top ...
     if abs(dz) < 1e-15:
@@ -246,8 +248,9 @@ def _first_crossing(kind: int, p: np.ndarray, z_off: float, rho_max: float, z_to
 def _intersect_many(kind: int, p: np.ndarray, z_off: float, rho_max: float, z_top: float,
                     origin: np.ndarray, dirs: np.ndarray, ds: float, out_s: np.ndarray) -> None:
     for i in range(dirs.shape[0]):
-        out_s[i] = _first_crossing(kind, p, z_off, rho_max, z_top, origin[0], origin[1],
-                                   origin[2], dirs[i, 0], dirs[i, 1], dirs[i, 2], ds)
+        out_s[i] = _first_crossing(kind, p, z_off, rho_max, z_top,
+                                   (origin[0], origin[1], origin[2]),
+                                   (dirs[i, 0], dirs[i, 1], dirs[i, 2]), ds)
 
 
 def ray_surface_intersection(origin: np.ndarray, directions: np.ndarray,

@@ -465,11 +465,12 @@ class Renderer:
                  | (_F_SPOTS if opt.spots else 0)
                  | (_F_SHADOW if (opt.shadow and opt.shading) else 0)
                  | (_F_AA if opt.antialias else 0) | (_F_BAYER if opt.bayer else 0))
-        _draw(frame.reshape(h, w, -1), self._bg_rgb, self._pts, self._nrm, self._depth,
-              self._dirs, self._origin, boxes, np.ascontiguousarray(ball_boxes, np.int64),
-              shadow_boxes.astype(np.int64), np.ascontiguousarray(pos), nks,
-              np.ascontiguousarray(mid), radius, albedo, spot_dir, spot_cos, spot_n, spot_rgb,
-              ang_px, edge_in, edge_out, lt.light_unit, prm, flags)
+        _draw(frame.reshape(h, w, -1), (self._bg_rgb, self._pts, self._nrm, self._depth),
+              (self._dirs, self._origin),
+              (boxes, np.ascontiguousarray(ball_boxes, np.int64), shadow_boxes.astype(np.int64)),
+              (np.ascontiguousarray(pos), nks, np.ascontiguousarray(mid), radius, albedo),
+              (spot_dir, spot_cos, spot_n, spot_rgb), (ang_px, edge_in, edge_out),
+              lt.light_unit, prm, flags)
 
     def _world_spots(self, looks: Sequence[BallLook], pos: np.ndarray, nks: np.ndarray,
                      rot: np.ndarray, radius: np.ndarray

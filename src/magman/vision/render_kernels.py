@@ -15,20 +15,32 @@ _F_SHADING, _F_SPECULAR, _F_SPOTS, _F_SHADOW, _F_AA, _F_BAYER = 1, 2, 4, 8, 16, 
 
 # fastmath without "nnan"/"ninf": NaN depths (rays that miss everything) must compare false.
 @nb.njit(cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
-def _draw(out: np.ndarray, bg_rgb: np.ndarray, bg_pts: np.ndarray, bg_nrm: np.ndarray,
-          bg_depth: np.ndarray, dirs: np.ndarray, o: np.ndarray, boxes: np.ndarray,
-          ball_boxes: np.ndarray, shadow_boxes: np.ndarray, pos: np.ndarray, nks: np.ndarray,
-          pos_mid: np.ndarray, radius: np.ndarray, albedo: np.ndarray,
-          spot_dir: np.ndarray, spot_cos: np.ndarray, spot_n: np.ndarray, spot_rgb: np.ndarray,
-          ang_px: np.ndarray, edge_in: np.ndarray, edge_out: np.ndarray, light: np.ndarray,
-          prm: np.ndarray, flags: int) -> None:
+def _draw(out: np.ndarray, bg: tuple, rays: tuple, regions: tuple, balls: tuple, spot: tuple,
+          edges: tuple, light: np.ndarray, prm: np.ndarray, flags: int) -> None:
     """Redraw the pixels of ``boxes`` in ``out``: (H, W, 1) mosaic or (H, W, 3) RGB, in DN.
 
     Per pixel and ball, coverage and colour are averaged over the ball's ``nks[b]``
     sub-frames; the balls are then composited by depth over the (shadowed)
     background.  For balls that do not overlap in the image this equals the
     average of composited sub-frames.
+
+    The arguments, grouped: ``bg`` = (bg_rgb, bg_pts, bg_nrm, bg_depth), the
+    background's colour and ray hits; ``rays`` = (dirs, o), the pixel rays and the
+    camera centre; ``regions`` = (boxes, ball_boxes, shadow_boxes), the pixel boxes
+    to redraw, of each ball and of each ball's shadow; ``balls`` = (pos, nks,
+    pos_mid, radius, albedo), the centres per sub-frame and their count, the
+    mid-exposure centres, radii and colours; ``spot`` = (spot_dir, spot_cos,
+    spot_n, spot_rgb), the paint spots (see :meth:`Renderer._world_spots`);
+    ``edges`` = (ang_px, edge_in, edge_out), the anti-aliasing thresholds;
+    ``light`` the unit light direction, ``prm`` the lighting constants, ``flags``
+    the effects (``_F_*``).
     """
+    bg_rgb, bg_pts, bg_nrm, bg_depth = bg
+    dirs, o = rays
+    boxes, ball_boxes, shadow_boxes = regions
+    pos, nks, pos_mid, radius, albedo = balls
+    spot_dir, spot_cos, spot_n, spot_rgb = spot
+    ang_px, edge_in, edge_out = edges
     nb_ = pos.shape[0]
     shading = (flags & _F_SHADING) != 0
     specular = (flags & _F_SPECULAR) != 0

@@ -23,6 +23,7 @@ frame (well under 1 ms a frame): 150 evaluations on 20 frames take about 2.5 s
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -186,14 +187,48 @@ def detection_objective(detector: Detector, images: Sequence[np.ndarray], truth_
     return mean + miss_penalty_px * ((st.n_truth - st.n_found) + spurious) / st.n_truth
 
 
+@dataclass(frozen=True)
+class TuneSettings:
+    """How :func:`tune_thresholds` searches.
+
+    Attributes
+    ----------
+    bits : int
+        Table bits (as the detector will use them).
+    miss_penalty_px : float
+        See :func:`detection_objective` [px].
+    match : {"nearest", "index"}
+        Pairing of detections and truth.
+    max_evaluations : int
+        Budget of objective evaluations.
+    min_step_fraction : float
+        The search stops when every step has shrunk to this fraction of its
+        initial value.
+    tune_hue : bool
+        Also move each rule's centre hue (initial step 4 deg).
+    sweep : int
+        Values per parameter in the initial coarse sweep (0: none).
+    hold_out : float
+        Fraction of the frames held out (0: none; needs at least 2 frames otherwise).
+    """
+
+    bits: int = 6
+    miss_penalty_px: float = 5.0
+    match: str = "nearest"
+    max_evaluations: int = 200
+    min_step_fraction: float = 1 / 16
+    tune_hue: bool = False
+    sweep: int = 6
+    hold_out: float = 0.25
+
+
 def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
                     rules: Sequence[HueRule],
                     make_detector: Callable[[ColourClassifier], Detector],
-                    bits: int = 6, miss_penalty_px: float = 5.0, match: str = "nearest",
-                    max_evaluations: int = 200, min_step_fraction: float = 1 / 16,
-                    tune_hue: bool = False, sweep: int = 6, hold_out: float = 0.25,
+                    settings: TuneSettings | None = None, *,
                     tune_rules: Sequence[bool] | None = None,
-                    progress: Callable[[int, int], None] | None = None) -> TuneResult:
+                    progress: Callable[[int, int], None] | None = None,
+                    **overrides: Any) -> TuneResult:
     """Pattern search over the hue tolerance, s_min and v_min of the rules the frames show.
 
     The frames of :func:`held_out_frames` are held out: the search sees the others,
@@ -213,23 +248,11 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
     make_detector : callable
         Builds the detector for a classifier, e.g.
         ``lambda c: ProjectionDetector(c, radius_px)``.
-    bits : int
-        Table bits (as the detector will use them).
-    miss_penalty_px : float
-        See :func:`detection_objective`.
-    match : {"nearest", "index"}
-        Pairing of detections and truth.
-    max_evaluations : int
-        Budget of objective evaluations.
-    min_step_fraction : float
-        The search stops when every step has shrunk to this fraction of its
-        initial value.
-    tune_hue : bool
-        Also move each rule's centre hue (initial step 4 deg).
-    sweep : int
-        Values per parameter in the initial coarse sweep (0: none).
-    hold_out : float
-        Fraction of the frames held out (0: none; needs at least 2 frames otherwise).
+    settings : TuneSettings, optional
+        How to search (default: ``TuneSettings()``).
+    **overrides
+        Fields of :class:`TuneSettings` replacing those of ``settings``, e.g.
+        ``max_evaluations=60`` (an unknown name is a ``TypeError``).
     tune_rules : sequence of bool, optional
         Which rules to search (default: :func:`colours_shown` on the tuning frames).
     progress : callable, optional
@@ -241,6 +264,10 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
     -------
     TuneResult
     """
+    settings = dataclasses.replace(settings or TuneSettings(), **overrides)
+    bits, miss_penalty_px, match = settings.bits, settings.miss_penalty_px, settings.match
+    max_evaluations, min_step_fraction = settings.max_evaluations, settings.min_step_fraction
+    tune_hue, sweep, hold_out = settings.tune_hue, settings.sweep, settings.hold_out
     rules = tuple(rules)
     if not rules:
         raise ParameterError("tune_thresholds needs at least one rule")

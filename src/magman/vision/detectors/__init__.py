@@ -15,7 +15,7 @@ located is ``Detection(found=False)``, never an exception or a guess.
 
 from magman.vision.detectors.base import BallSpec, Detection, Detector, detections_to_array
 from magman.vision.detectors.projection import ProjectionDetector, secant_mask
-from magman.vision.detectors.tracking import TrackingDetector
+from magman.vision.detectors.tracking import RansacParams, TrackingDetector
 
-__all__ = ["BallSpec", "Detection", "Detector", "ProjectionDetector", "TrackingDetector",
-           "detections_to_array", "secant_mask"]
+__all__ = ["BallSpec", "Detection", "Detector", "ProjectionDetector", "RansacParams",
+           "TrackingDetector", "detections_to_array", "secant_mask"]

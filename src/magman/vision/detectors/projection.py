@@ -53,6 +53,12 @@ import numpy as np
 from magman.params import ParameterError, check_range
 from magman.vision.colour import ColourClassifier, check_image
 from magman.vision.detectors.base import Detection, Detector
+from magman.vision.detectors.classify import (
+    classify_annulus,  # noqa: F401  (re-exported: defined here before the module split)
+    classify_window,
+    coarse_grid_size,
+    coarse_labels,
+)
 
 SUBPIXEL_MODES = {"parabola": 0, "centroid": 1, "filled": 2, "edge": 3}
 
@@ -89,150 +95,6 @@ def secant_mask(radius_px: float) -> np.ndarray:
 
 
 # --- compiled kernels ----------------------------------------------------------------------------
-
-@nb.njit(cache=True, inline="always")
-def _lut_label(img: np.ndarray, i: int, j: int, lut: np.ndarray, sh: int, bits: int) -> int:
-    return lut[((img[i, j, 0] >> sh) << (2 * bits)) | ((img[i, j, 1] >> sh) << bits)
-               | (img[i, j, 2] >> sh)]
-
-
-@nb.njit(cache=True, inline="always")
-def _touch_rows(img: np.ndarray, ia: int, ib: int, y0: int, x0: int, ja: int, jb: int) -> int:
-    # One load per 64-byte line of the window's pixels, all independent: a frame fresh
-    # from memory then misses all lines in parallel instead of one row start at a time
-    # (the classification pass below is latency-bound otherwise: 30 -> 20 us cold).
-    acc = np.uint64(0)
-    c0 = np.uint64(0)
-    for i in range(np.uint64(ia), np.uint64(ib)):
-        y = np.uint64(y0) + i
-        for j in range(np.uint64(x0 + ja), np.uint64(x0 + jb), np.uint64(21)):
-            acc += np.uint64(img[y, j, c0])
-    return acc
-
-
-@nb.njit(cache=True)
-def classify_window(img: np.ndarray, lut: np.ndarray, bits: int, label: int, x0: int, y0: int,
-                    size: int, buf: np.ndarray, pu: np.ndarray, pv: np.ndarray,
-                    profiles: bool) -> int:
-    """Binary window of one label and, if ``profiles``, its two projections.
-
-    Pixels of the window [x0, x0+size) x [y0, y0+size) that fall outside the
-    frame are 0.  ``buf[i, j]`` = 1 where pixel (y0+i, x0+j) has ``label``;
-    ``pu[j]`` sums column j, ``pv[i]`` row i.  Returns the pixel count.
-    """
-    # Unsigned indices: numba then skips the negative-index wrap-around test on
-    # every access, which costs a third of the loop.
-    sh = np.uint64(8 - bits)
-    b2 = np.uint64(2 * bits)
-    bb = np.uint64(bits)
-    c0 = np.uint64(0)
-    c1 = np.uint64(1)
-    c2 = np.uint64(2)
-    lab = np.uint8(label)
-    ja = max(0, -x0)
-    jb = min(size, img.shape[1] - x0)
-    ia = max(0, -y0)
-    ib = min(size, img.shape[0] - y0)
-    if ja > 0 or jb < size or ia > 0 or ib < size:
-        buf[:size, :size] = 0
-    pu[:size] = 0.0
-    pv[:size] = 0.0
-    if jb <= ja or ib <= ia:
-        return 0
-    if _touch_rows(img, ia, ib, y0, x0, ja, jb) == np.uint64(0xFFFFFFFFFFFFFFFF):
-        buf[0, 0] = 0  # never true; keeps the touching loads from being optimised away
-    n = 0
-    for i in range(ia, ib):
-        ui = np.uint64(i)
-        y = np.uint64(y0 + i)
-        x = np.uint64(x0 + ja)
-        row = 0
-        for j in range(np.uint64(ja), np.uint64(jb)):
-            idx = (((np.uint64(img[y, x, c0]) >> sh) << b2)
-                   | ((np.uint64(img[y, x, c1]) >> sh) << bb) | (np.uint64(img[y, x, c2]) >> sh))
-            m = np.uint8(1) if lut[idx] == lab else np.uint8(0)
-            buf[ui, j] = m
-            row += m
-            if profiles:
-                pu[j] += m
-            x += c1
-        pv[ui] = row
-        n += row
-    return n
-
-
-@nb.njit(cache=True, inline="always")
-def _classify_run(img: np.ndarray, lut: np.ndarray, sh: np.uint64, b2: np.uint64,
-                  bb: np.uint64, lab: np.uint8, y: np.uint64, x0: int, ui: np.uint64, ja: int,
-                  jb: int, buf: np.ndarray) -> int:
-    # label pixels ja..jb-1 of window row ui (image row y, window column j at x0 + j)
-    row = 0
-    c1 = np.uint64(1)
-    x = np.uint64(x0 + ja)
-    for j in range(np.uint64(ja), np.uint64(jb)):
-        idx = (((np.uint64(img[y, x, np.uint64(0)]) >> sh) << b2)
-               | ((np.uint64(img[y, x, c1]) >> sh) << bb)
-               | (np.uint64(img[y, x, np.uint64(2)]) >> sh))
-        m = np.uint8(1) if lut[idx] == lab else np.uint8(0)
-        buf[ui, j] = m
-        row += m
-        x += c1
-    return row
-
-
-@nb.njit(cache=True)
-def classify_annulus(img: np.ndarray, lut: np.ndarray, bits: int, label: int, x0: int, y0: int,
-                     size: int, r_in: float, r_out: float, buf: np.ndarray, rows: np.ndarray
-                     ) -> int:
-    """Like :func:`classify_window`, but only the ring r_in < d <= r_out around the window
-    centre is looked at: inside it buf = 1 (assumed ball), outside buf = 0.
-
-    For tracking: if the prediction is within ``e`` px of the ball's centre,
-    the ball's outline lies between r - e and r + e of the window centre, so
-    neither its interior nor the window's corners need classifying.  ``rows``
-    gets each row's count (assumed pixels included).  Returns the count of
-    *looked-at* pixels that have the label.
-    """
-    sh = np.uint64(8 - bits)
-    b2 = np.uint64(2 * bits)
-    bb = np.uint64(bits)
-    lab = np.uint8(label)
-    half = (size - 1) // 2
-    ja = max(0, -x0)
-    jb = min(size, img.shape[1] - x0)
-    ia = max(0, -y0)
-    ib = min(size, img.shape[0] - y0)
-    buf[:size, :size] = 0
-    rows[:size] = 0.0
-    if jb <= ja or ib <= ia:
-        return 0
-    ri2 = r_in * r_in
-    ro2 = r_out * r_out
-    n = 0
-    for i in range(ia, ib):
-        dy2 = float((i - half) * (i - half))
-        if dy2 > ro2:
-            continue
-        ui = np.uint64(i)
-        y = np.uint64(y0 + i)
-        hw = math.sqrt(ro2 - dy2)
-        oa = max(int(math.ceil(half - hw)), ja)
-        ob = min(int(math.floor(half + hw)), jb - 1)
-        if dy2 < ri2:
-            hw = math.sqrt(ri2 - dy2)
-            sa = max(int(math.ceil(half - hw)), oa)
-            sb = min(int(math.floor(half + hw)), ob)
-        else:
-            sa = ob + 1
-            sb = ob
-        row = _classify_run(img, lut, sh, b2, bb, lab, y, x0, ui, oa, sa, buf)
-        row += _classify_run(img, lut, sh, b2, bb, lab, y, x0, ui, max(sb + 1, oa), ob + 1, buf)
-        for j in range(np.uint64(sa), np.uint64(sb + 1)):
-            buf[ui, j] = 1
-        n += row
-        rows[ui] = row + max(sb - sa + 1, 0)
-    return n
-
 
 @nb.njit(cache=True)
 def profile_peak(p: np.ndarray, lo: int, hi: int, n: int, mask: np.ndarray, mode: int) -> float:
@@ -317,10 +179,13 @@ def _ring_sum(buf: np.ndarray, i: int, u: float, rin2: float, rout2: float, dy2:
 
 
 @nb.njit(cache=True)
-def disc_support(buf: np.ndarray, x0: int, y0: int, size: int, u: float, v: float, r: float,
-                 r_inner: float, width: int, height: int, ring: float, out: np.ndarray,
+def disc_support(buf: np.ndarray, window: tuple[int, int, int], u: float, v: float, r: float,
+                 r_inner: float, frame: tuple[int, int], ring: float, out: np.ndarray,
                  row_step: int = 1) -> None:
     """Evidence for a disc of radius ``r`` at (u, v) in a classified window.
+
+    ``window`` = (x0, y0, size) as for :func:`classify_window`; ``frame`` =
+    (width, height) of the image [px].
 
     All counts are over every ``row_step``-th row (2 halves the work and
     leaves the fractions' expectation unchanged).
@@ -333,6 +198,8 @@ def disc_support(buf: np.ndarray, x0: int, y0: int, size: int, u: float, v: floa
     frame, [F_R] the equivalent radius sqrt(n / pi) of the n classified pixels
     counted for F_AREA (meaningful for the whole disc).
     """
+    x0, y0, size = window
+    width, height = frame
     r2 = r * r
     ri2 = r_inner * r_inner if r_inner > 0.0 else -1.0
     ra2 = (r + 2.0) * (r + 2.0)
@@ -547,11 +414,14 @@ def edge_circle(pts: np.ndarray, w: np.ndarray, n: int, u0: float, v0: float, r:
 
 
 @nb.njit(cache=True)
-def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: float,
-                      vc: float, half: int, r: float, mask: np.ndarray, mode: int,
-                      min_fill: float, buf: np.ndarray, pu: np.ndarray, pv: np.ndarray,
-                      pts: np.ndarray, wts: np.ndarray, out: np.ndarray) -> None:
+def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, ball: tuple, uc: float,
+                      vc: float, mode: int, min_fill: float, scratch: tuple, out: np.ndarray
+                      ) -> None:
     """Full-resolution projection detection in a window centred near (uc, vc).
+
+    ``ball`` = (label, half, r, mask): the ball's label, the window's half-size
+    [px], the ball's radius [px] and its secant mask; ``scratch`` = (buf, pu,
+    pv, pts, wts), the window buffers.
 
     The window is (2 half + 1)^2 pixels and the correlation peak is searched
     within ``half - K`` of its centre (K the mask's half-length).  If the peak
@@ -560,6 +430,8 @@ def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, label: int, u
     peak is refined according to ``mode`` (see SUBPIXEL_MODES).  Fills ``out``
     (N_FIELDS): OK = 1 if a disc was located at all (confidence decides "found").
     """
+    label, half, r, mask = ball
+    buf, pu, pv, pts, wts = scratch
     size = 2 * half + 1
     k = (mask.shape[0] - 1) // 2
     margin = half - k
@@ -573,7 +445,7 @@ def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, label: int, u
     for _ in range(2):
         x0 = int(round(uc)) - half
         y0 = int(round(vc)) - half
-        n = classify_window(img, lut, bits, label, x0, y0, size, buf, pu, pv, True)
+        n = classify_window(img, lut, bits, label, (x0, y0, size), buf, pu, pv, True)
         if n < min_fill * expect:
             return
         u = profile_peak(pu, half - margin, half + margin + 1, size, mask, pmode)
@@ -605,39 +477,8 @@ def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, label: int, u
     out[F_OK] = 1.0
     out[F_U] = uc
     out[F_V] = vc
-    disc_support(buf, x0, y0, size, uc, vc, r, -1.0, w, h, 3.0, out)
+    disc_support(buf, (x0, y0, size), uc, vc, r, -1.0, (w, h), 3.0, out)
     out[F_CONF] = min(out[F_AREA], 1.0) * (1.0 - out[F_RING])
-
-
-@nb.njit(cache=True)
-def coarse_grid_size(height: int, width: int, step: int) -> tuple[int, int]:
-    """Rows and columns of the coarse grid: pixels (off + i step, off + j step), off = step // 2."""
-    off = step // 2
-    return (height - off + step - 1) // step, (width - off + step - 1) // step
-
-
-@nb.njit(cache=True)
-def coarse_labels(img: np.ndarray, lut: np.ndarray, bits: int, step: int, grid: np.ndarray
-                  ) -> None:
-    """Labels of the coarse grid's pixels (off + i step, off + j step) into ``grid`` (ny, nx)."""
-    ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
-    # unsigned indices: no negative-index wrap test per access (see classify_window)
-    sh = np.uint64(8 - bits)
-    b2 = np.uint64(2 * bits)
-    bb = np.uint64(bits)
-    c0 = np.uint64(0)
-    c1 = np.uint64(1)
-    c2 = np.uint64(2)
-    st = np.uint64(step)
-    off = np.uint64(step // 2)
-    for ii in range(np.uint64(ny)):
-        i = off + ii * st
-        j = off
-        for jj in range(np.uint64(nx)):
-            grid[ii, jj] = lut[((np.uint64(img[i, j, c0]) >> sh) << b2)
-                               | ((np.uint64(img[i, j, c1]) >> sh) << bb)
-                               | (np.uint64(img[i, j, c2]) >> sh)]
-            j += st
 
 
 @nb.njit(cache=True)
@@ -655,14 +496,17 @@ def _coarse_profiles(grid: np.ndarray, cpu: np.ndarray, cpv: np.ndarray) -> None
 
 
 @nb.njit(cache=True)
-def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, clut: np.ndarray,
-                       cbits: int, labels: np.ndarray,
-                       radii: np.ndarray, halves: np.ndarray, masks: np.ndarray,
-                       cmasks: np.ndarray, step: int, mode: int, min_fill: float,
-                       cpu: np.ndarray, cpv: np.ndarray, grid: np.ndarray, buf: np.ndarray,
-                       pu: np.ndarray, pv: np.ndarray, pts: np.ndarray, wts: np.ndarray,
-                       res: np.ndarray) -> None:
+def _detect_projection(img: np.ndarray, table: tuple, coarse_table: tuple, balls: tuple,
+                       opts: tuple, coarse: tuple, scratch: tuple, res: np.ndarray) -> None:
     # One call per frame: coarse projections of every label, then a fine window each.
+    # table = (lut, bits), coarse_table = (clut, cbits): the classifier's tables;
+    # balls = (labels, radii, halves, masks, cmasks); opts = (step, mode, min_fill);
+    # coarse = (cpu, cpv, grid) and scratch (see window_projection): buffers.
+    lut, bits = table
+    clut, cbits = coarse_table
+    labels, radii, halves, masks, cmasks = balls
+    step, mode, min_fill = opts
+    cpu, cpv, grid = coarse
     off = step // 2
     # the coarse pass reads the small table (cache-resident), the window the fine one
     coarse_labels(img, clut, cbits, step, grid)
@@ -683,8 +527,8 @@ def _detect_projection(img: np.ndarray, lut: np.ndarray, bits: int, clut: np.nda
             continue
         uc = off + step * profile_peak(cpu[lab - 1], 0, nx, nx, cm, 0)
         vc = off + step * profile_peak(cpv[lab - 1], 0, ny, ny, cm, 0)
-        window_projection(img, lut, bits, lab, uc, vc, halves[b], r, masks[b], mode,
-                          min_fill, buf, pu, pv, pts, wts, res[b])
+        window_projection(img, lut, bits, (lab, halves[b], r, masks[b]), uc, vc, mode,
+                          min_fill, scratch, res[b])
 
 
 def _padded_masks(radii: Sequence[float]) -> tuple[np.ndarray, int]:
@@ -804,12 +648,12 @@ class ProjectionDetector(Detector):
         """One Detection per colour in ``colours`` (see the class docstring)."""
         image = check_image(image)
         self._grid(image.shape[:2])
-        _detect_projection(image, self.classifier.lut, self.classifier.bits,
-                           self.classifier.coarse_lut, self.classifier.coarse_bits, self._labels,
-                           self.radii, self._halves, self._masks, self._cmasks,
-                           self.coarse_step, SUBPIXEL_MODES[self.subpixel], self.min_fill,
-                           self._cpu, self._cpv, self._cgrid, self._buf, self._pu, self._pv,
-                           self._pts, self._wts, self._res)
+        _detect_projection(image, (self.classifier.lut, self.classifier.bits),
+                           (self.classifier.coarse_lut, self.classifier.coarse_bits),
+                           (self._labels, self.radii, self._halves, self._masks, self._cmasks),
+                           (self.coarse_step, SUBPIXEL_MODES[self.subpixel], self.min_fill),
+                           (self._cpu, self._cpv, self._cgrid),
+                           (self._buf, self._pu, self._pv, self._pts, self._wts), self._res)
         return [_to_detection(row, c, self.min_confidence, self.max_outside)
                 for row, c in zip(self._res, self.colours, strict=True)]
 

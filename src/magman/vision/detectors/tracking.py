@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -42,6 +43,12 @@ import numpy as np
 from magman.params import ParameterError, check_range
 from magman.vision.colour import ColourClassifier, check_image
 from magman.vision.detectors.base import BallSpec, Detection, Detector
+from magman.vision.detectors.classify import (
+    classify_annulus,
+    classify_window,
+    coarse_grid_size,
+    coarse_labels,
+)
 from magman.vision.detectors.projection import (
     F_AREA,
     F_CONF,
@@ -55,10 +62,6 @@ from magman.vision.detectors.projection import (
     SUBPIXEL_MODES,
     _padded_masks,
     chord_ends,
-    classify_annulus,
-    classify_window,
-    coarse_grid_size,
-    coarse_labels,
     disc_support,
     edge_circle,
     window_projection,
@@ -210,24 +213,28 @@ def sector_coverage(pts: np.ndarray, w: np.ndarray, n: int, u: float, v: float) 
 
 
 @nb.njit(cache=True)
-def window_ransac(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: float, vc: float,
-                  half: int, r: float, reach: float, iters: int, tol: float,
-                  erase_uv: np.ndarray, erase_r: np.ndarray, n_erase: int, buf: np.ndarray,
-                  pu: np.ndarray, pv: np.ndarray, pts: np.ndarray, wts: np.ndarray,
-                  out: np.ndarray) -> None:
+def window_ransac(img: np.ndarray, lut: np.ndarray, bits: int, ball: tuple, uc: float,
+                  vc: float, ransac: tuple, erase: tuple, scratch: tuple, out: np.ndarray
+                  ) -> None:
     """Locate one ball among same-coloured ones in the window around (uc, vc).
 
-    Balls listed in ``erase_uv`` (already claimed, radii ``erase_r`` + 1.5 px)
-    are removed from the window first.  Fills ``out`` like
-    :func:`~.projection.window_projection`.
+    ``ball`` and ``scratch`` as for :func:`~.projection.window_projection` (the
+    mask is not used); ``ransac`` = (reach, iters, tol) as for
+    :func:`ransac_circle`.  Balls listed in ``erase`` = (erase_uv, erase_r,
+    n_erase) (already claimed, radii ``erase_r`` + 1.5 px) are removed from the
+    window first.  Fills ``out`` like :func:`~.projection.window_projection`.
     """
+    label, half, r, _ = ball
+    reach, iters, tol = ransac
+    erase_uv, erase_r, n_erase = erase
+    buf, pu, pv, pts, wts = scratch
     size = 2 * half + 1
     out[:] = 0.0
     out[F_U] = math.nan
     out[F_V] = math.nan
     x0 = int(round(uc)) - half
     y0 = int(round(vc)) - half
-    n = classify_window(img, lut, bits, label, x0, y0, size, buf, pu, pv, False)
+    n = classify_window(img, lut, bits, label, (x0, y0, size), buf, pu, pv, False)
     if n < 0.3 * math.pi * r * r:
         return
     for q in range(n_erase):
@@ -249,17 +256,18 @@ def window_ransac(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: f
     out[F_OK] = 1.0
     out[F_U] = uc
     out[F_V] = vc
-    disc_support(buf, x0, y0, size, uc, vc, r, -1.0, img.shape[1], img.shape[0], 3.0, out)
+    disc_support(buf, (x0, y0, size), uc, vc, r, -1.0, (img.shape[1], img.shape[0]), 3.0, out)
     out[F_R] = rf + 0.5
     out[F_CONF] = min(min(out[F_AREA], 1.0), cov)
 
 
 @nb.njit(cache=True)
-def window_track(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: float, vc: float,
-                 half: int, r: float, min_fill: float, e: float, buf: np.ndarray,
-                 pu: np.ndarray, pv: np.ndarray, pts: np.ndarray, wts: np.ndarray,
-                 out: np.ndarray) -> None:
+def window_track(img: np.ndarray, lut: np.ndarray, bits: int, ball: tuple, uc: float,
+                 vc: float, min_fill: float, e: float, scratch: tuple, out: np.ndarray) -> None:
     """Locate a ball near a good guess (uc, vc): outer boundary of the blob, circle fit.
+
+    ``ball`` and ``scratch`` as for :func:`~.projection.window_projection` (the
+    mask is not used).
 
     The tracker's fast path: no correlation, since the prediction already
     places the disc inside the window.  The outer boundary (first and last
@@ -275,6 +283,8 @@ def window_track(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: fl
     re-centred on it and classified in full.  Fills ``out`` like
     :func:`~.projection.window_projection`.
     """
+    label, half, r, _ = ball
+    buf, pu, pv, pts, wts = scratch
     size = 2 * half + 1
     k = int(math.ceil(r + 0.5))
     margin = half - k
@@ -293,12 +303,12 @@ def window_track(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: fl
         band = it == 0 and e > 0.0 and r - e - 1.5 > 0.25 * r and e + 3.0 <= margin + k - r
         if band:
             r_in = r - e - 1.5
-            n = classify_annulus(img, lut, bits, label, x0, y0, size, r_in, r + e + 3.0, buf,
+            n = classify_annulus(img, lut, bits, label, (x0, y0, size), r_in, r + e + 3.0, buf,
                                  pv)
             expect = math.pi * (r * r - r_in * r_in)
         else:
             r_in = -1.0
-            n = classify_window(img, lut, bits, label, x0, y0, size, buf, pu, pv, False)
+            n = classify_window(img, lut, bits, label, (x0, y0, size), buf, pu, pv, False)
             expect = math.pi * r * r
         if n < min_fill * expect:
             return
@@ -320,7 +330,8 @@ def window_track(img: np.ndarray, lut: np.ndarray, bits: int, label: int, uc: fl
     out[F_OK] = 1.0
     out[F_U] = uc
     out[F_V] = vc
-    disc_support(buf, x0, y0, size, uc, vc, r, r_in, img.shape[1], img.shape[0], 3.0, out, 2)
+    disc_support(buf, (x0, y0, size), uc, vc, r, r_in, (img.shape[1], img.shape[0]), 3.0, out,
+                 2)
     # boundary pixels lie about half a pixel inside the edge
     out[F_R] = rf + 0.5
     out[F_CONF] = min(out[F_AREA], 1.0) * (1.0 - out[F_RING])
@@ -394,12 +405,20 @@ def _accept(row: np.ndarray, min_conf: float, max_out: float) -> bool:
 
 
 @nb.njit(cache=True)
-def _fine(img, lut, bits, b, uc, vc, labels, radii, halves, masks, group, mode, min_fill, reach,
-          iters, tol, known, found, pos_now, buf, pu, pv, pts, wts, erase_uv, erase_r, res,
-          force_ransac, e):
-    # Fine stage for ball b near (uc, vc).  Same-coloured balls already found in this
-    # frame are erased; if another same-coloured ball is expected nearby and not yet
-    # found, use RANSAC on the border pixels, otherwise projections.
+def _fine(img, table, b, guess, balls, opts, seen, work, res, force_ransac):
+    # Fine stage for ball b near guess = (uc, vc, e) (e: see window_track).  Same-coloured
+    # balls already found in this frame are erased; if another same-coloured ball is
+    # expected nearby and not yet found, use RANSAC on the border pixels, otherwise
+    # projections.  table = (lut, bits); balls = (labels, radii, halves, masks, group);
+    # opts = (mode, min_fill, reach, iters, tol); seen = (known, found, pos_now);
+    # work = (buf, pu, pv, pts, wts, erase_uv, erase_r).
+    lut, bits = table
+    uc, vc, e = guess
+    labels, radii, halves, masks, group = balls
+    mode, min_fill, reach, iters, tol = opts
+    known, found, pos_now = seen
+    buf, pu, pv, pts, wts, erase_uv, erase_r = work
+    scratch = (buf, pu, pv, pts, wts)
     lab = labels[b]
     r = radii[b]
     half = halves[b]
@@ -419,21 +438,28 @@ def _fine(img, lut, bits, b, uc, vc, labels, radii, halves, masks, group, mode, 
                 ne += 1
             else:
                 conflict = True
+    ball = (lab, half, r, masks[b])
     if conflict or ne > 0:
-        window_ransac(img, lut, bits, lab, uc, vc, half, r, reach, iters, tol, erase_uv,
-                      erase_r, ne, buf, pu, pv, pts, wts, res[b])
+        window_ransac(img, lut, bits, ball, uc, vc, (reach, iters, tol),
+                      (erase_uv, erase_r, ne), scratch, res[b])
     elif mode == 3:
-        window_track(img, lut, bits, lab, uc, vc, half, r, min_fill, e, buf, pu,
-                     pv, pts, wts, res[b])
+        window_track(img, lut, bits, ball, uc, vc, min_fill, e, scratch, res[b])
     else:
-        window_projection(img, lut, bits, lab, uc, vc, half, r, masks[b], mode, min_fill, buf,
-                          pu, pv, pts, wts, res[b])
+        window_projection(img, lut, bits, ball, uc, vc, mode, min_fill, scratch, res[b])
 
 
 @nb.njit(cache=True)
-def _track_frame(img, lut, bits, labels, radii, halves, masks, group, step, mode, min_fill,
-                 min_conf, max_out, reach, iters, tol, pos, vel, tracked, innov, pos_now, known,
-                 found, buf, pu, pv, pts, wts, erase_uv, erase_r, grid, pref, res, search_tries):
+def _track_frame(img, table, balls, opts, track, seen, work, grids, res):
+    # One frame: windows around the predictions, then a coarse search for the rest.
+    # table, balls, seen, work: see _fine; opts = (step, mode, min_fill, min_conf,
+    # max_out, reach, iters, tol, search_tries); track = (pos, vel, tracked, innov),
+    # the tracks; grids = (grid, pref), the coarse search's buffers.
+    lut, bits = table
+    labels, radii, halves, masks, group = balls
+    step, mode, min_fill, min_conf, max_out, reach, iters, tol, search_tries = opts
+    pos, vel, tracked, innov = track
+    known, found, pos_now = seen
+    grid, pref = grids
     nball = labels.shape[0]
     # predictions of tracked balls; `known` marks balls with a position this frame
     for b in range(nball):
@@ -457,9 +483,8 @@ def _track_frame(img, lut, bits, labels, radii, halves, masks, group, step, mode
         if not tracked[b]:
             continue
         e = min(max(1.5 * innov[b] + 1.5, 2.5), reach) if innov[b] >= 0.0 else 0.0
-        _fine(img, lut, bits, b, pos_now[b, 0], pos_now[b, 1], labels, radii, halves, masks,
-              group, mode, min_fill, reach, iters, tol, known, found, pos_now, buf, pu, pv,
-              pts, wts, erase_uv, erase_r, res, False, e)
+        _fine(img, table, b, (pos_now[b, 0], pos_now[b, 1], e), balls,
+              (mode, min_fill, reach, iters, tol), seen, work, res, False)
         if _accept(res[b], min_conf, max_out):
             found[b] = True
             innov[b] = math.hypot(res[b, F_U] - pos_now[b, 0], res[b, F_V] - pos_now[b, 1])
@@ -489,9 +514,8 @@ def _track_frame(img, lut, bits, labels, radii, halves, masks, group, step, mode
                     break
                 uc = step // 2 + bj * step
                 vc = step // 2 + bi * step
-                _fine(img, lut, bits, b, uc, vc, labels, radii, halves, masks, group, mode,
-                      min_fill, reach + step, iters, tol, known, found, pos_now, buf, pu, pv,
-                      pts, wts, erase_uv, erase_r, res, group[b] > 1, 0.0)
+                _fine(img, table, b, (uc, vc, 0.0), balls,
+                      (mode, min_fill, reach + step, iters, tol), seen, work, res, group[b] > 1)
                 if _accept(res[b], min_conf, max_out):
                     found[b] = True
                     known[b] = 1
@@ -526,6 +550,29 @@ def _track_frame(img, lut, bits, labels, radii, halves, masks, group, step, mode
 
 # --- public class --------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class RansacParams:
+    """How :class:`TrackingDetector` separates balls of one colour that share a window.
+
+    Attributes
+    ----------
+    iterations : int
+        Pairs of border pixels drawn per RANSAC run.
+    tol_px : float
+        Inlier band around a circle hypothesis [px], in [0.25, 10].
+    """
+
+    iterations: int = 48
+    tol_px: float = 1.5
+
+    def __post_init__(self) -> None:
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) \
+                or self.iterations < 1:
+            raise ParameterError(f"ransac iterations must be a positive integer, "
+                                 f"got {self.iterations!r}")
+        object.__setattr__(self, "tol_px", check_range("ransac tol_px", self.tol_px, 0.25, 10.0))
+
+
 class TrackingDetector(Detector):
     """Track several balls: windows around predictions, coarse full-frame search when lost.
 
@@ -546,10 +593,9 @@ class TrackingDetector(Detector):
         Refinement of the projection path (see :mod:`.projection`).
     min_confidence, max_outside, min_fill : float
         As for :class:`~.projection.ProjectionDetector`.
-    ransac_iterations : int
-        Pairs drawn per RANSAC run.
-    ransac_tol_px : float
-        Inlier band around a circle hypothesis [px].
+    ransac : RansacParams, optional
+        The RANSAC separation of same-coloured balls (default ``RansacParams()``:
+        48 pairs, 1.5 px inlier band).
     search_tries : int
         Coarse candidates tried per lost ball before giving up for this frame.
 
@@ -560,8 +606,8 @@ class TrackingDetector(Detector):
     def __init__(self, classifier: ColourClassifier, balls: Sequence[BallSpec],
                  coarse_step: int = 4, margin_px: int = 6, subpixel: str = "edge",
                  min_confidence: float = 0.6, max_outside: float = 0.02,
-                 min_fill: float = 0.3, ransac_iterations: int = 48,
-                 ransac_tol_px: float = 1.5, search_tries: int = 3) -> None:
+                 min_fill: float = 0.3, ransac: RansacParams | None = None,
+                 search_tries: int = 3) -> None:
         if not isinstance(classifier, ColourClassifier):
             raise ParameterError("classifier must be a ColourClassifier")
         balls = list(balls)
@@ -583,23 +629,23 @@ class TrackingDetector(Detector):
         if subpixel not in SUBPIXEL_MODES:
             raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
                                  f"got {subpixel!r}")
-        if isinstance(ransac_iterations, bool) or not isinstance(ransac_iterations, int) \
-                or ransac_iterations < 1:
-            raise ParameterError(f"ransac_iterations must be a positive integer, "
-                                 f"got {ransac_iterations!r}")
+        ransac = RansacParams() if ransac is None else ransac
+        if not isinstance(ransac, RansacParams):
+            raise ParameterError(f"ransac must be a RansacParams, got {ransac!r}")
         if isinstance(search_tries, bool) or not isinstance(search_tries, int) \
                 or search_tries < 1:
             raise ParameterError(f"search_tries must be a positive integer, got {search_tries!r}")
         self.min_confidence = check_range("min_confidence", min_confidence, 0.0, 1.0)
         self.max_outside = check_range("max_outside", max_outside, 0.0, 1.0)
         self.min_fill = check_range("min_fill", min_fill, 0.0, 1.0)
-        self.ransac_tol_px = check_range("ransac_tol_px", ransac_tol_px, 0.25, 10.0)
+        self.ransac = ransac
+        self.ransac_tol_px = ransac.tol_px
         self.classifier = classifier
         self.balls = tuple(balls)
         self.coarse_step = coarse_step
         self.margin_px = margin_px
         self.subpixel = subpixel
-        self.ransac_iterations = ransac_iterations
+        self.ransac_iterations = ransac.iterations
         self.search_tries = search_tries
         self._labels = np.array([b.colour + 1 for b in balls], dtype=np.int64)
         self._group = np.array([int(np.sum(self._labels == lab)) for lab in self._labels],
@@ -663,14 +709,16 @@ class TrackingDetector(Detector):
             self._shape = shape
             # every array is updated in place, so the argument list is built once
             self._args = (
-                self.classifier.lut, self.classifier.bits, self._labels, self._radii,
-                self._halves, self._masks, self._group, self.coarse_step,
-                SUBPIXEL_MODES[self.subpixel], self.min_fill, self.min_confidence,
-                self.max_outside, float(self.margin_px), self.ransac_iterations,
-                self.ransac_tol_px, self._pos, self._vel, self._tracked, self._innov,
-                self._pos_now, self._known, self._found, self._buf, self._pu, self._pv,
-                self._pts, self._wts, self._erase_uv, self._erase_r, self._gridbuf, self._pref,
-                self._res, self.search_tries)
+                (self.classifier.lut, self.classifier.bits),
+                (self._labels, self._radii, self._halves, self._masks, self._group),
+                (self.coarse_step, SUBPIXEL_MODES[self.subpixel], self.min_fill,
+                 self.min_confidence, self.max_outside, float(self.margin_px),
+                 self.ransac_iterations, self.ransac_tol_px, self.search_tries),
+                (self._pos, self._vel, self._tracked, self._innov),
+                (self._known, self._found, self._pos_now),
+                (self._buf, self._pu, self._pv, self._pts, self._wts, self._erase_uv,
+                 self._erase_r),
+                (self._gridbuf, self._pref), self._res)
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """One Detection per ball, in the order of ``balls``."""
