@@ -6,7 +6,7 @@
   metrics (flat speed, period, y RMS, estimate RMS) and of the time to steady
   oscillation.  Side by side: the host wall time per tick of both steps (the
   peer is the Python step, numba-compiled), and their ratio.
-* Vectors: the full set (:data:`magman.firmware.STEP_CASES`, kernels) generated
+* Vectors: the full set (:data:`magman.firmware_vectors.STEP_CASES`, kernels) generated
   from the Python reference, run on the host and under ``qemu-system-arm``
   (netduinoplus2, -icount): passed / total, the largest instruction count of
   one step (SysTick under -icount, exact to one instruction), then for each
@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from magman import firmware as fw
+from magman import firmware_vectors as fv
 from magman._version import __version__
 from magman.scenario import SCENARIO_DIR, builtin_scenario
 from magman.simulation import simulate
@@ -78,7 +79,7 @@ def host_step_timing() -> dict:
     from magman.step import ControlStep
 
     sc = builtin_scenario("natural_oscillation").replace(duration_s=4.0)
-    inputs = fw.recorded_inputs(sc)
+    inputs = fv.recorded_inputs(sc)
     out = {}
     for name, make in (("python", ControlStep), ("c", fw.CControlStep)):
         st = make(sc)
@@ -96,7 +97,7 @@ def host_step_timing() -> dict:
 def vectors(work: Path) -> dict:
     vc = work / "vectors.c"
     t0 = time.perf_counter()
-    counts = fw.write_vectors_c(vc)
+    counts = fv.write_vectors_c(vc)
     gen = time.perf_counter() - t0
     host = fw.parse_runner_output(subprocess.run(
         [str(fw.build_host_runner(vc, work / "run_host"))], capture_output=True,
@@ -110,7 +111,7 @@ def vectors(work: Path) -> dict:
     res.update({"qemu_passed": q.get("passed"), "qemu_total": q.get("total"),
                 "qemu_groups": q["groups"], "icount_instructions": q["max_step_instructions"],
                 "worst_tick": q["max_step_at"]})
-    names = [c[0] for c in fw.STEP_CASES]
+    names = [c[0] for c in fv.STEP_CASES]
     traces = {}
     for case, tick in q["max_step_at"].items():
         t_elf = fw.build_vectors_elf(vc, work / f"trace_{case}",

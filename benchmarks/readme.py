@@ -167,6 +167,17 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "({batched.processes_ball_seconds_per_wall_second:.1f}); "
      "{batched.identical_members} of {batched.sequential_members} checked members "
      "bit-identical to their `simulate()`"),
+    ("`structures.py --json`", "`simulate()` of the same members in one process per core",
+     "{structures.n_structures} shipped structures (all but the rendered) in the kernel: "
+     "{structures.n_meeting_goal} at ≥ 1500 ball-s per wall s, the slowest "
+     "{structures.min_scenario} {structures.min_ball_seconds_per_wall_second:int} "
+     "({structures.min_speedup_vs_processes:.1f}× the processes); "
+     "{structures.fallback_total} fallbacks; {structures.identical_total} of "
+     "{structures.checked_total} checked members bit-identical"),
+    ("`compile.py --json`", "the same kernels loaded from numba's cache",
+     "{compile.kernel_sets} kernel sets ({compile.signatures} signatures) compiled in "
+     "{compile.compile.wall_s:.0f} s wall ({compile.compile.cpu_s:.0f} s CPU) from an empty "
+     "cache; loaded from it in {compile.load_cached.wall_s:.1f} s"),
     ("`vector_env.py --json`", "Gymnasium's `SyncVectorEnv` of the same members",
      "{vector_env.num_envs:int} members: {vector_env.batched_steps_per_s:int} member-steps per "
      "s, {vector_env.speedup:.1f}× ({vector_env.sync_steps_per_s:int}); "

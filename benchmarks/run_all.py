@@ -48,6 +48,8 @@ BENCHMARKS: dict[str, list[str]] = {
     "closed_loop": ["closed_loop.py"],
     "startup": ["startup.py"],
     "batched": ["batched.py"],
+    "structures": ["structures.py"],
+    "compile": ["compile.py"],
     "vector_env": ["vector_env.py"],
     "soak": ["soak.py"],
     "firmware": ["firmware.py"],

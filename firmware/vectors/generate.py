@@ -5,7 +5,7 @@ Usage: ``python firmware/vectors/generate.py OUT.c [--quick]``; then
 ``firmware/build/vectors.c``); from an installed package the directory is
 ``magman.firmware.FIRMWARE_DIR`` (``magman/_firmware``) and make needs a writable
 ``BUILD=DIR``.  The vectors are generated, not committed: they
-follow the Python reference (``magman.firmware.write_vectors_c``, ~6 s for the
+follow the Python reference (``magman.firmware_vectors.write_vectors_c``, ~6 s for the
 full set, 2.6 MB of C).
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from magman import firmware as fw
+from magman import firmware_vectors as fv
 
 
 def main() -> None:
@@ -22,7 +22,7 @@ def main() -> None:
     ap.add_argument("out", help="the C file to write, e.g. firmware/build/vectors.c")
     ap.add_argument("--quick", action="store_true", help="the default test suite's short set")
     args = ap.parse_args()
-    counts = fw.write_vectors_c(args.out, fw.QUICK_CASES if args.quick else fw.STEP_CASES)
+    counts = fv.write_vectors_c(args.out, fv.QUICK_CASES if args.quick else fv.STEP_CASES)
     print(json.dumps({"out": args.out, "vectors": counts, "total": sum(counts.values())}))
 
 
