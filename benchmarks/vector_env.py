@@ -8,8 +8,10 @@ stepped with the same pre-drawn random actions:
 * ours: the default ``make_vec`` (:class:`magman.envs.vector.BatchedPlatformVectorEnv`)
   with ``--num-envs`` members, every ``step`` one compiled call on all cores;
 * peer: ``vectorization_mode="sync"`` (Gymnasium's SyncVectorEnv of
-  ``PlatformEnv``, one Python env per member) with the first ``--sync-envs``
-  members (fewer, default 50: it costs the same per member-step whatever N).
+  ``PlatformEnv``, one env per member, each the compiled tick with N = 1: the
+  one-env-per-process way every Gymnasium env is vectorised) with the first
+  ``--sync-envs`` members (fewer, default 50: it costs the same per
+  member-step whatever N).
 
 Ours is timed again on one numba thread (``batched_one_thread_steps_per_s``):
 on a loaded 2-core machine the parallel step waits at its barrier for the

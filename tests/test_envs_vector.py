@@ -1,11 +1,11 @@
-"""The batched vector env: every member is its own PlatformEnv, step by step.
+"""The environments: the compiled control tick with the agent as the controller.
 
-The kernel calls the compiled camera, estimator, allocation and plant steps
-that ``PlatformEnv`` calls and does the rest with the same IEEE operations, so
-observations and episode flags must be equal bit for bit to Gymnasium's
-SyncVectorEnv of PlatformEnv (autoreset included); the reward, computed over
-the members' axis in numpy, within :data:`magman.envs.vector.REWARD_RTOL` of
-its scale (derivation there).
+Against ``simulate()`` (written and tested on its own): fed the forces or the
+activations that ``simulate()`` asked for, a member reproduces its run bit for
+bit -- plant, camera, supervisor (a lost ball: all coils off), estimator and
+allocation are the same functions.  Against Gymnasium's SyncVectorEnv of
+``PlatformEnv`` (each its own one-member env): N members stepped together are
+N independent members, across seeding, truncation and autoreset, bit for bit.
 """
 
 from __future__ import annotations
@@ -19,9 +19,11 @@ gym = pytest.importorskip("gymnasium", reason="gymnasium (magman[rl]) not instal
 
 import magman.envs  # noqa: E402,F401 - registers the ids
 from magman.envs import ENV_IDS  # noqa: E402
-from magman.envs.vector import REWARD_RTOL, BatchedPlatformVectorEnv  # noqa: E402
+from magman.envs.platform import PlatformEnv  # noqa: E402
+from magman.envs.vector import ENV, BatchedPlatformVectorEnv  # noqa: E402
 from magman.params import ParameterError  # noqa: E402
 from magman.scenario import InitialState, builtin_scenario, scenario_from_dict  # noqa: E402
+from magman.simulation import simulate  # noqa: E402
 from magman.sweep import SCENARIO_DIR, _set_dotted, load_scenario_data  # noqa: E402
 
 TRUTH = ("t_s", "true_positions_m", "true_velocities_m_s", "collisions", "activations",
@@ -56,8 +58,7 @@ def _lockstep(batched, sync, steps, seed, actions=None):
         os_, rs, ts, trs, is_ = sync.step(a)
         assert np.array_equal(ob, os_), f"step {k}: observations differ"
         assert np.array_equal(tb, ts) and np.array_equal(trb, trs), f"step {k}: flags differ"
-        tol = REWARD_RTOL * batched.reward_scale()
-        assert np.all(np.abs(rb - rs) <= tol), f"step {k}: max |dr| {np.abs(rb - rs).max()}"
+        assert np.array_equal(rb, rs), f"step {k}: rewards differ"
         _assert_info_equal(ib, is_)
         flags += tb.sum(), trb.sum()
     return flags
@@ -112,7 +113,7 @@ def test_termination_and_collisions_equal_sync_env():
                              velocities_m_s=((0.4, 0.0), (-0.4, 0.0))))
     batched, sync = _pair("magman/TwoBallSync-v0", 3, scenario=s, duration_s=0.5)
     _lockstep(batched, sync, 60, seed=4, actions=lambda k: np.zeros((3, 4)))
-    assert np.all(batched._st["ist"][:, magman.envs.vector.ISE.collisions] > 0)
+    assert np.all(batched._env[0][:, ENV.collisions] > 0)
 
 
 def test_thousand_members_step():
@@ -144,16 +145,69 @@ def _scenario(**keys):
 @pytest.mark.parametrize("keys, named", [
     ({"model": "rolling"}, "model = 'rolling'"),
     ({"sensor.mode": "rendered"}, "sensor.mode = 'rendered'"),
-    ({"faults.frame_loss_rate": 0.1}, "[faults]"),
-    ({"estimator.kind": "observer"}, "estimator.kind = 'observer'"),
 ])
-def test_unsupported_structure_is_refused_by_name_and_served_by_sync(keys, named):
+def test_unsupported_structure_is_refused_by_name(keys, named):
     s = _scenario(**keys)
-    with pytest.raises(ParameterError, match=named.replace("[", r"\[").replace("]", r"\]")):
-        BatchedPlatformVectorEnv(2, s)
-    envs = gym.make_vec("magman/NaturalOscillation-v0", num_envs=2, scenario=s)
-    assert isinstance(envs, gym.vector.SyncVectorEnv)
-    envs.close()
+    for make in (lambda: BatchedPlatformVectorEnv(2, s), lambda: PlatformEnv(s),
+                 lambda: gym.make_vec("magman/NaturalOscillation-v0", num_envs=2, scenario=s)):
+        with pytest.raises(ParameterError, match=named):
+            make()
+
+
+def _replay(scenario, action, duration_s, push=None):
+    """simulate()'s run, and one env member fed simulate()'s forces or activations.
+
+    ``push(t)``: a force (2,) [N] added to the action at t (None: none).
+    """
+    s = scenario.replace(duration_s=duration_s)
+    ref = simulate(s)
+    env = PlatformEnv(s, action=action)
+    env.reset(seed=s.seed)
+    n = ref.positions.shape[0]
+    pos, act = [], []
+    for k in range(n - 1):
+        a = ref.force_desired[k].ravel() if action == "force" else ref.activations[k]
+        if push is not None:
+            a = a + push(ref.t[k])
+        _, _, term, trunc, info = env.step(a)
+        assert not term
+        pos.append(info["true_positions_m"])
+        act.append(info["activations"])
+    return ref, np.array(pos), np.array(act)
+
+
+@pytest.mark.parametrize("action", ["force", "activation"])
+def test_fed_simulates_actions_a_member_reproduces_simulate(action):
+    ref, pos, act = _replay(builtin_scenario("natural_oscillation"), action, 3.0)
+    assert np.array_equal(act, ref.activations[:-1])
+    assert np.array_equal(pos, ref.positions[1:])
+
+
+def test_the_supervisor_switches_the_coils_off_while_the_ball_is_lost():
+    # faults_ball_lost: the ball is taken away at 8 s and put back at 11 s; the
+    # env's supervisor switches every coil off whatever the agent asks for, and
+    # the member follows simulate() through the loss and the re-acquisition
+    s = builtin_scenario("faults_ball_lost")
+    lost = (8.5, 11.0)  # the supervisor's timeout (0.2 s) after the removal, the return
+
+    def push(t):  # the agent asks for a force while the ball is away
+        return np.array([0.02, 0.0]) if lost[0] < t < lost[1] else np.zeros(2)
+
+    ref, pos, act = _replay(s, "force", 12.0, push)
+    t = ref.t[:-1]
+    assert np.all(ref.force_desired[:-1][(t > lost[0]) & (t < lost[1])] == 0.0)
+    assert np.all(act[(t > lost[0]) & (t < lost[1])] == 0.0)
+    assert np.any(act[ref.t[:-1] > 11.5] > 0.0)
+    assert np.array_equal(act, ref.activations[:-1])
+    assert np.array_equal(pos, ref.positions[1:])
+
+
+@pytest.mark.parametrize("kind", ["observer", "none"])
+def test_other_compiled_estimators_serve_the_agent(kind):
+    # the agent sees the camera, not the estimate; the estimator feeds the allocation
+    ref, pos, act = _replay(_scenario(**{"estimator.kind": kind}), "force", 0.2)
+    assert np.array_equal(act, ref.activations[:-1])
+    assert np.array_equal(pos, ref.positions[1:])
 
 
 @pytest.mark.parametrize("kwargs, named", [
@@ -185,7 +239,7 @@ def test_bad_actions_and_step_before_reset():
     envs.reset(seed=0)
     with pytest.raises(ParameterError, match="actions"):
         envs.step(np.zeros((3, 2)))
-    # NaN and out-of-range actions are cleaned as PlatformEnv cleans them
+    # NaN and +-inf -> 0, then clipped to the action space
     obs, *_ = envs.step(np.array([[np.nan, 5.0], [-np.inf, 0.01]]))
     lim = envs.single_action_space.high[0]
     assert np.array_equal(obs[:, 3:], [[0.0, lim], [0.0, 0.01]])

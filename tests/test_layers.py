@@ -83,7 +83,7 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("magman.allocation", "magman.coilfield"): NUMBA,
     ("magman.animation", "magman.coilfield"): NUMBA,
     ("magman.drivers", "magman.drivers.*"): SOURCES,
-    ("magman.envs.platform", "magman.vision.*"): VISION,
+    ("magman.envs.vector", "magman.vision.*"): VISION,
     ("magman.firmware.*", "magman.step"): FIRMWARE,
     ("magman.firmware.*", "magman.estimation"): FIRMWARE,
     ("magman.firmware.*", "magman.surface"): FIRMWARE,

@@ -66,7 +66,7 @@ import numba as nb
 import numpy as np
 
 from magman.allocation import allocate_kernel
-from magman.coilfield import activations_to_weights_kernel, force_kernel
+from magman.coilfield import activations_to_weights_kernel, force_kernel, gain_kernel
 from magman.compiled import (
     ENDED,
     FALLBACK,
@@ -87,6 +87,7 @@ from magman.control import natural_oscillation_law, position_hold_law, reference
 from magman.dynamics import EVENTS
 from magman.estimator_kernels import held_update, observer_update, reset_update, snap_kernel
 from magman.exit_velocity import exit_velocity_law
+from magman.layouts import CTRL_KINDS
 from magman.member_steps import (
     advance_one,
     camera_tick,
@@ -111,8 +112,8 @@ from magman.surface import profile_eval, surface_local
 from magman.sync import sync_oscillation_law
 from magman.tasks import trajectory_tracking_law
 
-__all__ = ["BatchResults", "batch_structure", "plant_side_reason", "run", "simulate_batch",
-           "simulate_compiled", "unsupported_reason"]
+__all__ = ["BatchResults", "act_tick", "batch_structure", "plant_side_reason", "run",
+           "sense_tick", "simulate_batch", "simulate_compiled", "unsupported_reason"]
 
 
 
@@ -245,6 +246,44 @@ def _estimate(m: int, t: float, n_due: int, kind: int, model: tuple, s: np.ndarr
     return True
 
 
+_AGENT_FORCE = CTRL_KINDS.index("agent_force")
+_AGENT_ACTIVATION = CTRL_KINDS.index("agent_activation")
+
+
+@nb.njit(cache=True)
+def _agent_activations(m: int, model: tuple, action: np.ndarray, alloc: tuple,
+                       applied: np.ndarray) -> None:
+    """An agent's K activations [-] (clipped) as member m's coils, with their model force.
+
+    The model force (the estimator's input) is G w: the controller field's
+    in-plane force per unit weight at the estimate (``apos[m]``) times the
+    weights of the activations.
+    """
+    fp, ip, sp, coils, axes, noise = model
+    apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
+    f = fp[m]
+    cxy_c = coils[m, 1]
+    K = cxy_c.shape[0]
+    out = wsout[m]
+    for i in range(K):
+        out[i] = min(max(action[i], 0.0), 1.0)
+    w = wsw[m]  # the allocation's weight work, free here
+    activations_to_weights_kernel(out[:K], f[FP.act_q], f[FP.act_c3], w)
+    for b in range(apos.shape[1]):
+        G = wsG[m, 2 * b:2 * b + 2]
+        gain_kernel(apos[m, b, 0], apos[m, b, 1], apos[m, b, 2], cxy_c, f[FP.alloc_strength],
+                    f[FP.alloc_depth], G)
+        fx = 0.0
+        fy = 0.0
+        for i in range(K):
+            fx += G[0, i] * w[i]
+            fy += G[1, i] * w[i]
+        applied[m, b, 0] = fx
+        applied[m, b, 1] = fy
+        fdes[m, b, 0] = 0.0
+        fdes[m, b, 1] = 0.0
+
+
 @nb.njit(cache=True)
 def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tuple,
              alloc: tuple, applied: np.ndarray) -> bool:
@@ -254,16 +293,28 @@ def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tup
     in ``applied[m]``; False: not the kernel's path (the member falls back).
     """
     fp, ip, sp, coils, axes, noise = model
-    est, cs0, pid, cs = ctrl
+    est, cs0, pid, cs, ctrl_in = ctrl
     apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
     f = fp[m]
     p = sp[m]
     B = est.shape[1]
     cxy_c = coils[m, 1]
     K = cxy_c.shape[0]
+    law = ip[m, IP.ctrl_kind]
+    for b in range(B):  # the allocation's (and the agent's force model's) positions
+        apos[m, b, 0] = est[m, b, 0]
+        apos[m, b, 1] = est[m, b, 1]
+        apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
+    if law == _AGENT_ACTIVATION:
+        _agent_activations(m, model, ctrl_in[m], alloc, applied)
+        return True
     # -- controller: the scenario's compiled law (magman.control, tasks, sync, ...) ----
-    if not _law(ip[m, IP.ctrl_kind], t, est[m], f[len(FP):], cs[m], pid[m],
-                s[IS.pid_started] != 0, fdes[m]):
+    if law == _AGENT_FORCE:  # the agent's action is the desired force
+        for b in range(B):
+            fdes[m, b, 0] = ctrl_in[m, 2 * b]
+            fdes[m, b, 1] = ctrl_in[m, 2 * b + 1]
+    elif not _law(law, t, est[m], f[len(FP):], cs[m], pid[m], s[IS.pid_started] != 0,
+                  fdes[m]):
         return False
     s[IS.pid_started] = 1
     for b in range(B):
@@ -271,10 +322,6 @@ def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tup
             s[IS.status] = FALLBACK  # ControlStep: controller_nan, all coils off
             return False
     # -- allocation at the estimate ------------------------------------------------
-    for b in range(B):
-        apos[m, b, 0] = est[m, b, 0]
-        apos[m, b, 1] = est[m, b, 1]
-        apos[m, b, 2] = profile_eval(kind, p, math.hypot(est[m, b, 0], est[m, b, 1]))[0]
     cost, iters, flag = allocate_kernel(
         apos[m], fdes[m], (cxy_c, f[FP.alloc_strength], f[FP.alloc_depth]),
         (f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations], f[FP.alloc_q],
@@ -282,7 +329,14 @@ def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tup
         (wsG[m], wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m], wsgn[m],
          wse[m], wsout[m]))
     if flag >= 2:
-        return False
+        if law != _AGENT_FORCE:
+            return False
+        # an agent's loop has no simulate() to fall back to: ControlStep's
+        # allocation_nan, all coils off this tick, no warm start
+        s[IS.has_solution] = 0
+        for i in range(wsout.shape[1]):
+            wsout[m, i] = 0.0
+        return True
     s[IS.has_solution] = 1
     out = wsout[m]
     for i in range(K):
@@ -294,47 +348,57 @@ def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tup
 
 
 @nb.njit(cache=True)
-def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, hist: tuple
-          ) -> bool:
-    """Control tick k of member m up to the plant (the loop of ``simulate()``, nominal path).
+def sense_tick(m: int, k: int, model: tuple, state: tuple) -> int:
+    """The camera half of control tick k of member m: capture if due, deliver what is due.
 
-    True: the coil weights for the plant are in ``wpl[m]``; False: the member is
-    not running (ended, fallen back, or past its ticks).  ``model``, ``state``
-    and ``hist`` are the arrays of :class:`magman.compiled.Model`,
-    :class:`~magman.compiled.State` and :class:`~magman.compiled.History`.
+    Returns the number n of frames delivered at this tick (``pend_*[m, :n]``,
+    as delivered: not yet gated), the newest of them held as the member's
+    measurement (``held[m]``); -1 when the member leaves the nominal path (the
+    status is then FALLBACK).  :func:`act_tick` does the rest of the tick.
     """
-    fp, ip, sp, coils, axes, noise = model
     ist, fst, plant, cam, pred, alloc, sup, ctrl = state
-    xs, impacts, pwork, wpl = plant
     pend_t, pend_y = cam
-    e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
-    apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
-    held, sb, ss, sc, sidx, est_prev = sup
-    est, cs0, pid, cs = ctrl
-    h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u = hist
-    f = fp[m]
+    held = sup[0]
     s = ist[m]
-    g = fst[m]
-    p = sp[m]
-    x = xs[m]
-    B = x.shape[0]
-    K = coils.shape[2]
-    dt = f[FP.dt]
-    cxy_pl = coils[m, 0]
-    n_ticks = ip[m, IP.n_ticks]
-    if k >= n_ticks or s[IS.status] != RUNNING:
-        return False
-    t = k * dt
-    # -- the source: camera frame (zero-order hold + noise), delivery -------------
+    x = plant[0][m]
+    t = k * model[0][m, FP.dt]
     n_due = camera_tick(m, t, model, s, x, cam)
     if n_due < 0:
         s[IS.status] = FALLBACK
-        return False
-    # -- the control step's supervisor (magman.supervisor, as ControlStep.step) ------
+        return -1
     if n_due > 0:  # the newest delivered frame, as delivered (the record's "measured")
-        for b in range(B):
+        for b in range(x.shape[0]):
             held[m, b, 0] = pend_y[m, n_due - 1, b, 0]
             held[m, b, 1] = pend_y[m, n_due - 1, b, 1]
+    return n_due
+
+
+@nb.njit(cache=True)
+def act_tick(m: int, k: int, n_due: int, kind: int, model: tuple, state: tuple) -> bool:
+    """The control half of tick k of member m, on the n_due frames :func:`sense_tick` delivered.
+
+    The control step of ``simulate()`` (:class:`magman.step.ControlStep`): the
+    supervisor's gate, the estimator, its reset on a re-acquired ball or a
+    non-finite estimate, the verdict (all coils off, or the controller and the
+    allocation; a restart after all-off), then the coil weights for the plant
+    in ``wpl[m]``; the delivered frames leave the camera queue.  False: the
+    member left the nominal path (FALLBACK).
+    """
+    fp, ip, sp, coils, axes, noise = model
+    ist, fst, plant, cam, pred, alloc, sup, ctrl = state
+    wpl = plant[3]
+    pend_t, pend_y = cam
+    e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
+    wsout, fdes = alloc[13], alloc[1]
+    held, sb, ss, sc, sidx, est_prev = sup
+    est, cs0, pid, cs, ctrl_in = ctrl
+    f = fp[m]
+    s = ist[m]
+    g = fst[m]
+    B = est.shape[1]
+    K = coils.shape[2]
+    t = k * f[FP.dt]
+    # -- the control step's supervisor (magman.supervisor, as ControlStep.step) ------
     sp_m = f[FP.gate_speed:FP.gate_speed + len(SP)]
     # no frame ids (sidx[m, :0]): the camera model's ids rise with the capture times,
     # so the gate's capture-time test alone decides what its id test would
@@ -389,34 +453,70 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
             est_prev[m, b, j] = est[m, b, j]
     g[FS.est_t] = t
     s[IS.has_estimate] = 1
-    # -- the coils and the plant -------------------------------------------------
-    u = wsout[m, :K]
-    activations_to_weights_kernel(u, f[FP.act_q], f[FP.act_c3], wpl[m])
-    if keep:
-        for b in range(B):
-            h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
-            h_pos[m, k, b, 0] = x[b, 0]
-            h_pos[m, k, b, 1] = x[b, 1]
-            h_pos[m, k, b, 2] = h
-            h_vel[m, k, b, 0] = x[b, 2]
-            h_vel[m, k, b, 1] = x[b, 3]
-            h_vel[m, k, b, 2] = hx * x[b, 2] + hy * x[b, 3]
-            for j in range(4):
-                h_est[m, k, b, j] = est[m, b, j]
-            h_meas[m, k, b, 0] = held[m, b, 0]
-            h_meas[m, k, b, 1] = held[m, b, 1]
-            h_fdes[m, k, b, 0] = fdes[m, b, 0]
-            h_fdes[m, k, b, 1] = fdes[m, b, 1]
-            h_fmod[m, k, b, 0] = applied[m, b, 0]
-            h_fmod[m, k, b, 1] = applied[m, b, 1]
-            fx, fy, fz, _ = force_kernel(x[b, 0], x[b, 1], h, wpl[m], cxy_pl,
-                                         f[FP.strength], f[FP.depth])
-            h_fpl[m, k, b, 0] = fx
-            h_fpl[m, k, b, 1] = fy
-            h_fpl[m, k, b, 2] = fz
-        for i in range(K):
-            h_u[m, k, i] = u[i]
+    # -- the coils --------------------------------------------------------------------
+    activations_to_weights_kernel(wsout[m, :K], f[FP.act_q], f[FP.act_c3], wpl[m])
     drop_due(m, n_due, s, cam)
+    return True
+
+
+@nb.njit(cache=True)
+def _record(m: int, k: int, kind: int, model: tuple, state: tuple, hist: tuple) -> None:
+    """Tick k of member m into its history: truth, estimate, measurement, forces, coils."""
+    fp, ip, sp, coils, axes, noise = model
+    ist, fst, plant, cam, pred, alloc, sup, ctrl = state
+    xs, impacts, pwork, wpl = plant
+    applied = pred[10]
+    wsout, fdes = alloc[13], alloc[1]
+    held = sup[0]
+    est = ctrl[0]
+    h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u = hist
+    f = fp[m]
+    p = sp[m]
+    x = xs[m]
+    cxy_pl = coils[m, 0]
+    for b in range(x.shape[0]):
+        h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
+        h_pos[m, k, b, 0] = x[b, 0]
+        h_pos[m, k, b, 1] = x[b, 1]
+        h_pos[m, k, b, 2] = h
+        h_vel[m, k, b, 0] = x[b, 2]
+        h_vel[m, k, b, 1] = x[b, 3]
+        h_vel[m, k, b, 2] = hx * x[b, 2] + hy * x[b, 3]
+        for j in range(4):
+            h_est[m, k, b, j] = est[m, b, j]
+        h_meas[m, k, b, 0] = held[m, b, 0]
+        h_meas[m, k, b, 1] = held[m, b, 1]
+        h_fdes[m, k, b, 0] = fdes[m, b, 0]
+        h_fdes[m, k, b, 1] = fdes[m, b, 1]
+        h_fmod[m, k, b, 0] = applied[m, b, 0]
+        h_fmod[m, k, b, 1] = applied[m, b, 1]
+        fx, fy, fz, _ = force_kernel(x[b, 0], x[b, 1], h, wpl[m], cxy_pl,
+                                     f[FP.strength], f[FP.depth])
+        h_fpl[m, k, b, 0] = fx
+        h_fpl[m, k, b, 1] = fy
+        h_fpl[m, k, b, 2] = fz
+    for i in range(coils.shape[2]):
+        h_u[m, k, i] = wsout[m, i]
+
+
+@nb.njit(cache=True)
+def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, hist: tuple
+          ) -> bool:
+    """Control tick k of member m up to the plant (the loop of ``simulate()``, nominal path).
+
+    True: the coil weights for the plant are in ``wpl[m]``; False: the member is
+    not running (ended, fallen back, or past its ticks).  ``model``, ``state``
+    and ``hist`` are the arrays of :class:`magman.compiled.Model`,
+    :class:`~magman.compiled.State` and :class:`~magman.compiled.History`.
+    """
+    s = state[0][m]
+    if k >= model[1][m, IP.n_ticks] or s[IS.status] != RUNNING:
+        return False
+    n_due = sense_tick(m, k, model, state)
+    if n_due < 0 or not act_tick(m, k, n_due, kind, model, state):
+        return False
+    if keep:
+        _record(m, k, kind, model, state, hist)
     s[IS.n_done] = k + 1
     return True
 
@@ -451,7 +551,7 @@ def _run_chunk(k0: int, k1: int, kind: int, model: tuple, state: tuple, keep: bo
     e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
     apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
     held, sb, ss, sc, sidx, est_prev = sup
-    est, cs0, pid, cs = ctrl
+    est, cs0, pid, cs, ctrl_in = ctrl
     h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u = hist
     M = fp.shape[0]
     for i in nb.prange((M + 1) // 2):
@@ -462,7 +562,7 @@ def _run_chunk(k0: int, k1: int, kind: int, model: tuple, state: tuple, keep: bo
                    applied),
                   (apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
                    wsout),
-                  (held, sb, ss, sc, sidx, est_prev), (est, cs0, pid, cs)),
+                  (held, sb, ss, sc, sidx, est_prev), (est, cs0, pid, cs, ctrl_in)),
                  keep, (h_pos, h_vel, h_est, h_meas, h_fdes, h_fmod, h_fpl, h_u))
 
 

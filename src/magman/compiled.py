@@ -26,6 +26,7 @@ from magman.dynamics.simplified import ADVANCE_WORK_SLOTS
 from magman.exit_velocity import ExitVelocity
 from magman.faults import compiled_reason as faults_reason
 from magman.layouts import (
+    AGENT_KINDS,
     CTRL_KINDS,
     ENDED,
     EST_KINDS,
@@ -52,7 +53,7 @@ from magman.tasks import TrajectoryTracking
 
 __all__ = ["ENDED", "FALLBACK", "FP", "FP_TABLE", "FS", "FS_TABLE", "IP", "IP_TABLE", "IS",
            "IS_TABLE", "RUNNING", "History", "Model", "State", "batch_structure", "compile",
-           "layout", "plant_side_reason", "unsupported_reason"]
+           "layout", "member_draws", "plant_side_reason", "unsupported_reason"]
 
 # -- the structure ---------------------------------------------------------------------
 
@@ -81,27 +82,26 @@ def _plant_camera_reason(scenario: Scenario, faults: bool = False) -> str | None
 
 
 def plant_side_reason(scenario: Scenario) -> str | None:
-    """Why the plant, camera or estimator of ``scenario`` are not the batched ones (None: they are).
+    """Why the plant, camera or estimator of ``scenario`` are not compiled (None: they are).
 
-    The part of the structure the batched loop and the batched vector env
-    (:mod:`magman.envs.vector`) share; names the scenario key and its value.
+    Everything but the controller: what an agent's loop needs (``compile(...,
+    agent=...)``, the environments of :mod:`magman.envs`); names the scenario
+    key and its value.
     """
-    why = _plant_camera_reason(scenario)
-    if why is not None:
-        return why
-    if scenario.estimator.kind != "predictor":
-        return f"estimator.kind = {scenario.estimator.kind!r} (batched: 'predictor')"
-    return None
-
-
-def unsupported_reason(scenario: Scenario) -> str | None:
-    """Why ``scenario`` cannot run in the batched kernel (None: it can)."""
     why = _plant_camera_reason(scenario, faults=True)
     if why is not None:
         return why
     if scenario.estimator.kind not in EST_KINDS:
         return f"estimator.kind = {scenario.estimator.kind!r} (batched: " \
                f"{', '.join(repr(k) for k in EST_KINDS)})"
+    return None
+
+
+def unsupported_reason(scenario: Scenario) -> str | None:
+    """Why ``scenario`` cannot run in the batched kernel (None: it can)."""
+    why = plant_side_reason(scenario)
+    if why is not None:
+        return why
     cls = scenario.controller_class
     if cls not in BATCHED_LAWS:
         # a registered controller runs in simulate() through its Python object; the
@@ -124,7 +124,29 @@ def batch_structure(scenario: Scenario) -> tuple:
 
 # -- one member ------------------------------------------------------------------------
 
-def _member(scenario: Scenario) -> dict[str, Any]:
+def member_draws(scenario: Scenario, duration_s: float) -> tuple[Any, np.ndarray]:
+    """A member's camera source and every random draw of its run, (F, B + 3, 2).
+
+    The camera noise of each of the F frames of ``duration_s`` [s] (plus three)
+    [m], drawn with the scenario's seed in the order ``simulate()`` draws it
+    (``[:, :B]``), then the injected faults of each frame from the fault
+    injector's own generator (``[:, B:]``: :meth:`magman.faults.FaultInjector.predraw`;
+    zeros without faults).  :func:`magman.member_steps.camera_tick` reads them.
+    """
+    rng = np.random.default_rng(scenario.seed)
+    source = build_source(scenario, rng, lambda: (None, None, None))
+    cam = source.camera
+    n_frames = int(duration_s / cam.period_s) + 3
+    n_balls = scenario.initial.n_balls
+    std = cam.sensor.noise_std_m
+    noise = rng.normal(0.0, std, size=(n_frames, n_balls, 2)) if std > 0 else \
+        np.zeros((n_frames, n_balls, 2))
+    faults = source.faults.predraw(n_frames, n_balls) if source.faults is not None else \
+        np.zeros((n_frames, 3, 2))
+    return source, np.concatenate([noise, faults], axis=1)
+
+
+def _member(scenario: Scenario, agent: str | None = None) -> dict[str, Any]:
     """One member's constants, read from the very objects ``simulate()`` builds."""
     p = scenario.platform
     spec = PlantSpec.from_platform(p)
@@ -139,22 +161,14 @@ def _member(scenario: Scenario) -> dict[str, Any]:
     al = step.allocator
     sup = step.supervisor
     lim = sup.limits
-    rng = np.random.default_rng(scenario.seed)
-    source = build_source(scenario, rng, lambda: (None, None, None))
-    cam = source.camera
     dt = 1.0 / p.rates.control_rate_hz
     n_ticks = int(round(scenario.duration_s / dt))
-    n_frames = int(n_ticks * dt / cam.period_s) + 3
+    source, noise = member_draws(scenario, n_ticks * dt)
+    cam = source.camera
+    n_frames = noise.shape[0]
     pos0, vel0, spin0 = scenario.initial.arrays()
     n_balls = pos0.shape[0]
     std = cam.sensor.noise_std_m
-    noise = rng.normal(0.0, std, size=(n_frames, n_balls, 2)) if std > 0 else \
-        np.zeros((n_frames, n_balls, 2))
-    # the injected faults of each frame, from the injector's own generator (its rows
-    # after the balls' noise: member_steps.camera_tick reads them with IP.has_faults)
-    faults = source.faults.predraw(n_frames, n_balls) if source.faults is not None else \
-        np.zeros((n_frames, 3, 2))
-    noise = np.concatenate([noise, faults], axis=1)
     fc = scenario.faults
     vals = dict(
         dt=dt, rho_max=spec.surface.rho_max, strength=st, depth=dep, mass=mass,
@@ -180,7 +194,8 @@ def _member(scenario: Scenario) -> dict[str, Any]:
     ip[IP.n_ticks], ip[IP.max_iterations], ip[IP.max_segments] = \
         n_ticks, al.params.max_iterations, getattr(est, "max_segments", 0)
     ip[IP.has_noise], ip[IP.slopes] = int(std > 0), int(bool(slopes))
-    ip[IP.ctrl_kind] = CTRL_KINDS.index(scenario.controller_kind)
+    ip[IP.ctrl_kind] = CTRL_KINDS.index(AGENT_KINDS[agent] if agent is not None
+                                        else scenario.controller_kind)
     ip[IP.est_kind] = EST_KINDS.index(scenario.estimator.kind)
     ip[IP.has_faults] = int(source.faults is not None)
     # the law's own parameters (after the base columns of fp) and initial state
@@ -249,6 +264,10 @@ class Model:
         Camera queue capacity (frames in flight, plus margin).
     n_seg : int
         Force segments the estimator can hold (plus margin).
+    agent : str or None
+        ``"force"`` or ``"activation"``: an agent is the controller and gives its
+        action each tick in ``State.ctrl_in`` (:data:`magman.layouts.AGENT_KINDS`);
+        None: the scenarios' controllers.
     """
 
     scenarios: tuple[Scenario, ...]
@@ -267,6 +286,7 @@ class Model:
     cs0: np.ndarray
     n_pend: int
     n_seg: int
+    agent: str | None = None
 
     @property
     def n_members(self) -> int:
@@ -313,6 +333,7 @@ class Model:
             seg_f=z((M, n_seg, B, 2)), scr_f=z((M, n_seg + 2, B, 2)),
             scr_dt=z((M, n_seg + 2)), scr_f2=z((M, n_seg + 2)), applied=z((M, B, 2)),
             est=z((M, B, 4)), cs0=self.cs0.copy(), pid=z((M, 3, 2 * B)), cs=self.cs0.copy(),
+            ctrl_in=z((M, {"force": m2, "activation": K}.get(self.agent, 0))),
             apos=z((M, B, 3)), fdes=z((M, B, 2)), wsG=z((M, m2, K)), wsF=z((M, m2)),
             wsub=np.ones((M, K)), wsstat=z((M, K), dtype=np.int64), wsw=z((M, K)),
             wsM=z((M, m2, m2)), wsr=z((M, m2)), wsy=z((M, m2)), wsws=z((M, K)),
@@ -353,7 +374,9 @@ class State:
       state (a restart after all-off returns to it), ``pid`` (M, 3, 2B) the law's
       PID channels (integral, filtered derivative, previous error;
       :func:`magman.control.pid_channel`), ``cs``
-      (M, NCS) the law's own state (its layout is the controller module's);
+      (M, NCS) the law's own state (its layout is the controller module's),
+      ``ctrl_in`` (M, A) an agent's action of the tick (MuJoCo's ``data.ctrl``;
+      A = 0 without an agent, see :attr:`Model.agent`);
     * allocation ``apos`` (M, B, 3) [m], ``fdes`` (M, B, 2) desired forces [N],
       the solver's work and warm start ``ws*``, its output ``wsout``.
     """
@@ -387,6 +410,7 @@ class State:
     cs0: np.ndarray
     pid: np.ndarray
     cs: np.ndarray
+    ctrl_in: np.ndarray
     apos: np.ndarray
     fdes: np.ndarray
     wsG: np.ndarray
@@ -409,7 +433,7 @@ class State:
         ``plant = (xs, impacts, pwork, wpl)``, ``cam = (pend_t, pend_y)``,
         ``pred = (e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt,
         scr_f2, applied)``, ``alloc = (apos, fdes, wsG, ..., wsout)``,
-        ``sup = (held, sb, ss, sc, sidx, est_prev)``, ``ctrl = (est, cs0, pid, cs)``.
+        ``sup = (held, sb, ss, sc, sidx, est_prev)``, ``ctrl = (est, cs0, pid, cs, ctrl_in)``.
         """
         return (self.ist, self.fst, (self.xs, self.impacts, self.pwork, self.wpl),
                 (self.pend_t, self.pend_y),
@@ -417,7 +441,7 @@ class State:
                  self.seg_f, self.scr_f, self.scr_dt, self.scr_f2, self.applied),
                 self.alloc,
                 (self.held, self.sb, self.ss, self.sc, self.sidx, self.est_prev),
-                (self.est, self.cs0, self.pid, self.cs))
+                (self.est, self.cs0, self.pid, self.cs, self.ctrl_in))
 
     @property
     def alloc(self) -> tuple:
@@ -455,7 +479,8 @@ class History:
         return self.pos.shape[1] > 0
 
 
-def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - the concept
+def compile(scenarios: Scenario | Sequence[Scenario],  # noqa: A001 - the concept
+            agent: str | None = None) -> Model:
     """Compile scenarios of one structure into a :class:`Model` (M = len(scenarios)).
 
     Parameters
@@ -465,6 +490,12 @@ def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - 
         structure (:func:`unsupported_reason`) and the numbers of balls and
         coils and the surface kind (:func:`batch_structure`); parameters and
         seeds may differ.
+    agent : {None, "force", "activation"}
+        An agent instead of the scenarios' controllers (the environments of
+        :mod:`magman.envs`): each tick's action in ``State.ctrl_in`` is the
+        desired forces (B, 2) [N] (the allocation runs at the estimate) or the
+        K coil activations [-].  The controller is then not part of the
+        structure (:func:`plant_side_reason`).
 
     Returns
     -------
@@ -486,6 +517,8 @@ def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - 
     (4, array([0.0037037, 0.0037037, 0.0037037, 0.0037037]))
     >>> state = model.initial_state()   # advanced by magman.batch.run(model, state, 0, k)
     """
+    if agent is not None and agent not in AGENT_KINDS:
+        raise ParameterError(f"agent must be None, 'force' or 'activation', got {agent!r}")
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]
     scenarios = list(scenarios)
@@ -495,7 +528,7 @@ def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - 
     for i, s in enumerate(scenarios):
         if not isinstance(s, Scenario):
             raise ParameterError(f"scenarios[{i}] must be a Scenario, got {type(s).__name__}")
-        why = unsupported_reason(s)
+        why = unsupported_reason(s) if agent is None else plant_side_reason(s)
         if why is not None:
             raise ParameterError(f"scenarios[{i}]: {why}")
         st = batch_structure(s)
@@ -504,7 +537,7 @@ def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - 
         elif st != structure:
             raise ParameterError(f"scenarios[{i}]: (balls, coils, surface kind, size) = {st}, "
                                  f"scenarios[0] has {structure}: one structure per model")
-    q = [_member(s) for s in scenarios]
+    q = [_member(s, agent) for s in scenarios]
     M = len(q)
     B = q[0]["x0"].shape[0]
     noise = np.zeros((M, max(r["n_frames"] for r in q), B + 3, 2))
@@ -530,4 +563,4 @@ def compile(scenarios: Scenario | Sequence[Scenario]) -> Model:  # noqa: A001 - 
         pos0=np.stack([r["pos0"] for r in q]), pcov0=pcov0,
         dt=np.array([r["dt"] for r in q]), n_ticks=ip[:, IP.n_ticks].copy(),
         n_pend=max(r["delay_periods"] for r in q) + 3,
-        n_seg=int(ip[:, IP.max_segments].max()) + 2)
+        n_seg=int(ip[:, IP.max_segments].max()) + 2, agent=agent)

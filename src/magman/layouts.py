@@ -28,8 +28,8 @@ from __future__ import annotations
 from collections import namedtuple
 from typing import Any
 
-__all__ = ["CTRL_KINDS", "ENDED", "EST_KINDS", "FALLBACK", "FP", "FP_TABLE", "FS", "FS_TABLE", "IP",
-           "IP_TABLE", "IS", "IS_TABLE", "RUNNING", "Row", "layout"]
+__all__ = ["AGENT_KINDS", "CTRL_KINDS", "ENDED", "EST_KINDS", "FALLBACK", "FP", "FP_TABLE", "FS",
+           "FS_TABLE", "IP", "IP_TABLE", "IS", "IS_TABLE", "RUNNING", "Row", "layout"]
 
 Row = tuple[str, str, str]
 """One field of a layout: (name, unit, meaning)."""
@@ -163,12 +163,18 @@ FS = layout("FS", FS_TABLE)
 
 CTRL_KINDS: tuple[str, ...] = ("natural_oscillation", "reference_tracking",
                                "trajectory_tracking", "position_hold", "sync_oscillation",
-                               "exit_velocity")
+                               "exit_velocity", "agent_force", "agent_activation")
 """The controller laws of the compiled loop, by scenario ``controller.kind``;
 ``ip[m, IP.ctrl_kind]`` is the index.  A law's own float parameters are the
 columns of ``fp`` after the base layout (``fp[m, len(FP):]``, laid out by the
 controller's module) and its own state is ``State.cs[m]`` (see
-:mod:`magman.compiled`)."""
+:mod:`magman.compiled`).  The last two are no law: an agent (the environments
+of :mod:`magman.envs`) is the controller, and its action of the tick is the
+state's input ``State.ctrl_in[m]`` -- the desired forces (B, 2) [N] that the
+allocation turns into activations, or the K activations [-] themselves."""
+
+AGENT_KINDS: dict[str, str] = {"force": "agent_force", "activation": "agent_activation"}
+"""An agent's action kind -> its entry of :data:`CTRL_KINDS`."""
 
 EST_KINDS: tuple[str, ...] = ("predictor", "observer", "none", "reset")
 """The estimators of the compiled loop, by scenario ``estimator.kind``;

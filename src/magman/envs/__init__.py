@@ -12,12 +12,14 @@ all :class:`magman.envs.platform.PlatformEnv`; keyword arguments of
 
 Vector environments: ``gymnasium.make_vec(ID, num_envs=N, **kwargs)`` gives
 :class:`magman.envs.vector.BatchedPlatformVectorEnv` (the ids' vector entry
-point): all N members stepped in one compiled call on all cores, each
-bit-identical to its own ``PlatformEnv`` (seeded ``seed + i``, next-step
-autoreset, as Gymnasium's SyncVectorEnv).  It serves the simplified plant with
-the camera model, no faults and the predictor (all three shipped scenarios);
-for any other ``scenario=`` the entry point returns Gymnasium's SyncVectorEnv,
-which ``vectorization_mode="sync"`` also forces::
+point): all N members stepped in one compiled call on all cores, the control
+tick of ``simulate()`` with the agent as the controller (supervisor included);
+``PlatformEnv`` is its one member, so each member is bit-identical to its own
+``PlatformEnv`` (seeded ``seed + i``, next-step autoreset, as Gymnasium's
+SyncVectorEnv, which ``vectorization_mode="sync"`` gives).  Both serve the
+compiled structure (the simplified plant, the camera model with the compiled
+faults, every compiled estimator; every shipped scenario but the rendered
+ones); any other ``scenario=`` is refused naming its key::
 
     envs = gym.make_vec("magman/NaturalOscillation-v0", num_envs=1000)
     obs, info = envs.reset(seed=0)

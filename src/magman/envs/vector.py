@@ -1,52 +1,54 @@
-"""A vector environment on the batched loop: N members of one scenario in one compiled call.
+"""A vector environment on the compiled loop: N members of one scenario in one compiled call.
 
 :class:`BatchedPlatformVectorEnv` is ``gymnasium.make_vec(ID, num_envs=N)`` for
-the registered ids (see :mod:`magman.envs`).  Member ``i`` is the
-:class:`magman.envs.platform.PlatformEnv` of the scenario, seeded ``seed + i``
-as Gymnasium's :class:`~gymnasium.vector.SyncVectorEnv` seeds its members, and
-every ``step`` advances all members by one control tick (1/270 s) in ONE call
-of a numba kernel spread over the cores (``numba.prange`` over pairs of
-members).
+the registered ids (see :mod:`magman.envs`), and
+:class:`magman.envs.platform.PlatformEnv` is its one member (N = 1).  The
+members are a compiled model (:func:`magman.compiled.compile` with
+``agent=``): the agent is the controller, and every ``step`` advances all
+members by one control tick (1/270 s) in ONE call of a numba kernel spread
+over the cores (``numba.prange``).
 
-Each member computes what its own ``PlatformEnv`` computes, with the same
-compiled functions and the same IEEE operations in the same order: the camera
-model (:func:`magman.member_steps.camera_tick`, the noise pre-drawn with the member's
-own generator in the order the camera model draws it), the delay-compensating
-predictor (:func:`magman.member_steps.predictor_update`), the exact allocation at the
-estimate (:func:`magman.allocation.allocate_kernel`), the activation map and the
-allocation-free plant step (:func:`magman.dynamics.simplified.simplified_advance_into`).
-Observations, ``terminated`` and ``truncated`` are therefore bit-identical to
-the sync vector env's; the reward is computed vectorised over the members with
-the numpy expressions of :class:`magman.envs.platform.TaskReward` (see
-:data:`REWARD_RTOL` for its bound; ``tests/test_envs_vector.py`` checks both).
+Each member runs the control tick of ``simulate()``, the very compiled
+functions of :mod:`magman.batch` (:func:`~magman.batch.sense_tick`: the camera
+model with any compiled ``[faults]``; :func:`~magman.batch.act_tick`: the
+supervisor's gate and verdict, the scenario's estimator and its reset, then the
+agent's action instead of the controller law -- the desired forces, which the
+exact allocation turns into activations at the estimate, or the activations
+themselves -- and the coil weights) and the plant
+(:func:`magman.member_steps.advance_one`).  With the supervisor included, a
+lost ball switches every coil off whatever the action (``info["activations"]``
+says what the coils got).  Fed the forces (or activations) that ``simulate()``
+asked for, a member therefore reproduces ``simulate()``'s run bit for bit
+(``tests/test_envs_vector.py``).
 
-With ``action="activation"`` the estimator is not run: nothing the agent or
-``info`` sees depends on it there (the observation is the measurement, its
-age and the action; the coils get the action), so skipping it changes no
-output.
+Observation (float64, flat): for every ball the newest delivered measurement
+(x, y) [m] (the initial position until the first frame arrives), then its age
+[s] (now minus its capture time), then the previous action.  Never the true
+state; ``info`` carries the truth (``true_positions_m``) for analysis.  The
+reward is :class:`magman.envs.reward.TaskReward`.  ``terminated`` when a ball
+leaves the surface; ``truncated`` at the scenario's duration.
 
 Autoreset follows Gymnasium's ``AutoresetMode.NEXT_STEP`` as SyncVectorEnv
 does: the ``step`` after a member's episode ended resets that member (its
 action ignored; reward 0, both flags False, its ``info`` the reset's).  A
 member reset without a seed restarts with the seed it had (its episode
-repeats), as ``PlatformEnv.reset()`` does.  ``info`` holds the truth of every
-member as SyncVectorEnv batches ``PlatformEnv``'s info (each key with its
-``_key`` mask).
+repeats).  ``info`` holds the truth of every member as SyncVectorEnv batches
+``PlatformEnv``'s info (each key with its ``_key`` mask).
 
-Supported structure: the simplified plant, ``sensor.mode = "model"``, no
-``[faults]``, ``estimator.kind = "predictor"``.  Others raise
-:class:`magman.params.ParameterError`; ``gym.make_vec(..., vectorization_mode=
-"sync")`` serves them (and the registered vector entry point falls back to it).
+Supported structure: what :func:`magman.compiled.plant_side_reason` accepts
+(the simplified plant, ``sensor.mode = "model"``, the compiled faults, any
+compiled estimator); others raise :class:`magman.params.ParameterError`
+naming the key (``simulate()`` runs them with the scenario's controller).
 ``render()`` returns the first member's camera view.
 
 Memory: the camera noise of a whole episode is drawn at reset, N x (duration
-x f_cam + 3) x B x 2 doubles (1000 members of the 20 s demo: 14 MB).
+x f_cam + 3) x (B + 3) x 2 doubles (1000 members of the 20 s demo: 44 MB).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
+from dataclasses import fields, replace
 from typing import Any
 
 import numba as nb
@@ -54,58 +56,40 @@ import numpy as np
 
 try:
     import gymnasium as gym
+    from gymnasium import spaces
     from gymnasium.vector import AutoresetMode, VectorEnv
     from gymnasium.vector.utils import batch_space
 except ImportError as exc:  # pragma: no cover - the optional extra
     raise ImportError("magman.envs needs gymnasium: pip install 'magman[rl]'") from exc
 
-from magman.allocation import allocate_kernel
-from magman.coilfield import activations_to_weights_kernel
-from magman.compiled import FP, FS_TABLE, IP, IS, IS_TABLE, layout, plant_side_reason
+from magman.batch import act_tick, sense_tick
+from magman.compiled import IS, compile, member_draws, plant_side_reason
 from magman.dynamics import EVENTS
-from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, simplified_advance_into
-from magman.envs.platform import COLLISION_PENALTY, PlatformEnv
-from magman.member_steps import camera_tick, drop_due, predictor_update
-from magman.metrics import Y_BAND_M
+from magman.envs.reward import TaskReward
+from magman.layouts import ENDED, FP, layout
+from magman.member_steps import advance_one
 from magman.params import ParameterError
 from magman.scenario import Scenario, builtin_scenario
-from magman.surface import profile_eval, surface_local
+from magman.surface import Bowl, surface_local
 
-__all__ = ["REWARD_RTOL", "BatchedPlatformVectorEnv", "unsupported_reason"]
+__all__ = ["BatchedPlatformVectorEnv", "env_spaces", "render_view", "unsupported_reason"]
 
-# -- the env's own state columns, after the batched loop's ------------------------------
-ISE = layout("ISEnv", IS_TABLE + (
+ENV = layout("ENV", (
     ("tick", "-", "control ticks of the episode so far"),
-    ("n_due", "-", "frames delivered at this tick, not yet given to the estimator"),
+    ("n_due", "-", "frames delivered at this tick, not yet given to the control step"),
     ("collisions", "-", "ball-ball impacts in the episode"),
-    ("error", "-", "nonzero: the member left the camera model's nominal timing"),
+    ("new_impacts", "-", "impacts of the last tick"),
+    ("event", "-", "the plant's event code of the last tick (magman.dynamics.EVENTS)"),
+    ("error", "-", "nonzero: the member left the compiled path (1 camera, 2 control step)"),
 ))
-"""Columns of the env's integer state: :data:`magman.compiled.IS` and its own."""
-FSE = layout("FSEnv", FS_TABLE + (
-    ("t", "s", "the member's time"),
-    ("last_meas_capture", "s", "capture time of the newest measurement"),
-))
-"""Columns of the env's float state: :data:`magman.compiled.FS` and its own."""
+"""Columns of the env's own integer state ``env_i`` (M, len(ENV))."""
 
-REWARD_RTOL = 1e-12
-"""Bound on |reward - PlatformEnv's reward| relative to the reward's scale [-].
-
-The reward of a tick is dt times a sum of at most 2 B terms (B balls), each a
-product or quotient of at most three rounded operands.  Computed over the
-members' axis, numpy may group the ball sums and the row dot products
-differently from the one-member expressions (pairwise or vector loops), so the
-two values differ by at most about (2 B + 3) u times dt times the sum of the
-terms' magnitudes (the standard bound for a reordered sum; u = 2^-53 ~ 1.1e-16).
-With B <= 2 that is 7 u ~ 8e-16 of the scale; 1e-12 leaves three orders of
-margin for the few extra roundings of the row norms, and any change of the
-reward larger than 1e-12 of its scale fails.  The scale is dt * (sum of
-|speed terms| + sum of (distance / 5 mm)^2) + 10 * impacts, see
-:meth:`BatchedPlatformVectorEnv.reward_scale`.  (Observed on the shipped ids:
-the two are equal bit for bit.)"""
+_STEP, _RESET, _KEEP = 0, 1, 2
+"""What the kernel does with a member: a step with its action, a reset, nothing."""
 
 
 def unsupported_reason(scenario: Scenario) -> str | None:
-    """Why ``scenario`` cannot run in the batched vector env (None: it can).
+    """Why ``scenario`` cannot run in the environments (None: it can).
 
     Names the scenario key and its value (the agent is the controller, so only
     the plant, camera and estimator matter: :func:`magman.compiled.plant_side_reason`).
@@ -113,21 +97,43 @@ def unsupported_reason(scenario: Scenario) -> str | None:
     return plant_side_reason(scenario)
 
 
+def env_spaces(scenario: Scenario, action: str) -> tuple[spaces.Box, spaces.Box, float]:
+    """One member's (action space, observation space, force limit [N]).
+
+    ``action="force"``: the desired in-plane forces (2 B,) [N] within +-0.2 N
+    scaled to the ball; ``"activation"``: the K coil activations in [0, 1].
+    """
+    p = scenario.platform
+    n = scenario.initial.n_balls
+    limit = 0.2 * p.ball.force_scale
+    if action == "force":
+        act = spaces.Box(-limit, limit, (2 * n,), np.float64)
+    else:
+        act = spaces.Box(0.0, 1.0, (p.coils.n_coils,), np.float64)
+    reach = p.surface.build_radius_m + 0.05
+    low = np.concatenate([np.full(2 * n, -reach), [0.0], act.low])
+    high = np.concatenate([np.full(2 * n, reach), [scenario.duration_s + 1.0], act.high])
+    return act, spaces.Box(low, high, (2 * n + 1 + act.shape[0],), np.float64), limit
+
+
 # -- the compiled step ------------------------------------------------------------------
 
 @nb.njit(cache=True)
-def _sense(m: int, t: float, kind: int, model: tuple, state: tuple, camera: bool) -> None:
-    """PlatformEnv._sense of member m at t: truth, camera poll, newest measurement."""
+def _sense(m: int, k: int, kind: int, model: tuple, state: tuple, env: tuple,
+           camera: bool) -> None:
+    """Member m at tick k: its truth, the frames the camera delivers, the newest measurement.
+
+    The measurement is the newest delivered frame (as delivered, before the
+    supervisor's gate) with a finite ball: its finite balls replace the held
+    ones.  ``camera`` False (a terminated tick): nothing is delivered.
+    """
+    env_i, env_f, last_meas, prev_a, obs, cen, vel = env
     sp = model[2]
-    ist, fst, plant, cam, pred, alloc, env = state
-    last_meas, prev_a, obs, cen, vel, u, new_imp, event = env
-    pend_t, pend_y = cam
+    x = state[2][0][m]
+    pend_t, pend_y = state[3]
     p = sp[m]
-    s = ist[m]
-    g = fst[m]
-    x = plant[0][m]
     B = x.shape[0]
-    for b in range(B):  # SimplifiedModel.kinematics (_observe_kernel)
+    for b in range(B):  # the centre and its velocity on the surface (SimplifiedModel.kinematics)
         h, hx, hy, _, _, _ = surface_local(kind, p, x[b, 0], x[b, 1])
         cen[m, b, 0] = x[b, 0]
         cen[m, b, 1] = x[b, 1]
@@ -135,220 +141,106 @@ def _sense(m: int, t: float, kind: int, model: tuple, state: tuple, camera: bool
         vel[m, b, 0] = x[b, 2]
         vel[m, b, 1] = x[b, 3]
         vel[m, b, 2] = hx * x[b, 2] + hy * x[b, 3]
-    if not camera:  # a terminated tick delivers nothing
-        s[ISE.n_due] = 0
+    env_i[m, ENV.n_due] = 0
+    if not camera:
         return
-    n_due = camera_tick(m, t, model, s, x, cam)
+    n_due = sense_tick(m, k, model, state)
     if n_due < 0:  # queue overflow / out-of-order delivery: impossible at a fixed delay
-        s[ISE.error] = 1
-        n_due = 0
-    s[ISE.n_due] = n_due
+        env_i[m, ENV.error] = 1
+        return
+    env_i[m, ENV.n_due] = n_due
     for j in range(n_due):
         c = pend_t[m, j, 0]
         any_ok = False
         for b in range(B):
-            if math.isfinite(pend_y[m, j, b, 0]) and math.isfinite(pend_y[m, j, b, 1]):
+            if np.isfinite(pend_y[m, j, b, 0]) and np.isfinite(pend_y[m, j, b, 1]):
                 any_ok = True
-        if any_ok and c >= g[FSE.last_meas_capture]:
+        if any_ok and c >= env_f[m, 0]:
             for b in range(B):
-                if math.isfinite(pend_y[m, j, b, 0]) and math.isfinite(pend_y[m, j, b, 1]):
+                if np.isfinite(pend_y[m, j, b, 0]) and np.isfinite(pend_y[m, j, b, 1]):
                     last_meas[m, b, 0] = pend_y[m, j, b, 0]
                     last_meas[m, b, 1] = pend_y[m, j, b, 1]
-            g[FSE.last_meas_capture] = c
+            env_f[m, 0] = c
 
 
 @nb.njit(cache=True)
-def _observe(m: int, t: float, g: np.ndarray, last_meas: np.ndarray, prev_a: np.ndarray,
-             lim: float, age_max: float, obs: np.ndarray) -> None:
-    """PlatformEnv._obs: clipped measurement, its age [s], the previous action."""
+def _observe(m: int, t: float, env: tuple, lim: float, age_max: float) -> None:
+    """The agent's observation: clipped measurement, its age [s], the previous action."""
+    env_i, env_f, last_meas, prev_a, obs, cen, vel = env
     B = last_meas.shape[1]
     for b in range(B):
         obs[m, 2 * b] = min(max(last_meas[m, b, 0], -lim), lim)
         obs[m, 2 * b + 1] = min(max(last_meas[m, b, 1], -lim), lim)
-    obs[m, 2 * B] = min(max(t - g[FSE.last_meas_capture], 0.0), age_max)
+    obs[m, 2 * B] = min(max(t - env_f[m, 0], 0.0), age_max)
     for i in range(prev_a.shape[1]):
         obs[m, 2 * B + 1 + i] = prev_a[m, i]
 
 
-_STEP, _RESET, _KEEP = 0, 1, 2
-"""What the kernel does with a member: a step with its action, a reset, nothing."""
-
-
 @nb.njit(cache=True)
-def _before_plant(m: int, do_reset: bool, force_mode: bool, kind: int, model: tuple,
-                  envc: tuple, actions: np.ndarray, state: tuple) -> bool:
-    """PlatformEnv.reset() of member m (returns False), or its step up to the plant (True).
-
-    The step: the estimator on the frames delivered at t, the allocation at
-    its estimate (or the activations given), the coil weights into wpl[m].
-    ``envc`` = (lim, age_max, x0, pos0, pcov0), the env's constants.
-    """
-    fp, ip, sp, coils, axes, noise = model
-    lim, age_max, x0, pos0, pcov0 = envc
-    ist, fst, plant, cam, pred, alloc, env = state
-    xs, impacts, pwork, wpl = plant
-    e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
-    apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
-    last_meas, prev_a, obs, cen, vel, u, new_imp, event = env
-    f = fp[m]
-    p = sp[m]
-    s = ist[m]
-    g = fst[m]
-    x = xs[m]
-    B = x.shape[0]
-    cxy_c = coils[m, 1]
-    K = cxy_c.shape[0]
-    new_imp[m] = 0
-    event[m] = 0
-    if do_reset:
-        # a fresh plant, source, estimator and allocator (PlatformEnv.reset)
-        for j in range(s.shape[0]):
-            s[j] = 0
-        for j in range(g.shape[0]):
-            g[j] = 0.0  # t_last = 0, z_t unset (IS.has_z = 0), t = 0, last capture 0
-        impacts[m, 0] = 0
-        for b in range(B):
-            for j in range(x.shape[1]):
-                x[b, j] = x0[b, j]
-            for j in range(2):
-                e_pos[m, b, j] = pos0[b, j]
-                z_pos[m, b, j] = pos0[b, j]
-                e_vel[m, b, j] = 0.0
-                z_vel[m, b, j] = 0.0
-                applied[m, b, j] = 0.0
-                last_meas[m, b, j] = pos0[b, j]
-        for i in range(2):
-            for j in range(2):
-                pcov[m, i, j] = pcov0[i, j]
-        for i in range(prev_a.shape[1]):
-            prev_a[m, i] = 0.0
-        wsG[m, :, :] = 0.0
-        wsF[m, :] = 0.0
-        wsub[m, :] = 1.0
-        wsstat[m, :] = 0
-        wsw[m, :] = 0.0
-        wsM[m, :, :] = 0.0
-        wsr[m, :] = 0.0
-        wsy[m, :] = 0.0
-        wsws[m, :] = 0.0
-        wsgn[m, :] = 0.0
-        wse[m, :] = 0.0
-        wsout[m, :] = 0.0
-        _sense(m, 0.0, kind, model, state, True)
-        _observe(m, 0.0, g, last_meas, prev_a, lim, age_max, obs)
-        return False
-    t = g[FSE.t]
-    n_due = s[ISE.n_due]
-    if force_mode:
-        if not predictor_update(m, t, n_due, kind, model, s, g, cam, pred):
-            s[ISE.error] = 2  # an interval that is not one control period: impossible here
-        for b in range(B):
-            ex, ey = e_pos[m, b, 0], e_pos[m, b, 1]
-            apos[m, b, 0] = ex
-            apos[m, b, 1] = ey
-            apos[m, b, 2] = profile_eval(kind, p, math.hypot(ex, ey))[0]
-            fdes[m, b, 0] = actions[m, 2 * b]
-            fdes[m, b, 1] = actions[m, 2 * b + 1]
-        _, _, flag = allocate_kernel(
-            apos[m], fdes[m], (cxy_c, f[FP.alloc_strength], f[FP.alloc_depth]),
-            (f[FP.alloc_lambda], f[FP.alloc_exclusion], ip[m, IP.max_iterations],
-             f[FP.alloc_q], f[FP.alloc_c3], f[FP.alloc_tiny]), s[IS.has_solution] != 0,
-            (wsG[m], wsF[m], wsub[m], wsstat[m], wsw[m], wsM[m], wsr[m], wsy[m], wsws[m],
-             wsgn[m], wse[m], wsout[m]))
-        # Allocator.solve: warm start only after a valid one
-        s[IS.has_solution] = 1 if flag < 2 else 0
-        out = wsout[m]
-        for i in range(K):
-            u[m, i] = min(max(out[i], 0.0), 1.0)
-        for b in range(B):
-            applied[m, b, 0] = out[2 * K + 2 * b]
-            applied[m, b, 1] = out[2 * K + 2 * b + 1]
-    else:
-        for i in range(K):
-            u[m, i] = actions[m, i]
-    # the delivered frames leave the source's queue
-    drop_due(m, n_due, s, cam)
-    s[ISE.n_due] = 0
-    activations_to_weights_kernel(u[m], f[FP.act_q], f[FP.act_c3], wpl[m])
-    return True
-
-
-@nb.njit(cache=True)
-def _plant(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray, new_imp: np.ndarray
-           ) -> int:
-    """SimplifiedModel.advance of member m over one control tick; the event code."""
-    fp, ip, sp, coils, axes, noise = model
-    xs, impacts, pwork, wpl = plant
-    f = fp[m]
-    gvec = np.empty(3)
-    gvec[0], gvec[1], gvec[2] = f[FP.gx], f[FP.gy], f[FP.gz]
+def _member(m: int, mode: int, kind: int, model: tuple, state: tuple, env: tuple,
+            limits: tuple) -> None:
+    """A reset (at tick 0) or a step of member m; its state was reset by the caller."""
+    env_i, env_f, last_meas, prev_a, obs, cen, vel = env
+    lim, age_max = limits
+    dt = model[0][m, FP.dt]
+    ist, plant = state[0], state[2]
+    ctrl_in = state[7][4]
+    if mode == _RESET:
+        for j in range(env_i.shape[1]):
+            env_i[m, j] = 0
+        env_f[m, 0] = 0.0
+        last_meas[m] = state[4][0][m]  # the estimator's start: the initial positions
+        prev_a[m] = 0.0
+        _sense(m, 0, kind, model, state, env, True)
+        _observe(m, 0.0, env, lim, age_max)
+        return
+    k = env_i[m, ENV.tick]
+    env_i[m, ENV.new_impacts] = 0
+    env_i[m, ENV.event] = 0
+    if not act_tick(m, k, env_i[m, ENV.n_due], kind, model, state):
+        env_i[m, ENV.error] = 2
+        return
+    impacts = plant[1]
     before = impacts[m, 0]
-    code = simplified_advance_into(
-        xs[m], wpl[m], (f[FP.dt], f[FP.physics_dt], f[FP.rho_max]), kind, sp[m],
-        (coils[m, 0], f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec,
-         f[FP.friction_b], f[FP.rolling_resistance]),
-        (f[FP.attraction], f[FP.ball_radius], f[FP.restitution]), impacts[m], pwork[m])
-    new_imp[m] = impacts[m, 0] - before
-    ist[m, ISE.collisions] += new_imp[m]
-    return code
-
-
-@nb.njit(cache=True)
-def _after_plant(m: int, code: int, kind: int, model: tuple, envc: tuple, actions: np.ndarray,
-                 state: tuple) -> None:
-    """The rest of PlatformEnv.step: the clock, the camera (unless terminated), the observation."""
-    fp = model[0]
-    lim, age_max = envc[0], envc[1]
-    ist, fst = state[0], state[1]
-    last_meas, prev_a, obs, cen, vel, u, new_imp, event = state[6]
-    s = ist[m]
-    g = fst[m]
-    k = s[ISE.tick] + 1
-    s[ISE.tick] = k
-    t = k * fp[m, FP.dt]
-    g[FSE.t] = t
+    advance_one(m, kind, model, plant, ist)
+    env_i[m, ENV.new_impacts] = impacts[m, 0] - before
+    env_i[m, ENV.collisions] += impacts[m, 0] - before
+    ended = ist[m, IS.status] == ENDED
+    if ended:
+        env_i[m, ENV.event] = ist[m, IS.event]
+    k += 1
+    env_i[m, ENV.tick] = k
     for i in range(prev_a.shape[1]):
-        prev_a[m, i] = actions[m, i]
-    event[m] = code
-    _sense(m, t, kind, model, state, code == 0)
-    _observe(m, t, g, last_meas, prev_a, lim, age_max, obs)
+        prev_a[m, i] = ctrl_in[m, i]
+    _sense(m, k, kind, model, state, env, not ended)
+    _observe(m, k * dt, env, lim, age_max)
 
 
 @nb.njit(parallel=True, cache=True)
-def _step_members(mode: np.ndarray, force_mode: bool, kind: int, model: tuple, envc: tuple,
-                  actions: np.ndarray, state: tuple) -> None:  # pragma: no cover - compiled
-    # members in pairs on the cores, each pair's plants one after the other
+def _step_members(mode: np.ndarray, kind: int, model: tuple, state: tuple, env: tuple,
+                  limits: tuple) -> None:  # pragma: no cover - compiled
     # A parallel loop takes arrays, not tuples of them: the leaves go in, each
-    # pair rebuilds the same tuples.
+    # member rebuilds the same tuples.
     fp, ip, sp, coils, axes, noise = model
-    lim, age_max, x0, pos0, pcov0 = envc
-    ist, fst, plant, cam, pred, alloc, env = state
+    ist, fst, plant, cam, pred, alloc, sup, ctrl = state
     xs, impacts, pwork, wpl = plant
     pend_t, pend_y = cam
     e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
     apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout = alloc
-    last_meas, prev_a, obs, cen, vel, u, new_imp, event = env
-    M = xs.shape[0]
-    for i in nb.prange((M + 1) // 2):
-        mdl = (fp, ip, sp, coils, axes, noise)
-        ec = (lim, age_max, x0, pos0, pcov0)
-        pl = (xs, impacts, pwork, wpl)
-        st = (ist, fst, pl, (pend_t, pend_y),
-              (e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied),
-              (apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse, wsout),
-              (last_meas, prev_a, obs, cen, vel, u, new_imp, event))
-        ma, mb = 2 * i, 2 * i + 1
-        ra = rb = False
-        if mode[ma] != _KEEP:
-            ra = _before_plant(ma, mode[ma] == _RESET, force_mode, kind, mdl, ec, actions, st)
-        if mb < M and mode[mb] != _KEEP:
-            rb = _before_plant(mb, mode[mb] == _RESET, force_mode, kind, mdl, ec, actions, st)
-        ca = _plant(ma, kind, mdl, pl, ist, new_imp) if ra else 0
-        cb = _plant(mb, kind, mdl, pl, ist, new_imp) if rb else 0
-        if ra:
-            _after_plant(ma, ca, kind, mdl, ec, actions, st)
-        if rb:
-            _after_plant(mb, cb, kind, mdl, ec, actions, st)
+    held, sb, ss, sc, sidx, est_prev = sup
+    est, cs0, pid, cs, ctrl_in = ctrl
+    env_i, env_f, last_meas, prev_a, obs, cen, vel = env
+    for m in nb.prange(fp.shape[0]):
+        if mode[m] == _KEEP:
+            continue
+        _member(m, mode[m], kind, (fp, ip, sp, coils, axes, noise),
+                (ist, fst, (xs, impacts, pwork, wpl), (pend_t, pend_y),
+                 (e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2,
+                  applied),
+                 (apos, fdes, wsG, wsF, wsub, wsstat, wsw, wsM, wsr, wsy, wsws, wsgn, wse,
+                  wsout),
+                 (held, sb, ss, sc, sidx, est_prev), (est, cs0, pid, cs, ctrl_in)),
+                (env_i, env_f, last_meas, prev_a, obs, cen, vel), limits)
 
 
 # -- the environment ----------------------------------------------------------------------
@@ -387,159 +279,76 @@ class BatchedPlatformVectorEnv(VectorEnv):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
                 or num_envs < 1:
             raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        # The member's own env: validates the options and builds every object
-        # whose parameters the kernel reads (the very ones PlatformEnv steps with).
-        tpl = PlatformEnv(scenario, action=action, render_mode=render_mode,
-                          duration_s=duration_s)
-        why = unsupported_reason(tpl.scenario)
+        if action not in ("force", "activation"):
+            raise ParameterError(f"action must be 'force' or 'activation', got {action!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ParameterError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        s = builtin_scenario(scenario) if isinstance(scenario, str) else scenario
+        if duration_s is not None:
+            s = s.replace(duration_s=float(duration_s))
+        why = unsupported_reason(s)
         if why is not None:
-            raise ParameterError(f"{why}; gymnasium.make_vec(..., vectorization_mode='sync') "
-                                 f"runs any scenario")
-        tpl.reset()
-        self._tpl = tpl
-        self.num_envs = int(num_envs)
-        self.scenario = tpl.scenario
+            raise ParameterError(f"{why}: the environments run the compiled loop; "
+                                 f"simulate() runs this scenario with its own controller")
+        M = self.num_envs = int(num_envs)
+        self.scenario = s
         self.action_mode = action
         self.render_mode = render_mode
-        self.single_observation_space = tpl.observation_space
-        self.single_action_space = tpl.action_space
-        self.observation_space = batch_space(tpl.observation_space, self.num_envs)
-        self.action_space = batch_space(tpl.action_space, self.num_envs)
-        self.dt = tpl.dt
-        self.n_ticks = tpl.n_ticks
-        self.n_balls = tpl.n_balls
-        self.n_coils = tpl.n_coils
-        self._build_params(tpl)
-        self._build_state()
-        self._seeds = [int(tpl.scenario.seed)] * self.num_envs
-        self._noise_seeds: list[int | None] = [None] * self.num_envs
-        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
-        self._started = False
-
-    # -- parameters (read from the objects PlatformEnv steps with) -------------------------
-
-    def _build_params(self, tpl: PlatformEnv) -> None:
-        s = tpl.scenario
+        act, ob, self.force_limit = env_spaces(s, action)
+        self.single_action_space, self.single_observation_space = act, ob
+        self.action_space = batch_space(act, M)
+        self.observation_space = batch_space(ob, M)
         p = s.platform
-        plant, est, al, cam = tpl.plant, tpl.estimator, tpl.allocator, tpl.source.camera
-        spec = tpl.plant_spec
-        kind, sparams, cxy, st, dep, mass, inert, gv, b, mu, ca = plant._args()
-        e_inert, e_b, slopes, e_kind, e_params, k_grav = est.model._kernel_consts
-        surf = tpl.surface  # the allocation's heights at the estimate
-        sparams = np.asarray(sparams, dtype=float)
-        same = surf.kind == kind and np.array_equal(np.asarray(surf.params, float), sparams)
-        if slopes:
-            same = same and e_kind == kind and np.array_equal(np.asarray(e_params, float),
-                                                              sparams)
-        if not same:  # pragma: no cover - all three are Bowl(...).centre(r_ball)
-            raise ParameterError("the batched vector env needs the plant, estimator and "
-                                 "allocation on one surface")
-        fp = np.zeros(len(FP))
-        vals = dict(
-            dt=tpl.dt, rho_max=spec.surface.rho_max, strength=st, depth=dep, mass=mass,
-            inertance=inert, friction_b=b, rolling_resistance=mu, attraction=ca,
-            ball_radius=spec.ball.radius_m, restitution=spec.plant.restitution,
-            physics_dt=spec.physics_dt_s, act_q=p.coils.f_quad * p.coils.i_max_a**2,
-            act_c3=p.coils.f_cubic * p.coils.i_max_a**3, cam_period=cam.period_s,
-            cam_delay=cam.delay_s, est_inertance=e_inert, est_friction_b=e_b,
-            est_k_grav=k_grav, est_r=est.r, est_force_var=est.force_var,
-            est_rel_var=est.rel_var, alloc_strength=al.model.strength,
-            alloc_depth=al.model.depth_m, alloc_lambda=al.params.regularization,
-            alloc_exclusion=al.params.exclusion_radius_m, alloc_q=al._q, alloc_c3=al._c3,
-            alloc_tiny=al._tiny)  # the supervisor's and controller's columns stay 0: unused
-        for name, v in vals.items():
-            fp[getattr(FP, name)] = v
-        fp[FP.gx], fp[FP.gy], fp[FP.gz] = np.asarray(gv, dtype=float)
-        M = self.num_envs
-        # every member's row (the batched loop's layout; the members share them here)
-        self._fp = np.ascontiguousarray(np.tile(fp, (M, 1)))
-        ip = np.zeros(len(IP), dtype=np.int64)
-        ip[IP.n_ticks], ip[IP.max_iterations], ip[IP.max_segments] = \
-            tpl.n_ticks, al.params.max_iterations, est.max_segments
-        self._std = float(cam.sensor.noise_std_m)
-        ip[IP.has_noise], ip[IP.slopes] = int(self._std > 0), int(bool(slopes))
-        self._ip = np.ascontiguousarray(np.tile(ip, (M, 1)))
-        self._kind = int(kind)
-        self._sp = np.ascontiguousarray(np.tile(sparams, (M, 1)))
-        coils = np.stack([np.asarray(cxy, dtype=float), np.asarray(al._coil_xy, dtype=float)])
-        self._coils = np.ascontiguousarray(np.broadcast_to(coils, (M,) + coils.shape))
-        pos0, vel0, spin0 = s.initial.arrays()
-        self._pos0 = np.ascontiguousarray(np.asarray(pos0, dtype=float)[:, :2])
-        self._x0 = np.ascontiguousarray(plant.initial_state(pos0, vel0, spin=spin0))
-        self._pcov0 = np.ascontiguousarray(est.p, dtype=float)  # diag(r, 0.5^2) after reset
-        self._lim = float(tpl.observation_space.high[0])
-        self._age_max = float(tpl.observation_space.high[2 * tpl.n_balls])
-        self._n_frames = int(tpl.n_ticks * tpl.dt / cam.period_s) + 3
-        self._n_pend = int(math.ceil(cam.delay_s / cam.period_s)) + 3
-        self._n_seg = int(est.max_segments) + 2
-        # the reward (TaskReward's constants; the tracking reference per tick index)
-        rf = tpl.reward_fn
-        self._reward_fn = rf
-        self._ref = None
-        if rf.kind == "tracking":
-            self._ref = np.stack([_reference(rf, k * tpl.dt) for k in range(tpl.n_ticks + 1)])
-
-    def _build_state(self) -> None:
-        M, B, K = self.num_envs, self.n_balls, self.n_coils
-        m2 = 2 * B
-        A = self.single_action_space.shape[0]
+        self.dt = 1.0 / p.rates.control_rate_hz
+        self.n_balls = s.initial.n_balls
+        self.n_coils = p.coils.n_coils
+        self.surface = Bowl(p.surface).centre(p.ball.radius_m)
+        one = compile(s, agent=action)
+        self.n_ticks = int(one.n_ticks[0])
+        # M copies of the member; each member's draws follow its own seed (reset)
+        self.model = replace(one, scenarios=(s,) * M, **{
+            f.name: np.ascontiguousarray(np.repeat(getattr(one, f.name), M, axis=0))
+            for f in fields(one) if isinstance(getattr(one, f.name), np.ndarray)})
+        self._fresh = self.model.initial_state()
+        self.state = self.model.initial_state()
+        B, A = self.n_balls, act.shape[0]
         z = np.zeros
-        self._st = dict(
-            xs=z((M,) + self._x0.shape), impacts=z((M, 1), dtype=np.int64),
-            pwork=z((M, ADVANCE_WORK_SLOTS, B, 4)), wpl=z((M, K)),
-            ist=z((M, len(ISE)), dtype=np.int64), fst=z((M, len(FSE))),
-            pend_t=z((M, self._n_pend, 2)), pend_y=z((M, self._n_pend, B, 2)),
-            e_pos=z((M, B, 2)), e_vel=z((M, B, 2)), z_pos=z((M, B, 2)), z_vel=z((M, B, 2)),
-            pcov=z((M, 2, 2)), seg_t=z((M, self._n_seg, 2)), seg_f=z((M, self._n_seg, B, 2)),
-            scr_f=z((M, self._n_seg + 2, B, 2)), scr_dt=z((M, self._n_seg + 2)),
-            scr_f2=z((M, self._n_seg + 2)), applied=z((M, B, 2)), apos=z((M, B, 3)),
-            fdes=z((M, B, 2)), wsG=z((M, m2, K)), wsF=z((M, m2)), wsub=np.ones((M, K)),
-            wsstat=z((M, K), dtype=np.int64), wsw=z((M, K)), wsM=z((M, m2, m2)),
-            wsr=z((M, m2)), wsy=z((M, m2)), wsws=z((M, K)), wsgn=z((M, K)), wse=z((M, m2)),
-            wsout=z((M, 2 * K + 3 * B)), last_meas=z((M, B, 2)), prev_a=z((M, A)),
-            obs=z((M, self.single_observation_space.shape[0])), cen=z((M, B, 3)),
-            vel=z((M, B, 3)), u=z((M, K)), new_imp=z(M, dtype=np.int64),
-            event=z(M, dtype=np.int64))
-        self._noise = z((M, self._n_frames, B, 2))
-        self._actions = z((M, A))
-        st = self._st
-        # the kernels' tuples (magman.member_steps): the batched loop's model (no
-        # controller axes: the agent is the controller) and state groups, and the env's
-        self._model = (self._fp, self._ip, self._sp, self._coils, z((M, B, 4)), self._noise)
-        self._envc = (self._lim, self._age_max, self._x0, self._pos0, self._pcov0)
-        self._state = (
-            st["ist"], st["fst"], (st["xs"], st["impacts"], st["pwork"], st["wpl"]),
-            (st["pend_t"], st["pend_y"]),
-            tuple(st[k] for k in ("e_pos", "e_vel", "z_pos", "z_vel", "pcov", "seg_t", "seg_f",
-                                  "scr_f", "scr_dt", "scr_f2", "applied")),
-            tuple(st[k] for k in ("apos", "fdes", "wsG", "wsF", "wsub", "wsstat", "wsw", "wsM",
-                                  "wsr", "wsy", "wsws", "wsgn", "wse", "wsout")),
-            tuple(st[k] for k in ("last_meas", "prev_a", "obs", "cen", "vel", "u", "new_imp",
-                                  "event")))
-
-    def _draw_noise(self, members: np.ndarray) -> None:
-        # The camera model's noise, drawn with the member's own generator in the
-        # order ModelSensor draws it (one (B, 2) block per frame): one call of
-        # the same stream.  Only when the member's seed changed.
-        for i in np.flatnonzero(members):
-            seed = self._seeds[i]
-            if self._noise_seeds[i] == seed:
-                continue
-            if self._std > 0:
-                rng = np.random.default_rng(seed)
-                self._noise[i] = rng.normal(0.0, self._std, size=self._noise.shape[1:])
-            self._noise_seeds[i] = seed
+        self._env = (z((M, len(ENV)), dtype=np.int64), z((M, 1)), z((M, B, 2)), z((M, A)),
+                     z((M, ob.shape[0])), z((M, B, 3)), z((M, B, 3)))
+        self._limits = (float(ob.high[0]), float(ob.high[2 * B]))
+        self.reward_fn = TaskReward(s, self.n_ticks)
+        self._seeds = [int(s.seed)] * M
+        self._drawn: list[int | None] = [int(s.seed)] * M  # the seed of each member's draws
+        self._autoreset = np.zeros(M, dtype=np.bool_)
+        self._started = False
+        self._view: dict[str, Any] = {}
 
     # -- the kernel ------------------------------------------------------------------
 
     def _run(self, mode: np.ndarray) -> None:
-        a = self._st
-        _step_members(mode, self.action_mode == "force", self._kind, self._model, self._envc,
-                      self._actions, self._state)
-        err = a["ist"][:, ISE.error]
-        if np.any(err):  # pragma: no cover - the camera's fixed delay rules it out
-            raise RuntimeError(f"member {int(np.flatnonzero(err)[0])} left the camera "
-                               f"model's nominal timing (code {int(err.max())})")
+        reset = np.flatnonzero(mode == _RESET)
+        for i in reset:
+            self._restart(int(i))
+        _step_members(mode, self.model.kind, self.model.arrays, self.state.arrays, self._env,
+                      self._limits)
+        err = self._env[0][:, ENV.error]
+        if np.any(err):
+            i = int(np.flatnonzero(err)[0])
+            part = "camera model's timing" if err[i] == 1 else "compiled control step"
+            raise RuntimeError(f"member {i} left the {part} at tick "
+                               f"{int(self._env[0][i, ENV.tick])} (estimator.kind = "
+                               f"{self.scenario.estimator.kind!r}: only the predictor's "
+                               f"reset after a lost ball is compiled)")
+
+    def _restart(self, i: int) -> None:
+        # the member's state as compile() made it, and its draws for its seed
+        for f in fields(self.state):
+            getattr(self.state, f.name)[i] = getattr(self._fresh, f.name)[i]
+        seed = self._seeds[i]
+        if self._drawn[i] != seed:
+            _, draws = member_draws(self.scenario.replace(seed=seed), self.n_ticks * self.dt)
+            self.model.noise[i, :draws.shape[0]] = draws  # the env owns its model's draws
+            self._drawn[i] = seed
 
     # -- Gymnasium API ----------------------------------------------------------------
 
@@ -588,13 +397,11 @@ class BatchedPlatformVectorEnv(VectorEnv):
                 self._seeds[i] = int(seeds[i])
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             super().reset(seed=int(seed))  # the vector env's own np_random
-        self._draw_noise(mask)
-        mode = np.where(mask, _RESET, _KEEP).astype(np.int64)
-        self._run(mode)
+        self._run(np.where(mask, _RESET, _KEEP).astype(np.int64))
         self._autoreset[mask] = False
         self._started = True
-        return self._st["obs"].copy(), self._info(mask, stepped=np.zeros(M, np.bool_),
-                                                  terminated=np.zeros(M, np.bool_))
+        return self._env[4].copy(), self._info(mask, stepped=np.zeros(M, np.bool_),
+                                               terminated=np.zeros(M, np.bool_))
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                  np.ndarray, dict[str, Any]]:
@@ -604,15 +411,16 @@ class BatchedPlatformVectorEnv(VectorEnv):
         ----------
         actions : array_like, (N, 2 B) or (N, K)
             Desired forces [N] or coil activations [-]; NaN and +-inf -> 0,
-            then clipped to the action space (as ``PlatformEnv``).
+            then clipped to the action space.
 
         Returns
         -------
         obs, rewards, terminated, truncated, info
             Batched as SyncVectorEnv returns them: (N, n_obs) float64, (N,)
             float64 [s], (N,) bool, (N,) bool; ``info`` as :meth:`reset`'s plus
-            ``activations`` (N, K) of the stepped members and ``event`` (the
-            plant's event name) of the terminated ones.
+            ``activations`` (N, K) (what the coils got: zeros when the
+            supervisor switched them off) of the stepped members and ``event``
+            (the plant's event name) of the terminated ones.
         """
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
@@ -623,75 +431,41 @@ class BatchedPlatformVectorEnv(VectorEnv):
             raise ParameterError(f"actions must have shape ({M}, {sa.shape[0]}), "
                                  f"got {a.shape}")
         a = np.nan_to_num(a.reshape(M, sa.shape[0]), nan=0.0, posinf=0.0, neginf=0.0)
-        np.clip(a, sa.low, sa.high, out=self._actions)
+        np.clip(a, sa.low, sa.high, out=self.state.ctrl_in)
         reset = self._autoreset.copy()
-        mode = np.where(reset, _RESET, _STEP).astype(np.int64)
-        self._run(mode)
-        st = self._st
+        self._run(np.where(reset, _RESET, _STEP).astype(np.int64))
+        env_i = self._env[0]
         stepped = ~reset
-        terminated = (st["event"] != 0) & stepped
-        truncated = ~terminated & stepped & (st["ist"][:, ISE.tick] >= self.n_ticks)
-        rewards = np.where(stepped, self._rewards(), 0.0)
+        terminated = (env_i[:, ENV.event] != 0) & stepped
+        truncated = ~terminated & stepped & (env_i[:, ENV.tick] >= self.n_ticks)
+        rewards = np.where(stepped, self.reward_fn(env_i[:, ENV.tick], self._env[5],
+                                                   self._env[6], env_i[:, ENV.new_impacts]),
+                           0.0)
         self._autoreset = terminated | truncated
         info = self._info(np.ones(M, np.bool_), stepped, terminated)
-        return st["obs"].copy(), rewards, terminated, truncated, info
-
-    def _rewards(self) -> np.ndarray:
-        """TaskReward over the members' axis (each member's t = its tick index * dt)."""
-        rf, st, dt = self._reward_fn, self._st, self.dt
-        xy, v = st["cen"][:, :, :2], st["vel"][:, :, :2]
-        if rf.kind == "tracking":
-            ref = self._ref[np.minimum(st["ist"][:, ISE.tick], self.n_ticks)]
-            return -dt * np.sum((np.linalg.norm(xy - ref, axis=2) / Y_BAND_M) ** 2, axis=1)
-        across = np.einsum("mij,ij->mi", xy, rf.perp)
-        along_v = np.abs(np.einsum("mij,ij->mi", v, rf.axis))
-        inside = np.linalg.norm(xy, axis=2) < rf.flat
-        r = np.sum(np.where(inside, np.minimum(along_v / rf.v_target, 1.0), 0.0), axis=1)
-        r -= np.sum((across / Y_BAND_M) ** 2, axis=1)
-        out = dt * r
-        if rf.collisions:
-            out -= COLLISION_PENALTY * st["new_imp"]
-        return out
-
-    def reward_scale(self) -> np.ndarray:
-        """Scale of each member's last reward (sum of its terms' magnitudes) [s], (N,).
-
-        The bound of :data:`REWARD_RTOL` is relative to it.
-        """
-        rf, st, dt = self._reward_fn, self._st, self.dt
-        xy, v = st["cen"][:, :, :2], st["vel"][:, :, :2]
-        if rf.kind == "tracking":
-            ref = self._ref[np.minimum(st["ist"][:, ISE.tick], self.n_ticks)]
-            return dt * np.sum((np.linalg.norm(xy - ref, axis=2) / Y_BAND_M) ** 2, axis=1)
-        across = np.einsum("mij,ij->mi", xy, rf.perp)
-        along_v = np.abs(np.einsum("mij,ij->mi", v, rf.axis))
-        out = dt * np.sum(np.minimum(along_v / rf.v_target, 1.0) + (across / Y_BAND_M) ** 2,
-                          axis=1)
-        if rf.collisions:
-            out = out + COLLISION_PENALTY * st["new_imp"]
-        return out
+        return self._env[4].copy(), rewards, terminated, truncated, info
 
     def _info(self, present: np.ndarray, stepped: np.ndarray, terminated: np.ndarray
               ) -> dict[str, Any]:
-        """PlatformEnv's info batched as SyncVectorEnv batches it (``_key`` masks)."""
-        st = self._st
-        M = self.num_envs
+        """The members' truth, batched as SyncVectorEnv batches infos (``_key`` masks)."""
+        env_i, cen, vel = self._env[0], self._env[5], self._env[6]
+        M, K = self.num_envs, self.n_coils
         keep = present[:, None, None]
         info: dict[str, Any] = {
-            "t_s": np.where(present, st["fst"][:, FSE.t], 0.0), "_t_s": present.copy(),
-            "true_positions_m": np.where(keep, st["cen"], 0.0),
-            "_true_positions_m": present.copy(),
-            "true_velocities_m_s": np.where(keep, st["vel"], 0.0),
+            "t_s": np.where(present, env_i[:, ENV.tick] * self.dt, 0.0),
+            "_t_s": present.copy(),
+            "true_positions_m": np.where(keep, cen, 0.0), "_true_positions_m": present.copy(),
+            "true_velocities_m_s": np.where(keep, vel, 0.0),
             "_true_velocities_m_s": present.copy(),
-            "collisions": np.where(present, st["ist"][:, ISE.collisions], 0),
+            "collisions": np.where(present, env_i[:, ENV.collisions], 0),
             "_collisions": present.copy()}
         if stepped.any():
-            info["activations"] = np.where(stepped[:, None], st["u"], 0.0)
+            info["activations"] = np.where(stepped[:, None], self.state.wsout[:, :K], 0.0)
             info["_activations"] = stepped.copy()
         if terminated.any():
             ev = np.full(M, None, dtype=object)
             for i in np.flatnonzero(terminated):
-                ev[i] = EVENTS[int(st["event"][i])]
+                ev[i] = EVENTS[int(env_i[i, ENV.event])]
             info["event"] = ev
             info["_event"] = terminated.copy()
         return info
@@ -700,44 +474,45 @@ class BatchedPlatformVectorEnv(VectorEnv):
         """The first member's overhead camera view (H, W, 3) uint8 (None without render_mode)."""
         if self.render_mode != "rgb_array" or not self._started:
             return None
-        tpl = self._tpl
-        tpl._state = {"c": self._st["cen"][0].copy()}
-        tpl.k = int(self._st["ist"][0, ISE.tick])
-        return tpl.render()
+        return render_view(self.scenario, self._env[5][0], int(self._env[0][0, ENV.tick]),
+                           self._view)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release (the members are arrays)."""
 
 
-def _reference(rf: Any, t: float) -> np.ndarray:
-    """TaskReward's tracking reference (B, 2) [m] at t [s] (the same expressions)."""
-    ref = rf.controller.reference_positions(t)
-    if ref is None:
-        along = np.array([rf.controller.reference(t - ph)[0] for ph in rf.controller.phase])
-        ref = along[:, None] * rf.axis
-    return ref
+def render_view(scenario: Scenario, centres: np.ndarray, tick: int, cache: dict) -> np.ndarray:
+    """The overhead camera's view (H, W, 3) uint8 of balls at ``centres`` (B, 3) [m].
+
+    ``cache`` keeps the renderer between calls; the image noise is seeded by ``tick``.
+    """
+    if "renderer" not in cache:
+        from magman.vision.pinhole import PinholeCamera  # heavy: OpenCV, only to render
+        from magman.vision.render import Renderer, default_looks
+
+        p = scenario.platform
+        cache["renderer"] = Renderer(PinholeCamera.overhead(), p.surface)
+        cache["looks"] = default_looks(scenario.initial.n_balls, p.ball.radius_m)
+    rb = scenario.platform.ball.radius_m
+    world = np.column_stack([centres[:, :2], centres[:, 2] + rb])
+    return cache["renderer"].render(world, cache["looks"], seed=tick).image
 
 
 def make_task_vector_env(task: str, num_envs: int = 1, **kwargs: Any) -> VectorEnv:
-    """Vector entry point of the registered ids: batched where the structure allows.
+    """Vector entry point of the registered ids: the compiled members.
 
-    The batched env for the supported structure (see the module docstring),
-    otherwise (or with ``max_episode_steps``, a per-env wrapper) Gymnasium's
-    SyncVectorEnv of the task's ``PlatformEnv``.
+    With ``max_episode_steps`` (Gymnasium's per-env TimeLimit wrapper),
+    Gymnasium's SyncVectorEnv of the task's wrapped ``PlatformEnv``.
     """
     from magman.envs import ENV_IDS  # the package registers this module's entry points
 
     scen = {"natural_oscillation": "natural_oscillation", "tracking": "reference_tracking",
             "two_ball_sync": "two_ball_sync"}[task]
-    scenario = kwargs.get("scenario", scen)
-    s = builtin_scenario(scenario) if isinstance(scenario, str) else scenario
-    # max_episode_steps (Gymnasium's TimeLimit wrapper) is a per-env wrapper: sync
-    if isinstance(s, Scenario) and unsupported_reason(s) is None \
-            and "max_episode_steps" not in kwargs:
-        kwargs.setdefault("scenario", scen)
-        return BatchedPlatformVectorEnv(num_envs, **kwargs)
-    env_id = {v: k for k, v in ENV_IDS.items()}[task]
-    return gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **kwargs)] * int(num_envs))
+    if "max_episode_steps" in kwargs:
+        env_id = {v: k for k, v in ENV_IDS.items()}[task]
+        return gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **kwargs)] * int(num_envs))
+    kwargs.setdefault("scenario", scen)
+    return BatchedPlatformVectorEnv(num_envs, **kwargs)
 
 
 def warm_up_vector_env() -> float:
