@@ -20,6 +20,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from magman import camera_timing as timing
 from magman.measurement import Measurement
 from magman.params import CameraParams
 
@@ -108,11 +109,12 @@ class CameraModel:
     @property
     def next_frame_s(self) -> float:
         """Instant of the next frame [s]."""
-        return self.t0 + self.frames * self.period_s
+        return timing.frame_instant(self.t0, self.frames, self.period_s)
 
     def frame_due(self, now_s: float) -> bool:
-        """True when a frame instant has come (to 1e-9 of a period)."""
-        return now_s >= self.next_frame_s - 1e-9 * self.period_s
+        """True when a frame instant has come (:func:`magman.camera_timing.frame_due`)."""
+        p = self.period_s
+        return timing.frame_due(now_s, timing.frame_instant(self.t0, self.frames, p), p)
 
     def capture(self, now_s: float, centres: np.ndarray, velocities: np.ndarray,
                 orientations: np.ndarray | None) -> Measurement:
@@ -121,8 +123,6 @@ class CameraModel:
         m = Measurement(capture_s=now_s, delivery_s=now_s + self.delay_s,
                         positions_m=np.asarray(pos, dtype=float), source=self.source,
                         frame_id=self.frames)
-        # Frame instants advance by whole periods from t0 (no drift); a late poll
-        # skips the instants it missed, as a real camera's frames would be lost.
-        self.frames = max(self.frames + 1,
-                          int(np.floor((now_s - self.t0) / self.period_s + 1e-9)) + 1)
+        # a late poll skips the instants it missed (camera_timing.frames_after)
+        self.frames = timing.frames_after(now_s, self.t0, self.frames, self.period_s)
         return m

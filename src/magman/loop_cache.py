@@ -39,11 +39,11 @@ BACKGROUND_ENV = "MAGMAN_BACKGROUND_COMPILE"
 
 # the sources the one-member kernel is compiled from (numba's cache index checks only
 # the kernel's own file: the marker checks them all)
-_SOURCES = ("batch.py", "compiled.py", "member_steps.py", "allocation.py", "coilfield.py",
-            "estimation.py", "estimator_kernels.py", "surface.py", "dynamics/simplified.py",
-            "dynamics/base.py",
-            "dynamics/forces.py", "layouts.py", "supervisor.py", "control.py", "tasks.py",
-            "sync.py", "exit_velocity.py", "planning.py")
+_SOURCES = ("batch.py", "compiled.py", "member_steps.py", "camera_timing.py", "allocation.py",
+            "coilfield.py", "estimation.py", "estimator_kernels.py", "surface.py",
+            "dynamics/simplified.py", "dynamics/base.py", "dynamics/forces.py", "layouts.py",
+            "supervisor.py", "control.py", "tasks.py", "sync.py", "exit_velocity.py",
+            "planning.py")
 
 
 def _key() -> str:

@@ -35,11 +35,20 @@ import math
 import numba as nb
 import numpy as np
 
+from magman import camera_timing
 from magman.dynamics.simplified import simplified_advance_into
 from magman.estimator_kernels import predictor_kernel
 from magman.layouts import ENDED, FP, FS, IP, IS
 
 __all__ = ["advance_one", "camera_tick", "drop_due", "predictor_reset", "predictor_update"]
+
+# The camera's timing rules compiled from their one source, the plain functions of
+# magman.camera_timing that CameraModel and ModelSource call (see that module for why
+# the objects do not call these dispatchers).
+_frame_instant = nb.njit(cache=True)(camera_timing.frame_instant)
+_frame_due = nb.njit(cache=True)(camera_timing.frame_due)
+_frames_after = nb.njit(cache=True)(camera_timing.frames_after)
+_delivered = nb.njit(cache=True)(camera_timing.delivered)
 
 
 @nb.njit(cache=True, inline="always")
@@ -88,8 +97,8 @@ def camera_tick(m: int, t: float, model: tuple, s: np.ndarray, x: np.ndarray, ca
     f = fp[m]
     B = x.shape[0]
     period = f[FP.cam_period]
-    ptol = 1e-9 * period
-    if t >= s[IS.frames] * period - ptol:
+    # the compiled camera starts at t0 = 0: 0.0 + n T and t - 0.0 are exactly n T and t
+    if _frame_due(t, _frame_instant(0.0, s[IS.frames], period), period):
         q = s[IS.n_pending]
         if q >= pend_t.shape[1]:
             return -1
@@ -106,12 +115,12 @@ def camera_tick(m: int, t: float, model: tuple, s: np.ndarray, x: np.ndarray, ca
         if not ip[m, IP.has_faults] or _inject(t, f, noise[m, c], pend_y[m, q]):
             s[IS.n_pending] = q + 1
         s[IS.captured] = c + 1
-        s[IS.frames] = max(s[IS.frames] + 1, int(math.floor(t / period + 1e-9)) + 1)
+        s[IS.frames] = _frames_after(t, 0.0, s[IS.frames], period)
     n_due = 0
-    while n_due < s[IS.n_pending] and pend_t[m, n_due, 1] <= t + ptol:
+    while n_due < s[IS.n_pending] and _delivered(pend_t[m, n_due, 1], t, period):
         n_due += 1
     for j in range(n_due, s[IS.n_pending]):
-        if pend_t[m, j, 1] <= t + ptol:  # delivered out of capture order: not nominal
+        if _delivered(pend_t[m, j, 1], t, period):  # out of capture order: not nominal
             return -1
     return n_due
 

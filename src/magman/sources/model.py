@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from magman.camera import CameraModel, ModelSensor, Sensor
+from magman.camera_timing import delivered
 from magman.faults import FaultInjector
 from magman.measurement import Measurement
 from magman.scenario import Scenario
@@ -67,10 +68,10 @@ class ModelSource(Source):
             self.pending.extend(self.faults.apply(m) if self.faults is not None else [m])
         if not self.pending:
             return []
-        eps = 1e-9 * self.camera.period_s
-        due = [m for m in self.pending if m.delivery_s <= now_s + eps]
+        p = self.camera.period_s
+        due = [m for m in self.pending if delivered(m.delivery_s, now_s, p)]
         if due:
-            self.pending = [m for m in self.pending if m.delivery_s > now_s + eps]
+            self.pending = [m for m in self.pending if not delivered(m.delivery_s, now_s, p)]
         return due
 
 
