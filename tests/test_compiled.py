@@ -16,6 +16,7 @@ import pytest
 import magman
 from magman.batch import run
 from magman.compiled import FP, FP_TABLE, FS, FS_TABLE, IP, IP_TABLE, IS, IS_TABLE, compile
+from magman.layouts import CTRL_KINDS
 from magman.params import ParameterError
 from magman.scenario import scenario_from_dict
 from magman.simulation import simulate
@@ -35,12 +36,6 @@ def test_layouts_number_their_tables_in_order() -> None:
         assert lay._fields == tuple(row[0] for row in table)
         assert tuple(lay) == tuple(range(len(table)))
         assert all(len(row) == 3 and row[1] for row in table), "every field has a unit"
-    pytest.importorskip("gymnasium")
-    from magman.envs.vector import FSE, ISE
-
-    # the env's layouts extend the loop's: the shared kernels read the same columns
-    assert tuple(ISE)[:len(IS)] == tuple(IS) and ISE._fields[:len(IS)] == IS._fields
-    assert tuple(FSE)[:len(FS)] == tuple(FS) and FSE._fields[:len(FS)] == FS._fields
 
 
 def test_compile_reads_each_member_s_parameters() -> None:
@@ -95,3 +90,14 @@ def test_compile_names_what_it_lacks() -> None:
         compile([])
     with pytest.raises(ParameterError, match=r"scenarios\[0\] must be a Scenario"):
         compile(["natural_oscillation"])
+    with pytest.raises(ParameterError, match="agent must be None, 'force' or 'activation'"):
+        compile(_scenario(), agent="torque")
+
+
+def test_an_agent_is_the_controller_and_its_action_the_state_s_input() -> None:
+    s = _scenario()
+    for agent, width in (("force", 2), ("activation", s.platform.coils.n_coils)):
+        model = compile(s, agent=agent)
+        assert CTRL_KINDS[model.ip[0, IP.ctrl_kind]] == f"agent_{agent}"
+        assert model.initial_state().ctrl_in.shape == (1, width)
+    assert compile(s).initial_state().ctrl_in.shape == (1, 0)
