@@ -36,6 +36,9 @@ from __future__ import annotations
 import importlib
 
 from magman._version import __version__
+from magman.kernel_cache import purge_stale as _purge_stale
+
+_purge_stale()  # before any kernel loads from numba's cache (see magman.kernel_cache)
 
 # typing costs 10 ms to import; type checkers read this constant like typing.TYPE_CHECKING.
 TYPE_CHECKING = False

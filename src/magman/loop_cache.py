@@ -14,7 +14,8 @@ a fraction of a second.
 The marker is a file under ``$XDG_CACHE_HOME/magman/loop/`` (default
 ``~/.cache``) named by a hash of what numba's cache depends on: the Python
 and numba versions, the environment (``sys.prefix``) and the size and
-modification time of the package's sources the kernel is compiled from.  A run
+modification time of every source file of the package
+(:func:`magman.kernel_cache.package_stamp`).  A run
 that compiles the kernel in the foreground (``engine="compiled"``,
 :func:`magman.batch.simulate_batch`) marks it too.  Setting
 ``MAGMAN_BACKGROUND_COMPILE=0`` turns the background process off (the test
@@ -32,30 +33,19 @@ from pathlib import Path
 
 import numba
 
+from magman.kernel_cache import package_stamp
+
 __all__ = ["BACKGROUND_ENV", "compile_in_background", "mark_ready", "marker_path", "ready"]
 
 BACKGROUND_ENV = "MAGMAN_BACKGROUND_COMPILE"
 """Set to ``0`` to never start the background compile."""
 
-# the sources the one-member kernel is compiled from (numba's cache index checks only
-# the kernel's own file: the marker checks them all)
-_SOURCES = ("batch.py", "compiled.py", "member_steps.py", "camera_timing.py", "allocation.py",
-            "coilfield.py", "estimation.py", "estimator_kernels.py", "surface.py",
-            "dynamics/simplified.py", "dynamics/base.py", "dynamics/forces.py", "layouts.py",
-            "supervisor.py", "control.py", "tasks.py", "sync.py", "exit_velocity.py",
-            "planning.py")
-
-
 def _key() -> str:
-    root = Path(__file__).parent
+    # numba's cache of the kernel holds what its sources were (magman.kernel_cache purges
+    # kernels older than any module they reach): a marker per state of the package
     h = hashlib.sha256()
-    h.update(f"{sys.version} {sys.prefix} numba {numba.__version__}".encode())
-    for name in _SOURCES:
-        try:
-            st = (root / name).stat()
-        except OSError:
-            continue
-        h.update(f"{name} {st.st_size} {st.st_mtime_ns}".encode())
+    h.update(f"{sys.version} {sys.prefix} numba {numba.__version__} "
+             f"{package_stamp()}".encode())
     return h.hexdigest()[:20]
 
 
