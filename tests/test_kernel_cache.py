@@ -35,7 +35,7 @@ def _package(tmp_path: Path, v: int) -> Path:
     return root
 
 
-def _run(tmp_path: Path, purge: bool) -> int:
+def _run(tmp_path: Path, purge: bool, user_cache: bool = False) -> int:
     root = str(tmp_path / "kpkg")
     code = ("import sys; from pathlib import Path\n"
             + (f"from magman.kernel_cache import purge_stale; purge_stale(Path({root!r}))\n"
@@ -44,6 +44,8 @@ def _run(tmp_path: Path, purge: bool) -> int:
               "print(kernel())\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
     env.pop("NUMBA_CACHE_DIR", None)
+    if user_cache:  # numba's NUMBA_CACHE_DIR instead of __pycache__
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=300, check=True)
@@ -59,15 +61,18 @@ def _edit_inner(root: Path, v: int) -> None:
         path.write_text(INNER.format(v=v))
 
 
+@pytest.mark.parametrize("user_cache", [False, True])
 @pytest.mark.parametrize("purge", [False, True])
-def test_an_edit_in_a_callee_module_reaches_the_cached_kernel_only_with_the_purge(tmp_path,
-                                                                                  purge):
+def test_an_edit_in_a_callee_module_reaches_the_cached_kernel_only_with_the_purge(
+        tmp_path, purge, user_cache):
     root = _package(tmp_path, 1)
-    assert _run(tmp_path, purge) == 1
+    assert _run(tmp_path, purge, user_cache) == 1
     _edit_inner(root, 2)
     # numba alone: the kernel's own file did not change, so its cache (with the old
     # inner.value compiled in) is loaded
-    assert _run(tmp_path, purge) == (2 if purge else 1)
+    assert _run(tmp_path, purge, user_cache) == (2 if purge else 1)
+    if user_cache:
+        assert not list((root / "__pycache__").glob("*.nbi"))
 
 
 def test_the_purge_deletes_the_dependents_caches_and_keeps_the_others(tmp_path):

@@ -76,14 +76,14 @@ def package_stamp() -> str:
     return h.hexdigest()[:20]
 
 
-def _cache_dirs(folder: Path) -> list[Path]:
-    """Where numba may keep the caches of the modules in ``folder``."""
-    dirs = [folder / "__pycache__"]
+def _locations() -> list:
+    """Where numba may keep caches: each a map from a source folder to its cache folder."""
+    out = [lambda folder: folder / "__pycache__"]  # numba's InTreeCacheLocator
     user = os.environ.get("NUMBA_CACHE_DIR")
     if user:  # numba's UserProvidedCacheLocator: <dir>/<folder name>_<sha1 of its path>
-        sub = f"{folder.name}_{hashlib.sha1(str(folder).encode()).hexdigest()}"
-        dirs.append(Path(user) / sub)
-    return dirs
+        out.append(lambda folder: Path(user) / f"{folder.name}_"
+                   f"{hashlib.sha1(str(folder).encode()).hexdigest()}")
+    return out
 
 
 def _imports(path: Path, names: set[str], package: str) -> set[str]:
@@ -135,30 +135,33 @@ def purge_stale(root: Path = ROOT) -> list[str]:
         return []
     try:
         now = _sources(root)
-        manifest = root / "__pycache__" / _MANIFEST
-        try:
-            before = {k: tuple(v) for k, v in json.loads(manifest.read_text()).items()}
-        except (OSError, ValueError, AttributeError):
-            before = None
-        if before == now:
-            return []
-        paths = {_module(p, root): p for p in root.rglob("*.py")}
-        if before is None:  # no record of what the caches were compiled from: all may be old
-            purged = set(paths)
-        else:
-            changed = {n for n in set(now) | set(before) if now.get(n) != before.get(n)}
-            purged = _affected(changed, paths, root.name)
-        for name in purged:
-            path = paths.get(name)
-            if path is None:
+        purged: set[str] = set()
+        paths: dict[str, Path] | None = None
+        for where in _locations():  # each cache location against its own manifest
+            manifest = where(root) / _MANIFEST
+            try:
+                before = {k: tuple(v) for k, v in json.loads(manifest.read_text()).items()}
+            except (OSError, ValueError, AttributeError):
+                before = None
+            if before == now:
                 continue
-            for d in _cache_dirs(path.parent):
-                for f in d.glob(f"{path.stem}.*.nb[ic]"):
-                    f.unlink(missing_ok=True)
-        manifest.parent.mkdir(exist_ok=True)
-        tmp = manifest.with_name(f"{_MANIFEST}.{os.getpid()}")  # then rename: atomic
-        tmp.write_text(json.dumps(now))
-        tmp.replace(manifest)
+            if paths is None:
+                paths = {_module(p, root): p for p in root.rglob("*.py")}
+            if before is None:  # no record of what the caches were compiled from: all may be old
+                stale = set(paths)
+            else:
+                changed = {n for n in set(now) | set(before) if now.get(n) != before.get(n)}
+                stale = _affected(changed, paths, root.name)
+            for name in stale:
+                path = paths.get(name)
+                if path is not None:
+                    for f in where(path.parent).glob(f"{path.stem}.*.nb[ic]"):
+                        f.unlink(missing_ok=True)
+            purged |= stale
+            manifest.parent.mkdir(parents=True, exist_ok=True)
+            tmp = manifest.with_name(f"{_MANIFEST}.{os.getpid()}")  # then rename: atomic
+            tmp.write_text(json.dumps(now))
+            tmp.replace(manifest)
         return sorted(purged)
     except OSError:
         return []
