@@ -15,7 +15,7 @@ import pytest
 from magman.batch import simulate_batch, unsupported_reason
 from magman.layouts import IP
 from magman.params import ParameterError
-from magman.scenario import scenario_from_dict
+from magman.scenario import builtin_scenario, scenario_from_dict
 from magman.simulation import simulate
 from magman.sweep import SCENARIO_DIR, _set_dotted, load_scenario_data
 
@@ -382,3 +382,12 @@ def test_faults_the_kernel_cannot_inject_fall_back_by_name() -> None:
     assert "faults.late_rate" in unsupported_reason(late)
     stall = _named("faults_outliers", 0.5, 1, faults__stall_windows_s=[[0.1, 0.2]])
     assert "faults.stall_windows_s" in unsupported_reason(stall)
+
+
+def test_ball_seconds_without_a_history_are_the_same():
+    s = builtin_scenario("two_ball_sync").replace(duration_s=0.5)
+    runs = [s, s.replace(seed=2)]
+    kept, bare = simulate_batch(runs), simulate_batch(runs, keep_history=False)
+    assert bare[0].positions.shape[0] == 0
+    assert bare.ball_seconds == kept.ball_seconds == 2 * 2 * 135 / 270
+    assert [r.duration_s for r in bare] == [r.duration_s for r in kept]

@@ -156,7 +156,7 @@ class BatchResults:
     @property
     def ball_seconds(self) -> float:
         """Simulated ball-seconds of all members [s]."""
-        return float(sum(r.duration_s * r.positions.shape[1] if r.ticks else 0.0
+        return float(sum(r.duration_s * r.scenario.initial.n_balls if r.ticks else 0.0
                          for r in self.results))
 
 

@@ -103,7 +103,9 @@ class SimulationResult:
 
     @property
     def duration_s(self) -> float:
-        """Simulated time actually covered [s]."""
+        """Simulated time actually covered [s] (ticks x the control period without a history)."""
+        if self.t.size == 0:
+            return self.ticks / self.scenario.platform.rates.control_rate_hz
         return float(self.t[-1] + (self.t[1] - self.t[0] if self.t.size > 1 else 0.0))
 
     @property
