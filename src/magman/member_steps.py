@@ -39,6 +39,9 @@ from magman.dynamics.simplified import simplified_advance_into
 from magman.estimator_kernels import predictor_kernel
 from magman.layouts import ENDED, FP, FS, IP, IS
 
+if (FP.gy, FP.gz) != (FP.gx + 1, FP.gx + 2):  # pragma: no cover - a layout edit
+    raise ImportError("magman.layouts.FP must hold gx, gy, gz consecutively (advance_one)")
+
 __all__ = ["advance_one", "camera_tick", "drop_due", "predictor_reset", "predictor_update"]
 
 
@@ -187,8 +190,7 @@ def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) 
     fp, ip, sp, coils, axes, noise = model
     xs, impacts, pwork, wpl = plant
     f = fp[m]
-    gvec = np.empty(3)
-    gvec[0], gvec[1], gvec[2] = f[FP.gx], f[FP.gy], f[FP.gz]
+    gvec = f[FP.gx:FP.gx + 3]  # (gx, gy, gz): a view, no allocation per tick
     code = simplified_advance_into(
         xs[m], wpl[m], (f[FP.dt], f[FP.physics_dt], f[FP.rho_max]), kind, sp[m],
         (coils[m, 0], f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec,

@@ -39,6 +39,7 @@ from magman.dynamics.forces import (
     rolling_resistance,
 )
 from magman.surface import surface_local
+from magman.unmanaged import unmanaged
 
 
 @nb.njit(cache=True, inline="always")
@@ -247,6 +248,10 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     dt, max_dt, rho_max = steps
     c_att, rb, restitution = contact
     mu_r = bc[7]
+    # The caller holds these arrays for the call: the RK4 stages' views of them then
+    # cost no atomic reference counting (magman.unmanaged; the same arithmetic).
+    xs, w, p, impacts, work = unmanaged((xs, w, p, impacts, work))
+    bc = unmanaged(bc)
     n = substeps(dt, max_dt)
     step = dt / n
     nb_ = xs.shape[0]
