@@ -43,17 +43,19 @@ from magman.unmanaged import unmanaged
 
 
 @nb.njit(cache=True, inline="always")
-def ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
-             extra: np.ndarray, out: np.ndarray) -> None:
-    """dx/dt (4,) of one ball at state ``xs`` (4,) into ``out``, the others' force held.
+def ball_deriv(x: float, y: float, vx: float, vy: float, w: np.ndarray, kind: int,
+               p: np.ndarray, bc: tuple, extra: tuple | np.ndarray
+               ) -> tuple[float, float, float, float]:
+    """dx/dt of one ball at the state (x, y [m], vx, vy [m/s]), the others' force held.
 
     ``w`` (K,) coil weights; ``kind``, ``p`` the centre surface; ``bc`` = (coil_xy
     (K, 2) [m], strength [N m^5], depth [m], m [kg], inertance [kg], gvec (3,)
     [m/s^2], b [kg/s], mu_r [-]), the ball's constants; ``extra`` (3,) the other
-    balls' force [N].
+    balls' force [N] (an array or a tuple of floats).  Returns (dx, dy, dvx, dvy).
+    The state and the result are scalars so that the one-ball integrator keeps
+    them in registers (:func:`_one_ball_advance`).
     """
     coil_xy, strength, depth, m, inertance, gvec, b, mu_r = bc
-    x, y, vx, vy = xs[0], xs[1], xs[2], xs[3]
     h, hx, hy, hxx, hxy, hyy = surface_local(kind, p, x, y)
     vz = hx * vx + hy * vy
     fx, fy, fz = applied_force((x, y, h), (vx, vy, vz), w, coil_xy, strength, depth, m,
@@ -64,11 +66,7 @@ def ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
         rx, ry, rz, held = rolling_resistance((fx, fy, fz), (vx, vy, vz),
                                               (-hx * iq, -hy * iq, iq), c * iq, m, mu_r)
         if held:  # static contact: the ball stays at rest
-            out[0] = 0.0
-            out[1] = 0.0
-            out[2] = 0.0
-            out[3] = 0.0
-            return
+            return 0.0, 0.0, 0.0, 0.0
         fx += rx
         fy += ry
         fz += rz
@@ -76,10 +74,15 @@ def ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
     qy = (fy + fz * hy) / inertance - hy * c
     gg = 1.0 / (1.0 + hx * hx + hy * hy)
     dot = hx * qx + hy * qy
-    out[0] = vx
-    out[1] = vy
-    out[2] = qx - hx * dot * gg
-    out[3] = qy - hy * dot * gg
+    return vx, vy, qx - hx * dot * gg, qy - hy * dot * gg
+
+
+@nb.njit(cache=True, inline="always")
+def ball_rhs(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
+             extra: np.ndarray, out: np.ndarray) -> None:
+    """dx/dt (4,) of one ball at state ``xs`` (4,) into ``out`` (:func:`ball_deriv`)."""
+    out[0], out[1], out[2], out[3] = ball_deriv(xs[0], xs[1], xs[2], xs[3], w, kind, p, bc,
+                                                extra)
 
 
 @nb.njit(cache=True)
@@ -187,46 +190,50 @@ ADVANCE_WORK_SLOTS = 10
 """Leading size of the scratch array of :func:`simplified_advance_into` (slots x B x 4)."""
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _one_ball_advance(x: np.ndarray, w: np.ndarray, steps: tuple, kind: int, p: np.ndarray,
-                      bc: tuple, work: np.ndarray) -> int:
+                      bc: tuple) -> int:
     # simplified_advance_into for one ball without rolling resistance: no pair
-    # forces, no contacts, no stop location -- the same operations on 1-D rows,
-    # twice as fast as the general loops over balls (numba keeps the rows'
-    # elements in registers).  ``steps`` = (substep [s], substeps, rho_max [m]).
+    # forces, no contacts, no stop location -- the same operations in the same order,
+    # on a state held in scalars (registers) instead of the scratch rows (numba
+    # reference-counted the rows' views at every stage): 30 % less time.  The
+    # arrays are made unmanaged here, in the function of the loop, even when the
+    # caller's already are: LLVM then sees the null meminfos and drops the counting
+    # calls of the inlined stages (10 % less time than unmanaged arguments alone).
+    # ``steps`` = (substep [s], substeps, rho_max [m]).  error_model="numpy": no zero
+    # test before each division; none of the divisors can be 0 (r^2 >= depth^2 > 0,
+    # 1 + |grad h|^2 >= 1, the inertance > 0, surface_local guards rho), and the
+    # quotients are the same IEEE divisions.
+    x, w, p = unmanaged((x, w, p))
+    bc = unmanaged(bc)
     step, n, rho_max = steps
-    x0, k1, k2, k3, k4 = work[0, 0], work[1, 0], work[2, 0], work[3, 0], work[4, 0]
-    st, xn, extra = work[5, 0], work[8, 0], work[9, 0]
-    for j in range(3):
-        extra[j] = 0.0  # the other balls' force: none
-    for j in range(4):
-        x0[j] = x[j]
+    none = (0.0, 0.0, 0.0)  # the other balls' force: none
+    a0, a1, a2, a3 = x[0], x[1], x[2], x[3]
     half = 0.5 * step
     sixth = step / 6.0
+    code = 0
     for _ in range(n):
-        ball_rhs(x, w, kind, p, bc, extra, k1)
-        for j in range(4):
-            st[j] = x[j] + half * k1[j]
-        ball_rhs(st, w, kind, p, bc, extra, k2)
-        for j in range(4):
-            st[j] = x[j] + half * k2[j]
-        ball_rhs(st, w, kind, p, bc, extra, k3)
-        for j in range(4):
-            st[j] = x[j] + step * k3[j]
-        ball_rhs(st, w, kind, p, bc, extra, k4)
-        for j in range(4):
-            xn[j] = x[j] + sixth * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        for j in range(4):
-            if not math.isfinite(xn[j]):
-                for i in range(4):
-                    x[i] = x0[i]
-                return 2
-        if xn[0] * xn[0] + xn[1] * xn[1] >= rho_max * rho_max:
-            return 1
-        for j in range(4):
-            x[j] = xn[j]
-            x0[j] = xn[j]
-    return 0
+        k10, k11, k12, k13 = ball_deriv(a0, a1, a2, a3, w, kind, p, bc, none)
+        k20, k21, k22, k23 = ball_deriv(a0 + half * k10, a1 + half * k11, a2 + half * k12,
+                                        a3 + half * k13, w, kind, p, bc, none)
+        k30, k31, k32, k33 = ball_deriv(a0 + half * k20, a1 + half * k21, a2 + half * k22,
+                                        a3 + half * k23, w, kind, p, bc, none)
+        k40, k41, k42, k43 = ball_deriv(a0 + step * k30, a1 + step * k31, a2 + step * k32,
+                                        a3 + step * k33, w, kind, p, bc, none)
+        n0 = a0 + sixth * (k10 + 2.0 * k20 + 2.0 * k30 + k40)
+        n1 = a1 + sixth * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
+        n2 = a2 + sixth * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
+        n3 = a3 + sixth * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
+        if not (math.isfinite(n0) and math.isfinite(n1) and math.isfinite(n2)
+                and math.isfinite(n3)):
+            code = 2  # the state stays at the step's start
+            break
+        if n0 * n0 + n1 * n1 >= rho_max * rho_max:
+            code = 1  # lost: the state stays at the step's start
+            break
+        a0, a1, a2, a3 = n0, n1, n2, n3
+    x[0], x[1], x[2], x[3] = a0, a1, a2, a3
+    return code
 
 
 @nb.njit(cache=True)
@@ -256,7 +263,7 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     step = dt / n
     nb_ = xs.shape[0]
     if nb_ == 1 and mu_r == 0.0:
-        return _one_ball_advance(xs[0], w, (step, n, rho_max), kind, p, bc, work)
+        return _one_ball_advance(xs[0], w, (step, n, rho_max), kind, p, bc)
     x0, k1, k2, k3, k4 = work[0], work[1], work[2], work[3], work[4]
     s2, s3, s4, xn, extra = work[5], work[6], work[7], work[8], work[9]
     x0[:, :] = xs
