@@ -243,6 +243,16 @@ def _step_members(mode: np.ndarray, kind: int, model: tuple, state: tuple, env: 
                 (env_i, env_f, last_meas, prev_a, obs, cen, vel), limits)
 
 
+@nb.njit(cache=True)
+def _step_members_serial(mode: np.ndarray, kind: int, model: tuple, state: tuple, env: tuple,
+                         limits: tuple) -> None:  # pragma: no cover - compiled
+    # one member (PlatformEnv): a parallel launch costs more than the tick itself, and
+    # on a busy machine it waits milliseconds for the other thread
+    for m in range(model[0].shape[0]):
+        if mode[m] != _KEEP:
+            _member(m, mode[m], kind, model, state, env, limits)
+
+
 # -- the environment ----------------------------------------------------------------------
 
 
@@ -329,8 +339,9 @@ class BatchedPlatformVectorEnv(VectorEnv):
         reset = np.flatnonzero(mode == _RESET)
         for i in reset:
             self._restart(int(i))
-        _step_members(mode, self.model.kind, self.model.arrays, self.state.arrays, self._env,
-                      self._limits)
+        kernel = _step_members if self.num_envs > 1 else _step_members_serial
+        kernel(mode, self.model.kind, self.model.arrays, self.state.arrays, self._env,
+               self._limits)
         err = self._env[0][:, ENV.error]
         if np.any(err):
             i = int(np.flatnonzero(err)[0])
