@@ -145,6 +145,7 @@ def _dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
     The returned scale bounds the absolute error of G_k . y times lam (backward
     stability of Cholesky), which sets the tolerance of the sign tests.
     """
+    G, F, ub, status, M, r, y = unmanaged((G, F, ub, status, M, r, y))  # no reference counts
     m = G.shape[0]
     K = G.shape[1]
     for i in range(m):

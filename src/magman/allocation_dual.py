@@ -39,6 +39,8 @@ import math
 import numba as nb
 import numpy as np
 
+from magman.unmanaged import unmanaged
+
 NEWTON_MIN_COILS = 17
 """Arrays with at least this many coils start the allocation from the dual Newton
 working set (the 4 x 4 array keeps its projected start, bit-identical to before)."""
@@ -75,6 +77,7 @@ def chol_solve(H: np.ndarray, b: np.ndarray, x: np.ndarray, lam: float) -> None:
     A pivot that rounding made non-positive is replaced by sqrt(lam) (>= lam in exact
     arithmetic).  Shared with the active-set solver of :mod:`magman.allocation`.
     """
+    H, b, x = unmanaged((H, b, x))  # the caller holds them: no reference counts
     m = H.shape[0]
     for j in range(m):
         d = H[j, j]

@@ -30,6 +30,7 @@ from magman.layouts import Row, layout
 from magman.params import BallParams, ParameterError, PIDGains, check_positive
 from magman.schema import Spec, declare
 from magman.surface import SurfaceOfRevolution
+from magman.unmanaged import unmanaged
 
 REFERENCE_MASS_KG = 0.110
 """Mass of the ball the thesis tuned its gains for (Table 5.1) [kg]."""
@@ -428,6 +429,9 @@ def natural_oscillation_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.nd
     ``lp``: :data:`NAT`, PIDP, (ax, ay, px, py) per ball; ``cs`` (B,) the push
     direction remembered per ball (0: none yet); ``pid`` (3, B).
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    est, lp, cs, pid, fdes = unmanaged((est, lp, cs, pid, fdes))
     p0 = len(NAT)
     a0 = p0 + len(PIDP)
     pp = lp[p0:a0]
@@ -464,6 +468,9 @@ def reference_tracking_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.nda
     ``lp``: :data:`REF`, PID_x, PID_y, (ax, ay, px, py) per ball, phase per ball;
     ``pid`` (3, 2B): channels 0..B-1 PID_x, B..2B-1 PID_y; ``cs`` unused.
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    est, lp, cs, pid, fdes = unmanaged((est, lp, cs, pid, fdes))
     B = est.shape[0]
     px0 = len(REF)
     py0 = px0 + len(PIDP)
@@ -493,6 +500,9 @@ def position_hold_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.ndarray,
     ``lp``: PIDP, then (x, y) per ball [m]; ``pid`` (3, 2B): channel 2b is ball
     b's x, 2b + 1 its y; ``cs`` unused.
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    est, lp, cs, pid, fdes = unmanaged((est, lp, cs, pid, fdes))
     t0 = len(PIDP)
     pp = lp[:t0]
     for b in range(est.shape[0]):

@@ -18,6 +18,7 @@ import numpy as np
 
 from magman.layouts import FP, FS, IP, IS
 from magman.surface import surface_local
+from magman.unmanaged import unmanaged
 
 
 @nb.njit(cache=True, inline="always")
@@ -47,14 +48,15 @@ def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dts
             vel[b, 1] += dt * ay
 
 
-@nb.njit(cache=True)
-def covariance_steps_kernel(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inertance: float,
-                            force_var: float, rel_var: float) -> np.ndarray:
-    """P <- Phi P Phi^T + Q over held pieces of durations ``dts`` [s] (the predictor's Q).
+@nb.njit(cache=True, inline="always")
+def covariance_steps_into(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inertance: float,
+                          force_var: float, rel_var: float, out: np.ndarray) -> None:
+    """P <- Phi P Phi^T + Q over held pieces of durations ``dts`` [s] into ``out`` (2, 2).
 
     Phi = [[1, d], [0, 1]] and Q = g g^T (force_var + rel_var f2) with
     g = (d^2/2, d) / inertance, written out for the 2 x 2 case (the matrix
     products of numpy on 2 x 2 arrays cost more in call overhead than in arithmetic).
+    ``out`` may be ``p`` (P is read before it is written): no array per frame.
     """
     p00, p01, p10, p11 = p[0, 0], p[0, 1], p[1, 0], p[1, 1]
     for i in range(dts.shape[0]):
@@ -68,8 +70,15 @@ def covariance_steps_kernel(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, iner
         p01 = m01 + g0 * g1 * s
         p10 = p10 + d * p11 + g1 * g0 * s
         p11 = p11 + g1 * g1 * s
-    out = np.empty((2, 2))
     out[0, 0], out[0, 1], out[1, 0], out[1, 1] = p00, p01, p10, p11
+
+
+@nb.njit(cache=True)
+def covariance_steps_kernel(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inertance: float,
+                            force_var: float, rel_var: float) -> np.ndarray:
+    """:func:`covariance_steps_into` into a new (2, 2) array."""
+    out = np.empty((2, 2))
+    covariance_steps_into(p, dts, f2, inertance, force_var, rel_var, out)
     return out
 
 
@@ -82,7 +91,7 @@ def snap_kernel(interval: float, dt: float) -> float:
     return interval
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def model_hold_kernel(pos: np.ndarray, vel: np.ndarray, force: np.ndarray, dts: np.ndarray,
                       interval: float, em: tuple) -> None:
     """:meth:`EstimatorModel.step`: hold ``force`` (1, B, 2) [N] for ``interval`` [s], in place.
@@ -262,6 +271,9 @@ def predictor_kernel(t: float, n_due: int, kind: int, f: np.ndarray, ipr: np.nda
     ((S, 2) [s], (S, B, 2) [N]; S > the segments kept + 1), scratch (S + 2
     pieces), the force applied since the previous call (B, 2) [N].
     """
+    # The caller holds the arrays for the call: unmanaged (magman.unmanaged), their
+    # views here and in the model steps inlined here cost no reference counting.
+    f, ipr, p, s, g, cam, pred = unmanaged((f, ipr, p, s, g, cam, pred))
     pend_t, pend_y = cam
     e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
     B = e_pos.shape[0]
@@ -322,9 +334,8 @@ def predictor_kernel(t: float, n_due: int, kind: int, f: np.ndarray, ipr: np.nda
                         if v2 > mx or b == 0:
                             mx = v2
                     scr_f2[i] = mx
-                pn = covariance_steps_kernel(pcov, scr_dt[:n], scr_f2[:n], inert,
-                                             f[FP.est_force_var], f[FP.est_rel_var])
-                pcov[:, :] = pn
+                covariance_steps_into(pcov, scr_dt[:n], scr_f2[:n], inert,
+                                      f[FP.est_force_var], f[FP.est_rel_var], pcov)
         g[FS.z_t] = c
         den = pcov[0, 0] + f[FP.est_r]
         kg0 = pcov[0, 0] / den

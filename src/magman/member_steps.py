@@ -38,6 +38,7 @@ import numpy as np
 from magman.dynamics.simplified import simplified_advance_into
 from magman.estimator_kernels import predictor_kernel
 from magman.layouts import ENDED, FP, FS, IP, IS
+from magman.unmanaged import unmanaged
 
 if (FP.gy, FP.gz) != (FP.gx + 1, FP.gx + 2):  # pragma: no cover - a layout edit
     raise ImportError("magman.layouts.FP must hold gx, gy, gz consecutively (advance_one)")
@@ -86,6 +87,9 @@ def camera_tick(m: int, t: float, model: tuple, s: np.ndarray, x: np.ndarray, ca
     when the member leaves the nominal path (queue full, out-of-order delivery).
     ``x`` is the member's plant state (B, 4).
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    model, s, x, cam = unmanaged((model, s, x, cam))
     fp, ip, sp, coils, axes, noise = model
     pend_t, pend_y = cam
     f = fp[m]
@@ -143,6 +147,9 @@ def predictor_update(m: int, t: float, n_due: int, kind: int, model: tuple, s: n
     previous call [N]; the estimate is left in e_pos/e_vel.  ``kind`` is the
     surface kind.  Always True (any interval is the object's).
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    model, s, g, cam, pred = unmanaged((model, s, g, cam, pred))
     fp, ip, sp, coils, axes, noise = model
     pend_t, pend_y = cam
     e_pos, e_vel, z_pos, z_vel, pcov, seg_t, seg_f, scr_f, scr_dt, scr_f2, applied = pred
@@ -187,6 +194,9 @@ def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) 
 
     An event (the ball lost, a non-finite state) ends the member: status ENDED.
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    model, plant, ist = unmanaged((model, plant, ist))
     fp, ip, sp, coils, axes, noise = model
     xs, impacts, pwork, wpl = plant
     f = fp[m]

@@ -64,6 +64,7 @@ import numpy as np
 from magman.layouts import FP, FP_TABLE, Row, layout
 from magman.loop_params import SupervisorConfig
 from magman.measurement import Measurement
+from magman.unmanaged import unmanaged
 
 
 @dataclass(frozen=True)
@@ -205,7 +206,7 @@ def _count(sc: np.ndarray, i: int) -> None:
     sc[C.tick] |= 1 << i
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _refresh_oldest(sb: np.ndarray, ss: np.ndarray) -> None:
     # Oldest last-seen time of the acquired balls (inf: none): t - a is monotone in a
     # under rounding, so "some acquired ball has t - last_seen > timeout" is exactly
@@ -217,7 +218,7 @@ def _refresh_oldest(sb: np.ndarray, ss: np.ndarray) -> None:
     ss[SS.oldest_seen] = oldest
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _check_lost(t: float, p: np.ndarray, sb: np.ndarray, ss: np.ndarray, sc: np.ndarray
                 ) -> None:
     # the ball-lost timers at t [s]
@@ -273,6 +274,9 @@ def supervisor_gate(t: float, frames: tuple, estimate: tuple, p: np.ndarray, sup
     against it.  ``sup = (sb, ss, sc, idx)``: the state (:data:`SB`, :data:`SS`,
     :data:`C`) and ``idx``.
     """
+    # The caller holds the arrays for the call: unmanaged, their views cost no
+    # reference counting (magman.unmanaged; the same arithmetic).
+    frames, estimate, p, sup = unmanaged((frames, estimate, p, sup))
     cap, fid, y, n = frames
     est, est_t, use_est = estimate
     sb, ss, sc, idx = sup
