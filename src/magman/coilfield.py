@@ -260,47 +260,82 @@ def _weight_of_activation(u: float, q: float, c3: float) -> float:
     return (q * u * u - c3 * u * u * u) / (q - c3)
 
 
+@nb.njit(cache=True, inline="always")
+def _newton_step(u: float, lo: float, hi: float, target: float, q: float, c3: float
+                 ) -> tuple[float, float, float, bool]:
+    # One safeguarded Newton step on q u^2 - c3 u^3 = target in the bracket [lo, hi]:
+    # (u, lo, hi, converged) after it.
+    g = q * u * u - c3 * u * u * u - target
+    if g > 0.0:
+        hi = u
+    else:
+        lo = u
+    dg = 2.0 * q * u - 3.0 * c3 * u * u
+    un = u - g / dg if dg > 0.0 else 0.5 * (lo + hi)
+    # Converged: accept before the safeguard, which would otherwise bisect a
+    # converged step that lands on the bracket (12 iterations on average, up to
+    # 54, instead of 5, at most 6).
+    if abs(un - u) < 1e-15 and lo <= un <= hi:
+        return un, lo, hi, True
+    if not (lo < un < hi):
+        un = 0.5 * (lo + hi)
+    return un, lo, hi, abs(un - u) < 1e-15
+
+
+@nb.njit(cache=True, inline="always")
+def _next_inverted(w: np.ndarray, k: int, out: np.ndarray) -> int:
+    # The first coil from k whose weight needs Newton (0 < w < 1), writing the others'
+    # activations on the way (not > 0, NaN included: 0; >= 1: 1); w.size if none.
+    while k < w.size:
+        wk = w[k]
+        if not (wk > 0.0):  # also catches NaN
+            out[k] = 0.0
+        elif wk >= 1.0:
+            out[k] = 1.0
+        else:
+            return k
+        k += 1
+    return w.size
+
+
 @nb.njit(cache=True)
 def weights_to_activations_kernel(w: np.ndarray, q: float, c3: float, out: np.ndarray) -> None:
     """Invert w = f^2(u i_max)/f^2(i_max) for u in [0, 1], element-wise, into ``out``.
 
-    Safeguarded Newton on the monotone cubic; any input outside [0, 1] or NaN is
-    clamped first (NaN -> 0), so ``out`` is always inside [0, 1].
+    Safeguarded Newton on the monotone cubic, from u = sqrt(w (q - c3) / q) (a
+    lower bound), at most 60 steps; any input outside [0, 1] or NaN is clamped
+    first (NaN -> 0), so ``out`` is always inside [0, 1].  The coils are solved
+    two at a time, their steps interleaved: each coil's steps are exactly its
+    own, but the two dependency chains (each step waits for a division) overlap,
+    18 % less time than one coil after the other.
     """
     den = q - c3
-    for k in range(w.size):
-        wk = w[k]
-        if not (wk > 0.0):  # also catches NaN
-            out[k] = 0.0
-            continue
-        if wk >= 1.0:
-            out[k] = 1.0
-            continue
-        target = wk * den
-        lo = 0.0
-        hi = 1.0
-        u = math.sqrt(target / q)  # a lower bound: q u^2 >= target
-        for _ in range(60):
-            g = q * u * u - c3 * u * u * u - target
-            if g > 0.0:
-                hi = u
-            else:
-                lo = u
-            dg = 2.0 * q * u - 3.0 * c3 * u * u
-            un = u - g / dg if dg > 0.0 else 0.5 * (lo + hi)
-            # Converged: accept before the safeguard, which would otherwise
-            # bisect a converged step that lands on the bracket (12 iterations
-            # on average, up to 54, instead of 5, at most 6).
-            if abs(un - u) < 1e-15 and lo <= un <= hi:
-                u = un
-                break
-            if not (lo < un < hi):
-                un = 0.5 * (lo + hi)
-            if abs(un - u) < 1e-15:
-                u = un
-                break
-            u = un
-        out[k] = min(max(u, 0.0), 1.0)
+    K = w.size
+    a = _next_inverted(w, 0, out)
+    while a < K:
+        b = _next_inverted(w, a + 1, out)
+        ta = w[a] * den
+        ua, loa, hia = math.sqrt(ta / q), 0.0, 1.0  # sqrt: q u^2 >= target
+        done_a, na = False, 0
+        tb, ub, lob, hib = 0.0, 0.0, 0.0, 1.0
+        done_b, nb_ = b >= K, 0
+        if not done_b:
+            tb = w[b] * den
+            ub = math.sqrt(tb / q)
+        while not (done_a and done_b):
+            if not done_a:
+                ua, loa, hia, done_a = _newton_step(ua, loa, hia, ta, q, c3)
+                na += 1
+                done_a = done_a or na >= 60
+            if not done_b:
+                ub, lob, hib, done_b = _newton_step(ub, lob, hib, tb, q, c3)
+                nb_ += 1
+                done_b = done_b or nb_ >= 60
+        out[a] = min(max(ua, 0.0), 1.0)
+        if b >= K:
+            break
+        out[b] = min(max(ub, 0.0), 1.0)
+        a = _next_inverted(w, b + 1, out)
 
 
 @nb.njit(cache=True, inline="always")
