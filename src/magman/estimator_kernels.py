@@ -132,6 +132,7 @@ def held_update(pos: np.ndarray, vel: np.ndarray, last: tuple, ys: np.ndarray,
     frames ``ys[:n]`` (n, B, 2) [m] captured at ``caps[:n, 0]`` [s], oldest
     first.  Returns the new ``last``.
     """
+    pos, vel, ys, caps = unmanaged((pos, vel, ys, caps))  # held by the caller: unmanaged
     has, last_c = last
     for k in range(n):
         c = caps[k, 0]
@@ -161,6 +162,7 @@ def observer_update(st: tuple, has_y: bool, elapsed: float, applied: np.ndarray,
     (n, B, 2) [m]; ``em`` as :func:`model_hold_kernel`'s; ``gain`` = ``(L_pos,
     L_vel, pitch)``.  Returns whether a frame is held.
     """
+    st, applied, ys, em = unmanaged((st, applied, ys, em))  # held by the caller: unmanaged
     pos, vel, yh, innov, dts = st
     g0, g1, pitch = gain
     B = pos.shape[0]
@@ -196,6 +198,8 @@ def reset_update(pos: np.ndarray, vel: np.ndarray, obs_vel: np.ndarray, elapsed:
     new frame ``ys[:n]`` (n, B, 2) [m] resets its balls to (measured position,
     the observer's velocity ``obs_vel`` (B, 2)).
     """
+    pos, vel, obs_vel, applied, dts, ys, em = unmanaged((pos, vel, obs_vel, applied, dts, ys,
+                                                         em))  # held by the caller: unmanaged
     if elapsed > 0:
         model_hold_kernel(pos, vel, applied, dts, elapsed, em)
     for k in range(n):

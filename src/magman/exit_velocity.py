@@ -34,6 +34,7 @@ from magman.planning import (
     exit_speed_for_height,
 )
 from magman.schema import Spec, declare
+from magman.unmanaged import unmanaged
 
 EXIT_P = layout("ExitVelocityParams", (
     ("axis_x", "-", "launch direction, x"),
@@ -86,6 +87,7 @@ def exit_velocity_law(p: np.ndarray, s: np.ndarray, t: float, est: np.ndarray,
     ``p`` the law's parameters (:data:`EXIT_P`, then the launches), ``s`` its
     state (:data:`EXIT_S`), advanced in place.
     """
+    p, s, est, out = unmanaged((p, s, est, out))  # held by the caller: unmanaged
     ax, ay, qx, qy = p[EXIT_P.axis_x], p[EXIT_P.axis_y], p[EXIT_P.perp_x], p[EXIT_P.perp_y]
     sr, flat = p[EXIT_P.start_radius], p[EXIT_P.flat_radius]
     px, py, vx, vy = est[0, 0], est[0, 1], est[0, 2], est[0, 3]

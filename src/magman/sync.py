@@ -44,6 +44,7 @@ from magman.control import (
 from magman.layouts import layout
 from magman.params import ParameterError, PIDGains, check_positive
 from magman.schema import Spec, declare
+from magman.unmanaged import unmanaged
 
 
 @nb.njit(cache=True)
@@ -330,6 +331,7 @@ def sync_oscillation_law(p: np.ndarray, s: np.ndarray, t: float, est: np.ndarray
     ``p`` the law's parameters (:data:`SYNC_P`), ``s`` its state (:data:`SYNC_S`),
     advanced in place.
     """
+    p, s, est, out = unmanaged((p, s, est, out))  # held by the caller: unmanaged
     n = est.shape[0]
     T = p[SYNC_P.period]
     along = np.empty(n)

@@ -43,6 +43,7 @@ from magman.sync import (
     collision_filter,
     sync_oscillation_law,
 )
+from magman.unmanaged import unmanaged
 
 __all__ = ["EXIT_P", "EXIT_S", "SYNC_P", "SYNC_S", "TASK_CONTROLLERS", "TRJ", "CollisionAvoidance",
            "ExitVelocity", "SyncOscillation", "TrajectoryTracking", "collision_filter",
@@ -92,6 +93,7 @@ def trajectory_tracking_law(t: float, est: np.ndarray, lp: np.ndarray, cs: np.nd
     ``lp``: :data:`TRJ`, PIDP, sample times, samples; ``pid`` (3, 2B): channel 2b
     is ball b's x, 2b + 1 its y; ``cs`` (6,) receives the tick's reference.
     """
+    est, lp, cs, pid, fdes = unmanaged((est, lp, cs, pid, fdes))  # held by the caller: unmanaged
     p0 = len(TRJ)
     pp = lp[p0:p0 + len(PIDP)]
     r = cs  # the reference of this tick (x, y, vx, vy, ax, ay)
