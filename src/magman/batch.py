@@ -111,6 +111,7 @@ from magman.supervisor import (
 from magman.surface import profile_eval, surface_local
 from magman.sync import sync_oscillation_law
 from magman.tasks import trajectory_tracking_law
+from magman.unmanaged import unmanaged
 
 __all__ = ["BatchResults", "act_tick", "batch_structure", "plant_side_reason", "run",
            "sense_tick", "simulate_batch", "simulate_compiled", "unsupported_reason"]
@@ -356,6 +357,7 @@ def sense_tick(m: int, k: int, model: tuple, state: tuple) -> int:
     measurement (``held[m]``); -1 when the member leaves the nominal path (the
     status is then FALLBACK).  :func:`act_tick` does the rest of the tick.
     """
+    model, state = unmanaged((model, state))  # held by the caller: no reference counts
     ist, fst, plant, cam, pred, alloc, sup, ctrl = state
     pend_t, pend_y = cam
     held = sup[0]
@@ -384,6 +386,7 @@ def act_tick(m: int, k: int, n_due: int, kind: int, model: tuple, state: tuple) 
     in ``wpl[m]``; the delivered frames leave the camera queue.  False: the
     member left the nominal path (FALLBACK).
     """
+    model, state = unmanaged((model, state))  # held by the caller: no reference counts
     fp, ip, sp, coils, axes, noise = model
     ist, fst, plant, cam, pred, alloc, sup, ctrl = state
     wpl = plant[3]
@@ -462,6 +465,7 @@ def act_tick(m: int, k: int, n_due: int, kind: int, model: tuple, state: tuple) 
 @nb.njit(cache=True)
 def _record(m: int, k: int, kind: int, model: tuple, state: tuple, hist: tuple) -> None:
     """Tick k of member m into its history: truth, estimate, measurement, forces, coils."""
+    model, state, hist = unmanaged((model, state, hist))  # held by the caller
     fp, ip, sp, coils, axes, noise = model
     ist, fst, plant, cam, pred, alloc, sup, ctrl = state
     xs, impacts, pwork, wpl = plant
@@ -509,6 +513,7 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
     and ``hist`` are the arrays of :class:`magman.compiled.Model`,
     :class:`~magman.compiled.State` and :class:`~magman.compiled.History`.
     """
+    model, state, hist = unmanaged((model, state, hist))  # held by the caller
     s = state[0][m]
     if k >= model[1][m, IP.n_ticks] or s[IS.status] != RUNNING:
         return False
@@ -525,6 +530,7 @@ def _tick(m: int, k: int, kind: int, model: tuple, state: tuple, keep: bool, his
 def _members(ma: int, mb: int, k0: int, k1: int, kind: int, model: tuple, state: tuple,
              keep: bool, hist: tuple) -> None:
     """Ticks k0..k1-1 of members ma and mb (mb < 0: none), tick by tick."""
+    model, state, hist = unmanaged((model, state, hist))  # held by the caller
     ist = state[0]
     plant = state[2]
     for k in range(k0, k1):
