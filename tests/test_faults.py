@@ -144,3 +144,24 @@ def test_fault_scenarios_report_their_reactions_in_json(tmp_path, capsys):
     assert rc == 0 and d["max_estimate_jump_m"] <= 0.01 and d["time_to_steady_s"] < 10
     assert json.loads((tmp_path / "b" / "metrics.json").read_text())["max_estimate_jump_m"] \
         == d["max_estimate_jump_m"]
+
+
+def test_predraw_is_what_apply_draws_frame_by_frame():
+    # The compiled camera's draws (FaultInjector.predraw, numba's Generator) against
+    # apply()'s frame-by-frame draws through numpy's: the same outliers (code, ball,
+    # offset), the same lost frames, and the generator left where apply() leaves it.
+    cfg = FaultConfig(outlier_rate=0.3, frame_loss_rate=0.2, outlier_offset_m=0.05)
+    for seed, balls in ((0, 1), (3, 2), (11, 3), (29, 4)):
+        fast = FaultInjector(cfg, seed, 1 / 45)
+        ref = FaultInjector(cfg, seed, 1 / 45)
+        got = fast.predraw(400, balls)
+        want = np.zeros((400, 3, 2))
+        for i in range(400):
+            u, angle, ball, kind = ref._draw(balls)
+            if u[0] < cfg.outlier_rate:
+                want[i, 0] = kind + 1, ball
+                want[i, 1] = ref._offset(angle[ball])
+            want[i, 2, 0] = float(u[1] < cfg.frame_loss_rate)
+        assert np.array_equal(got, want)
+        assert 0 < np.count_nonzero(got[:, 0, 0]) < 400 and 0 < np.count_nonzero(got[:, 2, 0])
+        assert np.array_equal(fast.rng.random(4), ref.rng.random(4))

@@ -40,11 +40,37 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from magman.drivers.base import DriverStatus
 from magman.loop_params import FaultConfig
 from magman.measurement import Measurement
+
+
+@nb.njit(cache=True)
+def _predraw_kernel(rng: np.random.Generator, n_frames: int, n_balls: int,
+                    outlier_rate: float, loss_rate: float, out: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    # FaultInjector._draw for n_frames frames, compiled (numba's Generator draws the
+    # same numbers in the same order as numpy's and leaves the same state): the codes
+    # and losses into out (n_frames, 3, 2); returns which frames have an outlier and
+    # the angle of its ball [rad], whose offsets the caller computes.  0.2 s of Python
+    # per 20 members of a fault scenario before (18 000 calls of _draw).
+    hit = np.zeros(n_frames, dtype=np.bool_)
+    angle_of = np.zeros(n_frames)
+    for i in range(n_frames):
+        u = rng.random(6)
+        angle = rng.uniform(0, 2 * np.pi, size=n_balls)
+        ball = rng.integers(0, n_balls)
+        kind = rng.integers(0, 3)
+        if u[0] < outlier_rate:
+            out[i, 0, 0] = kind + 1
+            out[i, 0, 1] = ball
+            hit[i] = True
+            angle_of[i] = angle[ball]
+        out[i, 2, 0] = 1.0 if u[1] < loss_rate else 0.0
+    return hit, angle_of
 
 
 def _in(windows: tuple[tuple[float, float], ...], t: float) -> bool:
@@ -97,14 +123,14 @@ class FaultInjector:
         ``[lost, 0]`` (1: the frame is lost).  Only for the faults
         :func:`compiled_reason` accepts (no stall windows: their frames draw nothing).
         """
-        out = np.zeros((n_frames, 3, 2))
         c = self.config
-        for i in range(n_frames):
-            u, angle, ball, kind = self._draw(n_balls)
-            if u[0] < c.outlier_rate:
-                out[i, 0] = kind + 1, ball
-                out[i, 1] = self._offset(angle[ball])
-            out[i, 2, 0] = float(u[1] < c.frame_loss_rate)
+        out = np.zeros((n_frames, 3, 2))
+        hit, angle = _predraw_kernel(self.rng, n_frames, n_balls, c.outlier_rate,
+                                     c.frame_loss_rate, out)
+        # the offsets as _offset computes them (numpy's cos and sin, not the compiled
+        # libm's: the same bits as apply()'s on any machine)
+        for i in np.flatnonzero(hit):
+            out[i, 1] = self._offset(angle[i])
         return out
 
     def apply(self, m: Measurement) -> list[Measurement]:
