@@ -18,6 +18,7 @@ knows both).
 
 from __future__ import annotations
 
+import functools
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -347,6 +348,17 @@ def ideal_oscillation(speed_m_s: float, surface: SurfaceOfRevolution, mass_kg: f
     int_0^rho_t sqrt(1 + h'^2) / sqrt(v0^2 - 2 m g h / I) d rho.
     """
     v0 = check_positive("speed_m_s", speed_m_s)
+    # Remembered by value (the surface's kind, parameters and extent): the members of
+    # a batch or a sweep share it, and each quad costs about 5 ms.
+    return _ideal_oscillation(v0, surface.kind, tuple(float(v) for v in surface.params),
+                              float(surface.rho_max), float(mass_kg), float(inertance_kg),
+                              float(g))
+
+
+@functools.lru_cache(maxsize=256)
+def _ideal_oscillation(v0: float, kind: int, params: tuple[float, ...], rho_max: float,
+                       mass_kg: float, inertance_kg: float, g: float) -> tuple[float, float]:
+    surface = SurfaceOfRevolution(kind, np.array(params), rho_max)
     e = 0.5 * inertance_kg * v0 * v0 / (mass_kg * g)  # height at the turning point
     lo, hi = 0.0, surface.rho_max
     if float(surface.height_rho(hi)) <= e:
