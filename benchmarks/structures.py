@@ -20,7 +20,7 @@ path left); ``identical`` counts the members whose positions equal their own
 ``simulate()``'s bit for bit (the first ``--check`` members).  Kernels are
 compiled (or loaded) before anything is timed.
 
-    python benchmarks/structures.py [--members 20] [--repeats 2] [--check 3]
+    python benchmarks/structures.py [--members 20] [--repeats 5] [--check 3]
                                     [--only NAME ...] [--json]
 """
 
@@ -44,7 +44,9 @@ GOAL = 1500.0
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--members", type=int, default=20, help="members per structure")
-    ap.add_argument("--repeats", type=int, default=2, help="passes per side (best reported)")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="passes per side (best reported; a structure takes about 0.2 s, so "
+                         "a one-off stall of the VM would otherwise decide its figure)")
     ap.add_argument("--check", type=int, default=3, help="members compared bit for bit")
     ap.add_argument("--only", nargs="*", help="scenario names (default: all shipped)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

@@ -616,8 +616,11 @@ def run(model: Model, state: State, k0: int, k1: int, history: History | None = 
     kernel = _run_chunk if parallel else _run_chunk_serial
     # Pairs go to the threads four at a time as they free up (dynamic), not in
     # two fixed halves: members differ in cost and the cores in speed (+11 %
-    # kernel throughput on this 2-core machine, 4 of 4 alternated runs).
-    with nb.parallel_chunksize(4):
+    # kernel throughput on this 2-core machine, 4 of 4 alternated runs).  Fewer
+    # than four chunks a thread: one pair at a time, or the last chunk leaves a
+    # thread idle (10 pairs on 2 threads: 6 and 4, a sixth of the time lost).
+    pairs = (model.n_members + 1) // 2
+    with nb.parallel_chunksize(4 if pairs >= 16 * nb.get_num_threads() else 1):
         kernel(int(k0), int(k1), model.kind, model.arrays, state.arrays, hist.keep,
                hist.arrays)
 
