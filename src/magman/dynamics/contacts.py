@@ -15,7 +15,7 @@ import numpy as np
 from magman.surface import surface_local
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def resolve_contacts_kernel(xs: np.ndarray, kind: int, p: np.ndarray, rb: float,
                             restitution: float) -> int:
     """Separate overlapping balls and apply the impact impulse, in place; returns impacts.

@@ -111,7 +111,7 @@ def rolling_resistance(f: tuple[float, float, float], v: tuple[float, float, flo
     return -k * tx, -k * ty, -k * tz, False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def pair_forces_into(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float, out: np.ndarray
                      ) -> None:
     """Induced-dipole attraction c / d^4 between every pair of balls into ``out`` (B, 3) [N].

@@ -96,7 +96,7 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
     return pos, vel
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
                         c_att: float, extra: np.ndarray, out: np.ndarray) -> None:
     """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch.
@@ -236,7 +236,7 @@ def _one_ball_advance(x: np.ndarray, w: np.ndarray, steps: tuple, kind: int, p: 
     return code
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: int,
                             p: np.ndarray, bc: tuple, contact: tuple, impacts: np.ndarray,
                             work: np.ndarray) -> int:
@@ -309,8 +309,10 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
         for i in range(nb_):
             if xn[i, 0] * xn[i, 0] + xn[i, 1] * xn[i, 1] >= rho_max * rho_max:
                 return 1
-        xs[:, :] = xn
-        x0[:, :] = xn
+        for i in range(nb_):  # loops, not slice copies: numba's array copy is a call
+            for j in range(4):
+                xs[i, j] = xn[i, j]
+                x0[i, j] = xn[i, j]
     return 0
 
 
