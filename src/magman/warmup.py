@@ -84,10 +84,15 @@ def warm_up_all(names: Sequence[str] | None = None,
 
 
 def warm_up_compiled(ticks: int = WARM_UP_TICKS) -> float:
-    """Run ``ticks`` ticks of the demo in the one-member kernel (compiled, cached, marked)."""
+    """Run ``ticks`` ticks of the demo in the one-member kernel (compiled, cached, marked).
+
+    Then the draws of the compiled fault injection (``FaultInjector.predraw``), which
+    only a fault scenario's compiled model calls: the same kernel set.
+    """
     from magman.scenario import builtin_scenario
 
-    return warm_up(builtin_scenario("natural_oscillation"), ticks, engine="compiled")
+    return (warm_up(builtin_scenario("natural_oscillation"), ticks, engine="compiled")
+            + warm_up(builtin_scenario("faults_outliers"), ticks, engine="compiled"))
 
 
 def warm_up_batch(parallel: bool = True, ticks: int = WARM_UP_TICKS) -> float:
