@@ -271,20 +271,20 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     sixth = step / 6.0
     for _ in range(n):
         # The same operations in the same order as the array expressions
-        # xs + 0.5 * step * k1, ..., xs + step / 6.0 * (k1 + 2 k2 + 2 k3 + k4).
-        simplified_rhs_into(xs, w, kind, p, bc, c_att, extra, k1)
-        for i in range(nb_):
-            for j in range(4):
-                s2[i, j] = xs[i, j] + half * k1[i, j]
-        simplified_rhs_into(s2, w, kind, p, bc, c_att, extra, k2)
-        for i in range(nb_):
-            for j in range(4):
-                s3[i, j] = xs[i, j] + half * k2[i, j]
-        simplified_rhs_into(s3, w, kind, p, bc, c_att, extra, k3)
-        for i in range(nb_):
-            for j in range(4):
-                s4[i, j] = xs[i, j] + step * k3[i, j]
-        simplified_rhs_into(s4, w, kind, p, bc, c_att, extra, k4)
+        # xs + 0.5 * step * k1, ..., xs + step / 6.0 * (k1 + 2 k2 + 2 k3 + k4).  The
+        # four stages go through one call site, so that the right-hand side (inlined)
+        # is compiled once, not four times (twice the compile time of the objects'
+        # loop); stage 0 reads x0, which holds xs at the start of every step.
+        for st in range(4):
+            simplified_rhs_into(work[4 + st if st > 0 else 0], w, kind, p, bc, c_att, extra,
+                                work[1 + st])
+            if st < 3:
+                c = step if st == 2 else half
+                ks = work[1 + st]
+                nxt = work[5 + st]
+                for i in range(nb_):
+                    for j in range(4):
+                        nxt[i, j] = xs[i, j] + c * ks[i, j]
         for i in range(nb_):
             for j in range(4):
                 xn[i, j] = xs[i, j] + sixth * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]
