@@ -120,7 +120,13 @@ def test_live_view_in_a_real_browser(tmp_path):
     assert first_off == k_req + 1
     i_off = int(np.searchsorted(ticks, first_off))
     assert np.all(rec["activations"][i_off:] == 0)
-    assert np.any(rec["activations"][i_off - 1] > 0) or "ball_lost" in faults[i_off - 1]
+    # ...and before it the coils were driving (or the ball was lost).  Not necessarily
+    # at the very tick before: a ball beyond the outer coils, pushed outward by the law,
+    # gets every coil off from the allocation (each coil would pull it back), as a CI
+    # run recorded (x = -47 mm, moving out, -0.025 N asked; the coils off 7 ticks).
+    before = slice(max(0, i_off - 27), i_off)  # the last 0.1 s at 270 Hz
+    assert np.any(rec["activations"][before] > 0) or any(
+        "ball_lost" in f for f in faults[before])
     assert (ARTIFACTS / "live_view.png").stat().st_size > 10_000
 
 

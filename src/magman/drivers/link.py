@@ -213,6 +213,7 @@ class _ModuleState:
         self.newest_in_time: int | None = None
         self.boot_id: int | None = None
         self.answered = False
+        self.refused = False  # an ERROR reply to the probe
         self.busy = 0
         self.sent = self.dropped = self.acks = self.late = self.duplicate = 0
         self.rejected = self.watchdog_reports = self.rx_errors = 0
@@ -262,6 +263,11 @@ def _rtt_stats(r: np.ndarray) -> dict:
         return {"rtt_p50_s": None, "rtt_p99_s": None, "rtt_max_s": None}
     return {"rtt_p50_s": float(np.percentile(r, 50)), "rtt_p99_s": float(np.percentile(r, 99)),
             "rtt_max_s": float(r.max())}
+
+
+_PROBE_ERROR_RANK = {protocol.ERR_BAD_VERSION: 0, protocol.ERR_BAD_MODULE: 1,
+                     protocol.ERR_BAD_COIL_COUNT: 2}
+"""Which refusal of the probe :meth:`ProtocolDriver.configure` names when several come."""
 
 
 def _describe_error(err: protocol.ErrorMsg, where: str, n_sent: dict) -> str:
@@ -334,6 +340,7 @@ class ProtocolDriver(Driver):
         self.probe_seq = 0
         self.fatal = ""
         self.probe_error = ""
+        self.probe_rank = 0
         self.errors_received = 0
         self.errors_foreign = 0
         self.frames_rejected = 0
@@ -398,9 +405,12 @@ class ProtocolDriver(Driver):
                 t_next = now + protocol.PROBE_INTERVAL_S
             else:
                 self._drain()
-            if self.probe_error:
+            if self.probe_error and (self.probe_rank == 0
+                                     or all(m.answered or m.refused for m in self.mods)):
                 raise ValueError(f"driver {self.url}: {self.probe_error}")
             time.sleep(0.002)
+        if self.probe_error:
+            raise ValueError(f"driver {self.url}: {self.probe_error}")
         names = ", ".join(m.name for m in self.mods if not m.answered)
         why = f": {self.last_error}" if self.last_error else ""
         busy = [m for m in self.mods if m.busy]
@@ -528,7 +538,14 @@ class ProtocolDriver(Driver):
                 m.busy += 1  # a previous run may have ended less than 50 ms ago
                 if m.busy < BUSY_ROUNDS:
                     return
-            self.probe_error = text
+            if m is not None:
+                m.refused = True
+            # Every module's answer is awaited, and the most basic refusal is named,
+            # whichever reply came first: the version, then the endpoint's module ids,
+            # then a module's coil count (the error named does not depend on timing).
+            rank = _PROBE_ERROR_RANK.get(err.reason, len(_PROBE_ERROR_RANK))
+            if not self.probe_error or rank < self.probe_rank:
+                self.probe_error, self.probe_rank = text, rank
         else:
             self._fault(text)
 
