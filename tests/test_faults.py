@@ -147,9 +147,10 @@ def test_fault_scenarios_report_their_reactions_in_json(tmp_path, capsys):
 
 
 def test_predraw_is_what_apply_draws_frame_by_frame():
-    # The compiled camera's draws (FaultInjector.predraw, numba's Generator) against
-    # apply()'s frame-by-frame draws through numpy's: the same outliers (code, ball,
-    # offset), the same lost frames, and the generator left where apply() leaves it.
+    # The compiled draws (FaultInjector.predraw, numba's Generator) against numpy's own
+    # generator drawing a frame at a time as the module docstring of apply() orders it
+    # (u (6,), the angles, ball, kind): the same outliers (code, ball, offset), the same
+    # lost frames, and the generator left where numpy leaves it.
     cfg = FaultConfig(outlier_rate=0.3, frame_loss_rate=0.2, outlier_offset_m=0.05)
     for seed, balls in ((0, 1), (3, 2), (11, 3), (29, 4)):
         fast = FaultInjector(cfg, seed, 1 / 45)
@@ -157,7 +158,8 @@ def test_predraw_is_what_apply_draws_frame_by_frame():
         got = fast.predraw(400, balls)
         want = np.zeros((400, 3, 2))
         for i in range(400):
-            u, angle, ball, kind = ref._draw(balls)
+            u, angle = ref.rng.random(6), ref.rng.uniform(0, 2 * np.pi, size=balls)
+            ball, kind = int(ref.rng.integers(0, balls)), int(ref.rng.integers(0, 3))
             if u[0] < cfg.outlier_rate:
                 want[i, 0] = kind + 1, ball
                 want[i, 1] = ref._offset(angle[ball])

@@ -49,21 +49,31 @@ from magman.measurement import Measurement
 
 
 @nb.njit(cache=True)
+def _draw_frame(rng: np.random.Generator, n_balls: int
+                ) -> tuple[np.ndarray, np.ndarray, int, int]:
+    # One frame's draws, all of them every frame, so that one fault's rate does not
+    # shift another fault's draws: u (6,), the outliers' angles (B,) [rad], ball, kind.
+    # Compiled once for apply() and predraw() alike (numba's Generator draws numpy's
+    # numbers in numpy's order and leaves its state as numpy would).
+    u = rng.random(6)
+    angle = rng.uniform(0, 2 * np.pi, size=n_balls)
+    ball = rng.integers(0, n_balls)
+    kind = rng.integers(0, 3)
+    return u, angle, ball, kind
+
+
+@nb.njit(cache=True)
 def _predraw_kernel(rng: np.random.Generator, n_frames: int, n_balls: int,
                     outlier_rate: float, loss_rate: float, out: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
-    # FaultInjector._draw for n_frames frames, compiled (numba's Generator draws the
-    # same numbers in the same order as numpy's and leaves the same state): the codes
-    # and losses into out (n_frames, 3, 2); returns which frames have an outlier and
-    # the angle of its ball [rad], whose offsets the caller computes.  0.2 s of Python
-    # per 20 members of a fault scenario before (18 000 calls of _draw).
+    # _draw_frame for n_frames frames: the codes and losses into out (n_frames, 3, 2);
+    # returns which frames have an outlier and the angle of its ball [rad], whose
+    # offsets the caller computes.  0.2 s of Python per 20 members of a fault scenario
+    # when each frame was drawn from Python.
     hit = np.zeros(n_frames, dtype=np.bool_)
     angle_of = np.zeros(n_frames)
     for i in range(n_frames):
-        u = rng.random(6)
-        angle = rng.uniform(0, 2 * np.pi, size=n_balls)
-        ball = rng.integers(0, n_balls)
-        kind = rng.integers(0, 3)
+        u, angle, ball, kind = _draw_frame(rng, n_balls)
         if u[0] < outlier_rate:
             out[i, 0, 0] = kind + 1
             out[i, 0, 1] = ball
@@ -101,12 +111,8 @@ class FaultInjector:
         self.counts[name] = self.counts.get(name, 0) + 1
 
     def _draw(self, n_balls: int) -> tuple[np.ndarray, np.ndarray, int, int]:
-        # Draw every random number every frame, so that one fault's rate does not
-        # shift another fault's draws: u (6,), the outliers' angles (B,), ball, kind.
-        u = self.rng.random(6)
-        angle = self.rng.uniform(0, 2 * np.pi, size=n_balls)
-        ball = self.rng.integers(0, n_balls)
-        kind = self.rng.integers(0, 3)
+        # one frame's draws (_draw_frame, which predraw's kernel calls too)
+        u, angle, ball, kind = _draw_frame(self.rng, int(n_balls))
         return u, angle, int(ball), int(kind)
 
     def _offset(self, angle: float) -> np.ndarray:
