@@ -92,6 +92,9 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
                                             "entry points; its env ids are read back lazily"),
     ("magman.figure_workers", "magman.plotting"): ("start-up: matplotlib is imported in the "
                                                    "drawing processes only, never the caller"),
+    ("magman.identify.identification", "magman.identify.figures"): (
+        "start-up: matplotlib (via the verification figure) only when an identification "
+        "is drawn (Identification.plot)"),
     ("magman.log_reader", "magman.*"): RECORD,
     ("magman.result", "magman.plotting"): ("start-up: matplotlib (via magman.plotting) only "
                                            "when a result is drawn (SimulationResult.plot)"),

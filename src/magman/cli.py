@@ -53,6 +53,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("view", "play a recording in the browser"),
     "animate": ("view", "write a recording's top view and traces as MP4 or GIF"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
+    "identify": ("identify", "estimate a platform's plant and camera values from recordings"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""
 
