@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from magman.coilfield import force as coil_force
+from magman.dynamics import PlantSpec
 from magman.identify.estimates import Estimate, correlation, estimates
 from magman.identify.fit import KEYS, Fit, Problem, solve
 from magman.identify.recordings import Recording, RecordingError, describe, read_recording
@@ -29,6 +31,10 @@ from magman.scenario import Scenario
 
 __all__ = ["DEFAULT_KEYS", "Identification", "identify"]
 
+EXCITATION_MIN = 1.0
+"""Smallest coil-force variation (RMS about its mean, relative to the mean) at which the
+tilt and the coil factor are told apart: below it the ball holds one spot, where the
+log shows only the balance of the coils' pull against the slope."""
 DEFAULT_KEYS = ("plant.tilt_deg", "plant.tilt_azimuth_deg", "plant.coil_coefficient_factor",
                 "plant.friction_b", "camera.noise_std_m", "camera.delay_samples",
                 "camera.latency_s")
@@ -117,6 +123,48 @@ def _not_excited(recs: list[Recording], keys: tuple[str, ...]) -> dict[str, str]
                       "camera's delay: a shift of its time axis is absorbed by the start states")
         elif any(r.delivery_s is None for r in recs):
             out[k] = "a log without delivery times cannot show the camera's delay"
+    return out
+
+
+def coil_force_variation(recs: list[Recording], shooters: list[Shooter]) -> float:
+    """RMS variation of the coils' force on the balls over the logs, relative to its mean.
+
+    The force of the model's coils (coil factor 1) at the measured positions under
+    the recorded activations: a ball held at one spot sees a nearly constant pull
+    (about 0.3), an oscillation one that swings through zero (2 and more).
+    """
+    forces = []
+    for rec, sh in zip(recs, shooters, strict=True):
+        if not rec.has_commands:
+            continue
+        spec = PlantSpec.from_platform(rec.scenario.platform)
+        seen = np.isfinite(rec.positions_m).all(axis=(1, 2))
+        xy = rec.positions_m[seen]
+        w = sh.weights[np.clip(sh.tick_of(rec.t_s[seen]), 0, len(sh.weights) - 1)]
+        z = spec.surface.height(xy[..., 0], xy[..., 1])[..., None]
+        pos = np.concatenate([xy, z], axis=-1)
+        forces += [coil_force(spec.field, pos[i], w[i])[:, :2] for i in range(len(xy))]
+    if not forces:
+        return 0.0
+    f = np.array(forces)  # (n, B, 2)
+    mean = f.mean(axis=0)
+    var = np.sqrt(np.mean(np.sum((f - mean) ** 2, axis=-1)))
+    return float(var / max(float(np.linalg.norm(mean, axis=-1).mean()), 1e-12))
+
+
+def _confounded(est: dict[str, Estimate], variation: float) -> dict[str, Estimate]:
+    """Tilt and coil factor withdrawn when the coils' pull barely changed (see EXCITATION_MIN)."""
+    keys = [k for k in ("plant.tilt_deg", "plant.tilt_azimuth_deg",
+                        "plant.coil_coefficient_factor") if k in est]
+    if variation >= EXCITATION_MIN or "plant.coil_coefficient_factor" not in keys \
+            or len(keys) < 2:
+        return est
+    why = (f"the log cannot tell the tilt from the coil factor: the coils' pull varies by "
+           f"{variation:.2f} of its mean (needs {EXCITATION_MIN:g}; the ball holds one spot, "
+           "so the log shows only the pull balancing the slope); record an oscillation")
+    out = dict(est)
+    for k in keys:
+        out[k] = dataclasses.replace(est[k], value=None, why=why)
     return out
 
 
@@ -209,7 +257,10 @@ def identify(logs: Sequence[str | Path], fit: Sequence[str] | None = None,
     if all(r.delivery_s is not None for r in recs):
         base = float(np.median(np.concatenate([r.delivery_s - r.t_s for r in recs])))
     cam = recs[0].scenario.platform.camera
+    variation = coil_force_variation(recs, shooters)
     est = estimates(sol, problem, keys, base, cam, not_excited)
+    if "coil" in free:  # fitted, so the coils did switch: did their pull vary enough?
+        est = _confounded(est, variation)
     source = ", ".join(Path(r.path).name for r in recs)
     identified = _identified_scenario(recs[0].assumed, est, source)
     # geometry() holds the defaults the fit assumed for every value not identified
@@ -223,8 +274,8 @@ def identify(logs: Sequence[str | Path], fit: Sequence[str] | None = None,
                             [sol.shared[5] if _has(est, "camera.latency_s") else 0.0]])
     ver = verify(problem, ver_w, before, after)
     n_sim = sol.simulated_windows
-    info = {"fit_windows": len(problem.windows), "fit_windows_rejected": sol.rejected,
-            "fit_window_s": fit_window_s,
+    info = {"coil_force_variation": variation, "fit_windows": len(problem.windows),
+            "fit_windows_rejected": sol.rejected, "fit_window_s": fit_window_s,
             "verification_windows": len(ver_w), "shared_unknowns": list(free),
             "unknowns": int(sol.z.size), "residuals": int(sol.residuals.size),
             "simulated_windows": n_sim, "fit_wall_s": fit_s,
