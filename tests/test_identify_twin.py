@@ -1,0 +1,227 @@
+"""``magman identify`` against the digital twin: values the project never sees, recovered.
+
+The twin runs a plant and camera drawn at random (:func:`identify_truth.draw_truth`);
+the runtime runs the *shipped* ``natural_oscillation`` scenario against it and records
+the run, so the log holds nothing of the truth but what the physics and the camera
+put into it.  ``magman identify`` must recover the tilt (within 0.05 deg, its azimuth
+within 5 deg), the coil factor (within 0.02), the friction and the camera noise
+(within 20 %) and the camera delay (exactly); from a tracker's position-only log of a
+free response (coils off) the tilt and the friction.  The identified scenario must
+predict the recorded run: its simulation reaches steady oscillation within 10 % of the
+time the recorded run took (both taken from the estimate, as a log without truth is).
+
+The contract (issue 22)::
+
+    magman identify LOG... --out DIR [--fit KEYS] [--json]
+
+prints ``{"estimates": {KEY: {"value": v, "ci95": [lo, hi]}, ...}, "scenario":
+"DIR/identified.toml", "verification": {...}}`` and writes ``DIR/identified.toml``.
+
+The default suite pays for one 40 s twin recording (draw 7, module-scoped); the slow
+test records 20 more draws and passes when at least 19 of them pass every check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from identify_truth import draw_truth, free_response_csv, record_twin
+from twin_helpers import magman, wait_json
+
+DURATION_S = 40.0
+"""Length of each twin recording [s]."""
+DEFAULT_SEED = 7
+"""The default suite's draw: tilt 1.05 deg, so the oscillation still becomes steady
+(tilts above about 1 deg with a weak coil factor never do, by the metric's definition)."""
+SLOW_SEEDS = range(101, 121)
+SLOW_MIN_PASSING = 19
+FREE_KEYS = ("plant.tilt_deg", "plant.tilt_azimuth_deg", "plant.friction_b")
+"""What a free response (coils off, position only) identifies."""
+TIME_TO_STEADY_REL = 0.10
+
+# Tolerances per key: ("abs", x) an absolute difference, ("rel", x) a relative one,
+# ("deg", x) a circular difference [deg], ("exact", 0) equality.
+TOLERANCE: dict[str, tuple[str, float]] = {
+    "plant.tilt_deg": ("abs", 0.05),
+    "plant.tilt_azimuth_deg": ("deg", 5.0),
+    "plant.coil_coefficient_factor": ("abs", 0.02),
+    "plant.friction_b": ("rel", 0.20),
+    "camera.noise_std_m": ("rel", 0.20),
+    "camera.delay_samples": ("exact", 0.0),
+}
+CHECKED = tuple(TOLERANCE)
+
+_probe: dict[str, str | None] = {}
+
+
+def identify_missing() -> str | None:
+    """Why ``magman identify`` cannot be tested here (None: it can); asked once."""
+    if "reason" not in _probe:
+        rc, _, err = wait_json(magman("identify", "--help"), timeout=120.0)
+        _probe["reason"] = None if rc == 0 else (
+            f"magman identify is not available (magman identify --help exits {rc})")
+    return _probe["reason"]
+
+
+@pytest.fixture(autouse=True)
+def _needs_identify() -> None:
+    reason = identify_missing()
+    if reason is not None:
+        pytest.skip(reason)
+
+
+def circular_diff_deg(a: float, b: float) -> float:
+    """a - b wrapped into [-180, 180) [deg]."""
+    return (a - b + 180.0) % 360.0 - 180.0
+
+
+def misses(truth: dict[str, Any], estimates: dict[str, Any],
+           keys: tuple[str, ...] = CHECKED) -> dict[str, str]:
+    """The checks of ``keys`` that ``estimates`` fail, each with its numbers."""
+    out: dict[str, str] = {}
+    for key in keys:
+        if key not in estimates:
+            out[key] = "no estimate"
+            continue
+        kind, tol = TOLERANCE[key]
+        v, t = float(estimates[key]["value"]), float(truth[key])
+        err = abs(circular_diff_deg(v, t)) if kind == "deg" else abs(v - t)
+        if kind == "rel":
+            err /= abs(t)
+        if not err <= tol:  # NaN fails too
+            out[key] = f"{v:.6g} against {t:.6g} ({kind} error {err:.3g} > {tol:g})"
+    return out
+
+
+def identify(logs: list[Path], out: Path, *extra: str) -> dict[str, Any]:
+    """``magman identify LOG... --out DIR --json``; its JSON, after checking its form."""
+    rc, rep, err = wait_json(magman("identify", *map(str, logs), "--out", str(out), "--json",
+                                    *extra), timeout=900.0)
+    assert rc == 0 and rep is not None, f"magman identify failed ({rc}): {err}"
+    for key in ("estimates", "scenario", "verification"):
+        assert key in rep, f"no {key!r} in the report: {sorted(rep)}"
+    assert Path(rep["scenario"]).resolve() == (out / "identified.toml").resolve()
+    assert (out / "identified.toml").is_file()
+    for key, e in rep["estimates"].items():
+        lo, hi = e["ci95"]
+        assert lo <= e["value"] <= hi, f"{key}: {e['value']} outside its ci95 {[lo, hi]}"
+    return rep
+
+
+def table(rows: list[tuple[int, dict[str, Any], dict[str, Any], dict[str, str]]]) -> str:
+    """Each draw's truth against its estimate, one line per draw and key."""
+    lines = [f"{'seed':>5} {'key':<31} {'truth':>12} {'estimate':>12} {'ci95':>27}  check"]
+    for seed, truth, est, bad in rows:
+        for key in CHECKED:
+            e = est.get(key)
+            v = "-" if e is None else f"{e['value']:.6g}"
+            ci = "-" if e is None else f"[{e['ci95'][0]:.5g}, {e['ci95'][1]:.5g}]"
+            lines.append(f"{seed:>5} {key:<31} {truth[key]:>12.6g} {v:>12} {ci:>27}  "
+                         f"{'FAIL' if key in bad else 'ok'}")
+    return "\n".join(lines)
+
+
+# -- one draw, in the default suite ----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    """The default draw and its 40 s twin recording (once per module)."""
+    if identify_missing() is not None:  # no 40 s recording for tests that skip
+        pytest.skip(identify_missing())
+    truth = draw_truth(DEFAULT_SEED)
+    return truth, record_twin(truth, DURATION_S, tmp_path_factory.mktemp("twin7"))
+
+
+@pytest.fixture(scope="module")
+def identified(recording: tuple[dict[str, Any], Path],
+               tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """``magman identify`` of the default recording (once per module)."""
+    return identify([recording[1]], tmp_path_factory.mktemp("identified7"))
+
+
+def test_identify_recovers_the_twins_plant_and_camera(recording, identified):
+    truth, _ = recording
+    bad = misses(truth, identified["estimates"])
+    assert not bad, f"seed {DEFAULT_SEED}: {bad}\n" + table(
+        [(DEFAULT_SEED, truth, identified["estimates"], bad)])
+    # The latency the delay stands for is reported too (the twin's, from mid-exposure on).
+    assert "camera.latency_s" in identified["estimates"]
+
+
+def metrics_as_logged(result: Any) -> Any:
+    """The metrics of a simulated run computed as those of a runtime log are.
+
+    A runtime log has no true state, so :func:`magman.log_reader.result_from_log`
+    puts the estimate in its place (on the surface, no vertical velocity); the
+    simulation's metrics are taken the same way.  The true state's and the estimate's
+    times to steady differ by a zero crossing where a crossing's speed lies near the
+    edge of the metric's band: draw 7's twin reported 4.61 s from its true state,
+    its log 5.50 s from the estimate, and simulations of the true values 4.59-6.44 s
+    from the true state against 5.47-5.59 s from the estimate (six noise seeds).
+    """
+    import numpy as np
+
+    from magman.surface import Bowl
+
+    p = result.scenario.platform
+    est = result.estimates
+    surf = Bowl(p.surface).centre(p.ball.radius_m)
+    pos = np.concatenate([est[:, :, :2], surf.height(est[:, :, 0], est[:, :, 1])[..., None]],
+                         axis=2)
+    vel = np.concatenate([est[:, :, 2:4], np.zeros(est.shape[:2] + (1,))], axis=2)
+    return dataclasses.replace(result, positions=pos, velocities=vel, _cache={}).metrics()
+
+
+def test_identified_scenario_predicts_the_time_to_steady(recording, identified):
+    """The recorded run's time to steady, within 10 %, from a simulation of the
+    identified scenario (both from the estimate: :func:`metrics_as_logged`)."""
+    import magman
+    from magman.log_reader import log_scenario, result_from_log
+    from magman.scenario import load_scenario
+
+    _, log = recording
+    recorded = result_from_log(log).metrics().time_to_steady_s
+    assert recorded is not None, "the recorded run never became steady"
+    ran, _ = log_scenario(log)
+    sc = load_scenario(identified["scenario"])
+    # The runtime's predictor assumed the shipped scenario's camera noise, not the
+    # identified one: the simulation's estimator is tuned as the recorded run's was.
+    assumed = ran.estimator.measurement_std_m or ran.platform.camera.noise_std_m
+    est = dataclasses.replace(sc.estimator, measurement_std_m=assumed)
+    sc = sc.replace(duration_s=DURATION_S, estimator=est)
+    simulated = metrics_as_logged(magman.simulate(sc)).time_to_steady_s
+    assert simulated is not None, f"the identified scenario never becomes steady " \
+                                  f"(recorded: {recorded:.3f} s)"
+    assert abs(simulated - recorded) <= TIME_TO_STEADY_REL * recorded, (
+        f"time to steady {simulated:.3f} s simulated against {recorded:.3f} s recorded")
+
+
+def test_identify_free_response_gives_tilt_and_friction(tmp_path):
+    truth = draw_truth(DEFAULT_SEED)
+    csv = free_response_csv(truth, tmp_path / "free.csv")
+    rep = identify([csv], tmp_path / "out", "--fit", ",".join(FREE_KEYS))
+    bad = misses(truth, rep["estimates"], FREE_KEYS)
+    assert not bad, f"seed {DEFAULT_SEED}, free response: {bad}"
+
+
+# -- twenty draws (slow) -----------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_identify_twenty_draws(tmp_path):
+    rows, failed = [], {}
+    for seed in SLOW_SEEDS:
+        truth = draw_truth(seed)
+        log = record_twin(truth, DURATION_S, tmp_path / f"seed{seed}")
+        est = identify([log], tmp_path / f"out{seed}")["estimates"]
+        bad = misses(truth, est)
+        rows.append((seed, truth, est, bad))
+        if bad:
+            failed[seed] = bad
+    print("\n" + table(rows))
+    passing = len(rows) - len(failed)
+    assert passing >= SLOW_MIN_PASSING, (f"{passing} of {len(rows)} draws pass every check "
+                                         f"(at least {SLOW_MIN_PASSING}): {failed}")
