@@ -286,10 +286,10 @@ def _main(argv: list[str]) -> int:
         if not a.no_record:
             log = record_twin(truth, a.duration, out)
             rec = json.loads((out / "truth.json").read_text())
-            r = rec["run"]
-            print(f"{name}: {log} wall {rec['wall_s']:.1f} s, event {r.get('event')}, "
-                  f"supervisor {r.get('supervisor_state', r.get('supervisor'))}, "
-                  f"time_to_steady {r.get('time_to_steady_s')}", flush=True)
+            r, tw = rec["run"], rec["twin"]
+            print(f"{name}: {log} wall {rec['wall_s']:.1f} s, plant event "
+                  f"{tw['plant_event']}, all-off ticks {r['all_off_ticks']}, faults "
+                  f"{r['fault_ticks']}, time_to_steady {r.get('time_to_steady_s')}", flush=True)
     return 0
 
 
