@@ -178,6 +178,15 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "{compile.kernel_sets} kernel sets ({compile.signatures} signatures) compiled in "
      "{compile.compile.wall_s:.0f} s wall ({compile.compile.cpu_s:.0f} s CPU) from an empty "
      "cache; loaded from it in {compile.load_cached.wall_s:.1f} s"),
+    ("`identify.py --json`", "the same least-squares problem's Jacobian with one window "
+     "simulated at a time (the plant object, forward differences)",
+     "{identify.recorded_s:.0f} s recording identified in {identify.identify_wall_s:.1f} s wall "
+     "({identify.simulated_windows:int} windows simulated, "
+     "{identify.wall_s_per_simulated_window:ms} ms each); one Jacobian "
+     "({identify.jacobian.windows} windows, {identify.jacobian.unknowns} unknowns) "
+     "{identify.jacobian.ours_s:ms} ms against {identify.jacobian.peer_s:.2f} s, "
+     "{identify.jacobian.ratio:.0f}×, the two equal to "
+     "{identify.jacobian.max_relative_difference:g2} of a column's scale"),
     ("`vector_env.py --json`", "Gymnasium's `SyncVectorEnv` of the same members",
      "{vector_env.num_envs:int} members: {vector_env.batched_steps_per_s:int} member-steps per "
      "s, {vector_env.speedup:.1f}× ({vector_env.sync_steps_per_s:int}); "

@@ -56,6 +56,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "hil": ["hil.py"],
     "view_overhead": ["view_overhead.py"],
     "startup_stalls": ["startup_stalls.py", "--runs", "30"],
+    "identify": ["identify.py"],
 }
 EXTRA = ("tests", "fresh_demo", "fresh_clone")
 """Not scripts: the default suite in this environment, a fresh clone's first and second

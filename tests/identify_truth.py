@@ -69,14 +69,18 @@ def draw_truth(seed: int) -> dict[str, Any]:
     -------
     dict
         ``seed`` and the keys of :data:`TRUTH_KEYS` (SI: deg, kg/s, m, s):
-        tilt in U[0.3, 1.5] deg, azimuth in U[0, 360) deg, coil factor in
+        tilt in U[0.2, 1.0] deg, azimuth in U[0, 360) deg, coil factor in
         U[0.85, 1.15], friction in U[0.05, 0.2] kg/s, noise in U[1e-4, 6e-4] m,
         delay 1 or 2 frames and the latency that gives it (:func:`latency_for`).
     """
     rng = np.random.default_rng(seed)
     truth: dict[str, Any] = {"seed": int(seed)}
     # One draw after the other in this order (a dict literal would fix it too; this says so).
-    truth["plant.tilt_deg"] = float(rng.uniform(0.3, 1.5))
+    # At most 1 deg: the slope's pull m g sin(tilt) on the 110 g ball is then 18.8 mN,
+    # three quarters of the natural oscillation's push F_m = 25 mN; a steeper platform
+    # holds the ball against the coils (no oscillation to identify from: at 1.3 deg the
+    # pull equals F_m, and the run shows only a ball held at one spot).
+    truth["plant.tilt_deg"] = float(rng.uniform(0.2, 1.0))
     truth["plant.tilt_azimuth_deg"] = float(rng.uniform(0.0, 360.0))
     truth["plant.coil_coefficient_factor"] = float(rng.uniform(0.85, 1.15))
     truth["plant.friction_b"] = float(rng.uniform(0.05, 0.2))
@@ -175,6 +179,30 @@ def write_truth_scenario(truth: dict[str, Any], path: str | Path) -> Path:
 
 # -- the recording ------------------------------------------------------------------------
 
+def run_against_twin(scenario: str | Path, seed: int, duration_s: float,
+                     log: Path) -> tuple[dict, dict, float]:
+    """``magman run natural_oscillation --record LOG`` against ``magman twin serve SCENARIO``.
+
+    Returns the runtime's and the twin's JSON reports and the wall time [s].
+    """
+    for stale in (log, log.with_suffix(".npz")):  # --record refuses an existing file
+        stale.unlink(missing_ok=True)
+    t0 = time.monotonic()
+    twin = TwinProcess("--seed", str(seed), scenario=str(scenario),
+                       duration=duration_s + TWIN_MARGIN_S)
+    try:
+        run = magman("run", SHIPPED, "--twin", f"127.0.0.1:{twin.port}", "--duration",
+                     str(duration_s), "--record", str(log), "--json")
+        rc, rep, err = wait_json(run, timeout=duration_s + 300.0)
+        twin.proc.send_signal(signal.SIGTERM)
+        rep_twin = twin.report(timeout=60.0)
+    finally:
+        twin.kill()
+    assert rc == 0 and rep is not None, f"magman run failed ({rc}): {err}"
+    assert log.is_file(), f"no log written: {err}"
+    return rep, rep_twin, time.monotonic() - t0
+
+
 def record_twin(truth: dict[str, Any], duration_s: float, out_dir: str | Path) -> Path:
     """Record ``magman run natural_oscillation`` against a twin of ``truth``.
 
@@ -192,22 +220,7 @@ def record_twin(truth: dict[str, Any], duration_s: float, out_dir: str | Path) -
     out.mkdir(parents=True, exist_ok=True)
     toml = write_truth_scenario(truth, out / "truth_scenario.toml")
     log = out / "run.mcap"
-    for stale in (log, log.with_suffix(".npz")):  # --record refuses an existing file
-        stale.unlink(missing_ok=True)
-    t0 = time.monotonic()
-    twin = TwinProcess("--seed", str(twin_seed(truth["seed"])), scenario=str(toml),
-                       duration=duration_s + TWIN_MARGIN_S)
-    try:
-        run = magman("run", SHIPPED, "--twin", f"127.0.0.1:{twin.port}", "--duration",
-                     str(duration_s), "--record", str(log), "--json")
-        rc, rep, err = wait_json(run, timeout=duration_s + 300.0)
-        twin.proc.send_signal(signal.SIGTERM)
-        rep_twin = twin.report(timeout=60.0)
-    finally:
-        twin.kill()
-    wall = time.monotonic() - t0
-    assert rc == 0 and rep is not None, f"magman run failed ({rc}): {err}"
-    assert log.is_file(), f"no log written: {err}"
+    rep, rep_twin, wall = run_against_twin(toml, twin_seed(truth["seed"]), duration_s, log)
     record = {"truth": truth, "twin_seed": twin_seed(truth["seed"]), "duration_s": duration_s,
               "wall_s": wall, "scenario_toml": str(toml), "log": str(log),
               "twin": rep_twin, "run": rep}

@@ -7,8 +7,8 @@ put into it.  ``magman identify`` must recover the tilt (within 0.05 deg, its az
 within 5 deg), the coil factor (within 0.02), the friction and the camera noise
 (within 20 %) and the camera delay (exactly); from a tracker's position-only log of a
 free response (coils off) the tilt and the friction.  The identified scenario must
-predict the recorded run: its simulation reaches steady oscillation within 10 % of the
-time the recorded run took (both taken from the estimate, as a log without truth is).
+predict the recorded run: the twin serving it, under the same runtime, reaches steady
+oscillation within 10 % of the time the recorded run took.
 
 The contract (issue 22)::
 
@@ -17,26 +17,25 @@ The contract (issue 22)::
 prints ``{"estimates": {KEY: {"value": v, "ci95": [lo, hi]}, ...}, "scenario":
 "DIR/identified.toml", "verification": {...}}`` and writes ``DIR/identified.toml``.
 
-The default suite pays for one 40 s twin recording (draw 7, module-scoped); the slow
+The default suite pays for two 40 s twin recordings (draw 7, module-scoped, and the
+identified scenario's); the slow
 test records 20 more draws and passes when at least 19 of them pass every check.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from identify_truth import draw_truth, free_response_csv, record_twin
+from identify_truth import draw_truth, free_response_csv, record_twin, run_against_twin, twin_seed
 from twin_helpers import magman, wait_json
 
 DURATION_S = 40.0
 """Length of each twin recording [s]."""
 DEFAULT_SEED = 7
-"""The default suite's draw: tilt 1.05 deg, so the oscillation still becomes steady
-(tilts above about 1 deg with a weak coil factor never do, by the metric's definition)."""
+"""The default suite's draw."""
 SLOW_SEEDS = range(101, 121)
 SLOW_MIN_PASSING = 19
 FREE_KEYS = ("plant.tilt_deg", "plant.tilt_azimuth_deg", "plant.friction_b")
@@ -152,52 +151,27 @@ def test_identify_recovers_the_twins_plant_and_camera(recording, identified):
     assert "camera.latency_s" in identified["estimates"]
 
 
-def metrics_as_logged(result: Any) -> Any:
-    """The metrics of a simulated run computed as those of a runtime log are.
+def test_the_twin_of_the_identified_scenario_reaches_steady_as_the_platform_did(
+        recording, identified, tmp_path_factory):
+    """The twin serving identified.toml, under the same runtime and camera-noise seed,
+    reaches steady oscillation within 10 % of the time the recorded run took.
 
-    A runtime log has no true state, so :func:`magman.log_reader.result_from_log`
-    puts the estimate in its place (on the surface, no vertical velocity); the
-    simulation's metrics are taken the same way.  The true state's and the estimate's
-    times to steady differ by a zero crossing where a crossing's speed lies near the
-    edge of the metric's band: draw 7's twin reported 4.61 s from its true state,
-    its log 5.50 s from the estimate, and simulations of the true values 4.59-6.44 s
-    from the true state against 5.47-5.59 s from the estimate (six noise seeds).
+    Both times come from the two runs' logs, computed alike (a log holds no truth, so
+    the estimate stands in for the state: :func:`magman.log_reader.result_from_log`).
     """
-    import numpy as np
+    from magman.log_reader import result_from_log
 
-    from magman.surface import Bowl
-
-    p = result.scenario.platform
-    est = result.estimates
-    surf = Bowl(p.surface).centre(p.ball.radius_m)
-    pos = np.concatenate([est[:, :, :2], surf.height(est[:, :, 0], est[:, :, 1])[..., None]],
-                         axis=2)
-    vel = np.concatenate([est[:, :, 2:4], np.zeros(est.shape[:2] + (1,))], axis=2)
-    return dataclasses.replace(result, positions=pos, velocities=vel, _cache={}).metrics()
-
-
-def test_identified_scenario_predicts_the_time_to_steady(recording, identified):
-    """The recorded run's time to steady, within 10 %, from a simulation of the
-    identified scenario (both from the estimate: :func:`metrics_as_logged`)."""
-    import magman
-    from magman.log_reader import log_scenario, result_from_log
-    from magman.scenario import load_scenario
-
-    _, log = recording
+    truth, log = recording
+    again = tmp_path_factory.mktemp("twin7_identified") / "run.mcap"
+    run_against_twin(identified["scenario"], twin_seed(truth["seed"]), DURATION_S, again)
     recorded = result_from_log(log).metrics().time_to_steady_s
+    replayed = result_from_log(again).metrics().time_to_steady_s
     assert recorded is not None, "the recorded run never became steady"
-    ran, _ = log_scenario(log)
-    sc = load_scenario(identified["scenario"])
-    # The runtime's predictor assumed the shipped scenario's camera noise, not the
-    # identified one: the simulation's estimator is tuned as the recorded run's was.
-    assumed = ran.estimator.measurement_std_m or ran.platform.camera.noise_std_m
-    est = dataclasses.replace(sc.estimator, measurement_std_m=assumed)
-    sc = sc.replace(duration_s=DURATION_S, estimator=est)
-    simulated = metrics_as_logged(magman.simulate(sc)).time_to_steady_s
-    assert simulated is not None, f"the identified scenario never becomes steady " \
-                                  f"(recorded: {recorded:.3f} s)"
-    assert abs(simulated - recorded) <= TIME_TO_STEADY_REL * recorded, (
-        f"time to steady {simulated:.3f} s simulated against {recorded:.3f} s recorded")
+    assert replayed is not None, f"the identified twin never becomes steady " \
+                                 f"(recorded: {recorded:.3f} s)"
+    assert abs(replayed - recorded) <= TIME_TO_STEADY_REL * recorded, (
+        f"time to steady {replayed:.3f} s with the identified scenario against "
+        f"{recorded:.3f} s recorded")
 
 
 def test_identify_free_response_gives_tilt_and_friction(tmp_path):

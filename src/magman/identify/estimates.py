@@ -142,8 +142,9 @@ def estimates(fit: Fit, problem: Problem, keys: tuple[str, ...], latency_base_s:
             lat = _one(vals, sd, grads, cov, free, "camera.latency_s", period)
             tau = (vals["camera.latency_s"][0] - camera.exposure_s / 2.0) / period
             h = 1.96 * sd["camera.latency_s"] / period
-            ci = (tau - h, tau + h)
-            if lat.value is None or round(ci[0]) != round(ci[1]):
+            # the whole periods the latency's interval rounds to
+            ci = (float(round(tau - h)), float(round(tau + h)))
+            if lat.value is None or ci[0] != ci[1]:
                 out[k] = Estimate(k, None, ci, tau, lat.why or f"{tau:.2f} +- {h:.2f} "
                                   "periods: the interval holds more than one whole period")
             else:
