@@ -136,19 +136,28 @@ def test_verification_is_on_held_out_windows_and_improves(drawn):
     assert fit["fit_windows"] + v["windows"] <= 20  # 40 s in 2 s blocks: none used twice
 
 
+def free_response(truth_plant: dict, seconds: float = 8.0, seed: int = 3
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Frame times [s] and true centres (n, 3) [m] of the ball let go on the slope."""
+    base = builtin_scenario("natural_oscillation")
+    plant = make_model("simplified", PlantSpec.from_platform(
+        _with(base, plant=truth_plant).platform))
+    x = plant.initial_state(np.array([[-0.05, 0.04]]), np.zeros((1, 2)))
+    w = np.zeros(base.platform.coils.n_coils)
+    t, c = [], []
+    for k in range(int(seconds * 45)):
+        t.append(k / 45)
+        c.append(plant.kinematics(x)[0][0])
+        x, _ = plant.advance(x, w, k / 45, 1 / 45)
+    return np.array(t), np.array(c)
+
+
 def test_a_free_response_csv_gives_tilt_and_friction_and_says_what_it_cannot(tmp_path):
     """A position log with the coils off (the thesis's Fig. 5.6): no coil factor, no delay."""
-    base = builtin_scenario("natural_oscillation")
-    truth = _with(base, plant={"tilt_deg": 0.7, "tilt_azimuth_deg": 300.0, "friction_b": 0.12})
-    plant = make_model("simplified", PlantSpec.from_platform(truth.platform))
-    x = plant.initial_state(np.array([[0.045, -0.045]]), np.zeros((1, 2)))
-    rng = np.random.default_rng(3)
-    rows, w = ["t_s,x0_m,y0_m"], np.zeros(base.platform.coils.n_coils)
-    for k in range(int(8 * 45)):
-        c, _ = plant.kinematics(x)
-        xy = c[0, :2] + rng.normal(0, 3e-4, 2)
-        rows.append(f"{k / 45:.6f},{xy[0]:.7f},{xy[1]:.7f}")
-        x, _ = plant.advance(x, w, k / 45, 1 / 45)
+    t, c = free_response({"tilt_deg": 0.7, "tilt_azimuth_deg": 300.0, "friction_b": 0.12})
+    xy = c[:, :2] + np.random.default_rng(3).normal(0, 3e-4, (len(t), 2))
+    rows = ["t_s,x0_m,y0_m"] + [f"{a:.6f},{x:.7f},{y:.7f}"
+                                for a, (x, y) in zip(t, xy, strict=True)]
     (tmp_path / "free.csv").write_text("\n".join(rows) + "\n")
     ident = identify([tmp_path / "free.csv"])
     e = ident.estimates
@@ -157,6 +166,37 @@ def test_a_free_response_csv_gives_tilt_and_friction_and_says_what_it_cannot(tmp
     assert abs(e["plant.friction_b"].value / 0.12 - 1) <= 0.2
     for k in ("plant.coil_coefficient_factor", "camera.delay_samples", "camera.latency_s"):
         assert e[k].value is None and e[k].why.startswith("not excited"), k
+    # the tilt alone asked for: its direction is the fitted one, never the log's (30 deg)
+    only = identify([tmp_path / "free.csv"], fit=["plant.tilt_deg"])
+    assert set(only.estimates) == {"plant.tilt_deg"}
+    az = only.scenario.platform.plant.tilt_azimuth_deg
+    assert abs((az - 300.0 + 180) % 360 - 180) <= 5
+
+
+def test_a_free_response_in_pixels_is_read_through_the_calibration(tmp_path):
+    """A tracker's pixel log: the centres seen by a calibrated camera (silhouette
+    centroids, 0.3 px noise), mapped back through the calibration file."""
+    from magman.vision.calibration import save_calibration
+    from magman.vision.pinhole import PinholeCamera
+
+    truth = {"tilt_deg": 0.45, "tilt_azimuth_deg": 135.0, "friction_b": 0.08}
+    t, c = free_response(truth)
+    cam = PinholeCamera.overhead()
+    rb = builtin_scenario("natural_oscillation").platform.ball.radius_m
+    world = c.copy()
+    world[:, 2] += rb  # kinematics gives the centre above the surface's centre surface
+    noise = np.random.default_rng(5).normal(0, 0.3, (len(t), 2))
+    px = cam.silhouette(world, rb).centres_px + noise
+    rows = ["t_s,x0_px,y0_px"] + [f"{a:.6f},{u:.3f},{v:.3f}"
+                                  for a, (u, v) in zip(t, px, strict=True)]
+    (tmp_path / "px.csv").write_text("\n".join(rows) + "\n")
+    cal = save_calibration(tmp_path / "cal.json", cam)
+    ident = identify([tmp_path / "px.csv"], calibration=str(cal),
+                     fit=["plant.tilt_deg", "plant.tilt_azimuth_deg", "plant.friction_b"])
+    e = ident.estimates
+    assert abs(e["plant.tilt_deg"].value - 0.45) <= 0.05
+    assert abs((e["plant.tilt_azimuth_deg"].value - 135.0 + 180) % 360 - 180) <= 5
+    assert abs(e["plant.friction_b"].value / 0.08 - 1) <= 0.2
 
 
 def test_a_ball_held_at_one_spot_cannot_tell_tilt_from_coil_factor(tmp_path):

@@ -34,7 +34,8 @@ def scenario_toml(ident: Any) -> str:
             lines.append(f"#   {k} = {e.value:.6g}  [{lo:.4g}, {hi:.4g}]")
     held = [f"#   {k}: {e.why}" for k, e in ident.estimates.items() if e.value is None]
     if held:
-        lines += ["# Not identified (the schema's default is kept):", *held]
+        lines += ["# Not identified (the schema's default is kept; a tilt that is identified "
+                  "keeps its fitted direction):", *held]
     return "\n".join(lines) + "\n\n" + tomli_w.dumps(_clean(scenario_table(ident.scenario)))
 
 

@@ -12,6 +12,7 @@ windows the fit never saw (:mod:`magman.identify.verification`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -168,7 +169,9 @@ def _confounded(est: dict[str, Estimate], variation: float) -> dict[str, Estimat
     return out
 
 
-def _identified_scenario(base: Scenario, est: dict[str, Estimate], source: str) -> Scenario:
+def _identified_scenario(base: Scenario, est: dict[str, Estimate], source: str,
+                         azimuth_deg: float) -> Scenario:
+    """``base`` with the identified values; a tilt keeps its fitted direction ``azimuth_deg``."""
     p = base.platform
     plant, cam = p.plant, p.camera
     pk = {k.split(".", 1)[1]: e.value for k, e in est.items()
@@ -176,8 +179,7 @@ def _identified_scenario(base: Scenario, est: dict[str, Estimate], source: str) 
     ck = {k.split(".", 1)[1]: e.value for k, e in est.items()
           if k.startswith("camera.") and e.value is not None}
     if "tilt_deg" in pk and "tilt_azimuth_deg" not in pk:
-        pk["tilt_azimuth_deg"] = est["plant.tilt_azimuth_deg"].fitted \
-            if "plant.tilt_azimuth_deg" in est else plant.tilt_azimuth_deg
+        pk["tilt_azimuth_deg"] = azimuth_deg  # a tilt is meaningless without its direction
     if "tilt_azimuth_deg" in pk and "tilt_deg" not in pk:
         pk.pop("tilt_azimuth_deg")  # no direction without a tilt
     plant = dataclasses.replace(plant, **{k: float(v) for k, v in pk.items()})
@@ -262,7 +264,8 @@ def identify(logs: Sequence[str | Path], fit: Sequence[str] | None = None,
     if "coil" in free:  # fitted, so the coils did switch: did their pull vary enough?
         est = _confounded(est, variation)
     source = ", ".join(Path(r.path).name for r in recs)
-    identified = _identified_scenario(recs[0].assumed, est, source)
+    azimuth = math.degrees(math.atan2(sol.shared[1], sol.shared[0])) % 360.0
+    identified = _identified_scenario(recs[0].assumed, est, source, azimuth)
     # geometry() holds the defaults the fit assumed for every value not identified
     identified = identified.replace(platform=dataclasses.replace(
         identified.platform, plant=_merge(recs[0].scenario.platform.plant,
