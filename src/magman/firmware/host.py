@@ -28,8 +28,11 @@ from magman.params import ParameterError
 C_SOURCES = ("coilfield.c", "allocation.c", "surface.c", "estimation.c", "control.c",
              "step.c", "supervisor.c", "configure.c")
 """The core's C files in ``firmware/src`` (the Makefile's SRCS)."""
-HEADERS = ("magman_fw.h", HEADER_NAME)
-"""Its headers in ``firmware/include``."""
+PLANT_SOURCES = ("plant.c",)
+"""The twin's plant in double precision (the Makefile's PLANT_SRCS, :mod:`magman.firmware.plant`):
+built into the host library beside the core, never into the controller device."""
+HEADERS = ("magman_fw.h", HEADER_NAME, "magman_plant.h")
+"""The headers in ``firmware/include``."""
 MAX_MEAS = 8
 """Measurements per tick the C step takes (``MM_MAX_MEAS``)."""
 FAULT_BITS = ("bad_time", "stale_frame", "late_frame", "off_bowl", "outlier", "reacquired",
@@ -117,14 +120,15 @@ def build_host_library(force: bool = False) -> Path:
         raise ParameterError("no C compiler found (set CC or install cc): backend 'c' needs one")
     out = host_library_path()
     include = sources.FIRMWARE_DIR / "include"
-    deps = [src / s for s in C_SOURCES] + [include / h for h in HEADERS]
+    files = C_SOURCES + PLANT_SOURCES
+    deps = [src / s for s in files] + [include / h for h in HEADERS]
     if not force and out.exists() and all(d.stat().st_mtime <= out.stat().st_mtime
                                           for d in deps):
         return out
     sources.create_build_dir(out.parent)
     tmp = out.with_suffix(f".{os.getpid()}.tmp")
     cmd = [cc, *WARNINGS, "-O2", "-fPIC", "-shared", f"-I{include}",
-           "-o", str(tmp), *[str(src / s) for s in C_SOURCES], "-lm"]
+           "-o", str(tmp), *[str(src / s) for s in files], "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"firmware host build failed:\n{' '.join(cmd)}\n{proc.stderr}")
