@@ -15,6 +15,9 @@ control -> allocation, :mod:`magman.estimation`, :mod:`magman.control`,
   builds, so both sides share every parameter;
 * :mod:`~magman.firmware.host`: the host shared library (compiled with the system
   C compiler on first use, no downloads) and its :mod:`ctypes` binding;
+* :mod:`~magman.firmware.plant`: the twin's plant in C, double precision
+  (``src/plant.c``, the simplified model equal to the compiled Python plant to
+  rounding), in the same host library, with its own parameter structure;
 * :mod:`~magman.firmware.c_step`: the C step behind the Python step's interface
   (:class:`CControlStep`, ``[controller] backend = "c"``);
 * :mod:`~magman.firmware.tolerances`: the float32 error bounds of the test

@@ -8,6 +8,8 @@ structures the C functions take and return (:class:`CCommand`,
 layouts ``tests/test_firmware_layout.py`` checks member by member against the
 compiled C), the kernels (:func:`gain_matrix_c`, :func:`weights_to_activations_c`)
 and the allocation (:class:`CAllocator`).  Arrays crossing into C are float32.
+The same library holds the twin's plant in double precision (``src/plant.c``,
+:data:`PLANT_SOURCES`), bound in :mod:`magman.firmware.plant`.
 """
 
 from __future__ import annotations
