@@ -129,7 +129,9 @@ def test_two_balls_in_contact_collide_and_rest_against_each_other_alike():
 
 
 # Kinds no shipped bowl makes (plane, parabola without offset, cone, sphere): the row of
-# natural_oscillation with another surface, against the Python kernel itself.
+# natural_oscillation with another surface, against the Python kernel itself.  On the
+# plane the ball leaves (rho_max) after about 140 ticks, the same tick with the same
+# event in both; the others run the 10 s, with rolling resistance through stops and holds.
 @pytest.mark.parametrize("kind, sp", [(surface.PLANE, []), (surface.FLAT_PARABOLA, [0.03, 5.0]),
                                       (surface.CONE, [math.tan(math.radians(2.0))]),
                                       (surface.SPHERE, [0.3]), (surface.FLAT_ARC, [0.02, 0.1])])
