@@ -59,10 +59,7 @@ def _identify(args: argparse.Namespace) -> int:
 
     ident = identify(args.logs, keys, scenario=scenario, calibration=args.calibration,
                      fit_window_s=args.window, progress=say)
-    paths = save_identification(ident, out)
-    report = ident.to_dict()
-    report["scenario"] = str(paths["scenario"])
-    report["figure"] = str(paths["figure"])
+    report = save_identification(ident, out)
     if args.json:
         print_json(report)
         return 0
@@ -76,7 +73,7 @@ def _identify(args: argparse.Namespace) -> int:
     print("position error on held-out windows (RMS):  "
           + "  ".join(f"{h} s: {_mm(v['before'][h])} -> {_mm(v['after'][h])}"
                       for h in v["before"]))
-    print(f"written: {paths['scenario']}, {paths['report']}, {paths['figure']}")
+    print(f"written: {report['scenario']}, {report['report']}, {report['figure']}")
     return 0
 
 

@@ -36,6 +36,8 @@ RESOLUTION = {
 CORRELATED = 0.9
 """Correlation above which two keys are named as not told apart."""
 
+_TILT = {"plant.tilt_deg", "plant.tilt_azimuth_deg"}
+
 UNITS = {"plant.tilt_deg": "deg", "plant.tilt_azimuth_deg": "deg",
          "plant.coil_coefficient_factor": "-", "plant.friction_b": "kg/s",
          "plant.rolling_resistance": "-", "camera.noise_std_m": "m",
@@ -174,10 +176,8 @@ def _one(vals: dict, sd: dict, grads: dict, cov: np.ndarray, free: tuple[str, ..
     why = f"not constrained by this log (95 % interval +-{h:.3g}, needs +-{res:.3g})"
     worst, r_worst = None, 0.0
     for other, g2 in grads.items():
-        if other == k or not g2.any() or other == "plant.tilt_azimuth_deg" \
-                and k == "plant.tilt_deg" or other == "plant.tilt_deg" \
-                and k == "plant.tilt_azimuth_deg":
-            continue
+        if other == k or not g2.any() or {k, other} == _TILT:
+            continue  # the tilt and its direction are one vector, not two keys to confuse
         c = float(grads[k] @ cov @ g2)
         denom = sd[k] * sd[other]
         r = c / denom if denom > 0 and math.isfinite(denom) else 0.0

@@ -39,18 +39,20 @@ def scenario_toml(ident: Any) -> str:
     return "\n".join(lines) + "\n\n" + tomli_w.dumps(_clean(scenario_table(ident.scenario)))
 
 
-def save_identification(ident: Any, out: str | Path) -> dict[str, Path]:
+def save_identification(ident: Any, out: str | Path) -> dict[str, Any]:
     """Write ``identified.toml``, ``identification.json`` and ``verification.png`` into ``out``.
 
     Each file is written whole or not at all (:func:`magman.outputs.write_atomic`).
+    Returns the report written (``ident.to_dict()`` with the files' paths in
+    ``scenario`` and ``figure``).
     """
     d = make_output_dir(out)
     paths = {"scenario": d / "identified.toml", "report": d / "identification.json",
              "figure": d / "verification.png"}
     write_atomic(paths["scenario"], scenario_toml(ident))
     report = ident.to_dict()
-    report["scenario"] = str(paths["scenario"])
-    report["figure"] = str(paths["figure"])
+    report.update(scenario=str(paths["scenario"]), figure=str(paths["figure"]),
+                  report=str(paths["report"]))
     write_atomic(paths["report"], json.dumps(report, indent=1))
     savefig_atomic(ident.plot(), paths["figure"], dpi=110)
-    return paths
+    return report

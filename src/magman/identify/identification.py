@@ -265,12 +265,10 @@ def identify(logs: Sequence[str | Path], fit: Sequence[str] | None = None,
         est = _confounded(est, variation)
     source = ", ".join(Path(r.path).name for r in recs)
     azimuth = math.degrees(math.atan2(sol.shared[1], sol.shared[0])) % 360.0
-    identified = _identified_scenario(recs[0].assumed, est, source, azimuth)
-    # geometry() holds the defaults the fit assumed for every value not identified
-    identified = identified.replace(platform=dataclasses.replace(
-        identified.platform, plant=_merge(recs[0].scenario.platform.plant,
-                                          identified.platform.plant, est, "plant."),
-        camera=_merge(cam, identified.platform.camera, est, "camera.")))
+    # The log's loop (controller, estimator) on the platform as the fit assumed it
+    # (geometry(): the schema's defaults), then the values identified.
+    base = recs[0].assumed.replace(platform=recs[0].scenario.platform)
+    identified = _identified_scenario(base, est, source, azimuth)
     say(f"verifying on {len(ver_w)} held-out window(s) of {BLOCK_S:g} s")
     before = np.concatenate([plant_values(recs[0].assumed.platform.plant), [0.0]])
     after = np.concatenate([plant_values(identified.platform.plant),
@@ -295,11 +293,3 @@ def identify(logs: Sequence[str | Path], fit: Sequence[str] | None = None,
 def _has(est: dict[str, Estimate], key: str) -> bool:
     return key in est and est[key].value is not None
 
-
-def _merge(default: Any, found: Any, est: dict[str, Estimate], prefix: str) -> Any:
-    """``found`` where a key was identified, the fit's assumption (``default``) elsewhere."""
-    keep = {f.name for f in dataclasses.fields(found)
-            if (prefix + f.name) in KEYS and not _has(est, prefix + f.name)}
-    if prefix == "plant." and _has(est, "plant.tilt_deg"):
-        keep.discard("tilt_azimuth_deg")
-    return dataclasses.replace(found, **{k: getattr(default, k) for k in keep})
