@@ -3,16 +3,17 @@
 CC ?= cc
 WARN := -std=c99 -pedantic -Wall -Wextra -Wconversion -Wdouble-promotion -Wshadow -Werror
 SRCS := src/coilfield.c src/allocation.c src/surface.c src/estimation.c src/control.c src/step.c src/supervisor.c src/configure.c
-# The twin's plant (double precision, self-contained): in the host library only, not
-# in the controller device's cross builds.
-PLANT_SRCS := src/plant.c
+# The twin's plant (double precision, self-contained) and its camera noise (numpy's
+# default_rng, src/random.c): in the host library only, not in the controller
+# device's cross builds.
+PLANT_SRCS := src/plant.c src/random.c
 BUILD ?= build
 
 .PHONY: host clean
 host: $(BUILD)/libmagman_fw.so
 
 $(BUILD)/libmagman_fw.so: $(SRCS) $(PLANT_SRCS) include/magman_fw.h include/magman_cfg.h \
-		include/magman_plant.h
+		include/magman_plant.h include/magman_random.h include/magman_normal_tables.h
 	@mkdir -p $(BUILD)
 	$(CC) $(WARN) -O2 -fPIC -shared -Iinclude -o $@ $(SRCS) $(PLANT_SRCS) -lm
 
