@@ -30,10 +30,11 @@ from magman.params import ParameterError
 C_SOURCES = ("coilfield.c", "allocation.c", "surface.c", "estimation.c", "control.c",
              "step.c", "supervisor.c", "configure.c")
 """The core's C files in ``firmware/src`` (the Makefile's SRCS)."""
-PLANT_SOURCES = ("plant.c",)
+PLANT_SOURCES = ("plant.c", "random.c")
 """The twin's plant in double precision (the Makefile's PLANT_SRCS, :mod:`magman.firmware.plant`):
 built into the host library beside the core, never into the controller device."""
-HEADERS = ("magman_fw.h", HEADER_NAME, "magman_plant.h")
+HEADERS = ("magman_fw.h", HEADER_NAME, "magman_plant.h", "magman_random.h",
+           "magman_normal_tables.h")
 """The headers in ``firmware/include``."""
 MAX_MEAS = 8
 """Measurements per tick the C step takes (``MM_MAX_MEAS``)."""
