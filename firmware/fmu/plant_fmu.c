@@ -1,0 +1,296 @@
+/* magman FMU, the plant: the twin's ball model and its camera behind FMI 2.0.
+ *
+ * Per control tick of dt (the communication step is a whole number of ticks),
+ * as magman's closed loop does it (magman/objects_loop.py):
+ *   1. the coil activations u (inputs, held over the step) become weights,
+ *      w = (q u^2 - c3 u^3) / (q - c3) with u clipped to [0, 1] and NaN -> 0
+ *      (coilfield.activations_to_weights_kernel);
+ *   2. the plant (src/plant.c, the simplified model in double) advances dt;
+ *   3. the camera (magman/camera.py, camera_timing.py): a frame is taken at the
+ *      first tick at or after each instant n T_cam, the true position plus
+ *      seeded Gaussian noise (numpy's default_rng(seed).normal, src/random.c,
+ *      so that the noise is the very numbers simulate() draws), and delivered
+ *      delay_samples T_cam + the processing delay later; the outputs x_meas,
+ *      y_meas hold the newest delivered frame (zero-order hold), valid says
+ *      whether it saw the ball.
+ * A ball that leaves the surface ends the run: the step returns fmi2Discard and
+ * the state stays where the plant stopped it.
+ */
+#include <math.h>
+#include <string.h>
+#include <stdio.h>
+
+#define MM_FMU_DATA /* this file holds the tables of fmu_model.h */
+#include "fmu_model.h"
+#include "fmu_part.h"
+#include "magman_plant.h"
+#include "magman_random.h"
+
+#define B MM_FMU_BALLS
+#define K MM_FMU_COILS
+#define QUEUE 16 /* frames in flight: the delay over the period, with room */
+#define TOL 1e-9  /* camera_timing.TOL, a fraction of the camera period */
+
+struct mm_part {
+    double real[MM_FMU_N_REAL];
+    int integer[MM_FMU_N_INT];
+    int boolean[MM_FMU_N_BOOL];
+    mm_plant_params_t prm;
+    double x[B * 4];
+    double w[K];
+    double work[MM_PLANT_WORK_SLOTS * 4 * B];
+    long impacts;
+    long tick;
+    int ended;
+    /* camera */
+    mm_rng_t rng;
+    double period_s, delay_s; /* camera: 1 / rate, delay_samples period + processing */
+    long frames, captured;
+    int n_pending;
+    double pend_t[QUEUE][2];
+    double pend_y[QUEUE][B][2];
+    double held[B][2];
+};
+
+size_t mm_part_size(void) { return sizeof(struct mm_part); }
+
+void mm_part_defaults(mm_part_t *p)
+{
+    memcpy(p->real, mm_fmu_real_start, sizeof p->real);
+    memcpy(p->integer, mm_fmu_int_start, sizeof p->integer);
+    memcpy(p->boolean, mm_fmu_bool_start, sizeof p->boolean);
+}
+
+static int settable(const unsigned char kind, int initialised)
+{
+    return kind == MM_FMU_INPUT || kind == MM_FMU_TUNABLE || (!initialised && kind == MM_FMU_FIXED);
+}
+
+int mm_part_get_real(mm_part_t *p, unsigned vr, double *v)
+{
+    if (vr >= MM_FMU_N_REAL) return MM_FMU_ERROR;
+    *v = p->real[vr];
+    return MM_FMU_OK;
+}
+
+int mm_part_set_real(mm_part_t *p, unsigned vr, double v, int initialised)
+{
+    if (vr >= MM_FMU_N_REAL || !settable(mm_fmu_real_kind[vr], initialised)) return MM_FMU_ERROR;
+    p->real[vr] = v;
+    return MM_FMU_OK;
+}
+
+int mm_part_get_integer(mm_part_t *p, unsigned vr, int *v)
+{
+    if (vr >= MM_FMU_N_INT) return MM_FMU_ERROR;
+    *v = p->integer[vr];
+    return MM_FMU_OK;
+}
+
+int mm_part_set_integer(mm_part_t *p, unsigned vr, int v, int initialised)
+{
+    if (vr >= MM_FMU_N_INT || !settable(mm_fmu_int_kind[vr], initialised)) return MM_FMU_ERROR;
+    p->integer[vr] = v;
+    return MM_FMU_OK;
+}
+
+int mm_part_get_boolean(mm_part_t *p, unsigned vr, int *v)
+{
+    if (vr >= MM_FMU_N_BOOL) return MM_FMU_ERROR;
+    *v = p->boolean[vr];
+    return MM_FMU_OK;
+}
+
+int mm_part_set_boolean(mm_part_t *p, unsigned vr, int v, int initialised)
+{
+    if (vr >= MM_FMU_N_BOOL || !settable(mm_fmu_bool_kind[vr], initialised)) return MM_FMU_ERROR;
+    p->boolean[vr] = v != 0;
+    return MM_FMU_OK;
+}
+
+/* The outputs from the state and the held frame. */
+static void publish(mm_part_t *p)
+{
+    int b;
+    for (b = 0; b < B; b++) {
+        p->real[VR_X + b] = p->x[4 * b + 0];
+        p->real[VR_Y + b] = p->x[4 * b + 1];
+        p->real[VR_VX + b] = p->x[4 * b + 2];
+        p->real[VR_VY + b] = p->x[4 * b + 3];
+        if ((MM_FINITE(p->held[b][0]) && MM_FINITE(p->held[b][1]))) {
+            p->real[VR_X_MEAS + b] = p->held[b][0];
+            p->real[VR_Y_MEAS + b] = p->held[b][1];
+            p->boolean[VR_VALID + b] = 1;
+        } else { /* the last position seen stays on the output; valid says it is old */
+            p->boolean[VR_VALID + b] = 0;
+        }
+    }
+}
+
+/* The camera at the tick t [s]: capture if a frame is due, deliver what is due. */
+static int camera(mm_part_t *p, double t)
+{
+    const double period = p->period_s;
+    const double std = p->real[VR_NOISE_STD];
+    int b, n_due = 0, j;
+    if (t >= (0.0 + (double)p->frames * period) - TOL * period) {
+        long next;
+        if (p->n_pending >= QUEUE) return -1;
+        p->pend_t[p->n_pending][0] = t;
+        p->pend_t[p->n_pending][1] = t + p->delay_s;
+        for (b = 0; b < B; b++) {
+            double nx = 0.0, ny = 0.0;
+            if (std > 0.0) {
+                nx = mm_rng_normal(&p->rng, 0.0, std);
+                ny = mm_rng_normal(&p->rng, 0.0, std);
+                p->pend_y[p->n_pending][b][0] = p->x[4 * b + 0] + nx;
+                p->pend_y[p->n_pending][b][1] = p->x[4 * b + 1] + ny;
+            } else {
+                p->pend_y[p->n_pending][b][0] = p->x[4 * b + 0];
+                p->pend_y[p->n_pending][b][1] = p->x[4 * b + 1];
+            }
+        }
+        p->n_pending++;
+        p->captured++;
+        next = (long)floor((t - 0.0) / period + TOL) + 1; /* camera_timing.frames_after */
+        p->frames = next > p->frames + 1 ? next : p->frames + 1;
+    }
+    while (n_due < p->n_pending && p->pend_t[n_due][1] <= t + TOL * period) n_due++;
+    if (n_due > 0) {
+        for (b = 0; b < B; b++) {
+            p->held[b][0] = p->pend_y[n_due - 1][b][0];
+            p->held[b][1] = p->pend_y[n_due - 1][b][1];
+        }
+        for (j = n_due; j < p->n_pending; j++)
+            memcpy(p->pend_t[j - n_due], p->pend_t[j], sizeof p->pend_t[0]),
+                memcpy(p->pend_y[j - n_due], p->pend_y[j], sizeof p->pend_y[0]);
+        p->n_pending -= n_due;
+    }
+    return n_due;
+}
+
+int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
+{
+    mm_plant_params_t *q = &p->prm;
+    const double *r = p->real;
+    const double deg = 3.141592653589793 / 180.0; /* math.radians */
+    double tb, ta, g;
+    int b, k, seed = p->integer[VR_SEED], n_delay = p->integer[VR_DELAY_SAMPLES];
+    if (t0 != 0.0) {
+        snprintf(msg, MM_FMU_MSG, "the start time must be 0 (the camera's first frame), got %g", t0);
+        return MM_FMU_ERROR;
+    }
+    if (!(r[VR_BALL_MASS] > 0.0) || !(r[VR_GRAVITY] > 0.0) || !(r[VR_FRICTION_B] >= 0.0) ||
+        !(r[VR_ROLLING_RESISTANCE] >= 0.0) || !(r[VR_COIL_FACTOR] >= 0.0) ||
+        !(r[VR_ATTRACTION_N] >= 0.0) || !(r[VR_RESTITUTION] >= 0.0 && r[VR_RESTITUTION] <= 1.0) ||
+        !(r[VR_NOISE_STD] >= 0.0) || !(r[VR_CAMERA_RATE] > 0.0) ||
+        !(r[VR_PROCESSING_DELAY] >= 0.0) || !(fabs(r[VR_TILT_DEG]) <= 10.0) ||
+        !(MM_FINITE(r[VR_TILT_AZIMUTH_DEG]) && MM_FINITE(0.0)) || n_delay < 0 || seed < 0) {
+        snprintf(msg, MM_FMU_MSG, "a parameter is out of its range (see the modelDescription's "
+                                  "min and max; seed and camera_delay_samples >= 0)");
+        return MM_FMU_ERROR;
+    }
+    memset(q, 0, sizeof *q);
+    q->kind = MM_FMU_SURFACE_KIND;
+    q->n_coils = K;
+    for (k = 0; k < MM_FMU_N_SURFACE; k++) q->surface[k] = mm_fmu_surface[k];
+    for (k = 0; k < K; k++) {
+        q->coil_xy[k][0] = mm_fmu_coil_xy[k][0];
+        q->coil_xy[k][1] = mm_fmu_coil_xy[k][1];
+    }
+    q->strength = MM_FMU_STRENGTH_NOMINAL * r[VR_COIL_FACTOR];
+    q->depth = MM_FMU_DEPTH;
+    q->mass = r[VR_BALL_MASS];
+    q->inertance = 1.4 * r[VR_BALL_MASS];
+    /* PlantParams.gravity_vector, the same operations */
+    tb = r[VR_TILT_DEG] * deg;
+    ta = r[VR_TILT_AZIMUTH_DEG] * deg;
+    g = r[VR_GRAVITY];
+    q->gravity[0] = g * sin(tb) * cos(ta);
+    q->gravity[1] = g * sin(tb) * sin(ta);
+    q->gravity[2] = -g * cos(tb);
+    q->friction_b = r[VR_FRICTION_B];
+    q->rolling_resistance = r[VR_ROLLING_RESISTANCE];
+    q->attraction = r[VR_ATTRACTION_N] * pow(MM_FMU_BALL_RADIUS / 0.010, 6.0) * pow(0.025, 4.0);
+    q->ball_radius = MM_FMU_BALL_RADIUS;
+    q->restitution = r[VR_RESTITUTION];
+    q->physics_dt = MM_FMU_PHYSICS_DT;
+    q->rho_max = MM_FMU_RHO_MAX;
+    for (b = 0; b < B; b++) {
+        p->x[4 * b + 0] = r[VR_X0 + b];
+        p->x[4 * b + 1] = r[VR_Y0 + b];
+        p->x[4 * b + 2] = r[VR_VX0 + b];
+        p->x[4 * b + 3] = r[VR_VY0 + b];
+        if (!(hypot(r[VR_X0 + b], r[VR_Y0 + b]) < MM_FMU_RHO_MAX) ||
+            !(MM_FINITE(r[VR_VX0 + b]) && MM_FINITE(r[VR_VY0 + b]))) {
+            snprintf(msg, MM_FMU_MSG, "ball %d starts off the surface or with a non-finite "
+                                      "velocity (x0, y0 within %g m of the centre)", b + 1,
+                     MM_FMU_RHO_MAX);
+            return MM_FMU_ERROR;
+        }
+        p->held[b][0] = p->held[b][1] = NAN;
+        p->real[VR_X_MEAS + b] = p->real[VR_Y_MEAS + b] = 0.0;
+    }
+    p->period_s = 1.0 / r[VR_CAMERA_RATE]; /* CameraParams.period_s */
+    p->delay_s = (double)n_delay * p->period_s + r[VR_PROCESSING_DELAY]; /* CameraModel */
+    mm_rng_seed(&p->rng, (uint64_t)seed);
+    p->tick = 0;
+    p->frames = p->captured = 0;
+    p->n_pending = 0;
+    p->impacts = 0;
+    p->ended = 0;
+    p->integer[VR_EVENT] = MM_PLANT_OK;
+    if (camera(p, 0.0) < 0) {
+        snprintf(msg, MM_FMU_MSG, "the camera queue is full (delay over %d periods)", QUEUE);
+        return MM_FMU_ERROR;
+    }
+    publish(p);
+    return MM_FMU_OK;
+}
+
+int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG])
+{
+    const double dt = MM_FMU_DT;
+    double n_real = h / dt;
+    long n = (long)floor(n_real + 0.5), i;
+    int k, code;
+    if (n < 1 || fabs(n_real - (double)n) > 1e-6 || fabs(t - (double)p->tick * dt) > 1e-6 * dt) {
+        snprintf(msg, MM_FMU_MSG, "steps must be whole control periods of %.17g s from the "
+                                  "previous communication point (t = %.17g s, h = %.17g s, "
+                                  "the plant is at %.17g s)", dt, t, h, (double)p->tick * dt);
+        return MM_FMU_ERROR;
+    }
+    if (p->ended) {
+        snprintf(msg, MM_FMU_MSG, "the run ended at t = %.6f s (event %d: %s)",
+                 (double)p->tick * dt, p->integer[VR_EVENT],
+                 p->integer[VR_EVENT] == MM_PLANT_LEFT_SURFACE ? "a ball left the surface"
+                                                               : "a non-finite state");
+        return MM_FMU_DISCARD;
+    }
+    for (k = 0; k < K; k++) { /* activations_to_weights_kernel */
+        double u = p->real[VR_U + k];
+        u = u > 0.0 ? (u < 1.0 ? u : 1.0) : 0.0;
+        p->w[k] = (MM_FMU_ACT_Q * u * u - MM_FMU_ACT_C3 * u * u * u) /
+                  (MM_FMU_ACT_Q - MM_FMU_ACT_C3);
+    }
+    for (i = 0; i < n; i++) {
+        code = mm_plant_advance(&p->prm, p->x, p->w, B, dt, p->work, &p->impacts);
+        if (code != MM_PLANT_OK) {
+            p->ended = 1;
+            p->integer[VR_EVENT] = code;
+            publish(p);
+            snprintf(msg, MM_FMU_MSG, "%s at t = %.6f s", code == MM_PLANT_LEFT_SURFACE
+                     ? "a ball left the surface" : "the plant's state became non-finite",
+                     (double)(p->tick + 1) * dt);
+            return MM_FMU_DISCARD;
+        }
+        p->tick++;
+        if (camera(p, (double)p->tick * dt) < 0) {
+            snprintf(msg, MM_FMU_MSG, "the camera queue is full");
+            return MM_FMU_ERROR;
+        }
+    }
+    p->integer[VR_IMPACTS] = (int)p->impacts;
+    publish(p);
+    return MM_FMU_OK;
+}
