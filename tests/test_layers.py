@@ -43,6 +43,7 @@ ARROW = "extra `sweep`: pyarrow (Parquet tables)"
 DASK = "extra `cluster`: dask.distributed"
 MUJOCO = "extra `mujoco`: the independent renderer"
 HARV = "extra `genicam`: harvesters (GenICam cameras)"
+FMPY = "extra `fmu`: FMPy, whose copy of the FMI 2.0 headers magman fmu compiles against"
 SYSV = "optional: sysv_ipc is not installed on Windows (a Linux shared-memory source)"
 SERIAL = "start-up: pyserial only when a serial link opens"
 MCAP = "start-up: mcap only when an MCAP recording is written or read"
@@ -73,6 +74,7 @@ LAZY_IMPORTS: dict[tuple[str, str], str] = {
     ("*", "pyarrow*"): ARROW,
     ("*", "distributed"): DASK,
     ("*", "mujoco"): MUJOCO,
+    ("magman.fmu.package", "fmpy"): FMPY,
     ("*", "harvesters*"): HARV,
     ("*", "sysv_ipc"): SYSV,
     ("*", "serial*"): SERIAL,

@@ -54,6 +54,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "animate": ("view", "write a recording's top view and traces as MP4 or GIF"),
     "sweep": ("sweep", "parameter sweeps of a scenario (local processes or Dask), reports"),
     "identify": ("identify", "estimate a platform's plant and camera values from recordings"),
+    "fmu": ("fmu", "export the twin's plant or the controller as an FMI 2.0 FMU"),
 }
 """Command name -> (module of :mod:`magman.commands`, one-line help)."""
 
