@@ -128,7 +128,7 @@ class Part:
         for i, value in enumerate(values):
             self.variables.append(Variable(
                 name=f"{name}[{i + 1}]" if count else name, type=type_, vr=vr0 + i, kind=kind,
-                start=value, unit=unit, description=description,
+                start=value, unit=unit, description=description.replace("{i}", str(i + 1)),
                 macro=macro if i == 0 else "", causality=causality,
                 variability=variability))
 
@@ -236,22 +236,22 @@ def plant_part(scenario: Any) -> Part:
     part.add("coil_coefficient_factor", "Real", FIXED, pl.coil_coefficient_factor, "",
              "the coils' strength relative to the controller's model", "VR_COIL_FACTOR")
     _camera(part, scenario, noise=True)
-    for name, col, unit, what in (("x0", 0, "m", "initial x of ball b"),
-                                  ("y0", 1, "m", "initial y of ball b")):
+    for name, col, unit, what in (("x0", 0, "m", "initial x of ball {i}"),
+                                  ("y0", 1, "m", "initial y of ball {i}")):
         part.add(name, "Real", FIXED, pos0[:, col], unit, what, f"VR_{name.upper()}", B)
-    for name, col, what in (("vx0", 0, "initial x velocity of ball b"),
-                            ("vy0", 1, "initial y velocity of ball b")):
+    for name, col, what in (("vx0", 0, "initial x velocity of ball {i}"),
+                            ("vy0", 1, "initial y velocity of ball {i}")):
         part.add(name, "Real", FIXED, vel0[:, col], "m/s", what, f"VR_{name.upper()}", B)
-    part.add("u", "Real", INPUT, 0.0, "", "coil k's activation (0..1; held over the step)",
+    part.add("u", "Real", INPUT, 0.0, "", "coil {i}'s activation (0..1; held over the step)",
              "VR_U", K)
-    for name, unit, what in (("x", "m", "true x of ball b's centre"),
-                             ("y", "m", "true y of ball b's centre"),
-                             ("vx", "m/s", "true x velocity of ball b"),
-                             ("vy", "m/s", "true y velocity of ball b")):
+    for name, unit, what in (("x", "m", "true x of ball {i}'s centre"),
+                             ("y", "m", "true y of ball {i}'s centre"),
+                             ("vx", "m/s", "true x velocity of ball {i}"),
+                             ("vy", "m/s", "true y velocity of ball {i}")):
         col = {"x": pos0[:, 0], "y": pos0[:, 1], "vx": vel0[:, 0], "vy": vel0[:, 1]}[name]
         part.add(name, "Real", OUTPUT, col, unit, what, f"VR_{name.upper()}", B)
-    for name, what in (("x_meas", "camera: ball b's x in the newest delivered frame"),
-                       ("y_meas", "camera: ball b's y in the newest delivered frame")):
+    for name, what in (("x_meas", "camera: ball {i}'s x in the newest delivered frame"),
+                       ("y_meas", "camera: ball {i}'s y in the newest delivered frame")):
         part.add(name, "Real", OUTPUT, 0.0, "m", what, f"VR_{name.upper()}", B)
     part.add("seed", "Integer", FIXED, int(scenario.seed), "",
              "camera noise seed (numpy's default_rng(seed), as simulate())", "VR_SEED")
@@ -262,7 +262,7 @@ def plant_part(scenario: Any) -> Part:
              "VR_EVENT")
     part.add("impacts", "Integer", OUTPUT, 0, "", "ball-ball impacts so far", "VR_IMPACTS")
     part.add("valid", "Boolean", OUTPUT, False, "",
-             "camera: ball b was seen in the newest delivered frame", "VR_VALID", B)
+             "camera: ball {i} was seen in the newest delivered frame", "VR_VALID", B)
     f = model.fp[0]
     sp = np.asarray(model.sp[0], dtype=float).ravel()
     part.constants.update(
@@ -338,25 +338,25 @@ def controller_part(scenario: Any) -> Part:
         raise RuntimeError("config_fields.toml is not contiguous")
     _camera(part, scenario, noise=False)
     pos0 = scenario.initial.arrays()[0]
-    part.add("x0", "Real", FIXED, pos0[:, 0], "m", "ball b's x at the start (the estimate's)",
+    part.add("x0", "Real", FIXED, pos0[:, 0], "m", "ball {i}'s x at the start (the estimate's)",
              "VR_X0", B)
-    part.add("y0", "Real", FIXED, pos0[:, 1], "m", "ball b's y at the start (the estimate's)",
+    part.add("y0", "Real", FIXED, pos0[:, 1], "m", "ball {i}'s y at the start (the estimate's)",
              "VR_Y0", B)
-    part.add("x_meas", "Real", INPUT, 0.0, "m", "camera: ball b's x in the newest frame",
+    part.add("x_meas", "Real", INPUT, 0.0, "m", "camera: ball {i}'s x in the newest frame",
              "VR_X_MEAS", B)
-    part.add("y_meas", "Real", INPUT, 0.0, "m", "camera: ball b's y in the newest frame",
+    part.add("y_meas", "Real", INPUT, 0.0, "m", "camera: ball {i}'s y in the newest frame",
              "VR_Y_MEAS", B)
-    part.add("u", "Real", OUTPUT, 0.0, "", "coil k's activation (0..1)", "VR_U", K)
-    for name, unit, what in (("x_est", "m", "estimated x of ball b"),
-                             ("y_est", "m", "estimated y of ball b"),
-                             ("vx_est", "m/s", "estimated x velocity of ball b"),
-                             ("vy_est", "m/s", "estimated y velocity of ball b")):
+    part.add("u", "Real", OUTPUT, 0.0, "", "coil {i}'s activation (0..1)", "VR_U", K)
+    for name, unit, what in (("x_est", "m", "estimated x of ball {i}"),
+                             ("y_est", "m", "estimated y of ball {i}"),
+                             ("vx_est", "m/s", "estimated x velocity of ball {i}"),
+                             ("vy_est", "m/s", "estimated y velocity of ball {i}")):
         part.add(name, "Real", OUTPUT, 0.0, unit, what, f"VR_{name.upper()}", B)
     part.add("camera_delay_samples", "Integer", FIXED, p.camera.delay_samples, "",
              "camera: delivery delay in camera periods", "VR_DELAY_SAMPLES")
     part.add("faults", "Integer", OUTPUT, 0, "",
              "supervisor: this tick's fault bits (magman.firmware.FAULT_BITS)", "VR_FAULTS")
-    part.add("valid", "Boolean", INPUT, False, "", "camera: ball b was seen in the newest frame",
+    part.add("valid", "Boolean", INPUT, False, "", "camera: ball {i} was seen in the newest frame",
              "VR_VALID", B)
     part.add("all_off", "Boolean", OUTPUT, True, "",
              "supervisor: every coil is off (a fault, or no ball acquired)", "VR_ALL_OFF")
