@@ -170,6 +170,20 @@ def test_c_backend_runs_from_the_wheel_and_agrees_with_python(installed: dict) -
     assert not (installed["site"] / "magman" / "_firmware" / "build").exists()
 
 
+def test_fmu_is_built_from_the_wheel(installed: dict) -> None:
+    # magman fmu compiles the packaged sources (magman/_firmware/fmu, src) in a
+    # temporary folder: nothing is written into site-packages
+    pytest.importorskip("fmpy", reason="FMPy (extra fmu) gives the FMI headers")
+    out = installed["work"] / "plant.fmu"
+    r = _run(installed, "fmu", "natural_oscillation", "--part", "plant", "--out", str(out),
+             "--no-win64", "--json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    with zipfile.ZipFile(out) as z:
+        names = set(z.namelist())
+    assert {"binaries/linux64/magman_plant.so", "sources/plant_fmu.c"} <= names
+    assert not (installed["site"] / "magman" / "_firmware" / "build").exists()
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not all(map(shutil.which, ("arm-none-eabi-gcc", "qemu-system-arm", "make"))),
                     reason="arm-none-eabi-gcc, qemu-system-arm or make not installed")
