@@ -116,12 +116,13 @@ def test_every_variable_has_a_description_and_a_unit_where_it_has_one(built) -> 
         defined = {u.name for u in md.unitDefinitions}
         for v in md.modelVariables:
             assert v.description, v.name
-            if v.type == "Real" and v.unit:
+            if v.type == "Real":  # FMI 2.0 gives only Reals a unit; "1": dimensionless
                 assert v.unit in defined, v.name
         units = {v.name: v.unit for v in md.modelVariables}
         if part == "plant":
             assert units["x[1]"] == "m" and units["tilt_deg"] == "deg"
             assert units["friction_b"] == "kg/s" and units["camera_noise_std_m"] == "m"
+            assert units["u[1]"] == "1" and units["camera_rate_hz"] == "Hz"
 
 
 def test_start_values_read_back_as_the_model_description_writes_them(built, tmp_path) -> None:

@@ -55,7 +55,7 @@ _BASE_UNITS = {  # SI base-unit exponents (kg, m, s, rad) of the units the FMUs 
     "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "kg": {"kg": 1},
     "kg/s": {"kg": 1, "s": -1}, "s": {"s": 1}, "Hz": {"s": -1}, "1/s": {"s": -1},
     "N": {"kg": 1, "m": 1, "s": -2}, "N2": {"kg": 2, "m": 2, "s": -4},
-    "N m5": {"kg": 1, "m": 6, "s": -2}, "m2": {"m": 2}, "deg": {"rad": 1},
+    "N m5": {"kg": 1, "m": 6, "s": -2}, "m2": {"m": 2}, "deg": {"rad": 1}, "1": {},
 }
 _DEG = 0.017453292519943295  # rad per degree
 

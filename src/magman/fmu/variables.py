@@ -55,7 +55,7 @@ class Variable:
     start : float
         Start value (inputs and parameters) or the value before the first step.
     unit : str
-        SI unit ("" for a pure number).
+        SI unit (``"1"`` for a pure number; "" for Integer and Boolean, which have none).
     description : str
         One line for the importing tool.
     macro : str
@@ -120,6 +120,8 @@ class Part:
             FIXED: ("parameter", "fixed"), TUNABLE: ("parameter", "tunable"),
             INPUT: ("input", "continuous" if type_ == "Real" else "discrete"),
             OUTPUT: ("output", "discrete")}[kind]
+        if type_ == "Real" and not unit:
+            unit = "1"  # dimensionless: a unit all the same, with no base-unit exponent
         n = max(count, 1)
         values = list(start) if np.ndim(start) else [start] * n
         if len(values) != n:
@@ -283,7 +285,7 @@ def plant_part(scenario: Any) -> Part:
 def _config_unit(unit: str, i: int) -> str:
     units = [u.strip() for u in unit.split(",")]
     u = units[i] if len(units) > 1 and i < len(units) else units[0]
-    return "" if u in ("1", "-") else u.replace("^", "")
+    return "1" if u in ("1", "-", "") else u.replace("^", "")
 
 
 def controller_part(scenario: Any) -> Part:
