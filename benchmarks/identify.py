@@ -12,10 +12,10 @@ members of all perturbed Jacobian calls included).
 Side by side, one Jacobian of the same multiple-shooting problem at the fit's start:
 ours runs every perturbed member of every window in one parallel compiled call per
 recording (:meth:`magman.identify.fit.Problem.jacobian`); the peer is what the same
-least-squares problem costs with one simulation at a time -- forward differences with
+least-squares problem costs with one simulation at a time -- central differences with
 the same steps, each perturbed residual vector computed window by window by the
 project's own plant object (``SimplifiedModel.advance``, compiled RK4, one control
-period per call), as a user of ``scipy.optimize.least_squares(jac="2-point")`` on a
+period per call), as a user of ``scipy.optimize.least_squares(jac="3-point")`` on a
 serial residual function would have it.  Both Jacobians are compared entry by entry.
 
     python benchmarks/identify.py [--json]
@@ -88,12 +88,12 @@ def serial_residuals(problem: Problem, z: np.ndarray) -> np.ndarray:
 def serial_jacobian(problem: Problem, z: np.ndarray) -> np.ndarray:
     steps = np.concatenate([STEP[problem.idx],
                             np.tile(STATE_STEP, problem.B * len(problem.windows))])
-    r0 = serial_residuals(problem, z)
-    J = np.empty((r0.size, z.size))
+    J = np.empty((problem.meas.size, z.size))
     for j in range(z.size):
-        zp = z.copy()
+        zp, zm = z.copy(), z.copy()
         zp[j] += steps[j]
-        J[:, j] = (serial_residuals(problem, zp) - r0) / steps[j]
+        zm[j] -= steps[j]
+        J[:, j] = (serial_residuals(problem, zp) - serial_residuals(problem, zm)) / (2 * steps[j])
     return J
 
 

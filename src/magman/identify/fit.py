@@ -8,8 +8,10 @@ measured positions minus the model's, at every frame of every fit window, the
 model started from the window's own start state and driven by the recorded
 activations (:class:`magman.identify.shooting.Shooter`).  Solved by
 ``scipy.optimize.least_squares`` (trust-region reflective, bounds on the plant
-values) with a robust loss against outliers; the Jacobian by forward
-differences, every perturbed member of every window run together in one
+values) with a robust loss against outliers; the Jacobian by central
+differences (forward ones, 1-5 % off in the tilt's columns over 2 s windows,
+left the solver stuck on the twin's logs with the coil factor 1.6 % out while
+the truth fitted better), every perturbed member of every window run together in one
 parallel compiled call: the start states perturb their own window only, the
 plant values every window, the time offset no simulation at all (the
 interpolant is re-read).
@@ -44,13 +46,13 @@ START = np.array([0.0, 0.0, 1.0, 0.1, 0.0, 0.0])
 LOWER = np.array([-10.0, -10.0, 0.0, 0.0, 0.0, -0.2])
 UPPER = np.array([10.0, 10.0, 10.0, 10.0, 0.5, 0.2])
 STEP = np.array([1e-3, 1e-3, 1e-4, 1e-4, 1e-4, 1e-4])
-"""Forward-difference steps of the shared unknowns (units as GLOBAL)."""
+"""Central-difference steps of the shared unknowns (units as GLOBAL)."""
 HORIZONS_S = (0.3, 1.0)
 """The first passes fit each window over this long from its start [s], then the whole."""
 REJECT = 4.0
 """A window whose RMS residual is over this many times the median is left out."""
 STATE_STEP = np.array([1e-6, 1e-6, 1e-5, 1e-5])
-"""Forward-difference steps of a start state: x, y [m], vx, vy [m/s]."""
+"""Central-difference steps of a start state: x, y [m], vx, vy [m/s]."""
 
 KEYS = {
     "plant.tilt_deg": ("tilt_x", "tilt_y"),
@@ -167,7 +169,7 @@ class Problem:
         return pred - self.meas
 
     def jacobian(self, z: np.ndarray) -> np.ndarray:
-        """d residuals / d z by forward differences (all members in one call per log)."""
+        """d residuals / d z by central differences (all members in one call per log)."""
         g, x = self.shared(z), self.states(z)
         nom = self._nominal(z)
         W = len(self.windows)
@@ -177,26 +179,29 @@ class Problem:
             for c, i in enumerate(self.idx):
                 if GLOBAL[i] == "offset":
                     continue
-                gp = g.copy()
-                gp[i] += STEP[i]
-                members.append((w, gp, x[w]))
-                where.append((w, c, STEP[i]))
+                for sign in (1.0, -1.0):
+                    gp = g.copy()
+                    gp[i] += sign * STEP[i]
+                    members.append((w, gp, x[w]))
+                    where.append((w, c, sign * STEP[i]))
             for j in range(self.n_local):
-                xp = x[w].copy().ravel()
-                h = STATE_STEP[j % 4]
-                xp[j] += h
-                members.append((w, g, xp.reshape(self.B, 4)))
-                where.append((w, self.n_free + w * self.n_local + j, h))
+                for sign in (1.0, -1.0):
+                    xp = x[w].copy().ravel()
+                    h = sign * STATE_STEP[j % 4]
+                    xp[j] += h
+                    members.append((w, g, xp.reshape(self.B, 4)))
+                    where.append((w, self.n_free + w * self.n_local + j, h))
         runs = self._simulate(members)
-        base = [self._predict(w, nom[w], g[5]) for w in range(W)]
         for (w, col, h), st in zip(where, runs, strict=True):
-            J[self.rows[w]:self.rows[w + 1], col] = (self._predict(w, st, g[5]) - base[w]) / h
+            # central differences: half of (f(x + h) - f(x - h)) / h from each side
+            J[self.rows[w]:self.rows[w + 1], col] += self._predict(w, st, g[5]) / (2.0 * h)
         if "offset" in self.free:
             c = self.free.index("offset")
             h = STEP[5]
             for w in range(W):
                 J[self.rows[w]:self.rows[w + 1], c] = \
-                    (self._predict(w, nom[w], g[5] + h) - base[w]) / h
+                    (self._predict(w, nom[w], g[5] + h) - self._predict(w, nom[w], g[5] - h)) \
+                    / (2.0 * h)
         return J
 
 

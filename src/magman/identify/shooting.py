@@ -35,7 +35,7 @@ from magman.member_steps import advance_one
 from magman.params import PlantParams
 from magman.scenario import Scenario
 
-__all__ = ["PLANT_COLUMNS", "Shooter", "hermite"]
+__all__ = ["PLANT_COLUMNS", "Shooter", "command_phase", "hermite"]
 
 PLANT_COLUMNS = ("tilt_x_deg", "tilt_y_deg", "coil_coefficient_factor", "friction_b",
                  "rolling_resistance")
@@ -69,6 +69,17 @@ def _shoot(model: tuple, kind: int, start: np.ndarray, steps: np.ndarray, x0: np
                 out[m, k + 1:] = np.nan
                 break
             out[m, k + 1] = xs[m]
+
+
+def command_phase(command_t_s: np.ndarray, dt: float) -> float:
+    """Where the commands' own grid lies relative to the first command [s].
+
+    The median of each command time's distance from the nearest instant
+    ``command_t_s[0] + k dt``, in [-dt/2, dt/2): the runtime's ticks jitter around
+    its schedule, and the first tick's jitter should not place the whole grid.
+    """
+    rel = np.asarray(command_t_s, dtype=float) - command_t_s[0]
+    return float(np.median(rel - np.round(rel / dt) * dt))
 
 
 def hermite(states: np.ndarray, dt: float, t: np.ndarray) -> np.ndarray:
@@ -105,7 +116,9 @@ class Shooter:
         (n, K) activations from each command on [-].
     t0_s, t1_s : float
         The span to cover [s]: the control grid runs from ``t0_s`` in control
-        periods past ``t1_s``.
+        periods past ``t1_s``; with commands, ``t0_s`` moves onto their grid
+        (:func:`command_phase`, at most half a period) and each command takes the
+        grid instant nearest to it.
     """
 
     scenario: Scenario
@@ -130,12 +143,17 @@ class Shooter:
         self.axes, self.noise = m.axes[0], m.noise[0, :1]
         self.dt = float(m.fp[0, FP.dt])
         self.gravity = p.plant.gravity_m_s2
+        if len(self.command_t_s):
+            self.t0_s = self.t0_s + command_phase(self.command_t_s, self.dt)
         n = int(math.ceil((self.t1_s - self.t0_s) / self.dt)) + 2
         self.grid_t = self.t0_s + self.dt * np.arange(n)
         K = p.coils.n_coils
         if len(self.command_t_s):
-            # the command in force at each grid instant (held until the next)
-            i = np.searchsorted(self.command_t_s, self.grid_t + 1e-9, side="right") - 1
+            # Each command from the grid instant nearest to it, held until the next: a
+            # runtime's ticks are its wake-ups, tens of microseconds either side of k dt,
+            # and "the command in force at each instant" would hold every late one back a
+            # whole period (half of them: an actuation delay of dt / 2 that biased the fit)
+            i = np.searchsorted(self.command_t_s, self.grid_t + 0.5 * self.dt, side="right") - 1
             u = np.where((i >= 0)[:, None], self.activations[np.clip(i, 0, None)], 0.0)
         else:
             u = np.zeros((n, K))
