@@ -179,7 +179,7 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "{compile.compile.wall_s:.0f} s wall ({compile.compile.cpu_s:.0f} s CPU) from an empty "
      "cache; loaded from it in {compile.load_cached.wall_s:.1f} s"),
     ("`identify.py --json`", "the same least-squares problem's Jacobian with one window "
-     "simulated at a time (the plant object, forward differences)",
+     "simulated at a time (the plant object, central differences)",
      "{identify.recorded_s:.0f} s recording identified in {identify.identify_wall_s:.1f} s wall "
      "({identify.simulated_windows:int} windows simulated, "
      "{identify.wall_s_per_simulated_window:ms} ms each); one Jacobian "

@@ -371,6 +371,10 @@ def test_win64_binaries_export_the_fmi_functions(tmp_path) -> None:
                    "fmi2GetFMUstate"):
             assert fn in exports
         assert "mm_step" not in exports and "mm_plant_advance" not in exports
+        # nothing but Windows' own libraries: the DLL loads on a machine without mingw
+        dlls = {line.split(":")[1].strip().lower() for line in dump.splitlines()
+                if "DLL Name:" in line}
+        assert dlls <= {"kernel32.dll", "msvcrt.dll"}, dlls
 
 
 @pytest.mark.parametrize("argv,needle", [

@@ -18,9 +18,8 @@ prints ``{"estimates": {KEY: {"value": v, "ci95": [lo, hi]}, ...}, "scenario":
 "DIR/identified.toml", "verification": {...}}`` and writes ``DIR/identified.toml``.
 
 The default suite pays for one 40 s twin recording (draw 7, module-scoped); the slow
-tests add the identified scenario's twin run (the time to steady, a known failure
-marked xfail: see its reason) and 20 more draws, passing when at least 19 of them pass
-every check.
+tests add the identified scenario's twin run (the time to steady) and 20 more draws,
+passing when at least 19 of them pass every check.
 """
 
 from __future__ import annotations
@@ -153,13 +152,6 @@ def test_identify_recovers_the_twins_plant_and_camera(recording, identified):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "issue 22 line 4 does not hold reliably: on draw 7 the identified twin became steady "
-    "one crossing late in 2 of 3 runs (5.59 and 5.62 s against 5.08 and 5.07 s recorded; "
-    "passed once). The time to steady moves in steps of a half period (about 11 % of "
-    "5 s), and on the twin the fit is biased by about -1.3 % in the coil factor, -0.01 deg "
-    "in the tilt and -1.5 % in the friction (not seen on simulated logs), enough for one "
-    "step"))
 def test_the_twin_of_the_identified_scenario_reaches_steady_as_the_platform_did(
         recording, identified, tmp_path_factory):
     """The twin serving identified.toml, under the same runtime and camera-noise seed,
