@@ -105,6 +105,52 @@ def test_hermite_is_exact_for_a_cubic():
     assert np.abs(got[:, 0, 1] + np.polyval(c[::-1], q)).max() < 1e-15
 
 
+def test_each_command_drives_the_control_tick_nearest_to_it():
+    """A runtime stamps its ticks when it wakes, some 10-100 us either side of k dt: each
+    command still holds from its own tick (the command in force at each tick would hold
+    every late one back a whole period, an actuation delay the fit then absorbs)."""
+    from magman.coilfield import activation_to_weight
+    from magman.identify.shooting import command_phase
+
+    sc = builtin_scenario("natural_oscillation")
+    dt = 1.0 / sc.platform.rates.control_rate_hz
+    n = 400
+    rng = np.random.default_rng(5)
+    jitter = rng.uniform(-80e-6, 80e-6, n)
+    t_cmd = 0.3 + dt * np.arange(n) + jitter
+    act = np.zeros((n, sc.platform.coils.n_coils))
+    act[:, 3] = np.linspace(0.05, 0.95, n)  # every command tells itself apart
+    sh = Shooter(sc, t_cmd, act, float(t_cmd[0]), float(t_cmd[-1]))
+    want = activation_to_weight(act, sc.platform.coils)
+    np.testing.assert_array_equal(sh.weights[:n], want)
+    # the grid sits on the commands' own schedule, not on the first one's jitter
+    assert abs(sh.grid_t[0] - (0.3 + np.median(jitter))) < 1e-9
+    assert command_phase(t_cmd, dt) == pytest.approx(np.median(jitter - jitter[0]), abs=1e-12)
+
+
+def test_the_jacobian_is_the_central_difference_of_the_residuals(drawn):
+    """The batched Jacobian (every perturbed member in one call) equals, column by column,
+    the central difference of the residual function with the same steps, to rounding."""
+    from magman.identify.fit import GLOBAL, STATE_STEP, STEP, Problem
+    from magman.identify.windows import cut
+
+    rec = read_recording(drawn[0])
+    sh = Shooter(rec.scenario, rec.command_t_s, rec.activations, rec.command_t_s[0],
+                 rec.t_s[-1] + 0.5)
+    fit_w, _ = cut([rec], [sh], 2.0)
+    free = ("tilt_x", "tilt_y", "coil", "friction", "offset")
+    prob = Problem([rec], [sh], fit_w[:3], free)
+    z = prob.z0()
+    z[:4] = [0.5, -0.3, 1.05, 0.12]  # away from the start: no column is special
+    J = prob.jacobian(z)
+    steps = [STEP[GLOBAL.index(k)] for k in free] + [STATE_STEP[j % 4] for j in range(8)]
+    for c, h in enumerate(steps):
+        e = np.zeros_like(z)
+        e[c] = h
+        d = (prob.residuals(z + e) - prob.residuals(z - e)) / (2 * h)
+        assert np.abs(J[:, c] - d).max() <= 1e-9 * np.abs(d).max(), (c, free[c] if c < 5 else c)
+
+
 def test_the_drawn_platform_is_recovered_within_the_issue_tolerances(drawn):
     log, report, out = drawn
     e = {k: v["value"] for k, v in report["estimates"].items()}
