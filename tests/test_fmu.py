@@ -195,10 +195,15 @@ def test_coupled_fmus_reproduce_simulate(built, tmp_path, name) -> None:
     U, X = couple(plant, ctrl, n, B, K)
     assert np.abs(U - ref.activations).max() <= 1e-5  # issue 23; measured: 0, the same bits
     assert np.abs(X[:, :, :2] - ref.positions[:, :, :2]).max() <= 1e-9
-    if name != "reference_tracking":  # an oscillation: its time to steady within 1 %
-        t_ref = compute_metrics(ref).time_to_steady_s
-        t_fmu = compute_metrics(fmu_result(ref, X, U)).time_to_steady_s
-        assert t_ref is not None and t_fmu == pytest.approx(t_ref, rel=0.01)
+    t_ref = compute_metrics(ref).time_to_steady_s
+    t_fmu = compute_metrics(fmu_result(ref, X, U)).time_to_steady_s
+    assert t_ref is not None and t_fmu == pytest.approx(t_ref, rel=0.01)
+    # and against the float64 Python step of the same scenario: the same time to steady
+    # (measured: to 1e-7 s); its activations differ by float32's rounding in the C core,
+    # up to 4e-4 (7e-2 in reference tracking's allocation), within the firmware's own
+    # derived tolerances (tests/test_firmware.py), so 1e-5 holds only against the C step
+    t_py = compute_metrics(simulate(sc.replace(controller_backend="python"))).time_to_steady_s
+    assert t_fmu == pytest.approx(t_py, rel=0.01)
 
 
 # -- the plant FMU alone ------------------------------------------------------------
