@@ -25,7 +25,6 @@
 #include <stdio.h>
 #include <string.h>
 
-#define MM_FMU_DATA /* this file holds the tables of fmu_model.h */
 #include "fmu_model.h"
 #include "fmu_part.h"
 #include "magman_fw.h"
@@ -48,9 +47,7 @@ typedef struct {
 } tick_state_t;
 
 struct mm_part {
-    double real[MM_FMU_N_REAL];
-    int integer[MM_FMU_N_INT];
-    int boolean[MM_FMU_N_BOOL];
+    mm_fmu_vars_t v; /* first: the FMI layer's store of the variables */
     tick_state_t at_t; /* the state at the current communication point */
     tick_state_t next; /* after the tick, once computed */
     double period_s, delay_s; /* camera: 1 / rate, delay_samples period + processing */
@@ -62,15 +59,7 @@ size_t mm_part_size(void) { return sizeof(struct mm_part); }
 
 void mm_part_defaults(mm_part_t *p)
 {
-    memcpy(p->real, mm_fmu_real_start, sizeof p->real);
-    memcpy(p->integer, mm_fmu_int_start, sizeof p->integer);
-    memcpy(p->boolean, mm_fmu_bool_start, sizeof p->boolean);
     p->tick = -1; /* not configured: no tick until initialisation ends */
-}
-
-static int settable(const unsigned char kind, int initialised)
-{
-    return kind == MM_FMU_INPUT || kind == MM_FMU_TUNABLE || (!initialised && kind == MM_FMU_FIXED);
 }
 
 /* One control tick at the current communication point, from at_t into next. */
@@ -101,9 +90,9 @@ static void compute(mm_part_t *p)
         meas[0].capture_s = c->pend_t[n_due - 1][0];
         meas[0].frame_id = c->pend_id[n_due - 1];
         for (b = 0; b < MM_MAX_BALLS; b++) {
-            int seen = b < B && p->boolean[VR_VALID + b];
-            meas[0].positions_m[b][0] = seen ? (float)p->real[VR_X_MEAS + b] : NAN;
-            meas[0].positions_m[b][1] = seen ? (float)p->real[VR_Y_MEAS + b] : NAN;
+            int seen = b < B && p->v.boolean[VR_VALID + b];
+            meas[0].positions_m[b][0] = seen ? (float)p->v.real[VR_X_MEAS + b] : NAN;
+            meas[0].positions_m[b][1] = seen ? (float)p->v.real[VR_Y_MEAS + b] : NAN;
         }
         for (j = n_due; j < c->n_pending; j++) {
             c->pend_t[j - n_due][0] = c->pend_t[j][0];
@@ -113,65 +102,25 @@ static void compute(mm_part_t *p)
         c->n_pending -= n_due;
     }
     mm_step(&p->next.core, t, meas, n_meas, -1, 0.0, &cmd);
-    for (k = 0; k < K; k++) p->real[VR_U + k] = (double)cmd.activations[k];
+    for (k = 0; k < K; k++) p->v.real[VR_U + k] = (double)cmd.activations[k];
     for (b = 0; b < B; b++) {
-        p->real[VR_X_EST + b] = (double)cmd.estimate[b][0];
-        p->real[VR_Y_EST + b] = (double)cmd.estimate[b][1];
-        p->real[VR_VX_EST + b] = (double)cmd.estimate[b][2];
-        p->real[VR_VY_EST + b] = (double)cmd.estimate[b][3];
+        p->v.real[VR_X_EST + b] = (double)cmd.estimate[b][0];
+        p->v.real[VR_Y_EST + b] = (double)cmd.estimate[b][1];
+        p->v.real[VR_VX_EST + b] = (double)cmd.estimate[b][2];
+        p->v.real[VR_VY_EST + b] = (double)cmd.estimate[b][3];
     }
-    p->boolean[VR_ALL_OFF] = cmd.all_off != 0;
-    p->integer[VR_FAULTS] = (int)cmd.faults;
+    p->v.boolean[VR_ALL_OFF] = cmd.all_off != 0;
+    p->v.integer[VR_FAULTS] = (int)cmd.faults;
     p->computed = 1;
 }
 
-static int is_output(unsigned char kind) { return kind == MM_FMU_OUTPUT; }
+/* A new frame on the inputs: the tick is computed again from its start. */
+void mm_part_inputs_changed(mm_part_t *p) { p->computed = 0; }
 
-int mm_part_get_real(mm_part_t *p, unsigned vr, double *v)
+/* The outputs of this communication point, from the inputs set at it. */
+void mm_part_outputs(mm_part_t *p)
 {
-    if (vr >= MM_FMU_N_REAL) return MM_FMU_ERROR;
-    if (p->tick >= 0 && !p->computed && is_output(mm_fmu_real_kind[vr])) compute(p);
-    *v = p->real[vr];
-    return MM_FMU_OK;
-}
-
-int mm_part_set_real(mm_part_t *p, unsigned vr, double v, int initialised)
-{
-    if (vr >= MM_FMU_N_REAL || !settable(mm_fmu_real_kind[vr], initialised)) return MM_FMU_ERROR;
-    p->real[vr] = v;
-    if (mm_fmu_real_kind[vr] == MM_FMU_INPUT) p->computed = 0;
-    return MM_FMU_OK;
-}
-
-int mm_part_get_integer(mm_part_t *p, unsigned vr, int *v)
-{
-    if (vr >= MM_FMU_N_INT) return MM_FMU_ERROR;
-    if (p->tick >= 0 && !p->computed && is_output(mm_fmu_int_kind[vr])) compute(p);
-    *v = p->integer[vr];
-    return MM_FMU_OK;
-}
-
-int mm_part_set_integer(mm_part_t *p, unsigned vr, int v, int initialised)
-{
-    if (vr >= MM_FMU_N_INT || !settable(mm_fmu_int_kind[vr], initialised)) return MM_FMU_ERROR;
-    p->integer[vr] = v;
-    return MM_FMU_OK;
-}
-
-int mm_part_get_boolean(mm_part_t *p, unsigned vr, int *v)
-{
-    if (vr >= MM_FMU_N_BOOL) return MM_FMU_ERROR;
-    if (p->tick >= 0 && !p->computed && is_output(mm_fmu_bool_kind[vr])) compute(p);
-    *v = p->boolean[vr];
-    return MM_FMU_OK;
-}
-
-int mm_part_set_boolean(mm_part_t *p, unsigned vr, int v, int initialised)
-{
-    if (vr >= MM_FMU_N_BOOL || !settable(mm_fmu_bool_kind[vr], initialised)) return MM_FMU_ERROR;
-    p->boolean[vr] = v != 0;
-    if (mm_fmu_bool_kind[vr] == MM_FMU_INPUT) p->computed = 0;
-    return MM_FMU_OK;
+    if (p->tick >= 0 && !p->computed) compute(p);
 }
 
 int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
@@ -183,17 +132,17 @@ int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
         snprintf(msg, MM_FMU_MSG, "the start time must be 0 (the camera's first frame), got %g", t0);
         return MM_FMU_ERROR;
     }
-    p->period_s = 1.0 / p->real[VR_CAMERA_RATE]; /* CameraParams.period_s */
-    p->delay_s = (double)p->integer[VR_DELAY_SAMPLES] * p->period_s +
-                 p->real[VR_PROCESSING_DELAY]; /* CameraModel.delay_s */
-    if (!(p->real[VR_CAMERA_RATE] > 0.0) || !(p->real[VR_PROCESSING_DELAY] >= 0.0) ||
-        p->integer[VR_DELAY_SAMPLES] < 0 || !(p->delay_s < (QUEUE - 1) * p->period_s)) {
+    p->period_s = 1.0 / p->v.real[VR_CAMERA_RATE]; /* CameraParams.period_s */
+    p->delay_s = (double)p->v.integer[VR_DELAY_SAMPLES] * p->period_s +
+                 p->v.real[VR_PROCESSING_DELAY]; /* CameraModel.delay_s */
+    if (!(p->v.real[VR_CAMERA_RATE] > 0.0) || !(p->v.real[VR_PROCESSING_DELAY] >= 0.0) ||
+        p->v.integer[VR_DELAY_SAMPLES] < 0 || !(p->delay_s < (QUEUE - 1) * p->period_s)) {
         snprintf(msg, MM_FMU_MSG, "camera_rate_hz must be > 0, and the delay (delay_samples "
                                   "periods + processing) within [0, %d periods)", QUEUE - 1);
         return MM_FMU_ERROR;
     }
     memset(&p->at_t, 0, sizeof p->at_t);
-    rc = mm_configure(&p->at_t.core, p->real, MM_CFG_MAX);
+    rc = mm_configure(&p->at_t.core, p->v.real, MM_CFG_MAX);
     if (rc != 0) {
         snprintf(msg, MM_FMU_MSG, rc == -2 ? "supervisor lost_timeout must be below 62 control "
                                              "periods (the force record holds 64)"
@@ -202,8 +151,8 @@ int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
         return MM_FMU_ERROR;
     }
     for (b = 0; b < MM_MAX_BALLS; b++) {
-        pos[b][0] = b < B ? (float)p->real[VR_X0 + b] : NAN;
-        pos[b][1] = b < B ? (float)p->real[VR_Y0 + b] : NAN;
+        pos[b][0] = b < B ? (float)p->v.real[VR_X0 + b] : NAN;
+        pos[b][1] = b < B ? (float)p->v.real[VR_Y0 + b] : NAN;
     }
     mm_step_reset(&p->at_t.core, t0, (const float(*)[2])pos);
     p->tick = 0;

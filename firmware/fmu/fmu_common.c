@@ -12,6 +12,7 @@
 #include <string.h>
 
 #include "fmi2Functions.h"
+#define MM_FMU_DATA /* the start values and kinds of fmu_model.h */
 #include "fmu_model.h"
 #include "fmu_part.h"
 
@@ -27,6 +28,24 @@ typedef struct {
 } instance_t;
 
 static mm_part_t *part_of(instance_t *c) { return (mm_part_t *)(void *)(c + 1); }
+static mm_fmu_vars_t *vars_of(instance_t *c) { return (mm_fmu_vars_t *)(void *)(c + 1); }
+
+/* Every variable at its start value, then the part's own state. */
+static void defaults(instance_t *c)
+{
+    mm_fmu_vars_t *v = vars_of(c);
+    memcpy(v->real, mm_fmu_real_start, sizeof v->real);
+    memcpy(v->integer, mm_fmu_int_start, sizeof v->integer);
+    memcpy(v->boolean, mm_fmu_bool_start, sizeof v->boolean);
+    mm_part_defaults(part_of(c));
+}
+
+/* May a variable of this kind be set now (FMI 2.0: fixed parameters until the
+ * initialisation ends, tunable ones and inputs also between steps)? */
+static int settable(unsigned char kind, int initialised)
+{
+    return kind == MM_FMU_INPUT || kind == MM_FMU_TUNABLE || (!initialised && kind == MM_FMU_FIXED);
+}
 
 static void logf_(instance_t *c, fmi2Status s, const char *fmt, ...)
 {
@@ -100,7 +119,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     c->logging = logging != fmi2False;
     c->part_size = mm_part_size();
     c->status = ST_INSTANTIATED;
-    mm_part_defaults(part_of(c));
+    defaults(c);
     return c;
 }
 
@@ -155,7 +174,7 @@ fmi2Status fmi2Reset(fmi2Component comp)
     instance_t *c = (instance_t *)comp;
     if (!allowed(c, "fmi2Reset", M_ANY | M_ERR)) return fmi2Error;
     memset(part_of(c), 0, c->part_size);
-    mm_part_defaults(part_of(c));
+    defaults(c);
     c->time = 0.0;
     c->status = ST_INSTANTIATED;
     return fmi2OK;
@@ -163,52 +182,51 @@ fmi2Status fmi2Reset(fmi2Component comp)
 
 /* -- variables ---------------------------------------------------------------------- */
 
-#define GETTER(NAME, CTYPE, FMITYPE, HOOK)                                                 \
-    fmi2Status NAME(fmi2Component comp, const fmi2ValueReference vr[], size_t n,        \
-                    FMITYPE value[])                                                     \
+/* One getter and one setter per type over the common store (vars_of), the kinds from
+ * fmu_model.h; reading an output first lets the part bring its outputs up to date. */
+#define ACCESSORS(GET, SET, FMITYPE, FIELD, N, KIND)                                     \
+    fmi2Status GET(fmi2Component comp, const fmi2ValueReference vr[], size_t n,         \
+                   FMITYPE value[])                                                      \
     {                                                                                    \
         instance_t *c = (instance_t *)comp;                                              \
         size_t i;                                                                        \
-        if (!allowed(c, #NAME, M_INIT | M_STEP | M_TERM | M_INST)) return fmi2Error;     \
+        if (!allowed(c, #GET, M_INST | M_INIT | M_STEP | M_TERM)) return fmi2Error;      \
         for (i = 0; i < n; i++) {                                                        \
-            CTYPE v;                                                                     \
-            if (HOOK(part_of(c), vr[i], &v) != MM_FMU_OK) {                              \
+            if (vr[i] >= N) {                                                            \
                 char why[64];                                                            \
                 snprintf(why, sizeof why, "no such variable: value reference %u",        \
                          (unsigned)vr[i]);                                               \
-                return fail(c, #NAME, why);                                              \
+                return fail(c, #GET, why);                                               \
             }                                                                            \
-            value[i] = (FMITYPE)v;                                                       \
+            if (KIND[vr[i]] == MM_FMU_OUTPUT) mm_part_outputs(part_of(c));               \
+            value[i] = (FMITYPE)vars_of(c)->FIELD[vr[i]];                                \
         }                                                                                \
         return fmi2OK;                                                                   \
-    }
-
-#define SETTER(NAME, CTYPE, FMITYPE, HOOK)                                                 \
-    fmi2Status NAME(fmi2Component comp, const fmi2ValueReference vr[], size_t n,        \
-                    const FMITYPE value[])                                               \
+    }                                                                                    \
+    fmi2Status SET(fmi2Component comp, const fmi2ValueReference vr[], size_t n,         \
+                   const FMITYPE value[])                                                \
     {                                                                                    \
         instance_t *c = (instance_t *)comp;                                              \
         size_t i;                                                                        \
-        if (!allowed(c, #NAME, M_INST | M_INIT | M_STEP)) return fmi2Error;              \
+        if (!allowed(c, #SET, M_INST | M_INIT | M_STEP)) return fmi2Error;               \
         for (i = 0; i < n; i++) {                                                        \
-            if (HOOK(part_of(c), vr[i], (CTYPE)value[i], c->status == ST_STEP) !=        \
-                MM_FMU_OK) {                                                             \
+            if (vr[i] >= N || !settable(KIND[vr[i]], c->status == ST_STEP)) {            \
                 char why[96];                                                            \
                 snprintf(why, sizeof why,                                                \
                          "value reference %u: no such variable, or not settable now",    \
                          (unsigned)vr[i]);                                               \
-                return fail(c, #NAME, why);                                              \
+                return fail(c, #SET, why);                                               \
             }                                                                            \
+            vars_of(c)->FIELD[vr[i]] = value[i];                                         \
+            if (KIND[vr[i]] == MM_FMU_INPUT) mm_part_inputs_changed(part_of(c));         \
         }                                                                                \
         return fmi2OK;                                                                   \
     }
 
-GETTER(fmi2GetReal, double, fmi2Real, mm_part_get_real)
-GETTER(fmi2GetInteger, int, fmi2Integer, mm_part_get_integer)
-GETTER(fmi2GetBoolean, int, fmi2Boolean, mm_part_get_boolean)
-SETTER(fmi2SetReal, double, fmi2Real, mm_part_set_real)
-SETTER(fmi2SetInteger, int, fmi2Integer, mm_part_set_integer)
-SETTER(fmi2SetBoolean, int, fmi2Boolean, mm_part_set_boolean)
+ACCESSORS(fmi2GetReal, fmi2SetReal, fmi2Real, real, MM_FMU_N_REAL, mm_fmu_real_kind)
+ACCESSORS(fmi2GetInteger, fmi2SetInteger, fmi2Integer, integer, MM_FMU_N_INT, mm_fmu_int_kind)
+ACCESSORS(fmi2GetBoolean, fmi2SetBoolean, fmi2Boolean, boolean, MM_FMU_N_BOOL,
+          mm_fmu_bool_kind)
 
 fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t n,
                          fmi2String value[])

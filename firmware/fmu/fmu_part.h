@@ -12,6 +12,8 @@
 
 #include <stddef.h>
 
+#include "fmu_model.h"
+
 #define MM_FMU_MSG 256
 
 /* True for a finite double (false for NaN and +-inf), without C99 isfinite's
@@ -29,22 +31,26 @@
 #define MM_FMU_DISCARD 1
 #define MM_FMU_ERROR 2
 
-typedef struct mm_part mm_part_t; /* defined by the part */
+/* The variables by type, indexed by value reference; the first member of a part's
+ * structure, so that the FMI layer reads and writes them without the part. */
+typedef struct {
+    double real[MM_FMU_N_REAL];
+    int integer[MM_FMU_N_INT];
+    int boolean[MM_FMU_N_BOOL];
+} mm_fmu_vars_t;
+
+typedef struct mm_part mm_part_t; /* defined by the part: mm_fmu_vars_t first */
 
 size_t mm_part_size(void);
-/* Start values of every variable; the state at t0 follows in mm_part_init. */
+/* After the variables took their start values: the part's own state before init. */
 void mm_part_defaults(mm_part_t *p);
 /* After initialisation mode: check the parameters, set up the state at t0 [s]. */
 int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG]);
 /* One communication step from t [s] over h [s]. */
 int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG]);
-/* Variables by value reference: MM_FMU_OK, or MM_FMU_ERROR for an unknown reference
- * or (set) one that may not be set now (initialised: only inputs and tunable ones). */
-int mm_part_get_real(mm_part_t *p, unsigned vr, double *v);
-int mm_part_set_real(mm_part_t *p, unsigned vr, double v, int initialised);
-int mm_part_get_integer(mm_part_t *p, unsigned vr, int *v);
-int mm_part_set_integer(mm_part_t *p, unsigned vr, int v, int initialised);
-int mm_part_get_boolean(mm_part_t *p, unsigned vr, int *v);
-int mm_part_set_boolean(mm_part_t *p, unsigned vr, int v, int initialised);
+/* An input was set (outputs that feed through from it are stale). */
+void mm_part_inputs_changed(mm_part_t *p);
+/* Before an output is read: bring the outputs up to date with the inputs. */
+void mm_part_outputs(mm_part_t *p);
 
 #endif

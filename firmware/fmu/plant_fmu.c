@@ -20,7 +20,7 @@
 #include <string.h>
 #include <stdio.h>
 
-#define MM_FMU_DATA /* this file holds the tables of fmu_model.h */
+#define MM_FMU_PART_DATA /* the scenario's constant arrays of fmu_model.h */
 #include "fmu_model.h"
 #include "fmu_part.h"
 #include "magman_plant.h"
@@ -32,9 +32,7 @@
 #define TOL 1e-9  /* camera_timing.TOL, a fraction of the camera period */
 
 struct mm_part {
-    double real[MM_FMU_N_REAL];
-    int integer[MM_FMU_N_INT];
-    int boolean[MM_FMU_N_BOOL];
+    mm_fmu_vars_t v; /* first: the FMI layer's store of the variables */
     mm_plant_params_t prm;
     double x[B * 4];
     double w[K];
@@ -54,75 +52,27 @@ struct mm_part {
 
 size_t mm_part_size(void) { return sizeof(struct mm_part); }
 
-void mm_part_defaults(mm_part_t *p)
-{
-    memcpy(p->real, mm_fmu_real_start, sizeof p->real);
-    memcpy(p->integer, mm_fmu_int_start, sizeof p->integer);
-    memcpy(p->boolean, mm_fmu_bool_start, sizeof p->boolean);
-}
+void mm_part_defaults(mm_part_t *p) { (void)p; }
 
-static int settable(const unsigned char kind, int initialised)
-{
-    return kind == MM_FMU_INPUT || kind == MM_FMU_TUNABLE || (!initialised && kind == MM_FMU_FIXED);
-}
-
-int mm_part_get_real(mm_part_t *p, unsigned vr, double *v)
-{
-    if (vr >= MM_FMU_N_REAL) return MM_FMU_ERROR;
-    *v = p->real[vr];
-    return MM_FMU_OK;
-}
-
-int mm_part_set_real(mm_part_t *p, unsigned vr, double v, int initialised)
-{
-    if (vr >= MM_FMU_N_REAL || !settable(mm_fmu_real_kind[vr], initialised)) return MM_FMU_ERROR;
-    p->real[vr] = v;
-    return MM_FMU_OK;
-}
-
-int mm_part_get_integer(mm_part_t *p, unsigned vr, int *v)
-{
-    if (vr >= MM_FMU_N_INT) return MM_FMU_ERROR;
-    *v = p->integer[vr];
-    return MM_FMU_OK;
-}
-
-int mm_part_set_integer(mm_part_t *p, unsigned vr, int v, int initialised)
-{
-    if (vr >= MM_FMU_N_INT || !settable(mm_fmu_int_kind[vr], initialised)) return MM_FMU_ERROR;
-    p->integer[vr] = v;
-    return MM_FMU_OK;
-}
-
-int mm_part_get_boolean(mm_part_t *p, unsigned vr, int *v)
-{
-    if (vr >= MM_FMU_N_BOOL) return MM_FMU_ERROR;
-    *v = p->boolean[vr];
-    return MM_FMU_OK;
-}
-
-int mm_part_set_boolean(mm_part_t *p, unsigned vr, int v, int initialised)
-{
-    if (vr >= MM_FMU_N_BOOL || !settable(mm_fmu_bool_kind[vr], initialised)) return MM_FMU_ERROR;
-    p->boolean[vr] = v != 0;
-    return MM_FMU_OK;
-}
+/* The plant's outputs follow from its state alone (no feedthrough). */
+void mm_part_inputs_changed(mm_part_t *p) { (void)p; }
+void mm_part_outputs(mm_part_t *p) { (void)p; }
 
 /* The outputs from the state and the held frame. */
 static void publish(mm_part_t *p)
 {
     int b;
     for (b = 0; b < B; b++) {
-        p->real[VR_X + b] = p->x[4 * b + 0];
-        p->real[VR_Y + b] = p->x[4 * b + 1];
-        p->real[VR_VX + b] = p->x[4 * b + 2];
-        p->real[VR_VY + b] = p->x[4 * b + 3];
+        p->v.real[VR_X + b] = p->x[4 * b + 0];
+        p->v.real[VR_Y + b] = p->x[4 * b + 1];
+        p->v.real[VR_VX + b] = p->x[4 * b + 2];
+        p->v.real[VR_VY + b] = p->x[4 * b + 3];
         if ((MM_FINITE(p->held[b][0]) && MM_FINITE(p->held[b][1]))) {
-            p->real[VR_X_MEAS + b] = p->held[b][0];
-            p->real[VR_Y_MEAS + b] = p->held[b][1];
-            p->boolean[VR_VALID + b] = 1;
+            p->v.real[VR_X_MEAS + b] = p->held[b][0];
+            p->v.real[VR_Y_MEAS + b] = p->held[b][1];
+            p->v.boolean[VR_VALID + b] = 1;
         } else { /* the last position seen stays on the output; valid says it is old */
-            p->boolean[VR_VALID + b] = 0;
+            p->v.boolean[VR_VALID + b] = 0;
         }
     }
 }
@@ -131,7 +81,7 @@ static void publish(mm_part_t *p)
 static int camera(mm_part_t *p, double t)
 {
     const double period = p->period_s;
-    const double std = p->real[VR_NOISE_STD];
+    const double std = p->v.real[VR_NOISE_STD];
     int b, n_due = 0, j;
     if (t >= (0.0 + (double)p->frames * period) - TOL * period) {
         long next;
@@ -172,10 +122,10 @@ static int camera(mm_part_t *p, double t)
 int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
 {
     mm_plant_params_t *q = &p->prm;
-    const double *r = p->real;
+    const double *r = p->v.real;
     const double deg = 3.141592653589793 / 180.0; /* math.radians */
     double tb, ta, g;
-    int b, k, seed = p->integer[VR_SEED], n_delay = p->integer[VR_DELAY_SAMPLES];
+    int b, k, seed = p->v.integer[VR_SEED], n_delay = p->v.integer[VR_DELAY_SAMPLES];
     if (t0 != 0.0) {
         snprintf(msg, MM_FMU_MSG, "the start time must be 0 (the camera's first frame), got %g", t0);
         return MM_FMU_ERROR;
@@ -229,7 +179,7 @@ int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
             return MM_FMU_ERROR;
         }
         p->held[b][0] = p->held[b][1] = NAN;
-        p->real[VR_X_MEAS + b] = p->real[VR_Y_MEAS + b] = 0.0;
+        p->v.real[VR_X_MEAS + b] = p->v.real[VR_Y_MEAS + b] = 0.0;
     }
     p->period_s = 1.0 / r[VR_CAMERA_RATE]; /* CameraParams.period_s */
     p->delay_s = (double)n_delay * p->period_s + r[VR_PROCESSING_DELAY]; /* CameraModel */
@@ -239,7 +189,7 @@ int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
     p->n_pending = 0;
     p->impacts = 0;
     p->ended = 0;
-    p->integer[VR_EVENT] = MM_PLANT_OK;
+    p->v.integer[VR_EVENT] = MM_PLANT_OK;
     if (camera(p, 0.0) < 0) {
         snprintf(msg, MM_FMU_MSG, "the camera queue is full (delay over %d periods)", QUEUE);
         return MM_FMU_ERROR;
@@ -262,13 +212,13 @@ int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG])
     }
     if (p->ended) {
         snprintf(msg, MM_FMU_MSG, "the run ended at t = %.6f s (event %d: %s)",
-                 (double)p->tick * dt, p->integer[VR_EVENT],
-                 p->integer[VR_EVENT] == MM_PLANT_LEFT_SURFACE ? "a ball left the surface"
+                 (double)p->tick * dt, p->v.integer[VR_EVENT],
+                 p->v.integer[VR_EVENT] == MM_PLANT_LEFT_SURFACE ? "a ball left the surface"
                                                                : "a non-finite state");
         return MM_FMU_DISCARD;
     }
     for (k = 0; k < K; k++) { /* activations_to_weights_kernel */
-        double u = p->real[VR_U + k];
+        double u = p->v.real[VR_U + k];
         u = u > 0.0 ? (u < 1.0 ? u : 1.0) : 0.0;
         p->w[k] = (MM_FMU_ACT_Q * u * u - MM_FMU_ACT_C3 * u * u * u) /
                   (MM_FMU_ACT_Q - MM_FMU_ACT_C3);
@@ -277,7 +227,7 @@ int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG])
         code = mm_plant_advance(&p->prm, p->x, p->w, B, dt, p->work, &p->impacts);
         if (code != MM_PLANT_OK) {
             p->ended = 1;
-            p->integer[VR_EVENT] = code;
+            p->v.integer[VR_EVENT] = code;
             publish(p);
             snprintf(msg, MM_FMU_MSG, "%s at t = %.6f s", code == MM_PLANT_LEFT_SURFACE
                      ? "a ball left the surface" : "the plant's state became non-finite",
@@ -290,7 +240,7 @@ int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG])
             return MM_FMU_ERROR;
         }
     }
-    p->integer[VR_IMPACTS] = (int)p->impacts;
+    p->v.integer[VR_IMPACTS] = (int)p->impacts;
     publish(p);
     return MM_FMU_OK;
 }

@@ -112,14 +112,14 @@ def header_text(part: Part, fmu_guid: str) -> str:
              "#ifndef MAGMAN_FMU_MODEL_H", "#define MAGMAN_FMU_MODEL_H", "",
              f'#define MM_FMU_GUID "{fmu_guid}"',
              f'#define MM_FMU_MODEL_NAME "{part.model_identifier}"']
-    arrays = []
+    arrays, constants = [], []
     for key, value in part.constants.items():
         if isinstance(value, list):
             if value and isinstance(value[0], list):  # (n, 2): coil positions
                 rows = ", ".join("{" + ", ".join(_c(x) for x in r) + "}" for r in value)
-                arrays.append(f"static const double {key}[{len(value)}][2] = {{{rows}}};")
+                constants.append(f"static const double {key}[{len(value)}][2] = {{{rows}}};")
             else:
-                arrays.append(_array("double", key, value))
+                constants.append(_array("double", key, value))
         else:
             lines.append(f"#define {key} {_c(value)}")
     for type_, tag, ctype in (("Real", "REAL", "double"), ("Integer", "INT", "int"),
@@ -131,8 +131,10 @@ def header_text(part: Part, fmu_guid: str) -> str:
                              [v.start if type_ == "Real" else int(v.start) for v in vs]))
         arrays.append(_array("unsigned char", f"mm_fmu_{tag.lower()}_kind",
                              [v.kind for v in vs]))
-    lines += ["", "#ifdef MM_FMU_DATA /* the part's own file: the tables */", *arrays,
-              "#endif", "", "#endif", ""]
+    # each table where it is used, so that no file holds one it never reads
+    lines += ["", "#ifdef MM_FMU_DATA /* fmu_common.c: start values and kinds */", *arrays,
+              "#endif", "#ifdef MM_FMU_PART_DATA /* the part's file: its constant arrays */",
+              *constants, "#endif", "", "#endif", ""]
     return "\n".join(lines)
 
 
