@@ -31,26 +31,17 @@
 
 #define B MM_FMU_BALLS
 #define K MM_FMU_COILS
-#define QUEUE 16
-#define TOL 1e-9 /* camera_timing.TOL */
-
-typedef struct {
-    long frames;
-    int n_pending;
-    double pend_t[QUEUE][2]; /* capture, delivery [s] */
-    int32_t pend_id[QUEUE];
-} shadow_t;
-
 typedef struct {
     mm_step_t core;
-    shadow_t cam;
+    mm_fmu_camera_t cam; /* the camera's clock: when a frame arrives, and its capture */
 } tick_state_t;
 
 struct mm_part {
     mm_fmu_vars_t v; /* first: the FMI layer's store of the variables */
-    tick_state_t at_t; /* the state at the current communication point */
-    tick_state_t next; /* after the tick, once computed */
-    double period_s, delay_s; /* camera: 1 / rate, delay_samples period + processing */
+    /* s[cur]: the state at the current communication point; s[1 - cur]: after its
+     * tick, once computed (a step then only flips cur) */
+    tick_state_t s[2];
+    int cur;
     int computed;
     long tick;
 };
@@ -62,46 +53,32 @@ void mm_part_defaults(mm_part_t *p)
     p->tick = -1; /* not configured: no tick until initialisation ends */
 }
 
-/* One control tick at the current communication point, from at_t into next. */
+/* One control tick at the current communication point, from s[cur] into s[1 - cur]. */
 static void compute(mm_part_t *p)
 {
     const double dt = MM_FMU_DT;
-    const double period = p->period_s, delay = p->delay_s;
     const double t = (double)p->tick * dt;
-    shadow_t *c = &p->next.cam;
+    tick_state_t *next = &p->s[1 - p->cur];
+    mm_fmu_camera_t *c = &next->cam;
     mm_measurement_t meas[MM_MAX_MEAS];
     mm_command_t cmd;
-    int n_due = 0, n_meas, j, b, k;
-    memcpy(&p->next, &p->at_t, sizeof p->next);
-    if (t >= (0.0 + (double)c->frames * period) - TOL * period && c->n_pending < QUEUE) {
-        long next = (long)floor((t - 0.0) / period + TOL) + 1; /* camera_timing.frames_after */
-        c->pend_t[c->n_pending][0] = t;
-        c->pend_t[c->n_pending][1] = t + delay;
-        c->pend_id[c->n_pending] = (int32_t)c->frames;
-        c->n_pending++;
-        c->frames = next > c->frames + 1 ? next : c->frames + 1;
-    }
-    while (n_due < c->n_pending && c->pend_t[n_due][1] <= t + TOL * period) n_due++;
-    /* the frames due now; the inputs hold the newest, and the older ones (only when
-     * the delay changed under a run) are the same, so the newest alone is passed */
-    n_meas = n_due > 0 ? 1 : 0;
+    long id, seq;
+    int n_meas, b, k;
+    memcpy(next, &p->s[p->cur], sizeof *next);
+    mm_fmu_camera_capture(c, t);
+    /* the frames due now; the inputs hold the newest (older ones due at the same tick
+     * would need a delay that shrinks under a run), so the newest alone is passed */
+    n_meas = mm_fmu_camera_deliver(c, t, &id, &meas[0].capture_s, &seq) > 0 ? 1 : 0;
     if (n_meas) {
-        memset(meas, 0, sizeof meas[0]);
-        meas[0].capture_s = c->pend_t[n_due - 1][0];
-        meas[0].frame_id = c->pend_id[n_due - 1];
+        meas[0].frame_id = (int32_t)id;
+        meas[0].capture = 0; /* set by the supervisor's gate */
         for (b = 0; b < MM_MAX_BALLS; b++) {
             int seen = b < B && p->v.boolean[VR_VALID + b];
             meas[0].positions_m[b][0] = seen ? (float)p->v.real[VR_X_MEAS + b] : NAN;
             meas[0].positions_m[b][1] = seen ? (float)p->v.real[VR_Y_MEAS + b] : NAN;
         }
-        for (j = n_due; j < c->n_pending; j++) {
-            c->pend_t[j - n_due][0] = c->pend_t[j][0];
-            c->pend_t[j - n_due][1] = c->pend_t[j][1];
-            c->pend_id[j - n_due] = c->pend_id[j];
-        }
-        c->n_pending -= n_due;
     }
-    mm_step(&p->next.core, t, meas, n_meas, -1, 0.0, &cmd);
+    mm_step(&next->core, t, meas, n_meas, -1, 0.0, &cmd);
     for (k = 0; k < K; k++) p->v.real[VR_U + k] = (double)cmd.activations[k];
     for (b = 0; b < B; b++) {
         p->v.real[VR_X_EST + b] = (double)cmd.estimate[b][0];
@@ -123,26 +100,18 @@ void mm_part_outputs(mm_part_t *p)
     if (p->tick >= 0 && !p->computed) compute(p);
 }
 
-int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
+int mm_part_init(mm_part_t *p, char msg[MM_FMU_MSG])
 {
     float pos[MM_MAX_BALLS][2];
     int b, rc;
     p->tick = -1; /* no tick until the configuration is taken */
-    if (t0 != 0.0) {
-        snprintf(msg, MM_FMU_MSG, "the start time must be 0 (the camera's first frame), got %g", t0);
+    p->cur = 0;
+    memset(&p->s[0], 0, sizeof p->s[0]);
+    if (mm_fmu_camera_start(&p->s[0].cam, p->v.real[VR_CAMERA_RATE],
+                            p->v.integer[VR_DELAY_SAMPLES], p->v.real[VR_PROCESSING_DELAY],
+                            msg) != MM_FMU_OK)
         return MM_FMU_ERROR;
-    }
-    p->period_s = 1.0 / p->v.real[VR_CAMERA_RATE]; /* CameraParams.period_s */
-    p->delay_s = (double)p->v.integer[VR_DELAY_SAMPLES] * p->period_s +
-                 p->v.real[VR_PROCESSING_DELAY]; /* CameraModel.delay_s */
-    if (!(p->v.real[VR_CAMERA_RATE] > 0.0) || !(p->v.real[VR_PROCESSING_DELAY] >= 0.0) ||
-        p->v.integer[VR_DELAY_SAMPLES] < 0 || !(p->delay_s < (QUEUE - 1) * p->period_s)) {
-        snprintf(msg, MM_FMU_MSG, "camera_rate_hz must be > 0, and the delay (delay_samples "
-                                  "periods + processing) within [0, %d periods)", QUEUE - 1);
-        return MM_FMU_ERROR;
-    }
-    memset(&p->at_t, 0, sizeof p->at_t);
-    rc = mm_configure(&p->at_t.core, p->v.real, MM_CFG_MAX);
+    rc = mm_configure(&p->s[0].core, p->v.real, MM_CFG_MAX);
     if (rc != 0) {
         snprintf(msg, MM_FMU_MSG, rc == -2 ? "supervisor lost_timeout must be below 62 control "
                                              "periods (the force record holds 64)"
@@ -154,7 +123,7 @@ int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
         pos[b][0] = b < B ? (float)p->v.real[VR_X0 + b] : NAN;
         pos[b][1] = b < B ? (float)p->v.real[VR_Y0 + b] : NAN;
     }
-    mm_step_reset(&p->at_t.core, t0, (const float(*)[2])pos);
+    mm_step_reset(&p->s[0].core, 0.0, (const float(*)[2])pos);
     p->tick = 0;
     p->computed = 0;
     return MM_FMU_OK;
@@ -170,7 +139,7 @@ int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG])
         return MM_FMU_ERROR;
     }
     if (!p->computed) compute(p);
-    memcpy(&p->at_t, &p->next, sizeof p->at_t);
+    p->cur = 1 - p->cur;
     p->tick++;
     p->computed = 0;
     return MM_FMU_OK;

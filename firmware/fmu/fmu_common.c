@@ -7,6 +7,7 @@
  * name; after fmi2Error the instance refuses every call but fmi2FreeInstance
  * and fmi2Reset, as the standard's state machine asks.
  */
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <string.h>
@@ -155,7 +156,12 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
     instance_t *c = (instance_t *)comp;
     char msg[MM_FMU_MSG] = "";
     if (!allowed(c, "fmi2ExitInitializationMode", M_INIT)) return fmi2Error;
-    if (mm_part_init(part_of(c), c->time, msg) != MM_FMU_OK)
+    if (c->time != 0.0) {
+        snprintf(msg, sizeof msg, "the start time must be 0 (the camera's first frame), got %g",
+                 c->time);
+        return fail(c, "fmi2ExitInitializationMode", msg);
+    }
+    if (mm_part_init(part_of(c), msg) != MM_FMU_OK)
         return fail(c, "fmi2ExitInitializationMode", msg);
     c->status = ST_STEP;
     return fmi2OK;
@@ -178,6 +184,61 @@ fmi2Status fmi2Reset(fmi2Component comp)
     c->time = 0.0;
     c->status = ST_INSTANTIATED;
     return fmi2OK;
+}
+
+/* -- the camera's clock (fmu_part.h) ------------------------------------------------ */
+
+int mm_fmu_camera_start(mm_fmu_camera_t *c, double rate_hz, int delay_samples,
+                        double processing_s, char msg[MM_FMU_MSG])
+{
+    memset(c, 0, sizeof *c);
+    c->period_s = 1.0 / rate_hz;                                      /* CameraParams.period_s */
+    c->delay_s = (double)delay_samples * c->period_s + processing_s; /* CameraModel.delay_s */
+    if (!(rate_hz > 0.0) || delay_samples < 0 || !(processing_s >= 0.0) ||
+        !(c->delay_s < (MM_FMU_QUEUE - 1) * c->period_s)) {
+        snprintf(msg, MM_FMU_MSG, "camera_rate_hz must be > 0, camera_delay_samples and "
+                                  "camera_processing_delay_s >= 0, and the delay under %d "
+                                  "camera periods", MM_FMU_QUEUE - 1);
+        return MM_FMU_ERROR;
+    }
+    return MM_FMU_OK;
+}
+
+long mm_fmu_camera_capture(mm_fmu_camera_t *c, double t)
+{
+    const double period = c->period_s;
+    long next;
+    /* camera_timing.frame_due(t, frame_instant(0, frames, T), T); the delay's bound in
+     * mm_fmu_camera_start keeps the queue from filling */
+    if (!(t >= (0.0 + (double)c->frames * period) - MM_FMU_TOL * period) || c->n >= MM_FMU_QUEUE)
+        return -1;
+    c->capture_s[c->n] = t;
+    c->delivery_s[c->n] = t + c->delay_s;
+    c->id[c->n] = c->frames;
+    c->seq[c->n] = c->captured;
+    c->n++;
+    next = (long)floor((t - 0.0) / period + MM_FMU_TOL) + 1; /* camera_timing.frames_after */
+    c->frames = next > c->frames + 1 ? next : c->frames + 1;
+    return c->captured++;
+}
+
+int mm_fmu_camera_deliver(mm_fmu_camera_t *c, double t, long *id, double *capture_s, long *seq)
+{
+    int n_due = 0, j;
+    while (n_due < c->n && c->delivery_s[n_due] <= t + MM_FMU_TOL * c->period_s) /* delivered */
+        n_due++;
+    if (n_due == 0) return 0;
+    *id = c->id[n_due - 1];
+    *capture_s = c->capture_s[n_due - 1];
+    *seq = c->seq[n_due - 1];
+    for (j = n_due; j < c->n; j++) {
+        c->capture_s[j - n_due] = c->capture_s[j];
+        c->delivery_s[j - n_due] = c->delivery_s[j];
+        c->id[j - n_due] = c->id[j];
+        c->seq[j - n_due] = c->seq[j];
+    }
+    c->n -= n_due;
+    return n_due;
 }
 
 /* -- variables ---------------------------------------------------------------------- */

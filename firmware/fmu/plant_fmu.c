@@ -28,8 +28,6 @@
 
 #define B MM_FMU_BALLS
 #define K MM_FMU_COILS
-#define QUEUE 16 /* frames in flight: the delay over the period, with room */
-#define TOL 1e-9  /* camera_timing.TOL, a fraction of the camera period */
 
 struct mm_part {
     mm_fmu_vars_t v; /* first: the FMI layer's store of the variables */
@@ -42,11 +40,8 @@ struct mm_part {
     int ended;
     /* camera */
     mm_rng_t rng;
-    double period_s, delay_s; /* camera: 1 / rate, delay_samples period + processing */
-    long frames, captured;
-    int n_pending;
-    double pend_t[QUEUE][2];
-    double pend_y[QUEUE][B][2];
+    mm_fmu_camera_t cam;
+    double frame[MM_FMU_QUEUE][B][2]; /* frames in flight, by sequence number mod queue */
     double held[B][2];
 };
 
@@ -77,69 +72,48 @@ static void publish(mm_part_t *p)
     }
 }
 
-/* The camera at the tick t [s]: capture if a frame is due, deliver what is due. */
-static int camera(mm_part_t *p, double t)
+/* The camera at the tick t [s]: take a frame if one is due, hold the newest delivered. */
+static void camera(mm_part_t *p, double t)
 {
-    const double period = p->period_s;
     const double std = p->v.real[VR_NOISE_STD];
-    int b, n_due = 0, j;
-    if (t >= (0.0 + (double)p->frames * period) - TOL * period) {
-        long next;
-        if (p->n_pending >= QUEUE) return -1;
-        p->pend_t[p->n_pending][0] = t;
-        p->pend_t[p->n_pending][1] = t + p->delay_s;
-        for (b = 0; b < B; b++) {
-            double nx = 0.0, ny = 0.0;
+    long seq = mm_fmu_camera_capture(&p->cam, t), id;
+    double capture_s;
+    int b;
+    if (seq >= 0) {
+        double(*y)[2] = p->frame[seq % MM_FMU_QUEUE];
+        for (b = 0; b < B; b++) { /* noise in simulate()'s order: ball by ball, x then y */
+            y[b][0] = p->x[4 * b + 0];
+            y[b][1] = p->x[4 * b + 1];
             if (std > 0.0) {
-                nx = mm_rng_normal(&p->rng, 0.0, std);
-                ny = mm_rng_normal(&p->rng, 0.0, std);
-                p->pend_y[p->n_pending][b][0] = p->x[4 * b + 0] + nx;
-                p->pend_y[p->n_pending][b][1] = p->x[4 * b + 1] + ny;
-            } else {
-                p->pend_y[p->n_pending][b][0] = p->x[4 * b + 0];
-                p->pend_y[p->n_pending][b][1] = p->x[4 * b + 1];
+                y[b][0] = p->x[4 * b + 0] + mm_rng_normal(&p->rng, 0.0, std);
+                y[b][1] = p->x[4 * b + 1] + mm_rng_normal(&p->rng, 0.0, std);
             }
         }
-        p->n_pending++;
-        p->captured++;
-        next = (long)floor((t - 0.0) / period + TOL) + 1; /* camera_timing.frames_after */
-        p->frames = next > p->frames + 1 ? next : p->frames + 1;
     }
-    while (n_due < p->n_pending && p->pend_t[n_due][1] <= t + TOL * period) n_due++;
-    if (n_due > 0) {
-        for (b = 0; b < B; b++) {
-            p->held[b][0] = p->pend_y[n_due - 1][b][0];
-            p->held[b][1] = p->pend_y[n_due - 1][b][1];
-        }
-        for (j = n_due; j < p->n_pending; j++)
-            memcpy(p->pend_t[j - n_due], p->pend_t[j], sizeof p->pend_t[0]),
-                memcpy(p->pend_y[j - n_due], p->pend_y[j], sizeof p->pend_y[0]);
-        p->n_pending -= n_due;
-    }
-    return n_due;
+    if (mm_fmu_camera_deliver(&p->cam, t, &id, &capture_s, &seq) > 0)
+        memcpy(p->held, p->frame[seq % MM_FMU_QUEUE], sizeof p->held);
 }
 
-int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
+int mm_part_init(mm_part_t *p, char msg[MM_FMU_MSG])
 {
     mm_plant_params_t *q = &p->prm;
     const double *r = p->v.real;
     const double deg = 3.141592653589793 / 180.0; /* math.radians */
     double tb, ta, g;
-    int b, k, seed = p->v.integer[VR_SEED], n_delay = p->v.integer[VR_DELAY_SAMPLES];
-    if (t0 != 0.0) {
-        snprintf(msg, MM_FMU_MSG, "the start time must be 0 (the camera's first frame), got %g", t0);
-        return MM_FMU_ERROR;
-    }
+    int b, k, seed = p->v.integer[VR_SEED];
     if (!(r[VR_BALL_MASS] > 0.0) || !(r[VR_GRAVITY] > 0.0) || !(r[VR_FRICTION_B] >= 0.0) ||
         !(r[VR_ROLLING_RESISTANCE] >= 0.0) || !(r[VR_COIL_FACTOR] >= 0.0) ||
         !(r[VR_ATTRACTION_N] >= 0.0) || !(r[VR_RESTITUTION] >= 0.0 && r[VR_RESTITUTION] <= 1.0) ||
-        !(r[VR_NOISE_STD] >= 0.0) || !(r[VR_CAMERA_RATE] > 0.0) ||
-        !(r[VR_PROCESSING_DELAY] >= 0.0) || !(fabs(r[VR_TILT_DEG]) <= 10.0) ||
-        !(MM_FINITE(r[VR_TILT_AZIMUTH_DEG]) && MM_FINITE(0.0)) || n_delay < 0 || seed < 0) {
-        snprintf(msg, MM_FMU_MSG, "a parameter is out of its range (see the modelDescription's "
-                                  "min and max; seed and camera_delay_samples >= 0)");
+        !(r[VR_NOISE_STD] >= 0.0) || !(fabs(r[VR_TILT_DEG]) <= 10.0) ||
+        !MM_FINITE(r[VR_TILT_AZIMUTH_DEG]) || seed < 0) {
+        snprintf(msg, MM_FMU_MSG, "a parameter is out of its range (masses, g and the rate > 0; "
+                                  "friction, resistance, factors, noise and seed >= 0; "
+                                  "restitution in [0, 1]; |tilt| <= 10 deg)");
         return MM_FMU_ERROR;
     }
+    if (mm_fmu_camera_start(&p->cam, r[VR_CAMERA_RATE], p->v.integer[VR_DELAY_SAMPLES],
+                            r[VR_PROCESSING_DELAY], msg) != MM_FMU_OK)
+        return MM_FMU_ERROR;
     memset(q, 0, sizeof *q);
     q->kind = MM_FMU_SURFACE_KIND;
     q->n_coils = K;
@@ -181,19 +155,12 @@ int mm_part_init(mm_part_t *p, double t0, char msg[MM_FMU_MSG])
         p->held[b][0] = p->held[b][1] = NAN;
         p->v.real[VR_X_MEAS + b] = p->v.real[VR_Y_MEAS + b] = 0.0;
     }
-    p->period_s = 1.0 / r[VR_CAMERA_RATE]; /* CameraParams.period_s */
-    p->delay_s = (double)n_delay * p->period_s + r[VR_PROCESSING_DELAY]; /* CameraModel */
     mm_rng_seed(&p->rng, (uint64_t)seed);
     p->tick = 0;
-    p->frames = p->captured = 0;
-    p->n_pending = 0;
     p->impacts = 0;
     p->ended = 0;
     p->v.integer[VR_EVENT] = MM_PLANT_OK;
-    if (camera(p, 0.0) < 0) {
-        snprintf(msg, MM_FMU_MSG, "the camera queue is full (delay over %d periods)", QUEUE);
-        return MM_FMU_ERROR;
-    }
+    camera(p, 0.0);
     publish(p);
     return MM_FMU_OK;
 }
@@ -235,10 +202,7 @@ int mm_part_step(mm_part_t *p, double t, double h, char msg[MM_FMU_MSG])
             return MM_FMU_DISCARD;
         }
         p->tick++;
-        if (camera(p, (double)p->tick * dt) < 0) {
-            snprintf(msg, MM_FMU_MSG, "the camera queue is full");
-            return MM_FMU_ERROR;
-        }
+        camera(p, (double)p->tick * dt);
     }
     p->v.integer[VR_IMPACTS] = (int)p->impacts;
     publish(p);
