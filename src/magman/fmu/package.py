@@ -31,7 +31,7 @@ from magman._version import __version__
 from magman.firmware import sources as firmware_sources
 from magman.firmware.host import compiler
 from magman.fmu.variables import FIXED, INPUT, OUTPUT, TUNABLE, Part, Variable
-from magman.outputs import write_atomic
+from magman.outputs import atomic_path
 from magman.params import ParameterError
 
 __all__ = ["MINGW", "PLATFORMS", "fmi_headers", "header_text", "model_description",
@@ -161,7 +161,7 @@ def model_description(part: Part, fmu_guid: str, version: str, sources: list[str
     files = ET.SubElement(cs, "SourceFiles")
     for s in sources:
         ET.SubElement(files, "File", {"name": s})
-    shown = [v for v in part.variables if v.causality != "_hidden"]
+    shown = part.exposed
     units = sorted({v.unit for v in shown if v.unit})
     ud = ET.SubElement(root, "UnitDefinitions")
     for u in units:
@@ -268,18 +268,12 @@ def write_fmu(part: Part, out: str | os.PathLike[str], platforms: tuple[str, ...
     entries = {"modelDescription.xml": model_description(part, fmu_guid, __version__, c_files)}
     entries.update({f"sources/{n}": files[n] for n in sorted(files)})
     entries.update(built)
-    tmp_zip = Path(tempfile.mkstemp(suffix=".fmu")[1])
-    try:
-        with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as z:
-            for name in sorted(entries):
-                info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = 0o644 << 16
-                z.writestr(info, entries[name])
-        write_atomic(out, tmp_zip.read_bytes())
-    finally:
-        tmp_zip.unlink(missing_ok=True)
-    shown = [v for v in part.variables if v.causality != "_hidden"]
+    with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for name in sorted(entries):  # fixed order and date: the same scenario, the same file
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            z.writestr(info, entries[name])
     return {"fmu": str(out), "part": part.name, "guid": fmu_guid,
             "platforms": sorted(p.split("/")[1] for p in built), "skipped": skipped,
-            "variables": len(shown), "step_s": part.step_s}
+            "variables": len(part.exposed), "step_s": part.step_s}

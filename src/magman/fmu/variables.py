@@ -14,7 +14,6 @@ are named as FMI's structured naming convention writes them, 1-based:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,7 +23,7 @@ from magman.coilfield import f_squared
 from magman.compiled import compile as compile_model
 from magman.firmware.configuration import config_array
 from magman.firmware.host import C_SOURCES
-from magman.firmware.layout import CONFIG_SIZE, FIELDS, MAX_BALLS, MAX_COILS
+from magman.firmware.layout import FIELDS, MAX_BALLS, MAX_COILS
 from magman.firmware.plant import MAX_COILS as PLANT_MAX_COILS
 from magman.firmware.plant import MAX_SURFACE
 from magman.layouts import FP
@@ -140,6 +139,11 @@ class Part:
         vr = sum(1 for v in self.variables if v.type == type_)
         self.variables.append(Variable(name, type_, vr, OUTPUT, start, unit, description,
                                        macro, causality="local", variability="constant"))
+
+    @property
+    def exposed(self) -> list[Variable]:
+        """The variables modelDescription.xml lists (not the configuration's spare capacity)."""
+        return [v for v in self.variables if v.causality != "_hidden"]
 
     def of_type(self, type_: str) -> list[Variable]:
         """The variables of one type, in value-reference order."""
@@ -313,7 +317,6 @@ def controller_part(scenario: Any) -> Part:
                 f"{scenario.name!r})")
     _common_constants(part, scenario)
     structural = {"n_balls", "n_coils", "dt", "surf_kind", "est_kind", "ctrl_kind"}
-    n_cfg = 0
     for fld in FIELDS:
         used = fld.width
         if "MM_MAX_BALLS" in fld.width_expr:
@@ -322,9 +325,7 @@ def controller_part(scenario: Any) -> Part:
             used = fld.width // MAX_COILS * K
         for i in range(fld.width):
             name = fld.name if fld.width == 1 else f"{fld.name}[{i + 1}]"
-            vr = fld.offset + i
-            assert vr == n_cfg  # the table is contiguous: value reference = offset
-            n_cfg += 1
+            vr = fld.offset + i  # the table's offsets are contiguous (magman.firmware.layout)
             unit = _config_unit(fld.unit, i)
             value = float(cfg[vr])
             if i >= used:  # capacity beyond this scenario's balls or coils: not exposed
@@ -336,8 +337,6 @@ def controller_part(scenario: Any) -> Part:
             else:
                 part.variables.append(Variable(name, "Real", vr, FIXED, value, unit,
                                                f"config: {fld.doc}"))
-    if n_cfg != CONFIG_SIZE:
-        raise RuntimeError("config_fields.toml is not contiguous")
     _camera(part, scenario, noise=False)
     pos0 = scenario.initial.arrays()[0]
     part.add("x0", "Real", FIXED, pos0[:, 0], "m", "ball {i}'s x at the start (the estimate's)",
@@ -365,8 +364,3 @@ def controller_part(scenario: Any) -> Part:
     part.sources = ("fmu/fmu_common.c", "fmu/controller_fmu.c",
                     *(f"src/{s}" for s in C_SOURCES))
     return part
-
-
-def finite_start(v: Variable) -> bool:
-    """Whether a start value can be written to XML and C (finite)."""
-    return v.type != "Real" or math.isfinite(float(v.start))

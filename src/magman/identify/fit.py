@@ -174,7 +174,7 @@ class Problem:
         nom = self._nominal(z)
         W = len(self.windows)
         J = np.zeros((self.rows[-1], len(z)))
-        members, where = [], []
+        members, where = [], []  # each column's two members, x + h then x - h
         for w in range(W):
             for c, i in enumerate(self.idx):
                 if GLOBAL[i] == "offset":
@@ -183,18 +183,19 @@ class Problem:
                     gp = g.copy()
                     gp[i] += sign * STEP[i]
                     members.append((w, gp, x[w]))
-                    where.append((w, c, sign * STEP[i]))
+                where.append((w, c, STEP[i]))
             for j in range(self.n_local):
+                h = STATE_STEP[j % 4]
                 for sign in (1.0, -1.0):
                     xp = x[w].copy().ravel()
-                    h = sign * STATE_STEP[j % 4]
-                    xp[j] += h
+                    xp[j] += sign * h
                     members.append((w, g, xp.reshape(self.B, 4)))
-                    where.append((w, self.n_free + w * self.n_local + j, h))
+                where.append((w, self.n_free + w * self.n_local + j, h))
         runs = self._simulate(members)
-        for (w, col, h), st in zip(where, runs, strict=True):
-            # central differences: half of (f(x + h) - f(x - h)) / h from each side
-            J[self.rows[w]:self.rows[w + 1], col] += self._predict(w, st, g[5]) / (2.0 * h)
+        for n, (w, col, h) in enumerate(where):
+            J[self.rows[w]:self.rows[w + 1], col] = (self._predict(w, runs[2 * n], g[5])
+                                                     - self._predict(w, runs[2 * n + 1], g[5])) \
+                / (2.0 * h)
         if "offset" in self.free:
             c = self.free.index("offset")
             h = STEP[5]
