@@ -21,7 +21,7 @@ from magman.surface import surface_local
 from magman.unmanaged import unmanaged
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def model_steps_kernel(pos: np.ndarray, vel: np.ndarray, forces: np.ndarray, dts: np.ndarray,
                        inertance: float, friction_b: float, use_slopes: bool, kind: int,
                        p: np.ndarray, k_grav: float) -> None:

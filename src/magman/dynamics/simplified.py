@@ -96,7 +96,7 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
     return pos, vel
 
 
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@nb.njit(cache=True, error_model="numpy")
 def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
                         c_att: float, extra: np.ndarray, out: np.ndarray) -> None:
     """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch.
@@ -129,19 +129,20 @@ def _ball_rk4(y: np.ndarray, h: float, w: np.ndarray, kind: int, p: np.ndarray, 
               extra: np.ndarray, out: np.ndarray) -> bool:
     # One RK4 step of one ball, the other balls' force ``extra`` held; returns
     # whether a stage or the result reverses the start velocity.
-    k1 = np.empty(4)
-    k2 = np.empty(4)
-    k3 = np.empty(4)
-    k4 = np.empty(4)
-    ball_rhs(y, w, kind, p, bc, extra, k1)
-    s2 = y + 0.5 * h * k1
-    ball_rhs(s2, w, kind, p, bc, extra, k2)
-    s3 = y + 0.5 * h * k2
-    ball_rhs(s3, w, kind, p, bc, extra, k3)
-    s4 = y + h * k3
-    ball_rhs(s4, w, kind, p, bc, extra, k4)
+    # The four stages through one call site: the right-hand side (inlined) is
+    # compiled once, not four times.  ss[0] holds y, ss[1:] the stage states.
+    ks = np.empty((4, 4))
+    ss = np.empty((4, 4))
+    ss[0, :] = y
+    for st in range(4):
+        ball_rhs(ss[st], w, kind, p, bc, extra, ks[st])
+        if st < 3:
+            c = h if st == 2 else 0.5 * h
+            for j in range(4):
+                ss[st + 1, j] = y[j] + c * ks[st, j]
     for j in range(4):
-        out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        out[j] = y[j] + h / 6.0 * (ks[0, j] + 2.0 * ks[1, j] + 2.0 * ks[2, j] + ks[3, j])
+    s2, s3, s4 = ss[1], ss[2], ss[3]
     return (_reverses(s2, y[2], y[3]) or _reverses(s3, y[2], y[3])
             or _reverses(s4, y[2], y[3]) or _reverses(out, y[2], y[3]))
 
@@ -212,18 +213,28 @@ def _one_ball_advance(x: np.ndarray, w: np.ndarray, steps: tuple, kind: int, p: 
     half = 0.5 * step
     sixth = step / 6.0
     code = 0
+    k10 = k11 = k12 = k13 = k20 = k21 = k22 = k23 = k30 = k31 = k32 = k33 = 0.0
     for _ in range(n):
-        k10, k11, k12, k13 = ball_deriv(a0, a1, a2, a3, w, kind, p, bc, none)
-        k20, k21, k22, k23 = ball_deriv(a0 + half * k10, a1 + half * k11, a2 + half * k12,
-                                        a3 + half * k13, w, kind, p, bc, none)
-        k30, k31, k32, k33 = ball_deriv(a0 + half * k20, a1 + half * k21, a2 + half * k22,
-                                        a3 + half * k23, w, kind, p, bc, none)
-        k40, k41, k42, k43 = ball_deriv(a0 + step * k30, a1 + step * k31, a2 + step * k32,
-                                        a3 + step * k33, w, kind, p, bc, none)
-        n0 = a0 + sixth * (k10 + 2.0 * k20 + 2.0 * k30 + k40)
-        n1 = a1 + sixth * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
-        n2 = a2 + sixth * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
-        n3 = a3 + sixth * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
+        # The four stages through one call site, so that ball_deriv (inlined) is
+        # compiled once, not four times; the same operations in the same order as
+        # a + half k1, a + half k2, a + step k3 and a + step/6 (k1 + 2 k2 + 2 k3 + k4).
+        b0, b1, b2, b3 = a0, a1, a2, a3
+        for st in range(4):
+            d0, d1, d2, d3 = ball_deriv(b0, b1, b2, b3, w, kind, p, bc, none)
+            if st == 0:
+                k10, k11, k12, k13 = d0, d1, d2, d3
+            elif st == 1:
+                k20, k21, k22, k23 = d0, d1, d2, d3
+            elif st == 2:
+                k30, k31, k32, k33 = d0, d1, d2, d3
+            else:
+                break
+            c = step if st == 2 else half
+            b0, b1, b2, b3 = a0 + c * d0, a1 + c * d1, a2 + c * d2, a3 + c * d3
+        n0 = a0 + sixth * (k10 + 2.0 * k20 + 2.0 * k30 + d0)
+        n1 = a1 + sixth * (k11 + 2.0 * k21 + 2.0 * k31 + d1)
+        n2 = a2 + sixth * (k12 + 2.0 * k22 + 2.0 * k32 + d2)
+        n3 = a3 + sixth * (k13 + 2.0 * k23 + 2.0 * k33 + d3)
         if not (math.isfinite(n0) and math.isfinite(n1) and math.isfinite(n2)
                 and math.isfinite(n3)):
             code = 2  # the state stays at the step's start
@@ -234,6 +245,20 @@ def _one_ball_advance(x: np.ndarray, w: np.ndarray, steps: tuple, kind: int, p: 
         a0, a1, a2, a3 = n0, n1, n2, n3
     x[0], x[1], x[2], x[3] = a0, a1, a2, a3
     return code
+
+
+@nb.njit(cache=True)
+def one_ball_advance_kernel(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: int,
+                            p: np.ndarray, bc: tuple) -> int:
+    """:func:`simplified_advance_into` of one ball (B = 1) without rolling resistance.
+
+    The same arguments but ``contact``, ``impacts`` and ``work`` (one ball has no
+    contacts nor stops); the same bits.  The objects' loop calls it directly, so that
+    a first one-ball run compiles this path alone, not the general one's.
+    """
+    dt, max_dt, rho_max = steps
+    n = substeps(dt, max_dt)
+    return _one_ball_advance(xs[0], w, (dt / n, n, rho_max), kind, p, bc)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -259,11 +284,11 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     # cost no atomic reference counting (magman.unmanaged; the same arithmetic).
     xs, w, p, impacts, work = unmanaged((xs, w, p, impacts, work))
     bc = unmanaged(bc)
-    n = substeps(dt, max_dt)
-    step = dt / n
     nb_ = xs.shape[0]
     if nb_ == 1 and mu_r == 0.0:
-        return _one_ball_advance(xs[0], w, (step, n, rho_max), kind, p, bc)
+        return one_ball_advance_kernel(xs, w, steps, kind, p, bc)
+    n = substeps(dt, max_dt)
+    step = dt / n
     x0, k1, k2, k3, k4 = work[0], work[1], work[2], work[3], work[4]
     s2, s3, s4, xn, extra = work[5], work[6], work[7], work[8], work[9]
     x0[:, :] = xs
@@ -272,9 +297,10 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     for _ in range(n):
         # The same operations in the same order as the array expressions
         # xs + 0.5 * step * k1, ..., xs + step / 6.0 * (k1 + 2 k2 + 2 k3 + k4).  The
-        # four stages go through one call site, so that the right-hand side (inlined)
-        # is compiled once, not four times (twice the compile time of the objects'
-        # loop); stage 0 reads x0, which holds xs at the start of every step.
+        # four stages go through one call site; stage 0 reads x0, which holds xs at
+        # the start of every step.  The right-hand side is a call, not inlined: the
+        # arrays are unmanaged, so the call costs no reference counting, and inlining
+        # it doubled this function's compile time (20 s) for no measured speed.
         for st in range(4):
             simplified_rhs_into(work[4 + st if st > 0 else 0], w, kind, p, bc, c_att, extra,
                                 work[1 + st])
@@ -387,6 +413,10 @@ class SimplifiedModel(PlantModel):
         """
         xs = np.array(x, dtype=float, order="C")
         max_dt, rho_max, kind, p, bc, contact = self._advance_args()
+        if xs.shape[0] == 1 and bc[7] == 0.0:
+            code = one_ball_advance_kernel(xs, np.ascontiguousarray(w, dtype=float),
+                                           (dt, max_dt, rho_max), kind, p, bc)
+            return xs, EVENTS[code]
         code = simplified_advance_kernel(xs, np.ascontiguousarray(w, dtype=float),
                                          (dt, max_dt, rho_max), kind, p, bc, contact,
                                          self.impacts)
