@@ -96,7 +96,7 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
     return pos, vel
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
                         c_att: float, extra: np.ndarray, out: np.ndarray) -> None:
     """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch.
@@ -297,10 +297,9 @@ def simplified_advance_into(xs: np.ndarray, w: np.ndarray, steps: tuple, kind: i
     for _ in range(n):
         # The same operations in the same order as the array expressions
         # xs + 0.5 * step * k1, ..., xs + step / 6.0 * (k1 + 2 k2 + 2 k3 + k4).  The
-        # four stages go through one call site; stage 0 reads x0, which holds xs at
-        # the start of every step.  The right-hand side is a call, not inlined: the
-        # arrays are unmanaged, so the call costs no reference counting, and inlining
-        # it doubled this function's compile time (20 s) for no measured speed.
+        # four stages go through one call site, so that the right-hand side (inlined:
+        # 12-22 % faster for two and three balls than a call) is compiled once, not
+        # four times; stage 0 reads x0, which holds xs at the start of every step.
         for st in range(4):
             simplified_rhs_into(work[4 + st if st > 0 else 0], w, kind, p, bc, c_att, extra,
                                 work[1 + st])
