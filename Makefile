@@ -15,18 +15,23 @@ DOC_MODULES := $(shell cd src && find magman -name '*.py' | sed 's/\.py$$//; s/\
 install: $(CORE)
 install-dev: $(DEV)
 
-# Two stamps: the demo needs only the package and its run-time dependencies (about 30 s
-# from a fresh machine); the tests also need the dev extras.  Nothing is compiled here:
-# each run compiles the numba kernels it calls on first use (the demo's in about 30 s,
-# once) and caches them; `make warmup` compiles every shipped scenario's ahead of time.
+# Two stamps: the demo needs only the package and its run-time dependencies (about 45 s
+# from a fresh 2-core machine); the tests also need the dev extras.  No numba kernel is
+# compiled here: each run compiles the kernels it calls on first use (the demo's in about
+# 35 s, once) and caches them; `make warmup` compiles every shipped scenario's ahead of time.
 $(VENV)/bin/python:
 	@$(PY) -m venv $(VENV) 2>/dev/null || { \
 	  echo "python3 -m venv unavailable; falling back to virtualenv"; \
 	  $(PY) -m pip install --user -q virtualenv && $(PY) -m virtualenv -q $(VENV); }
 
+# pip byte-compiles every installed file one after the other (25 of the 54 s of a fresh
+# install on a 2-core machine); compileall does the same work on every core (11 s).  A file
+# it cannot compile is no error (pip ignores those too): Python reads its source instead.
 $(CORE): pyproject.toml | $(VENV)/bin/python
 	@$(BIN)/python tools/quiet.py "installing magman and its dependencies into $(VENV)" -- \
-	  $(BIN)/python -m pip install -q --disable-pip-version-check -e .
+	  $(BIN)/python -m pip install -q --disable-pip-version-check --no-compile -e .
+	@$(BIN)/python tools/quiet.py "byte-compiling them on every core" -- sh -c \
+	  '$(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c "import sysconfig; print(sysconfig.get_path(\"purelib\"))")" || true'
 	@touch $(CORE)
 
 $(DEV): pyproject.toml $(CORE)

@@ -91,7 +91,7 @@ def snap_kernel(interval: float, dt: float) -> float:
     return interval
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def model_hold_kernel(pos: np.ndarray, vel: np.ndarray, force: np.ndarray, dts: np.ndarray,
                       interval: float, em: tuple) -> None:
     """:meth:`EstimatorModel.step`: hold ``force`` (1, B, 2) [N] for ``interval`` [s], in place.
@@ -210,7 +210,7 @@ def reset_update(pos: np.ndarray, vel: np.ndarray, obs_vel: np.ndarray, elapsed:
                 vel[b, 0], vel[b, 1] = obs_vel[b, 0], obs_vel[b, 1]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _pieces_kernel(seg_t: np.ndarray, seg_f: np.ndarray, nseg: int, a: float, b: float,
                    dt: float, out_f: np.ndarray, out_dt: np.ndarray) -> int:
     """The held forces covering [a, b) into ``out_f``/``out_dt``; returns their number.
