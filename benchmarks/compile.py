@@ -15,7 +15,12 @@ then loads it, side by side in one run:
 ``kernel_sets`` counts the numba dispatchers the cache holds (one index file
 each: a kernel compiled separately, with its own copy of every function it
 inlines), ``signatures`` their compiled type signatures (one object file
-each).  The per-job wall times of the compiling run are printed as well.
+each).  The per-job wall times of the compiling run are printed as well, with
+the signatures each job adds to the cache: a job that adds none runs entirely
+on kernels an earlier job compiled.  ``jobs_compiling`` counts the jobs that add
+any -- the sense of issue 19's "16 sets, for 13 scenarios", when every warm-up
+job (13 scenarios, the demo on the other plant, the batched loop, the vector
+env) compiled a set of its own.
 
     python benchmarks/compile.py [--json]
 """
@@ -32,8 +37,20 @@ import tempfile
 import time
 from pathlib import Path
 
-JOB = ("import json, sys; from magman.warmup import warm_up_all; "
-       "json.dump(warm_up_all(), sys.stdout)")
+JOB = """
+import contextlib, json, os, pathlib, sys
+from magman.warmup import warm_up_all
+cache = pathlib.Path(os.environ["NUMBA_CACHE_DIR"])
+added = {}
+@contextlib.contextmanager
+def item(label):
+    before = set(cache.rglob("*.nbc"))
+    yield
+    added[label] = len(set(cache.rglob("*.nbc")) - before)
+times = warm_up_all(item=item)
+json.dump({"jobs_s": times, "new_signatures": added}, sys.stdout)
+"""
+"""A fresh process's whole warm-up, with the signatures each job adds to the cache counted."""
 
 
 def _run(cache: Path) -> dict:
@@ -47,8 +64,10 @@ def _run(cache: Path) -> dict:
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    got = json.loads(out.stdout)
     return {"wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
-            "jobs_s": {k: round(v, 2) for k, v in json.loads(out.stdout).items()}}
+            "jobs_s": {k: round(v, 2) for k, v in got["jobs_s"].items()},
+            "new_signatures": got["new_signatures"]}
 
 
 def main() -> None:
@@ -61,7 +80,9 @@ def main() -> None:
         sets = sorted({p.stem.rsplit("-", 1)[0] for p in cache.rglob("*.nbi")})
         n_sig = len(list(cache.rglob("*.nbc")))
         peer = _run(cache)
+    compiling = [k for k, v in ours["new_signatures"].items() if v > 0]
     result = {"kernel_sets": len(sets), "signatures": n_sig, "compile": ours,
+              "warm_up_jobs": len(ours["jobs_s"]), "jobs_compiling": len(compiling),
               "load_cached": peer,
               "ratio_compile_to_load": round(ours["wall_s"] / max(peer["wall_s"], 1e-9), 1),
               "kernels": sets,
@@ -71,9 +92,11 @@ def main() -> None:
         print(json.dumps(result))
         return
     print(f"kernel sets (numba dispatchers cached): {len(sets)}, signatures: {n_sig}")
+    print(f"warm-up jobs compiling kernels of their own: {len(compiling)} of "
+          f"{len(ours['jobs_s'])}")
     print(f"compile everything: {ours['wall_s']:.1f} s wall, {ours['cpu_s']:.1f} s CPU")
     for k, v in ours["jobs_s"].items():
-        print(f"  {k:40s} {v:7.1f} s")
+        print(f"  {k:40s} {v:7.1f} s  {ours['new_signatures'][k]:3d} new signatures")
     print(f"load it cached:     {peer['wall_s']:.1f} s wall, {peer['cpu_s']:.1f} s CPU "
           f"({result['ratio_compile_to_load']}x faster than compiling)")
 

@@ -177,7 +177,9 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
     ("`compile.py --json`", "the same kernels loaded from numba's cache",
      "{compile.kernel_sets} kernel sets ({compile.signatures} signatures) compiled in "
      "{compile.compile.wall_s:.0f} s wall ({compile.compile.cpu_s:.0f} s CPU) from an empty "
-     "cache; loaded from it in {compile.load_cached.wall_s:.1f} s"),
+     "cache, by {compile.jobs_compiling} of the {compile.warm_up_jobs} warm-up jobs (the others "
+     "run on kernels compiled before them); loaded from it in "
+     "{compile.load_cached.wall_s:.1f} s"),
     ("`identify.py --json`", "the same least-squares problem's Jacobian with one window "
      "simulated at a time (the plant object, central differences)",
      "{identify.recorded_s:.0f} s recording identified in {identify.identify_wall_s:.1f} s wall "
