@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -71,3 +72,16 @@ def test_one_background_compile_at_a_time_and_none_when_turned_off(cache_home, m
         for child in started:
             child.kill()
             child.wait()
+
+
+def test_a_marker_without_the_kernel_in_numbas_cache_is_not_ready(tmp_path):
+    # The marker outlives the cache: another NUMBA_CACHE_DIR (empty here), or the
+    # __pycache__ folders deleted.  "auto" must then go tick by tick, not compile the
+    # kernel for minutes in the foreground.
+    code = ("from magman import loop_cache; loop_cache.mark_ready(); "
+            "print(loop_cache.marker_path().is_file(), loop_cache.ready())")
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "xdg"),
+           "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == ["True", "False"]

@@ -57,6 +57,7 @@ law and estimator dispatch (:func:`_control`, :func:`_estimate`) are here.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -579,6 +580,22 @@ def _run_chunk_serial(k0: int, k1: int, kind: int, model: tuple, state: tuple, k
     for i in range((M + 1) // 2):
         ma, mb = 2 * i, 2 * i + 1 if 2 * i + 1 < M else -1
         _members(ma, mb, k0, k1, kind, model, state, keep, hist)
+
+
+def serial_kernel_cached() -> bool:
+    """Whether numba's cache holds the one-member loop kernel's index (its cache file).
+
+    :func:`magman.loop_cache.ready` asks, so that a marker outliving the cache (the
+    ``__pycache__`` folders deleted, another ``NUMBA_CACHE_DIR``) does not send a run
+    into two minutes of compiling in the foreground.  The index's path is numba's
+    own (where this dispatcher reads and writes its cache); a numba without that
+    attribute trusts the marker alone.
+    """
+    try:
+        index = _run_chunk_serial._cache._cache_file._index_path
+    except AttributeError:
+        return True
+    return os.path.isfile(index)
 
 
 def run(model: Model, state: State, k0: int, k1: int, history: History | None = None,

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numba
 
+from magman import batch
 from magman.kernel_cache import package_stamp
 
 __all__ = ["BACKGROUND_ENV", "compile_in_background", "mark_ready", "marker_path", "ready"]
@@ -56,9 +57,13 @@ def marker_path() -> Path:
 
 
 def ready() -> bool:
-    """Whether the one-member kernel has been compiled into the cache for these sources."""
+    """Whether the one-member kernel has been compiled into the cache for these sources.
+
+    The marker says so, and numba's cache still holds the kernel's index
+    (:func:`magman.batch.serial_kernel_cached`: the marker outlives a deleted cache).
+    """
     try:
-        return marker_path().is_file()
+        return marker_path().is_file() and batch.serial_kernel_cached()
     except OSError:
         return False
 
