@@ -174,6 +174,20 @@ BENCH_ROWS: list[tuple[str, str, str]] = [
      "({structures.min_speedup_vs_processes:.1f}× the processes); "
      "{structures.fallback_total} fallbacks; {structures.identical_total} of "
      "{structures.checked_total} checked members bit-identical"),
+    ("`c_peer.py --json`", "the same work in C99 at `-O3 -march=native` (the firmware's "
+     "`plant.c`; its `allocation.c` in float64; a whole C loop of the float32 step and "
+     "`plant.c`)",
+     "demo, µs per member tick on one core: plant {c_peer.demo.us_per_member_tick.our_plant:.2f} "
+     "against C {c_peer.demo.us_per_member_tick.c_plant:.2f} (end states equal bit for bit: "
+     "{c_peer.all_plants_equal}), allocation {c_peer.demo.us_per_member_tick.our_alloc:.2f} "
+     "against C {c_peer.demo.us_per_member_tick.c_alloc:.2f}, our whole tick "
+     "{c_peer.demo.us_per_member_tick.our_tick:.2f} against the C loop's "
+     "{c_peer.demo.c_loop.us_per_tick:.2f}; plant and allocation alone at the faster of each, "
+     "{c_peer.demo.floor_us:.2f} µs, cap {c_peer.cores} cores at "
+     "{c_peer.demo.ceiling_ball_s_per_s:int} ball-s per wall s (the C loop at "
+     "{c_peer.demo.c_loop.ceiling_ball_s_per_s:int}) against issue 21's "
+     "{c_peer.demo.goal:int}; that cap reaches its structure's goal for "
+     "{c_peer.n_ceiling_meets_goal} of {c_peer.n_structures}"),
     ("`compile.py --json`", "the same kernels loaded from numba's cache",
      "{compile.kernel_sets} kernel sets ({compile.signatures} signatures) compiled in "
      "{compile.compile.wall_s:.0f} s wall ({compile.compile.cpu_s:.0f} s CPU) from an empty "

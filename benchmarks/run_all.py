@@ -49,6 +49,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "startup": ["startup.py"],
     "batched": ["batched.py"],
     "structures": ["structures.py"],
+    "c_peer": ["c_peer.py"],
     "compile": ["compile.py"],
     "vector_env": ["vector_env.py"],
     "soak": ["soak.py"],
