@@ -563,3 +563,27 @@ def test_centre_in_the_coil_points_plane_is_outside_the_model_anywhere() -> None
     for h in (-MODEL.depth_m, -MODEL.depth_m - 1e-3):
         res = allocator.solve([[between[0], between[1], h]], [[0.1, 0.0]])
         assert not res.valid and not np.any(res.activations) and not np.any(res.weights)
+
+
+def test_one_ball_dual_solve_is_the_general_one_bit_for_bit() -> None:
+    # _dual_solve_2 writes the two-row case out for speed; it must do the general
+    # path's operations in their order, so the loops' results do not move by an ulp.
+    from magman.allocation import _column_dot, _dual_solve_2, _dual_solve_rows
+
+    rng = np.random.default_rng(21)
+    K = 16
+    for trial in range(400):
+        G = rng.normal(size=(2, K)) * 10.0 ** rng.uniform(-4, 0)
+        F = rng.normal(size=2) * 10.0 ** rng.uniform(-4, 0)
+        ub = np.where(rng.random(K) < 0.2, 0.0, rng.uniform(0.1, 1.0, K))
+        status = rng.integers(-1, 3, K).astype(np.int64)
+        lam = 10.0 ** rng.uniform(-9, -5)
+        r1, y1, r2, y2 = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
+        s1 = _dual_solve_rows(G, F, lam, ub, status, np.zeros((2, 2)), r1, y1)
+        s2 = _dual_solve_2(G, F, lam, ub, status, r2, y2)
+        assert s1 == s2 and np.array_equal(r1, r2) and np.array_equal(y1, y2), trial
+        for k in range(K):
+            v = 0.0
+            v += float(G[0, k]) * float(y1[0])
+            v += float(G[1, k]) * float(y1[1])
+            assert _column_dot(G, k, y1) == v
