@@ -382,6 +382,24 @@ def test_win64_binaries_export_the_fmi_functions(tmp_path) -> None:
         assert dlls <= {"kernel32.dll", "msvcrt.dll"}, dlls
 
 
+@pytest.mark.skipif(shutil.which("x86_64-w64-mingw32-gcc") is None,
+                    reason="no mingw-w64 (Debian gcc-mingw-w64-x86-64): win64 not built")
+def test_the_c_core_compiles_for_win64_under_the_strict_flags(tmp_path) -> None:
+    # mingw-w64's headers are not glibc's: its isfinite macro expands a float branch
+    # that -Wconversion rejects for a double.  Every source, the host build's flags.
+    from magman.firmware.host import WARNINGS
+    from magman.firmware.sources import FIRMWARE_DIR
+
+    sources = sorted((FIRMWARE_DIR / "src").glob("*.c"))
+    assert len(sources) >= 10
+    for src in sources:
+        proc = subprocess.run(["x86_64-w64-mingw32-gcc", *WARNINGS, "-O2", "-c",
+                               f"-I{FIRMWARE_DIR / 'include'}", str(src),
+                               "-o", str(tmp_path / f"{src.stem}.o")],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, f"{src.name}: {proc.stderr}"
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["natural_oscillation_rendered", "--part", "plant"], "sensor.mode = 'rendered'"),
     (["faults_outliers", "--part", "plant"], "[faults] are active"),

@@ -27,6 +27,13 @@ static double pymax(double a, double b)
     return b > a ? b : a;
 }
 
+/* isfinite without <math.h>'s macro, which mingw-w64 expands through a float
+ * branch that -Wconversion rejects for a double: x - x is NaN for inf and NaN. */
+static int finite_d(double x)
+{
+    return (x - x) == 0.0;
+}
+
 /* -- surface (magman/surface.py) ------------------------------------------------ */
 
 /* h = r - sqrt(r^2 - u^2) and its two derivatives at u (arc_profile). */
@@ -459,7 +466,7 @@ int mm_plant_advance(const mm_plant_params_t *p, double *xs, const double *w, in
             xn[i] = xs[i] + sixth * (k[0][i] + 2.0 * k[1][i] + 2.0 * k[2][i] + k[3][i]);
         }
         for (i = 0; i < n4; ++i) {
-            if (!isfinite(xn[i])) {
+            if (!finite_d(xn[i])) {
                 return MM_PLANT_NON_FINITE; /* xs still holds the step's start */
             }
         }
