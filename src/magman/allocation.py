@@ -174,35 +174,18 @@ def _dual_solve_2(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, stat
             m00 += g0 * g0
             m10 += g1 * g0
             m11 += g1 * g1
-    mf = 0.0
-    mf += 1.0 * m00 * m00
-    mf += 2.0 * m10 * m10
-    mf += 1.0 * m11 * m11
-    mf = math.sqrt(mf)
+    # (0.0 + a square and 1.0 * x are exact: the general loops' sums, term by term)
+    mf = math.sqrt(m00 * m00 + 2.0 * m10 * m10 + m11 * m11)
     l00 = math.sqrt(m00) if m00 > 0.0 else math.sqrt(lam)
     l10 = m10 / l00
-    d = m11
-    d -= l10 * l10
+    d = m11 - l10 * l10
     l11 = math.sqrt(d) if d > 0.0 else math.sqrt(lam)
     z0 = r0 / l00
-    v = r1
-    v -= l10 * z0
-    z1 = v / l11
-    y1 = z1 / l11
-    v = z0
-    v -= l10 * y1
-    y0 = v / l00
-    r[0] = r0
-    r[1] = r1
-    y[0] = y0
-    y[1] = y1
-    ny = 0.0
-    ny += y0 * y0
-    ny += y1 * y1
-    nr = 0.0
-    nr += r0 * r0
-    nr += r1 * r1
-    return mf * math.sqrt(ny) + math.sqrt(nr)
+    y1 = (r1 - l10 * z0) / l11 / l11
+    y0 = (z0 - l10 * y1) / l00
+    r[0], r[1] = r0, r1
+    y[0], y[1] = y0, y1
+    return mf * math.sqrt(y0 * y0 + y1 * y1) + math.sqrt(r0 * r0 + r1 * r1)
 
 
 @nb.njit(cache=True)
