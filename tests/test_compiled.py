@@ -54,6 +54,24 @@ def test_compile_reads_each_member_s_parameters() -> None:
         assert np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y, f.name
 
 
+def test_members_that_share_all_but_the_seed_compile_as_each_alone() -> None:
+    """compile() builds a scenario's objects once for members differing in seed alone:
+    every member's rows still equal that member compiled by itself (its own draws, and a
+    member differing in anything else its own constants)."""
+    a = _scenario(seed=3, camera__noise_std_m=2e-3)
+    members = [a, a.replace(seed=4), _scenario(seed=4, camera__noise_std_m=2e-3,
+                                               plant__friction_b=0.05), a.replace(seed=9)]
+    model = compile(members)
+    for i, s in enumerate(members):
+        alone = compile(s)
+        for f in dataclasses.fields(model):
+            x, y = getattr(model, f.name), getattr(alone, f.name)
+            if isinstance(x, np.ndarray):
+                n = y.shape[1] if x.ndim > 1 else 1
+                assert np.array_equal(x[i, :n] if x.ndim > 1 else x[i], y[0]), (i, f.name)
+    assert not np.array_equal(model.noise[0], model.noise[1])  # the seeds' own draws
+
+
 def test_run_in_pieces_is_the_simulate_run() -> None:
     """The state carries everything: ticks run in two calls equal one run and simulate()."""
     members = [_scenario(seed=5), _scenario(seed=6, camera__delay_samples=2),

@@ -537,7 +537,23 @@ def compile(scenarios: Scenario | Sequence[Scenario],  # noqa: A001 - the concep
         elif st != structure:
             raise ParameterError(f"scenarios[{i}]: (balls, coils, surface kind, size) = {st}, "
                                  f"scenarios[0] has {structure}: one structure per model")
-    q = [_member(s, agent) for s in scenarios]
+    # members that differ in their seed alone (a batch of draws) share every constant but
+    # their draws: build the objects once per distinct scenario, draw per member
+    memo: dict[Scenario, dict[str, Any]] = {}
+    q = []
+    for s in scenarios:
+        key = s.replace(seed=0)
+        try:
+            hash(key)
+        except TypeError:  # a field that cannot be a key: this member's objects its own
+            q.append(_member(s, agent))
+            continue
+        if key not in memo:
+            memo[key] = _member(s, agent)
+            q.append(memo[key])
+        else:
+            q.append({**memo[key], "noise": member_draws(s, memo[key]["n_ticks"]
+                                                         * memo[key]["dt"])[1]})
     M = len(q)
     B = q[0]["x0"].shape[0]
     noise = np.zeros((M, max(r["n_frames"] for r in q), B + 3, 2))
