@@ -642,12 +642,21 @@ def run(model: Model, state: State, k0: int, k1: int, history: History | None = 
                hist.arrays)
 
 
+CHUNK_MEMBER_TICKS = 50_000
+"""Member-ticks of the parallel compiled loop at least between two progress reports."""
+
+
 def _run_chunks(model: Model, state: State, hist: History, progress: Callable | None,
                 parallel: bool, stop: Callable[[], bool] | None) -> int | None:
     # the compiled loop, chunk of ticks by chunk of ticks, reporting progress between;
     # returns the tick before which ``stop()`` ended it (None: it ran to the end)
     n_max = int(model.n_ticks.max())
     chunks = max(1, min(50, n_max // 27))
+    if parallel:
+        # each parallel chunk ends at a barrier where the threads wait for the slowest
+        # pair: chunks of at least CHUNK_MEMBER_TICKS member-ticks (about 0.1 s of work
+        # on two cores) keep that wait small (7 % of a 20-member run at 50 chunks)
+        chunks = max(1, min(chunks, n_max * model.n_members // CHUNK_MEMBER_TICKS))
     edges = np.linspace(0, n_max, chunks + 1).astype(int)
     for c in range(chunks):
         if stop is not None and stop():
