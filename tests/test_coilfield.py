@@ -27,6 +27,16 @@ def test_f_squared_monotone_and_values():
     assert abs(f_squared(0.42, COILS) - 0.950) < 1e-3  # reference facts
 
 
+def test_coil_k_sits_at_row_k_div_cols_and_column_k_mod_cols():
+    """Row-major and centred (coil_positions' docstring), on a non-square array."""
+    coils = CoilArrayParams(rows=2, cols=6)
+    xy = coil_positions(coils)
+    assert xy.shape == (12, 2) and xy.flags.c_contiguous
+    for k in range(12):
+        r, c = divmod(k, 6)
+        assert xy[k, 0] == (c - 2.5) * coils.pitch_m and xy[k, 1] == (r - 0.5) * coils.pitch_m
+
+
 def test_peak_single_coil_force():
     m = field_model(COILS, BallParams())
     d = 0.0145

@@ -539,10 +539,11 @@ def compile(scenarios: Scenario | Sequence[Scenario],  # noqa: A001 - the concep
                                  f"scenarios[0] has {structure}: one structure per model")
     # members that differ in their seed alone (a batch of draws) share every constant but
     # their draws: build the objects once per distinct scenario, draw per member
-    memo: dict[Scenario, dict[str, Any]] = {}
+    memo: dict[tuple, dict[str, Any]] = {}
     q = []
     for s in scenarios:
-        key = s.replace(seed=0)
+        # every field but the seed (not s.replace(seed=0): that validates the scenario anew)
+        key = tuple(getattr(s, f.name) for f in fields(s) if f.name != "seed")
         try:
             hash(key)
         except TypeError:  # a field that cannot be a key: this member's objects its own

@@ -9,6 +9,7 @@ scenario is parameters only and imports none of the loop's code.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -206,7 +207,7 @@ class FaultConfig:
     @property
     def active(self) -> bool:
         """Whether any fault is configured."""
-        return self != FaultConfig()
+        return self != _no_faults()
 
     def ball_present(self, t_s: float) -> bool:
         """Whether the ball is on the platform (visible) at ``t_s``."""
@@ -217,3 +218,9 @@ class FaultConfig:
     def driver_stalled(self, t_s: float) -> bool:
         """Whether the coil link delivers nothing at ``t_s``."""
         return any(a <= t_s < b for a, b in self.driver_stall_windows_s)
+
+
+@functools.cache
+def _no_faults() -> FaultConfig:
+    # the defaults, validated once (FaultConfig is frozen: one instance serves every test)
+    return FaultConfig()
