@@ -115,6 +115,16 @@ def test_version_and_light_help():
     assert p.returncode == 0 and p.stdout.strip() == f"magman {__version__}"
 
 
+def test_a_profiler_gets_its_data_though_the_command_may_exit_at_once(tmp_path):
+    """Bad input leaves at once (os._exit), but not under a profiler: cProfile writes its file."""
+    prof = tmp_path / "run.prof"
+    p = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), "-m", "magman.cli",
+                        "simulate", "natural_oscillation", "--duration", "nope"],
+                       capture_output=True, text=True)
+    assert "error: argument --duration" in p.stderr  # (cProfile's own exit code is 0)
+    assert prof.is_file() and prof.stat().st_size > 0
+
+
 @pytest.mark.parametrize("cmd", [["surface"], ["surface", "design"], ["surface", "export"],
                                  ["connector", "export"], ["simulate"], ["demo"],
                                  ["figures", "model"]])

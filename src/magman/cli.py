@@ -420,10 +420,13 @@ def console_main() -> None:
     docs/protocol.md promises.  Children (background sources) are ended by their own
     parent-death signal.  So does a command whose parser sets ``quick_exit`` (``demo``,
     ``simulate``: 0.3 s of a 2 s run) once it returned 0 or 1, everything it wrote
-    closed and its drawing processes ended.
+    closed and its drawing processes ended.  Not under a profiler or a tracer, whose
+    data the finalisation writes.
     """
     rc, quick = _main(None)
-    if quick:
+    # a profiler or a tracer (cProfile, coverage, a debugger) writes its data during the
+    # interpreter's finalisation: under one, exit through it
+    if quick and sys.getprofile() is None and sys.gettrace() is None:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(rc)
