@@ -543,18 +543,17 @@ def compile(scenarios: Scenario | Sequence[Scenario],  # noqa: A001 - the concep
     q = []
     for s in scenarios:
         # every field but the seed (not s.replace(seed=0): that validates the scenario anew)
-        key = tuple(getattr(s, f.name) for f in fields(s) if f.name != "seed")
+        key: tuple | None = tuple(getattr(s, f.name) for f in fields(s) if f.name != "seed")
         try:
-            hash(key)
+            shared = memo.get(key)
         except TypeError:  # a field that cannot be a key: this member's objects its own
+            key, shared = None, None
+        if shared is None:
             q.append(_member(s, agent))
-            continue
-        if key not in memo:
-            memo[key] = _member(s, agent)
-            q.append(memo[key])
+            if key is not None:
+                memo[key] = q[-1]
         else:
-            q.append({**memo[key], "noise": member_draws(s, memo[key]["n_ticks"]
-                                                         * memo[key]["dt"])[1]})
+            q.append({**shared, "noise": member_draws(s, shared["n_ticks"] * shared["dt"])[1]})
     M = len(q)
     B = q[0]["x0"].shape[0]
     noise = np.zeros((M, max(r["n_frames"] for r in q), B + 3, 2))
