@@ -587,3 +587,27 @@ def test_one_ball_dual_solve_is_the_general_one_bit_for_bit() -> None:
             v += float(G[0, k]) * float(y1[0])
             v += float(G[1, k]) * float(y1[1])
             assert _column_dot(G, k, y1) == v
+
+
+@pytest.mark.parametrize("m", [4, 6, 8])
+def test_two_and_three_ball_dual_solves_are_the_general_one_bit_for_bit(m: int) -> None:
+    # _gram_4 and _gram_6 keep M's sums in registers for speed; _dual_solve must give
+    # the bits of the general path's column-by-column sums (m = 8 runs the general
+    # path itself, through the same dispatch).
+    from magman.allocation import _dual_solve, _dual_solve_rows
+
+    rng = np.random.default_rng(m)
+    K = 64
+    for trial in range(200):
+        G = rng.normal(size=(m, K)) * 10.0 ** rng.uniform(-4, 0)
+        F = rng.normal(size=m) * 10.0 ** rng.uniform(-4, 0)
+        ub = np.where(rng.random(K) < 0.2, 0.0, rng.uniform(0.1, 1.0, K))
+        status = rng.integers(-1, 3, K).astype(np.int64)
+        lam = 10.0 ** rng.uniform(-9, -5)
+        M1, r1, y1 = np.zeros((m, m)), np.zeros(m), np.zeros(m)
+        M2, r2, y2 = np.zeros((m, m)), np.zeros(m), np.zeros(m)
+        s1 = _dual_solve_rows(G, F, lam, ub, status, M1, r1, y1)
+        s2 = _dual_solve(G, F, lam, ub, status, M2, r2, y2)
+        assert s1 == s2, trial
+        assert np.array_equal(r1, r2) and np.array_equal(y1, y2), trial
+        assert np.array_equal(np.tril(M1), np.tril(M2)), trial

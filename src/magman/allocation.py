@@ -196,19 +196,36 @@ def _dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
     The returned scale bounds the absolute error of G_k . y times lam (backward
     stability of Cholesky), which sets the tolerance of the sign tests.  One ball
     (two rows): :func:`_dual_solve_2`, the same operations with M in registers
-    (16 % less time per allocation of the demo); more: :func:`_dual_solve_rows`,
-    M factored in place.
+    (16 % less time per allocation of the demo); two and three balls: M and r summed
+    in registers (:func:`_gram_4`, :func:`_gram_6`; about half the time of the
+    general sums on the 8 x 8 bowl's three balls); more: :func:`_dual_solve_rows`.
+    All of them give the general path's bits (tested).
     """
-    if G.shape[0] == 2:
+    m = G.shape[0]
+    if m == 2:
         return _dual_solve_2(G, F, lam, ub, status, r, y)
-    return _dual_solve_rows(G, F, lam, ub, status, M, r, y)
+    if m == 4:
+        _gram_4(G, F, lam, ub, status, M, r)
+    elif m == 6:
+        _gram_6(G, F, lam, ub, status, M, r)
+    else:
+        _gram_rows(G, F, lam, ub, status, M, r)
+    return _solve_gram(M, r, y, lam)
 
 
 @nb.njit(cache=True, inline="always")
 def _dual_solve_rows(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray,
                      status: np.ndarray, M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
-    # _dual_solve for any number of rows, M (m, m) factored in place
-    G, F, ub, status, M, r, y = unmanaged((G, F, ub, status, M, r, y))  # no reference counts
+    # _dual_solve for any number of rows, M (m, m) summed and factored in place
+    _gram_rows(G, F, lam, ub, status, M, r)
+    return _solve_gram(M, r, y, lam)
+
+
+@nb.njit(cache=True, inline="always")
+def _gram_rows(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
+               M: np.ndarray, r: np.ndarray) -> None:
+    # M = lam I + G_S G_S^T (lower triangle) and r = F - G_U ub_U, column by column
+    G, F, ub, status, M, r = unmanaged((G, F, ub, status, M, r))  # no reference counts
     m = G.shape[0]
     K = G.shape[1]
     for i in range(m):
@@ -226,6 +243,74 @@ def _dual_solve_rows(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray,
                 gi = G[i, k]
                 for j in range(i + 1):
                     M[i, j] += gi * G[j, k]
+
+
+@nb.njit(cache=True, inline="always")
+def _gram_4(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
+            M: np.ndarray, r: np.ndarray) -> None:
+    # _gram_rows for two balls with the 10 sums of M and the 4 of r in registers: each
+    # entry gets the same terms in the same order (the upper triangle, which nothing
+    # reads, is left alone).  Kept in M, every entry would be loaded and stored once a
+    # column, since the compiler cannot rule out that M and G overlap.
+    G, F, ub, status, M, r = unmanaged((G, F, ub, status, M, r))  # no reference counts
+    r0, r1, r2, r3 = F[0], F[1], F[2], F[3]
+    m00 = m11 = m22 = m33 = lam
+    m10 = m20 = m21 = m30 = m31 = m32 = 0.0
+    for k in range(G.shape[1]):
+        s = status[k]
+        if s == _UP:
+            u = ub[k]
+            r0, r1, r2, r3 = r0 - G[0, k] * u, r1 - G[1, k] * u, r2 - G[2, k] * u, r3 - G[3, k] * u
+        elif s == _FREE:
+            g0, g1, g2, g3 = G[0, k], G[1, k], G[2, k], G[3, k]
+            m00, m10, m11 = m00 + g0 * g0, m10 + g1 * g0, m11 + g1 * g1
+            m20, m21, m22 = m20 + g2 * g0, m21 + g2 * g1, m22 + g2 * g2
+            m30, m31, m32, m33 = m30 + g3 * g0, m31 + g3 * g1, m32 + g3 * g2, m33 + g3 * g3
+    r[0], r[1], r[2], r[3] = r0, r1, r2, r3
+    M[0, 0] = m00
+    M[1, 0], M[1, 1] = m10, m11
+    M[2, 0], M[2, 1], M[2, 2] = m20, m21, m22
+    M[3, 0], M[3, 1], M[3, 2], M[3, 3] = m30, m31, m32, m33
+
+
+@nb.njit(cache=True, inline="always")
+def _gram_6(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
+            M: np.ndarray, r: np.ndarray) -> None:
+    # _gram_rows for three balls, the 21 sums of M and the 6 of r in registers (as _gram_4)
+    G, F, ub, status, M, r = unmanaged((G, F, ub, status, M, r))  # no reference counts
+    r0, r1, r2, r3, r4, r5 = F[0], F[1], F[2], F[3], F[4], F[5]
+    m00 = m11 = m22 = m33 = m44 = m55 = lam
+    m10 = m20 = m21 = m30 = m31 = m32 = m40 = m41 = m42 = m43 = 0.0
+    m50 = m51 = m52 = m53 = m54 = 0.0
+    for k in range(G.shape[1]):
+        s = status[k]
+        if s == _UP:
+            u = ub[k]
+            r0, r1, r2 = r0 - G[0, k] * u, r1 - G[1, k] * u, r2 - G[2, k] * u
+            r3, r4, r5 = r3 - G[3, k] * u, r4 - G[4, k] * u, r5 - G[5, k] * u
+        elif s == _FREE:
+            g0, g1, g2, g3, g4, g5 = G[0, k], G[1, k], G[2, k], G[3, k], G[4, k], G[5, k]
+            m00, m10, m11 = m00 + g0 * g0, m10 + g1 * g0, m11 + g1 * g1
+            m20, m21, m22 = m20 + g2 * g0, m21 + g2 * g1, m22 + g2 * g2
+            m30, m31, m32, m33 = m30 + g3 * g0, m31 + g3 * g1, m32 + g3 * g2, m33 + g3 * g3
+            m40, m41, m42 = m40 + g4 * g0, m41 + g4 * g1, m42 + g4 * g2
+            m43, m44 = m43 + g4 * g3, m44 + g4 * g4
+            m50, m51, m52 = m50 + g5 * g0, m51 + g5 * g1, m52 + g5 * g2
+            m53, m54, m55 = m53 + g5 * g3, m54 + g5 * g4, m55 + g5 * g5
+    r[0], r[1], r[2], r[3], r[4], r[5] = r0, r1, r2, r3, r4, r5
+    M[0, 0] = m00
+    M[1, 0], M[1, 1] = m10, m11
+    M[2, 0], M[2, 1], M[2, 2] = m20, m21, m22
+    M[3, 0], M[3, 1], M[3, 2], M[3, 3] = m30, m31, m32, m33
+    M[4, 0], M[4, 1], M[4, 2], M[4, 3], M[4, 4] = m40, m41, m42, m43, m44
+    M[5, 0], M[5, 1], M[5, 2], M[5, 3], M[5, 4], M[5, 5] = m50, m51, m52, m53, m54, m55
+
+
+@nb.njit(cache=True, inline="always")
+def _solve_gram(M: np.ndarray, r: np.ndarray, y: np.ndarray, lam: float) -> float:
+    # y = M^-1 r (M's lower triangle, factored in place); returns |M|_F |y| + |r|
+    M, r, y = unmanaged((M, r, y))  # no reference counts
+    m = M.shape[0]
     mf = 0.0
     for i in range(m):
         for j in range(i + 1):
