@@ -568,7 +568,7 @@ def test_centre_in_the_coil_points_plane_is_outside_the_model_anywhere() -> None
 def test_one_ball_dual_solve_is_the_general_one_bit_for_bit() -> None:
     # _dual_solve_2 writes the two-row case out for speed; it must do the general
     # path's operations in their order, so the loops' results do not move by an ulp.
-    from magman.allocation import _column_dot, _dual_solve_2, _dual_solve_rows
+    from magman.allocation_system import _dual_solve_2, column_dot, dual_solve_rows
 
     rng = np.random.default_rng(21)
     K = 16
@@ -579,22 +579,22 @@ def test_one_ball_dual_solve_is_the_general_one_bit_for_bit() -> None:
         status = rng.integers(-1, 3, K).astype(np.int64)
         lam = 10.0 ** rng.uniform(-9, -5)
         r1, y1, r2, y2 = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
-        s1 = _dual_solve_rows(G, F, lam, ub, status, np.zeros((2, 2)), r1, y1)
+        s1 = dual_solve_rows(G, F, lam, ub, status, np.zeros((2, 2)), r1, y1)
         s2 = _dual_solve_2(G, F, lam, ub, status, r2, y2)
         assert s1 == s2 and np.array_equal(r1, r2) and np.array_equal(y1, y2), trial
         for k in range(K):
             v = 0.0
             v += float(G[0, k]) * float(y1[0])
             v += float(G[1, k]) * float(y1[1])
-            assert _column_dot(G, k, y1) == v
+            assert column_dot(G, k, y1) == v
 
 
 @pytest.mark.parametrize("m", [4, 6, 8])
 def test_two_and_three_ball_dual_solves_are_the_general_one_bit_for_bit(m: int) -> None:
-    # _gram_4 and _gram_6 keep M's sums in registers for speed; _dual_solve must give
+    # _gram_4 and _gram_6 keep M's sums in registers for speed; dual_solve must give
     # the bits of the general path's column-by-column sums (m = 8 runs the general
     # path itself, through the same dispatch).
-    from magman.allocation import _dual_solve, _dual_solve_rows
+    from magman.allocation_system import dual_solve, dual_solve_rows
 
     rng = np.random.default_rng(m)
     K = 64
@@ -606,8 +606,8 @@ def test_two_and_three_ball_dual_solves_are_the_general_one_bit_for_bit(m: int) 
         lam = 10.0 ** rng.uniform(-9, -5)
         M1, r1, y1 = np.zeros((m, m)), np.zeros(m), np.zeros(m)
         M2, r2, y2 = np.zeros((m, m)), np.zeros(m), np.zeros(m)
-        s1 = _dual_solve_rows(G, F, lam, ub, status, M1, r1, y1)
-        s2 = _dual_solve(G, F, lam, ub, status, M2, r2, y2)
+        s1 = dual_solve_rows(G, F, lam, ub, status, M1, r1, y1)
+        s2 = dual_solve(G, F, lam, ub, status, M2, r2, y2)
         assert s1 == s2, trial
         assert np.array_equal(r1, r2) and np.array_equal(y1, y2), trial
         assert np.array_equal(np.tril(M1), np.tril(M2)), trial

@@ -64,7 +64,8 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from magman.allocation_dual import NEWTON_MIN_COILS, chol_solve, newton_start
+from magman.allocation_dual import NEWTON_MIN_COILS, newton_start
+from magman.allocation_system import EXCL, FREE, LOW, UP, column_dot, dual_solve
 from magman.coilfield import FieldModel, gain_kernel, weights_to_activations_kernel
 from magman.loop_params import DEFAULT_REGULARIZATION as DEFAULT_REGULARIZATION
 from magman.loop_params import REGULARIZATION_MAX as REGULARIZATION_MAX
@@ -72,12 +73,6 @@ from magman.loop_params import REGULARIZATION_MIN as REGULARIZATION_MIN
 from magman.loop_params import AllocationParams
 from magman.params import CoilArrayParams, ParameterError, check_positive
 from magman.unmanaged import unmanaged
-
-# Coil status codes of the active-set method.
-_EXCL = -1  # ub_k == 0: fixed at 0, not a variable
-_LOW = 0  # at the lower bound 0
-_UP = 1  # at the upper bound ub_k
-_FREE = 2  # free
 
 # Kernel result flags.
 FLAG_OK = 0
@@ -138,195 +133,6 @@ class AllocationResult:
 # -- compiled core ----------------------------------------------------------------------
 
 @nb.njit(cache=True, inline="always")
-def _column_dot(G: np.ndarray, k: int, y: np.ndarray) -> float:
-    # G[:, k] . y, summed from 0.0 in row order; one ball's two rows written out
-    v = 0.0
-    if G.shape[0] == 2:
-        v += G[0, k] * y[0]
-        v += G[1, k] * y[1]
-        return v
-    for i in range(G.shape[0]):
-        v += G[i, k] * y[i]
-    return v
-
-
-@nb.njit(cache=True, inline="always")
-def _dual_solve_2(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-                  r: np.ndarray, y: np.ndarray) -> float:
-    # _dual_solve for one ball (m = 2) with M in registers: the operations of
-    # _dual_solve_rows and chol_solve in their order (the same bits; tested), without
-    # the loops over m and the call (the C core writes this case out likewise).
-    G, F, ub, status, r, y = unmanaged((G, F, ub, status, r, y))  # no reference counts
-    K = G.shape[1]
-    r0 = F[0]
-    r1 = F[1]
-    m00 = lam
-    m10 = 0.0
-    m11 = lam
-    for k in range(K):
-        s = status[k]
-        if s == _UP:
-            r0 -= G[0, k] * ub[k]
-            r1 -= G[1, k] * ub[k]
-        elif s == _FREE:
-            g0 = G[0, k]
-            g1 = G[1, k]
-            m00 += g0 * g0
-            m10 += g1 * g0
-            m11 += g1 * g1
-    # (0.0 + a square and 1.0 * x are exact: the general loops' sums, term by term)
-    mf = math.sqrt(m00 * m00 + 2.0 * m10 * m10 + m11 * m11)
-    l00 = math.sqrt(m00) if m00 > 0.0 else math.sqrt(lam)
-    l10 = m10 / l00
-    d = m11 - l10 * l10
-    l11 = math.sqrt(d) if d > 0.0 else math.sqrt(lam)
-    z0 = r0 / l00
-    y1 = (r1 - l10 * z0) / l11 / l11
-    y0 = (z0 - l10 * y1) / l00
-    r[0], r[1] = r0, r1
-    y[0], y[1] = y0, y1
-    return mf * math.sqrt(y0 * y0 + y1 * y1) + math.sqrt(r0 * r0 + r1 * r1)
-
-
-@nb.njit(cache=True)
-def _dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-                M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
-    """y = (lam I + G_S G_S^T)^-1 (F - G_U ub_U) by Cholesky; returns |M|_F |y| + |r|.
-
-    The returned scale bounds the absolute error of G_k . y times lam (backward
-    stability of Cholesky), which sets the tolerance of the sign tests.  One ball
-    (two rows): :func:`_dual_solve_2`, the same operations with M in registers
-    (16 % less time per allocation of the demo); two and three balls: M and r summed
-    in registers (:func:`_gram_4`, :func:`_gram_6`; about half the time of the
-    general sums on the 8 x 8 bowl's three balls); more: :func:`_dual_solve_rows`.
-    All of them give the general path's bits (tested).
-    """
-    m = G.shape[0]
-    if m == 2:
-        return _dual_solve_2(G, F, lam, ub, status, r, y)
-    if m == 4:
-        _gram_4(G, F, lam, ub, status, M, r)
-    elif m == 6:
-        _gram_6(G, F, lam, ub, status, M, r)
-    else:
-        _gram_rows(G, F, lam, ub, status, M, r)
-    return _solve_gram(M, r, y, lam)
-
-
-@nb.njit(cache=True, inline="always")
-def _dual_solve_rows(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray,
-                     status: np.ndarray, M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
-    # _dual_solve for any number of rows, M (m, m) summed and factored in place
-    _gram_rows(G, F, lam, ub, status, M, r)
-    return _solve_gram(M, r, y, lam)
-
-
-@nb.njit(cache=True, inline="always")
-def _gram_rows(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-               M: np.ndarray, r: np.ndarray) -> None:
-    # M = lam I + G_S G_S^T (lower triangle) and r = F - G_U ub_U, column by column
-    G, F, ub, status, M, r = unmanaged((G, F, ub, status, M, r))  # no reference counts
-    m = G.shape[0]
-    K = G.shape[1]
-    for i in range(m):
-        r[i] = F[i]
-        for j in range(m):
-            M[i, j] = 0.0
-        M[i, i] = lam
-    for k in range(K):
-        s = status[k]
-        if s == _UP:
-            for i in range(m):
-                r[i] -= G[i, k] * ub[k]
-        elif s == _FREE:
-            for i in range(m):
-                gi = G[i, k]
-                for j in range(i + 1):
-                    M[i, j] += gi * G[j, k]
-
-
-@nb.njit(cache=True, inline="always")
-def _gram_4(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-            M: np.ndarray, r: np.ndarray) -> None:
-    # _gram_rows for two balls with the 10 sums of M and the 4 of r in registers: each
-    # entry gets the same terms in the same order (the upper triangle, which nothing
-    # reads, is left alone).  Kept in M, every entry would be loaded and stored once a
-    # column, since the compiler cannot rule out that M and G overlap.
-    G, F, ub, status, M, r = unmanaged((G, F, ub, status, M, r))  # no reference counts
-    r0, r1, r2, r3 = F[0], F[1], F[2], F[3]
-    m00 = m11 = m22 = m33 = lam
-    m10 = m20 = m21 = m30 = m31 = m32 = 0.0
-    for k in range(G.shape[1]):
-        s = status[k]
-        if s == _UP:
-            u = ub[k]
-            r0, r1, r2, r3 = r0 - G[0, k] * u, r1 - G[1, k] * u, r2 - G[2, k] * u, r3 - G[3, k] * u
-        elif s == _FREE:
-            g0, g1, g2, g3 = G[0, k], G[1, k], G[2, k], G[3, k]
-            m00, m10, m11 = m00 + g0 * g0, m10 + g1 * g0, m11 + g1 * g1
-            m20, m21, m22 = m20 + g2 * g0, m21 + g2 * g1, m22 + g2 * g2
-            m30, m31, m32, m33 = m30 + g3 * g0, m31 + g3 * g1, m32 + g3 * g2, m33 + g3 * g3
-    r[0], r[1], r[2], r[3] = r0, r1, r2, r3
-    M[0, 0] = m00
-    M[1, 0], M[1, 1] = m10, m11
-    M[2, 0], M[2, 1], M[2, 2] = m20, m21, m22
-    M[3, 0], M[3, 1], M[3, 2], M[3, 3] = m30, m31, m32, m33
-
-
-@nb.njit(cache=True, inline="always")
-def _gram_6(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-            M: np.ndarray, r: np.ndarray) -> None:
-    # _gram_rows for three balls, the 21 sums of M and the 6 of r in registers (as _gram_4)
-    G, F, ub, status, M, r = unmanaged((G, F, ub, status, M, r))  # no reference counts
-    r0, r1, r2, r3, r4, r5 = F[0], F[1], F[2], F[3], F[4], F[5]
-    m00 = m11 = m22 = m33 = m44 = m55 = lam
-    m10 = m20 = m21 = m30 = m31 = m32 = m40 = m41 = m42 = m43 = 0.0
-    m50 = m51 = m52 = m53 = m54 = 0.0
-    for k in range(G.shape[1]):
-        s = status[k]
-        if s == _UP:
-            u = ub[k]
-            r0, r1, r2 = r0 - G[0, k] * u, r1 - G[1, k] * u, r2 - G[2, k] * u
-            r3, r4, r5 = r3 - G[3, k] * u, r4 - G[4, k] * u, r5 - G[5, k] * u
-        elif s == _FREE:
-            g0, g1, g2, g3, g4, g5 = G[0, k], G[1, k], G[2, k], G[3, k], G[4, k], G[5, k]
-            m00, m10, m11 = m00 + g0 * g0, m10 + g1 * g0, m11 + g1 * g1
-            m20, m21, m22 = m20 + g2 * g0, m21 + g2 * g1, m22 + g2 * g2
-            m30, m31, m32, m33 = m30 + g3 * g0, m31 + g3 * g1, m32 + g3 * g2, m33 + g3 * g3
-            m40, m41, m42 = m40 + g4 * g0, m41 + g4 * g1, m42 + g4 * g2
-            m43, m44 = m43 + g4 * g3, m44 + g4 * g4
-            m50, m51, m52 = m50 + g5 * g0, m51 + g5 * g1, m52 + g5 * g2
-            m53, m54, m55 = m53 + g5 * g3, m54 + g5 * g4, m55 + g5 * g5
-    r[0], r[1], r[2], r[3], r[4], r[5] = r0, r1, r2, r3, r4, r5
-    M[0, 0] = m00
-    M[1, 0], M[1, 1] = m10, m11
-    M[2, 0], M[2, 1], M[2, 2] = m20, m21, m22
-    M[3, 0], M[3, 1], M[3, 2], M[3, 3] = m30, m31, m32, m33
-    M[4, 0], M[4, 1], M[4, 2], M[4, 3], M[4, 4] = m40, m41, m42, m43, m44
-    M[5, 0], M[5, 1], M[5, 2], M[5, 3], M[5, 4], M[5, 5] = m50, m51, m52, m53, m54, m55
-
-
-@nb.njit(cache=True, inline="always")
-def _solve_gram(M: np.ndarray, r: np.ndarray, y: np.ndarray, lam: float) -> float:
-    # y = M^-1 r (M's lower triangle, factored in place); returns |M|_F |y| + |r|
-    M, r, y = unmanaged((M, r, y))  # no reference counts
-    m = M.shape[0]
-    mf = 0.0
-    for i in range(m):
-        for j in range(i + 1):
-            mf += (2.0 if i != j else 1.0) * M[i, j] * M[i, j]
-    mf = math.sqrt(mf)
-    # Cholesky M = L L^T in place (M is SPD: lam > 0), then both substitutions.
-    chol_solve(M, r, y, lam)
-    ny = 0.0
-    nr = 0.0
-    for i in range(m):
-        ny += y[i] * y[i]
-        nr += r[i] * r[i]
-    return mf * math.sqrt(ny) + math.sqrt(nr)
-
-
-@nb.njit(cache=True, inline="always")
 def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
                 w: np.ndarray, max_iter: int, work: tuple) -> tuple[int, bool]:
     """Primal active-set iterations from a feasible (w, status); returns (iterations, converged).
@@ -344,14 +150,14 @@ def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
     it = 0
     while it < max_iter:
         it += 1
-        scale = _dual_solve(G, F, lam, ub, status, M, r, y)
+        scale = dual_solve(G, F, lam, ub, status, M, r, y)
         alpha = 1.0
         block = -1
-        block_to = _LOW
+        block_to = LOW
         for k in range(K):
-            if status[k] != _FREE:
+            if status[k] != FREE:
                 continue
-            v = _column_dot(G, k, y)
+            v = column_dot(G, k, y)
             wstar[k] = v
             p = v - w[k]
             if p < 0.0:
@@ -359,41 +165,41 @@ def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
                 if t < alpha:
                     alpha = t
                     block = k
-                    block_to = _LOW
+                    block_to = LOW
             elif p > 0.0:
                 t = (ub[k] - w[k]) / p
                 if t < alpha:
                     alpha = t
                     block = k
-                    block_to = _UP
+                    block_to = UP
         if block >= 0:
             # Blocked: move to the first bound hit and fix that coil there.
             for k in range(K):
-                if status[k] == _FREE:
+                if status[k] == FREE:
                     wk = w[k] + alpha * (wstar[k] - w[k])
                     w[k] = min(max(wk, 0.0), ub[k])
             status[block] = block_to
-            w[block] = 0.0 if block_to == _LOW else ub[block]
+            w[block] = 0.0 if block_to == LOW else ub[block]
             continue
         for k in range(K):
-            if status[k] == _FREE:
+            if status[k] == FREE:
                 w[k] = wstar[k]
         # Full step: w minimises J on this working set; check the bound multipliers.
         worst = -1
         worst_v = 0.0
         for k in range(K):
             s = status[k]
-            if s != _LOW and s != _UP:
+            if s != LOW and s != UP:
                 continue
-            v = _column_dot(G, k, y)
-            viol = v if s == _LOW else ub[k] - v
+            v = column_dot(G, k, y)
+            viol = v if s == LOW else ub[k] - v
             excess = viol - c_tol * gnorm[k] * scale / lam
             if excess > 0.0 and viol > worst_v:
                 worst_v = viol
                 worst = k
         if worst < 0:
             return it, True
-        status[worst] = _FREE
+        status[worst] = FREE
     return it, False
 
 
@@ -401,7 +207,7 @@ def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
 def _cold_start(ub: np.ndarray, status: np.ndarray, w: np.ndarray) -> None:
     for k in range(ub.size):
         w[k] = 0.0
-        status[k] = _EXCL if ub[k] <= 0.0 else _LOW
+        status[k] = EXCL if ub[k] <= 0.0 else LOW
 
 
 @nb.njit(cache=True)
@@ -413,16 +219,16 @@ def _projected_start(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray,
     K = ub.size
     for k in range(K):
         w[k] = 0.0
-        status[k] = _EXCL if ub[k] <= 0.0 else _FREE
-    _dual_solve(G, F, lam, ub, status, M, r, y)
+        status[k] = EXCL if ub[k] <= 0.0 else FREE
+    dual_solve(G, F, lam, ub, status, M, r, y)
     for k in range(K):
-        if status[k] == _EXCL:
+        if status[k] == EXCL:
             continue
-        v = _column_dot(G, k, y)
+        v = column_dot(G, k, y)
         if not (v > 0.0):
-            status[k] = _LOW
+            status[k] = LOW
         elif v >= ub[k]:
-            status[k] = _UP
+            status[k] = UP
             w[k] = ub[k]
         else:
             w[k] = v
@@ -434,16 +240,16 @@ def _warm_start(ub: np.ndarray, status: np.ndarray, w: np.ndarray) -> None:
     for k in range(ub.size):
         s = status[k]
         if ub[k] <= 0.0:
-            status[k] = _EXCL
+            status[k] = EXCL
             w[k] = 0.0
-        elif s == _EXCL or s == _LOW or not (w[k] >= 0.0):
-            status[k] = _LOW
+        elif s == EXCL or s == LOW or not (w[k] >= 0.0):
+            status[k] = LOW
             w[k] = 0.0
-        elif s == _UP or w[k] >= ub[k]:
-            status[k] = _UP
+        elif s == UP or w[k] >= ub[k]:
+            status[k] = UP
             w[k] = ub[k]
         else:
-            status[k] = _FREE
+            status[k] = FREE
 
 
 @nb.njit(cache=True, inline="always")
@@ -580,7 +386,7 @@ def allocate_kernel(pos: np.ndarray, forces: np.ndarray, field: tuple, params: t
         # Lost ball or overflow: all coils off and forget the warm start.
         for k in range(K):
             w[k] = 0.0
-            status[k] = _LOW
+            status[k] = LOW
         for i in range(2 * K + 2 * B):
             out[i] = 0.0
         for b in range(B):
@@ -810,7 +616,7 @@ def solve_box_ridge(G: np.ndarray, F: np.ndarray, lam: float, upper: np.ndarray,
         if w.shape != (K,) or not np.all(np.isfinite(w)):
             raise ParameterError(f"w0 must be a finite array of shape ({K},)")
         w = np.clip(w, 0.0, ub)
-        status[:] = np.where(w <= 0.0, _LOW, np.where(w >= ub, _UP, _FREE))
+        status[:] = np.where(w <= 0.0, LOW, np.where(w >= ub, UP, FREE))
     else:
         w = np.zeros(K)
     M = np.empty((m, m))

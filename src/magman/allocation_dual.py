@@ -24,10 +24,7 @@ Newton changes many coils per step and stops after a few; its working set is
 handed to the primal method, which certifies it (KKT with the same rounding
 tolerance) in one iteration, so the result is the same exact minimiser.
 
-Note for editors: numba's on-disk cache of :mod:`magman.allocation`'s kernels
-embeds these functions and is keyed on ``allocation.py`` alone; after editing
-this file, delete ``magman/__pycache__/allocation.*.nb[ic]`` (or touch
-``allocation.py``), or the old code keeps running.
+The m x m systems are solved by :func:`magman.allocation_system.chol_solve`.
 
 Units as in :mod:`magman.allocation`: G in N per unit weight, F in N, lam in N^2.
 """
@@ -39,14 +36,11 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.unmanaged import unmanaged
+from magman.allocation_system import EXCL, FREE, LOW, UP, chol_solve
 
 NEWTON_MIN_COILS = 17
 """Arrays with at least this many coils start the allocation from the dual Newton
 working set (the 4 x 4 array keeps its projected start, bit-identical to before)."""
-
-# the status codes of magman.allocation
-_EXCL, _LOW, _UP, _FREE = -1, 0, 1, 2
 
 
 @nb.njit(cache=True)
@@ -68,38 +62,6 @@ def _psi(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.ndarray
         else:
             v += ub[k] * s - 0.5 * ub[k] * ub[k]
     return v
-
-
-@nb.njit(cache=True)
-def chol_solve(H: np.ndarray, b: np.ndarray, x: np.ndarray, lam: float) -> None:
-    """x = H^-1 b for SPD H (lower triangle used, overwritten by its Cholesky factor).
-
-    A pivot that rounding made non-positive is replaced by sqrt(lam) (>= lam in exact
-    arithmetic).  Shared with the active-set solver of :mod:`magman.allocation`.
-    """
-    H, b, x = unmanaged((H, b, x))  # the caller holds them: no reference counts
-    m = H.shape[0]
-    for j in range(m):
-        d = H[j, j]
-        for p in range(j):
-            d -= H[j, p] * H[j, p]
-        d = math.sqrt(d) if d > 0.0 else math.sqrt(lam)
-        H[j, j] = d
-        for i in range(j + 1, m):
-            v = H[i, j]
-            for p in range(j):
-                v -= H[i, p] * H[j, p]
-            H[i, j] = v / d
-    for i in range(m):
-        v = b[i]
-        for p in range(i):
-            v -= H[i, p] * x[p]
-        x[i] = v / H[i, i]
-    for i in range(m - 1, -1, -1):
-        v = x[i]
-        for p in range(i + 1, m):
-            v -= H[p, i] * x[p]
-        x[i] = v / H[i, i]
 
 
 @nb.njit(cache=True)
@@ -214,19 +176,19 @@ def newton_start(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
     it = dual_newton(G, F, lam, ub, y, max_iter)
     for k in range(K):
         if ub[k] <= 0.0:
-            status[k] = _EXCL
+            status[k] = EXCL
             w[k] = 0.0
             continue
         s = 0.0
         for i in range(m):
             s += G[i, k] * y[i]
         if not (s > 0.0):
-            status[k] = _LOW
+            status[k] = LOW
             w[k] = 0.0
         elif s >= ub[k]:
-            status[k] = _UP
+            status[k] = UP
             w[k] = ub[k]
         else:
-            status[k] = _FREE
+            status[k] = FREE
             w[k] = s
     return it
