@@ -119,3 +119,26 @@ def test_activation_of_no_weight_is_zero_and_of_full_weight_is_one_exactly():
     # residue that would still drive a small current), w = 1 is i_max (activation 1).
     u = weight_to_activation(np.array([0.0, -0.0, 1.0]), COILS)
     assert u.tolist() == [0.0, 0.0, 1.0]
+
+
+def test_the_force_over_the_coils_on_is_the_force_over_all_bit_for_bit() -> None:
+    # The compiled plant sums over active_coils' list; it must add the terms that
+    # force_kernel adds over every coil (a zero weight, +0.0 or -0.0, skipped; a NaN
+    # weight kept), in the same order.
+    from magman.coilfield import active_coils, force_kernel
+
+    rng = np.random.default_rng(3)
+    xy = coil_positions(CoilArrayParams(rows=8, cols=8))
+    K = xy.shape[0]
+    w_on, xy_on = np.empty(K), np.empty((K, 2))
+    for trial in range(200):
+        w = np.where(rng.random(K) < 0.7, 0.0, rng.random(K))
+        w[rng.integers(K)] = -0.0
+        if trial % 10 == 0:
+            w[rng.integers(K)] = np.nan
+        n = active_coils(w, xy, w_on, xy_on)
+        assert n == np.count_nonzero(w != 0.0)
+        x, y, h = rng.uniform(-0.05, 0.05, 3)
+        whole = force_kernel(x, y, h, w, xy, 2e-9, 0.02)
+        on = force_kernel(x, y, h, w_on[:n], np.ascontiguousarray(xy_on[:n]), 2e-9, 0.02)
+        assert np.array_equal(np.array(whole), np.array(on), equal_nan=True), trial

@@ -155,6 +155,27 @@ def force_kernel(x: float, y: float, h: float, w: np.ndarray, coil_xy: np.ndarra
 
 
 @nb.njit(cache=True, inline="always")
+def active_coils(w: np.ndarray, coil_xy: np.ndarray, w_on: np.ndarray, xy_on: np.ndarray
+                 ) -> int:
+    """The coils of nonzero weight, in their order, into ``w_on`` (K,), ``xy_on`` (K, 2).
+
+    Returns how many.  :func:`force_kernel` skips a coil of zero weight, so over
+    these coils alone it adds the same terms in the same order (the same bits)
+    without testing every coil: the plant evaluates it for every ball at every
+    RK4 stage of a control period (16 times a tick), and on the 8 x 8 array some
+    19 of the 64 coils are on.  A NaN weight counts as nonzero, as it does there.
+    """
+    n = 0
+    for k in range(w.shape[0]):
+        if w[k] != 0.0:
+            w_on[n] = w[k]
+            xy_on[n, 0] = coil_xy[k, 0]
+            xy_on[n, 1] = coil_xy[k, 1]
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, inline="always")
 def gain_kernel(x: float, y: float, h: float, coil_xy: np.ndarray, strength: float,
                 depth: float, out: np.ndarray) -> None:
     """In-plane force per unit weight of every coil on one ball, into out[2, K] [N]."""

@@ -22,7 +22,6 @@ import numpy as np
 
 from magman.control import NaturalOscillation, PositionHold, ReferenceTracking
 from magman.dynamics import PlantSpec, make_model
-from magman.dynamics.simplified import ADVANCE_WORK_SLOTS
 from magman.exit_velocity import ExitVelocity
 from magman.faults import compiled_reason as faults_reason
 from magman.layouts import (
@@ -42,6 +41,7 @@ from magman.layouts import (
     RUNNING,
     layout,
 )
+from magman.member_steps import plant_work_size
 from magman.params import ParameterError
 from magman.scenario import Scenario
 from magman.sources.model import build_source
@@ -323,7 +323,7 @@ class Model:
         ist[:, IS.was_off] = ~np.all(np.isfinite(self.pos0), axis=(1, 2))
         return State(
             xs=np.ascontiguousarray(self.x0.copy()), impacts=z((M, 1), dtype=np.int64),
-            pwork=z((M, ADVANCE_WORK_SLOTS, B, 4)), wpl=z((M, K)),
+            pwork=z((M, plant_work_size(B, K))), wpl=z((M, K)),
             ist=ist, fst=fst,
             pend_t=z((M, self.n_pend, 2)), pend_y=z((M, self.n_pend, B, 2)),
             held=np.full((M, B, 2), np.nan), sb=sb, ss=ss, sc=sc,
@@ -358,8 +358,8 @@ class State:
 
     * counters ``ist`` (M, len(IS)) int64 and ``fst`` (M, len(FS)) [s], columns
       :data:`IS` and :data:`FS`;
-    * plant ``xs`` (M, B, 4) [m, m/s], ``impacts`` (M, 1), ``pwork`` (integrator
-      work), ``wpl`` (M, K) coil weights [-];
+    * plant ``xs`` (M, B, 4) [m, m/s], ``impacts`` (M, 1), ``pwork`` (the plant's
+      work, :func:`magman.member_steps.plant_work_size`), ``wpl`` (M, K) coil weights [-];
     * camera queue ``pend_t`` (M, Q, 2) capture and delivery times [s],
       ``pend_y`` (M, Q, B, 2) frames [m];
     * supervisor ``held`` (M, B, 2) newest measurement [m], the compiled

@@ -22,7 +22,8 @@ The arguments are tuples of arrays (numba passes them as one argument):
   forces [N] (M, S, B, 2)), scratch, and the force applied since the last
   update [N] (M, B, 2);
 * ``plant`` = ``(xs, impacts, pwork, wpl)``: the plant state (M, B, 4), impact
-  counts (M, 1), the integrator's work (M, slots, B, 4), the coil weights (M, K).
+  counts (M, 1), the plant's work (M, :func:`plant_work_size`), the coil weights
+  (M, K).
 
 ``s`` and ``g`` are member m's rows of the integer and float state
 (:data:`magman.compiled.IS`, :data:`magman.compiled.FS`).
@@ -34,9 +35,11 @@ import math
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
 from magman import camera_timing
-from magman.dynamics.simplified import simplified_advance_into
+from magman.coilfield import active_coils
+from magman.dynamics.simplified import ADVANCE_WORK_SLOTS, simplified_advance_into
 from magman.estimator_kernels import predictor_kernel
 from magman.layouts import ENDED, FP, FS, IP, IS
 from magman.unmanaged import unmanaged
@@ -44,7 +47,8 @@ from magman.unmanaged import unmanaged
 if (FP.gy, FP.gz) != (FP.gx + 1, FP.gx + 2):  # pragma: no cover - a layout edit
     raise ImportError("magman.layouts.FP must hold gx, gy, gz consecutively (advance_one)")
 
-__all__ = ["advance_one", "camera_tick", "drop_due", "predictor_reset", "predictor_update"]
+__all__ = ["advance_one", "camera_tick", "drop_due", "plant_work_size", "predictor_reset",
+           "predictor_update"]
 
 # The camera's timing rules compiled from their one source, the plain functions of
 # magman.camera_timing that CameraModel and ModelSource call (see that module for why
@@ -197,6 +201,17 @@ def predictor_reset(m: int, t: float, est: np.ndarray, r: float, s: np.ndarray,
     g[FS.t_last] = t
 
 
+@register_jitable  # plain Python, and callable from compiled code (identify.shooting)
+def plant_work_size(n_balls: int, n_coils: int) -> int:
+    """Length of a member's row of ``pwork``: the integrator's work, then the coils on.
+
+    :data:`~magman.dynamics.simplified.ADVANCE_WORK_SLOTS` x B x 4 for
+    :func:`~magman.dynamics.simplified.simplified_advance_into`, then K weights and
+    K x 2 positions [m] of the coils that are on (:func:`magman.coilfield.active_coils`).
+    """
+    return ADVANCE_WORK_SLOTS * n_balls * 4 + 3 * n_coils
+
+
 @nb.njit(cache=True)
 def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) -> None:
     """The plant of member m over one control period (simplified_advance_into).
@@ -210,11 +225,18 @@ def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) 
     xs, impacts, pwork, wpl = plant
     f = fp[m]
     gvec = f[FP.gx:FP.gx + 3]  # (gx, gy, gz): a view, no allocation per tick
+    B, K = xs.shape[1], wpl.shape[1]
+    nw = ADVANCE_WORK_SLOTS * B * 4  # pwork[m]'s layout: plant_work_size
+    work = pwork[m, :nw].reshape((ADVANCE_WORK_SLOTS, B, 4))
+    w_on = pwork[m, nw:nw + K]
+    xy_on = pwork[m, nw + K:nw + 3 * K].reshape((K, 2))
+    # the plant over the coils that are on: the same force sums, without the coils off
+    n_on = active_coils(wpl[m], coils[m, 0], w_on, xy_on)
     code = simplified_advance_into(
-        xs[m], wpl[m], (f[FP.dt], f[FP.physics_dt], f[FP.rho_max]), kind, sp[m],
-        (coils[m, 0], f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec,
+        xs[m], w_on[:n_on], (f[FP.dt], f[FP.physics_dt], f[FP.rho_max]), kind, sp[m],
+        (xy_on[:n_on], f[FP.strength], f[FP.depth], f[FP.mass], f[FP.inertance], gvec,
          f[FP.friction_b], f[FP.rolling_resistance]),
-        (f[FP.attraction], f[FP.ball_radius], f[FP.restitution]), impacts[m], pwork[m])
+        (f[FP.attraction], f[FP.ball_radius], f[FP.restitution]), impacts[m], work)
     if code != 0:
         ist[m, IS.status] = ENDED
         ist[m, IS.event] = code

@@ -28,10 +28,9 @@ import numpy as np
 
 from magman.coilfield import activation_to_weight
 from magman.compiled import compile
-from magman.dynamics.simplified import ADVANCE_WORK_SLOTS
 from magman.layouts import ENDED, FP, IS
 from magman.loop_params import FaultConfig
-from magman.member_steps import advance_one
+from magman.member_steps import advance_one, plant_work_size
 from magman.params import PlantParams
 from magman.scenario import Scenario
 
@@ -56,7 +55,7 @@ def _shoot(model: tuple, kind: int, start: np.ndarray, steps: np.ndarray, x0: np
     K = weights.shape[1]
     xs = x0.copy()
     impacts = np.zeros((M, 1), dtype=np.int64)
-    pwork = np.zeros((M, ADVANCE_WORK_SLOTS, B, 4))
+    pwork = np.zeros((M, plant_work_size(B, K)))
     wpl = np.zeros((M, K))
     ist = np.zeros((M, _N_IS), dtype=np.int64)
     plant = (xs, impacts, pwork, wpl)
