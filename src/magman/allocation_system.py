@@ -114,7 +114,7 @@ def _dual_solve_2(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, stat
 
 @nb.njit(cache=True)
 def dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status: np.ndarray,
-                M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
+               M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
     """y = (lam I + G_S G_S^T)^-1 (F - G_U ub_U) by Cholesky; returns |M|_F |y| + |r|.
 
     The returned scale bounds the absolute error of G_k . y times lam (backward
@@ -139,7 +139,7 @@ def dual_solve(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status:
 
 @nb.njit(cache=True, inline="always")
 def dual_solve_rows(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray,
-                     status: np.ndarray, M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
+                    status: np.ndarray, M: np.ndarray, r: np.ndarray, y: np.ndarray) -> float:
     # dual_solve for any number of rows, M (m, m) summed and factored in place
     _gram_rows(G, F, lam, ub, status, M, r)
     return _solve_gram(M, r, y, lam)
