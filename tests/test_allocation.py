@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
@@ -611,3 +612,39 @@ def test_two_and_three_ball_dual_solves_are_the_general_one_bit_for_bit(m: int) 
         assert s1 == s2, trial
         assert np.array_equal(r1, r2) and np.array_equal(y1, y2), trial
         assert np.array_equal(np.tril(M1), np.tril(M2)), trial
+
+
+@pytest.mark.parametrize("m", [2, 4, 6, 8])
+def test_all_columns_at_once_are_each_column_dot_bit_for_bit(m: int) -> None:
+    # The active-set solver takes every coil's G_k . y from columns_dot, row by row
+    # across the coils; each must be column_dot's sum from 0.0 in row order, to the
+    # bit: signed zeros and infinities included (their bits reach w).  A NaN must stay
+    # NaN, but its sign bit may differ (x86 keeps the first operand's NaN and the
+    # vectoriser may swap an addition's operands): a NaN in w sends every coil off.
+    from magman.allocation_system import column_dot, columns_dot
+
+    @nb.njit
+    def each(G, y, v):
+        for k in range(G.shape[1]):
+            v[k] = column_dot(G, k, y)
+
+    @nb.njit
+    def at_once(G, y, v):
+        columns_dot(G, y, v)
+
+    rng = np.random.default_rng(100 + m)
+    K = 64
+    for trial in range(200):
+        G = rng.normal(size=(m, K)) * 10.0 ** rng.uniform(-4, 0, size=(m, K))
+        y = rng.normal(size=m)
+        G[:, rng.random(K) < 0.2] = -0.0  # columns of -0.0 * y: +0.0 summed from 0.0
+        G[rng.random((m, K)) < 0.02] = np.inf
+        G[rng.random((m, K)) < 0.02] = np.nan
+        if trial % 10 == 0:
+            y[rng.integers(m)] = 0.0
+        v1, v2 = np.full(K, 7.0), np.full(K, 7.0)
+        each(G, y, v1)
+        at_once(G, y, v2)
+        nan = np.isnan(v1)
+        assert np.array_equal(nan, np.isnan(v2)), trial
+        assert v1[~nan].tobytes() == v2[~nan].tobytes(), trial

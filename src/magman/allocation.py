@@ -65,7 +65,7 @@ import numba as nb
 import numpy as np
 
 from magman.allocation_dual import NEWTON_MIN_COILS, newton_start
-from magman.allocation_system import EXCL, FREE, LOW, UP, column_dot, dual_solve
+from magman.allocation_system import EXCL, FREE, LOW, UP, column_dot, columns_dot, dual_solve
 from magman.coilfield import FieldModel, gain_kernel, weights_to_activations_kernel
 from magman.loop_params import DEFAULT_REGULARIZATION as DEFAULT_REGULARIZATION
 from magman.loop_params import REGULARIZATION_MAX as REGULARIZATION_MAX
@@ -151,15 +151,15 @@ def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
     while it < max_iter:
         it += 1
         scale = dual_solve(G, F, lam, ub, status, M, r, y)
+        # every coil's G_k . y at once (the free ones' step, the fixed ones' multipliers)
+        columns_dot(G, y, wstar)
         alpha = 1.0
         block = -1
         block_to = LOW
         for k in range(K):
             if status[k] != FREE:
                 continue
-            v = column_dot(G, k, y)
-            wstar[k] = v
-            p = v - w[k]
+            p = wstar[k] - w[k]
             if p < 0.0:
                 t = w[k] / (-p)
                 if t < alpha:
@@ -191,10 +191,10 @@ def _active_set(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, status
             s = status[k]
             if s != LOW and s != UP:
                 continue
-            v = column_dot(G, k, y)
+            v = wstar[k]
             viol = v if s == LOW else ub[k] - v
-            excess = viol - c_tol * gnorm[k] * scale / lam
-            if excess > 0.0 and viol > worst_v:
+            # viol > worst_v >= 0 first: most fixed coils fail it, and skip the division
+            if viol > worst_v and viol - c_tol * gnorm[k] * scale / lam > 0.0:
                 worst_v = viol
                 worst = k
         if worst < 0:
@@ -262,11 +262,14 @@ def _solve_exact(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
     M, r, y, wstar, gnorm = work
     K = G.shape[1]
     m = G.shape[0]
+    # |G_k| summed from 0.0 in row order, row by row: contiguous across the coils
     for k in range(K):
-        s = 0.0
-        for i in range(m):
-            s += G[i, k] * G[i, k]
-        gnorm[k] = math.sqrt(s)
+        gnorm[k] = 0.0
+    for i in range(m):
+        for k in range(K):
+            gnorm[k] += G[i, k] * G[i, k]
+    for k in range(K):
+        gnorm[k] = math.sqrt(gnorm[k])
     total = 0
     ok = False
     # Two attempts through one call of _active_set (inlined once): the first from

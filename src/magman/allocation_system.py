@@ -24,7 +24,7 @@ LOW = 0  # at the lower bound 0
 UP = 1  # at the upper bound ub_k
 FREE = 2  # free
 
-__all__ = ["EXCL", "FREE", "LOW", "UP", "chol_solve", "column_dot", "dual_solve",
+__all__ = ["EXCL", "FREE", "LOW", "UP", "chol_solve", "column_dot", "columns_dot", "dual_solve",
            "dual_solve_rows"]
 
 
@@ -72,6 +72,29 @@ def column_dot(G: np.ndarray, k: int, y: np.ndarray) -> float:
     for i in range(G.shape[0]):
         v += G[i, k] * y[i]
     return v
+
+
+@nb.njit(cache=True, inline="always")
+def columns_dot(G: np.ndarray, y: np.ndarray, v: np.ndarray) -> None:
+    """v[k] = G[:, k] . y for every column k, each with :func:`column_dot`'s bits.
+
+    Each v[k] is summed from 0.0 in row order, as :func:`column_dot` sums it, but
+    row by row over all the columns: contiguous and vectorised across the coils,
+    where one column at a time strides through G.
+    """
+    G, y, v = unmanaged((G, y, v))  # the caller holds them: no reference counts
+    K = G.shape[1]
+    if G.shape[0] == 2:
+        y0, y1 = y[0], y[1]
+        for k in range(K):
+            v[k] = (0.0 + G[0, k] * y0) + G[1, k] * y1
+        return
+    for k in range(K):
+        v[k] = 0.0
+    for i in range(G.shape[0]):
+        yi = y[i]
+        for k in range(K):
+            v[k] += G[i, k] * yi
 
 
 @nb.njit(cache=True, inline="always")

@@ -47,8 +47,8 @@ from magman.unmanaged import unmanaged
 if (FP.gy, FP.gz) != (FP.gx + 1, FP.gx + 2):  # pragma: no cover - a layout edit
     raise ImportError("magman.layouts.FP must hold gx, gy, gz consecutively (advance_one)")
 
-__all__ = ["advance_one", "camera_tick", "drop_due", "plant_work_size", "predictor_reset",
-           "predictor_update"]
+__all__ = ["advance_one", "camera_tick", "drop_due", "plant_work_size", "plant_work_views",
+           "predictor_reset", "predictor_update"]
 
 # The camera's timing rules compiled from their one source, the plain functions of
 # magman.camera_timing that CameraModel and ModelSource call (see that module for why
@@ -212,6 +212,19 @@ def plant_work_size(n_balls: int, n_coils: int) -> int:
     return ADVANCE_WORK_SLOTS * n_balls * 4 + 3 * n_coils
 
 
+@nb.njit(cache=True, inline="always")
+def plant_work_views(row: np.ndarray, n_balls: int, n_coils: int) -> tuple:
+    """A member's ``pwork`` row (:func:`plant_work_size`) as its three parts.
+
+    Returns the integrator's work (ADVANCE_WORK_SLOTS, B, 4), then the weights
+    (K,) and positions (K, 2) [m] that :func:`magman.coilfield.active_coils`
+    lists the coils that are on into: views, no copies.
+    """
+    nw = ADVANCE_WORK_SLOTS * n_balls * 4
+    return (row[:nw].reshape((ADVANCE_WORK_SLOTS, n_balls, 4)), row[nw:nw + n_coils],
+            row[nw + n_coils:nw + 3 * n_coils].reshape((n_coils, 2)))
+
+
 @nb.njit(cache=True)
 def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) -> None:
     """The plant of member m over one control period (simplified_advance_into).
@@ -225,11 +238,7 @@ def advance_one(m: int, kind: int, model: tuple, plant: tuple, ist: np.ndarray) 
     xs, impacts, pwork, wpl = plant
     f = fp[m]
     gvec = f[FP.gx:FP.gx + 3]  # (gx, gy, gz): a view, no allocation per tick
-    B, K = xs.shape[1], wpl.shape[1]
-    nw = ADVANCE_WORK_SLOTS * B * 4  # pwork[m]'s layout: plant_work_size
-    work = pwork[m, :nw].reshape((ADVANCE_WORK_SLOTS, B, 4))
-    w_on = pwork[m, nw:nw + K]
-    xy_on = pwork[m, nw + K:nw + 3 * K].reshape((K, 2))
+    work, w_on, xy_on = plant_work_views(pwork[m], xs.shape[1], wpl.shape[1])
     # the plant over the coils that are on: the same force sums, without the coils off
     n_on = active_coils(wpl[m], coils[m, 0], w_on, xy_on)
     code = simplified_advance_into(
