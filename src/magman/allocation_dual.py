@@ -36,7 +36,7 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.allocation_system import EXCL, FREE, LOW, UP, chol_solve
+from magman.allocation_system import EXCL, FREE, LOW, UP, chol_solve, dual_solve
 
 NEWTON_MIN_COILS = 17
 """Arrays with at least this many coils start the allocation from the dual Newton
@@ -82,19 +82,11 @@ def dual_newton(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.
     for i in range(m):
         if y[i] != 0.0:
             zero = False
-    if zero:  # ridge start: every allowed coil free
-        for i in range(m):
-            g[i] = F[i]
-            for j in range(m):
-                H[i, j] = 0.0
-            H[i, i] = lam
+    if zero:  # ridge start: the active-set system with every allowed coil free, none at ub
+        st = np.empty(K, dtype=np.int64)
         for k in range(K):
-            if ub[k] > 0.0:
-                for i in range(m):
-                    gi = G[i, k]
-                    for j in range(i + 1):
-                        H[i, j] += gi * G[j, k]
-        chol_solve(H, g, y, lam)
+            st[k] = FREE if ub[k] > 0.0 else EXCL
+        dual_solve(G, F, lam, ub, st, H, g, y)
     full = False
     it = 0
     eps = np.finfo(np.float64).eps
