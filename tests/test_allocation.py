@@ -569,7 +569,7 @@ def test_centre_in_the_coil_points_plane_is_outside_the_model_anywhere() -> None
 def test_one_ball_dual_solve_is_the_general_one_bit_for_bit() -> None:
     # _dual_solve_2 writes the two-row case out for speed; it must do the general
     # path's operations in their order, so the loops' results do not move by an ulp.
-    from magman.allocation_system import _dual_solve_2, column_dot, dual_solve_rows
+    from magman.allocation_system import _dual_solve_2, dual_solve_rows
 
     rng = np.random.default_rng(21)
     K = 16
@@ -583,11 +583,6 @@ def test_one_ball_dual_solve_is_the_general_one_bit_for_bit() -> None:
         s1 = dual_solve_rows(G, F, lam, ub, status, np.zeros((2, 2)), r1, y1)
         s2 = _dual_solve_2(G, F, lam, ub, status, r2, y2)
         assert s1 == s2 and np.array_equal(r1, r2) and np.array_equal(y1, y2), trial
-        for k in range(K):
-            v = 0.0
-            v += float(G[0, k]) * float(y1[0])
-            v += float(G[1, k]) * float(y1[1])
-            assert column_dot(G, k, y1) == v
 
 
 @pytest.mark.parametrize("m", [4, 6, 8])
@@ -615,18 +610,22 @@ def test_two_and_three_ball_dual_solves_are_the_general_one_bit_for_bit(m: int) 
 
 
 @pytest.mark.parametrize("m", [2, 4, 6, 8])
-def test_all_columns_at_once_are_each_column_dot_bit_for_bit(m: int) -> None:
-    # The active-set solver takes every coil's G_k . y from columns_dot, row by row
-    # across the coils; each must be column_dot's sum from 0.0 in row order, to the
-    # bit: signed zeros and infinities included (their bits reach w).  A NaN must stay
-    # NaN, but its sign bit may differ (x86 keeps the first operand's NaN and the
-    # vectoriser may swap an addition's operands): a NaN in w sends every coil off.
-    from magman.allocation_system import column_dot, columns_dot
+def test_all_columns_at_once_are_each_columns_sum_bit_for_bit(m: int) -> None:
+    # Every solver takes the coils' G_k . y from columns_dot, row by row across the
+    # coils; each must be the column's own sum from 0.0 in row order, to the bit (the
+    # order the solvers summed in one column at a time before): signed zeros and
+    # infinities included (their bits reach w).  A NaN must stay NaN, but its sign
+    # bit may differ (x86 keeps the first operand's NaN and the vectoriser may swap an
+    # addition's operands): a NaN in w sends every coil off.
+    from magman.allocation_system import columns_dot
 
     @nb.njit
     def each(G, y, v):
         for k in range(G.shape[1]):
-            v[k] = column_dot(G, k, y)
+            s = 0.0
+            for i in range(G.shape[0]):
+                s += G[i, k] * y[i]
+            v[k] = s
 
     @nb.njit
     def at_once(G, y, v):

@@ -36,7 +36,7 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.allocation_system import EXCL, FREE, LOW, UP, chol_solve, dual_solve
+from magman.allocation_system import EXCL, FREE, LOW, UP, chol_solve, columns_dot, dual_solve
 
 NEWTON_MIN_COILS = 17
 """Arrays with at least this many coils start the allocation from the dual Newton
@@ -44,17 +44,18 @@ working set (the 4 x 4 array keeps its projected start, bit-identical to before)
 
 
 @nb.njit(cache=True)
-def _psi(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.ndarray) -> float:
+def _psi(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.ndarray,
+         gty: np.ndarray) -> float:
+    # the dual objective at y; gty (K,) scratch for G^T y
     m, K = G.shape
     v = 0.0
     for i in range(m):
         v += 0.5 * lam * y[i] * y[i] - F[i] * y[i]
+    columns_dot(G, y, gty)
     for k in range(K):
         if ub[k] <= 0.0:
             continue
-        s = 0.0
-        for i in range(m):
-            s += G[i, k] * y[i]
+        s = gty[k]
         if s <= 0.0:
             continue
         if s < ub[k]:
@@ -78,6 +79,7 @@ def dual_newton(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.
     d = np.empty(m)
     yt = np.empty(m)
     free = np.zeros(K, dtype=np.bool_)
+    gty = np.empty(K)
     zero = True
     for i in range(m):
         if y[i] != 0.0:
@@ -100,12 +102,11 @@ def dual_newton(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.
             for j in range(m):
                 H[i, j] = 0.0
             H[i, i] = lam
+        columns_dot(G, y, gty)
         for k in range(K):
             fr = False
             if ub[k] > 0.0:
-                s = 0.0
-                for i in range(m):
-                    s += G[i, k] * y[i]
+                s = gty[k]
                 wk = min(max(s, 0.0), ub[k])
                 if wk != 0.0:
                     for i in range(m):
@@ -135,13 +136,13 @@ def dual_newton(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, y: np.
         slope = 0.0
         for i in range(m):
             slope -= g[i] * d[i]  # grad . d < 0
-        psi0 = _psi(G, F, lam, ub, y)
+        psi0 = _psi(G, F, lam, ub, y, gty)
         t = 1.0
         psi_t = psi0
         for _ in range(60):
             for i in range(m):
                 yt[i] = y[i] + t * d[i]
-            psi_t = _psi(G, F, lam, ub, yt)
+            psi_t = _psi(G, F, lam, ub, yt, gty)
             if psi_t <= psi0 + 1e-4 * t * slope:
                 break
             t *= 0.5
@@ -166,14 +167,13 @@ def newton_start(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
     m, K = G.shape
     y = np.zeros(m)
     it = dual_newton(G, F, lam, ub, y, max_iter)
+    columns_dot(G, y, w)  # G^T y, clipped in place
     for k in range(K):
+        s = w[k]
         if ub[k] <= 0.0:
             status[k] = EXCL
             w[k] = 0.0
             continue
-        s = 0.0
-        for i in range(m):
-            s += G[i, k] * y[i]
         if not (s > 0.0):
             status[k] = LOW
             w[k] = 0.0

@@ -24,7 +24,7 @@ LOW = 0  # at the lower bound 0
 UP = 1  # at the upper bound ub_k
 FREE = 2  # free
 
-__all__ = ["EXCL", "FREE", "LOW", "UP", "chol_solve", "column_dot", "columns_dot", "dual_solve",
+__all__ = ["EXCL", "FREE", "LOW", "UP", "chol_solve", "columns_dot", "dual_solve",
            "dual_solve_rows"]
 
 
@@ -62,25 +62,12 @@ def chol_solve(H: np.ndarray, b: np.ndarray, x: np.ndarray, lam: float) -> None:
 
 
 @nb.njit(cache=True, inline="always")
-def column_dot(G: np.ndarray, k: int, y: np.ndarray) -> float:
-    # G[:, k] . y, summed from 0.0 in row order; one ball's two rows written out
-    v = 0.0
-    if G.shape[0] == 2:
-        v += G[0, k] * y[0]
-        v += G[1, k] * y[1]
-        return v
-    for i in range(G.shape[0]):
-        v += G[i, k] * y[i]
-    return v
-
-
-@nb.njit(cache=True, inline="always")
 def columns_dot(G: np.ndarray, y: np.ndarray, v: np.ndarray) -> None:
-    """v[k] = G[:, k] . y for every column k, each with :func:`column_dot`'s bits.
+    """v[k] = G[:, k] . y for every column k: the coils' dual values G^T y.
 
-    Each v[k] is summed from 0.0 in row order, as :func:`column_dot` sums it, but
-    row by row over all the columns: contiguous and vectorised across the coils,
-    where one column at a time strides through G.
+    Each v[k] is summed from 0.0 in row order, row by row over all the columns:
+    contiguous and vectorised across the coils, where one column at a time
+    strides through G.  Every solver here takes G^T y from it (the same bits).
     """
     G, y, v = unmanaged((G, y, v))  # the caller holds them: no reference counts
     K = G.shape[1]
