@@ -203,7 +203,10 @@ def _law(law: int, t: float, est: np.ndarray, lp: np.ndarray, cs: np.ndarray,
     return True
 
 
-@nb.njit(cache=True)
+# _estimate and _control are inlined into act_tick, their one caller: a call copies
+# the tuples of arrays it is passed (some 250 words for _control), and the two calls
+# cost the demo's member tick 16 % (3.51 -> 2.93 us, same process, best of 5)
+@nb.njit(cache=True, inline="always")
 def _estimate(m: int, t: float, n_due: int, kind: int, model: tuple, s: np.ndarray,
               g: np.ndarray, cam: tuple, pred: tuple) -> bool:
     """The estimator ``EST_KINDS[ip[m, IP.est_kind]]`` of member m at t (frames pend_*[m, :n_due]).
@@ -286,7 +289,7 @@ def _agent_activations(m: int, model: tuple, action: np.ndarray, alloc: tuple,
         fdes[m, b, 1] = 0.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _control(m: int, t: float, kind: int, model: tuple, s: np.ndarray, ctrl: tuple,
              alloc: tuple, applied: np.ndarray) -> bool:
     """The controller law and the allocation of member m at its estimate ``est[m]`` at t.
