@@ -69,9 +69,16 @@ def main() -> None:
     objects, objects_cpu, _ = best_of("objects")
     ours = best.realtime_factor
     peer_scen = scen.replace(duration_s=args.peer_duration)
-    t0 = time.perf_counter()
-    rp = simulate(peer_scen, plant_model=SolveIvpModel(PlantSpec.from_platform(peer_scen.platform)))
-    peer = rp.duration_s / (time.perf_counter() - t0)
+    # measured as ours is: after a warm-up call, the loop's own real-time factor (start-up
+    # ticks excluded), best of --repeats; timed whole and cold once, the peer's figure
+    # swung 30x between two runs (0.3x and 9.4x real time) with what its first call loaded
+    spec = PlantSpec.from_platform(peer_scen.platform)
+    simulate(scen.replace(duration_s=0.2), plant_model=SolveIvpModel(spec))
+    rp, peer = None, 0.0
+    for _ in range(args.repeats):
+        r = simulate(peer_scen, plant_model=SolveIvpModel(spec))
+        if r.realtime_factor > peer:
+            rp, peer = r, r.realtime_factor
     # The two plants agree on the trajectory (same loop, same seed): a sanity check.
     short = simulate(peer_scen, engine="objects")
     dev = float(np.max(np.abs(short.positions - rp.positions)))
@@ -89,6 +96,8 @@ def main() -> None:
            "call_wall_s": call_best,
            "cpu_s_per_10_s_simulated": cpu_best * 10.0 / best.duration_s,
            "peer": "solve_ivp RK45 per control tick", "peer_realtime_factor": peer,
+           "peer_realtime_factor_measures": "the same factor of simulate() with the solve_ivp "
+                                            "plant, best of --repeats after a warm-up call",
            "speedup": ours / peer, "peer_max_position_deviation_m": dev,
            "control_rate_hz": scen.platform.rates.control_rate_hz}
     if args.json:
