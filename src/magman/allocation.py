@@ -65,7 +65,7 @@ import numba as nb
 import numpy as np
 
 from magman.allocation_dual import NEWTON_MIN_COILS, newton_start
-from magman.allocation_system import EXCL, FREE, LOW, UP, columns_dot, dual_solve
+from magman.allocation_system import EXCL, FREE, LOW, UP, box_start, columns_dot, dual_solve
 from magman.coilfield import FieldModel, gain_kernel, weights_to_activations_kernel
 from magman.loop_params import DEFAULT_REGULARIZATION as DEFAULT_REGULARIZATION
 from magman.loop_params import REGULARIZATION_MAX as REGULARIZATION_MAX
@@ -220,19 +220,7 @@ def _projected_start(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray,
     for k in range(K):
         status[k] = EXCL if ub[k] <= 0.0 else FREE
     dual_solve(G, F, lam, ub, status, M, r, y)
-    columns_dot(G, y, w)  # G^T y0, clipped in place
-    for k in range(K):
-        v = w[k]
-        if status[k] == EXCL:
-            w[k] = 0.0
-        elif not (v > 0.0):
-            status[k] = LOW
-            w[k] = 0.0
-        elif v >= ub[k]:
-            status[k] = UP
-            w[k] = ub[k]
-        else:
-            w[k] = v
+    box_start(G, y, ub, status, w)
 
 
 @nb.njit(cache=True)

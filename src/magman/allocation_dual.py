@@ -36,7 +36,7 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.allocation_system import EXCL, FREE, LOW, UP, chol_solve, columns_dot, dual_solve
+from magman.allocation_system import EXCL, FREE, box_start, chol_solve, columns_dot, dual_solve
 
 NEWTON_MIN_COILS = 17
 """Arrays with at least this many coils start the allocation from the dual Newton
@@ -162,25 +162,10 @@ def newton_start(G: np.ndarray, F: np.ndarray, lam: float, ub: np.ndarray, statu
     """Set (status, w) to the working set and weights of the dual Newton solution.
 
     The result is feasible (w = clip(G^T y, 0, ub)), as the primal active-set
-    method requires of its start; returns the Newton iterations.
+    method requires of its start (:func:`~magman.allocation_system.box_start`);
+    returns the Newton iterations.
     """
-    m, K = G.shape
-    y = np.zeros(m)
+    y = np.zeros(G.shape[0])
     it = dual_newton(G, F, lam, ub, y, max_iter)
-    columns_dot(G, y, w)  # G^T y, clipped in place
-    for k in range(K):
-        s = w[k]
-        if ub[k] <= 0.0:
-            status[k] = EXCL
-            w[k] = 0.0
-            continue
-        if not (s > 0.0):
-            status[k] = LOW
-            w[k] = 0.0
-        elif s >= ub[k]:
-            status[k] = UP
-            w[k] = ub[k]
-        else:
-            status[k] = FREE
-            w[k] = s
+    box_start(G, y, ub, status, w)
     return it

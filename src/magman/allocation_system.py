@@ -24,8 +24,8 @@ LOW = 0  # at the lower bound 0
 UP = 1  # at the upper bound ub_k
 FREE = 2  # free
 
-__all__ = ["EXCL", "FREE", "LOW", "UP", "chol_solve", "columns_dot", "dual_solve",
-           "dual_solve_rows"]
+__all__ = ["EXCL", "FREE", "LOW", "UP", "box_start", "chol_solve", "columns_dot",
+           "dual_solve", "dual_solve_rows"]
 
 
 @nb.njit(cache=True)
@@ -82,6 +82,33 @@ def columns_dot(G: np.ndarray, y: np.ndarray, v: np.ndarray) -> None:
         yi = y[i]
         for k in range(K):
             v[k] += G[i, k] * yi
+
+
+@nb.njit(cache=True)
+def box_start(G: np.ndarray, y: np.ndarray, ub: np.ndarray, status: np.ndarray,
+              w: np.ndarray) -> None:
+    """A feasible start from a dual point y: w = clip(G^T y, 0, ub) and its working set.
+
+    A coil with ub_k <= 0 is EXCL at 0; one clipped at 0 (or whose G_k . y is NaN)
+    LOW, one clipped at ub_k UP, the others FREE at G_k . y.  Both cold starts of
+    the active set take their guess through it: the ridge solution's y
+    (:mod:`magman.allocation`) and the dual Newton's (:mod:`magman.allocation_dual`).
+    """
+    columns_dot(G, y, w)  # G^T y, clipped in place
+    for k in range(ub.size):
+        v = w[k]
+        if ub[k] <= 0.0:
+            status[k] = EXCL
+            w[k] = 0.0
+        elif not (v > 0.0):
+            status[k] = LOW
+            w[k] = 0.0
+        elif v >= ub[k]:
+            status[k] = UP
+            w[k] = ub[k]
+        else:
+            status[k] = FREE
+            w[k] = v
 
 
 @nb.njit(cache=True, inline="always")
