@@ -83,10 +83,6 @@ class _Parser(argparse.ArgumentParser):
         return ns, rest
 
 
-class UsageError(ValueError):
-    """Bad command-line input that argparse cannot detect by itself."""
-
-
 def epilog(example: str) -> str:
     """The end of every ``--help``: a one-line example and where the shipped scenarios are."""
     return f"example: {example}\nshipped scenarios: {SCENARIO_DIR}"

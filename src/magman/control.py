@@ -221,10 +221,6 @@ class PID:
         self.started = True
         return out
 
-    def update_floats(self, error_m: list[float]) -> list[float]:
-        """:meth:`update` on a list of Python floats, returning one (the same numbers)."""
-        return self.update(np.array(error_m, dtype=float)).tolist()
-
 
 @dataclass(frozen=True, eq=False)
 class ControlContext:
@@ -295,11 +291,6 @@ class Controller(ABC):
     def reference_positions(self, t: float) -> np.ndarray | None:
         """The positions (B, 2) [m] the controller wants at time t, if it has a reference."""
         return None
-
-
-def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of two (B, 2) arrays (cheaper than sum(a * b, axis=1))."""
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
 def oscillation_axes(angles_deg: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -73,15 +73,6 @@ def covariance_steps_into(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inerta
     out[0, 0], out[0, 1], out[1, 0], out[1, 1] = p00, p01, p10, p11
 
 
-@nb.njit(cache=True)
-def covariance_steps_kernel(p: np.ndarray, dts: np.ndarray, f2: np.ndarray, inertance: float,
-                            force_var: float, rel_var: float) -> np.ndarray:
-    """:func:`covariance_steps_into` into a new (2, 2) array."""
-    out = np.empty((2, 2))
-    covariance_steps_into(p, dts, f2, inertance, force_var, rel_var, out)
-    return out
-
-
 @nb.njit(cache=True, inline="always")
 def snap_kernel(interval: float, dt: float) -> float:
     """:func:`snap_interval` in numba (``round`` is round-half-even, as ``np.rint``)."""

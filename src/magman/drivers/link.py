@@ -243,10 +243,6 @@ class _ModuleState:
         if popped or not self.owed:
             self.owed_since = self.owed[0][1] if self.owed else None
 
-    def waiting_s(self, now: float) -> float:
-        """How long the oldest command owed an ACK has waited (0 when none is owed)."""
-        return 0.0 if self.owed_since is None else max(0.0, now - self.owed_since)
-
     def stats(self) -> dict:
         r = np.array(self.rtts)
         return {"endpoint": self.link.url, "module": self.spec.module_id,

@@ -29,8 +29,6 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from magman.measurement import Measurement
 from magman.realtime import realtime_priority
 from magman.sources.base import Source
@@ -156,11 +154,6 @@ class ClockMap:
         self._diffs.append(arrival_s - device_send_s)
         self.offset_s = min(self._diffs)
         return self.offset_s
-
-
-def nan_positions(n: int) -> np.ndarray:
-    """(n, 2) NaN: nothing found."""
-    return np.full((n, 2), np.nan)
 
 
 def die_with_parent() -> None:
