@@ -42,8 +42,10 @@ $(DEV): pyproject.toml $(CORE)
 demo: $(CORE)
 	$(BIN)/magman demo --out out
 
+# The default suite in two runs (tools/run_tests.py): the tests that do not read the wall
+# clock on every core, then those that do (pytest -m realtime) one at a time, alone.
 test: $(DEV)
-	$(BIN)/python -m pytest -q -rs
+	$(BIN)/python tools/run_tests.py
 
 # The same default suite against the LOWEST versions pyproject.toml allows for the direct
 # dependencies (their own dependencies resolve to the newest that fit), in a separate venv.
@@ -62,7 +64,7 @@ $(OLDEST_STAMP): pyproject.toml
 	@touch $(OLDEST_STAMP)
 
 test-oldest: $(OLDEST_STAMP)
-	$(VENV_OLDEST)/bin/python -m pytest -q -rs
+	$(VENV_OLDEST)/bin/python tools/run_tests.py
 
 test-all: $(DEV)
 	$(BIN)/python -m pytest -q -m ''

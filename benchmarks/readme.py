@@ -250,7 +250,9 @@ TEMPLATES: dict[str, str | Callable[[_Fmt], str]] = {
     "benchmarks": _bench_table,
     "tests": "`make test` runs the default suite: {tests.passed:int} passed, "
              "{tests.skipped} skipped and {tests.deselected_slow} slow ones deselected, in "
-             "{tests.suite_wall_s:.0f} s on this machine once installed; from a fresh clone "
+             "{tests.suite_wall_s:.0f} s on this machine once installed (the tests that do not "
+             "read the wall clock on every core, then those that do one at a time: "
+             "`tools/run_tests.py`); from a fresh clone "
              "`bash .ci/run` (install, compilation of the kernels the tests call, the suite) "
              "took {fresh_clone.ci_wall_s:.0f} s.\n",
     "first_run": "On the machine of the figures below, the first `make demo` from a fresh "

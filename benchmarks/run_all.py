@@ -137,8 +137,8 @@ yet): deselected in the suite runs the bench times, and only there."""
 
 
 def run_tests(timeout_s: float) -> dict:
-    """The default suite in this environment: counts and wall time."""
-    cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider",
+    """The default suite in this environment, as ``make test`` runs it: counts and wall time."""
+    cmd = [sys.executable, "tools/run_tests.py", "-p", "no:cacheprovider",
            "--deselect", IN_PROGRESS]
     rc, out, err, wall = _run(cmd, ROOT, timeout_s)
     counts = {k if not k.startswith("error") else "errors": int(n)

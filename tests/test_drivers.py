@@ -23,6 +23,9 @@ from magman.drivers.link import ACK_TIMEOUT_S, ProtocolDriver, SerialDriver, Udp
 from magman.drivers.null import NullDriver
 from magman.protocol_device import DeviceEndpoint
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 BAD = np.array([np.nan, -0.5, 0.25, 1.5, np.inf, 0.0, 1.0, 0.5])
 SANE = np.array([0.0, 0.0, 0.25, 1.0, 0.0, 0.0, 1.0, 0.5])
 

@@ -16,6 +16,9 @@ import pytest
 from magman import protocol as P
 from twin_helpers import TwinProcess, magman, wait_json
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 
 def run_json(*args: str) -> tuple[int, dict | None, str]:
     return wait_json(magman("run", *args, "--json"))

@@ -32,6 +32,9 @@ import pytest
 from identify_truth import draw_truth, free_response_csv, record_twin, run_against_twin, twin_seed
 from twin_helpers import magman, wait_json
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 DURATION_S = 40.0
 """Length of each twin recording [s]."""
 DEFAULT_SEED = 7

@@ -29,6 +29,9 @@ import pytest
 
 import independent_device as dev
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[1]
 DEVICE = Path(__file__).with_name("independent_device.py")
 BOOT = 0x1D2C3B4A

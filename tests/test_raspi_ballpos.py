@@ -28,6 +28,9 @@ from magman.schema import ParameterError
 from magman.sources import open_source
 from magman.vision.calibration import Homography, save_calibration
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 sysv_ipc = pytest.importorskip("sysv_ipc")
 
 SCENARIO = builtin_scenario("natural_oscillation")

@@ -25,6 +25,9 @@ import pytest
 from magman.outputs import OutputInUse, OutputLock, atomic_path, holder
 from magman.recording import log_info, log_scenario
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 ENV = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
 

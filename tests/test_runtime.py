@@ -21,6 +21,9 @@ from magman.scenario import builtin_scenario
 from magman.sources.base import Source
 from twin_helpers import TwinProcess, magman, wait_json
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 SC = builtin_scenario("natural_oscillation")
 RATE = 270.0
 T = 1.0 / RATE

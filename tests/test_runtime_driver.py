@@ -8,11 +8,15 @@ import time
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from magman.drivers.base import Driver, DriverStatus
 from magman.measurement import Command
 from magman.runtime import Runtime, _OperatorGate
 from magman.sources.base import Source
+
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
 
 RATE = 270.0
 

@@ -9,6 +9,9 @@ from magman.scenario import builtin_scenario
 from magman.sources import open_source
 from magman.sources.background import ClockMap
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 SCENARIO = builtin_scenario("natural_oscillation")
 
 

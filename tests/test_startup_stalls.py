@@ -30,6 +30,9 @@ from magman.scenario import builtin_scenario
 from magman.step import ControlStep
 from twin_helpers import TwinProcess, wait_json
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 PKG = Path(magman.__file__).resolve().parent
 STEP_FILES = {str(PKG / f) for f in ("step.py", "supervisor.py", "estimation.py",
                                      "allocation.py")}

@@ -16,6 +16,9 @@ from magman.drivers.link import UdpDriver
 from magman.scenario import builtin_scenario
 from twin_helpers import TwinProcess
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 SC = builtin_scenario("natural_oscillation")
 CAM = SC.platform.camera
 

@@ -16,6 +16,9 @@ from magman.view import ViewPublisher, ViewServer
 from magman.view.layout import coil_centres
 from magman.view.publisher import CameraFrame, LoopStatus, snapshot
 
+# reads the wall clock (deadlines of a real-time loop): make test runs it alone
+pytestmark = pytest.mark.realtime
+
 LAYOUT = {"type": "layout", "mode": "simulate", "scenario": "test", "model": "simplified",
           "seed": 0, "coils": coil_centres(4, 4, 0.025).tolist(), "coil_radius_m": 0.0125,
           "i_max_a": 0.42, "flat_radius_m": 0.053, "rim_radius_m": 0.103,

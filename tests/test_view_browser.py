@@ -28,9 +28,11 @@ try:
 except ImportError:  # pragma: no cover - depends on the machine
     sync_playwright = None
 
-pytestmark = pytest.mark.skipif(
-    CHROMIUM is None or sync_playwright is None,
-    reason="browser test skipped: needs Debian's chromium and the playwright package")
+pytestmark = [
+    pytest.mark.realtime,  # the view's loop and the browser's frames: make test runs it alone
+    pytest.mark.skipif(CHROMIUM is None or sync_playwright is None,
+                       reason="browser test skipped: needs Debian's chromium and the playwright "
+                              "package")]
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = Path(os.environ.get("MAGMAN_TEST_ARTIFACTS", ROOT / "out" / "test-artifacts"))
