@@ -241,3 +241,40 @@ def test_animate_checks_its_output_before_reading_the_log(tmp_path):
 
     with pytest.raises(ValueError, match="--out"):
         animate_recording(tmp_path / "missing.mcap", tmp_path / "x.avi")
+
+
+def test_a_control_is_answered_before_it_is_passed_on():
+    # A "stop" ends the run, and the run's end terminates the server process: a reply
+    # written after the action left could be cut off (the page's stop got "Remote end
+    # closed connection without response" on a busy machine).  The stand-in for the
+    # loop's socket waits for the client to hold its reply before taking the action.
+    import threading
+    from http.server import ThreadingHTTPServer
+
+    from magman.view.server import _handler, _State
+
+    replied = threading.Event()
+    seen: list[bool] = []
+
+    class LoopSocket:
+        def sendto(self, data: bytes, addr: tuple) -> None:
+            seen.append(replied.wait(2.0))
+
+    state = _State()
+    state.controls_out, state.controls_addr = LoopSocket(), ("127.0.0.1", 9)
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), _handler(state))
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        conn = http.client.HTTPConnection("127.0.0.1", httpd.server_address[1], timeout=10)
+        conn.request("POST", "/control", body=json.dumps({"action": "stop"}),
+                     headers={"Content-Type": "application/json"})
+        resp = conn.getresponse()
+        replied.set()
+        assert resp.status == 200 and json.loads(resp.read()) == {"ok": True}
+        deadline = time.monotonic() + 5.0
+        while not seen and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen == [True], "the action was passed on before the reply was written"
+    finally:
+        httpd.shutdown()
+        httpd.server_close()

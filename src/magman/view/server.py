@@ -142,9 +142,11 @@ def _handler(state: _State) -> type[BaseHTTPRequestHandler]:
             except ValueError:
                 return self._send(400, b'{"error": "expected {\\"action\\": ...}"}',
                                   "application/json")
+            # Reply before passing the action on: a "stop" ends the run, and the run's end
+            # ends this process, which could otherwise close the connection unanswered.
+            self._send(200, b'{"ok": true}', "application/json")
             if state.controls_out is not None and state.controls_addr is not None:
                 state.controls_out.sendto(json.dumps(msg).encode()[:1024], state.controls_addr)
-            self._send(200, b'{"ok": true}', "application/json")
 
     return Handler
 
