@@ -220,7 +220,7 @@ def plant_work_views(row: np.ndarray, n_balls: int, n_coils: int) -> tuple:
     (K,) and positions (K, 2) [m] that :func:`magman.coilfield.active_coils`
     lists the coils that are on into: views, no copies.
     """
-    nw = ADVANCE_WORK_SLOTS * n_balls * 4
+    nw = plant_work_size(n_balls, 0)  # the integrator's part: the layout spelled once
     return (row[:nw].reshape((ADVANCE_WORK_SLOTS, n_balls, 4)), row[nw:nw + n_coils],
             row[nw + n_coils:nw + 3 * n_coils].reshape((n_coils, 2)))
 
