@@ -159,16 +159,14 @@ static void coil_force(const mm_plant_params_t *p, const double *w, double x, do
     f[0] = f[1] = f[2] = 0.0;
     for (k = 0; k < p->n_coils; ++k) {
         const double wk = w[k];
-        double dx, dy, r2, inv4, s, g;
+        double dx, dy, r2, g;
         if (wk == 0.0) {
             continue;
         }
         dx = x - p->coil_xy[k][0];
         dy = y - p->coil_xy[k][1];
         r2 = dx * dx + dy * dy + dz * dz;
-        inv4 = 1.0 / (r2 * r2);
-        s = p->strength * wk * inv4;
-        g = s / r2;
+        g = p->strength * wk / (r2 * r2 * r2);
         f[0] -= g * dx;
         f[1] -= g * dy;
         f[2] -= g * dz;

@@ -144,13 +144,11 @@ def force_kernel(x: float, y: float, h: float, w: np.ndarray, coil_xy: np.ndarra
         dx = x - coil_xy[k, 0]
         dy = y - coil_xy[k, 1]
         r2 = dx * dx + dy * dy + dz * dz
-        inv4 = 1.0 / (r2 * r2)
-        s = strength * wk * inv4
-        g = s / r2
+        g = strength * wk / (r2 * r2 * r2)
         fx -= g * dx
         fy -= g * dy
         fz -= g * dz
-        u -= 0.25 * s
+        u -= 0.25 * g * r2
     return fx, fy, fz, u
 
 
