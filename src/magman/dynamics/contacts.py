@@ -34,15 +34,19 @@ def resolve_contacts_kernel(xs: np.ndarray, kind: int, p: np.ndarray, rb: float,
     dmin = 2.0 * rb
     for i in range(n):
         for j in range(i + 1, n):
-            hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
-            hj = surface_local(kind, p, xs[j, 0], xs[j, 1])[0]
             dx = xs[j, 0] - xs[i, 0]
             dy = xs[j, 1] - xs[i, 1]
+            dh = math.sqrt(dx * dx + dy * dy)
+            if dh >= dmin:
+                # Apart in the plane, so in 3D too (fl(dh^2 + dz^2) >= fl(dh^2), sqrt
+                # is monotone): the test below decides the same, without the heights.
+                continue
+            hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
+            hj = surface_local(kind, p, xs[j, 0], xs[j, 1])[0]
             dz = hj - hi
             d = math.sqrt(dx * dx + dy * dy + dz * dz)
             if d >= dmin:
                 continue
-            dh = math.sqrt(dx * dx + dy * dy)
             if dh < 1e-12:
                 nx, ny = 1.0, 0.0
             else:

@@ -114,11 +114,13 @@ def rolling_resistance(f: tuple[float, float, float], v: tuple[float, float, flo
 @nb.njit(cache=True, inline="always")
 def pair_forces_into(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float, out: np.ndarray
                      ) -> None:
-    """Induced-dipole attraction c / d^4 between every pair of balls into ``out`` (B, 3) [N].
+    """Induced-dipole attraction c / d^4 between every pair of balls into ``out`` (B, 4) [N].
 
     Centres are (x, y, h(x, y)); the force acts along the 3D line of centres.
     The distance is floored at 1 mm so that no input produces an infinite force.
-    Allocates nothing (the batched loop calls it every stage).
+    Columns 0-2 receive the force; column 3 is scratch: each ball's height h [m],
+    computed once per ball rather than once per pair.  Allocates nothing (the
+    batched loop calls it every stage).
     """
     n = xs.shape[0]
     for i in range(n):
@@ -128,11 +130,13 @@ def pair_forces_into(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float, out
     if c_att == 0.0 or n < 2:
         return
     for i in range(n):
-        hi = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
+        out[i, 3] = surface_local(kind, p, xs[i, 0], xs[i, 1])[0]
+    for i in range(n):
+        hi = out[i, 3]
         for j in range(i + 1, n):
             dx = xs[j, 0] - xs[i, 0]
             dy = xs[j, 1] - xs[i, 1]
-            dz = surface_local(kind, p, xs[j, 0], xs[j, 1])[0] - hi
+            dz = out[j, 3] - hi
             d = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-3)
             f = c_att / (d * d * d * d * d)  # |F| / d, to scale the unit vector
             out[i, 0] += f * dx
@@ -146,6 +150,6 @@ def pair_forces_into(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float, out
 @nb.njit(cache=True)
 def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
     """:func:`pair_forces_into` into a new (B, 3) array [N]."""
-    out = np.empty((xs.shape[0], 3))
+    out = np.empty((xs.shape[0], 4))
     pair_forces_into(xs, kind, p, c_att, out)
-    return out
+    return out[:, :3]

@@ -99,7 +99,7 @@ def _observe_kernel(xs: np.ndarray, kind: int, p: np.ndarray) -> tuple[np.ndarra
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def simplified_rhs_into(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarray, bc: tuple,
                         c_att: float, extra: np.ndarray, out: np.ndarray) -> None:
-    """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 3) is scratch.
+    """Right-hand side for all balls into ``out`` (B, 4); ``extra`` (B, 4) is scratch.
 
     ``bc`` as :func:`ball_rhs`; ``c_att`` the attraction coefficient [N m^4].
     """
@@ -113,7 +113,7 @@ def simplified_rhs_kernel(xs: np.ndarray, w: np.ndarray, kind: int, p: np.ndarra
                           c_att: float) -> np.ndarray:
     """Right-hand side for all balls, shape (B, 4) (:func:`simplified_rhs_into`)."""
     out = np.empty_like(xs)
-    simplified_rhs_into(xs, w, kind, p, bc, c_att, np.empty((xs.shape[0], 3)), out)
+    simplified_rhs_into(xs, w, kind, p, bc, c_att, np.empty((xs.shape[0], 4)), out)
     return out
 
 
