@@ -131,6 +131,19 @@ def run_benchmark(name: str, timeout_s: float) -> dict:
 _SUMMARY = re.compile(r"(\d+) (passed|failed|skipped|deselected|errors?|xfailed|xpassed)")
 
 
+def _counts(out: str) -> dict:
+    """The counts of ``tools/run_tests.py``'s summary line: the last line that has them.
+
+    Not simply the last line: a fresh clone's ``.ci/run`` once ended its output with
+    another line, and its counts were read as zeros.
+    """
+    for line in reversed(out.strip().splitlines()):
+        if "passed" in line and "(both runs;" in line:
+            return {k if not k.startswith("error") else "errors": int(n)
+                    for n, k in _SUMMARY.findall(line)}
+    return {}
+
+
 IN_PROGRESS = "tests/test_readme.py::test_every_block_is_filled_and_every_template_used"
 """The one test a bench in progress cannot pass (its own later entries are not measured
 yet): deselected in the suite runs the bench times, and only there."""
@@ -141,8 +154,7 @@ def run_tests(timeout_s: float) -> dict:
     cmd = [sys.executable, "tools/run_tests.py", "-p", "no:cacheprovider",
            "--deselect", IN_PROGRESS]
     rc, out, err, wall = _run(cmd, ROOT, timeout_s)
-    counts = {k if not k.startswith("error") else "errors": int(n)
-              for n, k in _SUMMARY.findall(out.strip().splitlines()[-1] if out.strip() else "")}
+    counts = _counts(out)
     failures = [ln for ln in out.splitlines() if ln.startswith(("FAILED", "ERROR"))]
     return {"command": "make test", "date": _now(), "wall_s": round(wall, 1), "exit_code": rc,
             "failures": failures[:20],
@@ -172,10 +184,10 @@ def run_fresh_clone(timeout_s: float, results: Path, readme_path: str) -> dict:
         demo = subprocess.run(["make", "demo"], cwd=dest, capture_output=True, text=True,
                               timeout=timeout_s, env=env)
         demo_wall = time.perf_counter() - t1
-    last = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
-    counts = {k: int(n) for n, k in _SUMMARY.findall(last)}
+    counts = _counts(proc.stdout)
     failures = [ln for ln in proc.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
     return {"command": "git clone … && bash .ci/run", "date": _now(), "failures": failures[:20],
+            "tail": proc.stdout.strip().splitlines()[-3:] + proc.stderr.strip().splitlines()[-3:],
             "wall_s": round(wall, 1), "exit_code": proc.returncode,
             "result": {"ci_wall_s": round(wall, 1), "passed": counts.get("passed", 0),
                        "failed": counts.get("failed", 0), "skipped": counts.get("skipped", 0),
