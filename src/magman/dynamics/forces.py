@@ -149,7 +149,7 @@ def pair_forces_into(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float, out
 
 @nb.njit(cache=True)
 def pair_forces_kernel(xs: np.ndarray, kind: int, p: np.ndarray, c_att: float) -> np.ndarray:
-    """:func:`pair_forces_into` into a new (B, 3) array [N]."""
+    """:func:`pair_forces_into` into a new array; the forces (B, 3) [N], a view of it."""
     out = np.empty((xs.shape[0], 4))
     pair_forces_into(xs, kind, p, c_att, out)
     return out[:, :3]
