@@ -44,7 +44,31 @@ class ReferenceFlag:
         return np.zeros((1, 2)) if self.has_reference else None
 
 
-class CControlStep:
+class FirmwareStep:
+    """What the C and the PIL step share: the configuration, fault counts, positions."""
+
+    def __init__(self, scenario: Any) -> None:
+        self.scenario = scenario
+        self.config = config_array(scenario)
+        self.n_balls = int(self.config[0])
+        self.n_coils = int(self.config[1])
+        self.supervisor = FaultCounts()
+        self.controller = ReferenceFlag(scenario.controller_kind == "reference_tracking")
+
+    def _positions(self, positions_m: np.ndarray | None) -> np.ndarray:
+        """``positions_m`` (B, 2) [m], or the scenario's initial positions if None."""
+        return self.scenario.initial.arrays()[0] if positions_m is None else \
+            np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
+
+    def _count_faults(self, bits: int) -> tuple[str, ...]:
+        """The names of the fault bits set in ``bits``, each counted once."""
+        faults = tuple(name for i, name in enumerate(FAULT_BITS) if bits >> i & 1)
+        for name in faults:
+            self.supervisor.counts[name] = self.supervisor.counts.get(name, 0) + 1
+        return faults
+
+
+class CControlStep(FirmwareStep):
     """The firmware's control step behind :class:`magman.step.ControlStep`'s interface.
 
     ``step(t_s, measurements, driver_status=None)`` returns a
@@ -61,10 +85,7 @@ class CControlStep:
 
     def __init__(self, scenario: Any) -> None:
         self.lib = library()
-        self.scenario = scenario
-        self.config = config_array(scenario)
-        self.n_balls = int(self.config[0])
-        self.n_coils = int(self.config[1])
+        super().__init__(scenario)
         self.dt = float(self.config[OFFSET["dt"]])
         self._mem = ctypes.create_string_buffer(self.lib.mm_sizeof_step())
         self._cmd = CCommand()
@@ -77,16 +98,12 @@ class CControlStep:
                                  "for the firmware (its force record holds 64)")
         if rc != 0:
             raise ParameterError("the firmware rejected the configuration")
-        self.supervisor = FaultCounts()
-        self.controller = ReferenceFlag(scenario.controller_kind == "reference_tracking")
         self.reset()
 
     def reset(self, t_s: float = 0.0, positions_m: np.ndarray | None = None) -> None:
         """As :meth:`magman.step.ControlStep.reset`."""
-        pos = self.scenario.initial.arrays()[0] if positions_m is None else \
-            np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
         p = np.zeros((MAX_BALLS, 2), np.float32)
-        p[:self.n_balls] = pos
+        p[:self.n_balls] = self._positions(positions_m)
         self.lib.mm_step_reset(self._mem, float(t_s), fptr(p))
         self.supervisor.counts = {}
         self.ticks = 0
@@ -107,21 +124,17 @@ class CControlStep:
         ok, age = -1, 0.0
         if driver_status is not None:
             ok, age = int(bool(driver_status.ok)), float(driver_status.last_ack_age_s)
-        self.lib.mm_step(self._mem, float(t_s), self._meas, len(ms), ok, age,
-                         ctypes.byref(self._cmd))
-        c, k = self._cmd, self.n_coils
-        faults = tuple(name for i, name in enumerate(FAULT_BITS) if c.faults >> i & 1)
-        for name in faults:
-            self.supervisor.counts[name] = self.supervisor.counts.get(name, 0) + 1
+        c = self._cmd
+        self.lib.mm_step(self._mem, float(t_s), self._meas, len(ms), ok, age, ctypes.byref(c))
+        faults = self._count_faults(c.faults)
         self.ticks += 1
-        ref = np.ctypeslib.as_array(c.reference)[:2 * b].reshape(b, 2).astype(float)
+
+        def balls(a: Any, width: int) -> np.ndarray:  # (B, width) float64 of a per-ball array
+            return np.ctypeslib.as_array(a)[:width * b].reshape(b, width).astype(float)
+
         return Command(
-            t_s=float(t_s),
-            activations=np.ctypeslib.as_array(c.activations)[:k].astype(float),
-            estimate=np.ctypeslib.as_array(c.estimate)[:4 * b].reshape(b, 4).astype(float),
-            force_desired=np.ctypeslib.as_array(c.force_desired)[:2 * b].reshape(b, 2)
-            .astype(float),
-            force_model=np.ctypeslib.as_array(c.force_model)[:2 * b].reshape(b, 2)
-            .astype(float),
+            t_s=float(t_s), activations=np.ctypeslib.as_array(c.activations)[:self.n_coils]
+            .astype(float), estimate=balls(c.estimate, 4),
+            force_desired=balls(c.force_desired, 2), force_model=balls(c.force_model, 2),
             all_off=bool(c.all_off), faults=tuple(sorted(faults)),
-            reference=ref if self.controller.has_reference else None)
+            reference=balls(c.reference, 2) if self.controller.has_reference else None)

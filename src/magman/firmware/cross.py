@@ -24,6 +24,8 @@ QEMU_MACHINE = "netduinoplus2"
 
 ICOUNT_SHIFT = 9
 """QEMU -icount shift: every instruction advances the virtual clock by 2^9 ns."""
+SEMIHOSTING = ("-semihosting-config", "enable=on,target=native")
+"""QEMU's options for the semihosting ELFs (the vector runners' output on the host's stdout)."""
 
 
 def cross_compiler() -> str | None:
@@ -34,6 +36,12 @@ def cross_compiler() -> str | None:
 def qemu_arm() -> str | None:
     """qemu-system-arm, if installed."""
     return shutil.which("qemu-system-arm")
+
+
+def qemu_command(elf: Path, *options: str, serial: str = "none") -> list[str]:
+    """qemu-system-arm on :data:`QEMU_MACHINE` with no display, ``options``, ``elf``."""
+    return [qemu_arm() or "qemu-system-arm", "-M", QEMU_MACHINE, "-nographic", "-monitor",
+            "none", "-serial", serial, *options, "-kernel", str(elf)]
 
 
 def make_target(target: str, build: Path, extra: str = "") -> Path:
@@ -107,12 +115,9 @@ def parse_runner_output(text: str) -> dict[str, Any]:
 
 def run_qemu(elf: Path, timeout_s: float = 600.0) -> str:
     """Run a semihosting ELF under qemu-system-arm with -icount; its output."""
-    q = qemu_arm()
-    if q is None:
+    if qemu_arm() is None:
         raise ParameterError("qemu-system-arm not found")
-    cmd = [q, "-M", QEMU_MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
-           "-semihosting-config", "enable=on,target=native",
-           "-icount", f"shift={ICOUNT_SHIFT},align=off,sleep=off", "-kernel", str(elf)]
+    cmd = qemu_command(elf, *SEMIHOSTING, "-icount", f"shift={ICOUNT_SHIFT},align=off,sleep=off")
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     return proc.stdout + proc.stderr
 

@@ -12,7 +12,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from magman.firmware.cross import QEMU_MACHINE, qemu_arm
+from magman.firmware.cross import SEMIHOSTING, qemu_command
 
 # Cortex-M4 instruction timings (ARM Cortex-M4 TRM r0p1, Table 3-1; FPU: Table 7-1),
 # the upper end of each range, zero-wait-state memory (the STM32F4's ART accelerator
@@ -112,11 +112,8 @@ def trace_step(elf: Path, timeout_s: float = 600.0) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         fifo = os.path.join(d, "trace")
         os.mkfifo(fifo)
-        q = subprocess.Popen([qemu_arm() or "qemu-system-arm", "-M", QEMU_MACHINE,
-                              "-nographic", "-monitor", "none", "-serial", "none",
-                              "-semihosting-config", "enable=on,target=native",
-                              "-singlestep", "-d", "exec,nochain", "-D", fifo,
-                              "-kernel", str(elf)],
+        q = subprocess.Popen(qemu_command(elf, *SEMIHOSTING, "-singlestep", "-d", "exec,nochain",
+                                          "-D", fifo),
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         inside = armed = False
         try:

@@ -16,10 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from magman.firmware.c_step import FaultCounts, ReferenceFlag
-from magman.firmware.configuration import config_array
-from magman.firmware.cross import QEMU_MACHINE, build_pil_elf, cross_compiler, qemu_arm
-from magman.firmware.host import FAULT_BITS, MAX_MEAS
+from magman.firmware.c_step import FirmwareStep
+from magman.firmware.cross import build_pil_elf, cross_compiler, qemu_arm, qemu_command
+from magman.firmware.host import MAX_MEAS
 from magman.measurement import Command
 from magman.params import ParameterError
 from magman.protocol import CobsStream, ProtocolError, cobs_encode_frame, crc32, encode_frame
@@ -35,8 +34,6 @@ MSG_STEP = 0x07
 
 def encode_config(seq: int, config: np.ndarray, t0_s: float, positions_m: np.ndarray) -> bytes:
     """CONFIG frame: the flat configuration (f64) and the balls' positions at ``t0_s``."""
-
-
     cfg = np.ascontiguousarray(config, dtype="<f8")
     pos = np.ascontiguousarray(positions_m, dtype="<f4").reshape(-1, 2)
     payload = struct.pack("<HBBd", cfg.size, pos.shape[0], 0, float(t0_s)) + cfg.tobytes() + \
@@ -47,8 +44,6 @@ def encode_config(seq: int, config: np.ndarray, t0_s: float, positions_m: np.nda
 def encode_measurement(seq: int, t_s: float, measurements: Any, n_balls: int,
                        driver_status: Any = None) -> bytes:
     """MEASUREMENT frame: the tick time and the frames delivered since the last tick."""
-
-
     ms = list(measurements)[-MAX_MEAS:]
     drv, age = 0, 0.0
     if driver_status is not None:
@@ -63,8 +58,6 @@ def encode_measurement(seq: int, t_s: float, measurements: Any, n_balls: int,
 
 def decode_step(frame: bytes) -> dict[str, Any]:
     """A STEP frame's fields (CRC checked): activations, estimate, forces, faults."""
-
-
     if len(frame) < 24 or frame[0] != 0x4D or frame[2] != MSG_STEP:
         raise ProtocolError("not a STEP frame")
     if crc32(frame[:-4]) != struct.unpack("<I", frame[-4:])[0]:
@@ -79,7 +72,7 @@ def decode_step(frame: bytes) -> dict[str, Any]:
             "force_model": rest[:, 6:8].astype(float)}
 
 
-class PILControlStep:
+class PILControlStep(FirmwareStep):
     """The control step in the emulated microcontroller (processor in the loop).
 
     Starts ``qemu-system-arm`` with the controller device firmware
@@ -108,23 +101,17 @@ class PILControlStep:
         if qemu_arm() is None or cross_compiler() is None:
             raise ParameterError("controller.backend = 'pil' needs qemu-system-arm and "
                                  "arm-none-eabi-gcc")
-        self.scenario = scenario
-        self.config = config_array(scenario)
-        self.n_balls = int(self.config[0])
-        self.n_coils = int(self.config[1])
+        super().__init__(scenario)
         self.timeout_s = float(timeout_s)
         p = scenario.platform
         self.surface = Bowl(p.surface).centre(p.ball.radius_m)
-        self.supervisor = FaultCounts()
-        self.controller = ReferenceFlag(scenario.controller_kind == "reference_tracking")
         self.elf = build_pil_elf()
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        self.proc = subprocess.Popen(
-            [qemu_arm() or "qemu-system-arm", "-M", QEMU_MACHINE, "-nographic", "-monitor",
-             "none", "-serial", f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on", "-kernel",
-             str(self.elf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        serial = f"tcp:127.0.0.1:{port},server=on,wait=on,nodelay=on"
+        self.proc = subprocess.Popen(qemu_command(self.elf, serial=serial),
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 10.0
         while True:
             try:
@@ -142,7 +129,6 @@ class PILControlStep:
         self.reset()
 
     def _send(self, frame: bytes) -> int:
-
         seq = self.seq
         self.sock.sendall(cobs_encode_frame(frame))
         self.seq = (self.seq + 1) & 0xFFFFFFFF
@@ -173,8 +159,7 @@ class PILControlStep:
 
     def reset(self, t_s: float = 0.0, positions_m: np.ndarray | None = None) -> None:
         """Configure and reset the device (CONFIG); as :meth:`ControlStep.reset`."""
-        pos = self.scenario.initial.arrays()[0] if positions_m is None else \
-            np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
+        pos = self._positions(positions_m)
         # Bytes that reach the emulated UART before the firmware has enabled its receiver
         # are lost, so the first CONFIG may go unanswered: send it again (a CONFIG is
         # idempotent: it configures and resets), for at most 5 s.
@@ -199,9 +184,7 @@ class PILControlStep:
             return Command(t_s=float(t_s), activations=np.zeros(self.n_coils),
                            estimate=np.full((b, 4), np.nan), force_desired=z, force_model=z,
                            all_off=True, faults=("controller_timeout",))
-        faults = tuple(n for i, n in enumerate(FAULT_BITS) if r["faults"] >> i & 1)
-        for n in faults:
-            self.supervisor.counts[n] = self.supervisor.counts.get(n, 0) + 1
+        faults = self._count_faults(r["faults"])
         return Command(t_s=float(t_s), activations=r["activations"], estimate=r["estimate"],
                        force_desired=r["force_desired"], force_model=r["force_model"],
                        all_off=r["all_off"], faults=faults, reference=None)
