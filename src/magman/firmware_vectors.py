@@ -52,6 +52,25 @@ def _ill_posed_natural(est: np.ndarray, ctrl: Any, dx: float, dv: float) -> bool
                 np.any(np.abs(rho - ctrl.radius) <= dx))
 
 
+def _allocation_activation_tol(allocator: Allocator, coils: Any, pos: np.ndarray,
+                                force: np.ndarray, u: np.ndarray, lam: float, df: float,
+                                dx: float = 0.0) -> np.ndarray:
+    """Tolerance (K,) on the activations ``u`` allocated for ``force`` (B, 2) at ``pos`` (B, 3).
+
+    Gains known to :func:`gain_tolerance` plus, for an estimate known to ``dx`` [m],
+    their motion |dG/dx| <= 7 |G| / d per metre (G ~ 1/|Delta|^5); forces to ``df`` [N].
+    """
+    G = allocator.gain_matrix(pos)
+    ub = allocator.upper_bounds(pos)
+    w = activation_to_weight(u, coils)
+    fm = allocator.model
+    dG = np.vstack([gain_tolerance(fm.coil_xy, q, fm.strength, fm.depth_m) for q in pos])
+    if dx:
+        dG = dG + 7.0 * np.abs(G) * dx / fm.depth_m
+    dw = allocation_tolerance(G, force.ravel(), w, ub, lam, dG, df)
+    return np.where(ub > 0, activation_tolerance(w, dw, coils), 4 * U32)
+
+
 def step_vectors(scenario: Any, inputs: list[tuple[float, list, Any]]) -> dict[str, Any]:
     """Run the Python ControlStep on recorded inputs; the expected outputs and tolerances.
 
@@ -63,8 +82,6 @@ def step_vectors(scenario: Any, inputs: list[tuple[float, list, Any]]) -> dict[s
     ref = ControlStep(scenario)
     p = scenario.platform
     lam = scenario.allocation.regularization
-    coil_xy = ref.allocator.model.coil_xy
-    strength, depth = ref.allocator.model.strength, ref.allocator.model.depth_m
     rho_max = float(ref.supervisor.limits.bowl_radius_m)
     dx, dv, df = step_error_bounds(scenario, ref.estimator, rho_max,
                                    ref.supervisor.limits.speed_max_m_s)
@@ -93,14 +110,8 @@ def step_vectors(scenario: Any, inputs: list[tuple[float, list, Any]]) -> dict[s
                 tol[i] = 1.0
                 continue
         pos = np.column_stack([est[:, :2], ref.surface.height(est[:, 0], est[:, 1])])
-        G = ref.allocator.gain_matrix(pos)
-        ub = ref.allocator.upper_bounds(pos)
-        w = activation_to_weight(cmd.activations, p.coils)
-        # the gains move with the estimate: |dG/dx| <= 7 |G| / d per metre (G ~ 1/|Delta|^5)
-        dG = np.vstack([gain_tolerance(coil_xy, q, strength, depth) for q in pos]) + \
-            7.0 * np.abs(G) * dx / depth
-        dw = allocation_tolerance(G, cmd.force_desired.ravel(), w, ub, lam, dG, df)
-        tol[i] = np.where(ub > 0, activation_tolerance(w, dw, p.coils), 4 * U32)
+        tol[i] = _allocation_activation_tol(ref.allocator, p.coils, pos, cmd.force_desired,
+                                            cmd.activations, lam, df, dx)
     return {"t": np.array([x[0] for x in inputs]), "expected": expected, "tol": tol,
             "all_off": all_off, "ill_posed": ill, "inputs": inputs,
             "bounds": {"dx_m": dx, "dv_m_s": dv, "df_n": df}}
@@ -155,11 +166,9 @@ def kernel_vectors(scenario: Any, seed: int = 11, loop_s: float = 1.2,
     # allocation: a loop's sequence, then cold problems
     res = simulate(scenario.replace(duration_s=loop_s))
     surf = Bowl(p.surface).centre(p.ball.radius_m)
-    problems = []
-    for k in range(0, res.t.size, 1):
-        est = res.estimates[k]
-        problems.append((True, np.column_stack([est[:, :2], surf.height(est[:, 0], est[:, 1])]),
-                         res.force_desired[k]))
+    n = res.t.size
+    problems = [(True, np.column_stack([e[:, :2], surf.height(e[:, 0], e[:, 1])]), fd)
+                for e, fd in zip(res.estimates[:n], res.force_desired[:n], strict=True)]
     for b in (1, 1, 2):
         for _ in range(n_cold):
             pos = np.column_stack([rng.uniform(-0.05, 0.05, (b, 2)), np.zeros(b)])
@@ -172,13 +181,8 @@ def kernel_vectors(scenario: Any, seed: int = 11, loop_s: float = 1.2,
         b = pos.shape[0]
         a = allocators.setdefault(b, Allocator(fm, p.coils, alloc))
         r = a.solve(pos, f, warm_start=warm)
-        G = a.gain_matrix(pos)
-        ub = a.upper_bounds(pos)
-        w = activation_to_weight(r.activations, p.coils)
-        dG = np.vstack([gain_tolerance(xy, q, fm.strength, fm.depth_m) for q in pos])
-        dw = allocation_tolerance(G, f.ravel(), w, ub, alloc.regularization, dG,
-                                  U32 * float(np.max(np.abs(f))))
-        tol = np.where(ub > 0, activation_tolerance(w, dw, p.coils), 4 * U32)
+        tol = _allocation_activation_tol(a, p.coils, pos, f, r.activations,
+                                         alloc.regularization, U32 * float(np.max(np.abs(f))))
         rows.append((warm, pos, f, r.activations, tol))
     return {"coil_xy": xy, "strength": fm.strength, "depth": fm.depth_m,
             "q": p.coils.f_quad * p.coils.i_max_a**2, "c3": p.coils.f_cubic * p.coils.i_max_a**3,
@@ -188,26 +192,27 @@ def kernel_vectors(scenario: Any, seed: int = 11, loop_s: float = 1.2,
                                             alloc.max_iterations)}
 
 
-def _f(v: float) -> str:
-    """A C float literal (NAN/INFINITY for the non-finite)."""
+def _f(v: float, double: bool = False) -> str:
+    """A C float (``double``: double) literal; NAN/INFINITY for the non-finite."""
     v = float(v)
-    if math.isnan(v):
-        return "NAN"
-    if math.isinf(v):
-        return "INFINITY" if v > 0 else "-INFINITY"
+    if not math.isfinite(v):
+        cast = "(double)" if double else ""
+        return ("-" if v < 0 else "") + cast + ("NAN" if math.isnan(v) else "INFINITY")
+    if double:
+        return repr(v)
     s = f"{np.float32(v):.9g}"
-    if "e" not in s and "." not in s:
-        s += ".0"
-    return s + "f"
+    return s + ("f" if "e" in s or "." in s else ".0f")
 
 
 def _d(v: float) -> str:
-    v = float(v)
-    if math.isnan(v):
-        return "(double)NAN"
-    if math.isinf(v):
-        return "(double)INFINITY" if v > 0 else "-(double)INFINITY"
-    return repr(v)
+    return _f(v, double=True)
+
+
+def _pad(a: Any, width: int, fill: float = 0.0) -> np.ndarray:
+    """The rows of ``a`` (B, width) followed by ``fill`` up to MAX_BALLS rows."""
+    out = np.full((MAX_BALLS, width), fill)
+    out[:len(a)] = a
+    return out
 
 
 def _arr(vals: Any, fmt: Any = _f, per_line: int = 8) -> str:
@@ -305,12 +310,8 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES, loop_s: float =
     o.append(f"const int vk_alloc_maxit = {mit}, vk_n_alloc = {na};")
     recs = []
     for warm, pos, f, u, tol in rows:
-        b = pos.shape[0]
-        pp = np.zeros((MAX_BALLS, 3))
-        pp[:b] = pos
-        ff = np.zeros((MAX_BALLS, 2))
-        ff[:b] = f
-        recs.append(f"{{{b}, {int(warm)}, {_arr(pp)}, {_arr(ff)}, {_arr(u)}, {_arr(tol)}}}")
+        recs.append(f"{{{pos.shape[0]}, {int(warm)}, {_arr(_pad(pos, 3))}, {_arr(_pad(f, 2))}, "
+                    f"{_arr(u)}, {_arr(tol)}}}")
     o.append(f"const vec_alloc_t vk_alloc[{na}] = {{\n" + ",\n".join(recs) + "};")
     counts = {"gain": ng, "inverse": nw, "allocation": na}
     names = []
@@ -322,25 +323,18 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES, loop_s: float =
         v = step_vectors(sc, inputs)
         cfg = config_array(sc)
         b = sc.initial.n_balls
-        init = np.zeros((MAX_BALLS, 2))
-        init[:b] = sc.initial.arrays()[0]
+        init = _pad(sc.initial.arrays()[0], 2)
         meas, ticks = [], []
-        est_exp = []
-        ref_est = _python_estimates(sc, inputs)
-        for (t, ms, st), off, ill, e in zip(inputs, v["all_off"], v["ill_posed"], ref_est,
-                                            strict=True):
+        est_exp = [_pad(e, 4) for e in _python_estimates(sc, inputs)]
+        for (t, ms, st), off, ill in zip(inputs, v["all_off"], v["ill_posed"], strict=True):
             first = len(meas)
             for m in ms[:MAX_MEAS]:
-                pos = np.full((MAX_BALLS, 2), np.nan)
-                pos[:b] = np.asarray(m.positions_m, dtype=float).reshape(b, 2)
+                pos = _pad(np.asarray(m.positions_m, dtype=float).reshape(b, 2), 2, np.nan)
                 meas.append(f"{{{_d(m.capture_s)}, {int(m.frame_id)}, {_arr(pos)}, 0}}")
             ok, age = (-1, 0.0) if st is None else (int(bool(st.ok)),
                                                      float(st.last_ack_age_s))
             ticks.append(f"{{{_d(t)}, {_d(age)}, {first}, {min(len(ms), MAX_MEAS)}, {ok}, "
                          f"{int(off)}, {int(ill)}}}")
-            ee = np.zeros((MAX_BALLS, 4))
-            ee[:b] = e
-            est_exp.append(ee)
         n = len(ticks)
         o.append(f"static const double c_{name}_cfg[{cfg.size}] = {_arr(cfg, _d, 4)};")
         o.append(f"static const float c_{name}_init[{MAX_BALLS}][2] = {_arr(init)};")
