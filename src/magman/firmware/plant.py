@@ -1,25 +1,14 @@
 """The twin's plant in C (``firmware/src/plant.c``), double precision, from Python.
 
-``plant.c`` is :func:`magman.dynamics.simplified.simplified_advance_into` in
-C99 with the same IEEE operations in the same order (the simplified model:
-every surface kind, viscous friction, tilt, rolling resistance with its stop
-within a step, several balls with their attraction and contacts), so that it
-equals the compiled Python plant to rounding (``tests/test_plant_c.py``).  It
-is built into the host library beside the float32 controller core
-(:func:`magman.firmware.host.build_host_library`) and needs nothing of it:
-``magman_plant.h`` and ``plant.c`` are self-contained, for a plant-only build.
-
-Its parameters are one C structure, ``mm_plant_params_t``
-(:class:`CPlantParams`), filled here with :mod:`ctypes` from the very numbers
-a compiled model holds for a member (:func:`plant_params`:
-``model.fp[m]`` with the :data:`magman.layouts.FP` columns the plant reads in
-:func:`magman.member_steps.advance_one`, ``model.sp[m]``, ``model.coils[m, 0]``,
-``model.kind``).  A structure rather than a second field table beside
-``config_fields.toml``: the plant's parameters never cross a serial link as a flat
-array, its C caller (an FMU) sets the members directly, and the layout is checked
-against the compiled C (:func:`check_layout`) as the core's other structures are.
-
-Units: SI throughout; the arrays crossing into C are float64.
+``plant.c`` is :func:`magman.dynamics.simplified.simplified_advance_into` in C99
+with the same IEEE operations in the same order, so it equals the compiled Python
+plant to rounding (``tests/test_plant_c.py``).  It is built into the host library
+but needs nothing of the core (``magman_plant.h`` and ``plant.c`` are
+self-contained).  Its parameters are one C structure (:class:`CPlantParams`),
+filled from the numbers a compiled model holds for a member (:func:`plant_params`):
+a structure rather than a second field table, since they never cross a serial link
+and its C caller (an FMU) sets the members directly; :func:`check_layout` checks it
+against the compiled C.  Units: SI; the arrays crossing into C are float64.
 """
 
 from __future__ import annotations
@@ -50,6 +39,7 @@ EVENT_CODES = {0: None, 1: "left_surface", 2: "non_finite_state", -1: "bad_input
 """``mm_plant_advance``'s return codes (0..2 those of :data:`magman.dynamics.EVENTS`)."""
 
 _D = ctypes.c_double
+_DP = ctypes.POINTER(_D)
 
 
 class CPlantParams(ctypes.Structure):
@@ -80,12 +70,10 @@ def plant_library() -> ctypes.CDLL:
     with _lock:
         if _bound is None:
             lib = library()
-            dp = ctypes.POINTER(ctypes.c_double)
-            lib.mm_plant_advance.argtypes = [ctypes.POINTER(CPlantParams), dp, dp, ctypes.c_int,
-                                             ctypes.c_double, dp, ctypes.POINTER(ctypes.c_long)]
+            lib.mm_plant_advance.argtypes = [ctypes.POINTER(CPlantParams), _DP, _DP, ctypes.c_int,
+                                             _D, _DP, ctypes.POINTER(ctypes.c_long)]
             lib.mm_plant_advance.restype = ctypes.c_int
-            lib.mm_plant_surface_local.argtypes = [ctypes.POINTER(CPlantParams), ctypes.c_double,
-                                                   ctypes.c_double, dp]
+            lib.mm_plant_surface_local.argtypes = [ctypes.POINTER(CPlantParams), _D, _D, _DP]
             lib.mm_plant_sizeof_params.restype = ctypes.c_uint
             lib.mm_plant_offsets.argtypes = [ctypes.POINTER(ctypes.c_uint)]
             _bound = lib
@@ -144,15 +132,11 @@ def plant_params(fp: np.ndarray, sp: np.ndarray, coil_xy: np.ndarray, kind: int
     p = CPlantParams()
     p.kind = int(kind)
     p.n_coils = c.shape[0]
-    for i, v in enumerate(s):
-        p.surface[i] = float(v)
-    for k in range(c.shape[0]):
-        p.coil_xy[k][0] = float(c[k, 0])
-        p.coil_xy[k][1] = float(c[k, 1])
+    np.ctypeslib.as_array(p.surface)[:s.size] = s
+    np.ctypeslib.as_array(p.coil_xy)[:c.shape[0]] = c
     for name, col in _SCALARS:
         setattr(p, name, float(f[col]))
-    for i in range(3):
-        p.gravity[i] = float(f[FP.gx + i])
+    np.ctypeslib.as_array(p.gravity)[:] = f[FP.gx:FP.gx + 3]
     return p
 
 
@@ -164,12 +148,7 @@ def plant_params_of_model(model: Model, m: int = 0) -> CPlantParams:
 class CPlant:
     """The C plant of B balls with its scratch: advance a state a period at a time.
 
-    Parameters
-    ----------
-    params : CPlantParams
-        The constants (:func:`plant_params`).
-    n_balls : int
-        B.
+    ``params`` are the constants (:func:`plant_params`), ``n_balls`` B.
     """
 
     def __init__(self, params: CPlantParams, n_balls: int) -> None:
@@ -195,15 +174,14 @@ class CPlant:
         if wa.shape != (self.params.n_coils,):
             raise ParameterError(f"weights must have shape ({self.params.n_coils},), "
                                  f"got {wa.shape}")
-        dp = ctypes.POINTER(ctypes.c_double)
-        code = self.lib.mm_plant_advance(ctypes.byref(self.params), xs.ctypes.data_as(dp),
-                                         wa.ctypes.data_as(dp), self.n_balls, float(dt),
-                                         self.work.ctypes.data_as(dp), ctypes.byref(self.impacts))
+        code = self.lib.mm_plant_advance(ctypes.byref(self.params), xs.ctypes.data_as(_DP),
+                                         wa.ctypes.data_as(_DP), self.n_balls, float(dt),
+                                         self.work.ctypes.data_as(_DP), ctypes.byref(self.impacts))
         return xs, EVENT_CODES.get(code, f"code {code}")
 
     def surface_local(self, x: float, y: float) -> np.ndarray:
         """h [m], hx, hy [-], hxx, hxy, hyy [1/m] of the centre surface at (x, y) [m]."""
         out = np.zeros(6)
         self.lib.mm_plant_surface_local(ctypes.byref(self.params), float(x), float(y),
-                                        out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+                                        out.ctypes.data_as(_DP))
         return out
