@@ -20,12 +20,7 @@ __all__ = ["make_control_step"]
 
 
 def make_control_step(scenario: Any) -> Any:
-    """The scenario's control step, by ``[controller] backend`` (same interface each).
-
-    ``"python"``: :class:`ControlStep`; ``"c"``: the firmware core on the host
-    (:class:`magman.firmware.CControlStep`); ``"pil"``: the firmware in the
-    emulated microcontroller over its serial link (:class:`magman.firmware.PILControlStep`).
-    """
+    """The scenario's control step by ``[controller] backend``: "python", "c" or "pil"."""
     backend = getattr(scenario, "controller_backend", "python")
     # the firmware package (its layout table, ctypes bindings, the serial protocol) is
     # imported only by the runs that use it

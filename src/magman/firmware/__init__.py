@@ -1,39 +1,26 @@
 """The C99 firmware core (``firmware/``) from Python: build, binding, configuration.
 
-The firmware mirrors the Python control step in float32 (estimation ->
-control -> allocation, :mod:`magman.estimation`, :mod:`magman.control`,
-:mod:`magman.allocation`).  This package, one module per concept:
+The firmware mirrors the Python control step (:mod:`magman.estimation` ->
+:mod:`magman.control` -> :mod:`magman.allocation`) in float32.  One module per
+concept: :mod:`~magman.firmware.sources` (where the C sources are,
+:data:`FIRMWARE_DIR`, and their builds go, :func:`build_dir`);
+:mod:`~magman.firmware.layout` (the flat configuration's field table
+``firmware/config_fields.toml``, from which ``include/magman_cfg.h`` is generated);
+:mod:`~magman.firmware.configuration` (a scenario as that array, read off the
+objects the simulation builds: :func:`config_array`); :mod:`~magman.firmware.host`
+(the host shared library, built with the system C compiler on first use, and its
+:mod:`ctypes` binding); :mod:`~magman.firmware.plant` (the twin's plant in C,
+double precision, in the same library); :mod:`~magman.firmware.c_step`
+(:class:`CControlStep`, ``[controller] backend = "c"``);
+:mod:`~magman.firmware.tolerances` (the float32 error bounds of the test vectors
+:mod:`magman.firmware_vectors` generates); :mod:`~magman.firmware.cross` and
+:mod:`~magman.firmware.cycles` (the STM32F4 cross build, QEMU, a cycle bound of one
+step); :mod:`~magman.firmware.pil` (:class:`PILControlStep`, ``backend = "pil"``).
 
-* :mod:`~magman.firmware.sources`: where the C sources are (a wheel's
-  ``magman/_firmware`` or a checkout's ``firmware/``, :data:`FIRMWARE_DIR`) and
-  where their builds go (:func:`build_dir`);
-* :mod:`~magman.firmware.layout`: the flat configuration's layout, read from the
-  field table ``firmware/config_fields.toml``, from which the C header
-  ``include/magman_cfg.h`` (``MM_CFG_*``) is generated;
-* :mod:`~magman.firmware.configuration`: a :class:`magman.scenario.Scenario` as that
-  array (:func:`config_array`), read off the same Python objects the simulation
-  builds, so both sides share every parameter;
-* :mod:`~magman.firmware.host`: the host shared library (compiled with the system
-  C compiler on first use, no downloads) and its :mod:`ctypes` binding;
-* :mod:`~magman.firmware.plant`: the twin's plant in C, double precision
-  (``src/plant.c``, the simplified model equal to the compiled Python plant to
-  rounding), in the same host library, with its own parameter structure;
-* :mod:`~magman.firmware.c_step`: the C step behind the Python step's interface
-  (:class:`CControlStep`, ``[controller] backend = "c"``);
-* :mod:`~magman.firmware.tolerances`: the float32 error bounds of the test
-  vectors (which :mod:`magman.firmware_vectors` generates from closed-loop runs,
-  above the loops);
-* :mod:`~magman.firmware.cross` and :mod:`~magman.firmware.cycles`: the cross
-  build for the STM32F4, QEMU, and a cycle bound of one step;
-* :mod:`~magman.firmware.pil`: processor in the loop (:class:`PILControlStep`,
-  ``backend = "pil"``).
-
-Every name is importable from ``magman.firmware`` as before the split (the
-vectors' names warn: they moved to :mod:`magman.firmware_vectors`).  The
-module-level :data:`FIRMWARE_DIR` and :data:`PACKAGED` here are copies: to move
-the sources (a test does), set them on :mod:`magman.firmware.sources`.
-
-Units: SI throughout, as in the Python; the arrays crossing into C are float32.
+Every name is importable from ``magman.firmware`` (the vectors' names warn: they
+moved to :mod:`magman.firmware_vectors`).  :data:`FIRMWARE_DIR` and :data:`PACKAGED`
+here are copies: to move the sources (a test does), set them on
+:mod:`magman.firmware.sources`.  Units: SI; the arrays crossing into C are float32.
 """
 
 from __future__ import annotations
@@ -124,9 +111,8 @@ __all__ = [
     "step_error_bounds", "trace_step", "weights_to_activations_c",
 ]
 
-# The test vectors come from closed-loop runs (simulate()), above the loops that import
-# this package's backends: they moved to magman.firmware_vectors.  The old names keep
-# working for one release and warn.
-__getattr__ = moved_names(__name__, dict.fromkeys(
-    ("QUICK_CASES", "STEP_CASES", "_inject_nan", "kernel_vectors", "recorded_inputs",
-     "step_case_scenario", "step_vectors", "write_vectors_c"), "magman.firmware_vectors"))
+# the vectors' old names (see magman.firmware_vectors) work for one release and warn
+_MOVED = dict.fromkeys(("QUICK_CASES", "STEP_CASES", "_inject_nan", "kernel_vectors",
+                        "recorded_inputs", "step_case_scenario", "step_vectors",
+                        "write_vectors_c"), "magman.firmware_vectors")
+__getattr__ = moved_names(__name__, _MOVED)

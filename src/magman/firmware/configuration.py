@@ -25,9 +25,7 @@ WIDTH = dict(CONFIG_FIELDS)
 def config_array(scenario: Any) -> np.ndarray:
     """The firmware's flat configuration (float64, CONFIG_SIZE) for a scenario.
 
-    Read off a Python :class:`magman.step.ControlStep` of the same scenario
-    (estimator, controller, allocation, supervisor and its motion limits), so
-    both steps share every number.
+    Read off a Python :class:`magman.step.ControlStep` of the same scenario.
 
     Raises
     ------
@@ -46,14 +44,12 @@ def config_array(scenario: Any) -> np.ndarray:
                              f"got {b}")
     if k > MAX_COILS:
         raise ParameterError(f"coils: the firmware takes up to {MAX_COILS} coils, got {k}")
-    est_kind = scenario.estimator.kind
-    if est_kind not in ESTIMATOR_KINDS:
-        raise ParameterError(f"estimator.kind = {est_kind!r} is not in the firmware "
-                             f"(it has {sorted(ESTIMATOR_KINDS)})")
-    ctrl_kind = scenario.controller_kind
-    if ctrl_kind not in CONTROLLER_KINDS:
-        raise ParameterError(f"controller.kind = {ctrl_kind!r} is not in the firmware "
-                             f"(it has {sorted(CONTROLLER_KINDS)})")
+    est_kind, ctrl_kind = scenario.estimator.kind, scenario.controller_kind
+    for key, kind, kinds in (("estimator", est_kind, ESTIMATOR_KINDS),
+                             ("controller", ctrl_kind, CONTROLLER_KINDS)):
+        if kind not in kinds:
+            raise ParameterError(f"{key}.kind = {kind!r} is not in the firmware "
+                                 f"(it has {sorted(kinds)})")
     ref = ControlStep(scenario)
     surface_c = ref.surface
     if surface_c.kind not in (PLANE, FLAT_ARC):

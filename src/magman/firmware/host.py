@@ -1,15 +1,10 @@
 """The firmware's host build: compile ``firmware/src`` into a shared library, bind it.
 
-The host library is compiled with the system C compiler on first use
-(``firmware/Makefile``'s flags: C99, warnings as errors; no downloads) into
-:func:`magman.firmware.sources.build_dir`, and bound with :mod:`ctypes`: the
-structures the C functions take and return (:class:`CCommand`,
-:class:`CMeasurement`, :class:`CAllocParams`, :class:`CAllocResult`, whose
-layouts ``tests/test_firmware_layout.py`` checks member by member against the
-compiled C), the kernels (:func:`gain_matrix_c`, :func:`weights_to_activations_c`)
-and the allocation (:class:`CAllocator`).  Arrays crossing into C are float32.
-The same library holds the twin's plant in double precision (``src/plant.c``,
-:data:`PLANT_SOURCES`), bound in :mod:`magman.firmware.plant`.
+Compiled with the system C compiler on first use (the Makefile's flags: C99,
+warnings as errors) into :func:`magman.firmware.sources.build_dir`; bound with
+:mod:`ctypes` (structures whose layouts ``tests/test_firmware_layout.py`` checks
+against the compiled C; arrays crossing into C are float32).  The same library
+holds the twin's plant (:data:`PLANT_SOURCES`, bound in :mod:`magman.firmware.plant`).
 """
 
 from __future__ import annotations
@@ -31,8 +26,7 @@ C_SOURCES = ("coilfield.c", "allocation.c", "surface.c", "estimation.c", "contro
              "step.c", "supervisor.c", "configure.c")
 """The core's C files in ``firmware/src`` (the Makefile's SRCS)."""
 PLANT_SOURCES = ("plant.c", "random.c")
-"""The twin's plant in double precision (the Makefile's PLANT_SRCS, :mod:`magman.firmware.plant`):
-built into the host library beside the core, never into the controller device."""
+"""The twin's plant (the Makefile's PLANT_SRCS): in the host library, never in the device."""
 HEADERS = ("magman_fw.h", HEADER_NAME, "magman_plant.h", "magman_random.h",
            "magman_normal_tables.h")
 """The headers in ``firmware/include``."""

@@ -1,12 +1,8 @@
 """Where the firmware's C sources are, and where their builds go.
 
-The C sources ship inside the package: a wheel installs them as
-``magman/_firmware`` (``src``, ``include``, ``tests``, ``target``, ``Makefile``,
-``config_fields.toml``, ``vectors/generate.py``), so the C backend (software in
-the loop) and the PIL backend (with ``arm-none-eabi-gcc`` and
-``qemu-system-arm``) work from ``pip install``.  In a source checkout (an
-editable install) they are the checkout's ``firmware/``.  :data:`FIRMWARE_DIR`
-is the one that exists, the package's first.
+A wheel installs the C sources as ``magman/_firmware`` (so the C and PIL
+backends work from ``pip install``); in a source checkout they are its
+``firmware/``.  :data:`FIRMWARE_DIR` is the one that exists, the package's first.
 
 Build outputs (the host shared library, the cross builds) never go into an
 installed package, which may be read-only.  :func:`build_dir` is, in order:
@@ -19,9 +15,8 @@ installed package, which may be read-only.  :func:`build_dir` is, in order:
    hex digits of the SHA-256 of the sources: two installed versions never share
    a build, and a reinstall of the same sources reuses it.
 
-The other modules of :mod:`magman.firmware` read :data:`FIRMWARE_DIR` and
-:data:`PACKAGED` from this module at call time, so setting them here (a test
-does) moves every build.
+The other modules read :data:`FIRMWARE_DIR` and :data:`PACKAGED` from here at
+call time, so setting them here (a test does) moves every build.
 """
 
 from __future__ import annotations
@@ -33,8 +28,7 @@ from pathlib import Path
 
 from magman.params import ParameterError
 
-# This file is magman/firmware/sources.py: the package is parents[1], a checkout's
-# root (above src/) parents[3].
+# magman/firmware/sources.py: the package is parents[1], a checkout's root parents[3]
 _HERE = Path(__file__).resolve()
 _PACKAGED_DIR = _HERE.parents[1] / "_firmware"
 _CHECKOUT_DIR = _HERE.parents[3] / "firmware"
@@ -58,12 +52,7 @@ def sources_hash() -> str:
 
 
 def build_dir() -> Path:
-    """The directory the firmware's build outputs go to (see the module docstring).
-
-    ``$MAGMAN_FIRMWARE_BUILD`` if set; else a writable checkout's ``firmware/build``;
-    else ``$XDG_CACHE_HOME/magman/firmware/<sources_hash()>`` (default ``~/.cache``),
-    never the installed package's directory.
-    """
+    """The directory the firmware's build outputs go to (see the module docstring)."""
     env = os.environ.get(BUILD_DIR_ENV)
     if env:
         return Path(env).expanduser().resolve()
