@@ -18,6 +18,7 @@ import math
 import tomllib
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -76,8 +77,9 @@ def step_vectors(scenario: Any, inputs: list[tuple[float, list, Any]]) -> dict[s
 
     ``inputs``: per tick (t_s, delivered measurements, driver status or None).
     Returns arrays: ``t`` (N,), ``expected`` (N, K) activations, ``tol`` (N, K),
-    ``all_off`` (N,), ``ill_posed`` (N,) (a branch of the control law within the
-    error bounds: tolerance 1, see :func:`step_error_bounds`), and the inputs.
+    ``estimate`` (N, B, 4), ``all_off`` (N,), ``ill_posed`` (N,) (a branch of the
+    control law within the error bounds: tolerance 1, see
+    :func:`step_error_bounds`), and the inputs.
     """
     ref = ControlStep(scenario)
     p = scenario.platform
@@ -89,12 +91,14 @@ def step_vectors(scenario: Any, inputs: list[tuple[float, list, Any]]) -> dict[s
     n, k = len(inputs), ref.n_coils
     expected = np.zeros((n, k))
     tol = np.zeros((n, k))
+    estimate = np.zeros((n, scenario.initial.n_balls, 4))
     all_off = np.zeros(n, dtype=bool)
     ill = np.zeros(n, dtype=bool)
     ambiguous = False
     for i, (t, meas, status) in enumerate(inputs):
         cmd = ref.step(t, meas, driver_status=status)
         expected[i] = cmd.activations
+        estimate[i] = cmd.estimate
         all_off[i] = cmd.all_off
         if cmd.all_off:
             continue
@@ -113,23 +117,16 @@ def step_vectors(scenario: Any, inputs: list[tuple[float, list, Any]]) -> dict[s
         tol[i] = _allocation_activation_tol(ref.allocator, p.coils, pos, cmd.force_desired,
                                             cmd.activations, lam, df, dx)
     return {"t": np.array([x[0] for x in inputs]), "expected": expected, "tol": tol,
-            "all_off": all_off, "ill_posed": ill, "inputs": inputs,
+            "estimate": estimate, "all_off": all_off, "ill_posed": ill, "inputs": inputs,
             "bounds": {"dx_m": dx, "dv_m_s": dv, "df_n": df}}
 
 
 def recorded_inputs(scenario: Any) -> list[tuple[float, list, Any]]:
     """Per-tick (t_s, delivered measurements, driver status) of a Python simulation."""
-    class _Rec:
-        def __init__(self) -> None:
-            self.ticks: list[tuple[float, list, Any]] = []
-
-        def tick(self, k: int, t: float, delivered: list, status: Any, cmd: Any,
-                 *truth: Any) -> None:
-            self.ticks.append((t, list(delivered), status))
-
-    rec = _Rec()
-    simulate(scenario, recorder=rec)
-    return rec.ticks
+    ticks: list[tuple[float, list, Any]] = []
+    simulate(scenario, recorder=SimpleNamespace(
+        tick=lambda k, t, delivered, status, *rest: ticks.append((t, list(delivered), status))))
+    return ticks
 
 
 def kernel_vectors(scenario: Any, seed: int = 11, loop_s: float = 1.2,
@@ -325,7 +322,7 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES, loop_s: float =
         b = sc.initial.n_balls
         init = _pad(sc.initial.arrays()[0], 2)
         meas, ticks = [], []
-        est_exp = [_pad(e, 4) for e in _python_estimates(sc, inputs)]
+        est_exp = [_pad(e, 4) for e in v["estimate"]]
         for (t, ms, st), off, ill in zip(inputs, v["all_off"], v["ill_posed"], strict=True):
             first = len(meas)
             for m in ms[:MAX_MEAS]:
@@ -355,9 +352,3 @@ def write_vectors_c(path: str | Path, cases: tuple = STEP_CASES, loop_s: float =
     o.append(f"const vec_case_t v_cases[{len(names)}] = {{\n" + ",\n".join(names) + "};")
     Path(path).write_text("\n".join(o) + "\n")
     return counts
-
-
-def _python_estimates(scenario: Any, inputs: list[tuple[float, list, Any]]) -> np.ndarray:
-    """The Python ControlStep's estimate (N, B, 4) on the recorded inputs."""
-    ref = ControlStep(scenario)
-    return np.array([ref.step(t, ms, driver_status=st).estimate for t, ms, st in inputs])
