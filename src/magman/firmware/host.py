@@ -139,15 +139,12 @@ def library() -> ctypes.CDLL:
     with _lock:
         if _lib is None:
             lib = ctypes.CDLL(str(build_host_library()))
-            fp = ctypes.POINTER(ctypes.c_float)
-            vp = ctypes.c_void_p
-            ci, cf = ctypes.c_int, ctypes.c_float
-            dp = ctypes.POINTER(ctypes.c_double)
+            fp, dp = ctypes.POINTER(ctypes.c_float), ctypes.POINTER(ctypes.c_double)
+            vp, ci, cf, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_float, ctypes.c_double
             lib.mm_configure.argtypes = [vp, dp, ci]
             lib.mm_configure.restype = ci
             for name in ("mm_sizeof_step", "mm_sizeof_alloc_ws", "mm_sizeof_command"):
                 getattr(lib, name).restype = ctypes.c_uint
-            cd = ctypes.c_double
             lib.mm_step_reset.argtypes = [vp, cd, fp]
             lib.mm_step.argtypes = [vp, cd, ctypes.POINTER(CMeasurement), ci, ci, cd,
                                     ctypes.POINTER(CCommand)]
