@@ -86,11 +86,8 @@ def trace_step(elf: Path, timeout_s: float = 600.0) -> dict[str, Any]:
 
     nm = subprocess.run(["arm-none-eabi-nm", "-n", str(elf)], capture_output=True, text=True,
                         check=True).stdout
-    syms = []
-    for line in nm.splitlines():
-        p = line.split()
-        if len(p) >= 3 and p[1] in "tTwW":
-            syms.append((int(p[0], 16) & ~1, p[2]))
+    syms = [(int(p[0], 16) & ~1, p[2]) for p in map(str.split, nm.splitlines())
+            if len(p) >= 3 and p[1] in "tTwW"]
     addr = {n: a for a, n in syms}
     begin, end = addr["vec_marker_begin"], addr["vec_marker_end"]
     if not returns_ok(addr):

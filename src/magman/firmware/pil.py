@@ -23,10 +23,7 @@ from magman.measurement import Command
 from magman.params import ParameterError
 from magman.protocol import CobsStream, ProtocolError, cobs_encode_frame, crc32, encode_frame
 
-# The controller device's serial messages (docs/protocol.md, "Controller device"):
-# frames as every magman frame (magic, version, type, flags, seq, payload, CRC-32),
-# COBS-encoded and 0x00-delimited on the serial line.
-
+# message types: frames as every magman frame, COBS-encoded and 0x00-delimited on the line
 MSG_MEASUREMENT = 0x05
 MSG_CONFIG = 0x06
 MSG_STEP = 0x07
