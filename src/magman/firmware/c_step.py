@@ -44,6 +44,11 @@ class ReferenceFlag:
         return np.zeros((1, 2)) if self.has_reference else None
 
 
+def _balls(a: Any, b: int, width: int) -> np.ndarray:
+    """The first ``b`` balls' rows (b, width), float64, of a C per-ball array."""
+    return np.ctypeslib.as_array(a)[:width * b].reshape(b, width).astype(float)
+
+
 class FirmwareStep:
     """What the C and the PIL step share: the configuration, fault counts, positions."""
 
@@ -128,13 +133,9 @@ class CControlStep(FirmwareStep):
         self.lib.mm_step(self._mem, float(t_s), self._meas, len(ms), ok, age, ctypes.byref(c))
         faults = self._count_faults(c.faults)
         self.ticks += 1
-
-        def balls(a: Any, width: int) -> np.ndarray:  # (B, width) float64 of a per-ball array
-            return np.ctypeslib.as_array(a)[:width * b].reshape(b, width).astype(float)
-
+        u = np.ctypeslib.as_array(c.activations)[:self.n_coils].astype(float)
         return Command(
-            t_s=float(t_s), activations=np.ctypeslib.as_array(c.activations)[:self.n_coils]
-            .astype(float), estimate=balls(c.estimate, 4),
-            force_desired=balls(c.force_desired, 2), force_model=balls(c.force_model, 2),
+            t_s=float(t_s), activations=u, estimate=_balls(c.estimate, b, 4),
+            force_desired=_balls(c.force_desired, b, 2), force_model=_balls(c.force_model, b, 2),
             all_off=bool(c.all_off), faults=tuple(sorted(faults)),
-            reference=balls(c.reference, 2) if self.controller.has_reference else None)
+            reference=_balls(c.reference, b, 2) if self.controller.has_reference else None)
