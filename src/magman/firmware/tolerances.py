@@ -105,16 +105,13 @@ def allocation_tolerance(G: np.ndarray, F: np.ndarray, w: np.ndarray, ub: np.nda
     r = F - G[:, up] @ ub[up]
     dr = math.sqrt(m) * dF + float(np.linalg.norm(dG[:, up] @ ub[up]))
     c = K + m + 2
-    if ns <= m:
-        # primal: H = G_S^T G_S + lam I has the problem's own conditioning
+    if ns <= m:  # primal: H has the problem's own conditioning
         H = Gs.T @ Gs + lam * np.eye(ns)
         ev = np.linalg.eigvalsh(H)
         hinv = 1.0 / float(ev[0])
         bound = hinv * (ngs * dr + ndgs * float(np.linalg.norm(e)) + 2 * ngs * ndgs * nw) + \
             c * U32 * float(ev[-1]) * hinv * nw
-    else:
-        # dual: w_S = G_S^T M^-1 r, M = lam I + G_S G_S^T (m x m, full rank here):
-        # |dw| <= |dG_S| |M^-1| |r| + |G_S| |M^-1| (2 |G_S| |dG_S| |M^-1| |r| + |dr|)
+    else:  # dual: M = lam I + G_S G_S^T (m x m) is full rank here
         M = lam * np.eye(m) + Gs @ Gs.T
         ev = np.linalg.eigvalsh(M)
         minv = 1.0 / float(ev[0])
