@@ -59,12 +59,14 @@ class Detection:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN becomes None)."""
-        def num(x: float) -> float | None:
-            return None if not math.isfinite(x) else float(x)
-
         return {"found": bool(self.found), "label": int(self.label),
-                "u": num(self.centre_px[0]), "v": num(self.centre_px[1]),
-                "radius_px": num(self.radius_px), "confidence": float(self.confidence)}
+                "u": _json_num(self.centre_px[0]), "v": _json_num(self.centre_px[1]),
+                "radius_px": _json_num(self.radius_px), "confidence": float(self.confidence)}
+
+
+def _json_num(x: float) -> float | None:
+    """``float(x)``, or None (JSON has no NaN or infinity) if ``x`` is not finite."""
+    return None if not math.isfinite(x) else float(x)
 
 
 _new = object.__new__

@@ -1,19 +1,10 @@
 """Pixel classification by colour lookup table: frame windows and the coarse grid (compiled).
 
-The detectors' innermost loops (:mod:`.projection`, :mod:`.tracking`): every
-pixel's RGB indexes the classifier's lookup table
-(:class:`~magman.vision.colour.ColourClassifier`, ``bits`` per channel), and a
-pixel is 1 where the table gives the wanted label.
-
-* :func:`classify_window` -- a square window of the frame into a binary buffer,
-  with its row and column projections;
-* :func:`classify_annulus` -- only a ring of such a window (tracking, where the
-  interior of a well-predicted ball need not be looked at);
-* :func:`coarse_labels` -- the labels of every ``step``-th pixel in both
-  directions (the coarse full-frame pass), on the grid :func:`coarse_grid_size`.
-
-All indices are unsigned where the frame is read, so that numba skips the
-negative-index test on every access; no allocation.
+The detectors' innermost loops: every pixel's RGB indexes the lookup table of
+a :class:`~magman.vision.colour.ColourClassifier` (``bits`` per channel), and
+a pixel is 1 where the table gives the wanted label.  Indices are unsigned
+where the frame is read, so numba skips the negative-index test on every
+access; no allocation.
 """
 
 from __future__ import annotations
@@ -118,11 +109,9 @@ def classify_annulus(img: np.ndarray, lut: np.ndarray, bits: int, label: int,
     """Like :func:`classify_window`, but only the ring r_in < d <= r_out around the window
     centre is looked at: inside it buf = 1 (assumed ball), outside buf = 0.
 
-    For tracking: if the prediction is within ``e`` px of the ball's centre,
-    the ball's outline lies between r - e and r + e of the window centre, so
-    neither its interior nor the window's corners need classifying.  ``rows``
-    gets each row's count (assumed pixels included).  Returns the count of
-    *looked-at* pixels that have the label.
+    For tracking: a prediction within ``e`` px of the centre puts the outline
+    between r - e and r + e.  ``rows`` gets each row's count (assumed pixels
+    included).  Returns the count of *looked-at* pixels that have the label.
     """
     x0, y0, size = window
     sh = np.uint64(8 - bits)

@@ -1,28 +1,23 @@
 """The thesis's detector: row and column projections filtered by the ball's secant mask.
 
 Sec 4.1 (after [11]): classify every pixel by colour, sum the binary image along
-rows and along columns, correlate each of the two profiles with the *secant
-mask* -- the number of pixels of a disc of the ball's radius in each row -- and
-take the maxima as the centre.  The correlation is a matched filter for a disc
-of the right size: false positives spread along the image (noise, another
-object) barely move its peak, and holes in the ball (highlights, scraped paint)
-lower it without moving it much.
+rows and along columns, correlate each profile with the *secant mask* (the
+pixels of a disc of the ball's radius in each row) and take the maxima as the
+centre.  This matched filter for a disc of the right size is barely moved by
+false positives spread along the image, and only lowered by holes in the ball.
 
-This implementation is coarse to fine, as the lab's tracker: the same method on
-every ``coarse_step``-th pixel in both directions (1/64 of the work for the
-default 8) gives the ball to within a few pixels, then the full-resolution
-projections are computed only in a window around it.  The integer peak is
-refined to sub-pixel (``subpixel``):
+Coarse to fine, as the lab's tracker: the same method on every
+``coarse_step``-th pixel (1/64 of the work for a step of 8) finds the ball to a
+few pixels, then full-resolution projections in a window around it.  The
+integer peak is refined to sub-pixel (``subpixel``):
 
 * ``"edge"`` (default): a least-squares (Coope) circle through the blob's
-  *outer boundary* -- the first and last classified pixel of every row and
-  column near the peak -- refitted without the points farther than 1.5 px
-  from the circle.  Holes inside the ball (the specular highlight, scraped
-  paint; the thesis names both as the main sources of false negatives, Sec
-  4.5) never reach the boundary, and paint spots that indent the limb are
-  dropped as outliers.  Mean error on rendered frames (15 mm ball, flat
-  region, all effects): 0.08 mm, against 0.12 mm ("filled"), 0.19 mm
-  ("parabola") and 0.31 mm ("centroid");
+  *outer boundary* (first and last classified pixel of every row and column
+  near the peak), refitted without the points farther than 1.5 px from it.
+  Holes inside the ball (highlight, scraped paint: the main false negatives,
+  Sec 4.5) never reach the boundary; spots indenting the limb are outliers.
+  Mean error on rendered frames (15 mm ball, flat region, all effects):
+  0.08 mm, against 0.12 mm ("filled"), 0.19 ("parabola"), 0.31 ("centroid");
 * ``"filled"``: centroid of the blob with every row and column filled between
   its ends (holes do not matter, limb indentations do);
 * ``"centroid"``: centroid of the raw profiles over the mask's support around
@@ -31,15 +26,11 @@ refined to sub-pixel (``subpixel``):
   its two neighbours (the classic choice).
 
 Confidence (0..1) = (fraction of the expected disc classified, out-of-frame
-parts counting as missing) x (1 - fraction of a thin ring just outside the disc
-classified).  The first factor drops for a partly hidden or cut ball, the second
-for a blob bigger than one ball, e.g. two touching balls of one colour whose
-profiles put the peak between them.  A ball is *found* when the confidence
-reaches ``min_confidence`` and at most ``max_outside`` of its disc lies outside
-the frame (the outline of a cut disc is incomplete).
-
-All per-pixel work is in compiled kernels; one call per frame, no allocation
-in the loop.
+parts missing) x (1 - fraction of a thin ring just outside it classified): the
+first drops for a partly hidden or cut ball, the second for a blob bigger than
+one ball (two touching balls of one colour).  A ball is *found* when the
+confidence reaches ``min_confidence`` and at most ``max_outside`` of its disc
+lies outside the frame.  One compiled call per frame, no allocation in it.
 """
 
 from __future__ import annotations
@@ -98,13 +89,11 @@ def secant_mask(radius_px: float) -> np.ndarray:
 
 @nb.njit(cache=True)
 def profile_peak(p: np.ndarray, lo: int, hi: int, n: int, mask: np.ndarray, mode: int) -> float:
-    """Sub-pixel position of the correlation peak of profile ``p[:n]`` with ``mask``.
+    """Sub-pixel position (float index, NaN if all zero) of the correlation peak of ``p[:n]``
+    with ``mask`` among the centres lo..hi-1.
 
-    Candidate centres are the indices lo..hi-1 (clipped to the profile).
-    Returns the centre as a float index into ``p``, NaN if the correlation is
-    zero everywhere.  ``mode`` 1: centroid of ``p`` over the mask's support
-    around the integer peak; 0: vertex of the parabola through the peak's
-    correlation and its neighbours.
+    ``mode`` 1: centroid of ``p`` over the mask's support around the integer
+    peak; 0: vertex of the parabola through the peak and its neighbours.
     """
     k = (mask.shape[0] - 1) // 2
     lo = max(lo, 0)
@@ -185,18 +174,14 @@ def disc_support(buf: np.ndarray, window: tuple[int, int, int], u: float, v: flo
     """Evidence for a disc of radius ``r`` at (u, v) in a classified window.
 
     ``window`` = (x0, y0, size) as for :func:`classify_window`; ``frame`` =
-    (width, height) of the image [px].
-
-    All counts are over every ``row_step``-th row (2 halves the work and
-    leaves the fractions' expectation unchanged).
-
-    Writes into ``out``: [F_AREA] fraction of the pixel centres with
-    ``r_inner`` < distance <= r that are classified (the whole disc when
-    r_inner < 0; pixels outside the frame count as missing), [F_RING] fraction
-    of the in-frame, in-window pixels with r + 2 < distance <= r + 2 + ring
-    that are classified, [F_OUT] fraction of the disc's pixels outside the
-    frame, [F_R] the equivalent radius sqrt(n / pi) of the n classified pixels
-    counted for F_AREA (meaningful for the whole disc).
+    (width, height) [px].  Counts are over every ``row_step``-th row (2 halves
+    the work, the fractions' expectation unchanged).  Writes into ``out``:
+    [F_AREA] fraction of the pixel centres with ``r_inner`` < distance <= r that
+    are classified (the whole disc when r_inner < 0; pixels outside the frame
+    count as missing), [F_RING] fraction of the in-frame, in-window pixels with
+    r + 2 < distance <= r + 2 + ring that are classified, [F_OUT] fraction of
+    the disc's pixels outside the frame, [F_R] the equivalent radius
+    sqrt(n / pi) of the n classified pixels counted for F_AREA.
     """
     x0, y0, size = window
     width, height = frame
@@ -245,12 +230,11 @@ def disc_support(buf: np.ndarray, window: tuple[int, int, int], u: float, v: flo
 @nb.njit(cache=True)
 def coope_fit(pts: np.ndarray, w: np.ndarray, n: int, u0: float, v0: float
               ) -> tuple[float, float, float]:
-    """Least-squares circle through weighted points (Coope's linear fit).
+    """Least-squares circle through weighted points (Coope's linear fit): centre (u, v), radius.
 
-    Minimises sum w_i (x_i^2 + y_i^2 + D x_i + E y_i + F)^2, linear in (D, E,
-    F), in coordinates relative to (u0, v0) for conditioning.  Returns the
-    centre (u, v) and radius [px]; NaN if fewer than 3 points have weight or
-    they are collinear.
+    Minimises sum w_i (x_i^2 + y_i^2 + D x_i + E y_i + F)^2 in coordinates
+    relative to (u0, v0) (conditioning); NaN if fewer than 3 weighted or
+    collinear points.
     """
     sxx = 0.0
     sxy = 0.0
@@ -302,14 +286,12 @@ def chord_ends(buf: np.ndarray, rows: np.ndarray, size: int, iu: int, iv: int, k
                pts: np.ndarray) -> tuple[int, float, float, float, float]:
     """Outer boundary of the blob around (iu, iv): first and last pixel of every row and column.
 
-    Rows and columns within ``k`` of the integer centre (window coordinates)
-    are scanned inwards from ``k`` away, so holes inside the blob
-    (highlights, paint spots) never matter; ``rows`` holds the classified
-    count of every window row (to skip empty ones).  Writes the two end pixels
-    of every row and column into ``pts`` (window coordinates) and returns
-    (n_points, u_rows, v_rows, u_cols, v_cols): the centroid of the blob with
-    every row filled between its ends (chord mid-points weighted by length;
-    row profile of the chord lengths) and the same with columns filled.
+    Rows and columns within ``k`` of the integer centre are scanned inwards
+    from ``k`` away, so holes inside the blob never matter; ``rows`` holds each
+    window row's classified count (empty ones are skipped).  Writes the end
+    pixels into ``pts`` (window coordinates) and returns (n_points, u_rows,
+    v_rows, u_cols, v_cols): the centroid of the blob with every row filled
+    between its ends, and the same with columns filled.
     """
     n = 0
     jlo = max(iu - k, 0)
@@ -383,11 +365,9 @@ def edge_circle(pts: np.ndarray, w: np.ndarray, n: int, u0: float, v0: float, r:
     """Coope circle through boundary points, fitted twice without the outliers.
 
     Starts from the circle of radius ``r`` at (u0, v0): points farther than
-    ``first_tol`` px from it get weight 0 (indentations by paint spots at the
-    limb, stray pixels), the circle is fitted, and the selection and fit are
-    repeated with ``tol``.  Returns (u, v, radius, rms, n_inliers), with the
-    inliers (weight 1) and their RMS distance [px] those of the second
-    selection.
+    ``first_tol`` px from it get weight 0 (limb indentations, stray pixels), the
+    circle is fitted, and selection and fit are repeated with ``tol``.  Returns
+    (u, v, radius, rms, n_inliers) of the second selection (inliers weight 1).
     """
     cu = u0
     cv = v0
@@ -423,12 +403,11 @@ def window_projection(img: np.ndarray, lut: np.ndarray, bits: int, ball: tuple, 
     [px], the ball's radius [px] and its secant mask; ``scratch`` = (buf, pu,
     pv, pts, wts), the window buffers.
 
-    The window is (2 half + 1)^2 pixels and the correlation peak is searched
-    within ``half - K`` of its centre (K the mask's half-length).  If the peak
-    lands more than half that margin from the window centre, the window is
-    re-centred once so that the disc and its ring are inside it.  The integer
-    peak is refined according to ``mode`` (see SUBPIXEL_MODES).  Fills ``out``
-    (N_FIELDS): OK = 1 if a disc was located at all (confidence decides "found").
+    The window is (2 half + 1)^2 pixels, the peak searched within ``half - K``
+    of its centre (K the mask's half-length); a peak farther than half that
+    margin re-centres the window once.  The peak is refined by ``mode``
+    (SUBPIXEL_MODES).  Fills ``out`` (N_FIELDS): OK = 1 if a disc was located
+    at all (confidence decides "found").
     """
     label, half, r, mask = ball
     buf, pu, pv, pts, wts = scratch
@@ -541,13 +520,25 @@ def _padded_masks(radii: Sequence[float]) -> tuple[np.ndarray, int]:
     return out, k
 
 
+def _check_step(coarse_step: int, radii: np.ndarray, subpixel: str) -> None:
+    # the option checks ProjectionDetector and TrackingDetector share
+    if isinstance(coarse_step, bool) or not isinstance(coarse_step, int) \
+            or not 1 <= coarse_step <= 16:
+        raise ParameterError(f"coarse_step must be an integer in 1..16, got {coarse_step!r}")
+    if coarse_step > 0.5 * radii.min():
+        raise ParameterError(f"coarse_step = {coarse_step} px is too coarse for a ball of "
+                             f"radius {radii.min():g} px (needs <= radius / 2)")
+    if subpixel not in SUBPIXEL_MODES:
+        raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
+                             f"got {subpixel!r}")
+
+
 class ProjectionDetector(Detector):
     """One ball per colour class, by the thesis's projection method (Sec 4.1).
 
     Parameters
     ----------
     classifier : ColourClassifier
-        Colour rules and their lookup table.
     radius_px : float or sequence of float
         Expected apparent ball radius [px], one for all classes or one per class
         in ``colours``.
@@ -569,7 +560,7 @@ class ProjectionDetector(Detector):
         Largest fraction of the disc allowed outside the frame.
     min_fill : float
         A class with fewer classified pixels than ``min_fill`` x the disc area is
-        absent (fast exit before any window work).
+        absent (no window work).
     """
 
     def __init__(self, classifier: ColourClassifier, radius_px: float | Sequence[float],
@@ -595,19 +586,11 @@ class ProjectionDetector(Detector):
             # the coarse peak is good to about a quarter of the step; a miss re-centres
             # the window once (window_projection), so 5/8 of the step is ample
             margin_px = max(6, math.ceil(0.625 * coarse_step))
-        if isinstance(coarse_step, bool) or not isinstance(coarse_step, int) \
-                or not 1 <= coarse_step <= 16:
-            raise ParameterError(f"coarse_step must be an integer in 1..16, got {coarse_step!r}")
-        if coarse_step > 0.5 * radii.min():
-            raise ParameterError(f"coarse_step = {coarse_step} px is too coarse for a ball of "
-                                 f"radius {radii.min():g} px (needs <= radius / 2)")
+        _check_step(coarse_step, radii, subpixel)
         if isinstance(margin_px, bool) or not isinstance(margin_px, int) \
                 or 2 * margin_px < coarse_step:
             raise ParameterError(f"margin_px must be an integer >= coarse_step / 2, got "
                                  f"{margin_px!r}")
-        if subpixel not in SUBPIXEL_MODES:
-            raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
-                                 f"got {subpixel!r}")
         self.min_confidence = check_range("min_confidence", min_confidence, 0.0, 1.0)
         self.max_outside = check_range("max_outside", max_outside, 0.0, 1.0)
         self.min_fill = check_range("min_fill", min_fill, 0.0, 1.0)

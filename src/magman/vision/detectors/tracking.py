@@ -1,34 +1,23 @@
 """Several balls, of different colours or of one colour, tracked from frame to frame.
 
-The tracker keeps, per ball, the last centre and the velocity in pixels per
-frame and looks for the ball only in a window around the constant-velocity
-prediction, at full resolution (a few thousand pixels per ball instead of the
-frame's 307 200).  Balls it has lost (or never seen) are searched in the whole
-frame on a coarse grid of every ``coarse_step``-th pixel, as the lab's tracker
-does, and then located in a window around the coarse hit.
+Per ball the tracker keeps the last centre and the velocity [px/frame] and
+looks only in a full-resolution window around the constant-velocity prediction
+(a few thousand pixels instead of the frame's 307 200).  Balls lost (or never
+seen) are searched on a coarse grid of every ``coarse_step``-th pixel, as the
+lab's tracker does, then located in a window around the coarse hit.
 
-Inside a window:
+Inside a window, a ball whose colour no ball near it shares is located as in
+:mod:`.projection`; balls of one colour close enough to share a window are
+separated on the window's *border pixels*: RANSAC over circles of the known
+radius through pairs of them, centres near the prediction, then a Coope circle
+fit to the inliers.  Balls located earlier in the frame are erased from later
+windows, so each ball is claimed once.
 
-* a ball whose colour no other ball near it shares is located by the
-  projection method of :mod:`.projection` (correlation with the secant mask,
-  then a circle fitted to the blob's outer boundary);
-* balls of one colour that are close enough to share a window (touching, or
-  about to) are separated on the *border pixels* of the classified window:
-  RANSAC over circles of the known radius through pairs of border pixels,
-  restricted to centres near the prediction, then a least-squares (Coope)
-  circle fit to the inliers.  Balls already located in the frame are erased
-  from later windows, so each physical ball is claimed once.
-
-Confidence: for the projection path as in :mod:`.projection`; for the RANSAC
-path min(fraction of the disc classified, fraction of 32 angular sectors of
-the circle that hold inlier border pixels), so that a half-visible or
-half-hidden ball stays below the default threshold.
-
-Identity: a ball keeps its index while it is tracked.  Balls of one colour that
-are lost at the same time may swap indices when they are found again (nothing
-in the image tells them apart).
-
-Everything per frame is one compiled call that works in preallocated buffers.
+Confidence: as in :mod:`.projection`, or for RANSAC min(fraction of the disc
+classified, fraction of 32 angular sectors holding inlier border pixels), so a
+half-hidden ball stays below the default threshold.  A ball keeps its index
+while tracked; balls of one colour lost together may swap indices when found
+again.  One compiled call per frame, in preallocated buffers.
 """
 
 from __future__ import annotations
@@ -60,6 +49,7 @@ from magman.vision.detectors.projection import (
     F_V,
     N_FIELDS,
     SUBPIXEL_MODES,
+    _check_step,
     _padded_masks,
     chord_ends,
     disc_support,
@@ -88,11 +78,9 @@ def _xorshift(state: np.ndarray) -> int:
 def touch_window(img: np.ndarray, uc: float, vc: float, half: int) -> int:
     """Read one byte per cache line of the window around (uc, vc); returns their sum.
 
-    The window's rows are 1920 bytes apart in a 640 px frame, which defeats
-    the hardware prefetcher: classifying them pixel by pixel waits for each
-    line in turn.  These few independent loads bring all the lines of all the
-    balls' windows into the cache at once (the sum only keeps them from being
-    optimised away).
+    Rows 1920 bytes apart (640 px frame) defeat the hardware prefetcher; these
+    independent loads bring all windows' lines into the cache at once (the sum
+    only keeps them from being optimised away).
     """
     h = img.shape[0]
     w = img.shape[1]
@@ -151,13 +139,11 @@ def border_points(buf: np.ndarray, size: int, pts: np.ndarray) -> int:
 @nb.njit(cache=True)
 def ransac_circle(pts: np.ndarray, n: int, r: float, u0: float, v0: float, reach: float,
                   iters: int, tol: float, seed: int) -> tuple[float, float, int]:
-    """Best circle of known radius ``r`` through pairs of points, centred near (u0, v0).
+    """Best circle of known radius ``r`` through pairs of points, centred within ``reach`` of
+    (u0, v0): (u, v, score), score 0 if no admissible hypothesis was drawn.
 
-    Only centres within ``reach`` of (u0, v0) count.  Each draw of two points
-    at distance d (0.4 r <= d <= 2 r) gives the two centres on their bisector
-    at sqrt(r^2 - d^2/4) from the mid-point; a centre's score is the number
-    of points within ``tol`` of its circle.
-    Returns (u, v, score); score 0 if no admissible hypothesis was drawn.
+    Two points at distance d (0.4 r <= d <= 2 r) give two centres on their
+    bisector; a centre scores the points within ``tol`` of its circle.
     """
     state = np.empty(1, np.uint64)
     state[0] = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(1)
@@ -218,11 +204,10 @@ def window_ransac(img: np.ndarray, lut: np.ndarray, bits: int, ball: tuple, uc: 
                   ) -> None:
     """Locate one ball among same-coloured ones in the window around (uc, vc).
 
-    ``ball`` and ``scratch`` as for :func:`~.projection.window_projection` (the
-    mask is not used); ``ransac`` = (reach, iters, tol) as for
-    :func:`ransac_circle`.  Balls listed in ``erase`` = (erase_uv, erase_r,
-    n_erase) (already claimed, radii ``erase_r`` + 1.5 px) are removed from the
-    window first.  Fills ``out`` like :func:`~.projection.window_projection`.
+    ``ball``, ``scratch`` and ``out`` as for :func:`~.projection.window_projection`
+    (mask unused); ``ransac`` = (reach, iters, tol) of :func:`ransac_circle`.
+    The balls in ``erase`` = (erase_uv, erase_r, n_erase), already claimed, are
+    removed from the window first (radii ``erase_r`` + 1.5 px).
     """
     label, half, r, _ = ball
     reach, iters, tol = ransac
@@ -266,22 +251,16 @@ def window_track(img: np.ndarray, lut: np.ndarray, bits: int, ball: tuple, uc: f
                  vc: float, min_fill: float, e: float, scratch: tuple, out: np.ndarray) -> None:
     """Locate a ball near a good guess (uc, vc): outer boundary of the blob, circle fit.
 
-    ``ball`` and ``scratch`` as for :func:`~.projection.window_projection` (the
-    mask is not used).
+    ``ball``, ``scratch`` and ``out`` as for :func:`~.projection.window_projection`
+    (mask unused).  The tracker's fast path: no correlation (the prediction
+    places the disc inside the window); the filled blob's centroid from its
+    outer boundary starts :func:`edge_circle`.
 
-    The tracker's fast path: no correlation, since the prediction already
-    places the disc inside the window.  The outer boundary (first and last
-    classified pixel of every row and column, so interior holes never matter)
-    gives the filled blob's centroid as the start of :func:`edge_circle`.
-
-    With ``e`` > 0 the guess is trusted to be within e px of the centre: only
-    the ring r - e - 1.5 < d <= r + e + 3 around it is classified
-    (:func:`classify_annulus`, enough for the outline and the confidence ring
-    r + 2 .. r + 5), and confidence rests on the band between r - e - 1.5 and
-    r.  If the fit lands farther than e - 0.5 px from the guess (or, with
-    e <= 0, than a third of the margin from the window centre), the window is
-    re-centred on it and classified in full.  Fills ``out`` like
-    :func:`~.projection.window_projection`.
+    With ``e`` > 0 the guess is trusted to within e px: only the ring
+    r - e - 1.5 < d <= r + e + 3 is classified (:func:`classify_annulus`:
+    outline and confidence ring r + 2 .. r + 5), and confidence rests on the
+    band r - e - 1.5 .. r.  A fit farther than e - 0.5 px from the guess (with
+    e <= 0: a third of the margin) re-centres the window, classified in full.
     """
     label, half, r, _ = ball
     buf, pu, pv, pts, wts = scratch
@@ -579,7 +558,6 @@ class TrackingDetector(Detector):
     Parameters
     ----------
     classifier : ColourClassifier
-        Colour rules and their lookup table.
     balls : sequence of BallSpec
         The balls; several may share a colour class.  Detection ``label`` is the
         ball's index in this sequence.
@@ -594,13 +572,11 @@ class TrackingDetector(Detector):
     min_confidence, max_outside, min_fill : float
         As for :class:`~.projection.ProjectionDetector`.
     ransac : RansacParams, optional
-        The RANSAC separation of same-coloured balls (default ``RansacParams()``:
-        48 pairs, 1.5 px inlier band).
+        The RANSAC separation of same-coloured balls (default ``RansacParams()``).
     search_tries : int
         Coarse candidates tried per lost ball before giving up for this frame.
 
-    The parameters are fixed at construction (they are handed to the compiled
-    kernel once).
+    The parameters are fixed at construction (handed to the compiled kernel once).
     """
 
     def __init__(self, classifier: ColourClassifier, balls: Sequence[BallSpec],
@@ -618,17 +594,9 @@ class TrackingDetector(Detector):
                 raise ParameterError(f"ball colour class {b.colour} not in the classifier's "
                                      f"0..{classifier.n_classes - 1}")
         radii = np.array([b.radius_px for b in balls], dtype=float)
-        if isinstance(coarse_step, bool) or not isinstance(coarse_step, int) \
-                or not 1 <= coarse_step <= 16:
-            raise ParameterError(f"coarse_step must be an integer in 1..16, got {coarse_step!r}")
-        if coarse_step > 0.5 * radii.min():
-            raise ParameterError(f"coarse_step = {coarse_step} px is too coarse for a ball of "
-                                 f"radius {radii.min():g} px (needs <= radius / 2)")
+        _check_step(coarse_step, radii, subpixel)
         if isinstance(margin_px, bool) or not isinstance(margin_px, int) or margin_px < 2:
             raise ParameterError(f"margin_px must be an integer >= 2, got {margin_px!r}")
-        if subpixel not in SUBPIXEL_MODES:
-            raise ParameterError(f"subpixel must be one of {sorted(SUBPIXEL_MODES)}, "
-                                 f"got {subpixel!r}")
         ransac = RansacParams() if ransac is None else ransac
         if not isinstance(ransac, RansacParams):
             raise ParameterError(f"ransac must be a RansacParams, got {ransac!r}")
