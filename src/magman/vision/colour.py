@@ -1,20 +1,16 @@
 """Pixel colour classes from HSV rules, precomputed into an RGB lookup table.
 
-The lab's tracker (and the thesis's, Sec 4.1) classifies every pixel by its
-colour: a ball colour is a hue +- tolerance with a minimum saturation and a
-minimum value (brightness).  Converting every frame to HSV costs more than the
-whole detection, so the rule is evaluated *once* for every RGB colour and stored
-in a table ``rgb -> label``; a frame is then classified by one table look-up per
-pixel.
+As the lab's tracker (and the thesis's, Sec 4.1): a ball colour is a hue +-
+tolerance with a minimum saturation and value.  Converting every frame to HSV
+costs more than the whole detection, so the rule is evaluated *once* per RGB
+colour into a table ``rgb -> label``, one look-up per pixel.
 
-A full 256^3 table is 16 MiB.  With ``bits`` < 8 the table keeps only the top
-``bits`` of each channel (6 bits: 2^18 entries = 256 KiB, which stays in the
-L2 cache); every bin of 2^(8-bits) x 2^(8-bits) x 2^(8-bits) colours then gets
-one label, either the label of the bin's centre colour (``fill="centre"``, fast
-to build) or the label most of its colours have (``fill="majority"``, the
-smallest possible error for uniformly distributed colours).
-:meth:`ColourClassifier.table_error` measures what the quantisation costs
-against the exact rule, over all 2^24 colours and over the pixels of frames.
+A full 256^3 table is 16 MiB; with ``bits`` < 8 it keeps the top ``bits`` of
+each channel (6 bits: 256 KiB, L2-resident), and each bin gets the label of
+its centre colour (``fill="centre"``, fast to build) or of most of its colours
+(``fill="majority"``, least error for uniform colours).
+:meth:`ColourClassifier.table_error` and :meth:`~ColourClassifier.pixel_error`
+measure what the quantisation costs against the exact rule.
 
 HSV convention (as OpenCV's ``COLOR_RGB2HSV_FULL`` on float input): V = max(R,
 G, B) / 255, S = (max - min) / max, hue in degrees [0, 360) with red at 0,
@@ -78,8 +74,6 @@ class HueRule:
 
         Parameters
         ----------
-        name : str
-            Class name.
         rgb : sequence of 3 ints
             The colour (0-255 per channel), e.g. a ball's paint.
         hue_tol_deg : float
@@ -148,10 +142,9 @@ def hue_spread(rgb: Sequence[int], exposure: tuple[float, float] = EXPOSURE_RANG
     """Hue span of a paint under exposure and white-balance changes.
 
     The paint's DN are scaled by k in ``exposure`` and the red and blue gains
-    by 1 +- ``white_balance``, then clipped to 0-255, as a sensor does.  Adding
-    white (ambient light, a highlight) leaves the hue unchanged -- it keeps the
-    channel differences -- until a channel clips, so clipping and the light's
-    colour are what turn it.
+    by 1 +- ``white_balance``, then clipped to 0-255, as a sensor does (added
+    white keeps the hue until a channel clips: clipping and the light's colour
+    are what turn it).
 
     Returns
     -------
@@ -296,27 +289,10 @@ def _build_centre(rules: np.ndarray, bits: int, lut: np.ndarray) -> None:
 
 
 @nb.njit(cache=True)
-def _build_majority(rules: np.ndarray, bits: int, n_labels: int, lut: np.ndarray) -> None:
-    n = 1 << bits
-    w = 1 << (8 - bits)
-    votes = np.zeros(n_labels + 1, np.int64)
-    for i in range(n):
-        for j in range(n):
-            for k in range(n):
-                votes[:] = 0
-                for a in range(w):
-                    for b in range(w):
-                        for c in range(w):
-                            votes[_label_exact(float(i * w + a), float(j * w + b),
-                                               float(k * w + c), rules)] += 1
-                lut[(i * n + j) * n + k] = np.argmax(votes)
-
-
-@nb.njit(cache=True)
 def _coarse_from_fine(fine: np.ndarray, bits: int, coarse_bits: int, n_labels: int,
                       lut: np.ndarray) -> None:
-    # majority over the fine bins inside each coarse bin: 2^(3 bits) reads in all, instead
-    # of the exact rule at every one of the 2^24 colours
+    # majority over the fine bins inside each coarse bin (from the full 8-bit table: the
+    # majority over its colours)
     n = 1 << coarse_bits
     nf = 1 << bits
     w = 1 << (bits - coarse_bits)
@@ -446,7 +422,7 @@ class ColourClassifier:
     Parameters
     ----------
     rules : sequence of HueRule
-        The colour classes; rule k gets label k + 1, background is 0.
+        Rule k gets label k + 1, background is 0.
     bits : int
         Bits kept per channel, 1..8 (table of 2^(3 bits) uint8 entries).
     fill : {"centre", "majority"}
@@ -457,11 +433,9 @@ class ColourClassifier:
         its bins take the majority label of the fine table's bins inside them, so
         a coarse pass still sees the balls.
 
-    Building both tables takes 13-25 ms for 6 bits on a 2-core machine
-    (2^18 exact-rule evaluations for the fine table, 2^18 look-ups for the
-    coarse one; it took 0.7-1.2 s when the coarse table evaluated the rule at
-    all 2^24 colours); ``fill="majority"`` does that for the fine table and
-    costs those 0.7 s again.
+    Building both tables takes 13-25 ms for 6 bits on a 2-core machine (2^18
+    rule evaluations, 2^18 look-ups); ``fill="majority"`` evaluates the rule
+    at all 2^24 colours, about 0.7 s more.
     """
 
     def __init__(self, rules: Sequence[HueRule], bits: int = 6, fill: str = "centre",
@@ -483,8 +457,10 @@ class ColourClassifier:
         self.lut = np.empty(1 << (3 * bits), dtype=np.uint8)
         if self.fill == "centre":
             _build_centre(self._rule_array, bits, self.lut)
-        else:
-            _build_majority(self._rule_array, bits, len(rules), self.lut)
+        else:  # every colour's exact label, then the majority of each bin
+            full = np.empty(1 << 24, dtype=np.uint8)
+            _build_centre(self._rule_array, 8, full)
+            _coarse_from_fine(full, 8, bits, len(rules), self.lut)
         if isinstance(coarse_bits, bool) or not isinstance(coarse_bits, int) \
                 or not 1 <= coarse_bits <= bits:
             raise ParameterError(f"coarse_bits must be an integer in 1..bits, got "
