@@ -1,24 +1,19 @@
 """Automatic ground truth: circles found by the Hough transform on the saturation channel (Sec 4.5).
 
 The thesis annotates frames with Matlab's ``imfindcircles`` on the saturation
-channel, where every painted ball stands out from the white print whatever
-its hue, and shading barely matters (S = (max - min) / max is unchanged when a
-colour is scaled).  Here:
+channel, where every painted ball stands out from the white print whatever its
+hue, and shading barely matters (scaling a colour keeps S).  Here:
 
-1. S channel (``cv2.cvtColor(..., COLOR_RGB2HSV)``), a Gaussian blur, then
-   ``cv2.HoughCircles`` (gradient method) for circles of the expected radius
-   range -- robust, but its centre is quantised and biased by the blur;
-2. refinement: Canny edges of the lightly blurred S channel, the edge pixels
-   within ``band_px`` of the Hough circle (the ball's outline; highlights and
-   paint spots inside the ball give edges farther in), each moved to the
-   sub-pixel maximum of the gradient magnitude along the gradient (parabola
-   through the magnitude at -1, 0, +1 px, bilinear samples), an algebraic
-   (Coope) circle fit, then a geometric least-squares fit (distances to the
-   circle, soft-L1 loss so that indentations of the outline by paint spots at
-   the limb do not pull it) with scipy's ``least_squares``.
+1. S channel, a Gaussian blur, then ``cv2.HoughCircles`` for circles of the
+   expected radius range: robust, but its centre is quantised and biased;
+2. refinement: the Canny edge pixels of the lightly blurred S channel within
+   ``band_px`` of the Hough circle (edges inside the ball lie farther in),
+   each moved to the sub-pixel gradient-magnitude maximum along the gradient,
+   an algebraic (Coope) circle fit, then a geometric least-squares fit with a
+   soft-L1 loss (limb indentations by paint spots do not pull it).
 
-It is slow (milliseconds per frame) and meant for offline ground truth, as in
-the thesis; its centres estimate the silhouette centre, like the detectors.
+Slow (milliseconds per frame), for offline ground truth as in the thesis; its
+centres estimate the silhouette centre, like the detectors.
 """
 
 from __future__ import annotations
@@ -163,7 +158,7 @@ def fit_circle(points: np.ndarray, loss: str = "soft_l1", f_scale: float = 0.5
     ----------
     points : ndarray, shape (N, 2), N >= 3
         Points [px].
-    loss, f_scale :
+    loss, f_scale : str, float
         Robust loss of ``scipy.optimize.least_squares`` on the distances
         |p - c| - r, with its scale [px].
 
@@ -208,19 +203,11 @@ def _bilinear(a: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def subpixel_edges(channel: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Move integer edge points to the gradient-magnitude maximum along the gradient.
+    """Move integer edge points (N, 2) (u, v) to the gradient-magnitude maximum along the
+    gradient in ``channel`` (H, W), the smoothed image they were found in.
 
-    Parameters
-    ----------
-    channel : ndarray, (H, W)
-        The (smoothed) image the edges were found in.
-    points : ndarray, (N, 2)
-        Edge pixels (u, v).
-
-    Returns
-    -------
-    ndarray, (N, 2)
-        Refined points; a point whose magnitude profile is not a maximum stays.
+    Parabola through the magnitude at -1, 0, +1 px (bilinear samples); a point
+    whose magnitude profile is not a maximum stays.
     """
     import cv2
 

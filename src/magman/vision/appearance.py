@@ -139,5 +139,4 @@ class Lighting:
         return d / np.linalg.norm(d)
 
 
-
 __all__ = ["BALL_COLOURS", "BallLook", "Lighting", "default_looks"]

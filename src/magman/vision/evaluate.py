@@ -1,20 +1,17 @@
 """Error statistics of a detector against ground truth or annotations (thesis Sec 4.5).
 
-Errors are *detection minus truth*.  In pixels they compare image centres (for
-rendered frames: the exact silhouette centre ``RenderedFrame.silhouette_px``,
-which is what an unbiased detector measures; for real frames: the
-annotations of :mod:`magman.vision.annotate`).  In millimetres they compare
-platform positions: the detected pixel is mapped to the platform either by the
-full correction (:func:`magman.vision.correction.pixel_to_world`: ray through
-the silhouette centre intersected with the ball-centre surface, any camera
-pose) or by the thesis's uncorrected homography to the ball-centre plane
-z = r_b, and compared with the true centre in x and y.
+Errors are *detection minus truth*.  In pixels they compare image centres
+(rendered frames: the exact silhouette centre ``RenderedFrame.silhouette_px``,
+what an unbiased detector measures; real frames: the annotations of
+:mod:`magman.vision.annotate`).  In millimetres they compare platform x, y: the
+detected pixel mapped by the full correction
+(:func:`magman.vision.correction.pixel_to_world`, any camera pose) or by the
+thesis's uncorrected homography to the plane z = r_b.
 
-Statistics (:class:`ErrorStats`): signed mean and standard deviation per axis
-(the thesis reports the mean per axis: -0.05 mm in x, 0.54 mm in y for 100
-frames of a 15 mm ball), mean, RMS, 95th percentile and maximum of the error's
-length, and the detection rate.  A ball present in the truth but not found
-counts as missed, never as an error of zero.
+:class:`ErrorStats`: signed mean and standard deviation per axis (the thesis:
+-0.05 mm in x, 0.54 mm in y for 100 frames of a 15 mm ball), mean, RMS, 95th
+percentile and maximum of the error's length, and the detection rate.  A ball
+in the truth but not found counts as missed, never as an error of zero.
 """
 
 from __future__ import annotations
@@ -27,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from magman.params import ParameterError, SurfaceParams, check_positive
-from magman.vision.detectors.base import Detector, detections_to_array
+from magman.vision.detectors.base import Detector, _json_num, detections_to_array
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -113,9 +110,7 @@ class ErrorStats:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no per-ball errors)."""
-        def f(x: float) -> float | None:
-            return None if not math.isfinite(x) else float(x)
-
+        f = _json_num
         return {"unit": self.unit, "n_truth": self.n_truth, "n_found": self.n_found,
                 "n_spurious": self.n_spurious, "detection_rate": f(self.detection_rate),
                 "mean_x": f(self.mean[0]), "mean_y": f(self.mean[1]),

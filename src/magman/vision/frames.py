@@ -73,11 +73,8 @@ def iter_frames(source: str, max_frames: int | None = None) -> Iterator[tuple[st
     n = 0
     path = Path(source)
     if path.is_dir():
-        for f in image_files(path):
-            if max_frames is not None and n >= max_frames:
-                return
+        for f in image_files(path)[:max_frames]:
             yield f.name, read_image(f)
-            n += 1
         return
     try:  # OpenCV's own warnings would add lines to the one-line error
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)

@@ -1,21 +1,17 @@
 """Vision in the closed loop: render every camera frame and measure it with a detector.
 
 :class:`RenderedSensor` is a :class:`magman.camera.Sensor`: at each camera tick
-the loop hands it the true ball states; it renders the frame the overhead
-camera would see (:class:`magman.vision.render.Renderer`, all effects on:
-shading, highlight, paint spots turning with the ball, noise, Bayer mosaic,
-motion blur over the exposure), runs the detector on it, and maps the detected
-silhouette centres to platform coordinates by intersecting the camera rays with
-the ball-centre surface (:func:`magman.vision.correction.pixel_to_world`).  A
-ball that is not found is NaN -- the estimator then coasts and the allocation
-switches the coils off if the estimate itself becomes unusable.
+it renders the frame the overhead camera would see from the true ball states
+(:class:`magman.vision.render.Renderer`, all effects on), runs the detector and
+maps the silhouette centres onto the ball-centre surface
+(:func:`magman.vision.correction.pixel_to_world`).  A ball not found is NaN:
+the estimator coasts, and the allocation switches the coils off if the
+estimate itself becomes unusable.
 
-Timing: the processing time (detection and correction, not the rendering,
-which stands in for the physical camera) is measured and kept in
-:attr:`RenderedSensor.processing_s` for benchmarks only.  The loop's camera
-delay uses the *modelled* ``[sensor] processing_delay_s`` (measured once and
-written into the scenario), never the wall clock, so that a run gives the same
-result on an idle and on a loaded machine.
+The processing time (detection and correction; the rendering stands in for the
+camera) is kept in :attr:`RenderedSensor.processing_s` for benchmarks only: the
+loop's camera delay is the *modelled* ``[sensor] processing_delay_s``, never
+the wall clock, so a run gives the same result on an idle and a loaded machine.
 """
 
 from __future__ import annotations

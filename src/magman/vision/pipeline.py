@@ -90,7 +90,6 @@ def make_detector(kind: str, classifier: ColourClassifier, balls: Sequence[int],
     Parameters
     ----------
     kind : {"tracking", "projection"}
-    classifier : ColourClassifier
     balls : sequence of int
         Class index of each ball.
     radius_px : float

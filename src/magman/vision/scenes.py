@@ -51,7 +51,6 @@ def random_quaternions(n: int, rng: np.random.Generator) -> np.ndarray:
                      b * np.sin(2 * np.pi * u3), b * np.cos(2 * np.pi * u3)], axis=-1)
 
 
-
 _REGIONS = ("flat", "slope", "any")
 
 
@@ -133,7 +132,6 @@ def sample_scenes(n: int, looks: Sequence[BallLook], region: str = "any", seed: 
             a = rng.uniform(0.0, 2.0 * np.pi)
             v[b] = rng.uniform(0.0, max_speed) * (math.cos(a) * t1 + math.sin(a) * t2)
         yield c, q, v
-
 
 
 __all__ = ["quat_to_matrix", "random_quaternions", "sample_scenes"]

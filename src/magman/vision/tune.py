@@ -1,23 +1,18 @@
 """Choose the HSV thresholds that minimise the detection error over a set of frames (Sec 4.5).
 
-The thesis: setting hue and saturation thresholds trades false positives
-against false negatives, and the effect of a change is hard to judge from the
-binary image, so compare the detector with ground truth (automatic
-annotations) instead.  This module does exactly that: for every colour rule
-it searches the hue tolerance, the minimum saturation and the minimum value
-that minimise
+The thesis: thresholds trade false positives against false negatives, and a
+change is hard to judge from the binary image, so compare the detector with
+ground truth (automatic annotations) instead.  For every colour rule this
+searches the hue tolerance, minimum saturation and minimum value minimising
 
     objective = mean error length [px] + miss_penalty_px x (fraction of balls missed)
 
-over the frames: first a coarse sweep of every parameter over its range (so
-that a start where every ball is missed -- a flat objective -- is left), then
-a pattern (coordinate) search with shrinking steps.  The objective is
-piecewise constant in the thresholds (pixels switch class at discrete values),
-which defeats gradient methods and makes Nelder-Mead stall on plateaus; a
-pattern search with steps larger than the plateaus does not.
-Each evaluation rebuilds the lookup tables (2^18 entries, 13-25 ms; see
-:class:`~magman.vision.colour.ColourClassifier`) and runs the detector on every
-frame (well under 1 ms a frame): 150 evaluations on 20 frames take about 2.5 s
+first by a coarse sweep of every parameter over its range (to leave a start
+where every ball is missed, a flat objective), then by a pattern (coordinate)
+search with shrinking steps: the objective is piecewise constant in the
+thresholds, which defeats gradient methods and stalls Nelder-Mead on plateaus.
+Each evaluation rebuilds the lookup tables (13-25 ms) and runs the detector on
+every frame: 150 evaluations on 20 frames take about 2.5 s
 (``benchmarks/vision.py``, ``tuning``).
 """
 
@@ -31,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from magman.params import ParameterError, check_positive
-from magman.vision.colour import ColourClassifier, HueRule
-from magman.vision.detectors.base import Detector
+from magman.vision.colour import ColourClassifier, HueRule, rgb_to_hsv
+from magman.vision.detectors.base import Detector, _json_num
 from magman.vision.evaluate import error_stats, match_nearest, run_detector
 
 # Searched parameters per rule: (name, lower bound, upper bound, initial step).
@@ -94,16 +89,12 @@ class TuneResult:
                 "untouched_colours": [r.name for r, t in zip(self.initial_rules, self.tuned,
                                                              strict=True) if not t],
                 "held_out": {"frames": list(self.held_out),
-                             "initial_objective_px": _finite(self.held_out_initial_objective),
-                             "objective_px": _finite(self.held_out_objective),
+                             "initial_objective_px": _json_num(self.held_out_initial_objective),
+                             "objective_px": _json_num(self.held_out_objective),
                              "rejected": self.rejected},
                 "searched_rules": [r.to_dict() for r in self.searched_rules],
                 "evaluations": self.evaluations,
                 "history": [{"rules": h, "objective_px": o} for h, o in self.history]}
-
-
-def _finite(v: float) -> float | None:
-    return float(v) if np.isfinite(v) else None
 
 
 def held_out_frames(n_frames: int, fraction: float = 0.25) -> tuple[int, ...]:
@@ -128,8 +119,6 @@ def colours_shown(images: Sequence[np.ndarray], truth_px: np.ndarray,
     this a rule whose colour no frame shows would be tuned to reject the other balls
     (spurious detections), and miss its own balls afterwards.
     """
-    from magman.vision.colour import rgb_to_hsv
-
     hues = np.array([r.hue_deg for r in rules])
     shown = [False] * len(rules)
     tru = np.asarray(truth_px, dtype=float)
@@ -159,7 +148,6 @@ def detection_objective(detector: Detector, images: Sequence[np.ndarray], truth_
 
     Parameters
     ----------
-    detector : Detector
     images : sequence of (H, W, 3) uint8 arrays
     truth_px : ndarray, shape (F, T, 2)
         True (or annotated) centres, NaN for absent balls.
@@ -240,7 +228,6 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
     Parameters
     ----------
     images : sequence of (H, W, 3) uint8 arrays
-        The frames.
     truth_px : ndarray, shape (F, T, 2)
         Their true or annotated ball centres [px], NaN for absent balls.
     rules : sequence of HueRule
@@ -260,9 +247,6 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
         evaluation, and once with ``(max_evaluations, max_evaluations)`` at the
         end (the search may stop early, when its steps have shrunk).
 
-    Returns
-    -------
-    TuneResult
     """
     settings = dataclasses.replace(settings or TuneSettings(), **overrides)
     bits, miss_penalty_px, match = settings.bits, settings.miss_penalty_px, settings.match
@@ -375,8 +359,6 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
         h1 = h0 if searched == rules else judge(searched)
     res = TuneResult(searched, float(best), rules, float(initial), evals, history, tuned,
                      held, h0, h1, searched)
-    if res.rejected:  # worse on frames it did not see: keep the starting rules
-        res = TuneResult(rules, float(best), rules, float(initial), evals, history, tuned,
-                         held, h0, h1, searched)
-    return res
+    # worse on frames it did not see: keep the starting rules
+    return dataclasses.replace(res, rules=rules) if res.rejected else res
 
