@@ -41,14 +41,10 @@ class Annotation:
 
     Attributes
     ----------
-    centre_px : ndarray, shape (2,)
-        Refined centre (u, v) [px].
-    radius_px : float
-        Refined radius [px].
-    hough_centre_px : ndarray, shape (2,)
-        The Hough transform's centre [px].
-    hough_radius_px : float
-        The Hough transform's radius [px].
+    centre_px, radius_px : ndarray, shape (2,), float
+        Refined centre (u, v) and radius [px].
+    hough_centre_px, hough_radius_px : ndarray, shape (2,), float
+        The Hough transform's centre and radius [px].
     rms_px : float
         RMS distance of the edge points from the refined circle [px].
     n_points : int

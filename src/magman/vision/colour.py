@@ -345,18 +345,8 @@ def _classify_exact_kernel(img: np.ndarray, rules: np.ndarray, out: np.ndarray) 
 # --- public API ---------------------------------------------------------------------------------
 
 def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
-    """HSV of RGB colours, with this module's convention.
-
-    Parameters
-    ----------
-    rgb : array_like, shape (..., 3)
-        Colours, 0-255 per channel.
-
-    Returns
-    -------
-    ndarray, shape (..., 3)
-        Hue [deg, 0-360), saturation [0-1], value [0-1].
-    """
+    """HSV (..., 3) of RGB colours (..., 3), 0-255 per channel, with this module's convention:
+    hue [deg, 0-360), saturation [0-1], value [0-1]."""
     a = np.asarray(rgb, dtype=np.float64)
     if a.shape[-1:] != (3,):
         raise ParameterError(f"rgb must have a last axis of length 3, got shape {a.shape}")

@@ -73,8 +73,6 @@ def sample_scenes(n: int, looks: Sequence[BallLook], region: str = "any", seed: 
         Number of scenes.
     looks : sequence of BallLook
         The balls (their radii matter).
-    region : str
-        ``"flat"``, ``"slope"`` or ``"any"``.
     seed : int
         Seed; the scenes are a deterministic function of the arguments.
     surface : SurfaceParams, optional

@@ -41,12 +41,10 @@ class TuneResult:
 
     Attributes
     ----------
-    rules : tuple of HueRule
-        The tuned rules.
+    rules, initial_rules : tuple of HueRule
+        The tuned and the starting rules.
     initial_objective, objective : float
         Objective of the starting and of the tuned rules [px].
-    initial_rules : tuple of HueRule
-        The starting point.
     evaluations : int
         Objective evaluations spent.
     history : list of (dict, float)

@@ -65,19 +65,13 @@ def _band_area(y: float, r: float) -> float:
 
 
 def secant_mask(radius_px: float) -> np.ndarray:
-    """The secant-length mask of a disc: its area in each pixel row.
-
-    Parameters
-    ----------
-    radius_px : float
-        Disc radius [px].
+    """The secant-length mask of a disc of ``radius_px`` [px]: its area in each pixel row.
 
     Returns
     -------
     ndarray, shape (2K+1,)
-        Entry k (offset k - K from the centre row) is the area of the disc within
-        the row band [k - K - 1/2, k - K + 1/2] [px^2], i.e. the number of its
-        pixels in that row when sampled finely; the entries sum to pi r^2.
+        Entry k is the disc's area in the row band [k - K - 1/2, k - K + 1/2]
+        [px^2] (its pixels in that row, sampled finely); the entries sum to pi r^2.
     """
     r = check_range("radius_px", radius_px, 0.5, 1e4)
     k = int(math.ceil(r + 0.5))

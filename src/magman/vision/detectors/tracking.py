@@ -647,9 +647,8 @@ class TrackingDetector(Detector):
                     radius_px: float | Sequence[float], **kwargs: object) -> TrackingDetector:
         """One ball per entry of ``colours`` (class indices, repeats allowed)."""
         radii = np.broadcast_to(np.asarray(radius_px, dtype=float), (len(colours),))
-        return cls(classifier, [BallSpec(int(c), float(r)) for c, r in zip(colours, radii,
-                                                                             strict=True)],
-                   **kwargs)
+        balls = [BallSpec(int(c), float(r)) for c, r in zip(colours, radii, strict=True)]
+        return cls(classifier, balls, **kwargs)
 
     @property
     def n_balls(self) -> int:
