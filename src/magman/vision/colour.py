@@ -291,8 +291,7 @@ def _build_centre(rules: np.ndarray, bits: int, lut: np.ndarray) -> None:
 @nb.njit(cache=True)
 def _coarse_from_fine(fine: np.ndarray, bits: int, coarse_bits: int, n_labels: int,
                       lut: np.ndarray) -> None:
-    # majority over the fine bins inside each coarse bin (from the full 8-bit table: the
-    # majority over its colours)
+    # majority over the fine bins inside each coarse bin (of the 8-bit table: its colours)
     n = 1 << coarse_bits
     nf = 1 << bits
     w = 1 << (bits - coarse_bits)

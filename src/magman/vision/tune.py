@@ -244,7 +244,6 @@ def tune_thresholds(images: Sequence[np.ndarray], truth_px: np.ndarray,
         Called as ``progress(evaluations, max_evaluations)`` after every
         evaluation, and once with ``(max_evaluations, max_evaluations)`` at the
         end (the search may stop early, when its steps have shrunk).
-
     """
     settings = dataclasses.replace(settings or TuneSettings(), **overrides)
     bits, miss_penalty_px, match = settings.bits, settings.miss_penalty_px, settings.match

@@ -4,7 +4,7 @@ The detectors' innermost loops: every pixel's RGB indexes the lookup table of
 a :class:`~magman.vision.colour.ColourClassifier` (``bits`` per channel), and
 a pixel is 1 where the table gives the wanted label.  Indices are unsigned
 where the frame is read, so numba skips the negative-index test on every
-access; no allocation.
+access (a third of the loop); no allocation.
 """
 
 from __future__ import annotations
@@ -41,8 +41,6 @@ def classify_window(img: np.ndarray, lut: np.ndarray, bits: int, label: int,
     Returns the pixel count.
     """
     x0, y0, size = window
-    # Unsigned indices: numba then skips the negative-index wrap-around test on
-    # every access, which costs a third of the loop.
     sh = np.uint64(8 - bits)
     b2 = np.uint64(2 * bits)
     bb = np.uint64(bits)
@@ -168,7 +166,6 @@ def coarse_labels(img: np.ndarray, lut: np.ndarray, bits: int, step: int, grid: 
                   ) -> None:
     """Labels of the coarse grid's pixels (off + i step, off + j step) into ``grid`` (ny, nx)."""
     ny, nx = coarse_grid_size(img.shape[0], img.shape[1], step)
-    # unsigned indices: no negative-index wrap test per access (see classify_window)
     sh = np.uint64(8 - bits)
     b2 = np.uint64(2 * bits)
     bb = np.uint64(bits)
