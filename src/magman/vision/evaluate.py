@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from magman.params import ParameterError, SurfaceParams, check_positive
-from magman.vision.detectors.base import Detector, _json_num, detections_to_array
+from magman.vision.detectors.base import Detector, detections_to_array
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -32,6 +32,11 @@ if TYPE_CHECKING:
     from magman.vision.calibration import Homography
     from magman.vision.pinhole import PinholeCamera
     from magman.vision.render import RenderedFrame
+
+
+def _json_num(x: float) -> float | None:
+    # JSON has no NaN or infinity
+    return None if not math.isfinite(x) else float(x)
 
 
 @dataclass(frozen=True, eq=False)

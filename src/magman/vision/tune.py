@@ -27,8 +27,8 @@ import numpy as np
 
 from magman.params import ParameterError, check_positive
 from magman.vision.colour import ColourClassifier, HueRule, rgb_to_hsv
-from magman.vision.detectors.base import Detector, _json_num
-from magman.vision.evaluate import error_stats, match_nearest, run_detector
+from magman.vision.detectors.base import Detector
+from magman.vision.evaluate import _json_num, error_stats, match_nearest, run_detector
 
 # Searched parameters per rule: (name, lower bound, upper bound, initial step).
 _PARAMS = (("hue_tol_deg", 4.0, 60.0, 8.0), ("s_min", 0.05, 0.95, 0.1),

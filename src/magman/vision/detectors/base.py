@@ -59,14 +59,12 @@ class Detection:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN becomes None)."""
+        def num(x: float) -> float | None:
+            return None if not math.isfinite(x) else float(x)
+
         return {"found": bool(self.found), "label": int(self.label),
-                "u": _json_num(self.centre_px[0]), "v": _json_num(self.centre_px[1]),
-                "radius_px": _json_num(self.radius_px), "confidence": float(self.confidence)}
-
-
-def _json_num(x: float) -> float | None:
-    """``float(x)``, or None (JSON has no NaN or infinity) if ``x`` is not finite."""
-    return None if not math.isfinite(x) else float(x)
+                "u": num(self.centre_px[0]), "v": num(self.centre_px[1]),
+                "radius_px": num(self.radius_px), "confidence": float(self.confidence)}
 
 
 _new = object.__new__
