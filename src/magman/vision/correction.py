@@ -11,11 +11,9 @@ centres (Eq. 4.5-4.9, :func:`correct_centred`).
 :mod:`magman.surface`: it marches along the ray through the slab that holds
 the ball-centre surface, takes the first crossing from the camera (the
 physical root; NaN if there is none within the surface's radius) and refines
-it by the Illinois method to ~1e-13 m.  It also removes the bias of the
-silhouette: a sphere off the optical axis images as an ellipse whose centre
-is not the projection of the sphere's centre (~0.3 px, ~0.15 mm at 100 mm off
-axis for the default camera), by a fixed-point iteration on the exact cone
-geometry of :func:`magman.vision.pinhole.silhouette_centres_normalised`.
+it by the Illinois method to ~1e-13 m.  It also removes the off-axis bias of
+the silhouette's centre (:mod:`magman.vision.pinhole`) by a fixed-point
+iteration on the exact cone geometry.
 
 Coordinates: the world (platform) frame, origin on the axis on the flat top
 face, z up, metres.  The thesis's z0 is the camera's distance to the plane of
@@ -25,6 +23,7 @@ ball centres on the flat region, i.e. camera height minus r_b.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -349,63 +348,47 @@ def back_project(camera: PinholeCamera, pixels: np.ndarray, centre_surface: Surf
                                          centre_surface.rho_max + RIM_MARGIN_M,
                                          centre_surface.name)
     if camera.has_distortion:
-        return _back_project_distorted(camera, px, centre_surface, rb, silhouette, max_iter,
-                                       tol_px, step_m)
-    f = 0.5 * (camera.fx + camera.fy)
-    xy_meas = camera.pixels_to_normalised(px)
-    xy = xy_meas.copy()
-    bias = np.zeros_like(xy)
-    it = 0
-    while True:
-        o, d = camera.rays_normalised(xy)
-        centres, _ = ray_surface_intersection(o, d, centre_surface, rb, step_m)
-        if not silhouette or it >= max_iter:
-            break
-        # Bias of the silhouette centre for the current estimate (exact cone geometry);
-        # it changes by ~1e-3 of the centre's displacement, so the iteration contracts
-        # by ~1e-3 per step.
+        # With a lens the measured centroid is that of the distorted silhouette: iterate
+        # in the camera's own pixels, predicting that centroid (PinholeCamera.silhouette).
+        def bias_px(centres: np.ndarray) -> np.ndarray:
+            return camera.silhouette(centres, rb).centres_px - camera.project(centres)
+
+        centres, ray_px, bias, it = _fixed_point(px, camera.rays, bias_px, 1.0, centre_surface,
+                                                 rb, silhouette, max_iter, tol_px, step_m)
+        return BackProjection(centres, ray_px, bias, it)
+
+    def bias_normalised(centres: np.ndarray) -> np.ndarray:
+        # Exact cone geometry; the bias changes by ~1e-3 of the centre's displacement,
+        # so the iteration contracts by ~1e-3 per step.
         pc = camera.to_camera(centres)
         with np.errstate(invalid="ignore", divide="ignore"):
             proj = pc[:, :2] / pc[:, 2:3]
-        new_bias = silhouette_centres_normalised(pc, rb) - proj
-        new_bias = np.where(np.isfinite(new_bias), new_bias, 0.0)
-        xy_new = xy_meas - new_bias
-        change = np.max(np.abs(xy_new - xy), initial=0.0) * f
-        xy, bias = xy_new, new_bias
-        it += 1
-        if change < tol_px:
-            o, d = camera.rays_normalised(xy)
-            centres, _ = ray_surface_intersection(o, d, centre_surface, rb, step_m)
-            break
-    ray_px = camera.normalised_to_pixels(xy)
-    bias_px = bias * np.array([camera.fx, camera.fy])
-    return BackProjection(centres, ray_px, bias_px, it)
+        return silhouette_centres_normalised(pc, rb) - proj
+
+    centres, xy, bias, it = _fixed_point(camera.pixels_to_normalised(px), camera.rays_normalised,
+                                         bias_normalised, 0.5 * (camera.fx + camera.fy),
+                                         centre_surface, rb, silhouette, max_iter, tol_px, step_m)
+    return BackProjection(centres, camera.normalised_to_pixels(xy),
+                          bias * np.array([camera.fx, camera.fy]), it)
 
 
-def _back_project_distorted(camera: PinholeCamera, px: np.ndarray,
-                            centre_surface: SurfaceOfRevolution, rb: float, silhouette: bool,
-                            max_iter: int, tol_px: float, step_m: float) -> BackProjection:
-    # With a lens the measured centroid is that of the distorted silhouette: iterate in
-    # the camera's own pixels, predicting that centroid (PinholeCamera.silhouette).
-    ray_px = px.copy()
-    bias = np.zeros_like(px)
-    it = 0
+def _fixed_point(meas: np.ndarray, rays: Callable, bias_of: Callable, px_scale: float,
+                 surface: SurfaceOfRevolution, rb: float, silhouette: bool, max_iter: int,
+                 tol_px: float, step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    # Ray through ``meas - bias``, bias predicted at the centre found; ``px_scale`` turns
+    # a change of the ray's coordinates into pixels.
+    ray, bias, it, done = meas.copy(), np.zeros_like(meas), 0, False
     while True:
-        o, d = camera.rays(ray_px)
-        centres, _ = ray_surface_intersection(o, d, centre_surface, rb, step_m)
-        if not silhouette or it >= max_iter:
-            break
-        new_bias = camera.silhouette(centres, rb).centres_px - camera.project(centres)
+        o, d = rays(ray)
+        centres, _ = ray_surface_intersection(o, d, surface, rb, step_m)
+        if done or not silhouette or it >= max_iter:
+            return centres, ray, bias, it
+        new_bias = bias_of(centres)
         new_bias = np.where(np.isfinite(new_bias), new_bias, 0.0)
-        new_px = px - new_bias
-        change = np.max(np.abs(new_px - ray_px), initial=0.0)
-        ray_px, bias = new_px, new_bias
+        new_ray = meas - new_bias
+        done = np.max(np.abs(new_ray - ray), initial=0.0) * px_scale < tol_px
+        ray, bias = new_ray, new_bias
         it += 1
-        if change < tol_px:
-            o, d = camera.rays(ray_px)
-            centres, _ = ray_surface_intersection(o, d, centre_surface, rb, step_m)
-            break
-    return BackProjection(centres, ray_px, bias, it)
 
 
 def pixel_to_world(camera: PinholeCamera, pixels: np.ndarray, centre_surface: SurfaceOfRevolution,
@@ -487,10 +470,7 @@ class HomographyErrorProfile:
                 "radial_error_m": self.radial_error.tolist()}
 
     def plot(self) -> Figure:
-        """Fig. 4.1: deprecated, use :func:`magman.vision.figures.plot_homography_error`.
-
-        The figures module imports this one; the method stays for one release and warns.
-        """
+        """Fig. 4.1: deprecated (warns), use :func:`magman.vision.figures.plot_homography_error`."""
         return _deprecated_plot("plot_homography_error", self)
 
 
@@ -546,10 +526,7 @@ class CorrectionProfile:
                 "max_disagreement_m": self.max_disagreement_m}
 
     def plot(self) -> Figure:
-        """Fig. 4.2: deprecated, use :func:`magman.vision.figures.plot_correction`.
-
-        The figures module imports this one; the method stays for one release and warns.
-        """
+        """Fig. 4.2: deprecated (warns), use :func:`magman.vision.figures.plot_correction`."""
         return _deprecated_plot("plot_correction", self)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from magman.outputs import savefig_atomic
@@ -44,15 +45,11 @@ def plot_homography_error(p: HomographyErrorProfile, arrow_step_m: float = 0.005
     ax.axhline(0.0, color="0.6", lw=1.0, ls="--", label="homography plane")
     sel = np.arange(p.flat_radius + arrow_step_m, p.rho_c[-1] + 1e-12, arrow_step_m)
     for r in sel:
-        e_rho, h = _err(p, r)
+        e_rho, h = homography_error_centred(r, p.z0, p.flat_radius, p.r_e)
         ax.annotate("", xy=((r + e_rho) * _MM, 0.0), xytext=(r * _MM, h * _MM),
                     arrowprops={"arrowstyle": "->", "color": "red", "lw": 1.2})
     ax.plot([], [], color="red", label="real -> measured (Eq. 4.3)")
-    ax.set_xlabel("rho [mm]")
-    ax.set_ylabel("height above the flat ball-centre plane [mm]")
-    ax.set_title(f"Reprojection error of the homography, z0 = {p.z0 * 100:g} cm")
-    ax.legend(loc="upper left")
-    ax.set_aspect("equal", adjustable="datalim")
+    _label_section(ax, f"Reprojection error of the homography, z0 = {p.z0 * 100:g} cm")
     ax2.plot(rho, p.radial_error * _MM, color="red", label="radial error rho_hat - rho_c")
     ax2.plot(rho, p.height * _MM, color="0.3", ls="--", label="height error z0 - z_c")
     ax2.axvline(p.flat_radius * _MM, color="0.7", lw=0.8)
@@ -61,11 +58,6 @@ def plot_homography_error(p: HomographyErrorProfile, arrow_step_m: float = 0.005
     ax2.grid(alpha=0.3)
     ax2.legend(loc="upper left")
     return fig
-
-
-def _err(p: HomographyErrorProfile, rho: float) -> tuple[float, float]:
-    e = homography_error_centred(rho, p.z0, p.flat_radius, p.r_e)
-    return float(e[0]), float(e[1])
 
 
 def plot_correction(p: CorrectionProfile, arrow_step_m: float = 0.005) -> Figure:
@@ -98,11 +90,7 @@ def plot_correction(p: CorrectionProfile, arrow_step_m: float = 0.005) -> Figure
                     arrowprops={"arrowstyle": "->", "color": "green", "lw": 1.2})
     ax.plot([], [], color="tab:blue", lw=0.6, label="rays to the camera (Eq. 4.6)")
     ax.plot([], [], color="green", label="measured -> corrected (Eq. 4.8)")
-    ax.set_xlabel("rho [mm]")
-    ax.set_ylabel("height above the flat ball-centre plane [mm]")
-    ax.set_title(f"Correction of the position measurement, z0 = {p.z0 * 100:g} cm")
-    ax.legend(loc="upper left")
-    ax.set_aspect("equal", adjustable="datalim")
+    _label_section(ax, f"Correction of the position measurement, z0 = {p.z0 * 100:g} cm")
     ax2.plot(p.rho_m * _MM, (p.rho_m - p.rho_w) * _MM, color="green",
              label="correction rho_m - rho_w [mm]")
     ax2.set_xlabel("rho_m [mm]")
@@ -117,6 +105,14 @@ def plot_correction(p: CorrectionProfile, arrow_step_m: float = 0.005) -> Figure
     lines = ax2.get_lines() + ax3.get_lines()
     ax2.legend(lines, [ln.get_label() for ln in lines], loc="upper left")
     return fig
+
+
+def _label_section(ax: Axes, title: str) -> None:
+    ax.set_xlabel("rho [mm]")
+    ax.set_ylabel("height above the flat ball-centre plane [mm]")
+    ax.set_title(title)
+    ax.legend(loc="upper left")
+    ax.set_aspect("equal", adjustable="datalim")
 
 
 def fig_4_1(z0: float = 0.40, flat_radius: float = 0.053, r_e: float = 0.0895,
