@@ -195,6 +195,12 @@ class RenderedFrame:
                 "seed": self.seed, "balls": balls}
 
 
+def _box_union(b: np.ndarray, axis: int) -> np.ndarray:
+    """The boxes [i0, i1, j0, j1) (..., 4) spanning those along ``axis``."""
+    return np.stack([b[..., 0].min(axis), b[..., 1].max(axis), b[..., 2].min(axis),
+                     b[..., 3].max(axis)], axis=-1)
+
+
 def _nan_to_none(a: np.ndarray) -> list:
     return [None if not math.isfinite(float(v)) else float(v) for v in np.ravel(a)]
 
@@ -326,13 +332,9 @@ class Renderer:
         pos, rot, nks = self._sweep(c, v, radius, rot0, normals)
 
         # Ground truth at mid-exposure.
-        if nb_:
-            sil = cam.silhouette(c, radius)
-            centres_px, sil_px, axes = cam.project(c), sil.centres_px, sil.semi_axes_px
-            visible = cam.in_image(sil_px) & np.all(np.isfinite(sil_px), axis=1)
-        else:
-            centres_px, sil_px, axes = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
-            visible = np.zeros(0, bool)
+        sil = cam.silhouette(c, radius)
+        centres_px, sil_px, axes = cam.project(c), sil.centres_px, sil.semi_axes_px
+        visible = cam.in_image(sil_px) & np.all(np.isfinite(sil_px), axis=1)
 
         frame = self._bg_raw.copy() if opt.bayer else self._bg_rgb.copy()
         if nb_:
@@ -411,12 +413,9 @@ class Renderer:
         # and the ellipse sampling under distortion) ...
         valid = np.arange(kmax)[None, :] < nks[:, None]
         sub = self._sphere_boxes(pos.reshape(-1, 3), np.repeat(radius, kmax), 2.0)
-        sub = sub.reshape(nb_, kmax, 4)
         big = np.iinfo(np.int64).max
-        ball_boxes = np.stack([np.where(valid, sub[..., 0], big).min(axis=1),
-                               np.where(valid, sub[..., 1], -1).max(axis=1),
-                               np.where(valid, sub[..., 2], big).min(axis=1),
-                               np.where(valid, sub[..., 3], -1).max(axis=1)], axis=1)
+        sub = np.where(valid[..., None], sub.reshape(nb_, kmax, 4), np.array([big, -1, big, -1]))
+        boxes = ball_boxes = _box_union(sub, 1)
         # ... and the shadow's reach: the ground within 2 r_b of the centre (ambient
         # occlusion) lies in a sphere of 1.75 r_b about the contact point; the cast
         # shadow in one of r_b (1/(L.n) + 0.2) about the point below the centre
@@ -430,15 +429,8 @@ class Renderer:
             cents = np.concatenate([mid - radius[:, None] * n,
                                     mid - (radius / ln)[:, None] * lu])
             rads = np.concatenate([1.75 * radius, radius * (1.0 / ln + 0.2)])
-            sb = self._sphere_boxes(cents, rads, 1.0).reshape(2, nb_, 4)
-            shadow_boxes = np.stack([sb[..., 0].min(0), sb[..., 1].max(0),
-                                     sb[..., 2].min(0), sb[..., 3].max(0)], axis=1)
-        boxes = np.stack([np.minimum(ball_boxes[:, 0], shadow_boxes[:, 0]),
-                          np.maximum(ball_boxes[:, 1], shadow_boxes[:, 1]),
-                          np.minimum(ball_boxes[:, 2], shadow_boxes[:, 2]),
-                          np.maximum(ball_boxes[:, 3], shadow_boxes[:, 3])], axis=1)
-        if not (opt.shadow and opt.shading):
-            boxes = ball_boxes.copy()
+            shadow_boxes = _box_union(self._sphere_boxes(cents, rads, 1.0).reshape(2, nb_, 4), 0)
+            boxes = _box_union(np.stack([ball_boxes, shadow_boxes]), 0)
         boxes = np.clip(boxes, 0, [h, h, w, w])
         boxes = np.ascontiguousarray(boxes[(boxes[:, 1] > boxes[:, 0])
                                            & (boxes[:, 3] > boxes[:, 2])], np.int64)
@@ -528,7 +520,6 @@ class Renderer:
                         np.minimum(j1, cam.width)], axis=1)
         out[~ok] = 0
         return out
-
 
 
 # magman.vision.samples imports this module: the old path of its function warns (one
