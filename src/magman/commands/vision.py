@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -517,7 +518,6 @@ def _image_size(text: str | None) -> tuple[int, int]:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from magman.vision.calibration import (
-        Calibration,
         calibrate_from_markers,
         calibrate_synthetic,
         read_camera_matrix,
@@ -534,11 +534,10 @@ def _calibrate(args: argparse.Namespace) -> int:
                              "synthetic camera's image size is known)")
     out = check_output_file(args.out, "--out", (".json",))
     if args.points:
-        w_, h_ = size
         k = read_camera_matrix(args.camera_matrix) if args.camera_matrix else None
         img, world = read_marker_points(args.points)
         try:
-            calib = calibrate_from_markers(img, world, image_size=(w_, h_),
+            calib = calibrate_from_markers(img, world, image_size=size,
                                            camera_matrix_guess=k, ball_radius=args.ball_radius,
                                            estimate_intrinsics=args.estimate_intrinsics)
         except ParameterError as exc:
@@ -546,9 +545,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         info = {"source": str(args.points), "points": int(img.shape[0]),
                 "intrinsics": "given" if k is not None and not args.estimate_intrinsics
                 else "estimated"}
-        calib = Calibration(camera=calib.camera, homography=calib.homography,
-                            ball_radius_m=calib.ball_radius_m, rms_px=calib.rms_px,
-                            info={**calib.info, **info})
+        calib = dataclasses.replace(calib, info={**calib.info, **info})
     else:
         if args.camera_matrix:
             raise ParameterError("--camera-matrix goes with --points (the synthetic camera's "

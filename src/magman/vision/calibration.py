@@ -431,9 +431,8 @@ def check_calibration(camera: PinholeCamera, image_points: np.ndarray,
         raise ParameterError(f"the marker fit failed (reprojection RMS {rms} px): the image "
                              f"points do not match the markers in the order given{order}")
     if max_rms_px is None:
-        d = np.linalg.norm(img[:, None, :] - img[None, :, :], axis=2)
-        d[np.diag_indices_from(d)] = np.inf
-        max_rms_px = 0.25 * float(d.min())
+        from scipy.spatial.distance import pdist
+        max_rms_px = 0.25 * float(pdist(img).min(initial=np.inf))
     if rms > max_rms_px:
         raise ParameterError(f"reprojection RMS {rms:.2f} px exceeds {max_rms_px:.2f} px: the "
                              f"image points do not match the markers in the order given{order}")
@@ -636,11 +635,9 @@ def synthetic_calibration_points(camera: PinholeCamera, ball_radius: float, seed
     coils = marker_points(z_m=rb)
     rings = []
     for frac, phase in ((0.92, np.pi / 8), (0.7, 0.0)):
-        rho = frac * cs.rho_max
         ang = phase + np.arange(8) * np.pi / 4
-        ring = np.column_stack([rho * np.cos(ang), rho * np.sin(ang), np.zeros(8)])
-        ring[:, 2] = rb + cs.height(ring[:, 0], ring[:, 1])
-        rings.append(ring)
+        x, y = frac * cs.rho_max * np.cos(ang), frac * cs.rho_max * np.sin(ang)
+        rings.append(np.column_stack([x, y, rb + cs.height(x, y)]))
     # groups of 4 far enough apart: coils of one (row, col) parity, alternate ring points
     groups = [coils[[k for k in range(16) if (k // 4) % 2 == a and (k % 4) % 2 == b]]
               for a in (0, 1) for b in (0, 1)]

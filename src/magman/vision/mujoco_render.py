@@ -123,16 +123,12 @@ def _bowl_mesh(surface: SurfaceParams, n_rho: int = 80, n_phi: int = 160
     verts = np.concatenate([[[0.0, 0.0, float(phys.height(np.zeros(1), np.zeros(1))[0])]],
                             np.column_stack([x.ravel(), y.ravel(),
                                              phys.height(x.ravel(), y.ravel())])])
-    tri = []
-    for j in range(n_phi):  # the fan around the axis
-        tri.append((0, 1 + j, 1 + (j + 1) % n_phi))
-    for i in range(n_rho - 1):
-        for j in range(n_phi):
-            a = 1 + i * n_phi + j
-            b = 1 + i * n_phi + (j + 1) % n_phi
-            c, d = a + n_phi, b + n_phi
-            tri += [(a, c, b), (b, c, d)]
-    return verts, np.asarray(tri)
+    j, jn = np.arange(n_phi), (np.arange(n_phi) + 1) % n_phi
+    fan = np.column_stack([np.zeros(n_phi, np.int64), 1 + j, 1 + jn])  # around the axis
+    a = 1 + np.arange(n_rho - 1)[:, None] * n_phi + j
+    b = a - j + jn
+    quads = np.stack([a, a + n_phi, b, b, a + n_phi, b + n_phi], axis=-1).reshape(-1, 3)
+    return verts, np.concatenate([fan, quads])
 
 
 def _rgba(c: Sequence[int]) -> str:
