@@ -208,13 +208,16 @@ class PinholeCamera:
         xy = _as_points(xy, 2, "xy")
         if not self.has_distortion:
             return xy.copy()
+        return np.stack(self._lens(xy[..., 0], xy[..., 1])[:2], axis=-1)
+
+    def _lens(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        # OpenCV's model: distorted (x_d, y_d), and r^2 and the radial factor.
         k1, k2, p1, p2, k3 = self.dist_coeffs
-        x, y = xy[..., 0], xy[..., 1]
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        return np.stack([xd, yd], axis=-1)
+        return xd, yd, r2, radial
 
     def undistort(self, xy_d: np.ndarray, iterations: int = 20) -> np.ndarray:
         """Invert :meth:`distort` by Newton's method (normalised coordinates, (..., 2)).
@@ -228,11 +231,9 @@ class PinholeCamera:
         k1, k2, p1, p2, k3 = self.dist_coeffs
         x, y = xy_d[..., 0].copy(), xy_d[..., 1].copy()
         for _ in range(iterations):
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd, yd, r2, radial = self._lens(x, y)
             drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-            fx_ = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[..., 0]
-            fy_ = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[..., 1]
+            fx_, fy_ = xd - xy_d[..., 0], yd - xy_d[..., 1]
             a = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
             b = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
             d = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
@@ -288,8 +289,7 @@ class PinholeCamera:
         directions : ndarray, shape (..., 3)
             Unit directions of the rays through the pixels.
         """
-        xy = self.pixels_to_normalised(pixels)
-        return self.rays_normalised(xy)
+        return self.rays_normalised(self.pixels_to_normalised(pixels))
 
     def rays_normalised(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rays through undistorted normalised coordinates (..., 2); see :meth:`rays`."""
