@@ -1,19 +1,10 @@
 """``magman vision ...``: detect, annotate, tune, render and calibrate (Ch. 4).
 
-* ``detect SOURCE --calibration FILE``: ball positions on the platform [m]
-  per frame (CSV on stdout, or ``--json``); SOURCE is a video file, a folder
-  of images, or a camera index (an integer);
-* ``annotate FOLDER``: automatic ground truth by the Hough transform on the
-  saturation channel (Sec 4.5), within the bowl's image region when a
-  calibration is given, written as JSON;
-* ``tune FOLDER``: HSV thresholds that minimise the detection error against
-  the annotations (Sec 4.5);
-* ``render``: sample frames of the simulated camera with their ground truth
-  (``truth.json``), into ``./out`` by default;
-* ``calibrate``: camera and homography from marker image points in a file
-  (with a known camera matrix for the 16 coplanar coil markers), or from
-  rendered synthetic calibration frames.
-
+``detect`` gives ball positions on the platform [m] per frame of a video, an
+image folder or a camera; ``annotate`` the ground truth by the Hough transform
+on the saturation channel and ``tune`` the HSV thresholds against it (Sec 4.5);
+``render`` sample frames of the simulated camera with ``truth.json``;
+``calibrate`` a camera and homography from marker points or synthetic frames.
 Only parsing and printing live here; the work is in :mod:`magman.vision`.
 """
 

@@ -244,15 +244,10 @@ def calibrate_camera(image_points: np.ndarray, world_points: np.ndarray,
     width, height = (int(image_size[0]), int(image_size[1]))
     dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).reshape(-1)
     dist = np.concatenate([dist, np.zeros(5 - dist.size)])
-    if camera_matrix_guess is None:
-        estimate_intrinsics = True
-        k = None
-    else:
-        k = np.asarray(camera_matrix_guess, dtype=float)
-        if k.shape != (3, 3):
-            raise ParameterError(f"camera_matrix_guess must be 3x3, got {k.shape}")
-    if estimate_distortion:
-        estimate_intrinsics = True
+    k = None if camera_matrix_guess is None else np.asarray(camera_matrix_guess, dtype=float)
+    if k is not None and k.shape != (3, 3):
+        raise ParameterError(f"camera_matrix_guess must be 3x3, got {k.shape}")
+    estimate_intrinsics = estimate_intrinsics or estimate_distortion or k is None
     if estimate_intrinsics and _coplanar(w):
         raise ParameterError(
             "one view of coplanar markers cannot separate focal length from distance; "
@@ -363,9 +358,7 @@ class Calibration:
         if int(d.get("version", 0)) > _VERSION:
             raise ParameterError(f"calibration version {d.get('version')} is newer than "
                                  f"this reader ({_VERSION})")
-        cam = d.get("camera")
-        hom = d.get("homography")
-        rms = d.get("rms_px")
+        cam, hom, rms = d.get("camera"), d.get("homography"), d.get("rms_px")
         return cls(camera=None if cam is None else PinholeCamera.from_dict(cam),
                    homography=None if hom is None else Homography.from_dict(hom),
                    ball_radius_m=d.get("ball_radius_m"),

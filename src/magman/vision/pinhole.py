@@ -370,9 +370,8 @@ class PinholeCamera:
         centres = np.stack([cu, cv], axis=-1)
         axes = np.stack([major, minor], axis=-1)
         ext = np.stack([hu, hv], axis=-1)
-        centres[~ok] = np.nan
-        axes[~ok] = np.nan
-        ext[~ok] = np.nan
+        for a in (centres, axes, ext):
+            a[~ok] = np.nan
         ang = np.where(ok, np.mod(ang, np.pi), np.nan)
         if self.has_distortion and not ideal:
             centres = self._distorted_centroids(centres, axes, ang)

@@ -2,31 +2,28 @@
 
 What is modelled, per pixel (centre (u, v) = (column, row)):
 
-* the printed surface (top face of ``Bowl(surface).physical`` out to r_build)
-  found by ray casting once per camera (lens distortion included: every
-  pixel's ray is undistorted), Lambert-shaded by one directional light plus
-  ambient light; outside r_build a darker floor at z = 0;
-* each ball as an exact sphere: the pixel's ray is intersected with it (so the
-  silhouette is the exact conic, occlusions follow depth, and the bowl's rim
-  hides what is behind it), with an analytic 1-px box-filter coverage at the
-  edge (anti-aliasing), Lambert shading, a Blinn-Phong highlight, and
-  scraped-paint spots that are fixed in the ball's body frame and turn with
-  its quaternion (w, x, y, z), body -> world;
+* the printed surface (top face of ``Bowl(surface).physical`` out to r_build),
+  ray cast once per camera through the undistorted pixel rays, Lambert-shaded
+  by one directional light plus ambient light; outside r_build a darker floor at z = 0;
+* each ball as an exact sphere intersected with the pixel's ray (exact conic
+  silhouette, occlusion by depth, the bowl's rim hides what is behind it), with
+  an analytic 1-px box-filter edge coverage, Lambert shading, a Blinn-Phong
+  highlight, and scraped-paint spots fixed in the ball's body frame, turning
+  with its quaternion (w, x, y, z), body -> world;
 * a soft contact shadow: ambient occlusion by the sphere (cos(phi) (r/d)^2,
   cut smoothly at d = 2 r) and the penumbra of the directional light;
-* motion blur: the exposure (7.5 ms) is averaged over sub-frames at the
-  mid-points of equal sub-intervals (per ball just enough, up to
-  ``blur_samples``, for image steps <= ``blur_step_px``), the ball
-  translating with its velocity (kept on its centre surface) and rolling
-  without slip, omega = n x v / r_b; coverage and colour are averaged per
-  ball and the balls then composited by depth (exact unless two moving balls
+* motion blur: the exposure (7.5 ms) averaged over sub-frames at the mid-points
+  of equal sub-intervals (per ball just enough, up to ``blur_samples``, for
+  image steps <= ``blur_step_px``), the ball translating on its centre surface
+  and rolling without slip, omega = n x v / r_b; coverage and colour averaged
+  per ball, the balls then composited by depth (exact unless two moving balls
   overlap in the image);
 * the sensor: an RGGB Bayer mosaic (R at row 0, column 0), Gaussian read noise
   of ``noise_std`` DN per raw pixel (exact normal quantiles from a 16-bit
   table), rounding and clipping to 8 bits, and OpenCV's bilinear demosaicing.
 
 Only the balls' bounding boxes are redrawn per frame over a precomputed
-background, so a 640x480 frame with 1-4 balls takes a few milliseconds.  The
+background (a 640x480 frame with 1-4 balls takes a few milliseconds).  The
 ground truth (:class:`RenderedFrame`) is the mid-exposure state: 3D centres,
 their projections, the exact silhouette ellipses and visibility.
 """
