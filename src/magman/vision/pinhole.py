@@ -248,9 +248,7 @@ class PinholeCamera:
 
     def pixels_to_normalised(self, pixels: np.ndarray) -> np.ndarray:
         """Undistorted normalised coordinates (x, y) of pixels (..., 2)."""
-        p = _as_points(pixels, 2, "pixels")
-        xy_d = np.stack([(p[..., 0] - self.cx) / self.fx, (p[..., 1] - self.cy) / self.fy], -1)
-        return self.undistort(xy_d)
+        return self.undistort(self.pixels_to_normalised_ideal(_as_points(pixels, 2, "pixels")))
 
     def normalised_to_pixels(self, xy: np.ndarray, distorted: bool = True) -> np.ndarray:
         """Pixels of normalised coordinates (..., 2), through the distortion if ``distorted``."""

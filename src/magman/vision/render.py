@@ -176,18 +176,16 @@ class RenderedFrame:
 
     def to_dict(self) -> dict[str, Any]:
         """Ground truth in JSON-ready form (no image): metres, pixels."""
-        balls = []
-        for b in range(self.centres_m.shape[0]):
-            balls.append({"centre_m": self.centres_m[b].tolist(),
-                          "centre_px": _nan_to_none(self.centres_px[b]),
-                          "silhouette_px": _nan_to_none(self.silhouette_px[b]),
-                          "radius_px": _nan_to_none(self.radii_px[b:b + 1])[0],
-                          "semi_axes_px": _nan_to_none(self.semi_axes_px[b]),
-                          "visible": bool(self.visible[b]),
-                          "velocity_m_s": self.velocities_m_s[b].tolist(),
-                          "orientation_wxyz": self.orientations[b].tolist(),
-                          "blur_samples": int(self.blur_samples[b])
-                          if b < self.blur_samples.size else 1})
+        balls = [{"centre_m": self.centres_m[b].tolist(),
+                  "centre_px": _nan_to_none(self.centres_px[b]),
+                  "silhouette_px": _nan_to_none(self.silhouette_px[b]),
+                  "radius_px": _nan_to_none(self.radii_px[b:b + 1])[0],
+                  "semi_axes_px": _nan_to_none(self.semi_axes_px[b]),
+                  "visible": bool(self.visible[b]),
+                  "velocity_m_s": self.velocities_m_s[b].tolist(),
+                  "orientation_wxyz": self.orientations[b].tolist(),
+                  "blur_samples": int(self.blur_samples[b]) if b < self.blur_samples.size else 1}
+                 for b in range(self.centres_m.shape[0])]
         return {"height": int(self.image.shape[0]), "width": int(self.image.shape[1]),
                 "seed": self.seed, "balls": balls}
 
