@@ -106,10 +106,8 @@ def correct_centred(rho_m: np.ndarray | float, z0: float, flat_radius: float, r_
     ----------
     rho_m : array_like
         Radial distance of the homography's point [m].
-    z0 : float
-        Camera distance to the plane of ball centres on the flat region [m].
-    flat_radius, r_e : float
-        R and r_e = r_s - r_b [m].
+    z0, flat_radius, r_e : float
+        As in :func:`homography_error_centred`.
     rho_max : float, optional
         Largest radius the ball's centre can reach [m]; NaN beyond it.
 

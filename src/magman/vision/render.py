@@ -209,12 +209,8 @@ class Renderer:
     ----------
     camera : PinholeCamera
         The camera (distortion is honoured: per-pixel rays are undistorted).
-    surface : SurfaceParams
-        The bowl's design.
-    options : RenderOptions
-        Effects to simulate.
-    lighting : Lighting
-        Light and materials.
+    surface, options, lighting : SurfaceParams, RenderOptions, Lighting
+        The bowl's design, the effects to simulate, light and materials.
 
     Notes
     -----
