@@ -22,7 +22,7 @@ ellipse exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -476,5 +476,4 @@ class PinholeCamera:
 
     def with_distortion(self, dist_coeffs: np.ndarray) -> PinholeCamera:
         """The same camera with other distortion coefficients."""
-        return PinholeCamera(self.width, self.height, self.fx, self.fy, self.cx, self.cy,
-                             self.rotation, self.translation, dist_coeffs)
+        return replace(self, dist_coeffs=dist_coeffs)
