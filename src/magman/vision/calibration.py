@@ -373,9 +373,7 @@ def save_calibration(path: str | Path, obj: Calibration | PinholeCamera | Homogr
         obj = Calibration(homography=obj)
     elif not isinstance(obj, Calibration):
         raise ParameterError(f"cannot save a {type(obj).__name__} as a calibration")
-    p = Path(path)
-    write_atomic(p, json.dumps(obj.to_dict(), indent=1))
-    return p
+    return write_atomic(Path(path), json.dumps(obj.to_dict(), indent=1))
 
 
 def load_calibration(path: str | Path) -> Calibration:

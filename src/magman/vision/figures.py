@@ -131,9 +131,5 @@ def save_figures(out_dir: str | Path, z0: float = 0.40, dpi: int = 120) -> list[
     """Write ``fig_4_1.png`` and ``fig_4_2.png`` into ``out_dir``; returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, fig in (("fig_4_1.png", fig_4_1(z0)), ("fig_4_2.png", fig_4_2(z0))):
-        path = out / name
-        savefig_atomic(fig, path, dpi=dpi)
-        paths.append(path)
-    return paths
+    return [savefig_atomic(fig, out / name, dpi=dpi)
+            for name, fig in (("fig_4_1.png", fig_4_1(z0)), ("fig_4_2.png", fig_4_2(z0)))]

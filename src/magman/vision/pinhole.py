@@ -47,18 +47,6 @@ def _unit(v: np.ndarray, name: str) -> np.ndarray:
     return v / n
 
 
-def _sphere_conics(p_cam: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Conics x^T Q x = 0 (normalised coordinates) of spheres at camera-frame centres.
-
-    Returns Q, shape (N, 3, 3), positive inside the silhouette, and a mask of the
-    spheres entirely in front of the camera (z_c > r), whose silhouette is an ellipse.
-    """
-    k = np.einsum("ij,ij->i", p_cam, p_cam) - r * r
-    ok = (p_cam[:, 2] > r) & (k > 0.0)
-    q = np.einsum("ni,nj->nij", p_cam, p_cam) - k[:, None, None] * np.eye(3)
-    return q, ok
-
-
 def silhouette_centres_normalised(p_cam: np.ndarray, radius: np.ndarray | float
                                   ) -> np.ndarray:
     """Centres of sphere silhouettes in normalised image coordinates, shape (N, 2).
@@ -344,7 +332,11 @@ class PinholeCamera:
         p = np.atleast_2d(self.to_camera(centres_world))
         n = p.shape[0]
         r = np.broadcast_to(np.asarray(radius, dtype=float), (n,))
-        q, ok = _sphere_conics(p, r)
+        # Spheres entirely in front of the camera (an ellipse) and their conics on the
+        # normalised plane, positive inside.
+        k = np.einsum("ij,ij->i", p, p) - r * r
+        ok = (p[:, 2] > r) & (k > 0.0)
+        q = np.einsum("ni,nj->nij", p, p) - k[:, None, None] * np.eye(3)
         s = np.array([[1.0 / self.fx, 0.0, -self.cx / self.fx],
                       [0.0, 1.0 / self.fy, -self.cy / self.fy], [0.0, 0.0, 1.0]])
         qp = np.einsum("ji,njk,kl->nil", s, q, s)
