@@ -1,19 +1,10 @@
 """``magman vision ...``: detect, annotate, tune, render and calibrate (Ch. 4).
 
-* ``detect SOURCE --calibration FILE``: ball positions on the platform [m]
-  per frame (CSV on stdout, or ``--json``); SOURCE is a video file, a folder
-  of images, or a camera index (an integer);
-* ``annotate FOLDER``: automatic ground truth by the Hough transform on the
-  saturation channel (Sec 4.5), within the bowl's image region when a
-  calibration is given, written as JSON;
-* ``tune FOLDER``: HSV thresholds that minimise the detection error against
-  the annotations (Sec 4.5);
-* ``render``: sample frames of the simulated camera with their ground truth
-  (``truth.json``), into ``./out`` by default;
-* ``calibrate``: camera and homography from marker image points in a file
-  (with a known camera matrix for the 16 coplanar coil markers), or from
-  rendered synthetic calibration frames.
-
+``detect`` gives ball positions on the platform [m] per frame of a video, an
+image folder or a camera; ``annotate`` the ground truth by the Hough transform
+on the saturation channel and ``tune`` the HSV thresholds against it (Sec 4.5);
+``render`` sample frames of the simulated camera with ``truth.json``;
+``calibrate`` a camera and homography from marker points or synthetic frames.
 Only parsing and printing live here; the work is in :mod:`magman.vision`.
 """
 
@@ -21,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -517,7 +509,6 @@ def _image_size(text: str | None) -> tuple[int, int]:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from magman.vision.calibration import (
-        Calibration,
         calibrate_from_markers,
         calibrate_synthetic,
         read_camera_matrix,
@@ -534,11 +525,10 @@ def _calibrate(args: argparse.Namespace) -> int:
                              "synthetic camera's image size is known)")
     out = check_output_file(args.out, "--out", (".json",))
     if args.points:
-        w_, h_ = size
         k = read_camera_matrix(args.camera_matrix) if args.camera_matrix else None
         img, world = read_marker_points(args.points)
         try:
-            calib = calibrate_from_markers(img, world, image_size=(w_, h_),
+            calib = calibrate_from_markers(img, world, image_size=size,
                                            camera_matrix_guess=k, ball_radius=args.ball_radius,
                                            estimate_intrinsics=args.estimate_intrinsics)
         except ParameterError as exc:
@@ -546,9 +536,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         info = {"source": str(args.points), "points": int(img.shape[0]),
                 "intrinsics": "given" if k is not None and not args.estimate_intrinsics
                 else "estimated"}
-        calib = Calibration(camera=calib.camera, homography=calib.homography,
-                            ball_radius_m=calib.ball_radius_m, rms_px=calib.rms_px,
-                            info={**calib.info, **info})
+        calib = dataclasses.replace(calib, info={**calib.info, **info})
     else:
         if args.camera_matrix:
             raise ParameterError("--camera-matrix goes with --points (the synthetic camera's "

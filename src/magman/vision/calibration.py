@@ -244,15 +244,10 @@ def calibrate_camera(image_points: np.ndarray, world_points: np.ndarray,
     width, height = (int(image_size[0]), int(image_size[1]))
     dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).reshape(-1)
     dist = np.concatenate([dist, np.zeros(5 - dist.size)])
-    if camera_matrix_guess is None:
-        estimate_intrinsics = True
-        k = None
-    else:
-        k = np.asarray(camera_matrix_guess, dtype=float)
-        if k.shape != (3, 3):
-            raise ParameterError(f"camera_matrix_guess must be 3x3, got {k.shape}")
-    if estimate_distortion:
-        estimate_intrinsics = True
+    k = None if camera_matrix_guess is None else np.asarray(camera_matrix_guess, dtype=float)
+    if k is not None and k.shape != (3, 3):
+        raise ParameterError(f"camera_matrix_guess must be 3x3, got {k.shape}")
+    estimate_intrinsics = estimate_intrinsics or estimate_distortion or k is None
     if estimate_intrinsics and _coplanar(w):
         raise ParameterError(
             "one view of coplanar markers cannot separate focal length from distance; "
@@ -363,9 +358,7 @@ class Calibration:
         if int(d.get("version", 0)) > _VERSION:
             raise ParameterError(f"calibration version {d.get('version')} is newer than "
                                  f"this reader ({_VERSION})")
-        cam = d.get("camera")
-        hom = d.get("homography")
-        rms = d.get("rms_px")
+        cam, hom, rms = d.get("camera"), d.get("homography"), d.get("rms_px")
         return cls(camera=None if cam is None else PinholeCamera.from_dict(cam),
                    homography=None if hom is None else Homography.from_dict(hom),
                    ball_radius_m=d.get("ball_radius_m"),
@@ -380,9 +373,7 @@ def save_calibration(path: str | Path, obj: Calibration | PinholeCamera | Homogr
         obj = Calibration(homography=obj)
     elif not isinstance(obj, Calibration):
         raise ParameterError(f"cannot save a {type(obj).__name__} as a calibration")
-    p = Path(path)
-    write_atomic(p, json.dumps(obj.to_dict(), indent=1))
-    return p
+    return write_atomic(Path(path), json.dumps(obj.to_dict(), indent=1))
 
 
 def load_calibration(path: str | Path) -> Calibration:
@@ -431,9 +422,8 @@ def check_calibration(camera: PinholeCamera, image_points: np.ndarray,
         raise ParameterError(f"the marker fit failed (reprojection RMS {rms} px): the image "
                              f"points do not match the markers in the order given{order}")
     if max_rms_px is None:
-        d = np.linalg.norm(img[:, None, :] - img[None, :, :], axis=2)
-        d[np.diag_indices_from(d)] = np.inf
-        max_rms_px = 0.25 * float(d.min())
+        from scipy.spatial.distance import pdist
+        max_rms_px = 0.25 * float(pdist(img).min(initial=np.inf))
     if rms > max_rms_px:
         raise ParameterError(f"reprojection RMS {rms:.2f} px exceeds {max_rms_px:.2f} px: the "
                              f"image points do not match the markers in the order given{order}")
@@ -636,11 +626,9 @@ def synthetic_calibration_points(camera: PinholeCamera, ball_radius: float, seed
     coils = marker_points(z_m=rb)
     rings = []
     for frac, phase in ((0.92, np.pi / 8), (0.7, 0.0)):
-        rho = frac * cs.rho_max
         ang = phase + np.arange(8) * np.pi / 4
-        ring = np.column_stack([rho * np.cos(ang), rho * np.sin(ang), np.zeros(8)])
-        ring[:, 2] = rb + cs.height(ring[:, 0], ring[:, 1])
-        rings.append(ring)
+        x, y = frac * cs.rho_max * np.cos(ang), frac * cs.rho_max * np.sin(ang)
+        rings.append(np.column_stack([x, y, rb + cs.height(x, y)]))
     # groups of 4 far enough apart: coils of one (row, col) parity, alternate ring points
     groups = [coils[[k for k in range(16) if (k // 4) % 2 == a and (k % 4) % 2 == b]]
               for a in (0, 1) for b in (0, 1)]

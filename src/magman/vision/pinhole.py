@@ -22,7 +22,7 @@ ellipse exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -45,18 +45,6 @@ def _unit(v: np.ndarray, name: str) -> np.ndarray:
     if not math.isfinite(n) or n < 1e-12:
         raise ParameterError(f"{name} must be a finite non-zero 3-vector, got {v.tolist()}")
     return v / n
-
-
-def _sphere_conics(p_cam: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Conics x^T Q x = 0 (normalised coordinates) of spheres at camera-frame centres.
-
-    Returns Q, shape (N, 3, 3), positive inside the silhouette, and a mask of the
-    spheres entirely in front of the camera (z_c > r), whose silhouette is an ellipse.
-    """
-    k = np.einsum("ij,ij->i", p_cam, p_cam) - r * r
-    ok = (p_cam[:, 2] > r) & (k > 0.0)
-    q = np.einsum("ni,nj->nij", p_cam, p_cam) - k[:, None, None] * np.eye(3)
-    return q, ok
 
 
 def silhouette_centres_normalised(p_cam: np.ndarray, radius: np.ndarray | float
@@ -208,13 +196,16 @@ class PinholeCamera:
         xy = _as_points(xy, 2, "xy")
         if not self.has_distortion:
             return xy.copy()
+        return np.stack(self._lens(xy[..., 0], xy[..., 1])[:2], axis=-1)
+
+    def _lens(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        # OpenCV's model: distorted (x_d, y_d), and r^2 and the radial factor.
         k1, k2, p1, p2, k3 = self.dist_coeffs
-        x, y = xy[..., 0], xy[..., 1]
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        return np.stack([xd, yd], axis=-1)
+        return xd, yd, r2, radial
 
     def undistort(self, xy_d: np.ndarray, iterations: int = 20) -> np.ndarray:
         """Invert :meth:`distort` by Newton's method (normalised coordinates, (..., 2)).
@@ -228,11 +219,9 @@ class PinholeCamera:
         k1, k2, p1, p2, k3 = self.dist_coeffs
         x, y = xy_d[..., 0].copy(), xy_d[..., 1].copy()
         for _ in range(iterations):
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd, yd, r2, radial = self._lens(x, y)
             drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-            fx_ = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[..., 0]
-            fy_ = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[..., 1]
+            fx_, fy_ = xd - xy_d[..., 0], yd - xy_d[..., 1]
             a = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
             b = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
             d = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
@@ -247,9 +236,7 @@ class PinholeCamera:
 
     def pixels_to_normalised(self, pixels: np.ndarray) -> np.ndarray:
         """Undistorted normalised coordinates (x, y) of pixels (..., 2)."""
-        p = _as_points(pixels, 2, "pixels")
-        xy_d = np.stack([(p[..., 0] - self.cx) / self.fx, (p[..., 1] - self.cy) / self.fy], -1)
-        return self.undistort(xy_d)
+        return self.undistort(self.pixels_to_normalised_ideal(_as_points(pixels, 2, "pixels")))
 
     def normalised_to_pixels(self, xy: np.ndarray, distorted: bool = True) -> np.ndarray:
         """Pixels of normalised coordinates (..., 2), through the distortion if ``distorted``."""
@@ -288,8 +275,7 @@ class PinholeCamera:
         directions : ndarray, shape (..., 3)
             Unit directions of the rays through the pixels.
         """
-        xy = self.pixels_to_normalised(pixels)
-        return self.rays_normalised(xy)
+        return self.rays_normalised(self.pixels_to_normalised(pixels))
 
     def rays_normalised(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rays through undistorted normalised coordinates (..., 2); see :meth:`rays`."""
@@ -346,7 +332,11 @@ class PinholeCamera:
         p = np.atleast_2d(self.to_camera(centres_world))
         n = p.shape[0]
         r = np.broadcast_to(np.asarray(radius, dtype=float), (n,))
-        q, ok = _sphere_conics(p, r)
+        # Spheres entirely in front of the camera (an ellipse) and their conics on the
+        # normalised plane, positive inside.
+        k = np.einsum("ij,ij->i", p, p) - r * r
+        ok = (p[:, 2] > r) & (k > 0.0)
+        q = np.einsum("ni,nj->nij", p, p) - k[:, None, None] * np.eye(3)
         s = np.array([[1.0 / self.fx, 0.0, -self.cx / self.fx],
                       [0.0, 1.0 / self.fy, -self.cy / self.fy], [0.0, 0.0, 1.0]])
         qp = np.einsum("ji,njk,kl->nil", s, q, s)
@@ -370,9 +360,8 @@ class PinholeCamera:
         centres = np.stack([cu, cv], axis=-1)
         axes = np.stack([major, minor], axis=-1)
         ext = np.stack([hu, hv], axis=-1)
-        centres[~ok] = np.nan
-        axes[~ok] = np.nan
-        ext[~ok] = np.nan
+        for a in (centres, axes, ext):
+            a[~ok] = np.nan
         ang = np.where(ok, np.mod(ang, np.pi), np.nan)
         if self.has_distortion and not ideal:
             centres = self._distorted_centroids(centres, axes, ang)
@@ -479,5 +468,4 @@ class PinholeCamera:
 
     def with_distortion(self, dist_coeffs: np.ndarray) -> PinholeCamera:
         """The same camera with other distortion coefficients."""
-        return PinholeCamera(self.width, self.height, self.fx, self.fy, self.cx, self.cy,
-                             self.rotation, self.translation, dist_coeffs)
+        return replace(self, dist_coeffs=dist_coeffs)

@@ -2,31 +2,28 @@
 
 What is modelled, per pixel (centre (u, v) = (column, row)):
 
-* the printed surface (top face of ``Bowl(surface).physical`` out to r_build)
-  found by ray casting once per camera (lens distortion included: every
-  pixel's ray is undistorted), Lambert-shaded by one directional light plus
-  ambient light; outside r_build a darker floor at z = 0;
-* each ball as an exact sphere: the pixel's ray is intersected with it (so the
-  silhouette is the exact conic, occlusions follow depth, and the bowl's rim
-  hides what is behind it), with an analytic 1-px box-filter coverage at the
-  edge (anti-aliasing), Lambert shading, a Blinn-Phong highlight, and
-  scraped-paint spots that are fixed in the ball's body frame and turn with
-  its quaternion (w, x, y, z), body -> world;
+* the printed surface (top face of ``Bowl(surface).physical`` out to r_build),
+  ray cast once per camera through the undistorted pixel rays, Lambert-shaded
+  by one directional light plus ambient light; outside r_build a darker floor at z = 0;
+* each ball as an exact sphere intersected with the pixel's ray (exact conic
+  silhouette, occlusion by depth, the bowl's rim hides what is behind it), with
+  an analytic 1-px box-filter edge coverage, Lambert shading, a Blinn-Phong
+  highlight, and scraped-paint spots fixed in the ball's body frame, turning
+  with its quaternion (w, x, y, z), body -> world;
 * a soft contact shadow: ambient occlusion by the sphere (cos(phi) (r/d)^2,
   cut smoothly at d = 2 r) and the penumbra of the directional light;
-* motion blur: the exposure (7.5 ms) is averaged over sub-frames at the
-  mid-points of equal sub-intervals (per ball just enough, up to
-  ``blur_samples``, for image steps <= ``blur_step_px``), the ball
-  translating with its velocity (kept on its centre surface) and rolling
-  without slip, omega = n x v / r_b; coverage and colour are averaged per
-  ball and the balls then composited by depth (exact unless two moving balls
+* motion blur: the exposure (7.5 ms) averaged over sub-frames at the mid-points
+  of equal sub-intervals (per ball just enough, up to ``blur_samples``, for
+  image steps <= ``blur_step_px``), the ball translating on its centre surface
+  and rolling without slip, omega = n x v / r_b; coverage and colour averaged
+  per ball, the balls then composited by depth (exact unless two moving balls
   overlap in the image);
 * the sensor: an RGGB Bayer mosaic (R at row 0, column 0), Gaussian read noise
   of ``noise_std`` DN per raw pixel (exact normal quantiles from a 16-bit
   table), rounding and clipping to 8 bits, and OpenCV's bilinear demosaicing.
 
 Only the balls' bounding boxes are redrawn per frame over a precomputed
-background, so a 640x480 frame with 1-4 balls takes a few milliseconds.  The
+background (a 640x480 frame with 1-4 balls takes a few milliseconds).  The
 ground truth (:class:`RenderedFrame`) is the mid-exposure state: 3D centres,
 their projections, the exact silhouette ellipses and visibility.
 """
@@ -179,20 +176,24 @@ class RenderedFrame:
 
     def to_dict(self) -> dict[str, Any]:
         """Ground truth in JSON-ready form (no image): metres, pixels."""
-        balls = []
-        for b in range(self.centres_m.shape[0]):
-            balls.append({"centre_m": self.centres_m[b].tolist(),
-                          "centre_px": _nan_to_none(self.centres_px[b]),
-                          "silhouette_px": _nan_to_none(self.silhouette_px[b]),
-                          "radius_px": _nan_to_none(self.radii_px[b:b + 1])[0],
-                          "semi_axes_px": _nan_to_none(self.semi_axes_px[b]),
-                          "visible": bool(self.visible[b]),
-                          "velocity_m_s": self.velocities_m_s[b].tolist(),
-                          "orientation_wxyz": self.orientations[b].tolist(),
-                          "blur_samples": int(self.blur_samples[b])
-                          if b < self.blur_samples.size else 1})
+        balls = [{"centre_m": self.centres_m[b].tolist(),
+                  "centre_px": _nan_to_none(self.centres_px[b]),
+                  "silhouette_px": _nan_to_none(self.silhouette_px[b]),
+                  "radius_px": _nan_to_none(self.radii_px[b:b + 1])[0],
+                  "semi_axes_px": _nan_to_none(self.semi_axes_px[b]),
+                  "visible": bool(self.visible[b]),
+                  "velocity_m_s": self.velocities_m_s[b].tolist(),
+                  "orientation_wxyz": self.orientations[b].tolist(),
+                  "blur_samples": int(self.blur_samples[b]) if b < self.blur_samples.size else 1}
+                 for b in range(self.centres_m.shape[0])]
         return {"height": int(self.image.shape[0]), "width": int(self.image.shape[1]),
                 "seed": self.seed, "balls": balls}
+
+
+def _box_union(b: np.ndarray, axis: int) -> np.ndarray:
+    """The boxes [i0, i1, j0, j1) (..., 4) spanning those along ``axis``."""
+    return np.stack([b[..., 0].min(axis), b[..., 1].max(axis), b[..., 2].min(axis),
+                     b[..., 3].max(axis)], axis=-1)
 
 
 def _nan_to_none(a: np.ndarray) -> list:
@@ -208,12 +209,8 @@ class Renderer:
     ----------
     camera : PinholeCamera
         The camera (distortion is honoured: per-pixel rays are undistorted).
-    surface : SurfaceParams
-        The bowl's design.
-    options : RenderOptions
-        Effects to simulate.
-    lighting : Lighting
-        Light and materials.
+    surface, options, lighting : SurfaceParams, RenderOptions, Lighting
+        The bowl's design, the effects to simulate, light and materials.
 
     Notes
     -----
@@ -326,13 +323,9 @@ class Renderer:
         pos, rot, nks = self._sweep(c, v, radius, rot0, normals)
 
         # Ground truth at mid-exposure.
-        if nb_:
-            sil = cam.silhouette(c, radius)
-            centres_px, sil_px, axes = cam.project(c), sil.centres_px, sil.semi_axes_px
-            visible = cam.in_image(sil_px) & np.all(np.isfinite(sil_px), axis=1)
-        else:
-            centres_px, sil_px, axes = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
-            visible = np.zeros(0, bool)
+        sil = cam.silhouette(c, radius)
+        centres_px, sil_px, axes = cam.project(c), sil.centres_px, sil.semi_axes_px
+        visible = cam.in_image(sil_px) & np.all(np.isfinite(sil_px), axis=1)
 
         frame = self._bg_raw.copy() if opt.bayer else self._bg_rgb.copy()
         if nb_:
@@ -411,12 +404,9 @@ class Renderer:
         # and the ellipse sampling under distortion) ...
         valid = np.arange(kmax)[None, :] < nks[:, None]
         sub = self._sphere_boxes(pos.reshape(-1, 3), np.repeat(radius, kmax), 2.0)
-        sub = sub.reshape(nb_, kmax, 4)
         big = np.iinfo(np.int64).max
-        ball_boxes = np.stack([np.where(valid, sub[..., 0], big).min(axis=1),
-                               np.where(valid, sub[..., 1], -1).max(axis=1),
-                               np.where(valid, sub[..., 2], big).min(axis=1),
-                               np.where(valid, sub[..., 3], -1).max(axis=1)], axis=1)
+        sub = np.where(valid[..., None], sub.reshape(nb_, kmax, 4), np.array([big, -1, big, -1]))
+        boxes = ball_boxes = _box_union(sub, 1)
         # ... and the shadow's reach: the ground within 2 r_b of the centre (ambient
         # occlusion) lies in a sphere of 1.75 r_b about the contact point; the cast
         # shadow in one of r_b (1/(L.n) + 0.2) about the point below the centre
@@ -430,15 +420,8 @@ class Renderer:
             cents = np.concatenate([mid - radius[:, None] * n,
                                     mid - (radius / ln)[:, None] * lu])
             rads = np.concatenate([1.75 * radius, radius * (1.0 / ln + 0.2)])
-            sb = self._sphere_boxes(cents, rads, 1.0).reshape(2, nb_, 4)
-            shadow_boxes = np.stack([sb[..., 0].min(0), sb[..., 1].max(0),
-                                     sb[..., 2].min(0), sb[..., 3].max(0)], axis=1)
-        boxes = np.stack([np.minimum(ball_boxes[:, 0], shadow_boxes[:, 0]),
-                          np.maximum(ball_boxes[:, 1], shadow_boxes[:, 1]),
-                          np.minimum(ball_boxes[:, 2], shadow_boxes[:, 2]),
-                          np.maximum(ball_boxes[:, 3], shadow_boxes[:, 3])], axis=1)
-        if not (opt.shadow and opt.shading):
-            boxes = ball_boxes.copy()
+            shadow_boxes = _box_union(self._sphere_boxes(cents, rads, 1.0).reshape(2, nb_, 4), 0)
+            boxes = _box_union(np.stack([ball_boxes, shadow_boxes]), 0)
         boxes = np.clip(boxes, 0, [h, h, w, w])
         boxes = np.ascontiguousarray(boxes[(boxes[:, 1] > boxes[:, 0])
                                            & (boxes[:, 3] > boxes[:, 2])], np.int64)
@@ -528,7 +511,6 @@ class Renderer:
                         np.minimum(j1, cam.width)], axis=1)
         out[~ok] = 0
         return out
-
 
 
 # magman.vision.samples imports this module: the old path of its function warns (one
