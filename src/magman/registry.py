@@ -138,12 +138,6 @@ class Registry(Mapping[str, type]):
             self._read_entry_points()
         return table[name]
 
-    def __contains__(self, name: object) -> bool:
-        table = self._table()
-        if name not in table:
-            self._read_entry_points()
-        return name in table
-
     def __iter__(self) -> Iterator[str]:
         self._read_entry_points()
         return iter(self._table())

@@ -30,7 +30,7 @@ import numpy as np
 from magman._version import __version__
 from magman.outputs import atomic_path, write_atomic
 from magman.recording import scenario_table as table  # one definition, shared with logs
-from magman.scenario import SCENARIO_DIR
+from magman.scenario import builtin_names
 
 SERIES = ("t", "positions", "velocities", "estimates", "measured", "force_desired",
           "force_model", "force_plant", "activations", "allocation_residual", "spin",
@@ -44,9 +44,8 @@ UNITS = {"t": "s", "positions": "m", "velocities": "m/s", "estimates": "m, m/s",
 """Unit of every saved series."""
 
 
-def builtin_scenario_names() -> list[str]:
-    """Names of the shipped scenarios (files ``magman/scenarios/*.toml``), sorted."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+builtin_scenario_names = builtin_names
+"""Names of the shipped scenarios, sorted (:func:`magman.scenario.builtin_names`)."""
 
 
 def _clean(obj: Any) -> Any:
@@ -118,11 +117,8 @@ def run_record(result: Any, full_scenario: bool = True) -> dict[str, Any]:
 
 def series_arrays(result: Any) -> dict[str, np.ndarray]:
     """The histories of a result as named arrays (see :data:`SERIES`), plus coil currents."""
-    arrays = {}
-    for name in SERIES:
-        v = getattr(result, name, None)
-        if v is not None:
-            arrays[name] = np.asarray(v)
+    arrays = {n: np.asarray(getattr(result, n)) for n in SERIES
+              if getattr(result, n, None) is not None}
     if "activations" in arrays:
         arrays["coil_currents_a"] = arrays["activations"] * \
             result.scenario.platform.coils.i_max_a
@@ -181,7 +177,6 @@ def save_run(result: Any, out_dir: str | os.PathLike[str], parquet: bool | None 
     out.mkdir(parents=True, exist_ok=True)
     arrays = series_arrays(result)
     paths = {"npz": out / "series.npz", "metrics": out / "metrics.json"}
-    # each file under a temporary name, then renamed: a reader never sees half of one
     with atomic_path(paths["npz"]) as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)  # uncompressed: 2 MB for the demo, 40 ms faster
     if parquet is None:

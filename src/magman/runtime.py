@@ -22,31 +22,23 @@ Latency figures: ``step_latency`` = sent - woken (poll + step + send),
 capture time of the newest measurement delivered so far.
 
 A tick whose step latency exceeds the device's watchdog
-(:data:`magman.protocol.WATCHDOG_S`, 50 ms) while the command in force had a
-coil on is a *watchdog overrun*: a real module would have switched its coils
-off in the middle of the tick.  The runtime counts them
-(``watchdog_overruns``), the report names the first, and ``magman run`` exits
-with code 1 (an event) when there was one.
+(:data:`magman.protocol.WATCHDOG_S`, 50 ms) while a coil was on is a *watchdog
+overrun* (a real module would have switched off mid-tick): counted
+(``watchdog_overruns``), the first named in the report, and ``magman run``
+exits with code 1 (an event).
 
-No tick does first-call work: before the devices are opened, :func:`warm_up`
-(:mod:`magman.step_warmup`)
-drives the control step through every path it can take (tracking, outliers,
-stale, late and future frames, NaN and off-bowl positions, coasting, a lost
-ball and all-off, re-acquisition, a re-locked estimator, a failing driver, the
-stages' non-finite outputs) at times off the control grid, as a wall clock
-wakes, so that numba has compiled (or loaded) every argument type and Python
-has imported every module and filled every cache before the first tick.
-
+No tick does first-call work: :func:`warm_up` (:mod:`magman.step_warmup`) drives
+the step through every path it can take before the devices are opened.
 Whatever ends the run -- the duration, SIGINT, SIGTERM, an exception in the
 step, the source or the driver -- the driver's ``all_off`` runs before the
 runtime returns or raises (a SIGKILL leaves the device's 50 ms watchdog).
 
-To meet deadlines on a loaded machine the loop thread asks for SCHED_FIFO
-(where permitted), locks the process's memory (:func:`lock_memory`, where
-permitted: no page it touched is swapped out or reclaimed) and freezes the
-objects alive at start out of the garbage collector (``gc.freeze``), so that a
-collection never walks the imported libraries inside a tick.  The report says
-what was granted (``sched_fifo_granted``, ``memory_locked``).
+For deadlines on a loaded machine the loop thread asks for SCHED_FIFO, locks
+the process's memory (:func:`lock_memory`: no page it touched is swapped out)
+and freezes the objects alive at start out of the garbage collector
+(``gc.freeze``: a collection never walks the imported libraries inside a
+tick), each where permitted; the report says what was granted
+(``sched_fifo_granted``, ``memory_locked``).
 """
 
 from __future__ import annotations
@@ -397,10 +389,8 @@ class Runtime:
 def _safe_all_off(driver: Driver) -> None:
     """``driver.all_off()``, twice for a lossy link; never raises."""
     for _ in range(2):
-        try:
+        with contextlib.suppress(Exception):
             driver.all_off()
-        except Exception:
-            pass
 
 
 # -- the run's figures ----------------------------------------------------------------------
@@ -686,19 +676,15 @@ class _OperatorGate(Driver):
             self.driver.send(activations)
 
     def all_off(self) -> None:
-        """Switch every coil off."""
         self.driver.all_off()
 
     def status(self) -> Any:
-        """The wrapped driver's status."""
         return self.driver.status()
 
     def stats(self) -> dict[str, Any]:
-        """The wrapped driver's counters."""
         return self.driver.stats() if hasattr(self.driver, "stats") else {}
 
     def close(self) -> None:
-        """Close the wrapped driver (all off first)."""
         self.driver.close()
 
 

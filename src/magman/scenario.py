@@ -9,19 +9,15 @@ fields, sub-tables for its PID gains), ``[allocation]``, ``[sensor]`` and
 ``[initial]``.  All values are SI.
 
 Every key is checked against its declaration in :mod:`magman.schema` (type,
-unit, range, plausibility): an unknown key, a wrong type, a value out of range
-or one that cannot be meant (millimetres where metres belong) is a
-:class:`~magman.params.ParameterError` that names the dotted key and the value.
-The layout of the file follows the dataclasses: every dataclass-typed field of
-:class:`Scenario` and of :class:`~magman.params.Platform` is a table of that
-name, the other fields of :class:`Scenario` are top-level keys, and a field
-``controller_<key>`` of :class:`Scenario` is the key ``<key>`` of the
-``[controller]`` table (``controller_kind`` is ``kind``).  A new table or key is
-therefore checked as soon as its field is declared (see :mod:`magman.schema`).
-
-Besides the keys one by one, a scenario is refused when its balls start off
-the surface or overlapping, or when its recorded history would not fit the
-memory bound :data:`HISTORY_LIMIT_BYTES`.
+unit, range, plausibility: no millimetres where metres belong); a bad one is a
+:class:`~magman.params.ParameterError` naming the dotted key and the value.
+The file's layout follows the dataclasses: every dataclass-typed field of
+:class:`Scenario` and :class:`~magman.params.Platform` is a table of that name,
+the other fields of :class:`Scenario` are top-level keys, and its field
+``controller_<key>`` is ``<key>`` of ``[controller]``; so a new field is
+checked as soon as it is declared.  A scenario is also refused when its balls
+start off the surface or overlapping, or when its recorded history would not
+fit :data:`HISTORY_LIMIT_BYTES`.
 
 The default scenario is honest about the real platform: camera noise 0.3 mm,
 the one-frame delay, friction, a 0.5 deg tilt, and a plant whose coils are 10%
@@ -213,13 +209,11 @@ class InitialState:
 HISTORY_LIMIT_BYTES = 2**30
 """Largest history a run may record in memory [bytes] (1 GiB).
 
-:func:`magman.simulation.simulate` keeps every control tick's state, estimate,
-forces and activations in memory (8-byte floats), and the metrics and figures
-work on copies of parts of it.  1 GiB keeps a run, copies included, well inside
-the memory of a laptop, and is 200 times what the largest shipped scenario
-records (40 s, two balls: 5.4 MB); with one ball at 270 Hz it allows about
-3.5 hours of simulated time.  Longer runs are refused before they start instead
-of ending in a MemoryError.
+:func:`magman.simulation.simulate` keeps every tick's state, estimate, forces and
+activations (8-byte floats), and the metrics and figures copy parts of it.  1 GiB
+keeps that well inside a laptop's memory, 200 times the largest shipped scenario
+(40 s, two balls: 5.4 MB), about 3.5 h with one ball at 270 Hz; longer runs are
+refused before they start instead of ending in a MemoryError.
 """
 
 _FLOATS_PER_BALL_TICK = 23

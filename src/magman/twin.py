@@ -374,9 +374,7 @@ class Twin:
         while True:
             try:
                 data, addr = self.udp.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
+            except OSError:  # BlockingIOError included: nothing more to read
                 return
             self._advance(now)
             received = self.device.commands_received
