@@ -1,33 +1,18 @@
 """Fault injection: what goes wrong between the ball and the coils, on purpose.
 
-A scenario's ``[faults]`` table (:class:`FaultConfig`) describes the faults;
-:class:`FaultInjector` applies them to the measurements a source delivers and
-tells the loop when the coil driver is stalled.  The injector is independent of
-where the measurements come from: ``simulate`` applies it to the camera model,
-the twin applies it to what it publishes.  Its random draws come from their own
-generator (seeded from the scenario's seed), so that a scenario without faults
-draws exactly the camera noise it drew before faults existed.
-
-Faults on the measurement side:
-
-* ``dropout_windows_s``: no frame at all is delivered inside these windows;
-* ``stall_windows_s``: the source repeats the last frame it had before the
-  window (same capture time and frame id), as a hung frame grabber does;
-* ``frame_loss_rate``: each frame is lost with this probability;
-* ``outlier_rate``: each frame's ball is replaced, with this probability, by an
-  absurd value: a finite offset of ``outlier_offset_m`` in a random direction,
-  1e30, or NaN (equally often);
-* ``duplicate_rate``: a frame is delivered twice;
-* ``out_of_order_rate``: a frame is held back 1.5 camera periods, so that it
-  arrives after its successor;
-* ``late_rate``: a frame is held back ``late_delay_s``;
-* ``ball_removed_s`` / ``ball_returned_s``: the ball is lifted off the platform
-  (the camera sees nothing) and put back.
-
-On the coil side, ``driver_stall_windows_s``: the link to the coils delivers no
-command inside these windows; the device keeps its last command until its own
-watchdog (``device_watchdog_s``, 50 ms as docs/protocol.md specifies) switches
-the coils off.
+A scenario's ``[faults]`` table (:class:`~magman.loop_params.FaultConfig`, which
+lists the keys; docs/runtime.md shows the shipped fault scenarios) describes the
+faults.  :class:`FaultInjector` applies them to the measurements of any source
+(``simulate``'s camera model, the twin's camera); :class:`SimulatedLink` stalls
+the coil link, and the device keeps its last command until its own watchdog
+(``device_watchdog_s``, 50 ms as docs/protocol.md specifies) switches the coils
+off.  A stalled source repeats its last frame (same capture time and frame id),
+as a hung frame grabber does; an outlier is, equally often, a finite offset of
+``outlier_offset_m`` in a random direction, 1e30 or NaN; an out-of-order frame
+is held back 1.5 camera periods, so that it arrives after its successor.  The
+injector draws from its own generator (seeded from the scenario's seed), so that
+a scenario without faults draws exactly the camera noise it drew before faults
+existed.
 
 :func:`fault_metrics` measures the reactions: ``fault_to_all_off_s`` (from the
 ball's removal to the first tick with every activation 0),

@@ -1,26 +1,21 @@
 """numba's on-disk cache, kept true to the package's sources across modules.
 
-numba checks a cached kernel against its own file only (numba issue #1833;
-the caveat is in numba's documentation of ``cache=True``): a kernel that calls
-a compiled function of another module, or reads its constants, is loaded from
-the cache after that module changed -- with the old code inside.  Every loop
-of this package is such a kernel (:mod:`magman.batch` calls the plant, the
-camera, the supervisor, the estimators, the laws and the allocation from a
-dozen modules), so an edit to a law would silently not reach
+numba checks a cached kernel against its own file only (numba issue #1833): a
+kernel that calls a compiled function of another module, or reads its
+constants, is loaded from the cache after that module changed -- with the old
+code inside.  Every loop of this package is such a kernel (:mod:`magman.batch`
+calls a dozen modules), so an edit to a law would silently not reach
 ``simulate_batch`` nor the environments.
 
-:func:`purge_stale` closes that gap.  Run once per process when the package is
-imported, it compares the size and modification time of every source file
-with a manifest kept beside numba's cache files (about 0.5 ms for the ~140
-files); when one changed, it deletes the cached kernels of every module whose
-imports reach the changed one (its own module-level imports, followed within
-the package), so that numba compiles them afresh.  A pip install (no edits)
-never purges anything; the first run of a tree without a manifest purges every
-cached kernel it finds (nothing says what they were compiled from).
-
-Where numba keeps the caches: ``__pycache__`` beside each module (its default
-in a writable tree) and, with ``NUMBA_CACHE_DIR``, that directory's copy of
-each module's folder.  Setting ``MAGMAN_KERNEL_PURGE=0`` turns this off.
+:func:`purge_stale`, run once per process when the package is imported (about
+0.5 ms), compares the size and modification time of every source file with a
+manifest kept beside numba's cache files and deletes the cached kernels of
+every module whose module-level imports reach a changed one (docs/architecture.md,
+Start-up).  A pip install never purges anything; a tree without a manifest
+purges every cached kernel it finds (nothing says what they were compiled from).
+The caches are ``__pycache__`` beside each module and, with ``NUMBA_CACHE_DIR``,
+that directory's copy of each module's folder.  ``MAGMAN_KERNEL_PURGE=0`` turns
+this off.
 """
 
 from __future__ import annotations

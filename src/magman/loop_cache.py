@@ -1,25 +1,20 @@
 """Whether the compiled closed loop is in numba's cache, and compiling it in the background.
 
-:func:`magman.simulation.simulate` runs the batched kernel with one member
-where it can (``engine="auto"``).  That kernel is the whole closed loop in one
-compiled function: about two minutes of compiling on a 2-core machine, once,
-against half a minute for the small kernels of the tick-by-tick loop.  So a
-first run does not wait for it: until the kernel is in the cache, ``"auto"``
-runs tick by tick (the same results, bit for bit) and the command line starts
-:func:`compile_in_background`, a detached, niced process (``python -m
-magman.warmup --compiled-loop``) that compiles the kernel into numba's cache
-and then leaves a marker (:func:`ready`); every later run loads the kernel in
-a fraction of a second.
+:func:`magman.simulation.simulate` runs the batched kernel with one member where
+it can (``engine="auto"``): the whole closed loop in one compiled function, about
+two minutes of compiling on a 2-core machine.  Until it is in the cache,
+``"auto"`` runs tick by tick (the same results, bit for bit) and the command
+line starts :func:`compile_in_background`, a detached, niced ``python -m
+magman.warmup --compiled-loop`` that compiles it and leaves a marker
+(:func:`ready`) for every later run (docs/architecture.md, Start-up).
 
 The marker is a file under ``$XDG_CACHE_HOME/magman/loop/`` (default
-``~/.cache``) named by a hash of what numba's cache depends on: the Python
-and numba versions, the environment (``sys.prefix``) and the size and
-modification time of every source file of the package
-(:func:`magman.kernel_cache.package_stamp`).  A run
-that compiles the kernel in the foreground (``engine="compiled"``,
-:func:`magman.batch.simulate_batch`) marks it too.  Setting
-``MAGMAN_BACKGROUND_COMPILE=0`` turns the background process off (the test
-suite does, so that it does not run beside the tests).
+``~/.cache``) named by a hash of what numba's cache depends on: the Python and
+numba versions, ``sys.prefix`` and every source file's size and modification
+time (:func:`magman.kernel_cache.package_stamp`).  A run that compiles the
+kernel in the foreground (``engine="compiled"``,
+:func:`magman.batch.simulate_batch`) marks it too.  ``MAGMAN_BACKGROUND_COMPILE=0``
+turns the background process off (the test suite does).
 """
 
 from __future__ import annotations

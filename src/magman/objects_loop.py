@@ -20,12 +20,10 @@ read by anything that decides):
    injected) hands the activations to the plant, which integrates
    [t_k, t_k+1] with its own (mismatched) coil model.
 
-The loop is the only place that wires the parts together; each of them stays a
-pure component with no I/O.  This module runs it tick by tick through the
-Python objects the real-time runtime and replay drive
+The loop is the only place that wires the parts together; each stays a pure
+component with no I/O.  This module runs it through the Python objects
 (``simulate(engine="objects")``, and every run the compiled loop of
-:mod:`magman.batch` does not cover or leaves);
-:func:`magman.simulation.simulate` chooses between the two.
+:mod:`magman.batch` does not cover or leaves).
 """
 
 from __future__ import annotations

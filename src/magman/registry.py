@@ -2,27 +2,13 @@
 
 The registries are :data:`magman.scenario.CONTROLLERS` and
 :data:`magman.estimation.ESTIMATORS` (also ``magman.CONTROLLERS`` and
-``magman.ESTIMATORS``), both :class:`Registry` mappings holding the package's
-own classes; others join in one of two ways:
-
-* in code, :func:`register_controller` / :func:`register_estimator` (a class
-  decorator too)::
-
-      @magman.register_controller
-      class Hold(magman.Controller):
-          name = "my_hold"
-          ...
-
-* from an installed distribution, an entry point in the group
-  ``magman.controllers`` or ``magman.estimators`` whose value is the class
-  (``pyproject.toml``: ``[project.entry-points."magman.controllers"]
-  my_hold = "my_package.module:Hold"``).  Entry points are read on the first
-  lookup of a name that is not registered yet, so an installed plugin is found
-  by ``magman simulate`` and by :func:`magman.load_scenario` without importing
-  anything.
-
-The CLI's ``--plugin MODULE`` (``simulate``, ``demo``) imports a module (or a
-``.py`` file) first, for plugins that register themselves in code.
+``magman.ESTIMATORS``), :class:`Registry` mappings of the package's own classes.
+Others join in code, with :func:`register_controller` / :func:`register_estimator`
+(class decorators too), or as an entry point of an installed distribution in the
+group ``magman.controllers`` or ``magman.estimators`` whose value is the class,
+read on the first lookup of an unregistered name (docs/tutorial.md shows both).
+The CLI's ``--plugin MODULE`` (``simulate``, ``demo``) imports a module or a
+``.py`` file first, for plugins that register themselves in code.
 
 A controller subclasses :class:`magman.control.Controller`, has a class
 attribute ``name`` (the scenario's ``[controller] kind``) and a frozen

@@ -1,16 +1,13 @@
 """The closed loop of a scenario, run the fastest way that gives the same result.
 
 :func:`simulate` runs the multirate closed loop (Sec 5.3, Fig. 5.1-5.2; the
-timing and the tick are described in :mod:`magman.objects_loop`) in one of
-two engines, bit for bit the same (``tests/test_batch.py``): compiled, as the
-batched loop's kernel with one member (:func:`magman.batch.simulate_compiled`),
-or tick by tick through the control-step objects the runtime and replay drive
-(:func:`magman.objects_loop.simulate_objects`).  It returns a
-:class:`magman.result.SimulationResult`.
-
-The names the loop used to define here (``SimulationResult``, ``TickHook``,
-``build_source``, ``build_sensor``, ``build_estimator``, ``controller_field``)
-are re-exported from their modules, so that ``from magman.simulation import
+timing and the tick: :mod:`magman.objects_loop`) in one of two engines, bit for
+bit the same (``tests/test_batch.py``): compiled, as the batched loop's kernel
+with one member (:func:`magman.batch.simulate_compiled`), or tick by tick
+through the control-step objects the runtime and replay drive
+(:func:`magman.objects_loop.simulate_objects`).  ``SimulationResult``,
+``TickHook``, ``build_source``, ``build_sensor``, ``build_estimator`` and
+``controller_field`` are re-exported, so that ``from magman.simulation import
 ...`` keeps working.
 """
 

@@ -89,8 +89,7 @@ def build_estimator(scenario: Any, surface_centre: SurfaceOfRevolution) -> Estim
         est = cls(model, gain)
     else:
         est = cls(model)
-    pos, vel, _ = scenario.initial.arrays()
-    est.reset(pos)
+    est.reset(scenario.initial.arrays()[0])
     return est
 
 
@@ -158,10 +157,7 @@ class ControlStep:
     def _reset_estimate(self, t_s: float, est: np.ndarray, which: np.ndarray) -> np.ndarray:
         """Reset the estimator with ``which`` balls at their newest accepted position.
 
-        The targets come from the compiled supervisor (:func:`magman.supervisor.reset_targets`,
-        which the batched loop calls for its members): after this tick's gate a
-        ball's last accepted position is its newest finite one among the frames
-        passed on.
+        The targets come from :func:`magman.supervisor.reset_targets`, as in the batched loop.
         """
         target = self.supervisor.reset_targets(est, which)
         self.estimator.reset(target[:, :2].copy(), target[:, 2:4].copy(), t_s=t_s)

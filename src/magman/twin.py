@@ -4,13 +4,13 @@ A :class:`Twin` is two processes that behave like the real coil modules and
 the real camera, and know nothing about the controller:
 
 * the **device** (this process): listens on ``UDP HOST:PORT`` and speaks the
-  device side of :mod:`magman.protocol` version 2 (:class:`~magman.protocol_device.DeviceEndpoint`:
-  one endpoint of ``modules`` modules, each with its session and sequence state, ACKs
-  with currents and its 50 ms watchdog; ERROR replies; a boot id per process, so
-  the twin stays "powered" between runs and every run is a new session).  It integrates the
-  plant (either model) on its own clock, with the activations of the last valid
-  command held until the next one arrives -- exactly what the modules' current
-  loops do -- and samples the true state at every camera exposure;
+  device side of :mod:`magman.protocol` version 2
+  (:class:`~magman.protocol_device.DeviceEndpoint`: ``modules`` modules, each with
+  its session and sequence state, ACKs with currents, its 50 ms watchdog, ERROR
+  replies; a boot id per process: the twin stays "powered" between runs, every
+  run is a new session).  It integrates the plant (either model) on its own
+  clock with the last valid command's activations held, as the modules' current
+  loops do, and samples the true state at every camera exposure;
 * the **camera** (a child process): streams over ``TCP HOST:PORT`` what a
   camera delivers, with the real latency (thesis Sec 4.4): for the exposure
   starting at t_e the capture time is mid-exposure, t_e + T_exp/2, and

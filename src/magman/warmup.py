@@ -2,12 +2,8 @@
 
 The hot paths are numba kernels compiled with ``cache=True``: the first process
 that calls one compiles it (about 30 s for the closed loop's kernels on a
-2-core machine) and writes the machine code to numba's cache, which every later
-process loads in milliseconds.  The cache is the ``__pycache__`` folder beside
-the sources when that is writable (an editable install, or a virtual
-environment the user owns) and otherwise numba's per-user folder
-(``~/.cache/numba``, or ``NUMBA_CACHE_DIR`` when set); either way later
-processes find it.
+2-core machine), every later process loads it from numba's cache in
+milliseconds (where that cache lives: docs/architecture.md, Start-up).
 
 * :func:`warm_up` runs a few control ticks of a scenario so that every kernel
   its loop calls is compiled or loaded; ``magman simulate``/``demo`` call it
