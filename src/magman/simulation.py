@@ -59,14 +59,11 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
              controls: Any = None, engine: str = "auto") -> SimulationResult:
     """Run the multirate closed loop of a scenario.
 
-    The same run two ways, bit for bit (``tests/test_batch.py``): compiled, in
-    the batched loop's kernel with one member, where the scenario has the
-    batched structure and nothing needs each tick in Python
-    (:func:`compiled_reason`) and the kernel is in the cache
-    (:mod:`magman.loop_cache`: until then ``"auto"`` does not wait two minutes
-    for it); otherwise, and whenever the compiled run leaves the loop's nominal
-    path (an outlier frame, a lost ball, a failed allocation), tick by tick
-    through the control-step objects.
+    Compiled where the scenario has the batched structure, nothing needs each
+    tick in Python (:func:`compiled_reason`) and the kernel is in the cache
+    (:mod:`magman.loop_cache`: ``"auto"`` does not wait two minutes for it);
+    otherwise, and whenever the compiled run leaves the loop's nominal path (an
+    outlier frame, a lost ball, a failed allocation), tick by tick.
 
     Parameters
     ----------
