@@ -77,8 +77,6 @@ class FaultInjector:
 
     Parameters
     ----------
-    config : FaultConfig
-        What to inject.
     seed : int
         Seed of the injector's own generator.
     camera_period_s : float
@@ -198,8 +196,6 @@ class SimulatedLink:
     ----------
     config : FaultConfig
         The stall windows and the device watchdog.
-    n_coils : int
-        K.
     """
 
     def __init__(self, config: FaultConfig, n_coils: int) -> None:
@@ -239,8 +235,6 @@ def fault_metrics(t: np.ndarray, activations: np.ndarray, estimates: np.ndarray,
         Commanded activations.
     estimates : ndarray (N, B, >=2)
         Estimated positions [m] in the first two columns.
-    config : FaultConfig
-        What was injected.
     """
     out: dict[str, float | None] = {}
     pos = np.asarray(estimates)[:, :, :2]

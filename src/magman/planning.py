@@ -73,8 +73,6 @@ class Path:
     ----------
     points : ndarray (N, 2)
         Samples [m], the last one equal to the first.
-    name : str
-        Label.
     """
 
     points: np.ndarray

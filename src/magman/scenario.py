@@ -228,8 +228,6 @@ class Scenario:
 
     Attributes
     ----------
-    name, description : str
-        Labels.
     platform : Platform
         The physical platform (ball, coils, surface, camera, plant, rates).
     model : str

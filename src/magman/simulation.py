@@ -67,8 +67,6 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
 
     Parameters
     ----------
-    scenario : Scenario
-        The experiment.
     progress : callable, optional
         Called with the completed fraction (0..1) about 50 times.
     plant_model : PlantModel, optional
