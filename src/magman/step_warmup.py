@@ -1,12 +1,10 @@
 """The control step's warm-up: every path it can take, once, before the first real tick.
 
-No tick of :mod:`magman.runtime` does first-call work: before the devices are
-opened, :func:`warm_up` drives the control step through every path it can take
-(tracking, outliers, stale, late and future frames, NaN and off-bowl positions,
-coasting, a lost ball and all-off, re-acquisition, a re-locked estimator, a
-failing driver, the stages' non-finite outputs) at times off the control grid, as
-a wall clock wakes, so that numba has compiled (or loaded) every argument type and
-Python has imported every module and filled every cache.
+Before the devices are opened, :func:`warm_up` drives the step of :mod:`magman.runtime`
+through every path it can take (:func:`warm_up_inputs`) at times off the control
+grid, as a wall clock wakes, so that numba has compiled (or loaded) every argument
+type and Python has imported every module and filled every cache: no real tick
+does first-call work.
 """
 
 from __future__ import annotations
