@@ -1,16 +1,13 @@
 """The closed loop of a scenario, run the fastest way that gives the same result.
 
 :func:`simulate` runs the multirate closed loop (Sec 5.3, Fig. 5.1-5.2; the
-timing and the tick are described in :mod:`magman.objects_loop`) in one of
-two engines, bit for bit the same (``tests/test_batch.py``): compiled, as the
-batched loop's kernel with one member (:func:`magman.batch.simulate_compiled`),
-or tick by tick through the control-step objects the runtime and replay drive
-(:func:`magman.objects_loop.simulate_objects`).  It returns a
-:class:`magman.result.SimulationResult`.
-
-The names the loop used to define here (``SimulationResult``, ``TickHook``,
-``build_source``, ``build_sensor``, ``build_estimator``, ``controller_field``)
-are re-exported from their modules, so that ``from magman.simulation import
+timing and the tick: :mod:`magman.objects_loop`) in one of two engines, bit for
+bit the same (``tests/test_batch.py``): compiled, as the batched loop's kernel
+with one member (:func:`magman.batch.simulate_compiled`), or tick by tick
+through the control-step objects the runtime and replay drive
+(:func:`magman.objects_loop.simulate_objects`).  ``SimulationResult``,
+``TickHook``, ``build_source``, ``build_sensor``, ``build_estimator`` and
+``controller_field`` are re-exported, so that ``from magman.simulation import
 ...`` keeps working.
 """
 
@@ -62,19 +59,14 @@ def simulate(scenario: Scenario, progress: Callable[[float], None] | None = None
              controls: Any = None, engine: str = "auto") -> SimulationResult:
     """Run the multirate closed loop of a scenario.
 
-    The same run two ways, bit for bit (``tests/test_batch.py``): compiled, in
-    the batched loop's kernel with one member, where the scenario has the
-    batched structure and nothing needs each tick in Python
-    (:func:`compiled_reason`) and the kernel is in the cache
-    (:mod:`magman.loop_cache`: until then ``"auto"`` does not wait two minutes
-    for it); otherwise, and whenever the compiled run leaves the loop's nominal
-    path (an outlier frame, a lost ball, a failed allocation), tick by tick
-    through the control-step objects.
+    Compiled where the scenario has the batched structure, nothing needs each
+    tick in Python (:func:`compiled_reason`) and the kernel is in the cache
+    (:mod:`magman.loop_cache`: ``"auto"`` does not wait two minutes for it);
+    otherwise, and whenever the compiled run leaves the loop's nominal path (an
+    outlier frame, a lost ball, a failed allocation), tick by tick.
 
     Parameters
     ----------
-    scenario : Scenario
-        The experiment.
     progress : callable, optional
         Called with the completed fraction (0..1) about 50 times.
     plant_model : PlantModel, optional
