@@ -1,20 +1,18 @@
 """The ``magman`` command line: one dispatcher, one module of subcommands per concept.
 
-Each module in :mod:`magman.commands` exposes ``register(subparsers)``, which
-adds its subcommands and sets ``func`` on them.  Only the module of the command
-being run is imported (the others are listed from :data:`COMMANDS`), so that
-``magman --help`` and ``magman --version`` start without numpy, numba or OpenCV.
+Each module in :mod:`magman.commands` exposes ``register(subparsers)``, which adds its
+subcommands and sets ``func`` on them.  Only the module of the command being run is
+imported (the others are listed from :data:`COMMANDS`), so that ``magman --help`` and
+``magman --version`` start without numpy, numba or OpenCV.
 
-Exit codes: 0 success; 1 the work ran but ended in an event (a simulated ball
-left the surface, or the state turned non-finite; in ``magman run``, a tick whose
-step outlasted the device's watchdog while a coil was on, or a driver fault: ``--json``
-says which and when); 2 bad input (one line on stderr that names the option or key and
-the value, never a traceback, nothing written), or an output (``--out``,
-``--record``) in use by another live process (named); 130 after SIGINT (Ctrl-C)
-and 143 after SIGTERM, for every command (:mod:`magman.interrupts`): ``simulate``
-and ``demo`` then end the loop at the next tick and write what was done, marked
-``"cut_short": true``; other commands stop and leave no half-written file.
-``magman run`` runs until a signal by design and exits 0 after one.
+Exit codes: 0 success; 1 the work ended in an event (a ball left the surface, a non-finite
+state; in ``magman run`` a step that outlasted the device's watchdog while a coil was on,
+or a driver fault: ``--json`` says which and when); 2 bad input (one line on stderr naming
+the option or key and the value, never a traceback, nothing written) or an output
+(``--out``, ``--record``) in use by another live process (named); 130 after SIGINT and 143
+after SIGTERM (:mod:`magman.interrupts`): ``simulate`` and ``demo`` end the loop at the
+next tick and write what was done, marked ``"cut_short": true``; other commands leave no
+half-written file; ``magman run`` runs until a signal by design and exits 0 after one.
 """
 
 from __future__ import annotations
@@ -142,12 +140,7 @@ finite_float: Callable[[str], float] = _option_type(
 def check_option(value: Any, cls: type, field: str, option: str) -> Any:
     """``value`` of ``option`` checked as the schema checks ``cls.field`` in a file (type,
     hard range, plausibility: ``--ball-radius 15`` -> "did you mean 0.015 m?"); None passes.
-
-    Raises
-    ------
-    magman.params.ParameterError
-        Naming ``option`` and the value.
-    """
+    Raises :class:`magman.params.ParameterError` naming ``option`` and the value."""
     from magman.schema import check_value, spec_of
 
     if value is None:
@@ -171,8 +164,7 @@ def _field_docs(cls: type) -> dict[str, str]:
     for line in m.group(1).splitlines():
         if re.match(r"^\s{4}\S", line) and " : " in line:
             names = [n.strip() for n in line.split(" : ")[0].split(",")]
-            for n in names:
-                out[n] = ""
+            out.update(dict.fromkeys(names, ""))
         elif names and line.strip():
             for n in names:
                 out[n] = (out[n] + " " + line.strip()).strip()
@@ -189,29 +181,15 @@ def _option_name(field_name: str) -> tuple[str, str]:
 
 def add_dataclass_options(p: Any, cls: type, skip: Sequence[str] = (),
                           names: dict[str, str] | None = None) -> dict[str, str]:
-    """Add one option per scalar field of the dataclass ``cls`` to ``p`` (parser or group).
+    """Add one option per scalar field of the dataclass ``cls`` (every field defaulted) to
+    ``p`` (a parser or an argument group); return field name -> ``argparse`` dest of every
+    option added (for :func:`dataclass_from_args`).
 
     The option is the field's name without its unit suffix (``link_length_m`` ->
-    ``--link-length M``), its type the annotation (``float``, ``int``, ``bool`` ->
-    ``--x/--no-x``; ``X | None`` defaults to None), its help the first sentence
-    of the field's entry in the class docstring plus the default.  Tuples are
-    left out.
-
-    Parameters
-    ----------
-    p : argparse.ArgumentParser or argument group
-        Where to add the options.
-    cls : type
-        A dataclass with defaults for every field.
-    skip : sequence of str
-        Fields to leave out.
-    names : dict, optional
-        Field name -> option name, overriding the derived one.
-
-    Returns
-    -------
-    dict
-        Field name -> ``argparse`` dest of every option added (for :func:`dataclass_from_args`).
+    ``--link-length M``) unless ``names`` maps the field to another; its type the annotation
+    (``float``, ``int``, ``bool`` -> ``--x/--no-x``; ``X | None`` defaults to None); its help
+    the first sentence of the field's entry in the class docstring plus the default.
+    Tuples and the fields in ``skip`` are left out.
     """
     names = names or {}
     docs = _field_docs(cls)
@@ -235,8 +213,7 @@ def add_dataclass_options(p: Any, cls: type, skip: Sequence[str] = (),
             p.add_argument(opt, dest=dest, action=argparse.BooleanOptionalAction, default=default,
                            help=f"{text} (default {'yes' if default else 'no'})")
         else:
-            kind = int if tp is int else finite_float
-            p.add_argument(opt, dest=dest, type=kind, default=default,
+            p.add_argument(opt, dest=dest, type=int if tp is int else finite_float, default=default,
                            metavar="N" if tp is int else metavar,
                            help=f"{text} (default {'none' if default is None else default})")
         dests[f.name] = dest
@@ -246,11 +223,11 @@ def add_dataclass_options(p: Any, cls: type, skip: Sequence[str] = (),
 def option_names(p: argparse.ArgumentParser) -> dict[str, str]:
     """Internal key -> the option typed, for every option of ``p`` (call after adding them).
 
-    The library's messages name keys (``fabrication.thickness_m``, ``flat_radius``); the
-    user typed options (``--thickness``, ``--flat-radius``).  A key is an option's dest,
-    or for an option of :func:`add_dataclass_options` its field (``thickness_m``), or a
-    dest with a unit suffix (``alpha_max`` -> ``alpha_max_deg``).  Store the result as
-    the parser's default ``option_names``: :func:`main` then rewrites every error.
+    The library's messages name keys (``fabrication.thickness_m``, ``flat_radius``); the user
+    typed options (``--thickness``, ``--flat-radius``).  A key is an option's dest, its field
+    for :func:`add_dataclass_options` (``thickness_m``), or a dest with a unit suffix
+    (``alpha_max`` -> ``alpha_max_deg``).  Stored as the parser's default ``option_names``,
+    it lets :func:`main` rewrite every error.
     """
     out: dict[str, str] = {}
     for a in p._actions:
@@ -409,19 +386,16 @@ def _run_command(args: argparse.Namespace) -> int:
 def console_main() -> None:
     """The ``magman`` command: :func:`main`, then exit.
 
-    Bad input (exit 2) has, by contract, written nothing and left nothing running that
-    needs an orderly shutdown, so the process ends at once instead of going through the
-    interpreter's finalisation (0.1-0.9 s with numba's and LLVM's modules loaded): a
-    device that refused the protocol version is answered within the half second
-    docs/protocol.md promises.  Children (background sources) are ended by their own
-    parent-death signal.  So does a command whose parser sets ``quick_exit`` (``demo``,
-    ``simulate``: 0.3 s of a 2 s run) once it returned 0 or 1, everything it wrote
-    closed and its drawing processes ended.  Not under a profiler or a tracer, whose
-    data the finalisation writes.
+    After bad input (exit 2: by contract nothing written, nothing left running), and after a
+    command whose parser sets ``quick_exit`` (``demo``, ``simulate``) returned 0 or 1 with all
+    it wrote closed and its drawing processes ended, the process ends at once, skipping the
+    interpreter's finalisation (0.1-0.9 s with numba's and LLVM's modules loaded; 0.3 s of a
+    2 s run): a device that refused the protocol version is answered within the half second
+    docs/protocol.md promises.  Children (background sources) end by their own parent-death
+    signal.  Not under a profiler or a tracer (cProfile, coverage, a debugger): the
+    finalisation writes their data.
     """
     rc, quick = _main(None)
-    # a profiler or a tracer (cProfile, coverage, a debugger) writes its data during the
-    # interpreter's finalisation: under one, exit through it
     if quick and sys.getprofile() is None and sys.gettrace() is None:
         sys.stdout.flush()
         sys.stderr.flush()
