@@ -92,12 +92,8 @@ def print_json(record: dict[str, Any], scenario: Any = None) -> None:
     import json
 
     rec = dict(record)
-    if scenario is not None:
-        rec.setdefault("scenario", scenario.name)
-        rec.setdefault("seed", scenario.seed)
-        rec.setdefault("model", scenario.model)
-    for k in ("scenario", "seed", "model"):
-        rec.setdefault(k, None)
+    for k, attr in (("scenario", "name"), ("seed", "seed"), ("model", "model")):
+        rec.setdefault(k, None if scenario is None else getattr(scenario, attr))
     rec.setdefault("version", __version__)
     print(json.dumps(rec))
 
@@ -272,13 +268,6 @@ def dataclass_from_args(cls: type, args: argparse.Namespace, dests: dict[str, st
 
 # -- the parser --------------------------------------------------------------------------------
 
-def _selected(argv: Sequence[str]) -> str | None:
-    for a in argv:
-        if not a.startswith("-"):
-            return a if a in COMMANDS else None
-    return None
-
-
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The argument parser; full options only for the command named in ``argv``.
 
@@ -296,9 +285,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"magman {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    chosen = None if argv is None else _selected(argv)
+    chosen = next((a for a in argv or () if not a.startswith("-")), None)
     modules = COMMAND_MODULES if argv is None else (
-        () if chosen is None else (COMMANDS[chosen][0],))
+        (COMMANDS[chosen][0],) if chosen in COMMANDS else ())
     registered: set[str] = set()
     for name, (module, text) in COMMANDS.items():
         if module in modules:
@@ -339,12 +328,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> tuple[int, bool]:
-    """:func:`main`, and whether the process may end without the interpreter's finalisation.
-
-    That is so after bad input (exit 2: nothing was written or started) and after a
-    command that declares ``quick_exit`` (its parser's default) returned: such a
-    command has closed every file and process it opened before returning.
-    """
+    """:func:`main`, and whether the process may end without the interpreter's finalisation
+    (after bad input, or a ``quick_exit`` command that returned: see :func:`console_main`)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         parser = build_parser(argv)

@@ -16,17 +16,10 @@ from typing import TextIO
 class Progress:
     """Callable progress reporter: ``progress(fraction)`` with fraction in [0, 1].
 
-    Parameters
-    ----------
-    label : str
-        What is being done (``"simulating natural_oscillation"``).
-    stream : file, optional
-        Where to write (default ``sys.stderr``).
-    total : int, optional
-        Number of items, when the work is counted in items (``step()`` adds one).
-    delay_s : float
-        Stay silent unless the work is still running after this long [s] (work
-        that ends sooner needs no progress).
+    ``label`` says what is being done (``"simulating natural_oscillation"``), ``stream``
+    defaults to ``sys.stderr``; ``total`` is the number of items when the work is counted in
+    items (``step()`` adds one).  Nothing is shown unless the work is still running after
+    ``delay_s`` [s] (work that ends sooner needs no progress).
     """
 
     def __init__(self, label: str, stream: TextIO | None = None, total: int | None = None,
@@ -77,20 +70,11 @@ class Progress:
 class Ticker:
     """Context manager for work of unknown size: after ``delay_s``, the elapsed time on stderr.
 
-    On a terminal one line redrawn every 0.5 s; elsewhere a line every 5 s (no
-    log stays silent for longer), and a last line with the total once it was shown.
-    Used around the first run's kernel compilation, which takes tens of seconds once.
-
-    Parameters
-    ----------
-    label : str
-        What is being waited for.
-    stream : file, optional
-        Where to write (default ``sys.stderr``).
-    delay_s : float
-        Stay silent unless the work is still running after this long [s].
-    expected_s : float, optional
-        How long the work usually takes [s], shown beside the elapsed time.
+    On a terminal one line redrawn every 0.5 s; elsewhere a line every 5 s (no log stays
+    silent for longer), and a last line with the total once it was shown.  Used around the
+    first run's kernel compilation, which takes tens of seconds once.  ``label`` says what
+    is waited for, ``stream`` defaults to ``sys.stderr``, ``expected_s`` [s] (how long the
+    work usually takes) is shown beside the elapsed time; silent for the first ``delay_s`` [s].
     """
 
     def __init__(self, label: str, stream: TextIO | None = None, delay_s: float = 2.0,

@@ -13,7 +13,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     from magman.cli import help_kwargs, nonnegative_int, positive_float
     from magman.protocol import WATCHDOG_S
 
-
     t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)",
                        description="The digital twin as hardware: magman twin serve.",
                        **help_kwargs("magman twin serve natural_oscillation --port 7700"))

@@ -68,36 +68,33 @@ def _sweep(args: argparse.Namespace) -> int:
         out = check_output_dir(args.out)
         paths = draw_report(spec, rows, make_output_dir(out), bins=args.bins,
                             marks=spec.marks)
-        if args.json:
-            print_json({"scenario": spec.scenario_label, "seed": spec.seed,
-                              "model": spec.scenario_data.get("model", "simplified"),
-                              "version": __version__, "points": len(rows),
-                              "figures": paths})
-        else:
-            print("\n".join(f"wrote {p}" for p in paths))
-        return 0
-    if args.folder:
-        raise ValueError(f"unexpected argument {args.folder!r} (only 'report' takes a folder)")
-    from magman.sweep import check_reachable, check_scheduler, load_spec, run_sweep
+        d = {"points": len(rows), "figures": paths}
+        text = "\n".join(f"wrote {p}" for p in paths)
+    else:
+        if args.folder:
+            raise ValueError(f"unexpected argument {args.folder!r} (only 'report' takes a "
+                             "folder)")
+        from magman.sweep import check_reachable, check_scheduler, load_spec, run_sweep
 
-    spec = load_spec(args.spec)
-    check_scheduler(args.scheduler)
-    check_reachable(args.scheduler)
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    from magman.outputs import OutputLock
+        spec = load_spec(args.spec)
+        check_scheduler(args.scheduler)
+        check_reachable(args.scheduler)
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        from magman.outputs import OutputLock
 
-    out = check_output_dir(args.out)
-    with OutputLock(out, "--out", folder=True):  # one sweep per folder (exit 2 naming it)
-        summary = run_sweep(spec, make_output_dir(out), args.scheduler, args.workers,
-                            progress=None if args.json and not sys.stderr.isatty() else _Bar())
-    d = summary.to_dict()
+        out = check_output_dir(args.out)
+        with OutputLock(out, "--out", folder=True):  # one sweep per folder (exit 2 naming it)
+            d = run_sweep(spec, make_output_dir(out), args.scheduler, args.workers,
+                          progress=None if args.json and not sys.stderr.isatty()
+                          else _Bar()).to_dict()
+        text = (f"{d['done']}/{d['points']} points ({d['skipped']} already done, "
+                f"{d['failed']} failed, {d['successes']} successes) in {d['wall_s']:.1f} s; "
+                f"results in {d['results']}")
     if args.json:
         print_json({"scenario": spec.scenario_label, "seed": spec.seed,
-                          "model": spec.scenario_data.get("model", "simplified"),
-                          "version": __version__, **d})
+                    "model": spec.scenario_data.get("model", "simplified"),
+                    "version": __version__, **d})
     else:
-        print(f"{d['done']}/{d['points']} points ({d['skipped']} already done, "
-              f"{d['failed']} failed, {d['successes']} successes) in {d['wall_s']:.1f} s; "
-              f"results in {d['results']}")
+        print(text)
     return 0
