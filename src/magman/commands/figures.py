@@ -14,8 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("figures", help="reproduce the thesis's figures",
                        **help_kwargs("magman figures model --out out --json"))
-    fsub = p.add_subparsers(dest="figures_command", metavar="SUBCOMMAND")
-    fsub.required = True
+    fsub = p.add_subparsers(dest="figures_command", metavar="SUBCOMMAND", required=True)
     m = fsub.add_parser("model", help="the model simulations of Ch. 3 (Fig. 3.2, 3.3, 3.5) "
                         "with the exact rolling model",
                         **help_kwargs("magman figures model --out out/model --json"))

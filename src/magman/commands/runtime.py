@@ -16,8 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("twin", help="the digital twin as hardware (coil modules + camera)",
                        description="The digital twin as hardware: magman twin serve.",
                        **help_kwargs("magman twin serve natural_oscillation --port 7700"))
-    tsub = t.add_subparsers(dest="twin_command", metavar="SUBCOMMAND")
-    tsub.required = True
+    tsub = t.add_subparsers(dest="twin_command", metavar="SUBCOMMAND", required=True)
     s = tsub.add_parser(
         "serve", help="serve the twin on UDP+TCP PORT in wall-clock time",
         description="Serve the plant of SCENARIO as the coil modules (UDP PORT, the wire "
