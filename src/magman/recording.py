@@ -25,16 +25,9 @@ On :meth:`Recorder.close` a plain array export is written beside the log
 A recording survives every way a run ends (docs/runtime.md): the header and
 the scenario are fsynced before the first tick, whole-tick chunks reach the OS
 every :data:`FLUSH_S` of wall time (read by the writer thread only), and the
-readers here stream the file without trusting its index, so a log whose writer
-was killed is read up to its last complete chunk (:func:`log_info` says how much,
-and whether it was closed); :func:`recover` rewrites it as a complete file.  One
+readers (:mod:`magman.log_reader`, re-exported here: info, recovery, replay,
+arrays) read a log whose writer was killed up to its last complete chunk.  One
 process writes a log at a time (:class:`magman.outputs.OutputLock`).
-
-:func:`replay` re-runs :class:`magman.step.ControlStep` on the recorded
-measurements and driver statuses and compares its commands with the recorded
-ones bit for bit; :func:`result_from_log` rebuilds a
-:class:`magman.result.SimulationResult` so the demo's figures can be drawn
-from a log.
 """
 
 from __future__ import annotations
@@ -162,8 +155,6 @@ class Recorder:
     ----------
     path : str or Path
         The ``.mcap`` file (checked by the caller before the run).
-    scenario : Scenario
-        What is run (stored with its seed and the package version).
     origin : str
         Which command made the run (``"simulate"``, ``"run"``...).
     on_full : {"block", "drop"}
@@ -174,24 +165,14 @@ class Recorder:
         :data:`QUEUE_TICKS_DROP`).
     npz : bool
         Write the array export ``LOG.npz`` on close (a stale one is removed at once).
-    flush_s : float
-        A tick reaches the OS at most this long after it was written [s] (wall time,
-        read by the writer thread only).
-    chunk_bytes : int
-        Or sooner, when the chunk in progress holds this many bytes.
+    flush_s, chunk_bytes : float, int
+        A tick reaches the OS at most ``flush_s`` after it was written [s] (fsynced
+        every :data:`SYNC_S`), or sooner when the chunk holds ``chunk_bytes``.
 
     Raises
     ------
     magman.outputs.OutputInUse
         Another live process records into ``path``.
-
-    Notes
-    -----
-    Survives every way a run ends: header and scenario are fsynced before the
-    first tick; chunks hold whole ticks and are handed to the OS every
-    ``flush_s`` (fsynced every :data:`SYNC_S`); the readers of this module read
-    an unfinished log up to its last complete chunk (:func:`log_info`) and
-    :func:`recover` rewrites it as a complete one.
     """
 
     def __init__(self, path: str | Path, scenario: Any, origin: str = "simulate",

@@ -295,14 +295,8 @@ class ProtocolDriver(Driver):
 
     Parameters
     ----------
-    links : list of Link
-        The endpoints.
     modules : list of ModuleSpec
         Every module, with its endpoint and its platform coils (each coil exactly once).
-    n_coils : int
-        Coils of the platform.
-    url : str
-        For reports and messages.
     check : bool
         On ``configure``, probe every module with ALL_OFF and wait up to
         ``check_timeout_s`` for the ACKs (a missing device, an ERROR reply or a
@@ -327,7 +321,6 @@ class ProtocolDriver(Driver):
         self._currents: tuple[float, ...] = (float("nan"),) * self.n_coils
         self._currents_dirty = False
         self._by_key = {(m.spec.link, m.spec.module_id): m for m in self.mods}
-        self._link_index = {id(lk): i for i, lk in enumerate(self.links)}
         self.check = bool(check)
         self.check_timeout_s = float(check_timeout_s)
         self.session = protocol.new_id()
@@ -343,6 +336,16 @@ class ProtocolDriver(Driver):
         self.acks_unattributed = 0
         self.last_error = ""
         self._closed = False
+
+    def _init_single(self, link: Link, n_coils: int, check: bool, check_timeout_s: float,
+                     modules: list[list[int]] | None) -> None:
+        """``__init__`` over one link opened by a subclass (closed again if that fails)."""
+        try:
+            ProtocolDriver.__init__(self, [link], single_link_modules(n_coils, modules),
+                                    n_coils, link.url, check, check_timeout_s)
+        except BaseException:
+            link.close()
+            raise
 
     # -- counters of the whole link (sums over modules) --------------------------------------
     @property
@@ -675,30 +678,14 @@ def single_link_modules(n_coils: int, groups: list[list[int]] | None) -> list[Mo
 class UdpDriver(ProtocolDriver):
     """The protocol over UDP to one endpoint (``udp://HOST:PORT``, ``twin://HOST:PORT``).
 
-    Parameters
-    ----------
-    host, port : str, int
-        The endpoint's address.
-    n_coils : int
-        Coils of the platform.
-    url : str
-        For reports.
-    check, check_timeout_s
-        See :class:`ProtocolDriver`.
-    modules : list of list of int, optional
-        Platform coils of module 0, 1, ... on this endpoint (default: one module, all).
+    ``modules`` lists the platform coils of module 0, 1, ... on this endpoint (default:
+    one module, every coil); the other parameters are :class:`ProtocolDriver`'s.
     """
 
     def __init__(self, host: str, port: int, n_coils: int, url: str = "",
                  check: bool = True, check_timeout_s: float = 0.5,
                  modules: list[list[int]] | None = None) -> None:
-        link = UdpLink(host, port, url)
-        try:
-            super().__init__([link], single_link_modules(n_coils, modules), n_coils, link.url,
-                             check, check_timeout_s)
-        except BaseException:
-            link.close()
-            raise
+        self._init_single(UdpLink(host, port, url), n_coils, check, check_timeout_s, modules)
 
 
 class SerialDriver(ProtocolDriver):
@@ -707,29 +694,11 @@ class SerialDriver(ProtocolDriver):
     ``serial:///dev/ttyUSB0?baud=921600``.  A 16-coil COMMAND is 56 bytes, 58 on
     the line (COBS overhead + delimiter), 580 bits with 8N1: at 270 Hz the line
     needs 157 kbit/s each way (an ACK with 16 currents, 66 bytes, 184 kbit/s);
-    921600 baud leaves a factor of 5.
-
-    Parameters
-    ----------
-    port : str
-        Device path (or any pyserial URL, e.g. ``loop://``).
-    baud : int
-        Line rate.
-    n_coils : int
-        Coils of the platform.
-    url : str
-        For reports.
-    check, check_timeout_s, modules
-        See :class:`UdpDriver`.
+    921600 baud leaves a factor of 5.  ``port`` is a device path or any pyserial URL
+    (``loop://``); the other parameters are :class:`UdpDriver`'s.
     """
 
     def __init__(self, port: str, baud: int, n_coils: int, url: str = "",
                  check: bool = True, check_timeout_s: float = 0.5,
                  modules: list[list[int]] | None = None) -> None:
-        link = SerialLink(port, baud, url)
-        try:
-            super().__init__([link], single_link_modules(n_coils, modules), n_coils, link.url,
-                             check, check_timeout_s)
-        except BaseException:
-            link.close()
-            raise
+        self._init_single(SerialLink(port, baud, url), n_coils, check, check_timeout_s, modules)

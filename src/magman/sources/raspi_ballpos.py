@@ -1,57 +1,30 @@
 """The lab's camera tracker, aa4cc/raspi-ballpos, read the two ways it publishes.
 
-* ``raspi-ballpos-shm://3145914?balls=N&calibration=FILE``: a SysV
-  shared-memory segment of structs ``"fff"`` per ball (native float32 x, y
-  in image pixels before the homography, and the ball's rotation; NaN when
-  not found; zeroed when the tracker creates it), guarded by a SysV
-  semaphore set with the same key (one semaphore, 1 = free; a reader or
-  writer takes it with semop -1, copies, gives it back with +1).  This is
-  ``sharepos.py``'s ``DEFAULT_FORMAT = "fff"`` (since 2018-03-07) and the
-  Simulink reader's ``Position_t {float x, y, r}``; ``?format=ff`` reads the
-  8-byte variant (x, y).  The tracker sizes the segment for 100 balls (older
-  versions: for the balls it tracks); it must hold at least ``balls`` items
-  of the format, and a whole number of them.  Read through ``sysv_ipc``.
-* ``raspi-ballpos-http://HOST:5001?calibration=FILE``: ``GET /centers``, a
-  JSON list with one ``[x, y, rotation]`` (NaN sent as ``null``) or ``null``
-  per ball.
+* ``raspi-ballpos-shm://3145914?balls=N&calibration=FILE``: a SysV shared-memory
+  segment of structs ``"fff"`` per ball (native float32 x, y in image pixels before
+  the homography, and the rotation; NaN when not found; zeroed when the tracker
+  creates it), guarded by a SysV semaphore with the same key (1 = free; taken with
+  semop -1, given back with +1), read through ``sysv_ipc``; ``?format=ff`` reads the
+  8-byte (x, y) variant.
+* ``raspi-ballpos-http://HOST:5001?calibration=FILE``: ``GET /centers``, a JSON list
+  with one ``[x, y, rotation]`` (NaN as ``null``) or ``null`` per ball.
 
-Neither carries a frame counter or a time stamp.  The source polls at
-``poll_hz`` (default 100 Hz, twice the tracker's 50 fps) and stamps what it
-reads ``capture = read time - latency_s`` (default 0.026 s, the thesis's
-budget: set it for your tracker).  Pixels become metres through the
-calibration file of ``magman vision calibrate`` (full camera model on the
-curved surface, else its homography).
+Neither carries a frame counter or a time stamp: the source polls at ``poll_hz``
+(100 Hz, twice the tracker's 50 fps) and stamps ``capture = read time - latency_s``
+(0.026 s, the thesis's budget).  Pixels become metres through the calibration of
+``magman vision calibrate`` (camera model on the curved surface, else homography).
 
-**A still ball, a dead tracker** (no time stamp to tell them apart).  A read
-is a new frame when the positions changed, or, when they did not, when the
-tracker shows it is alive: another running process took the semaphore since
-our own last operation (the tracker takes it once per frame, also for a ball
-lying still), or, for HTTP, the GET succeeded.  So a ball lying still under a
-noise-free tracker keeps being delivered and is not declared lost.  While
-only the tracker and this source are attached to the segment (the tracker
-stays attached while it runs) those semaphore operations can only be the
-tracker's, and unchanged positions are trusted for as long as they last.
-Otherwise (another reader attached since the positions last changed, or
-HTTP) they are trusted for ``stale_s`` (default 1 s), then the stream ends.
-Positions unchanged for ``stale_s`` with nobody else taking the semaphore,
-reads failing for ``stale_s``, a semaphore held for ``stale_s`` or by a
-process that no longer runs, a removed semaphore (the tracker exited or
-restarted), a segment zeroed after it held positions (the tracker
-restarted: its ball order may have changed) and a segment nobody else is
-attached to (the tracker is not running) end the stream with a
-:class:`TrackerError` that says which.  Unchanged positions with every
-ball NaN are not a frame and start no timer (nothing can be driven).  A source that stops
-delivering leaves the supervisor to declare the balls lost
-(``lost_timeout_s``, 0.2 s: all coils off); the message is the source's
-``error`` (``source_stats.source_error`` in the run report).  The table in
-docs/runtime.md lists every case.
-
-The semaphore is taken with SEM_UNDO (the kernel gives it back if this
-process dies holding it) and never waited on without a bound: non-blocking
-tries (IPC_NOWAIT) until half a poll period has passed, because the
-``sysv_ipc`` wheels for Linux are built without ``semtimedop``, where
-``acquire(timeout)`` blocks for ever (``sysv_ipc.SEMAPHORE_TIMEOUT_SUPPORTED``
-is False; osvenskan/sysv_ipc#69).
+A read is a new frame when the positions changed or, when they did not, when the
+tracker showed it is alive (another running process took the semaphore since our
+own last operation; for HTTP, the GET succeeded).  Unchanged positions are trusted
+for as long as they last while only the tracker and this source are attached to the
+segment, else for ``stale_s`` (1 s).  Every way the stream ends -- a stopped,
+restarted or killed tracker, a semaphore left taken, failing reads -- raises a
+:class:`TrackerError` saying which; the supervisor then declares the balls lost
+(all coils off) and the message is the source's ``error``.  docs/runtime.md
+("The lab tracker") tables every case and why the semaphore is taken with SEM_UNDO
+and non-blocking tries (``sysv_ipc``'s ``acquire(timeout)`` blocks for ever on Linux,
+osvenskan/sysv_ipc#69).
 """
 
 from __future__ import annotations
@@ -231,35 +204,15 @@ class _PollingSource(ThreadedSource):
 
     def stats(self) -> dict:
         """Counters, plus the reads and the unchanged frames delivered."""
-        d = super().stats()
-        d["reads"] = self.reads
-        d["repeated_frames"] = self.repeated
-        return d
+        return {**super().stats(), "reads": self.reads, "repeated_frames": self.repeated}
 
 
 class ShmSource(_PollingSource):
     """``raspi-ballpos-shm://KEY``: the tracker's SysV segment and semaphore.
 
-    Parameters
-    ----------
-    key : int
-        The segment's and the semaphore's key.
-    n_balls : int
-        Balls read, from the first item on.
-    to_world : callable
-        (N, 2) pixels -> (N, 2) metres.
-    poll_hz : float
-        Reads per second [Hz].
-    latency_s : float
-        Capture = read time - latency [s].
-    clock : callable
-        The loop's clock [s].
-    url : str
-        For messages.
-    fmt : str
-        Item layout, a key of :data:`FORMATS`.
-    stale_s : float
-        See the module docstring [s].
+    ``key`` names both; the first ``n_balls`` items of layout ``fmt`` (a key of
+    :data:`FORMATS`) are read ``poll_hz`` times a second [Hz]; ``to_world`` maps
+    (N, 2) pixels to metres; capture = read time on ``clock`` - ``latency_s`` [s].
     """
 
     def __init__(self, key: int, n_balls: int, to_world: Callable[[np.ndarray], np.ndarray],
@@ -406,9 +359,7 @@ class ShmSource(_PollingSource):
 
     def stats(self) -> dict:
         """Counters, plus the reads that found the semaphore taken."""
-        d = super().stats()
-        d["semaphore_busy"] = self.busy
-        return d
+        return {**super().stats(), "semaphore_busy": self.busy}
 
 
 class HttpSource(_PollingSource):
@@ -460,9 +411,7 @@ class HttpSource(_PollingSource):
 
     def stats(self) -> dict:
         """Counters, plus the failed GETs."""
-        d = super().stats()
-        d["http_errors"] = self.http_errors
-        return d
+        return {**super().stats(), "http_errors": self.http_errors}
 
 
 def centres_from_json(data: Any, n_balls: int) -> np.ndarray:
