@@ -33,15 +33,8 @@ class LogError(ValueError):
     """The file is not a readable magman recording."""
 
 
-def _num(v: Any) -> float:
-    return float(v)  # numbers and "nan"/"inf"/"-inf" alike
-
-
 def _np(v: Any) -> np.ndarray:
-    def conv(x: Any) -> Any:
-        return [conv(y) for y in x] if isinstance(x, list) else float(x)
-
-    return np.array(conv(v), dtype=float)
+    return np.array(v, dtype=float)  # numbers and "nan"/"inf"/"-inf" alike
 
 
 # -- reading --------------------------------------------------------------------------
@@ -364,14 +357,14 @@ def log_scenario(path: str | Path) -> tuple[Any, dict[str, str]]:
 
 
 def _measurement(m: dict) -> Measurement:
-    return Measurement(_num(m["capture_s"]), _num(m["delivery_s"]), _np(m["positions_m"]),
+    return Measurement(float(m["capture_s"]), float(m["delivery_s"]), _np(m["positions_m"]),
                        source=m["source"], frame_id=int(m["frame_id"]))
 
 
 def _status(d: dict) -> Any:
     return DriverStatus(ok=d["ok"], sent=d["sent"], acked=d["acked"],
-                        last_ack_age_s=_num(d["last_ack_age_s"]),
-                        currents_a=tuple(_num(c) for c in d["currents_a"]),
+                        last_ack_age_s=float(d["last_ack_age_s"]),
+                        currents_a=tuple(float(c) for c in d["currents_a"]),
                         message=d["message"])
 
 
@@ -386,7 +379,7 @@ def ticks(path: str | Path) -> Iterator[tuple[float, list[Measurement], Any, dic
         elif topic == "/magman/driver":
             st = _status(msg)
         elif topic == "/magman/command":
-            yield _num(msg["t_s"]), ms, st, msg
+            yield float(msg["t_s"]), ms, st, msg
             ms, st = [], None
 
 
@@ -438,18 +431,18 @@ def log_arrays(path: str | Path) -> dict[str, np.ndarray]:
     for topic, m in it:
         if topic == "/magman/command":
             cols["tick"].append(m["tick"])
-            cols["t_s"].append(_num(m["t_s"]))
+            cols["t_s"].append(float(m["t_s"]))
             for k in ("activations", "estimate", "force_desired", "force_model"):
                 cols[k].append(_np(m[k]))
             cols["all_off"].append(m["all_off"])
             cols["faults"].append(",".join(m["faults"]))
             cols["reference"].append(None if m["reference"] is None else _np(m["reference"]))
             for name, v in m.get("stamps", {}).items():
-                stamps.setdefault(name, []).append(_num(v))
+                stamps.setdefault(name, []).append(float(v))
         elif topic == "/magman/measurement":
             cols["m_tick"].append(m["tick"])
-            cols["m_capture_s"].append(_num(m["capture_s"]))
-            cols["m_delivery_s"].append(_num(m["delivery_s"]))
+            cols["m_capture_s"].append(float(m["capture_s"]))
+            cols["m_delivery_s"].append(float(m["delivery_s"]))
             cols["m_positions_m"].append(_np(m["positions_m"]))
             cols["m_frame_id"].append(m["frame_id"])
         elif topic == "/magman/truth":
@@ -458,13 +451,13 @@ def log_arrays(path: str | Path) -> dict[str, np.ndarray]:
             cols["truth_velocities_m_s"].append(_np(m["velocities_m_s"]))
         elif topic == "/magman/fault":
             cols["fault_tick"].append(m["tick"])
-            cols["fault_t_s"].append(_num(m["t_s"]))
+            cols["fault_t_s"].append(float(m["t_s"]))
             cols["fault_name"].append(m["fault"])
             cols["fault_active"].append(m["active"])
         elif topic == "/magman/driver":
             cols["driver_tick"].append(m["tick"])
             cols["driver_ok"].append(m["ok"])
-            cols["driver_last_ack_age_s"].append(_num(m["last_ack_age_s"]))
+            cols["driver_last_ack_age_s"].append(float(m["last_ack_age_s"]))
     n_truth = len(cols["truth_tick"])
     if 0 < n_truth < len(cols["tick"]):  # cut between a tick's command and its truth
         for k in ("tick", "t_s", "activations", "estimate", "force_desired", "force_model",

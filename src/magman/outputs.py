@@ -42,10 +42,6 @@ def check_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Pat
     option : str
         The option or key that gave it (named in the error).
 
-    Returns
-    -------
-    Path
-
     Raises
     ------
     ParameterError

@@ -7,18 +7,9 @@ before it.  All integers and floats are little-endian (the byte order of the
 modules' ARM cores).  The CRC is zlib's CRC-32 (ISO-HDLC / IEEE 802.3,
 polynomial 0x04C11DB7, reflected, init and final XOR 0xFFFFFFFF).
 
-Message types:
-
-* ``COMMAND`` (PC -> module): the PC's session id, the addressed module, per-coil
-  activations quantised to 16 bits (q = round(u * 65535)), the host's send time.
-* ``ACK`` (module -> PC): which command of which session was applied, the module's
-  boot id, status flags, rejected-frame count and the measured coil currents.
-* ``ERROR`` (endpoint -> PC): why a frame was rejected, with the endpoint's
-  supported versions and the first 16 bytes of the rejected frame (layout frozen
-  for every version from 2 on).
-* ``POSITIONS`` (camera -> PC): one frame's ball centres in metres with the
-  camera's own capture and send times.
-* ``IMAGE`` (camera -> PC): one raw frame (8-bit, row-major) with the same times.
+Message types: ``COMMAND`` (PC -> module), ``ACK`` (module -> PC), ``ERROR``
+(endpoint -> PC; its layout is frozen for every version from 2 on), ``POSITIONS``
+and ``IMAGE`` (camera -> PC); their fields are the ``*Msg`` classes'.
 
 Version-1 COMMAND and ACK (no session, no module) are kept as
 :func:`encode_v1_command` / :func:`decode_v1` for the PC's legacy probe, which

@@ -163,7 +163,7 @@ class DeviceEndpoint:
             return None
         if mtype != COMMAND:
             return self._error(ERR_BAD_TYPE, MODULE_ENDPOINT, mtype, b)
-        k = _struct_u16(b, 18) if n >= 20 else -1
+        k = b[18] | (b[19] << 8) if n >= 20 else -1  # u16 coil count
         if n > MAX_DEVICE_FRAME or n < 24 or n != 24 + 2 * k:
             return self._error(ERR_BAD_LENGTH, MODULE_ENDPOINT, n, b)
         mid = b[16]
@@ -262,7 +262,3 @@ class DeviceEndpoint:
                 "all_off_commands": self.all_off_commands,
                 "watchdog_trips": self.watchdog_trips,
                 "max_command_silence_to_all_off_s": self.max_silence_to_all_off_s}
-
-
-def _struct_u16(b: bytes, offset: int) -> int:
-    return b[offset] | (b[offset + 1] << 8)

@@ -45,17 +45,8 @@ def _drain(queue: deque[Measurement], lock: threading.Lock) -> list[Measurement]
 
 
 class ThreadedSource(Source):
-    """Base of the device sources (see the module docstring).
-
-    Parameters
-    ----------
-    url : str
-        For reports and errors.
-    clock : callable
-        The loop's clock [s] (``time.monotonic`` by default).
-    max_queue : int
-        Measurements kept until polled.
-    """
+    """Base of the device sources (module docstring); ``max_queue`` measurements wait for
+    :meth:`poll`."""
 
     def __init__(self, url: str, clock: Callable[[], float] = time.monotonic,
                  max_queue: int = 64) -> None:
@@ -138,11 +129,6 @@ class ClockMap:
     the clock offset plus the smallest transport delay (microseconds on
     loopback or a LAN).  The minimum over a sliding window follows a slow
     drift (50 ppm is 3 ms a minute) without being pulled by late messages.
-
-    Parameters
-    ----------
-    window : int
-        Messages in the window.
     """
 
     def __init__(self, window: int = 256) -> None:
@@ -174,7 +160,7 @@ class ProcessSource(Source):
     warm_up : callable, optional
         Called in the child after ``_open`` (e.g. compile the detector).
     start_timeout_s : float
-        How long ``configure`` waits for the child to open the device.
+        How long ``configure`` waits for the child to open the device [s].
     """
 
     def __init__(self, inner: ThreadedSource, warm_up: Callable[[], None] | None = None,

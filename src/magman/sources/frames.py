@@ -9,17 +9,10 @@ or, failing that, the homography of the ball-centre plane (the thesis's
 pipeline).  Without a calibration file the twin's overhead camera
 (:meth:`PinholeCamera.overhead`) is assumed.
 
-Grabbers (all through OpenCV ``VideoCapture`` except GenICam):
-
-* ``camera://N`` -- device N;
-* ``video:///path/file.mp4`` -- a file, paced at its frame rate (``?realtime=0``: as fast as read);
-* ``folder:///path`` -- the images of a folder in name order, at ``?fps=`` (default 45);
-* ``gst://PIPELINE`` -- a GStreamer pipeline ending in ``appsink`` (OpenCV built with GStreamer);
-* ``genicam:///path/producer.cti`` -- an industrial camera through ``harvesters`` (optional extra).
-
-A grabber that cannot tell when its frame was exposed is stamped
-``capture = grab time - latency_s`` (``?latency_s=``, default the scenario's
-camera latency minus half the exposure).
+The grabbers (the URLs of :mod:`magman.sources`) read through OpenCV ``VideoCapture``,
+except GenICam (``harvesters``, an optional extra); ``video://...?realtime=0`` reads a
+file as fast as it can.  A grabber that cannot tell when its frame was exposed is
+stamped ``capture = grab time - latency_s``.
 """
 
 from __future__ import annotations
@@ -39,15 +32,8 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
 class FrameMeasurer:
-    """Detector + calibration: RGB frame -> (B, 2) positions [m] (NaN: not found).
-
-    Parameters
-    ----------
-    detector : Detector
-        One Detection per ball.
-    to_world : callable
-        (N, 2) pixels -> (N, 2) platform x, y [m].
-    """
+    """Detector (one Detection per ball) + ``to_world`` ((N, 2) pixels -> platform x, y
+    [m]): RGB frame -> (B, 2) positions [m] (NaN: not found)."""
 
     def __init__(self, detector: Any, to_world: Callable[[np.ndarray], np.ndarray]) -> None:
         self.detector = detector
@@ -115,17 +101,11 @@ class GrabberSource(ThreadedSource):
 
     Parameters
     ----------
-    url : str
-        For reports.
     open_grabber : callable
         Returns (grab, release): ``grab() -> RGB ndarray or None`` (None: end
         of stream), ``release()``; raises ValueError when the device is missing.
-    measurer : FrameMeasurer
-        Detector and calibration.
     latency_s : float
         Grab time minus capture time [s].
-    clock : callable
-        The loop's clock [s].
     period_s : float or None
         Pace the frames at this period (files and folders); None: as they come.
     """

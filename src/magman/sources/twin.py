@@ -27,15 +27,11 @@ class TwinSource(ThreadedSource):
 
     Parameters
     ----------
-    host, port : str, int
-        The twin.
     measurer_factory : callable
-        Builds the :class:`FrameMeasurer` when the first IMAGE arrives (or at
-        configure if ``frames`` is known); not needed for positions.
-    clock : callable
-        The loop's clock [s].
+        Builds the :class:`FrameMeasurer` at the first IMAGE (or in
+        :meth:`prepare_frames`); not needed for positions.
     connect_timeout_s : float
-        How long ``configure`` tries to connect.
+        How long ``configure`` tries to connect [s].
     """
 
     def __init__(self, host: str, port: int, measurer_factory: Callable[[], FrameMeasurer],

@@ -7,12 +7,10 @@ reference with short trails, traces of x, y, speed and desired force, and the
 loop's health.  It receives snapshots over Server-Sent Events and sends the
 controls (stop, all coils off, scenario) back with POST requests.
 
-The server runs in its own process (:class:`ViewServer`), so that neither the
-HTTP threads nor JSON encoding ever take the control loop's interpreter lock:
-the loop hands a small snapshot to a bounded queue at most ``rate_hz`` times a
-second and never waits (a full queue drops the snapshot), and reads the
-controls from shared memory.  Each client is sent only the newest snapshot,
-so a slow client drops frames and a client that disconnects costs nothing.
+The server runs in its own process (:class:`ViewServer`; the loop's datagrams to
+it: :mod:`magman.view.server`), so that neither the HTTP threads nor JSON encoding
+ever take the control loop's interpreter lock; each client is sent only the newest
+snapshot, so a slow client drops frames and a client that disconnects costs nothing.
 """
 
 from magman.view.publisher import Controls, ViewPublisher

@@ -85,16 +85,10 @@ class LiveView:
 
         Parameters
         ----------
-        k : int
-            Tick index.
         t_s : float
             Tick time [s] on the loop's clock.
         measurements : list of Measurement
             Delivered this tick (the newest is shown until the next one).
-        driver_status : DriverStatus or None
-            The coil driver's health.
-        cmd : Command
-            The step's command.
         centres, velocities : ndarray, optional
             The true ball states (simulation only).
         health : dict, optional

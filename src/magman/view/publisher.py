@@ -187,8 +187,7 @@ class ViewPublisher:
 
     def offer(self, t_s: float, build: Callable[[], dict[str, Any]]) -> bool:
         """Call ``build`` and send its snapshot if one is due; returns whether it sent."""
-        for msg in self.server.controls_received():
-            self.controls.apply(msg)
+        self.poll_controls()
         if t_s < self.next_due:
             return False
         self.next_due = max(self.next_due + self.period, t_s) if math.isfinite(
