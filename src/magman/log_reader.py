@@ -207,11 +207,7 @@ def _why(p: Path, good: int, size: int, exc: Exception) -> str:
 
 
 def _messages(path: str | Path) -> tuple[dict[str, str], Iterator[tuple[str, dict]]]:
-    """(metadata, iterator of (topic, message)) of a magman MCAP log; LogError if not one.
-
-    An unfinished log (its writer was killed) is read up to its last complete
-    chunk (:func:`log_info` says how much that is).
-    """
+    """(metadata, iterator of (topic, message)) of a magman MCAP log; LogError if not one."""
     p = _check(path)
     meta: dict[str, str] | None = None
     state: dict[str, Any] = {}
@@ -510,14 +506,10 @@ def result_from_log(path: str | Path) -> Any:
         pos = np.concatenate([est[:, :, :2], surf.height(est[:, :, 0], est[:, :, 1])[..., None]],
                              axis=2)
         vel = np.concatenate([est[:, :, 2:4], np.zeros((n, n_balls, 1))], axis=2)
-    measured = np.full((n, n_balls, 2), np.nan)
-    held = np.full((n_balls, 2), np.nan)
-    j = 0
-    for i, k in enumerate(a["tick"]):
-        while j < len(a["m_tick"]) and a["m_tick"][j] <= k:
-            held = a["m_positions_m"][j]
-            j += 1
-        measured[i] = held
+    measured = np.full((n, n_balls, 2), np.nan)  # each tick: the newest measurement so far
+    j = np.searchsorted(a["m_tick"], a["tick"], side="right") - 1
+    if len(a["m_tick"]):
+        measured[j >= 0] = a["m_positions_m"][j[j >= 0]]
     field = PlantSpec.from_platform(p).field  # the plant's coils, as simulate() records
     w = activation_to_weight(a["activations"], p.coils)
     f_plant = np.array([coil_force(field, pos[i], w[i]) for i in range(n)])

@@ -104,15 +104,9 @@ class DeviceEndpoint:
         self.session_idle_s = float(session_idle_s)
         self.boot_id = new_id() if boot_id is None else int(boot_id) & 0xFFFFFFFF
         self.last_all_off = False
-        self.commands_received = 0
-        self.command_seq_gaps = 0
-        self.commands_stale = 0
-        self.commands_refused = 0
-        self.rx_errors = 0
-        self.errors_sent = 0
-        self.sessions = 0
-        self.watchdog_trips = 0
-        self.all_off_commands = 0
+        self.commands_received = self.command_seq_gaps = self.commands_stale = 0
+        self.commands_refused = self.rx_errors = self.errors_sent = self.sessions = 0
+        self.watchdog_trips = self.all_off_commands = 0
         self.max_silence_to_all_off_s = 0.0
         self.first_command_s: float | None = None
         self._error_seq = 0

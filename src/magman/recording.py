@@ -186,9 +186,7 @@ class Recorder:
         self.npz_path = self.path.with_suffix(".npz") if npz else None
         self.on_full = on_full
         self.flush_s, self.chunk_bytes = float(flush_s), int(chunk_bytes)
-        self.dropped = 0
-        self.written = 0
-        self.flushes = 0
+        self.dropped = self.written = self.flushes = 0
         self._faults: tuple[str, ...] = ()
         if queue_size is None:
             queue_size = QUEUE_TICKS_BLOCK if on_full == "block" else QUEUE_TICKS_DROP

@@ -330,9 +330,7 @@ class ProtocolDriver(Driver):
         self.fatal = ""
         self.probe_error = ""
         self.probe_rank = 0
-        self.errors_received = 0
-        self.errors_foreign = 0
-        self.frames_rejected = 0
+        self.errors_received = self.errors_foreign = self.frames_rejected = 0
         self.acks_unattributed = 0
         self.last_error = ""
         self._closed = False

@@ -229,9 +229,7 @@ class ShmSource(_PollingSource):
         self._shm: Any = None
         self._sem: Any = None
         self._had_data = False
-        self._holder = 0
-        self._other = 0
-        self._max_attached = 0
+        self._holder = self._other = self._max_attached = 0  # pids, a count
         self.busy = 0
 
     def _open(self) -> None:

@@ -117,9 +117,8 @@ class TwinSource(ThreadedSource):
 
     def stats(self) -> dict:
         """Counters, plus the camera kind, clock offset and detection times."""
-        d = super().stats()
-        d.update({"camera": self.kind, "decode_errors": self.decode_errors,
-                  "clock_offset_s": self.clock_map.offset_s})
+        d = {**super().stats(), "camera": self.kind, "decode_errors": self.decode_errors,
+             "clock_offset_s": self.clock_map.offset_s}
         if self.measurer is not None and self.measurer.processing_s:
             p = np.array(self.measurer.processing_s)
             d.update({"detect_p50_s": float(np.percentile(p, 50)),

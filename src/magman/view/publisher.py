@@ -135,16 +135,11 @@ def snapshot(tick: int, t_s: float, activations: np.ndarray, estimate: np.ndarra
     ``camera`` an optional frame with its detections.
     """
     status = LoopStatus() if status is None else status
-    n = estimate.shape[0]
-    balls = []
-    for b in range(n):
-        balls.append({
-            "true": None if true_positions is None else _xy(true_positions[b, :2]),
-            "meas": None if measured is None else _xy(measured[b, :2]),
-            "est": _xy(estimate[b, :4]),
-            "ref": None if reference is None else _xy(reference[b, :2]),
-            "force": _xy(force_desired[b, :2]),
-        })
+    balls = [{"true": None if true_positions is None else _xy(true_positions[b, :2]),
+              "meas": None if measured is None else _xy(measured[b, :2]),
+              "est": _xy(estimate[b, :4]),
+              "ref": None if reference is None else _xy(reference[b, :2]),
+              "force": _xy(force_desired[b, :2])} for b in range(estimate.shape[0])]
     u = np.nan_to_num(np.asarray(activations, dtype=float), nan=0.0)
     snap: dict[str, Any] = {"type": "snapshot", "tick": int(tick), "t": round(float(t_s), 6),
                             "u": [round(float(v), 4) for v in u], "balls": balls,
