@@ -78,6 +78,7 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
         Unknown scheme, malformed URL, unknown option.
     """
     from magman.drivers import split_host_port
+    from magman.sources.background import ProcessSource
 
     scheme = url.split("://", 1)[0] if "://" in url else ""
     if scheme not in SCHEMES:
@@ -89,7 +90,6 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
     n_balls = scenario.initial.n_balls
 
     if scheme == "twin":
-        from magman.sources.background import ProcessSource
         from magman.sources.frames import FrameMeasurer
         from magman.sources.twin import TwinSource
 
@@ -167,7 +167,6 @@ def open_source(url: str, scenario: Any, clock: Callable[[], float] = time.monot
         q = _options(url, (*common, "serial"))
         opener = fr.genicam_grabber(unquote(urlsplit(url).path), url, q.get("serial"))
         period = None
-    from magman.sources.background import ProcessSource
 
     measurer = fr.FrameMeasurer.for_scenario(scenario, q.get("calibration"))
     lat = _number(q, "latency_s", default_latency, url, positive=False)
