@@ -184,8 +184,6 @@ class CommandMsg:
         Switch every coil of the module off (codes ignored).
     session : int
         The PC's session id (non-zero).
-    module : int
-        The addressed module.
     """
 
     seq: int
@@ -223,8 +221,6 @@ class AckMsg:
         That command's session, echoed.
     boot_id : int
         The module's boot id (changes at every reset).
-    module : int
-        The answering module.
     """
 
     seq: int

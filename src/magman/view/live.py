@@ -27,8 +27,6 @@ class LiveView:
 
     Parameters
     ----------
-    scenario : Scenario
-        The run's scenario (the page's layout).
     port : int
         TCP port (0: a free one; see :attr:`url`).
     mode : str
@@ -171,8 +169,6 @@ def simulate_viewed(scenario: Any, port: int, speed: float = 1.0,
     ----------
     scenario : Scenario
         The first run.
-    port : int
-        The view's TCP port.
     speed : float
         Simulated seconds per wall-clock second.
     scenarios : list of str, optional
