@@ -104,15 +104,9 @@ class DeviceEndpoint:
         self.session_idle_s = float(session_idle_s)
         self.boot_id = new_id() if boot_id is None else int(boot_id) & 0xFFFFFFFF
         self.last_all_off = False
-        self.commands_received = 0
-        self.command_seq_gaps = 0
-        self.commands_stale = 0
-        self.commands_refused = 0
-        self.rx_errors = 0
-        self.errors_sent = 0
-        self.sessions = 0
-        self.watchdog_trips = 0
-        self.all_off_commands = 0
+        self.commands_received = self.command_seq_gaps = self.commands_stale = 0
+        self.commands_refused = self.rx_errors = self.errors_sent = self.sessions = 0
+        self.watchdog_trips = self.all_off_commands = 0
         self.max_silence_to_all_off_s = 0.0
         self.first_command_s: float | None = None
         self._error_seq = 0
@@ -163,7 +157,7 @@ class DeviceEndpoint:
             return None
         if mtype != COMMAND:
             return self._error(ERR_BAD_TYPE, MODULE_ENDPOINT, mtype, b)
-        k = _struct_u16(b, 18) if n >= 20 else -1
+        k = b[18] | (b[19] << 8) if n >= 20 else -1  # u16 coil count
         if n > MAX_DEVICE_FRAME or n < 24 or n != 24 + 2 * k:
             return self._error(ERR_BAD_LENGTH, MODULE_ENDPOINT, n, b)
         mid = b[16]
@@ -262,7 +256,3 @@ class DeviceEndpoint:
                 "all_off_commands": self.all_off_commands,
                 "watchdog_trips": self.watchdog_trips,
                 "max_command_silence_to_all_off_s": self.max_silence_to_all_off_s}
-
-
-def _struct_u16(b: bytes, offset: int) -> int:
-    return b[offset] | (b[offset + 1] << 8)

@@ -27,15 +27,11 @@ class TwinSource(ThreadedSource):
 
     Parameters
     ----------
-    host, port : str, int
-        The twin.
     measurer_factory : callable
-        Builds the :class:`FrameMeasurer` when the first IMAGE arrives (or at
-        configure if ``frames`` is known); not needed for positions.
-    clock : callable
-        The loop's clock [s].
+        Builds the :class:`FrameMeasurer` at the first IMAGE (or in
+        :meth:`prepare_frames`); not needed for positions.
     connect_timeout_s : float
-        How long ``configure`` tries to connect.
+        How long ``configure`` tries to connect [s].
     """
 
     def __init__(self, host: str, port: int, measurer_factory: Callable[[], FrameMeasurer],
@@ -121,9 +117,8 @@ class TwinSource(ThreadedSource):
 
     def stats(self) -> dict:
         """Counters, plus the camera kind, clock offset and detection times."""
-        d = super().stats()
-        d.update({"camera": self.kind, "decode_errors": self.decode_errors,
-                  "clock_offset_s": self.clock_map.offset_s})
+        d = {**super().stats(), "camera": self.kind, "decode_errors": self.decode_errors,
+             "clock_offset_s": self.clock_map.offset_s}
         if self.measurer is not None and self.measurer.processing_s:
             p = np.array(self.measurer.processing_s)
             d.update({"detect_p50_s": float(np.percentile(p, 50)),

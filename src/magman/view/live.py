@@ -27,8 +27,6 @@ class LiveView:
 
     Parameters
     ----------
-    scenario : Scenario
-        The run's scenario (the page's layout).
     port : int
         TCP port (0: a free one; see :attr:`url`).
     mode : str
@@ -85,16 +83,10 @@ class LiveView:
 
         Parameters
         ----------
-        k : int
-            Tick index.
         t_s : float
             Tick time [s] on the loop's clock.
         measurements : list of Measurement
             Delivered this tick (the newest is shown until the next one).
-        driver_status : DriverStatus or None
-            The coil driver's health.
-        cmd : Command
-            The step's command.
         centres, velocities : ndarray, optional
             The true ball states (simulation only).
         health : dict, optional
@@ -177,8 +169,6 @@ def simulate_viewed(scenario: Any, port: int, speed: float = 1.0,
     ----------
     scenario : Scenario
         The first run.
-    port : int
-        The view's TCP port.
     speed : float
         Simulated seconds per wall-clock second.
     scenarios : list of str, optional
