@@ -45,10 +45,6 @@ FLAT_PARABOLA_OFFSET = 3  # p = [R, a, rb]  centre surface of FLAT_PARABOLA, off
 CONE = 4  # p = [tan(alpha)]              h = rho tan(alpha)
 SPHERE = 5  # p = [Rs]                    h = Rs - sqrt(Rs^2 - rho^2)
 
-_KIND_NAMES = {PLANE: "plane", FLAT_ARC: "flat+arc", FLAT_PARABOLA: "flat+parabola",
-               FLAT_PARABOLA_OFFSET: "flat+parabola (offset)", CONE: "cone",
-               SPHERE: "sphere"}
-
 
 @nb.njit(cache=True, inline="always")
 def arc_profile(u: float, r: float) -> tuple[float, float, float]:

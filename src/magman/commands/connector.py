@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from magman.cli import print_json
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``connector`` and its subcommands."""
@@ -35,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _export(args: argparse.Namespace) -> int:
     from magman.cli import dataclass_from_args
-    from magman.commands.surface import make_folders
-    from magman.fabrication import build_connector, check_connector, write_mesh
+    from magman.commands.surface import write_part
+    from magman.fabrication import build_connector, check_connector
     from magman.fabrication.connector import ConnectorParams
     from magman.outputs import check_output_dir, check_output_file
 
@@ -45,21 +43,5 @@ def _export(args: argparse.Namespace) -> int:
         check_output_dir(args.pictures, "--pictures")
     params = dataclass_from_args(ConnectorParams, args, args.connector_dests)
     solid = build_connector(params)
-    report = check_connector(solid)
-    make_folders((out.parent, "--out"), *([(args.pictures, "--pictures")] if args.pictures
-                                          else []))
-    path = write_mesh(solid.print_mesh(), out, title="magman connector")
-    pictures = []
-    if args.pictures:
-        from magman.fabrication.pictures import write_connector_pictures
-
-        pictures = [str(p) for p in write_connector_pictures(solid, args.pictures)]
-    if args.json:
-        print_json({"file": str(path), "connector": params.to_dict(),
-                          **report.to_dict(), "pictures": pictures})
-    else:
-        print(f"wrote {path} (millimetres, lowest point at z = 0)")
-        print(report.text())
-        for p in pictures:
-            print(f"picture written to {p}")
-    return 0
+    return write_part(args, out, solid, check_connector(solid), "magman connector",
+                      {"connector": params.to_dict()}, "connector", "lowest point at z = 0")

@@ -7,7 +7,7 @@ import contextlib
 import functools
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from magman.cli import print_json
 
@@ -237,7 +237,7 @@ def _estimated_triangles(design: SurfaceDesign, fab: FabricationParams) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from magman.fabrication import build_bowl, check_bowl, write_mesh
+    from magman.fabrication import build_bowl, check_bowl
     from magman.outputs import check_output_dir, check_output_file
     from magman.params import ParameterError
 
@@ -258,20 +258,30 @@ def _export(args: argparse.Namespace) -> int:
             f"no printer resolves); use a coarser tolerance")
     solid = build_bowl(design.params, fab)
     report = check_bowl(solid, n_samples=args.samples)
+    return write_part(args, out, solid, report, f"magman bowl ({design.params.profile})",
+                      {"design": design.to_dict(), "fabrication": fab.to_dict()}, "bowl",
+                      "print bed at z = 0")
+
+
+def write_part(args: argparse.Namespace, out: Path, solid: Any, report: Any, title: str,
+               doc: dict[str, Any], kind: str, frame: str) -> int:
+    """Write a checked part's print mesh to ``out`` (and, with ``--pictures``, the
+    ``write_{kind}_pictures`` of :mod:`magman.fabrication.pictures`), then print ``doc``,
+    the report and the files as JSON or the report as text."""
+    from magman.fabrication import write_mesh
+
     make_folders((out.parent, "--out"), *([(args.pictures, "--pictures")] if args.pictures
                                           else []))
-    path = write_mesh(solid.print_mesh(), out, title=f"magman bowl ({design.params.profile})")
+    path = write_mesh(solid.print_mesh(), out, title=title)
     pictures = []
     if args.pictures:
-        from magman.fabrication.pictures import write_bowl_pictures
+        from magman.fabrication import pictures as pics
 
-        pictures = [str(p) for p in write_bowl_pictures(solid, args.pictures)]
+        pictures = [str(p) for p in getattr(pics, f"write_{kind}_pictures")(solid, args.pictures)]
     if args.json:
-        doc = {"file": str(path), "design": design.to_dict(), "fabrication": fab.to_dict(),
-               **report.to_dict(), "pictures": pictures}
-        print_json(doc)
+        print_json({"file": str(path), **doc, **report.to_dict(), "pictures": pictures})
     else:
-        print(f"wrote {path} (millimetres, print bed at z = 0)")
+        print(f"wrote {path} (millimetres, {frame})")
         print(report.text())
         for p in pictures:
             print(f"picture written to {p}")

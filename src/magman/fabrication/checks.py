@@ -11,7 +11,8 @@ with a value computed independently from the design:
   at random points and maximised over every facet (where it is concave, so a
   tangent plane bounds what the search can miss);
 * overhangs, top slopes and wall thicknesses are read off the facets and by
-  casting rays through the mesh (a compiled Moller-Trumbore kernel);
+  casting rays through the mesh (a compiled Moller-Trumbore kernel: trimesh's
+  ray casting and ``contains`` need rtree or embree, not dependencies here);
 * point containment uses the generalised winding number (sum of the triangles'
   solid angles, van Oosterom & Strackee), exact for a closed mesh.
 
@@ -30,7 +31,7 @@ import numpy as np
 import trimesh
 from scipy.integrate import quad
 
-from magman.fabrication.solid import MM, BowlSolid, FabricationParams, WallProfile
+from magman.fabrication.solid import MM, BowlSolid, FabricationParams, WallProfile, rim_section_m
 from magman.params import SurfaceParams
 from magman.surface import Bowl, SurfaceOfRevolution
 
@@ -187,17 +188,12 @@ def triangle_maxima(triangles: np.ndarray,
     Parameters
     ----------
     triangles : ndarray, shape (m, 3, 3)
-        Vertices of the triangles.
     value : callable
         f at points of shape (k, 3), returning shape (k,); concave on each triangle.
     gradient : callable
         Its gradient at points of shape (k, 3), returning shape (k, 3).
-    n_lattice : int
-        Lattice steps per edge for the starting points.
     step_tol : float
         Final step of the compass search [barycentric units].
-    max_iter : int
-        Iteration cap of the compass search.
 
     Returns
     -------
@@ -411,17 +407,7 @@ def analytic_volume_m3(surface: SurfaceParams, fab: FabricationParams) -> float:
             v += 2 * math.pi * quad(base, big_r, rt_end, limit=400, epsabs=0.0,
                                     epsrel=1e-12)[0]
     if fab.rim_height_m > 0:
-        h_e = float(wall.top(rb))
-        sa, ca = (float(x) for x in wall.slope(rb))
-        rho_e, z_e = rb + t * sa, h_e - t * ca
-        r_o = rb + fab.rim_width
-        z_top = h_e + fab.rim_height_m
-        z_d = z_e + (r_o - rho_e)
-        poly = [(rb, h_e), (rho_e, z_e)]
-        if z_d < z_top and r_o > rho_e:
-            poly.append((r_o, z_d))
-        poly += [(r_o, z_top), (rb, z_top)]
-        v += abs(_pappus_polygon(np.array(poly)))
+        v += abs(_pappus_polygon(np.array(rim_section_m(wall, fab))))
     v -= 4 * math.pi * (0.5 * fab.hole_diameter_m) ** 2 * fab.hole_depth_m
     return v
 
@@ -594,7 +580,7 @@ def _analytic_overhang_deg(wall: WallProfile, fab: FabricationParams) -> float:
     """
     from scipy.optimize import brentq
 
-    big_r, rb, t = wall.flat_radius, wall.build_radius, wall.thickness
+    big_r = wall.flat_radius
     r0 = max(big_r, fab.base_radius_m)
     rt = wall.foot_of_under(r0) if r0 > big_r else big_r
     if fab.base_height_m is not None and r0 > big_r:
@@ -604,10 +590,8 @@ def _analytic_overhang_deg(wall: WallProfile, fab: FabricationParams) -> float:
     s, _ = wall.slope(rt)
     ang = 90.0 - math.degrees(math.asin(float(s)))
     if fab.rim_height_m > 0:
-        sa, ca = (float(x) for x in wall.slope(rb))
-        rho_e, z_e = rb + t * sa, float(wall.top(rb)) - t * ca
-        r_o = rb + fab.rim_width
-        z_top = float(wall.top(rb)) + fab.rim_height_m
+        rim = rim_section_m(wall, fab)
+        (rho_e, z_e), (r_o, z_top) = rim[1], rim[-2]
         if r_o > rho_e:
             rise = min(r_o - rho_e, z_top - z_e)  # the 45 deg chamfer, or steeper if cut
             ang = max(ang, 90.0 - math.degrees(math.atan2(rise, r_o - rho_e)))
@@ -620,12 +604,8 @@ def check_bowl(solid: BowlSolid, n_samples: int = 10_000, seed: int = 0,
 
     Parameters
     ----------
-    solid : BowlSolid
-        The part.
     n_samples : int
-        Random points of the top face for the deviation (10 000).
-    seed : int
-        Seed of the sampling.
+        Random points of the top face for the deviation.
     n_wall_rays : int
         Random surface points from which the wall thickness is measured (plus the
         centroids of every facet around the holes).

@@ -23,7 +23,7 @@ import numpy as np
 import trimesh
 
 from magman.fabrication.checks import first_hits, fits_build_volume, overhang_deg
-from magman.fabrication.solid import MM, ULTIMAKER2_BUILD_VOLUME_M
+from magman.fabrication.solid import MM, ULTIMAKER2_BUILD_VOLUME_M, manifold_mesh, polygon_sides
 from magman.params import ParameterError, check_positive
 
 
@@ -69,10 +69,8 @@ class ConnectorParams:
     def __post_init__(self) -> None:
         pre = "connector"
         for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in ("opposite", "build_volume_m"):
-                continue
-            check_positive(f"{pre}.{f.name}", v)
+            if f.name not in ("opposite", "build_volume_m"):
+                check_positive(f"{pre}.{f.name}", getattr(self, f.name))
         if self.peg_diameter_m >= self.hole_diameter_m:
             raise ParameterError(
                 f"{pre}.peg_diameter_m = {self.peg_diameter_m!r} m does not fit the hole of "
@@ -104,9 +102,8 @@ class ConnectorParams:
         return (self.link_length_m + self.link_width_m, self.link_width_m, h)
 
     def segments(self, radius: float) -> int:
-        """Polygon sides for a circle of ``radius``: sagitta r (1 - cos(pi/n)) <= tol."""
-        x = min(self.chord_tol_m / radius, 1.0)
-        return max(12, 4 * math.ceil(math.ceil(math.pi / math.acos(1.0 - x)) / 4))
+        """Polygon sides for a circle of ``radius`` [m] (:func:`~.solid.polygon_sides`)."""
+        return polygon_sides(radius, self.chord_tol_m)
 
     def analytic_volume_m3(self) -> float:
         """Volume of the nominal part [m^3]: stadium slab + two cylinders."""
@@ -155,16 +152,10 @@ def build_connector(params: ConnectorParams | None = None) -> ConnectorSolid:
     lp = p.peg_length_m * MM
     overlap = 0.5 * t  # pegs reach into the link so the union is one body
     peg_a = mf.Manifold.cylinder(lp + overlap, r, r, n_peg).translate((0.0, 0.0, t - overlap))
-    if p.opposite:
-        peg_b = mf.Manifold.cylinder(lp + overlap, r, r, n_peg).translate((length, 0.0, -lp))
-    else:
-        peg_b = mf.Manifold.cylinder(lp + overlap, r, r, n_peg).translate(
-            (length, 0.0, t - overlap))
+    z_b = -lp if p.opposite else t - overlap
+    peg_b = mf.Manifold.cylinder(lp + overlap, r, r, n_peg).translate((length, 0.0, z_b))
     solid = mf.Manifold.batch_boolean([link, peg_a, peg_b], mf.OpType.Add)
-    m = solid.to_mesh64()
-    mesh = trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3].copy(),
-                           np.asarray(m.tri_verts).astype(np.int64), process=False)
-    return ConnectorSolid(p, mesh)
+    return ConnectorSolid(p, manifold_mesh(solid))
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle
 
 from magman.fabrication.checks import overhang_deg
 from magman.fabrication.connector import ConnectorSolid
-from magman.fabrication.solid import MM, BowlSolid
+from magman.fabrication.solid import MM, BowlSolid, manifold_mesh
 from magman.outputs import savefig_atomic
 
 PLA = np.array([0.62, 0.78, 0.95])
@@ -115,9 +115,7 @@ def _section_mesh(mesh: trimesh.Trimesh, normal: tuple[float, float, float]) -> 
     """The half of a mesh on the side of ``-normal`` of the plane through the origin."""
     m = mf.Manifold(mf.Mesh64(np.ascontiguousarray(mesh.vertices, float),
                               np.ascontiguousarray(mesh.faces, np.uint64)))
-    half = m.trim_by_plane((-normal[0], -normal[1], -normal[2]), 0.0).to_mesh64()
-    return trimesh.Trimesh(np.asarray(half.vert_properties)[:, :3],
-                           np.asarray(half.tri_verts).astype(np.int64), process=False)
+    return manifold_mesh(m.trim_by_plane((-normal[0], -normal[1], -normal[2]), 0.0))
 
 
 def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
@@ -154,9 +152,7 @@ def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
         ax.set_title(tt, fontsize=10)
         ax.axis("off")
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 # -- dimensioned drawings -----------------------------------------------------------
@@ -185,6 +181,15 @@ def _leader(ax: Axes, at: tuple[float, float], text_at: tuple[float, float], tex
     ax.annotate(text, xy=at, xytext=text_at, fontsize=fontsize,
                 arrowprops=dict(arrowstyle="-|>", lw=0.6, color="k", mutation_scale=7),
                 bbox=dict(fc="white", ec="none", pad=0.5))
+
+
+def _frame(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float], title: str) -> None:
+    """Limits [mm], equal aspect, no axes, and a title."""
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    ax.set_title(title, fontsize=10)
 
 
 def _section_outline(solid: BowlSolid) -> list[np.ndarray]:
@@ -298,15 +303,10 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
               fontsize=7)
     ax_p.text(0, a + 6, f"4x Ø{2 * rh:g} x {depth:g} deep, from below", ha="center",
               fontsize=7)
-    ax_p.set_xlim(-r_max - 12, r_max + 22)
-    ax_p.set_ylim(-r_max - 12, r_max + 22)
-    ax_p.set_aspect("equal")
-    ax_p.axis("off")
-    ax_p.set_title("Plan (hidden: holes, base edge)", fontsize=10)
+    _frame(ax_p, (-r_max - 12, r_max + 22), (-r_max - 12, r_max + 22),
+           "Plan (hidden: holes, base edge)")
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 def render_connector(solid: ConnectorSolid, path: str | Path) -> Path:
@@ -318,9 +318,7 @@ def render_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     ax.axis("off")
     ax.set_title("interconnecting part (Fig. 2.3)", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
@@ -344,11 +342,7 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     _dim(ax_p, (0, w / 2), (length, w / 2), f"{length:g} (link length)", offset=(0, 4))
     _dim(ax_p, (length + w / 2, -w / 2), (length + w / 2, w / 2), f"{w:g}", offset=(4, 0))
     _dim(ax_p, (-d / 2, 0), (d / 2, 0), f"Ø{d:g}", offset=(0, -w / 2 - 5))
-    ax_p.set_xlim(-w / 2 - 6, length + w / 2 + 12)
-    ax_p.set_ylim(-w / 2 - 10, w / 2 + 10)
-    ax_p.set_aspect("equal")
-    ax_p.axis("off")
-    ax_p.set_title("Plan", fontsize=10)
+    _frame(ax_p, (-w / 2 - 6, length + w / 2 + 12), (-w / 2 - 10, w / 2 + 10), "Plan")
     # Side view.
     ax_e.add_patch(Rectangle((-w / 2, 0), length + w, t, fc="#cfe0f3", ec="k", lw=0.8))
     ax_e.add_patch(Rectangle((-d / 2, t), d, lp, fc="#cfe0f3", ec="k", lw=0.8))
@@ -363,16 +357,11 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
               ha="center", fontsize=7)
     ax_e.text(length, zb - 2.5 if p.opposite else t + lp + 7, "into the rack", ha="center",
               va="top" if p.opposite else "bottom", fontsize=7)
-    ax_e.set_xlim(-w / 2 - 10, length + w / 2 + 10)
-    ax_e.set_ylim(min(zb, 0) - 12, t + lp + 12)
-    ax_e.set_aspect("equal")
-    ax_e.axis("off")
-    ax_e.set_title("Side view", fontsize=10)
+    _frame(ax_e, (-w / 2 - 10, length + w / 2 + 10), (min(zb, 0) - 12, t + lp + 12),
+           "Side view")
     fig.suptitle("Interconnecting part, dimensions in mm", fontsize=11)
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 def write_bowl_pictures(solid: BowlSolid, folder: str | Path) -> list[Path]:

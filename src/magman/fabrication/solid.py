@@ -1,72 +1,49 @@
 """The printable bowl: the designed top face thickened into a watertight solid (Sec 2.4.1).
 
-Geometry (radial cross-section, ``rho`` from the axis, ``z`` up, top face of the
-flat region at z = 0):
+Radial cross-section (``rho`` from the axis, ``z`` up, flat top face at z = 0):
 
-* **top face** ``z = h(rho)`` of the design (:attr:`magman.surface.Bowl.physical`),
+* **top face** ``z = h(rho)`` of the design (:attr:`magman.surface.Bowl.physical`)
   for ``0 <= rho <= r_build``;
-* **wall**: the top face offset by the thickness ``t`` along its *outer* normal
-  ``(sin a, -cos a)`` (``tan a = h'``), so that the top face keeps the designed
-  shape (the thesis's "Thicken ... along the outer normal so that r_s remains
-  unchanged").  For the arc this underside is again an arc, of radius r_s + t.
-  The wall ends at r_build in a cut along the normal;
-* **base**: a solid cylinder of radius ``r_base`` standing on the print bed
-  (``z_bed = -t``, the underside of the flat region), clipped by the top face and
-  optionally capped at ``z_bed + H``.  It widens "the cylinder forming the flat
-  region" so that the first, nearly horizontal layers of the slopes rest on
-  material instead of on supports that do not fit there (Sec 2.4.1, 2.4.3);
+* **wall**: the top face offset by ``t`` along its *outer* normal ``(sin a, -cos a)``
+  (``tan a = h'``), so the top face keeps the designed shape (the thesis's "Thicken
+  ... along the outer normal so that r_s remains unchanged"); it ends at r_build
+  in a cut along the normal;
+* **base**: a solid cylinder of radius ``r_base`` on the print bed (``z_bed = -t``),
+  clipped by the top face and optionally capped at ``z_bed + H``, so the first,
+  nearly horizontal layers of the slopes rest on material, not on supports
+  (Sec 2.4.1, 2.4.3);
 * an optional vertical **rim** of height ``rim_height`` above the edge (Sec 2.3);
-* four **mounting holes** (diameter 8.2 mm, 5 mm deep, centres on a 130 mm
-  square) drilled up from the bed.
+* four **mounting holes** (8.2 mm, 5 mm deep, centres on a 130 mm square) drilled
+  up from the bed.
 
-Where the holes go.  The hole centres are 65 sqrt(2) = 91.9 mm from the axis,
-while the flat region ends at R = 53 mm: in plan view they lie under the
-*slope*.  "Under the flat region" can therefore only mean the flat *bottom* of
-the part (the bed plane z = z_bed), which reaches past R only where the base
-cylinder has widened it.  The holes are drilled up into the base, which must
-hold them with a wall of ``min_wall`` on the side (``c + d/2 + min_wall <=
-max(R, r_base)``, c the centre distance) and above: the top face rises with rho,
-so its lowest point over a hole's ceiling disc is at the disc's point nearest to
-the axis, and the hole does not break through iff ``z_bed + depth + min_wall <=
-h(c - d_poly/2)`` (d_poly: diameter of the polygon that is actually cut; exact).
-With the defaults (t = 2 mm, Table 2.1 design) that leaves 2.95 mm of material
-above each hole.
+The hole centres are 65 sqrt(2) = 91.9 mm from the axis, under the *slope*
+(R = 53 mm), so "under the flat region" can only mean the flat *bottom* (the bed
+plane), which reaches past R only where the base widens it.  A hole needs
+``min_wall`` on the side (``c + d_poly/2 + min_wall <= max(R, r_base)``) and
+above: h rises with rho, so the ceiling's lowest cover is at its point nearest
+the axis, ``z_bed + depth + min_wall <= h(c - d_poly/2)`` (d_poly: the polygon
+actually cut).  The defaults leave 2.95 mm above each hole.
 
-Faceting (derivation of the sampling).  The mesh is the cross-section revolved
-in N equal angular steps ``dtheta``; the top profile is sampled at radii
-``rho_i`` (vertices exactly on the true surface, one at rho = R where the
-curvature jumps).  The meridians and parallels of a surface of revolution are
-its lines of curvature, with normal curvatures ``k_m = h''/(1 + h'^2)^(3/2)``
-and ``k_p = sin(a)/rho``.  Locally the surface is ``w = (k_m s^2 + k_p q^2)/2``
-over its tangent plane (s, q arc lengths along meridian and parallel); the
-linear interpolant of that quadratic on either triangle of a cell of size
-``ds x rho dtheta`` deviates from it by ``k_m s (ds - s)/2 + k_p q (q_c - q)/2``,
-largest at the cell's centre:
+Faceting.  The section is revolved in N steps ``dtheta``; the top profile is
+sampled at radii ``rho_i`` (vertices on the true surface, one at rho = R).
+Meridians and parallels are lines of curvature (``k_m = h''/(1 + h'^2)^(3/2)``,
+``k_p = sin(a)/rho``), and the linear interpolant on a cell ``ds x rho dtheta``
+deviates from the surface by at most, at the cell's centre,
 
     e = (k_m ds^2 + rho sin(a) dtheta^2) / 8.
 
-A cell is in fact an isosceles trapezoid (parallels a = rho_i dtheta and b =
-rho_(i+1) dtheta, height ds).  In the metric of the curvatures it is still an
-isosceles trapezoid, so it is cyclic: the interpolant of the quadratic on a
-triangle inscribed in a circle of radius r_c deviates by (r_c^2 - |x - c|^2)/2,
-and both triangles, whichever diagonal splits the cell, peak at most r_c^2/2,
-at the common circumcentre (off the diagonal, inside the acute one).  With
-H^2 = k_m ds^2 and the parallels scaled by sqrt(k_p), r_c^2 <= (H^2 + b^2)/4
-whenever b^2 - a^2 <= 8 H^2 (here b^2 - a^2 ~ 2 sin(a) dtheta^2 ds, about 1 %
-of it), so e taken with the outer parallel still bounds it.
-
-The top face is convex (h'' >= 0, h' >= 0), so every facet lies on or above the
-true surface and e is the one-sided normal distance.  ``dtheta`` is chosen from a
+(A cell is an isosceles trapezoid, cyclic also in the curvature metric, so
+either diagonal's triangles peak at r_c^2/2 <= (H^2 + b^2)/8 while b^2 - a^2 <=
+8 H^2 (here ~1 % of it): e with the outer parallel bounds both.)  The top face
+is convex, so facets lie on or above it and e is one-sided.  ``dtheta`` takes a
 fraction f of the tolerance at the worst parallel (max rho sin a, at r_build),
-then every radial step takes what is left there, ``k_m ds^2/8 <= tol - rho sin(a)
-dtheta^2/8`` (largest curvature on the step); f is picked to minimise the
-number of facets.  The bound neglects O(k^2 ds^3) terms, some 3 % of e here; the
+each radial step the rest, ``k_m ds^2/8 <= tol - rho sin(a) dtheta^2/8``, and f
+minimises the facet count.  The bound neglects O(k^2 ds^3), some 3 % of e; the
 checks measure the actual deviation.
 
-Units: every parameter and result is SI.  The mesh itself is built in
-millimetres, the unit of slicers and of STL/3MF files: manifold3d's 2-D
-booleans (Clipper2) round coordinates to 1e-8 of a unit, which is 1e-11 m in mm
-but would be 1e-8 m in metres.
+Parameters and results are SI; the mesh is in millimetres, the unit of slicers
+and STL/3MF, and because manifold3d's 2-D booleans (Clipper2) round to 1e-8 of a
+unit (1e-11 m in mm, 1e-8 m in metres).
 """
 
 from __future__ import annotations
@@ -86,6 +63,19 @@ MM = 1e3
 
 ULTIMAKER2_BUILD_VOLUME_M = (0.230, 0.225, 0.205)
 """Build volume of the Ultimaker 2 [m] (x, y, z), Sec 2.1."""
+
+
+def polygon_sides(radius: float, tol: float) -> int:
+    """Sides of a circle's polygon [m, m]: sagitta r (1 - cos(pi/n)) <= tol, a multiple of 4."""
+    n = math.ceil(math.pi / math.acos(1.0 - min(tol / radius, 1.0)))
+    return max(12, 4 * math.ceil(n / 4))
+
+
+def manifold_mesh(solid: mf.Manifold) -> trimesh.Trimesh:
+    """A manifold3d solid as an unprocessed trimesh (float64 vertices)."""
+    m = solid.to_mesh64()
+    return trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3].copy(),
+                           np.asarray(m.tri_verts).astype(np.int64), process=False)
 
 
 @dataclass(frozen=True)
@@ -204,13 +194,10 @@ class FabricationParams:
         return self.hole_square_m / math.sqrt(2.0)
 
     def n_hole_segments(self) -> int:
-        """Polygon sides of a hole: sagitta r (1 - cos(pi/n)) <= chord_tol."""
+        """Polygon sides of a hole (``hole_segments``, else :func:`polygon_sides`)."""
         if self.hole_segments is not None:
             return self.hole_segments
-        r = 0.5 * self.hole_diameter_m
-        x = min(self.chord_tol_m / r, 1.0)
-        n = math.ceil(math.pi / math.acos(1.0 - x))
-        return max(12, 4 * math.ceil(n / 4))
+        return polygon_sides(0.5 * self.hole_diameter_m, self.chord_tol_m)
 
     def hole_poly_radius_m(self) -> float:
         """Circumradius of the hole polygon [m]: r / cos(pi/n) (inradius = nominal r)."""
@@ -225,15 +212,8 @@ class FabricationParams:
 
 @dataclass(frozen=True, eq=False)
 class WallProfile:
-    """Top face and underside of the wall of a design, in the radial cross-section.
-
-    Attributes
-    ----------
-    surface : SurfaceOfRevolution
-        The top face z = h(rho) [m].
-    thickness : float
-        t [m].
-    """
+    """Top face ``surface`` (z = h(rho) [m]) and the underside of a wall of ``thickness`` t
+    [m], in the radial cross-section."""
 
     surface: SurfaceOfRevolution
     thickness: float
@@ -379,16 +359,10 @@ def plan_facets(wall: WallProfile, tol: float, breaks: tuple[float, ...] = ()) -
 
 @dataclass(frozen=True, eq=False)
 class BowlSolid:
-    """A built bowl: the mesh and everything needed to check it.
+    """A built bowl: the mesh, its design and facet plan, everything needed to check it.
 
     Attributes
     ----------
-    surface_params : SurfaceParams
-        The design of the top face.
-    params : FabricationParams
-        Thickness, base, rim, holes, tolerance.
-    plan : FacetPlan
-        The sampling used.
     mesh : trimesh.Trimesh
         The solid in millimetres, design frame (flat top face at z = 0, bed at
         z = -t, axis on x = y = 0).
@@ -510,7 +484,7 @@ def cross_section_mm(surface: SurfaceParams, fab: FabricationParams, plan: Facet
     Three overlapping CCW polygons whose union is the section: wall, base, rim.
     """
     wall = WallProfile(Bowl(surface).physical, fab.thickness_m)
-    t, rb = fab.thickness_m, wall.build_radius
+    t = fab.thickness_m
     rho = plan.rho
     top = np.column_stack([rho, wall.top(rho)])
     ur, uz = wall.under_point(rho)
@@ -530,17 +504,22 @@ def cross_section_mm(surface: SurfaceParams, fab: FabricationParams, plan: Facet
             raise AssertionError("base radius is not a radial sample")
         polys.append(base)
     if fab.rim_height_m > 0:
-        h_e = float(wall.top(rb))
-        rho_e, z_e = (float(v) for v in wall.under_point(rb))
-        r_o = rb + fab.rim_width
-        z_top = h_e + fab.rim_height_m
-        z_d = z_e + (r_o - rho_e)  # 45 deg chamfer from the wall's end to the rim
-        pts = [[rb, h_e], [rho_e, z_e]]
-        if z_d < z_top and r_o > rho_e:
-            pts.append([r_o, z_d])
-        pts += [[r_o, z_top], [rb, z_top]]
-        polys.append(np.array(pts))
+        polys.append(np.array(rim_section_m(wall, fab)))
     return [_ccw(p * MM) for p in polys]
+
+
+def rim_section_m(wall: WallProfile, fab: FabricationParams) -> list[tuple[float, float]]:
+    """Corners (rho, z) [m] of the rim's section: edge, wall's end, 45 deg chamfer, top."""
+    rb = wall.build_radius
+    h_e = float(wall.top(rb))
+    rho_e, z_e = (float(v) for v in wall.under_point(rb))
+    r_o = rb + fab.rim_width
+    z_top = h_e + fab.rim_height_m
+    z_d = z_e + (r_o - rho_e)  # 45 deg chamfer from the wall's end to the rim
+    pts = [(rb, h_e), (rho_e, z_e)]
+    if z_d < z_top and r_o > rho_e:
+        pts.append((r_o, z_d))
+    return pts + [(r_o, z_top), (rb, z_top)]
 
 
 def build_bowl(surface: SurfaceParams | None = None,
@@ -579,16 +558,12 @@ def build_bowl(surface: SurfaceParams | None = None,
     section = cross_section_mm(surface, fab, plan)
     solid = mf.CrossSection(section).revolve(plan.n_theta)
     n_h = fab.n_hole_segments()
-    r_poly = fab.hole_poly_radius_m() * MM
     # The nominal circle is the polygon's incircle; cylinder() puts a vertex at angle 0.
-    r_cyl = r_poly
+    r_poly = fab.hole_poly_radius_m() * MM
     margin = 1.0  # mm below the bed, so the cut is clean
     depth = fab.hole_depth_m * MM + margin
-    holes = [mf.Manifold.cylinder(depth, r_cyl, r_cyl, n_h).translate(
+    holes = [mf.Manifold.cylinder(depth, r_poly, r_poly, n_h).translate(
         (float(x) * MM, float(y) * MM, fab.z_bed_m * MM - margin))
         for x, y in fab.hole_centres_m()]
     solid = mf.Manifold.batch_boolean([solid, *holes], mf.OpType.Subtract)
-    m = solid.to_mesh64()
-    mesh = trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3].copy(),
-                           np.asarray(m.tri_verts).astype(np.int64), process=False)
-    return BowlSolid(surface, fab, plan, mesh, section)
+    return BowlSolid(surface, fab, plan, manifold_mesh(solid), section)
