@@ -1,24 +1,16 @@
 """The thesis's model simulations (Sec 3.6, 3.9) with the exact rolling model.
 
 Three experiments on the default dish with the large ball (110 g, r_b = 15 mm),
-no friction, coils off, as in the thesis:
+no friction, coils off, as in the thesis (derivations in docs/rolling_model.md,
+sections 7 and 8):
 
-* **release** (Eq. 3.45, Fig. 3.2 left): released at rest from 7 r_c = 87.5 mm
-  on the slope, the ball oscillates radially through the centre.  Its period is
-  compared with the closed form: the flat part is crossed at the speed the drop
-  gives, v0 = sqrt(10/7 g h0), and each visit of the arc is half a swing of a
-  pendulum of length r_e in the reduced gravity 5/7 g, so
-
-      T = 4 R / v0 + 4 sqrt(7 r_e / (5 g)) K(sin^2(alpha0 / 2)),
-
-  with K the complete elliptic integral of the first kind (parameter m = k^2)
-  and rho0 = R + r_e sin(alpha0).
+* **release** (Eq. 3.45, Fig. 3.2 left): released at rest from 7 r_c = 87.5 mm,
+  the ball oscillates radially through the centre; its period is compared with
+  the closed form ``T = 4 R / v0 + 4 sqrt(7 r_e / (5 g)) K(sin^2(alpha0 / 2))``
+  (K the complete elliptic integral of the first kind, parameter m = k^2);
 * **star** (Eq. 3.46, Fig. 3.3): from (3 r_c, 0) with v = (20, 5) cm/s and no
-  spin the path is a star with an inner circle it never crosses.  On the flat
-  part the path is straight and L = x vy - y vx and omega_n are the Routh
-  constants: they take the same values at every visit of the flat part, and
-  so does |v| (energy).  Every flat chord therefore passes the centre at the
-  same distance d = |L| / |v|: the inner circle.
+  spin every flat chord passes the centre at d = |L| / |v| (Routh's constants):
+  the inner circle;
 * **spin** (Eq. 3.54-3.55, Fig. 3.5): v = (20, 10) cm/s with omega_z0 = 0 and
   +-10 pi rad/s, exact against the simplified model (Sec 3.9).
 
@@ -84,8 +76,6 @@ class Run:
 
     Attributes
     ----------
-    label : str
-        Description.
     model : str
         ``"rolling"`` or ``"simplified"``.
     t : ndarray, shape (S,)
@@ -185,8 +175,6 @@ class ModelFigures:
 
     Attributes
     ----------
-    spec : PlantSpec
-        The plant.
     release : Run
         Release at rest from 7 r_c (Eq. 3.45).
     period_s, period_exact_s : float

@@ -158,9 +158,8 @@ def profile_distance(surface: SurfaceOfRevolution, rho: np.ndarray, z: np.ndarra
     The 3-D distance from the surface of revolution (see :func:`profile_foot`);
     positive above.
     """
-    rho = np.asarray(rho, float)
-    z = np.asarray(z, float)
     s = profile_foot(surface, rho, z, iterations)
+    rho, z = np.asarray(rho, float), np.asarray(z, float)
     h = surface.height_rho(s)
     d = np.hypot(s - rho, h - z)
     return np.where(z >= h, d, -d)

@@ -74,21 +74,14 @@ def _model_xml(vertices: np.ndarray, faces: np.ndarray, title: str) -> bytes:
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: str | Path, title: str = "magman part") -> Path:
-    """Write ``mesh`` (millimetres) as binary STL or 3MF, chosen by the suffix.
+    """Write a closed ``mesh`` [mm] as binary STL or 3MF by the suffix; returns the path.
 
-    Parameters
-    ----------
-    mesh : trimesh.Trimesh
-        A closed mesh in millimetres.
-    path : str or Path
-        Output file, ending in .stl or .3mf; its folder must exist.
-    title : str
-        Name stored in the file.
+    ``title`` goes into a 3MF file's metadata.
 
-    Returns
-    -------
-    Path
-        The file written.
+    Raises
+    ------
+    ParameterError
+        See :func:`mesh_format`.
     """
     path = Path(path)
     fmt = mesh_format(path)

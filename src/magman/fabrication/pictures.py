@@ -79,8 +79,6 @@ def render(mesh: trimesh.Trimesh, azimuth_deg: float = -60.0, elevation_deg: flo
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
-        The mesh (any unit).
     azimuth_deg, elevation_deg : float
         Direction towards the viewer [deg]; negative elevation looks from below.
     size : tuple of int

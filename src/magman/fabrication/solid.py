@@ -166,12 +166,10 @@ class FabricationParams:
                                  f"{self.build_volume_m!r}")
         for v in self.build_volume_m:
             check_positive(f"{pre}.build_volume_m", v)
-        s = check_finite(f"{pre}.support_angle_deg", self.support_angle_deg)
-        if not 0.0 < s < 90.0:
-            raise ParameterError(f"{pre}.support_angle_deg must be in (0, 90), got {s!r}")
-        s = check_finite(f"{pre}.slope_limit_deg", self.slope_limit_deg)
-        if not 0.0 < s < 90.0:
-            raise ParameterError(f"{pre}.slope_limit_deg must be in (0, 90), got {s!r}")
+        for name in ("support_angle_deg", "slope_limit_deg"):
+            s = check_finite(f"{pre}.{name}", getattr(self, name))
+            if not 0.0 < s < 90.0:
+                raise ParameterError(f"{pre}.{name} must be in (0, 90), got {s!r}")
 
     @property
     def rim_width(self) -> float:
@@ -524,19 +522,9 @@ def rim_section_m(wall: WallProfile, fab: FabricationParams) -> list[tuple[float
 
 def build_bowl(surface: SurfaceParams | None = None,
                fab: FabricationParams | None = None) -> BowlSolid:
-    """Build the printable bowl of a design as a watertight mesh.
+    """Build the printable bowl of a design (arc or parabola) as a watertight mesh [mm].
 
-    Parameters
-    ----------
-    surface : SurfaceParams, optional
-        The design of the top face (arc or parabola); the package default if None.
-    fab : FabricationParams, optional
-        Thickness, base, rim, holes and tolerance; the defaults if None.
-
-    Returns
-    -------
-    BowlSolid
-        The mesh (mm, design frame) with its plan and parameters.
+    ``surface`` and ``fab`` default to the package's design and :class:`FabricationParams`.
 
     Raises
     ------
