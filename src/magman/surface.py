@@ -488,3 +488,47 @@ def design_surface(alpha_max_deg: float = 28.5, flat_radius: float = 0.053,
     return SurfaceDesign(params=params, alpha_max_deg=float(alpha_max_deg), v_max_m_s=v,
                          v_max_centre_m_s=vc,
                          edge_height_m=rs - math.sqrt(rs * rs - span * span))
+
+
+@dataclass(frozen=True)
+class _ParabolaDesign(SurfaceDesign):
+    """A SurfaceDesign whose side is a parabola: reports a instead of r_s."""
+
+    def to_dict(self) -> dict[str, float | str]:
+        d = super().to_dict()
+        d.pop("side_radius_m", None)
+        d["parabola_a"] = self.params.parabola_a
+        return d
+
+    def table(self) -> str:
+        rows = super().table().splitlines()
+        a = f"{self.params.parabola_a:.4g} 1/m"
+        # Rows are "label  symbol  value" with widths w, 9 and 12.
+        return "\n".join(
+            f"{'Steepness of the parabola':<{len(r) - 25}}  {'a':>9}  {a:>12}"
+            if "Radius of curved side" in r else r for r in rows)
+
+
+def design_parabola(alpha_max_deg: float, a: float | None, flat_radius: float,
+                    build_radius: float, ball_radius: float) -> SurfaceDesign:
+    """A parabolic side z = a (rho - R)^2 (Eq. 2.2) as a SurfaceDesign.
+
+    Without ``a`` the side is as steep at r_build as ``alpha_max_deg``:
+    a = tan(alpha) / (2 (r_build - R)).
+    """
+    span = build_radius - flat_radius
+    if a is None:
+        alpha = check_finite_open_angle(alpha_max_deg)
+        if span <= 0:
+            raise ParameterError(f"flat_radius = {flat_radius} m must be smaller than "
+                                 f"build_radius = {build_radius} m")
+        a = math.tan(math.radians(alpha)) / (2.0 * span)
+    params = SurfaceParams(flat_radius_m=flat_radius, build_radius_m=build_radius,
+                           profile="parabola", parabola_a=a)
+    edge = a * span * span
+    centre = Bowl(params).centre(ball_radius)
+    hc = float(centre.height_rho(centre.rho_max))
+    return _ParabolaDesign(params=params, alpha_max_deg=math.degrees(math.atan(2.0 * a * span)),
+                           v_max_m_s=math.sqrt(10.0 * G_EARTH / 7.0 * edge),
+                           v_max_centre_m_s=math.sqrt(10.0 * G_EARTH / 7.0 * hc),
+                           edge_height_m=edge)

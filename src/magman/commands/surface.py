@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -89,7 +88,7 @@ def design_from_args(args: argparse.Namespace) -> SurfaceDesign:
     """The :class:`~magman.surface.SurfaceDesign` the options describe."""
     from magman.cli import check_option
     from magman.params import BallParams
-    from magman.surface import design_surface
+    from magman.surface import design_parabola, design_surface
 
     check_option(args.ball_radius, BallParams, "radius_m", "--ball-radius")  # 15 for 0.015
     profile = getattr(args, "profile", "arc")
@@ -99,65 +98,8 @@ def design_from_args(args: argparse.Namespace) -> SurfaceDesign:
             raise ValueError("--parabola-a needs --profile parabola")
         return design_surface(args.alpha_max, args.flat_radius, args.build_radius,
                               args.ball_radius)
-    return _parabola_design(args.alpha_max, a, args.flat_radius, args.build_radius,
-                            args.ball_radius)
-
-
-def _parabola_design(alpha_max_deg: float, a: float | None, flat_radius: float,
-                     build_radius: float, ball_radius: float):
-    """A parabolic side z = a (rho - R)^2 (Eq. 2.2) as a SurfaceDesign.
-
-    Without ``a`` the side is as steep at r_build as ``alpha_max_deg``:
-    a = tan(alpha) / (2 (r_build - R)).
-    """
-    from magman.params import G_EARTH, ParameterError, SurfaceParams
-    from magman.surface import Bowl, check_finite_open_angle
-
-    span = build_radius - flat_radius
-    if a is None:
-        alpha = check_finite_open_angle(alpha_max_deg)
-        if span <= 0:
-            raise ParameterError(f"flat_radius = {flat_radius} m must be smaller than "
-                                 f"build_radius = {build_radius} m")
-        a = math.tan(math.radians(alpha)) / (2.0 * span)
-    params = SurfaceParams(flat_radius_m=flat_radius, build_radius_m=build_radius,
-                           profile="parabola", parabola_a=a)
-    edge = a * span * span
-    centre = Bowl(params).centre(ball_radius)
-    hc = float(centre.height_rho(centre.rho_max))
-    design_cls = _parabola_design_cls()
-    return design_cls(params=params, alpha_max_deg=math.degrees(math.atan(2.0 * a * span)),
-                      v_max_m_s=math.sqrt(10.0 * G_EARTH / 7.0 * edge),
-                      v_max_centre_m_s=math.sqrt(10.0 * G_EARTH / 7.0 * hc),
-                      edge_height_m=edge)
-
-
-@functools.cache
-def _parabola_design_cls() -> type:
-    """A SurfaceDesign whose side is a parabola (made on first use: keeps the CLI import light)."""
-    from dataclasses import dataclass
-
-    from magman.surface import SurfaceDesign
-
-    @dataclass(frozen=True)
-    class ParabolaDesign(SurfaceDesign):
-        """A SurfaceDesign whose side is a parabola: reports a instead of r_s."""
-
-        def to_dict(self) -> dict[str, float | str]:
-            d = super().to_dict()
-            d.pop("side_radius_m", None)
-            d["parabola_a"] = self.params.parabola_a
-            return d
-
-        def table(self) -> str:
-            rows = super().table().splitlines()
-            a = f"{self.params.parabola_a:.4g} 1/m"
-            # Rows are "label  symbol  value" with widths w, 9 and 12.
-            return "\n".join(
-                f"{'Steepness of the parabola':<{len(r) - 25}}  {'a':>9}  {a:>12}"
-                if "Radius of curved side" in r else r for r in rows)
-
-    return ParabolaDesign
+    return design_parabola(args.alpha_max, a, args.flat_radius, args.build_radius,
+                           args.ball_radius)
 
 
 def make_folders(*folders: tuple[str | Path, str]) -> None:
