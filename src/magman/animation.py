@@ -97,11 +97,8 @@ def animate(run: Any, path: str | os.PathLike[str], fps: float = 25.0, speed: fl
     ax_x = fig.add_axes((0.56, 0.56, 0.42, 0.36))
     ax_y = fig.add_axes((0.56, 0.11, 0.42, 0.36), sharex=ax_x)
     rim = p.surface.build_radius_m * MM
-    ax.set_xlim(-rim * 1.05, rim * 1.05)
-    ax.set_ylim(-rim * 1.05, rim * 1.05)
-    ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
+    ax.set(xlim=(-rim * 1.05, rim * 1.05), ylim=(-rim * 1.05, rim * 1.05), aspect="equal",
+           xticks=[], yticks=[])
     for r, label in ((rim, "rim"), (p.surface.flat_radius_m * MM, "flat region")):
         ax.add_patch(Circle((0, 0), r, fill=False, color="0.6", lw=0.8))
         ax.text(0, -r + 2, label, ha="center", va="bottom", fontsize=7, color="0.4")
@@ -137,8 +134,7 @@ def animate(run: Any, path: str | os.PathLike[str], fps: float = 25.0, speed: fl
     for i, (a, name) in enumerate(((ax_x, "x"), (ax_y, "y"))):
         col = est[:, :, i][np.isfinite(est[:, :, i])]
         lim = max(float(np.max(np.abs(col))) * MM if col.size else 0.0, 5.0)
-        a.set_ylim(-lim * 1.1, lim * 1.1)
-        a.set_ylabel(f"{name} [mm]")
+        a.set(ylim=(-lim * 1.1, lim * 1.1), ylabel=f"{name} [mm]")
         a.grid(alpha=0.3)
     ax_x.tick_params(labelbottom=False)
     ax_y.set_xlabel("t [s]")

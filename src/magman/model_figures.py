@@ -279,8 +279,7 @@ class ModelFigures:
             theta = np.arccos(np.clip(1.0 - 2.0 * (s[:, 6] ** 2 + s[:, 7] ** 2), -1, 1))
             ax[3, col].plot(t, theta / math.pi, "k:",
                             label=r"ZXZ $\theta/\pi$" "\n" "(thesis singular at 0, 1)")
-            ax[3, col].set_ylabel("orientation quaternion")
-            ax[3, col].set_xlabel("t [s]")
+            ax[3, col].set(ylabel="orientation quaternion", xlabel="t [s]")
             for a in ax[:, col]:
                 a.grid(alpha=0.3)
         for row in ax:
@@ -308,9 +307,7 @@ class ModelFigures:
                                f"inner circle |L|/|v| = {self.inner_radius_invariant_m * 1e3:.3f}"
                                " mm (L = x $v_y$ - y $v_x$)")):
             axs.plot(r * 1e3 * np.cos(phi), r * 1e3 * np.sin(phi), style, lw=1.0, label=lab)
-        axs.set_aspect("equal")
-        axs.set_xlabel("x [mm]")
-        axs.set_ylabel("y [mm]")
+        axs.set(aspect="equal", xlabel="x [mm]", ylabel="y [mm]")
         axs.set_title(f"Fig. 3.3 (Eq. 3.46), {self.star.t[-1]:.0f} s: smallest $\\rho$ = "
                       f"{self.inner_radius_simulated_m * 1e3:.3f} mm", fontsize=10)
         axs.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
@@ -326,16 +323,13 @@ class ModelFigures:
             a.plot(si.xy[:, 0] * 1e3, si.xy[:, 1] * 1e3, lw=0.6, color="C1", label="simplified")
             a.plot(ex.xy[:, 0] * 1e3, ex.xy[:, 1] * 1e3, lw=0.6, color="C0", label="exact")
             a.plot(big_r * 1e3 * np.cos(phi), big_r * 1e3 * np.sin(phi), "k--", lw=0.8)
-            a.set_aspect("equal")
             a.set_title(label.replace("omega_z0", r"$\omega_{z0}$").replace(" pi ", r" $\pi$ "),
                         fontsize=9)
-            a.set_xlabel("x [mm]")
-            a.set_ylabel("y [mm]")
+            a.set(aspect="equal", xlabel="x [mm]", ylabel="y [mm]")
             a.legend(fontsize=7, loc="upper right")
             b = ax[1, j]
             b.plot(ex.t, ex.spin, color="C0")
-            b.set_xlabel("t [s]")
-            b.set_ylabel(r"$\omega_n$ [rad/s] (exact)")
+            b.set(xlabel="t [s]", ylabel=r"$\omega_n$ [rad/s] (exact)")
             b.grid(alpha=0.3)
         paths.append(out / "fig_3_5_spin.png")
         savefig_atomic(fig, paths[-1], dpi=110)

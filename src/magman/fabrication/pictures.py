@@ -183,9 +183,7 @@ def _leader(ax: Axes, at: tuple[float, float], text_at: tuple[float, float], tex
 
 def _frame(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float], title: str) -> None:
     """Limits [mm], equal aspect, no axes, and a title."""
-    ax.set_xlim(*xlim)
-    ax.set_ylim(*ylim)
-    ax.set_aspect("equal")
+    ax.set(xlim=xlim, ylim=ylim, aspect="equal")
     ax.axis("off")
     ax.set_title(title, fontsize=10)
 
@@ -237,16 +235,14 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
         _dim(ax_s, (-r_base, z_bed), (r_base, z_bed), f"Ø{2 * r_base:.1f} base",
              offset=(0, -10))
     _dim(ax_s, (r_max, z_bed), (r_max, z_max), f"{z_max - z_bed:.2f}", offset=(6, 0))
-    ax_s.set_xlim(-r_max - 12, r_max + 14)
-    ax_s.set_ylim(z_bed - 14, z_max + 14)
+    ax_s.set(xlim=(-r_max - 12, r_max + 14), ylim=(z_bed - 14, z_max + 14))
     ax_s.set_title(f"Section A-A (along the hole diagonal), scale 1:1 in mm — {sp.profile} "
                    f"profile, wall {t:g} mm along the outer normal", fontsize=10)
 
     # Detail of the edge, the base and a hole.
     section(ax_d)
     x0 = max(c - rh - 14, big_r - 8)
-    ax_d.set_xlim(x0, r_max + 9)
-    ax_d.set_ylim(z_bed - 7, z_max + 6)
+    ax_d.set(xlim=(x0, r_max + 9), ylim=(z_bed - 7, z_max + 6))
     _dim(ax_d, (c - rh, z_bed), (c + rh, z_bed), f"Ø{2 * rh:.1f}", offset=(0, -2.5))
     _dim(ax_d, (c - rh, z_bed), (c - rh, z_bed + depth), f"{depth:g}", offset=(-2.5, 0))
     clear = float(wall.top((c - rh) / MM)) * MM - (z_bed + depth)
