@@ -116,13 +116,10 @@ def animate(run: Any, path: str | os.PathLike[str], fps: float = 25.0, speed: fl
     for b in range(n_balls):
         c = colours[b % len(colours)]
         trails.append(ax.plot([], [], "-", color=c, lw=1, alpha=0.7)[0])
-        dot = Circle((np.nan, np.nan), rb, color=c, alpha=0.45, label="true" if b == 0 else None)
-        ax.add_patch(dot)
-        dots.append(dot)
-        ring = Circle((np.nan, np.nan), rb, fill=False, color=c, lw=1.5,
-                      label="estimate" if b == 0 else None)
-        ax.add_patch(ring)
-        rings.append(ring)
+        dots.append(ax.add_patch(Circle((np.nan, np.nan), rb, color=c, alpha=0.45,
+                                        label="true" if b == 0 else None)))
+        rings.append(ax.add_patch(Circle((np.nan, np.nan), rb, fill=False, color=c, lw=1.5,
+                                         label="estimate" if b == 0 else None)))
         crosses.append(ax.plot([], [], "kx", ms=5, label="measured" if b == 0 else None)[0])
         refs.append(ax.plot([], [], "D", mfc="none", color="C1", ms=5,
                             label="reference" if b == 0 and ref is not None else None)[0])
