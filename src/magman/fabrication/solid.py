@@ -6,8 +6,8 @@ Radial cross-section (``rho`` from the axis, ``z`` up, flat top face at z = 0):
   for ``0 <= rho <= r_build``;
 * **wall**: the top face offset by ``t`` along its *outer* normal ``(sin a, -cos a)``
   (``tan a = h'``), so the top face keeps the designed shape (the thesis's "Thicken
-  ... along the outer normal so that r_s remains unchanged"); it ends at r_build
-  in a cut along the normal;
+  ... along the outer normal so that r_s remains unchanged"); for the arc the
+  underside is an arc of radius r_s + t.  It ends at r_build in a cut along the normal;
 * **base**: a solid cylinder of radius ``r_base`` on the print bed (``z_bed = -t``),
   clipped by the top face and optionally capped at ``z_bed + H``, so the first,
   nearly horizontal layers of the slopes rest on material, not on supports
@@ -41,9 +41,9 @@ each radial step the rest, ``k_m ds^2/8 <= tol - rho sin(a) dtheta^2/8``, and f
 minimises the facet count.  The bound neglects O(k^2 ds^3), some 3 % of e; the
 checks measure the actual deviation.
 
-Parameters and results are SI; the mesh is in millimetres, the unit of slicers
-and STL/3MF, and because manifold3d's 2-D booleans (Clipper2) round to 1e-8 of a
-unit (1e-11 m in mm, 1e-8 m in metres).
+Parameters and results are SI; the mesh is in millimetres, the unit of slicers and
+STL/3MF, also because manifold3d's 2-D booleans (Clipper2) round to 1e-8 of a unit:
+1e-11 m in mm, 1e-8 m in metres.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ ULTIMAKER2_BUILD_VOLUME_M = (0.230, 0.225, 0.205)
 
 
 def polygon_sides(radius: float, tol: float) -> int:
-    """Sides of a circle's polygon [m, m]: sagitta r (1 - cos(pi/n)) <= tol, a multiple of 4."""
+    """Polygon sides for a circle: sagitta ``radius (1 - cos(pi/n)) <= tol``, n >= 12, 4 | n."""
     n = math.ceil(math.pi / math.acos(1.0 - min(tol / radius, 1.0)))
     return max(12, 4 * math.ceil(n / 4))
 
