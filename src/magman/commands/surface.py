@@ -207,9 +207,9 @@ def _export(args: argparse.Namespace) -> int:
 
 def write_part(args: argparse.Namespace, out: Path, solid: Any, report: Any, title: str,
                doc: dict[str, Any], kind: str, frame: str) -> int:
-    """Write a checked part's print mesh to ``out`` (and, with ``--pictures``, the
-    ``write_{kind}_pictures`` of :mod:`magman.fabrication.pictures`), then print ``doc``,
-    the report and the files as JSON or the report as text."""
+    """Write a checked part's print mesh to ``out`` (and, with ``--pictures``, the pictures
+    of the ``kind`` "bowl" or "connector"), then print ``doc``, the report and the files as
+    JSON or the report as text."""
     from magman.fabrication import write_mesh
 
     make_folders((out.parent, "--out"), *([(args.pictures, "--pictures")] if args.pictures
@@ -219,7 +219,8 @@ def write_part(args: argparse.Namespace, out: Path, solid: Any, report: Any, tit
     if args.pictures:
         from magman.fabrication import pictures as pics
 
-        pictures = [str(p) for p in getattr(pics, f"write_{kind}_pictures")(solid, args.pictures)]
+        write = pics.write_bowl_pictures if kind == "bowl" else pics.write_connector_pictures
+        pictures = [str(p) for p in write(solid, args.pictures)]
     if args.json:
         print_json({"file": str(path), **doc, **report.to_dict(), "pictures": pictures})
     else:
