@@ -140,12 +140,18 @@ def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
     col = np.tile(PLA, (len(half.faces), 1))
     col[cut] = (0.90, 0.35, 0.30)
     sec = render(half, -45.0 + 25.0, 22.0, face_colours=col)
-    fig = Figure(figsize=(18, 4.6), dpi=110)
-    axes = fig.subplots(1, 3)
     titles = [f"top face (design surface, faceted to {fab.chord_tol_m * MM:.3g} mm)",
               f"underside: grey = on the bed, orange = overhang > {fab.support_angle_deg:g} deg",
               "section through two mounting holes (cut face red)"]
-    for ax, im, tt in zip(axes, (top, under, sec), titles, strict=True):
+    return _save_images(path, (top, under, sec), titles, (18, 4.6), 110)
+
+
+def _save_images(path: str | Path, images: tuple[np.ndarray, ...], titles: list[str],
+                 figsize: tuple[float, float], dpi: int) -> Path:
+    """The renders side by side, titled, into one PNG."""
+    fig = Figure(figsize=figsize, dpi=dpi)
+    for ax, im, tt in zip(fig.subplots(1, len(images), squeeze=False)[0], images, titles,
+                          strict=True):
         ax.imshow(im)
         ax.set_title(tt, fontsize=10)
         ax.axis("off")
@@ -306,13 +312,7 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
 def render_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     """A shaded view of the connector into a PNG."""
     img = render(solid.mesh, -60.0, 25.0, size=(900, 500))
-    fig = Figure(figsize=(9, 5), dpi=100)
-    ax = fig.subplots()
-    ax.imshow(img)
-    ax.axis("off")
-    ax.set_title("interconnecting part (Fig. 2.3)", fontsize=10)
-    fig.tight_layout()
-    return savefig_atomic(fig, path)
+    return _save_images(path, (img,), ["interconnecting part (Fig. 2.3)"], (9, 5), 100)
 
 
 def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
