@@ -1,24 +1,16 @@
 """The thesis's model simulations (Sec 3.6, 3.9) with the exact rolling model.
 
 Three experiments on the default dish with the large ball (110 g, r_b = 15 mm),
-no friction, coils off, as in the thesis:
+no friction, coils off, as in the thesis (derivations in docs/rolling_model.md,
+sections 7 and 8):
 
-* **release** (Eq. 3.45, Fig. 3.2 left): released at rest from 7 r_c = 87.5 mm
-  on the slope, the ball oscillates radially through the centre.  Its period is
-  compared with the closed form: the flat part is crossed at the speed the drop
-  gives, v0 = sqrt(10/7 g h0), and each visit of the arc is half a swing of a
-  pendulum of length r_e in the reduced gravity 5/7 g, so
-
-      T = 4 R / v0 + 4 sqrt(7 r_e / (5 g)) K(sin^2(alpha0 / 2)),
-
-  with K the complete elliptic integral of the first kind (parameter m = k^2)
-  and rho0 = R + r_e sin(alpha0).
+* **release** (Eq. 3.45, Fig. 3.2 left): released at rest from 7 r_c = 87.5 mm,
+  the ball oscillates radially through the centre; its period is compared with
+  the closed form ``T = 4 R / v0 + 4 sqrt(7 r_e / (5 g)) K(sin^2(alpha0 / 2))``
+  (K the complete elliptic integral of the first kind, parameter m = k^2);
 * **star** (Eq. 3.46, Fig. 3.3): from (3 r_c, 0) with v = (20, 5) cm/s and no
-  spin the path is a star with an inner circle it never crosses.  On the flat
-  part the path is straight and L = x vy - y vx and omega_n are the Routh
-  constants: they take the same values at every visit of the flat part, and
-  so does |v| (energy).  Every flat chord therefore passes the centre at the
-  same distance d = |L| / |v|: the inner circle.
+  spin every flat chord passes the centre at d = |L| / |v| (Routh's constants):
+  the inner circle;
 * **spin** (Eq. 3.54-3.55, Fig. 3.5): v = (20, 10) cm/s with omega_z0 = 0 and
   +-10 pi rad/s, exact against the simplified model (Sec 3.9).
 
@@ -84,8 +76,6 @@ class Run:
 
     Attributes
     ----------
-    label : str
-        Description.
     model : str
         ``"rolling"`` or ``"simplified"``.
     t : ndarray, shape (S,)
@@ -185,8 +175,6 @@ class ModelFigures:
 
     Attributes
     ----------
-    spec : PlantSpec
-        The plant.
     release : Run
         Release at rest from 7 r_c (Eq. 3.45).
     period_s, period_exact_s : float
@@ -291,8 +279,7 @@ class ModelFigures:
             theta = np.arccos(np.clip(1.0 - 2.0 * (s[:, 6] ** 2 + s[:, 7] ** 2), -1, 1))
             ax[3, col].plot(t, theta / math.pi, "k:",
                             label=r"ZXZ $\theta/\pi$" "\n" "(thesis singular at 0, 1)")
-            ax[3, col].set_ylabel("orientation quaternion")
-            ax[3, col].set_xlabel("t [s]")
+            ax[3, col].set(ylabel="orientation quaternion", xlabel="t [s]")
             for a in ax[:, col]:
                 a.grid(alpha=0.3)
         for row in ax:
@@ -320,9 +307,7 @@ class ModelFigures:
                                f"inner circle |L|/|v| = {self.inner_radius_invariant_m * 1e3:.3f}"
                                " mm (L = x $v_y$ - y $v_x$)")):
             axs.plot(r * 1e3 * np.cos(phi), r * 1e3 * np.sin(phi), style, lw=1.0, label=lab)
-        axs.set_aspect("equal")
-        axs.set_xlabel("x [mm]")
-        axs.set_ylabel("y [mm]")
+        axs.set(aspect="equal", xlabel="x [mm]", ylabel="y [mm]")
         axs.set_title(f"Fig. 3.3 (Eq. 3.46), {self.star.t[-1]:.0f} s: smallest $\\rho$ = "
                       f"{self.inner_radius_simulated_m * 1e3:.3f} mm", fontsize=10)
         axs.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
@@ -338,16 +323,13 @@ class ModelFigures:
             a.plot(si.xy[:, 0] * 1e3, si.xy[:, 1] * 1e3, lw=0.6, color="C1", label="simplified")
             a.plot(ex.xy[:, 0] * 1e3, ex.xy[:, 1] * 1e3, lw=0.6, color="C0", label="exact")
             a.plot(big_r * 1e3 * np.cos(phi), big_r * 1e3 * np.sin(phi), "k--", lw=0.8)
-            a.set_aspect("equal")
             a.set_title(label.replace("omega_z0", r"$\omega_{z0}$").replace(" pi ", r" $\pi$ "),
                         fontsize=9)
-            a.set_xlabel("x [mm]")
-            a.set_ylabel("y [mm]")
+            a.set(aspect="equal", xlabel="x [mm]", ylabel="y [mm]")
             a.legend(fontsize=7, loc="upper right")
             b = ax[1, j]
             b.plot(ex.t, ex.spin, color="C0")
-            b.set_xlabel("t [s]")
-            b.set_ylabel(r"$\omega_n$ [rad/s] (exact)")
+            b.set(xlabel="t [s]", ylabel=r"$\omega_n$ [rad/s] (exact)")
             b.grid(alpha=0.3)
         paths.append(out / "fig_3_5_spin.png")
         savefig_atomic(fig, paths[-1], dpi=110)

@@ -22,7 +22,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle
 
 from magman.fabrication.checks import overhang_deg
 from magman.fabrication.connector import ConnectorSolid
-from magman.fabrication.solid import MM, BowlSolid
+from magman.fabrication.solid import MM, BowlSolid, manifold_mesh
 from magman.outputs import savefig_atomic
 
 PLA = np.array([0.62, 0.78, 0.95])
@@ -79,8 +79,6 @@ def render(mesh: trimesh.Trimesh, azimuth_deg: float = -60.0, elevation_deg: flo
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
-        The mesh (any unit).
     azimuth_deg, elevation_deg : float
         Direction towards the viewer [deg]; negative elevation looks from below.
     size : tuple of int
@@ -115,9 +113,7 @@ def _section_mesh(mesh: trimesh.Trimesh, normal: tuple[float, float, float]) -> 
     """The half of a mesh on the side of ``-normal`` of the plane through the origin."""
     m = mf.Manifold(mf.Mesh64(np.ascontiguousarray(mesh.vertices, float),
                               np.ascontiguousarray(mesh.faces, np.uint64)))
-    half = m.trim_by_plane((-normal[0], -normal[1], -normal[2]), 0.0).to_mesh64()
-    return trimesh.Trimesh(np.asarray(half.vert_properties)[:, :3],
-                           np.asarray(half.tri_verts).astype(np.int64), process=False)
+    return manifold_mesh(m.trim_by_plane((-normal[0], -normal[1], -normal[2]), 0.0))
 
 
 def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
@@ -144,19 +140,23 @@ def render_bowl(solid: BowlSolid, path: str | Path) -> Path:
     col = np.tile(PLA, (len(half.faces), 1))
     col[cut] = (0.90, 0.35, 0.30)
     sec = render(half, -45.0 + 25.0, 22.0, face_colours=col)
-    fig = Figure(figsize=(18, 4.6), dpi=110)
-    axes = fig.subplots(1, 3)
     titles = [f"top face (design surface, faceted to {fab.chord_tol_m * MM:.3g} mm)",
               f"underside: grey = on the bed, orange = overhang > {fab.support_angle_deg:g} deg",
               "section through two mounting holes (cut face red)"]
-    for ax, im, tt in zip(axes, (top, under, sec), titles, strict=True):
+    return _save_images(path, (top, under, sec), titles, (18, 4.6), 110)
+
+
+def _save_images(path: str | Path, images: tuple[np.ndarray, ...], titles: list[str],
+                 figsize: tuple[float, float], dpi: int) -> Path:
+    """The renders side by side, titled, into one PNG."""
+    fig = Figure(figsize=figsize, dpi=dpi)
+    for ax, im, tt in zip(fig.subplots(1, len(images), squeeze=False)[0], images, titles,
+                          strict=True):
         ax.imshow(im)
         ax.set_title(tt, fontsize=10)
         ax.axis("off")
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 # -- dimensioned drawings -----------------------------------------------------------
@@ -185,6 +185,13 @@ def _leader(ax: Axes, at: tuple[float, float], text_at: tuple[float, float], tex
     ax.annotate(text, xy=at, xytext=text_at, fontsize=fontsize,
                 arrowprops=dict(arrowstyle="-|>", lw=0.6, color="k", mutation_scale=7),
                 bbox=dict(fc="white", ec="none", pad=0.5))
+
+
+def _frame(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float], title: str) -> None:
+    """Limits [mm], equal aspect, no axes, and a title."""
+    ax.set(xlim=xlim, ylim=ylim, aspect="equal")
+    ax.axis("off")
+    ax.set_title(title, fontsize=10)
 
 
 def _section_outline(solid: BowlSolid) -> list[np.ndarray]:
@@ -234,16 +241,14 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
         _dim(ax_s, (-r_base, z_bed), (r_base, z_bed), f"Ø{2 * r_base:.1f} base",
              offset=(0, -10))
     _dim(ax_s, (r_max, z_bed), (r_max, z_max), f"{z_max - z_bed:.2f}", offset=(6, 0))
-    ax_s.set_xlim(-r_max - 12, r_max + 14)
-    ax_s.set_ylim(z_bed - 14, z_max + 14)
+    ax_s.set(xlim=(-r_max - 12, r_max + 14), ylim=(z_bed - 14, z_max + 14))
     ax_s.set_title(f"Section A-A (along the hole diagonal), scale 1:1 in mm — {sp.profile} "
                    f"profile, wall {t:g} mm along the outer normal", fontsize=10)
 
     # Detail of the edge, the base and a hole.
     section(ax_d)
     x0 = max(c - rh - 14, big_r - 8)
-    ax_d.set_xlim(x0, r_max + 9)
-    ax_d.set_ylim(z_bed - 7, z_max + 6)
+    ax_d.set(xlim=(x0, r_max + 9), ylim=(z_bed - 7, z_max + 6))
     _dim(ax_d, (c - rh, z_bed), (c + rh, z_bed), f"Ø{2 * rh:.1f}", offset=(0, -2.5))
     _dim(ax_d, (c - rh, z_bed), (c - rh, z_bed + depth), f"{depth:g}", offset=(-2.5, 0))
     clear = float(wall.top((c - rh) / MM)) * MM - (z_bed + depth)
@@ -298,29 +303,16 @@ def draw_bowl(solid: BowlSolid, path: str | Path) -> Path:
               fontsize=7)
     ax_p.text(0, a + 6, f"4x Ø{2 * rh:g} x {depth:g} deep, from below", ha="center",
               fontsize=7)
-    ax_p.set_xlim(-r_max - 12, r_max + 22)
-    ax_p.set_ylim(-r_max - 12, r_max + 22)
-    ax_p.set_aspect("equal")
-    ax_p.axis("off")
-    ax_p.set_title("Plan (hidden: holes, base edge)", fontsize=10)
+    _frame(ax_p, (-r_max - 12, r_max + 22), (-r_max - 12, r_max + 22),
+           "Plan (hidden: holes, base edge)")
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 def render_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     """A shaded view of the connector into a PNG."""
     img = render(solid.mesh, -60.0, 25.0, size=(900, 500))
-    fig = Figure(figsize=(9, 5), dpi=100)
-    ax = fig.subplots()
-    ax.imshow(img)
-    ax.axis("off")
-    ax.set_title("interconnecting part (Fig. 2.3)", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return _save_images(path, (img,), ["interconnecting part (Fig. 2.3)"], (9, 5), 100)
 
 
 def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
@@ -344,11 +336,7 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
     _dim(ax_p, (0, w / 2), (length, w / 2), f"{length:g} (link length)", offset=(0, 4))
     _dim(ax_p, (length + w / 2, -w / 2), (length + w / 2, w / 2), f"{w:g}", offset=(4, 0))
     _dim(ax_p, (-d / 2, 0), (d / 2, 0), f"Ø{d:g}", offset=(0, -w / 2 - 5))
-    ax_p.set_xlim(-w / 2 - 6, length + w / 2 + 12)
-    ax_p.set_ylim(-w / 2 - 10, w / 2 + 10)
-    ax_p.set_aspect("equal")
-    ax_p.axis("off")
-    ax_p.set_title("Plan", fontsize=10)
+    _frame(ax_p, (-w / 2 - 6, length + w / 2 + 12), (-w / 2 - 10, w / 2 + 10), "Plan")
     # Side view.
     ax_e.add_patch(Rectangle((-w / 2, 0), length + w, t, fc="#cfe0f3", ec="k", lw=0.8))
     ax_e.add_patch(Rectangle((-d / 2, t), d, lp, fc="#cfe0f3", ec="k", lw=0.8))
@@ -363,16 +351,11 @@ def draw_connector(solid: ConnectorSolid, path: str | Path) -> Path:
               ha="center", fontsize=7)
     ax_e.text(length, zb - 2.5 if p.opposite else t + lp + 7, "into the rack", ha="center",
               va="top" if p.opposite else "bottom", fontsize=7)
-    ax_e.set_xlim(-w / 2 - 10, length + w / 2 + 10)
-    ax_e.set_ylim(min(zb, 0) - 12, t + lp + 12)
-    ax_e.set_aspect("equal")
-    ax_e.axis("off")
-    ax_e.set_title("Side view", fontsize=10)
+    _frame(ax_e, (-w / 2 - 10, length + w / 2 + 10), (min(zb, 0) - 12, t + lp + 12),
+           "Side view")
     fig.suptitle("Interconnecting part, dimensions in mm", fontsize=11)
     fig.tight_layout()
-    path = Path(path)
-    savefig_atomic(fig, path)
-    return path
+    return savefig_atomic(fig, path)
 
 
 def write_bowl_pictures(solid: BowlSolid, folder: str | Path) -> list[Path]:
