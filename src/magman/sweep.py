@@ -287,8 +287,7 @@ def parse_spec(data: dict[str, Any], base_dir: str | Path = ".") -> SweepSpec:
             raise ParameterError(f"success.metric = {succ['metric']!r} is not one of the "
                                  f"sweep's metrics ({', '.join(metrics)})")
         success = Success(str(succ["metric"]),
-                          _number(succ.get("min", -math.inf), "success.min")
-                          if "min" in succ else -math.inf,
+                          _number(succ["min"], "success.min") if "min" in succ else -math.inf,
                           _number(succ["max"], "success.max") if "max" in succ else math.inf)
     spec = SweepSpec(scenario_data=scen, scenario_label=data["scenario"], duration_s=duration,
                      metrics=tuple(metrics), seed=_int(data.get("seed", 0), "seed"),
@@ -352,13 +351,9 @@ def draw_values(spec: SweepSpec) -> list[dict[str, Any]]:
     for j, (kind, a, b) in enumerate(spec.random.values()):
         draws[:, j] = rng.uniform(a, b, draws.shape[0]) if kind == "uniform" else \
             rng.normal(a, b, draws.shape[0])
-    out = []
-    for g, gp in enumerate(grid_points):
-        for r in range(n_r):
-            d = dict(zip(spec.grid, gp, strict=True))
-            d.update({k: float(draws[g * n_r + r, j]) for j, k in enumerate(spec.random)})
-            out.append(d)
-    return out
+    return [{**dict(zip(spec.grid, gp, strict=True)),
+             **{k: float(draws[g * n_r + r, j]) for j, k in enumerate(spec.random)}}
+            for g, gp in enumerate(grid_points) for r in range(n_r)]
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
@@ -431,13 +426,12 @@ def run_chunk(spec: SweepSpec, ids: Sequence[int], values: Sequence[dict[str, An
               parallel: bool = False) -> list[dict[str, Any]]:
     """Run a chunk of points in one batched loop (:func:`magman.batch.simulate_batch`).
 
-    Every point gives what its own ``simulate()`` run gives (the batched loop is
-    bit-identical, and points it cannot batch run through ``simulate()``), so a
-    sweep's results do not depend on the chunking or the scheduler.  A point
-    whose scenario cannot be built is a failed row; if the batch itself raises,
-    the chunk's points run one by one so that each failure is recorded alone.
-    ``parallel``: spread the batch over numba's threads (in-process sweeps;
-    worker processes are already one per core).
+    Each point gets what its own ``simulate()`` run gives (the batched loop is
+    bit-identical; points it cannot batch run through ``simulate()``), so results
+    do not depend on the chunking or the scheduler.
+    A point whose scenario cannot be built is a failed row; if the batch raises,
+    the points run one by one so that each failure is recorded alone.
+    ``parallel``: spread the batch over numba's threads (in-process sweeps only).
     """
     from magman.batch import simulate_batch
 
@@ -479,13 +473,7 @@ def _table(spec: SweepSpec, rows: list[dict[str, Any]]) -> Any:
     types = {"point_id": pa.int64(), "seed": pa.int64(), "left_surface": pa.bool_(),
              "event": pa.string(), "status": pa.string(), "error": pa.string(),
              "success": pa.bool_()}
-    for m in spec.metrics:
-        vals = [v for v in arrays[m] if v is not None]
-        types[m] = pa.float64() if all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                       for v in vals) else pa.string()
-        if types[m] == pa.string():
-            arrays[m] = [None if v is None else str(v) for v in arrays[m]]
-    for k in spec.keys:
+    for k in (*spec.metrics, *spec.keys):  # numbers as float64, anything else as text
         vals = [v for v in arrays[k] if v is not None]
         types[k] = pa.float64() if all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                        for v in vals) else pa.string()
@@ -498,13 +486,12 @@ def _table(spec: SweepSpec, rows: list[dict[str, Any]]) -> Any:
     return pa.Table.from_pydict(arrays, schema=schema)
 
 
-def _write_part(spec: SweepSpec, parts: Path, rows: list[dict[str, Any]]) -> None:
+def _write_table(spec: SweepSpec, rows: list[dict[str, Any]], path: Path) -> None:
     import pyarrow.parquet as pq
 
-    first = rows[0]["point_id"]
-    tmp = parts / f".part-{first:09d}.parquet.tmp"
+    tmp = path.parent / f".{path.name}.tmp"
     pq.write_table(_table(spec, rows), tmp)
-    os.replace(tmp, parts / f"part-{first:09d}.parquet")  # atomic: a part is whole or absent
+    os.replace(tmp, path)  # atomic: a file is whole or absent
 
 
 def _done_rows(parts: Path) -> list[dict[str, Any]]:
@@ -605,16 +592,12 @@ def _chunks(todo: list[int], size: int) -> list[list[int]]:
 def _run_processes(spec, chunks, values, n_workers, on_done) -> None:
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
     with ctx.Pool(n_workers) as pool:
-        asyncs = [pool.apply_async(run_chunk, (spec, c, [values[i] for i in c])) for c in chunks]
-        pending = list(asyncs)
-        while pending:
-            still = []
-            for a in pending:
-                if a.ready():
-                    on_done(a.get())
-                else:
-                    still.append(a)
-            pending = still
+        pending = [pool.apply_async(run_chunk, (spec, c, [values[i] for i in c]))
+                   for c in chunks]
+        while pending:  # in the order they finish
+            for a in [a for a in pending if a.ready()]:
+                on_done(a.get())
+                pending.remove(a)
             if pending:
                 pending[0].wait(0.2)
 
@@ -651,8 +634,6 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
 
     Parameters
     ----------
-    spec : SweepSpec
-        The sweep.
     out_dir : str or Path
         Folder (checked by the caller); holds ``spec.json``, ``parts/`` and
         ``results.parquet``.
@@ -662,10 +643,6 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
         Processes for ``processes`` (default: the CPU count).
     progress : callable, optional
         Called with (points done, points) after every finished chunk.
-
-    Returns
-    -------
-    SweepSummary
     """
     scheduler = check_scheduler(scheduler)
     try:
@@ -692,7 +669,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
     n_done = [len(done_ids)]
 
     def on_done(chunk_rows: list[dict[str, Any]]) -> None:
-        _write_part(spec, parts, chunk_rows)
+        _write_table(spec, chunk_rows, parts / f"part-{chunk_rows[0]['point_id']:09d}.parquet")
         rows.extend(chunk_rows)
         n_done[0] += len(chunk_rows)
         if progress is not None:
@@ -713,12 +690,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
             _warm_up(spec)
             _run_dask(spec, chunks, values, scheduler, on_done)
     rows.sort(key=lambda r: r["point_id"])
-    import pyarrow.parquet as pq
-
     res = out / RESULTS_FILE
-    tmp = out / f".{RESULTS_FILE}.tmp"
-    pq.write_table(_table(spec, rows), tmp)
-    os.replace(tmp, res)
+    _write_table(spec, rows, res)
     return SweepSummary(points=spec.n_points, done=len(rows),
                         failed=sum(r["status"] == "failed" for r in rows), skipped=skipped,
                         successes=sum(bool(r["success"]) for r in rows),

@@ -90,8 +90,7 @@ def _map_figure(spec: SweepSpec, rows: list[dict[str, Any]], value: np.ndarray,
                        extent=(-0.5, len(cx) - 0.5, -0.5, len(cy) - 0.5))
         ax.set_xticks(range(len(cx)), lx, rotation=45, fontsize=7)
         ax.set_yticks(range(len(cy)), ly, fontsize=7)
-        ax.set_xlabel(kx)
-        ax.set_ylabel(ky if ky != kx else "")
+        ax.set(xlabel=kx, ylabel=ky if ky != kx else "")
         if kx in marks and ky in marks:
             mx = np.interp(marks[kx], cx, np.arange(len(cx)))
             my = np.interp(marks[ky], cy, np.arange(len(cy))) if ky != kx else 0.0
@@ -109,20 +108,21 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
 
     Parameters
     ----------
-    spec : SweepSpec
-        The sweep (from :func:`magman.sweep.read_results`).
-    rows : list of dict
-        Its results.
-    out_dir : str or Path
-        Existing folder.
+    spec, rows : SweepSpec, list of dict
+        The sweep and its results (from :func:`magman.sweep.read_results`).
     bins : int
         Cells per random key.
     marks : dict, optional
         Dotted key -> value to mark (a star) on the maps.
     """
-    out = Path(out_dir)
     marks = dict(marks or {})
-    paths = []
+    paths: list[str] = []
+
+    def save(fig: Figure, name: str) -> None:
+        p = Path(out_dir) / name
+        savefig_atomic(fig, p, dpi=110)
+        paths.append(str(p))
+
     n = len(rows)
     ok = np.array([r.get("status") == "ok" for r in rows])
     succ = np.array([bool(r.get("success")) for r in rows], dtype=float)
@@ -131,9 +131,7 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
     fig = _map_figure(spec, rows, succ, "mean",
                       f"success fraction ({crit}); {int(succ.sum())}/{n} points", "success "
                       "fraction", bins, marks, "RdYlGn")
-    p = out / "success_maps.png"
-    savefig_atomic(fig, p, dpi=110)
-    paths.append(str(p))
+    save(fig, "success_maps.png")
     numeric = [m for m in spec.metrics
                if all(isinstance(r.get(m), (int, float, type(None))) for r in rows)]
     for m in numeric:
@@ -142,9 +140,7 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
         fig = _map_figure(spec, rows, np.where(defined, v, np.nan), "median",
                           f"median {m} ({defined.sum()}/{n} points defined)", m, bins, marks,
                           "viridis")
-        p = out / f"map_{m}.png"
-        savefig_atomic(fig, p, dpi=110)
-        paths.append(str(p))
+        save(fig, f"map_{m}.png")
     if numeric:
         fig = Figure(figsize=(4.2 * len(numeric), 3.4), layout="constrained")
         axes = fig.subplots(1, len(numeric), squeeze=False)[0]
@@ -153,11 +149,8 @@ def draw_report(spec: SweepSpec, rows: list[dict[str, Any]], out_dir: str | Path
             v = v[np.isfinite(v) & ok]
             if v.size:
                 ax.hist(v, bins=min(50, max(5, int(np.sqrt(v.size)))), color="tab:blue")
-            ax.set_xlabel(m)
-            ax.set_ylabel("points")
+            ax.set(xlabel=m, ylabel="points")
             ax.set_title(f"{v.size}/{n} defined", fontsize=9)
         fig.suptitle("metric distributions")
-        p = out / "metric_distributions.png"
-        savefig_atomic(fig, p, dpi=110)
-        paths.append(str(p))
+        save(fig, "metric_distributions.png")
     return paths
