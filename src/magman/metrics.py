@@ -19,6 +19,7 @@ launches) are taken along each ball's oscillation axis (the controller's
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -88,14 +89,8 @@ class Metrics:
 
     def table(self) -> str:
         """A human-readable table."""
-        d = self.to_dict()
-        d.pop("balls")
-        d = {k: v for k, v in d.items() if not isinstance(v, list)}
-        rows = []
-        for k, v in d.items():
-            if isinstance(v, float):
-                v = f"{v:.4g}"
-            rows.append((k, "-" if v is None else str(v)))
+        rows = [(k, "-" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v))
+                for k, v in self.to_dict().items() if not isinstance(v, list)]
         w = max(len(k) for k, _ in rows)
         return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
 
@@ -172,14 +167,9 @@ def sync_metrics(result: Any) -> dict[str, Any]:
     and ``phase_error_frac`` the largest error from then on.
     """
     t = result.t
-    angles = _axes(result)
     n_b = result.positions.shape[1]
     tc, ax = [], []
-    for b in range(n_b):
-        e = np.array([math.cos(angles[b]), math.sin(angles[b])])
-        along = result.positions[:, b, :2] @ e
-        across = result.positions[:, b, :2] @ np.array([-e[1], e[0]])
-        speed = np.linalg.norm(result.velocities[:, b, :], axis=1)
+    for along, across, speed in _ball_axes(result):
         tc.append(crossings(t, along, speed)[0])
         ax.append(across)
     t1 = tc[0]
@@ -193,9 +183,8 @@ def sync_metrics(result: Any) -> dict[str, Any]:
             err = ((c - prev[-1]) - k / (2 * n_b) * period) / period
             events.append((c, (err + 0.25) % 0.5 - 0.25))  # crossings come every half period
     events.sort(key=lambda ev: ev[0])
-    errs = [ev[1] for ev in events]
-    times = [ev[0] for ev in events]
-    errs_a, times_a = np.abs(np.array(errs)), np.array(times)
+    times_a = np.array([ev[0] for ev in events])
+    errs_a = np.abs(np.array([ev[1] for ev in events]))
     out: dict[str, Any] = {"time_to_sync_s": None, "phase_error_frac": None,
                            "sync_crossings": int(times_a.size)}
     if times_a.size < 3:
@@ -261,11 +250,16 @@ def task_metrics(result: Any) -> dict[str, Any]:
     return out
 
 
-def _axes(result: Any) -> np.ndarray:
-    cfg = result.scenario.controller
+def _ball_axes(result: Any) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each ball's (along-axis, across-axis coordinate [m], speed [m/s]) over the run."""
     n = result.positions.shape[1]
-    angles = np.resize(np.asarray(getattr(cfg, "axis_deg", (0.0,)), dtype=float), n)
-    return np.radians(angles)
+    axis_deg = getattr(result.scenario.controller, "axis_deg", (0.0,))
+    angles = np.radians(np.resize(np.asarray(axis_deg, dtype=float), n))
+    for b in range(n):
+        e = np.array([math.cos(angles[b]), math.sin(angles[b])])
+        xy = result.positions[:, b, :2]
+        speed = np.linalg.norm(result.velocities[:, b, :], axis=1)
+        yield xy @ e, xy @ np.array([-e[1], e[0]]), speed
 
 
 OSCILLATION_TASKS = ("natural_oscillation", "reference_tracking", "sync_oscillation")
@@ -276,15 +270,9 @@ def compute_metrics(result: Any) -> Metrics:
     """Metrics of a :class:`magman.result.SimulationResult`."""
     t = result.t
     pos = result.positions
-    vel = result.velocities
-    angles = _axes(result)
     oscillating = result.scenario.controller_kind in OSCILLATION_TASKS
     balls = []
-    for b in range(pos.shape[1]):
-        e = np.array([math.cos(angles[b]), math.sin(angles[b])])
-        along = pos[:, b, :2] @ e
-        across = pos[:, b, :2] @ np.array([-e[1], e[0]])
-        speed = np.linalg.norm(vel[:, b, :], axis=1)
+    for b, (along, across, speed) in enumerate(_ball_axes(result)):
         if oscillating:
             ts, vs, per, yr, nc = oscillation_metrics(t, along, across, speed)
         else:
