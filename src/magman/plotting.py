@@ -35,8 +35,7 @@ DPI = 110
 
 
 def _camera(result: Any) -> str:
-    cam = result.scenario.platform.camera
-    return f"{cam.rate_hz:g} Hz, delayed, held"
+    return f"{result.scenario.platform.camera.rate_hz:g} Hz, delayed, held"
 
 
 def _save(fig: Figure, path: str | os.PathLike[str]) -> str:
@@ -81,8 +80,7 @@ def surface_design_figure(design: SurfaceDesign) -> Figure:
     ax1.set_title("a) radial cross-section", y=1.0)
     ax1.set_aspect("equal", adjustable="datalim")
     ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 0.9))
-    ax2.set_ylabel("slope angle [deg]")
-    ax2.set_ylim(0, 92)
+    ax2.set(ylabel="slope angle [deg]", ylim=(0, 92))
     ax2.set_title("b) slope angle", y=1.0)
     ax2.legend(fontsize=8, loc="upper left")
     return fig
@@ -130,11 +128,7 @@ def top_view_figure(result: Any) -> Figure:
         (rl,) = ax.plot(ref[:, 0, 0], ref[:, 0, 1], "k--", lw=0.8, label="planned reference")
         handles.append(rl)
     r = result.scenario.platform.surface.build_radius_m * MM * 1.05
-    ax.set_xlim(-r, r)
-    ax.set_ylim(-r, r)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
+    ax.set(xlim=(-r, r), ylim=(-r, r), aspect="equal", xlabel="x [mm]", ylabel="y [mm]")
     ax.set_title(f"{result.scenario.name}: trajectory seen from above", y=1.0)
     fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncols=2)
@@ -143,7 +137,6 @@ def top_view_figure(result: Any) -> Figure:
 
 def time_series_figure(result: Any) -> Figure:
     """x, y and v_x against time for every ball: truth, camera measurement, steady band."""
-
     fig = Figure(figsize=(10, 8.2))
     fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.165, hspace=0.12)
     axes = fig.subplots(3, 1, sharex=True)
@@ -174,12 +167,10 @@ def time_series_figure(result: Any) -> Figure:
             ax.axvline(m.time_to_steady_s, color="g", lw=0.9, ls="--")
         handles.append(Line2D([], [], color="g", lw=0.9, ls="--",
                               label=f"steady from t = {m.time_to_steady_s:.2f} s"))
-    axes[0].set_ylabel("x [mm]")
-    axes[1].set_ylabel("y [mm]")
-    axes[2].set_ylabel("true v_x [m/s]")
-    axes[2].set_xlabel("t [s]")
-    for ax in axes:
+    for ax, label in zip(axes, ("x [mm]", "y [mm]", "true v_x [m/s]"), strict=True):
+        ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
     axes[0].set_title(f"{result.scenario.name}: position and velocity", y=1.0)
     fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncols=2)
@@ -206,8 +197,7 @@ def phase_portrait_figure(result: Any) -> Figure:
     for s in (-R, R):
         ax.axvline(s, color="0.5", ls="--", lw=0.8,
                    label=f"edge of the flat region (x = +-{R:.0f} mm)" if s > 0 else None)
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("v_x [m/s]")
+    ax.set(xlabel="x [mm]", ylabel="v_x [m/s]")
     ax.set_title("phase portrait", y=1.0)
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="lower center",
@@ -248,11 +238,8 @@ def activations_figure(result: Any) -> Figure:
         ax1.text(cx - 0.46 * pitch, cy + 0.46 * pitch, str(k), fontsize=7, va="top",
                  ha="left", color="0.2", zorder=3)
     lim = (max(p.coils.rows, p.coils.cols) / 2 + 0.3) * pitch
-    ax1.set_xlim(-lim, lim)
-    ax1.set_ylim(-lim, lim)
-    ax1.set_aspect("equal")
-    ax1.set_xlabel("x [mm]")
-    ax1.set_ylabel("y [mm]")
+    ax1.set(xlim=(-lim, lim), ylim=(-lim, lim), aspect="equal", xlabel="x [mm]",
+            ylabel="y [mm]")
     ax1.set_title("coils seen from above: u(t) of each coil", fontsize=10, y=1.0)
     ax1.legend(handles=[
         Line2D([], [], color="C3", lw=0.8, label=f"u over 0..{result.duration_s:.0f} s "
@@ -265,9 +252,7 @@ def activations_figure(result: Any) -> Figure:
     ax2.plot(t, peak, lw=0.6, color="C1", label="largest activation of any coil")
     ax2.plot(t, u.mean(axis=1) if u.size else np.zeros_like(t), lw=0.9, color="C0",
              label="mean over the coils")
-    ax2.set_ylim(-0.02, 1.02)
-    ax2.set_xlabel("t [s]")
-    ax2.set_ylabel("activation u [-]")
+    ax2.set(ylim=(-0.02, 1.02), xlabel="t [s]", ylabel="activation u [-]")
     sec = ax2.secondary_yaxis("right", functions=(lambda v: v * i_max_ma,
                                                   lambda c: c / i_max_ma))
     sec.set_ylabel(f"coil current [mA] (i = u x {i_max_ma:.0f} mA)")
@@ -290,8 +275,7 @@ def estimate_figure(result: Any) -> Figure:
              label=f"camera ({_camera(result)})")
     ax1.plot(t[win], result.estimates[win, 0, 0] * MM, "C0", lw=0.9,
              label=f"estimate ({result.scenario.estimator.kind})")
-    ax1.set_ylabel("x [mm]")
-    ax1.set_xlabel("t [s]")
+    ax1.set(ylabel="x [mm]", xlabel="t [s]")
     ax1.set_title(f"ball 1: x over the last {window:.1f} s", y=1.0)
     ax1.legend(fontsize=8, loc="upper left")
     ax1.grid(alpha=0.3)
@@ -300,9 +284,7 @@ def estimate_figure(result: Any) -> Figure:
         merr = np.linalg.norm(result.measured[:, b, :2] - result.positions[:, b, :2], axis=1)
         ax2.plot(t, merr * MM, lw=0.5, alpha=0.6, color="C1", label="camera" if b == 0 else None)
         ax2.plot(t, err * MM, lw=0.6, color="C0", label="estimate" if b == 0 else None)
-    ax2.set_xlabel("t [s]")
-    ax2.set_ylabel("position error [mm]")
-    ax2.set_yscale("log")
+    ax2.set(xlabel="t [s]", ylabel="position error [mm]", yscale="log")
     ax2.set_title("distance from the true position, whole run"
                   + (" (all balls)" if result.positions.shape[1] > 1 else ""), y=1.0)
     ax2.legend(fontsize=8, loc="lower right")
@@ -327,8 +309,7 @@ def pair_distance_figure(result: Any) -> Figure:
     if m.get("time_to_sync_s") is not None:
         ax.axvline(m["time_to_sync_s"], color="g", ls="--", lw=0.8,
                    label=f"in sync from t = {m['time_to_sync_s']:.2f} s")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("centre distance [mm]")
+    ax.set(xlabel="t [s]", ylabel="centre distance [mm]")
     ax.set_title(f"ball-ball distance ({m.get('collisions', 0)} collisions)", y=1.0)
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="upper left",

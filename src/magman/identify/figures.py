@@ -58,8 +58,7 @@ def verification_figure(ident: Any) -> Figure:
         eb, ea = v.error_at("before", h), v.error_at("after", h)
         ax.set_title(f"a window of {h:g} s; RMS error at {h:g} s over all\n"
                      f"windows: {_mm(eb)} assumed, {_mm(ea)} identified", fontsize=9)
-        ax.set_xlabel("time since the window's start [s]")
-        ax.set_ylabel("ball 1 position [mm]")
+        ax.set(xlabel="time since the window's start [s]", ylabel="ball 1 position [mm]")
         if j == 0:
             ax.legend(fontsize=7, loc="best")
     ax = fig.add_subplot(gs[1, :])
@@ -72,8 +71,7 @@ def verification_figure(ident: Any) -> Figure:
     if noise is not None and noise.value is not None:
         ax.axhline(MM * noise.value * np.sqrt(2), color="grey", lw=0.8, ls=":",
                    label="camera noise (per-axis sigma x sqrt 2)")
-    ax.set_xlabel("time since the window's start [s]")
-    ax.set_ylabel("RMS position error [mm]")
+    ax.set(xlabel="time since the window's start [s]", ylabel="RMS position error [mm]")
     ax.set_title(f"{v.n_windows} held-out windows of {max(HORIZONS_S):g} s "
                  "(not used by the fit), each model started from the measured state",
                  fontsize=9)
