@@ -2,25 +2,22 @@
 
 Drawing a run's figures (:func:`magman.plotting.plot_simulation`) costs about
 a second on a 2-core machine, half of it importing matplotlib and loading its
-fonts.  :class:`FigureWorkers` forks a process at the start of a command
-(before the closed loop); it imports matplotlib and draws one throw-away
-figure while the loop runs on the other core, then forks a second, equally
-warm process, and both wait.  :meth:`FigureWorkers.submit` hands them the
-finished result (pickled through a pipe); they draw the two halves of
-:func:`magman.plotting.plot_simulation`'s figures in parallel while the caller
-does something else (writes the series), and :meth:`FigureWorkers.wait`
-returns the paths.  The figures are those of ``plot_simulation`` byte for
-byte: the same functions draw them, in a process like the one they would be
-drawn in.
+fonts.  :class:`FigureWorkers` forks a process at the start of a command; while
+the loop runs on the other core it imports matplotlib, draws one throw-away
+figure and forks a second, equally warm process.  :meth:`FigureWorkers.submit`
+hands them the finished result (pickled through a pipe); they draw the two
+halves of ``plot_simulation``'s figures in parallel, byte for byte the same
+(the same functions, in a process like theirs), and :meth:`FigureWorkers.wait`
+returns the paths.
 
-This module never imports matplotlib itself (the caller's process stays
-free of it); without ``os.fork`` or with one processor,
-:func:`start_figure_workers` returns None and the caller draws with
-``result.plot(out_dir)`` as before.
+This module never imports matplotlib itself; without ``os.fork`` or with one
+processor :func:`start_figure_workers` returns None and the caller draws with
+``result.plot(out_dir)``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import sys
@@ -106,13 +103,6 @@ def _warm(half: int) -> None:
     fig.savefig(io.BytesIO(), format="png", dpi=50)
 
 
-def _warm_quietly(half: int) -> None:
-    try:
-        _warm(half)
-    except Exception:
-        pass  # the error, if it persists, is reported when drawing
-
-
 def _draw(job: tuple[Any, str, str], half: int) -> list[str]:
     """Draw one half of ``plot_simulation``'s figures of ``job`` = (result, out_dir, prefix)."""
     from magman.plotting import draw_all, simulation_jobs
@@ -142,12 +132,9 @@ def _leader(job_fd: int, reply_fd: int) -> None:
     """First worker: import matplotlib and warm up for both halves, then fork the second
     worker (warm by inheritance: two processes beside the caller's would share its two
     cores while it is busiest), then draw."""
-    try:
-        import magman.plotting  # noqa: F401 - imported once, for both processes
-    except Exception:
-        pass  # the error, if it persists, is reported when drawing
-    _warm_quietly(0)
-    _warm_quietly(1)
+    for half in (0, 1):  # imports magman.plotting once, for both processes
+        with contextlib.suppress(Exception):  # an error that persists is reported when drawing
+            _warm(half)
     j2r, j2w = os.pipe()
     r2r, r2w = os.pipe()
     pid = os.fork()

@@ -59,10 +59,8 @@ class Variable:
         One line for the importing tool.
     macro : str
         ``VR_*`` name of the first element of its array in C ("" for none).
-    causality : str
-        FMI causality.
-    variability : str
-        FMI variability.
+    causality, variability : str
+        FMI's.
     """
 
     name: str
@@ -242,20 +240,18 @@ def plant_part(scenario: Any) -> Part:
     part.add("coil_coefficient_factor", "Real", FIXED, pl.coil_coefficient_factor, "",
              "the coils' strength relative to the controller's model", "VR_COIL_FACTOR")
     _camera(part, scenario, noise=True)
-    for name, col, unit, what in (("x0", 0, "m", "initial x of ball {i}"),
-                                  ("y0", 1, "m", "initial y of ball {i}")):
-        part.add(name, "Real", FIXED, pos0[:, col], unit, what, f"VR_{name.upper()}", B)
-    for name, col, what in (("vx0", 0, "initial x velocity of ball {i}"),
-                            ("vy0", 1, "initial y velocity of ball {i}")):
-        part.add(name, "Real", FIXED, vel0[:, col], "m/s", what, f"VR_{name.upper()}", B)
+    for name, start, unit, what in (("x0", pos0[:, 0], "m", "initial x of ball {i}"),
+                                    ("y0", pos0[:, 1], "m", "initial y of ball {i}"),
+                                    ("vx0", vel0[:, 0], "m/s", "initial x velocity of ball {i}"),
+                                    ("vy0", vel0[:, 1], "m/s", "initial y velocity of ball {i}")):
+        part.add(name, "Real", FIXED, start, unit, what, f"VR_{name.upper()}", B)
     part.add("u", "Real", INPUT, 0.0, "", "coil {i}'s activation (0..1; held over the step)",
              "VR_U", K)
-    for name, unit, what in (("x", "m", "true x of ball {i}'s centre"),
-                             ("y", "m", "true y of ball {i}'s centre"),
-                             ("vx", "m/s", "true x velocity of ball {i}"),
-                             ("vy", "m/s", "true y velocity of ball {i}")):
-        col = {"x": pos0[:, 0], "y": pos0[:, 1], "vx": vel0[:, 0], "vy": vel0[:, 1]}[name]
-        part.add(name, "Real", OUTPUT, col, unit, what, f"VR_{name.upper()}", B)
+    for name, start, unit, what in (("x", pos0[:, 0], "m", "true x of ball {i}'s centre"),
+                                    ("y", pos0[:, 1], "m", "true y of ball {i}'s centre"),
+                                    ("vx", vel0[:, 0], "m/s", "true x velocity of ball {i}"),
+                                    ("vy", vel0[:, 1], "m/s", "true y velocity of ball {i}")):
+        part.add(name, "Real", OUTPUT, start, unit, what, f"VR_{name.upper()}", B)
     for name, what in (("x_meas", "camera: ball {i}'s x in the newest delivered frame"),
                        ("y_meas", "camera: ball {i}'s y in the newest delivered frame")):
         part.add(name, "Real", OUTPUT, 0.0, "m", what, f"VR_{name.upper()}", B)

@@ -108,8 +108,6 @@ def estimates(fit: Fit, problem: Problem, keys: tuple[str, ...], latency_base_s:
 
     Parameters
     ----------
-    fit, problem : Fit, Problem
-        The solved fit.
     keys : tuple of str
         Keys asked for (:data:`magman.identify.fit.KEYS`).
     latency_base_s : float or None
@@ -124,24 +122,20 @@ def estimates(fit: Fit, problem: Problem, keys: tuple[str, ...], latency_base_s:
     vals = _gradients(fit.shared, free, latency_base_s or 0.0, camera.exposure_s)
     cov = fit.cov
     period = camera.period_s
-    sd: dict[str, float] = {}
-    grads: dict[str, np.ndarray] = {}
-    for k, (_, gr) in vals.items():
-        grads[k] = gr
-        sd[k] = math.sqrt(max(float(gr @ cov @ gr), 0.0)) if gr.any() else math.inf
+    grads = {k: gr for k, (_, gr) in vals.items()}
+    sd = {k: math.sqrt(max(float(gr @ cov @ gr), 0.0)) if gr.any() else math.inf
+          for k, gr in grads.items()}
     out: dict[str, Estimate] = {}
     for k in keys:
         if k in not_excited:
-            fitted = math.nan
-            if k in vals and all(n in free for n in KEYS[k]):
-                fitted = vals[k][0]
+            fitted = vals[k][0] if k in vals and all(n in free for n in KEYS[k]) else math.nan
             out[k] = Estimate(k, None, None, fitted, not_excited[k])
             continue
         if k == "camera.noise_std_m":
             out[k] = Estimate(k, fit.noise_std_m, fit.noise_ci95, fit.noise_std_m)
             continue
         if k == "camera.delay_samples":
-            lat = _one(vals, sd, grads, cov, free, "camera.latency_s", period)
+            lat = _one(vals, sd, grads, cov, "camera.latency_s", period)
             tau = (vals["camera.latency_s"][0] - camera.exposure_s / 2.0) / period
             h = 1.96 * sd["camera.latency_s"] / period
             # the whole periods the latency's interval rounds to
@@ -152,12 +146,11 @@ def estimates(fit: Fit, problem: Problem, keys: tuple[str, ...], latency_base_s:
             else:
                 out[k] = Estimate(k, int(round(tau)), ci, tau)
             continue
-        out[k] = _one(vals, sd, grads, cov, free, k, period)
+        out[k] = _one(vals, sd, grads, cov, k, period)
     return out
 
 
-def _one(vals: dict, sd: dict, grads: dict, cov: np.ndarray, free: tuple[str, ...], k: str,
-         period: float) -> Estimate:
+def _one(vals: dict, sd: dict, grads: dict, cov: np.ndarray, k: str, period: float) -> Estimate:
     v = float(vals[k][0])
     h = 1.96 * sd[k]
     ci = (v - h, v + h)
@@ -170,7 +163,6 @@ def _one(vals: dict, sd: dict, grads: dict, cov: np.ndarray, free: tuple[str, ..
     if k == "plant.tilt_azimuth_deg":
         t, ht = vals["plant.tilt_deg"][0], 1.96 * sd["plant.tilt_deg"]
         ok = ok and t - ht > 0  # a tilt that may be zero has no direction
-        ci = (v - h, v + h)
     if ok:
         return Estimate(k, v, ci, v)
     why = f"not constrained by this log (95 % interval +-{h:.3g}, needs +-{res:.3g})"

@@ -9,12 +9,11 @@ model started from the window's own start state and driven by the recorded
 activations (:class:`magman.identify.shooting.Shooter`).  Solved by
 ``scipy.optimize.least_squares`` (trust-region reflective, bounds on the plant
 values) with a robust loss against outliers; the Jacobian by central
-differences (forward ones, 1-5 % off in the tilt's columns over 2 s windows,
-left the solver stuck on the twin's logs with the coil factor 1.6 % out while
-the truth fitted better), every perturbed member of every window run together in one
-parallel compiled call: the start states perturb their own window only, the
-plant values every window, the time offset no simulation at all (the
-interpolant is re-read).
+differences (forward ones, 1-5 % off in the tilt's columns, left the solver
+stuck on the twin's logs with the coil factor 1.6 % out), every perturbed
+member of every window in one parallel compiled call: the start states perturb
+their own window only, the plant values every window, the time offset no
+simulation at all (the interpolant is re-read).
 
 The camera noise is the robust spread of the residuals at the solution; the
 95 % intervals come from the Gauss-Newton covariance sigma^2 (J^T J)^-1 at the

@@ -255,9 +255,8 @@ def identify(logs: Sequence[str | Path], fit: Sequence[str] | None = None,
     t_fit = time.perf_counter()
     sol, problem = solve(problem)
     fit_s = time.perf_counter() - t_fit
-    base = None
-    if all(r.delivery_s is not None for r in recs):
-        base = float(np.median(np.concatenate([r.delivery_s - r.t_s for r in recs])))
+    base = float(np.median(np.concatenate([r.delivery_s - r.t_s for r in recs]))) \
+        if all(r.delivery_s is not None for r in recs) else None
     cam = recs[0].scenario.platform.camera
     variation = coil_force_variation(recs, shooters)
     est = estimates(sol, problem, keys, base, cam, not_excited)

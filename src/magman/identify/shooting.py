@@ -198,10 +198,8 @@ class Shooter:
         if start.min() < 0 or (start + steps).max() >= len(self.grid_t):
             raise ValueError("a window reaches beyond the recording's control grid")
         model = (self._rows(plant), np.zeros((M, 1), dtype=np.int64),
-                 np.ascontiguousarray(np.broadcast_to(self.sp, (M, *self.sp.shape))),
-                 np.ascontiguousarray(np.broadcast_to(self.coils, (M, *self.coils.shape))),
-                 np.ascontiguousarray(np.broadcast_to(self.axes, (M, *self.axes.shape))),
-                 np.ascontiguousarray(np.broadcast_to(self.noise, (M, *self.noise.shape))))
+                 *(np.ascontiguousarray(np.broadcast_to(a, (M, *a.shape)))
+                   for a in (self.sp, self.coils, self.axes, self.noise)))
         out = np.empty((M, int(steps.max()) + 1, x0.shape[1], 4))
         _shoot(model, self.kind, start, steps, np.ascontiguousarray(x0, dtype=float),
                self.weights, out)

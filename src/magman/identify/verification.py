@@ -75,10 +75,7 @@ def verify(problem: Problem, windows: list, before: np.ndarray,
     ts, ys, bs, as_ = [], [], [], []
     if not windows:
         return Verification(ts, ys, bs, as_)
-    members = []
-    for g in (before, after):
-        members += [(w, g, w.x0) for w in windows]
-    runs = run_windows(problem.shooters, members)
+    runs = run_windows(problem.shooters, [(w, g, w.x0) for g in (before, after) for w in windows])
     n = len(windows)
     for i, w in enumerate(windows):
         dt = problem.shooters[w.log].dt
