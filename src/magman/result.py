@@ -62,11 +62,10 @@ class SimulationResult:
     event_time_s : float or None
         When it happened.
     wall_time_s : float
-        Wall-clock time of the closed loop after start-up [s]: the control
-        ticks from :data:`magman.warmup.WARM_UP_TICKS` on (all ticks in a run
-        shorter than twice that), without building the loop, the first
-        ticks (where each compiled kernel is first loaded in a process) and
-        the records computed after the loop.  Reported, never used by the loop.
+        Wall-clock time of the control ticks from :data:`magman.warmup.WARM_UP_TICKS`
+        on (all ticks in a run shorter than twice that) [s]: not building the loop,
+        the first ticks (where compiled kernels load) or the records computed
+        after it.  Reported, never used by the loop.
     timed_s : float or None
         Simulated time those ticks cover [s] (None: all of ``duration_s``).
     startup_wall_time_s : float
@@ -110,11 +109,10 @@ class SimulationResult:
 
     @property
     def realtime_factor(self) -> float:
-        """Simulated seconds per wall-clock second of the loop after start-up.
+        """Simulated seconds per wall-clock second of the ticks after start-up.
 
-        ``timed_s / wall_time_s``: the ticks after the start-up ticks, so that a
-        process's first run (which loads the compiled kernels in its first
-        ticks) and a later one measure the same thing.
+        ``timed_s / wall_time_s``: a process's first run (which loads the
+        compiled kernels in its first ticks) and a later one measure the same.
         """
         timed = self.duration_s if self.timed_s is None else self.timed_s
         return timed / self.wall_time_s if self.wall_time_s > 0 else float("inf")

@@ -23,24 +23,20 @@ string are declared with :func:`key`::
         def __post_init__(self) -> None:
             validate(self, "faults")   # the same checks for the Python API
 
-That is all a new table needs: :func:`build` (used by
-:mod:`magman.scenario` for every table) then refuses a string where a number
-belongs, a table where a value belongs and the reverse, booleans for numbers,
-NaN and infinities, values out of range or implausible, and unknown keys, each
-with one line that names the dotted key and the value.  A new table of a
-scenario file is a new dataclass-typed field of :class:`magman.scenario.Scenario`
-(table ``[name]``) or of :class:`magman.params.Platform`; a new key of the
-``[controller]`` table beside ``kind`` is a Scenario field named
-``controller_<key>``.  The property-based test ``tests/test_schema.py`` walks
-every table and key through :func:`walk` and so covers new ones without change.
+That is all a new table needs: :func:`build` (used by :mod:`magman.scenario`
+for every table) then refuses wrong types (booleans for numbers, tables for
+values and the reverse), NaN and infinities, values out of range or
+implausible, and unknown keys, each with one line naming the dotted key and the
+value.  A new table is a new dataclass-typed field of
+:class:`magman.scenario.Scenario` (table ``[name]``) or of
+:class:`magman.params.Platform`; a new ``[controller]`` key beside ``kind`` is a
+Scenario field ``controller_<key>``.  ``tests/test_schema.py`` walks every table
+and key through :func:`walk`, so it covers new ones without change.
 
-Fields without a declaration (of dataclasses whose module cannot import this
-one, or written before it) are still type-checked from their annotation; their
-range can be declared from outside with :func:`declare`.
-
-Plausibility is checked only on input from files and the command line
-(:func:`build` with ``plausibility=True``): the Python API accepts any value in
-the hard range, since a study may explore implausible values on purpose.
+Fields without a declaration are still type-checked from their annotation;
+their range can be declared from outside with :func:`declare`.  Plausibility
+is checked only on input from files and the command line (``plausibility=True``):
+a study through the Python API may explore implausible values on purpose.
 """
 
 from __future__ import annotations
@@ -178,12 +174,7 @@ def key(default: Any = dataclasses.MISSING, *,
 def declare(cls: type, **specs: Spec) -> None:
     """Declare the schema of fields of ``cls`` from outside its module.
 
-    Parameters
-    ----------
-    cls : type
-        A dataclass.
-    **specs : Spec
-        One :class:`Spec` per field name.
+    ``specs``: one :class:`Spec` per field name of the dataclass ``cls``.
     """
     names = {f.name for f in fields(cls)}
     bad = sorted(set(specs) - names)
@@ -284,8 +275,6 @@ def check_value(value: Any, tp: Any, spec: Spec, where: str, plausibility: bool 
         The value as read (TOML) or given (Python).
     tp : type
         The field's annotation.
-    spec : Spec
-        Its declaration.
     where : str
         The dotted key, named in every error.
     plausibility : bool
@@ -314,12 +303,9 @@ def check_value(value: Any, tp: Any, spec: Spec, where: str, plausibility: bool 
             raise ParameterError(f"{where} must be a list, got {_show(value)}")
         items = list(value)
         args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            kinds = [args[0]] * len(items)
-        else:
-            if len(items) != len(args):
-                raise ParameterError(f"{where} needs {len(args)} values, got {_show(value)}")
-            kinds = list(args)
+        kinds = [args[0]] * len(items) if len(args) == 2 and args[1] is Ellipsis else list(args)
+        if len(items) != len(kinds):
+            raise ParameterError(f"{where} needs {len(args)} values, got {_show(value)}")
         if spec.min_items is not None and len(items) < spec.min_items:
             raise ParameterError(f"{where} needs at least {spec.min_items} item(s), "
                                  f"got {_show(value)}")
@@ -352,8 +338,6 @@ def build(cls: type, table: Any, where: str, base: Any = None,
 
     Parameters
     ----------
-    cls : type
-        A (frozen) dataclass.
     table : dict
         The parsed table; a non-table is refused.
     where : str
@@ -454,8 +438,6 @@ def walk(cls: type, path: tuple[str, ...] = (), skip: Iterable[str] = (),
 
     Parameters
     ----------
-    cls : type
-        A dataclass.
     path : tuple of str
         Prefix of the yielded paths.
     skip : iterable of str
