@@ -1,42 +1,18 @@
 """Parameter sweeps: many closed-loop runs of one scenario over draws of its keys.
 
-A sweep spec (TOML) names a scenario, a duration, the metrics to keep, and the
-draws over *dotted scenario keys* -- the keys of the scenario file, e.g.
-``"plant.friction_b"`` or ``"controller.pid_y.kp"``::
-
-    scenario = "natural_oscillation"    # shipped name, or a path relative to the spec
-    duration_s = 15.0
-    metrics = ["time_to_steady_s", "y_rms_m"]
-    seed = 0                            # point i runs with scenario seed = seed + i
-    success = { metric = "time_to_steady_s", max = 10.0 }
-
-    [grid]                              # the cartesian product of these lists
-    "plant.friction_b" = [0.05, 0.1, 0.15]
-
-    [random]                            # n draws per grid point
-    n = 20
-    seed = 7
-    "plant.coil_coefficient_factor" = { uniform = [0.8, 1.2] }
-    "camera.latency_s" = { normal = [0.026, 0.005] }
+A sweep spec (TOML, docs/sweeps.md) names a scenario, a duration, the metrics
+to keep, and draws over *dotted scenario keys* (``"plant.friction_b"``): the
+cartesian product of the ``[grid]`` lists and, per grid point, ``n`` draws of
+``[random]`` (``uniform = [a, b]`` or ``normal = [mu, sigma]``).
 
 Points are numbered in a fixed order (grid points in row-major order of the
-``[grid]`` keys as written, and within each the ``n`` random draws, all drawn
-up front from one generator), so that every point is a pure function of the
-spec and its id: the results do not depend on the scheduler, the number of
-workers or the order in which they finish.  A point's result holds its id, its
-scenario seed, the drawn values, the kept metrics, whether it succeeded, and
-``status`` (``"ok"`` or ``"failed"`` with the error); no wall-clock time is
-part of a result.  Results go to Parquet (pyarrow) with the spec, the package
-version and the seeds in the file's metadata.  A sweep is resumable: each
-finished chunk of points is written as its own part file at once, and a rerun
-into the same folder skips the points already there.
-
-Schedulers: ``local`` (this process), ``processes`` (a pool of local
-processes, the default; the compiled kernels are cached on disk once and
-loaded by every worker), ``tcp://HOST:PORT`` (a running Dask scheduler) and
-``local-cluster:N`` (a Dask ``LocalCluster`` of N single-threaded workers);
-Parquet needs the optional extra ``magman[sweep]`` (pyarrow), Dask
-``magman[cluster]``.
+``[grid]`` keys as written, within each its ``n`` random draws, all drawn up
+front from one generator), so that every point is a pure function of the spec
+and its id, whatever the scheduler (``local``, ``processes``, ``tcp://HOST:PORT``
+or ``local-cluster:N``), the number of workers or their order.  Results go to
+Parquet with the spec, the version and the seeds in its metadata; each finished
+chunk is written as its own part file at once, so a rerun into the same folder
+skips the points already there.
 """
 
 from __future__ import annotations

@@ -1,23 +1,12 @@
 """The twin's plant and the firmware's controller as FMI 2.0 co-simulation FMUs.
 
-For Simulink (FMU Import block), OpenModelica, Dymola and FMPy users: one
-``.fmu`` file per part, with its C sources and binaries for ``linux64`` and
-``win64`` (docs/fmu.md).
-
-* **plant** (:func:`magman.fmu.variables.plant_part`): the simplified ball
-  model in double (``firmware/src/plant.c``) and the camera model (45 Hz
-  zero-order hold, delivery delay, the noise numpy's ``default_rng(seed)``
-  draws); inputs ``u[k]``, outputs ``x[b]``, ``y[b]``, ``x_meas[b]``,
-  ``y_meas[b]``, ``valid[b]``.
-* **controller** (:func:`magman.fmu.variables.controller_part`): the firmware's
-  control step (``firmware/src``: supervisor, estimator, controller,
-  allocation; float32), configured by the flat array of ``config_fields.toml``;
-  inputs ``x_meas[b]``, ``y_meas[b]``, ``valid[b]``, outputs ``u[k]``,
-  ``all_off``.
-
-The communication step is the control period (1/270 s by default).  Coupled
-step by step, the two reproduce ``simulate()`` of the scenario with
-``[controller] backend = "c"`` (tests/test_fmu.py).
+One ``.fmu`` file per part, with its C sources and binaries for ``linux64`` and
+``win64`` (docs/fmu.md): the **plant** (:func:`magman.fmu.variables.plant_part`,
+the simplified ball model of ``firmware/src/plant.c`` and the camera model) and
+the **controller** (:func:`magman.fmu.variables.controller_part`, the firmware's
+float32 control step, configured by ``config_fields.toml``'s flat array).
+Coupled step by step at the control period, the two reproduce ``simulate()`` of
+the scenario with ``[controller] backend = "c"`` (tests/test_fmu.py).
 """
 
 from __future__ import annotations

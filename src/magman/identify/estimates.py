@@ -1,15 +1,11 @@
 """From a fit to the scenario's keys: values, 95 % intervals, and what the log cannot tell.
 
-Each key asked for gets an :class:`Estimate`.  Its interval is the delta-method
-image of the fit's covariance (the tilt and its azimuth from the tilt vector;
-the latency from the stamp offset), the noise's from the chi-square law.  A
-value is *identified* when its 95 % half-width is within the resolution of
-:data:`RESOLUTION`, what a twin must get right to predict the platform;
-otherwise it is reported as ``None``, with the reason: the fitted key it is
-most correlated with (the log cannot tell them apart, e.g. a tilt against a
-weak coil when the ball never leaves one spot), or that the log does not
-constrain it.  A key the log does not excite at all (the coil factor with the
-coils off, the camera delay without commands) is not fitted and says so.
+Each key asked for gets an :class:`Estimate`: its interval is the delta-method
+image of the fit's covariance (the noise's from the chi-square law), and it is
+*identified* only when its 95 % half-width is within :data:`RESOLUTION`;
+otherwise its value is None with the reason (docs/identification.md, "What the
+log cannot tell"): the key it is most correlated with, that the log does not
+constrain it, or, for a key not fitted at all, that the log does not excite it.
 """
 
 from __future__ import annotations

@@ -1,26 +1,15 @@
 """The output-error fit over many short windows (multiple shooting).
 
-Unknowns: the plant values the platform does not tell (tilt as a vector, coil
-factor, viscous friction, rolling resistance), a time offset of the frame
-stamps (the camera's latency is the delivery delay less it), and the start
-state of every window (position and velocity of each ball).  Residuals: the
-measured positions minus the model's, at every frame of every fit window, the
-model started from the window's own start state and driven by the recorded
-activations (:class:`magman.identify.shooting.Shooter`).  Solved by
-``scipy.optimize.least_squares`` (trust-region reflective, bounds on the plant
-values) with a robust loss against outliers; the Jacobian by central
-differences (forward ones, 1-5 % off in the tilt's columns, left the solver
-stuck on the twin's logs with the coil factor 1.6 % out), every perturbed
-member of every window in one parallel compiled call: the start states perturb
-their own window only, the plant values every window, the time offset no
-simulation at all (the interpolant is re-read).
-
-The camera noise is the robust spread of the residuals at the solution; the
-95 % intervals come from the Gauss-Newton covariance sigma^2 (J^T J)^-1 at the
-solution, each standard deviation widened to the cluster-robust (sandwich)
-one with the windows as clusters where that is wider (residuals within a
-window are correlated when the model misses something); the noise's interval
-from the chi-square law of the residuals.
+The method is docs/identification.md's: the unknowns are the plant values the
+platform does not tell (:data:`GLOBAL`), a time offset of the frame stamps and
+every window's start state; the residuals, measured minus modelled positions at
+every frame of every fit window (:class:`magman.identify.shooting.Shooter`).
+``scipy.optimize.least_squares`` (trust-region reflective, bounded, robust loss)
+solves it with a central-difference Jacobian (forward differences, 1-5 % off in
+the tilt's columns, left the solver stuck), every perturbed member in one
+parallel compiled call.  The camera noise is the residuals' robust spread; the
+95 % intervals come from the Gauss-Newton covariance, each standard deviation
+widened to the cluster-robust one (windows as clusters) where that is wider.
 """
 
 from __future__ import annotations

@@ -1,20 +1,11 @@
 """What identification reads: a recording's measurements and the commands applied.
 
-Two kinds of log are read into one :class:`Recording`:
-
-* the project's own MCAP recordings (``magman run --record``, ``magman simulate
-  --record``): every camera measurement with its capture and delivery stamps,
-  and every tick's command (activations, all-off).  Only the platform's
-  geometry (ball, coils, surface, rates) is taken from the scenario the log
-  embeds; its plant and camera values are what the runtime *assumed*, kept
-  apart as :attr:`Recording.assumed` to compare with, never used as truth;
-* plain position logs without commands, as a tracker such as aa4cc/raspi-ballpos
-  gives them: CSV with a header ``t_s,x0_m,y0_m[,x1_m,y1_m,...]`` (metres) or
-  ``t_s,x0_px,y0_px,...`` (pixels, mapped through a calibration file of
-  ``magman vision calibrate``), one row per frame, an empty field or ``nan``
-  for a ball not seen.  Without commands the coils are taken as off (a free
-  response), and the geometry is the shipped platform's unless a scenario is
-  given.
+Two kinds of log (docs/identification.md, "What it reads") become one
+:class:`Recording`: the project's MCAP recordings, of which only the platform's
+geometry is taken (their plant and camera values are what the runtime
+*assumed*, kept apart as :attr:`Recording.assumed`, never used as truth), and
+CSV position logs without commands (``t_s,x0_m,y0_m[,x1_m,y1_m,...]``, or
+``_px`` columns mapped through a calibration file), in which the coils are off.
 
 Every problem is a :class:`RecordingError` naming the file and what is wrong, in
 one line.

@@ -1,21 +1,14 @@
 """Many open-loop runs of the compiled plant under recorded activations.
 
-Identification simulates short windows of a recording from given initial
-states, each with its own plant values, and compares the trajectories with the
-measurements.  :class:`Shooter` runs all of them in one parallel compiled call:
-member m starts at tick ``start[m]`` of the recording's control grid from
-state ``x0[m]`` and is advanced tick by tick under the recorded coil weights
-by :func:`magman.member_steps.advance_one`, the simplified plant's one control
-period that ``simulate()``, the batched loop and the environments call.  The
-plant values of each member are written into its row of the compiled model's
-float parameters (:data:`magman.layouts.FP`), the row ``magman.compile`` builds
-for the recording's platform, so that the constants come from the one
-scenario-to-model mapping.
-
-Between ticks, positions at any instant come from the cubic Hermite
-interpolant of the tick states (position and velocity at both ends): an error
-below 1e-9 m for the plant's motions at 270 Hz, and smooth in the instant, so
-that a measurement-time offset can be fitted.
+:class:`Shooter` runs windows of a recording in one parallel compiled call:
+member m starts at tick ``start[m]`` of the recording's control grid from state
+``x0[m]`` and is advanced under the recorded coil weights by
+:func:`magman.member_steps.advance_one` (the simplified plant's control period,
+as in ``simulate()``), its plant values written into its row of the compiled
+model's float parameters (:data:`magman.layouts.FP`), so that the constants
+come from the one scenario-to-model mapping.  Between ticks, positions come
+from the cubic Hermite interpolant of the tick states: below 1e-9 m off at
+270 Hz, and smooth in the instant, so that a time offset can be fitted.
 """
 
 from __future__ import annotations
@@ -38,11 +31,8 @@ __all__ = ["PLANT_COLUMNS", "Shooter", "command_phase", "hermite"]
 
 PLANT_COLUMNS = ("tilt_x_deg", "tilt_y_deg", "coil_coefficient_factor", "friction_b",
                  "rolling_resistance")
-"""The plant values of a member, in the columns of :meth:`Shooter.run`'s ``plant``.
-
-The tilt as a vector, tilt_deg (cos a, sin a), sin a) with a the azimuth: smooth
-through zero tilt, where the azimuth is undefined.
-"""
+"""The columns of :meth:`Shooter.run`'s ``plant``: the tilt as a vector, tilt_deg (cos a,
+sin a) with a the azimuth (smooth through zero tilt, where a is undefined), then the rest."""
 
 _N_IS = len(IS)
 
@@ -148,10 +138,8 @@ class Shooter:
         self.grid_t = self.t0_s + self.dt * np.arange(n)
         K = p.coils.n_coils
         if len(self.command_t_s):
-            # Each command from the grid instant nearest to it, held until the next: a
-            # runtime's ticks are its wake-ups, tens of microseconds either side of k dt,
-            # and "the command in force at each instant" would hold every late one back a
-            # whole period (half of them: an actuation delay of dt / 2 that biased the fit)
+            # each command from the grid instant nearest to it, held until the next
+            # (docs/identification.md: a runtime's ticks jitter about k dt)
             i = np.searchsorted(self.command_t_s, self.grid_t + 0.5 * self.dt, side="right") - 1
             u = np.where((i >= 0)[:, None], self.activations[np.clip(i, 0, None)], 0.0)
         else:

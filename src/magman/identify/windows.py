@@ -1,12 +1,10 @@
 """The windows of a recording: where the model is started and what it is compared with.
 
-The thesis compared its model with the platform in 2 s windows, each started
-from the measured position and a velocity estimated numerically from a few
-samples (Sec 3.7, Fig. 3.4).  A recording is cut here into blocks of
-:data:`BLOCK_S`; two of every three blocks hold the *fit* windows (of
-``fit_window_s`` each), the third is kept out of the fit for *verification*
-(one window per block, started at its beginning).  A window's start state is estimated by a
-local quadratic fit of the frames around its start (:func:`start_state`).
+As the thesis compared its model with the platform in 2 s windows (Sec 3.7,
+Fig. 3.4), a recording is cut into blocks of :data:`BLOCK_S`: two of every three
+hold the *fit* windows (of ``fit_window_s`` each), the third one *verification*
+window.  A window's start state is a local quadratic fit of the frames around
+its start (:func:`start_state`).
 """
 
 from __future__ import annotations
