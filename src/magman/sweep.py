@@ -1,42 +1,18 @@
 """Parameter sweeps: many closed-loop runs of one scenario over draws of its keys.
 
-A sweep spec (TOML) names a scenario, a duration, the metrics to keep, and the
-draws over *dotted scenario keys* -- the keys of the scenario file, e.g.
-``"plant.friction_b"`` or ``"controller.pid_y.kp"``::
-
-    scenario = "natural_oscillation"    # shipped name, or a path relative to the spec
-    duration_s = 15.0
-    metrics = ["time_to_steady_s", "y_rms_m"]
-    seed = 0                            # point i runs with scenario seed = seed + i
-    success = { metric = "time_to_steady_s", max = 10.0 }
-
-    [grid]                              # the cartesian product of these lists
-    "plant.friction_b" = [0.05, 0.1, 0.15]
-
-    [random]                            # n draws per grid point
-    n = 20
-    seed = 7
-    "plant.coil_coefficient_factor" = { uniform = [0.8, 1.2] }
-    "camera.latency_s" = { normal = [0.026, 0.005] }
+A sweep spec (TOML, docs/sweeps.md) names a scenario, a duration, the metrics
+to keep, and draws over *dotted scenario keys* (``"plant.friction_b"``): the
+cartesian product of the ``[grid]`` lists and, per grid point, ``n`` draws of
+``[random]`` (``uniform = [a, b]`` or ``normal = [mu, sigma]``).
 
 Points are numbered in a fixed order (grid points in row-major order of the
-``[grid]`` keys as written, and within each the ``n`` random draws, all drawn
-up front from one generator), so that every point is a pure function of the
-spec and its id: the results do not depend on the scheduler, the number of
-workers or the order in which they finish.  A point's result holds its id, its
-scenario seed, the drawn values, the kept metrics, whether it succeeded, and
-``status`` (``"ok"`` or ``"failed"`` with the error); no wall-clock time is
-part of a result.  Results go to Parquet (pyarrow) with the spec, the package
-version and the seeds in the file's metadata.  A sweep is resumable: each
-finished chunk of points is written as its own part file at once, and a rerun
-into the same folder skips the points already there.
-
-Schedulers: ``local`` (this process), ``processes`` (a pool of local
-processes, the default; the compiled kernels are cached on disk once and
-loaded by every worker), ``tcp://HOST:PORT`` (a running Dask scheduler) and
-``local-cluster:N`` (a Dask ``LocalCluster`` of N single-threaded workers);
-Parquet needs the optional extra ``magman[sweep]`` (pyarrow), Dask
-``magman[cluster]``.
+``[grid]`` keys as written, within each its ``n`` random draws, all drawn up
+front from one generator), so that every point is a pure function of the spec
+and its id, whatever the scheduler (``local``, ``processes``, ``tcp://HOST:PORT``
+or ``local-cluster:N``), the number of workers or their order.  Results go to
+Parquet with the spec, the version and the seeds in its metadata; each finished
+chunk is written as its own part file at once, so a rerun into the same folder
+skips the points already there.
 """
 
 from __future__ import annotations
@@ -287,8 +263,7 @@ def parse_spec(data: dict[str, Any], base_dir: str | Path = ".") -> SweepSpec:
             raise ParameterError(f"success.metric = {succ['metric']!r} is not one of the "
                                  f"sweep's metrics ({', '.join(metrics)})")
         success = Success(str(succ["metric"]),
-                          _number(succ.get("min", -math.inf), "success.min")
-                          if "min" in succ else -math.inf,
+                          _number(succ["min"], "success.min") if "min" in succ else -math.inf,
                           _number(succ["max"], "success.max") if "max" in succ else math.inf)
     spec = SweepSpec(scenario_data=scen, scenario_label=data["scenario"], duration_s=duration,
                      metrics=tuple(metrics), seed=_int(data.get("seed", 0), "seed"),
@@ -352,13 +327,9 @@ def draw_values(spec: SweepSpec) -> list[dict[str, Any]]:
     for j, (kind, a, b) in enumerate(spec.random.values()):
         draws[:, j] = rng.uniform(a, b, draws.shape[0]) if kind == "uniform" else \
             rng.normal(a, b, draws.shape[0])
-    out = []
-    for g, gp in enumerate(grid_points):
-        for r in range(n_r):
-            d = dict(zip(spec.grid, gp, strict=True))
-            d.update({k: float(draws[g * n_r + r, j]) for j, k in enumerate(spec.random)})
-            out.append(d)
-    return out
+    return [{**dict(zip(spec.grid, gp, strict=True)),
+             **{k: float(draws[g * n_r + r, j]) for j, k in enumerate(spec.random)}}
+            for g, gp in enumerate(grid_points) for r in range(n_r)]
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
@@ -431,13 +402,12 @@ def run_chunk(spec: SweepSpec, ids: Sequence[int], values: Sequence[dict[str, An
               parallel: bool = False) -> list[dict[str, Any]]:
     """Run a chunk of points in one batched loop (:func:`magman.batch.simulate_batch`).
 
-    Every point gives what its own ``simulate()`` run gives (the batched loop is
-    bit-identical, and points it cannot batch run through ``simulate()``), so a
-    sweep's results do not depend on the chunking or the scheduler.  A point
-    whose scenario cannot be built is a failed row; if the batch itself raises,
-    the chunk's points run one by one so that each failure is recorded alone.
-    ``parallel``: spread the batch over numba's threads (in-process sweeps;
-    worker processes are already one per core).
+    Each point gets what its own ``simulate()`` run gives (the batched loop is
+    bit-identical; points it cannot batch run through ``simulate()``), so results
+    do not depend on the chunking or the scheduler.
+    A point whose scenario cannot be built is a failed row; if the batch raises,
+    the points run one by one so that each failure is recorded alone.
+    ``parallel``: spread the batch over numba's threads (in-process sweeps only).
     """
     from magman.batch import simulate_batch
 
@@ -479,13 +449,7 @@ def _table(spec: SweepSpec, rows: list[dict[str, Any]]) -> Any:
     types = {"point_id": pa.int64(), "seed": pa.int64(), "left_surface": pa.bool_(),
              "event": pa.string(), "status": pa.string(), "error": pa.string(),
              "success": pa.bool_()}
-    for m in spec.metrics:
-        vals = [v for v in arrays[m] if v is not None]
-        types[m] = pa.float64() if all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                       for v in vals) else pa.string()
-        if types[m] == pa.string():
-            arrays[m] = [None if v is None else str(v) for v in arrays[m]]
-    for k in spec.keys:
+    for k in (*spec.metrics, *spec.keys):  # numbers as float64, anything else as text
         vals = [v for v in arrays[k] if v is not None]
         types[k] = pa.float64() if all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                        for v in vals) else pa.string()
@@ -498,13 +462,12 @@ def _table(spec: SweepSpec, rows: list[dict[str, Any]]) -> Any:
     return pa.Table.from_pydict(arrays, schema=schema)
 
 
-def _write_part(spec: SweepSpec, parts: Path, rows: list[dict[str, Any]]) -> None:
+def _write_table(spec: SweepSpec, rows: list[dict[str, Any]], path: Path) -> None:
     import pyarrow.parquet as pq
 
-    first = rows[0]["point_id"]
-    tmp = parts / f".part-{first:09d}.parquet.tmp"
+    tmp = path.parent / f".{path.name}.tmp"
     pq.write_table(_table(spec, rows), tmp)
-    os.replace(tmp, parts / f"part-{first:09d}.parquet")  # atomic: a part is whole or absent
+    os.replace(tmp, path)  # atomic: a file is whole or absent
 
 
 def _done_rows(parts: Path) -> list[dict[str, Any]]:
@@ -605,16 +568,12 @@ def _chunks(todo: list[int], size: int) -> list[list[int]]:
 def _run_processes(spec, chunks, values, n_workers, on_done) -> None:
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
     with ctx.Pool(n_workers) as pool:
-        asyncs = [pool.apply_async(run_chunk, (spec, c, [values[i] for i in c])) for c in chunks]
-        pending = list(asyncs)
-        while pending:
-            still = []
-            for a in pending:
-                if a.ready():
-                    on_done(a.get())
-                else:
-                    still.append(a)
-            pending = still
+        pending = [pool.apply_async(run_chunk, (spec, c, [values[i] for i in c]))
+                   for c in chunks]
+        while pending:  # in the order they finish
+            for a in [a for a in pending if a.ready()]:
+                on_done(a.get())
+                pending.remove(a)
             if pending:
                 pending[0].wait(0.2)
 
@@ -651,8 +610,6 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
 
     Parameters
     ----------
-    spec : SweepSpec
-        The sweep.
     out_dir : str or Path
         Folder (checked by the caller); holds ``spec.json``, ``parts/`` and
         ``results.parquet``.
@@ -662,10 +619,6 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
         Processes for ``processes`` (default: the CPU count).
     progress : callable, optional
         Called with (points done, points) after every finished chunk.
-
-    Returns
-    -------
-    SweepSummary
     """
     scheduler = check_scheduler(scheduler)
     try:
@@ -692,7 +645,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
     n_done = [len(done_ids)]
 
     def on_done(chunk_rows: list[dict[str, Any]]) -> None:
-        _write_part(spec, parts, chunk_rows)
+        _write_table(spec, chunk_rows, parts / f"part-{chunk_rows[0]['point_id']:09d}.parquet")
         rows.extend(chunk_rows)
         n_done[0] += len(chunk_rows)
         if progress is not None:
@@ -713,12 +666,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, scheduler: str = "processes"
             _warm_up(spec)
             _run_dask(spec, chunks, values, scheduler, on_done)
     rows.sort(key=lambda r: r["point_id"])
-    import pyarrow.parquet as pq
-
     res = out / RESULTS_FILE
-    tmp = out / f".{RESULTS_FILE}.tmp"
-    pq.write_table(_table(spec, rows), tmp)
-    os.replace(tmp, res)
+    _write_table(spec, rows, res)
     return SweepSummary(points=spec.n_points, done=len(rows),
                         failed=sum(r["status"] == "failed" for r in rows), skipped=skipped,
                         successes=sum(bool(r["success"]) for r in rows),
