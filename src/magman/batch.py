@@ -1,57 +1,30 @@
 """Batched closed loop: many independent runs of one scenario structure at once.
 
 :func:`simulate_batch` runs B members -- scenarios that share a *structure*
-(plant model, sensor, estimator, controller, number of balls and coils,
-surface kind) but may differ in every parameter and seed -- in one compiled
-kernel: the members advance together, chunk of control ticks by chunk of
-control ticks, spread over the machine's cores (``numba.prange``), each with
-its own plant, camera model, supervisor, estimator, controller and allocation.
-
+(plant model, sensor, estimator, controller, number of balls and coils, surface
+kind) but may differ in every parameter and seed -- in one compiled kernel,
+chunk of control ticks by chunk, spread over the cores (``numba.prange``).
 Each member computes what :func:`magman.simulation.simulate` computes for it,
-bit for bit: the kernel calls the same compiled functions for the plant
-(:func:`magman.dynamics.simplified.simplified_advance_into`), the supervisor
-(:func:`magman.supervisor.supervisor_gate` and its verdict, as
-:class:`magman.step.ControlStep` calls them: lost balls switch every coil off,
-re-acquired balls and non-finite estimates reset the estimator, the controller
-and the allocation restart after all-off), the allocation
-(:func:`magman.allocation.allocate_kernel`), the activation map, the
-estimator (:func:`magman.estimator_kernels.predictor_kernel`, ``observer_update``,
-``held_update``, ``reset_update``) and the controller law
-(:func:`magman.control.natural_oscillation_law`, ``reference_tracking_law``,
-``position_hold_law``, :func:`magman.tasks.trajectory_tracking_law`,
-:func:`magman.sync.sync_oscillation_law`,
-:func:`magman.exit_velocity.exit_velocity_law`) -- the very functions the
-objects of ``simulate()`` call -- and performs the remaining Python parts
-(camera timing) with the same IEEE operations in the same order.  The camera
-noise is drawn with the member's own ``numpy`` generator before the run, in
-the order ``simulate()`` draws it.  ``tests/test_batch.py`` checks the
-equality member by member.
+bit for bit (``tests/test_batch.py``): the kernel calls the very compiled
+functions the objects of ``simulate()`` call (plant, camera model, supervisor,
+estimators of :data:`magman.layouts.EST_KINDS`, laws of
+:data:`magman.compiled.BATCHED_LAWS`, allocation), and each member's camera
+noise and fault draws are drawn before the run in ``simulate()``'s order.
 
-What runs in the kernel (the *batched structure*): the simplified plant, the
-camera model (noise, delay) with the injected outlier and lost frames and the
-ball's removal (:func:`magman.faults.compiled_reason` names the faults it
-cannot inject; their draws pre-drawn from each member's own fault injector, in
-the order ``simulate()`` draws them), any of the estimators of
-:data:`magman.layouts.EST_KINDS`, the controllers of
-:data:`magman.compiled.BATCHED_LAWS` (the thesis's laws, the synchronised
-oscillation of 2 to 4 balls and exit velocity; members of one model may
-differ in both: the kernel dispatches on ``IP.est_kind`` and
-``IP.ctrl_kind``), the Python control-step backend.  A member that leaves the
-kernel's path (an allocation that fails, a non-finite controller input, a
-camera queue out of order) is marked and run again whole by ``simulate()``,
-as is every member whose scenario has another structure;
-:attr:`BatchResults.fallback` says which.  The result is therefore always
-each member's own ``simulate()`` result.
+A member that leaves the kernel's path (an allocation that fails, a non-finite
+controller input, a camera queue out of order), and every member of another
+structure, is run again whole by ``simulate()``; :attr:`BatchResults.fallback`
+says which (:func:`magman.faults.compiled_reason` names the faults the compiled
+camera cannot inject).  The result is therefore always each member's own
+``simulate()`` result.
 
-The pieces: :func:`magman.compiled.compile` turns the members into a
-:class:`~magman.compiled.Model` (their constants), ``model.initial_state()``
-makes their :class:`~magman.compiled.State`, and :func:`run` advances it by a
-range of ticks, writing a :class:`~magman.compiled.History`;
-:func:`simulate_batch` (M = N, over the cores) and :func:`simulate_compiled`
-(M = 1, on the caller's thread) are that, chunk by chunk, plus the results.
-The camera model, the predictor and the plant are the shared steps of
-:mod:`magman.member_steps`, the supervisor is :mod:`magman.supervisor`'s; the
-law and estimator dispatch (:func:`_control`, :func:`_estimate`) are here.
+The pieces: :func:`magman.compiled.compile` makes a
+:class:`~magman.compiled.Model`, ``model.initial_state()`` its
+:class:`~magman.compiled.State`, and :func:`run` advances it by a range of
+ticks into a :class:`~magman.compiled.History`; :func:`simulate_batch`
+(M = N, over the cores) and :func:`simulate_compiled` (M = 1, on the caller's
+thread) are that plus the results.  The law and estimator dispatch are here;
+the shared per-member steps are in :mod:`magman.member_steps`.
 """
 
 from __future__ import annotations
