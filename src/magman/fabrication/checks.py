@@ -406,7 +406,19 @@ def analytic_volume_m3(surface: SurfaceParams, fab: FabricationParams) -> float:
             v += 2 * math.pi * quad(base, big_r, rt_end, limit=400, epsabs=0.0,
                                     epsrel=1e-12)[0]
     if fab.rim_height_m > 0:
-        v += abs(_pappus_polygon(np.array(rim_section_m(wall, fab))))
+        # the rim's corners computed here from the wall's slope, not by the mesh's
+        # rim_section_m, so that a wrong corner in either shows as a volume mismatch
+        h_e = float(wall.top(rb))
+        sa, ca = (float(x) for x in wall.slope(rb))
+        rho_e, z_e = rb + t * sa, h_e - t * ca
+        r_o = rb + fab.rim_width
+        z_top = h_e + fab.rim_height_m
+        z_d = z_e + (r_o - rho_e)
+        poly = [(rb, h_e), (rho_e, z_e)]
+        if z_d < z_top and r_o > rho_e:
+            poly.append((r_o, z_d))
+        poly += [(r_o, z_top), (rb, z_top)]
+        v += abs(_pappus_polygon(np.array(poly)))
     v -= 4 * math.pi * (0.5 * fab.hole_diameter_m) ** 2 * fab.hole_depth_m
     return v
 
