@@ -8,13 +8,12 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from magman.cli import EXIT_EVENT, print_json
 
 if TYPE_CHECKING:
     from magman.scenario import Scenario
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``simulate`` and ``demo``."""
@@ -78,8 +77,15 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     """
     import contextlib
 
+    from magman.interrupts import StopOnSignal
+
+    with StopOnSignal() as stop, contextlib.ExitStack() as held:
+        return _run_and_report(scenario, args, stop, held)
+
+
+def _run_and_report(scenario: Scenario, args: argparse.Namespace, stop: Any, held: Any) -> int:
     from magman.commands.recording import plot_atomic
-    from magman.interrupts import StopOnSignal, exit_code
+    from magman.interrupts import exit_code
     from magman.outputs import OutputLock, check_output_dir
     from magman.params import ParameterError
     from magman.progress import Progress, Ticker
@@ -87,101 +93,106 @@ def run_and_report(scenario: Scenario, args: argparse.Namespace) -> int:
     from magman.simulation import simulate
     from magman.warmup import warm_up
 
-    with StopOnSignal() as stop, contextlib.ExitStack() as held:
-        if args.speed is not None and args.view is None:
-            raise ParameterError(f"--speed {args.speed:g} goes with --view PORT (it paces the live "
-                                 "view); without --view the run goes as fast as it can")
-        out = check_output_dir(args.out, "--out")
-        changes = {k: v for k, v in (("model", args.model), ("duration_s", args.duration),
-                                     ("seed", args.seed)) if v is not None}
-        if changes:
-            try:
-                scenario = scenario.replace(**changes)
-            except ParameterError as exc:
-                opts = [o for o, k in (("--duration", "duration_s"), ("--seed", "seed"),
-                                       ("--model", "model")) if k in changes]
-                raise ParameterError(f"{', '.join(opts)}: {exc}") from None
-        if args.record is not None:
-            from magman.outputs import check_output_file
-
-            check_output_file(args.record, "--record", suffixes=(".mcap",))
-            held.enter_context(OutputLock(args.record, "--record"))  # one writer: exit 2 now
-        held.enter_context(OutputLock(out, "--out", folder=True))
-        # The drawing processes import matplotlib while the loop runs on the other core.
-        workers = None
-        if not args.no_plots and args.view is None:
-            from magman.figure_workers import start_figure_workers
-
-            workers = start_figure_workers()
-            if workers is not None:
-                held.callback(workers.close)
-        # Load (first run: compile) the kernels before the timed run, so that the real-time
-        # factor measures the loop alone; the ticker stays silent when they load from the cache.
-        demo_loop = scenario.model == "simplified" and scenario.sensor.mode == "model"  # ~35 s
-        with Ticker("compiling the kernels this run needs (first use only; later runs load "
-                    "them from the cache)", expected_s=35.0 if demo_loop else None):
-            warm_s = warm_up(scenario)
-        stop.arm()  # from here on the first signal ends the loop and what was done is written
-        recorder = None
-        if args.record is not None:
-            from magman.recording import Recorder
-
-            recorder = Recorder(args.record, scenario, origin="simulate")
+    if args.speed is not None and args.view is None:
+        raise ParameterError(f"--speed {args.speed:g} goes with --view PORT (it paces the live "
+                             "view); without --view the run goes as fast as it can")
+    out = check_output_dir(args.out, "--out")
+    changes = {}
+    if args.model:
+        changes["model"] = args.model
+    if args.duration is not None:
+        changes["duration_s"] = args.duration
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if changes:
         try:
-            if args.view is not None:
-                from magman.runs import builtin_scenario_names
-                from magman.scenario import builtin_scenario
-                from magman.view.live import simulate_viewed
+            scenario = scenario.replace(**changes)
+        except ParameterError as exc:
+            opts = [o for o, k in (("--duration", "duration_s"), ("--seed", "seed"),
+                                   ("--model", "model")) if k in changes]
+            raise ParameterError(f"{', '.join(opts)}: {exc}") from None
+    if args.record is not None:
+        from magman.outputs import check_output_file
 
-                result = simulate_viewed(
-                    scenario, args.view, speed=1.0 if args.speed is None else args.speed,
-                    scenarios=builtin_scenario_names(), load=builtin_scenario, recorder=recorder,
-                    stop=stop,
-                    announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
-            else:
-                result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
-                                  recorder=recorder, controls=stop)
-        finally:
-            if recorder is not None:
-                recorder.close()
-        cut = stop.name if result.event == "stopped" and stop.stop else None
-        if cut:
-            print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
-                  "writing what was done (cut_short)", file=sys.stderr, flush=True)
-        files: list[str] = []
-        if workers is not None:  # they draw (into a hidden folder) while this process saves
-            tmp = Path(tempfile.mkdtemp(prefix=".figures-", dir=out))
-            held.callback(shutil.rmtree, tmp, ignore_errors=True)
-            workers.submit(result, tmp)
-            files = [str(out / Path(f).name) for f in workers.paths()]
-        elif not args.no_plots:
-            files = plot_atomic(result, out)
-        paths = save_run(result, out, extra={"figures": [str(f) for f in files],
-                                             "warm_up_wall_time_s": warm_s,
-                                             "cut_short": bool(cut), "stopped_by": cut})
-        if workers is not None:  # each figure appears whole or not at all
-            files = []
-            for f in workers.wait():
-                os.replace(f, out / Path(f).name)
-                files.append(str(out / Path(f).name))
-        rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
-        if stop.signum is not None:
-            rc = exit_code(stop.signum)
-        if args.json:
-            print_json({**run_record(result, full_scenario=False), "cut_short": bool(cut),
-                        "stopped_by": cut})
+        check_output_file(args.record, "--record", suffixes=(".mcap",))
+        held.enter_context(OutputLock(args.record, "--record"))  # one writer: exit 2 now
+    held.enter_context(OutputLock(out, "--out", folder=True))
+    # The drawing processes import matplotlib while the loop runs on the other core.
+    workers = None
+    if not args.no_plots and args.view is None:
+        from magman.figure_workers import start_figure_workers
+
+        workers = start_figure_workers()
+        if workers is not None:
+            held.callback(workers.close)
+    # Load (or, on the first run, compile) the kernels before the timed run, so that the
+    # real-time factor measures the loop alone.
+    # Silent when the kernels load from the cache (well under the ticker's 2 s); the first
+    # run of a kind of loop compiles them once, and the ticker says so.
+    with Ticker("compiling the kernels this run needs (first use only; later runs load "
+                "them from the cache)", expected_s=35.0 if _is_demo_loop(scenario) else None):
+        warm_s = warm_up(scenario)
+    stop.arm()  # from here on the first signal ends the loop and what was done is written
+    recorder = None
+    if args.record is not None:
+        from magman.recording import Recorder
+
+        recorder = Recorder(args.record, scenario, origin="simulate")
+    try:
+        if args.view is not None:
+            from magman.runs import builtin_scenario_names
+            from magman.scenario import builtin_scenario
+            from magman.view.live import simulate_viewed
+
+            result = simulate_viewed(
+                scenario, args.view, speed=1.0 if args.speed is None else args.speed,
+                scenarios=builtin_scenario_names(), load=builtin_scenario, recorder=recorder,
+                stop=stop,
+                announce=lambda url: print(f"live view on {url}", file=sys.stderr, flush=True))
         else:
-            print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
-                  f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
-                  f"loop (x{result.realtime_factor:.0f} real time, without start-up)")
-            if result.event:
-                print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s"
-                      + (f" ({cut}: cut short, exit {rc})" if cut else ""))
-            print(result.metrics().table())
-            written = ", ".join(p.name for p in paths.values())
-            print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))
-        _compile_fast_loop_later(scenario, args)
-        return rc
+            result = simulate(scenario, progress=Progress(f"simulating {scenario.name}"),
+                              recorder=recorder, controls=stop)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    cut = stop.name if result.event == "stopped" and stop.stop else None
+    if cut:
+        print(f"magman: {cut}: the run was stopped at t = {result.event_time_s:.3f} s; "
+              "writing what was done (cut_short)", file=sys.stderr, flush=True)
+    files: list[str] = []
+    if workers is not None:  # they draw (into a hidden folder) while this process saves
+        tmp = Path(tempfile.mkdtemp(prefix=".figures-", dir=out))
+        held.callback(shutil.rmtree, tmp, ignore_errors=True)
+        workers.submit(result, tmp)
+        files = [str(out / Path(f).name) for f in workers.paths()]
+    elif not args.no_plots:
+        files = plot_atomic(result, out)
+    paths = save_run(result, out, extra={"figures": [str(f) for f in files],
+                                         "warm_up_wall_time_s": warm_s,
+                                         "cut_short": bool(cut), "stopped_by": cut})
+    if workers is not None:  # each figure appears whole or not at all
+        files = []
+        for f in workers.wait():
+            os.replace(f, out / Path(f).name)
+            files.append(str(out / Path(f).name))
+    rc = 0 if result.event in (None, "stopped") else EXIT_EVENT
+    if stop.signum is not None:
+        rc = exit_code(stop.signum)
+    if args.json:
+        print_json({**run_record(result, full_scenario=False), "cut_short": bool(cut),
+                    "stopped_by": cut})
+    else:
+        print(f"scenario {scenario.name} ({scenario.model} model, seed {scenario.seed}): "
+              f"{result.duration_s:.1f} s simulated in {result.wall_time_s:.2f} s of closed "
+              f"loop (x{result.realtime_factor:.0f} real time, without start-up)")
+        if result.event:
+            print(f"run ended early: {result.event} at t = {result.event_time_s:.3f} s"
+                  + (f" ({cut}: cut short, exit {rc})" if cut else ""))
+        print(result.metrics().table())
+        written = ", ".join(p.name for p in paths.values())
+        print(f"wrote {out}/: {written}" + (f" and {len(files)} figures" if files else ""))
+    _compile_fast_loop_later(scenario, args)
+    return rc
 
 
 def _compile_fast_loop_later(scenario: Scenario, args: argparse.Namespace) -> None:
@@ -198,12 +209,18 @@ def _compile_fast_loop_later(scenario: Scenario, args: argparse.Namespace) -> No
                   "the same results", file=sys.stderr, flush=True)
 
 
-def _load_plugins(args: argparse.Namespace) -> None:
-    if args.plugin:
-        from magman.registry import load_plugin
+def _is_demo_loop(scenario: Scenario) -> bool:
+    """Whether the run compiles the demo's kernels (whose compile time is known: ~35 s)."""
+    return scenario.model == "simplified" and scenario.sensor.mode == "model"
 
-        for spec in args.plugin:
-            load_plugin(spec)
+
+def _load_plugins(args: argparse.Namespace) -> None:
+    if not args.plugin:
+        return
+    from magman.registry import load_plugin
+
+    for spec in args.plugin:
+        load_plugin(spec)
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -226,7 +243,8 @@ def _demo(args: argparse.Namespace) -> int:
         desc = {n: load_scenario(SCENARIO_DIR / f"{n}.toml").description for n in names}
         if args.json:
             print_json({"version": __version__, "folder": str(SCENARIO_DIR.resolve()),
-                        "scenarios": [{"name": n, "description": desc[n]} for n in names]})
+                              "scenarios": [{"name": n, "description": desc[n]}
+                                            for n in names]})
             return 0
         width = max(len(n) for n in names)
         for n in names:
