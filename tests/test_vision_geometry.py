@@ -433,3 +433,11 @@ def test_ball_at_the_rim_back_projects():
     c = np.array([[rho * np.cos(0.3), rho * np.sin(0.3), rb + float(cs.height_rho(rho))]])
     got = pixel_to_world(cam, cam.silhouette(c, rb).centres_px, cs, rb)
     np.testing.assert_allclose(got, c, atol=1e-9)
+
+
+def test_more_than_five_distortion_coefficients_are_refused_by_name():
+    cam0 = true_camera()
+    w = cal.default_markers()
+    with pytest.raises(ParameterError, match=r"dist_coeffs holds at most 5 values .* got 6"):
+        cal.calibrate_camera(cal.observe_markers(cam0, w), w, (640, 480), cam0.camera_matrix,
+                             dist_coeffs=np.zeros(6))

@@ -243,6 +243,9 @@ def calibrate_camera(image_points: np.ndarray, world_points: np.ndarray,
         raise ParameterError(f"got {img.shape[0]} image points but {w.shape[0]} world points")
     width, height = (int(image_size[0]), int(image_size[1]))
     dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).reshape(-1)
+    if dist.size > 5:
+        raise ParameterError(f"dist_coeffs holds at most 5 values (k1, k2, p1, p2, k3), "
+                             f"got {dist.size}")
     dist = np.concatenate([dist, np.zeros(5 - dist.size)])
     k = None if camera_matrix_guess is None else np.asarray(camera_matrix_guess, dtype=float)
     if k is not None and k.shape != (3, 3):
