@@ -297,3 +297,33 @@ def test_a_device_that_goes_silent_gives_all_off_and_a_clear_report():
     assert rep["fault_ticks"].get("driver", 0) > 0
     # From the first silent tick on, every command is all-off (the supervisor's verdict).
     assert rep["all_off_ticks"] >= rep["fault_ticks"]["driver"]
+
+
+@pytest.mark.parametrize("fails", ["source", "recorder"])
+def test_a_failed_set_up_closes_the_view_the_driver_and_the_source(fails, monkeypatch):
+    import magman.runtime as rt
+
+    closed = []
+
+    class Closing:
+        def __init__(self, name):
+            self.name, self.url = name, f"{name}://"
+
+        def configure(self):
+            if fails == self.name:
+                raise OSError(f"{self.name} failed")
+
+        def close(self):
+            closed.append(self.name)
+
+    def recorder():
+        raise OSError("recorder failed")
+
+    monkeypatch.setattr(rt, "open_source", lambda *a, **k: Closing("source"))
+    monkeypatch.setattr(rt, "open_driver", lambda *a, **k: Closing("driver"))
+    monkeypatch.setattr(rt, "warm_up", lambda *a, **k: None)
+    with pytest.raises(OSError, match=f"{fails} failed"):
+        rt.run_session(builtin_scenario("natural_oscillation"), "x://", "y://",
+                       recorder=recorder, open_view=lambda: Closing("view"))
+    opened_before = ["view", "driver"] + (["source"] if fails == "recorder" else [])
+    assert sorted(closed) == sorted(opened_before)

@@ -492,6 +492,11 @@ def task_metrics(history: RunHistory) -> dict[str, Any]:
 
 # -- one session: URLs in, report out -------------------------------------------------------
 
+def _close_quietly(source: Any) -> None:
+    with contextlib.suppress(Exception):
+        source.close()
+
+
 def run_session(scenario: Any, source_url: str, driver_url: str,
                 duration_s: float | None = None, realtime: bool = True,
                 recorder: Any = None, ready: Callable[[], None] | None = None,
@@ -553,26 +558,18 @@ def run_session(scenario: Any, source_url: str, driver_url: str,
         view = open_view()  # a busy port: ValueError
         if announce is not None:
             announce(view.url)
-    try:
-        driver.configure()
-    except BaseException:
-        if view is not None:
-            view.close()
-        raise
-    try:
-        source.configure()
-    except BaseException:
-        driver.close()
-        raise
     hook, rec = None, None
-    if recorder is not None:
-        try:
+    with contextlib.ExitStack() as undo:  # a set-up step that fails closes what was opened
+        if view is not None:
+            undo.callback(view.close)
+        driver.configure()
+        undo.callback(driver.close)
+        source.configure()
+        undo.callback(_close_quietly, source)
+        if recorder is not None:
             rec = recorder()
-        except BaseException:
-            with contextlib.suppress(Exception):
-                source.close()
-            driver.close()
-            raise
+        undo.pop_all()  # all open: from here on the run's own finally closes them
+    if rec is not None:
 
         def hook(i: int, t: float, meas: list, status: Any, cmd: Command, stamps: dict) -> None:
             rec.tick(i, t, meas, status, cmd, stamps=stamps)
