@@ -66,8 +66,9 @@ class FirmwareStep:
             np.array(positions_m, dtype=float).reshape(self.n_balls, 2)
 
     def _count_faults(self, bits: int) -> tuple[str, ...]:
-        """The names of the fault bits set in ``bits``, each counted once."""
-        faults = tuple(name for i, name in enumerate(FAULT_BITS) if bits >> i & 1)
+        """The names of the fault bits set in ``bits``, sorted as the Python step's, each
+        counted once."""
+        faults = tuple(sorted(name for i, name in enumerate(FAULT_BITS) if bits >> i & 1))
         for name in faults:
             self.supervisor.counts[name] = self.supervisor.counts.get(name, 0) + 1
         return faults
@@ -137,5 +138,5 @@ class CControlStep(FirmwareStep):
         return Command(
             t_s=float(t_s), activations=u, estimate=_balls(c.estimate, b, 4),
             force_desired=_balls(c.force_desired, b, 2), force_model=_balls(c.force_model, b, 2),
-            all_off=bool(c.all_off), faults=tuple(sorted(faults)),
+            all_off=bool(c.all_off), faults=faults,
             reference=_balls(c.reference, b, 2) if self.controller.has_reference else None)
