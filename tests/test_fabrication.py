@@ -343,6 +343,15 @@ def test_3mf_read_back(default, tmp_path):
     assert m.volume / MM**3 == pytest.approx(r.volume_m3, rel=1e-7)
 
 
+def test_3mf_bytes_do_not_depend_on_the_clock(default, tmp_path, monkeypatch):
+    import time
+
+    mesh = default[0].print_mesh()
+    a = write_mesh(mesh, tmp_path / "a.3mf").read_bytes()
+    monkeypatch.setattr(time, "time", lambda: 2e9)  # 2033: another zip time stamp
+    assert write_mesh(mesh, tmp_path / "b.3mf").read_bytes() == a
+
+
 def test_3mf_read_by_lib3mf(default, tmp_path):
     # An independent reader: lib3mf, the 3MF Consortium's reference implementation,
     # in strict mode (warnings are errors of the file).

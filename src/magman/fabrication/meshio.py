@@ -38,6 +38,9 @@ _RELS = """<?xml version="1.0" encoding="UTF-8"?>
 </Relationships>
 """
 
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+"""The time stamp of every part of a 3MF file (the zip format's earliest)."""
+
 
 def mesh_format(path: str | Path) -> str:
     """The format of ``path`` from its suffix ('.stl' or '.3mf').
@@ -88,12 +91,12 @@ def write_mesh(mesh: trimesh.Trimesh, path: str | Path, title: str = "magman par
     if fmt == ".stl":
         write_atomic(path, trimesh.exchange.stl.export_stl(mesh))
         return path
-    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w",
-                                                   compression=zipfile.ZIP_DEFLATED) as z:
-        z.writestr("[Content_Types].xml", _CONTENT_TYPES)
-        z.writestr("_rels/.rels", _RELS)
-        z.writestr("3D/3dmodel.model", _model_xml(np.asarray(mesh.vertices),
-                                                  np.asarray(mesh.faces), title))
+    parts = (("[Content_Types].xml", _CONTENT_TYPES), ("_rels/.rels", _RELS),
+             ("3D/3dmodel.model", _model_xml(np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                                             title)))
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w") as z:
+        for name, text in parts:  # a fixed time stamp: the same mesh gives the same bytes
+            z.writestr(zipfile.ZipInfo(name, _ZIP_TIME), text, zipfile.ZIP_DEFLATED)
     return path
 
 
