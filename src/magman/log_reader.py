@@ -207,7 +207,11 @@ def _why(p: Path, good: int, size: int, exc: Exception) -> str:
 
 
 def _messages(path: str | Path) -> tuple[dict[str, str], Iterator[tuple[str, dict]]]:
-    """(metadata, iterator of (topic, message)) of a magman MCAP log; LogError if not one."""
+    """(metadata, iterator of (topic, message)) of a magman MCAP log; LogError if not one.
+
+    An unfinished log (its writer was killed) is read up to its last complete chunk
+    (:func:`log_info` says how much that is).
+    """
     p = _check(path)
     meta: dict[str, str] | None = None
     state: dict[str, Any] = {}
