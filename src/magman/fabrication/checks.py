@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 from scipy.integrate import quad
 
-from magman.fabrication.solid import MM, BowlSolid, FabricationParams, WallProfile, rim_section_m
+from magman.fabrication.solid import MM, BowlSolid, FabricationParams, WallProfile
 from magman.params import SurfaceParams
 from magman.surface import Bowl, SurfaceOfRevolution
 
@@ -359,6 +359,26 @@ def c1_jump(surface: SurfaceOfRevolution, rho0: float, delta: float = 1e-5
 
 # -- analytic volume -------------------------------------------------------------------
 
+def _rim_corners(wall: WallProfile, fab: FabricationParams) -> list[tuple[float, float]]:
+    """The rim section's corners (rho, z) [m] from the wall's slope at r_build.
+
+    Computed here, not by the mesh builder's ``rim_section_m`` (which takes the
+    wall's underside point), so that a wrong corner in either shows as a mismatch
+    between the mesh and these analytic figures.
+    """
+    rb, t = wall.build_radius, fab.thickness_m
+    h_e = float(wall.top(rb))
+    sa, ca = (float(x) for x in wall.slope(rb))
+    rho_e, z_e = rb + t * sa, h_e - t * ca
+    r_o = rb + fab.rim_width
+    z_top = h_e + fab.rim_height_m
+    z_d = z_e + (r_o - rho_e)  # the 45 deg chamfer from the wall's end
+    poly = [(rb, h_e), (rho_e, z_e)]
+    if z_d < z_top and r_o > rho_e:
+        poly.append((r_o, z_d))
+    return poly + [(r_o, z_top), (rb, z_top)]
+
+
 def analytic_volume_m3(surface: SurfaceParams, fab: FabricationParams) -> float:
     """Volume of the designed part [m^3], independent of the mesh.
 
@@ -406,19 +426,7 @@ def analytic_volume_m3(surface: SurfaceParams, fab: FabricationParams) -> float:
             v += 2 * math.pi * quad(base, big_r, rt_end, limit=400, epsabs=0.0,
                                     epsrel=1e-12)[0]
     if fab.rim_height_m > 0:
-        # the rim's corners computed here from the wall's slope, not by the mesh's
-        # rim_section_m, so that a wrong corner in either shows as a volume mismatch
-        h_e = float(wall.top(rb))
-        sa, ca = (float(x) for x in wall.slope(rb))
-        rho_e, z_e = rb + t * sa, h_e - t * ca
-        r_o = rb + fab.rim_width
-        z_top = h_e + fab.rim_height_m
-        z_d = z_e + (r_o - rho_e)
-        poly = [(rb, h_e), (rho_e, z_e)]
-        if z_d < z_top and r_o > rho_e:
-            poly.append((r_o, z_d))
-        poly += [(r_o, z_top), (rb, z_top)]
-        v += abs(_pappus_polygon(np.array(poly)))
+        v += abs(_pappus_polygon(np.array(_rim_corners(wall, fab))))
     v -= 4 * math.pi * (0.5 * fab.hole_diameter_m) ** 2 * fab.hole_depth_m
     return v
 
@@ -601,7 +609,7 @@ def _analytic_overhang_deg(wall: WallProfile, fab: FabricationParams) -> float:
     s, _ = wall.slope(rt)
     ang = 90.0 - math.degrees(math.asin(float(s)))
     if fab.rim_height_m > 0:
-        rim = rim_section_m(wall, fab)
+        rim = _rim_corners(wall, fab)
         (rho_e, z_e), (r_o, z_top) = rim[1], rim[-2]
         if r_o > rho_e:
             rise = min(r_o - rho_e, z_top - z_e)  # the 45 deg chamfer, or steeper if cut
